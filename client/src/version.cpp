@@ -1,0 +1,1 @@
+// scenekb::client sources live here.

@@ -1,0 +1,101 @@
+#include "scenekb/prolog/runtime.h"
+
+#include <SWI-Prolog.h>
+
+#include <clocale>
+#include <cstdlib>
+#include <mutex>
+
+namespace scenekb::prolog {
+
+namespace {
+
+std::once_flag g_once;
+Status g_status = Status::Internal("runtime not initialised");
+bool g_initialized = false;
+size_t g_stack_limit = 0;
+
+// Loads a file with Prolog's consult/1, catching errors into a Status.
+Status ConsultFile(const std::string& path) {
+  fid_t fid = PL_open_foreign_frame();
+  term_t a = PL_new_term_ref();
+  PL_put_atom_chars(a, path.c_str());
+  predicate_t consult = PL_predicate("consult", 1, "user");
+  qid_t q = PL_open_query(nullptr, PL_Q_CATCH_EXCEPTION | PL_Q_NODEBUG, consult, a);
+  int rc = PL_next_solution(q);
+  Status st;
+  if (!rc) {
+    term_t ex = PL_exception(q);
+    char* msg = nullptr;
+    if (ex && PL_get_chars(ex, &msg, CVT_WRITEQ | BUF_STACK | REP_UTF8)) {
+      st = Status::InvalidArgument("loading " + path + ": " + msg);
+    } else {
+      st = Status::InvalidArgument("loading " + path + " failed");
+    }
+  }
+  PL_cut_query(q);
+  PL_discard_foreign_frame(fid);
+  return st;
+}
+
+}  // namespace
+
+std::string Runtime::PrologDir() {
+  if (const char* env = std::getenv("SCENEKB_PROLOG_DIR"); env && *env) return env;
+  return SCENEKB_PROLOG_SOURCE_DIR;
+}
+
+Status Runtime::Initialize(const Options& options) {
+  std::call_once(g_once, [&] {
+    if (PL_is_initialised(nullptr, nullptr)) {
+      g_initialized = true;
+      g_status = Status::Ok();
+    } else {
+      std::vector<std::string> args = {options.program_name, "--signals=false", "--no-tty",
+                                       "-q", "--no-packs"};
+      if (options.stack_limit_bytes) {
+        args.push_back("--stack-limit=" + std::to_string(options.stack_limit_bytes / 1024) + "k");
+      }
+      for (const auto& a : options.extra_args) args.push_back(a);
+      std::vector<char*> argv;
+      for (auto& a : args) argv.push_back(a.data());
+      argv.push_back(nullptr);
+      // PL_initialise may set LC_NUMERIC from the environment; the host
+      // (and our number formatting) needs "C".
+      if (!PL_initialise(static_cast<int>(args.size()), argv.data())) {
+        std::setlocale(LC_NUMERIC, "C");
+        g_status = Status::Internal("PL_initialise failed");
+        return;
+      }
+      std::setlocale(LC_NUMERIC, "C");
+      g_initialized = true;
+    }
+    g_stack_limit = options.stack_limit_bytes;
+    g_status = ConsultFile(PrologDir() + "/scene.pl");
+  });
+  return g_status;
+}
+
+bool Runtime::IsInitialized() { return g_initialized; }
+
+ThreadEngine::ThreadEngine(size_t stack_limit_bytes) {
+  if (!Runtime::IsInitialized()) {
+    status_ = Status::Internal("Prolog runtime not initialised");
+    return;
+  }
+  if (PL_thread_self() > 0) return;  // this thread already has an engine
+  PL_thread_attr_t attr{};
+  size_t limit = stack_limit_bytes ? stack_limit_bytes : g_stack_limit;
+  attr.stack_limit = limit;
+  if (PL_thread_attach_engine(&attr) < 0) {
+    status_ = Status::ResourceExhausted("cannot attach a Prolog engine to this thread");
+    return;
+  }
+  attached_ = true;
+}
+
+ThreadEngine::~ThreadEngine() {
+  if (attached_) PL_thread_destroy_engine();
+}
+
+}  // namespace scenekb::prolog

@@ -1,0 +1,1 @@
+// scenekb::server sources live here.

@@ -1,0 +1,64 @@
+# Tests mirror the tree: tests/<folder>/<name>_test.cpp is one GoogleTest
+# binary linked against that folder's library; tests/<folder>/*.plt are plunit
+# files; tests/integration/test_*.py start real daemons and clients.
+# Tests that need the real captures look for ../shared/data (or
+# $SCENEKB_DATA) and skip with a message when it is absent.
+include(GoogleTest)
+
+get_filename_component(SCENEKB_DEFAULT_DATA ${CMAKE_SOURCE_DIR}/../shared/data ABSOLUTE)
+set(SCENEKB_TEST_ENV
+  "SCENEKB_SOURCE_DIR=${CMAKE_SOURCE_DIR}"
+  "SCENEKB_BINARY_DIR=${CMAKE_BINARY_DIR}"
+  "SCENEKB_DEFAULT_DATA=${SCENEKB_DEFAULT_DATA}"
+  "SWIPL=${SWIPL_EXECUTABLE}"
+  "SWIPL_HOME=${SWIPL_HOME}"
+  "PYTHONPATH=${SWIPL_HOME}/lib:${CMAKE_SOURCE_DIR}/client/python:${CMAKE_SOURCE_DIR}/tests")
+
+function(scenekb_add_gtests folder libs)
+  file(GLOB test_sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${folder}/*_test.cpp)
+  foreach(src ${test_sources})
+    get_filename_component(name ${src} NAME_WE)
+    set(target ${folder}_${name})
+    add_executable(${target} ${src})
+    target_include_directories(${target} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+    target_link_libraries(${target} PRIVATE ${libs} GTest::gtest GTest::gtest_main GTest::gmock
+      nlohmann_json::nlohmann_json fmt::fmt scenekb_warnings)
+    target_compile_definitions(${target} PRIVATE
+      SCENEKB_SOURCE_DIR="${CMAKE_SOURCE_DIR}" SCENEKB_BINARY_DIR="${CMAKE_BINARY_DIR}"
+      SCENEKB_DEFAULT_DATA="${SCENEKB_DEFAULT_DATA}")
+    add_test(NAME ${target} COMMAND ${target})
+    set_tests_properties(${target} PROPERTIES LABELS ${folder} TIMEOUT 600
+      ENVIRONMENT "${SCENEKB_TEST_ENV}")
+  endforeach()
+endfunction()
+
+scenekb_add_gtests(perception scenekb::perception)
+scenekb_add_gtests(prolog "scenekb::prolog")
+scenekb_add_gtests(server "scenekb::server")
+scenekb_add_gtests(client "scenekb::client")
+scenekb_add_gtests(integration "scenekb::server;scenekb::client;scenekb::perception")
+
+# plunit files: tests/<folder>/<name>.plt, run with swipl.
+file(GLOB plunit_files CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*/*.plt)
+foreach(plt ${plunit_files})
+  get_filename_component(name ${plt} NAME_WE)
+  get_filename_component(dir ${plt} DIRECTORY)
+  get_filename_component(folder ${dir} NAME)
+  add_test(NAME ${folder}_plunit_${name}
+    COMMAND ${SWIPL_EXECUTABLE} -q -g "load_test_files([]),(run_tests->halt(0);halt(1))" -t "halt(1)" ${plt})
+  set_tests_properties(${folder}_plunit_${name} PROPERTIES LABELS ${folder} TIMEOUT 300
+    ENVIRONMENT "${SCENEKB_TEST_ENV}")
+endforeach()
+
+# Python tests (integration with the reference swiplserver client, and
+# others): tests/<folder>/test_*.py, each run as a script that exits non-zero
+# on failure. They find binaries through SCENEKB_BINARY_DIR.
+file(GLOB py_tests CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*/test_*.py)
+foreach(py ${py_tests})
+  get_filename_component(name ${py} NAME_WE)
+  get_filename_component(dir ${py} DIRECTORY)
+  get_filename_component(folder ${dir} NAME)
+  add_test(NAME ${folder}_py_${name} COMMAND ${Python3_EXECUTABLE} -u ${py})
+  set_tests_properties(${folder}_py_${name} PROPERTIES LABELS ${folder} TIMEOUT 600
+    ENVIRONMENT "${SCENEKB_TEST_ENV}")
+endforeach()
