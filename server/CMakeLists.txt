@@ -1,6 +1,6 @@
 # scenekb::server — Boost.Asio server speaking SWI-Prolog's MQI protocol 1.0;
 # session, codec, limits, auth, sandbox. Uses scenekb::prolog.
-# The daemon scenekbd (scenekbd_main.cpp) is the one place that wires
+# The daemon scenekbd (daemon/*.cpp) is the one place that wires
 # perception -> KB -> server.
 file(GLOB SCENEKB_SERVER_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)
 add_library(scenekb_server STATIC ${SCENEKB_SERVER_SOURCES})
@@ -11,8 +11,9 @@ target_link_libraries(scenekb_server
   PUBLIC scenekb::prolog Boost::system Threads::Threads
   PRIVATE nlohmann_json::nlohmann_json fmt::fmt spdlog::spdlog scenekb_warnings)
 
-if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/scenekbd_main.cpp)
-  add_executable(scenekbd ${CMAKE_CURRENT_SOURCE_DIR}/scenekbd_main.cpp)
+file(GLOB SCENEKBD_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/daemon/*.cpp)
+if(SCENEKBD_SOURCES)
+  add_executable(scenekbd ${SCENEKBD_SOURCES})
   target_link_libraries(scenekbd PRIVATE scenekb::server scenekb::prolog scenekb::perception
     CLI11::CLI11 nlohmann_json::nlohmann_json fmt::fmt spdlog::spdlog scenekb_warnings)
 endif()

@@ -1,0 +1,70 @@
+// KnowledgeBase: the beliefs of module `scene` in the embedded SWI-Prolog,
+// updated one step at a time from perception's FactSet, with full history.
+//
+// CONTRACT (issue 2 implements it; others code against it):
+//   - Commit() diffs the step's facts against the previous step and
+//     asserts/retracts only the changes, inside one Prolog transaction, so a
+//     concurrent reader sees the whole old or whole new state. It updates the
+//     history (holds/3), now/1 and stamp/2, and returns the diff.
+//   - Invalid facts (unknown predicate or arity, non-finite float, empty
+//     atom) reject the whole step with kInvalidArgument; nothing is applied.
+//
+// Thread-safety: Commit() and LoadRules() may be called from any thread
+// (they attach an engine if needed) and are serialised internally. Readers
+// (the server's engines) query module scene directly in Prolog.
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "scenekb/perception/fact_set.h"
+#include "scenekb/status.h"
+
+namespace scenekb::prolog {
+
+struct CommitDiff {
+  int64_t step = 0;
+  double stamp_s = 0.0;
+  std::vector<perception::Fact> added;
+  std::vector<perception::Fact> removed;
+};
+
+class KnowledgeBase {
+ public:
+  struct Options {
+    std::vector<std::string> rule_files;  // --rules FILE, loaded into scene
+    std::string journal_dir;              // "" = no persistence
+    // fsync the journal every N steps (1 = every step).
+    int fsync_every_steps = 1;
+  };
+
+  // Initialises the Prolog runtime if needed, loads scene.pl, the rule files
+  // and, if journal_dir has a journal, replays it (up to its last whole step).
+  static Result<std::unique_ptr<KnowledgeBase>> Open(const Options& options);
+  ~KnowledgeBase();
+
+  // Commits the whole belief state of `step` (steps must increase).
+  Result<CommitDiff> Commit(int64_t step, double stamp_s, const perception::FactSet& facts);
+
+  // Loads a user rule file into module scene; on a syntax error the Status
+  // names file, line and message and nothing else is lost.
+  Status LoadRules(const std::string& path);
+
+  // Last committed step (-1 before any) and its beliefs.
+  int64_t now() const;
+  perception::FactSet current() const;
+
+  // Called after each successful commit, in the committing thread, after the
+  // transaction is visible. Listeners must be quick and must not commit.
+  void AddCommitListener(std::function<void(const CommitDiff&)> listener);
+
+ private:
+  KnowledgeBase();
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace scenekb::prolog
