@@ -1,0 +1,25 @@
+// Formatting of answers the way the SWI-Prolog toplevel prints them, shared
+// by the `scenekb` CLI and console.
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "scenekb/client/value.h"
+
+namespace scenekb::client {
+
+// One solution: `X = a,\nY = f(b, c)`, or `true` when nothing is bound.
+// Unbound variables are left out; variables bound to each other print as
+// `X = Y`; other free variables as `_A`.
+std::string FormatSolution(const Bindings& solution);
+
+// All solutions: `X = a ;\nX = b.\n`, `true.\n` or `false.\n`.
+std::string FormatAnswers(const std::vector<Bindings>& solutions);
+
+// A JSON document for the solutions, e.g.
+// {"result":"true","solutions":[{"X":"a"}]} or {"result":"false","solutions":[]};
+// values use Value::ToJson().
+std::string AnswersToJson(const std::vector<Bindings>& solutions);
+
+}  // namespace scenekb::client

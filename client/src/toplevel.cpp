@@ -1,0 +1,81 @@
+// Toplevel-style answer formatting.
+#include "scenekb/client/toplevel.h"
+
+#include <map>
+
+namespace scenekb::client {
+namespace {
+
+bool IsFreeVar(const Value& v) { return v.is_variable() && v.text() != "_"; }
+
+Value Rename(const Value& v, const std::map<std::string, std::string>& reps) {
+  if (v.is_variable()) {
+    if (v.text() == "_") return v;
+    auto it = reps.find(v.text());
+    return Value::Variable(it != reps.end() ? it->second : "_" + v.text());
+  }
+  if (v.is_compound() || v.is_list()) {
+    std::vector<Value> args;
+    args.reserve(v.arity());
+    for (const Value& a : v.args()) args.push_back(Rename(a, reps));
+    return v.is_list() ? Value::List(std::move(args)) : Value::Compound(v.functor(), std::move(args));
+  }
+  return v;
+}
+
+}  // namespace
+
+std::string FormatSolution(const Bindings& solution) {
+  // The first query variable bound to a free variable names it.
+  std::map<std::string, std::string> reps;
+  for (const auto& [name, value] : solution) {
+    if (IsFreeVar(value)) reps.emplace(value.text(), name);
+  }
+  std::string out;
+  for (const auto& [name, value] : solution) {
+    std::string line;
+    if (value.is_variable()) {
+      if (value.text() == "_") continue;
+      const std::string& rep = reps.at(value.text());
+      if (rep == name) continue;
+      line = rep + " = " + name;
+    } else {
+      line = name + " = " + Rename(value, reps).ToToplevelString(699);
+    }
+    if (!out.empty()) out += ",\n";
+    out += line;
+  }
+  return out.empty() ? "true" : out;
+}
+
+std::string FormatAnswers(const std::vector<Bindings>& solutions) {
+  if (solutions.empty()) return "false.\n";
+  std::string out;
+  for (size_t i = 0; i < solutions.size(); ++i) {
+    if (i > 0) out += " ;\n";
+    out += FormatSolution(solutions[i]);
+  }
+  out += ".\n";
+  return out;
+}
+
+std::string AnswersToJson(const std::vector<Bindings>& solutions) {
+  std::string out = solutions.empty() ? R"({"result":"false","solutions":[)" : R"({"result":"true","solutions":[)";
+  for (size_t i = 0; i < solutions.size(); ++i) {
+    if (i > 0) out += ',';
+    out += '{';
+    bool first = true;
+    for (const auto& [name, value] : solutions[i]) {
+      if (!first) out += ',';
+      first = false;
+      out += Value::String(name).ToJson();
+      out += ':';
+      out += value.ToJson();
+    }
+    out += '}';
+  }
+  out += "]}";
+  return out;
+}
+
+}  // namespace scenekb::client
