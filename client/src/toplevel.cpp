@@ -78,4 +78,70 @@ std::string AnswersToJson(const std::vector<Bindings>& solutions) {
   return out;
 }
 
+bool EndsWithFullStop(std::string_view text) {
+  auto is_symbol = [](char c) { return std::string_view("#$&*+-./:<=>?@^~\\").find(c) != std::string_view::npos; };
+  auto is_space = [](char c) { return c == ' ' || c == '\t' || c == '\n' || c == '\r'; };
+  bool ended = false;  // the last token seen is a full stop
+  size_t i = 0;
+  while (i < text.size()) {
+    char c = text[i];
+    if (is_space(c)) {
+      ++i;
+      continue;
+    }
+    ended = false;
+    if (c == '%') {
+      while (i < text.size() && text[i] != '\n') ++i;
+      continue;
+    }
+    if (c == '/' && i + 1 < text.size() && text[i + 1] == '*') {
+      size_t end = text.find("*/", i + 2);
+      if (end == std::string_view::npos) return false;  // open comment
+      i = end + 2;
+      continue;
+    }
+    if (c == '0' && i + 1 < text.size() && text[i + 1] == '\'') {
+      // 0'c character code: skip the quote and the (possibly escaped) char.
+      i += 2;
+      if (i < text.size() && text[i] == '\\') ++i;
+      if (i < text.size()) ++i;
+      continue;
+    }
+    if (c == '\'' || c == '"' || c == '`') {
+      size_t j = i + 1;
+      bool closed = false;
+      while (j < text.size()) {
+        if (text[j] == '\\') {
+          j += 2;
+          continue;
+        }
+        if (text[j] == c) {
+          if (j + 1 < text.size() && text[j + 1] == c) {  // doubled quote
+            j += 2;
+            continue;
+          }
+          closed = true;
+          break;
+        }
+        ++j;
+      }
+      if (!closed) return false;  // open quote
+      i = j + 1;
+      continue;
+    }
+    if (is_symbol(c)) {
+      size_t j = i;
+      while (j < text.size() && is_symbol(text[j])) ++j;
+      // A lone `.` followed by layout or the end is the full stop.
+      if (j == i + 1 && c == '.' && (j == text.size() || is_space(text[j]) || text[j] == '%')) {
+        ended = true;
+      }
+      i = j;
+      continue;
+    }
+    ++i;
+  }
+  return ended;
+}
+
 }  // namespace scenekb::client

@@ -3,6 +3,7 @@
 #pragma once
 
 #include <string>
+#include <string_view>
 #include <vector>
 
 #include "scenekb/client/value.h"
@@ -21,5 +22,10 @@ std::string FormatAnswers(const std::vector<Bindings>& solutions);
 // {"result":"true","solutions":[{"X":"a"}]} or {"result":"false","solutions":[]};
 // values use Value::ToJson().
 std::string AnswersToJson(const std::vector<Bindings>& solutions);
+
+// True when `text` ends with a Prolog full stop: a `.` outside quotes and
+// comments, not part of a symbol-char token like `=..`, followed by white
+// space or the end. The console reads lines until this holds.
+bool EndsWithFullStop(std::string_view text);
 
 }  // namespace scenekb::client
