@@ -57,8 +57,10 @@ class StockMqi:
         args = [SWIPL, "--quiet"]
         for f in consult:
             args += ["-g", f"consult('{f}')"]
-        args += ["-g", "mqi_start", "-t", "halt", "--", "--write_connection_values=true",
-                 f"--password={password}"]
+        # mqi_start/1 from a goal, not embedded mode: there a client that
+        # disconnects without `close` halts the whole server.
+        args += ["-g", f'mqi_start([port(_), password("{password}"), write_connection_values(true)])',
+                 "-g", "thread_get_message(_)", "-t", "halt"]
         self.proc = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL)
         self.port = int(self.proc.stdout.readline())
         self.proc.stdout.readline()

@@ -94,12 +94,14 @@ class MqiServer {
       args.push_back("-g");
       args.push_back("consult('" + f + "')");
     }
-    args.insert(args.end(), {"-g", "mqi_start", "-t", "halt", "--", "--write_connection_values=true",
-                             "--password=" + options_.password});
-    if (!options_.unix_socket.empty()) args.push_back("--unix_domain_socket=" + options_.unix_socket);
-    if (options_.query_timeout >= 0) {
-      args.push_back("--query_timeout=" + std::to_string(options_.query_timeout));
-    }
+    // mqi_start/1 from a goal rather than embedded mode (-g mqi_start), whose
+    // exit_main_on_failure would halt the whole server as soon as one client
+    // disconnects without `close`.
+    std::string opts = "[port(_), password(\"" + options_.password + "\"), write_connection_values(true)";
+    if (!options_.unix_socket.empty()) opts += ", unix_domain_socket('" + options_.unix_socket + "')";
+    if (options_.query_timeout >= 0) opts += ", query_timeout(" + std::to_string(options_.query_timeout) + ")";
+    opts += "]";
+    args.insert(args.end(), {"-g", "mqi_start(" + opts + ")", "-g", "thread_get_message(_)", "-t", "halt"});
     int pipefd[2];
     if (::pipe(pipefd) != 0) {
       error_ = "pipe failed";
