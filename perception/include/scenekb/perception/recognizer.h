@@ -1,0 +1,122 @@
+// Recognizer: LINE-MOD (color gradients + depth normals, cv::linemod) over a
+// model library's templates, verified by H-S histograms (paper §3.1).
+//
+// For each frame:
+//   1. regions: with a segmentation, one aligned region around each segment
+//      (overlapping ones merged) and only the templates trained at a similar
+//      depth (Config::depth_band); without one, the whole frame and every
+//      template;
+//   2. cv::linemod::Detector::match in each region at the similarity
+//      threshold (80 % ground, 90 % tabletop by default);
+//   3. non-maximum suppression per model; detections of different models on
+//      intersecting regions are all kept (up to max_models_per_object), so
+//      the world model sees disagreeing types and colors;
+//   4. each match is verified by the H-S correlation of the matched region
+//      with the model's histogram: >= hs_threshold gives source linemod_hs
+//      with the model's color; otherwise source linemod, color not asserted;
+//   5. the detection gets its mask (the view's mask at the match), the
+//      segment it overlaps, and its support-frame box and world position.
+//
+// Thread-safety: SetModels() must not run concurrently with anything else;
+// Recognize()/Match() are const and may run from several threads at once.
+#pragma once
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include <opencv2/core/mat.hpp>
+
+#include "scenekb/perception/detection.h"
+#include "scenekb/perception/frame.h"
+#include "scenekb/perception/model.h"
+#include "scenekb/perception/model_library.h"
+#include "scenekb/perception/segment.h"
+#include "scenekb/status.h"
+
+namespace scenekb::perception {
+
+struct RecognizerConfig {
+  double similarity_threshold = 0.8;  // LINE-MOD similarity in [0, 1]
+  double hs_threshold = 0.3;          // H-S correlation that verifies a match
+  bool regions_from_segments = true;  // match only around segments when given
+  int region_margin_px = 16;          // added around a segment's box
+  // Use only views trained at depth within [d / depth_band, d * depth_band]
+  // of the segment's depth d (scale selection); <= 1 uses every view.
+  double depth_band = 1.35;
+  double nms_iou = 0.3;               // same-model matches overlapping more are one
+  int max_models_per_object = 3;      // detections kept per object region (best first)
+  // A detection belongs to the segment holding this fraction of its mask
+  // (or of the segment, when the segment is smaller).
+  double segment_overlap = 0.3;
+  LinemodParams linemod;
+
+  static RecognizerConfig Ground();    // 80 %
+  static RecognizerConfig Tabletop();  // 90 %
+  Status Validate() const;
+};
+
+// Extra per-detection information (parallel to RecognitionResult::detections).
+struct MatchInfo {
+  double hs_correlation = 0;  // of the region with the model's histogram
+  int view = -1;              // index into the model's views
+  std::string model;
+};
+
+struct RecognitionResult {
+  std::vector<Detection> detections;  // best first
+  std::vector<MatchInfo> info;
+  // Work done, for benchmarks and --verbose.
+  int regions = 0;
+  long pixels_matched = 0;
+  long templates_matched = 0;  // sum over regions of templates tried
+  double ms_prepare = 0, ms_match = 0, ms_verify = 0;
+};
+
+// A raw LINE-MOD match (before NMS and verification), frame coordinates.
+struct RawMatch {
+  int model = -1;     // index into Recognizer::models()
+  int view = -1;
+  double similarity = 0;
+  cv::Rect box;       // template box in the frame
+};
+
+class Recognizer {
+ public:
+  explicit Recognizer(RecognizerConfig config = {});
+  ~Recognizer();
+  Recognizer(Recognizer&&) noexcept;
+  Recognizer& operator=(Recognizer&&) noexcept;
+
+  const RecognizerConfig& config() const { return config_; }
+
+  // Builds the LINE-MOD detector from the models (shared, not copied).
+  // Models whose pyramid levels differ from config().linemod are skipped
+  // with an error in the returned status (the others are used).
+  Status SetModels(std::vector<std::shared_ptr<const ObjectModel>> models);
+  Status SetModels(const ModelLibrary& library) { return SetModels(library.models()); }
+  const std::vector<std::shared_ptr<const ObjectModel>>& models() const;
+  size_t template_count() const;
+
+  // Recognises the models in a frame. `segmentation` (optional) gives the
+  // candidate regions, the segments detections are attached to and the
+  // support plane for boxes; without it the whole frame is searched and
+  // detections have no box (has_box = false) but a world position from depth.
+  // InvalidArgument for an empty or inconsistent frame.
+  Result<RecognitionResult> Recognize(const Frame& frame,
+                                      const SegmentationResult* segmentation = nullptr) const;
+
+  // Raw matches in one image region at `threshold` (in [0, 1]), restricted to
+  // views trained near `depth_m` (<= 0: all views) and to `models` (indices
+  // into models(); empty = all). For unknown-object reasoning.
+  Result<std::vector<RawMatch>> Match(const Frame& frame, const cv::Rect& region, double threshold,
+                                      double depth_m, const std::vector<int>& models = {}) const;
+
+  struct Impl;  // opaque: the LINE-MOD detector and its class tables
+
+ private:
+  RecognizerConfig config_;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace scenekb::perception

@@ -1,0 +1,508 @@
+// LINE-MOD + H-S recognition over a model library (recognizer.h).
+#include "scenekb/perception/recognizer.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <map>
+#include <set>
+
+#include <fmt/format.h>
+#include <opencv2/core.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "linemod_internal.h"
+#include "scenekb/perception/hs_histogram.h"
+
+namespace scenekb::perception {
+namespace li = linemod_internal;
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double Ms(Clock::time_point a, Clock::time_point b) {
+  return std::chrono::duration<double, std::milli>(b - a).count();
+}
+
+double Iou(const cv::Rect& a, const cv::Rect& b) {
+  const double inter = (a & b).area();
+  if (inter <= 0) return 0;
+  return inter / (a.area() + b.area() - inter);
+}
+
+// Scale bands of views: log-spaced by kBandStep; views without a depth get
+// band kNoBand and are always used.
+constexpr double kBandStep = 1.12;
+constexpr int kNoBand = -1000;
+int BandOf(double depth_m) {
+  if (!(depth_m > 0)) return kNoBand;
+  return static_cast<int>(std::floor(std::log(depth_m) / std::log(kBandStep)));
+}
+
+}  // namespace
+
+RecognizerConfig RecognizerConfig::Ground() {
+  RecognizerConfig c;
+  c.similarity_threshold = 0.8;
+  return c;
+}
+RecognizerConfig RecognizerConfig::Tabletop() {
+  RecognizerConfig c;
+  c.similarity_threshold = 0.9;
+  return c;
+}
+
+Status RecognizerConfig::Validate() const {
+  if (!(similarity_threshold > 0 && similarity_threshold <= 1))
+    return Status::InvalidArgument("recognizer: similarity_threshold must be in (0, 1]");
+  if (!(hs_threshold >= -1 && hs_threshold <= 1))
+    return Status::InvalidArgument("recognizer: hs_threshold must be in [-1, 1]");
+  if (region_margin_px < 0) return Status::InvalidArgument("recognizer: region_margin_px < 0");
+  if (!(nms_iou >= 0 && nms_iou <= 1)) return Status::InvalidArgument("recognizer: nms_iou not in [0, 1]");
+  if (max_models_per_object < 1) return Status::InvalidArgument("recognizer: max_models_per_object < 1");
+  if (!(segment_overlap > 0 && segment_overlap <= 1))
+    return Status::InvalidArgument("recognizer: segment_overlap must be in (0, 1]");
+  return linemod.Validate();
+}
+
+struct Recognizer::Impl {
+  struct ClassInfo {
+    std::string id;
+    int model = 0;
+    int band = kNoBand;
+    std::vector<int> views;  // linemod template id -> model view index
+    cv::Size max_size;       // largest level-0 template
+  };
+  std::vector<std::shared_ptr<const ObjectModel>> models;
+  cv::Ptr<cv::linemod::Detector> detector;
+  std::vector<ClassInfo> classes;
+  std::map<std::string, int> class_index;
+  size_t templates = 0;
+
+  // Classes to try for an object at depth_m (<= 0: all), restricted to models.
+  std::vector<int> Select(double depth_m, double depth_band, const std::vector<int>& only) const {
+    std::vector<int> out;
+    const bool all_depths = !(depth_m > 0) || depth_band <= 1;
+    const double lo = all_depths ? 0 : depth_m / depth_band;
+    const double hi = all_depths ? 0 : depth_m * depth_band;
+    for (size_t i = 0; i < classes.size(); ++i) {
+      const ClassInfo& c = classes[i];
+      if (!only.empty() && std::find(only.begin(), only.end(), c.model) == only.end()) continue;
+      if (!all_depths && c.band != kNoBand) {
+        const double b_lo = std::pow(kBandStep, c.band), b_hi = b_lo * kBandStep;
+        if (b_hi < lo || b_lo > hi) continue;
+      }
+      out.push_back(static_cast<int>(i));
+    }
+    return out;
+  }
+};
+
+Recognizer::Recognizer(RecognizerConfig config)
+    : config_(std::move(config)), impl_(std::make_unique<Impl>()) {
+  impl_->detector = li::MakeDetector(config_.linemod);
+}
+Recognizer::~Recognizer() = default;
+Recognizer::Recognizer(Recognizer&&) noexcept = default;
+Recognizer& Recognizer::operator=(Recognizer&&) noexcept = default;
+
+const std::vector<std::shared_ptr<const ObjectModel>>& Recognizer::models() const {
+  return impl_->models;
+}
+size_t Recognizer::template_count() const { return impl_->templates; }
+
+Status Recognizer::SetModels(std::vector<std::shared_ptr<const ObjectModel>> models) {
+  if (Status s = config_.Validate(); !s.ok()) return s;
+  auto impl = std::make_unique<Impl>();
+  impl->detector = li::MakeDetector(config_.linemod);
+  std::vector<std::string> skipped;
+  for (auto& m : models) {
+    if (!m) continue;
+    if (m->pyramid_levels != config_.linemod.pyramid_levels()) {
+      skipped.push_back(fmt::format("{} ({} pyramid levels, recognizer uses {})", m->name,
+                                    m->pyramid_levels, config_.linemod.pyramid_levels()));
+      continue;
+    }
+    const int model_index = static_cast<int>(impl->models.size());
+    impl->models.push_back(m);
+    for (size_t v = 0; v < m->views.size(); ++v) {
+      const ModelView& view = m->views[v];
+      if (!li::CheckTemplates(view.templates, m->pyramid_levels).empty()) continue;
+      const int band = BandOf(view.depth_m);
+      const std::string id = fmt::format("{}#{}", model_index, band);
+      auto [it, inserted] = impl->class_index.emplace(id, static_cast<int>(impl->classes.size()));
+      if (inserted) impl->classes.push_back({id, model_index, band, {}, {0, 0}});
+      Impl::ClassInfo& c = impl->classes[static_cast<size_t>(it->second)];
+      impl->detector->addSyntheticTemplate(view.templates, id);
+      c.views.push_back(static_cast<int>(v));
+      c.max_size.width = std::max(c.max_size.width, view.width());
+      c.max_size.height = std::max(c.max_size.height, view.height());
+      ++impl->templates;
+    }
+  }
+  impl_ = std::move(impl);
+  if (!skipped.empty()) {
+    std::string msg = "recognizer: models skipped:";
+    for (const auto& s : skipped) msg += " " + s;
+    return Status::InvalidArgument(msg);
+  }
+  return Status::Ok();
+}
+
+namespace {
+
+struct RegionJob {
+  cv::Rect want;            // area of interest (frame coordinates)
+  std::vector<int> classes;
+};
+
+// Matches `classes` in `region` of the prepared image; appends frame matches.
+Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
+                   const li::LinemodImage& image, const cv::Rect& want, std::vector<int> classes,
+                   double threshold, std::vector<RawMatch>* out, RecognitionResult* stats) {
+  if (classes.empty()) return Status::Ok();
+  const int align = li::RegionAlignment(cfg.linemod);
+  const int border = li::RegionBorder(cfg.linemod);
+  const cv::Size img = image.color.size();
+  cv::Size need(0, 0);
+  for (int c : classes) {
+    need.width = std::max(need.width, impl.classes[static_cast<size_t>(c)].max_size.width + 2 * border);
+    need.height = std::max(need.height, impl.classes[static_cast<size_t>(c)].max_size.height + 2 * border);
+  }
+  const cv::Rect region = li::FitRegion(want, need, img, align);
+  // Templates that do not fit (larger than the image allows) are not tried.
+  std::vector<cv::String> ids;
+  for (int c : classes) {
+    const cv::Size s = impl.classes[static_cast<size_t>(c)].max_size;
+    if (s.width + 2 * border <= region.width && s.height + 2 * border <= region.height)
+      ids.push_back(impl.classes[static_cast<size_t>(c)].id);
+    if (stats) stats->templates_matched += static_cast<long>(impl.classes[static_cast<size_t>(c)].views.size());
+  }
+  if (ids.empty()) return Status::Ok();
+  if (stats) {
+    ++stats->regions;
+    stats->pixels_matched += region.area();
+  }
+  std::vector<cv::linemod::Match> matches;
+  try {
+    impl.detector->match(li::Sources(image, region), static_cast<float>(threshold * 100.0), matches,
+                         ids);
+  } catch (const cv::Exception& e) {
+    return Status::Internal(std::string("linemod match: ") + e.what());
+  }
+  for (const cv::linemod::Match& m : matches) {
+    auto it = impl.class_index.find(m.class_id);
+    if (it == impl.class_index.end()) continue;
+    const Recognizer::Impl::ClassInfo& c = impl.classes[static_cast<size_t>(it->second)];
+    if (m.template_id < 0 || m.template_id >= static_cast<int>(c.views.size())) continue;
+    const int view = c.views[static_cast<size_t>(m.template_id)];
+    const ModelView& v = impl.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(view)];
+    const cv::Rect local(m.x, m.y, v.width(), v.height());
+    // linemod lets templates wrap around the row ends at the coarsest level.
+    if (local.x < 0 || local.y < 0 || local.x + local.width > region.width ||
+        local.y + local.height > region.height)
+      continue;
+    RawMatch r;
+    r.model = c.model;
+    r.view = view;
+    r.similarity = std::clamp(m.similarity / 100.0, 0.0, 1.0);
+    r.box = local + region.tl();
+    out->push_back(r);
+  }
+  return Status::Ok();
+}
+
+Status CheckFrame(const Frame& frame) {
+  if (frame.color.empty() || frame.color.type() != CV_8UC3)
+    return Status::InvalidArgument(fmt::format("recognizer: frame '{}' has no CV_8UC3 color", frame.name));
+  if (frame.depth.size() != frame.color.size() ||
+      (frame.depth.type() != CV_32FC1 && frame.depth.type() != CV_16UC1))
+    return Status::InvalidArgument(
+        fmt::format("recognizer: frame '{}' depth must be CV_32FC1 and color-sized", frame.name));
+  return Status::Ok();
+}
+
+double DepthAt(const cv::Mat& depth, int u, int v) {
+  if (depth.type() == CV_32FC1) {
+    const float z = depth.at<float>(v, u);
+    return std::isfinite(z) && z > 0 ? z : 0.0;
+  }
+  return depth.at<uint16_t>(v, u) / 1000.0;
+}
+
+// Support-frame box and world position of the depth points under `mask`
+// (within `box`). False when there are too few points.
+bool BoxFromDepth(const Frame& frame, const cv::Mat& mask, const cv::Rect& box,
+                  const SupportPlane* support, Detection* d) {
+  std::vector<Eigen::Vector3d> pts;
+  const int step = std::max(1, static_cast<int>(std::sqrt(box.area() / 2000.0)));
+  for (int v = box.y; v < box.y + box.height; v += step) {
+    const uint8_t* m = mask.ptr<uint8_t>(v);
+    for (int u = box.x; u < box.x + box.width; u += step) {
+      if (!m[u]) continue;
+      const double z = DepthAt(frame.depth, u, v);
+      if (z > 0) pts.push_back(frame.intrinsics.Unproject(u, v, z));
+    }
+  }
+  if (pts.size() < 10) return false;
+  // Depth outliers (background seen through the mask's edge): keep points
+  // within 10 cm of the median depth... scaled with the object size.
+  std::vector<double> zs;
+  for (const auto& p : pts) zs.push_back(p.z());
+  std::nth_element(zs.begin(), zs.begin() + static_cast<long>(zs.size() / 2), zs.end());
+  const double zmed = zs[zs.size() / 2];
+  Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
+  std::vector<Eigen::Vector3d> kept;
+  for (const auto& p : pts) {
+    if (std::abs(p.z() - zmed) < 0.15) kept.push_back(p);
+  }
+  if (kept.size() < 10) return false;
+  for (const auto& p : kept) centroid += p;
+  centroid /= static_cast<double>(kept.size());
+  if (!support) {
+    d->position_world = frame.world_T_camera * centroid;
+    return true;
+  }
+  std::vector<double> xs, ys, zz;
+  for (const auto& p : kept) {
+    const Eigen::Vector3d s = support->support_T_camera * p;
+    xs.push_back(s.x());
+    ys.push_back(s.y());
+    zz.push_back(s.z());
+  }
+  auto pct = [](std::vector<double>& v, double q) {
+    const size_t k = std::min(v.size() - 1, static_cast<size_t>(q * static_cast<double>(v.size())));
+    std::nth_element(v.begin(), v.begin() + static_cast<long>(k), v.end());
+    return v[k];
+  };
+  const Eigen::Vector3d lo(pct(xs, 0.03), pct(ys, 0.03), pct(zz, 0.03));
+  const Eigen::Vector3d hi(pct(xs, 0.97), pct(ys, 0.97), pct(zz, 0.97));
+  d->box.center = (lo + hi) / 2;
+  d->box.size = hi - lo;
+  d->has_box = true;
+  d->position_world = frame.world_T_camera * (support->support_T_camera.inverse() * d->box.center);
+  return true;
+}
+
+}  // namespace
+
+Result<std::vector<RawMatch>> Recognizer::Match(const Frame& frame, const cv::Rect& region,
+                                                double threshold, double depth_m,
+                                                const std::vector<int>& models) const {
+  if (Status s = CheckFrame(frame); !s.ok()) return s;
+  if (!(threshold > 0 && threshold <= 1))
+    return Status::InvalidArgument("recognizer: match threshold must be in (0, 1]");
+  Result<li::LinemodImage> image = li::PrepareImage(frame.color, frame.depth, config_.linemod);
+  if (!image.ok()) return image.status();
+  std::vector<RawMatch> out;
+  const cv::Rect want = region & cv::Rect(0, 0, frame.color.cols, frame.color.rows);
+  if (want.area() <= 0) return out;
+  if (Status s = MatchRegion(*impl_, config_, *image, want,
+                             impl_->Select(depth_m, config_.depth_band, models), threshold, &out,
+                             nullptr);
+      !s.ok())
+    return s;
+  std::sort(out.begin(), out.end(),
+            [](const RawMatch& a, const RawMatch& b) { return a.similarity > b.similarity; });
+  return out;
+}
+
+Result<RecognitionResult> Recognizer::Recognize(const Frame& frame,
+                                                const SegmentationResult* seg) const {
+  if (Status s = config_.Validate(); !s.ok()) return s;
+  if (Status s = CheckFrame(frame); !s.ok()) return s;
+  RecognitionResult result;
+  if (impl_->classes.empty()) return result;
+  const auto t0 = Clock::now();
+  Result<li::LinemodImage> image = li::PrepareImage(frame.color, frame.depth, config_.linemod);
+  if (!image.ok()) return image.status();
+  const cv::Rect frame_rect(0, 0, frame.color.cols, frame.color.rows);
+
+  // 1. Regions.
+  std::vector<RegionJob> jobs;
+  const bool use_segments = seg && config_.regions_from_segments;
+  if (use_segments) {
+    for (const Segment& s : seg->segments) {
+      if (s.bbox.area() <= 0) continue;
+      const int m = config_.region_margin_px;
+      RegionJob job;
+      job.want = cv::Rect(s.bbox.x - m, s.bbox.y - m, s.bbox.width + 2 * m, s.bbox.height + 2 * m) &
+                 frame_rect;
+      const double depth = s.center_camera.z() > 0 ? s.center_camera.z() : 0.0;
+      job.classes = impl_->Select(depth, config_.depth_band, {});
+      jobs.push_back(std::move(job));
+    }
+    // Merge heavily overlapping regions so shared pixels are processed once.
+    for (bool merged = true; merged;) {
+      merged = false;
+      for (size_t i = 0; i < jobs.size() && !merged; ++i) {
+        for (size_t j = i + 1; j < jobs.size() && !merged; ++j) {
+          const double inter = (jobs[i].want & jobs[j].want).area();
+          if (inter > 0.5 * std::min(jobs[i].want.area(), jobs[j].want.area())) {
+            jobs[i].want |= jobs[j].want;
+            std::set<int> u(jobs[i].classes.begin(), jobs[i].classes.end());
+            u.insert(jobs[j].classes.begin(), jobs[j].classes.end());
+            jobs[i].classes.assign(u.begin(), u.end());
+            jobs.erase(jobs.begin() + static_cast<long>(j));
+            merged = true;
+          }
+        }
+      }
+    }
+  } else {
+    jobs.push_back({frame_rect, impl_->Select(0, 0, {})});
+  }
+  const auto t1 = Clock::now();
+
+  // 2. Matching.
+  std::vector<RawMatch> raw;
+  for (const RegionJob& job : jobs) {
+    if (Status s = MatchRegion(*impl_, config_, *image, job.want, job.classes,
+                               config_.similarity_threshold, &raw, &result);
+        !s.ok())
+      return s;
+  }
+  const auto t2 = Clock::now();
+
+  // 3. NMS per model.
+  std::stable_sort(raw.begin(), raw.end(),
+                   [](const RawMatch& a, const RawMatch& b) { return a.similarity > b.similarity; });
+  std::vector<RawMatch> kept;
+  for (RawMatch r : raw) {
+    r.box &= frame_rect;
+    bool suppressed = false;
+    for (const RawMatch& k : kept) {
+      if (k.model == r.model && (Iou(k.box, r.box) > config_.nms_iou ||
+                                 (k.box & r.box).area() > 0.7 * std::min(k.box.area(), r.box.area()))) {
+        suppressed = true;
+        break;
+      }
+    }
+    if (!suppressed && r.box.area() > 0) kept.push_back(r);
+  }
+
+  // 4-5. Detections, verification, segments, 3D.
+  std::vector<int> per_object;  // detections kept per object cluster
+  std::vector<cv::Rect> clusters;
+  std::vector<int> cluster_segment;
+  for (const RawMatch& r : kept) {
+    const ObjectModel& model = *impl_->models[static_cast<size_t>(r.model)];
+    const ModelView& view = model.views[static_cast<size_t>(r.view)];
+    Detection d;
+    d.model = model.name;
+    d.type = model.type.empty() ? model.name : model.type;
+    d.shape = model.shape;
+    d.material = model.material;
+    d.similarity = r.similarity;
+    d.bbox = r.box;
+    d.mask = cv::Mat::zeros(frame.color.size(), CV_8UC1);
+    {
+      // r.box is the template box clipped to the frame; place the view mask.
+      const cv::Rect full(r.box.x, r.box.y, view.width(), view.height());
+      const cv::Rect inside = full & frame_rect;
+      if (!view.mask.empty() && inside.area() > 0) {
+        view.mask(cv::Rect(inside.x - full.x, inside.y - full.y, inside.width, inside.height))
+            .copyTo(d.mask(inside));
+      } else if (inside.area() > 0) {
+        d.mask(inside).setTo(255);
+      }
+    }
+    // Segment overlap.
+    int best_segment = -1;
+    double best_overlap = 0;
+    const int det_pixels = cv::countNonZero(d.mask(d.bbox));
+    if (seg && det_pixels > 0) {
+      for (const Segment& s : seg->segments) {
+        const cv::Rect inter = s.bbox & d.bbox;
+        if (inter.area() <= 0 || s.mask.size() != d.mask.size()) continue;
+        cv::Mat both;
+        cv::bitwise_and(s.mask(inter), d.mask(inter), both);
+        const int n = cv::countNonZero(both);
+        const int seg_pixels = s.indices.empty() ? cv::countNonZero(s.mask(s.bbox))
+                                                 : static_cast<int>(s.indices.size());
+        const double overlap = n / static_cast<double>(std::max(1, std::min(det_pixels, seg_pixels)));
+        if (overlap > best_overlap) {
+          best_overlap = overlap;
+          best_segment = s.id;
+        }
+      }
+    }
+    if (best_overlap >= config_.segment_overlap) d.segment_id = best_segment;
+
+    // Cap the detections per object (segment or overlapping cluster).
+    int cluster = -1;
+    for (size_t c = 0; c < clusters.size(); ++c) {
+      const bool same = d.segment_id >= 0 ? cluster_segment[c] == d.segment_id
+                                          : (cluster_segment[c] < 0 && Iou(clusters[c], d.bbox) > config_.nms_iou);
+      if (same) {
+        cluster = static_cast<int>(c);
+        break;
+      }
+    }
+    if (cluster < 0) {
+      clusters.push_back(d.bbox);
+      cluster_segment.push_back(d.segment_id);
+      per_object.push_back(0);
+      cluster = static_cast<int>(clusters.size()) - 1;
+    }
+    if (per_object[static_cast<size_t>(cluster)] >= config_.max_models_per_object) continue;
+    ++per_object[static_cast<size_t>(cluster)];
+
+    // H-S verification over the matched region (restricted to the segment
+    // when there is one: the template mask may include some background).
+    cv::Mat region_mask = d.mask(d.bbox).clone();
+    const Segment* segment = nullptr;
+    if (seg && d.segment_id >= 0) {
+      for (const Segment& s : seg->segments)
+        if (s.id == d.segment_id) segment = &s;
+      if (segment) {
+        cv::Mat both;
+        cv::bitwise_and(region_mask, segment->mask(d.bbox), both);
+        if (cv::countNonZero(both) > 0.3 * det_pixels) region_mask = both;
+      }
+    }
+    MatchInfo info;
+    info.model = model.name;
+    info.view = r.view;
+    info.hs_correlation = model.hs_hist.empty()
+                              ? 0.0
+                              : CompareHsHistograms(ComputeHsHistogram(frame.color(d.bbox), region_mask),
+                                                    model.hs_hist);
+    if (!model.hs_hist.empty() && info.hs_correlation >= config_.hs_threshold) {
+      d.source = DetectionSource::kLinemodHs;
+      d.color = model.color;
+    } else {
+      d.source = DetectionSource::kLinemod;
+    }
+
+    // Box and position: the segment's when attached, else from depth.
+    const SupportPlane* support = seg && seg->has_support ? &seg->support : nullptr;
+    if (segment && support) {
+      d.has_box = true;
+      d.box = segment->box;
+      d.position_world = frame.world_T_camera * (support->support_T_camera.inverse() * d.box.center);
+    } else {
+      cv::Mat m3 = d.mask;
+      if (segment) {
+        m3 = cv::Mat::zeros(d.mask.size(), CV_8UC1);
+        cv::bitwise_and(d.mask, segment->mask, m3);
+      }
+      if (!BoxFromDepth(frame, m3, d.bbox, support, &d)) {
+        const double z = DepthAt(frame.depth, d.bbox.x + d.bbox.width / 2, d.bbox.y + d.bbox.height / 2);
+        if (z > 0)
+          d.position_world = frame.world_T_camera *
+                             frame.intrinsics.Unproject(d.bbox.x + d.bbox.width / 2.0,
+                                                        d.bbox.y + d.bbox.height / 2.0, z);
+      }
+    }
+    result.detections.push_back(std::move(d));
+    result.info.push_back(std::move(info));
+  }
+  const auto t3 = Clock::now();
+  result.ms_prepare = Ms(t0, t1);
+  result.ms_match = Ms(t1, t2);
+  result.ms_verify = Ms(t2, t3);
+  return result;
+}
+
+}  // namespace scenekb::perception

@@ -1,0 +1,151 @@
+// Attributes and models of unknown objects (unknown_objects.h, paper §3.2).
+#include "scenekb/perception/unknown_objects.h"
+
+#include <algorithm>
+#include <map>
+
+#include <fmt/format.h>
+#include <opencv2/core.hpp>
+
+#include "scenekb/perception/hs_histogram.h"
+#include "scenekb/perception/recognizer.h"
+#include "scenekb/perception/training.h"
+
+namespace scenekb::perception {
+namespace {
+
+double Iou(const cv::Rect& a, const cv::Rect& b) {
+  const double inter = (a & b).area();
+  if (inter <= 0) return 0;
+  return inter / (a.area() + b.area() - inter);
+}
+
+Status CheckInput(const Frame& frame, const Segment& segment) {
+  if (frame.color.empty() || frame.color.type() != CV_8UC3 || frame.depth.size() != frame.color.size())
+    return Status::InvalidArgument(fmt::format("unknown object: frame '{}' is empty or inconsistent", frame.name));
+  if (segment.mask.type() != CV_8UC1 || segment.mask.size() != frame.color.size())
+    return Status::InvalidArgument(
+        fmt::format("unknown object: segment {} has no frame-size CV_8UC1 mask", segment.id));
+  if (segment.bbox.area() <= 0 || cv::countNonZero(segment.mask(segment.bbox)) == 0)
+    return Status::InvalidArgument(fmt::format("unknown object: segment {} is empty", segment.id));
+  return Status::Ok();
+}
+
+}  // namespace
+
+UnknownObjectConfig UnknownObjectConfig::Ground() {
+  UnknownObjectConfig c;
+  c.recognition_threshold = 0.8;
+  return c;
+}
+UnknownObjectConfig UnknownObjectConfig::Tabletop() {
+  UnknownObjectConfig c;
+  c.recognition_threshold = 0.9;
+  return c;
+}
+
+UnknownObjectReasoner::UnknownObjectReasoner(UnknownObjectConfig config) : config_(std::move(config)) {}
+
+std::vector<int> UnknownObjectReasoner::UnexplainedSegments(
+    const SegmentationResult& segmentation, const std::vector<Detection>& detections) const {
+  std::vector<int> out;
+  for (const Segment& s : segmentation.segments) {
+    bool explained = false;
+    for (const Detection& d : detections) {
+      if (d.source == DetectionSource::kSegmentation) continue;
+      if (d.segment_id == s.id) {
+        explained = true;
+        break;
+      }
+      if (s.bbox.area() > 0 &&
+          (d.bbox & s.bbox).area() >= config_.explained_iou * s.bbox.area()) {
+        explained = true;
+        break;
+      }
+    }
+    if (!explained) out.push_back(s.id);
+  }
+  return out;
+}
+
+Result<LearnedObject> UnknownObjectReasoner::Reason(const Frame& frame, const Segment& segment,
+                                                    const ModelLibrary& library) const {
+  if (Status s = CheckInput(frame, segment); !s.ok()) return s;
+  LearnedObject out;
+  out.model.shape = "none";
+  out.model.color = "none";
+  std::vector<std::shared_ptr<const ObjectModel>> known;
+  for (const auto& m : library.models())
+    if (!m->learned) known.push_back(m);
+
+  // Shape: the known templates most similar on this segment.
+  if (!known.empty()) {
+    RecognizerConfig rc;
+    rc.linemod = config_.linemod;
+    rc.depth_band = 0;  // any scale: a small box may look like a far big one
+    Recognizer recognizer(rc);
+    // Models with another pyramid layout are skipped (they cannot be compared).
+    (void)recognizer.SetModels(known);
+    const double threshold = config_.recognition_threshold * config_.shape_factor;
+    const int margin = std::max(segment.bbox.width, segment.bbox.height) / 4 + 8;
+    const cv::Rect region(segment.bbox.x - margin, segment.bbox.y - margin,
+                          segment.bbox.width + 2 * margin, segment.bbox.height + 2 * margin);
+    Result<std::vector<RawMatch>> matches = recognizer.Match(frame, region, threshold, 0);
+    if (!matches.ok()) return matches.status();
+    for (const RawMatch& m : *matches) {  // best first
+      if (Iou(m.box, segment.bbox) < config_.shape_min_iou) continue;
+      const ObjectModel& model = *recognizer.models()[static_cast<size_t>(m.model)];
+      out.shape_model = model.name;
+      out.shape_similarity = m.similarity;
+      out.model.shape = model.shape.empty() ? "none" : model.shape;
+      break;
+    }
+  }
+
+  // Color: the best H-S correlation among the known models.
+  out.model.hs_hist = segment.hs_hist.empty() ? ComputeHsHistogram(frame.color, segment.mask)
+                                              : segment.hs_hist;
+  double best = config_.color_threshold;
+  for (const auto& m : known) {
+    if (m->hs_hist.empty() || m->color.empty() || m->color == "none") continue;
+    const double c = CompareHsHistograms(out.model.hs_hist, m->hs_hist);
+    if (c > best) {
+      best = c;
+      out.color_model = m->name;
+      out.color_correlation = c;
+      out.model.color = m->color;
+    }
+  }
+  out.model.size = segment.box.size;
+  return out;
+}
+
+Result<LearnedObject> UnknownObjectReasoner::Learn(const Frame& frame, const Segment& segment,
+                                                   ModelLibrary& library) const {
+  Result<LearnedObject> reasoned = Reason(frame, segment, library);
+  if (!reasoned.ok()) return reasoned.status();
+  LearnedObject out = std::move(reasoned).value();
+  ObjectModel& m = out.model;
+  m.name = library.NextName(config_.name_prefix);
+  m.type = m.name;
+  m.material = "none";
+  m.learned = true;
+  m.origin = "segment";
+  m.pyramid_levels = config_.linemod.pyramid_levels();
+  Status last = Status::NotFound("no scales configured");
+  for (double s : config_.scales) {
+    Result<ModelView> v = ExtractModelView(frame.color, frame.depth, segment.mask, config_.linemod, s);
+    if (v.ok()) {
+      m.views.push_back(std::move(v).value());
+    } else {
+      last = v.status();
+      if (!last.IsNotFound()) return last;
+    }
+  }
+  if (m.views.empty())
+    return Status::NotFound(fmt::format("unknown object: segment {}: {}", segment.id, last.message()));
+  if (Status s = library.Add(m); !s.ok()) return s;
+  return out;
+}
+
+}  // namespace scenekb::perception
