@@ -1,0 +1,116 @@
+// Segmenter: organized point-cloud segmentation of one RGB-D frame into a
+// support plane and object candidates (paper §3.2, after Trevor et al.).
+//
+// Pipeline (all PCL work is inside perception/src/segmentation*.cpp):
+//   1. range cut (points farther than max_range_m become invalid);
+//   2. an organized cloud subsampled by `subsample` (2 = every other row and
+//      column of a VGA frame, i.e. 320x240), invalid points NaN;
+//   3. integral-image normals (pcl::IntegralImageNormalEstimation);
+//   4. pcl::OrganizedMultiPlaneSegmentation: planes with at least
+//      min_plane_inliers (counted at full resolution) are reported; the
+//      support plane is chosen among them (see Config::max_support_tilt_deg);
+//   5. pcl::OrganizedConnectedComponentSegmentation with
+//      pcl::EuclideanClusterComparator (depth-dependent threshold) on the
+//      points above the support plane;
+//   6. clusters not resting on the support plane, too small or too large are
+//      dropped; merged stacks are split at horizontal support levels (the top
+//      face of a lower object that a higher one stands on) and touching
+//      neighbours at surface-normal / depth creases;
+//   7. labels are mapped back to full resolution and each segment gets its
+//      mask, indices, support-frame box, centroid and H-S histogram.
+//
+// Support frame: origin = the point of the support plane nearest to the
+// camera centre, z = plane normal (up, towards the camera side), x = the
+// camera x axis projected onto the plane, y = z cross x.
+//
+// Thread-safety: Segment() is const and keeps no state between calls, so one
+// Segmenter may be used from several threads at once.
+#pragma once
+
+#include "scenekb/perception/frame.h"
+#include "scenekb/perception/segment.h"
+#include "scenekb/status.h"
+
+namespace scenekb::perception {
+
+class Segmenter {
+ public:
+  struct Config {
+    // --- input ---
+    double max_range_m = 2.0;  // points farther than this are ignored
+    int subsample = 2;         // 1 = full resolution, 2 = half (default)
+
+    // --- normals (pcl::IntegralImageNormalEstimation on the subsampled grid) ---
+    float normal_smoothing_px = 5.0f;        // window half-size, subsampled pixels
+    float normal_max_depth_change = 0.02f;   // factor, see PCL
+
+    // --- planes (pcl::OrganizedMultiPlaneSegmentation) ---
+    int min_plane_inliers = 10000;           // at full resolution (scaled by subsample^2)
+    double plane_angular_threshold_deg = 3.0;
+    double plane_distance_threshold_m = 0.02;
+    // The support plane is the largest plane whose normal is within this angle
+    // of the image "up" direction (-y of the camera); if none is, the largest.
+    double max_support_tilt_deg = 75.0;
+    // Points higher than this (depth-dependent: a + b*z^2) above the support
+    // plane are object candidates.
+    double min_object_height_m = 0.008;
+    double min_object_height_z2 = 0.004;
+    // Other planes whose in-plane extent exceeds this are walls/shelves, not
+    // object faces, and their inliers are removed as well.
+    double max_object_extent_m = 1.0;
+    double max_object_height_m = 1.0;  // candidates above this are ignored
+
+    // --- clusters (OrganizedConnectedComponentSegmentation + EuclideanClusterComparator) ---
+    // Neighbours join when their 3D distance < cluster_distance_m * z^2
+    // (depth-dependent, z in metres), measured on the subsampled grid.
+    double cluster_distance_m = 0.02;
+    // Cluster size limits in "points at 1 m": n * z^2, with n the number of
+    // full-resolution points and z the cluster's median depth. This makes the
+    // limits independent of distance (an object of 2,000-20,000 points at
+    // 0.7-0.9 m has 1,000-16,000).
+    double min_cluster_points_1m = 300;
+    double max_cluster_points_1m = 100000;
+    // A cluster rests on the support plane when its lowest points (2nd
+    // percentile) are at most this high.
+    double max_base_height_m = 0.03;
+
+    // --- splitting merged clusters ---
+    bool split_support_levels = true;
+    // A horizontal patch (normal within this angle of the plane normal).
+    double horizontal_max_angle_deg = 15.0;
+    // Minimum visible area of a support level's patch, m^2.
+    double min_level_area_m2 = 0.0012;
+    // Minimum height of an object below a support level (keeps laptops,
+    // trays and lids whole), and minimum height of what stands on it.
+    double min_lower_height_m = 0.03;
+    double min_upper_height_m = 0.02;
+    // A support level's patch must drop off (to lower points or no data) along
+    // at least this fraction of its outline; concave floors (the inside of a
+    // bowl or mug) never do.
+    double min_level_dropoff_fraction = 0.15;
+
+    // Defaults for a table seen from a robot (tabletop) and for the floor.
+    static Config Tabletop();
+    static Config Ground();
+
+    // InvalidArgument naming the first bad field.
+    Status Validate() const;
+  };
+
+  explicit Segmenter(Config config);
+
+  const Config& config() const { return config_; }
+
+  // Segments one frame. Fails with InvalidArgument when the frame is empty,
+  // its color and depth differ in size or type, or its intrinsics do not
+  // match the image size; with NotFound when no support plane is found
+  // (e.g. all depth missing or out of range) — then no segments are returned.
+  // A config that failed Validate() makes every call fail.
+  Result<SegmentationResult> Segment(const Frame& frame) const;
+
+ private:
+  Config config_;
+  Status config_status_;
+};
+
+}  // namespace scenekb::perception

@@ -1,0 +1,62 @@
+// Private helpers of the segmenter: the subsampled organized grid (points,
+// normals, heights above the support plane) and the support-level splitting
+// of merged clusters. No PCL here; segmentation.cpp fills the grid with PCL.
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+#include <Eigen/Core>
+
+namespace scenekb::perception::seg {
+
+// Organized grid of w x h cells (the subsampled cloud). Invalid cells have
+// valid[i] == 0. Heights are signed distances above the support plane.
+struct Grid {
+  int w = 0, h = 0;
+  int step = 1;              // subsampling factor to full resolution
+  double fx = 525.0;         // focal length of the full-resolution image
+  std::vector<Eigen::Vector3f> p;        // camera-frame points
+  std::vector<Eigen::Vector3f> n;        // unit normals (towards the camera), NaN if unknown
+  std::vector<float> height;             // above the support plane
+  std::vector<float> up;                 // n . plane normal (1 = horizontal surface facing up)
+  std::vector<uint8_t> valid;
+  std::vector<uint8_t> candidate;        // object candidate (above the support plane)
+  // Distance threshold between grid neighbours: k * z^2.
+  float cluster_k = 0.02f;
+
+  int size() const { return w * h; }
+  // Area (m^2) of the surface seen by one cell.
+  float CellArea(int i) const;
+  bool Connected(int a, int b) const;
+};
+
+struct SplitParams {
+  float cos_horizontal = 0.966f;   // cos(15 deg)
+  float min_level_area_m2 = 0.0012f;
+  float min_lower_height_m = 0.03f;
+  float min_upper_height_m = 0.02f;
+  float min_dropoff_fraction = 0.15f;
+  float min_part_area_m2 = 0.001f;  // parts smaller than this are merged back
+};
+
+// One object candidate on the grid (cell indices) with the height of the
+// surface it stands on (0 = the support plane).
+struct Part {
+  std::vector<int> cells;
+  float base_height = 0.0f;
+};
+
+// Connected components of `cells` (grid neighbours joined by
+// Grid::Connected). `scratch` is a per-cell int buffer of grid size, all -1
+// on entry and restored to -1 on exit.
+std::vector<std::vector<int>> Components(const Grid& g, const std::vector<int>& cells,
+                                         std::vector<int>& scratch);
+
+// Splits a cluster that may hold several stacked objects at the horizontal
+// support levels found in it (see segmentation.h). Returns the parts.
+std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const SplitParams& sp,
+                                       std::vector<int>& scratch, int depth = 0,
+                                       float min_level = -1e9f);
+
+}  // namespace scenekb::perception::seg

@@ -1,0 +1,478 @@
+// Segmenter implementation. The only translation unit that instantiates the
+// PCL templates used for segmentation (normals, multi-plane segmentation,
+// connected components with the Euclidean comparator), for pcl::PointXYZ.
+#include "scenekb/perception/segmentation.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <string>
+
+#include <fmt/format.h>
+#include <opencv2/imgproc.hpp>
+#include <pcl/features/integral_image_normal.h>
+#include <pcl/point_cloud.h>
+#include <pcl/point_types.h>
+#include <pcl/segmentation/euclidean_cluster_comparator.h>
+#include <pcl/segmentation/organized_connected_component_segmentation.h>
+#include <pcl/segmentation/organized_multi_plane_segmentation.h>
+
+#include "scenekb/perception/hs_histogram.h"
+#include "seg_grid.h"
+
+namespace scenekb::perception {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double MsSince(Clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+}
+constexpr float kNaN = std::numeric_limits<float>::quiet_NaN();
+constexpr double kDeg = M_PI / 180.0;
+
+struct PlaneFit {
+  Eigen::Vector3d n;
+  double d = 0;
+  std::vector<int> cells;  // grid cells
+  double extent = 0;       // largest in-plane extent of its inliers, metres
+};
+
+// Support frame from a plane n.p + d = 0 (n towards the camera).
+Eigen::Isometry3d SupportFromPlane(const Eigen::Vector3d& n, double d) {
+  const Eigen::Vector3d z = n.normalized();
+  Eigen::Vector3d x = Eigen::Vector3d::UnitX() - z * z.x();
+  if (x.norm() < 1e-6) x = Eigen::Vector3d::UnitZ() - z * z.z();
+  x.normalize();
+  const Eigen::Vector3d y = z.cross(x);
+  Eigen::Matrix3d r;  // rows = support axes in camera coordinates
+  r.row(0) = x.transpose();
+  r.row(1) = y.transpose();
+  r.row(2) = z.transpose();
+  const Eigen::Vector3d origin_camera = -d * z;  // foot of the camera centre
+  Eigen::Isometry3d t = Eigen::Isometry3d::Identity();
+  t.linear() = r;
+  t.translation() = -r * origin_camera;
+  return t;
+}
+
+SupportPlane MakeSupportPlane(const PlaneFit& pf, int step) {
+  SupportPlane sp;
+  sp.normal_camera = pf.n;
+  sp.d_camera = pf.d;
+  sp.support_T_camera = SupportFromPlane(pf.n, pf.d);
+  sp.inliers = pf.cells.size() * static_cast<size_t>(step * step);
+  return sp;
+}
+
+float Percentile(std::vector<float>& v, double q) {
+  if (v.empty()) return 0.0f;
+  const size_t k = std::min(v.size() - 1, static_cast<size_t>(q * static_cast<double>(v.size())));
+  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(k), v.end());
+  return v[k];
+}
+
+}  // namespace
+
+Segmenter::Config Segmenter::Config::Tabletop() { return Config{}; }
+
+Segmenter::Config Segmenter::Config::Ground() {
+  Config c;
+  c.min_cluster_points_1m = 500;
+  c.max_cluster_points_1m = 200000;
+  c.max_object_extent_m = 1.5;
+  c.max_object_height_m = 1.5;
+  return c;
+}
+
+Status Segmenter::Config::Validate() const {
+  auto bad = [](const std::string& f) { return Status::InvalidArgument("Segmenter::Config: " + f); };
+  if (!(max_range_m > 0)) return bad("max_range_m must be > 0");
+  if (subsample < 1 || subsample > 8) return bad("subsample must be in 1..8");
+  if (!(normal_smoothing_px > 0)) return bad("normal_smoothing_px must be > 0");
+  if (!(normal_max_depth_change > 0)) return bad("normal_max_depth_change must be > 0");
+  if (min_plane_inliers < 1) return bad("min_plane_inliers must be >= 1");
+  if (!(plane_angular_threshold_deg > 0) || !(plane_distance_threshold_m > 0)) {
+    return bad("plane thresholds must be > 0");
+  }
+  if (!(cluster_distance_m > 0)) return bad("cluster_distance_m must be > 0");
+  if (!(min_cluster_points_1m >= 0) || !(max_cluster_points_1m > min_cluster_points_1m)) {
+    return bad("need 0 <= min_cluster_points_1m < max_cluster_points_1m");
+  }
+  if (!(max_object_extent_m > 0) || !(max_object_height_m > 0)) {
+    return bad("max_object_extent_m and max_object_height_m must be > 0");
+  }
+  if (!(horizontal_max_angle_deg > 0 && horizontal_max_angle_deg < 90)) {
+    return bad("horizontal_max_angle_deg must be in (0, 90)");
+  }
+  return Status::Ok();
+}
+
+Segmenter::Segmenter(Config config) : config_(config), config_status_(config.Validate()) {}
+
+Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
+  if (!config_status_.ok()) return config_status_;
+  const std::string name = frame.name.empty() ? "frame" : frame.name;
+  if (frame.depth.empty()) return Status::InvalidArgument(name + ": empty depth image");
+  if (frame.depth.type() != CV_32FC1) {
+    return Status::InvalidArgument(name + ": depth must be CV_32FC1 metres");
+  }
+  if (!frame.color.empty() && (frame.color.type() != CV_8UC3 || frame.color.size() != frame.depth.size())) {
+    return Status::InvalidArgument(
+        fmt::format("{}: color ({}x{}, type {}) does not match depth ({}x{}, CV_8UC3 expected)",
+                    name, frame.color.cols, frame.color.rows, frame.color.type(), frame.depth.cols,
+                    frame.depth.rows));
+  }
+  const Intrinsics& in = frame.intrinsics;
+  if (in.width != frame.depth.cols || in.height != frame.depth.rows) {
+    return Status::InvalidArgument(fmt::format("{}: intrinsics are for {}x{} but the image is {}x{}",
+                                               name, in.width, in.height, frame.depth.cols,
+                                               frame.depth.rows));
+  }
+  if (!(in.fx > 0) || !(in.fy > 0)) return Status::InvalidArgument(name + ": bad focal length");
+  const int s = config_.subsample;
+  const int W = frame.depth.cols, H = frame.depth.rows;
+  if (W < 8 * s || H < 8 * s) return Status::InvalidArgument(name + ": image too small");
+
+  SegmentationResult res;
+  const auto t0 = Clock::now();
+
+  // ---- 1-2. range cut, subsampled organized cloud (NaN = invalid) ----
+  seg::Grid g;
+  g.w = W / s;
+  g.h = H / s;
+  g.step = s;
+  g.fx = in.fx;
+  g.cluster_k = static_cast<float>(config_.cluster_distance_m);
+  const int N = g.size();
+  g.p.assign(N, Eigen::Vector3f::Zero());
+  g.valid.assign(N, 0);
+  auto cloud = std::make_shared<pcl::PointCloud<pcl::PointXYZ>>(g.w, g.h);
+  const float max_z = static_cast<float>(config_.max_range_m);
+  int n_valid = 0;
+  for (int y = 0; y < g.h; ++y) {
+    const float* drow = frame.depth.ptr<float>(y * s);
+    for (int x = 0; x < g.w; ++x) {
+      const float z = drow[x * s];
+      const int i = y * g.w + x;
+      pcl::PointXYZ& pt = (*cloud)[i];
+      if (!(z > 0.05f) || z > max_z) {  // NaN fails the first test
+        pt.x = pt.y = pt.z = kNaN;
+        continue;
+      }
+      const Eigen::Vector3d q = in.Unproject(x * s, y * s, z);
+      pt.x = static_cast<float>(q.x());
+      pt.y = static_cast<float>(q.y());
+      pt.z = z;
+      g.p[i] = pt.getVector3fMap();
+      g.valid[i] = 1;
+      ++n_valid;
+    }
+  }
+  if (n_valid == 0) {
+    return Status::InvalidArgument(
+        fmt::format("{}: no valid depth within {:.2f} m", name, config_.max_range_m));
+  }
+  cloud->is_dense = false;
+
+  // ---- 3. integral-image normals ----
+  auto normals = std::make_shared<pcl::PointCloud<pcl::Normal>>();
+  {
+    pcl::IntegralImageNormalEstimation<pcl::PointXYZ, pcl::Normal> ne;
+    ne.setNormalEstimationMethod(ne.AVERAGE_3D_GRADIENT);
+    ne.setMaxDepthChangeFactor(config_.normal_max_depth_change);
+    ne.setNormalSmoothingSize(config_.normal_smoothing_px);
+    ne.setInputCloud(cloud);
+    ne.compute(*normals);
+  }
+  g.n.resize(N);
+  for (int i = 0; i < N; ++i) {
+    const pcl::Normal& nm = (*normals)[i];
+    g.n[i] = Eigen::Vector3f(nm.normal_x, nm.normal_y, nm.normal_z);
+  }
+  res.ms_normals = MsSince(t0);
+
+  // ---- 4. planes ----
+  const auto t1 = Clock::now();
+  std::vector<PlaneFit> planes;
+  {
+    pcl::OrganizedMultiPlaneSegmentation<pcl::PointXYZ, pcl::Normal, pcl::Label> mps;
+    mps.setMinInliers(std::max(1, config_.min_plane_inliers / (s * s)));
+    mps.setAngularThreshold(config_.plane_angular_threshold_deg * kDeg);
+    mps.setDistanceThreshold(config_.plane_distance_threshold_m);
+    mps.setMaximumCurvature(0.01);
+    mps.setInputNormals(normals);
+    mps.setInputCloud(cloud);
+    std::vector<pcl::ModelCoefficients> coeffs;
+    std::vector<pcl::PointIndices> inliers;
+    mps.segment(coeffs, inliers);
+    for (size_t k = 0; k < coeffs.size() && k < inliers.size(); ++k) {
+      if (coeffs[k].values.size() < 4) continue;
+      PlaneFit pf;
+      pf.n = Eigen::Vector3d(coeffs[k].values[0], coeffs[k].values[1], coeffs[k].values[2]);
+      const double norm = pf.n.norm();
+      if (!(norm > 0)) continue;
+      pf.n /= norm;
+      pf.d = coeffs[k].values[3] / norm;
+      if (pf.d < 0) pf.n = -pf.n, pf.d = -pf.d;  // normal towards the camera
+      pf.cells.assign(inliers[k].indices.begin(), inliers[k].indices.end());
+      // In-plane extent.
+      const Eigen::Isometry3d st = SupportFromPlane(pf.n, pf.d);
+      Eigen::Vector2d lo(1e9, 1e9), hi(-1e9, -1e9);
+      for (int c : pf.cells) {
+        const Eigen::Vector3d q = st * g.p[c].cast<double>();
+        lo = lo.cwiseMin(q.head<2>());
+        hi = hi.cwiseMax(q.head<2>());
+      }
+      pf.extent = (hi - lo).maxCoeff();
+      planes.push_back(std::move(pf));
+    }
+  }
+  std::sort(planes.begin(), planes.end(),
+            [](const PlaneFit& a, const PlaneFit& b) { return a.cells.size() > b.cells.size(); });
+  int support = -1;
+  const double cos_tilt = std::cos(config_.max_support_tilt_deg * kDeg);
+  for (size_t k = 0; k < planes.size() && support < 0; ++k) {
+    if (planes[k].n.dot(Eigen::Vector3d(0, -1, 0)) > cos_tilt) support = static_cast<int>(k);
+  }
+  if (support < 0 && !planes.empty()) support = 0;
+  if (support < 0) {
+    res.ms_planes = MsSince(t1);
+    return res;  // no plane: nothing rests on anything
+  }
+  if (support > 0) std::swap(planes[0], planes[support]);
+  const PlaneFit& sup = planes[0];
+  res.has_support = true;
+  res.support = MakeSupportPlane(sup, s);
+  for (const PlaneFit& pf : planes) res.planes.push_back(MakeSupportPlane(pf, s));
+
+  // Object candidates: above the support plane, not on it or on a plane too
+  // large to be an object face (coplanar parts of the support count as it).
+  const Eigen::Vector3f up = sup.n.cast<float>();
+  const float d_sup = static_cast<float>(sup.d);
+  g.height.assign(N, 0.0f);
+  g.up.assign(N, 0.0f);
+  g.candidate.assign(N, 0);
+  std::vector<uint8_t> removed(N, 0);
+  for (size_t k = 0; k < planes.size(); ++k) {
+    const PlaneFit& pf = planes[k];
+    const bool coplanar = k == 0 || (pf.n.dot(sup.n) > std::cos(5 * kDeg) && std::abs(pf.d - sup.d) < 0.02);
+    if (coplanar || pf.extent > config_.max_object_extent_m) {
+      for (int c : pf.cells) removed[c] = 1;
+    }
+  }
+  const float hmin_a = static_cast<float>(config_.min_object_height_m);
+  const float hmin_b = static_cast<float>(config_.min_object_height_z2);
+  const float hmax = static_cast<float>(config_.max_object_height_m);
+  for (int i = 0; i < N; ++i) {
+    if (!g.valid[i]) continue;
+    const float hgt = up.dot(g.p[i]) + d_sup;
+    g.height[i] = hgt;
+    if (std::isfinite(g.n[i].x())) g.up[i] = g.n[i].dot(up);
+    const float z = g.p[i].z();
+    if (!removed[i] && hgt > hmin_a + hmin_b * z * z && hgt < hmax) g.candidate[i] = 1;
+  }
+  res.ms_planes = MsSince(t1);
+
+  // ---- 5. Euclidean connected components on the candidates ----
+  const auto t2 = Clock::now();
+  std::vector<pcl::PointIndices> cluster_indices;
+  {
+    auto cand_cloud = std::make_shared<pcl::PointCloud<pcl::PointXYZ>>(*cloud);
+    for (int i = 0; i < N; ++i) {
+      if (!g.candidate[i]) (*cand_cloud)[i].x = (*cand_cloud)[i].y = (*cand_cloud)[i].z = kNaN;
+    }
+    // Non-candidates are NaN, so the comparator needs no label set (PCL
+    // 1.13's setExcludeLabels keeps only the listed labels).
+    auto comparator = std::make_shared<pcl::EuclideanClusterComparator<pcl::PointXYZ, pcl::Label>>();
+    comparator->setInputCloud(cand_cloud);
+    comparator->setDistanceThreshold(static_cast<float>(config_.cluster_distance_m), true);
+    pcl::OrganizedConnectedComponentSegmentation<pcl::PointXYZ, pcl::Label> occs(comparator);
+    occs.setInputCloud(cand_cloud);
+    pcl::PointCloud<pcl::Label> labels;
+    occs.segment(labels, cluster_indices);
+  }
+
+  // ---- 6. size limits, resting test, splitting ----
+  seg::SplitParams sp;
+  sp.cos_horizontal = static_cast<float>(std::cos(config_.horizontal_max_angle_deg * kDeg));
+  sp.min_level_area_m2 = static_cast<float>(config_.min_level_area_m2);
+  sp.min_lower_height_m = static_cast<float>(config_.min_lower_height_m);
+  sp.min_upper_height_m = static_cast<float>(config_.min_upper_height_m);
+  sp.min_dropoff_fraction = static_cast<float>(config_.min_level_dropoff_fraction);
+  std::vector<int> scratch(N, -1);
+  std::vector<seg::Part> parts;
+  const double s2 = static_cast<double>(s * s);
+  auto points_1m = [&](const std::vector<int>& cells) {
+    double z2 = 0;
+    for (int c : cells) z2 += static_cast<double>(g.p[c].z()) * g.p[c].z();
+    return z2 * s2;  // sum over full-resolution points of z^2
+  };
+  // Footprint (support-frame x/y, 2nd-98th percentile) and height range.
+  struct Extent {
+    float x0, x1, y0, y1, bottom, top;
+  };
+  const Eigen::Isometry3f st_grid = res.support.support_T_camera.cast<float>();
+  auto extent_of = [&](const std::vector<int>& cells) {
+    std::vector<float> xs, ys, hs;
+    xs.reserve(cells.size());
+    ys.reserve(cells.size());
+    hs.reserve(cells.size());
+    for (int c : cells) {
+      const Eigen::Vector3f q = st_grid * g.p[c];
+      xs.push_back(q.x());
+      ys.push_back(q.y());
+      hs.push_back(g.height[c]);
+    }
+    Extent e;
+    e.x0 = Percentile(xs, 0.02), e.x1 = Percentile(xs, 0.98);
+    e.y0 = Percentile(ys, 0.02), e.y1 = Percentile(ys, 0.98);
+    e.bottom = Percentile(hs, 0.02), e.top = Percentile(hs, 0.98);
+    return e;
+  };
+  auto split = [&](seg::Part cl) {
+    if (config_.split_support_levels) {
+      for (auto& p : seg::SplitAtSupportLevels(g, cl, sp, scratch)) parts.push_back(std::move(p));
+    } else {
+      parts.push_back(std::move(cl));
+    }
+  };
+  std::vector<std::pair<seg::Part, Extent>> raised;  // clusters not touching the plane
+  for (const pcl::PointIndices& ci : cluster_indices) {
+    if (ci.indices.size() < 8) continue;
+    seg::Part cl;
+    cl.cells.assign(ci.indices.begin(), ci.indices.end());
+    const double n1m = points_1m(cl.cells);
+    if (n1m < config_.min_cluster_points_1m || n1m > config_.max_cluster_points_1m) continue;
+    const Extent e = extent_of(cl.cells);
+    if (e.bottom > config_.max_base_height_m) {
+      raised.emplace_back(std::move(cl), e);
+      continue;
+    }
+    split(std::move(cl));
+  }
+  // A raised cluster is kept when it rests on a kept part (the top of a stack
+  // that depth edges separated from the rest): its base lies at that part's
+  // top and their footprints overlap. Repeated for taller stacks.
+  const float tol_rest = static_cast<float>(config_.max_base_height_m);
+  for (bool grew = true; grew && !raised.empty();) {
+    grew = false;
+    std::vector<Extent> kept;
+    for (const seg::Part& p : parts) kept.push_back(extent_of(p.cells));
+    for (auto it = raised.begin(); it != raised.end();) {
+      const Extent& e = it->second;
+      float support_top = -1;
+      for (const Extent& k : kept) {
+        const bool overlap = std::min(e.x1, k.x1) > std::max(e.x0, k.x0) &&
+                             std::min(e.y1, k.y1) > std::max(e.y0, k.y0);
+        if (overlap && std::abs(e.bottom - k.top) < tol_rest) support_top = std::max(support_top, k.top);
+      }
+      if (support_top < 0) {
+        ++it;
+        continue;
+      }
+      it->first.base_height = support_top;
+      split(std::move(it->first));
+      it = raised.erase(it);
+      grew = true;
+    }
+  }
+  // Parts below the size limit after splitting are dropped too.
+  std::erase_if(parts, [&](const seg::Part& p) {
+    return points_1m(p.cells) < config_.min_cluster_points_1m;
+  });
+
+  // ---- 7. back to full resolution ----
+  std::vector<int> cell_label(N, 0);
+  for (size_t k = 0; k < parts.size(); ++k) {
+    for (int c : parts[k].cells) cell_label[c] = static_cast<int>(k) + 1;
+  }
+  const int K = static_cast<int>(parts.size());
+  std::vector<std::vector<int>> full(K);
+  const float kd = static_cast<float>(config_.cluster_distance_m);
+  for (int v = 0; v < H; ++v) {
+    const float* drow = frame.depth.ptr<float>(v);
+    const int cy = std::min(v / s, g.h - 1);
+    for (int u = 0; u < W; ++u) {
+      const float z = drow[u];
+      if (!(z > 0.05f) || z > max_z) continue;
+      const int cx = std::min(u / s, g.w - 1);
+      // Fast path: the own cell's label; else the nearest labelled neighbour.
+      int best = 0;
+      float best_d = kd * z * z;
+      best_d *= best_d;
+      const Eigen::Vector3f q(static_cast<float>((u - in.cx) * z / in.fx),
+                              static_cast<float>((v - in.cy) * z / in.fy), z);
+      for (int dy = -1; dy <= 1; ++dy) {
+        const int yy = cy + dy;
+        if (yy < 0 || yy >= g.h) continue;
+        for (int dx = -1; dx <= 1; ++dx) {
+          const int xx = cx + dx;
+          if (xx < 0 || xx >= g.w) continue;
+          const int c = yy * g.w + xx;
+          const int l = cell_label[c];
+          if (l == 0) continue;
+          const float dd = (g.p[c] - q).squaredNorm();
+          if (dd < best_d) best_d = dd, best = l;
+        }
+      }
+      if (best == 0) continue;
+      if (up.dot(q) + d_sup < hmin_a + hmin_b * z * z) continue;  // the table itself
+      full[best - 1].push_back(v * W + u);
+    }
+  }
+  res.ms_clusters = MsSince(t2);
+
+  // ---- 8. segment features ----
+  const auto t3 = Clock::now();
+  const Eigen::Isometry3f st = res.support.support_T_camera.cast<float>();
+  for (int k = 0; k < K; ++k) {
+    std::vector<int>& idx = full[k];
+    if (idx.empty()) continue;
+    perception::Segment sg;
+    sg.id = static_cast<int>(res.segments.size()) + 1;
+    sg.mask = cv::Mat::zeros(H, W, CV_8UC1);
+    int u0 = W, v0 = H, u1 = -1, v1 = -1;
+    std::vector<float> xs, ys, zs;
+    xs.reserve(idx.size());
+    ys.reserve(idx.size());
+    zs.reserve(idx.size());
+    Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
+    for (int i : idx) {
+      const int u = i % W, v = i / W;
+      sg.mask.at<uint8_t>(v, u) = 255;
+      u0 = std::min(u0, u), u1 = std::max(u1, u);
+      v0 = std::min(v0, v), v1 = std::max(v1, v);
+      const float z = frame.depth.at<float>(v, u);
+      const Eigen::Vector3f q(static_cast<float>((u - in.cx) * z / in.fx),
+                              static_cast<float>((v - in.cy) * z / in.fy), z);
+      centroid += q.cast<double>();
+      const Eigen::Vector3f qs = st * q;
+      xs.push_back(qs.x());
+      ys.push_back(qs.y());
+      zs.push_back(qs.z());
+    }
+    sg.bbox = cv::Rect(u0, v0, u1 - u0 + 1, v1 - v0 + 1);
+    sg.center_camera = centroid / static_cast<double>(idx.size());
+    const float x0 = Percentile(xs, 0.01), x1 = Percentile(xs, 0.99);
+    const float y0 = Percentile(ys, 0.01), y1 = Percentile(ys, 0.99);
+    float z0 = Percentile(zs, 0.01);
+    const float z1 = Percentile(zs, 0.99);
+    // The hidden base: on the plane, or on the support level it was cut at.
+    if (parts[k].base_height > 0) {
+      z0 = parts[k].base_height;
+    } else if (z0 < config_.max_base_height_m) {
+      z0 = 0;
+    }
+    sg.box.center = Eigen::Vector3d((x0 + x1) / 2.0, (y0 + y1) / 2.0, (z0 + z1) / 2.0);
+    sg.box.size = Eigen::Vector3d(x1 - x0, y1 - y0, std::max(0.0f, z1 - z0));
+    if (!frame.color.empty()) {
+      sg.hs_hist = ComputeHsHistogram(frame.color(sg.bbox), sg.mask(sg.bbox));
+    }
+    sg.indices = std::move(idx);
+    res.segments.push_back(std::move(sg));
+  }
+  res.ms_features = MsSince(t3);
+  return res;
+}
+
+}  // namespace scenekb::perception
