@@ -1,4 +1,665 @@
-/*  scene.pl — the scenekb knowledge base schema (module scene).
-    Placeholder: the full schema lands with issue 2.
+/*  scene.pl — the scenekb knowledge base (module scene).
+
+    The live belief state of the robot, one step at a time, with the full
+    history of every belief and the actions clients executed.
+
+    BELIEFS (all ground; dynamic; replaced each step by the KB's commit)
+      object(O) type(O,T) shape(O,S) color(O,C) material(O,M)
+      size(O,X,Y,Z) position(O,X,Y,Z) confidence(O,C) known(O) unknown(O)
+      on(A,B) on_table(O) on_ground(O) clear(O) near(A,B) stable(O)
+      stability(O,S)
+    TIME   now(T): the last committed step (-1 before the first commit);
+           stamp(T, Seconds) for every committed step T.
+    HISTORY holds(Fact, From, To), holds_at(Fact, T), state_at(T, Facts).
+    ACTIONS executed(Action, T, Outcome), Outcome = success | failure.
+
+    Steps are integers that increase with each commit (normally frame
+    numbers). The belief state "at step T" is the state committed at the
+    greatest committed step =< T; before the first commit it is empty, and
+    after now/1 it is unknown (history predicates fail for T > now).
+
+    WRITERS. Only the C++ KnowledgeBase (prolog/src/knowledge_base.cpp)
+    changes beliefs, through '$kb_commit'/4, which applies a whole step inside
+    one transaction/1 and then wakes wait_change/4,5 waiters with
+    thread_update/2. Clients with the write role may call record_executed/3
+    and load_rules/1; both are deliberately NOT sandbox-safe (the server
+    adds its role policy on top of library(sandbox)).
+
+    READERS AND ISOLATION. With SWI-Prolog 9 a query made of several calls
+    may see different database generations between its calls if a commit
+    happens meanwhile (e.g. on(a,b) from step 7, then on_table(a) from step
+    8). Run each client query inside snapshot/1:
+
+        snapshot(findall(Template, Goal, Answers))
+
+    snapshot/1 gives the goal the database as it was when the snapshot
+    started (a whole committed step: the commit is one transaction) and
+    discards any change the goal makes. It is deterministic (like once/1),
+    so collect all answers inside it. The one exception is wait_change/4,5:
+    it blocks waiting for other threads' commits, which SWI forbids inside
+    a transaction/snapshot (permission_error(thread, wait, _)); run it
+    outside a snapshot — it takes its own consistent snapshots for each
+    evaluation. query_isolated/2 does exactly this dispatch.
+
+    DYNAMIC STATE (all here, nothing else is dynamic):
+      the belief predicates above, now/1, stamp/2, executed/3,
+      hist_open(Key, Fact, From)              belief holding since From
+      hist_closed(Key, Fact, From, To, Until) held at steps From..To,
+                                              stopped at committed step Until
+      checkpoint(Bucket, Step, Facts)         sorted belief state after Step,
+                                              one per >= 1024 steps
+      last_checkpoint(Step)
+    Key is term_hash/2 of the (ground) Fact, so the first-argument JIT index
+    makes holds_at/2 of a ground fact a hash lookup plus a scan of that
+    fact's own intervals. hist_closed/5 also gets JIT indexes on From and
+    Until, used by state_at/2 to replay at most 1024 steps from the
+    nearest checkpoint.
 */
-:- module(scene, []).
+:- module(scene,
+          [ object/1, type/2, shape/2, color/2, material/2, size/4,
+            position/4, confidence/2, known/1, unknown/1, on/2,
+            on_table/1, on_ground/1, clear/1, near/2, stable/1, stability/2,
+            now/1, stamp/2,
+            holds/3, holds_at/2, state_at/2,
+            executed/3,
+            above/2, stack_of/2, can/1,
+            belief/1, schema/1,
+            wait_change/4, wait_change/5,
+            query_isolated/2,
+            record_executed/3, load_rules/1
+          ]).
+:- use_module(library(error)).
+:- use_module(library(lists)).
+:- use_module(library(apply)).
+:- use_module(library(ordsets)).
+:- use_module(library(sandbox)).
+
+		 /*******************************
+		 *            SCHEMA            *
+		 *******************************/
+
+%!  schema(?Spec) is nondet.
+%
+%   Spec is a belief predicate with the type of each argument: atom
+%   (a non-empty atom), number (an integer or a finite float). The C++
+%   KnowledgeBase validates every committed fact against it. Multifile:
+%   rule files may declare further belief predicates (they must also
+%   declare them dynamic in module scene).
+
+:- multifile schema/1.
+:- dynamic schema/1.
+
+schema(object(atom)).
+schema(type(atom, atom)).
+schema(shape(atom, atom)).
+schema(color(atom, atom)).
+schema(material(atom, atom)).
+schema(size(atom, number, number, number)).
+schema(position(atom, number, number, number)).
+schema(confidence(atom, number)).
+schema(known(atom)).
+schema(unknown(atom)).
+schema(on(atom, atom)).
+schema(on_table(atom)).
+schema(on_ground(atom)).
+schema(clear(atom)).
+schema(near(atom, atom)).
+schema(stable(atom)).
+schema(stability(atom, number)).
+
+:- dynamic
+    object/1, type/2, shape/2, color/2, material/2, size/4, position/4,
+    confidence/2, known/1, unknown/1, on/2, on_table/1, on_ground/1,
+    clear/1, near/2, stable/1, stability/2.
+
+:- dynamic
+    now/1, stamp/2, executed/3,
+    hist_open/3, hist_closed/5, checkpoint/3, last_checkpoint/1.
+
+now(-1).
+
+%!  belief(?Fact) is nondet.
+%
+%   Fact is a current belief (any schema predicate), e.g.
+%   belief(on(X,Y)).
+
+belief(Fact) :-
+    schema(Spec),
+    functor(Spec, Name, Arity),
+    functor(Fact, Name, Arity),
+    call(Fact).
+
+%!  object(?O) is nondet.
+%!  type(?O, ?T) is nondet.
+%!  shape(?O, ?S) is nondet.
+%!  color(?O, ?C) is nondet.
+%!  material(?O, ?M) is nondet.
+%!  size(?O, ?X, ?Y, ?Z) is nondet.
+%!  position(?O, ?X, ?Y, ?Z) is nondet.
+%!  confidence(?O, ?C) is nondet.
+%!  known(?O) is nondet.
+%!  unknown(?O) is nondet.
+%!  on(?A, ?B) is nondet.
+%!  on_table(?O) is nondet.
+%!  on_ground(?O) is nondet.
+%!  clear(?O) is nondet.
+%!  near(?A, ?B) is nondet.
+%!  stable(?O) is nondet.
+%!  stability(?O, ?S) is nondet.
+%
+%   The current beliefs (DESIGN.md "The KB"): dynamic facts replaced step
+%   by step by the KB's commit. Relations follow CONVENTIONS.md.
+
+%!  now(-T) is det.
+%
+%   T is the last committed step, -1 before the first commit.
+
+%!  stamp(?T, ?Seconds) is nondet.
+%
+%   Seconds is the time stamp of committed step T.
+
+%!  executed(?Action, ?T, ?Outcome) is nondet.
+%
+%   Action was executed at step T with Outcome success or failure (recorded
+%   by record_executed/3).
+
+		 /*******************************
+		 *        DERIVED RULES         *
+		 *******************************/
+
+%!  above(?X, ?Y) is nondet.
+%
+%   X is above Y: the transitive closure of on/2 (X on Y, or X on Z and Z
+%   above Y). Each pair may be reported more than once if there are several
+%   support paths; cycles in noisy on/2 beliefs do not loop.
+
+above(X, Y) :-
+    above_(X, Y, []).
+
+above_(X, Y, _) :-
+    on(X, Y).
+above_(X, Y, Seen) :-
+    on(X, Z),
+    \+ memberchk(Z, Seen),
+    above_(Z, Y, [X|Seen]),
+    Z \== Y.
+
+%!  stack_of(?O, -Stack) is nondet.
+%
+%   Stack is a chain of objects from O downwards: [O, O2, ..., Base] with
+%   on(O, O2), on(O2, O3) ... and Base not on anything. An object that is
+%   on nothing has Stack = [O]. An object resting on several supports has
+%   one Stack per support path.
+
+stack_of(O, Stack) :-
+    object(O),
+    stack_down(O, [O], Stack).
+
+stack_down(O, Seen, [O|Rest]) :-
+    (   on(O, Below),
+        \+ memberchk(Below, Seen)
+    *-> stack_down(Below, [Below|Seen], Rest)
+    ;   Rest = []
+    ).
+
+%!  can(?Action) is nondet.
+%
+%   Blocks-world preconditions checked against the LIVE beliefs (there is no
+%   model of the hand: the robot is assumed free). Action is one of:
+%
+%     - pick(X):       X is an object, clear(X), on the table or the ground
+%                      (pick it up from the support surface).
+%     - unstack(X, Y): on(X, Y) and clear(X) (lift X off Y).
+%     - stack(X, Y):   X \== Y, both objects, clear(X), clear(Y), not
+%                      already on(X, Y) and Y not above X (put X on Y).
+%     - put(X):        X is an object, clear(X) and on some object (it can
+%                      be put down on the support surface).
+%
+%   Multifile: rule files may add further actions.
+
+:- multifile can/1.
+
+can(pick(X)) :-
+    object(X),
+    clear(X),
+    ( on_table(X) -> true ; on_ground(X) ).
+can(unstack(X, Y)) :-
+    on(X, Y),
+    clear(X).
+can(stack(X, Y)) :-
+    object(X),
+    clear(X),
+    object(Y),
+    X \== Y,
+    clear(Y),
+    \+ on(X, Y),
+    \+ above(Y, X).
+can(put(X)) :-
+    object(X),
+    clear(X),
+    once(on(X, _)).
+
+		 /*******************************
+		 *           HISTORY            *
+		 *******************************/
+
+%!  holds(?Fact, ?From, ?To) is nondet.
+%
+%   Fact was believed at every committed step from From to To (inclusive;
+%   To is the last step it held). While Fact still holds, To is the atom
+%   `now`. A fact that held several times has one solution per interval.
+%   Fast (hash lookup) when Fact is ground; otherwise all intervals are
+%   enumerated.
+
+holds(Fact, From, To) :-
+    fact_key(Fact, Key),
+    (   hist_open(Key, Fact, From),
+        To = now
+    ;   hist_closed(Key, Fact, From, To, _)
+    ).
+
+fact_key(Fact, Key) :-
+    (   ground(Fact)
+    ->  term_hash(Fact, Key)
+    ;   true
+    ).
+
+%!  holds_at(?Fact, +T) is nondet.
+%
+%   Fact was believed at step T (the state committed at the greatest
+%   committed step =< T). Fails for T > now. Also true after Fact stopped
+%   holding. A ground Fact is a hash lookup; a non-ground Fact enumerates
+%   state_at(T, Facts).
+
+holds_at(Fact, T) :-
+    must_be(integer, T),
+    now(Now),
+    T =< Now,
+    (   ground(Fact)
+    ->  term_hash(Fact, Key),
+        (   hist_open(Key, Fact, From),
+            From =< T
+        ->  true
+        ;   hist_closed(Key, Fact, From, _, Until),
+            From =< T,
+            T < Until
+        ->  true
+        )
+    ;   state_at(T, Facts),
+        member(Fact, Facts)
+    ).
+
+%!  state_at(+T, -Facts) is semidet.
+%
+%   Facts is the sorted list of all beliefs at step T (for framing
+%   hypotheses over an execution context). [] before the first commit;
+%   fails for T > now. Cost: one checkpoint plus at most 1024 steps of
+%   changes.
+
+state_at(T, Facts) :-
+    must_be(integer, T),
+    now(Now),
+    T =< Now,
+    (   T =:= Now
+    ->  findall(F, hist_open(_, F, _), Fs),
+        sort(Fs, Facts)
+    ;   latest_checkpoint(T, C, CpFacts)
+    ->  state_from_checkpoint(C, CpFacts, T, Facts)
+    ;   Facts = []
+    ).
+
+cp_bucket_size(1024).
+
+latest_checkpoint(T, C, Facts) :-
+    cp_bucket_size(K),
+    B0 is T // K,
+    between_down(B0, 0, B),
+    checkpoint(B, C, Facts),
+    C =< T,
+    !.
+
+between_down(H, L, X) :-
+    H >= L,
+    (   X = H
+    ;   H1 is H - 1,
+        between_down(H1, L, X)
+    ).
+
+% Every committed step in (C, T] is < C + K (a later step would have made a
+% checkpoint), so only those steps need replaying.
+state_from_checkpoint(C, CpFacts, T, Facts) :-
+    cp_bucket_size(K),
+    S0 is C + 1,
+    S1 is min(T, C + K - 1),
+    findall(F,
+            ( between(S0, S1, S),
+              hist_closed(_, F, From, _, S),
+              From =< C
+            ),
+            Gone0),
+    findall(F,
+            ( between(S0, S1, S),
+              (   hist_open(_, F, S)
+              ;   hist_closed(_, F, S, _, Until),
+                  Until > T
+              )
+            ),
+            New0),
+    sort(Gone0, Gone),
+    sort(New0, New),
+    ord_subtract(CpFacts, Gone, Kept),
+    ord_union(Kept, New, Facts).
+
+		 /*******************************
+		 *            COMMIT            *
+		 *******************************/
+
+%   '$kb_commit'(+Step, +Stamp, +Added, +Removed)
+%
+%   Applies one step: retracts Removed, asserts Added (lists of ground
+%   facts, already validated and diffed by the C++ KB), closes/opens their
+%   history intervals, sets now/1 and stamp/2, all in one transaction; then
+%   wakes wait_change/4,5. Not exported; for the C++ KB (and tests) only.
+
+'$kb_commit'(Step, Stamp, Added, Removed) :-
+    transaction(commit_(Step, Stamp, Added, Removed)),
+    thread_update(true, [module(scene)]).
+
+commit_(Step, Stamp, Added, Removed) :-
+    retract(now(Prev)),
+    (   Step > Prev
+    ->  true
+    ;   domain_error(step_after(Prev), Step)
+    ),
+    remove_all(Removed, Prev, Step),
+    add_all(Added, Step),
+    assertz(now(Step)),
+    assertz(stamp(Step, Stamp)),
+    maybe_checkpoint(Step).
+
+remove_all([], _, _).
+remove_all([F|Fs], Prev, Step) :-
+    (   retract(F)
+    ->  true
+    ;   existence_error(belief, F)
+    ),
+    term_hash(F, Key),
+    retract(hist_open(Key, F, From)),
+    assertz(hist_closed(Key, F, From, Prev, Step)),
+    remove_all(Fs, Prev, Step).
+
+add_all([], _).
+add_all([F|Fs], Step) :-
+    assertz(F),
+    term_hash(F, Key),
+    assertz(hist_open(Key, F, Step)),
+    add_all(Fs, Step).
+
+maybe_checkpoint(Step) :-
+    (   last_checkpoint(L),
+        cp_bucket_size(K),
+        Step - L < K
+    ->  true
+    ;   retractall(last_checkpoint(_)),
+        assertz(last_checkpoint(Step)),
+        cp_bucket_size(K),
+        B is Step // K,
+        findall(F, hist_open(_, F, _), Fs),
+        sort(Fs, Facts),
+        assertz(checkpoint(B, Step, Facts))
+    ).
+
+		 /*******************************
+		 *         WRITE ROLE           *
+		 *******************************/
+
+%!  record_executed(+Action, ?T, +Outcome) is det.
+%
+%   Records executed(Action, T, Outcome): Action is a callable term (need
+%   not be ground), T an integer step (the current step if unbound),
+%   Outcome success or failure. Journalled when the KB has a journal.
+%   Write role only (not sandbox-safe).
+
+record_executed(Action, T, Outcome) :-
+    must_be(callable, Action),
+    must_be(oneof([success, failure]), Outcome),
+    (   var(T)
+    ->  now(T)
+    ;   must_be(integer, T)
+    ),
+    copy_term(Action, A),
+    with_mutex(scene_executed,
+               ( journal_executed(A, T, Outcome),
+                 assertz(executed(A, T, Outcome))
+               )).
+
+% '$kb_journal_executed'/1 (foreign, defined by the C++ KnowledgeBase)
+% appends the record to the KB's journal when it has one. Neither it nor
+% with_mutex/2 is sandbox-safe, which keeps record_executed/3 out of the
+% sandbox.
+journal_executed(A, T, Outcome) :-
+    (   current_predicate('$kb_journal_executed'/1)
+    ->  format(string(S), "~k", [executed(A, T, Outcome)]),
+        '$kb_journal_executed'(S)
+    ;   true
+    ).
+
+%   '$kb_replay_executed'(+Text) is det.
+%
+%   Re-asserts an execution record read back from the journal.
+
+'$kb_replay_executed'(Text) :-
+    term_string(executed(A, T, O), Text),
+    assertz(executed(A, T, O)).
+
+%!  load_rules(+File) is det.
+%
+%   Loads a user rule file into module scene. The file is first read
+%   completely; on a syntax error it throws
+%   error(syntax_error(Msg), file(File, Line, LinePos, CharNo)) and nothing
+%   of it is loaded. Write role only (not sandbox-safe).
+
+load_rules(File) :-
+    must_be(atom, File),
+    absolute_file_name(File, Path, [access(read), extensions(['', pl])]),
+    check_syntax(Path),
+    load_files(scene:Path, [if(true), silent(true)]).
+
+check_syntax(Path) :-
+    setup_call_cleanup(
+        open(Path, read, In),
+        read_all(In, Path),
+        close(In)).
+
+read_all(In, Path) :-
+    catch(read_term(In, T, [module(scene), syntax_errors(error)]),
+          error(syntax_error(Msg), Ctx), true),
+    (   nonvar(Msg)
+    ->  syntax_context(Ctx, Path, Line, LinePos, CharNo),
+        throw(error(syntax_error(Msg), file(Path, Line, LinePos, CharNo)))
+    ;   T == end_of_file
+    ->  true
+    ;   (   T = (:- op(P, Type, Ops))
+        ->  op(P, Type, scene:Ops)
+        ;   true
+        ),
+        read_all(In, Path)
+    ).
+
+syntax_context(stream(_, Line, LinePos, CharNo), _, Line, LinePos, CharNo) :- !.
+syntax_context(file(_, Line, LinePos, CharNo), _, Line, LinePos, CharNo) :- !.
+syntax_context(string(_, CharNo), _, 0, 0, CharNo) :- !.
+syntax_context(_, _, 0, 0, 0).
+
+		 /*******************************
+		 *        SUBSCRIPTIONS         *
+		 *******************************/
+
+:- meta_predicate
+    wait_change(0, +, -, -),
+    wait_change(0, +, -, -, +),
+    query_isolated(0, -).
+
+%!  wait_change(:Goal, +Since, -Added, -Removed) is det.
+%!  wait_change(:Goal, +Since, -Added, -Removed, +Timeout) is det.
+%
+%   Blocks until the solution set of Goal differs from the one it had at
+%   step Since, then returns the differences: Added are the instances of
+%   Goal that are solutions now but were not at Since, Removed the reverse
+%   (sorted, duplicates removed; Goal's own variables stay unbound).
+%
+%   Semantics. The solutions at Since are those of Goal evaluated against
+%   the belief state of step Since: the live state if Since >= now,
+%   otherwise the state reconstructed from the history (state_at/2, inside
+%   a discarded snapshot), so derived rules such as can/1 work too (but
+%   Goal sees now/1, stamp/2, history and executed/3 as they are). The
+%   current solutions are evaluated in a snapshot after each commit. If the
+%   sets already differ when called, it returns at once. The baseline stays
+%   the set at Since, so a change that is undone before the waiter looked
+%   again is not reported.
+%
+%   Timeout is in seconds (number or `inf`); when it expires without a
+%   change, Added = Removed = [] (a real change always has a non-empty
+%   list). Waiting is woken by each commit (thread_update/2) and wakes at
+%   least every 0.1 s to handle signals, so call_with_time_limit/2 and
+%   thread_signal/2 (query cancel) interrupt it within ~0.1 s.
+%   Must not run inside snapshot/1 or transaction/1 (permission error).
+
+wait_change(Goal, Since, Added, Removed) :-
+    wait_change(Goal, Since, Added, Removed, inf).
+
+wait_change(M:Goal, Since, Added, Removed, Timeout) :-
+    must_be(callable, Goal),
+    must_be(integer, Since),
+    (   Timeout == inf
+    ->  Deadline = inf
+    ;   must_be(nonneg, Timeout),
+        get_time(T0),
+        Deadline is T0 + Timeout
+    ),
+    (   current_transaction(_)
+    ->  permission_error(wait_change, transaction, M:Goal)
+    ;   true
+    ),
+    solutions_at(M:Goal, Since, Base),
+    wait_loop(M:Goal, Base, Deadline, Added, Removed).
+
+wait_loop(MG, Base, Deadline, Added, Removed) :-
+    snapshot(( now(N), solutions(MG, Cur) )),
+    (   Cur \== Base
+    ->  ord_subtract(Cur, Base, Added),
+        ord_subtract(Base, Cur, Removed)
+    ;   '$kb_wait_commit'(N, Deadline)
+    ->  wait_loop(MG, Base, Deadline, Added, Removed)
+    ;   Added = [],
+        Removed = []
+    ).
+
+solutions(M:Goal, Set) :-
+    findall(Goal, M:Goal, L),
+    sort(L, Set).
+
+solutions_at(MG, Since, Set) :-
+    snapshot(solutions_at_(MG, Since, Set)).
+
+solutions_at_(MG, Since, Set) :-
+    now(Now),
+    (   Since >= Now
+    ->  solutions(MG, Set)
+    ;   state_at(Since, Facts),
+        forall(( schema(Spec), functor(Spec, N, A), functor(H, N, A) ),
+               retractall(H)),
+        forall(member(F, Facts), assertz(F)),
+        solutions(MG, Set)
+    ).
+
+%   '$kb_wait_commit'(+Seen, +Deadline) is semidet.
+%
+%   Waits until now/1 > Seen (true) or Deadline (absolute time or inf)
+%   passes (false). Declared a safe primitive: it only reads now/1.
+
+'$kb_wait_commit'(Seen, Deadline) :-
+    (   Deadline == inf
+    ->  Opts = []
+    ;   Opts = [deadline(Deadline)]
+    ),
+    thread_wait(( now(N), N > Seen ),
+                [ module(scene), db(false), retry_every(0.1) | Opts ]).
+
+%!  query_isolated(:Goal, -Solutions) is det.
+%
+%   Solutions is the list of instances of Goal, evaluated in one
+%   consistent snapshot of the KB — the recommended way for the server to
+%   run a client query. A goal that is (or whose conjunction contains)
+%   wait_change/4,5 runs outside a snapshot, because it must wait for other
+%   threads' commits; it takes its own snapshots.
+
+query_isolated(M:Goal, Solutions) :-
+    (   contains_wait(Goal)
+    ->  findall(Goal, M:Goal, Solutions)
+    ;   snapshot(findall(Goal, M:Goal, Solutions))
+    ).
+
+contains_wait(G) :-
+    var(G), !, fail.
+contains_wait(_:G) :- !, contains_wait(G).
+contains_wait((A, B)) :- !, ( contains_wait(A) -> true ; contains_wait(B) ).
+contains_wait((A ; B)) :- !, ( contains_wait(A) -> true ; contains_wait(B) ).
+contains_wait((A -> B)) :- !, ( contains_wait(A) -> true ; contains_wait(B) ).
+contains_wait(G) :-
+    compound(G),
+    compound_name_arity(G, wait_change, Ar),
+    memberchk(Ar, [4, 5]).
+
+		 /*******************************
+		 *           SANDBOX            *
+		 *******************************/
+
+:- multifile
+    sandbox:safe_primitive/1,
+    sandbox:safe_meta/2.
+
+sandbox:safe_primitive(scene:'$kb_wait_commit'(_, _)).
+sandbox:safe_meta(scene:wait_change(G, _, _, _), [G]).
+sandbox:safe_meta(scene:wait_change(G, _, _, _, _), [G]).
+sandbox:safe_meta(scene:query_isolated(G, _), [G]).
+sandbox:safe_primitive(scene:belief(_)).
+
+		 /*******************************
+		 *        FOR THE C++ KB        *
+		 *******************************/
+
+%   '$kb_reset' is det.
+%
+%   Forgets all beliefs, history, stamps and executions (a new
+%   KnowledgeBase starts empty before replaying its journal).
+
+'$kb_reset' :-
+    transaction(reset_),
+    thread_update(true, [module(scene)]).
+
+reset_ :-
+    forall(( schema(Spec), functor(Spec, N, A), functor(H, N, A) ),
+           retractall(H)),
+    retractall(now(_)),
+    retractall(stamp(_, _)),
+    retractall(executed(_, _, _)),
+    retractall(hist_open(_, _, _)),
+    retractall(hist_closed(_, _, _, _, _)),
+    retractall(checkpoint(_, _, _)),
+    retractall(last_checkpoint(_)),
+    assertz(now(-1)).
+
+%   '$kb_error_string'(+Error, -String) is det.
+%
+%   String is the human-readable message of Error (as print_message/2
+%   would print it, without the "ERROR: " prefix).
+
+'$kb_error_string'(E, S) :-
+    catch(( '$messages':translate_message(E, Lines, []),
+            with_output_to(string(S0),
+                           print_message_lines(current_output, '', Lines)),
+            split_string(S0, "", "\n ", [S])
+          ),
+          _,
+          format(string(S), "~q", [E])).

@@ -39,6 +39,12 @@ class KnowledgeBase {
     std::string journal_dir;              // "" = no persistence
     // fsync the journal every N steps (1 = every step).
     int fsync_every_steps = 1;
+    // A journal with a corrupt record (bad checksum or content, not just a
+    // partial last record) makes Open() fail with kCorrupt and leaves the
+    // file untouched. With this set, Open() instead keeps the valid prefix,
+    // moves the rest to <journal>.corrupt-<offset> and continues
+    // (journal_warning() says what was set aside).
+    bool recover_corrupt_journal = false;
   };
 
   // Initialises the Prolog runtime if needed, loads scene.pl, the rule files
@@ -56,6 +62,9 @@ class KnowledgeBase {
   // Last committed step (-1 before any) and its beliefs.
   int64_t now() const;
   perception::FactSet current() const;
+
+  // Non-empty after Open() recovered from a corrupt journal.
+  const std::string& journal_warning() const;
 
   // Called after each successful commit, in the committing thread, after the
   // transaction is visible. Listeners must be quick and must not commit.
