@@ -12,6 +12,7 @@
 #include <cmath>
 #include <cstring>
 #include <filesystem>
+#include <fstream>
 #include <limits>
 
 #include <fmt/format.h>
@@ -116,15 +117,43 @@ Result<PcdFrame> ReadPcdFrame(const std::string& path) {
         0) {
       return Status::Corrupt(fmt::format("{}: unreadable PCD header", path));
     }
-    // Truncation check for binary data (PCL does not always notice).
-    const auto file_size = fs::file_size(path, ec);
-    if (data_type == 1 && !ec) {
-      const uint64_t need = static_cast<uint64_t>(data_idx) +
-                            static_cast<uint64_t>(header_only.width) * header_only.height *
-                                header_only.point_step;
-      if (file_size < need) {
-        return Status::Corrupt(fmt::format("{}: truncated PCD (binary data needs {} bytes, file has {})",
-                                           path, need, file_size));
+    // Validate the header before PCDReader::read: PCL 1.13 crashes on some
+    // damaged files (e.g. a header without points) instead of failing.
+    if (header_only.fields.empty()) {
+      return Status::Corrupt(fmt::format("{}: not a PCD file (no FIELDS in the header)", path));
+    }
+    if (static_cast<uint64_t>(header_only.width) * header_only.height == 0 || header_only.point_step == 0) {
+      return Status::Corrupt(fmt::format("{}: PCD header declares no points", path));
+    }
+    if (header_only.height <= 1) {
+      return Status::InvalidArgument(fmt::format(
+          "{}: PCD is not organized ({}x{}); an image-shaped cloud is needed", path, header_only.width,
+          header_only.height));
+    }
+    if (!FindField(header_only, "x") || !FindField(header_only, "y") || !FindField(header_only, "z")) {
+      return Status::InvalidArgument(fmt::format("{}: PCD has no x/y/z fields", path));
+    }
+    const uint64_t payload =
+        static_cast<uint64_t>(header_only.width) * header_only.height * header_only.point_step;
+    const uint64_t file_size = fs::file_size(path, ec);
+    if (ec) return Status::IoError(fmt::format("{}: cannot stat: {}", path, ec.message()));
+    if (data_type == 1 && file_size < data_idx + payload) {
+      return Status::Corrupt(fmt::format("{}: truncated PCD (binary data needs {} bytes, file has {})", path,
+                                         data_idx + payload, file_size - std::min<uint64_t>(file_size, data_idx)));
+    }
+    if (data_type == 2) {
+      uint32_t sizes[2] = {0, 0};
+      std::ifstream in(path, std::ios::binary);
+      in.seekg(data_idx);
+      in.read(reinterpret_cast<char*>(sizes), sizeof(sizes));
+      if (!in) return Status::Corrupt(fmt::format("{}: truncated PCD (no compressed data)", path));
+      if (static_cast<uint64_t>(data_idx) + 8 + sizes[0] > file_size) {
+        return Status::Corrupt(fmt::format("{}: truncated PCD (compressed data needs {} bytes, file has {})", path,
+                                           sizes[0], file_size - std::min<uint64_t>(file_size, data_idx + 8)));
+      }
+      if (sizes[1] != payload) {
+        return Status::Corrupt(fmt::format("{}: damaged PCD (uncompressed size {} but the header needs {})", path,
+                                           sizes[1], payload));
       }
     }
     rc = reader.read(path, cloud, origin, orientation, version);
