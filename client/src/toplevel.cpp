@@ -89,7 +89,7 @@ bool EndsWithFullStop(std::string_view text) {
       ++i;
       continue;
     }
-    ended = false;
+    // Comments do not change whether the text ended with a full stop.
     if (c == '%') {
       while (i < text.size() && text[i] != '\n') ++i;
       continue;
@@ -100,6 +100,7 @@ bool EndsWithFullStop(std::string_view text) {
       i = end + 2;
       continue;
     }
+    ended = false;
     if (c == '0' && i + 1 < text.size() && text[i + 1] == '\'') {
       // 0'c character code: skip the quote and the (possibly escaped) char.
       i += 2;

@@ -181,5 +181,23 @@ TEST(ToplevelTest, FormatsLikeSwiToplevel) {
   EXPECT_EQ(AnswersToJson({}), R"({"result":"false","solutions":[]})");
 }
 
+TEST(ToplevelTest, EndsWithFullStop) {
+  EXPECT_TRUE(EndsWithFullStop("on(X, Y)."));
+  EXPECT_TRUE(EndsWithFullStop("member(X,\n [a,b]).  \n"));
+  EXPECT_TRUE(EndsWithFullStop("X = 1.5."));
+  EXPECT_TRUE(EndsWithFullStop("X = 'a.'.% done"));
+  EXPECT_FALSE(EndsWithFullStop("on(X, Y)"));
+  EXPECT_FALSE(EndsWithFullStop("member(X,"));
+  EXPECT_FALSE(EndsWithFullStop("X = 1.5"));
+  EXPECT_FALSE(EndsWithFullStop("X = 'a."));        // open quote
+  EXPECT_FALSE(EndsWithFullStop("X = \"a. b"));     // open string
+  EXPECT_FALSE(EndsWithFullStop("T =.. L"));
+  EXPECT_FALSE(EndsWithFullStop("X = a % comment."));
+  EXPECT_FALSE(EndsWithFullStop("X = a /* open."));
+  EXPECT_TRUE(EndsWithFullStop("X = a /* c. */ ."));
+  EXPECT_TRUE(EndsWithFullStop("X = 0'. ."));
+  EXPECT_FALSE(EndsWithFullStop(""));
+}
+
 }  // namespace
 }  // namespace scenekb::client
