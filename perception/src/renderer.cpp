@@ -256,10 +256,11 @@ float ValueNoise(float x, float y, uint64_t salt) {
 float TextureFactor(const Surface& s, const Vec3f& p) {
   const float k = s.texture_scale;
   if (s.texture == "wood") {
-    const float w = p.x() / k + 0.6f * std::sin(2.0f * static_cast<float>(M_PI) * p.y() / (6 * k)) +
-                    0.8f * ValueNoise(p.x() / (3 * k), p.y() / (3 * k), 11);
+    // Grain along y: stripes across x, gently bent, with some fibre noise.
+    const float w = p.x() / k + 0.15f * std::sin(2.0f * static_cast<float>(M_PI) * p.y() / (8 * k)) +
+                    0.5f * ValueNoise(p.x() / (2 * k), p.y() / (10 * k), 11);
     const float stripe = 0.5f + 0.5f * std::sin(2.0f * static_cast<float>(M_PI) * w);
-    return 0.86f + 0.14f * stripe;
+    return 0.9f + 0.07f * stripe + 0.03f * ValueNoise(p.x() / (0.1f * k), p.y() / (2 * k), 13);
   }
   if (s.texture == "checker") {
     const int c = static_cast<int>(std::floor(p.x() / k)) + static_cast<int>(std::floor(p.y() / k));
