@@ -28,20 +28,27 @@
     READERS AND ISOLATION. With SWI-Prolog 9 a query made of several calls
     may see different database generations between its calls if a commit
     happens meanwhile (e.g. on(a,b) from step 7, then on_table(a) from step
-    8). Run each client query inside snapshot/1:
+    8). snapshot/1 does NOT fix this in Debian's 9.0.4: measured here, a
+    reader inside snapshot/1 still sees part of a concurrently committed
+    transaction (~1 in 1,000 reads under a 20 kHz writer; also when the
+    snapshot starts only after the writer's transaction/1 returned). Plain
+    reads are consistent when no commit runs between the first and last
+    call of the query. So the KB uses a sequence lock:
 
-        snapshot(findall(Template, Goal, Answers))
+        isolated_findall(Template, Goal, Answers)
 
-    snapshot/1 gives the goal the database as it was when the snapshot
-    started (a whole committed step: the commit is one transaction) and
-    discards any change the goal makes. It is deterministic (like once/1),
-    so collect all answers inside it. The one exception is wait_change/4,5:
-    it blocks waiting for other threads' commits, which SWI forbids inside
-    a transaction/snapshot (permission_error(thread, wait, _)); run it
-    outside a snapshot — it takes its own consistent snapshots for each
-    evaluation. query_isolated/2 does exactly this dispatch.
+    runs findall/3 between two reads of the commit sequence number (odd
+    while a commit runs); if a commit ran meanwhile it re-runs the goal
+    (up to 3 times) and then falls back to running it under the commit
+    mutex, so it always returns the answers of ONE committed step. Goal
+    must be free of side effects (it may run more than once): use it for
+    read-role queries. query_isolated/2 is the same for the server
+    (Solutions = instances of Goal). wait_change/4,5 uses it internally
+    and must not be run inside snapshot/1 or transaction/1 (it waits for
+    other threads' commits, which SWI forbids in a transaction).
 
-    DYNAMIC STATE (all here, nothing else is dynamic):
+    DYNAMIC STATE (all here, nothing else is dynamic; plus the flag
+    scene_commit_seq and the mutex scene_commit, see isolated_findall/3):
       the belief predicates above, now/1, stamp/2, executed/3,
       hist_open(Key, Fact, From)              belief holding since From
       hist_closed(Key, Fact, From, To, Until) held at steps From..To,
@@ -65,7 +72,7 @@
             above/2, stack_of/2, can/1,
             belief/1, schema/1,
             wait_change/4, wait_change/5,
-            query_isolated/2,
+            query_isolated/2, isolated_findall/3,
             record_executed/3, load_rules/1
           ]).
 :- use_module(library(error)).
@@ -362,8 +369,13 @@ state_from_checkpoint(C, CpFacts, T, Facts) :-
 %   wakes wait_change/4,5. Not exported; for the C++ KB (and tests) only.
 
 '$kb_commit'(Step, Stamp, Added, Removed) :-
-    transaction(commit_(Step, Stamp, Added, Removed)),
+    with_mutex(scene_commit, commit_locked(Step, Stamp, Added, Removed)),
     thread_update(true, [module(scene)]).
+
+commit_locked(Step, Stamp, Added, Removed) :-
+    flag(scene_commit_seq, S0, S0 + 1),             % odd: commit running
+    call_cleanup(transaction(commit_(Step, Stamp, Added, Removed)),
+                 flag(scene_commit_seq, S1, S1 + 1)).  % even again
 
 commit_(Step, Stamp, Added, Removed) :-
     retract(now(Prev)),
@@ -422,7 +434,11 @@ maybe_checkpoint(Step) :-
 
 record_executed(Action, T, Outcome) :-
     must_be(callable, Action),
-    must_be(oneof([success, failure]), Outcome),
+    (   memberchk(Outcome, [success, failure])
+    ->  true
+    ;   must_be(atom, Outcome),
+        domain_error(outcome, Outcome)
+    ),
     (   var(T)
     ->  now(T)
     ;   must_be(integer, T)
@@ -498,7 +514,9 @@ syntax_context(_, _, 0, 0, 0).
 :- meta_predicate
     wait_change(0, +, -, -),
     wait_change(0, +, -, -, +),
-    query_isolated(0, -).
+    query_isolated(0, -),
+    isolated_findall(?, 0, -),
+    isolated_findall(?, 0, -, +).
 
 %!  wait_change(:Goal, +Since, -Added, -Removed) is det.
 %!  wait_change(:Goal, +Since, -Added, -Removed, +Timeout) is det.
@@ -510,10 +528,11 @@ syntax_context(_, _, 0, 0, 0).
 %
 %   Semantics. The solutions at Since are those of Goal evaluated against
 %   the belief state of step Since: the live state if Since >= now,
-%   otherwise the state reconstructed from the history (state_at/2, inside
-%   a discarded snapshot), so derived rules such as can/1 work too (but
-%   Goal sees now/1, stamp/2, history and executed/3 as they are). The
-%   current solutions are evaluated in a snapshot after each commit. If the
+%   otherwise the state reconstructed from the history (state_at/2, put
+%   in place of the beliefs inside a discarded snapshot/1), so derived
+%   rules such as can/1 work too (but Goal sees now/1, stamp/2, history and
+%   executed/3 as they are). The current solutions are evaluated with
+%   isolated_findall/3 after each commit. If the
 %   sets already differ when called, it returns at once. The baseline stays
 %   the set at Since, so a change that is undone before the waiter looked
 %   again is not reported.
@@ -533,7 +552,11 @@ wait_change(M:Goal, Since, Added, Removed, Timeout) :-
     must_be(integer, Since),
     (   Timeout == inf
     ->  Deadline = inf
-    ;   must_be(nonneg, Timeout),
+    ;   must_be(number, Timeout),
+        (   Timeout >= 0
+        ->  true
+        ;   domain_error(nonneg_seconds, Timeout)
+        ),
         get_time(T0),
         Deadline is T0 + Timeout
     ),
@@ -545,7 +568,7 @@ wait_change(M:Goal, Since, Added, Removed, Timeout) :-
     wait_loop(M:Goal, Base, Deadline, Added, Removed).
 
 wait_loop(MG, Base, Deadline, Added, Removed) :-
-    snapshot(( now(N), solutions(MG, Cur) )),
+    isolated_findall(N-Cur, ( now(N), solutions(MG, Cur) ), [N-Cur]),
     (   Cur \== Base
     ->  ord_subtract(Cur, Base, Added),
         ord_subtract(Base, Cur, Removed)
@@ -560,17 +583,49 @@ solutions(M:Goal, Set) :-
     sort(L, Set).
 
 solutions_at(MG, Since, Set) :-
-    snapshot(solutions_at_(MG, Since, Set)).
+    isolated_findall(Now-Facts,
+                     ( now(Now),
+                       (   Since >= Now
+                       ->  Facts = current
+                       ;   state_at(Since, Facts)
+                       )
+                     ),
+                     [_-Facts]),
+    (   Facts == current
+    ->  isolated_findall(S, solutions(MG, S), [Set])
+    ;   % Evaluate Goal against the beliefs of step Since: replace the
+        % beliefs by Facts in a snapshot, whose changes are discarded.
+        snapshot(( forall(( schema(Spec), functor(Spec, N, A),
+                            functor(H, N, A) ),
+                          retractall(H)),
+                   forall(member(F, Facts), assertz(F)),
+                   solutions(MG, Set)
+                 ))
+    ).
 
-solutions_at_(MG, Since, Set) :-
-    now(Now),
-    (   Since >= Now
-    ->  solutions(MG, Set)
-    ;   state_at(Since, Facts),
-        forall(( schema(Spec), functor(Spec, N, A), functor(H, N, A) ),
-               retractall(H)),
-        forall(member(F, Facts), assertz(F)),
-        solutions(MG, Set)
+%!  isolated_findall(+Template, :Goal, -List) is det.
+%
+%   Like findall/3, but all of Goal's calls see the beliefs of one
+%   committed step (see READERS AND ISOLATION above). Goal must be free of
+%   side effects: it may be run more than once.
+
+isolated_findall(Template, Goal, List) :-
+    isolated_findall(Template, Goal, List, 3).
+
+isolated_findall(Template, Goal, List, Tries) :-
+    flag(scene_commit_seq, S0, S0),
+    (   Tries =< 0
+    ->  with_mutex(scene_commit, findall(Template, Goal, List))
+    ;   S0 mod 2 =:= 1
+    ->  with_mutex(scene_commit, true),            % wait for the commit
+        isolated_findall(Template, Goal, List, Tries)
+    ;   findall(Template, Goal, List0),
+        flag(scene_commit_seq, S1, S1),
+        (   S1 =:= S0
+        ->  List = List0
+        ;   Tries1 is Tries - 1,
+            isolated_findall(Template, Goal, List, Tries1)
+        )
     ).
 
 %   '$kb_wait_commit'(+Seen, +Deadline) is semidet.
@@ -589,15 +644,15 @@ solutions_at_(MG, Since, Set) :-
 %!  query_isolated(:Goal, -Solutions) is det.
 %
 %   Solutions is the list of instances of Goal, evaluated in one
-%   consistent snapshot of the KB — the recommended way for the server to
-%   run a client query. A goal that is (or whose conjunction contains)
-%   wait_change/4,5 runs outside a snapshot, because it must wait for other
-%   threads' commits; it takes its own snapshots.
+%   consistent state of the KB (isolated_findall/3) — the recommended way
+%   for the server to run a read-role query. A goal that is (or whose
+%   conjunction contains) wait_change/4,5 is run once with plain findall/3:
+%   it waits for other threads' commits and isolates its own evaluations.
 
 query_isolated(M:Goal, Solutions) :-
     (   contains_wait(Goal)
     ->  findall(Goal, M:Goal, Solutions)
-    ;   snapshot(findall(Goal, M:Goal, Solutions))
+    ;   isolated_findall(Goal, M:Goal, Solutions)
     ).
 
 contains_wait(G) :-
@@ -623,6 +678,7 @@ sandbox:safe_primitive(scene:'$kb_wait_commit'(_, _)).
 sandbox:safe_meta(scene:wait_change(G, _, _, _), [G]).
 sandbox:safe_meta(scene:wait_change(G, _, _, _, _), [G]).
 sandbox:safe_meta(scene:query_isolated(G, _), [G]).
+sandbox:safe_meta(scene:isolated_findall(_, G, _), [G]).
 sandbox:safe_primitive(scene:belief(_)).
 
 		 /*******************************
@@ -635,7 +691,11 @@ sandbox:safe_primitive(scene:belief(_)).
 %   KnowledgeBase starts empty before replaying its journal).
 
 '$kb_reset' :-
-    transaction(reset_),
+    with_mutex(scene_commit,
+               ( flag(scene_commit_seq, S0, S0 + 1),
+                 call_cleanup(transaction(reset_),
+                              flag(scene_commit_seq, S1, S1 + 1))
+               )),
     thread_update(true, [module(scene)]).
 
 reset_ :-

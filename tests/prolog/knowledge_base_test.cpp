@@ -167,7 +167,7 @@ TEST(KnowledgeBaseTest, AtomsWithQuotesAndIntegersRoundTrip) {
 // Readers in their own threads never see a torn step: each step has either
 // on(a,b) (and not on_table(a)) or on_table(a) (and not on(a,b)), plus a
 // step counter fact that must match now/1.
-TEST(KnowledgeBaseTest, DISABLED_ConcurrentReadersNeverSeeATornStep) {
+TEST(KnowledgeBaseTest, ConcurrentReadersNeverSeeATornStep) {
   auto kb = OpenKb();
   ASSERT_TRUE(kb);
   auto step_facts = [](int64_t step) {
@@ -198,8 +198,9 @@ TEST(KnowledgeBaseTest, DISABLED_ConcurrentReadersNeverSeeATornStep) {
       while (!stop) {
         // One isolated query: now, the counter and both relations.
         auto ans = Query("N-C-X-Y",
-                         "snapshot((now(N), confidence(a,C),"
-                         " (on(a,b) -> X = 1 ; X = 0), (on_table(a) -> Y = 1 ; Y = 0)))");
+                         "isolated_findall(N-C-X-Y, (now(N), confidence(a,C),"
+                         " (on(a,b) -> X = 1 ; X = 0), (on_table(a) -> Y = 1 ; Y = 0)),"
+                         " [N-C-X-Y])");
         if (ans.size() != 1 || ans[0].rfind("EXCEPTION", 0) == 0) {
           ++errors;
           continue;
