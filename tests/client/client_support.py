@@ -91,6 +91,34 @@ def run_cli(args, port, password, stdin_text=None, timeout=30, env_extra=None):
                           capture_output=True, text=True, timeout=timeout, env=env)
 
 
+class LineReader:
+    """Reads a subprocess's stdout line by line with a deadline."""
+
+    def __init__(self, proc):
+        self.proc = proc
+        self.buf = b""
+        self.lines = []
+
+    def expect(self, line, timeout=15.0):
+        """Waits for the next line; returns it (or None on timeout/EOF)."""
+        import select
+        deadline = time.time() + timeout
+        fd = self.proc.stdout.fileno()
+        while b"\n" not in self.buf and time.time() < deadline:
+            r, _, _ = select.select([fd], [], [], 0.1)
+            if r:
+                data = os.read(fd, 4096)
+                if not data:
+                    break
+                self.buf += data
+        if b"\n" not in self.buf:
+            return None
+        got, self.buf = self.buf.split(b"\n", 1)
+        got = got.decode()
+        self.lines.append(got)
+        return got
+
+
 class Checker:
     """Collects failures so one run reports all of them."""
 

@@ -141,22 +141,23 @@ def test_watch(c, srv):
     commit = lambda facts: cs.run_cli(["query", f"scene_commit({facts})"], srv.port, srv.password)
     commit("[on(a, b), clear(a)]")
     w = subprocess.Popen([cs.scenekb_cli(), "--port", str(srv.port), "watch", "on(X, Y)", "--count", "4"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    time.sleep(0.5)
-    commit("[on(a, b), on(c, a)]")
-    time.sleep(0.3)
-    commit("[on(c, a), clear(b)]")           # unrelated change to clear/1 too
-    time.sleep(0.3)
-    commit("[on(c, a), clear(b), clear(d)]")  # no on/2 change: no output
-    time.sleep(0.3)
-    commit("[]")
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    out = cs.LineReader(w)
+    # Each commit waits for the line it must produce, so a loaded machine
+    # cannot merge two steps into one change.
     try:
-        out, err = w.communicate(timeout=15)
-    except subprocess.TimeoutExpired:
+        c.eq("watch initial", out.expect("+ on(a,b)"), "+ on(a,b)")
+        commit("[on(a, b), on(c, a)]")
+        c.eq("watch addition", out.expect("+ on(c,a)"), "+ on(c,a)")
+        commit("[on(c, a), clear(b)]")           # unrelated change to clear/1 too
+        c.eq("watch removal", out.expect("- on(a,b)"), "- on(a,b)")
+        commit("[on(c, a), clear(b), clear(d)]")  # no on/2 change: no output
+        commit("[]")
+        c.eq("watch last removal", out.expect("- on(c,a)"), "- on(c,a)")
+        c.eq("watch exit after --count", w.wait(timeout=15), 0)
+    finally:
         w.kill()
-        out, err = w.communicate()
-    c.eq("watch lines", out, "+ on(a,b)\n+ on(c,a)\n- on(a,b)\n- on(c,a)\n")
-    c.eq("watch exit", w.returncode, 0)
+        w.wait()
 
 
 def main():

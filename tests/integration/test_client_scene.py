@@ -26,21 +26,20 @@ def commit(srv, step, facts):
 def test_watch(c, srv):
     env = dict(os.environ, SCENEKB_PASSWORD=srv.password)
     w = subprocess.Popen([cs.scenekb_cli(), "--port", str(srv.port), "watch", "on(X, Y)", "--count", "3"],
-                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    time.sleep(0.5)
-    commit(srv, 2, UNSTACKED)
-    time.sleep(0.3)
-    commit(srv, 3, UNSTACKED.replace("clear(a), ", ""))  # no on/2 change: nothing printed
-    time.sleep(0.3)
-    commit(srv, 4, ON_B)
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    out = cs.LineReader(w)
     try:
-        out, err = w.communicate(timeout=15)
-    except subprocess.TimeoutExpired:
+        c.eq("watch initial (real scene.pl)", out.expect("+ on(c,a)"), "+ on(c,a)")
+        commit(srv, 2, UNSTACKED)
+        c.eq("watch removal", out.expect("- on(c,a)"), "- on(c,a)")
+        commit(srv, 3, UNSTACKED.replace("clear(a), ", ""))  # no on/2 change: nothing printed
+        commit(srv, 4, ON_B)
+        c.eq("watch addition", out.expect("+ on(a,b)"), "+ on(a,b)")
+        c.eq("watch exit", w.wait(timeout=15), 0)
+        c.eq("watch stderr", w.stderr.read().decode(), "")
+    finally:
         w.kill()
-        out, err = w.communicate()
-    c.eq("watch on real scene.pl", out, "+ on(c,a)\n- on(c,a)\n+ on(a,b)\n")
-    c.eq("watch exit", w.returncode, 0)
-    c.eq("watch stderr", err, "")
+        w.wait()
 
 
 def planner():
