@@ -1,0 +1,111 @@
+// Pipeline: one perception step per frame — segmentation, LINE-MOD + HS
+// recognition, reasoning about unknown objects (and learning their models),
+// the world model and the spatial relations — ending in the FactSet the KB
+// commits (DESIGN.md "Data flow of one frame", steps 2-6).
+//
+// Unknown objects: a segment that no detection explains is reasoned about
+// once (shape and color from the most similar known models, paper §3.2) and
+// remembered as a pending unknown at its world position. Its segmentation
+// detections carry the reasoned shape and color. When the same pending
+// unknown has been seen in `learn_after_frames` frames, its model is learned
+// (templates from the segment's mask, HS histogram), added to the library
+// (saved when the library has a directory) and given to the recognizer, so
+// it is recognised as itself from then on. Detections of learned models keep
+// their model's shape and color but assert no type, so the object stays
+// unknown/1 with an `unknown_N` id.
+//
+// Thread-safety: none; one thread calls Process(). The model library is
+// owned by the pipeline.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "scenekb/perception/detection.h"
+#include "scenekb/perception/fact_set.h"
+#include "scenekb/perception/frame.h"
+#include "scenekb/perception/model_library.h"
+#include "scenekb/perception/recognizer.h"
+#include "scenekb/perception/relations.h"
+#include "scenekb/perception/segment.h"
+#include "scenekb/perception/segmentation.h"
+#include "scenekb/perception/unknown_objects.h"
+#include "scenekb/perception/world_model.h"
+#include "scenekb/status.h"
+
+namespace scenekb::perception {
+
+struct PipelineConfig {
+  Scenario scenario = Scenario::kTabletop;
+  Segmenter::Config segmentation = Segmenter::Config::Tabletop();
+  RecognizerConfig recognition = RecognizerConfig::Tabletop();
+  UnknownObjectConfig unknown = UnknownObjectConfig::Tabletop();
+  WorldModelConfig world;
+
+  // Model library directory ("" = none: only segmentation, nothing learned
+  // persists). Created when missing.
+  std::string models_dir;
+  bool learn_unknown = true;
+  int learn_after_frames = 3;         // sightings of a pending unknown before learning
+  double pending_match_m = 0.06;      // world-frame distance that is the same pending unknown
+  int pending_forget_frames = 30;     // drop pending unknowns not seen for this long
+
+  // Defaults of the paper for the scenario (thresholds 90 % / 80 %, ...).
+  static PipelineConfig For(Scenario scenario);
+};
+
+struct StepTimings {
+  double segmentation_ms = 0, recognition_ms = 0, unknown_ms = 0, world_ms = 0, facts_ms = 0;
+  double total_ms() const { return segmentation_ms + recognition_ms + unknown_ms + world_ms + facts_ms; }
+};
+
+struct StepResult {
+  int64_t step = 0;
+  SegmentationResult segmentation;
+  std::vector<Detection> detections;   // all sources, as given to the world model
+  std::vector<std::string> learned;    // names of models learned in this step
+  FactSet facts;                       // the believed facts after this step
+  StepTimings timings;
+};
+
+class Pipeline {
+ public:
+  // Validates the configuration and loads the model library (a model that
+  // fails to load is reported in load_errors() and skipped).
+  static Result<std::unique_ptr<Pipeline>> Create(const PipelineConfig& config);
+
+  // Processes one frame as step `step` (steps must increase). A frame that
+  // cannot be segmented (no support plane, bad images) returns its error and
+  // leaves the world model unchanged, so the caller logs it and goes on.
+  Result<StepResult> Process(const Frame& frame, int64_t step);
+
+  const WorldModel& world() const { return world_; }
+  const ModelLibrary& library() const { return library_; }
+  const std::vector<Status>& load_errors() const { return library_.load_errors(); }
+  const PipelineConfig& config() const { return config_; }
+
+ private:
+  struct PendingUnknown {
+    Eigen::Vector3d position_world;
+    std::string shape, color;
+    int sightings = 0;
+    int64_t last_step = 0;
+    bool learn_failed = false;
+  };
+
+  Pipeline(const PipelineConfig& config, WorldModel world);
+  // Index of the pending unknown nearest to the position, or -1.
+  int FindPending(const Eigen::Vector3d& position_world) const;
+
+  PipelineConfig config_;
+  Segmenter segmenter_;
+  Recognizer recognizer_;
+  UnknownObjectReasoner reasoner_;
+  WorldModel world_;
+  ModelLibrary library_;
+  std::vector<PendingUnknown> pending_;
+};
+
+}  // namespace scenekb::perception

@@ -1,0 +1,185 @@
+#include "scenekb/perception/pipeline.h"
+
+#include <chrono>
+#include <utility>
+
+namespace scenekb::perception {
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double MsSince(Clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+}
+
+Eigen::Vector3d SegmentWorldCenter(const Frame& frame, const Segment& s) {
+  return frame.world_T_camera * s.center_camera;
+}
+
+}  // namespace
+
+PipelineConfig PipelineConfig::For(Scenario scenario) {
+  PipelineConfig c;
+  c.scenario = scenario;
+  const bool ground = scenario == Scenario::kGround;
+  c.segmentation = ground ? Segmenter::Config::Ground() : Segmenter::Config::Tabletop();
+  c.recognition = ground ? RecognizerConfig::Ground() : RecognizerConfig::Tabletop();
+  c.unknown = ground ? UnknownObjectConfig::Ground() : UnknownObjectConfig::Tabletop();
+  c.world.relations.scenario = scenario;
+  return c;
+}
+
+Result<std::unique_ptr<Pipeline>> Pipeline::Create(const PipelineConfig& config) {
+  if (Status st = config.segmentation.Validate(); !st.ok()) return st;
+  if (Status st = config.recognition.Validate(); !st.ok()) return st;
+  if (config.learn_after_frames < 1 || !(config.pending_match_m > 0) ||
+      config.pending_forget_frames < 1) {
+    return Status::InvalidArgument(
+        "pipeline: learn_after_frames, pending_match_m and pending_forget_frames must be positive");
+  }
+  auto world = WorldModel::Create(config.world);
+  if (!world.ok()) return world.status();
+  std::unique_ptr<Pipeline> p(new Pipeline(config, std::move(world).value()));
+  if (!config.models_dir.empty()) {
+    if (Status st = p->library_.Load(config.models_dir, /*create=*/true); !st.ok()) return st;
+  }
+  if (!p->library_.empty()) {
+    // Models that do not fit the recognizer are skipped and reported; the
+    // rest are used, so this is not fatal.
+    (void)p->recognizer_.SetModels(p->library_);
+  }
+  return p;
+}
+
+Pipeline::Pipeline(const PipelineConfig& config, WorldModel world)
+    : config_(config),
+      segmenter_(config.segmentation),
+      recognizer_(config.recognition),
+      reasoner_(config.unknown),
+      world_(std::move(world)) {}
+
+int Pipeline::FindPending(const Eigen::Vector3d& position_world) const {
+  int best = -1;
+  double best_d = config_.pending_match_m;
+  for (size_t i = 0; i < pending_.size(); ++i) {
+    double d = (pending_[i].position_world - position_world).norm();
+    if (d <= best_d) {
+      best_d = d;
+      best = static_cast<int>(i);
+    }
+  }
+  return best;
+}
+
+Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
+  StepResult out;
+  out.step = step;
+
+  auto t0 = Clock::now();
+  auto seg = segmenter_.Segment(frame);
+  out.timings.segmentation_ms = MsSince(t0);
+  if (!seg.ok()) {
+    return Status(seg.status().code() == Status::Code::kNotFound
+                      ? Status::NotFound(frame.name + ": " + seg.status().message())
+                      : Status::InvalidArgument(frame.name + ": " + seg.status().message()));
+  }
+  out.segmentation = std::move(seg).value();
+
+  t0 = Clock::now();
+  if (!recognizer_.models().empty()) {
+    auto rec = recognizer_.Recognize(frame, &out.segmentation);
+    if (!rec.ok()) return Status::InvalidArgument(frame.name + ": " + rec.status().message());
+    for (auto& d : rec->detections) {
+      auto model = library_.Find(d.model);
+      // A learned model names an object whose type nobody told us: it keeps
+      // its reasoned shape and color but asserts no type (DESIGN.md step 5).
+      if (model && model->learned) d.type.clear();
+      out.detections.push_back(std::move(d));
+    }
+  }
+  out.timings.recognition_ms = MsSince(t0);
+
+  // Unknown objects: reasoning (once per pending unknown) and learning.
+  t0 = Clock::now();
+  std::vector<int> unexplained = reasoner_.UnexplainedSegments(out.segmentation, out.detections);
+  // Index into pending_ per segment id (-1: none); indices, because
+  // pending_ grows while we go.
+  std::vector<int> pending_of_segment(out.segmentation.segments.size() + 1, -1);
+  for (int id : unexplained) {
+    const Segment* s = nullptr;
+    for (const auto& cand : out.segmentation.segments) {
+      if (cand.id == id) s = &cand;
+    }
+    if (!s) continue;
+    Eigen::Vector3d pw = SegmentWorldCenter(frame, *s);
+    int index = FindPending(pw);
+    if (index < 0) {
+      PendingUnknown fresh;
+      fresh.position_world = pw;
+      auto reasoned = reasoner_.Reason(frame, *s, library_);
+      if (reasoned.ok()) {
+        fresh.shape = reasoned->model.shape;
+        fresh.color = reasoned->model.color;
+      }
+      pending_.push_back(std::move(fresh));
+      index = static_cast<int>(pending_.size()) - 1;
+    }
+    PendingUnknown* p = &pending_[index];
+    if (p->last_step != step) ++p->sightings;
+    p->last_step = step;
+    p->position_world = 0.7 * p->position_world + 0.3 * pw;
+    if (config_.learn_unknown && !p->learn_failed && p->sightings >= config_.learn_after_frames) {
+      auto learned = reasoner_.Learn(frame, *s, library_);
+      if (learned.ok()) {
+        out.learned.push_back(learned->model.name);
+        (void)recognizer_.SetModels(library_);
+        p->sightings = -1;  // marks "learned": removed below
+      } else {
+        p->learn_failed = true;  // e.g. too few features: stays a segment-only unknown
+      }
+    }
+    if (static_cast<size_t>(id) < pending_of_segment.size()) pending_of_segment[id] = index;
+  }
+
+  // Every segment is a detection of source `segmentation` (similarity 1).
+  for (const auto& s : out.segmentation.segments) {
+    Detection d;
+    d.source = DetectionSource::kSegmentation;
+    d.similarity = 1.0;
+    d.bbox = s.bbox;
+    d.mask = s.mask;
+    d.has_box = true;
+    d.box = s.box;
+    d.position_world = SegmentWorldCenter(frame, s);
+    d.segment_id = s.id;
+    if (static_cast<size_t>(s.id) < pending_of_segment.size() && pending_of_segment[s.id] >= 0) {
+      const PendingUnknown* p = &pending_[pending_of_segment[s.id]];
+      d.shape = p->shape.empty() ? "none" : p->shape;
+      d.color = p->color.empty() ? "none" : p->color;
+    }
+    out.detections.push_back(std::move(d));
+  }
+  std::erase_if(pending_, [&](const PendingUnknown& p) {
+    return p.sightings < 0 || step - p.last_step > config_.pending_forget_frames;
+  });
+  out.timings.unknown_ms = MsSince(t0);
+
+  t0 = Clock::now();
+  WorldModelInput input;
+  input.step = step;
+  input.frame = &frame;
+  if (out.segmentation.has_support) input.support = out.segmentation.support;
+  input.detections = out.detections;
+  if (Status st = world_.Update(input); !st.ok()) {
+    return Status::InvalidArgument(frame.name + ": " + st.message());
+  }
+  out.timings.world_ms = MsSince(t0);
+
+  t0 = Clock::now();
+  out.facts = world_.BeliefFacts();
+  out.timings.facts_ms = MsSince(t0);
+  return out;
+}
+
+}  // namespace scenekb::perception
