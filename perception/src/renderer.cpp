@@ -17,11 +17,20 @@ using Vec3f = Eigen::Vector3f;
 
 constexpr float kNearClip = 0.02f;  // metres in front of the camera
 
+enum class Texture { kNone, kWood, kChecker, kNoise };
+
+Texture TextureByName(const std::string& n) {
+  if (n == "wood") return Texture::kWood;
+  if (n == "checker") return Texture::kChecker;
+  if (n == "noise") return Texture::kNoise;
+  return Texture::kNone;
+}
+
 struct Surface {
   Vec3f rgb = Vec3f(128, 128, 128);
   bool metal = false;
   bool dark = false;
-  std::string texture = "none";
+  Texture texture = Texture::kNone;
   float texture_scale = 0.05f;
   bool support_top = false;
 };
@@ -201,7 +210,7 @@ uint64_t Mix(uint64_t x) {
 
 class FastRng {
  public:
-  explicit FastRng(uint64_t seed) : s_(Mix(seed) | 1) {}
+  explicit FastRng(uint64_t seed) : s_(Mix(seed) | 1), table_(Table().data()) {}
   uint64_t Next() {  // xorshift64*
     s_ ^= s_ >> 12;
     s_ ^= s_ << 25;
@@ -209,7 +218,7 @@ class FastRng {
     return s_ * 0x2545F4914F6CDD1DULL;
   }
   float Uniform() { return static_cast<float>(Next() >> 40) * (1.0f / 16777216.0f); }
-  float Gauss() { return Table()[Next() >> 48]; }
+  float Gauss() { return table_[Next() >> 48]; }
 
  private:
   // 65536 N(0,1) quantiles: exact distribution shape, one lookup per sample.
@@ -234,6 +243,7 @@ class FastRng {
     return table;
   }
   uint64_t s_;
+  const float* table_;
 };
 
 float Hash2(int x, int y, uint64_t salt) {
@@ -255,18 +265,18 @@ float ValueNoise(float x, float y, uint64_t salt) {
 
 float TextureFactor(const Surface& s, const Vec3f& p) {
   const float k = s.texture_scale;
-  if (s.texture == "wood") {
+  if (s.texture == Texture::kWood) {
     // Grain along y: stripes across x, gently bent, with some fibre noise.
     const float w = p.x() / k + 0.15f * std::sin(2.0f * static_cast<float>(M_PI) * p.y() / (8 * k)) +
                     0.5f * ValueNoise(p.x() / (2 * k), p.y() / (10 * k), 11);
     const float stripe = 0.5f + 0.5f * std::sin(2.0f * static_cast<float>(M_PI) * w);
     return 0.9f + 0.07f * stripe + 0.03f * ValueNoise(p.x() / (0.1f * k), p.y() / (2 * k), 13);
   }
-  if (s.texture == "checker") {
+  if (s.texture == Texture::kChecker) {
     const int c = static_cast<int>(std::floor(p.x() / k)) + static_cast<int>(std::floor(p.y() / k));
     return (c & 1) ? 0.72f : 1.0f;
   }
-  if (s.texture == "noise") {
+  if (s.texture == Texture::kNoise) {
     return 0.8f + 0.2f * (0.6f * ValueNoise(p.x() / k, p.y() / k, 23) + 0.4f * ValueNoise(p.x() / (0.2f * k), p.y() / (0.2f * k), 29));
   }
   return 1.0f;
@@ -381,17 +391,17 @@ void Renderer::Impl::Build() {
   // Surfaces 0..2: support top, support sides/legs, floor.
   Surface top;
   top.rgb = sd.rgb.cast<float>();
-  top.texture = sd.texture;
+  top.texture = TextureByName(sd.texture);
   top.texture_scale = static_cast<float>(sd.texture_scale);
   top.metal = sd.material == "metal";
   top.support_top = true;
   Surface sides = top;
   sides.support_top = false;
   sides.rgb *= 0.8f;
-  sides.texture = "none";
+  sides.texture = Texture::kNone;
   Surface floor;
   floor.rgb = sd.floor_rgb.cast<float>();
-  floor.texture = "noise";
+  floor.texture = Texture::kNoise;
   floor.texture_scale = 0.3f;
   surfaces = {top, sides, floor};
 
@@ -624,7 +634,7 @@ RenderedFrame Renderer::Impl::Render(int index) const {
         }
         cos_view[pi] = nv;
         const float lambert = std::max(0.0f, n.dot(L));
-        const float tex = s.texture == "none" ? 1.0f : TextureFactor(s, pw);
+        const float tex = s.texture == Texture::kNone ? 1.0f : TextureFactor(s, pw);
         rgb = s.rgb * (tex * (ambient + diffuse * lambert) * gain);
         if (s.metal) {
           const Vec3f h = (L + view).normalized();
