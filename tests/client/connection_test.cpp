@@ -161,13 +161,15 @@ TEST_F(StockMqiTest, HeartbeatsKeepALongQueryAlive) {
   ConnectOptions o;
   o.port = static_cast<uint16_t>(server_->port());
   o.password = server_->password();
-  o.reply_timeout = std::chrono::milliseconds(2600);  // longer than the 2 s heartbeat
+  // Longer than the 2 s heartbeat period (with slack for a loaded machine),
+  // shorter than the query: only heartbeats can keep the call alive.
+  o.reply_timeout = std::chrono::milliseconds(3500);
   auto c = Connection::Connect(o);
   ASSERT_TRUE(c.ok());
-  auto r = (*c)->Query("sleep(3.0), X = done");
+  auto r = (*c)->Query("sleep(4.5), X = done");
   ASSERT_TRUE(r.ok()) << r.status().ToString();
   EXPECT_EQ((*r)[0].at("X"), Value::Atom("done"));
-  EXPECT_GE((*c)->last_heartbeats(), 1u);
+  EXPECT_GE((*c)->last_heartbeats(), 2u);
 }
 
 TEST_F(StockMqiTest, AsyncOneAtATime) {
