@@ -6,10 +6,12 @@
 //
 // Exit codes: 0 solutions (or a clean end), 1 the goal failed, 2 an error.
 // Subcommands live in the table in main(); `export` (issue 6) plugs in there.
+#include <fmt/format.h>
 #include <signal.h>
 #include <termios.h>
 #include <unistd.h>
 
+#include <CLI/CLI.hpp>
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -17,15 +19,12 @@
 #include <cstdlib>
 #include <iostream>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <optional>
 #include <set>
 #include <string>
 #include <thread>
 #include <vector>
-
-#include <CLI/CLI.hpp>
-#include <fmt/format.h>
-#include <nlohmann/json.hpp>
 
 #ifdef SCENEKB_HAVE_LIBEDIT
 #include <editline/readline.h>
@@ -61,7 +60,8 @@ void AddCommonOptions(CLI::App& app, CommonOptions& o) {
   app.add_option("--port", o.port, "server TCP port (default 7474, env SCENEKB_PORT)")
       ->check(CLI::Range(1, 65535));
   app.add_option("--unix", o.unix_socket, "connect to this Unix domain socket instead of TCP");
-  app.add_option("--password", o.password, "password (prefer --password-file or env SCENEKB_PASSWORD)");
+  app.add_option("--password", o.password,
+                 "password (prefer --password-file or env SCENEKB_PASSWORD)");
   app.add_option("--password-file", o.password_file, "file whose first line is the password");
   app.add_option("--connect-timeout", o.connect_timeout_s, "seconds to wait for the connection");
 }
@@ -165,7 +165,8 @@ std::string StripFullStop(std::string g) {
 // The solution set as printed instances, from a binding `L` = list of instances.
 scenekb::client::Result<std::set<std::string>> Instances(const Bindings& b) {
   const Value* l = b.Find("SCENEKB_L");
-  if (l == nullptr || !l->is_list()) return Status::ProtocolError("answer without the instance list");
+  if (l == nullptr || !l->is_list())
+    return Status::ProtocolError("answer without the instance list");
   std::set<std::string> out;
   for (const Value& v : l->args()) out.insert(v.ToString());
   return out;
@@ -256,7 +257,8 @@ class LineInput {
 #ifdef SCENEKB_HAVE_LIBEDIT
     if (tty_) {
       using_history();
-      if (const char* home = std::getenv("HOME")) history_file_ = std::string(home) + "/.scenekb_history";
+      if (const char* home = std::getenv("HOME"))
+        history_file_ = std::string(home) + "/.scenekb_history";
       if (!history_file_.empty()) read_history(history_file_.c_str());
     }
 #endif
@@ -310,7 +312,8 @@ class LineInput {
     }
     std::string s;
     if (!std::getline(std::cin, s)) return '\n';
-    auto it = std::find_if(s.begin(), s.end(), [](char ch) { return !std::isspace(static_cast<unsigned char>(ch)); });
+    auto it = std::find_if(s.begin(), s.end(),
+                           [](char ch) { return !std::isspace(static_cast<unsigned char>(ch)); });
     return it == s.end() ? '\n' : *it;
   }
 
@@ -455,19 +458,23 @@ int main(int argc, char** argv) {
   AddCommonOptions(app, common);
 
   QueryOptions q;
-  CLI::App* query = app.add_subcommand("query", "run a goal, print all solutions like the SWI toplevel");
+  CLI::App* query =
+      app.add_subcommand("query", "run a goal, print all solutions like the SWI toplevel");
   query->add_option("goal", q.goal, "Prolog goal, e.g. 'on(X, Y)'")->required();
   query->add_flag("--json", q.json, "print the solutions as JSON");
-  query->add_option("--timeout", q.timeout_s, "server-side time limit in seconds (0: server default, <0: none)");
+  query->add_option("--timeout", q.timeout_s,
+                    "server-side time limit in seconds (0: server default, <0: none)");
 
   WatchOptions w;
   CLI::App* watch = app.add_subcommand("watch", "print + / - lines as the goal's solutions change");
   watch->add_option("goal", w.goal, "Prolog goal, e.g. 'on(X, Y)'")->required();
-  watch->add_option("--timeout", w.timeout_s, "time limit of one wait in seconds (0: server default)");
+  watch->add_option("--timeout", w.timeout_s,
+                    "time limit of one wait in seconds (0: server default)");
   watch->add_option("--count", w.count, "exit after this many + / - lines");
   watch->add_flag("--no-initial", w.no_initial, "do not print the current solutions first");
 
-  CLI::App* console = app.add_subcommand("console", "interactive Prolog console against the live KB");
+  CLI::App* console =
+      app.add_subcommand("console", "interactive Prolog console against the live KB");
 
   CLI11_PARSE(app, argc, argv);
   ::signal(SIGPIPE, SIG_IGN);

@@ -3,6 +3,7 @@
 #include "scenekb/client/connection.h"
 
 #include <fcntl.h>
+#include <fmt/format.h>
 #include <netdb.h>
 #include <netinet/in.h>
 #include <netinet/tcp.h>
@@ -15,8 +16,6 @@
 #include <cstdlib>
 #include <cstring>
 #include <fstream>
-
-#include <fmt/format.h>
 
 namespace scenekb::client {
 namespace {
@@ -84,8 +83,8 @@ Result<int> OpenSocket(const ConnectOptions& o) {
     std::memcpy(addr.sun_path, o.unix_socket.c_str(), o.unix_socket.size() + 1);
     int fd = ::socket(AF_UNIX, SOCK_STREAM | SOCK_CLOEXEC, 0);
     if (fd < 0) return Status::IoError("socket: " + ErrnoText(errno));
-    if (!SetNonBlocking(fd) ||
-        ConnectWithTimeout(fd, reinterpret_cast<sockaddr*>(&addr), sizeof(addr), o.connect_timeout) < 0) {
+    if (!SetNonBlocking(fd) || ConnectWithTimeout(fd, reinterpret_cast<sockaddr*>(&addr),
+                                                  sizeof(addr), o.connect_timeout) < 0) {
       int e = errno;
       ::close(fd);
       return ConnectError(e, "unix:" + o.unix_socket);
@@ -111,7 +110,8 @@ Result<int> OpenSocket(const ConnectOptions& o) {
       last_errno = errno;
       continue;
     }
-    if (SetNonBlocking(fd) && ConnectWithTimeout(fd, ai->ai_addr, ai->ai_addrlen, o.connect_timeout) >= 0) {
+    if (SetNonBlocking(fd) &&
+        ConnectWithTimeout(fd, ai->ai_addr, ai->ai_addrlen, o.connect_timeout) >= 0) {
       break;
     }
     last_errno = errno;
@@ -148,7 +148,8 @@ Result<std::unique_ptr<Connection>> Connection::Connect(const ConnectOptions& op
   std::unique_ptr<Connection> c(new Connection(*fd, options));
   Status s = c->Send(options.password + ".\n");
   if (!s.ok()) return s;
-  milliseconds idle = options.connect_timeout.count() > 0 ? options.connect_timeout : milliseconds(5000);
+  milliseconds idle =
+      options.connect_timeout.count() > 0 ? options.connect_timeout : milliseconds(5000);
   // The handshake reply is true([[threads(Comm, Goal), version(Major, Minor)]]).
   for (;;) {
     auto frame = c->decoder_.Next();
@@ -180,14 +181,16 @@ Result<std::unique_ptr<Connection>> Connection::Connect(const ConnectOptions& op
         }
       }
       if (c->protocol_major_ != 1) {
-        return c->Fail(Status::ProtocolError(fmt::format(
-            "server speaks MQI {}.{}, this client needs 1.x", c->protocol_major_, c->protocol_minor_)));
+        return c->Fail(
+            Status::ProtocolError(fmt::format("server speaks MQI {}.{}, this client needs 1.x",
+                                              c->protocol_major_, c->protocol_minor_)));
       }
       return c;
     }
     auto ready = WaitFor(c->fd_, POLLIN, idle);
     if (!ready.ok()) return c->Fail(ready.status());
-    if (!*ready) return c->Fail(Status::Timeout("no reply to the password within the connect timeout"));
+    if (!*ready)
+      return c->Fail(Status::Timeout("no reply to the password within the connect timeout"));
     char buf[4096];
     ssize_t n = ::recv(c->fd_, buf, sizeof(buf), 0);
     if (n == 0 || (n < 0 && (errno == ECONNRESET || errno == EPIPE))) {
@@ -283,13 +286,17 @@ Result<Reply> Connection::Call(std::string_view body, milliseconds idle) {
   return Receive(idle);
 }
 
-Result<std::vector<Bindings>> Connection::Query(std::string_view goal, std::optional<double> timeout_s) {
+Result<std::vector<Bindings>> Connection::Query(std::string_view goal,
+                                                std::optional<double> timeout_s) {
   auto reply = Call(RunCommand(goal, timeout_s), options_.reply_timeout);
   if (!reply.ok()) return reply.status();
   switch (reply->kind) {
-    case Reply::Kind::kTrue: return std::move(reply->solutions);
-    case Reply::Kind::kFalse: return std::vector<Bindings>{};
-    case Reply::Kind::kException: return ExceptionStatus(reply->exception);
+    case Reply::Kind::kTrue:
+      return std::move(reply->solutions);
+    case Reply::Kind::kFalse:
+      return std::vector<Bindings>{};
+    case Reply::Kind::kException:
+      return ExceptionStatus(reply->exception);
   }
   return Status::ProtocolError("unreachable");
 }
@@ -298,7 +305,8 @@ Status Connection::RunAsync(std::string_view goal, bool find_all, std::optional<
   auto reply = Call(RunAsyncCommand(goal, timeout_s, find_all), options_.reply_timeout);
   if (!reply.ok()) return reply.status();
   if (reply->kind == Reply::Kind::kException) return ExceptionStatus(reply->exception);
-  if (reply->kind != Reply::Kind::kTrue) return Fail(Status::ProtocolError("run_async replied false"));
+  if (reply->kind != Reply::Kind::kTrue)
+    return Fail(Status::ProtocolError("run_async replied false"));
   return Status::Ok();
 }
 
@@ -361,14 +369,16 @@ Status Connection::Close() {
   if (!connected()) return Status::Ok();
   auto reply = Call("close.\n", milliseconds(5000));
   CloseSocket();
-  if (!reply.ok() && reply.status().code() != Status::Code::kConnectionClosed) return reply.status();
+  if (!reply.ok() && reply.status().code() != Status::Code::kConnectionClosed)
+    return reply.status();
   return Status::Ok();
 }
 
 Status Connection::Quit() {
   auto reply = Call("quit.\n", options_.reply_timeout);
   CloseSocket();
-  if (!reply.ok() && reply.status().code() != Status::Code::kConnectionClosed) return reply.status();
+  if (!reply.ok() && reply.status().code() != Status::Code::kConnectionClosed)
+    return reply.status();
   return Status::Ok();
 }
 

@@ -1,10 +1,10 @@
 // MQI framing and JSON answer decoding.
 #include "scenekb/client/mqi_codec.h"
 
+#include <fmt/format.h>
+
 #include <cmath>
 #include <limits>
-
-#include <fmt/format.h>
 #include <nlohmann/json.hpp>
 
 namespace scenekb::client {
@@ -21,8 +21,9 @@ std::string_view TrimGoal(std::string_view goal) {
   // Drop one terminating full stop, but not the second dot of `=..`-like
   // symbol sequences (`X = '.'` ends in a quote, so it is kept).
   if (goal.size() >= 1 && goal.back() == '.') {
-    bool symbol_before = goal.size() >= 2 && std::string_view("#$&*+-./:<=>?@^~\\").find(
-                                                  goal[goal.size() - 2]) != std::string_view::npos;
+    bool symbol_before =
+        goal.size() >= 2 && std::string_view("#$&*+-./:<=>?@^~\\").find(goal[goal.size() - 2]) !=
+                                std::string_view::npos;
     if (!symbol_before) goal.remove_suffix(1);
   }
   while (!goal.empty() && is_space(goal.back())) goal.remove_suffix(1);
@@ -226,7 +227,8 @@ Result<std::optional<std::string>> FrameDecoder::Next() {
   }
   if (buffer_[digits] != '.') return Status::ProtocolError("frame header does not end in '.'");
   if (digits + 1 == buffer_.size()) return std::optional<std::string>();
-  if (buffer_[digits + 1] != '\n') return Status::ProtocolError("frame header does not end in '.\\n'");
+  if (buffer_[digits + 1] != '\n')
+    return Status::ProtocolError("frame header does not end in '.\\n'");
   size_t length = std::stoull(buffer_.substr(0, digits));
   if (length > max_message_bytes_) {
     return Status::ProtocolError(
@@ -262,7 +264,8 @@ Result<Reply> DecodeReply(std::string_view text) {
   if (t.is_compound() && t.functor() == "true" && t.arity() == 1 && t.arg(0).is_list()) {
     reply.kind = Reply::Kind::kTrue;
     for (const Value& answer : t.arg(0).args()) {
-      if (!answer.is_list()) return Status::ProtocolError("answer is not a list: " + answer.ToString());
+      if (!answer.is_list())
+        return Status::ProtocolError("answer is not a list: " + answer.ToString());
       Bindings b;
       for (const Value& binding : answer.args()) {
         if (!binding.is_compound() || binding.functor() != "=" || binding.arity() != 2 ||

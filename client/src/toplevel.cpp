@@ -18,7 +18,8 @@ Value Rename(const Value& v, const std::map<std::string, std::string>& reps) {
     std::vector<Value> args;
     args.reserve(v.arity());
     for (const Value& a : v.args()) args.push_back(Rename(a, reps));
-    return v.is_list() ? Value::List(std::move(args)) : Value::Compound(v.functor(), std::move(args));
+    return v.is_list() ? Value::List(std::move(args))
+                       : Value::Compound(v.functor(), std::move(args));
   }
   return v;
 }
@@ -60,7 +61,8 @@ std::string FormatAnswers(const std::vector<Bindings>& solutions) {
 }
 
 std::string AnswersToJson(const std::vector<Bindings>& solutions) {
-  std::string out = solutions.empty() ? R"({"result":"false","solutions":[)" : R"({"result":"true","solutions":[)";
+  std::string out = solutions.empty() ? R"({"result":"false","solutions":[)"
+                                      : R"({"result":"true","solutions":[)";
   for (size_t i = 0; i < solutions.size(); ++i) {
     if (i > 0) out += ',';
     out += '{';
@@ -79,7 +81,9 @@ std::string AnswersToJson(const std::vector<Bindings>& solutions) {
 }
 
 bool EndsWithFullStop(std::string_view text) {
-  auto is_symbol = [](char c) { return std::string_view("#$&*+-./:<=>?@^~\\").find(c) != std::string_view::npos; };
+  auto is_symbol = [](char c) {
+    return std::string_view("#$&*+-./:<=>?@^~\\").find(c) != std::string_view::npos;
+  };
   auto is_space = [](char c) { return c == ' ' || c == '\t' || c == '\n' || c == '\r'; };
   bool ended = false;  // the last token seen is a full stop
   size_t i = 0;

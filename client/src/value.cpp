@@ -1,14 +1,14 @@
 // Value construction, comparison and Prolog-syntax printing (writeq-like).
 #include "scenekb/client/value.h"
 
+#include <fmt/format.h>
+
 #include <cerrno>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
 #include <stdexcept>
 #include <tuple>
-
-#include <fmt/format.h>
 
 namespace scenekb::client {
 namespace {
@@ -45,7 +45,9 @@ bool IsAlnumCp(int32_t cp) {
          (cp >= 0x400 && cp <= 0x4FF);
 }
 
-bool IsSoloAtom(std::string_view n) { return n == "[]" || n == "!" || n == ";" || n == "{}" || n == "|"; }
+bool IsSoloAtom(std::string_view n) {
+  return n == "[]" || n == "!" || n == ";" || n == "{}" || n == "|";
+}
 
 bool NeedsQuotes(std::string_view n) {
   if (n.empty()) return true;
@@ -68,15 +70,33 @@ void AppendEscaped(std::string& out, std::string_view text, char quote) {
   out += quote;
   for (char c : text) {
     switch (c) {
-      case '\\': out += "\\\\"; break;
-      case '\n': out += "\\n"; break;
-      case '\t': out += "\\t"; break;
-      case '\r': out += "\\r"; break;
-      case '\a': out += "\\a"; break;
-      case '\b': out += "\\b"; break;
-      case '\f': out += "\\f"; break;
-      case '\v': out += "\\v"; break;
-      case '\0': out += "\\0\\"; break;
+      case '\\':
+        out += "\\\\";
+        break;
+      case '\n':
+        out += "\\n";
+        break;
+      case '\t':
+        out += "\\t";
+        break;
+      case '\r':
+        out += "\\r";
+        break;
+      case '\a':
+        out += "\\a";
+        break;
+      case '\b':
+        out += "\\b";
+        break;
+      case '\f':
+        out += "\\f";
+        break;
+      case '\v':
+        out += "\\v";
+        break;
+      case '\0':
+        out += "\\0\\";
+        break;
       default:
         if (c == quote) {
           out += '\\';
@@ -110,21 +130,21 @@ struct Op {
 };
 
 constexpr Op kInfixOps[] = {
-    {":-", 1200, OpType::kXfx},   {"-->", 1200, OpType::kXfx}, {";", 1100, OpType::kXfy},
-    {"|", 1100, OpType::kXfy},    {"->", 1050, OpType::kXfy},  {"*->", 1050, OpType::kXfy},
-    {",", 1000, OpType::kXfy},    {":=", 990, OpType::kXfx},   {"=", 700, OpType::kXfx},
-    {"\\=", 700, OpType::kXfx},   {"==", 700, OpType::kXfx},   {"\\==", 700, OpType::kXfx},
-    {"@<", 700, OpType::kXfx},    {"@>", 700, OpType::kXfx},   {"@=<", 700, OpType::kXfx},
-    {"@>=", 700, OpType::kXfx},   {"=..", 700, OpType::kXfx},  {"is", 700, OpType::kXfx},
-    {"=:=", 700, OpType::kXfx},   {"=\\=", 700, OpType::kXfx}, {"<", 700, OpType::kXfx},
-    {">", 700, OpType::kXfx},     {"=<", 700, OpType::kXfx},   {">=", 700, OpType::kXfx},
-    {">:<", 700, OpType::kXfx},   {":<", 700, OpType::kXfx},   {"as", 700, OpType::kXfx},
-    {":", 200, OpType::kXfy},     {"+", 500, OpType::kYfx},    {"-", 500, OpType::kYfx},
-    {"/\\", 500, OpType::kYfx},   {"\\/", 500, OpType::kYfx},  {"xor", 500, OpType::kYfx},
-    {"*", 400, OpType::kYfx},     {"/", 400, OpType::kYfx},    {"//", 400, OpType::kYfx},
-    {"rem", 400, OpType::kYfx},   {"mod", 400, OpType::kYfx},  {"div", 400, OpType::kYfx},
-    {"<<", 400, OpType::kYfx},    {">>", 400, OpType::kYfx},   {"divmod", 400, OpType::kYfx},
-    {"rdiv", 400, OpType::kYfx},  {"**", 200, OpType::kXfx},   {"^", 200, OpType::kXfy},
+    {":-", 1200, OpType::kXfx},  {"-->", 1200, OpType::kXfx}, {";", 1100, OpType::kXfy},
+    {"|", 1100, OpType::kXfy},   {"->", 1050, OpType::kXfy},  {"*->", 1050, OpType::kXfy},
+    {",", 1000, OpType::kXfy},   {":=", 990, OpType::kXfx},   {"=", 700, OpType::kXfx},
+    {"\\=", 700, OpType::kXfx},  {"==", 700, OpType::kXfx},   {"\\==", 700, OpType::kXfx},
+    {"@<", 700, OpType::kXfx},   {"@>", 700, OpType::kXfx},   {"@=<", 700, OpType::kXfx},
+    {"@>=", 700, OpType::kXfx},  {"=..", 700, OpType::kXfx},  {"is", 700, OpType::kXfx},
+    {"=:=", 700, OpType::kXfx},  {"=\\=", 700, OpType::kXfx}, {"<", 700, OpType::kXfx},
+    {">", 700, OpType::kXfx},    {"=<", 700, OpType::kXfx},   {">=", 700, OpType::kXfx},
+    {">:<", 700, OpType::kXfx},  {":<", 700, OpType::kXfx},   {"as", 700, OpType::kXfx},
+    {":", 200, OpType::kXfy},    {"+", 500, OpType::kYfx},    {"-", 500, OpType::kYfx},
+    {"/\\", 500, OpType::kYfx},  {"\\/", 500, OpType::kYfx},  {"xor", 500, OpType::kYfx},
+    {"*", 400, OpType::kYfx},    {"/", 400, OpType::kYfx},    {"//", 400, OpType::kYfx},
+    {"rem", 400, OpType::kYfx},  {"mod", 400, OpType::kYfx},  {"div", 400, OpType::kYfx},
+    {"<<", 400, OpType::kYfx},   {">>", 400, OpType::kYfx},   {"divmod", 400, OpType::kYfx},
+    {"rdiv", 400, OpType::kYfx}, {"**", 200, OpType::kXfx},   {"^", 200, OpType::kXfy},
 };
 constexpr Op kPrefixOps[] = {
     {":-", 1200, OpType::kFx}, {"?-", 1200, OpType::kFx}, {"\\+", 900, OpType::kFy},
@@ -288,10 +308,10 @@ class Writer {
     std::string a;
     // An operand that is itself an operator term gets its own brackets and a
     // space, as in `- (1+2)`; numbers need a space so `- 1` is not `-1`.
-    bool arg_is_op = arg.is_compound() &&
-                     ((arg.arity() == 2 && FindOp(arg.functor(), true) != nullptr &&
-                       FindOp(arg.functor(), true)->priority > ap) ||
-                      (arg.arity() == 1 && FindOp(arg.functor(), false) != nullptr));
+    bool arg_is_op =
+        arg.is_compound() && ((arg.arity() == 2 && FindOp(arg.functor(), true) != nullptr &&
+                               FindOp(arg.functor(), true)->priority > ap) ||
+                              (arg.arity() == 1 && FindOp(arg.functor(), false) != nullptr));
     Write(arg, arg_is_op && arg.arity() == 2 ? 0 : ap, a);
     if (arg.is_number() || arg_is_op || IsAlphaName(op.name) ||
         (!a.empty() && (IsSymbolChar(a[0]) || a[0] == '('))) {
@@ -383,7 +403,8 @@ Value Value::Variable(std::string name) {
 
 double Value::number() const {
   if (kind_ == Kind::kFloat) return float_;
-  if (kind_ == Kind::kInteger) return fits_ ? static_cast<double>(int_) : std::strtod(text_.c_str(), nullptr);
+  if (kind_ == Kind::kInteger)
+    return fits_ ? static_cast<double>(int_) : std::strtod(text_.c_str(), nullptr);
   return std::nan("");
 }
 

@@ -12,6 +12,9 @@
 // executed(Action, T, success|failure) for each checked action.
 //
 // Exit codes: 0 every action's preconditions held, 1 some did not, 2 error.
+#include <fmt/format.h>
+
+#include <CLI/CLI.hpp>
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -19,9 +22,6 @@
 #include <optional>
 #include <string>
 #include <vector>
-
-#include <CLI/CLI.hpp>
-#include <fmt/format.h>
 
 #include "scenekb/client/connection.h"
 #include "scenekb/client/toplevel.h"
@@ -51,7 +51,8 @@ std::optional<std::vector<Precondition>> Preconditions(const Value& action) {
     return std::vector<Precondition>{
         {fmt::format("object({})", x), fmt::format("{} is a believed object", x)},
         {fmt::format("clear({})", x), fmt::format("nothing is on {}", x)},
-        {fmt::format("(on_table({0}) ; on_ground({0}))", x), fmt::format("{} rests on the support surface", x)},
+        {fmt::format("(on_table({0}) ; on_ground({0}))", x),
+         fmt::format("{} rests on the support surface", x)},
     };
   }
   if (f == "unstack" && action.arity() == 2) {
@@ -87,7 +88,8 @@ std::optional<std::vector<Precondition>> Preconditions(const Value& action) {
 // Parses "unstack(c,a), put(c), pick(a)" into action terms with the server's
 // own reader (so any Prolog syntax works): L is the plan as a list.
 scenekb::client::Result<std::vector<Value>> ParsePlan(Connection& conn, const std::string& plan) {
-  auto r = conn.Query(fmt::format("term_string(T, {}), comma_list(T, L)", Value::String(plan).ToString()));
+  auto r = conn.Query(
+      fmt::format("term_string(T, {}), comma_list(T, L)", Value::String(plan).ToString()));
   if (!r.ok()) return r.status();
   if (r->empty()) return Status::InvalidArgument("cannot parse the plan: " + plan);
   const Value& l = (*r)[0].at("L");
@@ -170,7 +172,8 @@ int main(int argc, char** argv) {
     const Value& action = (*actions)[i];
     auto pre = Preconditions(action);
     if (!pre.has_value()) {
-      fmt::print(stderr, "unknown action {} (known: pick/1, unstack/2, stack/2, put/1)\n", action.ToString());
+      fmt::print(stderr, "unknown action {} (known: pick/1, unstack/2, stack/2, put/1)\n",
+                 action.ToString());
       return 2;
     }
     auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(wait_s);
@@ -181,7 +184,8 @@ int main(int argc, char** argv) {
         return 2;
       }
       bool ok = check->can && check->failing.empty();
-      double left = std::chrono::duration<double>(deadline - std::chrono::steady_clock::now()).count();
+      double left =
+          std::chrono::duration<double>(deadline - std::chrono::steady_clock::now()).count();
       if (ok || left <= 0) break;
       // Block until can(Action)'s truth may have changed, then check again.
       auto now = conn.Query("now(T)");

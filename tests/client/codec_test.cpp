@@ -1,8 +1,8 @@
 // Pure tests of the MQI codec, JSON decoding, Value printing and toplevel
 // formatting (no sockets).
-#include <cmath>
-
 #include <gtest/gtest.h>
+
+#include <cmath>
 
 #include "scenekb/client/mqi_codec.h"
 #include "scenekb/client/toplevel.h"
@@ -109,7 +109,8 @@ TEST(DecodeTest, ReplyShapes) {
   EXPECT_EQ(e->kind, Reply::Kind::kException);
   EXPECT_EQ(ExceptionStatus(e->exception).code(), Status::Code::kQueryTimeLimit);
   EXPECT_EQ(ExceptionStatus(Value::Atom("cancel_goal")).code(), Status::Code::kCancelled);
-  Status pe = ExceptionStatus(Value::Compound("type_error", {Value::Atom("integer"), Value::Atom("a")}));
+  Status pe =
+      ExceptionStatus(Value::Compound("type_error", {Value::Atom("integer"), Value::Atom("a")}));
   EXPECT_EQ(pe.code(), Status::Code::kPrologException);
   ASSERT_NE(pe.term(), nullptr);
   EXPECT_EQ(pe.term()->functor(), "type_error");
@@ -117,7 +118,9 @@ TEST(DecodeTest, ReplyShapes) {
 }
 
 TEST(ValueTest, ToStringIsPrologSyntax) {
-  auto c = [](std::string f, std::vector<Value> a) { return Value::Compound(std::move(f), std::move(a)); };
+  auto c = [](std::string f, std::vector<Value> a) {
+    return Value::Compound(std::move(f), std::move(a));
+  };
   auto a = [](std::string n) { return Value::Atom(std::move(n)); };
   auto i = [](int64_t n) { return Value::Integer(n); };
   EXPECT_EQ(a("hello world").ToString(), "'hello world'");
@@ -156,7 +159,8 @@ TEST(ValueTest, ToStringIsPrologSyntax) {
 }
 
 TEST(ValueTest, JsonRoundTrip) {
-  Value v = Value::Compound("on", {Value::Atom("cube_1"), Value::List({Value::Float(0.5), Value::Integer(3)})});
+  Value v = Value::Compound(
+      "on", {Value::Atom("cube_1"), Value::List({Value::Float(0.5), Value::Integer(3)})});
   auto back = DecodeTermJson(v.ToJson());
   ASSERT_TRUE(back.ok());
   EXPECT_EQ(*back, v);
@@ -166,7 +170,8 @@ TEST(ToplevelTest, FormatsLikeSwiToplevel) {
   EXPECT_EQ(FormatAnswers({}), "false.\n");
   EXPECT_EQ(FormatAnswers({Bindings()}), "true.\n");
   Bindings one({{"X", Value::Atom("a")}, {"Y", Value::Atom("b")}});
-  Bindings two({{"X", Value::Atom("c")}, {"Y", Value::Compound("f", {Value::Atom("d"), Value::Integer(1)})}});
+  Bindings two({{"X", Value::Atom("c")},
+                {"Y", Value::Compound("f", {Value::Atom("d"), Value::Integer(1)})}});
   EXPECT_EQ(FormatAnswers({one, two}), "X = a,\nY = b ;\nX = c,\nY = f(d, 1).\n");
   // X = Y, Z = f(A), singleton W unbound.
   Bindings shared({{"X", Value::Variable("A")},
@@ -175,7 +180,8 @@ TEST(ToplevelTest, FormatsLikeSwiToplevel) {
                    {"W", Value()}});
   EXPECT_EQ(FormatSolution(shared), "X = Y,\nZ = f(X, _B)");
   EXPECT_EQ(FormatSolution(Bindings({{"X", Value()}})), "true");
-  EXPECT_EQ(FormatSolution(Bindings({{"X", Value::Compound(":-", {Value::Atom("a"), Value::Atom("b")})}})),
+  EXPECT_EQ(FormatSolution(
+                Bindings({{"X", Value::Compound(":-", {Value::Atom("a"), Value::Atom("b")})}})),
             "X = (a:-b)");
   EXPECT_EQ(AnswersToJson({one}), R"({"result":"true","solutions":[{"X":"a","Y":"b"}]})");
   EXPECT_EQ(AnswersToJson({}), R"({"result":"false","solutions":[]})");
@@ -189,8 +195,8 @@ TEST(ToplevelTest, EndsWithFullStop) {
   EXPECT_FALSE(EndsWithFullStop("on(X, Y)"));
   EXPECT_FALSE(EndsWithFullStop("member(X,"));
   EXPECT_FALSE(EndsWithFullStop("X = 1.5"));
-  EXPECT_FALSE(EndsWithFullStop("X = 'a."));        // open quote
-  EXPECT_FALSE(EndsWithFullStop("X = \"a. b"));     // open string
+  EXPECT_FALSE(EndsWithFullStop("X = 'a."));     // open quote
+  EXPECT_FALSE(EndsWithFullStop("X = \"a. b"));  // open string
   EXPECT_FALSE(EndsWithFullStop("T =.. L"));
   EXPECT_FALSE(EndsWithFullStop("X = a % comment."));
   EXPECT_FALSE(EndsWithFullStop("X = a /* open."));

@@ -1,15 +1,15 @@
 // The client against stock SWI-Prolog library(mqi) (the reference server)
 // and against fake peers that misbehave.
+#include "scenekb/client/connection.h"
+
+#include <gtest/gtest.h>
 #include <signal.h>
 
 #include <chrono>
 #include <cmath>
 #include <thread>
 
-#include <gtest/gtest.h>
-
 #include "client/mqi_server.h"
-#include "scenekb/client/connection.h"
 
 namespace scenekb::client {
 namespace {
@@ -110,7 +110,8 @@ TEST_F(StockMqiTest, TypedValueDecoding) {
   ASSERT_NE(c, nullptr);
   auto r = c->Query(
       "X = f(g(h(1, [x])), [a, \"str\", 2.5, -7]), Y = 'hello world', U = 'ü', J = '日本語', "
-      "B = 12345678901234567890, P = [1|_], C = {a, b}, F = -0.25, E = 1.0e10, L = [], N = -2147483649");
+      "B = 12345678901234567890, P = [1|_], C = {a, b}, F = -0.25, E = 1.0e10, L = [], N = "
+      "-2147483649");
   ASSERT_TRUE(r.ok()) << r.status().ToString();
   ASSERT_EQ(r->size(), 1u);
   const Bindings& b = (*r)[0];
@@ -294,8 +295,10 @@ TEST(ConnectTest, UnixDomainSocket) {
   std::unique_ptr<Connection> c;
   for (int i = 0; i < 50 && c == nullptr; ++i) {  // the socket appears asynchronously
     auto r = Connection::Connect(o);
-    if (r.ok()) c = std::move(r).value();
-    else std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    if (r.ok())
+      c = std::move(r).value();
+    else
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
   }
   ASSERT_NE(c, nullptr);
   auto r = c->Query("X = unix");
@@ -371,7 +374,8 @@ TEST(FakePeerTest, ClosedAfterPasswordIsAuthFailure) {
 TEST(FakePeerTest, WrongProtocolVersion) {
   FakeServer fake([](int fd) {
     FakeServer::ReadFrame(fd);
-    FakeServer::WriteFrame(fd, R"({"functor":"true","args":[[[{"functor":"version","args":[2,0]}]]]})");
+    FakeServer::WriteFrame(fd,
+                           R"({"functor":"true","args":[[[{"functor":"version","args":[2,0]}]]]})");
     FakeServer::ReadFrame(fd);
   });
   ConnectOptions o;

@@ -97,11 +97,15 @@ class MqiServer {
     // mqi_start/1 from a goal rather than embedded mode (-g mqi_start), whose
     // exit_main_on_failure would halt the whole server as soon as one client
     // disconnects without `close`.
-    std::string opts = "[port(_), password(\"" + options_.password + "\"), write_connection_values(true)";
-    if (!options_.unix_socket.empty()) opts += ", unix_domain_socket('" + options_.unix_socket + "')";
-    if (options_.query_timeout >= 0) opts += ", query_timeout(" + std::to_string(options_.query_timeout) + ")";
+    std::string opts =
+        "[port(_), password(\"" + options_.password + "\"), write_connection_values(true)";
+    if (!options_.unix_socket.empty())
+      opts += ", unix_domain_socket('" + options_.unix_socket + "')";
+    if (options_.query_timeout >= 0)
+      opts += ", query_timeout(" + std::to_string(options_.query_timeout) + ")";
     opts += "]";
-    args.insert(args.end(), {"-g", "mqi_start(" + opts + ")", "-g", "thread_get_message(_)", "-t", "halt"});
+    args.insert(args.end(),
+                {"-g", "mqi_start(" + opts + ")", "-g", "thread_get_message(_)", "-t", "halt"});
     int pipefd[2];
     if (::pipe(pipefd) != 0) {
       error_ = "pipe failed";

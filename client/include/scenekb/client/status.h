@@ -59,9 +59,8 @@ class Status {
   // True when the connection cannot be used any more after this failure.
   bool IsConnectionLost() const {
     return code_ == Code::kConnectionClosed || code_ == Code::kIoError ||
-           code_ == Code::kProtocolError || code_ == Code::kTimeout ||
-           code_ == Code::kAuthFailed || code_ == Code::kConnectionRefused ||
-           code_ == Code::kUnreachable;
+           code_ == Code::kProtocolError || code_ == Code::kTimeout || code_ == Code::kAuthFailed ||
+           code_ == Code::kConnectionRefused || code_ == Code::kUnreachable;
   }
 
   std::string ToString() const {
@@ -70,20 +69,34 @@ class Status {
   }
   static const char* CodeName(Code c) {
     switch (c) {
-      case Code::kOk: return "OK";
-      case Code::kInvalidArgument: return "invalid argument";
-      case Code::kConnectionRefused: return "connection refused";
-      case Code::kUnreachable: return "unreachable";
-      case Code::kAuthFailed: return "authentication failed";
-      case Code::kProtocolError: return "protocol error";
-      case Code::kConnectionClosed: return "connection closed";
-      case Code::kIoError: return "I/O error";
-      case Code::kTimeout: return "timeout";
-      case Code::kPrologException: return "Prolog exception";
-      case Code::kQueryTimeLimit: return "query time limit exceeded";
-      case Code::kCancelled: return "query cancelled";
-      case Code::kNoQuery: return "no query";
-      case Code::kResultNotAvailable: return "result not available";
+      case Code::kOk:
+        return "OK";
+      case Code::kInvalidArgument:
+        return "invalid argument";
+      case Code::kConnectionRefused:
+        return "connection refused";
+      case Code::kUnreachable:
+        return "unreachable";
+      case Code::kAuthFailed:
+        return "authentication failed";
+      case Code::kProtocolError:
+        return "protocol error";
+      case Code::kConnectionClosed:
+        return "connection closed";
+      case Code::kIoError:
+        return "I/O error";
+      case Code::kTimeout:
+        return "timeout";
+      case Code::kPrologException:
+        return "Prolog exception";
+      case Code::kQueryTimeLimit:
+        return "query time limit exceeded";
+      case Code::kCancelled:
+        return "query cancelled";
+      case Code::kNoQuery:
+        return "no query";
+      case Code::kResultNotAvailable:
+        return "result not available";
     }
     return "unknown";
   }
