@@ -55,13 +55,22 @@
 %     - password(+Text)           [SCENEKB_PASSWORD]
 %     - password_file(+File)      [SCENEKB_PASSWORD_FILE] first line is the password
 %     - timeout(+Seconds)         default server-side time limit of remote/2
+%     - reply_timeout(+Seconds)   30; longest silence (no byte, no heartbeat)
+%                                 before a read raises timeout_error
+%                                 (MQI servers send heartbeats every ~2 s)
 %   Raises error(scenekb(auth_failed), _) for a wrong password.
 scenekb_connect(Options, Conn) :-
     must_be(list, Options),
     connect_address(Options, Address),
     password(Options, Password),
     option(timeout(Timeout), Options, default),
+    option(reply_timeout(ReplyTimeout), Options, 30),
+    (   number(ReplyTimeout), ReplyTimeout > 0
+    ->  true
+    ;   must_be(positive_integer, ReplyTimeout)
+    ),
     open_socket(Address, Socket, In, Out),
+    set_stream(In, timeout(ReplyTimeout)),
     Conn = scenekb_connection(Socket, In, Out, Timeout),
     catch(handshake(Conn, Password), E,
           ( close_streams(In, Out), throw(E) )).
@@ -148,14 +157,25 @@ close_streams(In, Out) :-
 %!  remote(?Goal) is nondet.
 %
 %   remote/2 on this thread's default connection, made on first use with
-%   scenekb_connect([], Conn) (so from the SCENEKB_* environment).
+%   scenekb_connect([], Conn) (so from the SCENEKB_* environment). When the
+%   server closed that connection (e.g. it restarted), it reconnects once.
 remote(Goal) :-
+    default_conn(Conn),
+    catch(remote(Conn, Goal), error(scenekb(closed), _), Retry = true),
+    (   Retry == true
+    ->  % The server went away (restart): reconnect once and retry.
+        scenekb_close(Conn),
+        default_conn(Conn2),
+        remote(Conn2, Goal)
+    ;   true
+    ).
+
+default_conn(Conn) :-
     (   default_connection(Conn)
     ->  true
     ;   scenekb_connect([], Conn),
         assertz(default_connection(Conn))
-    ),
-    remote(Conn, Goal).
+    ).
 
 %!  remote(+Conn, ?Goal) is nondet.
 %!  remote(+Conn, ?Goal, +Options) is nondet.

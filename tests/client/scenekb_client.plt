@@ -116,4 +116,13 @@ test(default_connection_from_environment, X == 42) :-
     setenv('SCENEKB_PASSWORD', 'plunit-pw'),
     remote(X = 42).
 
+% A peer that accepts and never answers: the reply timeout fires.
+test(silent_server_times_out, throws(error(timeout_error(read, _), _))) :-
+    tcp_socket(S),
+    tcp_bind(S, '127.0.0.1':Port),
+    tcp_listen(S, 1),
+    thread_create(( tcp_accept(S, Client, _), sleep(1), tcp_close_socket(Client) ), Id, []),
+    call_cleanup(scenekb_connect([port(Port), password(x), reply_timeout(0.3)], _),
+                 ( thread_join(Id, _), tcp_close_socket(S) )).
+
 :- end_tests(scenekb_client).
