@@ -2,19 +2,19 @@
 // directories, depth unit conversions.
 #include "scenekb/perception/frame_source.h"
 
+#include <fmt/format.h>
+
 #include <algorithm>
 #include <cctype>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <limits>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 #include <regex>
 #include <sstream>
 #include <vector>
-
-#include <fmt/format.h>
-#include <opencv2/imgcodecs.hpp>
-#include <opencv2/imgproc.hpp>
 
 #include "scenekb/perception/pcd_io.h"
 #include "scenekb/perception/renderer.h"
@@ -37,7 +37,8 @@ Result<cv::Mat> ReadImage(const std::string& path, int flags) {
   if (!fs::is_regular_file(path, ec)) {
     return Status::InvalidArgument(fmt::format("{}: not a regular file", path));
   }
-  if (fs::file_size(path, ec) == 0) return Status::Corrupt(fmt::format("{}: empty image file", path));
+  if (fs::file_size(path, ec) == 0)
+    return Status::Corrupt(fmt::format("{}: empty image file", path));
   cv::Mat m;
   try {
     m = cv::imread(path, flags);
@@ -45,7 +46,8 @@ Result<cv::Mat> ReadImage(const std::string& path, int flags) {
     return Status::Corrupt(fmt::format("{}: cannot decode image: {}", path, e.what()));
   }
   if (m.empty()) {
-    return Status::Corrupt(fmt::format("{}: cannot decode image (corrupt, truncated or unknown format)", path));
+    return Status::Corrupt(
+        fmt::format("{}: cannot decode image (corrupt, truncated or unknown format)", path));
   }
   return m;
 }
@@ -149,10 +151,10 @@ Result<std::unique_ptr<FrameSource>> OpenPairSpec(const std::string& spec, const
   ImagePairSource::Item item{parts[0], parts[1], parts.size() == 3 ? parts[2] : ""};
   std::error_code ec;
   for (const auto& p : {item.rgb, item.depth, item.xml}) {
-    if (!p.empty() && !fs::exists(p, ec)) return Status::NotFound(fmt::format("{}: no such file", p));
+    if (!p.empty() && !fs::exists(p, ec))
+      return Status::NotFound(fmt::format("{}: no such file", p));
   }
-  return std::unique_ptr<FrameSource>(
-      new ImagePairSource(spec, {std::move(item)}, options));
+  return std::unique_ptr<FrameSource>(new ImagePairSource(spec, {std::move(item)}, options));
 }
 
 // PCL ImageGrabber layout: frame_<T>_rgb.tiff + frame_<T>_depth.tiff, and an
@@ -160,13 +162,14 @@ Result<std::unique_ptr<FrameSource>> OpenPairSpec(const std::string& spec, const
 Result<std::unique_ptr<FrameSource>> OpenTiffDir(const std::string& spec, const std::string& dir,
                                                  const SourceOptions& options) {
   std::error_code ec;
-  if (!fs::is_directory(dir, ec)) return Status::NotFound(fmt::format("{}: no such directory", dir));
+  if (!fs::is_directory(dir, ec))
+    return Status::NotFound(fmt::format("{}: no such directory", dir));
   std::vector<std::string> rgbs;
   std::vector<std::string> xmls;
   for (const auto& e : fs::directory_iterator(dir, ec)) {
     const std::string name = e.path().filename().string();
-    if (name.size() > 9 && (name.ends_with("_rgb.tiff") || name.ends_with("_rgb.tif") ||
-                            name.ends_with("_rgb.png"))) {
+    if (name.size() > 9 &&
+        (name.ends_with("_rgb.tiff") || name.ends_with("_rgb.tif") || name.ends_with("_rgb.png"))) {
       rgbs.push_back(e.path().string());
     } else if (name.ends_with(".xml")) {
       xmls.push_back(e.path().string());
@@ -187,7 +190,8 @@ Result<std::unique_ptr<FrameSource>> OpenTiffDir(const std::string& spec, const 
     items.push_back(std::move(item));
   }
   if (items.empty()) {
-    return Status::NotFound(fmt::format("{}: no *_rgb.tiff / *_depth.tiff pairs in the directory", dir));
+    return Status::NotFound(
+        fmt::format("{}: no *_rgb.tiff / *_depth.tiff pairs in the directory", dir));
   }
   return std::unique_ptr<FrameSource>(new ImagePairSource(spec, std::move(items), options));
 }
@@ -255,7 +259,8 @@ Result<Frame> ReadImagePair(const std::string& rgb_path, const std::string& dept
                             double depth_scale, const std::optional<Intrinsics>& intrinsics,
                             double min_valid_depth_fraction) {
   if (!(depth_scale > 0) || !std::isfinite(depth_scale)) {
-    return Status::InvalidArgument(fmt::format("{}: depth scale must be positive, got {}", depth_path, depth_scale));
+    return Status::InvalidArgument(
+        fmt::format("{}: depth scale must be positive, got {}", depth_path, depth_scale));
   }
   auto color = ReadImage(rgb_path, cv::IMREAD_UNCHANGED);
   if (!color.ok()) return color.status();
@@ -267,19 +272,28 @@ Result<Frame> ReadImagePair(const std::string& rgb_path, const std::string& dept
   cv::Mat c = *color;
   if (c.depth() == CV_16U) c.convertTo(c, CV_8U, 1.0 / 257.0);
   if (c.depth() != CV_8U) {
-    return Status::InvalidArgument(fmt::format("{}: color image must be 8-bit, got {}", rgb_path, TypeName(c)));
+    return Status::InvalidArgument(
+        fmt::format("{}: color image must be 8-bit, got {}", rgb_path, TypeName(c)));
   }
   switch (c.channels()) {
-    case 3: f.color = c; break;
-    case 4: cv::cvtColor(c, f.color, cv::COLOR_BGRA2BGR); break;
-    case 1: cv::cvtColor(c, f.color, cv::COLOR_GRAY2BGR); break;
+    case 3:
+      f.color = c;
+      break;
+    case 4:
+      cv::cvtColor(c, f.color, cv::COLOR_BGRA2BGR);
+      break;
+    case 1:
+      cv::cvtColor(c, f.color, cv::COLOR_GRAY2BGR);
+      break;
     default:
-      return Status::InvalidArgument(fmt::format("{}: color image has {} channels", rgb_path, c.channels()));
+      return Status::InvalidArgument(
+          fmt::format("{}: color image has {} channels", rgb_path, c.channels()));
   }
   const cv::Mat& d = *depth;
   if (d.channels() != 1) {
     return Status::InvalidArgument(fmt::format(
-        "{}: depth image must be single-channel 16-bit, got {} (is this a color image?)", depth_path, TypeName(d)));
+        "{}: depth image must be single-channel 16-bit, got {} (is this a color image?)",
+        depth_path, TypeName(d)));
   }
   if (d.type() == CV_16UC1) {
     f.depth = DepthUnitsToMetres(d, depth_scale);
@@ -288,18 +302,19 @@ Result<Frame> ReadImagePair(const std::string& rgb_path, const std::string& dept
     f.depth.setTo(std::numeric_limits<float>::quiet_NaN(), f.depth <= 0);
   } else {
     return Status::InvalidArgument(
-        fmt::format("{}: depth image must be 16-bit unsigned (or 32-bit float metres), got {}", depth_path, TypeName(d)));
+        fmt::format("{}: depth image must be 16-bit unsigned (or 32-bit float metres), got {}",
+                    depth_path, TypeName(d)));
   }
   if (f.color.size() != f.depth.size()) {
-    return Status::InvalidArgument(fmt::format("{} is {}x{} but {} is {}x{}: color and depth sizes differ",
-                                               rgb_path, f.color.cols, f.color.rows, depth_path, f.depth.cols,
-                                               f.depth.rows));
+    return Status::InvalidArgument(
+        fmt::format("{} is {}x{} but {} is {}x{}: color and depth sizes differ", rgb_path,
+                    f.color.cols, f.color.rows, depth_path, f.depth.cols, f.depth.rows));
   }
   if (intrinsics) {
     if (intrinsics->width != f.depth.cols || intrinsics->height != f.depth.rows) {
-      return Status::InvalidArgument(fmt::format("{}: image is {}x{} but the camera model says {}x{}", depth_path,
-                                                 f.depth.cols, f.depth.rows, intrinsics->width,
-                                                 intrinsics->height));
+      return Status::InvalidArgument(
+          fmt::format("{}: image is {}x{} but the camera model says {}x{}", depth_path,
+                      f.depth.cols, f.depth.rows, intrinsics->width, intrinsics->height));
     }
     f.intrinsics = *intrinsics;
   } else {
@@ -308,8 +323,8 @@ Result<Frame> ReadImagePair(const std::string& rgb_path, const std::string& dept
   const int valid = cv::countNonZero(f.depth == f.depth);  // NaN != NaN
   const double frac = static_cast<double>(valid) / std::max(1, f.depth.cols * f.depth.rows);
   if (valid == 0 || frac < min_valid_depth_fraction) {
-    return Status::InvalidArgument(fmt::format("{}: no valid depth ({} of {} pixels have depth)", depth_path, valid,
-                                               f.depth.cols * f.depth.rows));
+    return Status::InvalidArgument(fmt::format("{}: no valid depth ({} of {} pixels have depth)",
+                                               depth_path, valid, f.depth.cols * f.depth.rows));
   }
   return f;
 }
@@ -329,32 +344,36 @@ Result<GrabberXml> ReadGrabberXml(const std::string& path, int width, int height
     auto cx = XmlNumber(xml, section, "principal_point_x");
     auto cy = XmlNumber(xml, section, "principal_point_y");
     if (fx && fy && cx && cy) {
-      if (!(*fx > 0 && *fy > 0)) return Status::Corrupt(fmt::format("{}: non-positive focal length", path));
+      if (!(*fx > 0 && *fy > 0))
+        return Status::Corrupt(fmt::format("{}: non-positive focal length", path));
       out.intrinsics.fx = *fx;
       out.intrinsics.fy = *fy;
       out.intrinsics.cx = *cx;
       out.intrinsics.cy = *cy;
       if (auto z = XmlNumber(xml, section, "z_multiplication_factor")) {
-        if (!(*z > 0)) return Status::Corrupt(fmt::format("{}: non-positive z_multiplication_factor", path));
+        if (!(*z > 0))
+          return Status::Corrupt(fmt::format("{}: non-positive z_multiplication_factor", path));
         out.depth_scale = 1.0 / *z;
       }
       return out;
     }
   }
-  return Status::Corrupt(fmt::format(
-      "{}: no <depth>/<rgb> focal_length_x/y and principal_point_x/y elements", path));
+  return Status::Corrupt(
+      fmt::format("{}: no <depth>/<rgb> focal_length_x/y and principal_point_x/y elements", path));
 }
 
-Result<std::unique_ptr<FrameSource>> OpenSource(const std::string& spec, const SourceOptions& options) {
+Result<std::unique_ptr<FrameSource>> OpenSource(const std::string& spec,
+                                                const SourceOptions& options) {
   const size_t colon = spec.find(':');
   const std::string scheme = colon == std::string::npos ? spec : spec.substr(0, colon);
   const std::string arg = colon == std::string::npos ? "" : spec.substr(colon + 1);
   if (scheme == "openni2") return OpenOpenNI2Source(arg);
   if (arg.empty()) {
-    return Status::InvalidArgument(fmt::format(
-        "'{}': expected tum:DIR, pcd:FILE_OR_DIR, pair:RGB,DEPTH[,XML], tiff:DIR, openni2[:DEVICE] or "
-        "render:SCENE.json",
-        spec));
+    return Status::InvalidArgument(
+        fmt::format("'{}': expected tum:DIR, pcd:FILE_OR_DIR, pair:RGB,DEPTH[,XML], tiff:DIR, "
+                    "openni2[:DEVICE] or "
+                    "render:SCENE.json",
+                    spec));
   }
   if (scheme == "tum") return OpenTumSource(arg, options);
   if (scheme == "pcd") return OpenPcdSource(arg);

@@ -2,6 +2,7 @@
 // The grabber delivers registered image + depth pairs on its own thread; they
 // are converted to Frames there and handed over through a one-slot mailbox
 // (the newest frame wins: perception wants the latest view, not a backlog).
+#include <fmt/format.h>
 #include <pcl/io/openni2_grabber.h>
 
 #include <chrono>
@@ -11,8 +12,6 @@
 #include <mutex>
 #include <optional>
 
-#include <fmt/format.h>
-
 #include "scenekb/perception/frame_source.h"
 
 namespace scenekb::perception {
@@ -20,7 +19,8 @@ namespace {
 
 class OpenNI2Source : public FrameSource {
  public:
-  OpenNI2Source(std::string device, int timeout_ms) : device_(std::move(device)), timeout_ms_(timeout_ms) {}
+  OpenNI2Source(std::string device, int timeout_ms)
+      : device_(std::move(device)), timeout_ms_(timeout_ms) {}
 
   ~OpenNI2Source() override {
     if (grabber_) {
@@ -36,7 +36,8 @@ class OpenNI2Source : public FrameSource {
       grabber_ = std::make_unique<pcl::io::OpenNI2Grabber>(device_);
     } catch (const std::exception& e) {
       return Status::Unavailable(fmt::format("no OpenNI2 device found{}: {}",
-                                             device_.empty() ? "" : " at '" + device_ + "'", e.what()));
+                                             device_.empty() ? "" : " at '" + device_ + "'",
+                                             e.what()));
     } catch (...) {
       return Status::Unavailable("no OpenNI2 device found");
     }
@@ -49,16 +50,19 @@ class OpenNI2Source : public FrameSource {
       grabber_->start();
     } catch (const std::exception& e) {
       return Status::Unavailable(fmt::format("OpenNI2 device{} cannot stream: {}",
-                                             device_.empty() ? "" : " '" + device_ + "'", e.what()));
+                                             device_.empty() ? "" : " '" + device_ + "'",
+                                             e.what()));
     }
     return Status::Ok();
   }
 
   Result<Frame> Next() override {
     std::unique_lock lock(mutex_);
-    if (!cv_.wait_for(lock, std::chrono::milliseconds(timeout_ms_), [this] { return pending_.has_value(); })) {
+    if (!cv_.wait_for(lock, std::chrono::milliseconds(timeout_ms_),
+                      [this] { return pending_.has_value(); })) {
       return Status::Unavailable(fmt::format("OpenNI2 camera{}: no frame for {} ms (unplugged?)",
-                                             device_.empty() ? "" : " '" + device_ + "'", timeout_ms_));
+                                             device_.empty() ? "" : " '" + device_ + "'",
+                                             timeout_ms_));
     }
     Frame f = std::move(*pending_);
     pending_.reset();

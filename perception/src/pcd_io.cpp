@@ -3,6 +3,7 @@
 // layout works without template instantiations.
 #include "scenekb/perception/pcd_io.h"
 
+#include <fmt/format.h>
 #include <pcl/PCLPointCloud2.h>
 #include <pcl/io/pcd_io.h>
 #include <pcl/point_cloud.h>
@@ -14,8 +15,6 @@
 #include <filesystem>
 #include <fstream>
 #include <limits>
-
-#include <fmt/format.h>
 
 namespace scenekb::perception {
 namespace {
@@ -32,14 +31,19 @@ const pcl::PCLPointField* FindField(const pcl::PCLPointCloud2& cloud, const std:
 size_t FieldSize(uint8_t datatype) {
   switch (datatype) {
     case pcl::PCLPointField::INT8:
-    case pcl::PCLPointField::UINT8: return 1;
+    case pcl::PCLPointField::UINT8:
+      return 1;
     case pcl::PCLPointField::INT16:
-    case pcl::PCLPointField::UINT16: return 2;
+    case pcl::PCLPointField::UINT16:
+      return 2;
     case pcl::PCLPointField::INT32:
     case pcl::PCLPointField::UINT32:
-    case pcl::PCLPointField::FLOAT32: return 4;
-    case pcl::PCLPointField::FLOAT64: return 8;
-    default: return 0;
+    case pcl::PCLPointField::FLOAT32:
+      return 4;
+    case pcl::PCLPointField::FLOAT64:
+      return 8;
+    default:
+      return 0;
   }
 }
 
@@ -47,15 +51,48 @@ size_t FieldSize(uint8_t datatype) {
 double ReadNumber(const uint8_t* p, const pcl::PCLPointField& f) {
   const uint8_t* q = p + f.offset;
   switch (f.datatype) {
-    case pcl::PCLPointField::INT8: { int8_t v; std::memcpy(&v, q, 1); return v; }
-    case pcl::PCLPointField::UINT8: { uint8_t v; std::memcpy(&v, q, 1); return v; }
-    case pcl::PCLPointField::INT16: { int16_t v; std::memcpy(&v, q, 2); return v; }
-    case pcl::PCLPointField::UINT16: { uint16_t v; std::memcpy(&v, q, 2); return v; }
-    case pcl::PCLPointField::INT32: { int32_t v; std::memcpy(&v, q, 4); return v; }
-    case pcl::PCLPointField::UINT32: { uint32_t v; std::memcpy(&v, q, 4); return v; }
-    case pcl::PCLPointField::FLOAT32: { float v; std::memcpy(&v, q, 4); return v; }
-    case pcl::PCLPointField::FLOAT64: { double v; std::memcpy(&v, q, 8); return v; }
-    default: return std::numeric_limits<double>::quiet_NaN();
+    case pcl::PCLPointField::INT8: {
+      int8_t v;
+      std::memcpy(&v, q, 1);
+      return v;
+    }
+    case pcl::PCLPointField::UINT8: {
+      uint8_t v;
+      std::memcpy(&v, q, 1);
+      return v;
+    }
+    case pcl::PCLPointField::INT16: {
+      int16_t v;
+      std::memcpy(&v, q, 2);
+      return v;
+    }
+    case pcl::PCLPointField::UINT16: {
+      uint16_t v;
+      std::memcpy(&v, q, 2);
+      return v;
+    }
+    case pcl::PCLPointField::INT32: {
+      int32_t v;
+      std::memcpy(&v, q, 4);
+      return v;
+    }
+    case pcl::PCLPointField::UINT32: {
+      uint32_t v;
+      std::memcpy(&v, q, 4);
+      return v;
+    }
+    case pcl::PCLPointField::FLOAT32: {
+      float v;
+      std::memcpy(&v, q, 4);
+      return v;
+    }
+    case pcl::PCLPointField::FLOAT64: {
+      double v;
+      std::memcpy(&v, q, 8);
+      return v;
+    }
+    default:
+      return std::numeric_limits<double>::quiet_NaN();
   }
 }
 
@@ -122,15 +159,17 @@ Result<PcdFrame> ReadPcdFrame(const std::string& path) {
     if (header_only.fields.empty()) {
       return Status::Corrupt(fmt::format("{}: not a PCD file (no FIELDS in the header)", path));
     }
-    if (static_cast<uint64_t>(header_only.width) * header_only.height == 0 || header_only.point_step == 0) {
+    if (static_cast<uint64_t>(header_only.width) * header_only.height == 0 ||
+        header_only.point_step == 0) {
       return Status::Corrupt(fmt::format("{}: PCD header declares no points", path));
     }
     if (header_only.height <= 1) {
-      return Status::InvalidArgument(fmt::format(
-          "{}: PCD is not organized ({}x{}); an image-shaped cloud is needed", path, header_only.width,
-          header_only.height));
+      return Status::InvalidArgument(
+          fmt::format("{}: PCD is not organized ({}x{}); an image-shaped cloud is needed", path,
+                      header_only.width, header_only.height));
     }
-    if (!FindField(header_only, "x") || !FindField(header_only, "y") || !FindField(header_only, "z")) {
+    if (!FindField(header_only, "x") || !FindField(header_only, "y") ||
+        !FindField(header_only, "z")) {
       return Status::InvalidArgument(fmt::format("{}: PCD has no x/y/z fields", path));
     }
     const uint64_t payload =
@@ -138,8 +177,9 @@ Result<PcdFrame> ReadPcdFrame(const std::string& path) {
     const uint64_t file_size = fs::file_size(path, ec);
     if (ec) return Status::IoError(fmt::format("{}: cannot stat: {}", path, ec.message()));
     if (data_type == 1 && file_size < data_idx + payload) {
-      return Status::Corrupt(fmt::format("{}: truncated PCD (binary data needs {} bytes, file has {})", path,
-                                         data_idx + payload, file_size - std::min<uint64_t>(file_size, data_idx)));
+      return Status::Corrupt(
+          fmt::format("{}: truncated PCD (binary data needs {} bytes, file has {})", path,
+                      data_idx + payload, file_size - std::min<uint64_t>(file_size, data_idx)));
     }
     if (data_type == 2) {
       uint32_t sizes[2] = {0, 0};
@@ -148,27 +188,29 @@ Result<PcdFrame> ReadPcdFrame(const std::string& path) {
       in.read(reinterpret_cast<char*>(sizes), sizeof(sizes));
       if (!in) return Status::Corrupt(fmt::format("{}: truncated PCD (no compressed data)", path));
       if (static_cast<uint64_t>(data_idx) + 8 + sizes[0] > file_size) {
-        return Status::Corrupt(fmt::format("{}: truncated PCD (compressed data needs {} bytes, file has {})", path,
-                                           sizes[0], file_size - std::min<uint64_t>(file_size, data_idx + 8)));
+        return Status::Corrupt(
+            fmt::format("{}: truncated PCD (compressed data needs {} bytes, file has {})", path,
+                        sizes[0], file_size - std::min<uint64_t>(file_size, data_idx + 8)));
       }
       if (sizes[1] != payload) {
-        return Status::Corrupt(fmt::format("{}: damaged PCD (uncompressed size {} but the header needs {})", path,
-                                           sizes[1], payload));
+        return Status::Corrupt(
+            fmt::format("{}: damaged PCD (uncompressed size {} but the header needs {})", path,
+                        sizes[1], payload));
       }
     }
     rc = reader.read(path, cloud, origin, orientation, version);
   } catch (const std::exception& e) {
     return Status::Corrupt(fmt::format("{}: cannot read PCD: {}", path, e.what()));
   }
-  if (rc < 0) return Status::Corrupt(fmt::format("{}: cannot read PCD data (damaged or truncated)", path));
+  if (rc < 0)
+    return Status::Corrupt(fmt::format("{}: cannot read PCD data (damaged or truncated)", path));
 
   const int w = static_cast<int>(cloud.width), h = static_cast<int>(cloud.height);
   if (h <= 1 || w <= 1) {
-    return Status::InvalidArgument(
-        fmt::format("{}: PCD is not organized ({}x{}); an image-shaped cloud is needed", path, w, h));
+    return Status::InvalidArgument(fmt::format(
+        "{}: PCD is not organized ({}x{}); an image-shaped cloud is needed", path, w, h));
   }
-  if (static_cast<uint64_t>(cloud.data.size()) <
-      static_cast<uint64_t>(w) * h * cloud.point_step) {
+  if (static_cast<uint64_t>(cloud.data.size()) < static_cast<uint64_t>(w) * h * cloud.point_step) {
     return Status::Corrupt(fmt::format("{}: PCD data shorter than {}x{} points", path, w, h));
   }
   const auto* fx_field = FindField(cloud, "x");
@@ -184,7 +226,8 @@ Result<PcdFrame> ReadPcdFrame(const std::string& path) {
   }
   const pcl::PCLPointField* color_field = FindField(cloud, "rgba");
   if (!color_field) color_field = FindField(cloud, "rgb");
-  if (color_field && (FieldSize(color_field->datatype) != 4 || color_field->offset + 4 > cloud.point_step)) {
+  if (color_field &&
+      (FieldSize(color_field->datatype) != 4 || color_field->offset + 4 > cloud.point_step)) {
     color_field = nullptr;
   }
   const pcl::PCLPointField* label_field = FindField(cloud, "label");
@@ -267,10 +310,12 @@ Status WritePcdFrame(const std::string& path, const Frame& frame, const cv::Mat&
     return Status::InvalidArgument(fmt::format("{}: frame depth must be CV_32FC1", path));
   }
   if (frame.color.size() != frame.depth.size() || frame.color.type() != CV_8UC3) {
-    return Status::InvalidArgument(fmt::format("{}: frame color must be CV_8UC3 of the depth's size", path));
+    return Status::InvalidArgument(
+        fmt::format("{}: frame color must be CV_8UC3 of the depth's size", path));
   }
   if (!labels.empty() && (labels.size() != frame.depth.size() || labels.type() != CV_32SC1)) {
-    return Status::InvalidArgument(fmt::format("{}: labels must be CV_32SC1 of the frame's size", path));
+    return Status::InvalidArgument(
+        fmt::format("{}: labels must be CV_32SC1 of the frame's size", path));
   }
   const int w = frame.depth.cols, h = frame.depth.rows;
   pcl::PointCloud<pcl::PointXYZRGBL> cloud(w, h);
@@ -299,7 +344,8 @@ Status WritePcdFrame(const std::string& path, const Frame& frame, const cv::Mat&
   pcl::PCDWriter writer;
   int rc = -1;
   try {
-    rc = binary_compressed ? writer.writeBinaryCompressed(path, cloud) : writer.writeASCII(path, cloud);
+    rc = binary_compressed ? writer.writeBinaryCompressed(path, cloud)
+                           : writer.writeASCII(path, cloud);
   } catch (const std::exception& e) {
     return Status::IoError(fmt::format("{}: cannot write PCD: {}", path, e.what()));
   }
@@ -318,7 +364,8 @@ Result<std::unique_ptr<PcdSource>> PcdSource::Open(const std::string& file_or_di
       if (e.path().extension() == ".pcd") files.push_back(e.path().string());
     }
     std::sort(files.begin(), files.end(), NaturalLess);
-    if (files.empty()) return Status::NotFound(fmt::format("{}: directory has no *.pcd files", file_or_dir));
+    if (files.empty())
+      return Status::NotFound(fmt::format("{}: directory has no *.pcd files", file_or_dir));
   } else {
     files.push_back(file_or_dir);
   }

@@ -2,13 +2,13 @@
 // Kinect-like noise, and the geometric ground truth.
 #include "scenekb/perception/renderer.h"
 
+#include <fmt/format.h>
+
 #include <algorithm>
 #include <array>
 #include <cmath>
 #include <limits>
 #include <random>
-
-#include <fmt/format.h>
 
 namespace scenekb::perception {
 namespace {
@@ -49,7 +49,8 @@ struct MeshBuilder {
   uint16_t surface;
   Eigen::Isometry3f T;
 
-  void Add(const Vec3f& a, const Vec3f& b, const Vec3f& c, const Vec3f& na, const Vec3f& nb, const Vec3f& nc) {
+  void Add(const Vec3f& a, const Vec3f& b, const Vec3f& c, const Vec3f& na, const Vec3f& nb,
+           const Vec3f& nc) {
     const Vec3f e = (b - a).cross(c - a);
     if (e.squaredNorm() < 1e-18f) return;  // degenerate (poles of revolutions)
     Tri t;
@@ -87,7 +88,8 @@ void AddBox(MeshBuilder& m, const Vec3f& lo, const Vec3f& hi) {
 // Surface of revolution about the local z axis. profile: (r, z) points from
 // bottom to top; smooth normals from the profile's tangent. Flat caps are
 // added where the first/last radius is non-zero.
-void AddRevolution(MeshBuilder& m, const std::vector<Eigen::Vector2f>& profile, int segments, bool caps) {
+void AddRevolution(MeshBuilder& m, const std::vector<Eigen::Vector2f>& profile, int segments,
+                   bool caps) {
   const size_t n = profile.size();
   std::vector<Eigen::Vector2f> nrm(n);  // (n_r, n_z)
   for (size_t i = 0; i < n; ++i) {
@@ -103,8 +105,12 @@ void AddRevolution(MeshBuilder& m, const std::vector<Eigen::Vector2f>& profile, 
     cs[s] = std::cos(a);
     sn[s] = std::sin(a);
   }
-  auto P = [&](size_t i, int s) { return Vec3f(profile[i].x() * cs[s], profile[i].x() * sn[s], profile[i].y()); };
-  auto N = [&](size_t i, int s) { return Vec3f(nrm[i].x() * cs[s], nrm[i].x() * sn[s], nrm[i].y()); };
+  auto P = [&](size_t i, int s) {
+    return Vec3f(profile[i].x() * cs[s], profile[i].x() * sn[s], profile[i].y());
+  };
+  auto N = [&](size_t i, int s) {
+    return Vec3f(nrm[i].x() * cs[s], nrm[i].x() * sn[s], nrm[i].y());
+  };
   for (size_t i = 0; i + 1 < n; ++i) {
     for (int s = 0; s < segments; ++s) {
       m.Add(P(i, s), P(i, s + 1), P(i + 1, s + 1), N(i, s), N(i, s + 1), N(i + 1, s + 1));
@@ -136,10 +142,11 @@ void AddSphere(MeshBuilder& m, float r, float z_bottom, int rings, int segments)
 // Bowling pin profile (USBC pin, normalised: t = z/H, r / r_max), densified
 // with Catmull-Rom.
 void AddPin(MeshBuilder& m, float diameter, float height, int segments) {
-  static const float kProfile[][2] = {{0.0f, 0.426f}, {0.05f, 0.593f}, {0.15f, 0.82f}, {0.225f, 0.946f},
-                                      {0.30f, 1.0f},  {0.392f, 0.946f}, {0.483f, 0.80f}, {0.575f, 0.59f},
-                                      {0.667f, 0.377f}, {0.725f, 0.39f}, {0.783f, 0.46f}, {0.833f, 0.52f},
-                                      {0.90f, 0.534f}, {0.95f, 0.46f},  {0.983f, 0.29f}, {1.0f, 0.0f}};
+  static const float kProfile[][2] = {
+      {0.0f, 0.426f},   {0.05f, 0.593f},  {0.15f, 0.82f},  {0.225f, 0.946f},
+      {0.30f, 1.0f},    {0.392f, 0.946f}, {0.483f, 0.80f}, {0.575f, 0.59f},
+      {0.667f, 0.377f}, {0.725f, 0.39f},  {0.783f, 0.46f}, {0.833f, 0.52f},
+      {0.90f, 0.534f},  {0.95f, 0.46f},   {0.983f, 0.29f}, {1.0f, 0.0f}};
   const int k = static_cast<int>(std::size(kProfile));
   const float R = diameter / 2;
   std::vector<Eigen::Vector2f> prof;
@@ -247,7 +254,8 @@ class FastRng {
 };
 
 float Hash2(int x, int y, uint64_t salt) {
-  const uint64_t h = Mix((static_cast<uint64_t>(static_cast<uint32_t>(x)) << 32) ^ static_cast<uint32_t>(y) ^ salt);
+  const uint64_t h = Mix((static_cast<uint64_t>(static_cast<uint32_t>(x)) << 32) ^
+                         static_cast<uint32_t>(y) ^ salt);
   return static_cast<float>(h >> 40) * (1.0f / 16777216.0f);
 }
 
@@ -267,7 +275,8 @@ float TextureFactor(const Surface& s, const Vec3f& p) {
   const float k = s.texture_scale;
   if (s.texture == Texture::kWood) {
     // Grain along y: stripes across x, gently bent, with some fibre noise.
-    const float w = p.x() / k + 0.15f * std::sin(2.0f * static_cast<float>(M_PI) * p.y() / (8 * k)) +
+    const float w = p.x() / k +
+                    0.15f * std::sin(2.0f * static_cast<float>(M_PI) * p.y() / (8 * k)) +
                     0.5f * ValueNoise(p.x() / (2 * k), p.y() / (10 * k), 11);
     const float stripe = 0.5f + 0.5f * std::sin(2.0f * static_cast<float>(M_PI) * w);
     return 0.9f + 0.07f * stripe + 0.03f * ValueNoise(p.x() / (0.1f * k), p.y() / (2 * k), 13);
@@ -277,12 +286,15 @@ float TextureFactor(const Surface& s, const Vec3f& p) {
     return (c & 1) ? 0.72f : 1.0f;
   }
   if (s.texture == Texture::kNoise) {
-    return 0.8f + 0.2f * (0.6f * ValueNoise(p.x() / k, p.y() / k, 23) + 0.4f * ValueNoise(p.x() / (0.2f * k), p.y() / (0.2f * k), 29));
+    return 0.8f + 0.2f * (0.6f * ValueNoise(p.x() / k, p.y() / k, 23) +
+                          0.4f * ValueNoise(p.x() / (0.2f * k), p.y() / (0.2f * k), 29));
   }
   return 1.0f;
 }
 
-double RectOverlap1(double a0, double a1, double b0, double b1) { return std::min(a1, b1) - std::max(a0, b0); }
+double RectOverlap1(double a0, double a1, double b0, double b1) {
+  return std::min(a1, b1) - std::max(a0, b0);
+}
 
 // Area of `a` covered by the union of `rects` (each clipped to a): exact by
 // coordinate compression (few rectangles).
@@ -326,8 +338,8 @@ SceneRelations ComputeTruthRelations(const std::vector<std::pair<std::string, Bo
   auto on = [&](const Box3& a, const Box3& b) {
     const double ox = RectOverlap1(a.min().x(), a.max().x(), b.min().x(), b.max().x());
     const double oy = RectOverlap1(a.min().y(), a.max().y(), b.min().y(), b.max().y());
-    return ox > params.tol_xy && oy > params.tol_xy && std::abs(a.bottom() - b.top()) <= params.tol_z &&
-           a.center.z() > b.center.z();
+    return ox > params.tol_xy && oy > params.tol_xy &&
+           std::abs(a.bottom() - b.top()) <= params.tol_z && a.center.z() > b.center.z();
   };
   std::vector<std::vector<bool>> on_m(n, std::vector<bool>(n, false));
   for (size_t i = 0; i < n; ++i) {
@@ -366,7 +378,8 @@ SceneRelations ComputeTruthRelations(const std::vector<std::pair<std::string, Bo
       const Box3& b = boxes[j].second;
       bool near = true;
       for (int k = 0; k < 3; ++k) {
-        near = near && std::abs(a.center[k] - b.center[k]) < (a.size[k] + b.size[k]) / 2 + params.near_margin;
+        near = near && std::abs(a.center[k] - b.center[k]) <
+                           (a.size[k] + b.size[k]) / 2 + params.near_margin;
       }
       if (near) r.near.emplace_back(boxes[i].first, boxes[j].first);
     }
@@ -405,7 +418,8 @@ void Renderer::Impl::Build() {
   floor.texture_scale = 0.3f;
   surfaces = {top, sides, floor};
 
-  const float ex = static_cast<float>(sd.extent.x()) / 2, ey = static_cast<float>(sd.extent.y()) / 2;
+  const float ex = static_cast<float>(sd.extent.x()) / 2,
+              ey = static_cast<float>(sd.extent.y()) / 2;
   MeshBuilder m{&tris, 0, 0, Eigen::Isometry3f::Identity()};
   if (ground) {
     m.Quad({-ex, -ey, 0}, {ex, -ey, 0}, {ex, ey, 0}, {-ex, ey, 0});
@@ -448,10 +462,18 @@ void Renderer::Impl::Build() {
     MeshBuilder mb{&tris, label, sid, T};
     const Vec3f sz = o.size.cast<float>();
     switch (o.kind) {
-      case PrimitiveKind::kBox: AddBox(mb, {-sz.x() / 2, -sz.y() / 2, 0}, {sz.x() / 2, sz.y() / 2, sz.z()}); break;
-      case PrimitiveKind::kCylinder: AddCylinder(mb, sz.x() / 2, 0, sz.z(), 64); break;
-      case PrimitiveKind::kSphere: AddSphere(mb, sz.x() / 2, 0, 32, 64); break;
-      case PrimitiveKind::kPin: AddPin(mb, sz.x(), sz.z(), 48); break;
+      case PrimitiveKind::kBox:
+        AddBox(mb, {-sz.x() / 2, -sz.y() / 2, 0}, {sz.x() / 2, sz.y() / 2, sz.z()});
+        break;
+      case PrimitiveKind::kCylinder:
+        AddCylinder(mb, sz.x() / 2, 0, sz.z(), 64);
+        break;
+      case PrimitiveKind::kSphere:
+        AddSphere(mb, sz.x() / 2, 0, 32, 64);
+        break;
+      case PrimitiveKind::kPin:
+        AddPin(mb, sz.x(), sz.z(), 48);
+        break;
       case PrimitiveKind::kCar: {
         Surface rubber;
         rubber.rgb = Vec3f(30, 30, 30);
@@ -594,10 +616,13 @@ RenderedFrame Renderer::Impl::Render(int index) const {
 
   const NoiseDesc& nz = scene.noise;
   const bool noisy = nz.enabled;
-  FastRng rng(Mix(nz.seed * 0x100000001B3ULL + 0x51ED27ULL) ^ Mix(static_cast<uint64_t>(index) + 1));
-  const float gain = noisy ? 1.0f + static_cast<float>(nz.illumination) * (2 * rng.Uniform() - 1) : 1.0f;
+  FastRng rng(Mix(nz.seed * 0x100000001B3ULL + 0x51ED27ULL) ^
+              Mix(static_cast<uint64_t>(index) + 1));
+  const float gain =
+      noisy ? 1.0f + static_cast<float>(nz.illumination) * (2 * rng.Uniform() - 1) : 1.0f;
   const Vec3f L = scene.light.direction.cast<float>().normalized();
-  const float ambient = static_cast<float>(scene.light.ambient), diffuse = static_cast<float>(scene.light.diffuse);
+  const float ambient = static_cast<float>(scene.light.ambient),
+              diffuse = static_cast<float>(scene.light.diffuse);
   const float nan = std::numeric_limits<float>::quiet_NaN();
   std::vector<float> cos_view(npix, 1.0f);
   std::vector<uint8_t> specular(npix, 0);
@@ -724,13 +749,15 @@ RenderedFrame Renderer::Impl::Render(int index) const {
 
 Result<std::unique_ptr<Renderer>> Renderer::Create(SceneDescription scene) {
   if (scene.trajectory.empty()) {
-    return Status::InvalidArgument(fmt::format("{}: the camera trajectory has no frames", scene.source_path));
+    return Status::InvalidArgument(
+        fmt::format("{}: the camera trajectory has no frames", scene.source_path));
   }
   if (scene.intrinsics.width < 1 || scene.intrinsics.height < 1) {
     return Status::InvalidArgument(fmt::format("{}: zero-size image", scene.source_path));
   }
   if (scene.objects.size() > 65534) {
-    return Status::InvalidArgument(fmt::format("{}: too many objects for 16-bit ids", scene.source_path));
+    return Status::InvalidArgument(
+        fmt::format("{}: too many objects for 16-bit ids", scene.source_path));
   }
   auto impl = std::make_unique<Impl>();
   impl->scene = std::move(scene);
@@ -766,12 +793,14 @@ Result<Frame> RenderSource::Next() {
   return last_->frame;
 }
 
-std::optional<size_t> RenderSource::size() const { return static_cast<size_t>(renderer_->frame_count()); }
+std::optional<size_t> RenderSource::size() const {
+  return static_cast<size_t>(renderer_->frame_count());
+}
 
 std::string RenderSource::Describe() const {
   const auto& s = renderer_->scene();
-  return fmt::format("render:{} ({} frames, {} objects, noise {})", s.source_path, renderer_->frame_count(),
-                     s.objects.size(), s.noise.enabled ? "on" : "off");
+  return fmt::format("render:{} ({} frames, {} objects, noise {})", s.source_path,
+                     renderer_->frame_count(), s.objects.size(), s.noise.enabled ? "on" : "off");
 }
 
 }  // namespace scenekb::perception

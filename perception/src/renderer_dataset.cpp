@@ -1,10 +1,10 @@
 // WriteTumDataset: a rendered scene as a TUM-style directory plus truth.json
 // (what scenekb-render writes).
+#include <fmt/format.h>
+
 #include <cmath>
 #include <filesystem>
 #include <fstream>
-
-#include <fmt/format.h>
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 
@@ -82,32 +82,44 @@ Status WritePng(const fs::path& path, const cv::Mat& img) {
 
 }  // namespace
 
-Status WriteTumDataset(const Renderer& renderer, const std::string& out_dir, const DatasetWriteOptions& options) {
+Status WriteTumDataset(const Renderer& renderer, const std::string& out_dir,
+                       const DatasetWriteOptions& options) {
   if (!(options.depth_scale > 0)) return Status::InvalidArgument("depth_scale must be positive");
   const fs::path dir(out_dir);
   std::error_code ec;
   for (const char* sub : {"rgb", "depth", "truth"}) {
     fs::create_directories(dir / sub, ec);
-    if (ec) return Status::IoError(fmt::format("{}: cannot create directory: {}", (dir / sub).string(), ec.message()));
+    if (ec)
+      return Status::IoError(
+          fmt::format("{}: cannot create directory: {}", (dir / sub).string(), ec.message()));
   }
   const SceneDescription& scene = renderer.scene();
   const Intrinsics& K = scene.intrinsics;
-  json cam = {{"fx", K.fx},          {"fy", K.fy},
-              {"cx", K.cx},          {"cy", K.cy},
-              {"width", K.width},    {"height", K.height},
-              {"depth_scale", options.depth_scale}, {"fps", scene.fps}};
+  json cam = {{"fx", K.fx},
+              {"fy", K.fy},
+              {"cx", K.cx},
+              {"cy", K.cy},
+              {"width", K.width},
+              {"height", K.height},
+              {"depth_scale", options.depth_scale},
+              {"fps", scene.fps}};
   if (Status s = WriteText(dir / "camera.json", cam.dump(2) + "\n"); !s.ok()) return s;
 
   std::string rgb_txt = "# color images\n# timestamp filename\n";
-  std::string depth_txt = "# depth images (16-bit, depth_scale units per metre: see camera.json)\n# timestamp filename\n";
+  std::string depth_txt =
+      "# depth images (16-bit, depth_scale units per metre: see camera.json)\n# timestamp "
+      "filename\n";
   std::string assoc_txt;
-  std::string gt_txt = "# ground truth trajectory (world_T_camera, world = support frame, z up)\n# timestamp tx ty tz qx qy qz qw\n";
+  std::string gt_txt =
+      "# ground truth trajectory (world_T_camera, world = support frame, z up)\n# timestamp tx ty "
+      "tz qx qy qz qw\n";
   json truth;
   truth["scene"] = scene.name;
   truth["scenario"] = scene.scenario;
   truth["support"] = {{"kind", scene.support.kind},
                       {"extent", json::array({scene.support.extent.x(), scene.support.extent.y()})},
-                      {"color", scene.support.color_name}, {"material", scene.support.material}};
+                      {"color", scene.support.color_name},
+                      {"material", scene.support.material}};
   truth["depth_scale"] = options.depth_scale;
   truth["noise"] = scene.noise.enabled;
   truth["seed"] = scene.noise.seed;
@@ -120,7 +132,8 @@ Status WriteTumDataset(const Renderer& renderer, const std::string& out_dir, con
   truth["relations"] = RelationsJson(renderer.relations());
   json frames = json::array();
 
-  const int n = options.max_frames < 0 ? renderer.frame_count() : std::min(options.max_frames, renderer.frame_count());
+  const int n = options.max_frames < 0 ? renderer.frame_count()
+                                       : std::min(options.max_frames, renderer.frame_count());
   for (int i = 0; i < n; ++i) {
     RenderedFrame r = renderer.Render(i);
     const double t = r.frame.stamp_ns / 1e9;
@@ -128,15 +141,17 @@ Status WriteTumDataset(const Renderer& renderer, const std::string& out_dir, con
     const std::string rgb = "rgb/" + stamp + ".png", depth = "depth/" + stamp + ".png",
                       labels = "truth/" + stamp + ".png";
     if (Status s = WritePng(dir / rgb, r.frame.color); !s.ok()) return s;
-    if (Status s = WritePng(dir / depth, DepthMetresToUnits(r.frame.depth, options.depth_scale)); !s.ok()) return s;
+    if (Status s = WritePng(dir / depth, DepthMetresToUnits(r.frame.depth, options.depth_scale));
+        !s.ok())
+      return s;
     if (Status s = WritePng(dir / labels, r.object_ids); !s.ok()) return s;
     rgb_txt += stamp + " " + rgb + "\n";
     depth_txt += stamp + " " + depth + "\n";
     assoc_txt += stamp + " " + rgb + " " + stamp + " " + depth + "\n";
     const Eigen::Vector3d p = r.frame.world_T_camera.translation();
     const Eigen::Quaterniond q(r.frame.world_T_camera.linear());
-    gt_txt += fmt::format("{} {:.9f} {:.9f} {:.9f} {:.9f} {:.9f} {:.9f} {:.9f}\n", stamp, p.x(), p.y(), p.z(), q.x(),
-                          q.y(), q.z(), q.w());
+    gt_txt += fmt::format("{} {:.9f} {:.9f} {:.9f} {:.9f} {:.9f} {:.9f} {:.9f}\n", stamp, p.x(),
+                          p.y(), p.z(), q.x(), q.y(), q.z(), q.w());
     json fj;
     fj["index"] = i;
     fj["timestamp"] = stamp;

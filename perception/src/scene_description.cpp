@@ -2,17 +2,17 @@
 // scene_description.h). nlohmann_json stays in this file.
 #include "scenekb/perception/scene_description.h"
 
+#include <fmt/format.h>
+
 #include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <functional>
 #include <map>
+#include <nlohmann/json.hpp>
 #include <optional>
 #include <set>
 #include <sstream>
-
-#include <fmt/format.h>
-#include <nlohmann/json.hpp>
 
 namespace scenekb::perception {
 namespace {
@@ -25,12 +25,13 @@ struct NamedColor {
   double r, g, b;
 };
 constexpr NamedColor kColors[] = {
-    {"red", 200, 30, 30},       {"green", 40, 160, 60},    {"blue", 40, 70, 200},
-    {"yellow", 230, 210, 40},   {"pink", 240, 120, 180},   {"purple", 130, 50, 160},
-    {"orange", 245, 140, 30},   {"brown", 120, 75, 35},    {"beige", 225, 205, 160},
-    {"white", 235, 235, 235},   {"black", 30, 30, 30},     {"grey", 128, 128, 128},
+    {"red", 200, 30, 30},     {"green", 40, 160, 60},  {"blue", 40, 70, 200},
+    {"yellow", 230, 210, 40}, {"pink", 240, 120, 180}, {"purple", 130, 50, 160},
+    {"orange", 245, 140, 30}, {"brown", 120, 75, 35},  {"beige", 225, 205, 160},
+    {"white", 235, 235, 235}, {"black", 30, 30, 30},   {"grey", 128, 128, 128},
 };
-const std::set<std::string> kMaterials = {"plastic", "wood", "paper", "metal", "cardboard", "fabric", "none"};
+const std::set<std::string> kMaterials = {"plastic",   "wood",   "paper", "metal",
+                                          "cardboard", "fabric", "none"};
 
 // Parsing context: every error names the file and the JSON path.
 struct Ctx {
@@ -40,7 +41,8 @@ struct Ctx {
   }
 };
 
-Status GetNumber(const Ctx& c, const json& j, const std::string& key, const std::string& where, double* out) {
+Status GetNumber(const Ctx& c, const json& j, const std::string& key, const std::string& where,
+                 double* out) {
   if (!j.contains(key)) return Status::Ok();
   const json& v = j[key];
   if (!v.is_number()) return c.Bad(where + "." + key, "expected a number");
@@ -49,14 +51,16 @@ Status GetNumber(const Ctx& c, const json& j, const std::string& key, const std:
   return Status::Ok();
 }
 
-Status GetBool(const Ctx& c, const json& j, const std::string& key, const std::string& where, bool* out) {
+Status GetBool(const Ctx& c, const json& j, const std::string& key, const std::string& where,
+               bool* out) {
   if (!j.contains(key)) return Status::Ok();
   if (!j[key].is_boolean()) return c.Bad(where + "." + key, "expected true or false");
   *out = j[key].get<bool>();
   return Status::Ok();
 }
 
-Status GetString(const Ctx& c, const json& j, const std::string& key, const std::string& where, std::string* out) {
+Status GetString(const Ctx& c, const json& j, const std::string& key, const std::string& where,
+                 std::string* out) {
   if (!j.contains(key)) return Status::Ok();
   if (!j[key].is_string()) return c.Bad(where + "." + key, "expected a string");
   *out = j[key].get<std::string>();
@@ -67,8 +71,9 @@ Status GetString(const Ctx& c, const json& j, const std::string& key, const std:
 Status GetArray(const Ctx& c, const json& v, const std::string& where, size_t min_n, size_t max_n,
                 std::vector<double>* out) {
   if (!v.is_array() || v.size() < min_n || v.size() > max_n) {
-    return c.Bad(where, min_n == max_n ? fmt::format("expected an array of {} numbers", min_n)
-                                       : fmt::format("expected an array of {}-{} numbers", min_n, max_n));
+    return c.Bad(where, min_n == max_n
+                            ? fmt::format("expected an array of {} numbers", min_n)
+                            : fmt::format("expected an array of {}-{} numbers", min_n, max_n));
   }
   out->clear();
   for (const auto& e : v) {
@@ -79,7 +84,8 @@ Status GetArray(const Ctx& c, const json& v, const std::string& where, size_t mi
   return Status::Ok();
 }
 
-Status GetVec3(const Ctx& c, const json& j, const std::string& key, const std::string& where, Eigen::Vector3d* out) {
+Status GetVec3(const Ctx& c, const json& j, const std::string& key, const std::string& where,
+               Eigen::Vector3d* out) {
   if (!j.contains(key)) return Status::Ok();
   std::vector<double> a;
   if (Status s = GetArray(c, j[key], where + "." + key, 3, 3, &a); !s.ok()) return s;
@@ -87,8 +93,8 @@ Status GetVec3(const Ctx& c, const json& j, const std::string& key, const std::s
   return Status::Ok();
 }
 
-Status GetColor(const Ctx& c, const json& j, const std::string& key, const std::string& where, std::string* name,
-                Eigen::Vector3d* rgb) {
+Status GetColor(const Ctx& c, const json& j, const std::string& key, const std::string& where,
+                std::string* name, Eigen::Vector3d* rgb) {
   if (!j.contains(key)) return Status::Ok();
   const json& v = j[key];
   if (v.is_string()) {
@@ -126,7 +132,8 @@ Status ParsePose(const Ctx& c, const json& p, const std::string& where, Eigen::I
     SCENEKB_TRY(GetVec3(c, p, "look_at", where, &target));
     if ((target - pos).norm() < 1e-6) return c.Bad(where, "look_at equals position");
     const Eigen::Vector3d dir = (target - pos).normalized();
-    if (std::abs(dir.z()) > 0.9999) return c.Bad(where, "camera looks straight up/down; tilt it slightly");
+    if (std::abs(dir.z()) > 0.9999)
+      return c.Bad(where, "camera looks straight up/down; tilt it slightly");
     *out = LookAt(pos, target);
     return Status::Ok();
   }
@@ -198,8 +205,34 @@ Status ParseCamera(const Ctx& c, const json& cam, SceneDescription* s) {
     const int n = static_cast<int>(frames);
     for (int i = 0; i < n; ++i) {
       const double a = (n == 1 ? from : from + (to - from) * i / (n - 1)) * kDeg;
-      const Eigen::Vector3d pos = center + Eigen::Vector3d(radius * std::sin(a), -radius * std::cos(a), height_above);
+      const Eigen::Vector3d pos =
+          center + Eigen::Vector3d(radius * std::sin(a), -radius * std::cos(a), height_above);
       s->trajectory.push_back(LookAt(pos, center));
+    }
+  } else if (type == "line") {
+    // The robot driving past: positions evenly from "from" to "to", looking at
+    // "look_at" (or along the motion when absent, level with the camera).
+    Eigen::Vector3d from = Eigen::Vector3d::Zero(), to = Eigen::Vector3d::Zero(), target;
+    double frames = 10;
+    if (!t.contains("from") || !t.contains("to"))
+      return c.Bad(wt, "a line needs \"from\" and \"to\"");
+    SCENEKB_TRY(GetVec3(c, t, "from", wt, &from));
+    SCENEKB_TRY(GetVec3(c, t, "to", wt, &to));
+    SCENEKB_TRY(GetNumber(c, t, "frames", wt, &frames));
+    if (frames < 1 || frames > 100000) return c.Bad(wt + ".frames", "must be in [1, 100000]");
+    const bool has_target = t.contains("look_at");
+    if (has_target) SCENEKB_TRY(GetVec3(c, t, "look_at", wt, &target));
+    if (!has_target && (to - from).head<2>().norm() < 1e-6) {
+      return c.Bad(wt, "a line without \"look_at\" must move horizontally");
+    }
+    const int n = static_cast<int>(frames);
+    for (int i = 0; i < n; ++i) {
+      const Eigen::Vector3d pos =
+          n == 1 ? from : from + (to - from) * (static_cast<double>(i) / (n - 1));
+      const Eigen::Vector3d look =
+          has_target ? target : pos + Eigen::Vector3d((to - from).x(), (to - from).y(), 0);
+      if ((look - pos).norm() < 1e-6) return c.Bad(wt, "look_at lies on the line");
+      s->trajectory.push_back(LookAt(pos, look));
     }
   } else if (type == "poses") {
     if (!t.contains("poses") || !t["poses"].is_array() || t["poses"].empty()) {
@@ -211,7 +244,8 @@ Status ParseCamera(const Ctx& c, const json& cam, SceneDescription* s) {
       s->trajectory.push_back(pose);
     }
   } else {
-    return c.Bad(wt + ".type", fmt::format("unknown trajectory type '{}' (static, arc, poses)", type));
+    return c.Bad(wt + ".type",
+                 fmt::format("unknown trajectory type '{}' (static, arc, line, poses)", type));
   }
   return Status::Ok();
 }
@@ -221,7 +255,8 @@ Status ParseSupport(const Ctx& c, const json& j, SceneDescription* s) {
   if (!j.is_object()) return c.Bad(w, "expected an object");
   SupportDesc& sd = s->support;
   SCENEKB_TRY(GetString(c, j, "kind", w, &sd.kind));
-  if (sd.kind != "table" && sd.kind != "ground") return c.Bad(w + ".kind", "must be \"table\" or \"ground\"");
+  if (sd.kind != "table" && sd.kind != "ground")
+    return c.Bad(w + ".kind", "must be \"table\" or \"ground\"");
   if (sd.kind == "ground") {
     // Ground defaults: a large grey floor patch.
     sd.extent = {4.0, 4.0};
@@ -240,9 +275,11 @@ Status ParseSupport(const Ctx& c, const json& j, SceneDescription* s) {
   }
   SCENEKB_TRY(GetColor(c, j, "color", w, &sd.color_name, &sd.rgb));
   SCENEKB_TRY(GetString(c, j, "material", w, &sd.material));
-  if (!kMaterials.count(sd.material)) return c.Bad(w + ".material", fmt::format("unknown material '{}'", sd.material));
+  if (!kMaterials.count(sd.material))
+    return c.Bad(w + ".material", fmt::format("unknown material '{}'", sd.material));
   SCENEKB_TRY(GetString(c, j, "texture", w, &sd.texture));
-  if (sd.texture != "none" && sd.texture != "wood" && sd.texture != "checker" && sd.texture != "noise") {
+  if (sd.texture != "none" && sd.texture != "wood" && sd.texture != "checker" &&
+      sd.texture != "noise") {
     return c.Bad(w + ".texture", "must be none, wood, checker or noise");
   }
   SCENEKB_TRY(GetNumber(c, j, "texture_scale", w, &sd.texture_scale));
@@ -250,7 +287,8 @@ Status ParseSupport(const Ctx& c, const json& j, SceneDescription* s) {
   SCENEKB_TRY(GetBool(c, j, "floor", w, &sd.floor));
   std::string floor_name;
   SCENEKB_TRY(GetColor(c, j, "floor_color", w, &floor_name, &sd.floor_rgb));
-  if (sd.kind == "table" && !(sd.height > 0.05)) return c.Bad(w + ".height", "a table must be > 5 cm high");
+  if (sd.kind == "table" && !(sd.height > 0.05))
+    return c.Bad(w + ".height", "a table must be > 5 cm high");
   return Status::Ok();
 }
 
@@ -285,16 +323,19 @@ Status ParseNoise(const Ctx& c, const json& j, NoiseDesc* n) {
   for (double p : {n->edge_dropout, n->dark_dropout, n->specular_dropout}) {
     if (p < 0 || p > 1) return c.Bad(w, "dropout probabilities must be in [0, 1]");
   }
-  if (n->sigma_a < 0 || n->sigma_b < 0 || n->quantization < 0 || n->color_sigma < 0 || n->illumination < 0 ||
-      n->illumination >= 1 || n->grazing_cos < 0 || n->grazing_cos >= 1) {
-    return c.Bad(w, "noise parameters out of range (non-negative; illumination and grazing_cos < 1)");
+  if (n->sigma_a < 0 || n->sigma_b < 0 || n->quantization < 0 || n->color_sigma < 0 ||
+      n->illumination < 0 || n->illumination >= 1 || n->grazing_cos < 0 || n->grazing_cos >= 1) {
+    return c.Bad(w,
+                 "noise parameters out of range (non-negative; illumination and grazing_cos < 1)");
   }
-  if (!(n->max_range > n->min_range) || n->min_range < 0) return c.Bad(w, "need 0 <= min_range < max_range");
+  if (!(n->max_range > n->min_range) || n->min_range < 0)
+    return c.Bad(w, "need 0 <= min_range < max_range");
   return Status::Ok();
 }
 
 // Size of an object from "size" / "diameter" / "height" per kind.
-Status ParseSize(const Ctx& c, const json& o, const std::string& w, PrimitiveKind kind, Eigen::Vector3d* size) {
+Status ParseSize(const Ctx& c, const json& o, const std::string& w, PrimitiveKind kind,
+                 Eigen::Vector3d* size) {
   double d = -1, h = -1;
   SCENEKB_TRY(GetNumber(c, o, "diameter", w, &d));
   SCENEKB_TRY(GetNumber(c, o, "height", w, &h));
@@ -328,7 +369,8 @@ Status ParseSize(const Ctx& c, const json& o, const std::string& w, PrimitiveKin
     const double dd = (*size)[0];
     *size = {dd, dd, dd};
   }
-  if ((kind == PrimitiveKind::kCylinder || kind == PrimitiveKind::kPin) && (*size)[0] != (*size)[1]) {
+  if ((kind == PrimitiveKind::kCylinder || kind == PrimitiveKind::kPin) &&
+      (*size)[0] != (*size)[1]) {
     return c.Bad(w + ".size", "a cylinder/pin has one diameter: size [d, d, h]");
   }
   if (!((*size)[0] > 0.001 && (*size)[1] > 0.001 && (*size)[2] > 0.001)) {
@@ -339,10 +381,13 @@ Status ParseSize(const Ctx& c, const json& o, const std::string& w, PrimitiveKin
 }
 
 bool KindByName(const std::string& n, PrimitiveKind* k) {
-  static const std::map<std::string, PrimitiveKind> kinds = {
-      {"box", PrimitiveKind::kBox},   {"prism", PrimitiveKind::kBox}, {"cylinder", PrimitiveKind::kCylinder},
-      {"sphere", PrimitiveKind::kSphere}, {"ball", PrimitiveKind::kSphere}, {"pin", PrimitiveKind::kPin},
-      {"car", PrimitiveKind::kCar}};
+  static const std::map<std::string, PrimitiveKind> kinds = {{"box", PrimitiveKind::kBox},
+                                                             {"prism", PrimitiveKind::kBox},
+                                                             {"cylinder", PrimitiveKind::kCylinder},
+                                                             {"sphere", PrimitiveKind::kSphere},
+                                                             {"ball", PrimitiveKind::kSphere},
+                                                             {"pin", PrimitiveKind::kPin},
+                                                             {"car", PrimitiveKind::kCar}};
   auto it = kinds.find(n);
   if (it == kinds.end()) return false;
   *k = it->second;
@@ -353,22 +398,32 @@ bool KindByName(const std::string& n, PrimitiveKind* k) {
 
 const char* PrimitiveKindName(PrimitiveKind kind) {
   switch (kind) {
-    case PrimitiveKind::kBox: return "box";
-    case PrimitiveKind::kCylinder: return "cylinder";
-    case PrimitiveKind::kSphere: return "sphere";
-    case PrimitiveKind::kPin: return "pin";
-    case PrimitiveKind::kCar: return "car";
+    case PrimitiveKind::kBox:
+      return "box";
+    case PrimitiveKind::kCylinder:
+      return "cylinder";
+    case PrimitiveKind::kSphere:
+      return "sphere";
+    case PrimitiveKind::kPin:
+      return "pin";
+    case PrimitiveKind::kCar:
+      return "car";
   }
   return "box";
 }
 
 const char* ShapeOfKind(PrimitiveKind kind) {
   switch (kind) {
-    case PrimitiveKind::kBox: return "prism";
-    case PrimitiveKind::kCylinder: return "cylinder";
-    case PrimitiveKind::kSphere: return "sphere";
-    case PrimitiveKind::kPin: return "none";
-    case PrimitiveKind::kCar: return "prism";
+    case PrimitiveKind::kBox:
+      return "prism";
+    case PrimitiveKind::kCylinder:
+      return "cylinder";
+    case PrimitiveKind::kSphere:
+      return "sphere";
+    case PrimitiveKind::kPin:
+      return "none";
+    case PrimitiveKind::kCar:
+      return "prism";
   }
   return "none";
 }
@@ -419,7 +474,8 @@ Result<SceneDescription> ParseScene(const std::string& json_text, const std::str
   } catch (const json::parse_error& e) {
     return Status::Corrupt(fmt::format("{}: not valid JSON: {}", origin, e.what()));
   }
-  if (!j.is_object()) return Status::InvalidArgument(fmt::format("{}: a scene must be a JSON object", origin));
+  if (!j.is_object())
+    return Status::InvalidArgument(fmt::format("{}: a scene must be a JSON object", origin));
 
   SceneDescription s;
   s.source_path = origin;
@@ -449,7 +505,8 @@ Result<SceneDescription> ParseScene(const std::string& json_text, const std::str
     s.light.direction = dir.normalized();
     SCENEKB_TRY(GetNumber(c, l, "ambient", "light", &s.light.ambient));
     SCENEKB_TRY(GetNumber(c, l, "diffuse", "light", &s.light.diffuse));
-    if (s.light.ambient < 0 || s.light.diffuse < 0) return c.Bad("light", "ambient/diffuse must be >= 0");
+    if (s.light.ambient < 0 || s.light.diffuse < 0)
+      return c.Bad("light", "ambient/diffuse must be >= 0");
   }
   if (j.contains("noise")) SCENEKB_TRY(ParseNoise(c, j["noise"], &s.noise));
   if (j.contains("seed")) {
@@ -484,7 +541,8 @@ Result<SceneDescription> ParseScene(const std::string& json_text, const std::str
     SCENEKB_TRY(GetString(c, o, "kind", wi, &kind));
     if (kind.empty()) return c.Bad(wi + ".kind", "missing (box, cylinder, sphere, pin, car)");
     if (!KindByName(kind, &d.kind)) {
-      return c.Bad(wi + ".kind", fmt::format("unknown kind '{}' (box, cylinder, sphere, pin, car)", kind));
+      return c.Bad(wi + ".kind",
+                   fmt::format("unknown kind '{}' (box, cylinder, sphere, pin, car)", kind));
     }
     d.type = PrimitiveKindName(d.kind);
     SCENEKB_TRY(GetString(c, o, "type", wi, &d.type));
@@ -518,8 +576,10 @@ Result<SceneDescription> ParseScene(const std::string& json_text, const std::str
     }
     SCENEKB_TRY(GetString(c, o, "material", wi, &d.material));
     if (!kMaterials.count(d.material)) {
-      return c.Bad(wi + ".material", fmt::format("unknown material '{}' (plastic, wood, paper, metal, cardboard, "
-                                                 "fabric, none)", d.material));
+      return c.Bad(wi + ".material",
+                   fmt::format("unknown material '{}' (plastic, wood, paper, metal, cardboard, "
+                               "fabric, none)",
+                               d.material));
     }
     index[d.id] = i;
     explicit_z.push_back(has_z);
@@ -541,8 +601,11 @@ Result<SceneDescription> ParseScene(const std::string& json_text, const std::str
       if (!explicit_z[i]) d.position.z() = 0;
     } else {
       auto it = index.find(d.on);
-      if (it == index.end()) return c.Bad(fmt::format("objects '{}'.on", d.id), fmt::format("unknown object '{}'", d.on));
-      if (it->second == i) return c.Bad(fmt::format("objects '{}'.on", d.id), "an object cannot be on itself");
+      if (it == index.end())
+        return c.Bad(fmt::format("objects '{}'.on", d.id),
+                     fmt::format("unknown object '{}'", d.on));
+      if (it->second == i)
+        return c.Bad(fmt::format("objects '{}'.on", d.id), "an object cannot be on itself");
       SCENEKB_TRY(resolve(it->second));
       const ObjectDesc& base = s.objects[it->second];
       Eigen::Vector2d p = base.position.head<2>();
@@ -559,7 +622,8 @@ Result<SceneDescription> ParseScene(const std::string& json_text, const std::str
 
 Result<SceneDescription> LoadScene(const std::string& path) {
   std::error_code ec;
-  if (!std::filesystem::exists(path, ec)) return Status::NotFound(fmt::format("{}: no such scene file", path));
+  if (!std::filesystem::exists(path, ec))
+    return Status::NotFound(fmt::format("{}: no such scene file", path));
   std::ifstream in(path);
   if (!in) return Status::IoError(fmt::format("{}: cannot open scene file", path));
   std::stringstream ss;

@@ -1,15 +1,15 @@
 // TUM RGB-D style directories (see tum_source.h for the layout).
 #include "scenekb/perception/tum_source.h"
 
+#include <fmt/format.h>
+
 #include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <nlohmann/json.hpp>
 #include <sstream>
 #include <vector>
-
-#include <fmt/format.h>
-#include <nlohmann/json.hpp>
 
 namespace scenekb::perception {
 namespace {
@@ -35,11 +35,13 @@ Result<std::vector<Stamped>> ReadList(const fs::path& path) {
   int n = 0;
   while (std::getline(in, line)) {
     ++n;
-    if (line.empty() || line[0] == '#' || line.find_first_not_of(" \t\r") == std::string::npos) continue;
+    if (line.empty() || line[0] == '#' || line.find_first_not_of(" \t\r") == std::string::npos)
+      continue;
     std::istringstream ss(line);
     Stamped s;
     if (!(ss >> s.t >> s.file)) {
-      return Status::Corrupt(fmt::format("{}:{}: expected 'timestamp filename', got '{}'", path.string(), n, line));
+      return Status::Corrupt(
+          fmt::format("{}:{}: expected 'timestamp filename', got '{}'", path.string(), n, line));
     }
     out.push_back(std::move(s));
   }
@@ -55,12 +57,13 @@ Result<std::vector<Pose>> ReadPoses(const fs::path& path) {
   int n = 0;
   while (std::getline(in, line)) {
     ++n;
-    if (line.empty() || line[0] == '#' || line.find_first_not_of(" \t\r") == std::string::npos) continue;
+    if (line.empty() || line[0] == '#' || line.find_first_not_of(" \t\r") == std::string::npos)
+      continue;
     std::istringstream ss(line);
     double t, tx, ty, tz, qx, qy, qz, qw;
     if (!(ss >> t >> tx >> ty >> tz >> qx >> qy >> qz >> qw)) {
-      return Status::Corrupt(
-          fmt::format("{}:{}: expected 'timestamp tx ty tz qx qy qz qw', got '{}'", path.string(), n, line));
+      return Status::Corrupt(fmt::format(
+          "{}:{}: expected 'timestamp tx ty tz qx qy qz qw', got '{}'", path.string(), n, line));
     }
     Eigen::Quaterniond q(qw, qx, qy, qz);
     if (!(q.norm() > 1e-6) || !std::isfinite(q.norm())) {
@@ -80,7 +83,8 @@ Result<std::vector<Pose>> ReadPoses(const fs::path& path) {
 template <typename T>
 int Nearest(const std::vector<T>& list, double t, double max_dt) {
   if (list.empty()) return -1;
-  auto it = std::lower_bound(list.begin(), list.end(), t, [](const T& a, double x) { return a.t < x; });
+  auto it =
+      std::lower_bound(list.begin(), list.end(), t, [](const T& a, double x) { return a.t < x; });
   int best = -1;
   double best_dt = max_dt;
   for (auto cand : {it, it == list.begin() ? it : it - 1}) {
@@ -104,7 +108,11 @@ class TumSource : public FrameSource {
  public:
   TumSource(std::string dir, std::vector<Item> items, double scale, std::optional<Intrinsics> k,
             SourceOptions options)
-      : dir_(std::move(dir)), items_(std::move(items)), scale_(scale), k_(k), options_(std::move(options)) {}
+      : dir_(std::move(dir)),
+        items_(std::move(items)),
+        scale_(scale),
+        k_(k),
+        options_(std::move(options)) {}
 
   Result<Frame> Next() override {
     if (next_ >= items_.size()) return Status::EndOfStream();
@@ -140,7 +148,8 @@ class TumSource : public FrameSource {
 };
 
 // camera.json / intrinsics.json: {"fx","fy","cx","cy","width","height","depth_scale"}.
-Status ReadCameraJson(const fs::path& path, std::optional<Intrinsics>* k, std::optional<double>* scale) {
+Status ReadCameraJson(const fs::path& path, std::optional<Intrinsics>* k,
+                      std::optional<double>* scale) {
   std::ifstream in(path);
   if (!in) return Status::NotFound(fmt::format("{}: cannot open", path.string()));
   nlohmann::json j;
@@ -166,7 +175,8 @@ Status ReadCameraJson(const fs::path& path, std::optional<Intrinsics>* k, std::o
     }
     if (j.contains("depth_scale")) {
       const double s = j.at("depth_scale").get<double>();
-      if (!(s > 0)) return Status::Corrupt(fmt::format("{}: depth_scale must be positive", path.string()));
+      if (!(s > 0))
+        return Status::Corrupt(fmt::format("{}: depth_scale must be positive", path.string()));
       *scale = s;
     }
   } catch (const std::exception& e) {
@@ -185,7 +195,8 @@ Status ReadCameraTxt(const fs::path& path, std::optional<Intrinsics>* k) {
     std::istringstream ss(line);
     Intrinsics c;
     if (!(ss >> c.fx >> c.fy >> c.cx >> c.cy) || !(c.fx > 0 && c.fy > 0)) {
-      return Status::Corrupt(fmt::format("{}: expected 'fx fy cx cy [width height]'", path.string()));
+      return Status::Corrupt(
+          fmt::format("{}: expected 'fx fy cx cy [width height]'", path.string()));
     }
     int w = 0, h = 0;
     c.width = c.height = 0;  // unknown: taken from each image
@@ -201,10 +212,12 @@ Status ReadCameraTxt(const fs::path& path, std::optional<Intrinsics>* k) {
 
 }  // namespace
 
-Result<std::unique_ptr<FrameSource>> OpenTumSource(const std::string& dir_str, const SourceOptions& options) {
+Result<std::unique_ptr<FrameSource>> OpenTumSource(const std::string& dir_str,
+                                                   const SourceOptions& options) {
   const fs::path dir(dir_str);
   std::error_code ec;
-  if (!fs::is_directory(dir, ec)) return Status::NotFound(fmt::format("{}: no such directory", dir_str));
+  if (!fs::is_directory(dir, ec))
+    return Status::NotFound(fmt::format("{}: no such directory", dir_str));
 
   std::optional<Intrinsics> k;
   std::optional<double> scale;
@@ -235,13 +248,15 @@ Result<std::unique_ptr<FrameSource>> OpenTumSource(const std::string& dir_str, c
     int n = 0;
     while (std::getline(in, line)) {
       ++n;
-      if (line.empty() || line[0] == '#' || line.find_first_not_of(" \t\r") == std::string::npos) continue;
+      if (line.empty() || line[0] == '#' || line.find_first_not_of(" \t\r") == std::string::npos)
+        continue;
       std::istringstream ss(line);
       double t1, t2;
       std::string f1, f2;
       if (!(ss >> t1 >> f1 >> t2 >> f2)) {
-        return Status::Corrupt(fmt::format("{}:{}: expected 't_rgb rgb_file t_depth depth_file', got '{}'",
-                                           (dir / "associations.txt").string(), n, line));
+        return Status::Corrupt(
+            fmt::format("{}:{}: expected 't_rgb rgb_file t_depth depth_file', got '{}'",
+                        (dir / "associations.txt").string(), n, line));
       }
       // associate.py may put depth first; tell by folder name.
       if (f1.find("depth") != std::string::npos && f2.find("rgb") != std::string::npos) {
@@ -253,22 +268,25 @@ Result<std::unique_ptr<FrameSource>> OpenTumSource(const std::string& dir_str, c
   } else {
     auto rgb = ReadList(dir / "rgb.txt");
     if (!rgb.ok()) {
-      return Status::NotFound(fmt::format("{}: neither associations.txt nor rgb.txt + depth.txt ({})", dir_str,
-                                          rgb.status().message()));
+      return Status::NotFound(
+          fmt::format("{}: neither associations.txt nor rgb.txt + depth.txt ({})", dir_str,
+                      rgb.status().message()));
     }
     auto depth = ReadList(dir / "depth.txt");
     if (!depth.ok()) return depth.status();
     for (const auto& r : *rgb) {
       const int j = Nearest(*depth, r.t, max_dt);
       if (j < 0) continue;  // no depth within max_dt: not a frame
-      items.push_back({r.t, (dir / r.file).string(), (dir / (*depth)[j].file).string(), std::nullopt});
+      items.push_back(
+          {r.t, (dir / r.file).string(), (dir / (*depth)[j].file).string(), std::nullopt});
     }
     if (items.empty() && !rgb->empty()) {
-      return Status::InvalidArgument(fmt::format(
-          "{}: no rgb.txt entry has a depth.txt entry within {} s", dir_str, max_dt));
+      return Status::InvalidArgument(
+          fmt::format("{}: no rgb.txt entry has a depth.txt entry within {} s", dir_str, max_dt));
     }
   }
-  if (items.empty()) return Status::InvalidArgument(fmt::format("{}: the frame lists are empty", dir_str));
+  if (items.empty())
+    return Status::InvalidArgument(fmt::format("{}: the frame lists are empty", dir_str));
 
   if (fs::exists(dir / "groundtruth.txt", ec)) {
     auto poses = ReadPoses(dir / "groundtruth.txt");
@@ -278,7 +296,8 @@ Result<std::unique_ptr<FrameSource>> OpenTumSource(const std::string& dir_str, c
       if (j >= 0) it.pose = (*poses)[j].T;
     }
   }
-  return std::unique_ptr<FrameSource>(new TumSource(dir_str, std::move(items), scale.value_or(5000.0), k, options));
+  return std::unique_ptr<FrameSource>(
+      new TumSource(dir_str, std::move(items), scale.value_or(5000.0), k, options));
 }
 
 }  // namespace scenekb::perception

@@ -1,19 +1,20 @@
 // scenekb-render SCENE.json OUTDIR: renders a scene description into a
 // TUM-style directory (rgb/, depth/, rgb.txt, depth.txt, associations.txt,
 // groundtruth.txt, camera.json) plus truth.json and truth/ label PNGs.
+#include <fmt/format.h>
+
+#include <CLI/CLI.hpp>
 #include <chrono>
 #include <cstdio>
 #include <string>
-
-#include <CLI/CLI.hpp>
-#include <fmt/format.h>
 
 #include "scenekb/perception/renderer.h"
 #include "scenekb/perception/scene_description.h"
 
 int main(int argc, char** argv) {
   using namespace scenekb::perception;
-  CLI::App app{"Render a scenekb scene description into a TUM-style RGB-D directory with ground truth"};
+  CLI::App app{
+      "Render a scenekb scene description into a TUM-style RGB-D directory with ground truth"};
   std::string scene_path, out_dir;
   double depth_scale = 5000;
   int max_frames = -1;
@@ -49,9 +50,11 @@ int main(int argc, char** argv) {
     return 1;
   }
   const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-  const int n = max_frames < 0 ? (*renderer)->frame_count() : std::min(max_frames, (*renderer)->frame_count());
-  std::printf("%s", fmt::format("wrote {} frame{} of '{}' ({} objects) to {} in {:.2f} s\n", n, n == 1 ? "" : "s",
-                                (*renderer)->scene().name, (*renderer)->objects().size(), out_dir, secs)
+  const int n = max_frames < 0 ? (*renderer)->frame_count()
+                               : std::min(max_frames, (*renderer)->frame_count());
+  std::printf("%s", fmt::format("wrote {} frame{} of '{}' ({} objects) to {} in {:.2f} s\n", n,
+                                n == 1 ? "" : "s", (*renderer)->scene().name,
+                                (*renderer)->objects().size(), out_dir, secs)
                         .c_str());
   return 0;
 }

@@ -1,15 +1,15 @@
 // Synthetic renderer: masks and truth match the description, depth fits the
 // true geometry, relations follow CONVENTIONS.md, noise is deterministic per
 // seed and can be switched off.
+#include "scenekb/perception/renderer.h"
+
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <opencv2/core.hpp>
 #include <set>
 
-#include <opencv2/core.hpp>
-
-#include "scenekb/perception/renderer.h"
 #include "scenekb/perception/scene_description.h"
 #include "support/data.h"
 
@@ -20,7 +20,9 @@ using ::testing::HasSubstr;
 using ::testing::UnorderedElementsAre;
 using ::testing::UnorderedElementsAreArray;
 
-std::string ScenePath(const std::string& name) { return testing::SourceDir() + "/examples/scenes/" + name; }
+std::string ScenePath(const std::string& name) {
+  return testing::SourceDir() + "/examples/scenes/" + name;
+}
 
 SceneDescription Load(const std::string& name) {
   auto s = LoadScene(ScenePath(name));
@@ -62,7 +64,8 @@ double BoxSurfaceDistance(const Box3& b, const Eigen::Vector3d& p) {
   const Eigen::Vector3d lo = b.min(), hi = b.max();
   const Eigen::Vector3d outside = (lo - p).cwiseMax(p - hi).cwiseMax(0.0);
   if (outside.norm() > 0) return outside.norm();
-  return std::min({p.x() - lo.x(), hi.x() - p.x(), p.y() - lo.y(), hi.y() - p.y(), p.z() - lo.z(), hi.z() - p.z()});
+  return std::min({p.x() - lo.x(), hi.x() - p.x(), p.y() - lo.y(), hi.y() - p.y(), p.z() - lo.z(),
+                   hi.z() - p.z()});
 }
 
 // Distance from p to the surface of an object's own (yawed) box.
@@ -99,6 +102,30 @@ TEST(SceneDescription, ExamplesParse) {
   EXPECT_EQ(kinds, (std::set<std::string>{"box", "cylinder", "sphere", "car", "pin"}));
 }
 
+TEST(SceneDescription, Trajectories) {
+  auto line = ParseScene(R"({"camera": {"trajectory": {"type": "line", "from": [-0.5, -1, 0.5],
+                             "to": [0.5, -1, 0.5], "look_at": [0, 0, 0], "frames": 5}}, "objects": []})");
+  ASSERT_TRUE(line.ok()) << line.status().ToString();
+  ASSERT_EQ(line->trajectory.size(), 5u);
+  EXPECT_TRUE(line->trajectory.front().translation().isApprox(Eigen::Vector3d(-0.5, -1, 0.5)));
+  EXPECT_TRUE(line->trajectory[2].translation().isApprox(Eigen::Vector3d(0, -1, 0.5)));
+  // Optical axis (camera z) points at the target; camera x is level.
+  const Eigen::Isometry3d& T = line->trajectory[2];
+  EXPECT_TRUE(T.linear().col(2).isApprox(Eigen::Vector3d(0, 1, -0.5).normalized(), 1e-9));
+  EXPECT_NEAR(T.linear().col(0).z(), 0.0, 1e-12);
+  EXPECT_LT(T.linear().col(1).z(), 0.0);  // image y points down
+  auto poses = ParseScene(R"({"camera": {"trajectory": {"type": "poses", "poses": [
+                                {"t": [0, 0, 1], "q": [0, 0, 0, 1]},
+                                {"position": [0, -1, 1], "look_at": [0, 0, 0]}]}}, "objects": []})");
+  ASSERT_TRUE(poses.ok()) << poses.status().ToString();
+  ASSERT_EQ(poses->trajectory.size(), 2u);
+  EXPECT_TRUE(poses->trajectory[0].isApprox(Eigen::Isometry3d(Eigen::Translation3d(0, 0, 1))));
+  auto fixed = ParseScene(R"({"camera": {"trajectory": {"type": "static", "position": [0, -1, 1],
+                              "look_at": [0, 0, 0], "frames": 4}}, "objects": []})");
+  ASSERT_TRUE(fixed.ok());
+  EXPECT_EQ(fixed->trajectory.size(), 4u);
+}
+
 TEST(SceneDescription, BadScenesGetClearErrors) {
   auto missing = LoadScene("/nonexistent/scene.json");
   ASSERT_FALSE(missing.ok());
@@ -115,20 +142,27 @@ TEST(SceneDescription, BadScenesGetClearErrors) {
   };
   const Case cases[] = {
       {R"({})", "objects"},
-      {R"({"objects": [{"id": "a", "kind": "donut", "size": 0.1, "position": [0, 0]}]})", "unknown kind"},
+      {R"({"objects": [{"id": "a", "kind": "donut", "size": 0.1, "position": [0, 0]}]})",
+       "unknown kind"},
       {R"({"objects": [{"id": "a", "kind": "box", "size": 0.1, "position": [0, 0], "color": "teal"}]})",
        "unknown color"},
       {R"({"objects": [{"id": "a", "kind": "box", "size": 0.1, "position": [0, 0], "material": "jelly"}]})",
        "unknown material"},
-      {R"({"objects": [{"id": "a", "kind": "box", "size": -1, "position": [0, 0]}]})", "sizes must be"},
+      {R"({"objects": [{"id": "a", "kind": "box", "size": -1, "position": [0, 0]}]})",
+       "sizes must be"},
       {R"({"objects": [{"id": "a", "kind": "box", "size": 0.1, "position": [0, 0]},
-                       {"id": "a", "kind": "box", "size": 0.1, "position": [1, 0]}]})", "duplicate id"},
+                       {"id": "a", "kind": "box", "size": 0.1, "position": [1, 0]}]})",
+       "duplicate id"},
       {R"({"objects": [{"id": "a", "kind": "box", "size": 0.1, "on": "b"},
-                       {"id": "b", "kind": "box", "size": 0.1, "on": "a"}]})", "cycle"},
-      {R"({"objects": [{"id": "a", "kind": "box", "size": 0.1, "on": "zz"}]})", "unknown object 'zz'"},
-      {R"({"objects": [{"id": "a", "kind": "box", "size": [0.1, "x", 0.1], "position": [0, 0]}]})", "numbers"},
+                       {"id": "b", "kind": "box", "size": 0.1, "on": "a"}]})",
+       "cycle"},
+      {R"({"objects": [{"id": "a", "kind": "box", "size": 0.1, "on": "zz"}]})",
+       "unknown object 'zz'"},
+      {R"({"objects": [{"id": "a", "kind": "box", "size": [0.1, "x", 0.1], "position": [0, 0]}]})",
+       "numbers"},
       {R"({"objects": [{"id": "a", "kind": "box", "size": 0.1}]})", "position"},
-      {R"({"camera": {"trajectory": {"type": "spiral"}}, "objects": []})", "unknown trajectory type"},
+      {R"({"camera": {"trajectory": {"type": "spiral"}}, "objects": []})",
+       "unknown trajectory type"},
       {R"({"noise": {"edge_dropout": 2}, "objects": []})", "probabilities"},
   };
   for (const auto& c : cases) {
@@ -233,7 +267,8 @@ TEST(Renderer, NoisyBoxDepthFitsItsGeometryWithinNoise) {
   // σ(z) at ~0.8 m ≈ 1.5 mm, plus 0.5 mm quantisation; the error is along
   // the ray, so allow 5σ + q.
   const double z = (f.frame.world_T_camera.inverse() * c.box.center).z();
-  const double sigma = s.noise.sigma_a + s.noise.sigma_b * (z - s.noise.sigma_z0) * (z - s.noise.sigma_z0);
+  const double sigma =
+      s.noise.sigma_a + s.noise.sigma_b * (z - s.noise.sigma_z0) * (z - s.noise.sigma_z0);
   double sum2 = 0, worst = 0;
   for (const auto& p : pts) {
     const double d = BoxSurfaceDistance(c.box, p);
@@ -310,7 +345,8 @@ TEST(Renderer, CurvedPrimitivesFitTheirGeometry) {
   // Every object's points stay inside its true box.
   for (const auto& o : f.truth.objects) {
     for (const auto& p : PointsOf(f, o.label, true)) {
-      ASSERT_TRUE(((p - o.box.min()).array() > -5e-4).all() && ((o.box.max() - p).array() > -5e-4).all())
+      ASSERT_TRUE(((p - o.box.min()).array() > -5e-4).all() &&
+                  ((o.box.max() - p).array() > -5e-4).all())
           << o.id << " " << p.transpose();
     }
   }
@@ -320,7 +356,8 @@ TEST(Renderer, CurvedPrimitivesFitTheirGeometry) {
   EXPECT_NEAR(box.box.size.x(), 0.10 * c20 + 0.07 * s20, 1e-9);
   EXPECT_NEAR(box.box.size.y(), 0.10 * s20 + 0.07 * c20, 1e-9);
   EXPECT_EQ(box.size, Eigen::Vector3d(0.10, 0.07, 0.05));
-  EXPECT_THAT(r->relations().on, UnorderedElementsAre(std::make_pair(std::string("mug1"), std::string("box1"))));
+  EXPECT_THAT(r->relations().on,
+              UnorderedElementsAre(std::make_pair(std::string("mug1"), std::string("box1"))));
 }
 
 TEST(Renderer, GroundScenarioTruth) {
@@ -374,10 +411,10 @@ TEST(TruthRelations, DefinitionsOfConventions) {
   // g floats 2 cm above e's top: not on (tol_z 1 cm). f on h's edge with
   // only 4 mm overlap in x (tol_xy 5 mm): not on.
   const std::vector<std::pair<std::string, Box3>> boxes = {
-      {"a", B(0, 0, 0.05, 0.1, 0.1, 0.1)},      {"b", B(0.05, 0, 0.15, 0.1, 0.1, 0.1)},
-      {"c", B(0, 0.14, 0.05, 0.1, 0.1, 0.1)},   {"d", B(0, -0.16, 0.05, 0.1, 0.1, 0.1)},
-      {"e", B(-0.5, 0, 0.07, 0.1, 0.1, 0.1)},   {"g", B(-0.5, 0, 0.17 + 0.02, 0.1, 0.1, 0.1)},
-      {"h", B(0.5, 0.5, 0.05, 0.1, 0.1, 0.1)},  {"f", B(0.5 + 0.096, 0.5, 0.15, 0.1, 0.1, 0.1)}};
+      {"a", B(0, 0, 0.05, 0.1, 0.1, 0.1)},     {"b", B(0.05, 0, 0.15, 0.1, 0.1, 0.1)},
+      {"c", B(0, 0.14, 0.05, 0.1, 0.1, 0.1)},  {"d", B(0, -0.16, 0.05, 0.1, 0.1, 0.1)},
+      {"e", B(-0.5, 0, 0.07, 0.1, 0.1, 0.1)},  {"g", B(-0.5, 0, 0.17 + 0.02, 0.1, 0.1, 0.1)},
+      {"h", B(0.5, 0.5, 0.05, 0.1, 0.1, 0.1)}, {"f", B(0.5 + 0.096, 0.5, 0.15, 0.1, 0.1, 0.1)}};
   const SceneRelations r = ComputeTruthRelations(boxes, p, false);
   using P = std::pair<std::string, std::string>;
   EXPECT_THAT(r.on, UnorderedElementsAre(P("b", "a")));
@@ -401,7 +438,8 @@ TEST(TruthRelations, DefinitionsOfConventions) {
 
   // A bridge: one plank on two supports, half its footprint unsupported.
   const std::vector<std::pair<std::string, Box3>> bridge = {
-      {"l", B(-0.1, 0, 0.05, 0.1, 0.1, 0.1)}, {"r", B(0.1, 0, 0.05, 0.1, 0.1, 0.1)},
+      {"l", B(-0.1, 0, 0.05, 0.1, 0.1, 0.1)},
+      {"r", B(0.1, 0, 0.05, 0.1, 0.1, 0.1)},
       {"plank", B(0, 0, 0.11, 0.3, 0.1, 0.02)}};
   const SceneRelations br = ComputeTruthRelations(bridge, p, false);
   EXPECT_THAT(br.on, UnorderedElementsAre(P("plank", "l"), P("plank", "r")));

@@ -7,11 +7,10 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
-#include <random>
-#include <set>
-
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
+#include <random>
+#include <set>
 
 #include "scenekb/perception/frame_source.h"
 #include "scenekb/perception/pcd_io.h"
@@ -29,8 +28,9 @@ using ::testing::HasSubstr;
 class TempDir {
  public:
   explicit TempDir(const std::string& tag) {
-    path_ = fs::temp_directory_path() /
-            ("scenekb_sources_" + tag + "_" + std::to_string(::getpid()) + "_" + std::to_string(counter_++));
+    path_ =
+        fs::temp_directory_path() / ("scenekb_sources_" + tag + "_" + std::to_string(::getpid()) +
+                                     "_" + std::to_string(counter_++));
     fs::remove_all(path_);
     fs::create_directories(path_);
   }
@@ -45,7 +45,9 @@ class TempDir {
   fs::path path_;
 };
 
-std::string ScenePath(const std::string& name) { return testing::SourceDir() + "/examples/scenes/" + name; }
+std::string ScenePath(const std::string& name) {
+  return testing::SourceDir() + "/examples/scenes/" + name;
+}
 
 // A small scene rendered at 160x120 so the tests stay fast.
 std::unique_ptr<Renderer> SmallRenderer(bool noise, int frames = 3) {
@@ -97,7 +99,8 @@ TEST(TumSource, ReadsRendererOutputBackIdentically) {
     DatasetWriteOptions opts;
     opts.depth_scale = scale;
     ASSERT_TRUE(WriteTumDataset(*renderer, dir.path().string(), opts).ok());
-    for (const char* f : {"rgb.txt", "depth.txt", "associations.txt", "groundtruth.txt", "camera.json", "truth.json"}) {
+    for (const char* f : {"rgb.txt", "depth.txt", "associations.txt", "groundtruth.txt",
+                          "camera.json", "truth.json"}) {
       EXPECT_TRUE(fs::exists(dir.path() / f)) << f;
     }
     auto src = OpenSource("tum:" + dir.path().string());
@@ -107,7 +110,8 @@ TEST(TumSource, ReadsRendererOutputBackIdentically) {
       RenderedFrame want = renderer->Render(i);
       auto got = (*src)->Next();
       ASSERT_TRUE(got.ok()) << got.status().ToString();
-      EXPECT_EQ(cv::norm(got->color, want.frame.color, cv::NORM_INF), 0.0) << "color differs in frame " << i;
+      EXPECT_EQ(cv::norm(got->color, want.frame.color, cv::NORM_INF), 0.0)
+          << "color differs in frame " << i;
       ASSERT_EQ(got->depth.size(), want.frame.depth.size());
       int mismatched_missing = 0;
       double max_err = 0;
@@ -138,8 +142,9 @@ TEST(TumSource, ReadsRendererOutputBackIdentically) {
     EXPECT_EQ(truth["frames"].size(), 3u);
     EXPECT_EQ(truth["objects"].size(), 3u);
     EXPECT_EQ(truth["relations"]["on"][0][0], "b");
-    const cv::Mat labels = cv::imread((dir.path() / truth["frames"][0]["labels"].get<std::string>()).string(),
-                                      cv::IMREAD_UNCHANGED);
+    const cv::Mat labels =
+        cv::imread((dir.path() / truth["frames"][0]["labels"].get<std::string>()).string(),
+                   cv::IMREAD_UNCHANGED);
     ASSERT_EQ(labels.type(), CV_16UC1);
     EXPECT_EQ(cv::norm(labels, renderer->Render(0).object_ids, cv::NORM_INF), 0.0);
   }
@@ -223,7 +228,8 @@ TEST(TumSource, BadFramesAreReportedAndSkipped) {
   // 4: depth is an 8-bit color image. 5: depth of the wrong size. 6: all-zero
   // depth. 7: good.
   fs::remove(root / frames[1].first);
-  std::ofstream(root / frames[2].second, std::ios::binary | std::ios::trunc) << "this is not a PNG file at all";
+  std::ofstream(root / frames[2].second, std::ios::binary | std::ios::trunc)
+      << "this is not a PNG file at all";
   {
     const auto size = fs::file_size(root / frames[3].first);
     fs::resize_file(root / frames[3].first, size / 3);
@@ -369,35 +375,39 @@ TEST(PcdIo, BadFilesGetClearErrors) {
   EXPECT_EQ(missing.status().code(), Status::Code::kNotFound);
   EXPECT_THAT(missing.status().message(), HasSubstr("missing.pcd"));
 
-  auto garbage = ReadPcdFrame(WriteFile(dir.path() / "garbage.pcd", "hello, I am not a point cloud\n\x01\x02"));
+  auto garbage = ReadPcdFrame(
+      WriteFile(dir.path() / "garbage.pcd", "hello, I am not a point cloud\n\x01\x02"));
   ASSERT_FALSE(garbage.ok());
   EXPECT_THAT(garbage.status().message(), HasSubstr("garbage.pcd"));
 
   const std::string header =
       "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n";
-  auto unorganized = ReadPcdFrame(WriteFile(dir.path() / "flat.pcd",
-                                            header + "WIDTH 3\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 3\n"
-                                                     "DATA ascii\n0 0 1\n0.1 0 1\n0 0.1 1\n"));
+  auto unorganized = ReadPcdFrame(WriteFile(
+      dir.path() / "flat.pcd", header + "WIDTH 3\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 3\n"
+                                        "DATA ascii\n0 0 1\n0.1 0 1\n0 0.1 1\n"));
   ASSERT_FALSE(unorganized.ok());
   EXPECT_THAT(unorganized.status().message(), HasSubstr("not organized"));
   EXPECT_THAT(unorganized.status().message(), HasSubstr("flat.pcd"));
 
-  auto all_nan = ReadPcdFrame(WriteFile(dir.path() / "nan.pcd",
-                                        header + "WIDTH 2\nHEIGHT 2\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 4\nDATA ascii\n"
-                                                 "nan nan nan\nnan nan nan\nnan nan nan\nnan nan nan\n"));
+  auto all_nan = ReadPcdFrame(
+      WriteFile(dir.path() / "nan.pcd",
+                header + "WIDTH 2\nHEIGHT 2\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 4\nDATA ascii\n"
+                         "nan nan nan\nnan nan nan\nnan nan nan\nnan nan nan\n"));
   ASSERT_FALSE(all_nan.ok());
   EXPECT_THAT(all_nan.status().message(), HasSubstr("no valid depth"));
 
-  auto all_zero = ReadPcdFrame(WriteFile(dir.path() / "zero.pcd",
-                                         header + "WIDTH 2\nHEIGHT 2\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 4\nDATA ascii\n"
-                                                  "0 0 0\n0 0 0\n0 0 0\n0 0 0\n"));
+  auto all_zero = ReadPcdFrame(
+      WriteFile(dir.path() / "zero.pcd",
+                header + "WIDTH 2\nHEIGHT 2\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 4\nDATA ascii\n"
+                         "0 0 0\n0 0 0\n0 0 0\n0 0 0\n"));
   ASSERT_FALSE(all_zero.ok());
   EXPECT_THAT(all_zero.status().message(), HasSubstr("no valid depth"));
 
-  auto no_xyz = ReadPcdFrame(WriteFile(dir.path() / "noxyz.pcd",
-                                       "# .PCD v0.7\nVERSION 0.7\nFIELDS a b\nSIZE 4 4\nTYPE F F\nCOUNT 1 1\n"
-                                       "WIDTH 2\nHEIGHT 2\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 4\nDATA ascii\n"
-                                       "1 1\n1 1\n1 1\n1 1\n"));
+  auto no_xyz =
+      ReadPcdFrame(WriteFile(dir.path() / "noxyz.pcd",
+                             "# .PCD v0.7\nVERSION 0.7\nFIELDS a b\nSIZE 4 4\nTYPE F F\nCOUNT 1 1\n"
+                             "WIDTH 2\nHEIGHT 2\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 4\nDATA ascii\n"
+                             "1 1\n1 1\n1 1\n1 1\n"));
   ASSERT_FALSE(no_xyz.ok());
   EXPECT_THAT(no_xyz.status().message(), HasSubstr("x/y/z"));
 
@@ -414,7 +424,8 @@ TEST(PcdIo, BadFilesGetClearErrors) {
     EXPECT_THAT(cut.status().message(), HasSubstr(p.filename().string()));
   }
   {
-    std::string bin = header + "WIDTH 2\nHEIGHT 2\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 4\nDATA binary\n";
+    std::string bin =
+        header + "WIDTH 2\nHEIGHT 2\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 4\nDATA binary\n";
     const float pts[9] = {0, 0, 1, 0.1f, 0, 1, 0, 0.1f, 1};  // 3 of 4 points
     bin.append(reinterpret_cast<const char*>(pts), sizeof(pts));
     auto cut = ReadPcdFrame(WriteFile(dir.path() / "cut_b.pcd", bin));

@@ -14,20 +14,19 @@
 #pragma once
 
 #include <memory>
+#include <opencv2/core/mat.hpp>
 #include <string>
 #include <utility>
 #include <vector>
-
-#include <opencv2/core/mat.hpp>
 
 #include "scenekb/perception/frame_source.h"
 
 namespace scenekb::perception {
 
 struct PcdFrame {
-  Frame frame;     // depth = z of each point; intrinsics fitted from the cloud
-  cv::Mat labels;  // CV_32SC1 per-pixel `label` field (0 on invalid points as
-                   // stored), empty when the file has no label field
+  Frame frame;                       // depth = z of each point; intrinsics fitted from the cloud
+  cv::Mat labels;                    // CV_32SC1 per-pixel `label` field (0 on invalid points as
+                                     // stored), empty when the file has no label field
   double intrinsics_fit_rms_px = 0;  // RMS reprojection error of the fit
 };
 

@@ -17,12 +17,11 @@
 
 #include <map>
 #include <memory>
+#include <opencv2/core/mat.hpp>
 #include <optional>
 #include <string>
 #include <utility>
 #include <vector>
-
-#include <opencv2/core/mat.hpp>
 
 #include "scenekb/perception/frame.h"
 #include "scenekb/perception/frame_source.h"
@@ -33,25 +32,25 @@ namespace scenekb::perception {
 
 struct ObjectTruth {
   std::string id;
-  uint16_t label = 0;        // value in RenderedFrame::object_ids (object index + 1)
-  std::string kind;          // primitive kind name: box, cylinder, sphere, pin, car
-  std::string type;          // e.g. "cube", "mug"
-  std::string shape;         // prism, cylinder, sphere, none (CONVENTIONS.md)
-  std::string color;         // CONVENTIONS.md color name
+  uint16_t label = 0;  // value in RenderedFrame::object_ids (object index + 1)
+  std::string kind;    // primitive kind name: box, cylinder, sphere, pin, car
+  std::string type;    // e.g. "cube", "mug"
+  std::string shape;   // prism, cylinder, sphere, none (CONVENTIONS.md)
+  std::string color;   // CONVENTIONS.md color name
   Eigen::Vector3d rgb = Eigen::Vector3d::Zero();  // nominal sRGB
   std::string material;
-  Eigen::Vector3d size = Eigen::Vector3d::Zero();  // own extents (before yaw)
+  Eigen::Vector3d size = Eigen::Vector3d::Zero();      // own extents (before yaw)
   Eigen::Vector3d position = Eigen::Vector3d::Zero();  // centre of its box, world = support frame
   double yaw_rad = 0;
-  Box3 box;                  // axis-aligned box in the support frame (after yaw)
-  int visible_pixels = 0;    // pixels of this object in object_ids, this frame
+  Box3 box;                    // axis-aligned box in the support frame (after yaw)
+  int visible_pixels = 0;      // pixels of this object in object_ids, this frame
   int valid_depth_pixels = 0;  // of those, pixels with depth after noise
 };
 
 // Relations among the objects, from their true boxes (CONVENTIONS.md).
 struct SceneRelations {
-  std::vector<std::pair<std::string, std::string>> on;    // (top, bottom)
-  std::vector<std::string> on_support;  // on_table / on_ground (see `support_predicate`)
+  std::vector<std::pair<std::string, std::string>> on;  // (top, bottom)
+  std::vector<std::string> on_support;         // on_table / on_ground (see `support_predicate`)
   std::string support_predicate = "on_table";  // "on_table" or "on_ground"
   std::vector<std::string> clear;
   std::vector<std::pair<std::string, std::string>> near;  // both directions listed
@@ -80,9 +79,9 @@ struct FrameTruth {
 };
 
 struct RenderedFrame {
-  Frame frame;           // noisy (unless noise.enabled is false) color + depth
-  cv::Mat object_ids;    // CV_16UC1: 0 = background/support, k = objects[k-1]
-  cv::Mat exact_depth;   // CV_32FC1 noise-free depth (metres, NaN = nothing hit)
+  Frame frame;          // noisy (unless noise.enabled is false) color + depth
+  cv::Mat object_ids;   // CV_16UC1: 0 = background/support, k = objects[k-1]
+  cv::Mat exact_depth;  // CV_32FC1 noise-free depth (metres, NaN = nothing hit)
   FrameTruth truth;
 };
 

@@ -23,6 +23,9 @@
 //                 "from_deg": -20, "to_deg": 20, "frames": 10}
 //                     // camera at center + (r·sin a, −r·cos a, height), a from→to,
 //                     // looking at center (a = 0: on the −y side looking along +y)
+//                {"type": "line", "from": [x,y,z], "to": [x,y,z], "frames": 10,
+//                 "look_at": [x,y,z]}   // robot moving; without look_at it looks
+//                                       // along the motion, level
 //                {"type": "poses", "poses": [{"position": [...], "look_at": [...]} |
 //                                            {"t": [x,y,z], "q": [qx,qy,qz,qw]}, ...]}
 //                     // "t"/"q": world_T_camera, camera optical frame
@@ -58,11 +61,10 @@
 // Thread-safety: plain values.
 #pragma once
 
+#include <Eigen/Geometry>
 #include <cstdint>
 #include <string>
 #include <vector>
-
-#include <Eigen/Geometry>
 
 #include "scenekb/perception/frame.h"
 #include "scenekb/status.h"
@@ -84,8 +86,8 @@ bool ColorByName(const std::string& name, Eigen::Vector3d* rgb);
 std::string NearestColorName(const Eigen::Vector3d& rgb);
 
 struct SupportDesc {
-  std::string kind = "table";  // "table" or "ground"
-  double height = 0.72;        // table top above the floor (tables only)
+  std::string kind = "table";           // "table" or "ground"
+  double height = 0.72;                 // table top above the floor (tables only)
   Eigen::Vector2d extent = {1.2, 0.8};  // x, y size of the table top / ground patch
   std::string color_name = "beige";
   Eigen::Vector3d rgb = {225, 205, 160};
@@ -99,14 +101,14 @@ struct SupportDesc {
 struct ObjectDesc {
   std::string id;
   PrimitiveKind kind = PrimitiveKind::kBox;
-  std::string type;                 // e.g. "cube", "mug"; default: the kind name
+  std::string type;                           // e.g. "cube", "mug"; default: the kind name
   Eigen::Vector3d size = {0.05, 0.05, 0.05};  // own extents before yaw
   // Footprint centre (x, y) and bottom height z in the world/support frame,
   // after "on" has been resolved by LoadScene/ParseScene.
   Eigen::Vector3d position = Eigen::Vector3d::Zero();
   double yaw_rad = 0;
-  std::string on;                   // id of the object it was placed on, or ""
-  std::string color_name = "red";   // CONVENTIONS.md name (nearest name for rgb input)
+  std::string on;                  // id of the object it was placed on, or ""
+  std::string color_name = "red";  // CONVENTIONS.md name (nearest name for rgb input)
   Eigen::Vector3d rgb = {200, 30, 30};
   std::string material = "plastic";
 };
@@ -116,15 +118,15 @@ struct NoiseDesc {
   uint64_t seed = 1;
   // Depth noise σ(z) = a + b·(z − z0)² metres (Kinect-like, grows with z²).
   double sigma_a = 0.0012, sigma_b = 0.0019, sigma_z0 = 0.4;
-  double quantization = 0.001;   // metres (1 mm); 0 = none
-  double edge_dropout = 0.5;     // P(missing) at a depth discontinuity
-  double edge_jump = 0.02;       // metres between neighbours that makes an edge
-  double dark_threshold = 40;    // mean sRGB below which a surface is "dark"
-  double dark_dropout = 0.6;     // P(missing) on dark surfaces
-  double specular_dropout = 0.8; // P(missing) in metal highlights
-  double grazing_cos = 0.12;     // surfaces seen more obliquely than this are missing
-  double color_sigma = 3.0;      // per-channel Gaussian color noise (0-255 units)
-  double illumination = 0.15;    // per-frame light gain uniform in [1−x, 1+x]
+  double quantization = 0.001;              // metres (1 mm); 0 = none
+  double edge_dropout = 0.5;                // P(missing) at a depth discontinuity
+  double edge_jump = 0.02;                  // metres between neighbours that makes an edge
+  double dark_threshold = 40;               // mean sRGB below which a surface is "dark"
+  double dark_dropout = 0.6;                // P(missing) on dark surfaces
+  double specular_dropout = 0.8;            // P(missing) in metal highlights
+  double grazing_cos = 0.12;                // surfaces seen more obliquely than this are missing
+  double color_sigma = 3.0;                 // per-channel Gaussian color noise (0-255 units)
+  double illumination = 0.15;               // per-frame light gain uniform in [1−x, 1+x]
   double min_range = 0.4, max_range = 6.0;  // sensor range (missing outside)
 };
 
@@ -145,14 +147,14 @@ struct SceneDescription {
   std::string name;
   std::string scenario = "tabletop";  // "tabletop" | "ground"
   SupportDesc support;
-  Intrinsics intrinsics;              // default 640×480, fx = fy = 525 (Xtion-like)
+  Intrinsics intrinsics;  // default 640×480, fx = fy = 525 (Xtion-like)
   double fps = 30;
   std::vector<Eigen::Isometry3d> trajectory;  // world_T_camera per frame (≥ 1)
   LightDesc light;
   NoiseDesc noise;
   RelationParams relations;
   std::vector<ObjectDesc> objects;
-  std::string source_path;            // the file it came from, for messages
+  std::string source_path;  // the file it came from, for messages
 };
 
 // Reads and validates a scene file. Errors name the file: NotFound (missing),
