@@ -6,6 +6,8 @@
 #include <cstdlib>
 #include <numeric>
 
+#include <opencv2/imgproc.hpp>
+
 namespace scenekb::perception::seg {
 
 float Grid::CellArea(int i) const {
@@ -25,6 +27,59 @@ bool Grid::Connected(int a, int b) const {
   const float z = std::min(pa.z(), p[b].z());
   const float thr = cluster_k * z * z;
   return (pa - p[b]).squaredNorm() < thr * thr;
+}
+
+void ComputeNormals(Grid& g, int radius, float max_depth_change) {
+  const int w = g.w, h = g.h;
+  cv::Mat xyz(h, w, CV_32FC3), mask(h, w, CV_32FC1);
+  for (int i = 0; i < w * h; ++i) {
+    const bool ok = g.valid[i] != 0;
+    cv::Vec3f& v = xyz.at<cv::Vec3f>(i / w, i % w);
+    v = ok ? cv::Vec3f(g.p[i].x(), g.p[i].y(), g.p[i].z()) : cv::Vec3f(0, 0, 0);
+    mask.at<float>(i / w, i % w) = ok ? 1.0f : 0.0f;
+  }
+  const int k = 2 * radius + 1;
+  cv::Mat sum, cnt;
+  cv::boxFilter(xyz, sum, CV_32F, cv::Size(k, k), cv::Point(-1, -1), false, cv::BORDER_CONSTANT);
+  cv::boxFilter(mask, cnt, CV_32F, cv::Size(k, k), cv::Point(-1, -1), false, cv::BORDER_CONSTANT);
+  const float min_cnt = 0.5f * static_cast<float>(k * k);
+  std::vector<Eigen::Vector3f> sm(static_cast<size_t>(w) * h);
+  std::vector<uint8_t> sm_ok(static_cast<size_t>(w) * h, 0);
+  for (int y = 0; y < h; ++y) {
+    const cv::Vec3f* sr = sum.ptr<cv::Vec3f>(y);
+    const float* cr = cnt.ptr<float>(y);
+    for (int x = 0; x < w; ++x) {
+      const int i = y * w + x;
+      if (!g.valid[i] || cr[x] < min_cnt) continue;
+      sm[i] = Eigen::Vector3f(sr[x][0], sr[x][1], sr[x][2]) / cr[x];
+      sm_ok[i] = 1;
+    }
+  }
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  g.n.assign(static_cast<size_t>(w) * h, Eigen::Vector3f(nan, nan, nan));
+  const int r = std::max(1, radius / 2);
+  // A depth jump between the cell and its difference partners is an
+  // occluding edge: no normal there.
+  for (int y = radius; y < h - radius; ++y) {
+    for (int x = radius; x < w - radius; ++x) {
+      const int i = y * w + x;
+      if (!sm_ok[i]) continue;
+      const int l = i - r, rr = i + r, u = i - r * w, d = i + r * w;
+      if (!sm_ok[l] || !sm_ok[rr] || !sm_ok[u] || !sm_ok[d]) continue;
+      const float z = g.p[i].z();
+      const float lim = max_depth_change * z * static_cast<float>(r);
+      const int probes[4] = {l, rr, u, d};
+      bool edge = false;
+      for (int q : probes) edge = edge || !g.valid[q] || std::abs(g.p[q].z() - z) > lim;
+      if (edge) continue;
+      Eigen::Vector3f nn = (sm[rr] - sm[l]).cross(sm[d] - sm[u]);
+      const float len = nn.norm();
+      if (!(len > 0)) continue;
+      nn /= len;
+      if (nn.dot(g.p[i]) > 0) nn = -nn;
+      g.n[i] = nn;
+    }
+  }
 }
 
 std::vector<std::vector<int>> Components(const Grid& g, const std::vector<int>& cells,
@@ -227,41 +282,49 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
     UnionFind uf(n);
     // An upper component whose side surface runs on, without a horizontal
     // step, to well below the level is one object with what it continues
-    // into (a tall box beside a low one), not something standing on the level.
-    std::vector<uint8_t> seen(static_cast<size_t>(g.size()), 0);
-    std::vector<int> stack, touched;
+    // into (a tall box beside a low one), not something standing on the
+    // level. From each contact cell walk steepest-descent down the surface
+    // (steep, smooth, on the tangent plane); most walks of a continuing side
+    // get far below the level, those of a stacked object stop at its foot.
+    auto steep_ok = [&](int c, int q) {
+      if (!(g.up[q] < 0.5f) || !(g.n[c].dot(g.n[q]) > cos_continuous) || !g.Connected(c, q)) {
+        return false;
+      }
+      const float zc = g.p[c].z();
+      return std::abs(g.n[c].dot(g.p[q] - g.p[c])) < 0.003f + 0.003f * zc * zc;
+    };
     for (int i = 0; i < n_lower; ++i) {
       for (int j = n_lower; j < n; ++j) {
         const std::vector<int>& sd = seeds[i * n + j];
         if (sd.empty()) continue;
-        float reach = lv.height;
-        for (int c : sd) {
-          if (seen[c] || !(g.up[c] < 0.7f)) continue;
-          seen[c] = 1;
-          touched.push_back(c);
-          stack.push_back(c);
-        }
-        while (!stack.empty()) {
-          const int c = stack.back();
-          stack.pop_back();
-          reach = std::min(reach, g.height[c]);
-          const int x = c % g.w, y = c / g.w;
-          const int nb[4] = {x > 0 ? c - 1 : -1, x + 1 < g.w ? c + 1 : -1,
-                             y > 0 ? c - g.w : -1, y + 1 < g.h ? c + g.w : -1};
-          for (int q : nb) {
-            if (q < 0 || seen[q] || scratch[q] != i || !(g.up[q] < 0.7f)) continue;
-            if (!(g.n[c].dot(g.n[q]) > cos_continuous) || !g.Connected(c, q)) continue;
-            seen[q] = 1;
-            touched.push_back(q);
-            stack.push_back(q);
+        int walks = 0, far = 0;
+        for (int c0 : sd) {
+          if (!(g.up[c0] < 0.5f)) continue;
+          ++walks;
+          int c = c0;
+          for (int step = 0; step < 200; ++step) {
+            const int x = c % g.w, y = c / g.w;
+            int best = -1;
+            float best_h = g.height[c];
+            for (int dy = -1; dy <= 1; ++dy) {
+              for (int dx = -1; dx <= 1; ++dx) {
+                const int xx = x + dx, yy = y + dy;
+                if ((dx == 0 && dy == 0) || xx < 0 || yy < 0 || xx >= g.w || yy >= g.h) continue;
+                const int q = yy * g.w + xx;
+                if (scratch[q] != i || !(g.height[q] < best_h) || !steep_ok(c, q)) continue;
+                best = q;
+                best_h = g.height[q];
+              }
+            }
+            if (best < 0) break;
+            c = best;
           }
+          far += g.height[c] < lv.height - kContinueBelow;
         }
-        for (int c : touched) seen[c] = 0;
-        touched.clear();
-        const bool continues = reach < lv.height - kContinueBelow;
+        const bool continues = walks > 0 && far * 2 > walks;
         if (debug) {
-          std::fprintf(stderr, "   pair L%d(%zu) U%d(%zu): touch %d reach %.3f%s\n", i,
-                       comps[i].size(), j, comps[j].size(), touch[i * n + j], reach,
+          std::fprintf(stderr, "   pair L%d(%zu) U%d(%zu): touch %d walks %d far %d%s\n", i,
+                       comps[i].size(), j, comps[j].size(), touch[i * n + j], walks, far,
                        continues ? " -> same object" : "");
         }
         if (continues) uf.Unite(i, j);

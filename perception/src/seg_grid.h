@@ -31,6 +31,13 @@ struct Grid {
   bool Connected(int a, int b) const;
 };
 
+// Fills g.n from g.p / g.valid: points box-filtered over a (2*radius+1)^2
+// window (cv::boxFilter, missing cells excluded), then the normal is the cross
+// product of the smoothed central differences; oriented towards the camera.
+// Cells whose neighbours jump in depth by more than max_depth_change * z per
+// cell (an occluding edge), or that lack support, get NaN normals.
+void ComputeNormals(Grid& g, int radius, float max_depth_change);
+
 struct SplitParams {
   float cos_horizontal = 0.966f;   // cos(15 deg)
   float min_level_area_m2 = 0.0012f;

@@ -174,20 +174,33 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   }
   cloud->is_dense = false;
 
-  // ---- 3. integral-image normals ----
+  // ---- 3. normals ----
   auto normals = std::make_shared<pcl::PointCloud<pcl::Normal>>();
-  {
+  if (config_.normals == Config::Normals::kIntegralImage) {
     pcl::IntegralImageNormalEstimation<pcl::PointXYZ, pcl::Normal> ne;
     ne.setNormalEstimationMethod(ne.AVERAGE_3D_GRADIENT);
     ne.setMaxDepthChangeFactor(config_.normal_max_depth_change);
     ne.setNormalSmoothingSize(config_.normal_smoothing_px);
     ne.setInputCloud(cloud);
     ne.compute(*normals);
-  }
-  g.n.resize(N);
-  for (int i = 0; i < N; ++i) {
-    const pcl::Normal& nm = (*normals)[i];
-    g.n[i] = Eigen::Vector3f(nm.normal_x, nm.normal_y, nm.normal_z);
+    g.n.resize(N);
+    for (int i = 0; i < N; ++i) {
+      const pcl::Normal& nm = (*normals)[i];
+      g.n[i] = Eigen::Vector3f(nm.normal_x, nm.normal_y, nm.normal_z);
+    }
+  } else {
+    seg::ComputeNormals(g, static_cast<int>(std::lround(config_.normal_smoothing_px)),
+                        config_.normal_max_depth_change);
+    normals->resize(N);
+    normals->width = g.w;
+    normals->height = g.h;
+    for (int i = 0; i < N; ++i) {
+      pcl::Normal& nm = (*normals)[i];
+      nm.normal_x = g.n[i].x();
+      nm.normal_y = g.n[i].y();
+      nm.normal_z = g.n[i].z();
+      nm.curvature = std::isfinite(g.n[i].x()) ? 0.0f : kNaN;
+    }
   }
   res.ms_normals = MsSince(t0);
 

@@ -5,7 +5,8 @@
 //   1. range cut (points farther than max_range_m become invalid);
 //   2. an organized cloud subsampled by `subsample` (2 = every other row and
 //      column of a VGA frame, i.e. 320x240), invalid points NaN;
-//   3. integral-image normals (pcl::IntegralImageNormalEstimation);
+//   3. normals: box-filtered 3D gradients (the AVERAGE_3D_GRADIENT estimate
+//      of pcl::IntegralImageNormalEstimation, computed faster; PCL selectable);
 //   4. pcl::OrganizedMultiPlaneSegmentation: planes with at least
 //      min_plane_inliers (counted at full resolution) are reported; the
 //      support plane is chosen among them (see Config::max_support_tilt_deg);
@@ -40,9 +41,15 @@ class Segmenter {
     double max_range_m = 2.0;  // points farther than this are ignored
     int subsample = 2;         // 1 = full resolution, 2 = half (default)
 
-    // --- normals (pcl::IntegralImageNormalEstimation on the subsampled grid) ---
-    float normal_smoothing_px = 5.0f;        // window half-size, subsampled pixels
-    float normal_max_depth_change = 0.02f;   // factor, see PCL
+    // --- normals, on the subsampled grid ---
+    // kBoxFilter: points box-filtered (OpenCV) and crossed central
+    // differences, the same estimate as PCL's AVERAGE_3D_GRADIENT integral
+    // images at a fraction of the cost; kIntegralImage: PCL's
+    // IntegralImageNormalEstimation (AVERAGE_3D_GRADIENT), slower.
+    enum class Normals { kBoxFilter, kIntegralImage };
+    Normals normals = Normals::kBoxFilter;
+    float normal_smoothing_px = 3.0f;        // window half-size, subsampled pixels
+    float normal_max_depth_change = 0.02f;   // depth jump factor (per pixel, times z)
 
     // --- planes (pcl::OrganizedMultiPlaneSegmentation) ---
     int min_plane_inliers = 10000;           // at full resolution (scaled by subsample^2)

@@ -1,0 +1,168 @@
+// scenekb-segment INPUT [--scenario tabletop|ground] [--json] [--png OUT.png]
+//                       [--labels OUT.png]
+//
+// Segments one frame and prints the support plane and the segments (centre,
+// size in the support frame, point count). INPUT is an organized PCD file, a
+// TUM-style directory (first frame), or an image pair "RGB,DEPTH[,XML]"
+// (PNG or TIFF, e.g. a PCL grabber pair), or any source spec of
+// frame_source.h (tum:DIR, pcd:FILE, pair:RGB,DEPTH[,XML], tiff:DIR,
+// render:SCENE.json). --png draws the masks and boxes on the color image;
+// --labels writes a 16-bit label image (0 = none, k = segment k).
+#include <cstdio>
+#include <filesystem>
+#include <string>
+
+#include <CLI/CLI.hpp>
+#include <fmt/format.h>
+#include <nlohmann/json.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "scenekb/perception/frame_source.h"
+#include "scenekb/perception/segmentation.h"
+
+namespace sp = scenekb::perception;
+
+namespace {
+
+std::string SpecOf(const std::string& input) {
+  namespace fs = std::filesystem;
+  if (input.find(':') != std::string::npos && !fs::exists(input)) return input;  // a spec
+  if (input.find(',') != std::string::npos) return "pair:" + input;
+  if (fs::is_directory(input)) {
+    for (const auto& e : fs::directory_iterator(input)) {
+      const std::string n = e.path().filename().string();
+      if (n.size() > 10 && n.substr(n.size() - 10) == "_rgb.tiff") return "tiff:" + input;
+    }
+    return "tum:" + input;
+  }
+  if (fs::path(input).extension() == ".json") return "render:" + input;
+  return "pcd:" + input;
+}
+
+cv::Scalar ColorOf(int k) {
+  static const cv::Scalar kColors[] = {{60, 60, 230},  {60, 200, 60},  {230, 120, 40},
+                                       {40, 220, 230}, {230, 60, 200}, {200, 200, 40},
+                                       {130, 60, 160}, {40, 140, 250}};
+  return kColors[k % 8];
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"Segment one RGB-D frame into a support plane and object segments"};
+  std::string input, scenario = "tabletop", png, labels_png;
+  bool json = false;
+  app.add_option("INPUT", input, "organized PCD, TUM directory, RGB,DEPTH[,XML] pair or source spec")
+      ->required();
+  app.add_option("--scenario", scenario, "tabletop or ground")
+      ->check(CLI::IsMember({"tabletop", "ground"}));
+  app.add_flag("--json", json, "print JSON");
+  app.add_option("--png", png, "write the color image with masks and boxes");
+  app.add_option("--labels", labels_png, "write a 16-bit label image (k = segment k)");
+  CLI11_PARSE(app, argc, argv);
+
+  const std::string spec = SpecOf(input);
+  auto source = sp::OpenSource(spec);
+  if (!source.ok()) {
+    std::fprintf(stderr, "scenekb-segment: %s\n", source.status().ToString().c_str());
+    return 1;
+  }
+  auto frame = (*source)->Next();
+  if (!frame.ok()) {
+    std::fprintf(stderr, "scenekb-segment: %s\n", frame.status().ToString().c_str());
+    return 1;
+  }
+  const sp::Segmenter seg(scenario == "ground" ? sp::Segmenter::Config::Ground()
+                                               : sp::Segmenter::Config::Tabletop());
+  auto r = seg.Segment(*frame);
+  if (!r.ok()) {
+    std::fprintf(stderr, "scenekb-segment: %s\n", r.status().ToString().c_str());
+    return 1;
+  }
+
+  if (json) {
+    nlohmann::json j;
+    j["input"] = input;
+    j["scenario"] = scenario;
+    j["width"] = frame->depth.cols;
+    j["height"] = frame->depth.rows;
+    j["has_support"] = r->has_support;
+    if (r->has_support) {
+      const auto& n = r->support.normal_camera;
+      j["support"] = {{"normal_camera", {n.x(), n.y(), n.z()}},
+                      {"d_camera", r->support.d_camera},
+                      {"inliers", r->support.inliers}};
+    }
+    j["planes"] = nlohmann::json::array();
+    for (const auto& p : r->planes) {
+      j["planes"].push_back({{"normal_camera", {p.normal_camera.x(), p.normal_camera.y(),
+                                                p.normal_camera.z()}},
+                             {"d_camera", p.d_camera},
+                             {"inliers", p.inliers}});
+    }
+    j["segments"] = nlohmann::json::array();
+    for (const auto& s : r->segments) {
+      j["segments"].push_back(
+          {{"id", s.id},
+           {"points", s.indices.size()},
+           {"center", {s.box.center.x(), s.box.center.y(), s.box.center.z()}},
+           {"size", {s.box.size.x(), s.box.size.y(), s.box.size.z()}},
+           {"center_camera", {s.center_camera.x(), s.center_camera.y(), s.center_camera.z()}},
+           {"bbox_xywh", {s.bbox.x, s.bbox.y, s.bbox.width, s.bbox.height}}});
+    }
+    j["ms"] = {{"normals", r->ms_normals},
+               {"planes", r->ms_planes},
+               {"clusters", r->ms_clusters},
+               {"features", r->ms_features}};
+    std::printf("%s\n", j.dump(1).c_str());
+  } else {
+    std::printf("%s (%dx%d, %s)\n", input.c_str(), frame->depth.cols, frame->depth.rows,
+                scenario.c_str());
+    if (r->has_support) {
+      const auto& n = r->support.normal_camera;
+      std::printf("support plane: n = (%.3f, %.3f, %.3f), d = %.3f m, %zu inliers; %zu planes\n",
+                  n.x(), n.y(), n.z(), r->support.d_camera, r->support.inliers, r->planes.size());
+    } else {
+      std::printf("no support plane found\n");
+    }
+    for (const auto& s : r->segments) {
+      std::printf(
+          "segment %d: centre (%.3f, %.3f, %.3f) m, size %.3f x %.3f x %.3f m, %zu points, "
+          "pixels %d,%d %dx%d\n",
+          s.id, s.box.center.x(), s.box.center.y(), s.box.center.z(), s.box.size.x(),
+          s.box.size.y(), s.box.size.z(), s.indices.size(), s.bbox.x, s.bbox.y, s.bbox.width,
+          s.bbox.height);
+    }
+    std::printf("time: normals %.1f ms, planes %.1f ms, clusters %.1f ms, features %.1f ms\n",
+                r->ms_normals, r->ms_planes, r->ms_clusters, r->ms_features);
+  }
+
+  if (!png.empty()) {
+    cv::Mat img = frame->color.empty() ? cv::Mat(frame->depth.size(), CV_8UC3, cv::Scalar::all(128))
+                                       : frame->color.clone();
+    for (const auto& s : r->segments) {
+      cv::Mat overlay = img.clone();
+      overlay.setTo(ColorOf(s.id - 1), s.mask);
+      cv::addWeighted(overlay, 0.5, img, 0.5, 0, img);
+    }
+    for (const auto& s : r->segments) {
+      cv::rectangle(img, s.bbox, ColorOf(s.id - 1), 2);
+      cv::putText(img, std::to_string(s.id), s.bbox.tl() + cv::Point(3, 16),
+                  cv::FONT_HERSHEY_SIMPLEX, 0.6, ColorOf(s.id - 1), 2);
+    }
+    if (!cv::imwrite(png, img)) {
+      std::fprintf(stderr, "scenekb-segment: cannot write %s\n", png.c_str());
+      return 1;
+    }
+  }
+  if (!labels_png.empty()) {
+    cv::Mat lab = cv::Mat::zeros(frame->depth.size(), CV_16UC1);
+    for (const auto& s : r->segments) lab.setTo(cv::Scalar(s.id), s.mask);
+    if (!cv::imwrite(labels_png, lab)) {
+      std::fprintf(stderr, "scenekb-segment: cannot write %s\n", labels_png.c_str());
+      return 1;
+    }
+  }
+  return 0;
+}
