@@ -7,6 +7,8 @@
 #include <limits>
 #include <nlohmann/json.hpp>
 
+#include "scenekb/client/toplevel.h"
+
 namespace scenekb::client {
 namespace {
 
@@ -18,14 +20,10 @@ std::string_view TrimGoal(std::string_view goal) {
   auto is_space = [](char c) { return c == ' ' || c == '\t' || c == '\n' || c == '\r'; };
   while (!goal.empty() && is_space(goal.front())) goal.remove_prefix(1);
   while (!goal.empty() && is_space(goal.back())) goal.remove_suffix(1);
-  // Drop one terminating full stop, but not the second dot of `=..`-like
-  // symbol sequences (`X = '.'` ends in a quote, so it is kept).
-  if (goal.size() >= 1 && goal.back() == '.') {
-    bool symbol_before =
-        goal.size() >= 2 && std::string_view("#$&*+-./:<=>?@^~\\").find(goal[goal.size() - 2]) !=
-                                std::string_view::npos;
-    if (!symbol_before) goal.remove_suffix(1);
-  }
+  // Drop the goal's own terminating full stop and anything after it (layout,
+  // comments), as the toplevel reads a goal.
+  if (size_t stop = FullStopPosition(goal); stop != std::string_view::npos)
+    goal = goal.substr(0, stop);
   while (!goal.empty() && is_space(goal.back())) goal.remove_suffix(1);
   return goal;
 }

@@ -80,12 +80,12 @@ std::string AnswersToJson(const std::vector<Bindings>& solutions) {
   return out;
 }
 
-bool EndsWithFullStop(std::string_view text) {
+size_t FullStopPosition(std::string_view text) {
   auto is_symbol = [](char c) {
     return std::string_view("#$&*+-./:<=>?@^~\\").find(c) != std::string_view::npos;
   };
   auto is_space = [](char c) { return c == ' ' || c == '\t' || c == '\n' || c == '\r'; };
-  bool ended = false;  // the last token seen is a full stop
+  size_t ended = std::string_view::npos;  // position of the last token if a full stop
   size_t i = 0;
   while (i < text.size()) {
     char c = text[i];
@@ -100,11 +100,11 @@ bool EndsWithFullStop(std::string_view text) {
     }
     if (c == '/' && i + 1 < text.size() && text[i + 1] == '*') {
       size_t end = text.find("*/", i + 2);
-      if (end == std::string_view::npos) return false;  // open comment
+      if (end == std::string_view::npos) return std::string_view::npos;  // open comment
       i = end + 2;
       continue;
     }
-    ended = false;
+    ended = std::string_view::npos;
     if (c == '0' && i + 1 < text.size() && text[i + 1] == '\'') {
       // 0'c character code: skip the quote and the (possibly escaped) char.
       i += 2;
@@ -130,7 +130,7 @@ bool EndsWithFullStop(std::string_view text) {
         }
         ++j;
       }
-      if (!closed) return false;  // open quote
+      if (!closed) return std::string_view::npos;  // open quote
       i = j + 1;
       continue;
     }
@@ -139,7 +139,7 @@ bool EndsWithFullStop(std::string_view text) {
       while (j < text.size() && is_symbol(text[j])) ++j;
       // A lone `.` followed by layout or the end is the full stop.
       if (j == i + 1 && c == '.' && (j == text.size() || is_space(text[j]) || text[j] == '%')) {
-        ended = true;
+        ended = i;
       }
       i = j;
       continue;
@@ -147,6 +147,10 @@ bool EndsWithFullStop(std::string_view text) {
     ++i;
   }
   return ended;
+}
+
+bool EndsWithFullStop(std::string_view text) {
+  return FullStopPosition(text) != std::string_view::npos;
 }
 
 }  // namespace scenekb::client

@@ -20,6 +20,9 @@ TEST(FrameTest, CommandsWrapGoalAndDropFullStop) {
   EXPECT_EQ(RunCommand("on(X,Y). ", std::nullopt), "run((\non(X,Y)\n), _).\n");
   EXPECT_EQ(RunCommand("X = a % comment", 2.5), "run((\nX = a % comment\n), 2.5).\n");
   EXPECT_EQ(RunCommand("true", -3), "run((\ntrue\n), -1).\n");
+  EXPECT_EQ(RunCommand("on(X,Y). % trailing comment", std::nullopt), "run((\non(X,Y)\n), _).\n");
+  EXPECT_EQ(RunCommand("X = '.'", std::nullopt), "run((\nX = '.'\n), _).\n");
+  EXPECT_EQ(RunCommand("X = 1.5.", std::nullopt), "run((\nX = 1.5\n), _).\n");
   EXPECT_EQ(RunAsyncCommand("p(X)", std::nullopt, false), "run_async((\np(X)\n), _, false).\n");
   EXPECT_EQ(AsyncResultCommand(std::nullopt), "async_result(-1).\n");
   EXPECT_EQ(AsyncResultCommand(0.5), "async_result(0.5).\n");

@@ -27,5 +27,7 @@ std::string AnswersToJson(const std::vector<Bindings>& solutions);
 // comments, not part of a symbol-char token like `=..`, followed by white
 // space or the end. The console reads lines until this holds.
 bool EndsWithFullStop(std::string_view text);
+// The offset of that terminating `.`, or std::string_view::npos.
+size_t FullStopPosition(std::string_view text);
 
 }  // namespace scenekb::client
