@@ -57,7 +57,10 @@ int RegionAlignment(const LinemodParams& p) {
   return a;
 }
 
-int RegionBorder(const LinemodParams& p) { return 8 * p.T[0] + p.T[0]; }
+// Detector::match refines candidates in 16 x 16 cells of T[0] pixels around
+// them (clamped to 8 cells from the edge), so a template needs 8·T[0] pixels
+// of image on each side.
+int RegionBorder(const LinemodParams& p) { return 8 * p.T[0]; }
 
 cv::Mat DepthToMillimetres(const cv::Mat& depth) {
   if (depth.type() == CV_16UC1) return depth;

@@ -57,7 +57,8 @@ Status RecognizerConfig::Validate() const {
     return Status::InvalidArgument("recognizer: similarity_threshold must be in (0, 1]");
   if (!(hs_threshold >= -1 && hs_threshold <= 1))
     return Status::InvalidArgument("recognizer: hs_threshold must be in [-1, 1]");
-  if (region_margin_px < 0) return Status::InvalidArgument("recognizer: region_margin_px < 0");
+  if (region_margin_px < 0 || mask_dilation_px < 0 || mask_dilation_px > 64)
+    return Status::InvalidArgument("recognizer: region_margin_px / mask_dilation_px out of range");
   if (!(nms_iou >= 0 && nms_iou <= 1)) return Status::InvalidArgument("recognizer: nms_iou not in [0, 1]");
   if (max_models_per_object < 1) return Status::InvalidArgument("recognizer: max_models_per_object < 1");
   if (!(segment_overlap > 0 && segment_overlap <= 1))
@@ -72,6 +73,7 @@ struct Recognizer::Impl {
     int band = kNoBand;
     std::vector<int> views;  // linemod template id -> model view index
     cv::Size max_size;       // largest level-0 template
+    cv::Size min_size;       // smallest
   };
   std::vector<std::shared_ptr<const ObjectModel>> models;
   cv::Ptr<cv::linemod::Detector> detector;
@@ -79,8 +81,11 @@ struct Recognizer::Impl {
   std::map<std::string, int> class_index;
   size_t templates = 0;
 
-  // Classes to try for an object at depth_m (<= 0: all), restricted to models.
-  std::vector<int> Select(double depth_m, double depth_band, const std::vector<int>& only) const {
+  // Classes to try for an object at depth_m (<= 0: all), restricted to
+  // models, and (when `object` is not empty) to templates of a size that can
+  // explain an object of that image size (`size_ratio` either way).
+  std::vector<int> Select(double depth_m, double depth_band, const std::vector<int>& only,
+                          cv::Size object = {}, double size_ratio = 0) const {
     std::vector<int> out;
     const bool all_depths = !(depth_m > 0) || depth_band <= 1;
     const double lo = all_depths ? 0 : depth_m / depth_band;
@@ -91,6 +96,13 @@ struct Recognizer::Impl {
       if (!all_depths && c.band != kNoBand) {
         const double b_lo = std::pow(kBandStep, c.band), b_hi = b_lo * kBandStep;
         if (b_hi < lo || b_lo > hi) continue;
+      }
+      if (object.area() > 0 && size_ratio > 1) {
+        const bool too_small = c.max_size.width * size_ratio < object.width &&
+                               c.max_size.height * size_ratio < object.height;
+        const bool too_large = c.min_size.width > object.width * size_ratio ||
+                               c.min_size.height > object.height * size_ratio;
+        if (too_small || too_large) continue;
       }
       out.push_back(static_cast<int>(i));
     }
@@ -131,12 +143,14 @@ Status Recognizer::SetModels(std::vector<std::shared_ptr<const ObjectModel>> mod
       const int band = BandOf(view.depth_m);
       const std::string id = fmt::format("{}#{}", model_index, band);
       auto [it, inserted] = impl->class_index.emplace(id, static_cast<int>(impl->classes.size()));
-      if (inserted) impl->classes.push_back({id, model_index, band, {}, {0, 0}});
+      if (inserted) impl->classes.push_back({id, model_index, band, {}, {0, 0}, {1 << 20, 1 << 20}});
       Impl::ClassInfo& c = impl->classes[static_cast<size_t>(it->second)];
       impl->detector->addSyntheticTemplate(view.templates, id);
       c.views.push_back(static_cast<int>(v));
       c.max_size.width = std::max(c.max_size.width, view.width());
       c.max_size.height = std::max(c.max_size.height, view.height());
+      c.min_size.width = std::min(c.min_size.width, view.width());
+      c.min_size.height = std::min(c.min_size.height, view.height());
       ++impl->templates;
     }
   }
@@ -154,12 +168,14 @@ namespace {
 struct RegionJob {
   cv::Rect want;            // area of interest (frame coordinates)
   std::vector<int> classes;
+  cv::Mat mask;             // frame-size CV_8UC1: where features count (empty = everywhere)
 };
 
 // Matches `classes` in `region` of the prepared image; appends frame matches.
 Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
                    const li::LinemodImage& image, const cv::Rect& want, std::vector<int> classes,
-                   double threshold, std::vector<RawMatch>* out, RecognitionResult* stats) {
+                   const cv::Mat& mask, double threshold, std::vector<RawMatch>* out,
+                   RecognitionResult* stats) {
   if (classes.empty()) return Status::Ok();
   const int align = li::RegionAlignment(cfg.linemod);
   const int border = li::RegionBorder(cfg.linemod);
@@ -185,8 +201,15 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
   }
   std::vector<cv::linemod::Match> matches;
   try {
+    std::vector<cv::Mat> masks;
+    if (!mask.empty()) {
+      cv::Mat m = cv::Mat::zeros(region.size(), CV_8UC1);
+      const cv::Rect inside = region & cv::Rect(0, 0, mask.cols, mask.rows);
+      mask(inside).copyTo(m(inside - region.tl()));
+      masks = {m, m};
+    }
     impl.detector->match(li::Sources(image, region), static_cast<float>(threshold * 100.0), matches,
-                         ids);
+                         ids, cv::noArray(), masks);
   } catch (const cv::Exception& e) {
     return Status::Internal(std::string("linemod match: ") + e.what());
   }
@@ -298,8 +321,8 @@ Result<std::vector<RawMatch>> Recognizer::Match(const Frame& frame, const cv::Re
   const cv::Rect want = region & cv::Rect(0, 0, frame.color.cols, frame.color.rows);
   if (want.area() <= 0) return out;
   if (Status s = MatchRegion(*impl_, config_, *image, want,
-                             impl_->Select(depth_m, config_.depth_band, models), threshold, &out,
-                             nullptr);
+                             impl_->Select(depth_m, config_.depth_band, models), cv::Mat(),
+                             threshold, &out, nullptr);
       !s.ok())
     return s;
   std::sort(out.begin(), out.end(),
@@ -329,7 +352,17 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame,
       job.want = cv::Rect(s.bbox.x - m, s.bbox.y - m, s.bbox.width + 2 * m, s.bbox.height + 2 * m) &
                  frame_rect;
       const double depth = s.center_camera.z() > 0 ? s.center_camera.z() : 0.0;
-      job.classes = impl_->Select(depth, config_.depth_band, {});
+      job.classes = impl_->Select(depth, config_.depth_band, {}, s.bbox.size(), config_.size_ratio);
+      if (config_.mask_features && s.mask.size() == frame.color.size() && s.mask.type() == CV_8UC1) {
+        // Features count only on and around the segment (its outline keeps
+        // its gradients): fewer spurious candidates from the background.
+        job.mask = cv::Mat::zeros(frame.color.size(), CV_8UC1);
+        const int d = config_.mask_dilation_px;
+        const cv::Rect roi = cv::Rect(s.bbox.x - d, s.bbox.y - d, s.bbox.width + 2 * d,
+                                      s.bbox.height + 2 * d) & frame_rect;
+        cv::dilate(s.mask(roi), job.mask(roi),
+                   cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * d + 1, 2 * d + 1)));
+      }
       jobs.push_back(std::move(job));
     }
     // Merge heavily overlapping regions so shared pixels are processed once.
@@ -337,12 +370,18 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame,
       merged = false;
       for (size_t i = 0; i < jobs.size() && !merged; ++i) {
         for (size_t j = i + 1; j < jobs.size() && !merged; ++j) {
-          const double inter = (jobs[i].want & jobs[j].want).area();
-          if (inter > 0.5 * std::min(jobs[i].want.area(), jobs[j].want.area())) {
+          // Merge when one region costs less than two (pixels are the cost).
+          const cv::Rect u = jobs[i].want | jobs[j].want;
+          if (u.area() < jobs[i].want.area() + jobs[j].want.area()) {
             jobs[i].want |= jobs[j].want;
             std::set<int> u(jobs[i].classes.begin(), jobs[i].classes.end());
             u.insert(jobs[j].classes.begin(), jobs[j].classes.end());
             jobs[i].classes.assign(u.begin(), u.end());
+            if (!jobs[i].mask.empty() && !jobs[j].mask.empty()) {
+              cv::bitwise_or(jobs[i].mask, jobs[j].mask, jobs[i].mask);
+            } else {
+              jobs[i].mask = cv::Mat();
+            }
             jobs.erase(jobs.begin() + static_cast<long>(j));
             merged = true;
           }
@@ -350,14 +389,14 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame,
       }
     }
   } else {
-    jobs.push_back({frame_rect, impl_->Select(0, 0, {})});
+    jobs.push_back({frame_rect, impl_->Select(0, 0, {}), cv::Mat()});
   }
   const auto t1 = Clock::now();
 
   // 2. Matching.
   std::vector<RawMatch> raw;
   for (const RegionJob& job : jobs) {
-    if (Status s = MatchRegion(*impl_, config_, *image, job.want, job.classes,
+    if (Status s = MatchRegion(*impl_, config_, *image, job.want, job.classes, job.mask,
                                config_.similarity_threshold, &raw, &result);
         !s.ok())
       return s;

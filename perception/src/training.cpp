@@ -117,6 +117,23 @@ Result<ObjectModel> TrainFromRendering(const std::string& name, const ObjectDesc
   if (!ColorByName(scene.support.color_name, &scene.support.rgb))
     return Status::InvalidArgument(fmt::format("train: unknown support color '{}'", scene.support.color_name));
   scene.intrinsics = options.intrinsics;
+  if (options.crop_window && !options.sphere.distances_m.empty()) {
+    const double radius = 0.5 * (object.kind == PrimitiveKind::kSphere
+                                     ? object.size.x() * std::sqrt(3.0)
+                                     : object.size.norm());
+    const double nearest = *std::min_element(options.sphere.distances_m.begin(),
+                                             options.sphere.distances_m.end());
+    if (nearest > radius * 1.2) {
+      const double px = std::max(options.intrinsics.fx, options.intrinsics.fy) * radius /
+                        (nearest - radius);
+      const int side = static_cast<int>(std::ceil((2.6 * px + 96) / 32.0)) * 32;
+      Intrinsics& in = scene.intrinsics;
+      in.width = std::min(options.intrinsics.width, side);
+      in.height = std::min(options.intrinsics.height, side);
+      in.cx = in.width / 2.0 - 0.5;
+      in.cy = in.height / 2.0 - 0.5;
+    }
+  }
   scene.noise.enabled = options.noise;
   scene.noise.seed = options.seed;
   ObjectDesc obj = object;

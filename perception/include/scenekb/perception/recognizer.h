@@ -40,10 +40,16 @@ struct RecognizerConfig {
   double similarity_threshold = 0.8;  // LINE-MOD similarity in [0, 1]
   double hs_threshold = 0.3;          // H-S correlation that verifies a match
   bool regions_from_segments = true;  // match only around segments when given
-  int region_margin_px = 16;          // added around a segment's box
+  int region_margin_px = 8;           // added around a segment's box
   // Use only views trained at depth within [d / depth_band, d * depth_band]
   // of the segment's depth d (scale selection); <= 1 uses every view.
   double depth_band = 1.35;
+  // Around a segment, use only templates whose size is within this factor of
+  // the segment's image box (<= 1: any size); smaller regions, fewer templates.
+  double size_ratio = 1.4;
+  // Count features only on the segment dilated by mask_dilation_px.
+  bool mask_features = true;
+  int mask_dilation_px = 6;
   double nms_iou = 0.3;               // same-model matches overlapping more are one
   int max_models_per_object = 3;      // detections kept per object region (best first)
   // A detection belongs to the segment holding this fraction of its mask

@@ -35,6 +35,10 @@ struct TrainingOptions {
   ViewSphere sphere;
   LinemodParams linemod;
   Intrinsics intrinsics;            // of the rendered views (default 640x480, f = 525)
+  // Render only a window around the object (same focal length, principal
+  // point at its centre): the object is centred in every view, so this gives
+  // the same templates at a fraction of the rendering cost.
+  bool crop_window = true;
   std::string scenario = "tabletop";  // support drawn under the object: table or ground
   std::string support_color = "";     // default: beige table / grey ground
   bool noise = false;                 // render with the Kinect-like noise model

@@ -1,0 +1,152 @@
+// LINE-MOD + H-S recognition on rendered scenes. Truth (which object is
+// where, its kind and color) comes from the renderer, never from the code
+// under test.
+#include "scenekb/perception/recognizer.h"
+
+#include <cstdio>
+#include <map>
+#include <string>
+#include <vector>
+
+#include <gtest/gtest.h>
+#include <opencv2/core.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "scenekb/perception/hs_histogram.h"
+#include "scenekb/perception/renderer.h"
+#include "scenekb/perception/scene_description.h"
+#include "scenekb/perception/training.h"
+
+namespace sp = scenekb::perception;
+
+namespace {
+
+// Segments straight from the renderer's object ids (so recognition is
+// tested on its own, whatever the segmenter does).
+sp::SegmentationResult TruthSegments(const sp::RenderedFrame& rf) {
+  sp::SegmentationResult seg;
+  seg.has_support = true;
+  seg.support = rf.truth.support;
+  for (const sp::ObjectTruth& o : rf.truth.objects) {
+    cv::Mat mask = rf.object_ids == o.label;
+    if (cv::countNonZero(mask) < 50) continue;
+    sp::Segment s;
+    s.id = o.label;
+    s.mask = mask;
+    s.bbox = cv::boundingRect(mask);
+    s.box = o.box;
+    s.center_camera = rf.truth.world_T_camera.inverse() * o.box.center;
+    s.hs_hist = sp::ComputeHsHistogram(rf.frame.color, mask);
+    seg.segments.push_back(std::move(s));
+  }
+  return seg;
+}
+
+// A model description: a scene object without a position.
+sp::ObjectDesc ObjectOf(const std::string& json_object) {
+  const std::string placed = json_object.substr(0, json_object.rfind('}')) + R"(, "position": [0, 0]})";
+  auto scene = sp::ParseScene(R"({"objects": [)" + placed + "]}", "test object");
+  EXPECT_TRUE(scene.ok()) << scene.status().ToString();
+  return scene.ok() ? scene->objects.at(0) : sp::ObjectDesc{};
+}
+
+sp::TrainingOptions QuickTraining(const std::string& scenario) {
+  sp::TrainingOptions t;
+  t.scenario = scenario;
+  t.sphere.distances_m = {0.85, 1.1, 1.4};
+  t.sphere.elevations_deg = {18, 30};
+  t.sphere.azimuths = 8;
+  return t;
+}
+
+std::shared_ptr<const sp::ObjectModel> Train(const std::string& name, const std::string& object,
+                                             const sp::TrainingOptions& t) {
+  sp::TrainingStats stats;
+  auto m = sp::TrainFromRendering(name, ObjectOf(object), t, &stats);
+  EXPECT_TRUE(m.ok()) << name << ": " << m.status().ToString();
+  if (!m.ok()) return nullptr;
+  std::printf("trained %s: %d/%d views, %.0f ms (%.0f render)\n", name.c_str(), stats.views_ok,
+              stats.views_tried, stats.ms_total, stats.ms_render);
+  return std::make_shared<const sp::ObjectModel>(std::move(m).value());
+}
+
+// The detections attached to the segment of truth object `label`.
+std::vector<const sp::Detection*> On(const sp::RecognitionResult& r, int label) {
+  std::vector<const sp::Detection*> out;
+  for (const auto& d : r.detections)
+    if (d.segment_id == label) out.push_back(&d);
+  return out;
+}
+
+constexpr const char* kRedBox =
+    R"({"id": "m", "kind": "box", "size": [0.12, 0.10, 0.10], "color": "red", "material": "cardboard"})";
+constexpr const char* kGreenCylinder =
+    R"({"id": "m", "kind": "cylinder", "diameter": 0.08, "height": 0.15, "color": "green"})";
+constexpr const char* kBlueBall = R"({"id": "m", "kind": "sphere", "diameter": 0.11, "color": "blue"})";
+constexpr const char* kYellowPin =
+    R"({"id": "m", "kind": "pin", "diameter": 0.06, "height": 0.19, "color": "yellow"})";
+
+std::string GroundScene(const std::string& objects, int frames, int seed) {
+  return R"({"name": "recog", "scenario": "ground",
+    "support": {"kind": "ground", "extent": [5, 5], "color": "grey", "texture": "noise", "texture_scale": 0.25},
+    "camera": {"trajectory": {"type": "arc", "center": [0, 0, 0.05], "radius": 1.05, "height": 0.45,
+               "from_deg": -15, "to_deg": 15, "frames": )" +
+         std::to_string(frames) + R"(}},
+    "noise": {"enabled": true, "seed": )" +
+         std::to_string(seed) + R"(},
+    "objects": [)" + objects + "]}";
+}
+
+class RecognizerTest : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    const auto t = QuickTraining("ground");
+    models_ = new std::vector<std::shared_ptr<const sp::ObjectModel>>{
+        Train("red_box", kRedBox, t), Train("green_cylinder", kGreenCylinder, t),
+        Train("blue_ball", kBlueBall, t), Train("yellow_pin", kYellowPin, t)};
+  }
+  static void TearDownTestSuite() {
+    delete models_;
+    models_ = nullptr;
+  }
+  static std::vector<std::shared_ptr<const sp::ObjectModel>>* models_;
+};
+std::vector<std::shared_ptr<const sp::ObjectModel>>* RecognizerTest::models_ = nullptr;
+
+TEST_F(RecognizerTest, KnownObjectsRecognisedInMostFrames) {
+  for (const auto& m : *models_) ASSERT_NE(m, nullptr);
+  sp::Recognizer rec(sp::RecognizerConfig::Ground());
+  ASSERT_TRUE(rec.SetModels(*models_).ok());
+  const std::string objects = R"(
+    {"id": "box", "kind": "box", "size": [0.12, 0.10, 0.10], "position": [-0.3, 0.05], "yaw_deg": 20, "color": "red", "material": "cardboard"},
+    {"id": "cyl", "kind": "cylinder", "diameter": 0.08, "height": 0.15, "position": [-0.1, 0.15], "color": "green"},
+    {"id": "ball", "kind": "sphere", "diameter": 0.11, "position": [0.1, 0.0], "color": "blue"},
+    {"id": "pin", "kind": "pin", "diameter": 0.06, "height": 0.19, "position": [0.3, 0.12], "color": "yellow"})";
+  auto renderer = sp::Renderer::Create(*sp::ParseScene(GroundScene(objects, 6, 7)));
+  ASSERT_TRUE(renderer.ok()) << renderer.status().ToString();
+  const std::map<std::string, std::string> expected = {
+      {"box", "red_box"}, {"cyl", "green_cylinder"}, {"ball", "blue_ball"}, {"pin", "yellow_pin"}};
+  std::map<std::string, int> correct;
+  const int frames = (*renderer)->frame_count();
+  for (int i = 0; i < frames; ++i) {
+    sp::RenderedFrame rf = (*renderer)->Render(i);
+    sp::SegmentationResult seg = TruthSegments(rf);
+    auto r = rec.Recognize(rf.frame, &seg);
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    std::printf("frame %d: %zu detections, %d regions, %.1f+%.1f+%.1f ms\n", i, r->detections.size(),
+                r->regions, r->ms_prepare, r->ms_match, r->ms_verify);
+    for (const sp::ObjectTruth& o : rf.truth.objects) {
+      auto on = On(*r, o.label);
+      for (const auto* d : on)
+        std::printf("  %s: %s %.2f %s\n", o.id.c_str(), d->model.c_str(), d->similarity,
+                    std::string(sp::SourceName(d->source)).c_str());
+      if (!on.empty() && on.front()->model == expected.at(o.id)) ++correct[o.id];
+    }
+  }
+  for (const auto& [id, model] : expected) {
+    EXPECT_GT(correct[id], frames / 2) << id << " recognised as " << model << " in " << correct[id]
+                                       << "/" << frames << " frames";
+  }
+}
+
+}  // namespace
