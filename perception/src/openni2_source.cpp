@@ -35,9 +35,14 @@ class OpenNI2Source : public FrameSource {
     try {
       grabber_ = std::make_unique<pcl::io::OpenNI2Grabber>(device_);
     } catch (const std::exception& e) {
+      // PCL prefixes "function in file @ line : "; keep only its message.
+      std::string what = e.what();
+      if (const size_t cut = what.rfind(" : "); cut != std::string::npos) {
+        what = what.substr(cut + 3);
+      }
       return Status::Unavailable(fmt::format("no OpenNI2 device found{}: {}",
                                              device_.empty() ? "" : " at '" + device_ + "'",
-                                             e.what()));
+                                             what));
     } catch (...) {
       return Status::Unavailable("no OpenNI2 device found");
     }

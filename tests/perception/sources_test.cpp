@@ -7,6 +7,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <iostream>
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <random>
@@ -536,6 +537,7 @@ TEST(OpenNI2, NoDeviceIsAClearError) {
   // The test machines have no camera; with one attached this test is moot.
   auto src = OpenSource("openni2");
   if (src.ok()) GTEST_SKIP() << "an OpenNI2 device is attached: " << (*src)->Describe();
+  std::cout << "OpenNI2 without a device: " << src.status().ToString() << "\n";
   EXPECT_EQ(src.status().code(), Status::Code::kUnavailable);
   EXPECT_THAT(src.status().message(), HasSubstr("no OpenNI2 device found"));
   auto named = OpenOpenNI2Source("#3");
