@@ -1,0 +1,225 @@
+// scenekbd: the scenekb daemon. Opens the KB (module scene, optional journal
+// in --data-dir), starts the belief producer(s) and serves the KB over
+// SWI-Prolog's MQI protocol (TCP and/or a Unix socket) until SIGINT/SIGTERM.
+#include <spdlog/sinks/stdout_color_sinks.h>
+#include <spdlog/spdlog.h>
+#include <sys/stat.h>
+
+#include <CLI/CLI.hpp>
+#include <atomic>
+#include <cstdio>
+#include <fstream>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "belief_producer.h"
+#include "facts_replay.h"
+#include "perception_producer.h"
+#include "scenekb/prolog/knowledge_base.h"
+#include "scenekb/prolog/runtime.h"
+#include "scenekb/server/server.h"
+
+namespace {
+
+using scenekb::Result;
+using scenekb::Status;
+
+// Writes `text` to `path` atomically (write + rename), mode 0600.
+Status WriteFileAtomically(const std::string& path, const std::string& text) {
+  std::string tmp = path + ".tmp";
+  {
+    std::ofstream out(tmp, std::ios::trunc);
+    if (!out) return Status::IoError("cannot write " + tmp);
+    out << text;
+    if (!out) return Status::IoError("cannot write " + tmp);
+  }
+  ::chmod(tmp.c_str(), 0600);
+  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
+    return Status::IoError("cannot rename " + tmp + " to " + path);
+  }
+  return Status::Ok();
+}
+
+// A role's password: read from `path` if it exists, else generated and
+// written there. Never logged.
+Result<std::string> PasswordFromFile(const std::string& path) {
+  struct stat st;
+  if (::stat(path.c_str(), &st) == 0) return scenekb::server::ReadPasswordFile(path);
+  std::string pw = scenekb::server::GeneratePassword();
+  if (Status s = WriteFileAtomically(path, pw + "\n"); !s.ok()) return s;
+  return pw;
+}
+
+int Fail(const Status& s) {
+  std::fprintf(stderr, "scenekbd: %s\n", s.ToString().c_str());
+  return 1;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"scenekbd: live symbolic world model served over SWI-Prolog's MQI"};
+  scenekb::server::ServerOptions so;
+  so.handle_signals = true;
+  std::string port_file, password_file, write_password_file, admin_password_file;
+  std::string facts_file, data_dir, log_level = "info";
+  std::vector<std::string> rule_files;
+  double rate_hz = 0;
+  double stack_limit_mb = static_cast<double>(so.stack_limit_bytes >> 20);
+  double max_answer_kb = static_cast<double>(so.max_answer_bytes >> 10);
+  bool quiet = false, no_tcp = false;
+  // Perception (--source): DESIGN.md data flow, one pipeline step per frame.
+  scenekb::daemon::PerceptionOptions po;
+  std::string scenario = "tabletop";
+  double depth_scale = 0;
+
+  app.add_option("--listen", so.listen, "TCP address HOST:PORT (port 0 = any free port)")
+      ->capture_default_str();
+  app.add_flag("--no-tcp", no_tcp, "Do not listen on TCP (use with --unix)");
+  app.add_option("--unix", so.unix_path, "Also listen on this Unix domain socket");
+  app.add_option("--port-file", port_file, "Write the bound TCP port to this file");
+  app.add_option("--password-file", password_file,
+                 "Read-role password (generated and written there if the file is absent; "
+                 "without this option a generated password is printed on stdout)");
+  app.add_option("--write-password-file", write_password_file,
+                 "Enable the write role with this password file");
+  app.add_option("--admin-password-file", admin_password_file,
+                 "Enable the unrestricted admin role with this password file");
+  app.add_flag("--allow-quit", so.allow_quit, "Let a client's `quit` stop the daemon");
+  app.add_option("--facts", facts_file, "Replay this facts file (step(Stamp, [Fact, ...]).)");
+  app.add_option("--rate", rate_hz,
+                 "Replay rate of --facts steps or --source frames per second (0 = as fast as possible)")
+      ->capture_default_str();
+  app.add_option("--rules", rule_files, "Load a rule file into module scene (repeatable)");
+  app.add_option("--data-dir", data_dir, "Keep the KB journal in this directory");
+  app.add_option("--query-timeout", so.query_timeout_s,
+                 "Per-query time limit in seconds for the read/write roles")
+      ->capture_default_str();
+  app.add_option("--max-connections", so.max_connections, "Maximum client connections")
+      ->capture_default_str();
+  app.add_option("--engines", so.engines, "Prolog engines shared by read/write queries")
+      ->capture_default_str();
+  app.add_option("--admin-engines", so.max_admin_engines,
+                 "Maximum admin connections (each has its own engine)")
+      ->capture_default_str();
+  app.add_option("--stack-limit-mb", stack_limit_mb, "Stack limit of each engine (MB)")
+      ->capture_default_str();
+  app.add_option("--max-answer-kb", max_answer_kb, "Largest reply to one query (KB of JSON)")
+      ->capture_default_str();
+  app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off")
+      ->capture_default_str();
+  app.add_flag("--quiet", quiet, "Only log warnings and errors");
+  app.add_option("--source", po.source,
+                 "Run perception on frames from tum:DIR | pcd:FILE_OR_DIR | pair:RGB,DEPTH[,XML] | "
+                 "openni2[:DEVICE] | render:SCENE.json");
+  app.add_option("--models", po.pipeline.models_dir,
+                 "Object model library directory (learned models are saved here)");
+  app.add_option("--scenario", scenario, "tabletop or ground (thresholds, on_table/on_ground)")
+      ->check(CLI::IsMember({"tabletop", "ground"}))
+      ->capture_default_str();
+  app.add_option("--depth-scale", depth_scale,
+                 "Depth image units per metre (default: from the data, TUM 5000, mm 1000)");
+  app.add_flag("--loop", po.loop, "Replay the source again when it ends");
+  bool once_flag = false, no_learn_flag = false;
+  app.add_flag("--once", once_flag, "Process the source's frames once, then keep serving (the default)");
+  app.add_flag("--no-learn", no_learn_flag, "Do not learn models of unknown objects");
+  CLI11_PARSE(app, argc, argv);
+
+  auto logger = spdlog::stderr_color_mt("scenekbd");
+  spdlog::set_default_logger(logger);
+  spdlog::set_level(quiet ? spdlog::level::warn : spdlog::level::from_str(log_level));
+  if (no_tcp) so.listen.clear();
+  so.stack_limit_bytes = static_cast<size_t>(stack_limit_mb * 1024 * 1024);
+  so.max_answer_bytes = static_cast<size_t>(max_answer_kb * 1024);
+
+  // Passwords (never logged).
+  bool print_password = password_file.empty();
+  if (print_password) {
+    so.read_password = scenekb::server::GeneratePassword();
+  } else {
+    auto pw = PasswordFromFile(password_file);
+    if (!pw.ok()) return Fail(pw.status());
+    so.read_password = pw.value();
+  }
+  if (!write_password_file.empty()) {
+    auto pw = PasswordFromFile(write_password_file);
+    if (!pw.ok()) return Fail(pw.status());
+    so.write_password = pw.value();
+  }
+  if (!admin_password_file.empty()) {
+    auto pw = PasswordFromFile(admin_password_file);
+    if (!pw.ok()) return Fail(pw.status());
+    so.admin_password = pw.value();
+  }
+
+  scenekb::prolog::Runtime::Options ro;
+  ro.program_name = "scenekbd";
+  ro.stack_limit_bytes = so.stack_limit_bytes;
+  if (Status s = scenekb::prolog::Runtime::Initialize(ro); !s.ok()) return Fail(s);
+
+  scenekb::prolog::KnowledgeBase::Options ko;
+  ko.rule_files = rule_files;
+  ko.journal_dir = data_dir;
+  auto kb = scenekb::prolog::KnowledgeBase::Open(ko);
+  if (!kb.ok()) return Fail(kb.status());
+
+  // ---- Belief producers -------------------------------------------------
+  // Each producer commits whole belief states to the KB from its own thread.
+  // Selected from the command line: the perception pipeline (--source,
+  // perception_producer.cpp) and/or a facts replay (--facts).
+  std::vector<std::unique_ptr<scenekb::daemon::BeliefProducer>> producers;
+  if (!po.source.empty()) {
+    std::string models_dir = po.pipeline.models_dir;
+    po.pipeline = scenekb::perception::PipelineConfig::For(
+        scenario == "ground" ? scenekb::perception::Scenario::kGround
+                             : scenekb::perception::Scenario::kTabletop);
+    po.pipeline.models_dir = models_dir;
+    po.pipeline.learn_unknown = app.count("--no-learn") == 0;
+    if (depth_scale > 0) po.source_options.depth_scale = depth_scale;
+    po.rate_hz = rate_hz;
+    po.progress = !quiet;
+    auto producer = scenekb::daemon::PerceptionProducer::Create(po);
+    if (!producer.ok()) return Fail(producer.status());
+    producers.push_back(std::move(producer).value());
+  }
+  if (!facts_file.empty()) {
+    auto steps = scenekb::daemon::ReadFactsFile(facts_file);
+    if (!steps.ok()) return Fail(steps.status());
+    producers.push_back(std::make_unique<scenekb::daemon::FactsReplay>(
+        facts_file, std::move(steps).value(), rate_hz));
+  }
+  // -------------------------------------------------------------------------
+
+  auto server = scenekb::server::Server::Create(so);
+  if (!server.ok()) return Fail(server.status());
+  std::unique_ptr<scenekb::server::Server> srv = std::move(server).value();
+
+  if (!port_file.empty() && srv->tcp_port() != 0) {
+    if (Status s = WriteFileAtomically(port_file, std::to_string(srv->tcp_port()) + "\n");
+        !s.ok()) {
+      return Fail(s);
+    }
+  }
+  if (print_password) {
+    // Like library(mqi)'s write_connection_values: port, then password.
+    std::printf("%u\n%s\n", static_cast<unsigned>(srv->tcp_port()), so.read_password.c_str());
+    std::fflush(stdout);
+  }
+  spdlog::info("serving MQI on {}{}{}", so.listen.empty() ? "" : "127.0.0.1:",
+               so.listen.empty() ? so.unix_path : std::to_string(srv->tcp_port()),
+               so.unix_path.empty() || so.listen.empty() ? "" : " and " + so.unix_path);
+
+  std::atomic<bool> stop{false};
+  for (auto& p : producers) {
+    if (Status s = p->Start(kb.value().get(), &stop); !s.ok()) {
+      spdlog::error("{}: {}", p->name(), s.ToString());
+    }
+  }
+  Status run = srv->Run();
+  stop = true;
+  for (auto& p : producers) p->Join();
+  srv.reset();
+  spdlog::info("stopped");
+  return run.ok() ? 0 : Fail(run);
+}

@@ -1,0 +1,82 @@
+// scenekb::server::Server — a Boost.Asio server speaking SWI-Prolog's Machine
+// Query Interface (MQI protocol 1.0, as library(mqi)), so stock MQI clients
+// (Python swiplserver, ...) query the live KB (module scene) unchanged.
+//
+// One Asio thread does all socket I/O, framing and protocol state; goals run
+// in a bounded pool of SWI-Prolog thread engines (plus one dedicated engine
+// per admin connection, like stock MQI's goal thread), so the Asio thread
+// never waits for Prolog. Roles (each with its own password):
+//   read  - sandboxed (library(sandbox) safe_goal/1 plus a write policy: no
+//           assert/retract/flags/global variables/...), each query inside
+//           snapshot/1 so it sees one KB generation;
+//   write - as read, plus scene:record_executed/3 and scene:load_rules/1,
+//           each query inside transaction/1;
+//   admin - unrestricted, like stock library(mqi) (off unless a password).
+//
+// Thread-safety: Create/Run/destructor from one thread; Stop() and
+// tcp_port() from any thread. Requires scenekb::prolog::Runtime to be
+// initialised (Create fails otherwise).
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <memory>
+#include <string>
+
+#include "scenekb/status.h"
+
+namespace scenekb::server {
+
+struct ServerOptions {
+  // TCP address "HOST:PORT" (port 0 = ephemeral); "" disables TCP.
+  std::string listen = "127.0.0.1:7474";
+  // Unix domain socket path; "" = none. An existing socket file is replaced.
+  std::string unix_path;
+  std::string read_password;   // required
+  std::string write_password;  // "" = no write role
+  std::string admin_password;  // "" = no admin role
+  bool allow_quit = false;     // `quit` stops the daemon (else closes the client)
+  int engines = 4;             // shared engines for read/write queries
+  int max_admin_engines = 16;  // dedicated engines (one per admin connection)
+  int max_connections = 256;
+  double query_timeout_s = 5.0;  // read/write: default and cap per query
+  size_t max_answer_bytes = size_t{8} << 20;
+  size_t max_message_bytes = size_t{16} << 20;
+  size_t stack_limit_bytes = size_t{256} << 20;  // per engine
+  double heartbeat_s = 2.0;
+  bool handle_signals = false;  // Run() stops on SIGINT/SIGTERM
+};
+
+class Server {
+ public:
+  // Binds the sockets and starts the engines. Errors: bad address, port in
+  // use, missing read password, Prolog runtime not initialised.
+  static Result<std::unique_ptr<Server>> Create(const ServerOptions& options);
+  ~Server();  // stops, aborts running goals, joins every engine thread
+  Server(const Server&) = delete;
+  Server& operator=(const Server&) = delete;
+
+  // The bound TCP port (useful with port 0), 0 if no TCP listener.
+  uint16_t tcp_port() const;
+  // Serves until Stop() (or a signal if handle_signals). Returns OK on a
+  // clean stop.
+  Status Run();
+  void Stop();
+  // True once Stop() was requested (by a call, a signal or `quit` with
+  // allow_quit).
+  bool stopping() const;
+
+  struct Impl;
+
+ private:
+  explicit Server(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
+
+// A fresh random password (128 bits, decimal digits, like library(mqi)'s).
+std::string GeneratePassword();
+// Reads a password file: its first line, trailing whitespace stripped.
+// Errors: missing/unreadable file, empty password.
+Result<std::string> ReadPasswordFile(const std::string& path);
+
+}  // namespace scenekb::server

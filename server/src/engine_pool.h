@@ -1,0 +1,185 @@
+// The goal side of the server: SWI-Prolog thread engines that run MQI goals,
+// and the supervisor that interrupts them (cancel_async, time limits,
+// vanished clients).
+//
+// A Worker is one std::thread holding one attached Prolog engine
+// (scenekb::prolog::ThreadEngine). Workers take Jobs from a JobQueue: the
+// shared pool's workers share one queue (read and write sessions, no state
+// kept between queries); an admin session gets a dedicated Worker with its own
+// queue, so its goals always run in the same Prolog thread, as with stock
+// library(mqi). Asio threads only push jobs and receive JobEvents through the
+// job's sink; they never wait for Prolog.
+//
+// Thread-safety: all public members are thread-safe unless noted.
+#pragma once
+
+#include <atomic>
+#include <chrono>
+#include <condition_variable>
+#include <cstdint>
+#include <deque>
+#include <functional>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <thread>
+#include <unordered_set>
+#include <vector>
+
+namespace scenekb::server {
+
+enum class Role { kRead, kWrite, kAdmin };
+const char* RoleName(Role role);
+
+// What a job reports back to its session, in order.
+struct JobEvent {
+  enum class Kind {
+    kAck,       // run_async parsed: reply true([[]])
+    kAckError,  // run_async could not be parsed: `json` is the reply
+    kResult,    // one MQI result message (`json`), `final` ends the query
+    kControl,   // the text was a control command spelled unusually
+    kFinished,  // the engine is done with the job
+  };
+  Kind kind = Kind::kResult;
+  std::string json;
+  bool final = false;
+  std::string control;         // kControl: close, quit, cancel_async, async_result
+  double control_timeout = -1;  // kControl async_result(T): T, -1 = wait forever
+};
+
+struct Job {
+  enum class Kind { kRun, kRunAsync, kOther };
+  uint64_t id = 0;
+  Kind kind = Kind::kRun;
+  Role role = Role::kRead;
+  std::string text;               // the command as received
+  bool policy_known_ok = false;   // the policy cache accepted this text
+  bool exit_worker_after = false; // testThrowGoalThread: the goal thread dies after
+  // Called from the worker thread; must be cheap and thread-safe.
+  std::function<void(JobEvent&&)> sink;
+
+  // 0 = run; otherwise the exception to raise as soon as the job starts
+  // (cancelled while queued).
+  std::atomic<int> cancel_reason{0};
+  bool final_sent = false;  // worker thread only
+};
+
+enum CancelReason : int { kNotCancelled = 0, kCancelGoal = 1, kAbort = 2, kTimeLimit = 3 };
+
+struct ExecLimits {
+  double query_timeout_s = 5.0;       // read/write roles: cap and default
+  size_t max_answer_bytes = 8u << 20; // JSON bytes of one reply
+  size_t stack_limit_bytes = 256u << 20;
+};
+
+class JobQueue {
+ public:
+  // False if the queue is closed.
+  bool Push(std::shared_ptr<Job> job);
+  // Blocks; nullptr once closed and drained.
+  std::shared_ptr<Job> Pop();
+  void Close();
+
+ private:
+  std::mutex mu_;
+  std::condition_variable cv_;
+  std::deque<std::shared_ptr<Job>> jobs_;
+  bool closed_ = false;
+};
+
+// Remembers command texts that passed the read/write policy, so a repeated
+// query skips safe_goal/1. Cleared whenever a write or admin job runs (it
+// may have changed predicates).
+class PolicyCache {
+ public:
+  bool Contains(Role role, const std::string& text);
+  void Insert(Role role, const std::string& text);
+  void Clear();
+
+ private:
+  std::mutex mu_;
+  std::unordered_set<std::string> ok_;
+};
+
+class Supervisor;
+
+class Worker : public std::enable_shared_from_this<Worker> {
+ public:
+  // alias: Prolog thread alias ("" = none).
+  Worker(std::shared_ptr<JobQueue> queue, Supervisor* supervisor, PolicyCache* cache,
+         const ExecLimits* limits, std::string alias);
+  ~Worker();
+  void Start();
+  void Join();
+  bool exited() const { return exited_.load(); }
+  const std::shared_ptr<JobQueue>& queue() const { return queue_; }
+  const std::string& alias() const { return alias_; }
+
+  // Supervisor thread only: raise `reason` in this worker if it is running
+  // `job_id`; CheckDeadline raises time_limit_exceeded once the running
+  // job's deadline has passed.
+  void Interrupt(uint64_t job_id, int reason);
+  bool CheckDeadline(std::chrono::steady_clock::time_point now);
+  // Worker thread: the running job must finish within `seconds`.
+  void SetDeadline(uint64_t job_id, double seconds);
+
+ private:
+  void Main();
+  void RunJob(const std::shared_ptr<Job>& job);
+
+  std::shared_ptr<JobQueue> queue_;
+  Supervisor* supervisor_;
+  PolicyCache* cache_;
+  const ExecLimits* limits_;
+  std::string alias_;
+  std::thread thread_;
+  std::atomic<bool> exited_{false};
+  std::atomic<int> prolog_tid_{-1};
+
+  std::mutex mu_;               // guards the three below
+  uint64_t running_job_ = 0;    // job inside Prolog, 0 = none
+  bool has_deadline_ = false;
+  std::chrono::steady_clock::time_point deadline_;
+
+  friend struct WorkerAccess;
+};
+
+// One thread with its own engine that delivers interrupts
+// (thread_signal/2) to workers: cancel requests at once, query deadlines
+// within ~20 ms (it scans the workers' deadlines; no per-query timer).
+class Supervisor {
+ public:
+  Supervisor() = default;
+  ~Supervisor();
+  void Start();
+  void Stop();
+
+  void Register(std::shared_ptr<Worker> worker);
+  // Cancels `job`: if it is still queued it will not run; if it runs, the
+  // worker gets throw(cancel_goal) (kCancelGoal) or abort (kAbort).
+  void Interrupt(std::shared_ptr<Job> job, int reason);
+
+ private:
+  struct Request {
+    std::weak_ptr<Job> job;
+    int reason;
+  };
+  void Main();
+
+  std::mutex mu_;
+  std::condition_variable cv_;
+  std::vector<Request> requests_;
+  std::vector<std::weak_ptr<Worker>> workers_;
+  bool stop_ = false;
+  std::thread thread_;
+};
+
+// Loads the server's Prolog module (scenekb_mqi) and registers its foreign
+// predicates. Call once, from a thread with an engine, after
+// Runtime::Initialize. Returns an error message or "".
+std::string InstallProlog();
+
+// Signals a Prolog thread (by id) from the calling engine thread.
+bool SignalPrologThread(int tid, int reason);
+
+}  // namespace scenekb::server

@@ -1,0 +1,282 @@
+#include "scenekb/server/server.h"
+
+#include <spdlog/spdlog.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <utility>  // before Asio: Boost 1.74 awaitable.hpp needs std::exchange
+
+#include <boost/asio.hpp>
+#include <chrono>
+#include <fstream>
+#include <random>
+#include <thread>
+
+#include "engine_pool.h"
+#include "scenekb/prolog/runtime.h"
+#include "server_core.h"
+#include "session.h"
+
+namespace scenekb::server {
+
+namespace asio = boost::asio;
+using asio::ip::tcp;
+
+// ------------------------------------------------------------- ServerCore
+
+std::shared_ptr<Worker> ServerCore::NewDedicatedWorker(uint64_t session_id) {
+  if (admin_engines >= options.max_admin_engines) return nullptr;
+  ++admin_engines;
+  auto worker = std::make_shared<Worker>(std::make_shared<JobQueue>(), &supervisor, &policy_cache,
+                                         &limits,
+                                         "scenekb_conn" + std::to_string(session_id) + "_goal");
+  worker->Start();
+  return worker;
+}
+
+void ServerCore::RetireWorker(std::shared_ptr<Worker> worker) {
+  if (!worker) return;
+  worker->queue()->Close();
+  retired.push_back(std::move(worker));
+}
+
+void ServerCore::RemoveSession(uint64_t id) { sessions.erase(id); }
+
+void ServerCore::RequestStop() {
+  if (stopping.exchange(true)) return;
+  asio::post(io, [this] {
+    if (on_stop) on_stop();
+  });
+}
+
+// ------------------------------------------------------------ Server::Impl
+
+struct Server::Impl {
+  ServerCore core;
+  std::unique_ptr<tcp::acceptor> tcp_acceptor;
+  std::unique_ptr<asio::local::stream_protocol::acceptor> unix_acceptor;
+  asio::signal_set signals{core.io};
+  asio::steady_timer reaper{core.io};
+  uint16_t port = 0;
+  bool started_threads = false;
+
+  void AcceptTcp() {
+    tcp_acceptor->async_accept([this](const boost::system::error_code& ec, tcp::socket s) {
+      if (ec) {
+        if (ec != asio::error::operation_aborted && !core.stopping) {
+          spdlog::warn("accept: {}", ec.message());
+          AcceptTcp();
+        }
+        return;
+      }
+      boost::system::error_code e2;
+      Session::Socket gs(core.io);
+      int family = s.local_endpoint(e2).protocol().family();
+      gs.assign(asio::generic::stream_protocol(family, IPPROTO_TCP), s.release(), e2);
+      if (!e2) StartSession(std::move(gs), true);
+      AcceptTcp();
+    });
+  }
+
+  void AcceptUnix() {
+    unix_acceptor->async_accept(
+        [this](const boost::system::error_code& ec, asio::local::stream_protocol::socket s) {
+          if (ec) {
+            if (ec != asio::error::operation_aborted && !core.stopping) {
+              spdlog::warn("accept (unix): {}", ec.message());
+              AcceptUnix();
+            }
+            return;
+          }
+          boost::system::error_code e2;
+          Session::Socket gs(core.io);
+          gs.assign(asio::generic::stream_protocol(AF_UNIX, 0), s.release(), e2);
+          if (!e2) StartSession(std::move(gs), false);
+          AcceptUnix();
+        });
+  }
+
+  void StartSession(Session::Socket socket, bool is_tcp) {
+    uint64_t id = core.next_session_id++;
+    bool over = static_cast<int>(core.sessions.size()) >= core.options.max_connections;
+    auto session = std::make_shared<Session>(&core, std::move(socket), id, is_tcp, over);
+    core.sessions[id] = session;
+    session->Start();
+  }
+
+  void Reap() {
+    reaper.expires_after(std::chrono::milliseconds(500));
+    reaper.async_wait([this](const boost::system::error_code& ec) {
+      if (ec) return;
+      std::erase_if(core.retired, [this](const std::shared_ptr<Worker>& w) {
+        if (!w->exited()) return false;
+        w->Join();
+        --core.admin_engines;
+        return true;
+      });
+      Reap();
+    });
+  }
+
+  void DoStop() {
+    boost::system::error_code ignored;
+    if (tcp_acceptor) tcp_acceptor->close(ignored);
+    if (unix_acceptor) {
+      unix_acceptor->close(ignored);
+      ::unlink(core.options.unix_path.c_str());
+    }
+    signals.cancel(ignored);
+    reaper.cancel();
+    auto sessions = core.sessions;
+    for (auto& [id, weak] : sessions) {
+      if (auto s = weak.lock()) s->Shutdown();
+    }
+    core.io.stop();
+  }
+
+  void JoinEngines() {
+    if (!started_threads) return;
+    core.shared_queue->Close();
+    for (auto& w : core.retired) w->queue()->Close();
+    for (auto& w : core.pool) w->Join();
+    for (auto& w : core.retired) w->Join();
+    core.pool.clear();
+    core.retired.clear();
+    core.supervisor.Stop();
+    started_threads = false;
+  }
+};
+
+Server::Server(std::unique_ptr<Impl> impl) : impl_(std::move(impl)) {}
+
+Server::~Server() {
+  Stop();
+  if (!impl_->core.io.stopped()) {
+    // Run() was never called or did not finish: drive the shutdown here.
+    impl_->core.io.restart();
+    impl_->core.io.poll();
+  }
+  impl_->JoinEngines();
+}
+
+Result<std::unique_ptr<Server>> Server::Create(const ServerOptions& options) {
+  if (!prolog::Runtime::IsInitialized()) {
+    return Status::Internal("the Prolog runtime is not initialised");
+  }
+  if (options.read_password.empty()) return Status::InvalidArgument("no read password");
+  if (options.listen.empty() && options.unix_path.empty()) {
+    return Status::InvalidArgument("neither a TCP address nor a Unix socket to listen on");
+  }
+  if (options.engines < 1) return Status::InvalidArgument("--engines must be >= 1");
+  auto impl = std::make_unique<Impl>();
+  ServerCore& core = impl->core;
+  core.options = options;
+  core.limits.query_timeout_s = options.query_timeout_s;
+  core.limits.max_answer_bytes = options.max_answer_bytes;
+  core.limits.stack_limit_bytes = options.stack_limit_bytes;
+
+  {
+    static std::once_flag once;
+    static std::string error;
+    std::call_once(once, [] {
+      prolog::ThreadEngine engine;
+      error = engine.ok() ? InstallProlog() : engine.status().ToString();
+    });
+    if (!error.empty()) return Status::Internal(error);
+  }
+
+  boost::system::error_code ec;
+  if (!options.listen.empty()) {
+    auto colon = options.listen.rfind(':');
+    if (colon == std::string::npos) {
+      return Status::InvalidArgument("--listen wants HOST:PORT, got '" + options.listen + "'");
+    }
+    std::string host = options.listen.substr(0, colon);
+    if (host.size() > 2 && host.front() == '[' && host.back() == ']') {
+      host = host.substr(1, host.size() - 2);
+    }
+    char* end = nullptr;
+    long port = std::strtol(options.listen.c_str() + colon + 1, &end, 10);
+    if (*end != '\0' || port < 0 || port > 65535) {
+      return Status::InvalidArgument("bad port in --listen '" + options.listen + "'");
+    }
+    auto addr = asio::ip::make_address(host == "localhost" ? "127.0.0.1" : host, ec);
+    if (ec) return Status::InvalidArgument("bad address '" + host + "': " + ec.message());
+    tcp::endpoint ep(addr, static_cast<uint16_t>(port));
+    impl->tcp_acceptor = std::make_unique<tcp::acceptor>(core.io);
+    impl->tcp_acceptor->open(ep.protocol(), ec);
+    if (!ec) impl->tcp_acceptor->set_option(tcp::acceptor::reuse_address(true), ec);
+    if (!ec) impl->tcp_acceptor->bind(ep, ec);
+    if (!ec) impl->tcp_acceptor->listen(asio::socket_base::max_listen_connections, ec);
+    if (ec) {
+      return Status::Unavailable("cannot listen on " + options.listen + ": " + ec.message());
+    }
+    impl->port = impl->tcp_acceptor->local_endpoint().port();
+  }
+  if (!options.unix_path.empty()) {
+    ::unlink(options.unix_path.c_str());
+    asio::local::stream_protocol::endpoint ep(options.unix_path);
+    impl->unix_acceptor = std::make_unique<asio::local::stream_protocol::acceptor>(core.io);
+    impl->unix_acceptor->open(ep.protocol(), ec);
+    if (!ec) impl->unix_acceptor->bind(ep, ec);
+    if (!ec) impl->unix_acceptor->listen(asio::socket_base::max_listen_connections, ec);
+    if (ec) {
+      return Status::Unavailable("cannot listen on " + options.unix_path + ": " + ec.message());
+    }
+    ::chmod(options.unix_path.c_str(), 0600);
+  }
+
+  core.supervisor.Start();
+  for (int i = 0; i < options.engines; ++i) {
+    auto w = std::make_shared<Worker>(core.shared_queue, &core.supervisor, &core.policy_cache,
+                                      &core.limits, "");
+    w->Start();
+    core.pool.push_back(std::move(w));
+  }
+  impl->started_threads = true;
+  Impl* raw = impl.get();
+  core.on_stop = [raw] { raw->DoStop(); };
+  if (impl->tcp_acceptor) impl->AcceptTcp();
+  if (impl->unix_acceptor) impl->AcceptUnix();
+  if (options.handle_signals) {
+    impl->signals.add(SIGINT);
+    impl->signals.add(SIGTERM);
+    impl->signals.async_wait([raw](const boost::system::error_code& e, int sig) {
+      if (e) return;
+      spdlog::info("signal {}: shutting down", sig);
+      raw->core.RequestStop();
+    });
+  }
+  impl->Reap();
+  return std::unique_ptr<Server>(new Server(std::move(impl)));
+}
+
+uint16_t Server::tcp_port() const { return impl_->port; }
+
+Status Server::Run() {
+  impl_->core.io.run();
+  return Status::Ok();
+}
+
+void Server::Stop() { impl_->core.RequestStop(); }
+
+bool Server::stopping() const { return impl_->core.stopping; }
+
+std::string GeneratePassword() {
+  std::random_device rd;
+  std::string pw;
+  for (int i = 0; i < 4; ++i) pw += std::to_string(rd());
+  return pw;
+}
+
+Result<std::string> ReadPasswordFile(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) return Status::NotFound("cannot read password file " + path);
+  std::string line;
+  std::getline(in, line);
+  while (!line.empty() && std::isspace(static_cast<unsigned char>(line.back()))) line.pop_back();
+  if (line.empty()) return Status::InvalidArgument("password file " + path + " is empty");
+  return line;
+}
+
+}  // namespace scenekb::server

@@ -1,0 +1,45 @@
+// State shared by the server and its sessions (Asio thread unless noted).
+#pragma once
+
+#include <utility>  // before Asio: Boost 1.74 awaitable.hpp needs std::exchange
+
+#include <boost/asio.hpp>
+
+#include <atomic>
+#include <memory>
+#include <string>
+#include <unordered_map>
+#include <vector>
+
+#include "engine_pool.h"
+#include "scenekb/server/server.h"
+
+namespace scenekb::server {
+
+class Session;
+
+struct ServerCore {
+  ServerOptions options;
+  ExecLimits limits;
+  boost::asio::io_context io{1};
+  Supervisor supervisor;
+  PolicyCache policy_cache;
+  std::shared_ptr<JobQueue> shared_queue = std::make_shared<JobQueue>();
+  std::vector<std::shared_ptr<Worker>> pool;
+  std::vector<std::shared_ptr<Worker>> retired;  // dedicated workers to join
+  int admin_engines = 0;
+  std::unordered_map<uint64_t, std::weak_ptr<Session>> sessions;
+  std::atomic<uint64_t> next_job_id{1};
+  uint64_t next_session_id = 1;
+  std::atomic<bool> stopping{false};
+
+  // Asio thread: a dedicated engine for an admin session, nullptr when the
+  // limit is reached.
+  std::shared_ptr<Worker> NewDedicatedWorker(uint64_t session_id);
+  void RetireWorker(std::shared_ptr<Worker> worker);
+  void RemoveSession(uint64_t id);
+  void RequestStop();
+  std::function<void()> on_stop;  // set by Server: closes acceptors etc.
+};
+
+}  // namespace scenekb::server

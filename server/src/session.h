@@ -1,0 +1,98 @@
+// One MQI connection: handshake, the command state machine of library(mqi)
+// (run/2, run_async/3, async_result/1, cancel_async/0, close, quit), a
+// write queue and heartbeats. Runs entirely on the server's Asio thread;
+// goals are handed to engine workers as Jobs and come back as JobEvents
+// posted to that thread.
+#pragma once
+
+#include <utility>  // before Asio: Boost 1.74 awaitable.hpp needs std::exchange
+
+#include <boost/asio.hpp>
+
+#include <array>
+#include <deque>
+#include <memory>
+#include <string>
+
+#include "engine_pool.h"
+#include "scenekb/server/frame_codec.h"
+
+namespace scenekb::server {
+
+struct ServerCore;
+
+class Session : public std::enable_shared_from_this<Session> {
+ public:
+  using Socket = boost::asio::generic::stream_protocol::socket;
+
+  Session(ServerCore* core, Socket socket, uint64_t id, bool tcp, bool over_limit);
+  ~Session();
+  void Start();
+  // Server shutdown: abort the running goal and close.
+  void Shutdown();
+  uint64_t id() const { return id_; }
+
+ private:
+  enum class Wait { kIdle, kDrain, kRunResult, kAsyncAck, kAsyncResult, kOtherResult };
+  struct Incoming {
+    std::string text;
+    FrameDecoder::Error error = FrameDecoder::Error::kNone;
+    bool fatal = false;
+  };
+
+  void DoRead();
+  void OnRead(const boost::system::error_code& ec, size_t n);
+  void ProcessIncoming();
+  void HandleHandshake(const std::string& msg);
+  void HandleCommand(const std::string& msg);
+  void HandleControl(const std::string& name, double timeout);
+  void StartQuery(Job::Kind kind, std::string text, bool exit_worker_after);
+  void Submit(Job::Kind kind, std::string text, bool exit_worker_after);
+  void OnJobEvent(uint64_t job_id, JobEvent ev);
+  void Pump();
+  void BecomeIdle();
+  void ArmHeartbeat();
+  void Reply(const std::string& json);
+  void ReplyException(const char* atom);
+  void Send(std::string bytes);
+  void DoWrite();
+  void CloseAfterWrites();
+  void Close();
+  void CancelRunning(int reason);
+
+  ServerCore* core_;
+  Socket socket_;
+  uint64_t id_;
+  bool tcp_;
+  bool over_limit_;
+  std::array<char, 65536> read_buf_{};
+  FrameDecoder decoder_;
+  std::deque<Incoming> incoming_;
+  bool read_paused_ = false;
+  bool reading_ = false;
+
+  bool authed_ = false;
+  Role role_ = Role::kRead;
+  std::shared_ptr<Worker> worker_;  // admin: dedicated engine
+
+  Wait wait_ = Wait::kIdle;
+  Job::Kind pending_kind_ = Job::Kind::kRun;  // kDrain: the command to start
+  std::string pending_text_;
+  bool pending_exit_worker_ = false;
+  bool query_in_progress_ = false;  // results not yet drained (MQI)
+  std::shared_ptr<Job> job_;        // the query's job
+  bool job_final_seen_ = false;
+  std::shared_ptr<Job> other_job_;  // parse-only job of an unusual command
+  std::deque<JobEvent> results_;
+
+  boost::asio::steady_timer heartbeat_;
+  boost::asio::steady_timer async_timer_;
+  uint64_t async_wait_seq_ = 0;
+
+  std::deque<std::string> writes_;
+  bool writing_ = false;
+  bool closing_ = false;  // close once writes_ drain
+  bool closed_ = false;
+};
+
+}  // namespace scenekb::server

@@ -1,1 +1,0 @@
-// scenekb::server sources live here.
