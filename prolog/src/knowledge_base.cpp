@@ -134,7 +134,7 @@ Status KnowledgeBase::Impl::LoadSchema() {
     for (size_t i = 1; i <= arity; ++i) {
       term_t a = PL_new_term_ref();
       atom_t ta;
-      PL_get_arg(i, spec, a);
+      if (!PL_get_arg(i, spec, a)) continue;
       if (!PL_get_atom(a, &ta)) {
         st = Status::Internal("scene:schema/1 has a non-atom argument type");
         break;
