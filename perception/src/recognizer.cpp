@@ -311,7 +311,8 @@ bool BoxFromDepth(const Frame& frame, const cv::Mat& mask, const cv::Rect& box,
 
 Result<std::vector<RawMatch>> Recognizer::Match(const Frame& frame, const cv::Rect& region,
                                                 double threshold, double depth_m,
-                                                const std::vector<int>& models) const {
+                                                const std::vector<int>& models,
+                                                cv::Size object) const {
   if (Status s = CheckFrame(frame); !s.ok()) return s;
   if (!(threshold > 0 && threshold <= 1))
     return Status::InvalidArgument("recognizer: match threshold must be in (0, 1]");
@@ -321,7 +322,9 @@ Result<std::vector<RawMatch>> Recognizer::Match(const Frame& frame, const cv::Re
   const cv::Rect want = region & cv::Rect(0, 0, frame.color.cols, frame.color.rows);
   if (want.area() <= 0) return out;
   if (Status s = MatchRegion(*impl_, config_, *image, want,
-                             impl_->Select(depth_m, config_.depth_band, models), cv::Mat(),
+                             impl_->Select(depth_m, config_.depth_band, models, object,
+                                           config_.size_ratio),
+                             cv::Mat(),
                              threshold, &out, nullptr);
       !s.ok())
     return s;

@@ -2,10 +2,13 @@
 #include "scenekb/perception/unknown_objects.h"
 
 #include <algorithm>
+#include <cmath>
 #include <map>
+#include <set>
 
 #include <fmt/format.h>
 #include <opencv2/core.hpp>
+#include <opencv2/imgproc.hpp>
 
 #include "scenekb/perception/hs_histogram.h"
 #include "scenekb/perception/recognizer.h"
@@ -53,6 +56,7 @@ std::vector<int> UnknownObjectReasoner::UnexplainedSegments(
     bool explained = false;
     for (const Detection& d : detections) {
       if (d.source == DetectionSource::kSegmentation) continue;
+      if (d.source == DetectionSource::kLinemod && !config_.unverified_explains) continue;
       if (d.segment_id == s.id) {
         explained = true;
         break;
@@ -87,18 +91,58 @@ Result<LearnedObject> UnknownObjectReasoner::Reason(const Frame& frame, const Se
     // Models with another pyramid layout are skipped (they cannot be compared).
     (void)recognizer.SetModels(known);
     const double threshold = config_.recognition_threshold * config_.shape_factor;
+    // Scales that bring the segment to the size of the known templates.
+    const double seg_size = std::sqrt(static_cast<double>(segment.bbox.area()));
+    std::set<int> steps;
+    const double log_step = std::log(std::max(1.01, config_.scale_step));
+    for (const auto& m : recognizer.models()) {
+      for (const ModelView& v : m->views) {
+        const double s = std::sqrt(static_cast<double>(v.width()) * v.height()) / seg_size;
+        if (s < 1.0 / config_.max_scale || s > config_.max_scale) continue;
+        steps.insert(static_cast<int>(std::lround(std::log(s) / log_step)));
+      }
+    }
     const int margin = std::max(segment.bbox.width, segment.bbox.height) / 4 + 8;
-    const cv::Rect region(segment.bbox.x - margin, segment.bbox.y - margin,
-                          segment.bbox.width + 2 * margin, segment.bbox.height + 2 * margin);
-    Result<std::vector<RawMatch>> matches = recognizer.Match(frame, region, threshold, 0);
-    if (!matches.ok()) return matches.status();
-    for (const RawMatch& m : *matches) {  // best first
-      if (Iou(m.box, segment.bbox) < config_.shape_min_iou) continue;
-      const ObjectModel& model = *recognizer.models()[static_cast<size_t>(m.model)];
-      out.shape_model = model.name;
-      out.shape_similarity = m.similarity;
-      out.model.shape = model.shape.empty() ? "none" : model.shape;
-      break;
+    const cv::Rect roi = cv::Rect(segment.bbox.x - margin, segment.bbox.y - margin,
+                                  segment.bbox.width + 2 * margin, segment.bbox.height + 2 * margin) &
+                         cv::Rect(0, 0, frame.color.cols, frame.color.rows);
+    for (int k : steps) {
+      const double s = std::exp(k * log_step);
+      Frame scaled;
+      const cv::Size size(std::max(8, static_cast<int>(std::lround(roi.width * s))),
+                          std::max(8, static_cast<int>(std::lround(roi.height * s))));
+      cv::resize(frame.color(roi), scaled.color, size, 0, 0, s < 1 ? cv::INTER_AREA : cv::INTER_LINEAR);
+      cv::Mat depth_m;
+      if (frame.depth.type() == CV_16UC1) {
+        frame.depth(roi).convertTo(depth_m, CV_32F, 0.001);
+      } else {
+        depth_m = frame.depth(roi);
+      }
+      cv::resize(depth_m, scaled.depth, size, 0, 0, cv::INTER_NEAREST);
+      scaled.depth /= s;  // as if nearer when larger
+      // Room for linemod's 8-cell border around templates of the segment's size.
+      const int pad = 40;
+      cv::copyMakeBorder(scaled.color, scaled.color, pad, pad, pad, pad, cv::BORDER_REPLICATE);
+      cv::copyMakeBorder(scaled.depth, scaled.depth, pad, pad, pad, pad, cv::BORDER_REPLICATE);
+      const cv::Size padded = scaled.color.size();
+      const cv::Rect seg_box(pad + static_cast<int>(std::lround((segment.bbox.x - roi.x) * s)),
+                             pad + static_cast<int>(std::lround((segment.bbox.y - roi.y) * s)),
+                             static_cast<int>(std::lround(segment.bbox.width * s)),
+                             static_cast<int>(std::lround(segment.bbox.height * s)));
+      Result<std::vector<RawMatch>> matches =
+          recognizer.Match(scaled, cv::Rect(0, 0, padded.width, padded.height), threshold, 0, {},
+                           seg_box.size());
+      if (!matches.ok()) return matches.status();
+      for (const RawMatch& m : *matches) {  // best first
+        if (Iou(m.box, seg_box) < config_.shape_min_iou) continue;
+        if (m.similarity > out.shape_similarity) {
+          const ObjectModel& model = *recognizer.models()[static_cast<size_t>(m.model)];
+          out.shape_model = model.name;
+          out.shape_similarity = m.similarity;
+          out.model.shape = model.shape.empty() ? "none" : model.shape;
+        }
+        break;
+      }
     }
   }
 

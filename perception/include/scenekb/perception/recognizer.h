@@ -115,8 +115,11 @@ class Recognizer {
   // Raw matches in one image region at `threshold` (in [0, 1]), restricted to
   // views trained near `depth_m` (<= 0: all views) and to `models` (indices
   // into models(); empty = all). For unknown-object reasoning.
+  // `object` (optional) limits the templates to those of about that image
+  // size (Config::size_ratio).
   Result<std::vector<RawMatch>> Match(const Frame& frame, const cv::Rect& region, double threshold,
-                                      double depth_m, const std::vector<int>& models = {}) const;
+                                      double depth_m, const std::vector<int>& models = {},
+                                      cv::Size object = {}) const;
 
   struct Impl;  // opaque: the LINE-MOD detector and its class tables
 

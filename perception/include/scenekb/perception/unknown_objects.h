@@ -5,9 +5,10 @@
 //   - LINE-MOD templates are made automatically from its mask and depth
 //     (plus resampled copies, so it is found again a little nearer or
 //     farther), and its H-S histogram;
-//   - shape: the known models' templates are matched on the segment; the
-//     most similar model whose match covers the segment, above half the
-//     recognition threshold, gives the shape; else `none`;
+//   - shape: the known models' templates are matched on the segment,
+//     resampled to each template's size; the most similar model whose match
+//     covers the segment, above half the recognition threshold, gives the
+//     shape; else `none`;
 //   - color: H-S correlation of the segment against the known models'
 //     histograms; the best above 0.2 gives the color; else `none`;
 //   - size: the segment's support-frame box;
@@ -44,6 +45,16 @@ struct UnknownObjectConfig {
   // A detection explains a segment when it is attached to it
   // (Detection::segment_id) or covers this fraction of the segment's box.
   double explained_iou = 0.3;
+  // Whether a LINE-MOD match the H-S check rejected (source linemod) still
+  // explains a segment. Off: a same-shape object of another color is a new
+  // object to learn (the world model still gets the unverified detection).
+  bool unverified_explains = false;
+  // Shape comparison is size-normalised: the segment is resampled so that it
+  // has the image size of each known template (steps of this factor, within
+  // [1/max_scale, max_scale]); a small box is compared with a big box's
+  // templates, a small ball with a beach ball's.
+  double scale_step = 1.15;
+  double max_scale = 4.0;
   LinemodParams linemod;
 
   static UnknownObjectConfig Ground();    // recognition threshold 0.8
