@@ -1,0 +1,124 @@
+#include "perception_producer.h"
+
+#include <spdlog/spdlog.h>
+
+#include <chrono>
+#include <cstdio>
+
+#include "scenekb/prolog/runtime.h"
+
+namespace scenekb::daemon {
+
+namespace {
+using Clock = std::chrono::steady_clock;
+}
+
+Result<std::unique_ptr<PerceptionProducer>> PerceptionProducer::Create(PerceptionOptions options) {
+  auto source = perception::OpenSource(options.source, options.source_options);
+  if (!source.ok()) return source.status();
+  auto pipeline = perception::Pipeline::Create(options.pipeline);
+  if (!pipeline.ok()) return pipeline.status();
+  for (const auto& e : pipeline.value()->load_errors()) {
+    spdlog::warn("model library: {}", e.ToString());
+  }
+  spdlog::info("source {}; {} models", source.value()->Describe(),
+               pipeline.value()->library().size());
+  return std::unique_ptr<PerceptionProducer>(new PerceptionProducer(
+      std::move(options), std::move(source).value(), std::move(pipeline).value()));
+}
+
+PerceptionProducer::PerceptionProducer(PerceptionOptions options,
+                                       std::unique_ptr<perception::FrameSource> source,
+                                       std::unique_ptr<perception::Pipeline> pipeline)
+    : options_(std::move(options)), source_(std::move(source)), pipeline_(std::move(pipeline)) {}
+
+Status PerceptionProducer::Start(prolog::KnowledgeBase* kb, const std::atomic<bool>* stop) {
+  thread_ = std::thread([this, kb, stop] { Run(kb, stop); });
+  return Status::Ok();
+}
+
+void PerceptionProducer::Run(prolog::KnowledgeBase* kb, const std::atomic<bool>* stop) {
+  prolog::ThreadEngine engine;
+  if (!engine.ok()) {
+    spdlog::error("perception: {}", engine.status().ToString());
+    return;
+  }
+  const auto t_start = Clock::now();
+  auto t_last_progress = t_start;
+  int64_t step = kb->now() + 1;  // continue the journal's step numbering
+  size_t frames = 0, bad = 0, pass_frames = 0;
+  double perception_ms = 0, commit_ms = 0;
+  std::optional<size_t> total = source_->size();
+
+  while (!stop->load()) {
+    if (options_.rate_hz > 0) {
+      auto due = t_start + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(
+                               static_cast<double>(frames + bad) / options_.rate_hz));
+      while (!stop->load() && Clock::now() < due) {
+        std::this_thread::sleep_for(
+            std::min<Clock::duration>(due - Clock::now(), std::chrono::milliseconds(50)));
+      }
+      if (stop->load()) break;
+    }
+    auto frame = source_->Next();
+    if (!frame.ok()) {
+      if (frame.status().IsEndOfStream()) {
+        if (!options_.loop || pass_frames == 0) break;
+        auto reopened = perception::OpenSource(options_.source, options_.source_options);
+        if (!reopened.ok()) {
+          spdlog::error("perception: cannot reopen {}: {}", options_.source,
+                        reopened.status().ToString());
+          break;
+        }
+        source_ = std::move(reopened).value();
+        pass_frames = 0;
+        continue;
+      }
+      ++bad;
+      spdlog::warn("perception: frame skipped: {}", frame.status().ToString());
+      continue;
+    }
+    ++pass_frames;
+    auto t0 = Clock::now();
+    auto result = pipeline_->Process(frame.value(), step);
+    perception_ms += std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+    if (!result.ok()) {
+      ++bad;
+      spdlog::warn("perception: {}", result.status().ToString());
+      continue;
+    }
+    for (const auto& name : result->learned) spdlog::info("learned a model: {}", name);
+    double stamp_s = frame->stamp_ns > 0
+                         ? static_cast<double>(frame->stamp_ns) * 1e-9
+                         : std::chrono::duration<double>(Clock::now() - t_start).count();
+    auto t1 = Clock::now();
+    auto diff = kb->Commit(step, stamp_s, result->facts);
+    commit_ms += std::chrono::duration<double, std::milli>(Clock::now() - t1).count();
+    if (!diff.ok()) {
+      ++bad;
+      spdlog::error("perception: step {} rejected by the KB: {}", step, diff.status().ToString());
+      continue;
+    }
+    ++frames;
+    ++step;
+    if (options_.progress && Clock::now() - t_last_progress > std::chrono::seconds(1)) {
+      t_last_progress = Clock::now();
+      double secs = std::chrono::duration<double>(t_last_progress - t_start).count();
+      std::fprintf(stderr, "\rframe %zu%s, %.1f frames/s, %zu objects believed   ", frames,
+                   total ? ("/" + std::to_string(*total)).c_str() : "",
+                   static_cast<double>(frames) / secs, pipeline_->world().Believed().size());
+      std::fflush(stderr);
+    }
+  }
+  if (options_.progress && frames > 0) std::fprintf(stderr, "\n");
+  double secs = std::chrono::duration<double>(Clock::now() - t_start).count();
+  spdlog::info(
+      "perception on {}: {} frames committed, {} skipped, {:.1f} frames/s "
+      "({:.1f} ms perception + {:.2f} ms KB commit per frame), {} objects believed, {} models",
+      options_.source, frames, bad, secs > 0 ? static_cast<double>(frames) / secs : 0.0,
+      frames ? perception_ms / static_cast<double>(frames) : 0.0,
+      frames ? commit_ms / static_cast<double>(frames) : 0.0, pipeline_->world().Believed().size(),
+      pipeline_->library().size());
+}
+
+}  // namespace scenekb::daemon

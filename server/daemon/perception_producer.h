@@ -1,0 +1,52 @@
+// PerceptionProducer (--source SPEC): runs the perception pipeline on the
+// frames of a source (tum:, pcd:, pair:, openni2, render:) in its own
+// thread and commits each step's believed facts to the KB, so clients see
+// the scene live. A bad frame is logged and skipped; the source goes on.
+// When the source ends the producer stops (or starts again with --loop) and
+// the daemon keeps serving.
+#pragma once
+
+#include <atomic>
+#include <string>
+#include <thread>
+
+#include "belief_producer.h"
+#include "scenekb/perception/frame_source.h"
+#include "scenekb/perception/pipeline.h"
+
+namespace scenekb::daemon {
+
+struct PerceptionOptions {
+  std::string source;                      // OpenSource spec
+  perception::SourceOptions source_options;
+  perception::PipelineConfig pipeline;
+  double rate_hz = 0;   // frames/s pacing of replays (0 = as fast as possible)
+  bool loop = false;    // replay the source again when it ends
+  bool progress = true; // a progress line (frame k/N, frames/s, objects) each second
+};
+
+class PerceptionProducer : public BeliefProducer {
+ public:
+  // Opens the source and creates the pipeline (model library loaded) so
+  // configuration errors show at start-up, before serving.
+  static Result<std::unique_ptr<PerceptionProducer>> Create(PerceptionOptions options);
+  ~PerceptionProducer() override { Join(); }
+
+  std::string name() const override { return "perception on " + options_.source; }
+  Status Start(prolog::KnowledgeBase* kb, const std::atomic<bool>* stop) override;
+  void Join() override {
+    if (thread_.joinable()) thread_.join();
+  }
+
+ private:
+  PerceptionProducer(PerceptionOptions options, std::unique_ptr<perception::FrameSource> source,
+                     std::unique_ptr<perception::Pipeline> pipeline);
+  void Run(prolog::KnowledgeBase* kb, const std::atomic<bool>* stop);
+
+  PerceptionOptions options_;
+  std::unique_ptr<perception::FrameSource> source_;
+  std::unique_ptr<perception::Pipeline> pipeline_;
+  std::thread thread_;
+};
+
+}  // namespace scenekb::daemon
