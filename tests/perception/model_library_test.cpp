@@ -9,6 +9,7 @@
 
 #include <gtest/gtest.h>
 #include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
 #include "scenekb/perception/hs_histogram.h"
@@ -213,6 +214,41 @@ TEST(ModelLibraryTest, NameMustMatchDirectory) {
   auto r = sp::LoadModel(dir.string());
   ASSERT_FALSE(r.ok());
   EXPECT_NE(r.status().message().find("model.json"), std::string::npos);
+}
+
+TEST(TrainingTest, TrainsFromMaskedCropFilesAndNamesMissingFiles) {
+  TempDir tmp;
+  const fs::path root(tmp.path());
+  for (const char* d : {"color", "depth", "mask"}) fs::create_directories(root / d);
+  int i = 0;
+  for (cv::Rect r : {cv::Rect(100, 70, 90, 70), cv::Rect(120, 60, 80, 90)}) {
+    Synthetic s = MakeSynthetic(r, cv::Scalar(40, 160, 40));
+    const std::string n = "view" + std::to_string(i++) + ".png";
+    ASSERT_TRUE(cv::imwrite((root / "color" / n).string(), s.color));
+    ASSERT_TRUE(cv::imwrite((root / "depth" / n).string(), s.depth));
+    ASSERT_TRUE(cv::imwrite((root / "mask" / n).string(), s.mask));
+  }
+  auto crops = sp::LoadCrops(tmp.path());
+  ASSERT_TRUE(crops.ok()) << crops.status().ToString();
+  ASSERT_EQ(crops->size(), 2u);
+  EXPECT_EQ((*crops)[0].depth.at<uint16_t>(75, 105), 882);  // millimetres kept
+  sp::ObjectModel attrs;
+  attrs.name = "green_block";
+  attrs.shape = "prism";
+  attrs.color = "green";
+  sp::TrainingStats st;
+  auto m = sp::TrainFromCrops(attrs, *crops, {}, &st);
+  ASSERT_TRUE(m.ok()) << m.status().ToString();
+  EXPECT_EQ(m->views.size(), 2u);
+  EXPECT_EQ(st.views_ok, 2);
+  EXPECT_EQ(m->origin, "crops");
+  EXPECT_FALSE(m->hs_hist.empty());
+  EXPECT_TRUE(sp::ValidateModel(*m).ok());
+
+  fs::remove(root / "mask" / "view1.png");
+  auto missing = sp::LoadCrops(tmp.path());
+  ASSERT_FALSE(missing.ok());
+  EXPECT_NE(missing.status().message().find((root / "mask" / "view1.png").string()), std::string::npos);
 }
 
 }  // namespace
