@@ -350,7 +350,10 @@ Result<CommitDiff> KnowledgeBase::Impl::CommitLocked(int64_t step, double stamp_
     if (journal_it && journal) journal->TruncateTo(journal_mark);
     return st;
   }
-  prev = facts;
+  // Update the C++ mirror by the diff (O(changes log n)), not by copying
+  // the whole set.
+  for (const Fact& f : diff.removed) prev.Remove(f);
+  for (const Fact& f : diff.added) prev.Add(f);
   now = step;
   for (const auto& l : listeners) l(diff);
   return diff;
