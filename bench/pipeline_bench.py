@@ -1,0 +1,143 @@
+#!/usr/bin/env python3
+"""Whole-pipeline benchmark of a real scenekbd: frames/s with and without
+8 clients querying on(X,Y) at full speed, and the query p50/p99 during it.
+
+    PYTHONPATH=/usr/lib/swi-prolog/lib SCENEKB_BINARY_DIR=build \
+      python3 bench/pipeline_bench.py [--source tum:DIR|pcd:DIR] [--frames 20]
+                                      [--clients 8] [--models DIR] [--repeat 1]
+
+Without --source it renders examples/scenes/tabletop_mixed.json (640x480) with
+scenekb-render, and also runs the real mOSD PCDs from $SCENEKB_DATA/mosd or
+/work/shared/data/mosd when present. Frames/s is the daemon's own summary line
+(frames committed / wall time of the replay, --rate 0 = as fast as possible).
+Latency is measured in the client (swiplserver, one process per client, so
+it includes the Python client's JSON work). Targets (DESIGN.md): >= 30 frames/s,
+query p50 <= 50 us, p99 <= 1 ms.
+"""
+import argparse
+import multiprocessing as mp
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+SOURCE_DIR = os.path.dirname(HERE)
+sys.path.insert(0, os.path.join(SOURCE_DIR, "tests", "integration"))
+from scenekb_daemon import ScenekbDaemon  # noqa: E402
+
+SUMMARY = re.compile(r"perception on .*?: (\d+) frames committed, (\d+) skipped, "
+                     r"([\d.]+) frames/s \(([\d.]+) ms perception \+ ([\d.]+) ms KB commit")
+
+
+def binary(rel):
+    d = os.environ.get("SCENEKB_BINARY_DIR")
+    if d and os.path.exists(os.path.join(d, rel)):
+        return os.path.join(d, rel)
+    import glob
+    c = sorted(glob.glob(os.path.join(SOURCE_DIR, "build*", rel)), key=os.path.getmtime,
+               reverse=True)
+    if not c:
+        sys.exit(f"{rel} not found: set SCENEKB_BINARY_DIR")
+    return c[0]
+
+
+def client(port, password, stop, ready, out):
+    from swiplserver import PrologMQI
+    lat = []
+    with PrologMQI(launch_mqi=False, port=port, password=password) as mqi, \
+            mqi.create_thread() as kb:
+        kb.query("true")
+        ready.release()
+        while not stop.is_set():
+            t0 = time.perf_counter_ns()
+            kb.query("on(X, Y)")
+            lat.append(time.perf_counter_ns() - t0)
+    out.put(lat)
+
+
+def run(source, n_clients, models, extra):
+    args = ["--source", source, "--rate", "0"] + extra  # not --quiet: the summary is info
+    if models:
+        args += ["--models", models]
+    with ScenekbDaemon(args=args, startup_timeout=60) as d:
+        stop, ready, out = mp.Event(), mp.Semaphore(0), mp.Queue()
+        procs = [mp.Process(target=client, args=(d.port, d.password, stop, ready, out))
+                 for _ in range(n_clients)]
+        for p in procs:
+            p.start()
+        deadline = time.time() + 600
+        m = None
+        while time.time() < deadline:
+            m = SUMMARY.search(d.log())
+            if m:
+                break
+            time.sleep(0.05)
+        stop.set()
+        lats = [x for _ in procs for x in out.get()]
+        for p in procs:
+            p.join()
+        if not m:
+            sys.exit(f"no summary line from scenekbd:\n{d.log()}")
+    frames, skipped, fps, perc_ms, commit_ms = m.groups()
+    return int(frames), int(skipped), float(fps), float(perc_ms), float(commit_ms), sorted(lats)
+
+
+def pct(sorted_ns, q):
+    if not sorted_ns:
+        return float("nan")
+    return sorted_ns[min(len(sorted_ns) - 1, int(q * len(sorted_ns)))] / 1000.0
+
+
+def bench(name, source, args):
+    print(f"== {name}: {source}")
+    rows = []
+    for n in (0, args.clients):
+        for _ in range(args.repeat):
+            f, s, fps, pm, cm, lat = run(source, n, args.models, [])
+            rows.append((n, fps))
+            line = (f"  clients={n}: {f} frames ({s} skipped), {fps:.1f} frames/s, "
+                    f"{pm:.1f} ms perception + {cm:.2f} ms KB commit per frame")
+            if n:
+                line += (f"; {len(lat)} queries, p50 {pct(lat, 0.5):.0f} us, "
+                         f"p99 {pct(lat, 0.99):.0f} us, max {pct(lat, 1.0):.0f} us")
+            print(line, flush=True)
+    fps0 = max(r[1] for r in rows if r[0] == 0)
+    fpsn = max(r[1] for r in rows if r[0] != 0)
+    print(f"  ratio frames/s with {args.clients} clients / without: {fpsn / fps0:.2f}")
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--source")
+    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--clients", type=int, default=8)
+    ap.add_argument("--models")
+    ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--scene", default=os.path.join(SOURCE_DIR, "examples/scenes/tabletop_mixed.json"))
+    args = ap.parse_args()
+    print(f"cores: {os.cpu_count()}, load avg: {os.getloadavg()}")
+    if args.source:
+        bench("source", args.source, args)
+        return
+    work = tempfile.mkdtemp(prefix="scenekb_pipeline_bench_")
+    try:
+        out = os.path.join(work, "tum")
+        subprocess.run([binary("perception/scenekb-render"), args.scene, out, "--frames",
+                        str(args.frames)], check=True, stdout=subprocess.DEVNULL)
+        bench(f"rendered 640x480 {os.path.basename(args.scene)}", f"tum:{out}", args)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    data = os.environ.get("SCENEKB_DATA", "/work/shared/data")
+    mosd = os.path.join(data, "mosd")
+    if os.path.isdir(mosd):
+        bench("real mOSD learn PCDs", f"pcd:{mosd}", args)
+    else:
+        print(f"(no real data at {mosd}: skipped)")
+
+
+if __name__ == "__main__":
+    main()
