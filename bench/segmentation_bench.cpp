@@ -45,9 +45,10 @@ double Min(const std::vector<double>& v) {
 void Print(const char* what, const Times& t) {
   std::printf(
       "%-10s frames=%zu  median ms: normals %.2f planes %.2f clusters %.2f features %.2f "
-      "TOTAL %.2f (min %.2f) -> %.0f frames/s\n",
+      "TOTAL %.2f -> %.0f frames/s | min ms: %.2f %.2f %.2f %.2f TOTAL %.2f\n",
       what, t.total.size(), Median(t.normals), Median(t.planes), Median(t.clusters),
-      Median(t.features), Median(t.total), Min(t.total), 1000.0 / std::max(1e-6, Median(t.total)));
+      Median(t.features), Median(t.total), 1000.0 / std::max(1e-6, Median(t.total)),
+      Min(t.normals), Min(t.planes), Min(t.clusters), Min(t.features), Min(t.total));
 }
 
 const char* kScenes[] = {

@@ -84,7 +84,7 @@ class Segmenter {
     // --- splitting merged clusters ---
     bool split_support_levels = true;
     // A horizontal patch (normal within this angle of the plane normal).
-    double horizontal_max_angle_deg = 15.0;
+    double horizontal_max_angle_deg = 25.0;
     // Minimum visible area of a support level's patch, m^2.
     double min_level_area_m2 = 0.0012;
     // Minimum height of an object below a support level (keeps laptops,
