@@ -104,14 +104,20 @@ class RecognizerTest : public ::testing::Test {
     models_ = new std::vector<std::shared_ptr<const sp::ObjectModel>>{
         Train("red_box", kRedBox, t), Train("green_cylinder", kGreenCylinder, t),
         Train("blue_ball", kBlueBall, t), Train("yellow_pin", kYellowPin, t)};
+    blue_box_ = new std::shared_ptr<const sp::ObjectModel>(
+        Train("blue_box", R"({"id": "m", "kind": "box", "size": [0.12, 0.10, 0.10], "color": "blue"})", t));
   }
   static void TearDownTestSuite() {
     delete models_;
     models_ = nullptr;
+    delete blue_box_;
+    blue_box_ = nullptr;
   }
   static std::vector<std::shared_ptr<const sp::ObjectModel>>* models_;
+  static std::shared_ptr<const sp::ObjectModel>* blue_box_;
 };
 std::vector<std::shared_ptr<const sp::ObjectModel>>* RecognizerTest::models_ = nullptr;
+std::shared_ptr<const sp::ObjectModel>* RecognizerTest::blue_box_ = nullptr;
 
 TEST_F(RecognizerTest, KnownObjectsRecognisedInMostFrames) {
   for (const auto& m : *models_) ASSERT_NE(m, nullptr);
@@ -147,6 +153,59 @@ TEST_F(RecognizerTest, KnownObjectsRecognisedInMostFrames) {
     EXPECT_GT(correct[id], frames / 2) << id << " recognised as " << model << " in " << correct[id]
                                        << "/" << frames << " frames";
   }
+}
+
+// A red and a blue box of one shape: LINE-MOD (shape) matches both models on
+// each box, the H-S check verifies only the right color, and both
+// detections are reported on the intersecting region.
+TEST_F(RecognizerTest, HsVerificationRejectsSameShapeOtherColor) {
+  ASSERT_NE(*blue_box_, nullptr);
+  sp::Recognizer rec(sp::RecognizerConfig::Ground());
+  ASSERT_TRUE(rec.SetModels({(*models_)[0], *blue_box_}).ok());
+  const std::string objects = R"(
+    {"id": "red", "kind": "box", "size": [0.12, 0.10, 0.10], "position": [-0.15, 0.05], "yaw_deg": 10, "color": "red"},
+    {"id": "blue", "kind": "box", "size": [0.12, 0.10, 0.10], "position": [0.15, 0.05], "yaw_deg": 10, "color": "blue"})";
+  auto renderer = sp::Renderer::Create(*sp::ParseScene(GroundScene(objects, 5, 11)));
+  ASSERT_TRUE(renderer.ok());
+  int verified_right = 0, rejected_wrong = 0, wrong_verified = 0, both_reported = 0;
+  const int frames = (*renderer)->frame_count();
+  for (int i = 0; i < frames; ++i) {
+    sp::RenderedFrame rf = (*renderer)->Render(i);
+    sp::SegmentationResult seg = TruthSegments(rf);
+    auto r = rec.Recognize(rf.frame, &seg);
+    ASSERT_TRUE(r.ok());
+    for (const sp::ObjectTruth& o : rf.truth.objects) {
+      const std::string right = o.color + "_box";
+      bool saw_right = false, saw_wrong = false;
+      for (const auto* d : On(*r, o.label)) {
+        if (d->model == right) {
+          saw_right = true;
+          if (d->source == sp::DetectionSource::kLinemodHs && d->color == o.color) ++verified_right;
+        } else {
+          saw_wrong = true;
+          if (d->source == sp::DetectionSource::kLinemod && d->color.empty()) ++rejected_wrong;
+          if (d->source == sp::DetectionSource::kLinemodHs) ++wrong_verified;
+        }
+      }
+      if (saw_right && saw_wrong) ++both_reported;
+    }
+  }
+  std::printf("verified right %d, rejected wrong %d, wrong verified %d, both reported %d (of %d)\n",
+              verified_right, rejected_wrong, wrong_verified, both_reported, 2 * frames);
+  EXPECT_GT(verified_right, frames);   // a clear majority of the 2 x frames object views
+  EXPECT_GT(rejected_wrong, 0);        // the other color's match was seen and rejected
+  EXPECT_EQ(wrong_verified, 0);        // never verified
+  EXPECT_GT(both_reported, 0);         // intersecting detections are all reported
+}
+
+TEST(RecognizerConfigTest, BadInputIsAnError) {
+  sp::Recognizer rec;
+  sp::Frame empty;
+  EXPECT_FALSE(rec.Recognize(empty).ok());
+  sp::RecognizerConfig bad;
+  bad.similarity_threshold = 1.5;
+  EXPECT_FALSE(bad.Validate().ok());
+  EXPECT_FALSE(sp::Recognizer(bad).SetModels(std::vector<std::shared_ptr<const sp::ObjectModel>>{}).ok());
 }
 
 }  // namespace
