@@ -4,9 +4,10 @@
 
     PYTHONPATH=/usr/lib/swi-prolog/lib SCENEKB_BINARY_DIR=build \
       python3 bench/pipeline_bench.py [--source tum:DIR|pcd:DIR] [--frames 20]
-                                      [--clients 8] [--models DIR] [--repeat 1]
+                                      [--clients 8] [--models DIR] [--repeat 1] [--passes 4]
 
-Without --source it renders examples/scenes/tabletop_mixed.json (640x480) with
+Without --source it renders examples/scenes/tabletop_blocks.json (640x480, an
+arc of --frames camera poses; a static-camera scene gives one frame) with
 scenekb-render, and also runs the real mOSD PCDs from $SCENEKB_DATA/mosd or
 /work/shared/data/mosd when present. Frames/s is the daemon's own summary line
 (frames committed / wall time of the replay, --rate 0 = as fast as possible).
@@ -117,7 +118,8 @@ def main():
     ap.add_argument("--clients", type=int, default=8)
     ap.add_argument("--models")
     ap.add_argument("--repeat", type=int, default=1)
-    ap.add_argument("--scene", default=os.path.join(SOURCE_DIR, "examples/scenes/tabletop_mixed.json"))
+    ap.add_argument("--passes", type=int, default=4, help="join the rendered frames N times")
+    ap.add_argument("--scene", default=os.path.join(SOURCE_DIR, "examples/scenes/tabletop_blocks.json"))
     args = ap.parse_args()
     print(f"cores: {os.cpu_count()}, load avg: {os.getloadavg()}")
     if args.source:
@@ -128,6 +130,12 @@ def main():
         out = os.path.join(work, "tum")
         subprocess.run([binary("perception/scenekb-render"), args.scene, out, "--frames",
                         str(args.frames)], check=True, stdout=subprocess.DEVNULL)
+        if args.passes > 1:  # the arc has a fixed number of poses: replay it several times
+            from test_daemon_perception import join_tum
+            joined = os.path.join(work, "joined")
+            n = join_tum([(out, 10.0 * k) for k in range(args.passes)], joined)
+            print(f"(rendered frames joined {args.passes} times: {n} frames)")
+            out = joined
         bench(f"rendered 640x480 {os.path.basename(args.scene)}", f"tum:{out}", args)
     finally:
         shutil.rmtree(work, ignore_errors=True)
