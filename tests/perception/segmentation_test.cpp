@@ -127,17 +127,7 @@ TEST(SegmentationRendered, TabletopStacks) {
   EXPECT_EQ(s.found, s.objects);
 }
 
-// Known gaps (measured, see the report of issue 3): the scenes below fail
-// today and are disabled so that they stay visible and runnable
-// (--gtest_also_run_disabled_tests):
-//  - ThreeLevelStack: seen from 0.55 m high at 0.8 m, the uncovered strips of
-//    the lower tops are 2-3 cm wide, 3-4 subsampled cells; smoothed normals
-//    there are not horizontal, no support level is found, all three merge.
-//  - TouchingNeighbours: a tall box touching a low one is kept whole, but
-//    the low box stays merged with the tall box's lower part (IoU 0.42/0.54).
-//  - EightObjects: the same thin-strip problem for o5 on a 4 cm box, and the
-//    toy car's cabin is cut off its body at the body's top level.
-TEST(SegmentationRendered, DISABLED_TabletopThreeLevelStack) {
+TEST(SegmentationRendered, TabletopThreeLevelStack) {
   const auto s = CheckScene(Table("three_level", R"(
     {"id":"l1","kind":"box","size":[0.20,0.14,0.05],"position":[0,0.08],"color":"brown"},
     {"id":"l2","kind":"box","size":[0.14,0.10,0.07],"on":"l1","color":"green"},
@@ -145,6 +135,14 @@ TEST(SegmentationRendered, DISABLED_TabletopThreeLevelStack) {
   EXPECT_EQ(s.found, s.objects);
 }
 
+// Known gaps (measured, see the report of issue 3): the two scenes below fail
+// today and are disabled so that they stay visible and runnable
+// (--gtest_also_run_disabled_tests):
+//  - TouchingNeighbours: a tall box touching a low one is kept whole, but
+//    the low box stays merged with the tall box's lower part (IoU 0.42/0.54).
+//  - EightObjects: o5 on a 4 cm box merges with it (the uncovered strip of
+//    the lower top is too thin for a horizontal level), and the toy car's
+//    cabin is cut off its body at the body's top level.
 TEST(SegmentationRendered, DISABLED_TabletopTouchingNeighbours) {
   // A tall box touching a low one, and a can touching a box's side.
   const auto s = CheckScene(Table("touching", R"(

@@ -48,7 +48,7 @@ class Segmenter {
     // IntegralImageNormalEstimation (AVERAGE_3D_GRADIENT), slower.
     enum class Normals { kBoxFilter, kIntegralImage };
     Normals normals = Normals::kBoxFilter;
-    float normal_smoothing_px = 3.0f;        // window half-size, subsampled pixels
+    float normal_smoothing_px = 2.0f;        // window half-size, subsampled pixels
     float normal_max_depth_change = 0.02f;   // depth jump factor (per pixel, times z)
 
     // --- planes (pcl::OrganizedMultiPlaneSegmentation) ---
