@@ -159,6 +159,15 @@ Status FactsReplay::Start(prolog::KnowledgeBase* kb, const std::atomic<bool>* st
       spdlog::error("facts replay: {}", engine.status().ToString());
       return;
     }
+    {
+      // Clients may list threads (thread_property/2): give this one a name.
+      fid_t fid = PL_open_foreign_frame();
+      term_t a = PL_new_term_ref();
+      PL_put_atom_chars(a, "scenekb_facts_replay");
+      PL_call_predicate(nullptr, PL_Q_CATCH_EXCEPTION | PL_Q_NODEBUG,
+                        PL_predicate("thread_alias", 1, "system"), a);
+      PL_discard_foreign_frame(fid);
+    }
     auto t0 = std::chrono::steady_clock::now();
     int64_t first = kb->now() + 1;
     size_t committed = 0;

@@ -4,6 +4,9 @@
 #include <SWI-Stream.h>
 #include <spdlog/spdlog.h>
 
+#include <pthread.h>
+#include <signal.h>
+
 #include <algorithm>
 #include <cstring>
 
@@ -135,6 +138,25 @@ foreign_t PlControl(term_t cmd) {
   return TRUE;
 }
 
+// SWI-Prolog runs with --signals=false (the host owns signals), so a
+// thread_signal/2 is only seen when the target next enters the VM: a goal
+// blocked in sleep/1 or a read would not notice a cancel or time limit.
+// After signalling, the supervisor also sends the worker this no-op OS
+// signal (installed without SA_RESTART) so the blocking call returns EINTR
+// and Prolog handles the pending signal at once.
+int WakeSignal() {
+  static int sig = [] {
+    int s = SIGRTMIN + 4;
+    struct sigaction sa {};
+    sa.sa_handler = [](int) {};
+    sigemptyset(&sa.sa_mask);
+    sa.sa_flags = 0;
+    sigaction(s, &sa, nullptr);
+    return s;
+  }();
+  return sig;
+}
+
 }  // namespace
 
 const char* RoleName(Role role) {
@@ -206,13 +228,12 @@ bool SignalPrologThread(int tid, int reason) {
   term_t av = PL_new_term_refs(2);
   term_t goal = PL_new_term_ref();
   bool ok = PL_put_integer(av, tid);
-  if (reason == kAbort) {
-    ok = ok && PL_put_atom_chars(goal, "abort");
-  } else {
-    term_t ex = PL_new_term_ref();
-    ok = ok && PL_put_atom_chars(ex, ReasonAtom(reason)) &&
-         PL_cons_functor(goal, PL_new_functor(PL_new_atom("throw"), 1), ex);
-  }
+  // abort/0 from a signal does not unwind an attached engine here, so an
+  // abort is throw('$aborted'): the same exception, which catch/3 cannot
+  // swallow for good.
+  term_t ex = PL_new_term_ref();
+  ok = ok && PL_put_atom_chars(ex, reason == kAbort ? "$aborted" : ReasonAtom(reason)) &&
+       PL_cons_functor(goal, PL_new_functor(PL_new_atom("throw"), 1), ex);
   term_t qualified = PL_new_term_ref();
   term_t user = PL_new_term_ref();
   ok = ok && PL_put_atom_chars(user, "user") &&
@@ -303,6 +324,7 @@ Worker::~Worker() {
 }
 
 void Worker::Start() {
+  WakeSignal();
   thread_ = std::thread([this] { Main(); });
 }
 
@@ -323,14 +345,14 @@ void Worker::Interrupt(uint64_t job_id, int reason) {
   std::lock_guard lock(mu_);
   if (running_job_ != job_id || job_id == 0) return;
   if (reason == kTimeLimit) has_deadline_ = false;  // fire once
-  SignalPrologThread(prolog_tid_.load(), reason);
+  if (SignalPrologThread(prolog_tid_.load(), reason)) pthread_kill(native_, WakeSignal());
 }
 
 bool Worker::CheckDeadline(std::chrono::steady_clock::time_point now) {
   std::lock_guard lock(mu_);
   if (!has_deadline_ || running_job_ == 0 || now < deadline_) return false;
   has_deadline_ = false;
-  SignalPrologThread(prolog_tid_.load(), kTimeLimit);
+  if (SignalPrologThread(prolog_tid_.load(), kTimeLimit)) pthread_kill(native_, WakeSignal());
   return true;
 }
 
@@ -360,6 +382,10 @@ void Worker::Main() {
     PL_discard_foreign_frame(fid);
   }
   prolog_tid_ = PL_thread_self();
+  {
+    std::lock_guard lock(mu_);
+    native_ = pthread_self();
+  }
   if (supervisor_) supervisor_->Register(shared_from_this());
   t_supervisor = supervisor_;
   t_cache = cache_;
@@ -472,6 +498,14 @@ void Supervisor::Main() {
   if (!engine.ok()) {
     spdlog::error("supervisor: {}", engine.status().ToString());
     return;
+  }
+  {
+    fid_t fid = PL_open_foreign_frame();
+    term_t a = PL_new_term_ref();
+    PL_put_atom_chars(a, "scenekb_supervisor");
+    PL_call_predicate(nullptr, PL_Q_CATCH_EXCEPTION | PL_Q_NODEBUG,
+                      PL_predicate("thread_alias", 1, "system"), a);
+    PL_discard_foreign_frame(fid);
   }
   std::unique_lock lock(mu_);
   while (!stop_) {

@@ -21,6 +21,7 @@
 #include <functional>
 #include <memory>
 #include <mutex>
+#include <pthread.h>
 #include <string>
 #include <thread>
 #include <unordered_set>
@@ -135,6 +136,7 @@ class Worker : public std::enable_shared_from_this<Worker> {
   std::thread thread_;
   std::atomic<bool> exited_{false};
   std::atomic<int> prolog_tid_{-1};
+  pthread_t native_{};  // guarded by mu_ (set once the engine is up)
 
   std::mutex mu_;               // guards the three below
   uint64_t running_job_ = 0;    // job inside Prolog, 0 = none

@@ -229,7 +229,7 @@ Result<std::unique_ptr<Server>> Server::Create(const ServerOptions& options) {
   core.supervisor.Start();
   for (int i = 0; i < options.engines; ++i) {
     auto w = std::make_shared<Worker>(core.shared_queue, &core.supervisor, &core.policy_cache,
-                                      &core.limits, "");
+                                      &core.limits, "scenekb_engine_" + std::to_string(i + 1));
     w->Start();
     core.pool.push_back(std::move(w));
   }

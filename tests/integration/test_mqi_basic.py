@@ -10,7 +10,7 @@ import unittest
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from scenekb_daemon import ScenekbDaemon  # noqa: E402
-from swiplserver import (PrologError, PrologLaunchError, PrologNoQueryError,  # noqa: E402
+from swiplserver import (PrologError, PrologNoQueryError,  # noqa: E402
                          PrologQueryCancelledError, PrologQueryTimeoutError)
 
 DAEMON = None
@@ -178,11 +178,13 @@ class Roles(unittest.TestCase):
             self.assertTrue(t.query("retractall(user:scenekb_test_fact(_))"))
 
     def test_wrong_password_is_refused(self):
-        from swiplserver import PrologMQI
-        with PrologMQI(launch_mqi=False, port=DAEMON.port, password="wrong") as mqi:
-            with self.assertRaises(PrologLaunchError):
-                with mqi.create_thread() as t:
-                    t.query("true")
+        # Raw socket: swiplserver's PrologThread spins on a closed socket
+        # when its password is refused.
+        s = socket.create_connection(("127.0.0.1", DAEMON.port), timeout=10)
+        send(s, "wrong.\n")
+        self.assertEqual(receive(s), {"functor": "exception", "args": ["password_mismatch"]})
+        self.assertEqual(s.recv(10), b"")  # and the connection is closed
+        s.close()
 
 
 class Connections(unittest.TestCase):

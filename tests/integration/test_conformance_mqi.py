@@ -1,0 +1,63 @@
+"""SWI-Prolog's own MQI conformance suite (test_prologserver.py, shipped with
+Debian's swi-prolog packages) against scenekbd with the admin role, the way
+the suite runs against an existing server: launchServer=False, port and
+password given.
+
+Skipped, because they need the client to launch the server process itself
+(launch_mqi=True / output_file_name=...), which an existing server cannot
+satisfy (they fail the same way against a stock mqi_start server):
+"""
+import os
+import sys
+import unittest
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from scenekb_daemon import ScenekbDaemon  # noqa: E402
+
+SKIPPED = {
+    "test_unix_domain_socket_embedded": "launches its own server (launch_mqi=True)",
+    "test_debugging_options": "needs output_file_name, which swiplserver only allows when it "
+                              "launches the server",
+    "test_write_output_to_file_in_embedded_mode": "needs output_file_name (launches the server)",
+}
+__doc__ += "".join(f"\n  {name}: {why}" for name, why in SKIPPED.items())
+
+
+def find_suite():
+    candidates = [os.environ.get("SWIPL_MQI_TEST_DIR", "")]
+    home = os.environ.get("SWIPL_HOME", "/usr/lib/swi-prolog")
+    candidates += [os.path.join(home, "test", "packages", "mqi", "python"),
+                   "/usr/lib/swi-prolog/test/packages/mqi/python"]
+    for d in candidates:
+        if d and os.path.exists(os.path.join(d, "test_prologserver.py")):
+            return d
+    return None
+
+
+def main():
+    suite_dir = find_suite()
+    if suite_dir is None:
+        print("SKIP: test_prologserver.py not installed (swi-prolog test files)")
+        return 0
+    sys.path.insert(0, suite_dir)
+    import test_prologserver as t  # noqa: E402
+
+    with ScenekbDaemon(admin=True, args=["--admin-engines", "32"]) as daemon:
+        names = unittest.TestLoader().getTestCaseNames(t.TestPrologMQI)
+        suite = unittest.TestSuite()
+        for name in names:
+            if name in SKIPPED:
+                print(f"skipped {name}: {SKIPPED[name]}")
+                continue
+            suite.addTest(t.ParametrizedTestCase.parametrize(
+                t.TestPrologMQI, test_item_name=name, launchServer=False,
+                serverPort=daemon.port, password=daemon.admin_password))
+        result = unittest.TextTestRunner(verbosity=2).run(suite)
+        if not daemon.alive():
+            print("scenekbd died:\n" + daemon.log())
+            return 1
+    return 0 if result.wasSuccessful() else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
