@@ -31,6 +31,7 @@
 #endif
 
 #include "scenekb/client/connection.h"
+#include "scenekb/client/ilp_export.h"
 #include "scenekb/client/toplevel.h"
 
 namespace {
@@ -448,6 +449,44 @@ int RunConsole(const CommonOptions& common) {
   }
 }
 
+// `export --aleph DIR | --popper DIR`: the recorded executions and their
+// contexts as an ILP problem (ilp_export.h).
+struct ExportOptions {
+  std::string aleph_dir, popper_dir;
+};
+
+int RunExport(const CommonOptions& common, const ExportOptions& x) {
+  if (x.aleph_dir.empty() == x.popper_dir.empty()) {
+    std::cerr << "scenekb export: give exactly one of --aleph DIR, --popper DIR\n";
+    return kExitError;
+  }
+  auto conn_r = ConnectFromOptions(common);
+  if (!conn_r.ok()) {
+    PrintError(conn_r.status());
+    return kExitError;
+  }
+  auto episodes = scenekb::client::FetchEpisodes(**conn_r);
+  if (!episodes.ok()) {
+    PrintError(episodes.status());
+    return kExitError;
+  }
+  bool aleph = !x.aleph_dir.empty();
+  const std::string& dir = aleph ? x.aleph_dir : x.popper_dir;
+  Status s = scenekb::client::WriteIlpProblem(
+      *episodes, aleph ? scenekb::client::IlpFormat::kAleph : scenekb::client::IlpFormat::kPopper,
+      dir);
+  if (!s.ok()) {
+    PrintError(s);
+    return kExitError;
+  }
+  size_t failed = 0;
+  for (const auto& e : *episodes) failed += e.failed ? 1 : 0;
+  std::cout << fmt::format("wrote {} episodes ({} failed, {} succeeded) to {} ({})\n",
+                           episodes->size(), failed, episodes->size() - failed, dir,
+                           aleph ? "scene.b, scene.f, scene.n" : "bk.pl, exs.pl, bias.pl");
+  return kExitSolutions;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -476,10 +515,17 @@ int main(int argc, char** argv) {
   CLI::App* console =
       app.add_subcommand("console", "interactive Prolog console against the live KB");
 
+  ExportOptions x;
+  CLI::App* exp = app.add_subcommand(
+      "export", "write the recorded executions and their contexts as an ILP problem");
+  exp->add_option("--aleph", x.aleph_dir, "directory for scene.b, scene.f, scene.n (Aleph)");
+  exp->add_option("--popper", x.popper_dir, "directory for bk.pl, exs.pl, bias.pl (Popper)");
+
   CLI11_PARSE(app, argc, argv);
   ::signal(SIGPIPE, SIG_IGN);
   if (*query) return RunQuery(common, q);
   if (*watch) return RunWatch(common, w);
   if (*console) return RunConsole(common);
+  if (*exp) return RunExport(common, x);
   return kExitError;
 }
