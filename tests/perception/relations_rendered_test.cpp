@@ -573,6 +573,117 @@ void RunScenario(bool ground) {
   EXPECT_GE(segmenter.counts.at("clear").Precision() + 1e-9, 0.9) << "[segmenter] clear precision";
 }
 
+// A camera moving along an arc over ten objects. Recognition is synthesized
+// from the renderer's truth (the real recognizer needs trained models):
+// per visible object and frame a 15 % miss; otherwise a linemod_hs detection
+// with the true type and color (similarity 0.86-0.97, 10 % of them with a
+// wrong color), 25 % an extra linemod detection of a wrong type at 0.80-0.86
+// on the same mask, and per frame a 30 % chance of a spurious linemod
+// detection on an empty patch of the table. Masks come from the per-pixel
+// ids; boxes from the noisy depth.
+TEST(RelationsRenderedTest, MovingCameraTenObjectsRightTypesNoGhosts) {
+  const std::vector<std::string> types = {"cube", "can", "ball", "box", "block"};
+  json j;
+  j["name"] = "moving_ten";
+  j["scenario"] = "tabletop";
+  j["support"] = {{"kind", "table"}, {"extent", {1.4, 1.0}}, {"texture", "wood"}};
+  j["camera"] = {{"trajectory",
+                  {{"type", "arc"},
+                   {"center", {0.0, 0.0, 0.0}},
+                   {"radius", 0.7},
+                   {"height", 0.6},
+                   {"from_deg", -30},
+                   {"to_deg", 30},
+                   {"frames", 24}}}};
+  j["noise"] = {{"enabled", true}, {"seed", 9}};
+  json arr = json::array();
+  std::mt19937 rng(42);
+  std::uniform_real_distribution<double> u(0, 1);
+  for (int i = 0; i < 10; ++i) {
+    const std::string kind = i % 3 == 0 ? "box" : i % 3 == 1 ? "cylinder" : "sphere";
+    const double x = -0.36 + 0.08 * i, y = (i % 2 ? 0.08 : -0.06);
+    arr.push_back({{"id", fmt::format("t{}", i)},
+                   {"kind", kind},
+                   {"type", types[i % types.size()]},
+                   {"color", kColors[i % kColors.size()]},
+                   {"size", {0.05, 0.05, 0.05}},
+                   {"position", {x, y}}});
+  }
+  j["objects"] = arr;
+  auto scene = ParseScene(j.dump(), "moving_ten");
+  ASSERT_TRUE(scene.ok()) << scene.status().ToString();
+  auto renderer = Renderer::Create(*scene);
+  ASSERT_TRUE(renderer.ok());
+  WorldModel wm = std::move(WorldModel::Create()).value();
+  int spurious = 0, wrong = 0;
+  for (int f = 0; f < (*renderer)->frame_count(); ++f) {
+    const RenderedFrame r = (*renderer)->Render(f);
+    WorldModelInput in;
+    in.step = f;
+    in.frame = &r.frame;
+    in.support = r.truth.support;
+    for (const ObjectTruth& t : r.truth.objects) {
+      if (t.visible_pixels < 150 || u(rng) < 0.15) continue;
+      const cv::Mat mask = (r.object_ids == t.label);
+      Detection d;
+      d.source = DetectionSource::kLinemodHs;
+      d.type = d.model = t.type;
+      d.shape = t.shape;
+      d.color = u(rng) < 0.1 ? "yellow" : t.color;
+      d.similarity = 0.86 + 0.11 * u(rng);
+      d.mask = mask;
+      in.detections.push_back(d);
+      if (u(rng) < 0.25) {
+        Detection w = d;
+        w.source = DetectionSource::kLinemod;
+        w.type = w.model =
+            types[(std::find(types.begin(), types.end(), t.type) - types.begin() + 1) %
+                  types.size()];
+        w.color.clear();
+        w.similarity = 0.80 + 0.06 * u(rng);
+        in.detections.push_back(w);
+        ++wrong;
+      }
+      Detection sg;
+      sg.mask = mask;
+      in.detections.push_back(sg);
+    }
+    if (u(rng) < 0.3) {
+      // A spurious match on an empty patch of the table (in front of the row).
+      Detection g;
+      g.source = DetectionSource::kLinemod;
+      g.type = g.model = types[static_cast<size_t>(u(rng) * types.size()) % types.size()];
+      g.similarity = 0.80 + 0.05 * u(rng);
+      g.has_box = true;
+      const Eigen::Vector3d p(-0.3 + 0.6 * u(rng), -0.25, 0.025);
+      g.box.center = r.truth.support.support_T_camera * (r.frame.world_T_camera.inverse() * p);
+      g.box.size = {0.05, 0.05, 0.05};
+      in.detections.push_back(g);
+      ++spurious;
+    }
+    ASSERT_TRUE(wm.Update(in).ok());
+  }
+  std::printf("moving camera: %d frames, %d wrong-type and %d spurious detections\n",
+              (*renderer)->frame_count(), wrong, spurious);
+  const std::vector<const TrackedObject*> believed = wm.Believed();
+  const std::vector<ObjectTruth>& truth = (*renderer)->objects();
+  std::set<std::string> matched;
+  for (const TrackedObject* o : believed) {
+    const Box3 w = ToWorld(o->reported_box, wm.world_T_support());
+    const ObjectTruth* best = nullptr;
+    double best_ov = 0.3;
+    for (const ObjectTruth& t : truth) {
+      const double ov = Overlap(w, t.box);
+      if (ov > best_ov) best_ov = ov, best = &t;
+    }
+    ASSERT_NE(best, nullptr) << "ghost " << o->id << " at " << w.center.transpose();
+    EXPECT_TRUE(matched.insert(best->id).second) << "two objects for " << best->id;
+    EXPECT_EQ(o->type(), best->type) << o->id;
+    EXPECT_EQ(o->colors.Best(), best->color) << o->id;
+  }
+  EXPECT_EQ(matched.size(), truth.size());
+}
+
 TEST(RelationsRenderedTest, TabletopScenesMatchPaperTable4) { RunScenario(false); }
 TEST(RelationsRenderedTest, GroundScenesMatchPaperTable2) { RunScenario(true); }
 
