@@ -63,7 +63,7 @@ def run(port, password, clients, seconds):
             t0 = time.perf_counter()
             r = c.call("run(on(X,Y), -1).\n")
             mine.append(time.perf_counter() - t0)
-            assert r.startswith(b'{"') and b"o98" in r, r[:80]
+            assert r.startswith(b"{") and b"o98" in r, r[:80]
         with lock:
             lat.extend(mine)
 
