@@ -88,7 +88,9 @@ void PerceptionProducer::Run(prolog::KnowledgeBase* kb, const std::atomic<bool>*
       continue;
     }
     for (const auto& name : result->learned) spdlog::info("learned a model: {}", name);
-    double stamp_s = frame->stamp_ns > 0
+    // Replays keep the recording's stamps (0 is a valid first stamp); a live
+    // camera without stamps gets the time since start.
+    double stamp_s = (frame->stamp_ns > 0 || total)
                          ? static_cast<double>(frame->stamp_ns) * 1e-9
                          : std::chrono::duration<double>(Clock::now() - t_start).count();
     auto t1 = Clock::now();

@@ -19,6 +19,15 @@ SKIPPED = {
     "test_debugging_options": "needs output_file_name, which swiplserver only allows when it "
                               "launches the server",
     "test_write_output_to_file_in_embedded_mode": "needs output_file_name (launches the server)",
+    # Not a test of the server the client talks to: it starts further stock
+    # library(mqi) servers *inside* the served Prolog process and stops them
+    # with mqi_stop/1. In scenekbd Prolog is embedded with --signals=false
+    # (the daemon keeps its own signal handlers), and mqi_stop/1 cannot
+    # interrupt the stock server thread blocked in accept(), so its port stays
+    # taken (eaddrinuse). Stock swipl has signals on.
+    "test_server_options_and_shutdown_slow": "runs stock mqi_start/mqi_stop inside the daemon; "
+                                             "mqi_stop cannot interrupt accept() with "
+                                             "--signals=false",
 }
 __doc__ += "".join(f"\n  {name}: {why}" for name, why in SKIPPED.items())
 
