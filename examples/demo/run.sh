@@ -6,12 +6,19 @@
 # few sample queries with the `scenekb` CLI. It keeps serving until Ctrl-C;
 # with --exit it stops after the sample queries (used by the tests).
 #
-#   bash examples/demo/run.sh [--exit] [--scene FILE.json] [--port P]
+#   bash examples/demo/run.sh [--exit] [--scene FILE.json] [--port P] [--with-models]
+#
+# By default the model library starts empty, so every object is an unknown
+# found by segmentation and a model is learned for it (paper §3.2); with
+# --with-models the scene's objects are first trained as known models (known
+# issue: with models, LINE-MOD matches on a stack currently fuse the stack
+# into one object — see the issue notes).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 root=$(pwd)
 
 exit_after=0
+with_models=0
 scene=examples/scenes/blocks_stack.json
 port=7474
 while [ $# -gt 0 ]; do
@@ -19,7 +26,8 @@ while [ $# -gt 0 ]; do
     --exit) exit_after=1 ;;
     --scene) scene=$2; shift ;;
     --port) port=$2; shift ;;
-    *) echo "usage: $0 [--exit] [--scene FILE.json] [--port P]" >&2; exit 2 ;;
+    --with-models) with_models=1 ;;
+    *) echo "usage: $0 [--exit] [--scene FILE.json] [--port P] [--with-models]" >&2; exit 2 ;;
   esac
   shift
 done
@@ -33,7 +41,8 @@ work=$build/demo
 mkdir -p "$work"
 # Models of the known objects (paper §3.1: known objects come with models).
 models=$work/models
-if [ ! -d "$models" ] || [ -z "$(ls -A "$models" 2>/dev/null)" ]; then
+rm -rf "$models" "$work/kb"   # a fresh library and KB history per demo run
+if [ "$with_models" = 1 ]; then
   echo "== training the example models into $models"
   bash examples/demo/train_models.sh "$build" "$models"
 fi
@@ -57,7 +66,7 @@ for _ in $(seq 200); do
 done
 sleep 2
 q 'now(T)'
-q 'object(O), type(O, T), color(O, C)'
+q 'object(O), shape(O, S), size(O, X, Y, Z)'
 q 'on(X, Y)'
 q 'clear(X)'
 q 'near(X, Y)'
