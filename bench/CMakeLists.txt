@@ -6,6 +6,7 @@ foreach(src ${bench_sources})
   add_executable(${name} ${src})
   target_link_libraries(${name} PRIVATE scenekb::server scenekb::client scenekb::perception
     benchmark::benchmark nlohmann_json::nlohmann_json fmt::fmt scenekb_warnings)
+  target_include_directories(${name} PRIVATE ${CMAKE_SOURCE_DIR}/tests)
   target_compile_definitions(${name} PRIVATE
     SCENEKB_SOURCE_DIR="${CMAKE_SOURCE_DIR}" SCENEKB_BINARY_DIR="${CMAKE_BINARY_DIR}")
 endforeach()

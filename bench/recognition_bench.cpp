@@ -26,6 +26,7 @@
 #include "scenekb/perception/renderer.h"
 #include "scenekb/perception/scene_description.h"
 #include "scenekb/perception/training.h"
+#include "support/truth_segments.h"
 
 namespace sp = scenekb::perception;
 using Clock = std::chrono::steady_clock;
@@ -42,24 +43,7 @@ double CpuMs() {
   return ts.tv_sec * 1e3 + ts.tv_nsec / 1e6;
 }
 
-sp::SegmentationResult TruthSegments(const sp::RenderedFrame& rf) {
-  sp::SegmentationResult seg;
-  seg.has_support = true;
-  seg.support = rf.truth.support;
-  for (const sp::ObjectTruth& o : rf.truth.objects) {
-    cv::Mat mask = rf.object_ids == o.label;
-    if (cv::countNonZero(mask) < 50) continue;
-    sp::Segment s;
-    s.id = o.label;
-    s.mask = mask;
-    s.bbox = cv::boundingRect(mask);
-    s.box = o.box;
-    s.center_camera = rf.truth.world_T_camera.inverse() * o.box.center;
-    s.hs_hist = sp::ComputeHsHistogram(rf.frame.color, mask);
-    seg.segments.push_back(std::move(s));
-  }
-  return seg;
-}
+using scenekb::testing::TruthSegments;
 
 const char* kModels[] = {
     R"({"id": "m", "kind": "box", "size": [0.12, 0.10, 0.10], "color": "red", "position": [0, 0]})",

@@ -16,31 +16,13 @@
 #include "scenekb/perception/renderer.h"
 #include "scenekb/perception/scene_description.h"
 #include "scenekb/perception/training.h"
+#include "support/truth_segments.h"
 
 namespace sp = scenekb::perception;
 
 namespace {
 
-// Segments straight from the renderer's object ids (so recognition is
-// tested on its own, whatever the segmenter does).
-sp::SegmentationResult TruthSegments(const sp::RenderedFrame& rf) {
-  sp::SegmentationResult seg;
-  seg.has_support = true;
-  seg.support = rf.truth.support;
-  for (const sp::ObjectTruth& o : rf.truth.objects) {
-    cv::Mat mask = rf.object_ids == o.label;
-    if (cv::countNonZero(mask) < 50) continue;
-    sp::Segment s;
-    s.id = o.label;
-    s.mask = mask;
-    s.bbox = cv::boundingRect(mask);
-    s.box = o.box;
-    s.center_camera = rf.truth.world_T_camera.inverse() * o.box.center;
-    s.hs_hist = sp::ComputeHsHistogram(rf.frame.color, mask);
-    seg.segments.push_back(std::move(s));
-  }
-  return seg;
-}
+using scenekb::testing::TruthSegments;
 
 // A model description: a scene object without a position.
 sp::ObjectDesc ObjectOf(const std::string& json_object) {

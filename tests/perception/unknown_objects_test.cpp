@@ -22,6 +22,7 @@
 #include "scenekb/perception/renderer.h"
 #include "scenekb/perception/scene_description.h"
 #include "scenekb/perception/training.h"
+#include "support/truth_segments.h"
 
 namespace fs = std::filesystem;
 namespace sp = scenekb::perception;
@@ -44,24 +45,7 @@ class TempDir {
   std::string path_;
 };
 
-sp::SegmentationResult TruthSegments(const sp::RenderedFrame& rf) {
-  sp::SegmentationResult seg;
-  seg.has_support = true;
-  seg.support = rf.truth.support;
-  for (const sp::ObjectTruth& o : rf.truth.objects) {
-    cv::Mat mask = rf.object_ids == o.label;
-    if (cv::countNonZero(mask) < 50) continue;
-    sp::Segment s;
-    s.id = o.label;
-    s.mask = mask;
-    s.bbox = cv::boundingRect(mask);
-    s.box = o.box;
-    s.center_camera = rf.truth.world_T_camera.inverse() * o.box.center;
-    s.hs_hist = sp::ComputeHsHistogram(rf.frame.color, mask);
-    seg.segments.push_back(std::move(s));
-  }
-  return seg;
-}
+using scenekb::testing::TruthSegments;
 
 // `object` is a JSON object body without position/yaw, e.g.
 // "kind": "box", "size": [0.1, 0.1, 0.1], "color": "red".
