@@ -1,1 +1,0 @@
-// scenekb::client sources live here.
