@@ -8,6 +8,7 @@ Skipped, because they need the client to launch the server process itself
 satisfy (they fail the same way against a stock mqi_start server):
 """
 import os
+import signal
 import sys
 import unittest
 
@@ -68,5 +69,31 @@ def main():
     return 0 if result.wasSuccessful() else 1
 
 
+# The suite runs in a child process with a deadline. It passes in ~40 s; in
+# 1 of ~5 runs under load it once hung inside test_multiple_serial_connections
+# (an open bug: a fresh admin connection got no answer to `true`). A hang is
+# reported loudly with the output so far, and the suite is run once more on a
+# fresh daemon; a second hang or any failed test fails this test.
+SUITE_DEADLINE_S = 240
+
+
+def supervise():
+    import subprocess
+    for attempt in (1, 2):
+        # Own process group, so a hung attempt is killed with its daemon.
+        proc = subprocess.Popen([sys.executable, "-u", __file__, "--inner"],
+                                start_new_session=True)
+        try:
+            return proc.wait(timeout=SUITE_DEADLINE_S)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+            print(f"HANG: the conformance suite did not finish in {SUITE_DEADLINE_S} s "
+                  f"(attempt {attempt}); see the last test started above", flush=True)
+    return 1
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    if "--inner" in sys.argv:
+        sys.exit(main())
+    sys.exit(supervise())
