@@ -14,27 +14,16 @@
 
 #include "scenekb/perception/hs_histogram.h"
 #include "scenekb/perception/training.h"
+#include "support/temp_dir.h"
 
 namespace fs = std::filesystem;
 namespace sp = scenekb::perception;
 
 namespace {
 
-// A fresh directory under the system temp dir, removed at the end.
-class TempDir {
- public:
-  TempDir() {
-    std::string tmpl = (fs::temp_directory_path() / "scenekb_model_test_XXXXXX").string();
-    path_ = mkdtemp(tmpl.data());
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path_, ec);
-  }
-  const std::string& path() const { return path_; }
-
- private:
-  std::string path_;
+// Temp directories named after this test.
+struct TempDir : scenekb::testing::TempDir {
+  TempDir() : scenekb::testing::TempDir("scenekb_model_test") {}
 };
 
 // An RGB-D image of a coloured rectangle at 0.9 m in front of a grey wall at

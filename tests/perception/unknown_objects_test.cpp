@@ -23,26 +23,16 @@
 #include "scenekb/perception/scene_description.h"
 #include "scenekb/perception/training.h"
 #include "support/truth_segments.h"
+#include "support/temp_dir.h"
 
 namespace fs = std::filesystem;
 namespace sp = scenekb::perception;
 
 namespace {
 
-class TempDir {
- public:
-  TempDir() {
-    std::string tmpl = (fs::temp_directory_path() / "scenekb_unknown_test_XXXXXX").string();
-    path_ = mkdtemp(tmpl.data());
-  }
-  ~TempDir() {
-    std::error_code ec;
-    fs::remove_all(path_, ec);
-  }
-  const std::string& path() const { return path_; }
-
- private:
-  std::string path_;
+// Temp directories named after this test.
+struct TempDir : scenekb::testing::TempDir {
+  TempDir() : scenekb::testing::TempDir("scenekb_unknown_test") {}
 };
 
 using scenekb::testing::TruthSegments;
