@@ -7,6 +7,7 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <nlohmann/json.hpp>
 #include <sstream>
 #include <vector>
@@ -26,17 +27,27 @@ struct Pose {
   Eigen::Isometry3d T = Eigen::Isometry3d::Identity();
 };
 
-// Reads "t file" lines (TUM rgb.txt / depth.txt).
-Result<std::vector<Stamped>> ReadList(const fs::path& path) {
+// Calls parse(line, line_number) for each data line of a TUM text file
+// (blank lines and '#' comments skipped); stops at the first error.
+Status ForEachDataLine(const fs::path& path,
+                       const std::function<Status(const std::string&, int)>& parse) {
   std::ifstream in(path);
   if (!in) return Status::NotFound(fmt::format("{}: cannot open", path.string()));
-  std::vector<Stamped> out;
   std::string line;
   int n = 0;
   while (std::getline(in, line)) {
     ++n;
     if (line.empty() || line[0] == '#' || line.find_first_not_of(" \t\r") == std::string::npos)
       continue;
+    if (Status st = parse(line, n); !st.ok()) return st;
+  }
+  return Status::Ok();
+}
+
+// Reads "t file" lines (TUM rgb.txt / depth.txt).
+Result<std::vector<Stamped>> ReadList(const fs::path& path) {
+  std::vector<Stamped> out;
+  Status st = ForEachDataLine(path, [&](const std::string& line, int n) {
     std::istringstream ss(line);
     Stamped s;
     if (!(ss >> s.t >> s.file)) {
@@ -44,21 +55,16 @@ Result<std::vector<Stamped>> ReadList(const fs::path& path) {
           fmt::format("{}:{}: expected 'timestamp filename', got '{}'", path.string(), n, line));
     }
     out.push_back(std::move(s));
-  }
+    return Status::Ok();
+  });
+  if (!st.ok()) return st;
   std::sort(out.begin(), out.end(), [](const Stamped& a, const Stamped& b) { return a.t < b.t; });
   return out;
 }
 
 Result<std::vector<Pose>> ReadPoses(const fs::path& path) {
-  std::ifstream in(path);
-  if (!in) return Status::NotFound(fmt::format("{}: cannot open", path.string()));
   std::vector<Pose> out;
-  std::string line;
-  int n = 0;
-  while (std::getline(in, line)) {
-    ++n;
-    if (line.empty() || line[0] == '#' || line.find_first_not_of(" \t\r") == std::string::npos)
-      continue;
+  Status st = ForEachDataLine(path, [&](const std::string& line, int n) {
     std::istringstream ss(line);
     double t, tx, ty, tz, qx, qy, qz, qw;
     if (!(ss >> t >> tx >> ty >> tz >> qx >> qy >> qz >> qw)) {
@@ -74,7 +80,9 @@ Result<std::vector<Pose>> ReadPoses(const fs::path& path) {
     p.T.linear() = q.normalized().toRotationMatrix();
     p.T.translation() = Eigen::Vector3d(tx, ty, tz);
     out.push_back(p);
-  }
+    return Status::Ok();
+  });
+  if (!st.ok()) return st;
   std::sort(out.begin(), out.end(), [](const Pose& a, const Pose& b) { return a.t < b.t; });
   return out;
 }
@@ -243,13 +251,7 @@ Result<std::unique_ptr<FrameSource>> OpenTumSource(const std::string& dir_str,
   std::vector<Item> items;
   const double max_dt = options.max_time_difference_s;
   if (fs::exists(dir / "associations.txt", ec)) {
-    std::ifstream in(dir / "associations.txt");
-    std::string line;
-    int n = 0;
-    while (std::getline(in, line)) {
-      ++n;
-      if (line.empty() || line[0] == '#' || line.find_first_not_of(" \t\r") == std::string::npos)
-        continue;
+    Status st = ForEachDataLine(dir / "associations.txt", [&](const std::string& line, int n) {
       std::istringstream ss(line);
       double t1, t2;
       std::string f1, f2;
@@ -264,7 +266,9 @@ Result<std::unique_ptr<FrameSource>> OpenTumSource(const std::string& dir_str,
         std::swap(f1, f2);
       }
       items.push_back({t1, (dir / f1).string(), (dir / f2).string(), std::nullopt});
-    }
+      return Status::Ok();
+    });
+    if (!st.ok()) return st;
   } else {
     auto rgb = ReadList(dir / "rgb.txt");
     if (!rgb.ok()) {
