@@ -471,9 +471,33 @@ Status WorldModel::Update(const WorldModelInput& in) {
   }
 
   // ---- group detections on one region (union-find; 3D sweep over x)
+  // Segments are the measured regions: segmentation detections that
+  // intersect are one region. Every other detection is ANCHORED to one
+  // segment region — the segment it was matched to (segment_id), else the
+  // segmentation detection it overlaps most — and joins only that one, so a
+  // template whose box or mask spills over a neighbour (a cube matched on a
+  // stack of two) never fuses two segments into one object. Detections that
+  // overlap no segment group among themselves by overlap, as before.
   const int n = static_cast<int>(dets.size());
   UnionFind uf(n);
   {
+    auto is_seg = [&](int i) { return dets[i].det->source == DetectionSource::kSegmentation; };
+    std::vector<int> anchor(n, -1);
+    std::vector<double> anchor_overlap(n, 0.0);
+    for (int i = 0; i < n; ++i) {
+      if (is_seg(i) || dets[i].det->segment_id < 0) continue;
+      for (int j = 0; j < n; ++j) {
+        if (is_seg(j) && dets[j].det->segment_id == dets[i].det->segment_id) {
+          anchor[i] = j;
+          anchor_overlap[i] = 2.0;  // beats any geometric overlap
+          break;
+        }
+      }
+    }
+    // Candidate pairs: 3D overlap (sweep over x), then 2D for detections
+    // without a 3D box.
+    std::vector<std::pair<int, int>> pairs;
+    std::vector<double> pair_overlap;
     std::vector<int> idx3;
     for (int i = 0; i < n; ++i) {
       if (dets[i].has3d) idx3.push_back(i);
@@ -488,16 +512,43 @@ Status WorldModel::Update(const WorldModelInput& in) {
     std::sort(idx3.begin(), idx3.end(), [&](int a, int b) { return lo(a) < lo(b); });
     for (size_t a = 0; a < idx3.size(); ++a) {
       for (size_t b = a + 1; b < idx3.size() && lo(idx3[b]) < hi(idx3[a]); ++b) {
-        if (Overlap3d(dets[idx3[a]].box, dets[idx3[b]].box, me) >= config_.assoc_min_overlap) {
-          uf.Join(idx3[a], idx3[b]);
+        const double ov = Overlap3d(dets[idx3[a]].box, dets[idx3[b]].box, me);
+        if (ov >= config_.assoc_min_overlap) {
+          pairs.emplace_back(idx3[a], idx3[b]);
+          pair_overlap.push_back(ov);
         }
       }
     }
     for (int i = 0; i < n; ++i) {
       if (dets[i].has3d) continue;
       for (int j = 0; j < n; ++j) {
-        if (j != i && MaskOverlap(dets[i], dets[j]) >= config_.assoc_min_overlap_2d) uf.Join(i, j);
+        if (j == i || (!dets[j].has3d && j < i)) continue;  // each 2D-2D pair once
+        const double ov = MaskOverlap(dets[i], dets[j]);
+        if (ov >= config_.assoc_min_overlap_2d) {
+          pairs.emplace_back(i, j);
+          pair_overlap.push_back(ov);
+        }
       }
+    }
+    // Segment-segment pairs join; a mixed pair proposes an anchor.
+    for (size_t k = 0; k < pairs.size(); ++k) {
+      auto [a, b] = pairs[k];
+      if (is_seg(a) && is_seg(b)) {
+        uf.Join(a, b);
+      } else if (is_seg(a) != is_seg(b)) {
+        const int other = is_seg(a) ? b : a, seg = is_seg(a) ? a : b;
+        if (pair_overlap[k] > anchor_overlap[other]) {
+          anchor[other] = seg;
+          anchor_overlap[other] = pair_overlap[k];
+        }
+      }
+    }
+    for (int i = 0; i < n; ++i) {
+      if (anchor[i] >= 0) uf.Join(i, anchor[i]);
+    }
+    // Unanchored detections (no segment under them) group among themselves.
+    for (auto [a, b] : pairs) {
+      if (!is_seg(a) && !is_seg(b) && anchor[a] < 0 && anchor[b] < 0) uf.Join(a, b);
     }
   }
   struct Group {

@@ -11,7 +11,11 @@
 //  2. Association: detections whose 3D boxes intersect (intersection volume
 //     >= assoc_min_overlap of the smaller box), or, lacking 3D boxes, whose
 //     masks/image boxes intersect (>= assoc_min_overlap_2d of the smaller),
-//     form one region — regardless of their types and colors. A region is
+//     form one region — regardless of their types and colors. Segments are
+//     the measured regions: a recognizer detection joins only the segment
+//     it was matched to (segment_id) or, without one, the segmentation
+//     detection it overlaps most, so a template spilling over a neighbour
+//     never fuses two segments (a cube matched on a stack). A region is
 //     one observation of the tracked object it overlaps most; a region that
 //     overlaps no object creates one.
 //  3. Confidence, exactly Formula 2, with per-source similarity c_ij = the

@@ -1,0 +1,130 @@
+// The whole perception step (segmentation → LINE-MOD + HS → world model →
+// relations) with trained models, on a rendered stack. Truth: the renderer's
+// scene description (positions, on/2), never the pipeline's own output.
+#include "scenekb/perception/pipeline.h"
+
+#include <gtest/gtest.h>
+
+#include <map>
+#include <optional>
+#include <string>
+
+#include "scenekb/perception/renderer.h"
+#include "scenekb/perception/scene_description.h"
+#include "scenekb/perception/training.h"
+#include "support/data.h"
+#include "support/temp_dir.h"
+
+namespace sp = scenekb::perception;
+
+namespace {
+
+std::string Scene(const std::string& name) {
+  return scenekb::testing::SourceDir() + "/examples/scenes/" + name;
+}
+
+std::string AtomArg(const sp::Fact& f, size_t i) { return std::get<sp::Atom>(f.args.at(i)).name; }
+
+double Num(const sp::Value& v) {
+  if (auto* d = std::get_if<double>(&v)) return *d;
+  return static_cast<double>(std::get<int64_t>(v));
+}
+
+struct Believed {
+  Eigen::Vector3d position = Eigen::Vector3d::Zero();
+  std::string type, color;
+};
+
+std::map<std::string, Believed> ObjectsOf(const sp::FactSet& facts) {
+  std::map<std::string, Believed> out;
+  for (const sp::Fact& f : facts) {
+    if (f.name == "position" && f.args.size() == 4) {
+      out[AtomArg(f, 0)].position = {Num(f.args[1]), Num(f.args[2]), Num(f.args[3])};
+    } else if (f.name == "type" && f.args.size() == 2) {
+      out[AtomArg(f, 0)].type = AtomArg(f, 1);
+    } else if (f.name == "color" && f.args.size() == 2) {
+      out[AtomArg(f, 0)].color = AtomArg(f, 1);
+    }
+  }
+  return out;
+}
+
+// The believed object nearest to a true object's centre (within 4 cm).
+std::optional<std::string> Nearest(const std::map<std::string, Believed>& objects,
+                                   const sp::ObjectTruth& truth) {
+  std::optional<std::string> best;
+  double best_d = 0.04;
+  for (const auto& [id, o] : objects) {
+    const double d = (o.position - truth.position).norm();
+    if (d < best_d) best_d = d, best = id;
+  }
+  return best;
+}
+
+class PipelineWithModels : public testing::TestWithParam<std::vector<std::string>> {};
+
+// Session 1's bug: with LINE-MOD models the stacked b (green cube) and c
+// (yellow block) fused into one believed object, because a template spilling
+// over both segments joined them. Every true object must stay one object,
+// and on(b, c) must hold, whichever subset of the objects has a model.
+TEST_P(PipelineWithModels, StackStaysTwoObjectsAndOnHolds) {
+  auto scene = sp::LoadScene(Scene("blocks_stack.json"));
+  ASSERT_TRUE(scene.ok()) << scene.status().ToString();
+  scenekb::testing::TempDir dir("scenekb_pipeline");
+  {
+    sp::ModelLibrary lib;
+    ASSERT_TRUE(lib.Load(dir.path(), /*create=*/true).ok());
+    for (const sp::ObjectDesc& o : scene->objects) {
+      if (std::find(GetParam().begin(), GetParam().end(), o.id) == GetParam().end()) continue;
+      auto model = sp::TrainFromRendering(o.id, o);
+      ASSERT_TRUE(model.ok()) << model.status().ToString();
+      ASSERT_TRUE(lib.Add(std::move(model).value()).ok());
+    }
+  }
+  auto renderer = sp::Renderer::Create(*scene);
+  ASSERT_TRUE(renderer.ok());
+  auto config = sp::PipelineConfig::For(sp::Scenario::kTabletop);
+  config.models_dir = dir.path();
+  config.learn_unknown = false;
+  auto pipeline = sp::Pipeline::Create(config);
+  ASSERT_TRUE(pipeline.ok()) << pipeline.status().ToString();
+  ASSERT_EQ((*pipeline)->library().size(), GetParam().size());
+
+  sp::FactSet facts;
+  int recognised = 0;
+  for (int i = 0; i < (*renderer)->frame_count(); ++i) {
+    auto step = (*pipeline)->Process((*renderer)->Render(i).frame, i + 1);
+    ASSERT_TRUE(step.ok()) << step.status().ToString();
+    for (const auto& d : step->detections) recognised += d.source != sp::DetectionSource::kSegmentation;
+    facts = step->facts;
+  }
+  EXPECT_GT(recognised, 0) << "no LINE-MOD detection at all: the test would not test the bug";
+
+  const auto objects = ObjectsOf(facts);
+  EXPECT_EQ(objects.size(), (*renderer)->objects().size()) << "believed objects";
+  std::map<std::string, std::string> id_of;  // truth id -> believed id
+  for (const sp::ObjectTruth& t : (*renderer)->objects()) {
+    auto id = Nearest(objects, t);
+    ASSERT_TRUE(id.has_value()) << "no believed object at true " << t.id;
+    id_of[t.id] = *id;
+    // A modelled cube is recognised as itself (type and HS-verified color).
+    if (t.type == "cube" &&
+        std::find(GetParam().begin(), GetParam().end(), t.id) != GetParam().end()) {
+      EXPECT_EQ(objects.at(*id).type, "cube") << t.id;
+      EXPECT_EQ(objects.at(*id).color, t.color) << t.id;
+    }
+  }
+  EXPECT_NE(id_of.at("b"), id_of.at("c"));
+  for (const auto& [top, bottom] : (*renderer)->relations().on) {
+    EXPECT_TRUE(facts.Contains(sp::MakeFact("on", sp::A(id_of.at(top)), sp::A(id_of.at(bottom)))))
+        << "on(" << top << ", " << bottom << ") true but not believed";
+  }
+  EXPECT_FALSE(facts.Contains(sp::MakeFact("clear", sp::A(id_of.at("c")))));
+}
+
+INSTANTIATE_TEST_SUITE_P(Models, PipelineWithModels,
+                         testing::Values(std::vector<std::string>{"a", "b", "c"},
+                                         std::vector<std::string>{"a"}),
+                         [](const auto& info) { return info.param.size() == 3 ? "all" : "only_a"; });
+
+}  // namespace
