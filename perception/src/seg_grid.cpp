@@ -3,10 +3,10 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
-#include <cstdlib>
 #include <numeric>
 
 #include <opencv2/imgproc.hpp>
+#include <opencv2/core/types.hpp>
 
 namespace scenekb::perception::seg {
 
@@ -215,6 +215,318 @@ struct UnionFind {
   void Unite(int a, int b) { parent[Find(a)] = Find(b); }
 };
 
+
+// Mean chromaticity of the colored cells of a part and how uniform it is.
+struct ColorStats {
+  int colored = 0, total = 0;
+  Eigen::Vector2f mean = Eigen::Vector2f::Zero();
+  float uniform = 0;  // fraction of colored cells within uniform_radius of the mean
+};
+
+ColorStats ColorOf(const Grid& g, const std::vector<int>& cells, const SplitParams& sp) {
+  ColorStats s;
+  s.total = static_cast<int>(cells.size());
+  if (g.chroma_ok.empty()) return s;
+  for (int c : cells) {
+    if (!g.chroma_ok[c]) continue;
+    s.mean += g.chroma[c];
+    ++s.colored;
+  }
+  if (s.colored == 0) return s;
+  s.mean /= static_cast<float>(s.colored);
+  const float r2 = sp.uniform_radius * sp.uniform_radius;
+  int in = 0;
+  for (int c : cells) in += g.chroma_ok[c] && (g.chroma[c] - s.mean).squaredNorm() < r2;
+  s.uniform = static_cast<float>(in) / static_cast<float>(s.colored);
+  return s;
+}
+
+// Enough colored cells, most of them near the mean.
+bool IsUniform(const ColorStats& s, const SplitParams& sp) {
+  return s.colored >= 16 && 2 * s.colored >= s.total && s.uniform >= sp.uniform_fraction;
+}
+
+// Support-frame footprint of cells: the convex hull of their x/y.
+std::vector<cv::Point2f> Footprint(const Grid& g, const std::vector<int>& cells) {
+  std::vector<cv::Point2f> pts, hull;
+  pts.reserve(cells.size());
+  for (int c : cells) {
+    const Eigen::Vector3f q = g.support_T_camera * g.p[c];
+    pts.emplace_back(q.x(), q.y());
+  }
+  if (pts.size() >= 3) cv::convexHull(pts, hull);
+  return hull;
+}
+
+bool InFootprint(const Grid& g, const std::vector<cv::Point2f>& hull, int c, float tol) {
+  if (hull.size() < 3) return false;
+  const Eigen::Vector3f q = g.support_T_camera * g.p[c];
+  return cv::pointPolygonTest(hull, cv::Point2f(q.x(), q.y()), true) >= -tol;
+}
+
+}  // namespace
+
+std::vector<Part> SplitAtColorSteps(const Grid& g, const Part& cluster, const SplitParams& sp,
+                                    std::vector<int>& scratch) {
+  if (!sp.color_cues || g.chroma_ok.empty() || cluster.cells.size() < 32) return {cluster};
+  std::vector<float> hs;
+  hs.reserve(cluster.cells.size());
+  for (int c : cluster.cells) hs.push_back(g.height[c]);
+  const size_t k98 = hs.size() * 98 / 100;
+  std::nth_element(hs.begin(), hs.begin() + static_cast<std::ptrdiff_t>(k98), hs.end());
+  const float top = hs[k98];
+  const float base = cluster.base_height;
+  if (!(top - base > sp.min_lower_height_m + sp.min_upper_height_m)) return {cluster};
+
+  // Color profile along the height: mean chromaticity per 2.5 mm bin.
+  constexpr float kBin = 0.0025f;
+  const int nb = static_cast<int>((top - base) / kBin) + 1;
+  if (nb < 4 || nb > 4000) return {cluster};
+  auto bin_of = [&](float h) { return std::clamp(static_cast<int>((h - base) / kBin), 0, nb - 1); };
+  std::vector<int> cnt(nb, 0);
+  std::vector<Eigen::Vector2f> sum(nb, Eigen::Vector2f::Zero());
+  for (int c : cluster.cells) {
+    if (!g.chroma_ok[c]) continue;
+    const int b = bin_of(g.height[c]);
+    ++cnt[b];
+    sum[b] += g.chroma[c];
+  }
+
+  // Bands: runs of bins of one color, bottom-up.
+  struct Band {
+    int b0 = 0, b1 = 0;  // bins [b0, b1)
+    int n = 0;
+    Eigen::Vector2f sum = Eigen::Vector2f::Zero();
+    Eigen::Vector2f mean() const { return n > 0 ? Eigen::Vector2f(sum / static_cast<float>(n)) : sum; }
+    float height() const { return static_cast<float>(b1 - b0) * kBin; }
+  };
+  std::vector<Band> bands;
+  for (int b = 0; b < nb; ++b) {
+    const bool joins = !bands.empty() &&
+                       (cnt[b] < 4 || bands.back().n == 0 ||
+                        (sum[b] / static_cast<float>(cnt[b]) - bands.back().mean()).norm() <
+                            0.5f * sp.color_step);
+    if (!joins) bands.push_back(Band{b, b, 0, Eigen::Vector2f::Zero()});
+    Band& bd = bands.back();
+    bd.b1 = b + 1;
+    bd.n += cnt[b];
+    bd.sum += sum[b];
+  }
+  // Thin bands (the mixed bins at a joint, a lid, a print stripe) join the
+  // neighbour of the closer color; neighbours of one color merge.
+  auto merge = [&](size_t i, size_t j) {  // j = i + 1
+    bands[i].b1 = bands[j].b1;
+    bands[i].n += bands[j].n;
+    bands[i].sum += bands[j].sum;
+    bands.erase(bands.begin() + static_cast<std::ptrdiff_t>(j));
+  };
+  for (bool changed = true; changed && bands.size() > 1;) {
+    changed = false;
+    size_t thin = bands.size();
+    for (size_t i = 0; i < bands.size(); ++i) {
+      const float min_h = i == 0 ? sp.min_lower_height_m : sp.min_upper_height_m;
+      if (bands[i].height() < 0.5f * min_h && (thin == bands.size() || bands[i].height() < bands[thin].height())) thin = i;
+    }
+    if (thin < bands.size()) {
+      size_t other;
+      if (thin == 0) {
+        other = 1;
+      } else if (thin + 1 == bands.size()) {
+        other = thin - 1;
+      } else {
+        other = (bands[thin].mean() - bands[thin - 1].mean()).norm() <
+                        (bands[thin].mean() - bands[thin + 1].mean()).norm()
+                    ? thin - 1
+                    : thin + 1;
+      }
+      merge(std::min(thin, other), std::max(thin, other));
+      changed = true;
+      continue;
+    }
+    for (size_t i = 0; i + 1 < bands.size(); ++i) {
+      if ((bands[i].mean() - bands[i + 1].mean()).norm() < sp.color_step) {
+        merge(i, i + 1);
+        changed = true;
+        break;
+      }
+    }
+  }
+  if (bands.size() < 2) return {cluster};
+
+  // Every band tall enough, uniform and its cells (away from the joints) on
+  // the side of their color: the cluster is a stack of uniformly colored
+  // blocks. Anything else (a printed box) is left alone.
+  const int m = static_cast<int>(bands.size());
+  std::vector<float> cut(m - 1);
+  for (int k = 0; k + 1 < m; ++k) cut[k] = base + static_cast<float>(bands[k].b1) * kBin;
+  auto band_of = [&](float h) {
+    int k = 0;
+    while (k + 1 < m && h >= cut[k]) ++k;
+    return k;
+  };
+  std::vector<std::vector<int>> core(m);
+  for (int c : cluster.cells) {
+    const float h = g.height[c];
+    const int k = band_of(h);
+    const bool near_joint = (k > 0 && h < cut[k - 1] + sp.color_band_m) ||
+                            (k + 1 < m && h > cut[k] - sp.color_band_m);
+    if (!near_joint) core[k].push_back(c);
+  }
+  bool accept = true;
+  std::vector<Eigen::Vector2f> means(m);
+  for (int k = 0; k < m && accept; ++k) {
+    const float lo = k == 0 ? base : cut[k - 1];
+    const float hi = k + 1 < m ? cut[k] : top;
+    const float min_h = k == 0 ? sp.min_lower_height_m : sp.min_upper_height_m;
+    const ColorStats cs = ColorOf(g, core[k], sp);
+    means[k] = cs.mean;
+    accept = hi - lo >= min_h && IsUniform(cs, sp);
+  }
+  for (int k = 0; k < m && accept; ++k) {
+    int ok = 0, all = 0;
+    for (int c : core[k]) {
+      if (!g.chroma_ok[c]) continue;
+      ++all;
+      const float own = (g.chroma[c] - means[k]).squaredNorm();
+      bool closer = true;
+      if (k > 0) closer = closer && own < (g.chroma[c] - means[k - 1]).squaredNorm();
+      if (k + 1 < m) closer = closer && own < (g.chroma[c] - means[k + 1]).squaredNorm();
+      ok += closer;
+    }
+    accept = all > 0 && static_cast<float>(ok) >= sp.color_purity * static_cast<float>(all);
+  }
+  if (sp.trace) {
+    std::fprintf(stderr, "color bands: %zu cells base %.3f top %.3f:", cluster.cells.size(), base, top);
+    for (int k = 0; k < m; ++k) {
+      std::fprintf(stderr, " [%.3f-%.3f (%.2f,%.2f)]", base + bands[k].b0 * kBin,
+                   base + bands[k].b1 * kBin, means[k].x(), means[k].y());
+    }
+    std::fprintf(stderr, "%s\n", accept ? " -> cut" : "");
+  }
+  if (!accept) return {cluster};
+
+  // Cells near a joint go to the adjacent band of the nearer color.
+  std::vector<std::vector<int>> members(m);
+  for (int c : cluster.cells) {
+    const float h = g.height[c];
+    int k = band_of(h);
+    if (g.chroma_ok[c]) {
+      if (k > 0 && h < cut[k - 1] + sp.color_band_m &&
+          (g.chroma[c] - means[k - 1]).squaredNorm() < (g.chroma[c] - means[k]).squaredNorm()) {
+        --k;
+      } else if (k + 1 < m && h > cut[k] - sp.color_band_m &&
+                 (g.chroma[c] - means[k + 1]).squaredNorm() < (g.chroma[c] - means[k]).squaredNorm()) {
+        ++k;
+      }
+    }
+    members[k].push_back(c);
+  }
+  // Connected components per band; small ones (color noise at a joint) join
+  // the neighbour they touch most.
+  std::vector<std::vector<int>> comps;
+  std::vector<int> comp_band;
+  for (int k = 0; k < m; ++k) {
+    for (auto& comp : Components(g, members[k], scratch)) {
+      comps.push_back(std::move(comp));
+      comp_band.push_back(k);
+    }
+  }
+  const int n = static_cast<int>(comps.size());
+  for (int i = 0; i < n; ++i) {
+    for (int c : comps[i]) scratch[c] = i;
+  }
+  std::vector<int> touch(static_cast<size_t>(n) * n, 0);
+  for (int i = 0; i < n; ++i) {
+    for (int c : comps[i]) {
+      const int x = c % g.w, y = c / g.w;
+      const int nbr[2] = {x + 1 < g.w ? c + 1 : -1, y + 1 < g.h ? c + g.w : -1};
+      for (int q : nbr) {
+        if (q < 0) continue;
+        const int j = scratch[q];
+        if (j < 0 || j == i || !g.Connected(c, q)) continue;
+        ++touch[i * n + j];
+        ++touch[j * n + i];
+      }
+    }
+  }
+  for (int i = 0; i < n; ++i) {
+    for (int c : comps[i]) scratch[c] = -1;
+  }
+  UnionFind uf(n);
+  for (int i = 0; i < n; ++i) {
+    if (PartArea(g, comps[i]) >= sp.min_part_area_m2) continue;
+    int best = -1, best_t = 0;
+    for (int j = 0; j < n; ++j) {
+      if (j != i && touch[i * n + j] > best_t) best = j, best_t = touch[i * n + j];
+    }
+    if (best >= 0) uf.Unite(i, best);
+  }
+  std::vector<int> root_part(n, -1);
+  std::vector<Part> parts;
+  std::vector<int> part_band;
+  std::vector<size_t> part_band_cells;
+  for (int i = 0; i < n; ++i) {
+    const int r = uf.Find(i);
+    if (root_part[r] < 0) {
+      root_part[r] = static_cast<int>(parts.size());
+      parts.emplace_back();
+      part_band.push_back(comp_band[i]);
+      part_band_cells.push_back(0);
+    }
+    const int p = root_part[r];
+    parts[p].cells.insert(parts[p].cells.end(), comps[i].begin(), comps[i].end());
+    if (comps[i].size() > part_band_cells[p]) part_band[p] = comp_band[i], part_band_cells[p] = comps[i].size();
+  }
+  std::vector<Part> out;
+  std::vector<int> out_band;
+  for (size_t p = 0; p < parts.size(); ++p) {
+    if (PartArea(g, parts[p].cells) < sp.min_part_area_m2) continue;
+    parts[p].base_height = part_band[p] == 0 ? base : cut[part_band[p] - 1];
+    out.push_back(std::move(parts[p]));
+    out_band.push_back(part_band[p]);
+  }
+  if (out.size() < 2) return {cluster};
+  // A block under a flush one has its top hidden: its footprint covers at
+  // least that of the block on it (support-frame x/y, 2nd-98th percentile).
+  std::vector<Eigen::AlignedBox2f> box(out.size());
+  for (size_t p = 0; p < out.size(); ++p) {
+    std::vector<float> xs, ys;
+    for (int c : out[p].cells) {
+      const Eigen::Vector3f q = g.support_T_camera * g.p[c];
+      xs.push_back(q.x());
+      ys.push_back(q.y());
+    }
+    const size_t lo = xs.size() * 2 / 100, hi = xs.size() * 98 / 100;
+    std::nth_element(xs.begin(), xs.begin() + static_cast<std::ptrdiff_t>(lo), xs.end());
+    const float x0 = xs[lo];
+    std::nth_element(xs.begin(), xs.begin() + static_cast<std::ptrdiff_t>(hi), xs.end());
+    const float x1 = xs[hi];
+    std::nth_element(ys.begin(), ys.begin() + static_cast<std::ptrdiff_t>(lo), ys.end());
+    const float y0 = ys[lo];
+    std::nth_element(ys.begin(), ys.begin() + static_cast<std::ptrdiff_t>(hi), ys.end());
+    const float y1 = ys[hi];
+    box[p] = Eigen::AlignedBox2f(Eigen::Vector2f(x0, y0), Eigen::Vector2f(x1, y1));
+  }
+  // Top band first, so that a block two below gets the footprint of the
+  // whole flush column above it.
+  std::vector<size_t> order(out.size());
+  std::iota(order.begin(), order.end(), size_t{0});
+  std::sort(order.begin(), order.end(), [&](size_t a, size_t b) { return out_band[a] > out_band[b]; });
+  std::vector<Eigen::AlignedBox2f> covered(out.size());
+  for (size_t p : order) {
+    out[p].min_footprint = out_band[p] == m - 1 ? cluster.min_footprint : Eigen::AlignedBox2f();
+    for (size_t q = 0; q < out.size(); ++q) {
+      if (out_band[q] == out_band[p] + 1 && box[q].intersects(box[p])) {
+        out[p].min_footprint.extend(covered[q]);
+      }
+    }
+    covered[p] = box[p];
+    if (!out[p].min_footprint.isEmpty()) covered[p].extend(out[p].min_footprint);
+  }
+  return out;
+}
+
+namespace {
 }  // namespace
 
 std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const SplitParams& sp,
@@ -234,7 +546,7 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
   constexpr float kCutTol = 0.01f;
   constexpr float kContinueBelow = 0.02f;
   const float cos_continuous = std::cos(30.0f * static_cast<float>(M_PI) / 180.0f);
-  static const bool debug = std::getenv("SCENEKB_SEG_DEBUG") != nullptr;
+  const bool debug = sp.trace;
   if (debug) {
     std::fprintf(stderr, "cluster depth %d: %zu cells base %.3f top %.3f area %.4f\n", depth,
                  cluster.cells.size(), base, top, PartArea(g, cluster.cells));
@@ -280,6 +592,7 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
       }
     }
     UnionFind uf(n);
+    std::vector<std::vector<int>> continuing(n);  // lower i -> upper parts it continues into
     // An upper component whose side surface runs on, without a horizontal
     // step, to well below the level is one object with what it continues
     // into (a tall box beside a low one), not something standing on the
@@ -327,7 +640,24 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
                        comps[i].size(), j, comps[j].size(), touch[i * n + j], walks, far,
                        continues ? " -> same object" : "");
         }
-        if (continues) uf.Unite(i, j);
+        if (continues) {
+          uf.Unite(i, j);
+          continuing[i].push_back(j);
+          continue;
+        }
+        // Stacked, but one uniformly colored object with what it stands on
+        // (a toy car's cabin on its body): the same color on both sides.
+        if (sp.color_cues) {
+          const ColorStats cl = ColorOf(g, comps[i], sp), cu = ColorOf(g, comps[j], sp);
+          const bool same = IsUniform(cl, sp) && IsUniform(cu, sp) &&
+                            (cl.mean - cu.mean).norm() < 0.5f * sp.color_step;
+          if (debug) {
+            std::fprintf(stderr, "   pair L%d U%d: colors %.3f apart, uniform %.2f/%.2f%s\n", i, j,
+                         (cl.mean - cu.mean).norm(), cl.uniform, cu.uniform,
+                         same ? " -> same object" : "");
+          }
+          if (same) uf.Unite(i, j);
+        }
       }
     }
     // Slivers go to the neighbour they touch most.
@@ -342,6 +672,29 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
     for (int i = 0; i < n; ++i) {
       for (int c : comps[i]) scratch[c] = -1;
     }
+    // A tall object continuing into a lower component may touch a low one
+    // there: what lies outside the tall object's footprint (the convex hull
+    // of its part above the level, grown by a tolerance) is another object.
+    std::vector<std::vector<int>> extra;  // split off lower components
+    for (int i = 0; i < n_lower; ++i) {
+      if (continuing[i].empty()) continue;
+      std::vector<int> above_cells;
+      for (int j : continuing[i]) above_cells.insert(above_cells.end(), comps[j].begin(), comps[j].end());
+      const std::vector<cv::Point2f> hull = Footprint(g, above_cells);
+      std::vector<int> inside, outside;
+      for (int c : comps[i]) (InFootprint(g, hull, c, sp.footprint_tol_m) ? inside : outside).push_back(c);
+      if (inside.empty() || outside.empty()) continue;
+      std::vector<int> keep = std::move(inside);
+      for (auto& o : Components(g, outside, scratch)) {
+        if (PartArea(g, o) >= sp.min_level_area_m2 && PartArea(g, o) >= sp.min_part_area_m2) {
+          if (debug) std::fprintf(stderr, "   L%d: %zu cells outside the footprint of what continues into it -> own object\n", i, o.size());
+          extra.push_back(std::move(o));
+        } else {
+          keep.insert(keep.end(), o.begin(), o.end());
+        }
+      }
+      comps[i] = std::move(keep);
+    }
     std::vector<int> root_to_part(n, -1);
     std::vector<Part> parts;
     std::vector<bool> has_lower;
@@ -355,6 +708,11 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
       const int pi = root_to_part[r];
       parts[pi].cells.insert(parts[pi].cells.end(), comps[i].begin(), comps[i].end());
       if (i < n_lower) has_lower[pi] = true;
+    }
+    for (auto& e : extra) {
+      parts.emplace_back();
+      parts.back().cells = std::move(e);
+      has_lower.push_back(true);
     }
     if (debug) std::fprintf(stderr, "  cut at %.3f: %d comps (%d lower) -> %zu parts\n", lv.height, n, n_lower, parts.size());
     if (parts.size() < 2) continue;

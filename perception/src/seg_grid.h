@@ -7,6 +7,7 @@
 #include <vector>
 
 #include <Eigen/Core>
+#include <Eigen/Geometry>
 
 namespace scenekb::perception::seg {
 
@@ -22,6 +23,13 @@ struct Grid {
   std::vector<float> up;                 // n . plane normal (1 = horizontal surface facing up)
   std::vector<uint8_t> valid;
   std::vector<uint8_t> candidate;        // object candidate (above the support plane)
+  // Chromaticity (R, G) / (R + G + B) of the cell's pixel block: invariant to
+  // shading under white light. chroma_ok[i] == 0 where the frame has no color
+  // or the block is too dark for a stable estimate.
+  std::vector<Eigen::Vector2f> chroma;
+  std::vector<uint8_t> chroma_ok;
+  // Camera frame to support frame (z up), for footprints.
+  Eigen::Isometry3f support_T_camera = Eigen::Isometry3f::Identity();
   // Distance threshold between grid neighbours: k * z^2.
   float cluster_k = 0.02f;
 
@@ -45,6 +53,23 @@ struct SplitParams {
   float min_upper_height_m = 0.02f;
   float min_dropoff_fraction = 0.15f;
   float min_part_area_m2 = 0.001f;  // parts smaller than this are merged back
+  // Color cues (chromaticity units, see Grid::chroma). Two parts have
+  // different colors when their mean chromaticities are at least
+  // color_step apart; a part is uniform when at least uniform_fraction of its
+  // colored cells lie within uniform_radius of its mean.
+  bool color_cues = true;
+  float color_step = 0.08f;
+  float uniform_radius = 0.05f;
+  float uniform_fraction = 0.8f;
+  // Color step splitting: cells farther than color_band_m from the cut height
+  // must be on the side of their color (at least color_purity of them).
+  float color_band_m = 0.008f;
+  float color_purity = 0.92f;
+  // Touching neighbours: the part of a lower component outside the
+  // footprint of a tall object's upper part (grown by footprint_tol_m) is a
+  // separate object when its visible area is at least min_level_area_m2.
+  float footprint_tol_m = 0.005f;
+  bool trace = false;  // print the splitting decisions to stderr
 };
 
 // One object candidate on the grid (cell indices) with the height of the
@@ -52,6 +77,10 @@ struct SplitParams {
 struct Part {
   std::vector<int> cells;
   float base_height = 0.0f;
+  // Support-frame x/y box the part's footprint covers at least, beyond its
+  // visible cells (the hidden top of a block under a flush one); empty if
+  // nothing is known.
+  Eigen::AlignedBox2f min_footprint;
 };
 
 // Connected components of `cells` (grid neighbours joined by
@@ -65,5 +94,16 @@ std::vector<std::vector<int>> Components(const Grid& g, const std::vector<int>& 
 std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const SplitParams& sp,
                                        std::vector<int>& scratch, int depth = 0,
                                        float min_level = -1e9f);
+
+// Splits a cluster that is a vertical stack of uniformly colored blocks (a
+// flush stack shows no support level, only color boundaries along
+// horizontal lines): the cluster's color profile along the height is cut
+// into bands of one color; when every band is tall enough, uniform, of a
+// color different from its neighbours' and its cells are on the side of
+// their color, each band becomes a part (base_height = the band's bottom,
+// min_footprint = the footprint of the block on it). Otherwise (a printed or
+// one-colored object) the cluster is returned whole.
+std::vector<Part> SplitAtColorSteps(const Grid& g, const Part& cluster, const SplitParams& sp,
+                                    std::vector<int>& scratch);
 
 }  // namespace scenekb::perception::seg

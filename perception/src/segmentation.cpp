@@ -104,6 +104,14 @@ Status Segmenter::Config::Validate() const {
   if (!(horizontal_max_angle_deg > 0 && horizontal_max_angle_deg < 90)) {
     return bad("horizontal_max_angle_deg must be in (0, 90)");
   }
+  if (!(footprint_tolerance_m >= 0)) return bad("footprint_tolerance_m must be >= 0");
+  if (!(color_step > 0) || !(color_uniform_radius > 0)) {
+    return bad("color_step and color_uniform_radius must be > 0");
+  }
+  if (!(color_uniform_fraction > 0 && color_uniform_fraction <= 1) ||
+      !(color_purity > 0 && color_purity <= 1)) {
+    return bad("color_uniform_fraction and color_purity must be in (0, 1]");
+  }
   return Status::Ok();
 }
 
@@ -173,6 +181,30 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
         fmt::format("{}: no valid depth within {:.2f} m", name, config_.max_range_m));
   }
   cloud->is_dense = false;
+  // Chromaticity of each cell's s x s pixel block.
+  if (!frame.color.empty()) {
+    g.chroma.assign(N, Eigen::Vector2f::Zero());
+    g.chroma_ok.assign(N, 0);
+    for (int y = 0; y < g.h; ++y) {
+      for (int x = 0; x < g.w; ++x) {
+        const int i = y * g.w + x;
+        if (!g.valid[i]) continue;
+        int r = 0, gr = 0, b = 0;
+        for (int dy = 0; dy < s; ++dy) {
+          const cv::Vec3b* crow = frame.color.ptr<cv::Vec3b>(y * s + dy);
+          for (int dx = 0; dx < s; ++dx) {
+            const cv::Vec3b& px = crow[x * s + dx];
+            b += px[0], gr += px[1], r += px[2];
+          }
+        }
+        const int sum = r + gr + b;
+        if (sum < 60 * s * s) continue;  // too dark: chromaticity is noise
+        g.chroma[i] = Eigen::Vector2f(static_cast<float>(r), static_cast<float>(gr)) /
+                      static_cast<float>(sum);
+        g.chroma_ok[i] = 1;
+      }
+    }
+  }
 
   // ---- 3. normals ----
   auto normals = std::make_shared<pcl::PointCloud<pcl::Normal>>();
@@ -312,6 +344,14 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   sp.min_lower_height_m = static_cast<float>(config_.min_lower_height_m);
   sp.min_upper_height_m = static_cast<float>(config_.min_upper_height_m);
   sp.min_dropoff_fraction = static_cast<float>(config_.min_level_dropoff_fraction);
+  sp.footprint_tol_m = static_cast<float>(config_.footprint_tolerance_m);
+  sp.color_cues = config_.split_color_steps;
+  sp.color_step = static_cast<float>(config_.color_step);
+  sp.uniform_radius = static_cast<float>(config_.color_uniform_radius);
+  sp.uniform_fraction = static_cast<float>(config_.color_uniform_fraction);
+  sp.color_purity = static_cast<float>(config_.color_purity);
+  sp.trace = config_.trace;
+  g.support_T_camera = res.support.support_T_camera.cast<float>();
   std::vector<int> scratch(N, -1);
   std::vector<seg::Part> parts;
   const double s2 = static_cast<double>(s * s);
@@ -343,10 +383,14 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     return e;
   };
   auto split = [&](seg::Part cl) {
+    std::vector<seg::Part> levels;
     if (config_.split_support_levels) {
-      for (auto& p : seg::SplitAtSupportLevels(g, cl, sp, scratch)) parts.push_back(std::move(p));
+      levels = seg::SplitAtSupportLevels(g, cl, sp, scratch);
     } else {
-      parts.push_back(std::move(cl));
+      levels.push_back(std::move(cl));
+    }
+    for (seg::Part& p : levels) {
+      for (auto& q : seg::SplitAtColorSteps(g, p, sp, scratch)) parts.push_back(std::move(q));
     }
   };
   std::vector<std::pair<seg::Part, Extent>> raised;  // clusters not touching the plane
@@ -466,8 +510,14 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     }
     sg.bbox = cv::Rect(u0, v0, u1 - u0 + 1, v1 - v0 + 1);
     sg.center_camera = centroid / static_cast<double>(idx.size());
-    const float x0 = Percentile(xs, 0.01), x1 = Percentile(xs, 0.99);
-    const float y0 = Percentile(ys, 0.01), y1 = Percentile(ys, 0.99);
+    float x0 = Percentile(xs, 0.01), x1 = Percentile(xs, 0.99);
+    float y0 = Percentile(ys, 0.01), y1 = Percentile(ys, 0.99);
+    if (!parts[k].min_footprint.isEmpty()) {  // hidden under a flush block
+      x0 = std::min(x0, parts[k].min_footprint.min().x());
+      x1 = std::max(x1, parts[k].min_footprint.max().x());
+      y0 = std::min(y0, parts[k].min_footprint.min().y());
+      y1 = std::max(y1, parts[k].min_footprint.max().y());
+    }
     float z0 = Percentile(zs, 0.01);
     const float z1 = Percentile(zs, 0.99);
     // The hidden base: on the plane, or on the support level it was cut at.

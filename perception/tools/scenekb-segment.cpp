@@ -1,5 +1,5 @@
 // scenekb-segment INPUT [--scenario tabletop|ground] [--json] [--png OUT.png]
-//                       [--labels OUT.png]
+//                       [--labels OUT.png] [--frame K] [--trace] [--no-color]
 //
 // Segments one frame and prints the support plane and the segments (centre,
 // size in the support frame, point count). INPUT is an organized PCD file, a
@@ -7,7 +7,10 @@
 // (PNG or TIFF, e.g. a PCL grabber pair), or any source spec of
 // frame_source.h (tum:DIR, pcd:FILE, pair:RGB,DEPTH[,XML], tiff:DIR,
 // render:SCENE.json). --png draws the masks and boxes on the color image;
-// --labels writes a 16-bit label image (0 = none, k = segment k).
+// --labels writes a 16-bit label image (0 = none, k = segment k). --frame K
+// segments the K-th frame of the source (0 = first); --trace prints the
+// splitting decisions (support levels, continuity walks, color bands) to
+// stderr; --no-color turns the color cues off (Config::split_color_steps).
 #include <cstdio>
 #include <filesystem>
 #include <string>
@@ -52,7 +55,8 @@ cv::Scalar ColorOf(int k) {
 int main(int argc, char** argv) {
   CLI::App app{"Segment one RGB-D frame into a support plane and object segments"};
   std::string input, scenario = "tabletop", png, labels_png;
-  bool json = false;
+  bool json = false, trace = false, no_color = false;
+  int frame_index = 0;
   app.add_option("INPUT", input, "organized PCD, TUM directory, RGB,DEPTH[,XML] pair or source spec")
       ->required();
   app.add_option("--scenario", scenario, "tabletop or ground")
@@ -60,6 +64,10 @@ int main(int argc, char** argv) {
   app.add_flag("--json", json, "print JSON");
   app.add_option("--png", png, "write the color image with masks and boxes");
   app.add_option("--labels", labels_png, "write a 16-bit label image (k = segment k)");
+  app.add_option("--frame", frame_index, "segment the K-th frame of the source (0 = first)")
+      ->check(CLI::NonNegativeNumber);
+  app.add_flag("--trace", trace, "print the splitting decisions to stderr");
+  app.add_flag("--no-color", no_color, "do not use color cues for splitting");
   CLI11_PARSE(app, argc, argv);
 
   const std::string spec = SpecOf(input);
@@ -69,12 +77,16 @@ int main(int argc, char** argv) {
     return 1;
   }
   auto frame = (*source)->Next();
+  for (int k = 0; k < frame_index && frame.ok(); ++k) frame = (*source)->Next();
   if (!frame.ok()) {
     std::fprintf(stderr, "scenekb-segment: %s\n", frame.status().ToString().c_str());
     return 1;
   }
-  const sp::Segmenter seg(scenario == "ground" ? sp::Segmenter::Config::Ground()
-                                               : sp::Segmenter::Config::Tabletop());
+  sp::Segmenter::Config config =
+      scenario == "ground" ? sp::Segmenter::Config::Ground() : sp::Segmenter::Config::Tabletop();
+  config.trace = trace;
+  config.split_color_steps = !no_color;
+  const sp::Segmenter seg(config);
   auto r = seg.Segment(*frame);
   if (!r.ok()) {
     std::fprintf(stderr, "scenekb-segment: %s\n", r.status().ToString().c_str());

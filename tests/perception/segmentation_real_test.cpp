@@ -41,13 +41,7 @@ TEST(SegmentationReal, MosdObjectsRecallPrecision) {
   ASSERT_TRUE(in.good());
   const nlohmann::json expected = nlohmann::json::parse(in);
   const double min_iou = expected.at("min_iou");
-  Segmenter::Config cfg = Segmenter::Config::Tabletop();
-  // Developer hooks for comparing settings without rebuilding.
-  if (const char* e = std::getenv("SCENEKB_SEG_SMOOTH")) cfg.normal_smoothing_px = std::stof(e);
-  if (const char* e = std::getenv("SCENEKB_SEG_PCL_NORMALS"); e && *e == '1') {
-    cfg.normals = Segmenter::Config::Normals::kIntegralImage;
-  }
-  Segmenter seg(cfg);
+  Segmenter seg(Segmenter::Config::Tabletop());
   int n_true = 0, n_found = 0, n_segments = 0, n_correct = 0;
   for (const auto& cap : expected.at("captures")) {
     const std::string file = cap.at("file");

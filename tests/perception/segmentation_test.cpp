@@ -6,13 +6,16 @@
 #include <cmath>
 #include <cstdio>
 #include <limits>
+#include <random>
 #include <string>
+#include <vector>
 
 #include <opencv2/core.hpp>
 
 #include "scenekb/perception/renderer.h"
 #include "scenekb/perception/scene_description.h"
 #include "scenekb/perception/segmentation.h"
+#include "support/data.h"
 
 namespace scenekb::perception {
 namespace {
@@ -21,19 +24,18 @@ struct SceneStats {
   int objects = 0, found = 0, size_ok = 0, segments = 0;
 };
 
-// Renders `json`, segments frame 0 and checks every visible true object:
-// one segment with mask IoU >= 0.7 (over pixels with depth), its box size
-// within 1 cm + 10 % (z directly; x/y as the sorted pair, since the support
-// frame's x/y axes may be rotated about z), and the support plane.
-SceneStats CheckScene(const std::string& json) {
+// Renders frame `frame` of a scene, segments it and checks every visible
+// true object: one segment with mask IoU >= 0.7 (over pixels with depth),
+// its box size within 1 cm + 10 % (z directly; x/y as the sorted pair,
+// against the box's extent in the segmenter's support frame; x/y skipped
+// with heights_only), no extra segments, and the support plane.
+SceneStats CheckRendered(const SceneDescription& desc, int frame, bool heights_only = false) {
   SceneStats st;
-  auto scene = ParseScene(json, "test scene");
-  EXPECT_TRUE(scene.ok()) << scene.status().ToString();
-  if (!scene.ok()) return st;
-  auto renderer = Renderer::Create(*scene);
+  const SceneDescription* scene = &desc;
+  auto renderer = Renderer::Create(desc);
   EXPECT_TRUE(renderer.ok()) << renderer.status().ToString();
   if (!renderer.ok()) return st;
-  const RenderedFrame rf = (*renderer)->Render(0);
+  const RenderedFrame rf = (*renderer)->Render(frame);
   const bool ground = scene->scenario == "ground";
   const Segmenter seg(ground ? Segmenter::Config::Ground() : Segmenter::Config::Tabletop());
   auto r = seg.Segment(rf.frame);
@@ -65,10 +67,22 @@ SceneStats CheckScene(const std::string& json) {
     if (best >= 0.7 && bs) {
       ++st.found;
       const Eigen::Vector3d& a = bs->box.size;
-      const Eigen::Vector3d& b = obj.box.size;
+      // The segment's box is axis-aligned in the segmenter's support frame,
+      // whose x axis is the camera's x axis on the plane: rotated about z by
+      // the camera azimuth against the world frame of the truth. Boxes (and
+      // cars) are compared with their footprint's extent in that frame.
+      Eigen::Vector3d b = obj.box.size;
+      if (obj.kind == "box" || obj.kind == "car") {
+        const Eigen::Vector3d cam_x = rf.frame.world_T_camera.linear().col(0);
+        const double theta = obj.yaw_rad - std::atan2(cam_x.y(), cam_x.x());
+        const double c = std::abs(std::cos(theta)), sn = std::abs(std::sin(theta));
+        b.x() = c * obj.size.x() + sn * obj.size.y();
+        b.y() = sn * obj.size.x() + c * obj.size.y();
+      }
       auto ok = [](double got, double want) { return std::abs(got - want) <= 0.01 + 0.1 * want; };
-      const bool good = ok(a.z(), b.z()) && ok(std::max(a.x(), a.y()), std::max(b.x(), b.y())) &&
-                        ok(std::min(a.x(), a.y()), std::min(b.x(), b.y()));
+      const bool good = ok(a.z(), b.z()) &&
+                        (heights_only || (ok(std::max(a.x(), a.y()), std::max(b.x(), b.y())) &&
+                                          ok(std::min(a.x(), a.y()), std::min(b.x(), b.y()))));
       st.size_ok += good;
       // Known gap: the box is fitted to the visible points, so a sphere's or
       // pin's hidden back half makes it short along the view direction
@@ -92,6 +106,13 @@ SceneStats CheckScene(const std::string& json) {
               r->ms_normals + r->ms_planes + r->ms_clusters + r->ms_features);
   EXPECT_EQ(st.segments, st.objects) << scene->name << ": extra segments";
   return st;
+}
+
+SceneStats CheckScene(const std::string& json, bool heights_only = false) {
+  auto scene = ParseScene(json, "test scene");
+  EXPECT_TRUE(scene.ok()) << scene.status().ToString();
+  if (!scene.ok()) return {};
+  return CheckRendered(*scene, 0, heights_only);
 }
 
 const char* kTableHead = R"("scenario":"tabletop",
@@ -135,15 +156,12 @@ TEST(SegmentationRendered, TabletopThreeLevelStack) {
   EXPECT_EQ(s.found, s.objects);
 }
 
-// Known gaps (measured, see the report of issue 3): the two scenes below fail
-// today and are disabled so that they stay visible and runnable
-// (--gtest_also_run_disabled_tests):
-//  - TouchingNeighbours: a tall box touching a low one is kept whole, but
-//    the low box stays merged with the tall box's lower part (IoU 0.42/0.54).
-//  - EightObjects: o5 on a 4 cm box merges with it (the uncovered strip of
-//    the lower top is too thin for a horizontal level), and the toy car's
-//    cabin is cut off its body at the body's top level.
-TEST(SegmentationRendered, DISABLED_TabletopTouchingNeighbours) {
+// Touching neighbours: the low box beside the tall one is split off outside
+// the tall box's footprint. Eight objects: o5 stands flush enough on the 4 cm
+// box o4 that the uncovered strip of o4's top is too thin for a support
+// level (split at the color step instead), and the toy car's cabin on its
+// body is one object (same uniform color on both sides of the level).
+TEST(SegmentationRendered, TabletopTouchingNeighbours) {
   // A tall box touching a low one, and a can touching a box's side.
   const auto s = CheckScene(Table("touching", R"(
     {"id":"low","kind":"box","size":[0.12,0.10,0.05],"position":[-0.16,0.08],"color":"blue"},
@@ -153,7 +171,7 @@ TEST(SegmentationRendered, DISABLED_TabletopTouchingNeighbours) {
   EXPECT_EQ(s.found, s.objects);
 }
 
-TEST(SegmentationRendered, DISABLED_TabletopEightObjects) {
+TEST(SegmentationRendered, TabletopEightObjects) {
   const auto s = CheckScene(Table("eight", R"(
     {"id":"o1","kind":"box","size":[0.08,0.06,0.05],"position":[-0.30,0.00],"color":"red"},
     {"id":"o2","kind":"cylinder","diameter":0.06,"height":0.10,"position":[-0.18,0.05],"color":"green"},
@@ -164,6 +182,87 @@ TEST(SegmentationRendered, DISABLED_TabletopEightObjects) {
     {"id":"o7","kind":"box","size":[0.07,0.07,0.12],"position":[-0.12,0.22],"color":"white"},
     {"id":"o8","kind":"car","size":[0.14,0.07,0.06],"position":[0.12,0.22],"color":"pink"})"));
   EXPECT_EQ(s.found, s.objects);
+}
+
+// Flush stacks: a block on a block of the same footprint shows no support
+// level (the lower top is hidden), only a color boundary along a horizontal
+// line. The example scene over its whole camera arc.
+TEST(SegmentationRendered, FlushStackExampleAllFrames) {
+  auto scene = LoadScene(testing::SourceDir() + "/examples/scenes/tabletop_blocks.json");
+  ASSERT_TRUE(scene.ok()) << scene.status().ToString();
+  auto renderer = Renderer::Create(*scene);
+  ASSERT_TRUE(renderer.ok());
+  const int frames = (*renderer)->frame_count();
+  ASSERT_GE(frames, 2);
+  int objects = 0, found = 0;
+  for (int f = 0; f < frames; ++f) {
+    const SceneStats st = CheckRendered(*scene, f);
+    objects += st.objects;
+    found += st.found;
+  }
+  EXPECT_EQ(found, objects);
+  EXPECT_GE(objects, 3 * frames);
+}
+
+// Seeded flush stacks of two and three blocks of different colors (the
+// paper's palette), random sizes, yaws, small offsets and camera azimuths,
+// on a table and on the ground (sizes x1.8, as in the evaluation suites).
+// Sizes: heights are asserted; the footprint of a box yawed against the
+// view comes out smaller than its axis-aligned extent (the box is fitted to
+// the visible points, 1st-99th percentile), so x/y are printed only.
+std::string FlushStackScene(std::mt19937& rng, bool ground, int index) {
+  static const char* kPalette[] = {"red", "green", "blue", "yellow", "purple", "orange", "white"};
+  std::uniform_real_distribution<double> u(0, 1);
+  std::vector<int> colors = {0, 1, 2, 3, 4, 5, 6};
+  std::shuffle(colors.begin(), colors.end(), rng);
+  const double k = ground ? 1.8 : 1.0;
+  const double sx = (0.05 + 0.03 * u(rng)) * k, sy = (0.05 + 0.03 * u(rng)) * k;
+  const double yaw = -30 + 60 * u(rng);
+  const int levels = index % 3 == 2 ? 3 : 2;
+  std::string objects;
+  for (int l = 0; l < levels; ++l) {
+    const double sz = (0.04 + 0.04 * u(rng)) * k;
+    char buf[400];
+    if (l == 0) {
+      std::snprintf(buf, sizeof buf,
+                    R"({"id":"b0","kind":"box","size":[%.3f,%.3f,%.3f],"position":[%.3f,%.3f],)"
+                    R"("yaw_deg":%.1f,"color":"%s"})",
+                    sx, sy, sz, (u(rng) - 0.5) * 0.1 * k, (u(rng) - 0.5) * 0.06 * k, yaw,
+                    kPalette[colors[l]]);
+    } else {
+      std::snprintf(buf, sizeof buf,
+                    R"(,{"id":"b%d","kind":"box","size":[%.3f,%.3f,%.3f],"on":"b%d",)"
+                    R"("offset":[%.4f,%.4f],"yaw_deg":%.1f,"color":"%s"})",
+                    l, sx, sy, sz, l - 1, (u(rng) - 0.5) * 0.008, (u(rng) - 0.5) * 0.008, yaw,
+                    kPalette[colors[l]]);
+    }
+    objects += buf;
+  }
+  const double az = (-30 + 60 * u(rng)) * M_PI / 180;
+  const double r = ground ? 1.2 : 0.75, h = ground ? 0.6 : 0.5;
+  char head[700];
+  std::snprintf(head, sizeof head,
+                R"({"name":"flush_%s_%d","scenario":"%s","support":%s,)"
+                R"("camera":{"trajectory":{"type":"static","position":[%.3f,%.3f,%.3f],)"
+                R"("look_at":[0,0,%.3f]}},"noise":{"enabled":true,"seed":%d},"objects":[)",
+                ground ? "ground" : "table", index, ground ? "ground" : "tabletop",
+                ground ? R"({"kind":"ground","extent":[5,5],"texture":"noise","texture_scale":0.25})"
+                       : R"({"kind":"table","extent":[1.4,0.9],"texture":"wood","floor":true})",
+                r * std::sin(az), -r * std::cos(az), h, 0.05 * k, 100 + index);
+  return std::string(head) + objects + "]}";
+}
+
+TEST(SegmentationRendered, FlushStacksSeeded) {
+  std::mt19937 rng(20261213);
+  int objects = 0, found = 0;
+  for (int i = 0; i < 12; ++i) {
+    const SceneStats st = CheckScene(FlushStackScene(rng, i >= 6, i), /*heights_only=*/true);
+    objects += st.objects;
+    found += st.found;
+  }
+  std::printf("flush stacks: %d of %d blocks found\n", found, objects);
+  EXPECT_EQ(found, objects);
+  EXPECT_GE(objects, 24);
 }
 
 TEST(SegmentationRendered, GroundObjectsAndStack) {

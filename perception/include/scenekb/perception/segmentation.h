@@ -15,8 +15,9 @@
 //      points above the support plane;
 //   6. clusters not resting on the support plane, too small or too large are
 //      dropped; merged stacks are split at horizontal support levels (the top
-//      face of a lower object that a higher one stands on) and touching
-//      neighbours at surface-normal / depth creases;
+//      face of a lower object that a higher one stands on), touching
+//      neighbours at the footprint of a tall object, and flush stacks at
+//      horizontal color steps (see Config);
 //   7. labels are mapped back to full resolution and each segment gets its
 //      mask, indices, support-frame box, centroid and H-S histogram.
 //
@@ -95,6 +96,30 @@ class Segmenter {
     // at least this fraction of its outline; concave floors (the inside of a
     // bowl or mug) never do.
     double min_level_dropoff_fraction = 0.15;
+    // A tall object that continues below a support level may touch a low
+    // object standing beside it: the part of the lower cluster outside the
+    // tall object's footprint (grown by this) is split off.
+    double footprint_tolerance_m = 0.005;
+
+    // Color cues (chromaticity (R,G)/(R+G+B), which ignores shading). Used
+    // only where the frame has color:
+    //  - flush stacks (a block on an equal-footprint block shows no support
+    //    level): a cluster is cut at a height where the cells below and above
+    //    have different, uniform colors (at least color_step apart, the cells
+    //    away from the cut on the side of their color);
+    //  - a support-level cut between two parts of the same uniform color is
+    //    undone (a toy car's cabin on its body).
+    // So same-colored stacks of uniform color stay one segment; textured
+    // objects (not uniform) are never cut or joined by color.
+    bool split_color_steps = true;
+    double color_step = 0.08;           // chromaticity distance of different colors
+    double color_uniform_radius = 0.05; // a uniform part: most cells within this ...
+    double color_uniform_fraction = 0.8;  // ... fraction of its colored cells
+    double color_purity = 0.92;         // cells on the side of their color
+
+    // Print the splitting decisions (support levels, walks, color steps) to
+    // stderr; for debugging a scene (scenekb-segment --trace).
+    bool trace = false;
 
     // Defaults for a table seen from a robot (tabletop) and for the floor.
     static Config Tabletop();
