@@ -1,21 +1,33 @@
 // scenekb-eval: runs the pipeline on rendered scenario suites and prints the
-// paper's experiments as markdown tables (evaluation.h). With --out DIR it
-// writes each table as .md, a PNG bar chart per table and an annotated
-// frame of one scene (segments, believed ids, relations).
+// paper's experiments (§4) as markdown tables (evaluation.h):
+//   relations  Tables 2/4: P/R/F per relation over N on, N near, N no-relation scenes
+//   unknown    Tables 1/3: shape/color confusion of unknown objects (models of the
+//              paper's known objects trained from rendered views)
+//   moving     Tables 5/6: per-object LINE-MOD type and LINE-MOD&HS color detection
+//              counts over a moving-robot run and the final interpretation
+// With --out DIR the tables are written as .md files; --png DIR (default: the
+// --out DIR) gets a PNG figure per table (bar chart / heat maps) and annotated
+// frames (segments, detections, believed facts).
 //
-//   scenekb-eval [--suite relations|all] [--scenario tabletop|ground|both]
-//                [--scenes N] [--frames F] [--seed S] [--out DIR]
+// Labelled real sequences: --source SPEC --truth FILE runs the pipeline over
+// the source's frames and scores the frames the truth file labels (relations;
+// types/colors when labelled). The truth file format is documented in
+// evaluation.h ("Truth files") and in --help; mOSD's relations.json reads as
+// is (every scene its own capture).
 #include <fmt/format.h>
 
 #include <CLI/CLI.hpp>
+#include <algorithm>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <map>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <random>
 
 #include "scenekb/perception/evaluation.h"
+#include "scenekb/perception/frame_source.h"
 #include "scenekb/perception/pipeline.h"
 #include "scenekb/perception/renderer.h"
 
@@ -23,14 +35,36 @@ using namespace scenekb::perception;
 
 namespace {
 
+constexpr const char* kTruthHelp = R"HELP(
+Truth file (--truth FILE), JSON; one entry per labelled frame:
+  {"scenario": "tabletop"|"ground",      (optional)
+   "independent": false,                 (true: every frame is its own scene)
+   "frames": [                           (or "scenes": implies independent)
+     {"frame": 0 | "file": "x.pcd" | "timestamp": 1305031102.175,
+      "objects": [{"id": "a", "type": "cylinder", "shape": "cylinder", "color": "red",
+                   "bbox_xyxy": [x0, y0, x1, y1] | "bbox": [x, y, w, h]}],
+      "on": [["top", "bottom"]], "near": [["a", "b"]], "clear": ["a"],
+      "on_table": ["a"] | "on_ground": ["a"], "stable": ["a"],
+      "uncertain": ["on(a,b)"]}]}
+  Relation keys that are missing are not scored; objects are matched to the
+  believed objects by image box (the believed box projected, IoU >= 0.3).
+  Example: --source pcd:/work/shared/data/mosd --truth /work/shared/data/mosd/relations.json
+)HELP";
+
 bool WriteText(const std::string& path, const std::string& text) {
   std::ofstream f(path);
   f << text;
   return bool(f);
 }
 
+void Label(cv::Mat& img, const std::string& text, cv::Point at, double scale = 0.45,
+           cv::Scalar color = {0, 0, 0}) {
+  cv::putText(img, text, at, cv::FONT_HERSHEY_SIMPLEX, scale, color, 1, cv::LINE_AA);
+}
+
 // Grouped bar chart: precision, recall, F-score per relation.
-cv::Mat RelationChart(const RelationSuiteResult& r) {
+cv::Mat RelationChart(const std::vector<std::string>& order,
+                      const std::map<std::string, Counts>& counts, const std::string& title) {
   const int w = 720, h = 420, left = 60, bottom = 60, top = 50;
   cv::Mat img(h, w, CV_8UC3, cv::Scalar(255, 255, 255));
   const cv::Scalar colors[3] = {{200, 120, 40}, {60, 160, 60}, {40, 40, 200}};
@@ -41,57 +75,135 @@ cv::Mat RelationChart(const RelationSuiteResult& r) {
   for (int t = 0; t <= 4; ++t) {
     int y = h - bottom - plot_h * t / 4;
     cv::line(img, {left - 4, y}, {w - 20, y}, {220, 220, 220}, 1);
-    cv::putText(img, fmt::format("{:.2f}", t / 4.0), {8, y + 4}, cv::FONT_HERSHEY_SIMPLEX, 0.4,
-                {0, 0, 0}, 1);
+    Label(img, fmt::format("{:.2f}", t / 4.0), {8, y + 4}, 0.4);
   }
-  int groups = int(r.order.size());
+  int groups = int(order.size());
   int gw = (w - left - 30) / std::max(groups, 1);
   for (int g = 0; g < groups; ++g) {
-    const Counts& c = r.counts.at(r.order[g]);
-    double v[3] = {c.precision(), c.recall(), c.f_score()};
-    for (int k = 0; k < 3; ++k) {
-      int x0 = left + g * gw + 10 + k * (gw - 20) / 3;
-      int x1 = x0 + (gw - 20) / 3 - 4;
-      int y = h - bottom - int(plot_h * v[k]);
-      cv::rectangle(img, {x0, y}, {x1, h - bottom}, colors[k], cv::FILLED);
+    auto it = counts.find(order[g]);
+    if (it != counts.end()) {
+      const Counts& c = it->second;
+      double v[3] = {c.precision(), c.recall(), c.f_score()};
+      for (int k = 0; k < 3; ++k) {
+        int x0 = left + g * gw + 10 + k * (gw - 20) / 3;
+        int x1 = x0 + (gw - 20) / 3 - 4;
+        int y = h - bottom - int(plot_h * v[k]);
+        cv::rectangle(img, {x0, y}, {x1, h - bottom}, colors[k], cv::FILLED);
+      }
+    } else {
+      Label(img, "n/a", {left + g * gw + 30, h - bottom - 10});
     }
-    cv::putText(img, r.order[g], {left + g * gw + 10, h - bottom + 20}, cv::FONT_HERSHEY_SIMPLEX,
-                0.5, {0, 0, 0}, 1);
+    Label(img, order[g], {left + g * gw + 10, h - bottom + 20}, 0.5);
   }
   for (int k = 0; k < 3; ++k) {
     cv::rectangle(img, {left + k * 130, 15}, {left + k * 130 + 14, 29}, colors[k], cv::FILLED);
-    cv::putText(img, names[k], {left + k * 130 + 20, 28}, cv::FONT_HERSHEY_SIMPLEX, 0.5,
-                {0, 0, 0}, 1);
+    Label(img, names[k], {left + k * 130 + 20, 28}, 0.5);
   }
-  cv::putText(img,
-              fmt::format("{} relations", r.scenario == Scenario::kGround ? "ground" : "tabletop"),
-              {w - 220, 28}, cv::FONT_HERSHEY_SIMPLEX, 0.5, {0, 0, 0}, 1);
+  Label(img, title, {w - 260, 28}, 0.5);
   return img;
 }
 
-// The last frame of one generated `on` scene with the segments, believed ids
-// and relation facts drawn on it.
-int AnnotatedFrame(Scenario scenario, uint64_t seed, int frames, const std::string& path) {
-  std::mt19937_64 rng(seed);
-  SceneDescription scene =
-      GenerateRelationScene(RelationSceneKind::kOn, scenario, frames, rng, "annotated");
-  auto renderer = Renderer::Create(scene);
-  if (!renderer.ok()) return 1;
-  PipelineConfig config = PipelineConfig::For(scenario);
-  config.learn_unknown = false;
-  auto pipe = Pipeline::Create(config);
-  if (!pipe.ok()) return 1;
-  cv::Mat img;
-  StepResult last;
-  for (int i = 0; i < (*renderer)->frame_count(); ++i) {
-    RenderedFrame rf = (*renderer)->Render(i);
-    auto step = (*pipe)->Process(rf.frame, i);
-    if (step.ok()) last = std::move(*step);
-    img = rf.frame.color.clone();
+// Heat map of counts: one row per object, column groups separated by a gap;
+// the cell shade is the count over the row's total in its group, the count is
+// printed; `extra` (optional) is a last text column.
+struct HeatGroup {
+  std::string title;
+  std::vector<std::string> columns;
+  std::vector<std::vector<int>> values;  // [row][column]
+};
+cv::Mat HeatMap(const std::string& title, const std::vector<std::string>& rows,
+                const std::vector<HeatGroup>& groups, const std::string& extra_title = "",
+                const std::vector<std::string>& extra = {}) {
+  const int cell_w = 62, cell_h = 28, row_label_w = 170, top = 95, gap = 20;
+  const int extra_w = extra.empty() ? 0 : 130;
+  int cols = 0;
+  for (const auto& g : groups) cols += int(g.columns.size());
+  const int w = row_label_w + cols * cell_w + gap * int(groups.size()) + extra_w + 20;
+  const int h = top + int(rows.size()) * cell_h + 20;
+  cv::Mat img(h, w, CV_8UC3, cv::Scalar(255, 255, 255));
+  Label(img, title, {10, 22}, 0.55);
+  for (size_t r = 0; r < rows.size(); ++r) {
+    Label(img, rows[r], {8, top + int(r) * cell_h + 19}, 0.45);
   }
+  int x = row_label_w;
+  for (const auto& g : groups) {
+    Label(img, g.title, {x, 50}, 0.5);
+    for (size_t c = 0; c < g.columns.size(); ++c) {
+      std::string name = g.columns[c].substr(0, 9);
+      Label(img, name, {x + int(c) * cell_w + 3, top - 10}, 0.38);
+    }
+    for (size_t r = 0; r < rows.size() && r < g.values.size(); ++r) {
+      int total = 0;
+      for (int v : g.values[r]) total += v;
+      for (size_t c = 0; c < g.columns.size() && c < g.values[r].size(); ++c) {
+        const int v = g.values[r][c];
+        const double f = total > 0 ? double(v) / total : 0.0;
+        const cv::Scalar shade(255 - 200 * f, 255 - 120 * f, 255 - 30 * f);  // white -> orange-red
+        cv::Rect cell(x + int(c) * cell_w, top + int(r) * cell_h, cell_w - 2, cell_h - 2);
+        cv::rectangle(img, cell, shade, cv::FILLED);
+        Label(img, std::to_string(v), {cell.x + 6, cell.y + 19}, 0.45,
+              f > 0.6 ? cv::Scalar(255, 255, 255) : cv::Scalar(0, 0, 0));
+      }
+    }
+    x += int(g.columns.size()) * cell_w + gap;
+  }
+  if (!extra.empty()) {
+    Label(img, extra_title, {x, 50}, 0.5);
+    for (size_t r = 0; r < rows.size() && r < extra.size(); ++r) {
+      Label(img, extra[r], {x, top + int(r) * cell_h + 19}, 0.45, {120, 40, 0});
+    }
+  }
+  return img;
+}
+
+cv::Mat UnknownFigure(const UnknownSuiteResult& r, const std::string& sname) {
+  HeatGroup shape{"shape", r.shape_columns, {}}, color{"color", r.color_columns, {}};
+  shape.columns.push_back("missed");
+  std::vector<std::string> rows, truth;
+  for (const auto& o : r.objects) {
+    rows.push_back(o);
+    truth.push_back(r.truth_shape.at(o) + "/" + r.truth_color.at(o));
+    std::vector<int> sv, cv_;
+    for (const auto& c : r.shape_columns) {
+      auto it = r.shapes.find(o);
+      sv.push_back(it == r.shapes.end() || !it->second.count(c) ? 0 : it->second.at(c));
+    }
+    sv.push_back(r.missed.at(o));
+    for (const auto& c : r.color_columns) {
+      auto it = r.colors.find(o);
+      cv_.push_back(it == r.colors.end() || !it->second.count(c) ? 0 : it->second.at(c));
+    }
+    shape.values.push_back(sv);
+    color.values.push_back(cv_);
+  }
+  return HeatMap(fmt::format("Unknown objects ({}): trials per reasoned shape and color", sname),
+                 rows, {shape, color}, "truth", truth);
+}
+
+cv::Mat CountFigure(const SequenceResult& r, bool types) {
+  HeatGroup g{types ? "LINE-MOD type detections" : "LINE-MOD&HS color detections",
+              types ? r.type_columns : r.color_columns,
+              {}};
+  std::vector<std::string> rows, interp;
+  for (const auto& o : r.objects) {
+    rows.push_back(o.id);
+    const auto& counts = types ? o.type_counts : o.color_counts;
+    std::vector<int> v;
+    for (const auto& c : g.columns) v.push_back(counts.count(c) ? counts.at(c) : 0);
+    g.values.push_back(v);
+    interp.push_back(!o.believed ? "-" : types ? o.believed_type : o.believed_color);
+  }
+  return HeatMap(types ? "Moving run: types (Table 5)" : "Moving run: colors (Table 6)", rows, {g},
+                 "interpretation", interp);
+}
+
+// A frame with the step's segments and detections drawn on it, and the
+// believed facts in a panel on its right.
+cv::Mat Annotate(const Frame& frame, const StepResult& step) {
+  cv::Mat img = frame.color.clone();
   const cv::Scalar palette[] = {{0, 255, 255}, {255, 0, 255}, {255, 255, 0}, {0, 128, 255}};
   int k = 0;
-  for (const Segment& s : last.segmentation.segments) {
+  for (const Segment& s : step.segmentation.segments) {
     cv::Scalar col = palette[k++ % 4];
     if (!s.mask.empty()) {
       std::vector<std::vector<cv::Point>> contours;
@@ -99,77 +211,263 @@ int AnnotatedFrame(Scenario scenario, uint64_t seed, int frames, const std::stri
       cv::findContours(m, contours, cv::RETR_EXTERNAL, cv::CHAIN_APPROX_SIMPLE);
       cv::drawContours(img, contours, -1, col, 2);
     }
-    cv::rectangle(img, s.bbox, col, 1);
   }
-  for (const Detection& d : last.detections) {
-    cv::putText(img, fmt::format("{} {}", d.shape, d.color), {d.bbox.x, d.bbox.y - 4},
-                cv::FONT_HERSHEY_SIMPLEX, 0.45, {255, 255, 255}, 1);
+  std::map<std::pair<int, int>, int> stacked;  // labels per box corner, stacked upwards
+  for (const Detection& d : step.detections) {
+    if (d.source == DetectionSource::kSegmentation) continue;
+    cv::rectangle(
+        img, d.bbox,
+        d.source == DetectionSource::kLinemodHs ? cv::Scalar(0, 200, 0) : cv::Scalar(0, 140, 255),
+        1);
+    std::string text = fmt::format("{} {} {:.2f}", d.type.empty() ? d.model : d.type,
+                                   d.color.empty() ? "-" : d.color, d.similarity);
+    int n = stacked[{d.bbox.x, d.bbox.y}]++;
+    cv::Point at(d.bbox.x, std::max(12, d.bbox.y - 4 - 13 * n));
+    cv::putText(img, text, at, cv::FONT_HERSHEY_SIMPLEX, 0.4, {0, 0, 0}, 3, cv::LINE_AA);
+    cv::putText(img, text, at, cv::FONT_HERSHEY_SIMPLEX, 0.4, {255, 255, 255}, 1, cv::LINE_AA);
   }
-  int y = 20;
-  for (const auto& f : last.facts) {
+  std::vector<std::string> lines;
+  for (const auto& f : step.facts) {
     if (f.name == "on" || f.name == "near" || f.name == "clear" || f.name == "stable" ||
-        f.name == "on_table" || f.name == "on_ground" || f.name == "type" || f.name == "color") {
-      cv::putText(img, f.ToProlog(), {10, y}, cv::FONT_HERSHEY_SIMPLEX, 0.45, {0, 0, 0}, 2);
-      cv::putText(img, f.ToProlog(), {10, y}, cv::FONT_HERSHEY_SIMPLEX, 0.45, {255, 255, 255}, 1);
-      y += 16;
+        f.name == "on_table" || f.name == "on_ground" || f.name == "type" || f.name == "color" ||
+        f.name == "shape") {
+      lines.push_back(f.ToProlog());
     }
   }
-  return cv::imwrite(path, img) ? 0 : 1;
+  const int columns = std::max(1, int((lines.size() * 14 + img.rows - 30) / (img.rows - 20)));
+  cv::Mat out(img.rows, img.cols + 250 * columns, CV_8UC3, cv::Scalar(255, 255, 255));
+  img.copyTo(out(cv::Rect(0, 0, img.cols, img.rows)));
+  Label(out, fmt::format("step {}: believed facts", step.step), {img.cols + 8, 16}, 0.45,
+        {120, 40, 0});
+  for (size_t i = 0; i < lines.size(); ++i) {
+    int per_column = (img.rows - 30) / 14;
+    int c = int(i) / per_column, r = int(i) % per_column;
+    Label(out, lines[i], {img.cols + 8 + 250 * c, 32 + 14 * r}, 0.4);
+  }
+  return out;
+}
+
+// The last frame of one generated `on` scene, annotated.
+cv::Mat AnnotatedRelationScene(Scenario scenario, uint64_t seed, int frames) {
+  std::mt19937_64 rng(seed);
+  SceneDescription scene =
+      GenerateRelationScene(RelationSceneKind::kOn, scenario, frames, rng, "annotated");
+  auto renderer = Renderer::Create(scene);
+  if (!renderer.ok()) return {};
+  PipelineConfig config = PipelineConfig::For(scenario);
+  config.learn_unknown = false;
+  auto pipe = Pipeline::Create(config);
+  if (!pipe.ok()) return {};
+  cv::Mat img;
+  for (int i = 0; i < (*renderer)->frame_count(); ++i) {
+    RenderedFrame rf = (*renderer)->Render(i);
+    auto step = (*pipe)->Process(rf.frame, i);
+    if (step.ok()) img = Annotate(rf.frame, *step);
+  }
+  return img;
+}
+
+struct Outputs {
+  std::string md_dir, png_dir;
+  int rc = 0;
+  void Table(const std::string& base, const std::string& text) {
+    std::cout << text << "\n";
+    if (!md_dir.empty() && !WriteText(md_dir + "/" + base + ".md", text)) {
+      std::cerr << "scenekb-eval: cannot write " << md_dir << "/" << base << ".md\n";
+      rc = 1;
+    }
+  }
+  void Png(const std::string& base, const cv::Mat& img) {
+    if (png_dir.empty()) return;
+    const std::string path = png_dir + "/" + base + ".png";
+    if (img.empty() || !cv::imwrite(path, img)) {
+      std::cerr << "scenekb-eval: cannot write " << path << "\n";
+      rc = 1;
+    }
+  }
+};
+
+bool MakeDir(const std::string& dir) {
+  if (dir.empty()) return true;
+  std::error_code ec;
+  std::filesystem::create_directories(dir, ec);
+  if (ec) std::cerr << "scenekb-eval: cannot create " << dir << ": " << ec.message() << "\n";
+  return !ec;
+}
+
+int LabelledSequence(const std::string& source_spec, const std::string& truth_path,
+                     const std::string& scenario_opt, const std::string& models, int repeat,
+                     bool independent_flag, Outputs& out) {
+  auto truth = LoadTruthFile(truth_path);
+  if (!truth.ok()) {
+    std::cerr << "scenekb-eval: " << truth.status().ToString() << "\n";
+    return 1;
+  }
+  std::string sname = !truth->scenario.empty() ? truth->scenario
+                      : scenario_opt == "both" ? "tabletop"
+                                               : scenario_opt;
+  auto source = OpenSource(source_spec);
+  if (!source.ok()) {
+    std::cerr << "scenekb-eval: " << source.status().ToString() << "\n";
+    return 1;
+  }
+  SequenceOptions so;
+  so.scenario = sname == "ground" ? Scenario::kGround : Scenario::kTabletop;
+  so.models_dir = models;
+  so.independent = truth->independent || independent_flag;
+  so.repeat = repeat;
+  auto ev = SequenceEvaluator::Create(so);
+  if (!ev.ok()) {
+    std::cerr << "scenekb-eval: " << ev.status().ToString() << "\n";
+    return 1;
+  }
+  int index = 0, bad = 0;
+  cv::Mat annotated;
+  for (;;) {
+    auto frame = (*source)->Next();
+    if (!frame.ok()) {
+      if (frame.status().code() == scenekb::Status::Code::kEndOfStream) break;
+      std::cerr << "scenekb-eval: skipped: " << frame.status().ToString() << "\n";
+      ++bad;
+      ++index;
+      continue;
+    }
+    const TruthFileFrame* tf = FindTruthFrame(*truth, index, *frame);
+    if (scenekb::Status st = (*ev)->Add(*frame, tf ? &tf->label : nullptr); !st.ok()) {
+      std::cerr << "scenekb-eval: " << st.ToString() << "\n";
+      return 1;
+    }
+    if (tf && (*ev)->last_step()) annotated = Annotate(*frame, *(*ev)->last_step());
+    ++index;
+  }
+  SequenceResult r = (*ev)->Finish();
+  std::cout << fmt::format("Source {}: {} frames read ({} unreadable), truth {}\n\n",
+                           (*source)->Describe(), index, bad, truth_path);
+  out.Table("labelled_relations",
+            "## Relations (labelled sequence)\n\n" + SequenceRelationTableMarkdown(r));
+  for (const auto& e : r.relation_errors) std::cerr << "  " << e << "\n";
+  out.Png("labelled_relations",
+          RelationChart(r.relation_order, r.relation_counts, "labelled " + sname));
+  if (!r.type_columns.empty() || !r.color_columns.empty()) {
+    out.Table("labelled_types", "## Types (labelled sequence)\n\n" + TypeTableMarkdown(r));
+    out.Table("labelled_colors", "## Colors (labelled sequence)\n\n" + ColorTableMarkdown(r));
+    out.Png("labelled_types", CountFigure(r, true));
+    out.Png("labelled_colors", CountFigure(r, false));
+  }
+  if (!annotated.empty()) out.Png("labelled_annotated", annotated);
+  return 0;
 }
 
 }  // namespace
 
 int main(int argc, char** argv) {
-  CLI::App app{"scenekb-eval: the paper's experiments on rendered scenario suites"};
-  std::string suite = "relations", scenario = "both", out;
-  int scenes = 20, frames = 4;
+  CLI::App app{
+      "scenekb-eval: the paper's experiments (Tables 1-6) on rendered suites or labelled "
+      "sequences"};
+  app.footer(kTruthHelp);
+  std::string suite = "relations", scenario = "both", out, png, source, truth, models;
+  int scenes = 20, frames = 4, trials = 5, moving_frames = 40, repeat = 3;
+  bool independent = false;
   uint64_t seed = 1;
-  app.add_option("--suite", suite, "relations | all (unknown and moving: not implemented yet)")
-      ->check(CLI::IsMember({"relations", "all"}));
-  app.add_option("--scenario", scenario, "tabletop | ground | both")
+  app.add_option("--suite", suite, "relations (Tables 2/4) | unknown (1/3) | moving (5/6) | all")
+      ->check(CLI::IsMember({"relations", "unknown", "moving", "all"}));
+  app.add_option("--scenario", scenario, "tabletop | ground | both (moving: always ground)")
       ->check(CLI::IsMember({"tabletop", "ground", "both"}));
-  app.add_option("--scenes", scenes, "scenes per kind (on, near, none)")->check(CLI::Range(1, 1000));
-  app.add_option("--frames", frames, "frames per scene")->check(CLI::Range(1, 100));
-  app.add_option("--seed", seed, "RNG seed of the suite");
-  app.add_option("--out", out, "directory for .md tables, PNG figures and an annotated frame");
+  app.add_option("--scenes", scenes, "relations: scenes per kind (on, near, none)")
+      ->check(CLI::Range(1, 1000));
+  app.add_option("--frames", frames, "relations: frames per scene")->check(CLI::Range(1, 100));
+  app.add_option("--trials", trials, "unknown: trials per unknown object")
+      ->check(CLI::Range(1, 1000));
+  app.add_option("--moving-frames", moving_frames, "moving: frames of the robot's run")
+      ->check(CLI::Range(2, 10000));
+  app.add_option("--seed", seed, "RNG seed of the suites");
+  app.add_option("--out", out, "directory for the .md tables (and the PNGs unless --png)");
+  app.add_option("--png", png, "directory for a PNG figure per table and annotated frames");
+  app.add_option("--source", source,
+                 "labelled sequence: tum:DIR | pcd:FILE_OR_DIR | pair:... | render:...");
+  app.add_option("--truth", truth, "labelled sequence: truth file (format below)");
+  app.add_option("--models", models, "labelled sequence: model library directory");
+  app.add_option("--repeat", repeat, "independent frames: steps per frame")
+      ->check(CLI::Range(1, 100));
+  app.add_flag("--independent", independent, "labelled sequence: every frame its own scene");
   CLI11_PARSE(app, argc, argv);
-  if (!out.empty()) {
-    std::error_code ec;
-    std::filesystem::create_directories(out, ec);
-    if (ec) {
-      std::cerr << "scenekb-eval: cannot create " << out << ": " << ec.message() << "\n";
-      return 1;
-    }
+  if (source.empty() != truth.empty()) {
+    std::cerr << "scenekb-eval: --source and --truth go together\n";
+    return 2;
+  }
+  Outputs o{out, png.empty() ? out : png};
+  if (!MakeDir(o.md_dir) || !MakeDir(o.png_dir)) return 1;
+  if (!source.empty()) {
+    int rc = LabelledSequence(source, truth, scenario, models, repeat, independent, o);
+    return rc != 0 ? rc : o.rc;
   }
   std::vector<Scenario> scenarios;
   if (scenario != "ground") scenarios.push_back(Scenario::kTabletop);
   if (scenario != "tabletop") scenarios.push_back(Scenario::kGround);
-  int rc = 0;
+  const bool all = suite == "all";
   for (Scenario sc : scenarios) {
     const std::string sname = sc == Scenario::kGround ? "ground" : "tabletop";
-    RelationSuiteOptions o;
-    o.scenario = sc;
-    o.scenes_per_kind = scenes;
-    o.frames = frames;
-    o.seed = seed;
-    auto r = RunRelationSuite(o);
+    if (all || suite == "unknown") {
+      UnknownSuiteOptions uo = PaperUnknownSuite(sc);
+      uo.trials = trials;
+      uo.seed = seed;
+      auto u = RunUnknownSuite(uo);
+      if (!u.ok()) {
+        std::cerr << "scenekb-eval: " << u.status().ToString() << "\n";
+        return 1;
+      }
+      o.Table("unknown_" + sname,
+              fmt::format("## Unknown objects ({}; paper Table {})\n\n{}", sname,
+                          sc == Scenario::kGround ? 1 : 3, UnknownTableMarkdown(*u)));
+      for (const auto& t : u->trials) {
+        std::cerr << fmt::format(
+            "  {} #{}: segment IoU {:.2f} shape {} ({} {:.2f}) color {} ({} {:.2f}) {}\n", t.object,
+            t.trial, t.segment_iou, t.segmented ? t.shape : "-", t.shape_model, t.shape_similarity,
+            t.segmented ? t.color : "-", t.color_model, t.color_correlation, t.error);
+      }
+      o.Png("unknown_" + sname, UnknownFigure(*u, sname));
+    }
+    if (all || suite == "relations") {
+      RelationSuiteOptions ro;
+      ro.scenario = sc;
+      ro.scenes_per_kind = scenes;
+      ro.frames = frames;
+      ro.seed = seed;
+      auto r = RunRelationSuite(ro);
+      if (!r.ok()) {
+        std::cerr << "scenekb-eval: " << r.status().ToString() << "\n";
+        return 1;
+      }
+      o.Table("relations_" + sname,
+              fmt::format("## Relations ({}; paper Table {})\n\n{}", sname,
+                          sc == Scenario::kGround ? 2 : 4, RelationTableMarkdown(*r)));
+      o.Png("relations_" + sname, RelationChart(r->order, r->counts, sname + " relations"));
+      o.Png("annotated_" + sname, AnnotatedRelationScene(sc, seed, frames));
+    }
+  }
+  if (all || suite == "moving") {
+    MovingRunOptions mo;
+    mo.scene = PaperMovingScene(moving_frames, seed);
+    mo.training.sphere.distances_m = {0.9, 1.2, 1.6};
+    mo.training.sphere.elevations_deg = {15, 28};
+    mo.training.sphere.azimuths = 6;
+    cv::Mat annotated;
+    mo.on_frame = [&](const Frame& frame, const StepResult& step, int index) {
+      if (index == moving_frames / 2) annotated = Annotate(frame, step);
+    };
+    auto r = RunMovingRun(mo);
     if (!r.ok()) {
       std::cerr << "scenekb-eval: " << r.status().ToString() << "\n";
       return 1;
     }
-    std::string table = fmt::format("## Relations ({})\n\n{}", sname, RelationTableMarkdown(*r));
-    std::cout << table << "\n";
-    if (!out.empty()) {
-      std::string base = out + "/relations_" + sname;
-      if (!WriteText(base + ".md", table) || !cv::imwrite(base + ".png", RelationChart(*r))) {
-        std::cerr << "scenekb-eval: cannot write " << base << ".md/.png\n";
-        rc = 1;
-      }
-      if (AnnotatedFrame(sc, seed, frames, out + "/annotated_" + sname + ".png") != 0) {
-        std::cerr << "scenekb-eval: cannot write the annotated frame\n";
-        rc = 1;
-      }
-    }
+    o.Table("moving_types", "## Moving robot: types (paper Table 5)\n\n" + TypeTableMarkdown(*r));
+    o.Table("moving_colors",
+            "## Moving robot: colors (paper Table 6)\n\n" + ColorTableMarkdown(*r));
+    o.Table("moving_relations",
+            "## Moving robot: relations\n\n" + SequenceRelationTableMarkdown(*r));
+    o.Png("moving_types", CountFigure(*r, true));
+    o.Png("moving_colors", CountFigure(*r, false));
+    o.Png("moving_annotated", annotated);
   }
-  return rc;
+  return o.rc;
 }

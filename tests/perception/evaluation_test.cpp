@@ -1,13 +1,23 @@
-// A small relations suite (4 on + 4 near + 4 no-relation scenes per
-// scenario) scored against the renderer's truth; the F-scores must reach the
-// paper's Tables 2/4.
+// The evaluation harness on small suites, scored against the renderer's
+// truth (or mOSD's labels): relations (paper Tables 2/4; F-scores must reach
+// the paper's), unknown objects' shape/color (Tables 1/3), per-object type
+// and color counts with the final interpretation of a moving run (Tables
+// 5/6), and the labelled-sequence path (truth files).
 #include "scenekb/perception/evaluation.h"
 
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 
+#include <fstream>
+#include <iostream>
+#include <nlohmann/json.hpp>
+#include <opencv2/imgproc.hpp>
 #include <random>
 
+#include "scenekb/perception/frame_source.h"
 #include "scenekb/perception/renderer.h"
+#include "support/data.h"
+#include "support/temp_dir.h"
 
 namespace scenekb::perception {
 namespace {
@@ -73,6 +83,234 @@ TEST(RunRelationSuite, TabletopClearNearReachThePaper) { CheckSuite(Scenario::kT
 TEST(RunRelationSuite, GroundClearNearReachThePaper) { CheckSuite(Scenario::kGround, false); }
 TEST(RunRelationSuite, DISABLED_TabletopAllReachThePaper) { CheckSuite(Scenario::kTabletop, true); }
 TEST(RunRelationSuite, DISABLED_GroundAllReachThePaper) { CheckSuite(Scenario::kGround, true); }
+
+// Tables 1/3 on a small suite: the paper's ground library (large black box,
+// beach ball, green and red cylinders), two unknown objects x 3 trials,
+// real segmentation.
+TEST(RunUnknownSuite, SmallBallAndSmallBoxGetTheirShapes) {
+  UnknownSuiteOptions o = PaperUnknownSuite(Scenario::kGround);
+  std::vector<ObjectDesc> unknown;
+  for (const auto& u : o.unknown) {
+    if (u.id == "pink_ball" || u.id == "black_box") unknown.push_back(u);
+  }
+  ASSERT_EQ(unknown.size(), 2u);
+  o.unknown = unknown;
+  o.trials = 3;
+  o.seed = 5;
+  auto r = RunUnknownSuite(o);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  std::cout << UnknownTableMarkdown(*r);
+  EXPECT_EQ(r->trials_run, 6);
+  EXPECT_EQ(r->missed.at("pink_ball") + r->missed.at("black_box"), 0);
+  EXPECT_GE(r->shapes["pink_ball"]["sphere"], 2);
+  EXPECT_GE(r->shapes["black_box"]["prism"], 2);
+  EXPECT_GE(r->shape_accuracy(), 0.66);
+  // The color columns are the known models' colors plus none.
+  EXPECT_EQ(r->color_columns.back(), "none");
+  EXPECT_NE(std::find(r->color_columns.begin(), r->color_columns.end(), "green"),
+            r->color_columns.end());
+}
+
+TEST(RunUnknownSuite, RejectsEmptyLists) {
+  UnknownSuiteOptions o = PaperUnknownSuite(Scenario::kTabletop);
+  o.unknown.clear();
+  EXPECT_FALSE(RunUnknownSuite(o).ok());
+}
+
+// Tables 5/6 on a small moving run: four known objects (models trained from
+// the renderer), the camera driving past them; every object is believed
+// with its true type and color, and its true type is the type its LINE-MOD
+// detections name most often.
+TEST(RunMovingRun, FinalInterpretationMatchesTruth) {
+  SceneDescription full = PaperMovingScene(12, 3);
+  SceneDescription scene = full;
+  scene.objects.clear();
+  for (const auto& o : full.objects) {
+    if (o.id == "red_cylinder" || o.id == "pink_ball" || o.id == "red_pin" ||
+        o.id == "yellow_ball") {
+      scene.objects.push_back(o);
+    }
+  }
+  ASSERT_EQ(scene.objects.size(), 4u);
+  // The robot passes the left part of the layout.
+  scene.trajectory.clear();
+  for (int i = 0; i < 12; ++i) {
+    double x = -0.9 + 1.2 * i / 11;
+    scene.trajectory.push_back(LookAt({x, -1.0, 0.5}, {0.7 * x - 0.1, 0.1, 0.08}));
+  }
+  MovingRunOptions mo;
+  mo.scene = scene;
+  mo.training.sphere.distances_m = {0.9, 1.2, 1.6};
+  mo.training.sphere.elevations_deg = {15, 28};
+  mo.training.sphere.azimuths = 6;
+  int frames_seen = 0;
+  mo.on_frame = [&](const Frame&, const StepResult&, int) { ++frames_seen; };
+  auto r = RunMovingRun(mo);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  std::cout << TypeTableMarkdown(*r) << ColorTableMarkdown(*r);
+  EXPECT_EQ(r->frames, 12);
+  EXPECT_EQ(frames_seen, 12 - r->frame_errors);
+  EXPECT_EQ(r->frame_errors, 0);
+  int rows = 0;
+  for (const auto& o : r->objects) {
+    if (o.id == "(background)") continue;
+    ++rows;
+    EXPECT_TRUE(o.believed) << o.id;
+    EXPECT_EQ(o.believed_type, o.truth_type) << o.id;
+    EXPECT_EQ(o.believed_color, o.truth_color) << o.id;
+    // The true type is detected most often (ties allowed; the paper's beach
+    // ball had equal counts).
+    const int right = o.type_counts.count(o.truth_type) ? o.type_counts.at(o.truth_type) : 0;
+    EXPECT_GT(right, 0) << o.id;
+    for (const auto& [type, n] : o.type_counts) EXPECT_GE(right, n) << o.id << " " << type;
+  }
+  EXPECT_EQ(rows, 4);
+  EXPECT_EQ(r->types_right(), 4);
+  EXPECT_EQ(r->colors_right(), 4);
+  EXPECT_EQ(r->unmatched_believed_final, 0);
+}
+
+TEST(TruthFile, ParsesFramesAndScenesAndNamesErrors) {
+  auto t = ParseTruthFile(R"J({"scenario": "ground", "frames": [
+      {"frame": 2, "objects": [{"id": "a", "type": "pin", "color": "red", "bbox": [10, 20, 30, 40]},
+                              {"id": 7, "bbox_xyxy": [50, 60, 79, 99]}],
+       "on": [["a", 7]], "clear": ["a"], "on_ground": [7], "uncertain": ["near(a, 7)"]},
+      {"timestamp": 12.5}]})J",
+                          "t.json");
+  ASSERT_TRUE(t.ok()) << t.status().ToString();
+  EXPECT_EQ(t->scenario, "ground");
+  EXPECT_FALSE(t->independent);
+  ASSERT_EQ(t->frames.size(), 2u);
+  const FrameLabel& l = t->frames[0].label;
+  ASSERT_EQ(l.objects.size(), 2u);
+  EXPECT_EQ(l.objects[1].id, "7");
+  EXPECT_EQ(l.objects[0].bbox, cv::Rect(10, 20, 30, 40));
+  EXPECT_EQ(l.objects[1].bbox, cv::Rect(50, 60, 30, 40));
+  EXPECT_TRUE(l.relations.labelled);
+  EXPECT_FALSE(l.relations.has_stable);
+  EXPECT_EQ(l.relations.on.at(0), (std::pair<std::string, std::string>{"a", "7"}));
+  EXPECT_EQ(l.relations.on_support, std::vector<std::string>{"7"});
+  EXPECT_EQ(l.relations.uncertain, std::vector<std::string>{"near(a,7)"});
+  EXPECT_FALSE(t->frames[1].label.relations.labelled);
+  Frame f;
+  f.stamp_ns = 12'500'000'000;
+  EXPECT_EQ(FindTruthFrame(*t, 2, Frame{}), &t->frames[0]);
+  EXPECT_EQ(FindTruthFrame(*t, 5, f), &t->frames[1]);
+  EXPECT_EQ(FindTruthFrame(*t, 5, Frame{}), nullptr);
+
+  auto scenes = ParseTruthFile(R"({"scenes": [{"file": "learn6.pcd", "objects": []}]})", "s.json");
+  ASSERT_TRUE(scenes.ok());
+  EXPECT_TRUE(scenes->independent);
+  f.name = "/data/mosd/learn6.pcd";
+  EXPECT_EQ(FindTruthFrame(*scenes, 0, f), &scenes->frames[0]);
+  f.name = "/data/mosd/xlearn6.pcd";
+  EXPECT_EQ(FindTruthFrame(*scenes, 0, f), nullptr);
+
+  for (const char* bad :
+       {"[1]", "{\"frames\": 3}", "{\"frames\": [{\"objects\": []}]}",
+        "{\"frames\": [{\"frame\": 0, \"on\": [[\"a\"]]}]}",
+        "{\"frames\": [{\"frame\": 0, \"objects\": [{\"id\": \"a\", \"bbox\": [1, 2]}]}]}",
+        "{\"frames\": [{\"frame\": 0, \"objects\": [{\"id\": 1}, {\"id\": 1}]}]}", "{nope"}) {
+    auto r = ParseTruthFile(bad, "bad.json");
+    EXPECT_FALSE(r.ok()) << bad;
+    if (!r.ok()) {
+      EXPECT_NE(r.status().message().find("bad.json"), std::string::npos) << bad;
+    }
+  }
+  EXPECT_EQ(LoadTruthFile("/nonexistent/truth.json").status().code(), Status::Code::kNotFound);
+}
+
+// The labelled-sequence path on a rendered scene written as a TUM directory
+// with a truth file of image boxes only (as a human would label a real
+// sequence): the relations found equal the renderer's.
+TEST(SequenceEvaluator, LabelledTumSequenceFromATruthFile) {
+  std::mt19937_64 rng(21);
+  SceneDescription scene =
+      GenerateRelationScene(RelationSceneKind::kNear, Scenario::kTabletop, 4, rng, "near");
+  auto renderer = Renderer::Create(scene);
+  ASSERT_TRUE(renderer.ok());
+  scenekb::testing::TempDir dir("scenekb_eval_test");
+  ASSERT_TRUE(WriteTumDataset(**renderer, dir.path()).ok());
+  nlohmann::json frames = nlohmann::json::array();
+  for (int i = 0; i < (*renderer)->frame_count(); ++i) {
+    RenderedFrame rf = (*renderer)->Render(i);
+    nlohmann::json f = {{"frame", i}, {"objects", nlohmann::json::array()}};
+    for (const auto& o : rf.truth.objects) {
+      cv::Rect b = cv::boundingRect(rf.object_ids == o.label);
+      f["objects"].push_back(
+          {{"id", o.id}, {"color", o.color}, {"bbox", {b.x, b.y, b.width, b.height}}});
+    }
+    if (i == (*renderer)->frame_count() - 1) {
+      const SceneRelations& tr = rf.truth.relations;
+      f["on"] = tr.on;
+      f["near"] = tr.near;
+      f["clear"] = tr.clear;
+      f["on_table"] = tr.on_support;
+    }
+    frames.push_back(f);
+  }
+  auto truth = ParseTruthFile(nlohmann::json{{"frames", frames}}.dump(), "rendered truth");
+  ASSERT_TRUE(truth.ok()) << truth.status().ToString();
+  auto source = OpenSource("tum:" + dir.path());
+  ASSERT_TRUE(source.ok()) << source.status().ToString();
+  SequenceOptions so;
+  so.scenario = Scenario::kTabletop;
+  auto ev = SequenceEvaluator::Create(so);
+  ASSERT_TRUE(ev.ok());
+  int index = 0;
+  for (;; ++index) {
+    auto frame = (*source)->Next();
+    if (!frame.ok()) break;
+    const TruthFileFrame* tf = FindTruthFrame(*truth, index, *frame);
+    ASSERT_NE(tf, nullptr);
+    ASSERT_TRUE((*ev)->Add(*frame, &tf->label).ok());
+  }
+  EXPECT_EQ(index, 4);
+  SequenceResult r = (*ev)->Finish();
+  std::cout << SequenceRelationTableMarkdown(r);
+  for (const auto& e : r.relation_errors) std::cout << e << "\n";
+  EXPECT_EQ(r.labelled_frames, 4);
+  EXPECT_EQ(r.relation_counts.count("stable"), 0u);  // not labelled, not scored
+  EXPECT_EQ(r.relation_counts["near"].tp, 2);
+  EXPECT_EQ(r.relation_counts["near"].fp + r.relation_counts["near"].fn, 0);
+  EXPECT_EQ(r.relation_counts["on_table"].tp, 2);
+  EXPECT_EQ(r.relation_counts["clear"].f_score(), 1.0);
+  EXPECT_EQ(r.unmatched_believed_final, 0);
+}
+
+// mOSD (real, labelled by relations.json, every scene its own capture): the
+// truth file reads as is; the figures measured at 14:45 UTC were on 8/8,
+// on_table 13/13, clear 13/13, near 0 TP / 2 FP (learn6: a 5.3 cm gap, the
+// boxes' gap is below 5 cm along an axis).
+TEST(SequenceEvaluator, MosdRelationsFromTheirLabels) {
+  SCENEKB_REQUIRE_DATA(dir, "mosd");
+  auto truth = LoadTruthFile(dir + "/relations.json");
+  ASSERT_TRUE(truth.ok()) << truth.status().ToString();
+  EXPECT_TRUE(truth->independent);
+  auto source = OpenSource("pcd:" + dir);
+  ASSERT_TRUE(source.ok());
+  SequenceOptions so;
+  so.scenario = Scenario::kTabletop;
+  so.independent = true;
+  auto ev = SequenceEvaluator::Create(so);
+  ASSERT_TRUE(ev.ok());
+  int index = 0, labelled = 0;
+  for (;; ++index) {
+    auto frame = (*source)->Next();
+    if (!frame.ok()) break;
+    const TruthFileFrame* tf = FindTruthFrame(*truth, index, *frame);
+    labelled += tf != nullptr;
+    ASSERT_TRUE((*ev)->Add(*frame, tf ? &tf->label : nullptr).ok());
+  }
+  EXPECT_EQ(labelled, 8);
+  SequenceResult r = (*ev)->Finish();
+  std::cout << SequenceRelationTableMarkdown(r);
+  for (const auto& e : r.relation_errors) std::cout << e << "\n";
+  EXPECT_EQ(r.frame_errors, 0);
+  EXPECT_GE(r.relation_counts["on"].f_score(), 0.92);        // paper Table 4: 0.97
+  EXPECT_GE(r.relation_counts["on_table"].f_score(), 0.95);  // 0.99
+  EXPECT_GE(r.relation_counts["clear"].f_score(), 0.95);     // 0.99
+}
 
 }  // namespace
 }  // namespace scenekb::perception
