@@ -10,9 +10,9 @@
 #
 # By default the model library starts empty, so every object is an unknown
 # found by segmentation and a model is learned for it (paper §3.2); with
-# --with-models the scene's objects are first trained as known models (known
-# issue: with models, LINE-MOD matches on a stack currently fuse the stack
-# into one object — see the issue notes).
+# --with-models the scene's objects are first trained as known models (the
+# yellow block under the green cube is then mostly hidden, matches below the
+# 90 % tabletop threshold and is learned as an unknown prism).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 root=$(pwd)

@@ -1,5 +1,8 @@
 #include "scenekb/perception/pipeline.h"
 
+#include "scenekb/perception/training.h"
+
+#include <algorithm>
 #include <chrono>
 #include <utility>
 
@@ -34,9 +37,10 @@ Result<std::unique_ptr<Pipeline>> Pipeline::Create(const PipelineConfig& config)
   if (Status st = config.segmentation.Validate(); !st.ok()) return st;
   if (Status st = config.recognition.Validate(); !st.ok()) return st;
   if (config.learn_after_frames < 1 || !(config.pending_match_m > 0) ||
-      config.pending_forget_frames < 1) {
+      config.pending_forget_frames < 1 || config.max_learned_views < 1) {
     return Status::InvalidArgument(
-        "pipeline: learn_after_frames, pending_match_m and pending_forget_frames must be positive");
+        "pipeline: learn_after_frames, pending_match_m, pending_forget_frames and "
+        "max_learned_views must be positive");
   }
   auto world = WorldModel::Create(config.world);
   if (!world.ok()) return world.status();
@@ -59,10 +63,12 @@ Pipeline::Pipeline(const PipelineConfig& config, WorldModel world)
       reasoner_(config.unknown),
       world_(std::move(world)) {}
 
-int Pipeline::FindPending(const Eigen::Vector3d& position_world) const {
+int Pipeline::FindPending(const Eigen::Vector3d& position_world, double max_distance,
+                          const std::vector<char>& taken) const {
   int best = -1;
-  double best_d = config_.pending_match_m;
+  double best_d = max_distance;
   for (size_t i = 0; i < pending_.size(); ++i) {
+    if (i < taken.size() && taken[i]) continue;
     double d = (pending_[i].position_world - position_world).norm();
     if (d <= best_d) {
       best_d = d;
@@ -70,6 +76,20 @@ int Pipeline::FindPending(const Eigen::Vector3d& position_world) const {
     }
   }
   return best;
+}
+
+bool Pipeline::AddLearnedViews(const Frame& frame, const Segment& segment,
+                               const std::string& name) {
+  auto current = library_.Find(name);
+  if (!current || static_cast<int>(current->views.size()) >= config_.max_learned_views) return false;
+  ObjectModel grown = *current;
+  for (double scale : config_.unknown.scales) {
+    if (static_cast<int>(grown.views.size()) >= config_.max_learned_views) break;
+    auto view = ExtractModelView(frame.color, frame.depth, segment.mask, config_.unknown.linemod, scale);
+    if (view.ok()) grown.views.push_back(std::move(view).value());
+  }
+  if (grown.views.size() == current->views.size()) return false;
+  return library_.Add(std::move(grown), /*replace=*/true).ok();
 }
 
 Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
@@ -94,7 +114,7 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
       auto model = library_.Find(d.model);
       // A learned model names an object whose type nobody told us: it keeps
       // its reasoned shape and color but asserts no type (DESIGN.md step 5).
-      if (model && model->learned) d.type.clear();
+      if (model && model->learned) d.type = "unknown";
       out.detections.push_back(std::move(d));
     }
   }
@@ -106,6 +126,7 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
   // Index into pending_ per segment id (-1: none); indices, because
   // pending_ grows while we go.
   std::vector<int> pending_of_segment(out.segmentation.segments.size() + 1, -1);
+  std::vector<char> taken(pending_.size(), 0);  // pending unknowns matched this frame
   for (int id : unexplained) {
     const Segment* s = nullptr;
     for (const auto& cand : out.segmentation.segments) {
@@ -113,7 +134,11 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
     }
     if (!s) continue;
     Eigen::Vector3d pw = SegmentWorldCenter(frame, *s);
-    int index = FindPending(pw);
+    // The same pending unknown lies within pending_match_m and within half
+    // the segment's smallest extent (a cube on a block has its centre
+    // 5.5 cm above the block's: two objects), and serves one segment a frame.
+    const double reach = std::min(config_.pending_match_m, 0.5 * s->box.size.minCoeff());
+    int index = FindPending(pw, reach, taken);
     if (index < 0) {
       PendingUnknown fresh;
       fresh.position_world = pw;
@@ -125,16 +150,25 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
       pending_.push_back(std::move(fresh));
       index = static_cast<int>(pending_.size()) - 1;
     }
+    if (taken.size() < pending_.size()) taken.resize(pending_.size(), 0);
+    taken[index] = 1;
     PendingUnknown* p = &pending_[index];
     if (p->last_step != step) ++p->sightings;
     p->last_step = step;
     p->position_world = 0.7 * p->position_world + 0.3 * pw;
     if (config_.learn_unknown && !p->learn_failed && p->sightings >= config_.learn_after_frames) {
-      auto learned = reasoner_.Learn(frame, *s, library_);
-      if (learned.ok()) {
+      if (!p->model.empty()) {
+        // Learned before, unexplained from this view: grow its model.
+        if (AddLearnedViews(frame, *s, p->model)) {
+          out.grown.push_back(p->model);
+          (void)recognizer_.SetModels(library_);
+        }
+        p->sightings = 0;
+      } else if (auto learned = reasoner_.Learn(frame, *s, library_); learned.ok()) {
         out.learned.push_back(learned->model.name);
         (void)recognizer_.SetModels(library_);
-        p->sightings = -1;  // marks "learned": removed below
+        p->model = learned->model.name;
+        p->sightings = 0;
       } else {
         p->learn_failed = true;  // e.g. too few features: stays a segment-only unknown
       }
@@ -160,8 +194,10 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
     }
     out.detections.push_back(std::move(d));
   }
+  // Learned unknowns are kept (one per learned model); the others are
+  // forgotten when not seen for a while.
   std::erase_if(pending_, [&](const PendingUnknown& p) {
-    return p.sightings < 0 || step - p.last_step > config_.pending_forget_frames;
+    return p.model.empty() && step - p.last_step > config_.pending_forget_frames;
   });
   out.timings.unknown_ms = MsSince(t0);
 

@@ -88,6 +88,7 @@ void PerceptionProducer::Run(prolog::KnowledgeBase* kb, const std::atomic<bool>*
       continue;
     }
     for (const auto& name : result->learned) spdlog::info("learned a model: {}", name);
+    for (const auto& name : result->grown) spdlog::info("learned model {}: more views", name);
     // Replays keep the recording's stamps (0 is a valid first stamp); a live
     // camera without stamps gets the time since start.
     double stamp_s = (frame->stamp_ns > 0 || total)

@@ -128,3 +128,42 @@ INSTANTIATE_TEST_SUITE_P(Models, PipelineWithModels,
                          [](const auto& info) { return info.param.size() == 3 ? "all" : "only_a"; });
 
 }  // namespace
+
+// Lifelong learning (paper §3.2) with an empty library: every object is an
+// unknown, learned once — a learned object seen again from a view its
+// templates miss grows its own model instead of becoming a second unknown_N.
+// Two passes of the arc (there and back) see every object from 8 views.
+TEST(PipelineLearning, EachUnknownObjectIsLearnedOnce) {
+  auto scene = sp::LoadScene(Scene("blocks_stack.json"));
+  ASSERT_TRUE(scene.ok()) << scene.status().ToString();
+  scenekb::testing::TempDir dir("scenekb_pipeline_learn");
+  auto renderer = sp::Renderer::Create(*scene);
+  ASSERT_TRUE(renderer.ok());
+  auto config = sp::PipelineConfig::For(sp::Scenario::kTabletop);
+  config.models_dir = dir.path();
+  auto pipeline = sp::Pipeline::Create(config);
+  ASSERT_TRUE(pipeline.ok()) << pipeline.status().ToString();
+
+  const int n = (*renderer)->frame_count();
+  sp::FactSet facts;
+  int learned = 0;
+  for (int k = 0; k < 2 * n; ++k) {
+    const int i = k < n ? k : 2 * n - 1 - k;
+    auto step = (*pipeline)->Process((*renderer)->Render(i).frame, k + 1);
+    ASSERT_TRUE(step.ok()) << step.status().ToString();
+    learned += static_cast<int>(step->learned.size());
+    facts = step->facts;
+  }
+  const size_t truth_objects = (*renderer)->objects().size();
+  EXPECT_EQ(learned, static_cast<int>(truth_objects));
+  EXPECT_EQ((*pipeline)->library().size(), truth_objects);
+  // The learned models were saved: a fresh library loads them all.
+  sp::ModelLibrary reloaded;
+  ASSERT_TRUE(reloaded.Load(dir.path()).ok());
+  EXPECT_EQ(reloaded.size(), truth_objects);
+  const auto objects = ObjectsOf(facts);
+  EXPECT_EQ(objects.size(), truth_objects);
+  for (const sp::ObjectTruth& t : (*renderer)->objects()) {
+    EXPECT_TRUE(Nearest(objects, t).has_value()) << "no believed object at true " << t.id;
+  }
+}

@@ -11,8 +11,11 @@
 // (templates from the segment's mask, HS histogram), added to the library
 // (saved when the library has a directory) and given to the recognizer, so
 // it is recognised as itself from then on. Detections of learned models keep
-// their model's shape and color but assert no type, so the object stays
-// unknown/1 with an `unknown_N` id.
+// their model's shape and color and vote the type `unknown`, so the object
+// stays unknown/1 with an `unknown_N` id. A learned unknown stays remembered at its
+// position: when a view its templates miss leaves it unexplained again, the
+// new views are added to its model (up to max_learned_views) instead of
+// learning a second model for the same object.
 //
 // Thread-safety: none; one thread calls Process(). The model library is
 // owned by the pipeline.
@@ -50,7 +53,13 @@ struct PipelineConfig {
   bool learn_unknown = true;
   int learn_after_frames = 3;         // sightings of a pending unknown before learning
   double pending_match_m = 0.06;      // world-frame distance that is the same pending unknown
+                                      // (capped at half the segment's smallest extent)
   int pending_forget_frames = 30;     // drop pending unknowns not seen for this long
+  // A learned unknown that is again unexplained (seen from a view its
+  // templates do not cover) gets this frame's views added to ITS model, every
+  // learn_after_frames sightings, up to this many views in all — it is not
+  // learned a second time as a new unknown_N.
+  int max_learned_views = 24;
 
   // Defaults of the paper for the scenario (thresholds 90 % / 80 %, ...).
   static PipelineConfig For(Scenario scenario);
@@ -66,6 +75,7 @@ struct StepResult {
   SegmentationResult segmentation;
   std::vector<Detection> detections;   // all sources, as given to the world model
   std::vector<std::string> learned;    // names of models learned in this step
+  std::vector<std::string> grown;      // learned models that got more views in this step
   FactSet facts;                       // the believed facts after this step
   StepTimings timings;
 };
@@ -93,11 +103,16 @@ class Pipeline {
     int sightings = 0;
     int64_t last_step = 0;
     bool learn_failed = false;
+    std::string model;  // learned model's name ("" = not learned yet)
   };
 
   Pipeline(const PipelineConfig& config, WorldModel world);
-  // Index of the pending unknown nearest to the position, or -1.
-  int FindPending(const Eigen::Vector3d& position_world) const;
+  // Index of the pending unknown nearest to the position within
+  // max_distance and not taken, or -1.
+  int FindPending(const Eigen::Vector3d& position_world, double max_distance,
+                  const std::vector<char>& taken) const;
+  // Adds the segment's views to the learned model `name`; true if it grew.
+  bool AddLearnedViews(const Frame& frame, const Segment& segment, const std::string& name);
 
   PipelineConfig config_;
   Segmenter segmenter_;
