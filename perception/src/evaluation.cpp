@@ -115,8 +115,7 @@ SceneDescription GenerateRelationScene(RelationSceneKind kind, Scenario scenario
       double gap = Uniform(rng, 0.015, 0.035);
       double x0 = Uniform(rng, -0.05, 0.05) * s;
       a.position = {x0 - a.size.x() / 2 - gap / 2, Uniform(rng, -0.01, 0.01), 0};
-      b.position = {x0 + b.size.x() / 2 + gap / 2, a.position.y() + Uniform(rng, -0.01, 0.01),
-                    0};
+      b.position = {x0 + b.size.x() / 2 + gap / 2, a.position.y() + Uniform(rng, -0.01, 0.01), 0};
       add(a);
       add(b);
       break;
@@ -139,7 +138,8 @@ SceneDescription GenerateRelationScene(RelationSceneKind kind, Scenario scenario
   double from = Uniform(rng, -15, 0), to = from + 12;
   for (int i = 0; i < frames; ++i) {
     double a = (from + (frames > 1 ? (to - from) * i / (frames - 1) : 0)) * M_PI / 180;
-    Eigen::Vector3d p = center + Eigen::Vector3d(radius * std::sin(a), -radius * std::cos(a), height);
+    Eigen::Vector3d p =
+        center + Eigen::Vector3d(radius * std::sin(a), -radius * std::cos(a), height);
     scene.trajectory.push_back(LookAt(p, center));
   }
   return scene;
@@ -163,7 +163,8 @@ Result<RelationSuiteResult> RunRelationSuite(const RelationSuiteOptions& options
   for (RelationSceneKind kind : kinds) {
     for (int n = 0; n < options.scenes_per_kind; ++n) {
       std::string name = fmt::format("{}_{}", RelationSceneKindName(kind), n);
-      SceneDescription scene = GenerateRelationScene(kind, options.scenario, options.frames, rng, name);
+      SceneDescription scene =
+          GenerateRelationScene(kind, options.scenario, options.frames, rng, name);
       auto renderer_r = Renderer::Create(scene);
       if (!renderer_r.ok()) return renderer_r.status();
       const Renderer& renderer = **renderer_r;
@@ -221,8 +222,16 @@ Result<RelationSuiteResult> RunRelationSuite(const RelationSuiteOptions& options
       for (int a : rel.stable) got["stable"].insert(fmt::format("stable({})", names[a]));
       for (int a : rel.on_support) got[support].insert(fmt::format("{}({})", support, names[a]));
       for (int a : rel.clear) got["clear"].insert(fmt::format("clear({})", names[a]));
-      for (auto [a, b] : rel.near) got["near"].insert(fmt::format("near({},{})", names[a], names[b]));
+      for (auto [a, b] : rel.near)
+        got["near"].insert(fmt::format("near({},{})", names[a], names[b]));
       const SceneRelations& tr = renderer.relations();
+      for (auto [a, st] : rel.stability) {
+        auto it = tr.stability.find(names[a]);
+        outcome.stability.push_back(
+            it == tr.stability.end()
+                ? fmt::format("stability({}) {:.2f} (no truth)", names[a], st)
+                : fmt::format("stability({}) {:.2f} (truth {:.2f})", names[a], st, it->second));
+      }
       for (const auto& [a, b] : tr.on) want["on"].insert(fmt::format("on({},{})", a, b));
       for (const auto& a : tr.stable) want["stable"].insert(fmt::format("stable({})", a));
       for (const auto& a : tr.on_support) want[support].insert(fmt::format("{}({})", support, a));
@@ -248,8 +257,7 @@ Result<RelationSuiteResult> RunRelationSuite(const RelationSuiteOptions& options
       result.scenes.push_back(std::move(outcome));
     }
   }
-  result.seconds =
-      std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  result.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return result;
 }
 
@@ -269,8 +277,8 @@ std::string RelationTableMarkdown(const RelationSuiteResult& result) {
   out += "|---|---:|---:|---:|---:|---:|---:|\n";
   for (const auto& key : result.order) {
     const Counts& c = result.counts.at(key);
-    out += fmt::format("| {} | {} | {} | {} | {:.3f} | {:.3f} | {:.3f} |\n", key, c.tp, c.fp,
-                       c.fn, c.precision(), c.recall(), c.f_score());
+    out += fmt::format("| {} | {} | {} | {} | {:.3f} | {:.3f} | {:.3f} |\n", key, c.tp, c.fp, c.fn,
+                       c.precision(), c.recall(), c.f_score());
   }
   return out;
 }

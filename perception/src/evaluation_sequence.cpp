@@ -221,6 +221,7 @@ struct SequenceEvaluator::Impl {
 
   void ScoreRelations(const Frame& frame, const FrameLabel& label) {
     const WorldModel& world = pipe->world();
+    ++result.relation_frames;
     std::vector<std::string> names = MatchBelieved(world, frame, label, options);
     for (size_t b = 0; b < names.size(); ++b) {
       if (names[b].empty()) names[b] = fmt::format("unmatched_{}", b);
@@ -569,7 +570,8 @@ std::string ColorTableMarkdown(const SequenceResult& r) {
 }
 
 std::string SequenceRelationTableMarkdown(const SequenceResult& r) {
-  std::string out = fmt::format("Relations over {} labelled frames\n\n", r.labelled_frames);
+  std::string out = fmt::format("Relations scored on {} of {} labelled frames\n\n",
+                                r.relation_frames, r.labelled_frames);
   out += "| relation | TP | FP | FN | precision | recall | F-score |\n";
   out += "|---|---:|---:|---:|---:|---:|---:|\n";
   for (const auto& key : r.relation_order) {

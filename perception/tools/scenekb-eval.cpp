@@ -365,7 +365,7 @@ int main(int argc, char** argv) {
       "scenekb-eval: the paper's experiments (Tables 1-6) on rendered suites or labelled "
       "sequences"};
   app.footer(kTruthHelp);
-  std::string suite = "relations", scenario = "both", out, png, source, truth, models;
+  std::string suite = "relations", scenario = "both", out, png, source, truth, models, scene_file;
   int scenes = 20, frames = 4, trials = 5, moving_frames = 40, repeat = 3;
   bool independent = false;
   uint64_t seed = 1;
@@ -380,6 +380,10 @@ int main(int argc, char** argv) {
       ->check(CLI::Range(1, 1000));
   app.add_option("--moving-frames", moving_frames, "moving: frames of the robot's run")
       ->check(CLI::Range(2, 10000));
+  app.add_option(
+      "--scene", scene_file,
+      "moving: a scene JSON instead of the paper's 10-object run (models are trained for "
+      "its objects, its trajectory rendered)");
   app.add_option("--seed", seed, "RNG seed of the suites");
   app.add_option("--out", out, "directory for the .md tables (and the PNGs unless --png)");
   app.add_option("--png", png, "directory for a PNG figure per table and annotated frames");
@@ -441,16 +445,31 @@ int main(int argc, char** argv) {
       o.Table("relations_" + sname,
               fmt::format("## Relations ({}; paper Table {})\n\n{}", sname,
                           sc == Scenario::kGround ? 2 : 4, RelationTableMarkdown(*r)));
+      for (const auto& s : r->scenes) {
+        for (const auto& e : s.false_positives) std::cerr << "  " << s.name << ": FP " << e << "\n";
+        for (const auto& e : s.false_negatives) std::cerr << "  " << s.name << ": FN " << e << "\n";
+        for (const auto& e : s.stability) std::cerr << "  " << s.name << ": " << e << "\n";
+      }
       o.Png("relations_" + sname, RelationChart(r->order, r->counts, sname + " relations"));
       o.Png("annotated_" + sname, AnnotatedRelationScene(sc, seed, frames));
     }
   }
   if (all || suite == "moving") {
     MovingRunOptions mo;
-    mo.scene = PaperMovingScene(moving_frames, seed);
-    mo.training.sphere.distances_m = {0.9, 1.2, 1.6};
-    mo.training.sphere.elevations_deg = {15, 28};
-    mo.training.sphere.azimuths = 6;
+    if (scene_file.empty()) {
+      mo.scene = PaperMovingScene(moving_frames, seed);
+      mo.training.sphere.distances_m = {0.9, 1.2, 1.6};
+      mo.training.sphere.elevations_deg = {15, 28};
+      mo.training.sphere.azimuths = 6;
+    } else {
+      auto scene = LoadScene(scene_file);
+      if (!scene.ok()) {
+        std::cerr << "scenekb-eval: " << scene.status().ToString() << "\n";
+        return 1;
+      }
+      mo.scene = std::move(scene).value();
+      moving_frames = int(mo.scene.trajectory.size());
+    }
     cv::Mat annotated;
     mo.on_frame = [&](const Frame& frame, const StepResult& step, int index) {
       if (index == moving_frames / 2) annotated = Annotate(frame, step);
@@ -460,6 +479,7 @@ int main(int argc, char** argv) {
       std::cerr << "scenekb-eval: " << r.status().ToString() << "\n";
       return 1;
     }
+    if (!scene_file.empty()) std::cout << "Scene " << scene_file << "\n\n";
     o.Table("moving_types", "## Moving robot: types (paper Table 5)\n\n" + TypeTableMarkdown(*r));
     o.Table("moving_colors",
             "## Moving robot: colors (paper Table 6)\n\n" + ColorTableMarkdown(*r));

@@ -50,12 +50,15 @@ TEST(RunRelationSuite, RejectsBadOptions) {
   EXPECT_FALSE(RunRelationSuite(o).ok());
 }
 
-// `strict`: also the paper's on (0.92) and on_table/on_ground (0.98). KNOWN
-// GAP (13:05 UTC, issue 6 note): without models the pipeline believes a
-// stack of two objects as ONE object, so on/stable are never found (F = 0)
-// and on_support has F = 0.84; those thresholds are in the DISABLED_ tests
-// below until the segmentation/world model separates stacks.
-void CheckSuite(Scenario sc, bool strict) {
+// The paper's F-scores (Tables 2/4) on a small suite (4 on + 4 near + 4
+// no-relation scenes). Enabled at 14:35 UTC once the segmenter split stacks
+// (f2d33d0) and the world model kept them apart (b5bc892): all relations
+// 1.000 on this suite. `stable` is printed but not asserted: over the full
+// 20-scene suites its recall is 0.55 (tabletop) / 0.40 (ground), below the
+// paper's 0.94 — the believed stability is systematically lower than the
+// truth (e.g. 0.37 vs 0.95: the lower object's box comes from its visible
+// points only, so its footprint is short under the object on it).
+void CheckSuite(Scenario sc, double on, double support_f, double clear, double near) {
   RelationSuiteOptions o;
   o.scenario = sc;
   o.scenes_per_kind = 4;
@@ -67,22 +70,24 @@ void CheckSuite(Scenario sc, bool strict) {
   for (const auto& s : r->scenes) {
     for (const auto& fp : s.false_positives) std::cout << s.name << " FP " << fp << "\n";
     for (const auto& fn : s.false_negatives) std::cout << s.name << " FN " << fn << "\n";
+    for (const auto& st : s.stability) std::cout << s.name << " " << st << "\n";
   }
   const std::string support = SupportPredicate(sc);
   // Every relation occurred in the truth, so the scores are not vacuous.
   for (const auto& key : r->order) EXPECT_GT(r->counts.at(key).tp + r->counts.at(key).fn, 0) << key;
-  if (strict) {
-    EXPECT_GE(r->counts.at("on").f_score(), 0.92);
-    EXPECT_GE(r->counts.at(support).f_score(), 0.98);
-  }
-  EXPECT_GE(r->counts.at("clear").f_score(), 0.98);
-  EXPECT_GE(r->counts.at("near").f_score(), 0.99);
+  EXPECT_GE(r->counts.at("on").f_score(), on);
+  EXPECT_GE(r->counts.at(support).f_score(), support_f);
+  EXPECT_GE(r->counts.at("clear").f_score(), clear);
+  EXPECT_GE(r->counts.at("near").f_score(), near);
 }
 
-TEST(RunRelationSuite, TabletopClearNearReachThePaper) { CheckSuite(Scenario::kTabletop, false); }
-TEST(RunRelationSuite, GroundClearNearReachThePaper) { CheckSuite(Scenario::kGround, false); }
-TEST(RunRelationSuite, DISABLED_TabletopAllReachThePaper) { CheckSuite(Scenario::kTabletop, true); }
-TEST(RunRelationSuite, DISABLED_GroundAllReachThePaper) { CheckSuite(Scenario::kGround, true); }
+// Paper Table 4 (tabletop) and Table 2 (ground) F-scores.
+TEST(RunRelationSuite, TabletopReachesThePaper) {
+  CheckSuite(Scenario::kTabletop, 0.9744, 0.9901, 0.9901, 1.0);
+}
+TEST(RunRelationSuite, GroundReachesThePaper) {
+  CheckSuite(Scenario::kGround, 0.9231, 0.9806, 0.9806, 1.0);
+}
 
 // Tables 1/3 on a small suite: the paper's ground library (large black box,
 // beach ball, green and red cylinders), two unknown objects x 3 trials,

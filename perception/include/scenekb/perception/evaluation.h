@@ -72,6 +72,8 @@ struct SceneOutcome {
   RelationSceneKind kind = RelationSceneKind::kNone;
   int truth_objects = 0, believed = 0, matched = 0;
   std::vector<std::string> false_positives, false_negatives;  // relation texts
+  // "stability(o2) 0.43 (truth 0.78)" for every believed top of an on pair.
+  std::vector<std::string> stability;
 };
 
 struct RelationSuiteResult {
@@ -229,7 +231,7 @@ struct SequenceResult {
   std::vector<std::string> relation_order;
   std::map<std::string, Counts> relation_counts;
   std::vector<std::string> relation_errors;  // "frame k: FP on(a,b)"
-  int frames = 0, frame_errors = 0, labelled_frames = 0;
+  int frames = 0, frame_errors = 0, labelled_frames = 0, relation_frames = 0;
   int believed_final = 0, unmatched_believed_final = 0;
   double seconds = 0;
   // Objects whose believed type / color equals the truth (labelled ones).
