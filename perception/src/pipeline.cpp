@@ -37,10 +37,11 @@ Result<std::unique_ptr<Pipeline>> Pipeline::Create(const PipelineConfig& config)
   if (Status st = config.segmentation.Validate(); !st.ok()) return st;
   if (Status st = config.recognition.Validate(); !st.ok()) return st;
   if (config.learn_after_frames < 1 || !(config.pending_match_m > 0) ||
-      config.pending_forget_frames < 1 || config.max_learned_views < 1) {
+      config.pending_forget_frames < 1 || config.max_learned_views < 1 ||
+      config.max_reasoning_per_step < 1) {
     return Status::InvalidArgument(
-        "pipeline: learn_after_frames, pending_match_m, pending_forget_frames and "
-        "max_learned_views must be positive");
+        "pipeline: learn_after_frames, pending_match_m, pending_forget_frames, "
+        "max_learned_views and max_reasoning_per_step must be positive");
   }
   auto world = WorldModel::Create(config.world);
   if (!world.ok()) return world.status();
@@ -127,6 +128,7 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
   // pending_ grows while we go.
   std::vector<int> pending_of_segment(out.segmentation.segments.size() + 1, -1);
   std::vector<char> taken(pending_.size(), 0);  // pending unknowns matched this frame
+  int reasoning_left = config_.max_reasoning_per_step;
   for (int id : unexplained) {
     const Segment* s = nullptr;
     for (const auto& cand : out.segmentation.segments) {
@@ -142,13 +144,19 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
     if (index < 0) {
       PendingUnknown fresh;
       fresh.position_world = pw;
-      auto reasoned = reasoner_.Reason(frame, *s, library_);
-      if (reasoned.ok()) {
-        fresh.shape = reasoned->model.shape;
-        fresh.color = reasoned->model.color;
-      }
       pending_.push_back(std::move(fresh));
       index = static_cast<int>(pending_.size()) - 1;
+    }
+    if (!pending_[index].reasoned && reasoning_left > 0) {
+      // Matching every known template against the segment is the costly
+      // part (~0.1 s with 10 models): at most max_reasoning_per_step a
+      // frame, the others wait for their next sighting.
+      --reasoning_left;
+      pending_[index].reasoned = true;
+      if (auto reasoned = reasoner_.Reason(frame, *s, library_); reasoned.ok()) {
+        pending_[index].shape = reasoned->model.shape;
+        pending_[index].color = reasoned->model.color;
+      }
     }
     if (taken.size() < pending_.size()) taken.resize(pending_.size(), 0);
     taken[index] = 1;
@@ -164,13 +172,16 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
           (void)recognizer_.SetModels(library_);
         }
         p->sightings = 0;
-      } else if (auto learned = reasoner_.Learn(frame, *s, library_); learned.ok()) {
-        out.learned.push_back(learned->model.name);
-        (void)recognizer_.SetModels(library_);
-        p->model = learned->model.name;
-        p->sightings = 0;
-      } else {
-        p->learn_failed = true;  // e.g. too few features: stays a segment-only unknown
+      } else if (reasoning_left > 0) {
+        --reasoning_left;  // learning reasons again (shape/color from this view)
+        if (auto learned = reasoner_.Learn(frame, *s, library_); learned.ok()) {
+          out.learned.push_back(learned->model.name);
+          (void)recognizer_.SetModels(library_);
+          p->model = learned->model.name;
+          p->sightings = 0;
+        } else {
+          p->learn_failed = true;  // e.g. too few features: stays a segment-only unknown
+        }
       }
     }
     if (static_cast<size_t>(id) < pending_of_segment.size()) pending_of_segment[id] = index;

@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <cmath>
 #include <map>
+#include <mutex>
 #include <set>
 
 #include <fmt/format.h>
@@ -47,7 +48,15 @@ UnknownObjectConfig UnknownObjectConfig::Tabletop() {
   return c;
 }
 
-UnknownObjectReasoner::UnknownObjectReasoner(UnknownObjectConfig config) : config_(std::move(config)) {}
+struct UnknownObjectReasoner::ShapeMatcherCache {
+  std::mutex mutex;
+  std::shared_ptr<const Recognizer> recognizer;
+  std::vector<const ObjectModel*> models;                 // the key
+  std::vector<std::shared_ptr<const ObjectModel>> keep;  // keeps the key's models alive
+};
+
+UnknownObjectReasoner::UnknownObjectReasoner(UnknownObjectConfig config)
+    : config_(std::move(config)), cache_(std::make_shared<ShapeMatcherCache>()) {}
 
 std::vector<int> UnknownObjectReasoner::UnexplainedSegments(
     const SegmentationResult& segmentation, const std::vector<Detection>& detections) const {
@@ -84,12 +93,25 @@ Result<LearnedObject> UnknownObjectReasoner::Reason(const Frame& frame, const Se
 
   // Shape: the known templates most similar on this segment.
   if (!known.empty()) {
-    RecognizerConfig rc;
-    rc.linemod = config_.linemod;
-    rc.depth_band = 0;  // any scale: a small box may look like a far big one
-    Recognizer recognizer(rc);
-    // Models with another pyramid layout are skipped (they cannot be compared).
-    (void)recognizer.SetModels(known);
+    std::shared_ptr<const Recognizer> matcher;
+    {
+      std::vector<const ObjectModel*> key;
+      for (const auto& m : known) key.push_back(m.get());
+      std::lock_guard<std::mutex> lock(cache_->mutex);
+      if (!cache_->recognizer || cache_->models != key) {
+        RecognizerConfig rc;
+        rc.linemod = config_.linemod;
+        rc.depth_band = 0;  // any scale: a small box may look like a far big one
+        auto fresh = std::make_shared<Recognizer>(rc);
+        // Models with another pyramid layout are skipped (they cannot be compared).
+        (void)fresh->SetModels(known);
+        cache_->recognizer = std::move(fresh);
+        cache_->models = std::move(key);
+        cache_->keep = known;  // the raw pointers in `models` stay valid
+      }
+      matcher = cache_->recognizer;
+    }
+    const Recognizer& recognizer = *matcher;
     const double threshold = config_.recognition_threshold * config_.shape_factor;
     // Scales that bring the segment to the size of the known templates.
     const double seg_size = std::sqrt(static_cast<double>(segment.bbox.area()));

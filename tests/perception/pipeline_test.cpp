@@ -167,3 +167,67 @@ TEST(PipelineLearning, EachUnknownObjectIsLearnedOnce) {
     EXPECT_TRUE(Nearest(objects, t).has_value()) << "no believed object at true " << t.id;
   }
 }
+
+// Issue 5's moving camera, on the real path: ten objects (boxes, cylinders,
+// spheres, a pin, a car, a cube on a block), models trained from rendered
+// views, an arc of 24 frames. No ghost survives, every object is one believed
+// object with its true color, on(green_cube, yellow_block) holds, and most
+// objects get their true type. Types LINE-MOD confuses (a can matched by the
+// mug's templates, the block hidden under the cube, the car) are printed.
+TEST(PipelineMovingCamera, TenObjectsNoGhostsTrueColors) {
+  auto scene = sp::LoadScene(Scene("tabletop_ten.json"));
+  ASSERT_TRUE(scene.ok()) << scene.status().ToString();
+  scenekb::testing::TempDir dir("scenekb_pipeline_ten");
+  {
+    sp::ModelLibrary lib;
+    ASSERT_TRUE(lib.Load(dir.path(), /*create=*/true).ok());
+    for (const sp::ObjectDesc& o : scene->objects) {
+      auto model = sp::TrainFromRendering(o.id, o);
+      ASSERT_TRUE(model.ok()) << o.id << ": " << model.status().ToString();
+      ASSERT_TRUE(lib.Add(std::move(model).value()).ok());
+    }
+  }
+  auto renderer = sp::Renderer::Create(*scene);
+  ASSERT_TRUE(renderer.ok());
+  auto config = sp::PipelineConfig::For(sp::Scenario::kTabletop);
+  config.models_dir = dir.path();
+  config.learn_unknown = false;
+  auto pipeline = sp::Pipeline::Create(config);
+  ASSERT_TRUE(pipeline.ok()) << pipeline.status().ToString();
+  ASSERT_EQ((*pipeline)->library().size(), 10u);
+
+  sp::FactSet facts;
+  for (int i = 0; i < (*renderer)->frame_count(); ++i) {
+    auto step = (*pipeline)->Process((*renderer)->Render(i).frame, i + 1);
+    ASSERT_TRUE(step.ok()) << step.status().ToString();
+    facts = step->facts;
+  }
+  const auto objects = ObjectsOf(facts);
+  std::map<std::string, std::string> truth_of;  // believed id -> truth id
+  int right_types = 0;
+  for (const sp::ObjectTruth& t : (*renderer)->objects()) {
+    auto id = Nearest(objects, t);
+    if (!id) {
+      ADD_FAILURE() << "no believed object at true " << t.id;
+      continue;
+    }
+    EXPECT_TRUE(truth_of.emplace(*id, t.id).second) << *id << " is two true objects";
+    const Believed& b = objects.at(*id);
+    EXPECT_EQ(b.color, t.color) << t.id << " (" << *id << ")";
+    right_types += b.type == t.type;
+    std::printf("  %-13s -> %-15s type %-12s color %s\n", t.id.c_str(), id->c_str(),
+                b.type.empty() ? "(unknown)" : b.type.c_str(), b.color.c_str());
+  }
+  for (const auto& [id, b] : objects) EXPECT_TRUE(truth_of.count(id)) << "ghost " << id;
+  std::printf("moving camera, real recognizer: %d/%zu true types, %zu believed objects\n",
+              right_types, (*renderer)->objects().size(), objects.size());
+  EXPECT_GE(right_types, 7);
+  if (truth_of.size() == objects.size()) {
+    std::string cube, block;
+    for (const auto& [id, t] : truth_of) {
+      if (t == "green_cube") cube = id;
+      if (t == "yellow_block") block = id;
+    }
+    EXPECT_TRUE(facts.Contains(sp::MakeFact("on", sp::A(cube), sp::A(block))));
+  }
+}

@@ -60,6 +60,10 @@ struct PipelineConfig {
   // learn_after_frames sightings, up to this many views in all — it is not
   // learned a second time as a new unknown_N.
   int max_learned_views = 24;
+  // New unknowns reasoned about per frame (each costs a match of every known
+  // template); the rest are reasoned about at their next sightings, so one
+  // frame full of new objects does not stall perception for a second.
+  int max_reasoning_per_step = 1;
 
   // Defaults of the paper for the scenario (thresholds 90 % / 80 %, ...).
   static PipelineConfig For(Scenario scenario);
@@ -103,6 +107,7 @@ class Pipeline {
     int sightings = 0;
     int64_t last_step = 0;
     bool learn_failed = false;
+    bool reasoned = false;  // shape/color reasoned (max_reasoning_per_step)
     std::string model;  // learned model's name ("" = not learned yet)
   };
 

@@ -21,6 +21,7 @@
 // other users of the library.
 #pragma once
 
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -89,7 +90,12 @@ class UnknownObjectReasoner {
                                const ModelLibrary& library) const;
 
  private:
+  // The shape matcher (a Recognizer over the known models, any scale) is
+  // built once per set of known models and reused: building it costs as
+  // much as the matching. Shared by copies; guarded by its own mutex.
+  struct ShapeMatcherCache;
   UnknownObjectConfig config_;
+  std::shared_ptr<ShapeMatcherCache> cache_;
 };
 
 }  // namespace scenekb::perception
