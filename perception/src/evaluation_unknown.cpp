@@ -14,6 +14,7 @@
 #include "scenekb/perception/evaluation.h"
 #include "scenekb/perception/hs_histogram.h"
 #include "scenekb/perception/model_library.h"
+#include "scenekb/perception/recognizer.h"
 #include "scenekb/perception/renderer.h"
 #include "scenekb/perception/segmentation.h"
 #include "scenekb/perception/unknown_objects.h"
@@ -184,12 +185,15 @@ Result<UnknownSuiteResult> RunUnknownSuite(const UnknownSuiteOptions& options) {
   Segmenter segmenter(ground ? Segmenter::Config::Ground() : Segmenter::Config::Tabletop());
   UnknownObjectReasoner reasoner(ground ? UnknownObjectConfig::Ground()
                                         : UnknownObjectConfig::Tabletop());
+  Recognizer recognizer(ground ? RecognizerConfig::Ground() : RecognizerConfig::Tabletop());
+  if (Status st = recognizer.SetModels(library); !st.ok()) return st;
   std::mt19937_64 rng(options.seed);
   for (const ObjectDesc& object : options.unknown) {
     result.objects.push_back(object.id);
     result.truth_shape[object.id] = ShapeOfKind(object.kind);
     result.truth_color[object.id] = object.color_name;
     result.missed[object.id] = 0;
+    result.recognized[object.id] = 0;
     for (int trial = 0; trial < options.trials; ++trial) {
       UnknownTrial t;
       t.object = object.id;
@@ -225,6 +229,22 @@ Result<UnknownSuiteResult> RunUnknownSuite(const UnknownSuiteOptions& options) {
         ++result.missed[object.id];
         result.trials.push_back(std::move(t));
         continue;
+      }
+      {
+        SegmentationResult one;
+        one.has_support = true;
+        one.support = rf.truth.support;
+        one.segments = {segment};
+        auto rec = recognizer.Recognize(rf.frame, &one);
+        if (rec.ok() && reasoner.UnexplainedSegments(one, rec->detections).empty()) {
+          for (const Detection& d : rec->detections) {
+            if (d.source == DetectionSource::kLinemodHs) {
+              t.recognized_as = d.model;
+              break;
+            }
+          }
+          if (!t.recognized_as.empty()) ++result.recognized[object.id];
+        }
       }
       auto reasoned = reasoner.Reason(rf.frame, segment, library);
       if (reasoned.ok()) {
@@ -265,8 +285,8 @@ std::string UnknownTableMarkdown(const UnknownSuiteResult& r) {
   out += "| object | truth shape/color |";
   for (const auto& c : r.shape_columns) out += " " + c + " |";
   for (const auto& c : r.color_columns) out += " " + c + " |";
-  out += " not segmented |\n|---|---|";
-  for (size_t i = 0; i < r.shape_columns.size() + r.color_columns.size() + 1; ++i) out += "---:|";
+  out += " not segmented | recognized as known |\n|---|---|";
+  for (size_t i = 0; i < r.shape_columns.size() + r.color_columns.size() + 2; ++i) out += "---:|";
   out += "\n";
   auto count = [](const std::map<std::string, std::map<std::string, int>>& m,
                   const std::string& row, const std::string& col) {
@@ -279,7 +299,7 @@ std::string UnknownTableMarkdown(const UnknownSuiteResult& r) {
     out += fmt::format("| {} | {}/{} |", o, r.truth_shape.at(o), r.truth_color.at(o));
     for (const auto& c : r.shape_columns) out += fmt::format(" {} |", count(r.shapes, o, c));
     for (const auto& c : r.color_columns) out += fmt::format(" {} |", count(r.colors, o, c));
-    out += fmt::format(" {} |\n", r.missed.at(o));
+    out += fmt::format(" {} | {} |\n", r.missed.at(o), r.recognized.at(o));
   }
   return out;
 }

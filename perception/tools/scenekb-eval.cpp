@@ -425,9 +425,11 @@ int main(int argc, char** argv) {
                           sc == Scenario::kGround ? 1 : 3, UnknownTableMarkdown(*u)));
       for (const auto& t : u->trials) {
         std::cerr << fmt::format(
-            "  {} #{}: segment IoU {:.2f} shape {} ({} {:.2f}) color {} ({} {:.2f}) {}\n", t.object,
-            t.trial, t.segment_iou, t.segmented ? t.shape : "-", t.shape_model, t.shape_similarity,
-            t.segmented ? t.color : "-", t.color_model, t.color_correlation, t.error);
+            "  {} #{}: segment IoU {:.2f} shape {} ({} {:.2f}) color {} ({} {:.2f}){}{}\n",
+            t.object, t.trial, t.segment_iou, t.segmented ? t.shape : "-", t.shape_model,
+            t.shape_similarity, t.segmented ? t.color : "-", t.color_model, t.color_correlation,
+            t.recognized_as.empty() ? "" : " recognized as " + t.recognized_as,
+            t.error.empty() ? "" : " " + t.error);
       }
       o.Png("unknown_" + sname, UnknownFigure(*u, sname));
     }

@@ -107,6 +107,8 @@ TEST(RunUnknownSuite, SmallBallAndSmallBoxGetTheirShapes) {
   std::cout << UnknownTableMarkdown(*r);
   EXPECT_EQ(r->trials_run, 6);
   EXPECT_EQ(r->missed.at("pink_ball") + r->missed.at("black_box"), 0);
+  // Unknown to the recognizer too (no known model's verified match).
+  EXPECT_EQ(r->recognized.at("pink_ball") + r->recognized.at("black_box"), 0);
   EXPECT_GE(r->shapes["pink_ball"]["sphere"], 2);
   EXPECT_GE(r->shapes["black_box"]["prism"], 2);
   EXPECT_GE(r->shape_accuracy(), 0.66);

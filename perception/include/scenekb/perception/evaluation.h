@@ -105,7 +105,10 @@ std::string RelationTableMarkdown(const RelationSuiteResult& result);
 // IoU with the renderer's object mask, >= min_segment_iou) is reasoned about
 // by UnknownObjectReasoner::Reason against the trained library, and the
 // reasoned shape and color are tabulated against the renderer's truth. A
-// trial whose object no segment covers is counted as `missed`.
+// trial whose object no segment covers is counted as `missed`. The
+// recognizer also runs on the frame: trials where a known model's verified
+// detection explains the segment are counted (`recognized`), as the pipeline
+// would not treat the object as unknown there.
 
 struct UnknownSuiteOptions {
   Scenario scenario = Scenario::kGround;
@@ -138,6 +141,10 @@ struct UnknownTrial {
   std::string shape_model, color_model;  // known models that gave them
   double shape_similarity = 0, color_correlation = 0;
   std::string error;  // reasoning error, if any
+  // The known model whose verified (LINE-MOD&HS) detection explains the
+  // segment ("" = none): the pipeline would take the object for that known
+  // one and never reason about it. The reasoning is tabulated regardless.
+  std::string recognized_as;
 };
 
 struct UnknownSuiteResult {
@@ -149,6 +156,7 @@ struct UnknownSuiteResult {
   // object -> value -> trials
   std::map<std::string, std::map<std::string, int>> shapes, colors;
   std::map<std::string, int> missed;
+  std::map<std::string, int> recognized;  // trials with recognized_as set
   std::vector<UnknownTrial> trials;
   int trials_run = 0;
   double train_seconds = 0, seconds = 0;
