@@ -374,13 +374,15 @@ std::vector<Part> SplitAtColorSteps(const Grid& g, const Part& cluster, const Sp
   }
   bool accept = true;
   std::vector<Eigen::Vector2f> means(m);
-  for (int k = 0; k < m && accept; ++k) {
+  std::vector<float> uniform(m);
+  for (int k = 0; k < m; ++k) {
     const float lo = k == 0 ? base : cut[k - 1];
     const float hi = k + 1 < m ? cut[k] : top;
     const float min_h = k == 0 ? sp.min_lower_height_m : sp.min_upper_height_m;
     const ColorStats cs = ColorOf(g, core[k], sp);
     means[k] = cs.mean;
-    accept = hi - lo >= min_h && IsUniform(cs, sp);
+    uniform[k] = cs.uniform;
+    accept = accept && hi - lo >= min_h && IsUniform(cs, sp);
   }
   for (int k = 0; k < m && accept; ++k) {
     int ok = 0, all = 0;
@@ -398,8 +400,8 @@ std::vector<Part> SplitAtColorSteps(const Grid& g, const Part& cluster, const Sp
   if (sp.trace) {
     std::fprintf(stderr, "color bands: %zu cells base %.3f top %.3f:", cluster.cells.size(), base, top);
     for (int k = 0; k < m; ++k) {
-      std::fprintf(stderr, " [%.3f-%.3f (%.2f,%.2f)]", base + bands[k].b0 * kBin,
-                   base + bands[k].b1 * kBin, means[k].x(), means[k].y());
+      std::fprintf(stderr, " [%.3f-%.3f rg (%.2f,%.2f) uniform %.2f]", base + bands[k].b0 * kBin,
+                   base + bands[k].b1 * kBin, means[k].x(), means[k].y(), uniform[k]);
     }
     std::fprintf(stderr, "%s\n", accept ? " -> cut" : "");
   }
@@ -482,6 +484,7 @@ std::vector<Part> SplitAtColorSteps(const Grid& g, const Part& cluster, const Sp
   for (size_t p = 0; p < parts.size(); ++p) {
     if (PartArea(g, parts[p].cells) < sp.min_part_area_m2) continue;
     parts[p].base_height = part_band[p] == 0 ? base : cut[part_band[p] - 1];
+    parts[p].undercut_base = part_band[p] == 0 && cluster.undercut_base;
     out.push_back(std::move(parts[p]));
     out_band.push_back(part_band[p]);
   }
@@ -720,6 +723,7 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
     for (size_t i = 0; i < parts.size(); ++i) {
       if (PartArea(g, parts[i].cells) < sp.min_part_area_m2) continue;  // isolated sliver
       parts[i].base_height = has_lower[i] ? base : lv.height;
+      parts[i].undercut_base = has_lower[i] && cluster.undercut_base;
       const float next_min = has_lower[i] ? lv.height + 0.005f : -1e9f;
       for (auto& sub : SplitAtSupportLevels(g, parts[i], sp, scratch, depth + 1, next_min)) {
         out.push_back(std::move(sub));

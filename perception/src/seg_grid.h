@@ -81,6 +81,7 @@ struct Part {
   // visible cells (the hidden top of a block under a flush one); empty if
   // nothing is known.
   Eigen::AlignedBox2f min_footprint;
+  bool undercut_base = false;  // rests on the plane below its lowest visible points
 };
 
 // Connected components of `cells` (grid neighbours joined by

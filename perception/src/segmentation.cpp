@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <string>
 
 #include <fmt/format.h>
@@ -393,19 +394,56 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       for (auto& q : seg::SplitAtColorSteps(g, p, sp, scratch)) parts.push_back(std::move(q));
     }
   };
+  // The surface at the lowest visible cells (lowest 10 % with normals)
+  // faces down on average (normal . up < -0.1; a vertical side gives 0 within
+  // a few degrees): it curves under, out of view.
+  auto undercut = [&](const std::vector<int>& cells) {
+    std::vector<std::pair<float, float>> hu;  // height, normal . up
+    for (int c : cells) {
+      if (std::isfinite(g.n[c].x())) hu.emplace_back(g.height[c], g.up[c]);
+    }
+    if (hu.size() < 20) return false;
+    const size_t k = hu.size() / 10;
+    std::nth_element(hu.begin(), hu.begin() + static_cast<std::ptrdiff_t>(k), hu.end());
+    double sum = 0;
+    for (size_t i = 0; i < k; ++i) sum += hu[i].second;
+    return k > 0 && sum / static_cast<double>(k) < -0.1;
+  };
   std::vector<std::pair<seg::Part, Extent>> raised;  // clusters not touching the plane
   for (const pcl::PointIndices& ci : cluster_indices) {
     if (ci.indices.size() < 8) continue;
     seg::Part cl;
     cl.cells.assign(ci.indices.begin(), ci.indices.end());
     const double n1m = points_1m(cl.cells);
-    if (n1m < config_.min_cluster_points_1m || n1m > config_.max_cluster_points_1m) continue;
-    const Extent e = extent_of(cl.cells);
-    if (e.bottom > config_.max_base_height_m) {
-      raised.emplace_back(std::move(cl), e);
+    if (n1m < config_.min_cluster_points_1m || n1m > config_.max_cluster_points_1m) {
+      if (config_.trace) {
+        std::fprintf(stderr, "cluster of %zu cells dropped: %.0f points at 1 m, outside [%.0f, %.0f]\n",
+                     cl.cells.size(), n1m, config_.min_cluster_points_1m,
+                     config_.max_cluster_points_1m);
+      }
       continue;
     }
-    split(std::move(cl));
+    const Extent e = extent_of(cl.cells);
+    const bool curves_under = undercut(cl.cells);
+    if (e.bottom <= config_.max_base_height_m) {
+      cl.undercut_base = curves_under;
+      split(std::move(cl));
+      continue;
+    }
+    if (e.bottom < config_.max_undercut_base_fraction * e.top && curves_under) {
+      if (config_.trace) {
+        std::fprintf(stderr, "cluster of %zu cells: bottom %.3f m, curving under: rests on the plane\n",
+                     cl.cells.size(), e.bottom);
+      }
+      cl.undercut_base = true;
+      split(std::move(cl));
+      continue;
+    }
+    if (config_.trace) {
+      std::fprintf(stderr, "cluster of %zu cells raised: bottom %.3f m above the plane (top %.3f)\n",
+                   cl.cells.size(), e.bottom, e.top);
+    }
+    raised.emplace_back(std::move(cl), e);
   }
   // A raised cluster is kept when it rests on a kept part (the top of a stack
   // that depth edges separated from the rest): its base lies at that part's
@@ -418,24 +456,68 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     for (auto it = raised.begin(); it != raised.end();) {
       const Extent& e = it->second;
       float support_top = -1;
-      for (const Extent& k : kept) {
-        const bool overlap = std::min(e.x1, k.x1) > std::max(e.x0, k.x0) &&
-                             std::min(e.y1, k.y1) > std::max(e.y0, k.y0);
-        if (overlap && std::abs(e.bottom - k.top) < tol_rest) support_top = std::max(support_top, k.top);
+      int support = -1;
+      for (size_t k = 0; k < kept.size(); ++k) {
+        const Extent& ke = kept[k];
+        const bool overlap = std::min(e.x1, ke.x1) > std::max(e.x0, ke.x0) &&
+                             std::min(e.y1, ke.y1) > std::max(e.y0, ke.y0);
+        if (overlap && std::abs(e.bottom - ke.top) < tol_rest && ke.top > support_top) {
+          support_top = ke.top;
+          support = static_cast<int>(k);
+        }
       }
-      if (support_top < 0) {
+      if (support < 0) {
         ++it;
         continue;
       }
-      it->first.base_height = support_top;
-      split(std::move(it->first));
+      if (parts[support].undercut_base) {
+        // Nothing stands on a rounded bottom: this is the rest of that
+        // object (a bowl's inside above its outer wall, cut off by the rim).
+        if (config_.trace) {
+          std::fprintf(stderr, "raised cluster of %zu cells joins the rounded part below it\n",
+                       it->first.cells.size());
+        }
+        parts[support].cells.insert(parts[support].cells.end(), it->first.cells.begin(),
+                                    it->first.cells.end());
+      } else {
+        it->first.base_height = support_top;
+        split(std::move(it->first));
+      }
       it = raised.erase(it);
       grew = true;
     }
   }
+  // A rounded part (resting on a bottom that curves under) is seen from its
+  // front: its footprint is taken as deep as it is wide, away from the
+  // camera (support-frame +y). Another resting part inside that footprint is
+  // the same object: two objects' footprints do not overlap unless one stands
+  // on the other (e.g. a bowl's inside, separated from its outer wall by the
+  // occluding rim).
+  for (size_t u = 0; u < parts.size(); ++u) {
+    if (!parts[u].undercut_base || parts[u].cells.empty()) continue;
+    Extent eu = extent_of(parts[u].cells);
+    eu.y1 = std::max(eu.y1, eu.y0 + (eu.x1 - eu.x0));
+    const float area_u = (eu.x1 - eu.x0) * (eu.y1 - eu.y0);
+    for (size_t q = 0; q < parts.size(); ++q) {
+      if (q == u || parts[q].cells.empty() || parts[q].base_height > 0) continue;
+      const Extent eq = extent_of(parts[q].cells);
+      const float ox = std::min(eu.x1, eq.x1) - std::max(eu.x0, eq.x0);
+      const float oy = std::min(eu.y1, eq.y1) - std::max(eu.y0, eq.y0);
+      const float area_q = (eq.x1 - eq.x0) * (eq.y1 - eq.y0);
+      if (!(ox > 0 && oy > 0) || ox * oy < 0.5f * std::min(area_u, area_q)) continue;
+      if (config_.trace) {
+        std::fprintf(stderr, "rounded part of %zu cells and part of %zu cells share a footprint: one object\n",
+                     parts[u].cells.size(), parts[q].cells.size());
+      }
+      parts[q].cells.insert(parts[q].cells.end(), parts[u].cells.begin(), parts[u].cells.end());
+      parts[q].undercut_base = true;
+      parts[u].cells.clear();
+      break;
+    }
+  }
   // Parts below the size limit after splitting are dropped too.
   std::erase_if(parts, [&](const seg::Part& p) {
-    return points_1m(p.cells) < config_.min_cluster_points_1m;
+    return p.cells.empty() || points_1m(p.cells) < config_.min_cluster_points_1m;
   });
 
   // ---- 7. back to full resolution ----
@@ -512,6 +594,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     sg.center_camera = centroid / static_cast<double>(idx.size());
     float x0 = Percentile(xs, 0.01), x1 = Percentile(xs, 0.99);
     float y0 = Percentile(ys, 0.01), y1 = Percentile(ys, 0.99);
+    if (parts[k].undercut_base) y1 = std::max(y1, y0 + (x1 - x0));  // rounded: as deep as wide
     if (!parts[k].min_footprint.isEmpty()) {  // hidden under a flush block
       x0 = std::min(x0, parts[k].min_footprint.min().x());
       x1 = std::max(x1, parts[k].min_footprint.max().x());
@@ -523,7 +606,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     // The hidden base: on the plane, or on the support level it was cut at.
     if (parts[k].base_height > 0) {
       z0 = parts[k].base_height;
-    } else if (z0 < config_.max_base_height_m) {
+    } else if (z0 < config_.max_base_height_m || parts[k].undercut_base) {
       z0 = 0;
     }
     sg.box.center = Eigen::Vector3d((x0 + x1) / 2.0, (y0 + y1) / 2.0, (z0 + z1) / 2.0);

@@ -84,17 +84,13 @@ SceneStats CheckRendered(const SceneDescription& desc, int frame, bool heights_o
                         (heights_only || (ok(std::max(a.x(), a.y()), std::max(b.x(), b.y())) &&
                                           ok(std::min(a.x(), a.y()), std::min(b.x(), b.y()))));
       st.size_ok += good;
-      // Known gap: the box is fitted to the visible points, so a sphere's or
-      // pin's hidden back half makes it short along the view direction
-      // (e.g. 0.043 instead of 0.070 m); sizes are asserted for boxes and
-      // cylinders only, and printed for all.
-      const bool assert_size = obj.kind == "box" || obj.kind == "cylinder";
+      // Rounded objects (balls, pins) show only their front: the segmenter
+      // takes a part whose surface curves under at its base as deep as it
+      // is wide, so their sizes are asserted too.
       std::snprintf(buf, sizeof buf, " %s IoU %.2f size %.3fx%.3fx%.3f (true %.3fx%.3fx%.3f)%s",
                     obj.id.c_str(), best, a.x(), a.y(), a.z(), b.x(), b.y(), b.z(),
                     good ? "" : " SIZE OFF");
-      if (assert_size) {
-        EXPECT_TRUE(good) << scene->name << "/" << obj.id << ": size off";
-      }
+      EXPECT_TRUE(good) << scene->name << "/" << obj.id << ": size off";
     } else {
       std::snprintf(buf, sizeof buf, " %s NOT FOUND (best IoU %.2f)", obj.id.c_str(), best);
       ADD_FAILURE() << scene->name << "/" << obj.id << ": best IoU " << best;

@@ -81,6 +81,11 @@ class Segmenter {
     // A cluster rests on the support plane when its lowest points (2nd
     // percentile) are at most this high.
     double max_base_height_m = 0.03;
+    // A rounded object seen from above (a ball) shows no points near its
+    // base: it rests on the plane too when its surface curves under at its
+    // lowest visible points (mean normal . up below -0.1 there) and those
+    // are lower than this fraction of its top height.
+    double max_undercut_base_fraction = 0.5;
 
     // --- splitting merged clusters ---
     bool split_support_levels = true;
