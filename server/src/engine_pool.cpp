@@ -357,22 +357,36 @@ bool Worker::CheckDeadline(std::chrono::steady_clock::time_point now) {
 }
 
 void Worker::Main() {
-  prolog::ThreadEngine engine(limits_->stack_limit_bytes);
-  if (!engine.ok()) {
-    spdlog::error("worker: {}", engine.status().ToString());
-    exited_ = true;
-    // Fail every job that reaches this queue instead of hanging its client.
-    while (auto job = queue_->Pop()) {
-      if (job->sink) {
-        JobEvent ev;
-        ev.json = ExceptionJson("resource_error");
-        ev.final = true;
-        job->sink(std::move(ev));
-        job->sink(JobEvent{JobEvent::Kind::kFinished, {}, true, {}, -1});
-      }
+  {
+    prolog::ThreadEngine engine(limits_->stack_limit_bytes);
+    if (engine.ok()) {
+      Serve();
+    } else {
+      spdlog::error("worker: {}", engine.status().ToString());
     }
-    return;
-  }
+    // A dedicated worker owns its queue: from here on a Push fails (the
+    // session answers connection_failed), and a job that got in before the
+    // queue closed is answered here, so no client waits for a goal thread
+    // that is gone. (A pool worker without an engine answers the shared
+    // queue's jobs with resource_error until shutdown closes it.)
+    if (dedicated_) queue_->Close();
+    while (auto job = queue_->Pop()) {
+      if (!job->sink) continue;
+      JobEvent ev;
+      if (job->kind == Job::Kind::kRunAsync) {
+        ev.kind = JobEvent::Kind::kAckError;
+      }
+      ev.json = ExceptionJson(engine.ok() ? "connection_failed" : "resource_error");
+      ev.final = true;
+      job->sink(std::move(ev));
+      job->sink(JobEvent{JobEvent::Kind::kFinished, {}, true, {}, -1});
+    }
+  }  // the Prolog engine is destroyed here, before exited() turns true
+  exited_ = true;
+  if (on_exit_) on_exit_();
+}
+
+void Worker::Serve() {
   if (!alias_.empty()) {
     fid_t fid = PL_open_foreign_frame();
     term_t a = PL_new_term_ref();
@@ -395,7 +409,11 @@ void Worker::Main() {
     RunJob(job);
     if (job->exit_worker_after) break;
   }
-  exited_ = true;
+  {
+    std::lock_guard lock(mu_);
+    prolog_tid_ = -1;
+  }
+  t_worker = nullptr;
 }
 
 void Worker::RunJob(const std::shared_ptr<Job>& job) {

@@ -110,8 +110,19 @@ class Worker : public std::enable_shared_from_this<Worker> {
   Worker(std::shared_ptr<JobQueue> queue, Supervisor* supervisor, PolicyCache* cache,
          const ExecLimits* limits, std::string alias);
   ~Worker();
+  // Before Start(): this worker owns its queue (an admin session's): it
+  // closes it when its thread ends (after testThrowGoalThread, or when the
+  // session closed it) and answers what was still queued. `on_exit` is
+  // called once from the worker thread after its engine is destroyed and
+  // exited() turned true.
+  void MakeDedicated(std::function<void()> on_exit) {
+    dedicated_ = true;
+    on_exit_ = std::move(on_exit);
+  }
   void Start();
   void Join();
+  // True once the thread is done with Prolog (its engine destroyed); Join()
+  // then returns at once. The queue is closed before that.
   bool exited() const { return exited_.load(); }
   const std::shared_ptr<JobQueue>& queue() const { return queue_; }
   const std::string& alias() const { return alias_; }
@@ -126,6 +137,7 @@ class Worker : public std::enable_shared_from_this<Worker> {
 
  private:
   void Main();
+  void Serve();
   void RunJob(const std::shared_ptr<Job>& job);
 
   std::shared_ptr<JobQueue> queue_;
@@ -133,6 +145,8 @@ class Worker : public std::enable_shared_from_this<Worker> {
   PolicyCache* cache_;
   const ExecLimits* limits_;
   std::string alias_;
+  bool dedicated_ = false;
+  std::function<void()> on_exit_;
   std::thread thread_;
   std::atomic<bool> exited_{false};
   std::atomic<int> prolog_tid_{-1};

@@ -25,19 +25,41 @@ using asio::ip::tcp;
 // ------------------------------------------------------------- ServerCore
 
 std::shared_ptr<Worker> ServerCore::NewDedicatedWorker(uint64_t session_id) {
-  if (admin_engines >= options.max_admin_engines) return nullptr;
-  ++admin_engines;
+  // The limit counts live admin sessions; engines still winding down after
+  // their session closed are bounded separately, so a client that connects
+  // serially faster than threads exit is not refused.
+  if (admin_sessions >= options.max_admin_engines ||
+      static_cast<int>(retired.size()) >= options.max_admin_engines) {
+    ReapRetired();
+    if (admin_sessions >= options.max_admin_engines ||
+        static_cast<int>(retired.size()) >= options.max_admin_engines) {
+      return nullptr;
+    }
+  }
+  ++admin_sessions;
   auto worker = std::make_shared<Worker>(std::make_shared<JobQueue>(), &supervisor, &policy_cache,
                                          &limits,
                                          "scenekb_conn" + std::to_string(session_id) + "_goal");
+  // Join it as soon as its thread is done (the thread only returns then).
+  worker->MakeDedicated([this] { boost::asio::post(io, [this] { ReapRetired(); }); });
   worker->Start();
   return worker;
 }
 
 void ServerCore::RetireWorker(std::shared_ptr<Worker> worker) {
   if (!worker) return;
+  --admin_sessions;
   worker->queue()->Close();
   retired.push_back(std::move(worker));
+  ReapRetired();
+}
+
+void ServerCore::ReapRetired() {
+  std::erase_if(retired, [](const std::shared_ptr<Worker>& w) {
+    if (!w->exited()) return false;
+    w->Join();  // the engine is gone already: the thread is returning
+    return true;
+  });
 }
 
 void ServerCore::RemoveSession(uint64_t id) { sessions.erase(id); }
@@ -104,16 +126,12 @@ struct Server::Impl {
     session->Start();
   }
 
+  // Backstop for ReapRetired (normally run as each dedicated worker exits).
   void Reap() {
     reaper.expires_after(std::chrono::milliseconds(500));
     reaper.async_wait([this](const boost::system::error_code& ec) {
       if (ec) return;
-      std::erase_if(core.retired, [this](const std::shared_ptr<Worker>& w) {
-        if (!w->exited()) return false;
-        w->Join();
-        --core.admin_engines;
-        return true;
-      });
+      core.ReapRetired();
       Reap();
     });
   }

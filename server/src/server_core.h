@@ -27,7 +27,7 @@ struct ServerCore {
   std::shared_ptr<JobQueue> shared_queue = std::make_shared<JobQueue>();
   std::vector<std::shared_ptr<Worker>> pool;
   std::vector<std::shared_ptr<Worker>> retired;  // dedicated workers to join
-  int admin_engines = 0;
+  int admin_sessions = 0;  // sessions holding a dedicated worker
   std::unordered_map<uint64_t, std::weak_ptr<Session>> sessions;
   std::atomic<uint64_t> next_job_id{1};
   uint64_t next_session_id = 1;
@@ -36,7 +36,12 @@ struct ServerCore {
   // Asio thread: a dedicated engine for an admin session, nullptr when the
   // limit is reached.
   std::shared_ptr<Worker> NewDedicatedWorker(uint64_t session_id);
+  // The session is done with its worker: close its queue, join it once its
+  // thread has exited.
   void RetireWorker(std::shared_ptr<Worker> worker);
+  // Joins the retired workers whose threads have exited (never blocks on a
+  // running goal).
+  void ReapRetired();
   void RemoveSession(uint64_t id);
   void RequestStop();
   std::function<void()> on_stop;  // set by Server: closes acceptors etc.

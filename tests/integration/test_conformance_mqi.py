@@ -69,11 +69,18 @@ def main():
     return 0 if result.wasSuccessful() else 1
 
 
-# The suite runs in a child process with a deadline. It passes in ~40 s; in
-# 1 of ~5 runs under load it once hung inside test_multiple_serial_connections
-# (an open bug: a fresh admin connection got no answer to `true`). A hang is
-# reported loudly with the output so far, and the suite is run once more on a
-# fresh daemon; a second hang or any failed test fails this test.
+# The suite runs in a child process with a deadline. It passes in ~40 s. In
+# session 1, 1 of ~5 runs under load hung inside
+# test_multiple_serial_connections (a fresh admin connection got no answer to
+# `true`). Races found and fixed since in the dedicated admin workers
+# (server/src/engine_pool.cpp, server.cpp): a job queued just after a goal
+# thread ended was never answered (heartbeats forever); the Asio thread
+# joined a worker while its engine was still being destroyed; engines were
+# counted until a 500 ms reaper ran, so quick reconnects got
+# max_admin_engines, after which the stock client's __del__ spins on the
+# closed socket. tests/integration/stress_admin_connections.py drives these
+# paths. The deadline and the one retry on a fresh daemon stay as a guard: a
+# hang is still reported loudly (HANG) with the output so far.
 SUITE_DEADLINE_S = 240
 
 
