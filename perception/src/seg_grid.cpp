@@ -382,7 +382,10 @@ std::vector<Part> SplitAtColorSteps(const Grid& g, const Part& cluster, const Sp
     const ColorStats cs = ColorOf(g, core[k], sp);
     means[k] = cs.mean;
     uniform[k] = cs.uniform;
-    accept = accept && hi - lo >= min_h && IsUniform(cs, sp);
+    // A block, not a skirt of mixed pixels: enough visible area away from
+    // the joints.
+    accept = accept && hi - lo >= min_h && IsUniform(cs, sp) &&
+             PartArea(g, core[k]) >= sp.min_part_area_m2;
   }
   for (int k = 0; k < m && accept; ++k) {
     int ok = 0, all = 0;
