@@ -565,14 +565,29 @@ void RunScenario(bool ground) {
     EXPECT_GE(cn.Precision() + 1e-9, floors[rel].precision) << "[masks] " << rel << " precision";
     EXPECT_GE(cn.Recall() + 1e-9, floors[rel].recall) << "[masks] " << rel << " recall";
   }
-  // The real segmenter misses objects (stacks whose support level is hidden
-  // stay one segment; large spheres on the ground are dropped), which costs
-  // recall and turns a missed support's top into on_table, or an unsplit
-  // stack's neighbour into a false near.
-  // (The Segmenter is being improved concurrently; these are sanity floors
-  // on its path, the paper comparison is printed above.)
-  EXPECT_GE(segmenter.counts.at("near").Precision() + 1e-9, 0.85) << "[segmenter] near precision";
-  EXPECT_GE(segmenter.counts.at("clear").Precision() + 1e-9, 0.9) << "[segmenter] clear precision";
+  // The real segmenter (flush stacks split at color bands since f2d33d0):
+  // measured tabletop on 100 / 76.5, near 100 / 100, clear 97.7 / 97.7,
+  // stable 84.6 / 78.6; ground on 100 / 72.2, near 94.4 / 100, clear
+  // 96.5 / 97.6, stable 90.9 / 76.9 (precision / recall, %). What it still
+  // misses: stacks of two same-colored flush blocks stay one segment, which
+  // costs `on` recall and turns the pair into one on_table object. These
+  // floors keep what it reaches; the paper comparison is printed.
+  struct Floor {
+    const char* rel;
+    double precision, recall;
+  };
+  for (const Floor& f : {Floor{"on", 0.95, 0.7}, Floor{"near", 0.9, 0.95}, Floor{"clear", 0.95, 0.95},
+                         Floor{"on_support", 0.95, 0.95}, Floor{"stable", 0.75, 0.7}}) {
+    if (!segmenter.counts.count(f.rel)) continue;
+    const Counts& cn = segmenter.counts.at(f.rel);
+    const auto& fig = paper.at(f.rel);
+    if (cn.Precision() + 1e-9 < fig.precision || cn.Recall() + 1e-9 < fig.recall) {
+      std::printf("BELOW PAPER [segmenter] %s: %.2f%% / %.2f%% vs %.2f%% / %.2f%%\n", f.rel,
+                  100 * cn.Precision(), 100 * cn.Recall(), 100 * fig.precision, 100 * fig.recall);
+    }
+    EXPECT_GE(cn.Precision() + 1e-9, f.precision) << "[segmenter] " << f.rel << " precision";
+    EXPECT_GE(cn.Recall() + 1e-9, f.recall) << "[segmenter] " << f.rel << " recall";
+  }
 }
 
 // A camera moving along an arc over ten objects. Recognition is synthesized
