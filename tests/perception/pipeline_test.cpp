@@ -61,6 +61,26 @@ std::optional<std::string> Nearest(const std::map<std::string, Believed>& object
   return best;
 }
 
+// Trains the scene's objects (all, or those in `only`) into a library in
+// `dir` and opens a tabletop pipeline on it that learns nothing.
+void TrainAndOpen(const sp::SceneDescription& scene, const std::string& dir,
+                  const std::vector<std::string>& only, std::unique_ptr<sp::Pipeline>* out) {
+  sp::ModelLibrary lib;
+  ASSERT_TRUE(lib.Load(dir, /*create=*/true).ok());
+  for (const sp::ObjectDesc& o : scene.objects) {
+    if (!only.empty() && std::find(only.begin(), only.end(), o.id) == only.end()) continue;
+    auto model = sp::TrainFromRendering(o.id, o);
+    ASSERT_TRUE(model.ok()) << o.id << ": " << model.status().ToString();
+    ASSERT_TRUE(lib.Add(std::move(model).value()).ok());
+  }
+  auto config = sp::PipelineConfig::For(sp::Scenario::kTabletop);
+  config.models_dir = dir;
+  config.learn_unknown = false;
+  auto pipeline = sp::Pipeline::Create(config);
+  ASSERT_TRUE(pipeline.ok()) << pipeline.status().ToString();
+  *out = std::move(pipeline).value();
+}
+
 class PipelineWithModels : public testing::TestWithParam<std::vector<std::string>> {};
 
 // Session 1's bug: with LINE-MOD models the stacked b (green cube) and c
@@ -71,29 +91,16 @@ TEST_P(PipelineWithModels, StackStaysTwoObjectsAndOnHolds) {
   auto scene = sp::LoadScene(Scene("blocks_stack.json"));
   ASSERT_TRUE(scene.ok()) << scene.status().ToString();
   scenekb::testing::TempDir dir("scenekb_pipeline");
-  {
-    sp::ModelLibrary lib;
-    ASSERT_TRUE(lib.Load(dir.path(), /*create=*/true).ok());
-    for (const sp::ObjectDesc& o : scene->objects) {
-      if (std::find(GetParam().begin(), GetParam().end(), o.id) == GetParam().end()) continue;
-      auto model = sp::TrainFromRendering(o.id, o);
-      ASSERT_TRUE(model.ok()) << model.status().ToString();
-      ASSERT_TRUE(lib.Add(std::move(model).value()).ok());
-    }
-  }
+  std::unique_ptr<sp::Pipeline> pipeline;
+  ASSERT_NO_FATAL_FAILURE(TrainAndOpen(*scene, dir.path(), GetParam(), &pipeline));
   auto renderer = sp::Renderer::Create(*scene);
   ASSERT_TRUE(renderer.ok());
-  auto config = sp::PipelineConfig::For(sp::Scenario::kTabletop);
-  config.models_dir = dir.path();
-  config.learn_unknown = false;
-  auto pipeline = sp::Pipeline::Create(config);
-  ASSERT_TRUE(pipeline.ok()) << pipeline.status().ToString();
-  ASSERT_EQ((*pipeline)->library().size(), GetParam().size());
+  ASSERT_EQ(pipeline->library().size(), GetParam().size());
 
   sp::FactSet facts;
   int recognised = 0;
   for (int i = 0; i < (*renderer)->frame_count(); ++i) {
-    auto step = (*pipeline)->Process((*renderer)->Render(i).frame, i + 1);
+    auto step = pipeline->Process((*renderer)->Render(i).frame, i + 1);
     ASSERT_TRUE(step.ok()) << step.status().ToString();
     for (const auto& d : step->detections) recognised += d.source != sp::DetectionSource::kSegmentation;
     facts = step->facts;
@@ -178,27 +185,15 @@ TEST(PipelineMovingCamera, TenObjectsNoGhostsTrueColors) {
   auto scene = sp::LoadScene(Scene("tabletop_ten.json"));
   ASSERT_TRUE(scene.ok()) << scene.status().ToString();
   scenekb::testing::TempDir dir("scenekb_pipeline_ten");
-  {
-    sp::ModelLibrary lib;
-    ASSERT_TRUE(lib.Load(dir.path(), /*create=*/true).ok());
-    for (const sp::ObjectDesc& o : scene->objects) {
-      auto model = sp::TrainFromRendering(o.id, o);
-      ASSERT_TRUE(model.ok()) << o.id << ": " << model.status().ToString();
-      ASSERT_TRUE(lib.Add(std::move(model).value()).ok());
-    }
-  }
+  std::unique_ptr<sp::Pipeline> pipeline;
+  ASSERT_NO_FATAL_FAILURE(TrainAndOpen(*scene, dir.path(), {}, &pipeline));
   auto renderer = sp::Renderer::Create(*scene);
   ASSERT_TRUE(renderer.ok());
-  auto config = sp::PipelineConfig::For(sp::Scenario::kTabletop);
-  config.models_dir = dir.path();
-  config.learn_unknown = false;
-  auto pipeline = sp::Pipeline::Create(config);
-  ASSERT_TRUE(pipeline.ok()) << pipeline.status().ToString();
-  ASSERT_EQ((*pipeline)->library().size(), 10u);
+  ASSERT_EQ(pipeline->library().size(), 10u);
 
   sp::FactSet facts;
   for (int i = 0; i < (*renderer)->frame_count(); ++i) {
-    auto step = (*pipeline)->Process((*renderer)->Render(i).frame, i + 1);
+    auto step = pipeline->Process((*renderer)->Render(i).frame, i + 1);
     ASSERT_TRUE(step.ok()) << step.status().ToString();
     facts = step->facts;
   }
