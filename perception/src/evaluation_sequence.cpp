@@ -174,8 +174,7 @@ struct SequenceEvaluator::Impl {
   SequenceResult result;
   std::map<std::string, size_t> row_of;  // row id -> index in result.objects
   std::optional<StepResult> last;
-  std::optional<Frame> last_labelled_frame;
-  std::optional<FrameLabel> last_label;
+  std::map<std::string, int64_t> uid_of;  // row id -> tracked object uid it matched last
   std::chrono::steady_clock::time_point t0 = std::chrono::steady_clock::now();
 
   Status NewPipeline() {
@@ -265,22 +264,38 @@ struct SequenceEvaluator::Impl {
   }
 
   // Believed type/color of the truth objects of `label` (rows with prefix).
-  void Interpret(const Frame& frame, const FrameLabel& label) {
+  // Remembers which tracked object each truth object of `label` matches now
+  // (objects that leave the view keep their last match).
+  void Associate(const Frame& frame, const FrameLabel& label) {
     const WorldModel& world = pipe->world();
     std::vector<const TrackedObject*> believed = world.Believed();
     std::vector<std::string> names = MatchBelieved(world, frame, label, options);
-    result.believed_final += int(believed.size());
     for (size_t b = 0; b < names.size(); ++b) {
-      if (names[b].empty()) {
-        ++result.unmatched_believed_final;
-        continue;
-      }
-      ObjectInterpretation& row = Row(row_prefix + names[b]);
-      row.believed = true;
-      row.believed_id = believed[b]->id;
-      row.believed_type = believed[b]->known() ? believed[b]->type() : "unknown";
-      row.believed_color = believed[b]->colors.Best().empty() ? "none" : believed[b]->colors.Best();
+      if (!names[b].empty()) uid_of[row_prefix + names[b]] = believed[b]->uid;
     }
+  }
+
+  // The believed type/color of every row from the tracked object it matched
+  // last, if that object is still believed.
+  void Interpret() {
+    const WorldModel& world = pipe->world();
+    std::set<int64_t> used;
+    for (auto& [row_id, uid] : uid_of) {
+      for (const TrackedObject& o : world.objects()) {
+        if (o.uid != uid || !o.believed) continue;
+        ObjectInterpretation& row = Row(row_id);
+        row.believed = true;
+        row.believed_id = o.id;
+        row.believed_type = o.known() ? o.type() : "unknown";
+        row.believed_color = o.colors.Best().empty() ? "none" : o.colors.Best();
+        used.insert(uid);
+      }
+    }
+    for (const TrackedObject* o : world.Believed()) {
+      ++result.believed_final;
+      result.unmatched_believed_final += !used.count(o->uid);
+    }
+    uid_of.clear();
   }
 
   StepResult* Process(const Frame& frame) {
@@ -338,18 +353,14 @@ Status SequenceEvaluator::Add(const Frame& frame, const FrameLabel* label) {
   ++m.result.labelled_frames;
   if (step) m.Count(*step, *label);
   if (label->relations.labelled) m.ScoreRelations(frame, *label);
-  if (m.options.independent) {
-    m.Interpret(frame, *label);
-  } else {
-    m.last_labelled_frame = frame;
-    m.last_label = *label;
-  }
+  m.Associate(frame, *label);
+  if (m.options.independent) m.Interpret();
   return Status::Ok();
 }
 
 SequenceResult SequenceEvaluator::Finish() {
   Impl& m = *impl_;
-  if (!m.options.independent && m.last_label) m.Interpret(*m.last_labelled_frame, *m.last_label);
+  if (!m.options.independent) m.Interpret();
   // The background row last.
   auto it = m.row_of.find(kBackground);
   if (it != m.row_of.end()) {

@@ -145,8 +145,10 @@ TEST(RunMovingRun, FinalInterpretationMatchesTruth) {
     double x = -0.9 + 1.2 * i / 11;
     scene.trajectory.push_back(LookAt({x, -1.0, 0.5}, {0.7 * x - 0.1, 0.1, 0.08}));
   }
+  scenekb::testing::TempDir models("scenekb_eval_models");
   MovingRunOptions mo;
   mo.scene = scene;
+  mo.models_dir = models.path();  // kept for the labelled replay below
   mo.training.sphere.distances_m = {0.9, 1.2, 1.6};
   mo.training.sphere.elevations_deg = {15, 28};
   mo.training.sphere.azimuths = 6;
@@ -175,6 +177,56 @@ TEST(RunMovingRun, FinalInterpretationMatchesTruth) {
   EXPECT_EQ(r->types_right(), 4);
   EXPECT_EQ(r->colors_right(), 4);
   EXPECT_EQ(r->unmatched_believed_final, 0);
+
+  // The same run as a labelled sequence: a TUM directory and a truth file
+  // with image boxes, types and colors only (as for real data). Detections
+  // are attributed by box IoU and believed objects matched by their
+  // projected boxes; the interpretation is the same.
+  auto renderer = Renderer::Create(scene);
+  ASSERT_TRUE(renderer.ok());
+  scenekb::testing::TempDir tum("scenekb_eval_tum");
+  ASSERT_TRUE(WriteTumDataset(**renderer, tum.path()).ok());
+  nlohmann::json frames = nlohmann::json::array();
+  for (int i = 0; i < (*renderer)->frame_count(); ++i) {
+    RenderedFrame rf = (*renderer)->Render(i);
+    nlohmann::json f = {{"frame", i}, {"objects", nlohmann::json::array()}};
+    for (const auto& o : rf.truth.objects) {
+      cv::Rect b = cv::boundingRect(rf.object_ids == o.label);
+      if (b.empty()) continue;  // not in view: not labelled
+      f["objects"].push_back({{"id", o.id},
+                              {"type", o.type},
+                              {"color", o.color},
+                              {"bbox", {b.x, b.y, b.width, b.height}}});
+    }
+    frames.push_back(f);
+  }
+  auto truth =
+      ParseTruthFile(nlohmann::json{{"scenario", "ground"}, {"frames", frames}}.dump(), "moving");
+  ASSERT_TRUE(truth.ok()) << truth.status().ToString();
+  auto source = OpenSource("tum:" + tum.path());
+  ASSERT_TRUE(source.ok());
+  SequenceOptions so;
+  so.scenario = Scenario::kGround;
+  so.models_dir = models.path();
+  auto ev = SequenceEvaluator::Create(so);
+  ASSERT_TRUE(ev.ok());
+  for (int index = 0;; ++index) {
+    auto frame = (*source)->Next();
+    if (!frame.ok()) break;
+    const TruthFileFrame* tf = FindTruthFrame(*truth, index, *frame);
+    ASSERT_NE(tf, nullptr);
+    ASSERT_TRUE((*ev)->Add(*frame, &tf->label).ok());
+  }
+  SequenceResult lr = (*ev)->Finish();
+  std::cout << TypeTableMarkdown(lr) << ColorTableMarkdown(lr);
+  EXPECT_EQ(lr.labelled_frames, 12);
+  EXPECT_EQ(lr.types_right(), 4);
+  EXPECT_EQ(lr.colors_right(), 4);
+  for (const auto& o : lr.objects) {
+    if (o.id == "(background)") continue;
+    const int right = o.type_counts.count(o.truth_type) ? o.type_counts.at(o.truth_type) : 0;
+    EXPECT_GT(right, 0) << o.id;
+  }
 }
 
 TEST(TruthFile, ParsesFramesAndScenesAndNamesErrors) {

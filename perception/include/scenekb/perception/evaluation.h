@@ -184,9 +184,9 @@ std::string UnknownTableMarkdown(const UnknownSuiteResult& result);
 // counted (Table 5); linemod_hs detections also count their color (Table 6,
 // the paper's LINE-MOD&HS colors). Detections attributed to no object are
 // counted under "(background)". The final interpretation is the world
-// model's belief (type/2, color/2) of the believed object matched to the
-// truth object after the last frame. Relations are scored at every labelled
-// frame that lists relations, as in the relations suite.
+// model's belief (type/2, color/2), after the last frame, of the tracked
+// object the truth object matched in the last labelled frame showing it. Relations are scored at
+// every labelled frame that lists relations, as in the relations suite.
 
 struct TruthObject {
   std::string id;
