@@ -1,6 +1,8 @@
-// Segmentation timing per 640x480 frame, per stage (normals, planes,
-// clustering incl. splitting and mapping back, segment features) and total,
-// on the real mOSD captures and on rendered frames. Whole-process driver:
+// Segmentation timing per 640x480 frame, per stage (normals incl. building
+// the grid and its chromaticity, planes, clustering incl. splitting and
+// mapping back, segment features) and total, on the real mOSD captures and on
+// rendered frames (a mixed table, the ground, and flush stacks + touching
+// neighbours + a ball). Whole-process driver:
 //
 //   segmentation_bench [--reps N] [--data DIR]
 //
@@ -69,7 +71,20 @@ const char* kScenes[] = {
           {"id":"c1","kind":"cylinder","diameter":0.08,"height":0.15,"position":[0,0.3],"color":"blue"},
           {"id":"s1","kind":"sphere","diameter":0.1,"position":[0.18,0.2],"color":"green"},
           {"id":"b1","kind":"box","size":[0.14,0.1,0.1],"position":[0.45,0.2],"yaw_deg":15,"color":"purple"},
-          {"id":"b2","kind":"box","size":[0.1,0.1,0.08],"position":[-0.45,0.1],"color":"brown"}]})"};
+          {"id":"b2","kind":"box","size":[0.1,0.1,0.08],"position":[-0.45,0.1],"color":"brown"}]})",
+    // Flush stacks (split at color bands), touching neighbours, a ball.
+    R"({"name":"bench_flush","scenario":"tabletop",
+        "support":{"kind":"table","extent":[1.4,0.9],"texture":"wood","floor":true},
+        "camera":{"trajectory":{"type":"static","position":[0.15,-0.75,0.5],"look_at":[0,0.05,0.04]}},
+        "objects":[
+          {"id":"f1","kind":"box","size":[0.06,0.06,0.06],"position":[-0.15,0.05],"color":"red"},
+          {"id":"f2","kind":"box","size":[0.06,0.06,0.05],"on":"f1","color":"green"},
+          {"id":"f3","kind":"box","size":[0.06,0.06,0.05],"on":"f2","color":"yellow"},
+          {"id":"g1","kind":"box","size":[0.07,0.07,0.07],"position":[0.02,0.08],"yaw_deg":20,"color":"blue"},
+          {"id":"g2","kind":"box","size":[0.07,0.07,0.05],"on":"g1","color":"white"},
+          {"id":"low","kind":"box","size":[0.1,0.08,0.04],"position":[0.17,0.02],"color":"purple"},
+          {"id":"tall","kind":"box","size":[0.06,0.06,0.14],"position":[0.25,0.03],"color":"orange"},
+          {"id":"ball","kind":"sphere","diameter":0.07,"position":[-0.02,-0.08],"color":"red"}]})"};
 
 }  // namespace
 
@@ -150,7 +165,7 @@ int main(int argc, char** argv) {
     }
     std::printf("(%s: %zu objects, %zu segments)\n", scene->name.c_str(), scene->objects.size(),
                 n_segments);
-    Print(is_ground ? "render-gnd" : "render-tab", t);
+    Print(is_ground ? "render-gnd" : scene->name == "bench_flush" ? "render-flush" : "render-tab", t);
   }
   return 0;
 }
