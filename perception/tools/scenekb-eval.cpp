@@ -197,10 +197,19 @@ cv::Mat CountFigure(const SequenceResult& r, bool types) {
                  "interpretation", interp);
 }
 
-// A frame with the step's segments and detections drawn on it, and the
-// believed facts in a panel on its right.
-cv::Mat Annotate(const Frame& frame, const StepResult& step) {
+// A frame with the step's segments and detections (and the labelled truth
+// boxes, when given) drawn on it, and the believed facts in a panel on its
+// right.
+cv::Mat Annotate(const Frame& frame, const StepResult& step, const FrameLabel* truth = nullptr) {
   cv::Mat img = frame.color.clone();
+  if (truth) {  // labelled boxes, red, with their ids
+    for (const TruthObject& t : truth->objects) {
+      if (t.bbox.empty()) continue;
+      cv::rectangle(img, t.bbox, {0, 0, 220}, 1);
+      Label(img, "truth " + t.id, {t.bbox.x, std::min(img.rows - 4, t.bbox.br().y + 14)}, 0.4,
+            {0, 0, 220});
+    }
+  }
   const cv::Scalar palette[] = {{0, 255, 255}, {255, 0, 255}, {255, 255, 0}, {0, 128, 255}};
   int k = 0;
   for (const Segment& s : step.segmentation.segments) {
@@ -337,7 +346,7 @@ int LabelledSequence(const std::string& source_spec, const std::string& truth_pa
       std::cerr << "scenekb-eval: " << st.ToString() << "\n";
       return 1;
     }
-    if (tf && (*ev)->last_step()) annotated = Annotate(*frame, *(*ev)->last_step());
+    if (tf && (*ev)->last_step()) annotated = Annotate(*frame, *(*ev)->last_step(), &tf->label);
     ++index;
   }
   SequenceResult r = (*ev)->Finish();
