@@ -279,6 +279,28 @@ TEST(TruthFile, ParsesFramesAndScenesAndNamesErrors) {
   EXPECT_EQ(LoadTruthFile("/nonexistent/truth.json").status().code(), Status::Code::kNotFound);
 }
 
+TEST(SequenceEvaluator, RejectsBadOptionsAndLabels) {
+  SequenceOptions bad;
+  bad.repeat = 0;
+  EXPECT_FALSE(SequenceEvaluator::Create(bad).ok());
+  auto ev = SequenceEvaluator::Create(SequenceOptions{});
+  ASSERT_TRUE(ev.ok());
+  Frame frame;
+  frame.color = cv::Mat(480, 640, CV_8UC3, cv::Scalar(0, 0, 0));
+  frame.depth = cv::Mat(480, 640, CV_32FC1, cv::Scalar(0));
+  FrameLabel label;
+  label.labels = cv::Mat(10, 10, CV_16UC1, cv::Scalar(0));  // wrong size
+  EXPECT_EQ((*ev)->Add(frame, &label).code(), Status::Code::kInvalidArgument);
+  label.labels.release();
+  label.objects.push_back(TruthObject{});  // no id
+  EXPECT_EQ((*ev)->Add(frame, &label).code(), Status::Code::kInvalidArgument);
+  // A frame the pipeline rejects (no depth: no support plane) is counted.
+  EXPECT_TRUE((*ev)->Add(frame, nullptr).ok());
+  SequenceResult r = (*ev)->Finish();
+  EXPECT_EQ(r.frames, 1);
+  EXPECT_EQ(r.frame_errors, 1);
+}
+
 // The labelled-sequence path on a rendered scene written as a TUM directory
 // with a truth file of image boxes only (as a human would label a real
 // sequence): the relations found equal the renderer's.
