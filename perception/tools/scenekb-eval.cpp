@@ -498,6 +498,8 @@ int main(int argc, char** argv) {
             "## Moving robot: relations\n\n" + SequenceRelationTableMarkdown(*r));
     o.Png("moving_types", CountFigure(*r, true));
     o.Png("moving_colors", CountFigure(*r, false));
+    o.Png("moving_relations",
+          RelationChart(r->relation_order, r->relation_counts, "moving run relations"));
     o.Png("moving_annotated", annotated);
   }
   return o.rc;
