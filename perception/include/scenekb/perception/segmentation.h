@@ -13,11 +13,15 @@
 //   5. pcl::OrganizedConnectedComponentSegmentation with
 //      pcl::EuclideanClusterComparator (depth-dependent threshold) on the
 //      points above the support plane;
-//   6. clusters not resting on the support plane, too small or too large are
-//      dropped; merged stacks are split at horizontal support levels (the top
+//   6. clusters not resting on the support plane (or on a kept part), too
+//      small or too large are dropped; a rounded cluster whose base is hidden
+//      (a ball seen from above) rests on the plane when its surface curves
+//      under; merged stacks are split at horizontal support levels (the top
 //      face of a lower object that a higher one stands on), touching
 //      neighbours at the footprint of a tall object, and flush stacks at
-//      horizontal color steps (see Config);
+//      horizontal color bands (see Config). Known limits: a same-colored
+//      flush stack stays one segment; a tall box standing right behind a low
+//      one (its foot hidden) looks like a box standing on the low one;
 //   7. labels are mapped back to full resolution and each segment gets its
 //      mask, indices, support-frame box, centroid and H-S histogram.
 //
@@ -109,9 +113,12 @@ class Segmenter {
     // Color cues (chromaticity (R,G)/(R+G+B), which ignores shading). Used
     // only where the frame has color:
     //  - flush stacks (a block on an equal-footprint block shows no support
-    //    level): a cluster is cut at a height where the cells below and above
-    //    have different, uniform colors (at least color_step apart, the cells
-    //    away from the cut on the side of their color);
+    //    level): a cluster whose color profile along the height falls into
+    //    horizontal bands, each uniform, at least min_lower/min_upper_height
+    //    tall and color_step away from its neighbours' color (the cells away
+    //    from the joints on the side of their color), is cut at the band
+    //    boundaries; a block's hidden top is taken to cover the footprint of
+    //    the block on it;
     //  - a support-level cut between two parts of the same uniform color is
     //    undone (a toy car's cabin on its body).
     // So same-colored stacks of uniform color stay one segment; textured
