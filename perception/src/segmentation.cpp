@@ -106,6 +106,9 @@ Status Segmenter::Config::Validate() const {
     return bad("horizontal_max_angle_deg must be in (0, 90)");
   }
   if (!(footprint_tolerance_m >= 0)) return bad("footprint_tolerance_m must be >= 0");
+  if (!(mask_foot_fraction >= 0 && mask_foot_fraction <= 1)) {
+    return bad("mask_foot_fraction must be in [0, 1]");
+  }
   if (!(color_step > 0) || !(color_uniform_radius > 0)) {
     return bad("color_step and color_uniform_radius must be > 0");
   }
@@ -528,6 +531,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   const int K = static_cast<int>(parts.size());
   std::vector<std::vector<int>> full(K);
   const float kd = static_cast<float>(config_.cluster_distance_m);
+  const float foot = static_cast<float>(config_.mask_foot_fraction);
   for (int v = 0; v < H; ++v) {
     const float* drow = frame.depth.ptr<float>(v);
     const int cy = std::min(v / s, g.h - 1);
@@ -555,7 +559,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
         }
       }
       if (best == 0) continue;
-      if (up.dot(q) + d_sup < hmin_a + hmin_b * z * z) continue;  // the table itself
+      if (up.dot(q) + d_sup < foot * (hmin_a + hmin_b * z * z)) continue;  // the table itself
       full[best - 1].push_back(v * W + u);
     }
   }

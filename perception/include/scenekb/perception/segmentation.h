@@ -71,6 +71,10 @@ class Segmenter {
     // object faces, and their inliers are removed as well.
     double max_object_extent_m = 1.0;
     double max_object_height_m = 1.0;  // candidates above this are ignored
+    // Full-resolution pixels next to a segment join it down to this fraction
+    // of the candidate height above (the object's foot, which the cluster
+    // threshold leaves to the plane).
+    double mask_foot_fraction = 0.5;
 
     // --- clusters (OrganizedConnectedComponentSegmentation + EuclideanClusterComparator) ---
     // Neighbours join when their 3D distance < cluster_distance_m * z^2
