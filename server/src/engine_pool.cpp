@@ -379,7 +379,6 @@ void Worker::Main() {
       ev.json = ExceptionJson(engine.ok() ? "connection_failed" : "resource_error");
       ev.final = true;
       job->sink(std::move(ev));
-      job->sink(JobEvent{JobEvent::Kind::kFinished, {}, true, {}, -1});
     }
   }  // the Prolog engine is destroyed here, before exited() turns true
   exited_ = true;
@@ -474,7 +473,6 @@ void Worker::RunJob(const std::shared_ptr<Job>& job) {
     EmitEvent(JobEvent::Kind::kResult, ExceptionJson(ReasonAtom(reason)), true);
   }
   if (job->role != Role::kRead && cache_) cache_->Clear();
-  EmitEvent(JobEvent::Kind::kFinished, {}, true);
   t_job = nullptr;
   t_job_ref.reset();
 }

@@ -39,7 +39,6 @@ struct JobEvent {
     kAckError,  // run_async could not be parsed: `json` is the reply
     kResult,    // one MQI result message (`json`), `final` ends the query
     kControl,   // the text was a control command spelled unusually
-    kFinished,  // the engine is done with the job
   };
   Kind kind = Kind::kResult;
   std::string json;

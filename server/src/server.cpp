@@ -7,6 +7,7 @@
 #include <utility>  // before Asio: Boost 1.74 awaitable.hpp needs std::exchange
 
 #include <boost/asio.hpp>
+#include <algorithm>
 #include <chrono>
 #include <fstream>
 #include <random>
@@ -79,6 +80,7 @@ struct Server::Impl {
   std::unique_ptr<asio::local::stream_protocol::acceptor> unix_acceptor;
   asio::signal_set signals{core.io};
   asio::steady_timer reaper{core.io};
+  asio::steady_timer ticker{core.io};
   uint16_t port = 0;
   bool started_threads = false;
 
@@ -126,6 +128,24 @@ struct Server::Impl {
     session->Start();
   }
 
+  // Heartbeats for long run/2 queries: one tick for all sessions.
+  void Tick() {
+    double period = std::clamp(core.options.heartbeat_s / 4, 0.01, 0.5);
+    ticker.expires_after(std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+        std::chrono::duration<double>(period)));
+    ticker.async_wait([this](const boost::system::error_code& ec) {
+      if (ec) return;
+      auto now = std::chrono::steady_clock::now();
+      std::vector<std::shared_ptr<Session>> live;
+      live.reserve(core.sessions.size());
+      for (auto& [id, weak] : core.sessions) {
+        if (auto s = weak.lock()) live.push_back(std::move(s));
+      }
+      for (auto& s : live) s->Heartbeat(now);  // may close (and remove) s
+      Tick();
+    });
+  }
+
   // Backstop for ReapRetired (normally run as each dedicated worker exits).
   void Reap() {
     reaper.expires_after(std::chrono::milliseconds(500));
@@ -145,6 +165,7 @@ struct Server::Impl {
     }
     signals.cancel(ignored);
     reaper.cancel();
+    ticker.cancel();
     auto sessions = core.sessions;
     for (auto& [id, weak] : sessions) {
       if (auto s = weak.lock()) s->Shutdown();
@@ -266,6 +287,7 @@ Result<std::unique_ptr<Server>> Server::Create(const ServerOptions& options) {
     });
   }
   impl->Reap();
+  impl->Tick();
   return std::unique_ptr<Server>(new Server(std::move(impl)));
 }
 

@@ -93,7 +93,6 @@ Session::Session(ServerCore* core, Socket socket, uint64_t id, bool tcp, bool ov
       tcp_(tcp),
       over_limit_(over_limit),
       decoder_(core->options.max_message_bytes),
-      heartbeat_(core->io),
       async_timer_(core->io) {}
 
 Session::~Session() = default;
@@ -277,6 +276,7 @@ void Session::HandleCommand(const std::string& msg) {
     };
     other_job_ = job;
     wait_ = Wait::kOtherResult;
+    pin_ = shared_from_this();
     if (!core_->shared_queue->Push(job)) {
       other_job_.reset();
       wait_ = Wait::kIdle;
@@ -320,6 +320,7 @@ void Session::HandleControl(const std::string& name, double timeout) {
     }
     if (timeout >= 0) {
       uint64_t seq = ++async_wait_seq_;
+      async_timer_armed_ = true;
       async_timer_.expires_after(std::chrono::duration_cast<std::chrono::steady_clock::duration>(
           std::chrono::duration<double>(timeout)));
       async_timer_.async_wait([self = shared_from_this(), seq](const boost::system::error_code& ec) {
@@ -378,6 +379,7 @@ void Session::Submit(Job::Kind kind, std::string text, bool exit_worker_after) {
   job_ = job;
   job_final_seen_ = false;
   query_in_progress_ = true;
+  pin_ = shared_from_this();  // until the answer (reads may be paused)
   results_.clear();
   if (kind == Job::Kind::kRun) {
     wait_ = Wait::kRunResult;
@@ -430,8 +432,6 @@ void Session::OnJobEvent(uint64_t job_id, JobEvent ev) {
                                   true, {}, -1});
       Pump();
       break;
-    case JobEvent::Kind::kFinished:
-      break;
   }
 }
 
@@ -444,7 +444,6 @@ void Session::Pump() {
         if (final) query_in_progress_ = false;
       }
       if (!query_in_progress_) {
-        heartbeat_.cancel();
         wait_ = Wait::kIdle;
         Submit(pending_kind_, std::move(pending_text_), pending_exit_worker_);
       }
@@ -465,24 +464,30 @@ void Session::Pump() {
 }
 
 void Session::BecomeIdle() {
+  // The session may be held only by pin_ (reading paused): keep it alive
+  // to the end of this call.
+  auto keep = std::move(pin_);
   wait_ = Wait::kIdle;
-  heartbeat_.cancel();
-  ++async_wait_seq_;
-  async_timer_.cancel();
+  if (async_timer_armed_) {
+    async_timer_armed_ = false;
+    ++async_wait_seq_;
+    async_timer_.cancel();
+  }
   ProcessIncoming();
 }
 
 void Session::ArmHeartbeat() {
-  heartbeat_.expires_after(std::chrono::duration_cast<std::chrono::steady_clock::duration>(
-      std::chrono::duration<double>(core_->options.heartbeat_s)));
-  heartbeat_.async_wait([self = shared_from_this()](const boost::system::error_code& ec) {
-    if (ec || self->closed_) return;
-    if (self->wait_ != Wait::kDrain && self->wait_ != Wait::kRunResult) return;
-    // A '.' before the next header; clients skip it. A dead peer makes
-    // this write fail, which closes the session and aborts the goal.
-    self->Send(".");
-    self->ArmHeartbeat();
-  });
+  beat_due_ = std::chrono::steady_clock::now() +
+              std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+                  std::chrono::duration<double>(core_->options.heartbeat_s));
+}
+
+void Session::Heartbeat(std::chrono::steady_clock::time_point now) {
+  if (closed_ || (wait_ != Wait::kDrain && wait_ != Wait::kRunResult) || now < beat_due_) return;
+  // A '.' before the next header; clients skip it. A dead peer makes this
+  // write fail, which closes the session and aborts the goal.
+  Send(".");
+  ArmHeartbeat();
 }
 
 void Session::Reply(const std::string& json) { Send(EncodeFrame(json)); }
@@ -536,8 +541,8 @@ void Session::CancelRunning(int reason) {
 void Session::Close() {
   if (closed_) return;
   closed_ = true;
+  auto keep = std::move(pin_);
   boost::system::error_code ignored;
-  heartbeat_.cancel();
   async_timer_.cancel();
   socket_.shutdown(Socket::shutdown_both, ignored);
   socket_.close(ignored);

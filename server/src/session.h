@@ -10,6 +10,7 @@
 #include <boost/asio.hpp>
 
 #include <array>
+#include <chrono>
 #include <deque>
 #include <memory>
 #include <string>
@@ -31,6 +32,11 @@ class Session : public std::enable_shared_from_this<Session> {
   // Server shutdown: abort the running goal and close.
   void Shutdown();
   uint64_t id() const { return id_; }
+  // Called by the server's periodic tick: sends a heartbeat '.' when a
+  // run/2 (or the drain before the next query) has waited heartbeat_s since
+  // it started or since the last heartbeat. (No per-query timer: arming and
+  // cancelling one cost two timerfd updates per query.)
+  void Heartbeat(std::chrono::steady_clock::time_point now);
 
  private:
   enum class Wait { kIdle, kDrain, kRunResult, kAsyncAck, kAsyncResult, kOtherResult };
@@ -83,10 +89,14 @@ class Session : public std::enable_shared_from_this<Session> {
   std::shared_ptr<Job> job_;        // the query's job
   bool job_final_seen_ = false;
   std::shared_ptr<Job> other_job_;  // parse-only job of an unusual command
+  // Self-reference while a job is out, so the session outlives it even when
+  // no read is pending; released when idle again or closed.
+  std::shared_ptr<Session> pin_;
   std::deque<JobEvent> results_;
 
-  boost::asio::steady_timer heartbeat_;
+  std::chrono::steady_clock::time_point beat_due_{};
   boost::asio::steady_timer async_timer_;
+  bool async_timer_armed_ = false;
   uint64_t async_wait_seq_ = 0;
 
   std::deque<std::string> writes_;
