@@ -447,12 +447,30 @@ Status WorldModel::Update(const WorldModelInput& in) {
   // ---- prepare detections
   const cv::Rect image(0, 0, K.width, K.height);
   std::vector<Prepared> dets(in.detections.size());
+  // Segments present this step: a recognizer detection matched to one of
+  // them joins it by id, so its own box is never used and is not re-measured.
+  std::vector<int> segment_ids;
+  for (const Detection& d : in.detections) {
+    if (d.source == DetectionSource::kSegmentation && d.segment_id >= 0) segment_ids.push_back(d.segment_id);
+  }
+  std::sort(segment_ids.begin(), segment_ids.end());
   for (size_t i = 0; i < dets.size(); ++i) {
     Prepared& p = dets[i];
     p.det = &in.detections[i];
-    cv::Rect rect = p.det->mask.empty() ? p.det->bbox : cv::boundingRect(p.det->mask);
+    cv::Rect rect;
+    if (p.det->mask.empty()) {
+      rect = p.det->bbox;
+    } else if (const cv::Rect inside = p.det->bbox & image; inside.area() > 0) {
+      // The mask lies inside the image box (segments, placed templates):
+      // scan only that part of the frame-size mask.
+      rect = cv::boundingRect(p.det->mask(inside)) + inside.tl();
+    } else {
+      rect = cv::boundingRect(p.det->mask);
+    }
     rect &= image;
     p.rect = cv::Rect2d(rect);
+    const bool joins_by_id = p.det->source != DetectionSource::kSegmentation && p.det->segment_id >= 0 &&
+                             std::binary_search(segment_ids.begin(), segment_ids.end(), p.det->segment_id);
     if (p.det->has_box) {
       // A support frame turned about z against the model's (a moving
       // camera: the segmenter's x axis follows the camera) would inflate the
@@ -460,7 +478,7 @@ Status WorldModel::Update(const WorldModelInput& in) {
       // frame instead.
       const Eigen::Matrix3d r = model_T_frame_support.rotation();
       const bool turned = std::abs(r(0, 1)) > std::sin(config_.rebox_min_angle_rad);
-      if (!(turned && !p.det->mask.empty() &&
+      if (!(turned && !joins_by_id && !p.det->mask.empty() &&
             BoxFromDepth(*p.det, rect, frame, model_T_camera, config_, &p.box))) {
         p.box = TransformBox(p.det->box, model_T_frame_support);
       }

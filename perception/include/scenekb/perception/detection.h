@@ -30,7 +30,8 @@ struct Detection {
   std::string type, shape, color, material;
   double similarity = 1.0;   // in [0, 1]; 1 for segmentation
   cv::Rect bbox;             // image box
-  cv::Mat mask;              // optional CV_8UC1 frame-size mask (may be empty)
+  cv::Mat mask;              // optional CV_8UC1 frame-size mask (may be empty); when
+                             // bbox is set too, its non-zero pixels lie inside bbox
   bool has_box = false;      // box below is valid
   Box3 box;                  // support frame
   Eigen::Vector3d position_world = Eigen::Vector3d::Zero();  // centre, world frame
