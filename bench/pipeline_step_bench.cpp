@@ -39,7 +39,7 @@ namespace sp = scenekb::perception;
 namespace {
 
 struct Series {
-  std::vector<double> seg, rec, unk, world, facts, kb, total, cpu;
+  std::vector<double> seg, seg_normals, seg_planes, seg_clusters, seg_features, rec, unk, world, facts, kb, total, cpu;
 };
 
 double Quantile(std::vector<double> v, double q) {
@@ -68,6 +68,10 @@ void Print(const char* title, const Series& s) {
     std::printf("| %s | %.2f | %.2f | %.2f |\n", name, Quantile(v, 0.5), Quantile(v, 0.9), Mean(v));
   };
   row("segmentation", s.seg);
+  row("  normals", s.seg_normals);
+  row("  planes", s.seg_planes);
+  row("  clusters + splits", s.seg_clusters);
+  row("  segment features", s.seg_features);
   row("recognition", s.rec);
   row("unknown objects", s.unk);
   row("world model", s.world);
@@ -169,6 +173,10 @@ int main(int argc, char** argv) {
         return 1;
       }
       s.seg.push_back(r->timings.segmentation_ms);
+      s.seg_normals.push_back(r->segmentation.ms_normals);
+      s.seg_planes.push_back(r->segmentation.ms_planes);
+      s.seg_clusters.push_back(r->segmentation.ms_clusters);
+      s.seg_features.push_back(r->segmentation.ms_features);
       s.rec.push_back(r->timings.recognition_ms);
       s.unk.push_back(r->timings.unknown_ms);
       s.world.push_back(r->timings.world_ms);
