@@ -6,6 +6,7 @@
 //
 //   pipeline_step_bench [--scene FILE.json] [--models DIR] [--passes N] [--frames N]
 //                       [--threads N]   (OpenCV's threads; 1 = all on one core)
+//                       [--default-malloc] (glibc's defaults, not frame_allocator.h's)
 //
 // The scene defaults to examples/scenes/tabletop_ten.json (ten objects, an
 // arc of 24 frames). Without --models, every object of the scene is trained
@@ -28,6 +29,7 @@
 #include <opencv2/core/utility.hpp>
 #include <ctime>
 
+#include "scenekb/perception/frame_allocator.h"
 #include "scenekb/perception/pipeline.h"
 #include "scenekb/perception/renderer.h"
 #include "scenekb/perception/scene_description.h"
@@ -90,17 +92,23 @@ int main(int argc, char** argv) {
   std::string scene_path = std::string(SCENEKB_SOURCE_DIR) + "/examples/scenes/tabletop_ten.json";
   std::string models;
   int passes = 3, max_frames = 0;
+  bool default_malloc = false;
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--scene") && i + 1 < argc) scene_path = argv[++i];
     else if (!std::strcmp(argv[i], "--models") && i + 1 < argc) models = argv[++i];
     else if (!std::strcmp(argv[i], "--passes") && i + 1 < argc) passes = std::max(1, std::atoi(argv[++i]));
     else if (!std::strcmp(argv[i], "--frames") && i + 1 < argc) max_frames = std::atoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--threads") && i + 1 < argc) cv::setNumThreads(std::atoi(argv[++i]));
+    else if (!std::strcmp(argv[i], "--default-malloc")) default_malloc = true;
     else {
-      std::fprintf(stderr, "usage: %s [--scene FILE.json] [--models DIR] [--passes N] [--frames N] [--threads N]\n",
+      std::fprintf(stderr, "usage: %s [--scene FILE.json] [--models DIR] [--passes N] [--frames N] [--threads N] [--default-malloc]\n",
                    argv[0]);
       return 2;
     }
+  }
+  // As scenekbd does (frame_allocator.h); --default-malloc to see the difference.
+  if (!default_malloc && !sp::ConfigureAllocatorForFrames()) {
+    std::fprintf(stderr, "warning: allocator settings not applied\n");
   }
   auto scene = sp::LoadScene(scene_path);
   if (!scene.ok()) {

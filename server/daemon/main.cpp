@@ -13,6 +13,7 @@
 #include <string>
 #include <vector>
 
+#include "scenekb/perception/frame_allocator.h"
 #include "belief_producer.h"
 #include "facts_replay.h"
 #include "perception_producer.h"
@@ -170,6 +171,8 @@ int main(int argc, char** argv) {
   // perception_producer.cpp) and/or a facts replay (--facts).
   std::vector<std::unique_ptr<scenekb::daemon::BeliefProducer>> producers;
   if (!po.source.empty()) {
+    // Per-frame buffers stay in the heap instead of fresh mmap'ed pages.
+    (void)scenekb::perception::ConfigureAllocatorForFrames();
     std::string models_dir = po.pipeline.models_dir;
     po.pipeline = scenekb::perception::PipelineConfig::For(
         scenario == "ground" ? scenekb::perception::Scenario::kGround
