@@ -63,7 +63,9 @@ def client(port, password, stop, ready, out):
 def run(source, n_clients, models, extra):
     args = ["--source", source, "--rate", "0"] + extra  # not --quiet: the summary is info
     if models:
-        args += ["--models", models]
+        # A fixed library: learning would add models to DIR, so every run
+        # (and every repeat) would match against a different library.
+        args += ["--models", models, "--no-learn"]
     with ScenekbDaemon(args=args, startup_timeout=60) as d:
         stop, ready, out = mp.Event(), mp.Semaphore(0), mp.Queue()
         procs = [mp.Process(target=client, args=(d.port, d.password, stop, ready, out))
