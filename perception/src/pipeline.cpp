@@ -114,7 +114,8 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
     for (auto& d : rec->detections) {
       auto model = library_.Find(d.model);
       // A learned model names an object whose type nobody told us: it keeps
-      // its reasoned shape and color but asserts no type (DESIGN.md step 5).
+      // its reasoned shape and color and votes the type `unknown`, so the
+      // object stays unknown/1 (DESIGN.md step 5).
       if (model && model->learned) d.type = "unknown";
       out.detections.push_back(std::move(d));
     }

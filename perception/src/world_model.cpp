@@ -447,13 +447,23 @@ Status WorldModel::Update(const WorldModelInput& in) {
   // ---- prepare detections
   const cv::Rect image(0, 0, K.width, K.height);
   std::vector<Prepared> dets(in.detections.size());
-  // Segments present this step: a recognizer detection matched to one of
-  // them joins it by id, so its own box is never used and is not re-measured.
-  std::vector<int> segment_ids;
-  for (const Detection& d : in.detections) {
-    if (d.source == DetectionSource::kSegmentation && d.segment_id >= 0) segment_ids.push_back(d.segment_id);
+  // Segments present this step, (segment id, detection index): a recognizer
+  // detection matched to one of them joins it by id (below), so its own box
+  // is never used and is not re-measured.
+  std::vector<std::pair<int, int>> segment_dets;
+  for (size_t i = 0; i < in.detections.size(); ++i) {
+    const Detection& d = in.detections[i];
+    if (d.source == DetectionSource::kSegmentation && d.segment_id >= 0)
+      segment_dets.emplace_back(d.segment_id, static_cast<int>(i));
   }
-  std::sort(segment_ids.begin(), segment_ids.end());
+  std::sort(segment_dets.begin(), segment_dets.end());
+  // The segmentation detection of the segment a recognizer detection was
+  // matched to, or -1.
+  auto segment_det_of = [&](const Detection& d) {
+    if (d.source == DetectionSource::kSegmentation || d.segment_id < 0) return -1;
+    auto it = std::lower_bound(segment_dets.begin(), segment_dets.end(), std::pair<int, int>(d.segment_id, -1));
+    return it != segment_dets.end() && it->first == d.segment_id ? it->second : -1;
+  };
   for (size_t i = 0; i < dets.size(); ++i) {
     Prepared& p = dets[i];
     p.det = &in.detections[i];
@@ -469,8 +479,7 @@ Status WorldModel::Update(const WorldModelInput& in) {
     }
     rect &= image;
     p.rect = cv::Rect2d(rect);
-    const bool joins_by_id = p.det->source != DetectionSource::kSegmentation && p.det->segment_id >= 0 &&
-                             std::binary_search(segment_ids.begin(), segment_ids.end(), p.det->segment_id);
+    const bool joins_by_id = segment_det_of(*p.det) >= 0;
     if (p.det->has_box) {
       // A support frame turned about z against the model's (a moving
       // camera: the segmenter's x axis follows the camera) would inflate the
@@ -503,13 +512,9 @@ Status WorldModel::Update(const WorldModelInput& in) {
     std::vector<int> anchor(n, -1);
     std::vector<double> anchor_overlap(n, 0.0);
     for (int i = 0; i < n; ++i) {
-      if (is_seg(i) || dets[i].det->segment_id < 0) continue;
-      for (int j = 0; j < n; ++j) {
-        if (is_seg(j) && dets[j].det->segment_id == dets[i].det->segment_id) {
-          anchor[i] = j;
-          anchor_overlap[i] = 2.0;  // beats any geometric overlap
-          break;
-        }
+      if (const int j = segment_det_of(*dets[i].det); j >= 0) {
+        anchor[i] = j;
+        anchor_overlap[i] = 2.0;  // beats any geometric overlap
       }
     }
     // Candidate pairs: 3D overlap (sweep over x), then 2D for detections
