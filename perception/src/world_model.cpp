@@ -490,6 +490,24 @@ Status WorldModel::Update(const WorldModelInput& in) {
       if (!(turned && !joins_by_id && !p.det->mask.empty() &&
             BoxFromDepth(*p.det, rect, frame, model_T_camera, config_, &p.box))) {
         p.box = TransformBox(p.det->box, model_T_frame_support);
+      } else if (in.support) {
+        // The re-measured box holds only the visible points; the detection's
+        // box may know more (the segmenter puts a base on the plane, gives a
+        // block the footprint hidden under the block standing on it). Keep
+        // that: measure the same visible points in the frame's support
+        // frame, and add what the detection's box adds to them, per side, as
+        // it shows in the model frame (the hulls of both turned alike).
+        Box3 visible;
+        if (BoxFromDepth(*p.det, rect, frame, in.support->support_T_camera, config_, &visible)) {
+          const Box3 known = TransformBox(p.det->box, model_T_frame_support);
+          const Box3 seen = TransformBox(visible, model_T_frame_support);
+          const Eigen::Vector3d lo =
+              p.box.min() - (seen.min() - known.min()).cwiseMax(Eigen::Vector3d::Zero());
+          const Eigen::Vector3d hi =
+              p.box.max() + (known.max() - seen.max()).cwiseMax(Eigen::Vector3d::Zero());
+          p.box.center = (lo + hi) / 2;
+          p.box.size = hi - lo;
+        }
       }
       p.has3d = true;
     } else {

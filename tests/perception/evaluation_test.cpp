@@ -53,12 +53,12 @@ TEST(RunRelationSuite, RejectsBadOptions) {
 // The paper's F-scores (Tables 2/4) on a small suite (4 on + 4 near + 4
 // no-relation scenes). Enabled at 14:35 UTC once the segmenter split stacks
 // (f2d33d0) and the world model kept them apart (b5bc892): all relations
-// 1.000 on this suite. `stable` is printed but not asserted: over the full
-// 20-scene suites its recall is 0.55 (tabletop) / 0.40 (ground), below the
-// paper's 0.94 — the believed stability is systematically lower than the
-// truth (e.g. 0.37 vs 0.95: the lower object's box comes from its visible
-// points only, so its footprint is short under the object on it).
-void CheckSuite(Scenario sc, double on, double support_f, double clear, double near) {
+// 1.000 on this suite. `stable` too since the world model keeps the
+// segmenter's knowledge of hidden footprints when it re-measures a box on a
+// turned frame (the lower object's footprint was short under the object on
+// it: believed 0.37 vs true 0.95); 20-scene suites: stable F 1.000
+// tabletop, 0.974 ground.
+void CheckSuite(Scenario sc, double on, double stable, double support_f, double clear, double near) {
   RelationSuiteOptions o;
   o.scenario = sc;
   o.scenes_per_kind = 4;
@@ -76,6 +76,7 @@ void CheckSuite(Scenario sc, double on, double support_f, double clear, double n
   // Every relation occurred in the truth, so the scores are not vacuous.
   for (const auto& key : r->order) EXPECT_GT(r->counts.at(key).tp + r->counts.at(key).fn, 0) << key;
   EXPECT_GE(r->counts.at("on").f_score(), on);
+  EXPECT_GE(r->counts.at("stable").f_score(), stable);
   EXPECT_GE(r->counts.at(support).f_score(), support_f);
   EXPECT_GE(r->counts.at("clear").f_score(), clear);
   EXPECT_GE(r->counts.at("near").f_score(), near);
@@ -83,10 +84,10 @@ void CheckSuite(Scenario sc, double on, double support_f, double clear, double n
 
 // Paper Table 4 (tabletop) and Table 2 (ground) F-scores.
 TEST(RunRelationSuite, TabletopReachesThePaper) {
-  CheckSuite(Scenario::kTabletop, 0.9744, 0.9901, 0.9901, 1.0);
+  CheckSuite(Scenario::kTabletop, 0.9744, 0.9444, 0.9901, 0.9901, 1.0);
 }
 TEST(RunRelationSuite, GroundReachesThePaper) {
-  CheckSuite(Scenario::kGround, 0.9231, 0.9806, 0.9806, 1.0);
+  CheckSuite(Scenario::kGround, 0.9231, 0.9412, 0.9806, 0.9806, 1.0);
 }
 
 // Tables 1/3 on a small suite: the paper's ground library (large black box,
