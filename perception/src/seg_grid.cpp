@@ -116,6 +116,30 @@ std::vector<std::vector<int>> Components(const Grid& g, const std::vector<int>& 
 
 namespace {
 
+// Labels every cell of comps[i] with i in `scratch` (the caller resets it to
+// -1 afterwards) and calls fn(i, j, c, q) for each pair of 4-neighbouring,
+// connected cells c of comps[i] and q of comps[j], i != j — once per pair.
+template <typename Fn>
+void ForEachComponentContact(const Grid& g, const std::vector<std::vector<int>>& comps,
+                             std::vector<int>& scratch, Fn fn) {
+  const int n = static_cast<int>(comps.size());
+  for (int i = 0; i < n; ++i) {
+    for (int c : comps[i]) scratch[c] = i;
+  }
+  for (int i = 0; i < n; ++i) {
+    for (int c : comps[i]) {
+      const int x = c % g.w, y = c / g.w;
+      const int nbr[2] = {x + 1 < g.w ? c + 1 : -1, y + 1 < g.h ? c + g.w : -1};
+      for (int q : nbr) {
+        if (q < 0) continue;
+        const int j = scratch[q];
+        if (j < 0 || j == i || !g.Connected(c, q)) continue;
+        fn(i, j, c, q);
+      }
+    }
+  }
+}
+
 struct Level {
   float height = 0;
   float area = 0;
@@ -437,23 +461,11 @@ std::vector<Part> SplitAtColorSteps(const Grid& g, const Part& cluster, const Sp
     }
   }
   const int n = static_cast<int>(comps.size());
-  for (int i = 0; i < n; ++i) {
-    for (int c : comps[i]) scratch[c] = i;
-  }
   std::vector<int> touch(static_cast<size_t>(n) * n, 0);
-  for (int i = 0; i < n; ++i) {
-    for (int c : comps[i]) {
-      const int x = c % g.w, y = c / g.w;
-      const int nbr[2] = {x + 1 < g.w ? c + 1 : -1, y + 1 < g.h ? c + g.w : -1};
-      for (int q : nbr) {
-        if (q < 0) continue;
-        const int j = scratch[q];
-        if (j < 0 || j == i || !g.Connected(c, q)) continue;
-        ++touch[i * n + j];
-        ++touch[j * n + i];
-      }
-    }
-  }
+  ForEachComponentContact(g, comps, scratch, [&](int i, int j, int, int) {
+    ++touch[i * n + j];
+    ++touch[j * n + i];
+  });
   for (int i = 0; i < n; ++i) {
     for (int c : comps[i]) scratch[c] = -1;
   }
@@ -532,9 +544,6 @@ std::vector<Part> SplitAtColorSteps(const Grid& g, const Part& cluster, const Sp
   return out;
 }
 
-namespace {
-}  // namespace
-
 std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const SplitParams& sp,
                                        std::vector<int>& scratch, int depth, float min_level) {
   if (depth > 6 || cluster.cells.size() < 16) return {cluster};
@@ -575,28 +584,16 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
     for (auto& u : Components(g, upper, scratch)) comps.push_back(std::move(u));
     const int n = static_cast<int>(comps.size());
     if (n < 2) continue;
-    for (int i = 0; i < n; ++i) {
-      for (int c : comps[i]) scratch[c] = i;
-    }
     // Adjacency between components, and the cells of each lower component
     // that touch each upper one.
     std::vector<int> touch(n * n, 0);
     std::vector<std::vector<int>> seeds(n * n);
-    for (int i = 0; i < n; ++i) {
-      for (int c : comps[i]) {
-        const int x = c % g.w, y = c / g.w;
-        const int nb[2] = {x + 1 < g.w ? c + 1 : -1, y + 1 < g.h ? c + g.w : -1};
-        for (int q : nb) {
-          if (q < 0) continue;
-          const int j = scratch[q];
-          if (j < 0 || j == i || !g.Connected(c, q)) continue;
-          ++touch[i * n + j];
-          ++touch[j * n + i];
-          if (i < n_lower && j >= n_lower) seeds[i * n + j].push_back(c);
-          if (j < n_lower && i >= n_lower) seeds[j * n + i].push_back(q);
-        }
-      }
-    }
+    ForEachComponentContact(g, comps, scratch, [&](int i, int j, int c, int q) {
+      ++touch[i * n + j];
+      ++touch[j * n + i];
+      if (i < n_lower && j >= n_lower) seeds[i * n + j].push_back(c);
+      if (j < n_lower && i >= n_lower) seeds[j * n + i].push_back(q);
+    });
     UnionFind uf(n);
     std::vector<std::vector<int>> continuing(n);  // lower i -> upper parts it continues into
     // An upper component whose side surface runs on, without a horizontal
