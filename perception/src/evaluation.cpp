@@ -59,21 +59,24 @@ const char* RelationSceneKindName(RelationSceneKind kind) {
   return "?";
 }
 
+void UseGroundSupport(SceneDescription* scene) {
+  scene->scenario = "ground";
+  scene->support.kind = "ground";
+  scene->support.extent = {5.0, 5.0};
+  scene->support.color_name = "grey";
+  ColorByName("grey", &scene->support.rgb);
+  scene->support.texture = "noise";
+  scene->support.texture_scale = 0.25;
+  scene->support.height = 0;
+}
+
 SceneDescription GenerateRelationScene(RelationSceneKind kind, Scenario scenario, int frames,
                                        std::mt19937_64& rng, const std::string& name) {
   const bool ground = scenario == Scenario::kGround;
   SceneDescription scene;
   scene.name = name;
   scene.scenario = ground ? "ground" : "tabletop";
-  if (ground) {
-    scene.support.kind = "ground";
-    scene.support.extent = {5.0, 5.0};
-    scene.support.color_name = "grey";
-    ColorByName("grey", &scene.support.rgb);
-    scene.support.texture = "noise";
-    scene.support.texture_scale = 0.25;
-    scene.support.height = 0;
-  }
+  if (ground) UseGroundSupport(&scene);
   scene.noise.seed = rng();
   std::vector<ObjectDesc>& objs = scene.objects;
   // Distinct colors per scene so the HS/segmentation cues are not the test.

@@ -420,14 +420,7 @@ FrameLabel LabelFromRendering(const RenderedFrame& rf, Scenario scenario) {
 SceneDescription PaperMovingScene(int frames, uint64_t seed) {
   SceneDescription scene;
   scene.name = "moving_robot";
-  scene.scenario = "ground";
-  scene.support.kind = "ground";
-  scene.support.extent = {5.0, 5.0};
-  scene.support.color_name = "grey";
-  ColorByName("grey", &scene.support.rgb);
-  scene.support.texture = "noise";
-  scene.support.texture_scale = 0.25;
-  scene.support.height = 0;
+  UseGroundSupport(&scene);
   scene.noise.seed = seed;
   struct Spec {
     const char* id;

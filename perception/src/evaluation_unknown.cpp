@@ -41,17 +41,6 @@ double Uniform(std::mt19937_64& rng, double lo, double hi) {
   return std::uniform_real_distribution<double>(lo, hi)(rng);
 }
 
-void UseGroundSupport(SceneDescription* scene) {
-  scene->scenario = "ground";
-  scene->support.kind = "ground";
-  scene->support.extent = {5.0, 5.0};
-  scene->support.color_name = "grey";
-  ColorByName("grey", &scene->support.rgb);
-  scene->support.texture = "noise";
-  scene->support.texture_scale = 0.25;
-  scene->support.height = 0;
-}
-
 // One trial: the object alone at a random pose, seen from a random point of
 // an arc in front of it.
 SceneDescription TrialScene(const ObjectDesc& object, Scenario scenario, std::mt19937_64& rng) {

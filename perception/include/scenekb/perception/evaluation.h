@@ -42,6 +42,10 @@ struct StepResult;     // pipeline.h
 enum class RelationSceneKind { kOn, kNear, kNone };
 const char* RelationSceneKindName(RelationSceneKind kind);
 
+// Makes `scene` a ground scene with the suites' ground support: a 5 x 5 m
+// grey floor with noise texture at height 0 (scenario "ground").
+void UseGroundSupport(SceneDescription* scene);
+
 // A random scene of the relations suite: kOn has one object resting on
 // another (plus a far one), kNear two objects with a 1.5-3.5 cm gap, kNone
 // 2-3 objects at least 12 cm apart. Camera: a short arc (`frames` poses) in
