@@ -1,9 +1,15 @@
 #include "perception_producer.h"
 
+#include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
 #include <chrono>
+#include <condition_variable>
 #include <cstdio>
+#include <deque>
+#include <mutex>
+#include <optional>
 
 #include "scenekb/prolog/runtime.h"
 
@@ -11,7 +17,72 @@ namespace scenekb::daemon {
 
 namespace {
 using Clock = std::chrono::steady_clock;
+
+double MsSince(Clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
 }
+}  // namespace
+
+// A frame (or the Status of a bad one) from the reader; `end` after the last.
+struct PerceptionProducer::Read {
+  Result<perception::Frame> frame = Status::EndOfStream();
+  bool end = false;
+  double read_ms = 0;  // time the reader spent on it (decoding, conversion)
+};
+
+// Bounded hand-off from the reader thread to the perception thread.
+class PerceptionProducer::ReadQueue {
+ public:
+  ReadQueue(size_t capacity, bool drop_oldest) : capacity_(capacity), drop_oldest_(drop_oldest) {}
+
+  // Waits while full (replays), or drops the oldest frame (live cameras).
+  // False when the consumer has gone.
+  bool Push(Read item, const std::atomic<bool>* stop) {
+    std::unique_lock lock(mu_);
+    if (drop_oldest_ && !item.end) {
+      while (items_.size() >= capacity_ && !items_.front().end) {
+        items_.pop_front();
+        ++dropped_;
+      }
+    } else {
+      while (items_.size() >= capacity_ && !closed_ && !stop->load()) {
+        cv_.wait_for(lock, std::chrono::milliseconds(50));
+      }
+    }
+    if (closed_ || stop->load()) return false;
+    items_.push_back(std::move(item));
+    cv_.notify_all();
+    return true;
+  }
+  // The next item; nullopt when *stop became true.
+  std::optional<Read> Pop(const std::atomic<bool>* stop) {
+    std::unique_lock lock(mu_);
+    while (items_.empty() && !stop->load()) cv_.wait_for(lock, std::chrono::milliseconds(50));
+    if (items_.empty()) return std::nullopt;
+    Read item = std::move(items_.front());
+    items_.pop_front();
+    cv_.notify_all();
+    return item;
+  }
+  void Close() {
+    std::lock_guard lock(mu_);
+    closed_ = true;
+    cv_.notify_all();
+  }
+  size_t dropped() {
+    std::lock_guard lock(mu_);
+    return dropped_;
+  }
+
+ private:
+  std::mutex mu_;
+  std::condition_variable cv_;
+  std::deque<Read> items_;
+  const size_t capacity_;
+  const bool drop_oldest_;
+  bool closed_ = false;
+  size_t dropped_ = 0;
+};
 
 Result<std::unique_ptr<PerceptionProducer>> PerceptionProducer::Create(PerceptionOptions options) {
   auto source = perception::OpenSource(options.source, options.source_options);
@@ -37,6 +108,33 @@ Status PerceptionProducer::Start(prolog::KnowledgeBase* kb, const std::atomic<bo
   return Status::Ok();
 }
 
+void PerceptionProducer::ReadFrames(ReadQueue* queue, const std::atomic<bool>* stop) {
+  size_t pass_frames = 0;
+  while (!stop->load()) {
+    const auto t0 = Clock::now();
+    Read item;
+    item.frame = source_->Next();
+    item.read_ms = MsSince(t0);
+    if (!item.frame.ok() && item.frame.status().IsEndOfStream()) {
+      if (!options_.loop || pass_frames == 0) break;
+      auto reopened = perception::OpenSource(options_.source, options_.source_options);
+      if (!reopened.ok()) {
+        spdlog::error("perception: cannot reopen {}: {}", options_.source,
+                      reopened.status().ToString());
+        break;
+      }
+      source_ = std::move(reopened).value();
+      pass_frames = 0;
+      continue;
+    }
+    if (item.frame.ok()) ++pass_frames;
+    if (!queue->Push(std::move(item), stop)) return;
+  }
+  Read end;
+  end.end = true;
+  queue->Push(std::move(end), stop);
+}
+
 void PerceptionProducer::Run(prolog::KnowledgeBase* kb, const std::atomic<bool>* stop) {
   prolog::ThreadEngine engine;
   if (!engine.ok()) {
@@ -46,9 +144,14 @@ void PerceptionProducer::Run(prolog::KnowledgeBase* kb, const std::atomic<bool>*
   const auto t_start = Clock::now();
   auto t_last_progress = t_start;
   int64_t step = kb->now() + 1;  // continue the journal's step numbering
-  size_t frames = 0, bad = 0, pass_frames = 0;
+  size_t frames = 0, bad = 0;
   double perception_ms = 0, commit_ms = 0;
   std::optional<size_t> total = source_->size();
+
+  const bool live = !total.has_value();
+  ReadQueue queue(static_cast<size_t>(std::max(1, options_.read_ahead)), live);
+  std::thread reader([this, &queue, stop] { ReadFrames(&queue, stop); });
+  double read_ms = 0;
 
   while (!stop->load()) {
     if (options_.rate_hz > 0) {
@@ -60,28 +163,18 @@ void PerceptionProducer::Run(prolog::KnowledgeBase* kb, const std::atomic<bool>*
       }
       if (stop->load()) break;
     }
-    auto frame = source_->Next();
+    std::optional<Read> read = queue.Pop(stop);
+    if (!read || read->end) break;
+    read_ms += read->read_ms;
+    Result<perception::Frame>& frame = read->frame;
     if (!frame.ok()) {
-      if (frame.status().IsEndOfStream()) {
-        if (!options_.loop || pass_frames == 0) break;
-        auto reopened = perception::OpenSource(options_.source, options_.source_options);
-        if (!reopened.ok()) {
-          spdlog::error("perception: cannot reopen {}: {}", options_.source,
-                        reopened.status().ToString());
-          break;
-        }
-        source_ = std::move(reopened).value();
-        pass_frames = 0;
-        continue;
-      }
       ++bad;
       spdlog::warn("perception: frame skipped: {}", frame.status().ToString());
       continue;
     }
-    ++pass_frames;
     auto t0 = Clock::now();
     auto result = pipeline_->Process(frame.value(), step);
-    perception_ms += std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+    perception_ms += MsSince(t0);
     if (!result.ok()) {
       ++bad;
       spdlog::warn("perception: {}", result.status().ToString());
@@ -96,7 +189,7 @@ void PerceptionProducer::Run(prolog::KnowledgeBase* kb, const std::atomic<bool>*
                          : std::chrono::duration<double>(Clock::now() - t_start).count();
     auto t1 = Clock::now();
     auto diff = kb->Commit(step, stamp_s, result->facts);
-    commit_ms += std::chrono::duration<double, std::milli>(Clock::now() - t1).count();
+    commit_ms += MsSince(t1);
     if (!diff.ok()) {
       ++bad;
       spdlog::error("perception: step {} rejected by the KB: {}", step, diff.status().ToString());
@@ -113,14 +206,21 @@ void PerceptionProducer::Run(prolog::KnowledgeBase* kb, const std::atomic<bool>*
       std::fflush(stderr);
     }
   }
+  queue.Close();
+  reader.join();
   if (options_.progress && frames > 0) std::fprintf(stderr, "\n");
   double secs = std::chrono::duration<double>(Clock::now() - t_start).count();
   spdlog::info(
       "perception on {}: {} frames committed, {} skipped, {:.1f} frames/s "
-      "({:.1f} ms perception + {:.2f} ms KB commit per frame), {} objects believed, {} models",
+      "({:.1f} ms perception + {:.2f} ms KB commit per frame; frames read ahead, {:.1f} ms "
+      "each{}), {} objects believed, {} models",
       options_.source, frames, bad, secs > 0 ? static_cast<double>(frames) / secs : 0.0,
       frames ? perception_ms / static_cast<double>(frames) : 0.0,
-      frames ? commit_ms / static_cast<double>(frames) : 0.0, pipeline_->world().Believed().size(),
+      frames ? commit_ms / static_cast<double>(frames) : 0.0,
+      frames + bad ? read_ms / static_cast<double>(frames + bad) : 0.0,
+      queue.dropped() ? fmt::format(", {} dropped as perception fell behind", queue.dropped())
+                      : std::string(),
+      pipeline_->world().Believed().size(),
       pipeline_->library().size());
 }
 

@@ -4,6 +4,14 @@
 // the scene live. A bad frame is logged and skipped; the source goes on.
 // When the source ends the producer stops (or starts again with --loop) and
 // the daemon keeps serving.
+//
+// Frames are read (decoded, converted) by a reader thread one or two frames
+// ahead of the pipeline, so decoding a replay's PNGs overlaps the previous
+// frame's perception. A replay (a source with a known size) loses no frame:
+// the reader waits when it is read_ahead frames ahead. A live camera keeps
+// only the newest frames: when perception is slower than the camera the
+// oldest waiting frame is dropped (counted in the summary), so beliefs follow
+// the scene instead of lagging further behind.
 #pragma once
 
 #include <atomic>
@@ -23,6 +31,7 @@ struct PerceptionOptions {
   double rate_hz = 0;   // frames/s pacing of replays (0 = as fast as possible)
   bool loop = false;    // replay the source again when it ends
   bool progress = true; // a progress line (frame k/N, frames/s, objects) each second
+  int read_ahead = 2;   // frames decoded ahead of the pipeline (>= 1)
 };
 
 class PerceptionProducer : public BeliefProducer {
@@ -41,7 +50,10 @@ class PerceptionProducer : public BeliefProducer {
  private:
   PerceptionProducer(PerceptionOptions options, std::unique_ptr<perception::FrameSource> source,
                      std::unique_ptr<perception::Pipeline> pipeline);
+  struct Read;  // one item from the reader thread
+  class ReadQueue;
   void Run(prolog::KnowledgeBase* kb, const std::atomic<bool>* stop);
+  void ReadFrames(ReadQueue* queue, const std::atomic<bool>* stop);
 
   PerceptionOptions options_;
   std::unique_ptr<perception::FrameSource> source_;
