@@ -9,7 +9,9 @@
 Without --source it renders examples/scenes/tabletop_blocks.json (640x480, an
 arc of --frames camera poses; a static-camera scene gives one frame) with
 scenekb-render, and also runs the real mOSD PCDs from $SCENEKB_DATA/mosd or
-/work/shared/data/mosd when present. Frames/s is the daemon's own summary line
+/work/shared/data/mosd when present, with a library of one model per labelled
+mOSD object (scenekb-train labelled: 21 models, one real view each), as a
+robot that has seen the objects before would. Frames/s is the daemon's own summary line
 (frames committed / wall time of the replay, --rate 0 = as fast as possible).
 Latency is measured in the client (swiplserver, one process per client, so
 it includes the Python client's JSON work). Targets (DESIGN.md): >= 30 frames/s,
@@ -95,12 +97,22 @@ def pct(sorted_ns, q):
     return sorted_ns[min(len(sorted_ns) - 1, int(q * len(sorted_ns)))] / 1000.0
 
 
-def bench(name, source, args):
+def train_labelled(mosd, into):
+    """One model per labelled mOSD object (scenekb-train labelled), in `into`."""
+    pcds = sorted(os.path.join(mosd, f) for f in os.listdir(mosd) if f.endswith(".pcd"))
+    subprocess.run([binary("perception/scenekb-train"), "labelled", *pcds, "--library", into],
+                   check=True, stdout=subprocess.DEVNULL)
+    print(f"  ({len(os.listdir(into))} models trained from the labelled objects, one view each)")
+    return into
+
+
+def bench(name, source, args, models=None):
     print(f"== {name}: {source}")
+    models = models or args.models
     rows = []
-    for n in (0, args.clients):
+    for n in sorted({0, args.clients}):
         for _ in range(args.repeat):
-            f, s, fps, pm, cm, lat = run(source, n, args.models, [])
+            f, s, fps, pm, cm, lat = run(source, n, models, [])
             rows.append((n, fps))
             line = (f"  clients={n}: {f} frames ({s} skipped), {fps:.1f} frames/s, "
                     f"{pm:.1f} ms perception + {cm:.2f} ms KB commit per frame")
@@ -109,8 +121,9 @@ def bench(name, source, args):
                          f"p99 {pct(lat, 0.99):.0f} us, max {pct(lat, 1.0):.0f} us")
             print(line, flush=True)
     fps0 = max(r[1] for r in rows if r[0] == 0)
-    fpsn = max(r[1] for r in rows if r[0] != 0)
-    print(f"  ratio frames/s with {args.clients} clients / without: {fpsn / fps0:.2f}")
+    if args.clients:
+        fpsn = max(r[1] for r in rows if r[0] != 0)
+        print(f"  ratio frames/s with {args.clients} clients / without: {fpsn / fps0:.2f}")
 
 
 def main():
@@ -120,7 +133,8 @@ def main():
     ap.add_argument("--clients", type=int, default=8)
     ap.add_argument("--models")
     ap.add_argument("--repeat", type=int, default=1)
-    ap.add_argument("--passes", type=int, default=4, help="join the rendered frames N times")
+    ap.add_argument("--passes", type=int, default=4,
+                    help="join the rendered frames N times; repeat each mOSD capture N times")
     ap.add_argument("--scene", default=os.path.join(SOURCE_DIR, "examples/scenes/tabletop_blocks.json"))
     args = ap.parse_args()
     print(f"cores: {os.cpu_count()}, load avg: {os.getloadavg()}")
@@ -144,7 +158,24 @@ def main():
     data = os.environ.get("SCENEKB_DATA", "/work/shared/data")
     mosd = os.path.join(data, "mosd")
     if os.path.isdir(mosd):
-        bench("real mOSD learn PCDs", f"pcd:{mosd}", args)
+        work = tempfile.mkdtemp(prefix="scenekb_pipeline_bench_")
+        try:
+            lib = train_labelled(mosd, os.path.join(work, "models"))
+            # A static camera over each scene for --passes frames (the same
+            # capture repeated), scene after scene.
+            frames = os.path.join(work, "frames")
+            os.makedirs(frames)
+            pcds = sorted(f for f in os.listdir(mosd) if f.endswith(".pcd"))
+            for i, f in enumerate(pcds):
+                for k in range(max(1, args.passes)):
+                    os.symlink(os.path.join(mosd, f),
+                               os.path.join(frames, f"{i * 100 + k:05d}_{f}"))
+            print(f"  (each capture repeated {max(1, args.passes)} times: "
+                  f"{len(os.listdir(frames))} frames)")
+            bench("real mOSD learn PCDs, models of the labelled objects", f"pcd:{frames}", args,
+                  models=lib)
+        finally:
+            shutil.rmtree(work, ignore_errors=True)
     else:
         print(f"(no real data at {mosd}: skipped)")
 

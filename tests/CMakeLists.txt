@@ -59,6 +59,7 @@ foreach(py ${py_tests})
   get_filename_component(dir ${py} DIRECTORY)
   get_filename_component(folder ${dir} NAME)
   add_test(NAME ${folder}_py_${name} COMMAND ${Python3_EXECUTABLE} -u ${py})
-  set_tests_properties(${folder}_py_${name} PROPERTIES LABELS ${folder} TIMEOUT 600
+  # Exit code 77: skipped (e.g. the real data is absent), shown as such by ctest.
+  set_tests_properties(${folder}_py_${name} PROPERTIES LABELS ${folder} TIMEOUT 600 SKIP_RETURN_CODE 77
     ENVIRONMENT "${SCENEKB_TEST_ENV}")
 endforeach()

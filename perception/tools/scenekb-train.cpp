@@ -6,12 +6,19 @@
 //   scenekb-train scene examples/scenes/ground_objects.json --library models/ [--only ID ...]
 //   scenekb-train crops --crops DIR --name mug --shape cylinder --color red --size 0.08,0.08,0.1
 //                       --library models/
+//   scenekb-train labelled learn17.pcd learn20.pcd --library models/ [--min-points 500]
 //
 // `render` and `scene` render a view sphere around each described object
 // (renderer, noise off unless --noise); `crops` reads real masked RGB-D
-// views from DIR/color|rgb, DIR/depth (16-bit), DIR/mask with matching names.
+// views from DIR/color|rgb, DIR/depth (16-bit), DIR/mask with matching names;
+// `labelled` trains one model per labelled object of organized PCDs with a
+// `label` field in the mOSD/OSD convention (object id = label / 10, ids >= 2;
+// 0 and 1 are background and table), named <file stem>_<id>, one real view
+// each (attributes none: nobody told us what the objects are).
 #include <algorithm>
 #include <cstdio>
+#include <filesystem>
+#include <map>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -19,7 +26,10 @@
 #include <CLI/CLI.hpp>
 #include <fmt/format.h>
 
+#include <opencv2/core.hpp>
+
 #include "scenekb/perception/model_library.h"
+#include "scenekb/perception/pcd_io.h"
 #include "scenekb/perception/scene_description.h"
 #include "scenekb/perception/training.h"
 
@@ -96,6 +106,15 @@ int main(int argc, char** argv) {
   crops_cmd->add_option("--depth-scale", depth_scale, "depth PNG units per metre")->capture_default_str();
   crops_cmd->add_option("--library,-l", library, "model library directory")->capture_default_str();
 
+  auto* labelled_cmd =
+      app.add_subcommand("labelled", "train every labelled object of organized PCDs (mOSD labels)");
+  std::vector<std::string> pcds;
+  int min_points = 500;
+  labelled_cmd->add_option("pcd", pcds, "organized PCD files with a label field")->required();
+  labelled_cmd->add_option("--min-points", min_points, "skip objects with fewer labelled pixels")
+      ->capture_default_str();
+  labelled_cmd->add_option("--library,-l", library, "model library directory")->capture_default_str();
+
   CLI11_PARSE(app, argc, argv);
 
   sp::TrainingOptions opt;
@@ -138,6 +157,46 @@ int main(int argc, char** argv) {
       ++trained;
     }
     if (trained == 0) return Fail(scenekb::Status::NotFound("no object of the scene selected"));
+    return 0;
+  }
+  if (*labelled_cmd) {
+    int trained = 0;
+    for (const std::string& path : pcds) {
+      auto pcd = sp::ReadPcdFrame(path);
+      if (!pcd.ok()) return Fail(pcd.status());
+      if (pcd->labels.empty()) {
+        return Fail(scenekb::Status::InvalidArgument(path + ": no label field"));
+      }
+      std::map<int, int> pixels;  // object id -> labelled pixels
+      for (int v = 0; v < pcd->labels.rows; ++v)
+        for (int u = 0; u < pcd->labels.cols; ++u)
+          if (int id = pcd->labels.at<int32_t>(v, u) / 10; id >= 2) ++pixels[id];
+      const std::string stem = std::filesystem::path(path).stem().string();
+      for (const auto& [id, n] : pixels) {
+        if (n < min_points) continue;
+        sp::MaskedCrop crop;
+        crop.color = pcd->frame.color;
+        crop.depth = pcd->frame.depth;
+        crop.mask = cv::Mat::zeros(pcd->labels.size(), CV_8UC1);
+        for (int v = 0; v < crop.mask.rows; ++v)
+          for (int u = 0; u < crop.mask.cols; ++u)
+            if (pcd->labels.at<int32_t>(v, u) / 10 == id) crop.mask.at<uint8_t>(v, u) = 255;
+        crop.name = fmt::format("{} object {}", path, id);
+        sp::ObjectModel attrs;
+        attrs.name = fmt::format("{}_{}", stem, id);
+        attrs.type = attrs.name;
+        sp::TrainingStats st;
+        auto m = sp::TrainFromCrops(std::move(attrs), {crop}, opt.linemod, &st);
+        if (!m.ok()) {
+          std::fprintf(stderr, "scenekb-train: %s: %s (skipped)\n", crop.name.c_str(),
+                       m.status().ToString().c_str());
+          continue;
+        }
+        if (int rc = Save(lib, std::move(m).value(), st); rc != 0) return rc;
+        ++trained;
+      }
+    }
+    if (trained == 0) return Fail(scenekb::Status::NotFound("no labelled object could be trained"));
     return 0;
   }
   // crops
