@@ -122,6 +122,13 @@ int main(int argc, char** argv) {
   app.add_option("--depth-scale", depth_scale,
                  "Depth image units per metre (default: from the data, TUM 5000, mm 1000)");
   app.add_flag("--loop", po.loop, "Replay the source again when it ends");
+  app.add_option("--perception-nice", po.nice,
+                 "Scheduling priority (nice) of the perception threads; below 0 keeps the frame "
+                 "rate when clients keep the cores busy (needs CAP_SYS_NICE, else ignored)")
+      ->capture_default_str();
+  app.add_option("--read-ahead", po.read_ahead, "Frames decoded ahead of the perception pipeline")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 64));
   bool once_flag = false, no_learn_flag = false;
   app.add_flag("--once", once_flag, "Process the source's frames once, then keep serving (the default)");
   app.add_flag("--no-learn", no_learn_flag, "Do not learn models of unknown objects");

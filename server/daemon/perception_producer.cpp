@@ -2,11 +2,15 @@
 
 #include <fmt/format.h>
 #include <spdlog/spdlog.h>
+#include <sys/resource.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <chrono>
 #include <condition_variable>
+#include <cerrno>
 #include <cstdio>
+#include <cstring>
 #include <deque>
 #include <mutex>
 #include <optional>
@@ -20,6 +24,16 @@ using Clock = std::chrono::steady_clock;
 
 double MsSince(Clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+}
+
+// Sets the calling thread's nice value (Linux: per thread).
+void SetThreadNice(int nice, const char* what) {
+  if (nice == 0) return;
+  if (setpriority(PRIO_PROCESS, static_cast<id_t>(gettid()), nice) != 0) {
+    spdlog::info("perception: cannot set the {} thread's priority to nice {} ({}); it runs at "
+                 "the daemon's priority",
+                 what, nice, std::strerror(errno));
+  }
 }
 }  // namespace
 
@@ -109,6 +123,7 @@ Status PerceptionProducer::Start(prolog::KnowledgeBase* kb, const std::atomic<bo
 }
 
 void PerceptionProducer::ReadFrames(ReadQueue* queue, const std::atomic<bool>* stop) {
+  SetThreadNice(options_.nice, "frame reader");
   size_t pass_frames = 0;
   while (!stop->load()) {
     const auto t0 = Clock::now();
@@ -136,6 +151,7 @@ void PerceptionProducer::ReadFrames(ReadQueue* queue, const std::atomic<bool>* s
 }
 
 void PerceptionProducer::Run(prolog::KnowledgeBase* kb, const std::atomic<bool>* stop) {
+  SetThreadNice(options_.nice, "perception");
   prolog::ThreadEngine engine;
   if (!engine.ok()) {
     spdlog::error("perception: {}", engine.status().ToString());

@@ -32,6 +32,13 @@ struct PerceptionOptions {
   bool loop = false;    // replay the source again when it ends
   bool progress = true; // a progress line (frame k/N, frames/s, objects) each second
   int read_ahead = 2;   // frames decoded ahead of the pipeline (>= 1)
+  // Scheduling priority (nice) of the perception and reader threads. Below 0
+  // perception keeps its frame rate when clients keep the cores busy: the
+  // scheduler still runs a query's short bursts promptly (a thread that
+  // slept gets the CPU when it wakes), but the long-running pipeline gets
+  // most of the CPU time. Needs CAP_SYS_NICE below 0; without it the threads
+  // stay at the daemon's priority (logged once).
+  int nice = -5;
 };
 
 class PerceptionProducer : public BeliefProducer {
