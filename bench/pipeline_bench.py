@@ -112,7 +112,7 @@ def bench(name, source, args, models=None):
     rows = []
     for n in sorted({0, args.clients}):
         for _ in range(args.repeat):
-            f, s, fps, pm, cm, lat = run(source, n, models, [])
+            f, s, fps, pm, cm, lat = run(source, n, models, args.daemon_args.split())
             rows.append((n, fps))
             line = (f"  clients={n}: {f} frames ({s} skipped), {fps:.1f} frames/s, "
                     f"{pm:.1f} ms perception + {cm:.2f} ms KB commit per frame")
@@ -132,6 +132,9 @@ def main():
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--clients", type=int, default=8)
     ap.add_argument("--models")
+    ap.add_argument("--daemon-args", default="",
+                    help="extra scenekbd arguments, e.g. '--perception-nice 0'")
+    ap.add_argument("--no-real", action="store_true", help="skip the real mOSD replay")
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--passes", type=int, default=4,
                     help="join the rendered frames N times; repeat each mOSD capture N times")
@@ -157,7 +160,9 @@ def main():
         shutil.rmtree(work, ignore_errors=True)
     data = os.environ.get("SCENEKB_DATA", "/work/shared/data")
     mosd = os.path.join(data, "mosd")
-    if os.path.isdir(mosd):
+    if args.no_real:
+        pass
+    elif os.path.isdir(mosd):
         work = tempfile.mkdtemp(prefix="scenekb_pipeline_bench_")
         try:
             lib = train_labelled(mosd, os.path.join(work, "models"))
