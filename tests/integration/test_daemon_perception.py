@@ -34,6 +34,11 @@ PART2_OFFSET_S = 100.0  # timestamps of the second render are shifted by this
 # from a confidence near 2 (two LINE-MOD sources + segmentation in its last
 # seen frame) that takes up to 20 frames.
 PART2_REPEATS = 5
+# The first scene is replayed this many times too (stamps 0, 10, 20, ...), so
+# that part 1 lasts about a second at --rate 15: the client's first poll comes
+# after the daemon starts committing, and a 5-frame part 1 (0.33 s) could be
+# over before it (seen when frames are read ahead of the pipeline).
+PART1_REPEATS = 4
 
 
 def find_binary(rel):
@@ -112,7 +117,7 @@ def main():
         truth2 = render(os.path.join(SOURCE_DIR, "tests/data/scenes/blocks_stack_moved.json"),
                         os.path.join(work, "p2"), FRAMES_PER_PART)
         seq = os.path.join(work, "seq")
-        n = join_tum([(os.path.join(work, "p1"), 0.0)] +
+        n = join_tum([(os.path.join(work, "p1"), 10.0 * k) for k in range(PART1_REPEATS)] +
                      [(os.path.join(work, "p2"), PART2_OFFSET_S * (k + 1))
                       for k in range(PART2_REPEATS)], seq)
         # No models: every object is an unknown found by segmentation, so its
