@@ -120,12 +120,41 @@ bool BoxFromDepth(const Detection& d, const cv::Rect& rect, const Frame& frame,
   const int stride = std::max(1, config.depth_box_stride);
   std::vector<Eigen::Vector3d> cam;
   std::vector<double> zs;
+  // Per row, the masked pixels and their depth (NaN where the sensor gave
+  // none): an object's silhouette rim is seen at a grazing angle and often
+  // has no depth (the renderer and real sensors drop it), which would shrink
+  // the measured width by the rim. With a mask, a masked pixel without depth
+  // takes the depth of the nearest masked pixel with depth in its row (the
+  // mask says the object is there; the rim lies at about the depth next to
+  // it). Without a mask the image box also holds background: no filling.
+  std::vector<std::pair<int, double>> row;
+  std::vector<size_t> next_valid;
   for (int v = rect.y; v < rect.y + rect.height; v += stride) {
+    row.clear();
     for (int u = rect.x; u < rect.x + rect.width; u += stride) {
       if (!d.mask.empty() && !d.mask.at<uint8_t>(v, u)) continue;
-      const double z = DepthAt(frame.depth, u, v);
+      row.emplace_back(u, DepthAt(frame.depth, u, v));
+    }
+    // Nearest pixel with depth on each side (two linear passes).
+    const bool fill = !d.mask.empty();
+    const size_t m = row.size(), none = m;
+    next_valid.assign(m, none);
+    for (size_t i = m, last = none; i-- > 0;) {
+      if (std::isfinite(row[i].second)) last = i;
+      next_valid[i] = last;
+    }
+    for (size_t i = 0, prev = none; i < m; ++i) {
+      double z = row[i].second;
+      if (std::isfinite(z)) {
+        prev = i;
+      } else if (fill) {
+        const size_t r = next_valid[i];
+        size_t best = prev;
+        if (r != none && (prev == none || r - i < i - prev)) best = r;
+        if (best != none) z = row[best].second;
+      }
       if (!std::isfinite(z)) continue;
-      cam.push_back(frame.intrinsics.Unproject(u, v, z));
+      cam.push_back(frame.intrinsics.Unproject(row[i].first, v, z));
       zs.push_back(z);
     }
   }
@@ -274,6 +303,9 @@ Status WorldModelConfig::Validate() const {
   }
   if (depth_box_stride < 1) return bad("depth_box_stride must be >= 1");
   if (!nonneg(rebox_min_angle_rad)) return bad("rebox_min_angle_rad must be finite and >= 0");
+  if (!(resting_gap_fraction >= 0 && resting_gap_fraction <= 1)) {
+    return bad("resting_gap_fraction must be in [0, 1]");
+  }
   if (Status s = fov.Validate(); !s.ok()) return s;
   if (Status s = relations.Validate(); !s.ok()) return s;
   return Status::Ok();
@@ -641,6 +673,48 @@ Status WorldModel::Update(const WorldModelInput& in) {
   }
   stats_.regions = static_cast<int>(groups.size());
 
+  // ---- hidden bases: a region rests on the highest surface under it
+  // (see WorldModelConfig::complete_resting_base). rest[g] is the height
+  // its base is completed down to, NaN when left as measured. Sweep over x
+  // (regions sorted by min x; a support must start within the widest
+  // region's width before this one's min x).
+  std::vector<double> rest(groups.size(), std::numeric_limits<double>::quiet_NaN());
+  if (config_.complete_resting_base && in.support) {
+    std::vector<int> idx;
+    double max_width = 0;
+    for (size_t gi = 0; gi < groups.size(); ++gi) {
+      if (!groups[gi].has3d) continue;
+      idx.push_back(static_cast<int>(gi));
+      max_width = std::max(max_width, groups[gi].box.size.x());
+    }
+    std::sort(idx.begin(), idx.end(), [&](int a, int b) {
+      return groups[a].box.min().x() < groups[b].box.min().x();
+    });
+    std::vector<double> xmin(idx.size());
+    for (size_t k = 0; k < idx.size(); ++k) xmin[k] = groups[idx[k]].box.min().x();
+    const double tol_xy = config_.relations.tol_xy, tol_z = config_.relations.tol_z;
+    for (size_t k = 0; k < idx.size(); ++k) {
+      const Box3& a = groups[idx[k]].box;
+      const double bottom = a.bottom();
+      double surface = 0;  // the support plane
+      auto first = std::lower_bound(xmin.begin(), xmin.end(), a.min().x() - max_width);
+      for (size_t j = static_cast<size_t>(first - xmin.begin());
+           j < idx.size() && xmin[j] < a.max().x(); ++j) {
+        if (j == k) continue;
+        const Box3& b = groups[idx[j]].box;
+        const Eigen::Vector2d ov = FootprintOverlap(a, b);
+        if (ov.x() > tol_xy && ov.y() > tol_xy && b.top() <= bottom + tol_z &&
+            b.center.z() < a.center.z()) {
+          surface = std::max(surface, b.top());
+        }
+      }
+      const double gap = bottom - surface;
+      if (gap > 0 && gap < config_.resting_gap_fraction * (a.top() - surface)) {
+        rest[static_cast<size_t>(idx[k])] = surface;
+      }
+    }
+  }
+
   // ---- match regions to tracked objects (best overlap; sorted by min x)
   {
     const double me = config_.assoc_min_extent;
@@ -786,6 +860,14 @@ Status WorldModel::Update(const WorldModelInput& in) {
         meas = best_box->box;
       } else {
         have_meas = false;
+      }
+      // A hidden base completed this step (the lowest of its regions').
+      for (int gi : obs_groups[oi]) {
+        const double r = rest[static_cast<size_t>(gi)];
+        if (!have_meas || !std::isfinite(r) || !(r < meas.bottom())) continue;
+        const double top = meas.top();
+        meas.center.z() = (r + top) / 2;
+        meas.size.z() = top - r;
       }
       if (have_meas && o.seen) {
         ++o.observations;

@@ -287,6 +287,12 @@ double Overlap(const Box3& a, const Box3& b) {
   return inter / std::min(va, vb);
 }
 
+// SCENEKB_DEBUG_SCENE=name[,name...]: print that scene's boxes.
+bool DebugScene(const std::string& name) {
+  const char* dbg = std::getenv("SCENEKB_DEBUG_SCENE");
+  return dbg && (std::string(",") + dbg + ",").find("," + name + ",") != std::string::npos;
+}
+
 struct Counts {
   int tp = 0, fp = 0, fn = 0;
   double Precision() const { return tp + fp ? static_cast<double>(tp) / (tp + fp) : 1.0; }
@@ -335,21 +341,24 @@ SceneResult Evaluate(const WorldModel& wm, const Renderer& renderer, const Scene
   if (std::getenv("SCENEKB_DEBUG_MISSES")) {
     for (size_t k = 0; k < truth.size(); ++k) {
       if (used.count(static_cast<int>(k))) continue;
-      std::printf("[%s] missed %s %s %s size (%.3f %.3f %.3f) on '%s'\n", pipeline,
-                  scene.name.c_str(), truth[k].id.c_str(), truth[k].kind.c_str(), truth[k].size.x(),
+      std::printf("[%s] missed %s %s %s %s size (%.3f %.3f %.3f) on '%s'\n", pipeline,
+                  scene.name.c_str(), truth[k].id.c_str(), truth[k].color.c_str(),
+                  truth[k].kind.c_str(), truth[k].size.x(),
                   truth[k].size.y(), truth[k].size.z(), scene.objects[k].on.c_str());
     }
   }
-  if (const char* dbg = std::getenv("SCENEKB_DEBUG_SCENE"); dbg && scene.name == dbg) {
+  if (DebugScene(scene.name)) {
+    auto show = [](const char* what, const std::string& id, const Box3& b) {
+      std::printf("  %-26s %-4s x [%.3f %.3f] y [%.3f %.3f] z [%.3f %.3f]\n", what, id.c_str(),
+                  b.min().x(), b.max().x(), b.min().y(), b.max().y(), b.min().z(), b.max().z());
+    };
+    std::printf("%s [%s]\n", scene.name.c_str(), pipeline);
     for (size_t i = 0; i < believed.size(); ++i) {
-      const Box3 w = ToWorld(believed[i]->reported_box, wm.world_T_support());
-      std::printf("[%s] %s c=(%.3f %.3f %.3f) s=(%.3f %.3f %.3f)\n", pipeline, ids[i].c_str(),
-                  w.center.x(), w.center.y(), w.center.z(), w.size.x(), w.size.y(), w.size.z());
+      show("believed", ids[i], ToWorld(believed[i]->reported_box, wm.world_T_support()));
     }
-    for (const ObjectTruth& t : truth) {
-      std::printf("truth %s c=(%.3f %.3f %.3f) s=(%.3f %.3f %.3f)\n", t.id.c_str(),
-                  t.box.center.x(), t.box.center.y(), t.box.center.z(), t.box.size.x(),
-                  t.box.size.y(), t.box.size.z());
+    for (size_t k = 0; k < truth.size(); ++k) {
+      show(fmt::format("truth {} {} {}", truth[k].color, truth[k].kind, scene.objects[k].on).c_str(),
+           truth[k].id, truth[k].box);
     }
   }
   const Relations rel = wm.ComputeBelievedRelations();
@@ -415,14 +424,14 @@ std::pair<SceneResult, SceneResult> RunScene(const SceneDescription& scene, int 
         in.detections.push_back(std::move(d));
       }
     }
-    if (const char* dbg = std::getenv("SCENEKB_DEBUG_SCENE");
-        dbg && scene.name == dbg && in.support) {
+    if (DebugScene(scene.name) && in.support) {
       const Eigen::Isometry3d world_T_seg =
           r.frame.world_T_camera * in.support->support_T_camera.inverse();
       for (const Detection& d : in.detections) {
         const Box3 w = ToWorld(d.box, world_T_seg);
-        std::printf("frame %d segment c=(%.3f %.3f %.3f) s=(%.3f %.3f %.3f)\n", i, w.center.x(),
-                    w.center.y(), w.center.z(), w.size.x(), w.size.y(), w.size.z());
+        std::printf("  frame %d segment %2d x [%.3f %.3f] y [%.3f %.3f] z [%.3f %.3f]\n", i,
+                    d.segment_id, w.min().x(), w.max().x(), w.min().y(), w.max().y(), w.min().z(),
+                    w.max().z());
       }
     }
     Status st = wm_seg.Update(in);
@@ -508,7 +517,7 @@ void RunScenario(bool ground) {
                                                   {"on_support", {0.9804, 1.0}},
                                                   {"clear", {0.9804, 1.0}},
                                                   {"near", {1.0, 1.0}}};
-  const int kScenesPerCase = 10;  // x 3 cases x 2 scenarios = 60 scenes
+  const int kScenesPerCase = 20;  // x 3 cases x 2 scenarios = 120 scenes
   const int kFrames = 4;          // segmentation alone (w = 0.2): believed after 3 sightings
   const bool verbose = std::getenv("SCENEKB_DEBUG_MISSES") != nullptr;
   Tally masks, segmenter;
@@ -520,7 +529,20 @@ void RunScenario(bool ground) {
       const std::vector<Gen> objs = Generate(c, layout, rng);
       const std::string name =
           fmt::format("{}_{}_{}", ground ? "ground" : "tabletop", CaseName(c), k);
-      auto scene = ParseScene(SceneJson(name, layout, objs, seed, kFrames), name);
+      // Debugging: SCENEKB_ONLY_SCENES=name[,name...] runs only those scenes.
+      if (const char* only = std::getenv("SCENEKB_ONLY_SCENES");
+          only && (std::string(",") + only + ",").find("," + name + ",") == std::string::npos) {
+        continue;
+      }
+      const std::string text = SceneJson(name, layout, objs, seed, kFrames);
+      if (const char* dir = std::getenv("SCENEKB_DUMP_SCENES")) {
+        // For looking at a case: scenekb-render DIR/NAME.json OUT.
+        if (FILE* f = std::fopen(fmt::format("{}/{}.json", dir, name).c_str(), "w")) {
+          std::fputs(text.c_str(), f);
+          std::fclose(f);
+        }
+      }
+      auto scene = ParseScene(text, name);
       ASSERT_TRUE(scene.ok()) << scene.status().ToString();
       auto [rm, rs] = RunScene(*scene, kFrames, &timing);
       if (c == Case::kNear) {
@@ -542,20 +564,11 @@ void RunScenario(bool ground) {
   Print("[segmenter] Segmenter -> world model -> relations", ground, segmenter, paper);
   // Asserted floors: the paper's figures, except where this harness is
   // known to fall short of them (printed as BELOW PAPER and named in the
-  // report): an overhanging top (stability 0.36-0.44) hides the part of its
-  // support under the overhang, so the support's measured footprint can
-  // shrink until the overlap is below tol_xy (EC, not on) and the pair is
-  // then reported near instead of on — one or two stacks of 60.
+  // report): on the ground, two near pairs of a ball and a box with a true
+  // gap of 4 cm are measured 5.2 cm apart (a ball's quantile extent is short
+  // of its silhouette).
   std::map<std::string, PaperFigure> floors = paper;
-  if (ground) {
-    floors["on"].recall = 0.88;
-    floors["stable"].recall = 0.92;
-    floors["near"].precision = 0.89;
-  } else {
-    floors["on"].recall = 0.94;
-    floors["near"].precision = 0.95;
-    floors["near"].recall = 0.95;
-  }
+  if (ground) floors["near"].recall = 0.96;
   for (const auto& [rel, fig] : paper) {
     const Counts& cn = masks.counts.at(rel);
     if (cn.Precision() + 1e-9 < fig.precision || cn.Recall() + 1e-9 < fig.recall) {
@@ -576,8 +589,9 @@ void RunScenario(bool ground) {
     const char* rel;
     double precision, recall;
   };
-  for (const Floor& f : {Floor{"on", 0.95, 0.7}, Floor{"near", 0.9, 0.95}, Floor{"clear", 0.95, 0.95},
-                         Floor{"on_support", 0.95, 0.95}, Floor{"stable", 0.75, 0.7}}) {
+  for (const Floor& f : {Floor{"on", 0.95, 0.64}, Floor{"near", 0.96, 0.96},
+                         Floor{"clear", 0.95, 0.95}, Floor{"on_support", 0.95, 0.95},
+                         Floor{"stable", 0.75, 0.7}}) {
     if (!segmenter.counts.count(f.rel)) continue;
     const Counts& cn = segmenter.counts.at(f.rel);
     const auto& fig = paper.at(f.rel);

@@ -45,7 +45,8 @@
 //     type then (`cube_1`, `mug_2`; per-type counters, never reused), or
 //     `unknown_N` when it has no type. They stay for the object's lifetime:
 //     if the believed type changes later, type/2 changes, the id does not.
-//  6. Geometry: the box is smoothed over observations (running mean for the
+//  6. Geometry: a region's hidden base is completed down to the surface it
+//     rests on (complete_resting_base). The box is smoothed over observations (running mean for the
 //     first 1/smoothing_alpha_min observations, then an exponential average).
 //     Reported values are quantised with hysteresis (a reported coordinate
 //     changes only when the smoothed one moved at least `hysteresis` from
@@ -148,6 +149,20 @@ struct WorldModelConfig {
   // z against the model's are re-boxed from their mask and the depth.
   double rebox_min_angle_rad = 0.035;  // 2°
   int depth_box_stride = 2;            // pixel stride when back-projecting
+
+  // Hidden bases (steps with a support plane): what the camera sees of an
+  // object often stops above its base (a ball seen from above curves under
+  // out of view; an object standing on another hides its own foot behind
+  // the lower one's top edge). Objects rest on something, so a region whose
+  // lowest measured point lies above the highest surface under its
+  // footprint — the top of another region of the step whose footprint
+  // overlaps it by more than relations.tol_xy (and which lies below it), or
+  // else the support plane — is extended down to that surface, provided
+  // the gap is below resting_gap_fraction of the region's height above it
+  // (larger gaps are not a hidden base: something else is going on, and
+  // the box is left as measured).
+  bool complete_resting_base = true;
+  double resting_gap_fraction = 0.5;
 
   FieldOfViewConfig fov;
   RelationsConfig relations;
