@@ -27,6 +27,15 @@ enum class ArgType { kAtom, kNumber };
 
 std::atomic<bool> g_kb_open{false};
 
+// See KbCommitSequence(): odd while a commit/reset/rule load changes scene.
+std::atomic<uint64_t> g_commit_seq{0};
+
+// Brackets a change of module scene for KbCommitSequence().
+struct SequenceBump {
+  SequenceBump() { g_commit_seq.fetch_add(1); }
+  ~SequenceBump() { g_commit_seq.fetch_add(1); }
+};
+
 // The open KB's journal, for record_executed/3 (called from any engine).
 std::mutex g_exec_mu;
 Journal* g_exec_journal = nullptr;  // guarded by g_exec_mu
@@ -290,7 +299,10 @@ Result<std::unique_ptr<KnowledgeBase>> KnowledgeBase::Open(const Options& option
     PL_register_foreign_in_module("scene", "$kb_journal_executed", 1,
                                   reinterpret_cast<pl_function_t>(PlJournalExecuted), 0);
   });
-  if (Status st = CallPrologGoal("scene", "$kb_reset"); !st.ok()) return st;
+  {
+    SequenceBump bump;
+    if (Status st = CallPrologGoal("scene", "$kb_reset"); !st.ok()) return st;
+  }
   impl.commit_pred = PL_predicate("$kb_commit", 4, "scene");
   if (Status st = impl.LoadSchema(); !st.ok()) return st;
   for (const auto& f : options.rule_files) {
@@ -346,7 +358,12 @@ Result<CommitDiff> KnowledgeBase::Impl::CommitLocked(int64_t step, double stamp_
     if (!mark.ok()) return mark.status();
     journal_mark = mark.value();
   }
-  if (Status st = ApplyStep(step, stamp_s, diff.added, diff.removed); !st.ok()) {
+  Status applied;
+  {
+    SequenceBump bump;
+    applied = ApplyStep(step, stamp_s, diff.added, diff.removed);
+  }
+  if (Status st = applied; !st.ok()) {
     if (journal_it && journal) journal->TruncateTo(journal_mark);
     return st;
   }
@@ -365,6 +382,7 @@ Result<CommitDiff> KnowledgeBase::Commit(int64_t step, double stamp_s, const Fac
 }
 
 Status KnowledgeBase::Impl::LoadRulesLocked(const std::string& path) {
+  SequenceBump bump;
   EnsureEngine engine;
   if (!engine.ok()) return engine.status();
   FrameGuard frame;
@@ -402,5 +420,7 @@ void KnowledgeBase::AddCommitListener(std::function<void(const CommitDiff&)> lis
   std::lock_guard lock(impl_->mu);
   impl_->listeners.push_back(std::move(listener));
 }
+
+uint64_t KbCommitSequence() { return g_commit_seq.load(); }
 
 }  // namespace scenekb::prolog

@@ -111,6 +111,9 @@ int main(int argc, char** argv) {
   app.add_option("--log-level", log_level, "trace, debug, info, warn, error or off")
       ->capture_default_str();
   app.add_flag("--quiet", quiet, "Only log warnings and errors");
+  bool no_answer_cache = false;
+  app.add_flag("--no-answer-cache", no_answer_cache,
+               "Run every query in Prolog (no reuse of a pure goal's reply until the next commit)");
   app.add_option("--source", po.source,
                  "Run perception on frames from tum:DIR | pcd:FILE_OR_DIR | pair:RGB,DEPTH[,XML] | "
                  "openni2[:DEVICE] | render:SCENE.json");
@@ -138,6 +141,7 @@ int main(int argc, char** argv) {
   spdlog::set_default_logger(logger);
   spdlog::set_level(quiet ? spdlog::level::warn : spdlog::level::from_str(log_level));
   if (no_tcp) so.listen.clear();
+  so.answer_cache = !no_answer_cache;
   so.stack_limit_bytes = static_cast<size_t>(stack_limit_mb * 1024 * 1024);
   so.max_answer_bytes = static_cast<size_t>(max_answer_kb * 1024);
 

@@ -10,6 +10,7 @@
 #include <algorithm>
 #include <cstring>
 
+#include "scenekb/prolog/knowledge_base.h"
 #include "scenekb/prolog/runtime.h"
 #include "scenekb/server/prolog_text.h"
 #include "term_json.h"
@@ -27,6 +28,7 @@ thread_local Job* t_job = nullptr;
 thread_local Worker* t_worker = nullptr;
 thread_local Supervisor* t_supervisor = nullptr;
 thread_local PolicyCache* t_cache = nullptr;
+thread_local AnswerCache* t_answers = nullptr;
 thread_local const ExecLimits* t_limits = nullptr;
 thread_local std::shared_ptr<Job> t_job_ref;
 
@@ -48,9 +50,9 @@ void EmitEvent(JobEvent::Kind kind, std::string json, bool final) {
 }
 
 std::string ExceptionJson(const char* atom) {
-  std::string json = "{\"functor\":\"exception\",\"args\":[";
+  std::string json = "{\"args\":[";
   AppendJsonString(&json, atom, std::strlen(atom));
-  json += "]}\n";
+  json += "],\"functor\":\"exception\"}\n";
   return json;
 }
 
@@ -84,8 +86,26 @@ foreign_t PlEmit(term_t reply, term_t final) {
   std::string json;
   if (!EncodeOrRaise(reply, &json)) return FALSE;
   if (fin) t_job->final_sent = true;
+  if (fin && t_job->cacheable && t_answers && t_job->kind == Job::Kind::kRun &&
+      !PL_is_functor(reply, PL_new_functor(PL_new_atom("exception"), 1))) {
+    t_answers->Insert(t_job->role, t_job->text, t_job->cache_gen, json);
+  }
   EmitEvent(JobEvent::Kind::kResult, std::move(json), fin != 0);
   return TRUE;
+}
+
+// The running run/2 goal was proven pure (cacheable/1): its final reply may
+// be cached for the generation read when the job started.
+foreign_t PlCacheable() {
+  if (t_job && t_job->cache_gen.quiet && t_job->role != Role::kAdmin) t_job->cacheable = true;
+  return TRUE;
+}
+
+// answer_cache_stats(-Hits, -Misses, -Inserts) for tests and debugging.
+foreign_t PlAnswerCacheStats(term_t hits, term_t misses, term_t inserts) {
+  if (!t_answers) return FALSE;
+  return PL_unify_uint64(hits, t_answers->hits()) && PL_unify_uint64(misses, t_answers->misses()) &&
+         PL_unify_uint64(inserts, t_answers->inserts());
 }
 
 foreign_t PlAck() {
@@ -176,6 +196,9 @@ std::string InstallProlog() {
   PL_register_foreign_in_module(kModule, "$scenekb_deadline", 1, reinterpret_cast<pl_function_t>(PlDeadline), 0);
   PL_register_foreign_in_module(kModule, "$scenekb_policy_ok", 0, reinterpret_cast<pl_function_t>(PlPolicyOk), 0);
   PL_register_foreign_in_module(kModule, "$scenekb_control", 1, reinterpret_cast<pl_function_t>(PlControl), 0);
+  PL_register_foreign_in_module(kModule, "$scenekb_cacheable", 0, reinterpret_cast<pl_function_t>(PlCacheable), 0);
+  PL_register_foreign_in_module(kModule, "answer_cache_stats", 3,
+                                reinterpret_cast<pl_function_t>(PlAnswerCacheStats), 0);
 
   Status st = LoadPrologText("scenekb_mqi", kPrologSource);
   return st.ok() ? std::string() : st.message();
@@ -302,13 +325,89 @@ void PolicyCache::Clear() {
   ok_.clear();
 }
 
+// ------------------------------------------------------------- AnswerCache
+
+namespace {
+std::string AnswerKey(Role role, const std::string& text) {
+  std::string key(1, static_cast<char>('0' + static_cast<int>(role)));
+  key += text;
+  return key;
+}
+}  // namespace
+
+AnswerCache::Generation AnswerCache::Current() const {
+  Generation g;
+  // writes_running_ first: a write job increments it before writes_, so a
+  // quiet result with an unchanged writes_ means none overlapped.
+  int running = writes_running_.load();
+  g.writes = writes_.load();
+  g.kb = prolog::KbCommitSequence();
+  g.quiet = running == 0 && (g.kb & 1) == 0;
+  return g;
+}
+
+bool AnswerCache::Lookup(Role role, const std::string& text, std::string* json) {
+  if (!enabled_ || role == Role::kAdmin) return false;
+  Generation g = Current();
+  if (!g.quiet) return false;
+  std::lock_guard lock(mu_);
+  if (!(gen_ == g)) {
+    entries_.clear();
+    bytes_ = 0;
+    gen_ = g;
+    ++misses_;
+    return false;
+  }
+  auto it = entries_.find(AnswerKey(role, text));
+  if (it == entries_.end()) {
+    ++misses_;
+    return false;
+  }
+  *json = it->second;
+  ++hits_;
+  return true;
+}
+
+void AnswerCache::Insert(Role role, const std::string& text, const Generation& gen,
+                         const std::string& json) {
+  if (!enabled_ || role == Role::kAdmin || !gen.quiet || json.size() > kMaxReplyBytes) return;
+  Generation now = Current();
+  if (!now.quiet || !(now == gen)) return;  // the KB changed while it ran
+  std::lock_guard lock(mu_);
+  if (!(gen_ == gen)) {
+    entries_.clear();
+    bytes_ = 0;
+    gen_ = gen;
+  }
+  if (entries_.size() >= kMaxEntries || bytes_ + json.size() > kMaxBytes) {
+    entries_.clear();
+    bytes_ = 0;
+  }
+  auto [it, added] = entries_.try_emplace(AnswerKey(role, text), json);
+  if (added) {
+    bytes_ += json.size();
+    ++inserts_;
+  }
+}
+
+void AnswerCache::BeginWrite() {
+  writes_running_.fetch_add(1);
+  writes_.fetch_add(1);
+}
+
+void AnswerCache::EndWrite() {
+  writes_.fetch_add(1);
+  writes_running_.fetch_sub(1);
+}
+
 // ------------------------------------------------------------------ Worker
 
 Worker::Worker(std::shared_ptr<JobQueue> queue, Supervisor* supervisor, PolicyCache* cache,
-               const ExecLimits* limits, std::string alias)
+               AnswerCache* answers, const ExecLimits* limits, std::string alias)
     : queue_(std::move(queue)),
       supervisor_(supervisor),
       cache_(cache),
+      answers_(answers),
       limits_(limits),
       alias_(std::move(alias)) {}
 
@@ -402,6 +501,7 @@ void Worker::Serve() {
   if (supervisor_) supervisor_->Register(shared_from_this());
   t_supervisor = supervisor_;
   t_cache = cache_;
+  t_answers = answers_;
   t_limits = limits_;
   t_worker = this;
   while (auto job = queue_->Pop()) {
@@ -426,6 +526,12 @@ void Worker::RunJob(const std::shared_ptr<Job>& job) {
   // A cancel that arrived while queued (or just now, before running_job_
   // was published) is honoured here; later ones are delivered as signals.
   int reason = job->cancel_reason.load();
+  // A write/admin job may change the KB from its first to its last call.
+  bool writer = job->role != Role::kRead && job->kind != Job::Kind::kOther;
+  if (answers_) {
+    if (writer) answers_->BeginWrite();
+    job->cache_gen = answers_->Current();
+  }
   if (reason == kNotCancelled) {
     static predicate_t run = PL_predicate("$scenekb_job", 5, "scenekb_mqi");
     fid_t fid = PL_open_foreign_frame();
@@ -473,6 +579,7 @@ void Worker::RunJob(const std::shared_ptr<Job>& job) {
     EmitEvent(JobEvent::Kind::kResult, ExceptionJson(ReasonAtom(reason)), true);
   }
   if (job->role != Role::kRead && cache_) cache_->Clear();
+  if (answers_ && writer) answers_->EndWrite();
   t_job = nullptr;
   t_job_ref.reset();
 }

@@ -24,6 +24,7 @@
 #include <pthread.h>
 #include <string>
 #include <thread>
+#include <unordered_map>
 #include <unordered_set>
 #include <vector>
 
@@ -47,6 +48,55 @@ struct JobEvent {
   double control_timeout = -1;  // kControl async_result(T): T, -1 = wait forever
 };
 
+// Replies to run/2 queries that Prolog proved pure (scenekb_mqi:cacheable/1:
+// only KB facts/derived predicates of module scene and side-effect-free
+// builtins), keyed by (role, exact command text) and valid for one KB
+// generation: the Asio thread answers a repeated query without Prolog until
+// the next commit. The generation combines the KB's commit sequence
+// (scenekb::prolog::KbCommitSequence(), odd while a commit runs) and a
+// counter of write/admin jobs (any of them may change the KB); while a
+// commit or a write/admin job runs nothing is cached or served. Bounded
+// (entries and bytes; emptied whole when the generation moves).
+//
+// Thread-safety: all members are thread-safe.
+class AnswerCache {
+ public:
+  struct Generation {
+    uint64_t kb = 0;      // KbCommitSequence()
+    uint64_t writes = 0;  // write/admin jobs begun + ended
+    bool quiet = false;   // no commit and no write/admin job running
+    bool operator==(const Generation& o) const { return kb == o.kb && writes == o.writes; }
+  };
+  // Before any worker starts.
+  void set_enabled(bool enabled) { enabled_ = enabled; }
+  bool enabled() const { return enabled_; }
+  Generation Current() const;
+  // The cached reply (JSON line) for `text` at the current generation.
+  bool Lookup(Role role, const std::string& text, std::string* json);
+  // Stores `json` if the generation is still `gen` (and quiet).
+  void Insert(Role role, const std::string& text, const Generation& gen, const std::string& json);
+  // A write/admin job starts / ends (brackets everything it runs).
+  void BeginWrite();
+  void EndWrite();
+  uint64_t hits() const { return hits_.load(); }
+  uint64_t misses() const { return misses_.load(); }
+  uint64_t inserts() const { return inserts_.load(); }
+
+  static constexpr size_t kMaxEntries = 4096;
+  static constexpr size_t kMaxBytes = size_t{32} << 20;
+  static constexpr size_t kMaxReplyBytes = size_t{256} << 10;
+
+ private:
+  bool enabled_ = true;
+  std::atomic<uint64_t> writes_{0};       // write/admin jobs begun + ended
+  std::atomic<int> writes_running_{0};
+  std::atomic<uint64_t> hits_{0}, misses_{0}, inserts_{0};
+  std::mutex mu_;
+  Generation gen_;  // generation of the entries below
+  size_t bytes_ = 0;
+  std::unordered_map<std::string, std::string> entries_;
+};
+
 struct Job {
   enum class Kind { kRun, kRunAsync, kOther };
   uint64_t id = 0;
@@ -57,6 +107,11 @@ struct Job {
   bool exit_worker_after = false; // testThrowGoalThread: the goal thread dies after
   // Called from the worker thread; must be cheap and thread-safe.
   std::function<void(JobEvent&&)> sink;
+
+  // Answer cache (run/2 of the read/write roles): the KB generation read
+  // when the job started, and whether Prolog proved the goal pure.
+  AnswerCache::Generation cache_gen;  // .quiet: nothing was changing the KB
+  bool cacheable = false;             // worker thread only
 
   // 0 = run; otherwise the exception to raise as soon as the job starts
   // (cancelled while queued).
@@ -107,7 +162,7 @@ class Worker : public std::enable_shared_from_this<Worker> {
  public:
   // alias: Prolog thread alias ("" = none).
   Worker(std::shared_ptr<JobQueue> queue, Supervisor* supervisor, PolicyCache* cache,
-         const ExecLimits* limits, std::string alias);
+         AnswerCache* answers, const ExecLimits* limits, std::string alias);
   ~Worker();
   // Before Start(): this worker owns its queue (an admin session's): it
   // closes it when its thread ends (after testThrowGoalThread, or when the
@@ -142,6 +197,7 @@ class Worker : public std::enable_shared_from_this<Worker> {
   std::shared_ptr<JobQueue> queue_;
   Supervisor* supervisor_;
   PolicyCache* cache_;
+  AnswerCache* answers_;
   const ExecLimits* limits_;
   std::string alias_;
   bool dedicated_ = false;

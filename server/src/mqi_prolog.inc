@@ -56,13 +56,27 @@ run_goal(Goal0, Timeout0, Bindings, FindAll, Role, PolicyOk, Default) :-
     isolation(Role, Goal, Iso),
     (   FindAll == true
     ->  collect(Iso, Bindings, Goal, Answers),
+        (   Iso == isolated, cacheable(Goal)
+        ->  '$scenekb_cacheable'
+        ;   true
+        ),
         (   Answers == []
         ->  emit(false, true)
         ;   emit_answers(Answers, true)
         )
     ;   Iso == isolated
-    ->  % All answers come from one committed step, so they are collected
-        % first (isolated_findall/3 may re-run the goal) and then sent.
+    ->  % run_async(Goal, T, false) in the read/write roles: all answers come
+        % from ONE committed step, so they are collected first
+        % (isolated_findall/3 may re-run the goal) and then handed out one
+        % per async_result/1. Streaming them straight from the running goal
+        % would let a commit land between two solutions (a client could get
+        % on(a,b) from step 7 and on(b,c) from step 8, a state that never
+        % existed); holding the commit mutex while the client fetches would
+        % stall perception, and snapshot/1 is not isolated in SWI-Prolog
+        % 9.0.4. Consequence: the first async_result/1 waits for all
+        % solutions, and a goal with unboundedly many solutions ends with
+        % the query time limit or max_answer_bytes instead of streaming.
+        % (Admin queries stream, like stock library(mqi).)
         collect(Iso, Bindings, Goal, Answers),
         (   Answers == []
         ->  emit(false, false)
@@ -173,20 +187,165 @@ sandbox:safe_primitive(scene:record_executed(_,_,_)).
 sandbox:safe_primitive(scene:load_rules(_)).
 
 		 /*******************************
+		 *     ANSWER CACHE: PURITY     *
+		 *******************************/
+
+%  cacheable(+Goal): Goal (run in module scene) is PROVEN pure: its answer
+%  is a function of the goal text and the KB state, so the server may
+%  reuse it until the next commit (C++ AnswerCache). Every goal it calls is
+%  a control construct, a whitelisted side-effect-free builtin or library
+%  predicate, a dynamic predicate of module scene that has no rules (the
+%  beliefs, now/1, stamp/2, executed/3, history), or a static predicate of
+%  module scene whose clauses are all (transitively) cacheable. Anything
+%  else — a variable goal, another module, random/1, get_time/1,
+%  statistics, flag/3, nb_*, thread_*, wait_change, I/O, foreign code —
+%  makes it not cacheable. Arithmetic is accepted only on expressions that
+%  are ground in the goal text (a variable could be bound at run time to an
+%  impure evaluable such as cputime or random_float).
+cacheable(Goal) :-
+    catch(pure_goal(Goal, [], _), _, fail).
+
+pure_goal(G, _, _) :- var(G), !, fail.
+pure_goal(M:G, V0, V) :- !, M == scene, pure_goal(G, V0, V).
+pure_goal(G, V, V) :- pure_atomic_goal(G), !.
+pure_goal(G, V0, V) :- pure_control(G, Subs), !, pure_goals(Subs, V0, V).
+pure_goal(G, V, V) :- pure_arith(G), !.
+pure_goal(G, V, V) :- callable(G), functor(G, N, A), pure_builtin(N, A), !.
+pure_goal(G, V0, V) :-
+    callable(G),
+    functor(G, N, A),
+    (   memberchk(N/A, V0)
+    ->  V = V0                                  % recursion: being checked
+    ;   length(V0, Len), Len < 200,
+        functor(H, N, A),
+        predicate_property(scene:H, defined),
+        \+ predicate_property(scene:H, imported_from(_)),
+        \+ predicate_property(scene:H, foreign),
+        \+ predicate_property(scene:H, tabled),
+        (   predicate_property(scene:H, dynamic)
+        ->  predicate_property(scene:H, number_of_rules(0)),
+            V = V0
+        ;   findall(B, clause(scene:H, B), Bodies),
+            pure_goals(Bodies, [N/A|V0], V)
+        )
+    ).
+
+pure_goals([], V, V).
+pure_goals([G|Gs], V0, V) :- pure_goal(G, V0, V1), pure_goals(Gs, V1, V).
+
+pure_atomic_goal(true).  pure_atomic_goal(fail).  pure_atomic_goal(false).
+pure_atomic_goal(!).
+
+pure_control((A, B), [A, B]).
+pure_control((A ; B), [A, B]).
+pure_control((A -> B), [A, B]).
+pure_control((A *-> B), [A, B]).
+pure_control(\+ A, [A]).
+pure_control(call(A), [A]).
+pure_control(once(A), [A]).
+pure_control(ignore(A), [A]).
+pure_control(forall(A, B), [A, B]).
+pure_control(findall(_, G, _), [G]).
+pure_control(findall(_, G, _, _), [G]).
+pure_control(aggregate_all(S, G, _), [G]) :- nonvar(S), memberchk(S, [count, bag(_), set(_)]).
+pure_control(bagof(_, G, _), [G1]) :- strip_carets(G, G1).
+pure_control(setof(_, G, _), [G1]) :- strip_carets(G, G1).
+
+strip_carets(G, G) :- var(G), !.
+strip_carets(_^G0, G) :- !, strip_carets(G0, G).
+strip_carets(G, G).
+
+pure_arith(G) :-
+    compound(G),
+    compound_name_arity(G, N, 2),
+    memberchk(N, [is, =:=, =\=, <, >, =<, >=]),
+    G =.. [_, L, R],
+    (   N == is -> true ; ground(L), pure_expr(L) ),
+    ground(R), pure_expr(R).
+
+pure_expr(E) :- number(E), !.
+pure_expr(E) :- atom(E), !, \+ memberchk(E, [cputime, realtime, random, random_float, e_random]).
+pure_expr(E) :-
+    compound(E),
+    compound_name_arguments(E, N, Args),
+    \+ memberchk(N, [random, random_float, cputime, realtime]),
+    forall(member(A, Args), pure_expr(A)).
+
+% Side-effect-free builtins and library predicates (by name/arity; a
+% predicate of that name defined locally in scene is checked by its clauses
+% instead, see pure_goal/3, because pure_builtin/2 is tried first only for
+% names that scene imports or that are system predicates).
+pure_builtin(N, A) :-
+    pure_builtin_(N, A),
+    functor(H, N, A),
+    (   predicate_property(scene:H, built_in)
+    ->  true
+    ;   predicate_property(scene:H, imported_from(M)),
+        memberchk(M, [lists, apply, ordsets, pairs, system])
+    ;   \+ predicate_property(scene:H, defined)   % autoloadable library
+    ->  true
+    ).
+
+pure_builtin_(=, 2).       pure_builtin_(\=, 2).      pure_builtin_(==, 2).
+pure_builtin_(\==, 2).     pure_builtin_(@<, 2).      pure_builtin_(@>, 2).
+pure_builtin_(@=<, 2).     pure_builtin_(@>=, 2).     pure_builtin_(compare, 3).
+pure_builtin_(var, 1).     pure_builtin_(nonvar, 1).  pure_builtin_(atom, 1).
+pure_builtin_(number, 1).  pure_builtin_(integer, 1). pure_builtin_(float, 1).
+pure_builtin_(atomic, 1).  pure_builtin_(compound, 1).
+pure_builtin_(callable, 1). pure_builtin_(is_list, 1). pure_builtin_(ground, 1).
+pure_builtin_(string, 1).
+pure_builtin_(functor, 3). pure_builtin_(arg, 3).     pure_builtin_(=.., 2).
+pure_builtin_(copy_term, 2). pure_builtin_(length, 2).
+pure_builtin_(atom_codes, 2). pure_builtin_(atom_chars, 2).
+pure_builtin_(atom_length, 2). pure_builtin_(atom_concat, 3).
+pure_builtin_(sub_atom, 5). pure_builtin_(atom_number, 2).
+pure_builtin_(atom_string, 2). pure_builtin_(number_codes, 2).
+pure_builtin_(upcase_atom, 2). pure_builtin_(downcase_atom, 2).
+pure_builtin_(string_concat, 3). pure_builtin_(string_chars, 2).
+pure_builtin_(string_codes, 2). pure_builtin_(sub_string, 5).
+pure_builtin_(split_string, 4). pure_builtin_(number_string, 2).
+pure_builtin_(term_variables, 2).
+pure_builtin_(sort, 2).    pure_builtin_(msort, 2).   pure_builtin_(sort, 4).
+pure_builtin_(keysort, 2). pure_builtin_(between, 3).
+pure_builtin_(member, 2).  pure_builtin_(memberchk, 2).
+pure_builtin_(append, 3).  pure_builtin_(append, 2).  pure_builtin_(nth0, 3).
+pure_builtin_(nth1, 3).    pure_builtin_(last, 2).    pure_builtin_(reverse, 2).
+pure_builtin_(select, 3).  pure_builtin_(subtract, 3).
+pure_builtin_(intersection, 3). pure_builtin_(union, 3).
+pure_builtin_(delete, 3).
+pure_builtin_(list_to_set, 2). pure_builtin_(numlist, 3).
+% (not sum_list/max_list/min_list: they evaluate the elements, see above)
+pure_builtin_(max_member, 2). pure_builtin_(min_member, 2).
+pure_builtin_(ord_subtract, 3). pure_builtin_(ord_union, 3).
+pure_builtin_(ord_memberchk, 2). pure_builtin_(ord_subset, 2).
+pure_builtin_(ord_intersection, 3). pure_builtin_(list_to_ord_set, 2).
+pure_builtin_(pairs_keys_values, 3). pure_builtin_(pairs_keys, 2).
+pure_builtin_(pairs_values, 2). pure_builtin_(term_hash, 2).
+
+		 /*******************************
 		 *           REPLIES            *
 		 *******************************/
 
 emit_answers(Answers, Final) :-
-    handle_constraints(Answers, Final_Answers),
-    emit(true(Final_Answers), Final).
+    (   ground(Answers)                 % the common case: nothing to number
+    ->  emit_ground(true(Answers), Final)
+    ;   handle_constraints(Answers, Final_Answers),
+        emit(true(Final_Answers), Final)
+    ).
 
 % As library(mqi): variables are numbered over the whole reply, singletons
 % become '_'; the bindings of the running goal are left alone.
 emit(Term, Final) :-
-    catch(\+ \+ ( numbervars(Term, 0, _, [singletons(true)]),
-                  '$scenekb_emit'(Term, Final) ),
-          error(E, _),
-          conversion_error(E, Final)).
+    (   ground(Term)
+    ->  emit_ground(Term, Final)
+    ;   catch(\+ \+ ( numbervars(Term, 0, _, [singletons(true)]),
+                      '$scenekb_emit'(Term, Final) ),
+              error(E, _),
+              conversion_error(E, Final))
+    ).
+
+emit_ground(Term, Final) :-
+    catch('$scenekb_emit'(Term, Final), error(E, _), conversion_error(E, Final)).
 
 conversion_error(resource_error(R), Final) :- !,
     '$scenekb_emit'(exception(resource_error(R)), Final).

@@ -39,7 +39,7 @@ std::shared_ptr<Worker> ServerCore::NewDedicatedWorker(uint64_t session_id) {
   }
   ++admin_sessions;
   auto worker = std::make_shared<Worker>(std::make_shared<JobQueue>(), &supervisor, &policy_cache,
-                                         &limits,
+                                         &answer_cache, &limits,
                                          "scenekb_conn" + std::to_string(session_id) + "_goal");
   // Join it as soon as its thread is done (the thread only returns then).
   worker->MakeDedicated([this] { boost::asio::post(io, [this] { ReapRetired(); }); });
@@ -213,6 +213,7 @@ Result<std::unique_ptr<Server>> Server::Create(const ServerOptions& options) {
   core.limits.query_timeout_s = options.query_timeout_s;
   core.limits.max_answer_bytes = options.max_answer_bytes;
   core.limits.stack_limit_bytes = options.stack_limit_bytes;
+  core.answer_cache.set_enabled(options.answer_cache);
 
   {
     static std::once_flag once;
@@ -268,7 +269,7 @@ Result<std::unique_ptr<Server>> Server::Create(const ServerOptions& options) {
   core.supervisor.Start();
   for (int i = 0; i < options.engines; ++i) {
     auto w = std::make_shared<Worker>(core.shared_queue, &core.supervisor, &core.policy_cache,
-                                      &core.limits, "scenekb_engine_" + std::to_string(i + 1));
+                                      &core.answer_cache, &core.limits, "scenekb_engine_" + std::to_string(i + 1));
     w->Start();
     core.pool.push_back(std::move(w));
   }

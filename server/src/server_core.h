@@ -24,6 +24,7 @@ struct ServerCore {
   boost::asio::io_context io{1};
   Supervisor supervisor;
   PolicyCache policy_cache;
+  AnswerCache answer_cache;
   std::shared_ptr<JobQueue> shared_queue = std::make_shared<JobQueue>();
   std::vector<std::shared_ptr<Worker>> pool;
   std::vector<std::shared_ptr<Worker>> retired;  // dedicated workers to join

@@ -20,12 +20,12 @@ namespace {
 
 constexpr size_t kMaxPipelined = 64;  // frames buffered while a command waits
 
-const char kTrueEmpty[] = "{\"functor\":\"true\",\"args\":[[[]]]}\n";
+const char kTrueEmpty[] = "{\"args\":[[[]]],\"functor\":\"true\"}\n";
 
 std::string ExceptionAtomJson(const char* atom) {
-  std::string json = "{\"functor\":\"exception\",\"args\":[";
+  std::string json = "{\"args\":[";
   AppendJsonString(&json, atom, std::strlen(atom));
-  json += "]}\n";
+  json += "],\"functor\":\"exception\"}\n";
   return json;
 }
 
@@ -98,6 +98,7 @@ Session::Session(ServerCore* core, Socket socket, uint64_t id, bool tcp, bool ov
 Session::~Session() = default;
 
 void Session::Start() {
+  std::lock_guard lock(mu_);
   if (tcp_) {
     int one = 1;
     ::setsockopt(socket_.native_handle(), IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
@@ -107,6 +108,8 @@ void Session::Start() {
 }
 
 void Session::Shutdown() {
+  auto self = shared_from_this();
+  std::lock_guard lock(mu_);
   CancelRunning(kAbort);
   Close();
 }
@@ -124,6 +127,7 @@ void Session::DoRead() {
 }
 
 void Session::OnRead(const boost::system::error_code& ec, size_t n) {
+  std::lock_guard lock(mu_);
   reading_ = false;
   if (closed_) return;
   if (ec) {
@@ -134,12 +138,6 @@ void Session::OnRead(const boost::system::error_code& ec, size_t n) {
     CancelRunning(kAbort);
     Close();
     return;
-  }
-  if (tcp_) {
-    // The stock client writes header and body in two sends; ACK at once so
-    // its second send is not held back by Nagle waiting for a delayed ACK.
-    int one = 1;
-    ::setsockopt(socket_.native_handle(), IPPROTO_TCP, TCP_QUICKACK, &one, sizeof one);
   }
   decoder_.Feed(std::string_view(read_buf_.data(), n));
   bool fatal = false;
@@ -158,6 +156,14 @@ void Session::OnRead(const boost::system::error_code& ec, size_t n) {
       fatal = true;
       break;
     }
+  }
+  if (tcp_ && !fatal && decoder_.buffered() > 0) {
+    // Part of a message is still to come: the stock client writes header
+    // and body in two sends, so ACK at once, or its Nagle holds the body
+    // back for our delayed ACK (~40 ms). (Not needed, so not paid, when
+    // the read held whole messages only.)
+    int one = 1;
+    ::setsockopt(socket_.native_handle(), IPPROTO_TCP, TCP_QUICKACK, &one, sizeof one);
   }
   ProcessIncoming();
   if (!fatal) DoRead();
@@ -211,8 +217,8 @@ void Session::HandleHandshake(const std::string& msg) {
   }
   if (over_limit_) {
     Reply(
-        "{\"functor\":\"exception\",\"args\":[{\"functor\":\"resource_error\",\"args\":"
-        "[\"max_connections\"]}]}\n");
+        "{\"args\":[{\"args\":[\"max_connections\"],\"functor\":\"resource_error\"}],"
+        "\"functor\":\"exception\"}\n");
     CloseAfterWrites();
     return;
   }
@@ -222,8 +228,8 @@ void Session::HandleHandshake(const std::string& msg) {
     worker_ = core_->NewDedicatedWorker(id_);
     if (!worker_) {
       Reply(
-          "{\"functor\":\"exception\",\"args\":[{\"functor\":\"resource_error\",\"args\":"
-          "[\"max_admin_engines\"]}]}\n");
+          "{\"args\":[{\"args\":[\"max_admin_engines\"],\"functor\":\"resource_error\"}],"
+          "\"functor\":\"exception\"}\n");
       CloseAfterWrites();
       return;
     }
@@ -231,11 +237,11 @@ void Session::HandleHandshake(const std::string& msg) {
   }
   authed_ = true;
   spdlog::debug("session {}: authenticated as {}", id_, RoleName(role_));
-  std::string json = "{\"functor\":\"true\",\"args\":[[[{\"functor\":\"threads\",\"args\":[";
+  std::string json = "{\"args\":[[[{\"args\":[";
   AppendJsonString(&json, comm.data(), comm.size());
   json += ",";
   AppendJsonString(&json, goal.data(), goal.size());
-  json += "]},{\"functor\":\"version\",\"args\":[1,0]}]]]}\n";
+  json += "],\"functor\":\"threads\"},{\"args\":[1,0],\"functor\":\"version\"}]]],\"functor\":\"true\"}\n";
   Reply(json);
 }
 
@@ -268,11 +274,8 @@ void Session::HandleCommand(const std::string& msg) {
     job->text = msg;
     std::weak_ptr<Session> weak = shared_from_this();
     uint64_t jid = job->id;
-    auto* io = &core_->io;
-    job->sink = [weak, jid, io](JobEvent&& ev) {
-      asio::post(*io, [weak, jid, ev = std::move(ev)]() mutable {
-        if (auto s = weak.lock()) s->OnJobEvent(jid, std::move(ev));
-      });
+    job->sink = [weak, jid](JobEvent&& ev) {
+      if (auto s = weak.lock()) s->OnJobEvent(jid, std::move(ev));
     };
     other_job_ = job;
     wait_ = Wait::kOtherResult;
@@ -324,6 +327,7 @@ void Session::HandleControl(const std::string& name, double timeout) {
       async_timer_.expires_after(std::chrono::duration_cast<std::chrono::steady_clock::duration>(
           std::chrono::duration<double>(timeout)));
       async_timer_.async_wait([self = shared_from_this(), seq](const boost::system::error_code& ec) {
+        std::lock_guard lock(self->mu_);
         if (ec || self->closed_ || self->wait_ != Wait::kAsyncResult ||
             seq != self->async_wait_seq_) {
           return;
@@ -350,6 +354,15 @@ void Session::StartQuery(Job::Kind kind, std::string text, bool exit_worker_afte
 }
 
 void Session::Submit(Job::Kind kind, std::string text, bool exit_worker_after) {
+  if (kind == Job::Kind::kRun && !exit_worker_after && role_ != Role::kAdmin &&
+      core_->answer_cache.enabled()) {
+    // A pure goal already answered at this KB generation: no Prolog.
+    std::string json;
+    if (core_->answer_cache.Lookup(role_, text, &json)) {
+      Reply(json);
+      return;
+    }
+  }
   auto job = std::make_shared<Job>();
   job->id = core_->next_job_id++;
   job->kind = kind;
@@ -359,11 +372,10 @@ void Session::Submit(Job::Kind kind, std::string text, bool exit_worker_after) {
   job->text = std::move(text);
   std::weak_ptr<Session> weak = shared_from_this();
   uint64_t jid = job->id;
-  auto* io = &core_->io;
-  job->sink = [weak, jid, io](JobEvent&& ev) {
-    asio::post(*io, [weak, jid, ev = std::move(ev)]() mutable {
-      if (auto s = weak.lock()) s->OnJobEvent(jid, std::move(ev));
-    });
+  // Called in the worker thread: the session's state is guarded by mu_, so
+  // the reply is written from there without a hop to the Asio thread.
+  job->sink = [weak, jid](JobEvent&& ev) {
+    if (auto s = weak.lock()) s->OnJobEvent(jid, std::move(ev));
   };
   bool pushed = false;
   if (worker_) {
@@ -390,6 +402,7 @@ void Session::Submit(Job::Kind kind, std::string text, bool exit_worker_after) {
 }
 
 void Session::OnJobEvent(uint64_t job_id, JobEvent ev) {
+  std::lock_guard lock(mu_);
   if (closed_) return;
   if (other_job_ && job_id == other_job_->id) {
     if (ev.kind == JobEvent::Kind::kResult || ev.kind == JobEvent::Kind::kAckError) {
@@ -446,6 +459,7 @@ void Session::Pump() {
       if (!query_in_progress_) {
         wait_ = Wait::kIdle;
         Submit(pending_kind_, std::move(pending_text_), pending_exit_worker_);
+        if (wait_ == Wait::kIdle) BecomeIdle();  // answered from the cache
       }
       break;
     case Wait::kRunResult:
@@ -483,6 +497,7 @@ void Session::ArmHeartbeat() {
 }
 
 void Session::Heartbeat(std::chrono::steady_clock::time_point now) {
+  std::lock_guard lock(mu_);
   if (closed_ || (wait_ != Wait::kDrain && wait_ != Wait::kRunResult) || now < beat_due_) return;
   // A '.' before the next header; clients skip it. A dead peer makes this
   // write fail, which closes the session and aborts the goal.
@@ -496,6 +511,15 @@ void Session::ReplyException(const char* atom) { Reply(ExceptionAtomJson(atom));
 
 void Session::Send(std::string bytes) {
   if (closed_) return;
+  if (!writing_ && writes_.empty()) {
+    // Nothing queued: hand the bytes to the kernel right here (this may be a
+    // worker thread), so a reply costs no wake-up of the Asio thread. What
+    // does not fit, and any error, goes the asynchronous way.
+    ssize_t n = ::send(socket_.native_handle(), bytes.data(), bytes.size(),
+                       MSG_DONTWAIT | MSG_NOSIGNAL);
+    if (n == static_cast<ssize_t>(bytes.size())) return;
+    if (n > 0) bytes.erase(0, static_cast<size_t>(n));
+  }
   writes_.push_back(std::move(bytes));
   if (!writing_) DoWrite();
 }
@@ -516,6 +540,7 @@ void Session::DoWrite() {
   }
   asio::async_write(socket_, asio::buffer(writes_.front()),
                     [self = shared_from_this()](const boost::system::error_code& ec, size_t) {
+                      std::lock_guard lock(self->mu_);
                       if (self->closed_) return;
                       if (ec) {
                         spdlog::debug("session {}: write failed: {}", self->id_, ec.message());
@@ -546,12 +571,19 @@ void Session::Close() {
   async_timer_.cancel();
   socket_.shutdown(Socket::shutdown_both, ignored);
   socket_.close(ignored);
-  if (worker_) {
-    worker_->queue()->Close();
-    core_->RetireWorker(std::move(worker_));
-    worker_.reset();
+  if (worker_) worker_->queue()->Close();
+  if (core_->io.get_executor().running_in_this_thread()) {
+    if (worker_) core_->RetireWorker(std::move(worker_));
+    core_->RemoveSession(id_);
+  } else {
+    // A worker thread closed us (a reply it wrote failed, or a control
+    // command it parsed): the server's tables belong to the Asio thread.
+    asio::post(core_->io, [core = core_, id = id_, w = std::move(worker_)]() mutable {
+      if (w) core->RetireWorker(std::move(w));
+      core->RemoveSession(id);
+    });
   }
-  core_->RemoveSession(id_);
+  worker_.reset();
 }
 
 }  // namespace scenekb::server

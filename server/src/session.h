@@ -1,8 +1,14 @@
 // One MQI connection: handshake, the command state machine of library(mqi)
 // (run/2, run_async/3, async_result/1, cancel_async/0, close, quit), a
-// write queue and heartbeats. Runs entirely on the server's Asio thread;
-// goals are handed to engine workers as Jobs and come back as JobEvents
-// posted to that thread.
+// write queue and heartbeats. Socket reads and timers run on the server's
+// Asio thread; goals are handed to engine workers as Jobs, whose JobEvents
+// are handled in the worker thread that produced them (OnJobEvent), so a
+// reply is written straight from there (a non-blocking send; the Asio
+// thread only takes over what does not fit). All state is guarded by mu_:
+// each entry point (Start, Shutdown, Heartbeat, OnJobEvent and the Asio
+// completion handlers) locks it; nothing called under it waits for Prolog.
+// The server's tables (ServerCore) stay Asio-thread only: Close() posts
+// there when called elsewhere.
 #pragma once
 
 #include <utility>  // before Asio: Boost 1.74 awaitable.hpp needs std::exchange
@@ -13,6 +19,7 @@
 #include <chrono>
 #include <deque>
 #include <memory>
+#include <mutex>
 #include <string>
 
 #include "engine_pool.h"
@@ -32,6 +39,8 @@ class Session : public std::enable_shared_from_this<Session> {
   // Server shutdown: abort the running goal and close.
   void Shutdown();
   uint64_t id() const { return id_; }
+  // A job's event (any thread; the job's sink calls it).
+  void OnJobEvent(uint64_t job_id, JobEvent ev);
   // Called by the server's periodic tick: sends a heartbeat '.' when a
   // run/2 (or the drain before the next query) has waited heartbeat_s since
   // it started or since the last heartbeat. (No per-query timer: arming and
@@ -54,7 +63,6 @@ class Session : public std::enable_shared_from_this<Session> {
   void HandleControl(const std::string& name, double timeout);
   void StartQuery(Job::Kind kind, std::string text, bool exit_worker_after);
   void Submit(Job::Kind kind, std::string text, bool exit_worker_after);
-  void OnJobEvent(uint64_t job_id, JobEvent ev);
   void Pump();
   void BecomeIdle();
   void ArmHeartbeat();
@@ -66,6 +74,7 @@ class Session : public std::enable_shared_from_this<Session> {
   void Close();
   void CancelRunning(int reason);
 
+  std::mutex mu_;  // guards everything below (see the header comment)
   ServerCore* core_;
   Socket socket_;
   uint64_t id_;

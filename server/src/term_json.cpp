@@ -1,5 +1,6 @@
 #include "term_json.h"
 
+#include <algorithm>
 #include <charconv>
 #include <cmath>
 #include <cstdio>
@@ -96,12 +97,17 @@ class Encoder {
       out_->append(d > 0 ? "Infinity" : "-Infinity");
       return JsonError::kNone;
     }
-    char buf[40];
-    auto [p, ec] = std::to_chars(buf, buf + sizeof buf, d);
-    std::string_view s(buf, static_cast<size_t>(p - buf));
-    out_->append(s);
-    // Keep it a float for JSON readers: "1" -> "1.0".
-    if (s.find_first_of(".eEn") == std::string_view::npos) out_->append(".0");
+    // As json_write/2 (stock MQI): Prolog's own float syntax (shortest text
+    // that reads back, "1.0", "10000000000.0", "1.0e-10").
+    char* s = nullptr;
+    size_t len = 0;
+    if (!PL_get_nchars(t, &len, &s, CVT_FLOAT | BUF_STACK | REP_UTF8)) {
+      char buf[40];
+      auto [p, ec] = std::to_chars(buf, buf + sizeof buf, d);
+      out_->append(buf, p);
+      return JsonError::kNone;
+    }
+    out_->append(s, len);
     return JsonError::kNone;
   }
 
@@ -209,23 +215,29 @@ class Encoder {
         }
       }
     }
-    out_->append("{\"functor\":");
-    {
-      term_t f = PL_new_term_ref();
-      PL_put_atom(f, name);
-      char* s = nullptr;
-      size_t len = 0;
-      if (!PL_get_nchars(f, &len, &s, CVT_ATOM | BUF_STACK | REP_UTF8)) return JsonError::kTypeError;
-      AppendJsonString(out_, s, len);
-    }
-    out_->append(",\"args\":[");
+    // Keys in standard order, as json_write/2 writes term_to_json's dict.
+    out_->append("{\"args\":[");
     term_t a = PL_new_term_ref();
     for (size_t i = 1; i <= arity; ++i) {
       if (i > 1) out_->push_back(',');
       (void)!PL_get_arg_sz(i, t, a);
       if (auto e = Encode(a, depth + 1); e != JsonError::kNone) return e;
     }
-    out_->append("]}");
+    out_->append("],\"functor\":");
+    size_t len = 0;
+    const char* s = PL_atom_nchars(name, &len);
+    // PL_atom_nchars is ISO Latin-1 (NULL for wide atoms): only ASCII is
+    // also UTF-8.
+    if (s && std::all_of(s, s + len, [](char c) { return static_cast<unsigned char>(c) < 0x80; })) {
+      AppendJsonString(out_, s, len);
+    } else {
+      term_t f = PL_new_term_ref();
+      PL_put_atom(f, name);
+      char* u = nullptr;
+      if (!PL_get_nchars(f, &len, &u, CVT_ATOM | BUF_STACK | REP_UTF8)) return JsonError::kTypeError;
+      AppendJsonString(out_, u, len);
+    }
+    out_->push_back('}');
     return JsonError::kNone;
   }
 

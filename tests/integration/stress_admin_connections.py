@@ -135,7 +135,7 @@ def mix_patterns(daemon, deadline, i):
         # Both answers may arrive in one recv(), which the stock client
         # cannot split: read them with our own framing.
         replies = read_frames(t._socket, 2)
-        if replies[-1] != '{"functor":"true","args":[[[]]]}':
+        if replies[-1] != '{"args":[[[]]],"functor":"true"}':
             raise Stalled(f"close answered {replies[-1]}")
         t._socket.close()
         t._socket = None

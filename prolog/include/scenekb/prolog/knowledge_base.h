@@ -76,4 +76,12 @@ class KnowledgeBase {
   std::unique_ptr<Impl> impl_;
 };
 
+// The commit sequence of module scene as seen from C++ (process-wide, any
+// thread, no engine, one atomic load): +1 when a KnowledgeBase commit, reset
+// or rule load starts and +1 once it is visible, so it is odd while one
+// runs and a value read before and after a read-only query is unchanged
+// only if no such change overlapped it. (The server's answer cache keys on
+// it; Prolog readers use the flag scene_commit_seq, see prolog/scene.pl.)
+uint64_t KbCommitSequence();
+
 }  // namespace scenekb::prolog

@@ -44,6 +44,10 @@ struct ServerOptions {
   size_t max_message_bytes = size_t{16} << 20;
   size_t stack_limit_bytes = size_t{256} << 20;  // per engine
   double heartbeat_s = 2.0;
+  // Reuse the reply of a run/2 goal proven pure (only KB predicates and
+  // side-effect-free builtins) until the KB next changes (scenekbd
+  // --no-answer-cache turns it off).
+  bool answer_cache = true;
   bool handle_signals = false;  // Run() stops on SIGINT/SIGTERM
 };
 
