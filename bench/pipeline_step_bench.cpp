@@ -7,6 +7,9 @@
 //   pipeline_step_bench [--scene FILE.json] [--models DIR] [--passes N] [--frames N]
 //                       [--threads N]   (OpenCV's threads; 1 = all on one core)
 //                       [--default-malloc] (glibc's defaults, not frame_allocator.h's)
+//                       [--full-every N] (PipelineConfig::full_library_every; 1 = no tracking)
+//                       [--trace]  (pass 1: per segment its true object, the detections
+//                                   on it and every model's best raw similarity)
 //
 // The scene defaults to examples/scenes/tabletop_ten.json (ten objects, an
 // arc of 24 frames). Without --models, every object of the scene is trained
@@ -27,6 +30,8 @@
 
 #include <chrono>
 #include <opencv2/core/utility.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 #include <ctime>
 
 #include "scenekb/perception/frame_allocator.h"
@@ -41,7 +46,7 @@ namespace sp = scenekb::perception;
 namespace {
 
 struct Series {
-  std::vector<double> seg, seg_normals, seg_planes, seg_clusters, seg_features, rec, unk, world, facts, kb, total, cpu;
+  std::vector<double> seg, seg_normals, seg_planes, seg_clusters, seg_features, rec, rec_prepare, rec_match, rec_verify, rec_regions, rec_kpixels, rec_templates, rec_tracked, rec_lost, unk, world, facts, kb, total, cpu;
 };
 
 double Quantile(std::vector<double> v, double q) {
@@ -75,6 +80,14 @@ void Print(const char* title, const Series& s) {
   row("  clusters + splits", s.seg_clusters);
   row("  segment features", s.seg_features);
   row("recognition", s.rec);
+  row("  prepare (image, regions)", s.rec_prepare);
+  row("  LINE-MOD match", s.rec_match);
+  row("  NMS, HS, masks, boxes", s.rec_verify);
+  row("  (regions matched)", s.rec_regions);
+  row("  (kpixels matched)", s.rec_kpixels);
+  row("  (templates tried)", s.rec_templates);
+  row("  (segments tracked)", s.rec_tracked);
+  row("  (tracks lost)", s.rec_lost);
   row("unknown objects", s.unk);
   row("world model", s.world);
   row("belief facts + relations", s.facts);
@@ -86,6 +99,77 @@ void Print(const char* title, const Series& s) {
               mean > 0 ? 1000 / mean : 0, cpu > 0 ? 1000 / cpu : 0);
 }
 
+// --trace: per segment, its true object (the renderer's majority id under
+// the mask), the recognizer's detections on it, and every model's best raw
+// similarity around it (threshold 0.6, the pipeline's scale selection).
+void TraceFrame(int index, const sp::Frame& frame, const cv::Mat& ids,
+                const std::vector<sp::ObjectTruth>& truth, const sp::StepResult& r,
+                const sp::Recognizer& recognizer) {
+  std::printf("frame %d\n", index);
+  for (const sp::Segment& s : r.segmentation.segments) {
+    std::vector<int> count(truth.size() + 1, 0);
+    for (int v = s.bbox.y; v < s.bbox.y + s.bbox.height; ++v)
+      for (int u = s.bbox.x; u < s.bbox.x + s.bbox.width; ++u)
+        if (s.mask.at<uint8_t>(v, u)) {
+          const int k = ids.at<uint16_t>(v, u);
+          if (k >= 0 && k < static_cast<int>(count.size())) ++count[static_cast<size_t>(k)];
+        }
+    const int best = static_cast<int>(std::max_element(count.begin(), count.end()) - count.begin());
+    if (std::getenv("TRACE_PNG") && index == 0) {
+      cv::Mat vis = frame.color.clone();
+      vis.setTo(cv::Scalar(255, 0, 255), s.mask);
+      cv::Rect roi(s.bbox.x - 30, s.bbox.y - 30, s.bbox.width + 60, s.bbox.height + 60);
+      roi &= cv::Rect(0, 0, vis.cols, vis.rows);
+      cv::Mat big;
+      cv::resize(vis(roi), big, {}, 3, 3, cv::INTER_NEAREST);
+      cv::imwrite("/tmp/recog_seg" + std::to_string(s.id) + ".png", big);
+    }
+    std::printf("  seg %d %-13s box %dx%d z %.2f:", s.id, best == 0 ? "(none)" : truth[static_cast<size_t>(best - 1)].id.c_str(),
+                s.bbox.width, s.bbox.height, s.center_camera.z());
+    for (const sp::Detection& d : r.detections)
+      if (d.segment_id == s.id && d.source != sp::DetectionSource::kSegmentation)
+        std::printf(" %s%s %.3f", d.model.c_str(), d.source == sp::DetectionSource::kLinemodHs ? "+hs" : "", d.similarity);
+    std::printf("\n     raw:");
+    const int m = 8;
+    const cv::Rect want(s.bbox.x - m, s.bbox.y - m, s.bbox.width + 2 * m, s.bbox.height + 2 * m);
+    for (size_t k = 0; k < recognizer.models().size(); ++k) {
+      auto raw = recognizer.Match(frame, want, 0.6, s.center_camera.z(), {static_cast<int>(k)}, s.bbox.size());
+      double sim = 0;
+      if (raw.ok())
+        for (const sp::RawMatch& x : *raw)
+          if ((x.box & s.bbox).area() > 0.5 * std::min(x.box.area(), s.bbox.area())) sim = std::max(sim, x.similarity);
+      if (sim > 0) std::printf(" %s %.2f", recognizer.models()[k]->name.c_str(), sim);
+    }
+    std::printf("\n");
+  }
+}
+
+// --types: after pass 1, every believed object with its nearest true
+// object and its type vote list.
+void PrintTypes(const sp::Pipeline& pipeline, const sp::FactSet& facts,
+                const std::vector<sp::ObjectTruth>& truth) {
+  int right = 0;
+  for (const sp::TrackedObject* o : pipeline.world().Believed()) {
+    Eigen::Vector3d p = Eigen::Vector3d::Zero();
+    for (const sp::Fact& f : facts) {
+      if (f.name != "position" || f.args.size() != 4 || std::get<sp::Atom>(f.args[0]).name != o->id) continue;
+      for (int k = 0; k < 3; ++k) {
+        const sp::Value& v = f.args[static_cast<size_t>(k + 1)];
+        p[k] = std::holds_alternative<double>(v) ? std::get<double>(v) : static_cast<double>(std::get<int64_t>(v));
+      }
+    }
+    const sp::ObjectTruth* t = nullptr;
+    for (const sp::ObjectTruth& c : truth)
+      if ((c.position - p).norm() < 0.04 && (!t || (c.position - p).norm() < (t->position - p).norm())) t = &c;
+    right += t && t->type == o->type();
+    std::printf("  %-14s %-13s %s %-8s types:", o->id.c_str(), t ? t->id.c_str() : "(ghost)",
+                t && t->type == o->type() ? "ok " : "BAD", o->colors.Best().c_str());
+    for (const auto& e : o->types.entries()) std::printf(" %s %.2f/%d", e.value.c_str(), e.weight, e.count);
+    std::printf("\n");
+  }
+  std::printf("types right: %d/%zu\n", right, truth.size());
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -93,6 +177,10 @@ int main(int argc, char** argv) {
   std::string models;
   int passes = 3, max_frames = 0;
   bool default_malloc = false;
+  bool trace = false;
+  bool no_mask = false, types = false;
+  int dilate = -1;
+  int full_every = 0;  // 0: the pipeline's default
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--scene") && i + 1 < argc) scene_path = argv[++i];
     else if (!std::strcmp(argv[i], "--models") && i + 1 < argc) models = argv[++i];
@@ -100,8 +188,13 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--frames") && i + 1 < argc) max_frames = std::atoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--threads") && i + 1 < argc) cv::setNumThreads(std::atoi(argv[++i]));
     else if (!std::strcmp(argv[i], "--default-malloc")) default_malloc = true;
+    else if (!std::strcmp(argv[i], "--trace")) trace = true;
+    else if (!std::strcmp(argv[i], "--no-mask-features")) no_mask = true;
+    else if (!std::strcmp(argv[i], "--types")) types = true;
+    else if (!std::strcmp(argv[i], "--dilate") && i + 1 < argc) dilate = std::atoi(argv[++i]);
+    else if (!std::strcmp(argv[i], "--full-every") && i + 1 < argc) full_every = std::max(1, std::atoi(argv[++i]));
     else {
-      std::fprintf(stderr, "usage: %s [--scene FILE.json] [--models DIR] [--passes N] [--frames N] [--threads N] [--default-malloc]\n",
+      std::fprintf(stderr, "usage: %s [--scene FILE.json] [--models DIR] [--passes N] [--frames N] [--threads N] [--default-malloc] [--full-every N] [--trace]\n",
                    argv[0]);
       return 2;
     }
@@ -140,12 +233,20 @@ int main(int argc, char** argv) {
   int n = (*renderer)->frame_count();
   if (max_frames > 0) n = std::min(n, max_frames);
   std::vector<sp::Frame> frames;
-  for (int i = 0; i < n; ++i) frames.push_back((*renderer)->Render(i).frame);
+  std::vector<cv::Mat> truth_ids;  // renderer object ids per pixel (for --trace)
+  for (int i = 0; i < n; ++i) {
+    sp::RenderedFrame rf = (*renderer)->Render(i);
+    frames.push_back(std::move(rf.frame));
+    truth_ids.push_back(rf.object_ids);
+  }
 
   const sp::Scenario scenario = scene->scenario == "ground" ? sp::Scenario::kGround : sp::Scenario::kTabletop;
   auto config = sp::PipelineConfig::For(scenario);
   config.models_dir = models;
   config.learn_unknown = false;  // the library stays the 10 given models
+  if (full_every > 0) config.full_library_every = full_every;
+  if (no_mask) config.recognition.mask_features = false;
+  if (dilate >= 0) config.recognition.mask_dilation_px = dilate;
   auto pipeline = sp::Pipeline::Create(config);
   if (!pipeline.ok()) {
     std::fprintf(stderr, "%s\n", pipeline.status().ToString().c_str());
@@ -180,12 +281,24 @@ int main(int argc, char** argv) {
         std::fprintf(stderr, "commit: %s\n", diff.status().ToString().c_str());
         return 1;
       }
+      if (trace && pass == 0) {
+        const size_t fi = static_cast<size_t>(i);
+        TraceFrame(i, frames[fi], truth_ids[fi], (*renderer)->objects(), *r, (*pipeline)->recognizer());
+      }
       s.seg.push_back(r->timings.segmentation_ms);
       s.seg_normals.push_back(r->segmentation.ms_normals);
       s.seg_planes.push_back(r->segmentation.ms_planes);
       s.seg_clusters.push_back(r->segmentation.ms_clusters);
       s.seg_features.push_back(r->segmentation.ms_features);
       s.rec.push_back(r->timings.recognition_ms);
+      s.rec_prepare.push_back(r->timings.recognition_prepare_ms);
+      s.rec_match.push_back(r->timings.recognition_match_ms);
+      s.rec_verify.push_back(r->timings.recognition_verify_ms);
+      s.rec_regions.push_back(r->timings.recognition_regions);
+      s.rec_kpixels.push_back(static_cast<double>(r->timings.recognition_pixels) / 1000.0);
+      s.rec_templates.push_back(static_cast<double>(r->timings.recognition_templates));
+      s.rec_tracked.push_back(r->timings.recognition_tracked);
+      s.rec_lost.push_back(r->timings.recognition_tracks_lost);
       s.unk.push_back(r->timings.unknown_ms);
       s.world.push_back(r->timings.world_ms);
       s.facts.push_back(r->timings.facts_ms);
@@ -193,6 +306,7 @@ int main(int argc, char** argv) {
       s.total.push_back(r->timings.total_ms() + kb_ms);
       s.cpu.push_back(ProcessCpuMs() - cpu0);
       believed = (*pipeline)->world().Believed().size();
+      if (types && pass == 0 && i == n - 1) PrintTypes(**pipeline, r->facts, (*renderer)->objects());
     }
   }
   Print("pass 1 (includes reasoning about unknowns)", first);

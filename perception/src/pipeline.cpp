@@ -38,10 +38,12 @@ Result<std::unique_ptr<Pipeline>> Pipeline::Create(const PipelineConfig& config)
   if (Status st = config.recognition.Validate(); !st.ok()) return st;
   if (config.learn_after_frames < 1 || !(config.pending_match_m > 0) ||
       config.pending_forget_frames < 1 || config.max_learned_views < 1 ||
-      config.max_reasoning_per_step < 1) {
+      config.max_reasoning_per_step < 1 || config.full_library_every < 1 ||
+      !(config.track_match_m >= 0)) {
     return Status::InvalidArgument(
         "pipeline: learn_after_frames, pending_match_m, pending_forget_frames, "
-        "max_learned_views and max_reasoning_per_step must be positive");
+        "max_learned_views, max_reasoning_per_step and full_library_every must be positive, "
+        "track_match_m not negative");
   }
   auto world = WorldModel::Create(config.world);
   if (!world.ok()) return world.status();
@@ -109,8 +111,66 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
 
   t0 = Clock::now();
   if (!recognizer_.models().empty()) {
-    auto rec = recognizer_.Recognize(frame, &out.segmentation);
+    // Tracks: segments near where a model held last step (pipeline.h).
+    const auto& segments = out.segmentation.segments;
+    std::vector<const Track*> track_of(segments.size(), nullptr);
+    std::vector<SegmentTrack> hints;
+    if (config_.full_library_every > 1) {
+      std::vector<char> taken(tracks_.size(), 0);
+      for (size_t k = 0; k < segments.size(); ++k) {
+        const Eigen::Vector3d pw = SegmentWorldCenter(frame, segments[k]);
+        const double reach =
+            std::min(config_.track_match_m, std::max(0.02, 0.5 * segments[k].box.size.minCoeff()));
+        int best = -1;
+        double best_d = reach;
+        for (size_t t = 0; t < tracks_.size(); ++t) {
+          const double d = (tracks_[t].position_world - pw).norm();
+          if (!taken[t] && d <= best_d) best_d = d, best = static_cast<int>(t);
+        }
+        if (best < 0) continue;
+        taken[static_cast<size_t>(best)] = 1;
+        track_of[k] = &tracks_[static_cast<size_t>(best)];
+        if (step - track_of[k]->last_full < config_.full_library_every)
+          hints.push_back({segments[k].id, track_of[k]->model});
+      }
+    }
+    auto rec = recognizer_.Recognize(frame, &out.segmentation, hints);
     if (!rec.ok()) return Status::InvalidArgument(frame.name + ": " + rec.status().message());
+    out.timings.recognition_prepare_ms = rec->ms_prepare;
+    out.timings.recognition_match_ms = rec->ms_match;
+    out.timings.recognition_verify_ms = rec->ms_verify;
+    out.timings.recognition_regions = rec->regions;
+    out.timings.recognition_pixels = rec->pixels_matched;
+    out.timings.recognition_templates = rec->templates_matched;
+    out.timings.recognition_tracked = rec->tracked;
+    out.timings.recognition_tracks_lost = rec->tracks_lost;
+    // Next step's tracks: per segment, the best HS-verified model on it.
+    std::vector<Track> next;
+    for (size_t k = 0; k < segments.size(); ++k) {
+      const Detection* best = nullptr;
+      for (const Detection& d : rec->detections)
+        if (d.segment_id == segments[k].id && d.source == DetectionSource::kLinemodHs &&
+            (!best || d.similarity > best->similarity))
+          best = &d;
+      if (!best) continue;
+      std::string hinted;
+      for (const SegmentTrack& h : hints)
+        if (h.segment_id == segments[k].id) hinted = h.model;
+      bool held = false;  // the hinted model held: the library was skipped
+      for (const Detection& d : rec->detections)
+        held = held || (!hinted.empty() && d.segment_id == segments[k].id && d.model == hinted &&
+                        d.source == DetectionSource::kLinemodHs);
+      Track t;
+      t.model = best->model;
+      t.position_world = SegmentWorldCenter(frame, segments[k]);
+      // New tracks are staggered, so segments get the whole library on
+      // different frames.
+      t.last_full = held ? track_of[k]->last_full
+                  : track_of[k] ? step
+                                : step - static_cast<int64_t>(k) % config_.full_library_every;
+      next.push_back(std::move(t));
+    }
+    tracks_ = std::move(next);
     for (auto& d : rec->detections) {
       auto model = library_.Find(d.model);
       // A learned model names an object whose type nobody told us: it keeps

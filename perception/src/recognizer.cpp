@@ -333,8 +333,57 @@ Result<std::vector<RawMatch>> Recognizer::Match(const Frame& frame, const cv::Re
   return out;
 }
 
+namespace {
+
+// Segments' regions (box plus margin) with their classes, all sharing one
+// feature mask; heavily overlapping regions merged so shared pixels are
+// processed once.
+std::vector<RegionJob> SegmentJobs(const RecognizerConfig& config, const Frame& frame,
+                                   const std::vector<const Segment*>& segments,
+                                   const std::vector<std::vector<int>>& classes,
+                                   const cv::Mat& objects_mask) {
+  const cv::Rect frame_rect(0, 0, frame.color.cols, frame.color.rows);
+  std::vector<RegionJob> jobs;
+  for (size_t k = 0; k < segments.size(); ++k) {
+    const Segment& s = *segments[k];
+    if (s.bbox.area() <= 0 || classes[k].empty()) continue;
+    const int m = config.region_margin_px;
+    RegionJob job;
+    job.want = cv::Rect(s.bbox.x - m, s.bbox.y - m, s.bbox.width + 2 * m, s.bbox.height + 2 * m) &
+               frame_rect;
+    job.classes = classes[k];
+    job.mask = objects_mask;
+    jobs.push_back(std::move(job));
+  }
+  for (bool merged = true; merged;) {
+    merged = false;
+    for (size_t i = 0; i < jobs.size() && !merged; ++i) {
+      for (size_t j = i + 1; j < jobs.size() && !merged; ++j) {
+        // Merge when one region costs less than two (pixels are the cost).
+        const cv::Rect u = jobs[i].want | jobs[j].want;
+        if (u.area() < jobs[i].want.area() + jobs[j].want.area()) {
+          jobs[i].want |= jobs[j].want;
+          std::set<int> cu(jobs[i].classes.begin(), jobs[i].classes.end());
+          cu.insert(jobs[j].classes.begin(), jobs[j].classes.end());
+          jobs[i].classes.assign(cu.begin(), cu.end());
+          jobs.erase(jobs.begin() + static_cast<long>(j));
+          merged = true;
+        }
+      }
+    }
+  }
+  return jobs;
+}
+
+}  // namespace
+
 Result<RecognitionResult> Recognizer::Recognize(const Frame& frame,
                                                 const SegmentationResult* seg) const {
+  return Recognize(frame, seg, {});
+}
+
+Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const SegmentationResult* seg,
+                                                const std::vector<SegmentTrack>& tracks) const {
   if (Status s = config_.Validate(); !s.ok()) return s;
   if (Status s = CheckFrame(frame); !s.ok()) return s;
   RecognitionResult result;
@@ -344,53 +393,57 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame,
   if (!image.ok()) return image.status();
   const cv::Rect frame_rect(0, 0, frame.color.cols, frame.color.rows);
 
-  // 1. Regions.
+  // 1. Regions. A tracked segment first gets only its track's model.
   std::vector<RegionJob> jobs;
   const bool use_segments = seg && config_.regions_from_segments;
+  std::vector<const Segment*> segments;
+  std::vector<int> tracked_model;  // per entry of `segments`: model index, -1 = full library
+  cv::Mat objects_mask;            // where features count (empty: everywhere)
+  auto full_classes = [&](const Segment& s, const std::vector<int>& only) {
+    const double depth = s.center_camera.z() > 0 ? s.center_camera.z() : 0.0;
+    return impl_->Select(depth, config_.depth_band, only, s.bbox.size(), config_.size_ratio);
+  };
   if (use_segments) {
+    std::vector<std::vector<int>> classes;
     for (const Segment& s : seg->segments) {
-      if (s.bbox.area() <= 0) continue;
-      const int m = config_.region_margin_px;
-      RegionJob job;
-      job.want = cv::Rect(s.bbox.x - m, s.bbox.y - m, s.bbox.width + 2 * m, s.bbox.height + 2 * m) &
-                 frame_rect;
-      const double depth = s.center_camera.z() > 0 ? s.center_camera.z() : 0.0;
-      job.classes = impl_->Select(depth, config_.depth_band, {}, s.bbox.size(), config_.size_ratio);
-      if (config_.mask_features && s.mask.size() == frame.color.size() && s.mask.type() == CV_8UC1) {
-        // Features count only on and around the segment (its outline keeps
-        // its gradients): fewer spurious candidates from the background.
-        job.mask = cv::Mat::zeros(frame.color.size(), CV_8UC1);
-        const int d = config_.mask_dilation_px;
-        const cv::Rect roi = cv::Rect(s.bbox.x - d, s.bbox.y - d, s.bbox.width + 2 * d,
-                                      s.bbox.height + 2 * d) & frame_rect;
-        cv::dilate(s.mask(roi), job.mask(roi),
+      int model = -1;
+      for (const SegmentTrack& t : tracks) {
+        if (t.segment_id != s.id) continue;
+        for (size_t m = 0; m < impl_->models.size(); ++m)
+          if (impl_->models[m]->name == t.model) model = static_cast<int>(m);
+      }
+      std::vector<int> c = model >= 0 ? full_classes(s, {model}) : std::vector<int>{};
+      if (c.empty()) model = -1;  // no view of the tracked model at this scale
+      if (model < 0) c = full_classes(s, {});
+      segments.push_back(&s);
+      tracked_model.push_back(model);
+      classes.push_back(std::move(c));
+      result.tracked += model >= 0;
+    }
+    if (config_.mask_features) {
+      // Features count only on and around the segments (outlines keep their
+      // gradients): the support's texture gives no spurious candidates. All
+      // segments, not just the region's own: an object split into two
+      // segments (a car's cabin and body) still shows both to its templates.
+      objects_mask = cv::Mat::zeros(frame.color.size(), CV_8UC1);
+      cv::Rect all;
+      for (const Segment& s : seg->segments) {
+        if (s.mask.size() != frame.color.size() || s.mask.type() != CV_8UC1 || s.bbox.area() <= 0)
+          continue;
+        cv::bitwise_or(objects_mask(s.bbox), s.mask(s.bbox), objects_mask(s.bbox));
+        all |= s.bbox;
+      }
+      const int d = config_.mask_dilation_px;
+      const cv::Rect roi =
+          cv::Rect(all.x - d, all.y - d, all.width + 2 * d, all.height + 2 * d) & frame_rect;
+      if (roi.area() > 0 && d > 0) {
+        cv::Mat grown;
+        cv::dilate(objects_mask(roi), grown,
                    cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * d + 1, 2 * d + 1)));
-      }
-      jobs.push_back(std::move(job));
-    }
-    // Merge heavily overlapping regions so shared pixels are processed once.
-    for (bool merged = true; merged;) {
-      merged = false;
-      for (size_t i = 0; i < jobs.size() && !merged; ++i) {
-        for (size_t j = i + 1; j < jobs.size() && !merged; ++j) {
-          // Merge when one region costs less than two (pixels are the cost).
-          const cv::Rect u = jobs[i].want | jobs[j].want;
-          if (u.area() < jobs[i].want.area() + jobs[j].want.area()) {
-            jobs[i].want |= jobs[j].want;
-            std::set<int> u(jobs[i].classes.begin(), jobs[i].classes.end());
-            u.insert(jobs[j].classes.begin(), jobs[j].classes.end());
-            jobs[i].classes.assign(u.begin(), u.end());
-            if (!jobs[i].mask.empty() && !jobs[j].mask.empty()) {
-              cv::bitwise_or(jobs[i].mask, jobs[j].mask, jobs[i].mask);
-            } else {
-              jobs[i].mask = cv::Mat();
-            }
-            jobs.erase(jobs.begin() + static_cast<long>(j));
-            merged = true;
-          }
-        }
+        grown.copyTo(objects_mask(roi));
       }
     }
+    jobs = SegmentJobs(config_, frame, segments, classes, objects_mask);
   } else {
     jobs.push_back({frame_rect, impl_->Select(0, 0, {}), cv::Mat()});
   }
@@ -405,7 +458,50 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame,
       return s;
   }
   const auto t2 = Clock::now();
+  Verify(frame, seg, raw, &result);
 
+  double ms_retry = 0;
+  // A track holds when its model is found on its segment, HS-verified;
+  // the other tracked segments are matched against the whole library.
+  if (result.tracked > 0) {
+    std::vector<const Segment*> lost;
+    std::vector<std::vector<int>> classes;
+    for (size_t k = 0; k < segments.size(); ++k) {
+      if (tracked_model[k] < 0) continue;
+      const std::string& name = impl_->models[static_cast<size_t>(tracked_model[k])]->name;
+      bool held = false;
+      for (const Detection& d : result.detections)
+        held = held || (d.segment_id == segments[k]->id && d.model == name &&
+                        d.source == DetectionSource::kLinemodHs);
+      if (held) continue;
+      lost.push_back(segments[k]);
+      classes.push_back(full_classes(*segments[k], {}));
+    }
+    result.tracks_lost = static_cast<int>(lost.size());
+    if (!lost.empty()) {
+      const auto t3 = Clock::now();
+      for (const RegionJob& job : SegmentJobs(config_, frame, lost, classes, objects_mask)) {
+        if (Status s = MatchRegion(*impl_, config_, *image, job.want, job.classes, job.mask,
+                                   config_.similarity_threshold, &raw, &result);
+            !s.ok())
+          return s;
+      }
+      ms_retry = Ms(t3, Clock::now());
+      result.detections.clear();
+      result.info.clear();
+      Verify(frame, seg, raw, &result);
+    }
+  }
+  result.ms_prepare = Ms(t0, t1);
+  result.ms_match = Ms(t1, t2) + ms_retry;
+  result.ms_verify = Ms(t2, Clock::now()) - ms_retry;
+  return result;
+}
+
+void Recognizer::Verify(const Frame& frame, const SegmentationResult* seg, std::vector<RawMatch> raw,
+                        RecognitionResult* out) const {
+  RecognitionResult& result = *out;
+  const cv::Rect frame_rect(0, 0, frame.color.cols, frame.color.rows);
   // 3. NMS per model.
   std::stable_sort(raw.begin(), raw.end(),
                    [](const RawMatch& a, const RawMatch& b) { return a.similarity > b.similarity; });
@@ -540,11 +636,7 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame,
     result.detections.push_back(std::move(d));
     result.info.push_back(std::move(info));
   }
-  const auto t3 = Clock::now();
-  result.ms_prepare = Ms(t0, t1);
-  result.ms_match = Ms(t1, t2);
-  result.ms_verify = Ms(t2, t3);
-  return result;
 }
+
 
 }  // namespace scenekb::perception

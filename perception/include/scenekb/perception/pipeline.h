@@ -65,12 +65,30 @@ struct PipelineConfig {
   // frame full of new objects does not stall perception for a second.
   int max_reasoning_per_step = 1;
 
+  // Tracking before detection (Recognizer::Recognize with tracks). A
+  // segment whose centre lies within track_match_m (capped at half its
+  // smallest extent, at least 2 cm) of a segment where model M was found
+  // HS-verified in the previous frame is first matched only against M; if M
+  // holds, the rest of the library is skipped for it. Every tracked segment
+  // still gets the whole library every full_library_every frames (staggered
+  // across segments, so the other models' votes keep arriving for the
+  // world model's vote lists), and whenever its track is lost.
+  // full_library_every = 1 disables tracking.
+  int full_library_every = 4;
+  double track_match_m = 0.04;
+
   // Defaults of the paper for the scenario (thresholds 90 % / 80 %, ...).
   static PipelineConfig For(Scenario scenario);
 };
 
 struct StepTimings {
   double segmentation_ms = 0, recognition_ms = 0, unknown_ms = 0, world_ms = 0, facts_ms = 0;
+  // Recognition's parts (RecognitionResult's ms_prepare/ms_match/ms_verify)
+  // and work: regions matched, their pixels, templates tried.
+  double recognition_prepare_ms = 0, recognition_match_ms = 0, recognition_verify_ms = 0;
+  int recognition_regions = 0;
+  long recognition_pixels = 0, recognition_templates = 0;
+  int recognition_tracked = 0, recognition_tracks_lost = 0;
   double total_ms() const { return segmentation_ms + recognition_ms + unknown_ms + world_ms + facts_ms; }
 };
 
@@ -97,6 +115,7 @@ class Pipeline {
 
   const WorldModel& world() const { return world_; }
   const ModelLibrary& library() const { return library_; }
+  const Recognizer& recognizer() const { return recognizer_; }
   const std::vector<Status>& load_errors() const { return library_.load_errors(); }
   const PipelineConfig& config() const { return config_; }
 
@@ -109,6 +128,12 @@ class Pipeline {
     bool learn_failed = false;
     bool reasoned = false;  // shape/color reasoned (max_reasoning_per_step)
     std::string model;  // learned model's name ("" = not learned yet)
+  };
+
+  struct Track {
+    std::string model;               // found HS-verified on the segment
+    Eigen::Vector3d position_world;  // the segment's centre
+    int64_t last_full = 0;           // last step the segment got the whole library
   };
 
   Pipeline(const PipelineConfig& config, WorldModel world);
@@ -126,6 +151,7 @@ class Pipeline {
   WorldModel world_;
   ModelLibrary library_;
   std::vector<PendingUnknown> pending_;
+  std::vector<Track> tracks_;  // of the previous step
 };
 
 }  // namespace scenekb::perception

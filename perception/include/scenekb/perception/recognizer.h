@@ -5,7 +5,8 @@
 //   1. regions: with a segmentation, one aligned region around each segment
 //      (overlapping ones merged) and only the templates trained at a similar
 //      depth (Config::depth_band); without one, the whole frame and every
-//      template;
+//      template. With tracks (tracking before detection, see the Recognize
+//      overload), a tracked segment first gets only its track's model;
 //   2. cv::linemod::Detector::match in each region at the similarity
 //      threshold (80 % ground, 90 % tabletop by default);
 //   3. non-maximum suppression per model; detections of different models on
@@ -47,9 +48,11 @@ struct RecognizerConfig {
   // Around a segment, use only templates whose size is within this factor of
   // the segment's image box (<= 1: any size); smaller regions, fewer templates.
   double size_ratio = 1.4;
-  // Count features only on the segment dilated by mask_dilation_px.
+  // Count features only on the segments (all of them, dilated by
+  // mask_dilation_px): the support's texture gives no spurious candidates,
+  // and an object split into several segments still shows all its parts.
   bool mask_features = true;
-  int mask_dilation_px = 6;
+  int mask_dilation_px = 12;
   double nms_iou = 0.3;               // same-model matches overlapping more are one
   int max_models_per_object = 3;      // detections kept per object region (best first)
   // A detection belongs to the segment holding this fraction of its mask
@@ -76,6 +79,8 @@ struct RecognitionResult {
   int regions = 0;
   long pixels_matched = 0;
   long templates_matched = 0;  // sum over regions of templates tried
+  int tracked = 0;             // segments first matched against their track's model only
+  int tracks_lost = 0;         // of which matched again against the whole library
   double ms_prepare = 0, ms_match = 0, ms_verify = 0;
 };
 
@@ -85,6 +90,13 @@ struct RawMatch {
   int view = -1;
   double similarity = 0;
   cv::Rect box;       // template box in the frame
+};
+
+// A segment expected to show a known model (the pipeline's tracking: the
+// model found, HS-verified, at the same place in the previous frame).
+struct SegmentTrack {
+  int segment_id = -1;
+  std::string model;  // ObjectModel::name
 };
 
 class Recognizer {
@@ -111,6 +123,14 @@ class Recognizer {
   // InvalidArgument for an empty or inconsistent frame.
   Result<RecognitionResult> Recognize(const Frame& frame,
                                       const SegmentationResult* segmentation = nullptr) const;
+  // Tracking before detection: a segment with a track is first matched only
+  // against its track's model (the views in its depth band and size range).
+  // When that model is found on the segment, HS-verified, the rest of the
+  // library is skipped for it; otherwise (track lost) the segment is matched
+  // against the whole library in the same call. Segments without a track get
+  // the whole library. Tracks naming no loaded model are ignored.
+  Result<RecognitionResult> Recognize(const Frame& frame, const SegmentationResult* segmentation,
+                                      const std::vector<SegmentTrack>& tracks) const;
 
   // Raw matches in one image region at `threshold` (in [0, 1]), restricted to
   // views trained near `depth_m` (<= 0: all views) and to `models` (indices
@@ -124,6 +144,10 @@ class Recognizer {
   struct Impl;  // opaque: the LINE-MOD detector and its class tables
 
  private:
+  // Steps 3-5 (NMS, verification, segments, 3D) on the raw matches.
+  void Verify(const Frame& frame, const SegmentationResult* segmentation, std::vector<RawMatch> raw,
+              RecognitionResult* result) const;
+
   RecognizerConfig config_;
   std::unique_ptr<Impl> impl_;
 };
