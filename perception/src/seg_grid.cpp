@@ -535,7 +535,16 @@ std::vector<Part> SplitAtColorSteps(const Grid& g, const Part& cluster, const Sp
     out[p].min_footprint = out_band[p] == m - 1 ? cluster.min_footprint : Eigen::AlignedBox2f();
     for (size_t q = 0; q < out.size(); ++q) {
       if (out_band[q] == out_band[p] + 1 && box[q].intersects(box[p])) {
-        out[p].min_footprint.extend(covered[q]);
+        // What the block on it hides is its top, away from the camera
+        // (support-frame +y): across the view (x) the lower block's sides
+        // show its own extent, so an upper block sticking out sideways
+        // beyond them by more than kOverhang overhangs there (it is not
+        // flush) and does not widen the lower footprint on that side.
+        constexpr float kOverhang = 0.01f;
+        Eigen::AlignedBox2f c = covered[q];
+        if (c.min().x() < box[p].min().x() - kOverhang) c.min().x() = box[p].min().x();
+        if (c.max().x() > box[p].max().x() + kOverhang) c.max().x() = box[p].max().x();
+        out[p].min_footprint.extend(c);
       }
     }
     covered[p] = box[p];

@@ -412,7 +412,12 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     for (size_t i = 0; i < k; ++i) sum += hu[i].second;
     return k > 0 && sum / static_cast<double>(k) < -0.1;
   };
-  std::vector<std::pair<seg::Part, Extent>> raised;  // clusters not touching the plane
+  struct Raised {
+    seg::Part part;
+    Extent e;
+    bool curves_under = false;
+  };
+  std::vector<Raised> raised;  // clusters not touching the plane
   for (const pcl::PointIndices& ci : cluster_indices) {
     if (ci.indices.size() < 8) continue;
     seg::Part cl;
@@ -446,27 +451,37 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       std::fprintf(stderr, "cluster of %zu cells raised: bottom %.3f m above the plane (top %.3f)\n",
                    cl.cells.size(), e.bottom, e.top);
     }
-    raised.emplace_back(std::move(cl), e);
+    raised.push_back(Raised{std::move(cl), e, curves_under});
   }
   // A raised cluster is kept when it rests on a kept part (the top of a stack
   // that depth edges separated from the rest): its base lies at that part's
-  // top and their footprints overlap. Repeated for taller stacks.
+  // top and their footprints overlap — or, for a rounded cluster (a ball on
+  // a block, its base hidden as on the plane above), its lowest visible
+  // points lie above that top by less than max_undercut_base_fraction of its
+  // height over it. Repeated for taller stacks.
   const float tol_rest = static_cast<float>(config_.max_base_height_m);
   for (bool grew = true; grew && !raised.empty();) {
     grew = false;
     std::vector<Extent> kept;
     for (const seg::Part& p : parts) kept.push_back(extent_of(p.cells));
     for (auto it = raised.begin(); it != raised.end();) {
-      const Extent& e = it->second;
+      const Extent& e = it->e;
       float support_top = -1;
       int support = -1;
+      bool rounded_rest = false;
+      const float undercut_fraction = static_cast<float>(config_.max_undercut_base_fraction);
       for (size_t k = 0; k < kept.size(); ++k) {
         const Extent& ke = kept[k];
         const bool overlap = std::min(e.x1, ke.x1) > std::max(e.x0, ke.x0) &&
                              std::min(e.y1, ke.y1) > std::max(e.y0, ke.y0);
-        if (overlap && std::abs(e.bottom - ke.top) < tol_rest && ke.top > support_top) {
+        if (!overlap || !(ke.top > support_top)) continue;
+        const bool rests = std::abs(e.bottom - ke.top) < tol_rest;
+        const bool rounded = !rests && it->curves_under && e.bottom > ke.top &&
+                             e.bottom - ke.top < undercut_fraction * (e.top - ke.top);
+        if (rests || rounded) {
           support_top = ke.top;
           support = static_cast<int>(k);
+          rounded_rest = rounded;
         }
       }
       if (support < 0) {
@@ -478,13 +493,18 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
         // object (a bowl's inside above its outer wall, cut off by the rim).
         if (config_.trace) {
           std::fprintf(stderr, "raised cluster of %zu cells joins the rounded part below it\n",
-                       it->first.cells.size());
+                       it->part.cells.size());
         }
-        parts[support].cells.insert(parts[support].cells.end(), it->first.cells.begin(),
-                                    it->first.cells.end());
+        parts[support].cells.insert(parts[support].cells.end(), it->part.cells.begin(),
+                                    it->part.cells.end());
       } else {
-        it->first.base_height = support_top;
-        split(std::move(it->first));
+        if (config_.trace && rounded_rest) {
+          std::fprintf(stderr, "raised cluster of %zu cells, curving under: rests on the part below\n",
+                       it->part.cells.size());
+        }
+        it->part.base_height = support_top;
+        it->part.undercut_base = rounded_rest;
+        split(std::move(it->part));
       }
       it = raised.erase(it);
       grew = true;
@@ -497,7 +517,9 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   // on the other (e.g. a bowl's inside, separated from its outer wall by the
   // occluding rim).
   for (size_t u = 0; u < parts.size(); ++u) {
-    if (!parts[u].undercut_base || parts[u].cells.empty()) continue;
+    // (A rounded part resting on another part — a ball on a block — shares
+    // its support's footprint by standing on it.)
+    if (!parts[u].undercut_base || parts[u].cells.empty() || parts[u].base_height > 0) continue;
     Extent eu = extent_of(parts[u].cells);
     eu.y1 = std::max(eu.y1, eu.y0 + (eu.x1 - eu.x0));
     const float area_u = (eu.x1 - eu.x0) * (eu.y1 - eu.y0);

@@ -144,7 +144,7 @@ struct WorldModelConfig {
 
   // Box recovery from depth for detections without a 3D box: robust extent
   // between these quantiles of the back-projected points.
-  double depth_box_quantile = 0.02;
+  double depth_box_quantile = 0.005;
   // Detections whose frame's support frame is turned by more than this about
   // z against the model's are re-boxed from their mask and the depth.
   double rebox_min_angle_rad = 0.035;  // 2°
