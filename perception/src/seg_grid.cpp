@@ -588,6 +588,28 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
     }
     std::vector<int> lower, upper;
     for (int c : cluster.cells) (g.height[c] <= lv.height + kCutTol ? lower : upper).push_back(c);
+    {
+      // The cut tolerance also gives the lower part the foot (the lowest
+      // kCutTol) of what stands on the level. Where that object overhangs,
+      // its foot lies outside everything the lower part shows below the
+      // level, and would widen the lower footprint under the overhang (a
+      // block judged stable under a top that hangs off it): steep cells
+      // above the level there belong to the upper part.
+      std::vector<int> below;
+      for (int c : lower) {
+        if (g.height[c] < lv.height - kCutTol) below.push_back(c);
+      }
+      const std::vector<cv::Point2f> hull = Footprint(g, below);
+      if (hull.size() >= 3) {
+        std::vector<int> keep;
+        for (int c : lower) {
+          const bool foot = g.height[c] > lv.height + 0.003f && g.up[c] < 0.5f &&
+                            !InFootprint(g, hull, c, sp.footprint_tol_m);
+          (foot ? upper : keep).push_back(c);
+        }
+        lower = std::move(keep);
+      }
+    }
     std::vector<std::vector<int>> comps = Components(g, lower, scratch);
     const int n_lower = static_cast<int>(comps.size());
     for (auto& u : Components(g, upper, scratch)) comps.push_back(std::move(u));
@@ -719,7 +741,8 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
       }
       const int pi = root_to_part[r];
       parts[pi].cells.insert(parts[pi].cells.end(), comps[i].begin(), comps[i].end());
-      if (i < n_lower) has_lower[pi] = true;
+      // (A lower sliver joined to an upper part does not make it a lower one.)
+      if (i < n_lower && PartArea(g, comps[i]) >= sp.min_part_area_m2) has_lower[pi] = true;
     }
     for (auto& e : extra) {
       parts.emplace_back();

@@ -611,13 +611,12 @@ void RunScenario(bool ground) {
   // case and its cause).
   std::map<std::string, PaperFigure> masks_floor = paper, segmenter_floor = paper;
   if (ground) {
-    segmenter_floor["near"] = {0.96, 0.96};
-    segmenter_floor["stable"].recall = 0.96;
+    segmenter_floor["near"].recall = 0.96;
   } else {
     masks_floor["stable"].precision = 0.92;
-    segmenter_floor["on"] = {0.96, 0.91};
-    segmenter_floor["on_support"] = {0.99, 0.99};
-    segmenter_floor["stable"] = {0.80, 0.96};
+    segmenter_floor["near"].precision = 0.97;
+    segmenter_floor["on"].recall = 0.91;
+    segmenter_floor["on_support"].recall = 0.99;
   }
   ExpectFloors("[masks]", masks, paper, masks_floor);
   ExpectFloors("[segmenter]", segmenter, paper, segmenter_floor);
