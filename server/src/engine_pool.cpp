@@ -96,6 +96,13 @@ foreign_t PlEmit(term_t reply, term_t final) {
 
 // The running run/2 goal was proven pure (cacheable/1): its final reply may
 // be cached for the generation read when the job started.
+// Semidet: worth proving the running goal pure (cache on, KB quiet when
+// the job started, not admin).
+foreign_t PlCacheWanted() {
+  return t_job && t_answers && t_answers->enabled() && t_job->cache_gen.quiet &&
+         t_job->role != Role::kAdmin && t_job->kind == Job::Kind::kRun;
+}
+
 foreign_t PlCacheable() {
   if (t_job && t_job->cache_gen.quiet && t_job->role != Role::kAdmin) t_job->cacheable = true;
   return TRUE;
@@ -197,6 +204,7 @@ std::string InstallProlog() {
   PL_register_foreign_in_module(kModule, "$scenekb_policy_ok", 0, reinterpret_cast<pl_function_t>(PlPolicyOk), 0);
   PL_register_foreign_in_module(kModule, "$scenekb_control", 1, reinterpret_cast<pl_function_t>(PlControl), 0);
   PL_register_foreign_in_module(kModule, "$scenekb_cacheable", 0, reinterpret_cast<pl_function_t>(PlCacheable), 0);
+  PL_register_foreign_in_module(kModule, "$scenekb_cache_wanted", 0, reinterpret_cast<pl_function_t>(PlCacheWanted), 0);
   PL_register_foreign_in_module(kModule, "answer_cache_stats", 3,
                                 reinterpret_cast<pl_function_t>(PlAnswerCacheStats), 0);
 
@@ -512,6 +520,7 @@ void Worker::Serve() {
     std::lock_guard lock(mu_);
     prolog_tid_ = -1;
   }
+  ReleaseJsonAtomCache();
   t_worker = nullptr;
 }
 

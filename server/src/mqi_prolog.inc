@@ -56,7 +56,7 @@ run_goal(Goal0, Timeout0, Bindings, FindAll, Role, PolicyOk, Default) :-
     isolation(Role, Goal, Iso),
     (   FindAll == true
     ->  collect(Iso, Bindings, Goal, Answers),
-        (   Iso == isolated, cacheable(Goal)
+        (   Iso == isolated, '$scenekb_cache_wanted', cacheable(Goal)
         ->  '$scenekb_cacheable'
         ;   true
         ),

@@ -1,10 +1,10 @@
 #include "term_json.h"
 
-#include <algorithm>
 #include <charconv>
 #include <cmath>
 #include <cstdio>
 #include <cstring>
+#include <unordered_map>
 #include <utility>
 #include <vector>
 
@@ -13,6 +13,34 @@ namespace scenekb::server {
 namespace {
 
 constexpr int kMaxDepth = 10000;
+
+// Atoms the encoder tests for, created once (in an engine thread).
+struct Atoms {
+  atom_t var = PL_new_atom("$VAR");
+  atom_t json = PL_new_atom("json");
+  atom_t at = PL_new_atom("@");
+  atom_t dict = PL_new_atom("dict");
+  atom_t null = PL_new_atom("null");
+  atom_t true_ = PL_new_atom("true");
+  atom_t false_ = PL_new_atom("false");
+};
+const Atoms& A() {
+  static const Atoms atoms;
+  return atoms;
+}
+
+// Per thread: the JSON text of atoms encoded recently (the same object
+// names recur in every answer). Each cached atom is registered so it cannot
+// be garbage-collected (and its handle reused) while cached.
+struct AtomTextCache {
+  static constexpr size_t kMax = 16384;
+  std::unordered_map<atom_t, std::string> text;
+  void Clear() {
+    for (auto& [a, t] : text) PL_unregister_atom(a);
+    text.clear();
+  }
+};
+thread_local AtomTextCache t_atom_text;
 
 class Encoder {
  public:
@@ -42,9 +70,14 @@ class Encoder {
         return EncodeList(t, depth);
       case PL_DICT:
         return EncodeDict(t, depth);
-      case PL_TERM:
-        if (PL_is_dict(t)) return EncodeDict(t, depth);
+      case PL_TERM: {
+        atom_t name;
+        size_t arity;
+        if (PL_get_name_arity_sz(t, &name, &arity) && name == A().dict && PL_is_dict(t)) {
+          return EncodeDict(t, depth);
+        }
         return EncodeCompound(t, depth);
+      }
       default:
         return JsonError::kTypeError;  // blobs
     }
@@ -54,11 +87,37 @@ class Encoder {
   JsonError EncodeAtom(term_t t) {
     atom_t a;
     if (!PL_get_atom(t, &a)) return JsonError::kTypeError;
+    return AppendAtom(a);
+  }
+
+  // The JSON string of text atom `a` (a blob such as a stream is a type
+  // error, as in json_write/2).
+  JsonError AppendAtom(atom_t a) {
+    auto& cache = t_atom_text;
+    if (auto it = cache.text.find(a); it != cache.text.end()) {
+      out_->append(it->second);
+      return JsonError::kNone;
+    }
     PL_blob_t* type = nullptr;
-    if (!PL_is_blob(t, &type) || !type || !(type->flags & PL_BLOB_TEXT)) {
+    size_t blob_len = 0;
+    if (!PL_blob_data(a, &blob_len, &type) || !type || !(type->flags & PL_BLOB_TEXT)) {
       return JsonError::kTypeError;
     }
-    return EncodeText(t, CVT_ATOM);
+    term_t t = PL_new_term_ref();
+    PL_put_atom(t, a);
+    char* s = nullptr;
+    size_t len = 0;
+    if (!PL_get_nchars(t, &len, &s, CVT_ATOM | CVT_EXCEPTION | BUF_STACK | REP_UTF8)) {
+      PL_clear_exception();
+      return JsonError::kTypeError;
+    }
+    std::string json;
+    AppendJsonString(&json, s, len);
+    out_->append(json);
+    if (cache.text.size() >= AtomTextCache::kMax) cache.Clear();
+    PL_register_atom(a);
+    cache.text.emplace(a, std::move(json));
+    return JsonError::kNone;
   }
 
   JsonError EncodeText(term_t t, int cvt) {
@@ -112,18 +171,12 @@ class Encoder {
   }
 
   JsonError EncodeList(term_t t, int depth) {
+    // Only proper lists are arrays; partial lists are compounds '[|]'(H,T)
+    // (PL_skip_list also stops on cyclic lists).
+    size_t n = 0;
+    if (PL_skip_list(t, 0, &n) != PL_LIST) return EncodeCompound(t, depth);
     term_t head = PL_new_term_ref();
     term_t tail = PL_copy_term_ref(t);
-    // Only proper lists are arrays; partial lists are compounds '[|]'(H,T).
-    {
-      term_t probe = PL_copy_term_ref(t);
-      term_t h = PL_new_term_ref();
-      size_t n = 0;
-      while (PL_get_list(probe, h, probe)) {
-        if (++n > 100000000) return JsonError::kTooDeep;
-      }
-      if (!PL_get_nil(probe)) return EncodeCompound(t, depth);
-    }
     out_->push_back('[');
     bool first = true;
     while (PL_get_list(tail, head, tail)) {
@@ -184,8 +237,7 @@ class Encoder {
     atom_t name;
     size_t arity;
     if (!PL_get_compound_name_arity_sz(t, &name, &arity)) return JsonError::kTypeError;
-    const char* fname = PL_atom_chars(name);
-    if (arity == 1 && fname && std::strcmp(fname, "$VAR") == 0) {
+    if (arity == 1 && name == A().var) {
       term_t a = PL_new_term_ref();
       (void)!PL_get_arg(1, t, a);
       int64_t n;
@@ -197,22 +249,18 @@ class Encoder {
       }
       if (PL_is_atom(a) || PL_is_string(a)) return EncodeText(a, CVT_ATOM | CVT_STRING);
     }
-    if (arity == 1 && fname && std::strcmp(fname, "json") == 0) {
+    if (arity == 1 && name == A().json) {
       term_t a = PL_new_term_ref();
       (void)!PL_get_arg(1, t, a);
       if (PL_is_list(a) || PL_get_nil(a)) return EncodePairs(a, depth, '=');
       return JsonError::kTypeError;  // must_be(list, Pairs) in term_to_json
     }
-    if (arity == 1 && fname && std::strcmp(fname, "@") == 0) {
+    if (arity == 1 && name == A().at) {
       term_t a = PL_new_term_ref();
       (void)!PL_get_arg(1, t, a);
       atom_t sym;
-      if (PL_get_atom(a, &sym)) {
-        const char* s = PL_atom_chars(sym);
-        if (s && (!std::strcmp(s, "null") || !std::strcmp(s, "true") || !std::strcmp(s, "false"))) {
-          AppendJsonString(out_, s, std::strlen(s));
-          return JsonError::kNone;
-        }
+      if (PL_get_atom(a, &sym) && (sym == A().null || sym == A().true_ || sym == A().false_)) {
+        return AppendAtom(sym);
       }
     }
     // Keys in standard order, as json_write/2 writes term_to_json's dict.
@@ -224,19 +272,7 @@ class Encoder {
       if (auto e = Encode(a, depth + 1); e != JsonError::kNone) return e;
     }
     out_->append("],\"functor\":");
-    size_t len = 0;
-    const char* s = PL_atom_nchars(name, &len);
-    // PL_atom_nchars is ISO Latin-1 (NULL for wide atoms): only ASCII is
-    // also UTF-8.
-    if (s && std::all_of(s, s + len, [](char c) { return static_cast<unsigned char>(c) < 0x80; })) {
-      AppendJsonString(out_, s, len);
-    } else {
-      term_t f = PL_new_term_ref();
-      PL_put_atom(f, name);
-      char* u = nullptr;
-      if (!PL_get_nchars(f, &len, &u, CVT_ATOM | BUF_STACK | REP_UTF8)) return JsonError::kTypeError;
-      AppendJsonString(out_, u, len);
-    }
+    if (auto e = AppendAtom(name); e != JsonError::kNone) return e;
     out_->push_back('}');
     return JsonError::kNone;
   }
@@ -273,6 +309,8 @@ void AppendJsonString(std::string* out, const char* s, size_t len) {
   out->append(s + start, len - start);
   out->push_back('"');
 }
+
+void ReleaseJsonAtomCache() { t_atom_text.Clear(); }
 
 JsonError TermToJson(term_t t, std::string* out, size_t max_bytes) {
   fid_t fid = PL_open_foreign_frame();

@@ -29,6 +29,10 @@ enum class JsonError {
 // leaves `out` in an unspecified state.
 JsonError TermToJson(term_t t, std::string* out, size_t max_bytes);
 
+// Forgets (and unregisters) the calling thread's cached atom texts; call
+// before the thread's engine goes away.
+void ReleaseJsonAtomCache();
+
 // Appends `s` as a JSON string literal (quotes and escapes added).
 void AppendJsonString(std::string* out, const char* s, size_t len);
 
