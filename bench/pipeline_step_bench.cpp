@@ -8,6 +8,8 @@
 //                       [--threads N]   (OpenCV's threads; 1 = all on one core)
 //                       [--default-malloc] (glibc's defaults, not frame_allocator.h's)
 //                       [--full-every N] (PipelineConfig::full_library_every; 1 = no tracking)
+//                       [--unmatched-every N] (PipelineConfig::unmatched_every)
+//                       [--occlusion-slack X] (RecognizerConfig::occlusion_slack; 0 = off)
 //                       [--trace]  (pass 1: per segment its true object, the detections
 //                                   on it and every model's best raw similarity)
 //
@@ -46,7 +48,7 @@ namespace sp = scenekb::perception;
 namespace {
 
 struct Series {
-  std::vector<double> seg, seg_normals, seg_planes, seg_clusters, seg_features, rec, rec_prepare, rec_match, rec_verify, rec_regions, rec_kpixels, rec_templates, rec_tracked, rec_lost, unk, world, facts, kb, total, cpu;
+  std::vector<double> seg, seg_normals, seg_planes, seg_clusters, seg_features, rec, rec_prepare, rec_match, rec_verify, rec_regions, rec_kpixels, rec_templates, rec_tracked, rec_lost, rec_skipped, rec_occ_checked, rec_occ_found, unk, world, facts, kb, total, cpu;
 };
 
 double Quantile(std::vector<double> v, double q) {
@@ -88,6 +90,9 @@ void Print(const char* title, const Series& s) {
   row("  (templates tried)", s.rec_templates);
   row("  (segments tracked)", s.rec_tracked);
   row("  (tracks lost)", s.rec_lost);
+  row("  (segments skipped)", s.rec_skipped);
+  row("  (occlusion re-checks)", s.rec_occ_checked);
+  row("  (occluded matches kept)", s.rec_occ_found);
   row("unknown objects", s.unk);
   row("world model", s.world);
   row("belief facts + relations", s.facts);
@@ -179,7 +184,8 @@ int main(int argc, char** argv) {
   bool default_malloc = false;
   bool trace = false;
   bool no_mask = false, types = false;
-  int dilate = -1;
+  int dilate = -1, unmatched_every = 0;
+  double occlusion_slack = -1;
   int full_every = 0;  // 0: the pipeline's default
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--scene") && i + 1 < argc) scene_path = argv[++i];
@@ -191,10 +197,12 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--trace")) trace = true;
     else if (!std::strcmp(argv[i], "--no-mask-features")) no_mask = true;
     else if (!std::strcmp(argv[i], "--types")) types = true;
+    else if (!std::strcmp(argv[i], "--occlusion-slack") && i + 1 < argc) occlusion_slack = std::atof(argv[++i]);
+    else if (!std::strcmp(argv[i], "--unmatched-every") && i + 1 < argc) unmatched_every = std::max(1, std::atoi(argv[++i]));
     else if (!std::strcmp(argv[i], "--dilate") && i + 1 < argc) dilate = std::atoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--full-every") && i + 1 < argc) full_every = std::max(1, std::atoi(argv[++i]));
     else {
-      std::fprintf(stderr, "usage: %s [--scene FILE.json] [--models DIR] [--passes N] [--frames N] [--threads N] [--default-malloc] [--full-every N] [--trace]\n",
+      std::fprintf(stderr, "usage: %s [--scene FILE.json] [--models DIR] [--passes N] [--frames N] [--threads N] [--default-malloc] [--full-every N] [--unmatched-every N] [--occlusion-slack X] [--trace] [--types]\n",
                    argv[0]);
       return 2;
     }
@@ -247,6 +255,8 @@ int main(int argc, char** argv) {
   if (full_every > 0) config.full_library_every = full_every;
   if (no_mask) config.recognition.mask_features = false;
   if (dilate >= 0) config.recognition.mask_dilation_px = dilate;
+  if (unmatched_every > 0) config.unmatched_every = unmatched_every;
+  if (occlusion_slack >= 0) config.recognition.occlusion_slack = occlusion_slack;
   auto pipeline = sp::Pipeline::Create(config);
   if (!pipeline.ok()) {
     std::fprintf(stderr, "%s\n", pipeline.status().ToString().c_str());
@@ -299,6 +309,9 @@ int main(int argc, char** argv) {
       s.rec_templates.push_back(static_cast<double>(r->timings.recognition_templates));
       s.rec_tracked.push_back(r->timings.recognition_tracked);
       s.rec_lost.push_back(r->timings.recognition_tracks_lost);
+      s.rec_skipped.push_back(r->timings.recognition_skipped);
+      s.rec_occ_checked.push_back(r->timings.recognition_occlusion_checked);
+      s.rec_occ_found.push_back(r->timings.recognition_occlusion_found);
       s.unk.push_back(r->timings.unknown_ms);
       s.world.push_back(r->timings.world_ms);
       s.facts.push_back(r->timings.facts_ms);

@@ -67,4 +67,22 @@ double MedianDepthM(const cv::Mat& depth_mm, const cv::Mat& mask);
 Result<ModelView> ExtractView(const LinemodParams& params, const std::vector<cv::Mat>& sources,
                               const cv::Mat& mask, cv::Rect* box = nullptr);
 
+// Level-0 quantized orientations of one region, spread by T (what
+// cv::linemod computes its response maps from), one image per modality in
+// the detector's order. For re-scoring a match with some features ignored.
+struct QuantizedRegion {
+  cv::Rect region;              // frame (padded image) coordinates
+  std::vector<cv::Mat> spread;  // CV_8UC1, bit l = orientation l within T pixels
+};
+Result<QuantizedRegion> QuantizeRegion(const cv::linemod::Detector& detector,
+                                       const LinemodImage& image, const cv::Rect& region,
+                                       const cv::Mat& mask, int T);
+
+// cv::linemod's similarity in [0, 1] of a view's level-0 templates (one per
+// modality) with their box's top-left at `pos` (frame coordinates),
+// counting only the features where `ignore` (frame-size CV_8UC1, may be
+// empty) is zero; `visible` gets the fraction of features counted.
+double ScoreTemplates(const QuantizedRegion& q, const std::vector<cv::linemod::Template>& templates,
+                      cv::Point pos, const cv::Mat& ignore, double* visible);
+
 }  // namespace scenekb::perception::linemod_internal

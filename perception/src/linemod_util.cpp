@@ -1,6 +1,7 @@
 // cv::linemod plumbing: detector construction, safe image geometry, template
 // checks and view extraction (see linemod_internal.h).
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <numeric>
 #include <string>
@@ -194,6 +195,89 @@ Result<ModelView> ExtractView(const LinemodParams& params, const std::vector<cv:
   view.depth_m = MedianDepthM(sources[1], mask);
   if (box) *box = bb;
   return view;
+}
+
+Result<QuantizedRegion> QuantizeRegion(const cv::linemod::Detector& detector,
+                                       const LinemodImage& image, const cv::Rect& region,
+                                       const cv::Mat& mask, int T) {
+  const cv::Rect r = region & cv::Rect(0, 0, image.color.cols, image.color.rows);
+  if (r.area() <= 0 || T < 1) return Status::InvalidArgument("linemod: empty region to quantize");
+  QuantizedRegion out;
+  out.region = r;
+  const std::vector<cv::Mat> sources = {image.color(r).clone(), image.depth_mm(r).clone()};
+  cv::Mat m;
+  if (!mask.empty()) m = mask(r).clone();
+  const auto& modalities = detector.getModalities();
+  if (modalities.size() != sources.size())
+    return Status::Internal("linemod: detector modalities differ from the sources");
+  try {
+    for (size_t i = 0; i < modalities.size(); ++i) {
+      cv::Mat q;
+      modalities[i]->process(sources[i], m)->quantize(q);
+      // Spread: bit l at (y, x) when orientation l occurs in [y, y+T) x [x, x+T)
+      // (cv::linemod's spread(), section 2.3 of the LINE-MOD paper).
+      cv::Mat rows = cv::Mat::zeros(q.size(), CV_8U), s = cv::Mat::zeros(q.size(), CV_8U);
+      for (int y = 0; y < q.rows; ++y) {
+        const uint8_t* src = q.ptr<uint8_t>(y);
+        uint8_t* dst = rows.ptr<uint8_t>(y);
+        for (int x = 0; x < q.cols; ++x) {
+          uint8_t v = 0;
+          for (int c = 0; c < T && x + c < q.cols; ++c) v |= src[x + c];
+          dst[x] = v;
+        }
+      }
+      for (int y = 0; y < q.rows; ++y) {
+        uint8_t* dst = s.ptr<uint8_t>(y);
+        for (int r2 = 0; r2 < T && y + r2 < q.rows; ++r2) {
+          const uint8_t* src = rows.ptr<uint8_t>(y + r2);
+          for (int x = 0; x < q.cols; ++x) dst[x] |= src[x];
+        }
+      }
+      out.spread.push_back(s);
+    }
+  } catch (const cv::Exception& e) {
+    return Status::Internal(std::string("linemod quantize: ") + e.what());
+  }
+  return out;
+}
+
+double ScoreTemplates(const QuantizedRegion& q, const std::vector<cv::linemod::Template>& templates,
+                      cv::Point pos, const cv::Mat& ignore, double* visible) {
+  // cv::linemod's similarity: per feature 4 minus the circular distance
+  // between its label and the nearest orientation present (0 at >= 4),
+  // summed and divided by 4 x features.
+  static const auto kResponse = [] {
+    std::array<std::array<uint8_t, 256>, 8> lut{};
+    for (int label = 0; label < 8; ++label) {
+      for (int bits = 0; bits < 256; ++bits) {
+        int best = 0;
+        for (int b = 0; b < 8; ++b) {
+          if (!(bits & (1 << b))) continue;
+          const int d = std::abs(b - label);
+          best = std::max(best, 4 - std::min(d, 8 - d));
+        }
+        lut[static_cast<size_t>(label)][static_cast<size_t>(bits)] = static_cast<uint8_t>(best);
+      }
+    }
+    return lut;
+  }();
+  long sum = 0, counted = 0, total = 0;
+  for (size_t m = 0; m < q.spread.size() && m < templates.size(); ++m) {
+    const cv::linemod::Template& t = templates[m];  // level 0: one per modality
+    for (const cv::linemod::Feature& f : t.features) {
+      ++total;
+      const cv::Point p(pos.x + f.x, pos.y + f.y);  // frame coordinates
+      if (!ignore.empty() && p.x >= 0 && p.y >= 0 && p.x < ignore.cols && p.y < ignore.rows &&
+          ignore.at<uint8_t>(p.y, p.x))
+        continue;
+      ++counted;
+      const cv::Point l = p - q.region.tl();
+      if (l.x < 0 || l.y < 0 || l.x >= q.spread[m].cols || l.y >= q.spread[m].rows) continue;
+      sum += kResponse[static_cast<size_t>(f.label & 7)][q.spread[m].at<uint8_t>(l.y, l.x)];
+    }
+  }
+  if (visible) *visible = total > 0 ? static_cast<double>(counted) / static_cast<double>(total) : 0.0;
+  return counted > 0 ? static_cast<double>(sum) / (4.0 * static_cast<double>(counted)) : 0.0;
 }
 
 }  // namespace linemod_internal

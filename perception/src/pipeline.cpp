@@ -39,10 +39,12 @@ Result<std::unique_ptr<Pipeline>> Pipeline::Create(const PipelineConfig& config)
   if (config.learn_after_frames < 1 || !(config.pending_match_m > 0) ||
       config.pending_forget_frames < 1 || config.max_learned_views < 1 ||
       config.max_reasoning_per_step < 1 || config.full_library_every < 1 ||
+      config.unmatched_every < 1 ||
       !(config.track_match_m >= 0)) {
     return Status::InvalidArgument(
         "pipeline: learn_after_frames, pending_match_m, pending_forget_frames, "
-        "max_learned_views, max_reasoning_per_step and full_library_every must be positive, "
+        "max_learned_views, max_reasoning_per_step, full_library_every and unmatched_every must "
+        "be positive, "
         "track_match_m not negative");
   }
   auto world = WorldModel::Create(config.world);
@@ -130,8 +132,12 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
         if (best < 0) continue;
         taken[static_cast<size_t>(best)] = 1;
         track_of[k] = &tracks_[static_cast<size_t>(best)];
-        if (step - track_of[k]->last_full < config_.full_library_every)
-          hints.push_back({segments[k].id, track_of[k]->model});
+        const Track& t = *track_of[k];
+        if (t.model.empty()) {
+          if (step - t.last_full < config_.unmatched_every) hints.push_back({segments[k].id, "", true});
+        } else if (step - t.last_full < config_.full_library_every) {
+          hints.push_back({segments[k].id, t.model, false});
+        }
       }
     }
     auto rec = recognizer_.Recognize(frame, &out.segmentation, hints);
@@ -144,6 +150,9 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
     out.timings.recognition_templates = rec->templates_matched;
     out.timings.recognition_tracked = rec->tracked;
     out.timings.recognition_tracks_lost = rec->tracks_lost;
+    out.timings.recognition_skipped = rec->skipped;
+    out.timings.recognition_occlusion_checked = rec->occlusion_checked;
+    out.timings.recognition_occlusion_found = rec->occlusion_found;
     // Next step's tracks: per segment, the best HS-verified model on it.
     std::vector<Track> next;
     for (size_t k = 0; k < segments.size(); ++k) {
@@ -152,10 +161,20 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
         if (d.segment_id == segments[k].id && d.source == DetectionSource::kLinemodHs &&
             (!best || d.similarity > best->similarity))
           best = &d;
-      if (!best) continue;
       std::string hinted;
+      bool skipped = false;
       for (const SegmentTrack& h : hints)
-        if (h.segment_id == segments[k].id) hinted = h.model;
+        if (h.segment_id == segments[k].id) hinted = h.model, skipped = h.skip;
+      if (!best) {
+        // Nothing verified: remembered, so the next frame(s) may skip it.
+        if (config_.unmatched_every > 1) {
+          Track t;
+          t.position_world = SegmentWorldCenter(frame, segments[k]);
+          t.last_full = skipped ? track_of[k]->last_full : step;
+          next.push_back(std::move(t));
+        }
+        continue;
+      }
       bool held = false;  // the hinted model held: the library was skipped
       for (const Detection& d : rec->detections)
         held = held || (!hinted.empty() && d.segment_id == segments[k].id && d.model == hinted &&

@@ -5,10 +5,12 @@
 #include <chrono>
 #include <cmath>
 #include <map>
+#include <optional>
 #include <set>
 
 #include <fmt/format.h>
 #include <opencv2/core.hpp>
+#include <opencv2/core/utility.hpp>
 #include <opencv2/imgproc.hpp>
 
 #include "linemod_internal.h"
@@ -59,6 +61,10 @@ Status RecognizerConfig::Validate() const {
     return Status::InvalidArgument("recognizer: hs_threshold must be in [-1, 1]");
   if (region_margin_px < 0 || mask_dilation_px < 0 || mask_dilation_px > 64)
     return Status::InvalidArgument("recognizer: region_margin_px / mask_dilation_px out of range");
+  if (!(occlusion_slack >= 0 && occlusion_slack < 1) ||
+      !(min_visible_features > 0 && min_visible_features <= 1))
+    return Status::InvalidArgument(
+        "recognizer: occlusion_slack must be in [0, 1), min_visible_features in (0, 1]");
   if (!(nms_iou >= 0 && nms_iou <= 1)) return Status::InvalidArgument("recognizer: nms_iou not in [0, 1]");
   if (max_models_per_object < 1) return Status::InvalidArgument("recognizer: max_models_per_object < 1");
   if (!(segment_overlap > 0 && segment_overlap <= 1))
@@ -235,6 +241,33 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
   return Status::Ok();
 }
 
+// The regions' matches, in job order. Regions are matched in parallel on
+// OpenCV's threads (cv::setNumThreads; 1 = in this thread), each into its
+// own list and counters.
+Status MatchJobs(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
+                 const li::LinemodImage& image, const std::vector<RegionJob>& jobs,
+                 std::vector<RawMatch>* out, RecognitionResult* stats) {
+  std::vector<std::vector<RawMatch>> found(jobs.size());
+  std::vector<RecognitionResult> counts(jobs.size());
+  std::vector<Status> status(jobs.size(), Status::Ok());
+  cv::parallel_for_(cv::Range(0, static_cast<int>(jobs.size())), [&](const cv::Range& r) {
+    for (int i = r.start; i < r.end; ++i) {
+      const RegionJob& job = jobs[static_cast<size_t>(i)];
+      status[static_cast<size_t>(i)] =
+          MatchRegion(impl, cfg, image, job.want, job.classes, job.mask, cfg.similarity_threshold,
+                      &found[static_cast<size_t>(i)], &counts[static_cast<size_t>(i)]);
+    }
+  });
+  for (size_t i = 0; i < jobs.size(); ++i) {
+    if (!status[i].ok()) return status[i];
+    out->insert(out->end(), found[i].begin(), found[i].end());
+    stats->regions += counts[i].regions;
+    stats->pixels_matched += counts[i].pixels_matched;
+    stats->templates_matched += counts[i].templates_matched;
+  }
+  return Status::Ok();
+}
+
 Status CheckFrame(const Frame& frame) {
   if (frame.color.empty() || frame.color.type() != CV_8UC3)
     return Status::InvalidArgument(fmt::format("recognizer: frame '{}' has no CV_8UC3 color", frame.name));
@@ -407,10 +440,16 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
     std::vector<std::vector<int>> classes;
     for (const Segment& s : seg->segments) {
       int model = -1;
+      bool skip = false;
       for (const SegmentTrack& t : tracks) {
         if (t.segment_id != s.id) continue;
+        skip = skip || t.skip;
         for (size_t m = 0; m < impl_->models.size(); ++m)
           if (impl_->models[m]->name == t.model) model = static_cast<int>(m);
+      }
+      if (skip) {
+        ++result.skipped;
+        continue;
       }
       std::vector<int> c = model >= 0 ? full_classes(s, {model}) : std::vector<int>{};
       if (c.empty()) model = -1;  // no view of the tracked model at this scale
@@ -451,12 +490,7 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
 
   // 2. Matching.
   std::vector<RawMatch> raw;
-  for (const RegionJob& job : jobs) {
-    if (Status s = MatchRegion(*impl_, config_, *image, job.want, job.classes, job.mask,
-                               config_.similarity_threshold, &raw, &result);
-        !s.ok())
-      return s;
-  }
+  if (Status s = MatchJobs(*impl_, config_, *image, jobs, &raw, &result); !s.ok()) return s;
   const auto t2 = Clock::now();
   Verify(frame, seg, raw, &result);
 
@@ -480,17 +514,93 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
     result.tracks_lost = static_cast<int>(lost.size());
     if (!lost.empty()) {
       const auto t3 = Clock::now();
-      for (const RegionJob& job : SegmentJobs(config_, frame, lost, classes, objects_mask)) {
-        if (Status s = MatchRegion(*impl_, config_, *image, job.want, job.classes, job.mask,
-                                   config_.similarity_threshold, &raw, &result);
-            !s.ok())
-          return s;
-      }
+      if (Status s = MatchJobs(*impl_, config_, *image,
+                               SegmentJobs(config_, frame, lost, classes, objects_mask), &raw, &result);
+          !s.ok())
+        return s;
       ms_retry = Ms(t3, Clock::now());
       result.detections.clear();
       result.info.clear();
       Verify(frame, seg, raw, &result);
     }
+  }
+  // Occlusion: segments still without an HS-verified match, with nearer
+  // segments around them, are matched again lower and re-scored without the
+  // template features that fall on those segments (RecognizerConfig).
+  if (use_segments && config_.occlusion_slack > 0) {
+    const auto t4 = Clock::now();
+    const double low = std::max(0.01, config_.similarity_threshold - config_.occlusion_slack);
+    std::vector<RawMatch> extra;
+    for (const Segment* sp : segments) {
+      const Segment& s = *sp;
+      bool verified = false;
+      for (const Detection& d : result.detections)
+        verified = verified || (d.segment_id == s.id && d.source == DetectionSource::kLinemodHs);
+      if (verified || s.bbox.area() <= 0) continue;
+      const int grow = std::max(s.bbox.width, s.bbox.height) / 2;
+      const cv::Rect around =
+          cv::Rect(s.bbox.x - grow, s.bbox.y - grow, s.bbox.width + 2 * grow, s.bbox.height + 2 * grow) &
+          frame_rect;
+      // Nearer: the other segment's centre is not behind this one's far side.
+      const double far = s.center_camera.z() + 0.5 * s.box.size.maxCoeff();
+      cv::Mat occluder;
+      for (const Segment& o : seg->segments) {
+        const cv::Rect r = o.bbox & around;
+        if (o.id == s.id || r.area() <= 0 || o.mask.size() != frame.color.size()) continue;
+        if (!(o.center_camera.z() > 0 && o.center_camera.z() < far)) continue;
+        if (occluder.empty()) occluder = cv::Mat::zeros(frame.color.size(), CV_8UC1);
+        cv::bitwise_or(occluder(r), o.mask(r), occluder(r));
+      }
+      if (occluder.empty() || cv::countNonZero(occluder(around)) == 0) continue;
+      ++result.occlusion_checked;
+      std::vector<RawMatch> candidates;
+      const int m = config_.region_margin_px;
+      const cv::Rect want =
+          cv::Rect(s.bbox.x - m, s.bbox.y - m, s.bbox.width + 2 * m, s.bbox.height + 2 * m) & frame_rect;
+      if (Status st = MatchRegion(*impl_, config_, *image, want, full_classes(s, {}), objects_mask,
+                                  low, &candidates, &result);
+          !st.ok())
+        return st;
+      std::optional<li::QuantizedRegion> q;
+      for (RawMatch r : candidates) {
+        if (r.similarity >= config_.similarity_threshold) continue;  // the first pass has it
+        const ModelView& v =
+            impl_->models[static_cast<size_t>(r.model)]->views[static_cast<size_t>(r.view)];
+        if (!q) {
+          const cv::Rect qr = (around | want) & cv::Rect(0, 0, image->color.cols, image->color.rows);
+          Result<li::QuantizedRegion> made =
+              li::QuantizeRegion(*impl_->detector, *image, qr, objects_mask, config_.linemod.T[0]);
+          if (!made.ok()) return made.status();
+          q = std::move(made).value();
+        }
+        // The match's position is on linemod's sampling grid: look around it.
+        double best = 0, best_visible = 0;
+        cv::Point best_pos = r.box.tl();
+        const int step = std::max(1, config_.linemod.T[0] / 2), reach = config_.linemod.T[0];
+        for (int dy = -reach; dy <= reach; dy += step) {
+          for (int dx = -reach; dx <= reach; dx += step) {
+            double visible = 0;
+            const cv::Point pos = r.box.tl() + cv::Point(dx, dy);
+            const double score = li::ScoreTemplates(*q, v.templates, pos, occluder, &visible);
+            if (visible >= config_.min_visible_features && score > best)
+              best = score, best_visible = visible, best_pos = pos;
+          }
+        }
+        if (best < config_.similarity_threshold || best_visible >= 0.999) continue;
+        r.similarity = best;
+        r.occluded = true;
+        r.box = cv::Rect(best_pos.x, best_pos.y, v.width(), v.height());
+        extra.push_back(r);
+      }
+    }
+    if (!extra.empty()) {
+      result.occlusion_found = static_cast<int>(extra.size());
+      raw.insert(raw.end(), extra.begin(), extra.end());
+      result.detections.clear();
+      result.info.clear();
+      Verify(frame, seg, raw, &result);
+    }
+    ms_retry += Ms(t4, Clock::now());
   }
   result.ms_prepare = Ms(t0, t1);
   result.ms_match = Ms(t1, t2) + ms_retry;
@@ -610,6 +720,11 @@ void Recognizer::Verify(const Frame& frame, const SegmentationResult* seg, std::
       d.source = DetectionSource::kLinemodHs;
       d.color = model.color;
     } else {
+      // A match kept only by the occlusion re-scoring needs its color too.
+      if (r.occluded) {
+        --per_object[static_cast<size_t>(cluster)];
+        continue;
+      }
       d.source = DetectionSource::kLinemod;
     }
 

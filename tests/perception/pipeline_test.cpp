@@ -178,9 +178,9 @@ TEST(PipelineLearning, EachUnknownObjectIsLearnedOnce) {
 // Issue 5's moving camera, on the real path: ten objects (boxes, cylinders,
 // spheres, a pin, a car, a cube on a block), models trained from rendered
 // views, an arc of 24 frames. No ghost survives, every object is one believed
-// object with its true color, on(green_cube, yellow_block) holds, and nine
-// of ten objects get their true type (the yellow block, its top hidden under
-// the cube, is still not matched by its own templates). The table is printed.
+// object with its true color, on(green_cube, yellow_block) holds, and every
+// object gets its true type — the yellow block, its top hidden under the
+// cube, through the recognizer's occlusion re-scoring. The table is printed.
 TEST(PipelineMovingCamera, TenObjectsNoGhostsTrueColors) {
   auto scene = sp::LoadScene(Scene("tabletop_ten.json"));
   ASSERT_TRUE(scene.ok()) << scene.status().ToString();
@@ -216,7 +216,7 @@ TEST(PipelineMovingCamera, TenObjectsNoGhostsTrueColors) {
   for (const auto& [id, b] : objects) EXPECT_TRUE(truth_of.count(id)) << "ghost " << id;
   std::printf("moving camera, real recognizer: %d/%zu true types, %zu believed objects\n",
               right_types, (*renderer)->objects().size(), objects.size());
-  EXPECT_GE(right_types, 9);
+  EXPECT_EQ(right_types, 10);
   if (truth_of.size() == objects.size()) {
     std::string cube, block;
     for (const auto& [id, t] : truth_of) {

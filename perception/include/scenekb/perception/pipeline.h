@@ -73,8 +73,12 @@ struct PipelineConfig {
   // still gets the whole library every full_library_every frames (staggered
   // across segments, so the other models' votes keep arriving for the
   // world model's vote lists), and whenever its track is lost.
-  // full_library_every = 1 disables tracking.
+  // full_library_every = 1 disables tracking. A segment the whole library
+  // left without an HS-verified match is matched again only every
+  // unmatched_every frames (1: every frame): what no model explained from
+  // one view rarely changes in the next.
   int full_library_every = 4;
+  int unmatched_every = 2;
   double track_match_m = 0.04;
 
   // Defaults of the paper for the scenario (thresholds 90 % / 80 %, ...).
@@ -88,7 +92,8 @@ struct StepTimings {
   double recognition_prepare_ms = 0, recognition_match_ms = 0, recognition_verify_ms = 0;
   int recognition_regions = 0;
   long recognition_pixels = 0, recognition_templates = 0;
-  int recognition_tracked = 0, recognition_tracks_lost = 0;
+  int recognition_tracked = 0, recognition_tracks_lost = 0, recognition_skipped = 0;
+  int recognition_occlusion_checked = 0, recognition_occlusion_found = 0;
   double total_ms() const { return segmentation_ms + recognition_ms + unknown_ms + world_ms + facts_ms; }
 };
 
@@ -131,7 +136,7 @@ class Pipeline {
   };
 
   struct Track {
-    std::string model;               // found HS-verified on the segment
+    std::string model;               // found HS-verified on the segment ("" = none)
     Eigen::Vector3d position_world;  // the segment's centre
     int64_t last_full = 0;           // last step the segment got the whole library
   };

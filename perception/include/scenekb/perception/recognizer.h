@@ -12,6 +12,9 @@
 //   3. non-maximum suppression per model; detections of different models on
 //      intersecting regions are all kept (up to max_models_per_object), so
 //      the world model sees disagreeing types and colors;
+//   3b. occlusion: a segment left unverified with nearer segments around it
+//      is matched again lower and re-scored without the template features
+//      on those segments (Config::occlusion_slack);
 //   4. each match is verified by the H-S correlation of the matched region
 //      with the model's histogram: >= hs_threshold gives source linemod_hs
 //      with the model's color; otherwise source linemod, color not asserted;
@@ -53,6 +56,17 @@ struct RecognizerConfig {
   // and an object split into several segments still shows all its parts.
   bool mask_features = true;
   int mask_dilation_px = 12;
+  // Occlusion. A segment left without an HS-verified match that has nearer
+  // segments around it (an object standing on it or in front of it) is
+  // matched again at similarity_threshold - occlusion_slack, and each of
+  // those matches is re-scored as cv::linemod scores it but without the
+  // template features that fall on the nearer segments. A re-scored
+  // similarity at or above the threshold, with at least
+  // min_visible_features of the features counted, is kept as the match's
+  // similarity, and only if the H-S histogram verifies it (shape evidence
+  // from part of the object alone is too weak to vote). 0 disables.
+  double occlusion_slack = 0.1;
+  double min_visible_features = 0.6;
   double nms_iou = 0.3;               // same-model matches overlapping more are one
   int max_models_per_object = 3;      // detections kept per object region (best first)
   // A detection belongs to the segment holding this fraction of its mask
@@ -81,6 +95,9 @@ struct RecognitionResult {
   long templates_matched = 0;  // sum over regions of templates tried
   int tracked = 0;             // segments first matched against their track's model only
   int tracks_lost = 0;         // of which matched again against the whole library
+  int skipped = 0;             // segments not matched this frame (SegmentTrack::skip)
+  int occlusion_checked = 0;   // segments matched again for occlusion
+  int occlusion_found = 0;     // matches kept by the occlusion re-scoring
   double ms_prepare = 0, ms_match = 0, ms_verify = 0;
 };
 
@@ -90,6 +107,7 @@ struct RawMatch {
   int view = -1;
   double similarity = 0;
   cv::Rect box;       // template box in the frame
+  bool occluded = false;  // similarity re-scored without occluded features
 };
 
 // A segment expected to show a known model (the pipeline's tracking: the
@@ -97,6 +115,9 @@ struct RawMatch {
 struct SegmentTrack {
   int segment_id = -1;
   std::string model;  // ObjectModel::name
+  // Not matched at all this frame (the pipeline's choice for a segment the
+  // whole library left unverified last frame; it is matched again later).
+  bool skip = false;
 };
 
 class Recognizer {
@@ -128,7 +149,8 @@ class Recognizer {
   // When that model is found on the segment, HS-verified, the rest of the
   // library is skipped for it; otherwise (track lost) the segment is matched
   // against the whole library in the same call. Segments without a track get
-  // the whole library. Tracks naming no loaded model are ignored.
+  // the whole library. Tracks naming no loaded model are ignored; a track
+  // with `skip` leaves its segment out of this frame.
   Result<RecognitionResult> Recognize(const Frame& frame, const SegmentationResult* segmentation,
                                       const std::vector<SegmentTrack>& tracks) const;
 
