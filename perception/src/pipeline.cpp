@@ -236,6 +236,9 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
       if (auto reasoned = reasoner_.Reason(frame, *s, library_); reasoned.ok()) {
         pending_[index].shape = reasoned->model.shape;
         pending_[index].color = reasoned->model.color;
+        pending_[index].reasoning = std::move(reasoned).value();
+      } else {
+        pending_[index].reasoned = false;  // bad segment: reason at the next sighting
       }
     }
     if (taken.size() < pending_.size()) taken.resize(pending_.size(), 0);
@@ -252,9 +255,10 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
           (void)recognizer_.SetModels(library_);
         }
         p->sightings = 0;
-      } else if (reasoning_left > 0) {
-        --reasoning_left;  // learning reasons again (shape/color from this view)
-        if (auto learned = reasoner_.Learn(frame, *s, library_); learned.ok()) {
+      } else if (p->reasoned) {
+        // Learning reuses the reasoning of the first sighting (shape and
+        // color); this view gives the templates, histogram and size.
+        if (auto learned = reasoner_.Learn(frame, *s, library_, p->reasoning); learned.ok()) {
           out.learned.push_back(learned->model.name);
           (void)recognizer_.SetModels(library_);
           p->model = learned->model.name;

@@ -190,8 +190,20 @@ Result<LearnedObject> UnknownObjectReasoner::Learn(const Frame& frame, const Seg
                                                    ModelLibrary& library) const {
   Result<LearnedObject> reasoned = Reason(frame, segment, library);
   if (!reasoned.ok()) return reasoned.status();
-  LearnedObject out = std::move(reasoned).value();
+  return Learn(frame, segment, library, *reasoned);
+}
+
+Result<LearnedObject> UnknownObjectReasoner::Learn(const Frame& frame, const Segment& segment,
+                                                   ModelLibrary& library,
+                                                   const LearnedObject& reasoned) const {
+  if (Status s = CheckInput(frame, segment); !s.ok()) return s;
+  LearnedObject out = reasoned;
   ObjectModel& m = out.model;
+  if (m.shape.empty()) m.shape = "none";
+  if (m.color.empty()) m.color = "none";
+  m.hs_hist = segment.hs_hist.empty() ? ComputeHsHistogram(frame.color, segment.mask) : segment.hs_hist;
+  m.size = segment.box.size;
+  m.views.clear();
   m.name = library.NextName(config_.name_prefix);
   m.type = m.name;
   m.material = "none";

@@ -180,6 +180,117 @@ TEST_F(RecognizerTest, HsVerificationRejectsSameShapeOtherColor) {
   EXPECT_GT(both_reported, 0);         // intersecting detections are all reported
 }
 
+// Tracking before detection: a segment tracked as the model that is there is
+// matched against that model only (fewer templates, same detection); a
+// segment tracked as another model loses its track and is matched against
+// the whole library in the same call, which finds the right model.
+TEST_F(RecognizerTest, TrackHoldsOrFallsBackToTheWholeLibrary) {
+  for (const auto& m : *models_) ASSERT_NE(m, nullptr);
+  sp::Recognizer rec(sp::RecognizerConfig::Ground());
+  ASSERT_TRUE(rec.SetModels(*models_).ok());
+  const std::string objects = R"(
+    {"id": "box", "kind": "box", "size": [0.12, 0.10, 0.10], "position": [-0.3, 0.05], "yaw_deg": 20, "color": "red"},
+    {"id": "ball", "kind": "sphere", "diameter": 0.11, "position": [0.1, 0.0], "color": "blue"})";
+  auto renderer = sp::Renderer::Create(*sp::ParseScene(GroundScene(objects, 3, 5)));
+  ASSERT_TRUE(renderer.ok());
+  const std::map<std::string, std::string> right = {{"box", "red_box"}, {"ball", "blue_ball"}};
+  const std::map<std::string, std::string> wrong = {{"box", "blue_ball"}, {"ball", "red_box"}};
+  auto verified = [](const sp::RecognitionResult& r, int label, const std::string& model) {
+    for (const auto* d : On(r, label))
+      if (d->model == model && d->source == sp::DetectionSource::kLinemodHs) return true;
+    return false;
+  };
+  int held = 0, recovered = 0, checked = 0;
+  for (int i = 0; i < (*renderer)->frame_count(); ++i) {
+    sp::RenderedFrame rf = (*renderer)->Render(i);
+    sp::SegmentationResult seg = TruthSegments(rf);
+    auto full = rec.Recognize(rf.frame, &seg);
+    ASSERT_TRUE(full.ok());
+    EXPECT_EQ(full->tracked, 0);
+    std::vector<sp::SegmentTrack> good, bad;
+    for (const sp::ObjectTruth& o : rf.truth.objects) {
+      if (!verified(*full, o.label, right.at(o.id))) continue;  // nothing to track
+      good.push_back({o.label, right.at(o.id)});
+      bad.push_back({o.label, wrong.at(o.id)});
+    }
+    if (good.empty()) continue;
+    ++checked;
+    auto tracked = rec.Recognize(rf.frame, &seg, good);
+    ASSERT_TRUE(tracked.ok());
+    EXPECT_EQ(tracked->tracked, static_cast<int>(good.size()));
+    EXPECT_EQ(tracked->tracks_lost, 0);
+    EXPECT_LT(tracked->templates_matched, full->templates_matched);
+    auto lost = rec.Recognize(rf.frame, &seg, bad);
+    ASSERT_TRUE(lost.ok());
+    EXPECT_EQ(lost->tracks_lost, static_cast<int>(bad.size()));
+    for (const sp::SegmentTrack& t : good) {
+      held += verified(*tracked, t.segment_id, t.model);
+      recovered += verified(*lost, t.segment_id, t.model);
+    }
+    // A skipped segment gets no detection at all.
+    std::vector<sp::SegmentTrack> skip = {{good[0].segment_id, "", true}};
+    auto skipped = rec.Recognize(rf.frame, &seg, skip);
+    ASSERT_TRUE(skipped.ok());
+    EXPECT_EQ(skipped->skipped, 1);
+    EXPECT_TRUE(On(*skipped, good[0].segment_id).empty());
+  }
+  ASSERT_GT(checked, 0) << "no frame with a verified detection to track";
+  EXPECT_GT(held, 0);
+  EXPECT_EQ(held, recovered);
+}
+
+// Occlusion: a yellow block with a green cube standing on it (its top and
+// back edge hidden). The block's own templates, trained on the block alone,
+// stay below the 90 % tabletop threshold; re-scored without the features
+// that fall on the cube (the nearer segment), the block is found and
+// HS-verified in more frames. Truth segments from the renderer.
+TEST(RecognizerOcclusionTest, BlockUnderACubeIsFoundWithoutTheCubesFeatures) {
+  const std::string block =
+      R"({"id": "m", "kind": "box", "size": [0.12, 0.08, 0.04], "color": "yellow"})";
+  const std::string cube = R"({"id": "m", "kind": "box", "size": [0.05, 0.05, 0.05], "color": "green"})";
+  sp::TrainingOptions t;  // the tabletop defaults (0.7/1.0/1.4 m, 30/50 deg, 6 azimuths)
+  auto block_model = Train("yellow_block", block, t);
+  auto cube_model = Train("green_cube", cube, t);
+  ASSERT_TRUE(block_model && cube_model);
+  const std::string scene = R"({"name": "occl", "scenario": "tabletop",
+    "support": {"kind": "table", "height": 0.72, "extent": [1.4, 1.0], "color": "beige", "texture": "wood"},
+    "camera": {"trajectory": {"type": "arc", "center": [0.0, 0.0, 0.0], "radius": 0.8, "height": 0.6,
+               "from_deg": -20, "to_deg": 20, "frames": 5}},
+    "noise": {"enabled": true, "seed": 3},
+    "objects": [
+      {"id": "block", "kind": "box", "size": [0.12, 0.08, 0.04], "position": [0.0, 0.0], "yaw_deg": 5, "color": "yellow"},
+      {"id": "cube", "kind": "box", "size": [0.05, 0.05, 0.05], "on": "block", "offset": [0.0, 0.0], "color": "green"}]})";
+  auto renderer = sp::Renderer::Create(*sp::ParseScene(scene));
+  ASSERT_TRUE(renderer.ok()) << renderer.status().ToString();
+  int found[2] = {0, 0}, kept = 0;
+  for (int with = 0; with < 2; ++with) {
+    sp::RecognizerConfig c = sp::RecognizerConfig::Tabletop();
+    c.occlusion_slack = with ? 0.1 : 0.0;
+    sp::Recognizer rec(c);
+    ASSERT_TRUE(rec.SetModels({block_model, cube_model}).ok());
+    for (int i = 0; i < (*renderer)->frame_count(); ++i) {
+      sp::RenderedFrame rf = (*renderer)->Render(i);
+      sp::SegmentationResult seg = TruthSegments(rf);
+      auto r = rec.Recognize(rf.frame, &seg);
+      ASSERT_TRUE(r.ok());
+      kept += with ? r->occlusion_found : 0;
+      for (const sp::ObjectTruth& o : rf.truth.objects) {
+        if (o.id != "block") continue;
+        for (const auto* d : On(*r, o.label)) {
+          if (d->model == "yellow_block" && d->source == sp::DetectionSource::kLinemodHs) {
+            ++found[with];
+            break;
+          }
+        }
+      }
+    }
+  }
+  std::printf("block verified in %d/%d frames without, %d with occlusion re-scoring (%d kept)\n",
+              found[0], (*renderer)->frame_count(), found[1], kept);
+  EXPECT_GT(found[1], found[0]);
+  EXPECT_GT(kept, 0);
+}
+
 TEST(RecognizerConfigTest, BadInputIsAnError) {
   sp::Recognizer rec;
   sp::Frame empty;
@@ -187,6 +298,9 @@ TEST(RecognizerConfigTest, BadInputIsAnError) {
   sp::RecognizerConfig bad;
   bad.similarity_threshold = 1.5;
   EXPECT_FALSE(bad.Validate().ok());
+  sp::RecognizerConfig bad_occlusion;
+  bad_occlusion.min_visible_features = 0;
+  EXPECT_FALSE(bad_occlusion.Validate().ok());
   EXPECT_FALSE(sp::Recognizer(bad).SetModels(std::vector<std::shared_ptr<const sp::ObjectModel>>{}).ok());
 }
 

@@ -201,6 +201,18 @@ TEST_F(UnknownObjectsTest, LearnedModelIsFoundAgainAndSurvivesSaveAndLoad) {
   EXPECT_NEAR(learned->model.size.z(), 0.11, 0.02);  // from the segment
   ASSERT_NE(lib.Find(name), nullptr);
   EXPECT_TRUE(fs::exists(fs::path(tmp.path()) / name / "model.json"));
+  // Learning from an earlier reasoning (the pipeline's first sighting)
+  // gives the same model without reasoning again.
+  auto reasoned = reasoner.Reason(first.frame, seg1.segments[0], lib);
+  ASSERT_TRUE(reasoned.ok());
+  sp::ModelLibrary other;
+  auto again = reasoner.Learn(first.frame, seg1.segments[0], other, *reasoned);
+  ASSERT_TRUE(again.ok()) << again.status().ToString();
+  EXPECT_EQ(again->model.shape, learned->model.shape);
+  EXPECT_EQ(again->model.color, learned->model.color);
+  EXPECT_EQ(again->model.views.size(), learned->model.views.size());
+  EXPECT_TRUE(again->model.learned);
+  EXPECT_NE(other.Find(again->model.name), nullptr);
 
   // Later scenes: the same object somewhat moved, another camera position
   // and noise; recognised as itself, also after reloading from disk.

@@ -128,6 +128,7 @@ class Pipeline {
   struct PendingUnknown {
     Eigen::Vector3d position_world;
     std::string shape, color;
+    LearnedObject reasoning;  // what Reason() gave (valid when `reasoned`)
     int sightings = 0;
     int64_t last_step = 0;
     bool learn_failed = false;

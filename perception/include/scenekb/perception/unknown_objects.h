@@ -84,6 +84,12 @@ class UnknownObjectReasoner {
   // directory). InvalidArgument for a bad frame/segment; NotFound when the
   // segment has too few features for a template; errors of saving.
   Result<LearnedObject> Learn(const Frame& frame, const Segment& segment, ModelLibrary& library) const;
+  // The same with the attributes already reasoned (e.g. when the object was
+  // first seen: Reason() costs a match of every known template): `reasoned`
+  // gives shape, color and their provenance; the histogram and size come
+  // from this segment. Skips the reasoning.
+  Result<LearnedObject> Learn(const Frame& frame, const Segment& segment, ModelLibrary& library,
+                              const LearnedObject& reasoned) const;
 
   // The attribute reasoning alone (no model creation, library unchanged).
   Result<LearnedObject> Reason(const Frame& frame, const Segment& segment,
