@@ -175,7 +175,10 @@ def start_stock(pl):
 def start_echo(binary, tmp):
     reply = os.path.join(tmp, "reply.json")
     c = None
-    with ScenekbDaemon(facts=os.path.join(tmp, "kb.facts"), args=["--quiet"]) as d:
+    one = os.path.join(tmp, "one_step.facts")
+    with open(one, "w") as f:
+        f.write("step(0.0, [" + ", ".join(facts()) + "]).\n")
+    with ScenekbDaemon(facts=one, args=["--quiet"]) as d:
         c = Client(d.port, d.password)
         text = c.call("run(on(X,Y), -1).\n")
         c.call("close.\n")
@@ -245,8 +248,15 @@ writer(K) :-
             eb = os.path.join(binary_dir(), "bench", "mqi_echo_bench")
             echo, eport = start_echo(eb, tmp)
         common = ["--engines", str(a.engines), "--quiet"] + rate_args
-        with ScenekbDaemon(facts=ffile, args=common) as d, \
-                ScenekbDaemon(facts=ffile, args=common + ["--no-answer-cache"]) as dn:
+        d = ScenekbDaemon(facts=ffile, args=common, startup_timeout=600)
+        dn = ScenekbDaemon(facts=ffile, args=common + ["--no-answer-cache"], startup_timeout=600)
+        # Started together, so both replays begin (and end) at the same time.
+        starters = [threading.Thread(target=x.start) for x in (d, dn)]
+        for t in starters:
+            t.start()
+        for t in starters:
+            t.join()
+        try:
             servers = [("scenekbd", d.port, d.password),
                        ("scenekbd no-cache", dn.port, dn.password),
                        ("stock mqi", sport, spw)]
@@ -262,6 +272,9 @@ writer(K) :-
                                                 kind == "swiplserver")
                         print(f"| {name} | {kind} | {clients} | {p50:.0f} | {p99:.0f} | "
                               f"{qps:.0f} |", flush=True)
+        finally:
+            d.stop()
+            dn.stop()
     finally:
         stock.kill()
         if echo:

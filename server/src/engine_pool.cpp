@@ -86,8 +86,9 @@ foreign_t PlEmit(term_t reply, term_t final) {
   std::string json;
   if (!EncodeOrRaise(reply, &json)) return FALSE;
   if (fin) t_job->final_sent = true;
+  static const functor_t kException = PL_new_functor(PL_new_atom("exception"), 1);
   if (fin && t_job->cacheable && t_answers && t_job->kind == Job::Kind::kRun &&
-      !PL_is_functor(reply, PL_new_functor(PL_new_atom("exception"), 1))) {
+      !PL_is_functor(reply, kException)) {
     t_answers->Insert(t_job->role, t_job->text, t_job->cache_gen, json);
   }
   EmitEvent(JobEvent::Kind::kResult, std::move(json), fin != 0);
@@ -141,8 +142,12 @@ foreign_t PlDeadline(term_t seconds) {
   return TRUE;
 }
 
-foreign_t PlPolicyOk() {
-  if (t_job && t_cache) t_cache->Insert(t_job->role, t_job->text);
+// '$scenekb_policy_ok'(+SameGoal): the goal passed the policy; SameGoal is
+// true if goal expansion left it unchanged (a variant).
+foreign_t PlPolicyOk(term_t same_goal) {
+  int same = 0;
+  if (!PL_get_bool(same_goal, &same)) same = 0;
+  if (t_job && t_cache) t_cache->Insert(t_job->role, t_job->text, same != 0);
   return TRUE;
 }
 
@@ -201,7 +206,7 @@ std::string InstallProlog() {
   PL_register_foreign_in_module(kModule, "$scenekb_ack", 0, reinterpret_cast<pl_function_t>(PlAck), 0);
   PL_register_foreign_in_module(kModule, "$scenekb_ack_error", 1, reinterpret_cast<pl_function_t>(PlAckError), 0);
   PL_register_foreign_in_module(kModule, "$scenekb_deadline", 1, reinterpret_cast<pl_function_t>(PlDeadline), 0);
-  PL_register_foreign_in_module(kModule, "$scenekb_policy_ok", 0, reinterpret_cast<pl_function_t>(PlPolicyOk), 0);
+  PL_register_foreign_in_module(kModule, "$scenekb_policy_ok", 1, reinterpret_cast<pl_function_t>(PlPolicyOk), 0);
   PL_register_foreign_in_module(kModule, "$scenekb_control", 1, reinterpret_cast<pl_function_t>(PlControl), 0);
   PL_register_foreign_in_module(kModule, "$scenekb_cacheable", 0, reinterpret_cast<pl_function_t>(PlCacheable), 0);
   PL_register_foreign_in_module(kModule, "$scenekb_cache_wanted", 0, reinterpret_cast<pl_function_t>(PlCacheWanted), 0);
@@ -317,15 +322,17 @@ std::string CacheKey(Role role, const std::string& text) {
 }
 }  // namespace
 
-bool PolicyCache::Contains(Role role, const std::string& text) {
+PolicyCache::Known PolicyCache::Find(Role role, const std::string& text) {
   std::lock_guard lock(mu_);
-  return ok_.count(CacheKey(role, text)) > 0;
+  auto it = ok_.find(CacheKey(role, text));
+  if (it == ok_.end()) return kUnknown;
+  return it->second ? kOkSameGoal : kOkExpand;
 }
 
-void PolicyCache::Insert(Role role, const std::string& text) {
+void PolicyCache::Insert(Role role, const std::string& text, bool same_goal) {
   std::lock_guard lock(mu_);
   if (ok_.size() > 4096) ok_.clear();
-  ok_.insert(CacheKey(role, text));
+  ok_[CacheKey(role, text)] = same_goal;
 }
 
 void PolicyCache::Clear() {
@@ -550,7 +557,9 @@ void Worker::RunJob(const std::shared_ptr<Job>& job) {
                                                            : "other";
     bool ok = PL_put_chars(av, PL_STRING | REP_UTF8, job->text.size(), job->text.data()) &&
               PL_put_atom_chars(av + 1, kind) && PL_put_atom_chars(av + 2, RoleName(job->role)) &&
-              PL_put_atom_chars(av + 3, job->policy_known_ok ? "true" : "false") &&
+              PL_put_atom_chars(av + 3, job->policy_known == PolicyCache::kOkSameGoal ? "true"
+                                        : job->policy_known == PolicyCache::kOkExpand ? "expand"
+                                                                                      : "false") &&
               PL_put_float(av + 4, limits_->query_timeout_s);
     std::string escaped;
     if (ok) {

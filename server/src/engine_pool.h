@@ -103,7 +103,7 @@ struct Job {
   Kind kind = Kind::kRun;
   Role role = Role::kRead;
   std::string text;               // the command as received
-  bool policy_known_ok = false;   // the policy cache accepted this text
+  int policy_known = 0;           // PolicyCache::Known for this text
   bool exit_worker_after = false; // testThrowGoalThread: the goal thread dies after
   // Called from the worker thread; must be cheap and thread-safe.
   std::function<void(JobEvent&&)> sink;
@@ -143,17 +143,19 @@ class JobQueue {
 };
 
 // Remembers command texts that passed the read/write policy, so a repeated
-// query skips safe_goal/1. Cleared whenever a write or admin job runs (it
-// may have changed predicates).
+// query skips safe_goal/1, and whether goal expansion left the goal as it
+// was (then a repeated query also skips expand_goal/2). Cleared whenever a
+// write or admin job runs (it may have changed predicates or expansions).
 class PolicyCache {
  public:
-  bool Contains(Role role, const std::string& text);
-  void Insert(Role role, const std::string& text);
+  enum Known { kUnknown = 0, kOkSameGoal = 1, kOkExpand = 2 };
+  Known Find(Role role, const std::string& text);
+  void Insert(Role role, const std::string& text, bool same_goal);
   void Clear();
 
  private:
   std::mutex mu_;
-  std::unordered_set<std::string> ok_;
+  std::unordered_map<std::string, bool> ok_;  // -> expansion left it unchanged
 };
 
 class Supervisor;

@@ -8,6 +8,8 @@ R"PL(
 :- use_module(library(lists)).
 
 %  '$scenekb_job'(+Text, +Kind, +Role, +PolicyOk, +DefaultTimeout)
+%  PolicyOk: true (this text passed the policy before and goal expansion
+%  leaves it unchanged), expand (passed, but must be expanded) or false.
 %  Parses one MQI command (as library(mqi) does) and runs it. Never fails;
 %  everything the client must see goes through '$scenekb_emit'/2 & co.
 '$scenekb_job'(Text, Kind, Role, PolicyOk, DefaultTimeout) :-
@@ -51,8 +53,11 @@ run_command(Goal, Timeout, Bindings, FindAll, Role, PolicyOk, Default) :-
 run_goal(Goal0, Timeout0, Bindings, FindAll, Role, PolicyOk, Default) :-
     effective_timeout(Role, Timeout0, Default, Timeout),
     '$scenekb_deadline'(Timeout),
-    scene:expand_goal(Goal0, Goal),
-    check_policy(PolicyOk, Role, Goal),
+    (   PolicyOk == true
+    ->  Goal = Goal0
+    ;   scene:expand_goal(Goal0, Goal),
+        check_policy(PolicyOk, Role, Goal, Goal0)
+    ),
     isolation(Role, Goal, Iso),
     (   FindAll == true
     ->  collect(Iso, Bindings, Goal, Answers),
@@ -123,9 +128,9 @@ effective_timeout(_, T0, D, T) :-
 		 *            POLICY            *
 		 *******************************/
 
-check_policy(_, admin, _) :- !.
-check_policy(true, _, _) :- !.
-check_policy(_, Role, Goal) :-
+check_policy(_, admin, _, _) :- !.
+check_policy(expand, _, _, _) :- !.
+check_policy(_, Role, Goal, Goal0) :-
     (   cyclic_term(Goal)
     ->  throw(error(type_error(acyclic_term, Goal), _))
     ;   true
@@ -135,7 +140,10 @@ check_policy(_, Role, Goal) :-
     ;   true
     ),
     safe_goal(scene:Goal),
-    '$scenekb_policy_ok'.
+    (   Goal =@= Goal0
+    ->  '$scenekb_policy_ok'(true)
+    ;   '$scenekb_policy_ok'(false)
+    ).
 
 %  denied(+Role, +Goal, -Culprit, -Why): Goal mentions (as a goal or as an
 %  atom that call/N could complete) something that changes global state.

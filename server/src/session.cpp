@@ -368,7 +368,8 @@ void Session::Submit(Job::Kind kind, std::string text, bool exit_worker_after) {
   job->kind = kind;
   job->role = role_;
   job->exit_worker_after = exit_worker_after;
-  job->policy_known_ok = role_ != Role::kAdmin && core_->policy_cache.Contains(role_, text);
+  job->policy_known =
+      role_ != Role::kAdmin ? core_->policy_cache.Find(role_, text) : PolicyCache::kUnknown;
   job->text = std::move(text);
   std::weak_ptr<Session> weak = shared_from_this();
   uint64_t jid = job->id;
