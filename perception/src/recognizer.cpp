@@ -175,6 +175,7 @@ struct RegionJob {
   cv::Rect want;            // area of interest (frame coordinates)
   std::vector<int> classes;
   cv::Mat mask;             // frame-size CV_8UC1: where features count (empty = everywhere)
+  double threshold = 0;     // similarity in [0, 1]; 0 = the configured threshold
 };
 
 // Matches `classes` in `region` of the prepared image; appends frame matches.
@@ -254,7 +255,8 @@ Status MatchJobs(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
     for (int i = r.start; i < r.end; ++i) {
       const RegionJob& job = jobs[static_cast<size_t>(i)];
       status[static_cast<size_t>(i)] =
-          MatchRegion(impl, cfg, image, job.want, job.classes, job.mask, cfg.similarity_threshold,
+          MatchRegion(impl, cfg, image, job.want, job.classes, job.mask,
+                      job.threshold > 0 ? job.threshold : cfg.similarity_threshold,
                       &found[static_cast<size_t>(i)], &counts[static_cast<size_t>(i)]);
     }
   });
@@ -374,7 +376,8 @@ namespace {
 std::vector<RegionJob> SegmentJobs(const RecognizerConfig& config, const Frame& frame,
                                    const std::vector<const Segment*>& segments,
                                    const std::vector<std::vector<int>>& classes,
-                                   const cv::Mat& objects_mask) {
+                                   const cv::Mat& objects_mask,
+                                   const std::vector<double>& thresholds) {
   const cv::Rect frame_rect(0, 0, frame.color.cols, frame.color.rows);
   std::vector<RegionJob> jobs;
   for (size_t k = 0; k < segments.size(); ++k) {
@@ -386,6 +389,7 @@ std::vector<RegionJob> SegmentJobs(const RecognizerConfig& config, const Frame& 
                frame_rect;
     job.classes = classes[k];
     job.mask = objects_mask;
+    job.threshold = thresholds[k];
     jobs.push_back(std::move(job));
   }
   for (bool merged = true; merged;) {
@@ -396,6 +400,7 @@ std::vector<RegionJob> SegmentJobs(const RecognizerConfig& config, const Frame& 
         const cv::Rect u = jobs[i].want | jobs[j].want;
         if (u.area() < jobs[i].want.area() + jobs[j].want.area()) {
           jobs[i].want |= jobs[j].want;
+          jobs[i].threshold = std::min(jobs[i].threshold, jobs[j].threshold);
           std::set<int> cu(jobs[i].classes.begin(), jobs[i].classes.end());
           cu.insert(jobs[j].classes.begin(), jobs[j].classes.end());
           jobs[i].classes.assign(cu.begin(), cu.end());
@@ -432,6 +437,9 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
   std::vector<const Segment*> segments;
   std::vector<int> tracked_model;  // per entry of `segments`: model index, -1 = full library
   cv::Mat objects_mask;            // where features count (empty: everywhere)
+  std::vector<cv::Mat> occluders;  // per entry of `segments`: nearer segments' pixels (or empty)
+  std::vector<double> thresholds;  // per entry of `segments`
+  const double low = std::max(0.01, config_.similarity_threshold - config_.occlusion_slack);
   auto full_classes = [&](const Segment& s, const std::vector<int>& only) {
     const double depth = s.center_camera.z() > 0 ? s.center_camera.z() : 0.0;
     return impl_->Select(depth, config_.depth_band, only, s.bbox.size(), config_.size_ratio);
@@ -455,6 +463,8 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
       if (c.empty()) model = -1;  // no view of the tracked model at this scale
       if (model < 0) c = full_classes(s, {});
       segments.push_back(&s);
+      occluders.emplace_back();
+      thresholds.push_back(config_.similarity_threshold);
       tracked_model.push_back(model);
       classes.push_back(std::move(c));
       result.tracked += model >= 0;
@@ -482,92 +492,74 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
         grown.copyTo(objects_mask(roi));
       }
     }
-    jobs = SegmentJobs(config_, frame, segments, classes, objects_mask);
+    // Occluders: nearer segments around each segment (the other segment's
+    // centre is not behind this one's far side). Regions with an occluded
+    // segment are matched lower; those matches are only re-scored.
+    if (config_.occlusion_slack > 0) {
+      for (size_t k = 0; k < segments.size(); ++k) {
+        const Segment& s = *segments[k];
+        const int grow = std::max(s.bbox.width, s.bbox.height) / 2;
+        const cv::Rect around = cv::Rect(s.bbox.x - grow, s.bbox.y - grow, s.bbox.width + 2 * grow,
+                                         s.bbox.height + 2 * grow) &
+                                frame_rect;
+        const double far = s.center_camera.z() + 0.5 * s.box.size.maxCoeff();
+        cv::Mat occluder;
+        for (const Segment& o : seg->segments) {
+          const cv::Rect r = o.bbox & around;
+          if (o.id == s.id || r.area() <= 0 || o.mask.size() != frame.color.size()) continue;
+          if (!(o.center_camera.z() > 0 && o.center_camera.z() < far)) continue;
+          if (occluder.empty()) occluder = cv::Mat::zeros(frame.color.size(), CV_8UC1);
+          cv::bitwise_or(occluder(r), o.mask(r), occluder(r));
+        }
+        if (!occluder.empty() && cv::countNonZero(occluder(around)) > 0) {
+          occluders[k] = occluder;
+          thresholds[k] = low;
+        }
+      }
+    }
+    jobs = SegmentJobs(config_, frame, segments, classes, objects_mask, thresholds);
   } else {
     jobs.push_back({frame_rect, impl_->Select(0, 0, {}), cv::Mat()});
   }
   const auto t1 = Clock::now();
 
-  // 2. Matching.
-  std::vector<RawMatch> raw;
-  if (Status s = MatchJobs(*impl_, config_, *image, jobs, &raw, &result); !s.ok()) return s;
+  // 2. Matching. Matches below the threshold (regions with occluded
+  // segments) are kept apart for the occlusion re-scoring.
+  std::vector<RawMatch> raw, below;
+  auto split = [&](std::vector<RawMatch>* all) {
+    for (const RawMatch& r : *all)
+      (r.similarity >= config_.similarity_threshold ? raw : below).push_back(r);
+    all->clear();
+  };
+  std::vector<RawMatch> matched;
+  if (Status s = MatchJobs(*impl_, config_, *image, jobs, &matched, &result); !s.ok()) return s;
+  split(&matched);
   const auto t2 = Clock::now();
   Verify(frame, seg, raw, &result);
 
-  double ms_retry = 0;
-  // A track holds when its model is found on its segment, HS-verified;
-  // the other tracked segments are matched against the whole library.
-  if (result.tracked > 0) {
-    std::vector<const Segment*> lost;
-    std::vector<std::vector<int>> classes;
-    for (size_t k = 0; k < segments.size(); ++k) {
-      if (tracked_model[k] < 0) continue;
-      const std::string& name = impl_->models[static_cast<size_t>(tracked_model[k])]->name;
-      bool held = false;
-      for (const Detection& d : result.detections)
-        held = held || (d.segment_id == segments[k]->id && d.model == name &&
-                        d.source == DetectionSource::kLinemodHs);
-      if (held) continue;
-      lost.push_back(segments[k]);
-      classes.push_back(full_classes(*segments[k], {}));
-    }
-    result.tracks_lost = static_cast<int>(lost.size());
-    if (!lost.empty()) {
-      const auto t3 = Clock::now();
-      if (Status s = MatchJobs(*impl_, config_, *image,
-                               SegmentJobs(config_, frame, lost, classes, objects_mask), &raw, &result);
-          !s.ok())
-        return s;
-      ms_retry = Ms(t3, Clock::now());
-      result.detections.clear();
-      result.info.clear();
-      Verify(frame, seg, raw, &result);
-    }
-  }
-  // Occlusion: segments still without an HS-verified match, with nearer
-  // segments around them, are matched again lower and re-scored without the
-  // template features that fall on those segments (RecognizerConfig).
-  if (use_segments && config_.occlusion_slack > 0) {
-    const auto t4 = Clock::now();
-    const double low = std::max(0.01, config_.similarity_threshold - config_.occlusion_slack);
+  // 3b. Occlusion: a segment without an HS-verified match, with nearer
+  // segments around it: its low matches re-scored without the template
+  // features that fall on those segments (RecognizerConfig).
+  auto rescue = [&](const std::vector<size_t>& which) -> Status {
     std::vector<RawMatch> extra;
-    for (const Segment* sp : segments) {
-      const Segment& s = *sp;
+    for (size_t k : which) {
+      if (occluders[k].empty()) continue;
+      const Segment& s = *segments[k];
       bool verified = false;
       for (const Detection& d : result.detections)
         verified = verified || (d.segment_id == s.id && d.source == DetectionSource::kLinemodHs);
-      if (verified || s.bbox.area() <= 0) continue;
-      const int grow = std::max(s.bbox.width, s.bbox.height) / 2;
-      const cv::Rect around =
-          cv::Rect(s.bbox.x - grow, s.bbox.y - grow, s.bbox.width + 2 * grow, s.bbox.height + 2 * grow) &
-          frame_rect;
-      // Nearer: the other segment's centre is not behind this one's far side.
-      const double far = s.center_camera.z() + 0.5 * s.box.size.maxCoeff();
-      cv::Mat occluder;
-      for (const Segment& o : seg->segments) {
-        const cv::Rect r = o.bbox & around;
-        if (o.id == s.id || r.area() <= 0 || o.mask.size() != frame.color.size()) continue;
-        if (!(o.center_camera.z() > 0 && o.center_camera.z() < far)) continue;
-        if (occluder.empty()) occluder = cv::Mat::zeros(frame.color.size(), CV_8UC1);
-        cv::bitwise_or(occluder(r), o.mask(r), occluder(r));
-      }
-      if (occluder.empty() || cv::countNonZero(occluder(around)) == 0) continue;
+      if (verified) continue;
       ++result.occlusion_checked;
-      std::vector<RawMatch> candidates;
-      const int m = config_.region_margin_px;
-      const cv::Rect want =
-          cv::Rect(s.bbox.x - m, s.bbox.y - m, s.bbox.width + 2 * m, s.bbox.height + 2 * m) & frame_rect;
-      if (Status st = MatchRegion(*impl_, config_, *image, want, full_classes(s, {}), objects_mask,
-                                  low, &candidates, &result);
-          !st.ok())
-        return st;
       std::optional<li::QuantizedRegion> q;
-      for (RawMatch r : candidates) {
-        if (r.similarity >= config_.similarity_threshold) continue;  // the first pass has it
+      for (RawMatch r : below) {
+        if ((r.box & s.bbox).area() < 0.5 * std::min(r.box.area(), s.bbox.area())) continue;
         const ModelView& v =
             impl_->models[static_cast<size_t>(r.model)]->views[static_cast<size_t>(r.view)];
         if (!q) {
-          const cv::Rect qr = (around | want) & cv::Rect(0, 0, image->color.cols, image->color.rows);
+          const int grow = std::max(s.bbox.width, s.bbox.height);
+          const cv::Rect qr = cv::Rect(s.bbox.x - grow, s.bbox.y - grow, s.bbox.width + 2 * grow,
+                                       s.bbox.height + 2 * grow) &
+                              cv::Rect(0, 0, image->color.cols, image->color.rows);
           Result<li::QuantizedRegion> made =
               li::QuantizeRegion(*impl_->detector, *image, qr, objects_mask, config_.linemod.T[0]);
           if (!made.ok()) return made.status();
@@ -581,7 +573,7 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
           for (int dx = -reach; dx <= reach; dx += step) {
             double visible = 0;
             const cv::Point pos = r.box.tl() + cv::Point(dx, dy);
-            const double score = li::ScoreTemplates(*q, v.templates, pos, occluder, &visible);
+            const double score = li::ScoreTemplates(*q, v.templates, pos, occluders[k], &visible);
             if (visible >= config_.min_visible_features && score > best)
               best = score, best_visible = visible, best_pos = pos;
           }
@@ -594,13 +586,60 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
       }
     }
     if (!extra.empty()) {
-      result.occlusion_found = static_cast<int>(extra.size());
+      result.occlusion_found += static_cast<int>(extra.size());
       raw.insert(raw.end(), extra.begin(), extra.end());
       result.detections.clear();
       result.info.clear();
       Verify(frame, seg, raw, &result);
     }
+    return Status::Ok();
+  };
+  double ms_retry = 0;
+  if (use_segments && config_.occlusion_slack > 0) {
+    const auto t4 = Clock::now();
+    std::vector<size_t> all(segments.size());
+    for (size_t k = 0; k < all.size(); ++k) all[k] = k;
+    if (Status s = rescue(all); !s.ok()) return s;
     ms_retry += Ms(t4, Clock::now());
+  }
+
+  // A track holds when its model is found on its segment, HS-verified;
+  // the other tracked segments are matched against the whole library.
+  if (result.tracked > 0) {
+    std::vector<const Segment*> lost;
+    std::vector<size_t> lost_k;
+    std::vector<std::vector<int>> classes;
+    std::vector<double> lost_thresholds;
+    for (size_t k = 0; k < segments.size(); ++k) {
+      if (tracked_model[k] < 0) continue;
+      const std::string& name = impl_->models[static_cast<size_t>(tracked_model[k])]->name;
+      bool held = false;
+      for (const Detection& d : result.detections)
+        held = held || (d.segment_id == segments[k]->id && d.model == name &&
+                        d.source == DetectionSource::kLinemodHs);
+      if (held) continue;
+      lost.push_back(segments[k]);
+      lost_k.push_back(k);
+      classes.push_back(full_classes(*segments[k], {}));
+      lost_thresholds.push_back(thresholds[k]);
+    }
+    result.tracks_lost = static_cast<int>(lost.size());
+    if (!lost.empty()) {
+      const auto t3 = Clock::now();
+      if (Status s = MatchJobs(*impl_, config_, *image,
+                               SegmentJobs(config_, frame, lost, classes, objects_mask, lost_thresholds),
+                               &matched, &result);
+          !s.ok())
+        return s;
+      split(&matched);
+      result.detections.clear();
+      result.info.clear();
+      Verify(frame, seg, raw, &result);
+      if (config_.occlusion_slack > 0) {
+        if (Status s = rescue(lost_k); !s.ok()) return s;
+      }
+      ms_retry += Ms(t3, Clock::now());
+    }
   }
   result.ms_prepare = Ms(t0, t1);
   result.ms_match = Ms(t1, t2) + ms_retry;
