@@ -262,6 +262,13 @@ writer(K) :-
                        ("stock mqi", sport, spw)]
             if echo:
                 servers.append(("echo (no server work)", eport, "echo"))
+            def now(daemon):
+                c = Client(daemon.port, daemon.password)
+                r = c.call("run(now(N), -1).\n")
+                c.call("close.\n")
+                return json.loads(r)["args"][0][0][0]["args"][1]
+
+            n0, t0 = now(d), time.time()
             for kind in kinds:
                 for clients in counts:
                     for name, port, pw in servers:
@@ -272,6 +279,10 @@ writer(K) :-
                                                 kind == "swiplserver")
                         print(f"| {name} | {kind} | {clients} | {p50:.0f} | {p99:.0f} | "
                               f"{qps:.0f} |", flush=True)
+            if a.rate > 0:
+                n1, t1 = now(d), time.time()
+                print(f"\nscenekbd committed {n1 - n0} steps during the rows "
+                      f"({(n1 - n0) / (t1 - t0):.1f} per second)")
         finally:
             d.stop()
             dn.stop()

@@ -2,13 +2,17 @@
 // Query Interface (MQI protocol 1.0, as library(mqi)), so stock MQI clients
 // (Python swiplserver, ...) query the live KB (module scene) unchanged.
 //
-// One Asio thread does all socket I/O, framing and protocol state; goals run
-// in a bounded pool of SWI-Prolog thread engines (plus one dedicated engine
-// per admin connection, like stock MQI's goal thread), so the Asio thread
-// never waits for Prolog. Roles (each with its own password):
+// One Asio thread does the socket reads, framing and protocol state; goals
+// run in a bounded pool of SWI-Prolog thread engines (plus one dedicated
+// engine per admin connection, like stock MQI's goal thread), so the Asio
+// thread never waits for Prolog. An engine writes its reply to the socket
+// itself (non-blocking; the Asio thread takes over what does not fit). The
+// reply of a run/2 goal proven pure is kept until the KB next changes and
+// a repeated query is answered on the Asio thread (answer_cache below).
+// Roles (each with its own password):
 //   read  - sandboxed (library(sandbox) safe_goal/1 plus a write policy: no
-//           assert/retract/flags/global variables/...), each query inside
-//           snapshot/1 so it sees one KB generation;
+//           assert/retract/flags/global variables/...), each query's answers
+//           from one committed step (scene:isolated_findall/3);
 //   write - as read, plus scene:record_executed/3 and scene:load_rules/1,
 //           each query inside transaction/1;
 //   admin - unrestricted, like stock library(mqi) (off unless a password).
