@@ -126,7 +126,8 @@ bool BoxFromDepth(const Detection& d, const cv::Rect& rect, const Frame& frame,
   // the measured width by the rim. With a mask, a masked pixel without depth
   // takes the depth of the nearest masked pixel with depth in its row (the
   // mask says the object is there; the rim lies at about the depth next to
-  // it). Without a mask the image box also holds background: no filling.
+  // it), if that pixel is at most 3 steps away in the same run of mask
+  // pixels. Without a mask the image box also holds background: no filling.
   std::vector<std::pair<int, double>> row;
   std::vector<size_t> next_valid;
   for (int v = rect.y; v < rect.y + rect.height; v += stride) {
@@ -148,9 +149,20 @@ bool BoxFromDepth(const Detection& d, const cv::Rect& rect, const Frame& frame,
       if (std::isfinite(z)) {
         prev = i;
       } else if (fill) {
+        // Only from the same run of mask pixels, a few pixels away: across
+        // a gap (something nearer occludes the object there) or farther on,
+        // the depth is another surface's.
+        auto usable = [&](size_t j) {
+          constexpr int kMaxFillSteps = 1;
+          if (j == none) return false;
+          const size_t a = std::min(i, j), b = std::max(i, j);
+          return b - a <= kMaxFillSteps &&
+                 row[b].first - row[a].first == static_cast<int>(b - a) * stride;
+        };
         const size_t r = next_valid[i];
-        size_t best = prev;
-        if (r != none && (prev == none || r - i < i - prev)) best = r;
+        size_t best = none;
+        if (usable(prev)) best = prev;
+        if (usable(r) && (best == none || r - i < i - prev)) best = r;
         if (best != none) z = row[best].second;
       }
       if (!std::isfinite(z)) continue;
@@ -692,7 +704,6 @@ Status WorldModel::Update(const WorldModelInput& in) {
     });
     std::vector<double> xmin(idx.size());
     for (size_t k = 0; k < idx.size(); ++k) xmin[k] = groups[idx[k]].box.min().x();
-    const double tol_xy = config_.relations.tol_xy, tol_z = config_.relations.tol_z;
     for (size_t k = 0; k < idx.size(); ++k) {
       const Box3& a = groups[idx[k]].box;
       const double bottom = a.bottom();
@@ -703,8 +714,10 @@ Status WorldModel::Update(const WorldModelInput& in) {
         if (j == k) continue;
         const Box3& b = groups[idx[j]].box;
         const Eigen::Vector2d ov = FootprintOverlap(a, b);
-        if (ov.x() > tol_xy && ov.y() > tol_xy && b.top() <= bottom + tol_z &&
-            b.center.z() < a.center.z()) {
+        // Every region under it counts, however little its footprint
+        // overlaps, also one reaching above its bottom (then it rests
+        // there already: gap <= 0, nothing to complete).
+        if (ov.x() > 0 && ov.y() > 0 && b.center.z() < a.center.z()) {
           surface = std::max(surface, b.top());
         }
       }

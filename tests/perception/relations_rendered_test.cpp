@@ -383,6 +383,7 @@ SceneResult Evaluate(const WorldModel& wm, const Renderer& renderer, const Scene
     std::printf("%s [%s]\n", scene.name.c_str(), pipeline);
     for (size_t i = 0; i < believed.size(); ++i) {
       show("believed", ids[i], ToWorld(believed[i]->reported_box, wm.world_T_support()));
+      show("  (smoothed)", ids[i], ToWorld(believed[i]->box, wm.world_T_support()));
     }
     for (size_t k = 0; k < truth.size(); ++k) {
       show(fmt::format("truth {} {} {}", truth[k].color, truth[k].kind, scene.objects[k].on).c_str(),
@@ -609,11 +610,12 @@ void RunScenario(bool ground) {
   // Asserted: the paper's figures on both paths, except the exceptions
   // below (each printed as BELOW PAPER; see the report of issue 5 for every
   // case and its cause).
+  //  - tabletop, segmenter: a 3-level stack whose middle block is not
+  //    segmented (its two support levels are 6 cm apart; on recall, one
+  //    believed object on_table too many, and the base and top then near)
+  //    and a cylinder base merged with the box on it.
   std::map<std::string, PaperFigure> masks_floor = paper, segmenter_floor = paper;
-  if (ground) {
-    segmenter_floor["near"].recall = 0.96;
-  } else {
-    masks_floor["stable"].precision = 0.92;
+  if (!ground) {
     segmenter_floor["near"].precision = 0.97;
     segmenter_floor["on"].recall = 0.91;
     segmenter_floor["on_support"].recall = 0.99;

@@ -133,12 +133,15 @@ struct WorldModelConfig {
   SourceMask shape_sources{true, true, true};
   SourceMask material_sources{true, true, true};
 
-  // Geometry smoothing and fact quantisation.
+  // Geometry smoothing and fact quantisation. Relations are computed on the
+  // reported boxes, so the quantum and hysteresis bound their error: 2 mm
+  // each (5 / 4 mm before) keep an edge within ~3 mm of the smoothed box,
+  // below the margins that decide on, near and stability for 3-5 cm objects.
   double smoothing_alpha_min = 0.1;
-  double position_quantum = 0.005;     // m (support frame, then world)
-  double position_hysteresis = 0.004;  // m
-  double size_quantum = 0.005;
-  double size_hysteresis = 0.004;
+  double position_quantum = 0.002;     // m (support frame, then world)
+  double position_hysteresis = 0.002;  // m
+  double size_quantum = 0.002;
+  double size_hysteresis = 0.002;
   double world_position_quantum = 0.001;  // position/4 after the rigid transform
   double confidence_quantum = 0.05;
 
