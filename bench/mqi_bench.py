@@ -47,6 +47,9 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "..", "tests", "integration"))
 from scenekb_daemon import ScenekbDaemon  # noqa: E402
 
+# The stock Python client ships with swi-prolog (Debian: /usr/lib/swi-prolog/lib).
+sys.path.append(os.path.join(os.environ.get("SWIPL_HOME", "/usr/lib/swi-prolog"), "lib"))
+
 N = 100
 QUICKACK = getattr(socket, "TCP_QUICKACK", 12)
 
@@ -140,7 +143,7 @@ def run(port, password, clients, seconds, use_swiplserver=False):
     start.set()
     lat = []
     for _ in ps:
-        lat.extend(out.get())
+        lat.extend(out.get(timeout=seconds + 60))  # a client that died raises queue.Empty
     wall = time.time() - t0
     for p in ps:
         p.join()
