@@ -134,7 +134,8 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
         track_of[k] = &tracks_[static_cast<size_t>(best)];
         const Track& t = *track_of[k];
         if (t.model.empty()) {
-          if (step - t.last_full < config_.unmatched_every) hints.push_back({segments[k].id, "", true});
+          // Skipped, or matched again as left unverified before.
+          hints.push_back({segments[k].id, "", step - t.last_full < config_.unmatched_every});
         } else if (step - t.last_full < config_.full_library_every) {
           hints.push_back({segments[k].id, t.model, false});
         }
@@ -164,15 +165,15 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
       std::string hinted;
       bool skipped = false;
       for (const SegmentTrack& h : hints)
-        if (h.segment_id == segments[k].id) hinted = h.model, skipped = h.skip;
+        if (h.segment_id == segments[k].id && (h.skip || !h.model.empty()))
+          hinted = h.model, skipped = h.skip;
       if (!best) {
-        // Nothing verified: remembered, so the next frame(s) may skip it.
-        if (config_.unmatched_every > 1) {
-          Track t;
-          t.position_world = SegmentWorldCenter(frame, segments[k]);
-          t.last_full = skipped ? track_of[k]->last_full : step;
-          next.push_back(std::move(t));
-        }
+        // Nothing verified: remembered, so the next frame(s) may skip it,
+        // and the recognizer may look for it occluded.
+        Track t;
+        t.position_world = SegmentWorldCenter(frame, segments[k]);
+        t.last_full = skipped ? track_of[k]->last_full : step;
+        next.push_back(std::move(t));
         continue;
       }
       bool held = false;  // the hinted model held: the library was skipped

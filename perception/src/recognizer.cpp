@@ -439,6 +439,7 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
   cv::Mat objects_mask;            // where features count (empty: everywhere)
   std::vector<cv::Mat> occluders;  // per entry of `segments`: nearer segments' pixels (or empty)
   std::vector<double> thresholds;  // per entry of `segments`
+  std::vector<char> occlusion_candidate;  // per entry of `segments`
   const double low = std::max(0.01, config_.similarity_threshold - config_.occlusion_slack);
   auto full_classes = [&](const Segment& s, const std::vector<int>& only) {
     const double depth = s.center_camera.z() > 0 ? s.center_camera.z() : 0.0;
@@ -448,10 +449,11 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
     std::vector<std::vector<int>> classes;
     for (const Segment& s : seg->segments) {
       int model = -1;
-      bool skip = false;
+      bool skip = false, unverified = false;
       for (const SegmentTrack& t : tracks) {
         if (t.segment_id != s.id) continue;
         skip = skip || t.skip;
+        unverified = unverified || (!t.skip && t.model.empty());
         for (size_t m = 0; m < impl_->models.size(); ++m)
           if (impl_->models[m]->name == t.model) model = static_cast<int>(m);
       }
@@ -463,6 +465,9 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
       if (c.empty()) model = -1;  // no view of the tracked model at this scale
       if (model < 0) c = full_classes(s, {});
       segments.push_back(&s);
+      // Matched lower when occluded (below): only what was left unverified
+      // before, or the one model of a track (cheap).
+      occlusion_candidate.push_back(unverified || model >= 0);
       occluders.emplace_back();
       thresholds.push_back(config_.similarity_threshold);
       tracked_model.push_back(model);
@@ -497,6 +502,7 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
     // segment are matched lower; those matches are only re-scored.
     if (config_.occlusion_slack > 0) {
       for (size_t k = 0; k < segments.size(); ++k) {
+        if (!occlusion_candidate[k]) continue;
         const Segment& s = *segments[k];
         const int grow = std::max(s.bbox.width, s.bbox.height) / 2;
         const cv::Rect around = cv::Rect(s.bbox.x - grow, s.bbox.y - grow, s.bbox.width + 2 * grow,

@@ -243,7 +243,8 @@ TEST_F(RecognizerTest, TrackHoldsOrFallsBackToTheWholeLibrary) {
 // back edge hidden). The block's own templates, trained on the block alone,
 // stay below the 90 % tabletop threshold; re-scored without the features
 // that fall on the cube (the nearer segment), the block is found and
-// HS-verified in more frames. Truth segments from the renderer.
+// HS-verified in more frames. Truth segments from the renderer; the block is
+// passed as left unverified before (what makes it an occlusion candidate).
 TEST(RecognizerOcclusionTest, BlockUnderACubeIsFoundWithoutTheCubesFeatures) {
   const std::string block =
       R"({"id": "m", "kind": "box", "size": [0.12, 0.08, 0.04], "color": "yellow"})";
@@ -271,7 +272,11 @@ TEST(RecognizerOcclusionTest, BlockUnderACubeIsFoundWithoutTheCubesFeatures) {
     for (int i = 0; i < (*renderer)->frame_count(); ++i) {
       sp::RenderedFrame rf = (*renderer)->Render(i);
       sp::SegmentationResult seg = TruthSegments(rf);
-      auto r = rec.Recognize(rf.frame, &seg);
+      // The block was left unverified before (as the pipeline tells it).
+      std::vector<sp::SegmentTrack> tracks;
+      for (const sp::ObjectTruth& o : rf.truth.objects)
+        if (o.id == "block") tracks.push_back({o.label, "", false});
+      auto r = rec.Recognize(rf.frame, &seg, tracks);
       ASSERT_TRUE(r.ok());
       kept += with ? r->occlusion_found : 0;
       for (const sp::ObjectTruth& o : rf.truth.objects) {

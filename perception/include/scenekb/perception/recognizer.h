@@ -56,11 +56,15 @@ struct RecognizerConfig {
   // and an object split into several segments still shows all its parts.
   bool mask_features = true;
   int mask_dilation_px = 12;
-  // Occlusion. A segment left without an HS-verified match that has nearer
-  // segments around it (an object standing on it or in front of it) is
-  // matched again at similarity_threshold - occlusion_slack, and each of
-  // those matches is re-scored as cv::linemod scores it but without the
-  // template features that fall on the nearer segments. A re-scored
+  // Occlusion. A segment with nearer segments around it (an object standing
+  // on it or in front of it) that was left without an HS-verified match
+  // before (a SegmentTrack without model), or is tracked (then only its
+  // track's model is tried), is matched at similarity_threshold -
+  // occlusion_slack; if it ends without an HS-verified match, its matches
+  // below the threshold are re-scored as cv::linemod scores them but without
+  // the template features that fall on the nearer segments. (Segments seen
+  // for the first time are matched at the threshold: lowering it for every
+  // occluded segment costs a quarter of the recognition time.) A re-scored
   // similarity at or above the threshold, with at least
   // min_visible_features of the features counted, is kept as the match's
   // similarity, and only if the H-S histogram verifies it (shape evidence
@@ -117,6 +121,8 @@ struct SegmentTrack {
   std::string model;  // ObjectModel::name
   // Not matched at all this frame (the pipeline's choice for a segment the
   // whole library left unverified last frame; it is matched again later).
+  // An empty model without skip: left unverified before (see
+  // RecognizerConfig::occlusion_slack); matched against the whole library.
   bool skip = false;
 };
 
