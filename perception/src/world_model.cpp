@@ -113,9 +113,12 @@ double Hysteresis(double value, double reported, bool first, double quantum, dou
 
 // Robust box of the depth points under a detection's mask (or image box),
 // in the model frame. False when too few points.
+// With `second_T_camera` and `second`, the same points are also measured in
+// a second frame (one pass over the mask serves both boxes).
 bool BoxFromDepth(const Detection& d, const cv::Rect& rect, const Frame& frame,
                   const Eigen::Isometry3d& model_T_camera, const WorldModelConfig& config,
-                  Box3* out) {
+                  Box3* out, const Eigen::Isometry3d* second_T_camera = nullptr,
+                  Box3* second = nullptr) {
   if (frame.depth.empty() || rect.empty()) return false;
   const int stride = std::max(1, config.depth_box_stride);
   std::vector<Eigen::Vector3d> cam;
@@ -126,8 +129,7 @@ bool BoxFromDepth(const Detection& d, const cv::Rect& rect, const Frame& frame,
   // the measured width by the rim. With a mask, a masked pixel without depth
   // takes the depth of the nearest masked pixel with depth in its row (the
   // mask says the object is there; the rim lies at about the depth next to
-  // it), if that pixel is at most 3 steps away in the same run of mask
-  // pixels. Without a mask the image box also holds background: no filling.
+  // it), if that pixel is the next one in the same run of mask pixels. Without a mask the image box also holds background: no filling.
   std::vector<std::pair<int, double>> row;
   std::vector<size_t> next_valid;
   for (int v = rect.y; v < rect.y + rect.height; v += stride) {
@@ -173,25 +175,36 @@ bool BoxFromDepth(const Detection& d, const cv::Rect& rect, const Frame& frame,
   if (cam.size() < 10) return false;
   // Without a mask the image box also shows what lies behind the object:
   // keep the points near the median depth.
-  std::vector<double> sorted = zs;
-  std::nth_element(sorted.begin(), sorted.begin() + sorted.size() / 2, sorted.end());
-  const double median = sorted[sorted.size() / 2];
-  std::array<std::vector<double>, 3> axes;
-  for (size_t i = 0; i < cam.size(); ++i) {
-    if (d.mask.empty() && std::abs(zs[i] - median) > 0.15) continue;
-    const Eigen::Vector3d p = model_T_camera * cam[i];
-    for (int k = 0; k < 3; ++k) axes[k].push_back(p[k]);
+  if (d.mask.empty()) {
+    std::vector<double> sorted = zs;
+    std::nth_element(sorted.begin(), sorted.begin() + sorted.size() / 2, sorted.end());
+    const double median = sorted[sorted.size() / 2];
+    size_t w = 0;
+    for (size_t i = 0; i < cam.size(); ++i) {
+      if (std::abs(zs[i] - median) <= 0.15) cam[w++] = cam[i];
+    }
+    cam.resize(w);
   }
-  if (axes[0].size() < 10) return false;
+  if (cam.size() < 10) return false;
   const double q = config.depth_box_quantile;
-  for (int k = 0; k < 3; ++k) {
-    auto& a = axes[k];
-    std::sort(a.begin(), a.end());
-    const double lo = a[static_cast<size_t>(q * (a.size() - 1))];
-    const double hi = a[static_cast<size_t>((1 - q) * (a.size() - 1))];
-    out->center[k] = (lo + hi) / 2;
-    out->size[k] = hi - lo;
-  }
+  std::array<std::vector<double>, 3> axes;
+  auto measure = [&](const Eigen::Isometry3d& t, Box3* box) {
+    for (auto& a : axes) a.clear();
+    for (const Eigen::Vector3d& c : cam) {
+      const Eigen::Vector3d p = t * c;
+      for (int k = 0; k < 3; ++k) axes[k].push_back(p[k]);
+    }
+    for (int k = 0; k < 3; ++k) {
+      auto& a = axes[k];
+      std::sort(a.begin(), a.end());
+      const double lo = a[static_cast<size_t>(q * (a.size() - 1))];
+      const double hi = a[static_cast<size_t>((1 - q) * (a.size() - 1))];
+      box->center[k] = (lo + hi) / 2;
+      box->size[k] = hi - lo;
+    }
+  };
+  measure(model_T_camera, out);
+  if (second_T_camera && second) measure(*second_T_camera, second);
   return true;
 }
 
@@ -531,8 +544,10 @@ Status WorldModel::Update(const WorldModelInput& in) {
       // frame instead.
       const Eigen::Matrix3d r = model_T_frame_support.rotation();
       const bool turned = std::abs(r(0, 1)) > std::sin(config_.rebox_min_angle_rad);
+      Box3 visible;  // the same points in the frame's support frame
       if (!(turned && !joins_by_id && !p.det->mask.empty() &&
-            BoxFromDepth(*p.det, rect, frame, model_T_camera, config_, &p.box))) {
+            BoxFromDepth(*p.det, rect, frame, model_T_camera, config_, &p.box,
+                         in.support ? &in.support->support_T_camera : nullptr, &visible))) {
         p.box = TransformBox(p.det->box, model_T_frame_support);
       } else if (in.support) {
         // The re-measured box holds only the visible points; the detection's
@@ -541,8 +556,7 @@ Status WorldModel::Update(const WorldModelInput& in) {
         // that: measure the same visible points in the frame's support
         // frame, and add what the detection's box adds to them, per side, as
         // it shows in the model frame (the hulls of both turned alike).
-        Box3 visible;
-        if (BoxFromDepth(*p.det, rect, frame, in.support->support_T_camera, config_, &visible)) {
+        {
           const Box3 known = TransformBox(p.det->box, model_T_frame_support);
           const Box3 seen = TransformBox(visible, model_T_frame_support);
           const Eigen::Vector3d lo =
