@@ -1,9 +1,14 @@
 // Relations on rendered scenes (paper §4.1/§4.2, Tables 2 and 4): scene
-// descriptions are generated with a seeded RNG (20 with `on` stacks, 20 with
-// `near` pairs, 20 with no pairwise relation; half tabletop, half ground),
+// descriptions are generated with a seeded RNG (per scenario, tabletop and
+// ground: 20 with `on` stacks, 20 with `near` pairs, 20 with no pairwise
+// relation),
 // rendered with sensor noise, segmented by the real Segmenter, anchored by
 // the WorldModel (segmentation detections only) and compared with the
 // renderer's truth relations (computed from the true geometry).
+// Debugging: SCENEKB_DEBUG_MISSES=1 prints every FP/FN and missed object,
+// SCENEKB_DEBUG_SCENE=name[,..] the boxes, SCENEKB_ONLY_SCENES=name[,..]
+// runs only those, SCENEKB_DUMP_SCENES=DIR writes the scene JSON (for
+// scenekb-render / scenekb-segment --trace --png).
 //
 // Plus a moving camera over ten objects with detections synthesized from
 // the renderer's truth (random misses, wrong types/colors at lower
@@ -610,10 +615,11 @@ void RunScenario(bool ground) {
   // Asserted: the paper's figures on both paths, except the exceptions
   // below (each printed as BELOW PAPER; see the report of issue 5 for every
   // case and its cause).
-  //  - tabletop, segmenter: a 3-level stack whose middle block is not
-  //    segmented (its two support levels are 6 cm apart; on recall, one
-  //    believed object on_table too many, and the base and top then near)
-  //    and a cylinder base merged with the box on it.
+  //  - tabletop, segmenter path (not yet found out why): tabletop_on_0, a
+  //    3-level stack whose middle block is not believed (2 on FN; the base
+  //    and the top are then near, 2 near FP, and the top is on_table), and
+  //    tabletop_on_13, a cylinder base that ends in one object with the box
+  //    on it (1 on FN, 1 stable FN, on_table 1 FP / 1 FN).
   std::map<std::string, PaperFigure> masks_floor = paper, segmenter_floor = paper;
   if (!ground) {
     segmenter_floor["near"].precision = 0.97;
