@@ -556,16 +556,44 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
         verified = verified || (d.segment_id == s.id && d.source == DetectionSource::kLinemodHs);
       if (verified) continue;
       ++result.occlusion_checked;
-      std::optional<li::QuantizedRegion> q;
-      for (RawMatch r : below) {
+      // Candidates: the best 8 matches per model on the segment whose
+      // template has some (3 %) of its features on the occluders.
+      std::vector<RawMatch> candidates;
+      std::map<int, int> per_model;
+      std::vector<RawMatch> sorted = below;
+      std::stable_sort(sorted.begin(), sorted.end(), [](const RawMatch& a, const RawMatch& b) {
+        return a.similarity > b.similarity;
+      });
+      cv::Rect need;
+      for (const RawMatch& r : sorted) {
         if ((r.box & s.bbox).area() < 0.5 * std::min(r.box.area(), s.bbox.area())) continue;
+        if (per_model[r.model] >= 8) continue;
+        const ModelView& v =
+            impl_->models[static_cast<size_t>(r.model)]->views[static_cast<size_t>(r.view)];
+        double visible = 1;
+        int counted = 0, total = 0;
+        for (size_t t = 0; t < v.templates.size() && t < 2; ++t) {
+          for (const cv::linemod::Feature& f : v.templates[t].features) {
+            const cv::Point p = r.box.tl() + cv::Point(f.x, f.y);
+            ++total;
+            counted += !(p.x >= 0 && p.y >= 0 && p.x < occluders[k].cols && p.y < occluders[k].rows &&
+                         occluders[k].at<uint8_t>(p.y, p.x));
+          }
+        }
+        if (total > 0) visible = static_cast<double>(counted) / total;
+        if (visible > 0.97) continue;
+        ++per_model[r.model];
+        candidates.push_back(r);
+        need |= cv::Rect(r.box.x - 2 * config_.linemod.T[0], r.box.y - 2 * config_.linemod.T[0],
+                         v.width() + 4 * config_.linemod.T[0], v.height() + 4 * config_.linemod.T[0]);
+      }
+      if (candidates.empty()) continue;
+      std::optional<li::QuantizedRegion> q;
+      for (RawMatch r : candidates) {
         const ModelView& v =
             impl_->models[static_cast<size_t>(r.model)]->views[static_cast<size_t>(r.view)];
         if (!q) {
-          const int grow = std::max(s.bbox.width, s.bbox.height);
-          const cv::Rect qr = cv::Rect(s.bbox.x - grow, s.bbox.y - grow, s.bbox.width + 2 * grow,
-                                       s.bbox.height + 2 * grow) &
-                              cv::Rect(0, 0, image->color.cols, image->color.rows);
+          const cv::Rect qr = need & cv::Rect(0, 0, image->color.cols, image->color.rows);
           Result<li::QuantizedRegion> made =
               li::QuantizeRegion(*impl_->detector, *image, qr, objects_mask, config_.linemod.T[0]);
           if (!made.ok()) return made.status();
