@@ -62,6 +62,51 @@ def client(port, password, stop, ready, out):
     out.put(lat)
 
 
+def run_cxx(source, n_clients, models, extra, rate, seconds):
+    """Perception paced at `rate` frames/s while bench/mqi_load_bench (C++,
+    one thread per connection) queries for `seconds` from the start: whether
+    perception keeps its rate under the load, and the query latency during it."""
+    import json
+    args = ["--source", source, "--rate", str(rate)] + extra
+    if models:
+        args += ["--models", models, "--no-learn"]
+    with ScenekbDaemon(args=args, startup_timeout=60) as d:
+        load = None
+        if n_clients:
+            load = subprocess.run([binary("bench/mqi_load_bench"), "--port", str(d.port),
+                                   "--password", d.password, "--clients", str(n_clients),
+                                   "--seconds", str(seconds), "--json"],
+                                  capture_output=True, text=True, timeout=seconds + 120)
+            if load.returncode != 0:
+                sys.exit(f"mqi_load_bench failed: {load.stderr}")
+        deadline = time.time() + 600
+        m = None
+        while time.time() < deadline:
+            m = SUMMARY.search(d.log())
+            if m:
+                break
+            time.sleep(0.05)
+        if not m:
+            sys.exit(f"no summary line from scenekbd:\n{d.log()}")
+    frames, skipped, fps, perc_ms, commit_ms = m.groups()
+    return int(frames), float(fps), float(perc_ms), json.loads(load.stdout) if load else None
+
+
+def bench_cxx(name, source, args, models=None):
+    models = models or args.models
+    print(f"== {name}: {source}, paced at {args.rate} frames/s, C++ clients "
+          f"(mqi_load_bench) for {args.load_seconds} s from the start")
+    for n in sorted({0, args.clients}):
+        for _ in range(args.repeat):
+            f, fps, pm, q = run_cxx(source, n, models, args.daemon_args.split(), args.rate,
+                                    args.load_seconds)
+            line = f"  clients={n}: {f} frames, {fps:.1f} frames/s, {pm:.1f} ms perception per frame"
+            if q:
+                line += (f"; {q['queries']} queries, {q['qps']:.0f} q/s, p50 {q['p50_us']:.0f} us, "
+                         f"p99 {q['p99_us']:.0f} us")
+            print(line, flush=True)
+
+
 def run(source, n_clients, models, extra):
     args = ["--source", source, "--rate", "0"] + extra  # not --quiet: the summary is info
     if models:
@@ -135,6 +180,11 @@ def main():
     ap.add_argument("--daemon-args", default="",
                     help="extra scenekbd arguments, e.g. '--perception-nice 0'")
     ap.add_argument("--no-real", action="store_true", help="skip the real mOSD replay")
+    ap.add_argument("--cxx-clients", action="store_true",
+                    help="C++ load generator instead of swiplserver clients; perception paced "
+                         "at --rate, queries for --load-seconds from the start")
+    ap.add_argument("--rate", type=float, default=30.0, help="with --cxx-clients")
+    ap.add_argument("--load-seconds", type=float, default=4.0, help="with --cxx-clients")
     ap.add_argument("--repeat", type=int, default=1)
     ap.add_argument("--passes", type=int, default=4,
                     help="join the rendered frames N times; repeat each mOSD capture N times")
@@ -142,7 +192,7 @@ def main():
     args = ap.parse_args()
     print(f"cores: {os.cpu_count()}, load avg: {os.getloadavg()}")
     if args.source:
-        bench("source", args.source, args)
+        (bench_cxx if args.cxx_clients else bench)("source", args.source, args)
         return
     work = tempfile.mkdtemp(prefix="scenekb_pipeline_bench_")
     try:
@@ -155,7 +205,8 @@ def main():
             n = join_tum([(out, 10.0 * k) for k in range(args.passes)], joined)
             print(f"(rendered frames joined {args.passes} times: {n} frames)")
             out = joined
-        bench(f"rendered 640x480 {os.path.basename(args.scene)}", f"tum:{out}", args)
+        (bench_cxx if args.cxx_clients else bench)(
+            f"rendered 640x480 {os.path.basename(args.scene)}", f"tum:{out}", args)
     finally:
         shutil.rmtree(work, ignore_errors=True)
     data = os.environ.get("SCENEKB_DATA", "/work/shared/data")
@@ -177,8 +228,9 @@ def main():
                                os.path.join(frames, f"{i * 100 + k:05d}_{f}"))
             print(f"  (each capture repeated {max(1, args.passes)} times: "
                   f"{len(os.listdir(frames))} frames)")
-            bench("real mOSD learn PCDs, models of the labelled objects", f"pcd:{frames}", args,
-                  models=lib)
+            (bench_cxx if args.cxx_clients else bench)(
+                "real mOSD learn PCDs, models of the labelled objects", f"pcd:{frames}", args,
+                models=lib)
         finally:
             shutil.rmtree(work, ignore_errors=True)
     else:
