@@ -36,7 +36,6 @@ import argparse
 import json
 import multiprocessing as mp
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -46,12 +45,12 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "..", "tests", "integration"))
 from scenekb_daemon import ScenekbDaemon  # noqa: E402
+from raw_mqi import RawMqi  # noqa: E402
 
 # The stock Python client ships with swi-prolog (Debian: /usr/lib/swi-prolog/lib).
 sys.path.append(os.path.join(os.environ.get("SWIPL_HOME", "/usr/lib/swi-prolog"), "lib"))
 
 N = 100
-QUICKACK = getattr(socket, "TCP_QUICKACK", 12)
 
 
 def facts(step=None):
@@ -62,39 +61,7 @@ def facts(step=None):
     return fs
 
 
-class Client:
-    def __init__(self, port, password):
-        for attempt in range(50):  # stock MQI's listen backlog is 5
-            try:
-                self.s = socket.create_connection(("127.0.0.1", port))
-                break
-            except ConnectionRefusedError:
-                time.sleep(0.05 * (attempt + 1))
-        else:
-            raise ConnectionError(f"cannot connect to port {port}")
-        self.s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self.buf = b""
-        self.call(password + ".\n")
-
-    def call(self, text):
-        body = text.encode()
-        self.s.sendall(f"{len(body)}.\n".encode() + body)
-        while True:
-            data = self.buf.lstrip(b".")
-            nl = data.find(b"\n")
-            if nl >= 0:
-                n = int(data[:nl].rstrip(b"."))
-                if len(data) - nl - 1 >= n:
-                    msg = data[nl + 1:nl + 1 + n]
-                    self.buf = data[nl + 1 + n:]
-                    return msg
-            # Stock MQI writes a reply's header and body separately; ACK at
-            # once so its Nagle does not hold the body for our delayed ACK.
-            self.s.setsockopt(socket.IPPROTO_TCP, QUICKACK, 1)
-            chunk = self.s.recv(65536)
-            if not chunk:
-                raise ConnectionError("closed")
-            self.buf += chunk
+Client = RawMqi  # one connection; .call(text) -> reply bytes
 
 
 def _client_proc(port, password, seconds, use_swiplserver, start, out):

@@ -62,6 +62,17 @@ def client(port, password, stop, ready, out):
     out.put(lat)
 
 
+def wait_summary(d, timeout=600):
+    """The daemon's perception summary line (a match of SUMMARY), or None."""
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        m = SUMMARY.search(d.log())
+        if m:
+            return m
+        time.sleep(0.05)
+    return None
+
+
 def run_cxx(source, n_clients, models, extra, rate, seconds):
     """Perception paced at `rate` frames/s while bench/mqi_load_bench (C++,
     one thread per connection) queries for `seconds` from the start: whether
@@ -79,13 +90,7 @@ def run_cxx(source, n_clients, models, extra, rate, seconds):
                                   capture_output=True, text=True, timeout=seconds + 120)
             if load.returncode != 0:
                 sys.exit(f"mqi_load_bench failed: {load.stderr}")
-        deadline = time.time() + 600
-        m = None
-        while time.time() < deadline:
-            m = SUMMARY.search(d.log())
-            if m:
-                break
-            time.sleep(0.05)
+        m = wait_summary(d)
         if not m:
             sys.exit(f"no summary line from scenekbd:\n{d.log()}")
     frames, skipped, fps, perc_ms, commit_ms = m.groups()
@@ -119,13 +124,7 @@ def run(source, n_clients, models, extra):
                  for _ in range(n_clients)]
         for p in procs:
             p.start()
-        deadline = time.time() + 600
-        m = None
-        while time.time() < deadline:
-            m = SUMMARY.search(d.log())
-            if m:
-                break
-            time.sleep(0.05)
+        m = wait_summary(d)
         stop.set()
         lats = [x for _ in procs for x in out.get()]
         for p in procs:

@@ -19,44 +19,28 @@ the KB changes) never serves a stale or impure answer.
 """
 import json
 import os
-import socket
 import sys
 import tempfile
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from scenekb_daemon import ScenekbDaemon  # noqa: E402
+from raw_mqi import RawMqi  # noqa: E402
 
 STEPS = 150
 RATE_HZ = 50  # 3 s of commits
 
 
-class Raw:
-    """A minimal MQI client: exact command texts, replies as parsed JSON."""
+class Raw(RawMqi):
+    """Exact command texts, replies as parsed JSON."""
 
     def __init__(self, port, password):
-        self.s = socket.create_connection(("127.0.0.1", port), timeout=10)
-        self.s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self.buf = b""
-        r = self.call(password + ".\n")
+        super().__init__(port, password, timeout=10)
+        r = self.auth_reply  # parsed by call() below
         assert r["functor"] == "true", r
 
     def call(self, text):
-        body = text.encode()
-        self.s.sendall(f"{len(body)}.\n".encode() + body)
-        while True:
-            data = self.buf.lstrip(b".")
-            nl = data.find(b"\n")
-            if nl >= 0:
-                n = int(data[:nl].rstrip(b"."))
-                if len(data) - nl - 1 >= n:
-                    msg = data[nl + 1:nl + 1 + n]
-                    self.buf = data[nl + 1 + n:]
-                    return json.loads(msg)
-            chunk = self.s.recv(65536)
-            if not chunk:
-                raise ConnectionError("closed")
-            self.buf += chunk
+        return json.loads(super().call(text))
 
     def run(self, goal):
         return self.call(f"run(({goal}), -1).\n")

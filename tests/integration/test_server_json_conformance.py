@@ -19,13 +19,13 @@ drops the connection.
 """
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from scenekb_daemon import ScenekbDaemon  # noqa: E402
+from raw_mqi import RawMqi  # noqa: E402
 
 GOALS = [
     "on(X, Y)", "fail", "X = abc", "X = 'hello world'", "X = 'it''s'", "X = '[]'", "X = ''",
@@ -63,29 +63,8 @@ def normalize(raw):
     return "".join(out)
 
 
-class Raw:
-    def __init__(self, port, password):
-        self.s = socket.create_connection(("127.0.0.1", port), timeout=10)
-        self.buf = b""
-        self.call(password + ".\n")
-
-    def call(self, text):
-        body = text.encode()
-        self.s.sendall(f"{len(body)}.\n".encode() + body)
-        while True:
-            data = self.buf.lstrip(b".")
-            nl = data.find(b"\n")
-            if nl >= 0:
-                n = int(data[:nl].rstrip(b"."))
-                if len(data) - nl - 1 >= n:
-                    msg = data[nl + 1:nl + 1 + n]
-                    self.buf = data[nl + 1 + n:]
-                    return msg
-            self.s.setsockopt(socket.IPPROTO_TCP, getattr(socket, "TCP_QUICKACK", 12), 1)
-            chunk = self.s.recv(65536)
-            if not chunk:
-                raise ConnectionError("closed")
-            self.buf += chunk
+def Raw(port, password):
+    return RawMqi(port, password, timeout=10)
 
 
 def main():
