@@ -315,6 +315,7 @@ void JobQueue::Close() {
 // ------------------------------------------------------------- PolicyCache
 
 namespace {
+// The key of both caches: the role, then the exact command text.
 std::string CacheKey(Role role, const std::string& text) {
   std::string key(1, static_cast<char>('0' + static_cast<int>(role)));
   key += text;
@@ -342,14 +343,6 @@ void PolicyCache::Clear() {
 
 // ------------------------------------------------------------- AnswerCache
 
-namespace {
-std::string AnswerKey(Role role, const std::string& text) {
-  std::string key(1, static_cast<char>('0' + static_cast<int>(role)));
-  key += text;
-  return key;
-}
-}  // namespace
-
 AnswerCache::Generation AnswerCache::Current() const {
   Generation g;
   // writes_running_ first: a write job increments it before writes_, so a
@@ -373,7 +366,7 @@ bool AnswerCache::Lookup(Role role, const std::string& text, std::string* json) 
     ++misses_;
     return false;
   }
-  auto it = entries_.find(AnswerKey(role, text));
+  auto it = entries_.find(CacheKey(role, text));
   if (it == entries_.end()) {
     ++misses_;
     return false;
@@ -398,7 +391,7 @@ void AnswerCache::Insert(Role role, const std::string& text, const Generation& g
     entries_.clear();
     bytes_ = 0;
   }
-  auto [it, added] = entries_.try_emplace(AnswerKey(role, text), json);
+  auto [it, added] = entries_.try_emplace(CacheKey(role, text), json);
   if (added) {
     bytes_ += json.size();
     ++inserts_;
