@@ -129,6 +129,10 @@ int main(int argc, char** argv) {
                  "Scheduling priority (nice) of the perception threads; below 0 keeps the frame "
                  "rate when clients keep the cores busy (needs CAP_SYS_NICE, else ignored)")
       ->capture_default_str();
+  app.add_option("--perception-cpus", po.cpus,
+                 "CPUs of the perception thread: auto (all but the first, leaving it to the "
+                 "server, when there are two or more), all, or a list like 1,2-3")
+      ->capture_default_str();
   app.add_option("--read-ahead", po.read_ahead, "Frames decoded ahead of the perception pipeline")
       ->capture_default_str()
       ->check(CLI::Range(1, 64));

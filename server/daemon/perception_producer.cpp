@@ -1,9 +1,14 @@
 #include "perception_producer.h"
 
 #include <fmt/format.h>
+#include <fmt/ranges.h>
 #include <spdlog/spdlog.h>
+#include <pthread.h>
+#include <sched.h>
 #include <sys/resource.h>
 #include <unistd.h>
+
+#include <opencv2/core/utility.hpp>
 
 #include <algorithm>
 #include <chrono>
@@ -14,6 +19,7 @@
 #include <deque>
 #include <mutex>
 #include <optional>
+#include <sstream>
 
 #include "scenekb/prolog/runtime.h"
 
@@ -35,7 +41,69 @@ void SetThreadNice(int nice, const char* what) {
                  what, nice, std::strerror(errno));
   }
 }
+// The CPUs this thread may run on, ascending.
+std::vector<int> AllowedCpus() {
+  std::vector<int> out;
+  cpu_set_t set;
+  CPU_ZERO(&set);
+  if (sched_getaffinity(0, sizeof set, &set) != 0) return out;
+  for (int c = 0; c < CPU_SETSIZE; ++c) {
+    if (CPU_ISSET(c, &set)) out.push_back(c);
+  }
+  return out;
+}
+
+// Places the calling thread on `cpus` (Linux: per thread; threads it starts
+// later inherit it). False, logged, when the kernel refuses.
+bool SetThreadCpus(const std::vector<int>& cpus, const char* what) {
+  cpu_set_t set;
+  CPU_ZERO(&set);
+  for (int c : cpus) CPU_SET(c, &set);
+  if (sched_setaffinity(0, sizeof set, &set) != 0) {
+    spdlog::info("perception: cannot place the {} thread on CPUs {} ({}); it runs on any",
+                 what, fmt::join(cpus, ","), std::strerror(errno));
+    return false;
+  }
+  return true;
+}
 }  // namespace
+
+Result<std::vector<int>> PerceptionCpus(const std::string& spec, const std::vector<int>& allowed) {
+  if (spec == "all") return std::vector<int>{};
+  if (spec == "auto") {
+    if (allowed.size() < 2) return std::vector<int>{};
+    return std::vector<int>(allowed.begin() + 1, allowed.end());
+  }
+  std::vector<int> out;
+  std::stringstream ss(spec);
+  std::string part;
+  auto bad = [&](const std::string& why) {
+    return Status::InvalidArgument(
+        fmt::format("--perception-cpus {}: {} (expected auto, all or a list like 1,2-3)", spec,
+                    why));
+  };
+  while (std::getline(ss, part, ',')) {
+    int lo = 0, hi = 0;
+    char dash = 0, extra = 0;
+    const int n = std::sscanf(part.c_str(), "%d%c%d%c", &lo, &dash, &hi, &extra);
+    if (n == 1) {
+      hi = lo;
+    } else if (n != 3 || dash != '-') {
+      return bad("'" + part + "' is not a CPU number or range");
+    }
+    if (lo < 0 || hi < lo) return bad("'" + part + "' is not a CPU number or range");
+    for (int c = lo; c <= hi; ++c) {
+      if (!std::binary_search(allowed.begin(), allowed.end(), c)) {
+        return bad(fmt::format("CPU {} is not one the daemon may use ({})", c,
+                               fmt::join(allowed, ",")));
+      }
+      if (std::find(out.begin(), out.end(), c) == out.end()) out.push_back(c);
+    }
+  }
+  if (out.empty()) return bad("no CPU");
+  std::sort(out.begin(), out.end());
+  return out;
+}
 
 // A frame (or the Status of a bad one) from the reader; `end` after the last.
 struct PerceptionProducer::Read {
@@ -99,6 +167,8 @@ class PerceptionProducer::ReadQueue {
 };
 
 Result<std::unique_ptr<PerceptionProducer>> PerceptionProducer::Create(PerceptionOptions options) {
+  auto cpus = PerceptionCpus(options.cpus, AllowedCpus());
+  if (!cpus.ok()) return cpus.status();
   auto source = perception::OpenSource(options.source, options.source_options);
   if (!source.ok()) return source.status();
   auto pipeline = perception::Pipeline::Create(options.pipeline);
@@ -108,8 +178,10 @@ Result<std::unique_ptr<PerceptionProducer>> PerceptionProducer::Create(Perceptio
   }
   spdlog::info("source {}; {} models", source.value()->Describe(),
                pipeline.value()->library().size());
-  return std::unique_ptr<PerceptionProducer>(new PerceptionProducer(
+  auto producer = std::unique_ptr<PerceptionProducer>(new PerceptionProducer(
       std::move(options), std::move(source).value(), std::move(pipeline).value()));
+  producer->cpus_ = std::move(cpus).value();
+  return producer;
 }
 
 PerceptionProducer::PerceptionProducer(PerceptionOptions options,
@@ -123,6 +195,7 @@ Status PerceptionProducer::Start(prolog::KnowledgeBase* kb, const std::atomic<bo
 }
 
 void PerceptionProducer::ReadFrames(ReadQueue* queue, const std::atomic<bool>* stop) {
+  pthread_setname_np(pthread_self(), "sk-reader");
   SetThreadNice(options_.nice, "frame reader");
   size_t pass_frames = 0;
   while (!stop->load()) {
@@ -151,7 +224,13 @@ void PerceptionProducer::ReadFrames(ReadQueue* queue, const std::atomic<bool>* s
 }
 
 void PerceptionProducer::Run(prolog::KnowledgeBase* kb, const std::atomic<bool>* stop) {
+  pthread_setname_np(pthread_self(), "sk-perception");
   SetThreadNice(options_.nice, "perception");
+  if (!cpus_.empty() && SetThreadCpus(cpus_, "perception")) {
+    cv::setNumThreads(static_cast<int>(cpus_.size()));
+    spdlog::info("perception runs on CPU{} {}", cpus_.size() == 1 ? "" : "s",
+                 fmt::join(cpus_, ","));
+  }
   prolog::ThreadEngine engine;
   if (!engine.ok()) {
     spdlog::error("perception: {}", engine.status().ToString());

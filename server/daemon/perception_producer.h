@@ -17,6 +17,7 @@
 #include <atomic>
 #include <string>
 #include <thread>
+#include <vector>
 
 #include "belief_producer.h"
 #include "scenekb/perception/frame_source.h"
@@ -39,7 +40,18 @@ struct PerceptionOptions {
   // most of the CPU time. Needs CAP_SYS_NICE below 0; without it the threads
   // stay at the daemon's priority (logged once).
   int nice = -5;
+  // CPUs the perception thread (and so its OpenCV workers) runs on:
+  // "auto" = every CPU the daemon may use but the first, when it may use two
+  // or more (the first is left to the server, so a query never waits for a
+  // CPU that perception holds); "all" = no placement; or a list "1", "1-3",
+  // "1,3". OpenCV gets as many worker threads as perception has CPUs.
+  std::string cpus = "auto";
 };
+
+// The CPU set of a --perception-cpus spec, given the CPUs the daemon may use
+// (ascending). Empty = no placement ("all", or "auto" with one CPU). An
+// error for a bad spec or CPUs the daemon may not use.
+Result<std::vector<int>> PerceptionCpus(const std::string& spec, const std::vector<int>& allowed);
 
 class PerceptionProducer : public BeliefProducer {
  public:
@@ -66,6 +78,7 @@ class PerceptionProducer : public BeliefProducer {
   std::unique_ptr<perception::FrameSource> source_;
   std::unique_ptr<perception::Pipeline> pipeline_;
   std::thread thread_;
+  std::vector<int> cpus_;  // where perception runs (empty = anywhere)
 };
 
 }  // namespace scenekb::daemon

@@ -464,6 +464,7 @@ bool Worker::CheckDeadline(std::chrono::steady_clock::time_point now) {
 }
 
 void Worker::Main() {
+  pthread_setname_np(pthread_self(), "sk-engine");  // shown by top -H, perf, gdb
   {
     prolog::ThreadEngine engine(limits_->stack_limit_bytes);
     if (engine.ok()) {
@@ -628,6 +629,7 @@ void Supervisor::Interrupt(std::shared_ptr<Job> job, int reason) {
 }
 
 void Supervisor::Main() {
+  pthread_setname_np(pthread_self(), "sk-supervisor");
   prolog::ThreadEngine engine;
   if (!engine.ok()) {
     spdlog::error("supervisor: {}", engine.status().ToString());
