@@ -6,10 +6,12 @@
 // reply's header and body separately).
 //
 //   mqi_load_bench --port P --password PW [--clients 8] [--seconds 3]
-//                  [--goal 'on(X,Y)'] [--expect o98] [--json]
+//                  [--goal 'on(X,Y)'] [--expect o98] [--json] [--trace FILE]
 //
 // Prints `clients p50_us p99_us qps queries errors`, or one JSON object with
-// --json (bench/mqi_bench.py uses that).
+// --json (bench/mqi_bench.py uses that). --trace writes one line per query,
+// `start_us latency_us client` (start in CLOCK_MONOTONIC µs, the clock of
+// scenekbd's commit log), to see when the slow ones happen.
 #include <arpa/inet.h>
 #include <netinet/in.h>
 #include <netinet/tcp.h>
@@ -106,6 +108,7 @@ int main(int argc, char** argv) {
   double seconds = 3;
   std::string password, password_file, goal = "on(X,Y)", expect;
   bool json = false;
+  std::string trace;
   app.add_option("--port", port, "TCP port on 127.0.0.1")->required();
   app.add_option("--password", password, "Password");
   app.add_option("--password-file", password_file, "Read the password from this file");
@@ -114,6 +117,7 @@ int main(int argc, char** argv) {
   app.add_option("--goal", goal, "Goal of run(Goal, -1)")->capture_default_str();
   app.add_option("--expect", expect, "Every reply must contain this text");
   app.add_flag("--json", json, "Print one JSON object");
+  app.add_option("--trace", trace, "Write `start_us latency_us client` per query to this file");
   CLI11_PARSE(app, argc, argv);
   if (!password_file.empty()) {
     std::ifstream in(password_file);
@@ -143,6 +147,7 @@ int main(int argc, char** argv) {
   std::atomic<bool> go{false};
   std::atomic<long> errors{0};
   std::vector<std::vector<float>> lat(static_cast<size_t>(clients));
+  std::vector<std::vector<int64_t>> starts(static_cast<size_t>(clients));
   std::vector<std::thread> threads;
   auto deadline = Clock::now() + std::chrono::hours(1);
   std::atomic<int64_t> deadline_ns{0};
@@ -152,7 +157,9 @@ int main(int argc, char** argv) {
       Clock::time_point end(Clock::duration(deadline_ns.load()));
       std::string reply;
       auto& mine = lat[static_cast<size_t>(i)];
+      auto& my_starts = starts[static_cast<size_t>(i)];
       mine.reserve(1 << 18);
+      if (!trace.empty()) my_starts.reserve(1 << 18);
       for (;;) {
         auto t0 = Clock::now();
         if (t0 >= end) break;
@@ -163,6 +170,10 @@ int main(int argc, char** argv) {
         auto t1 = Clock::now();
         if (reply.find(expect) == std::string::npos) ++errors;
         mine.push_back(std::chrono::duration<float, std::micro>(t1 - t0).count());
+        if (!trace.empty()) {
+          my_starts.push_back(
+              std::chrono::duration_cast<std::chrono::microseconds>(t0.time_since_epoch()).count());
+        }
       }
     });
   }
@@ -175,6 +186,19 @@ int main(int argc, char** argv) {
   for (auto& c : conns) {
     std::string reply;
     c->Call(Frame("close.\n"), &reply);  // a dropped connection halts stock mqi_start
+  }
+  if (!trace.empty()) {
+    std::FILE* f = std::fopen(trace.c_str(), "w");
+    if (f == nullptr) {
+      std::fprintf(stderr, "mqi_load_bench: cannot write %s\n", trace.c_str());
+      return 1;
+    }
+    for (size_t c = 0; c < lat.size(); ++c) {
+      for (size_t k = 0; k < lat[c].size(); ++k) {
+        std::fprintf(f, "%lld %.1f %zu\n", static_cast<long long>(starts[c][k]), lat[c][k], c);
+      }
+    }
+    std::fclose(f);
   }
   std::vector<float> all;
   for (auto& v : lat) all.insert(all.end(), v.begin(), v.end());
