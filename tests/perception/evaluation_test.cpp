@@ -22,6 +22,41 @@
 namespace scenekb::perception {
 namespace {
 
+// A labelled frame's objects as a truth file lists them: id, color, image
+// box (and type when `with_type`) of every object in view of `rf`.
+nlohmann::json LabelledObjects(const RenderedFrame& rf, bool with_type) {
+  nlohmann::json objects = nlohmann::json::array();
+  for (const auto& o : rf.truth.objects) {
+    cv::Rect b = cv::boundingRect(rf.object_ids == o.label);
+    if (b.empty()) continue;  // not in view: not labelled
+    nlohmann::json j = {{"id", o.id}, {"color", o.color}, {"bbox", {b.x, b.y, b.width, b.height}}};
+    if (with_type) j["type"] = o.type;
+    objects.push_back(std::move(j));
+  }
+  return objects;
+}
+
+// Feeds every frame of `source_spec` to `ev`, with its truth-file label
+// where it has one.
+struct Fed {
+  int frames = 0, labelled = 0;
+};
+Fed AddLabelledFrames(const std::string& source_spec, const TruthFile& truth,
+                      SequenceEvaluator* ev) {
+  Fed fed;
+  auto source = OpenSource(source_spec);
+  EXPECT_TRUE(source.ok()) << source.status().ToString();
+  if (!source.ok()) return fed;
+  for (;; ++fed.frames) {
+    auto frame = (*source)->Next();
+    if (!frame.ok()) break;
+    const TruthFileFrame* tf = FindTruthFrame(truth, fed.frames, *frame);
+    fed.labelled += tf != nullptr;
+    EXPECT_TRUE(ev->Add(*frame, tf ? &tf->label : nullptr).ok()) << "frame " << fed.frames;
+  }
+  return fed;
+}
+
 TEST(GenerateRelationScene, TruthHasTheIntendedRelation) {
   std::mt19937_64 rng(7);
   for (Scenario sc : {Scenario::kTabletop, Scenario::kGround}) {
@@ -190,34 +225,18 @@ TEST(RunMovingRun, FinalInterpretationMatchesTruth) {
   nlohmann::json frames = nlohmann::json::array();
   for (int i = 0; i < (*renderer)->frame_count(); ++i) {
     RenderedFrame rf = (*renderer)->Render(i);
-    nlohmann::json f = {{"frame", i}, {"objects", nlohmann::json::array()}};
-    for (const auto& o : rf.truth.objects) {
-      cv::Rect b = cv::boundingRect(rf.object_ids == o.label);
-      if (b.empty()) continue;  // not in view: not labelled
-      f["objects"].push_back({{"id", o.id},
-                              {"type", o.type},
-                              {"color", o.color},
-                              {"bbox", {b.x, b.y, b.width, b.height}}});
-    }
-    frames.push_back(f);
+    frames.push_back({{"frame", i}, {"objects", LabelledObjects(rf, true)}});
   }
   auto truth =
       ParseTruthFile(nlohmann::json{{"scenario", "ground"}, {"frames", frames}}.dump(), "moving");
   ASSERT_TRUE(truth.ok()) << truth.status().ToString();
-  auto source = OpenSource("tum:" + tum.path());
-  ASSERT_TRUE(source.ok());
   SequenceOptions so;
   so.scenario = Scenario::kGround;
   so.models_dir = models.path();
   auto ev = SequenceEvaluator::Create(so);
   ASSERT_TRUE(ev.ok());
-  for (int index = 0;; ++index) {
-    auto frame = (*source)->Next();
-    if (!frame.ok()) break;
-    const TruthFileFrame* tf = FindTruthFrame(*truth, index, *frame);
-    ASSERT_NE(tf, nullptr);
-    ASSERT_TRUE((*ev)->Add(*frame, &tf->label).ok());
-  }
+  Fed fed = AddLabelledFrames("tum:" + tum.path(), *truth, ev->get());
+  EXPECT_EQ(fed.labelled, fed.frames);
   SequenceResult lr = (*ev)->Finish();
   std::cout << TypeTableMarkdown(lr) << ColorTableMarkdown(lr);
   EXPECT_EQ(lr.labelled_frames, 12);
@@ -316,12 +335,7 @@ TEST(SequenceEvaluator, LabelledTumSequenceFromATruthFile) {
   nlohmann::json frames = nlohmann::json::array();
   for (int i = 0; i < (*renderer)->frame_count(); ++i) {
     RenderedFrame rf = (*renderer)->Render(i);
-    nlohmann::json f = {{"frame", i}, {"objects", nlohmann::json::array()}};
-    for (const auto& o : rf.truth.objects) {
-      cv::Rect b = cv::boundingRect(rf.object_ids == o.label);
-      f["objects"].push_back(
-          {{"id", o.id}, {"color", o.color}, {"bbox", {b.x, b.y, b.width, b.height}}});
-    }
+    nlohmann::json f = {{"frame", i}, {"objects", LabelledObjects(rf, false)}};
     if (i == (*renderer)->frame_count() - 1) {
       const SceneRelations& tr = rf.truth.relations;
       f["on"] = tr.on;
@@ -333,21 +347,13 @@ TEST(SequenceEvaluator, LabelledTumSequenceFromATruthFile) {
   }
   auto truth = ParseTruthFile(nlohmann::json{{"frames", frames}}.dump(), "rendered truth");
   ASSERT_TRUE(truth.ok()) << truth.status().ToString();
-  auto source = OpenSource("tum:" + dir.path());
-  ASSERT_TRUE(source.ok()) << source.status().ToString();
   SequenceOptions so;
   so.scenario = Scenario::kTabletop;
   auto ev = SequenceEvaluator::Create(so);
   ASSERT_TRUE(ev.ok());
-  int index = 0;
-  for (;; ++index) {
-    auto frame = (*source)->Next();
-    if (!frame.ok()) break;
-    const TruthFileFrame* tf = FindTruthFrame(*truth, index, *frame);
-    ASSERT_NE(tf, nullptr);
-    ASSERT_TRUE((*ev)->Add(*frame, &tf->label).ok());
-  }
-  EXPECT_EQ(index, 4);
+  Fed fed = AddLabelledFrames("tum:" + dir.path(), *truth, ev->get());
+  EXPECT_EQ(fed.frames, 4);
+  EXPECT_EQ(fed.labelled, 4);
   SequenceResult r = (*ev)->Finish();
   std::cout << SequenceRelationTableMarkdown(r);
   for (const auto& e : r.relation_errors) std::cout << e << "\n";
@@ -369,22 +375,12 @@ TEST(SequenceEvaluator, MosdRelationsFromTheirLabels) {
   auto truth = LoadTruthFile(dir + "/relations.json");
   ASSERT_TRUE(truth.ok()) << truth.status().ToString();
   EXPECT_TRUE(truth->independent);
-  auto source = OpenSource("pcd:" + dir);
-  ASSERT_TRUE(source.ok());
   SequenceOptions so;
   so.scenario = Scenario::kTabletop;
   so.independent = true;
   auto ev = SequenceEvaluator::Create(so);
   ASSERT_TRUE(ev.ok());
-  int index = 0, labelled = 0;
-  for (;; ++index) {
-    auto frame = (*source)->Next();
-    if (!frame.ok()) break;
-    const TruthFileFrame* tf = FindTruthFrame(*truth, index, *frame);
-    labelled += tf != nullptr;
-    ASSERT_TRUE((*ev)->Add(*frame, tf ? &tf->label : nullptr).ok());
-  }
-  EXPECT_EQ(labelled, 8);
+  EXPECT_EQ(AddLabelledFrames("pcd:" + dir, *truth, ev->get()).labelled, 8);
   SequenceResult r = (*ev)->Finish();
   std::cout << SequenceRelationTableMarkdown(r);
   for (const auto& e : r.relation_errors) std::cout << e << "\n";
