@@ -4,11 +4,15 @@
 // rendered frames (a mixed table, the ground, and flush stacks + touching
 // neighbours + a ball). Whole-process driver:
 //
-//   segmentation_bench [--reps N] [--data DIR]
+//   segmentation_bench [--reps N] [--data DIR] [--scene FILE.json]... [--dump FILE]
 //
 // DIR defaults to $SCENEKB_DATA, else ../shared/data beside the source tree.
-// Prints the median and the minimum over N repetitions of every frame.
+// Prints the median and the minimum over N repetitions of every frame (each
+// mOSD capture and bench scene N times in a row; a --scene's frames in
+// order, N times over, as a moving robot sees them). --dump writes every
+// frame's segments, to compare two builds (diff the files).
 #include <algorithm>
+#include <cstdint>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
@@ -53,30 +57,34 @@ void Print(const char* what, const Times& t) {
       Min(t.normals), Min(t.planes), Min(t.clusters), Min(t.features), Min(t.total));
 }
 
-const char* kScenes[] = {
-    R"({"name":"bench_tabletop","scenario":"tabletop",
-        "support":{"kind":"table","extent":[1.4,0.9],"texture":"wood","floor":true},
-        "camera":{"trajectory":{"type":"static","position":[0,-0.8,0.55],"look_at":[0,0.05,0]}},
-        "objects":[
+// A rendered bench scene: a static camera at `position` looking at
+// `look_at`, on a wooden table (with the floor below) or on textured ground.
+std::string BenchScene(const char* name, bool ground, const char* position, const char* look_at,
+                       const char* objects) {
+  const char* support =
+      ground ? R"({"kind":"ground","extent":[5,5],"texture":"noise","texture_scale":0.25})"
+             : R"({"kind":"table","extent":[1.4,0.9],"texture":"wood","floor":true})";
+  return std::string(R"({"name":")") + name + R"(","scenario":")" +
+         (ground ? "ground" : "tabletop") + R"(","support":)" + support +
+         R"(,"camera":{"trajectory":{"type":"static","position":)" + position + R"(,"look_at":)" +
+         look_at + R"(}},"objects":)" + objects + "}";
+}
+
+std::vector<std::string> BenchScenes() {
+  return {BenchScene("bench_tabletop", false, "[0,-0.8,0.55]", "[0,0.05,0]", R"([
           {"id":"b1","kind":"box","size":[0.14,0.10,0.06],"position":[-0.15,0.05],"color":"blue"},
           {"id":"b2","kind":"box","size":[0.08,0.06,0.10],"on":"b1","color":"red"},
           {"id":"c1","kind":"cylinder","diameter":0.07,"height":0.12,"position":[0.08,0.0],"color":"green"},
           {"id":"s1","kind":"sphere","diameter":0.07,"position":[0.2,0.12],"color":"orange"},
-          {"id":"b3","kind":"box","size":[0.1,0.1,0.05],"position":[0.02,0.2],"color":"yellow"}]})",
-    R"({"name":"bench_ground","scenario":"ground",
-        "support":{"kind":"ground","extent":[5,5],"texture":"noise","texture_scale":0.25},
-        "camera":{"trajectory":{"type":"static","position":[0,-1.2,0.45],"look_at":[0,0.3,0.05]}},
-        "objects":[
+          {"id":"b3","kind":"box","size":[0.1,0.1,0.05],"position":[0.02,0.2],"color":"yellow"}])"),
+          BenchScene("bench_ground", true, "[0,-1.2,0.45]", "[0,0.3,0.05]", R"([
           {"id":"p1","kind":"pin","diameter":0.06,"height":0.19,"position":[-0.3,0.3],"color":"red"},
           {"id":"c1","kind":"cylinder","diameter":0.08,"height":0.15,"position":[0,0.3],"color":"blue"},
           {"id":"s1","kind":"sphere","diameter":0.1,"position":[0.18,0.2],"color":"green"},
           {"id":"b1","kind":"box","size":[0.14,0.1,0.1],"position":[0.45,0.2],"yaw_deg":15,"color":"purple"},
-          {"id":"b2","kind":"box","size":[0.1,0.1,0.08],"position":[-0.45,0.1],"color":"brown"}]})",
-    // Flush stacks (split at color bands), touching neighbours, a ball.
-    R"({"name":"bench_flush","scenario":"tabletop",
-        "support":{"kind":"table","extent":[1.4,0.9],"texture":"wood","floor":true},
-        "camera":{"trajectory":{"type":"static","position":[0.15,-0.75,0.5],"look_at":[0,0.05,0.04]}},
-        "objects":[
+          {"id":"b2","kind":"box","size":[0.1,0.1,0.08],"position":[-0.45,0.1],"color":"brown"}])"),
+          // Flush stacks (split at color bands), touching neighbours, a ball.
+          BenchScene("bench_flush", false, "[0.15,-0.75,0.5]", "[0,0.05,0.04]", R"([
           {"id":"f1","kind":"box","size":[0.06,0.06,0.06],"position":[-0.15,0.05],"color":"red"},
           {"id":"f2","kind":"box","size":[0.06,0.06,0.05],"on":"f1","color":"green"},
           {"id":"f3","kind":"box","size":[0.06,0.06,0.05],"on":"f2","color":"yellow"},
@@ -84,13 +92,68 @@ const char* kScenes[] = {
           {"id":"g2","kind":"box","size":[0.07,0.07,0.05],"on":"g1","color":"white"},
           {"id":"low","kind":"box","size":[0.1,0.08,0.04],"position":[0.17,0.02],"color":"purple"},
           {"id":"tall","kind":"box","size":[0.06,0.06,0.14],"position":[0.25,0.03],"color":"orange"},
-          {"id":"ball","kind":"sphere","diameter":0.07,"position":[-0.02,-0.08],"color":"red"}]})"};
+          {"id":"ball","kind":"sphere","diameter":0.07,"position":[-0.02,-0.08],"color":"red"}])")};
+}
+
+// --dump: one line per frame (support plane, planes, segments) and one per
+// segment (pixel count, a hash of its pixel indices, image box, support-frame
+// box), rounded to 0.1 mm / 1e-4, for comparing two builds' segments.
+void Dump(std::FILE* out, const std::string& name, const sp::SegmentationResult& r) {
+  std::fprintf(out, "%s: support %d n %.4f %.4f %.4f d %.4f inliers %zu planes %zu segments %zu\n",
+               name.c_str(), r.has_support ? 1 : 0, r.support.normal_camera.x(),
+               r.support.normal_camera.y(), r.support.normal_camera.z(), r.support.d_camera,
+               r.support.inliers, r.planes.size(), r.segments.size());
+  for (const sp::Segment& s : r.segments) {
+    uint64_t h = 1469598103934665603ull;  // FNV-1a over the indices
+    for (int i : s.indices) h = (h ^ static_cast<uint64_t>(i)) * 1099511628211ull;
+    std::fprintf(out,
+                 "  seg %d: %zu px hash %016llx bbox %d %d %d %d center %.4f %.4f %.4f size %.4f "
+                 "%.4f %.4f\n",
+                 s.id, s.indices.size(), static_cast<unsigned long long>(h), s.bbox.x, s.bbox.y,
+                 s.bbox.width, s.bbox.height, s.box.center.x(), s.box.center.y(), s.box.center.z(),
+                 s.box.size.x(), s.box.size.y(), s.box.size.z());
+  }
+}
+
+// Segments `frames` `reps` times (each frame reps times in a row when
+// `repeat_each`, else the whole sequence reps times, as a moving robot sees
+// it); dumps the last repetition of every frame.
+bool Run(const sp::Segmenter& segmenter,
+         const std::vector<std::pair<std::string, sp::Frame>>& frames, int reps, bool repeat_each,
+         Times& all, std::FILE* dump, bool print_each, size_t* segments = nullptr) {
+  std::vector<Times> per(frames.size());
+  std::vector<sp::SegmentationResult> last(frames.size());
+  const int outer = repeat_each ? 1 : reps, inner = repeat_each ? reps : 1;
+  for (int o = 0; o < outer; ++o) {
+    for (size_t f = 0; f < frames.size(); ++f) {
+      for (int r = 0; r < inner; ++r) {
+        auto res = segmenter.Segment(frames[f].second);
+        if (!res.ok()) {
+          std::fprintf(stderr, "%s: %s\n", frames[f].first.c_str(),
+                       res.status().ToString().c_str());
+          return false;
+        }
+        per[f].Add(*res);
+        all.Add(*res);
+        last[f] = std::move(*res);
+      }
+    }
+  }
+  for (size_t f = 0; f < frames.size(); ++f) {
+    if (print_each) Print(frames[f].first.c_str(), per[f]);
+    if (dump) Dump(dump, frames[f].first, last[f]);
+    if (segments) *segments += last[f].segments.size();
+  }
+  return true;
+}
 
 }  // namespace
 
 int main(int argc, char** argv) {
   int reps = 20;
   std::string data;
+  std::vector<std::string> scene_files;
+  std::FILE* dump = nullptr;
   if (const char* env = std::getenv("SCENEKB_DATA")) data = env;
   if (data.empty()) data = std::string(SCENEKB_SOURCE_DIR) + "/../shared/data";
   for (int i = 1; i < argc; ++i) {
@@ -99,16 +162,27 @@ int main(int argc, char** argv) {
       reps = std::max(1, std::atoi(argv[++i]));
     } else if (a == "--data" && i + 1 < argc) {
       data = argv[++i];
+    } else if (a == "--scene" && i + 1 < argc) {
+      scene_files.push_back(argv[++i]);
+    } else if (a == "--dump" && i + 1 < argc) {
+      dump = std::fopen(argv[++i], "w");
+      if (!dump) {
+        std::fprintf(stderr, "cannot write %s\n", argv[i]);
+        return 2;
+      }
     } else {
-      std::fprintf(stderr, "usage: %s [--reps N] [--data DIR]\n", argv[0]);
+      std::fprintf(stderr,
+                   "usage: %s [--reps N] [--data DIR] [--scene FILE.json]... [--dump FILE]\n"
+                   "  --scene: also segment every frame of the scene in order, --reps times\n"
+                   "  --dump: write every frame's segments (last repetition) to FILE\n",
+                   argv[0]);
       return 2;
     }
   }
 
-  // Real frames.
+  // Real frames, each --reps times in a row.
   const sp::Segmenter tabletop(sp::Segmenter::Config::Tabletop());
   const sp::Segmenter ground(sp::Segmenter::Config::Ground());
-  Times real;
   const std::filesystem::path mosd = std::filesystem::path(data) / "mosd";
   std::vector<std::string> files;
   if (std::filesystem::is_directory(mosd)) {
@@ -117,30 +191,30 @@ int main(int argc, char** argv) {
     }
   }
   std::sort(files.begin(), files.end(), sp::NaturalLess);
+  std::vector<std::pair<std::string, sp::Frame>> real_frames;
   for (const std::string& f : files) {
     auto pf = sp::ReadPcdFrame(f);
     if (!pf.ok()) {
       std::fprintf(stderr, "%s\n", pf.status().ToString().c_str());
       continue;
     }
-    Times one;
-    for (int r = 0; r < reps; ++r) {
-      auto res = tabletop.Segment(pf->frame);
-      if (!res.ok()) {
-        std::fprintf(stderr, "%s: %s\n", f.c_str(), res.status().ToString().c_str());
-        break;
-      }
-      one.Add(*res);
-      real.Add(*res);
-    }
-    Print(std::filesystem::path(f).filename().c_str(), one);
+    real_frames.emplace_back(std::filesystem::path(f).filename().string(), std::move(pf->frame));
   }
-  if (files.empty()) std::printf("mOSD not found under %s: real frames skipped\n", data.c_str());
-  else Print("mOSD all", real);
+  if (real_frames.empty()) {
+    std::printf("mOSD not found under %s: real frames skipped\n", data.c_str());
+  } else {
+    Times real;
+    if (!Run(tabletop, real_frames, reps, true, real, dump, true)) return 1;
+    Print("mOSD all", real);
+  }
 
-  // Rendered frames.
-  for (const char* json : kScenes) {
-    auto scene = sp::ParseScene(json, "bench scene");
+  // Rendered frames: the bench scenes' single frame --reps times in a row,
+  // then each --scene's frames in order, --reps times over.
+  std::vector<std::pair<std::string, bool>> scenes;  // JSON text or a file, is a file
+  for (const std::string& json : BenchScenes()) scenes.emplace_back(json, false);
+  for (const std::string& f : scene_files) scenes.emplace_back(f, true);
+  for (const auto& [text, is_file] : scenes) {
+    auto scene = is_file ? sp::LoadScene(text) : sp::ParseScene(text, "bench scene");
     if (!scene.ok()) {
       std::fprintf(stderr, "%s\n", scene.status().ToString().c_str());
       return 1;
@@ -151,21 +225,25 @@ int main(int argc, char** argv) {
       std::fprintf(stderr, "%s\n", renderer.status().ToString().c_str());
       return 1;
     }
-    const sp::RenderedFrame rf = (*renderer)->Render(0);
-    Times t;
-    size_t n_segments = 0;
-    for (int r = 0; r < reps; ++r) {
-      auto res = (is_ground ? ground : tabletop).Segment(rf.frame);
-      if (!res.ok()) {
-        std::fprintf(stderr, "%s\n", res.status().ToString().c_str());
-        return 1;
-      }
-      n_segments = res->segments.size();
-      t.Add(*res);
+    std::vector<std::pair<std::string, sp::Frame>> frames;
+    const int n = is_file ? (*renderer)->frame_count() : 1;
+    for (int k = 0; k < n; ++k) {
+      frames.emplace_back(scene->name + " frame " + std::to_string(k),
+                          (*renderer)->Render(k).frame);
     }
-    std::printf("(%s: %zu objects, %zu segments)\n", scene->name.c_str(), scene->objects.size(),
-                n_segments);
-    Print(is_ground ? "render-gnd" : scene->name == "bench_flush" ? "render-flush" : "render-tab", t);
+    Times t;
+    size_t segments = 0;
+    if (!Run(is_ground ? ground : tabletop, frames, reps, !is_file, t, dump, false, &segments)) {
+      return 1;
+    }
+    std::printf("(%s: %zu objects, %d frame(s), %zu segments)\n", scene->name.c_str(),
+                scene->objects.size(), n, segments);
+    Print(is_file                        ? scene->name.c_str()
+          : is_ground                    ? "render-gnd"
+          : scene->name == "bench_flush" ? "render-flush"
+                                         : "render-tab",
+          t);
   }
+  if (dump) std::fclose(dump);
   return 0;
 }

@@ -31,27 +31,29 @@ bool Grid::Connected(int a, int b) const {
 
 void ComputeNormals(Grid& g, int radius, float max_depth_change) {
   const int w = g.w, h = g.h;
-  cv::Mat xyz(h, w, CV_32FC3), mask(h, w, CV_32FC1);
-  for (int i = 0; i < w * h; ++i) {
-    const bool ok = g.valid[i] != 0;
-    cv::Vec3f& v = xyz.at<cv::Vec3f>(i / w, i % w);
-    v = ok ? cv::Vec3f(g.p[i].x(), g.p[i].y(), g.p[i].z()) : cv::Vec3f(0, 0, 0);
-    mask.at<float>(i / w, i % w) = ok ? 1.0f : 0.0f;
+  // Points and their count in one 4-channel image, summed by one box filter
+  // (per channel the same sums as filtering them apart).
+  cv::Mat xyzc(h, w, CV_32FC4);
+  for (int y = 0; y < h; ++y) {
+    cv::Vec4f* row = xyzc.ptr<cv::Vec4f>(y);
+    for (int x = 0; x < w; ++x) {
+      const int i = y * w + x;  // (invalid cells have p = 0)
+      row[x] = cv::Vec4f(g.p[i].x(), g.p[i].y(), g.p[i].z(), g.valid[i] ? 1.0f : 0.0f);
+    }
   }
   const int k = 2 * radius + 1;
-  cv::Mat sum, cnt;
-  cv::boxFilter(xyz, sum, CV_32F, cv::Size(k, k), cv::Point(-1, -1), false, cv::BORDER_CONSTANT);
-  cv::boxFilter(mask, cnt, CV_32F, cv::Size(k, k), cv::Point(-1, -1), false, cv::BORDER_CONSTANT);
+  cv::Mat sum;
+  cv::boxFilter(xyzc, sum, CV_32F, cv::Size(k, k), cv::Point(-1, -1), false, cv::BORDER_CONSTANT);
   const float min_cnt = 0.5f * static_cast<float>(k * k);
   std::vector<Eigen::Vector3f> sm(static_cast<size_t>(w) * h);
   std::vector<uint8_t> sm_ok(static_cast<size_t>(w) * h, 0);
   for (int y = 0; y < h; ++y) {
-    const cv::Vec3f* sr = sum.ptr<cv::Vec3f>(y);
-    const float* cr = cnt.ptr<float>(y);
+    const cv::Vec4f* sr = sum.ptr<cv::Vec4f>(y);
     for (int x = 0; x < w; ++x) {
       const int i = y * w + x;
-      if (!g.valid[i] || cr[x] < min_cnt) continue;
-      sm[i] = Eigen::Vector3f(sr[x][0], sr[x][1], sr[x][2]) / cr[x];
+      const float cnt = sr[x][3];
+      if (!g.valid[i] || cnt < min_cnt) continue;
+      sm[i] = Eigen::Vector3f(sr[x][0], sr[x][1], sr[x][2]) / cnt;
       sm_ok[i] = 1;
     }
   }
@@ -65,12 +67,11 @@ void ComputeNormals(Grid& g, int radius, float max_depth_change) {
       const int i = y * w + x;
       if (!sm_ok[i]) continue;
       const int l = i - r, rr = i + r, u = i - r * w, d = i + r * w;
-      if (!sm_ok[l] || !sm_ok[rr] || !sm_ok[u] || !sm_ok[d]) continue;
+      if (!(sm_ok[l] & sm_ok[rr] & sm_ok[u] & sm_ok[d])) continue;  // (sm_ok implies valid)
       const float z = g.p[i].z();
       const float lim = max_depth_change * z * static_cast<float>(r);
-      const int probes[4] = {l, rr, u, d};
-      bool edge = false;
-      for (int q : probes) edge = edge || !g.valid[q] || std::abs(g.p[q].z() - z) > lim;
+      const bool edge = (std::abs(g.p[l].z() - z) > lim) | (std::abs(g.p[rr].z() - z) > lim) |
+                        (std::abs(g.p[u].z() - z) > lim) | (std::abs(g.p[d].z() - z) > lim);
       if (edge) continue;
       Eigen::Vector3f nn = (sm[rr] - sm[l]).cross(sm[d] - sm[u]);
       const float len = nn.norm();

@@ -4,6 +4,7 @@
 #pragma once
 
 #include <cstdint>
+#include <limits>
 #include <vector>
 
 #include <Eigen/Core>
@@ -38,6 +39,98 @@ struct Grid {
   float CellArea(int i) const;
   bool Connected(int a, int b) const;
 };
+
+// Connected components of an organized w x h grid, labelled exactly as
+// pcl::OrganizedConnectedComponentSegmentation labels them: the same raster
+// scan and union of run ids, so the same components in the same order (of
+// their first cell), each with its cells ascending. Cells with ok(i) are
+// labelled; a cell joins its left and its upper neighbour j when same(i, j)
+// (i the later cell; same must be false when !ok(j), as PCL's comparators
+// are for NaN points). Only components of at least min_size cells are
+// returned. Without PCL's virtual comparator call per pair.
+template <typename Ok, typename Same>
+std::vector<std::vector<int>> OrganizedComponents(int w, int h, Ok ok, Same same,
+                                                  size_t min_size) {
+  constexpr unsigned kNone = std::numeric_limits<unsigned>::max();
+  const int n = w * h;
+  std::vector<unsigned> label(static_cast<size_t>(n), kNone);
+  std::vector<unsigned> run;  // run id -> parent run id (a root is its own)
+  run.reserve(4096);
+  auto root = [&run](unsigned a) {
+    unsigned r = a;
+    while (run[r] != r) r = run[r];
+    while (run[a] != r) {  // path compression: roots (and so the result) unchanged
+      const unsigned next = run[a];
+      run[a] = r;
+      a = next;
+    }
+    return r;
+  };
+  auto fresh = [&run]() {
+    const unsigned id = static_cast<unsigned>(run.size());
+    run.push_back(id);
+    return id;
+  };
+  if (n == 0) return {};
+  if (ok(0)) label[0] = fresh();
+  for (int x = 1; x < w; ++x) {
+    if (!ok(x)) continue;
+    label[x] = same(x, x - 1) ? label[x - 1] : fresh();
+  }
+  for (int y = 1; y < h; ++y) {
+    const int row = y * w, prev = row - w;
+    if (ok(row)) label[row] = same(row, prev) ? label[prev] : fresh();
+    for (int x = 1; x < w; ++x) {
+      const int i = row + x;
+      if (!ok(i)) continue;
+      unsigned& li = label[i];
+      if (same(i, i - 1)) li = label[i - 1];
+      const int u = prev + x;
+      if (same(i, u)) {
+        if (li == kNone) {
+          li = label[u];
+        } else if (label[u] != kNone) {
+          const unsigned r1 = root(li), r2 = root(label[u]);
+          if (r1 < r2) {
+            run[r2] = r1;
+          } else {
+            run[r1] = r2;
+          }
+        }
+      }
+      if (li == kNone) li = fresh();
+    }
+  }
+  // Components numbered by their smallest run id (a root is the smallest id
+  // of its set, as in PCL), then their cells in raster order.
+  const size_t runs = run.size();
+  std::vector<unsigned> comp(runs);
+  std::vector<size_t> count;
+  for (size_t r = 0; r < runs; ++r) {
+    if (run[r] == r) {
+      comp[r] = static_cast<unsigned>(count.size());
+      count.push_back(0);
+    } else {
+      comp[r] = comp[root(static_cast<unsigned>(r))];
+    }
+  }
+  for (int i = 0; i < n; ++i) {
+    if (label[i] != kNone) ++count[comp[label[i]]];
+  }
+  std::vector<int> slot(count.size(), -1);
+  std::vector<std::vector<int>> out;
+  for (size_t c = 0; c < count.size(); ++c) {
+    if (count[c] < min_size) continue;
+    slot[c] = static_cast<int>(out.size());
+    out.emplace_back().reserve(count[c]);
+  }
+  for (int i = 0; i < n; ++i) {
+    if (label[i] == kNone) continue;
+    const int s = slot[comp[label[i]]];
+    if (s >= 0) out[static_cast<size_t>(s)].push_back(i);
+  }
+  return out;
+}
 
 // Fills g.n from g.p / g.valid: points box-filtered over a (2*radius+1)^2
 // window (cv::boxFilter, missing cells excluded), then the normal is the cross

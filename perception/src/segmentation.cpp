@@ -1,6 +1,12 @@
 // Segmenter implementation. The only translation unit that instantiates the
-// PCL templates used for segmentation (normals, multi-plane segmentation,
-// connected components with the Euclidean comparator), for pcl::PointXYZ.
+// PCL templates used for segmentation (integral-image normals, the plane
+// fit's eigen solver), for pcl::PointXYZ. The multi-plane segmentation and
+// the Euclidean connected components are PCL's algorithms
+// (OrganizedMultiPlaneSegmentation with PlaneCoefficientComparator,
+// OrganizedConnectedComponentSegmentation with EuclideanClusterComparator)
+// written out on the grid (seg::OrganizedComponents): the same comparisons
+// in the same order, so the same planes and clusters, without a virtual call
+// and a cloud copy per pair and frame.
 #include "scenekb/perception/segmentation.h"
 
 #include <algorithm>
@@ -8,15 +14,15 @@
 #include <cmath>
 #include <cstdio>
 #include <string>
+#include <tuple>
+#include <utility>
 
 #include <fmt/format.h>
 #include <opencv2/imgproc.hpp>
+#include <pcl/common/eigen.h>
 #include <pcl/features/integral_image_normal.h>
 #include <pcl/point_cloud.h>
 #include <pcl/point_types.h>
-#include <pcl/segmentation/euclidean_cluster_comparator.h>
-#include <pcl/segmentation/organized_connected_component_segmentation.h>
-#include <pcl/segmentation/organized_multi_plane_segmentation.h>
 
 #include "scenekb/perception/hs_histogram.h"
 #include "seg_grid.h"
@@ -65,11 +71,22 @@ SupportPlane MakeSupportPlane(const PlaneFit& pf, int step) {
   return sp;
 }
 
-float Percentile(std::vector<float>& v, double q) {
-  if (v.empty()) return 0.0f;
-  const size_t k = std::min(v.size() - 1, static_cast<size_t>(q * static_cast<double>(v.size())));
-  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(k), v.end());
-  return v[k];
+size_t PercentileRank(size_t n, double q) {
+  return std::min(n - 1, static_cast<size_t>(q * static_cast<double>(n)));
+}
+
+// The lo and hi quantiles of v (lo < hi; v is reordered): the elements at
+// ranks PercentileRank(n, lo) and PercentileRank(n, hi) of the sorted v. The
+// second selection searches only above the first rank.
+std::pair<float, float> Percentiles(std::vector<float>& v, double lo, double hi) {
+  if (v.empty()) return {0.0f, 0.0f};
+  const size_t kl = PercentileRank(v.size(), lo), kh = PercentileRank(v.size(), hi);
+  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(kl), v.end());
+  if (kh > kl) {
+    std::nth_element(v.begin() + static_cast<std::ptrdiff_t>(kl) + 1,
+                     v.begin() + static_cast<std::ptrdiff_t>(kh), v.end());
+  }
+  return {v[kl], v[std::max(kl, kh)]};
 }
 
 }  // namespace
@@ -158,24 +175,16 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   const int N = g.size();
   g.p.assign(N, Eigen::Vector3f::Zero());
   g.valid.assign(N, 0);
-  auto cloud = std::make_shared<pcl::PointCloud<pcl::PointXYZ>>(g.w, g.h);
   const float max_z = static_cast<float>(config_.max_range_m);
   int n_valid = 0;
   for (int y = 0; y < g.h; ++y) {
     const float* drow = frame.depth.ptr<float>(y * s);
     for (int x = 0; x < g.w; ++x) {
       const float z = drow[x * s];
+      if (!(z > 0.05f) || z > max_z) continue;  // NaN fails the first test
       const int i = y * g.w + x;
-      pcl::PointXYZ& pt = (*cloud)[i];
-      if (!(z > 0.05f) || z > max_z) {  // NaN fails the first test
-        pt.x = pt.y = pt.z = kNaN;
-        continue;
-      }
       const Eigen::Vector3d q = in.Unproject(x * s, y * s, z);
-      pt.x = static_cast<float>(q.x());
-      pt.y = static_cast<float>(q.y());
-      pt.z = z;
-      g.p[i] = pt.getVector3fMap();
+      g.p[i] = Eigen::Vector3f(static_cast<float>(q.x()), static_cast<float>(q.y()), z);
       g.valid[i] = 1;
       ++n_valid;
     }
@@ -184,7 +193,6 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     return Status::InvalidArgument(
         fmt::format("{}: no valid depth within {:.2f} m", name, config_.max_range_m));
   }
-  cloud->is_dense = false;
   // Chromaticity of each cell's s x s pixel block.
   if (!frame.color.empty()) {
     g.chroma.assign(N, Eigen::Vector2f::Zero());
@@ -211,8 +219,18 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   }
 
   // ---- 3. normals ----
-  auto normals = std::make_shared<pcl::PointCloud<pcl::Normal>>();
   if (config_.normals == Config::Normals::kIntegralImage) {
+    auto cloud = std::make_shared<pcl::PointCloud<pcl::PointXYZ>>(g.w, g.h);
+    for (int i = 0; i < N; ++i) {
+      pcl::PointXYZ& pt = (*cloud)[i];
+      if (g.valid[i]) {
+        pt.getVector3fMap() = g.p[i];
+      } else {
+        pt.x = pt.y = pt.z = kNaN;
+      }
+    }
+    cloud->is_dense = false;
+    auto normals = std::make_shared<pcl::PointCloud<pcl::Normal>>();
     pcl::IntegralImageNormalEstimation<pcl::PointXYZ, pcl::Normal> ne;
     ne.setNormalEstimationMethod(ne.AVERAGE_3D_GRADIENT);
     ne.setMaxDepthChangeFactor(config_.normal_max_depth_change);
@@ -227,16 +245,6 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   } else {
     seg::ComputeNormals(g, static_cast<int>(std::lround(config_.normal_smoothing_px)),
                         config_.normal_max_depth_change);
-    normals->resize(N);
-    normals->width = g.w;
-    normals->height = g.h;
-    for (int i = 0; i < N; ++i) {
-      pcl::Normal& nm = (*normals)[i];
-      nm.normal_x = g.n[i].x();
-      nm.normal_y = g.n[i].y();
-      nm.normal_z = g.n[i].z();
-      nm.curvature = std::isfinite(g.n[i].x()) ? 0.0f : kNaN;
-    }
   }
   res.ms_normals = MsSince(t0);
 
@@ -244,26 +252,79 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   const auto t1 = Clock::now();
   std::vector<PlaneFit> planes;
   {
-    pcl::OrganizedMultiPlaneSegmentation<pcl::PointXYZ, pcl::Normal, pcl::Label> mps;
-    mps.setMinInliers(std::max(1, config_.min_plane_inliers / (s * s)));
-    mps.setAngularThreshold(config_.plane_angular_threshold_deg * kDeg);
-    mps.setDistanceThreshold(config_.plane_distance_threshold_m);
-    mps.setMaximumCurvature(0.01);
-    mps.setInputNormals(normals);
-    mps.setInputCloud(cloud);
-    std::vector<pcl::ModelCoefficients> coeffs;
-    std::vector<pcl::PointIndices> inliers;
-    mps.segment(coeffs, inliers);
-    for (size_t k = 0; k < coeffs.size() && k < inliers.size(); ++k) {
-      if (coeffs[k].values.size() < 4) continue;
+    // pcl::OrganizedMultiPlaneSegmentation::segment: neighbours join when
+    // their normals are within the angular threshold and their planes'
+    // distances to the origin (n . p) within the depth-dependent distance
+    // threshold; each component with more than min_inliers cells gets a
+    // least-squares plane (pcl::computeMeanAndCovarianceMatrix, eigen33),
+    // kept when its curvature is below 0.01.
+    const unsigned min_inliers = static_cast<unsigned>(std::max(1, config_.min_plane_inliers / (s * s)));
+    const float cos_angle = std::cos(static_cast<float>(config_.plane_angular_threshold_deg * kDeg));
+    const float dist = static_cast<float>(config_.plane_distance_threshold_m);
+    constexpr double kMaxCurvature = 0.01;  // OMPS compares in double
+    // Per cell: normal and n . p (NaN for invalid points or normals), and
+    // the distance threshold at its depth.
+    struct PlaneCell {
+      Eigen::Vector3f n;
+      float d;
+      float thr;
+    };
+    std::vector<PlaneCell> pc(N);
+    for (int i = 0; i < N; ++i) {
+      const float z = g.p[i].z();
+      pc[i] = {g.n[i], g.valid[i] ? g.p[i].dot(g.n[i]) : kNaN, dist * (z * z)};
+    }
+    auto ok = [&](int i) { return g.valid[i] != 0; };
+    auto same = [&](int i, int j) {
+      const PlaneCell& a = pc[i];
+      const PlaneCell& b = pc[j];
+      return std::fabs(a.d - b.d) < a.thr && a.n.dot(b.n) > cos_angle;
+    };
+    for (std::vector<int>& cells : seg::OrganizedComponents(g.w, g.h, ok, same, min_inliers + 1)) {
+      // pcl::computeMeanAndCovarianceMatrix, shifted by the first point.
+      Eigen::Matrix<float, 1, 9, Eigen::RowMajor> accu =
+          Eigen::Matrix<float, 1, 9, Eigen::RowMajor>::Zero();
+      const Eigen::Vector3f k0 = g.p[cells.front()];
+      for (int c : cells) {
+        const float x = g.p[c].x() - k0.x(), y = g.p[c].y() - k0.y(), z = g.p[c].z() - k0.z();
+        accu[0] += x * x;
+        accu[1] += x * y;
+        accu[2] += x * z;
+        accu[3] += y * y;
+        accu[4] += y * z;
+        accu[5] += z * z;
+        accu[6] += x;
+        accu[7] += y;
+        accu[8] += z;
+      }
+      accu /= static_cast<float>(cells.size());
+      Eigen::Vector4f centroid(accu[6] + k0.x(), accu[7] + k0.y(), accu[8] + k0.z(), 1.0f);
+      Eigen::Matrix3f cov;
+      cov.coeffRef(0) = accu[0] - accu[6] * accu[6];
+      cov.coeffRef(1) = accu[1] - accu[6] * accu[7];
+      cov.coeffRef(2) = accu[2] - accu[6] * accu[8];
+      cov.coeffRef(4) = accu[3] - accu[7] * accu[7];
+      cov.coeffRef(5) = accu[4] - accu[7] * accu[8];
+      cov.coeffRef(8) = accu[5] - accu[8] * accu[8];
+      cov.coeffRef(3) = cov.coeff(1);
+      cov.coeffRef(6) = cov.coeff(2);
+      cov.coeffRef(7) = cov.coeff(5);
+      float eigen_value = 0;
+      Eigen::Vector3f eigen_vector;
+      pcl::eigen33(cov, eigen_value, eigen_vector);
+      const float eig_sum = cov.coeff(0) + cov.coeff(4) + cov.coeff(8);
+      const float curvature = eig_sum != 0 ? std::abs(eigen_value / eig_sum) : 0.0f;
+      if (!(curvature < kMaxCurvature)) continue;
+      Eigen::Vector4f plane(eigen_vector[0], eigen_vector[1], eigen_vector[2], 0.0f);
+      plane[3] = -1 * plane.dot(centroid);
       PlaneFit pf;
-      pf.n = Eigen::Vector3d(coeffs[k].values[0], coeffs[k].values[1], coeffs[k].values[2]);
+      pf.n = Eigen::Vector3d(plane[0], plane[1], plane[2]);
       const double norm = pf.n.norm();
       if (!(norm > 0)) continue;
       pf.n /= norm;
-      pf.d = coeffs[k].values[3] / norm;
+      pf.d = plane[3] / norm;
       if (pf.d < 0) pf.n = -pf.n, pf.d = -pf.d;  // normal towards the camera
-      pf.cells.assign(inliers[k].indices.begin(), inliers[k].indices.end());
+      pf.cells = std::move(cells);
       // In-plane extent.
       const Eigen::Isometry3d st = SupportFromPlane(pf.n, pf.d);
       Eigen::Vector2d lo(1e9, 1e9), hi(-1e9, -1e9);
@@ -324,21 +385,19 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
 
   // ---- 5. Euclidean connected components on the candidates ----
   const auto t2 = Clock::now();
-  std::vector<pcl::PointIndices> cluster_indices;
+  // pcl::OrganizedConnectedComponentSegmentation with the depth-dependent
+  // pcl::EuclideanClusterComparator on the candidates: neighbours join when
+  // their distance is below cluster_distance_m * z^2 (z of the later one).
+  std::vector<std::vector<int>> cluster_indices;
   {
-    auto cand_cloud = std::make_shared<pcl::PointCloud<pcl::PointXYZ>>(*cloud);
-    for (int i = 0; i < N; ++i) {
-      if (!g.candidate[i]) (*cand_cloud)[i].x = (*cand_cloud)[i].y = (*cand_cloud)[i].z = kNaN;
-    }
-    // Non-candidates are NaN, so the comparator needs no label set (PCL
-    // 1.13's setExcludeLabels keeps only the listed labels).
-    auto comparator = std::make_shared<pcl::EuclideanClusterComparator<pcl::PointXYZ, pcl::Label>>();
-    comparator->setInputCloud(cand_cloud);
-    comparator->setDistanceThreshold(static_cast<float>(config_.cluster_distance_m), true);
-    pcl::OrganizedConnectedComponentSegmentation<pcl::PointXYZ, pcl::Label> occs(comparator);
-    occs.setInputCloud(cand_cloud);
-    pcl::PointCloud<pcl::Label> labels;
-    occs.segment(labels, cluster_indices);
+    const float k = static_cast<float>(config_.cluster_distance_m);
+    auto ok = [&](int i) { return g.candidate[i] != 0; };
+    auto same = [&](int i, int j) {
+      if (!g.candidate[j]) return false;
+      const float z = g.p[i].z();
+      return (g.p[i] - g.p[j]).norm() < k * (z * z);
+    };
+    cluster_indices = seg::OrganizedComponents(g.w, g.h, ok, same, 8);
   }
 
   // ---- 6. size limits, resting test, splitting ----
@@ -381,9 +440,9 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       hs.push_back(g.height[c]);
     }
     Extent e;
-    e.x0 = Percentile(xs, 0.02), e.x1 = Percentile(xs, 0.98);
-    e.y0 = Percentile(ys, 0.02), e.y1 = Percentile(ys, 0.98);
-    e.bottom = Percentile(hs, 0.02), e.top = Percentile(hs, 0.98);
+    std::tie(e.x0, e.x1) = Percentiles(xs, 0.02, 0.98);
+    std::tie(e.y0, e.y1) = Percentiles(ys, 0.02, 0.98);
+    std::tie(e.bottom, e.top) = Percentiles(hs, 0.02, 0.98);
     return e;
   };
   auto split = [&](seg::Part cl) {
@@ -418,10 +477,9 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     bool curves_under = false;
   };
   std::vector<Raised> raised;  // clusters not touching the plane
-  for (const pcl::PointIndices& ci : cluster_indices) {
-    if (ci.indices.size() < 8) continue;
+  for (std::vector<int>& ci : cluster_indices) {
     seg::Part cl;
-    cl.cells.assign(ci.indices.begin(), ci.indices.end());
+    cl.cells = std::move(ci);
     const double n1m = points_1m(cl.cells);
     if (n1m < config_.min_cluster_points_1m || n1m > config_.max_cluster_points_1m) {
       if (config_.trace) {
@@ -551,38 +609,59 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     for (int c : parts[k].cells) cell_label[c] = static_cast<int>(k) + 1;
   }
   const int K = static_cast<int>(parts.size());
+  // Cells with a labelled cell among their 3 x 3 neighbours: only their
+  // pixels can join a segment.
+  std::vector<uint8_t> near_label(N, 0);
+  for (int c = 0; c < N; ++c) {
+    if (cell_label[c] == 0) continue;
+    const int x = c % g.w, y = c / g.w;
+    for (int yy = std::max(0, y - 1); yy <= std::min(g.h - 1, y + 1); ++yy) {
+      for (int xx = std::max(0, x - 1); xx <= std::min(g.w - 1, x + 1); ++xx) near_label[yy * g.w + xx] = 1;
+    }
+  }
   std::vector<std::vector<int>> full(K);
   const float kd = static_cast<float>(config_.cluster_distance_m);
   const float foot = static_cast<float>(config_.mask_foot_fraction);
+  // Pixel (u, v) lies in cell (min(u / s, w - 1), min(v / s, h - 1)).
+  std::vector<int> near_cols;
   for (int v = 0; v < H; ++v) {
     const float* drow = frame.depth.ptr<float>(v);
     const int cy = std::min(v / s, g.h - 1);
-    for (int u = 0; u < W; ++u) {
-      const float z = drow[u];
-      if (!(z > 0.05f) || z > max_z) continue;
-      const int cx = std::min(u / s, g.w - 1);
-      // Fast path: the own cell's label; else the nearest labelled neighbour.
-      int best = 0;
-      float best_d = kd * z * z;
-      best_d *= best_d;
-      const Eigen::Vector3f q(static_cast<float>((u - in.cx) * z / in.fx),
-                              static_cast<float>((v - in.cy) * z / in.fy), z);
-      for (int dy = -1; dy <= 1; ++dy) {
-        const int yy = cy + dy;
-        if (yy < 0 || yy >= g.h) continue;
-        for (int dx = -1; dx <= 1; ++dx) {
-          const int xx = cx + dx;
-          if (xx < 0 || xx >= g.w) continue;
-          const int c = yy * g.w + xx;
-          const int l = cell_label[c];
-          if (l == 0) continue;
-          const float dd = (g.p[c] - q).squaredNorm();
-          if (dd < best_d) best_d = dd, best = l;
-        }
+    if (v == 0 || cy != std::min((v - 1) / s, g.h - 1)) {
+      near_cols.clear();
+      const uint8_t* near_row = near_label.data() + static_cast<size_t>(cy) * g.w;
+      for (int cx = 0; cx < g.w; ++cx) {
+        if (near_row[cx]) near_cols.push_back(cx);
       }
-      if (best == 0) continue;
-      if (up.dot(q) + d_sup < foot * (hmin_a + hmin_b * z * z)) continue;  // the table itself
-      full[best - 1].push_back(v * W + u);
+    }
+    for (const int cx : near_cols) {
+      const int u_end = cx + 1 < g.w ? (cx + 1) * s : W;
+      for (int u = cx * s; u < u_end; ++u) {
+        const float z = drow[u];
+        if (!(z > 0.05f) || z > max_z) continue;
+        // Fast path: the own cell's label; else the nearest labelled neighbour.
+        int best = 0;
+        float best_d = kd * z * z;
+        best_d *= best_d;
+        const Eigen::Vector3f q(static_cast<float>((u - in.cx) * z / in.fx),
+                                static_cast<float>((v - in.cy) * z / in.fy), z);
+        for (int dy = -1; dy <= 1; ++dy) {
+          const int yy = cy + dy;
+          if (yy < 0 || yy >= g.h) continue;
+          for (int dx = -1; dx <= 1; ++dx) {
+            const int xx = cx + dx;
+            if (xx < 0 || xx >= g.w) continue;
+            const int c = yy * g.w + xx;
+            const int l = cell_label[c];
+            if (l == 0) continue;
+            const float dd = (g.p[c] - q).squaredNorm();
+            if (dd < best_d) best_d = dd, best = l;
+          }
+        }
+        if (best == 0) continue;
+        if (up.dot(q) + d_sup < foot * (hmin_a + hmin_b * z * z)) continue;  // the table itself
+        full[best - 1].push_back(v * W + u);
+      }
     }
   }
   res.ms_clusters = MsSince(t2);
@@ -602,8 +681,10 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     ys.reserve(idx.size());
     zs.reserve(idx.size());
     Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
+    int v = 0;  // idx is in raster order: rows only advance
     for (int i : idx) {
-      const int u = i % W, v = i / W;
+      while (i >= (v + 1) * W) ++v;
+      const int u = i - v * W;
       sg.mask.at<uint8_t>(v, u) = 255;
       u0 = std::min(u0, u), u1 = std::max(u1, u);
       v0 = std::min(v0, v), v1 = std::max(v1, v);
@@ -618,8 +699,8 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     }
     sg.bbox = cv::Rect(u0, v0, u1 - u0 + 1, v1 - v0 + 1);
     sg.center_camera = centroid / static_cast<double>(idx.size());
-    float x0 = Percentile(xs, 0.01), x1 = Percentile(xs, 0.99);
-    float y0 = Percentile(ys, 0.01), y1 = Percentile(ys, 0.99);
+    auto [x0, x1] = Percentiles(xs, 0.01, 0.99);
+    auto [y0, y1] = Percentiles(ys, 0.01, 0.99);
     if (parts[k].undercut_base) y1 = std::max(y1, y0 + (x1 - x0));  // rounded: as deep as wide
     if (!parts[k].min_footprint.isEmpty()) {  // hidden under a flush block
       x0 = std::min(x0, parts[k].min_footprint.min().x());
@@ -627,8 +708,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       y0 = std::min(y0, parts[k].min_footprint.min().y());
       y1 = std::max(y1, parts[k].min_footprint.max().y());
     }
-    float z0 = Percentile(zs, 0.01);
-    const float z1 = Percentile(zs, 0.99);
+    auto [z0, z1] = Percentiles(zs, 0.01, 0.99);
     // The hidden base: on the plane, or on the support level it was cut at.
     if (parts[k].base_height > 0) {
       z0 = parts[k].base_height;

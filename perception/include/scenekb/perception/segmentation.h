@@ -12,7 +12,9 @@
 //      support plane is chosen among them (see Config::max_support_tilt_deg);
 //   5. pcl::OrganizedConnectedComponentSegmentation with
 //      pcl::EuclideanClusterComparator (depth-dependent threshold) on the
-//      points above the support plane;
+//      points above the support plane (4 and 5 are PCL's algorithms written
+//      out on the subsampled grid: the same comparisons in the same order,
+//      so the same planes and clusters, at a fraction of the cost);
 //   6. clusters not resting on the support plane (or on a kept part), too
 //      small or too large are dropped; a rounded cluster whose base is hidden
 //      (a ball seen from above) rests on the plane when its surface curves
