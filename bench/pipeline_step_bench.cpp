@@ -48,7 +48,7 @@ namespace sp = scenekb::perception;
 namespace {
 
 struct Series {
-  std::vector<double> seg, seg_normals, seg_planes, seg_clusters, seg_features, rec, rec_prepare, rec_match, rec_verify, rec_regions, rec_kpixels, rec_templates, rec_tracked, rec_lost, rec_skipped, rec_occ_checked, rec_occ_found, unk, world, facts, kb, total, cpu;
+  std::vector<double> seg, seg_normals, seg_planes, seg_clusters, seg_features, rec, rec_prepare, rec_match, rec_verify, rec_regions, rec_kpixels, rec_kquantized, rec_templates, rec_tracked, rec_lost, rec_skipped, rec_occ_checked, rec_occ_found, unk, world, facts, kb, total, cpu;
 };
 
 double Quantile(std::vector<double> v, double q) {
@@ -87,6 +87,7 @@ void Print(const char* title, const Series& s) {
   row("  NMS, HS, masks, boxes", s.rec_verify);
   row("  (regions matched)", s.rec_regions);
   row("  (kpixels matched)", s.rec_kpixels);
+  row("  (kpixels quantized)", s.rec_kquantized);
   row("  (templates tried)", s.rec_templates);
   row("  (segments tracked)", s.rec_tracked);
   row("  (tracks lost)", s.rec_lost);
@@ -306,6 +307,7 @@ int main(int argc, char** argv) {
       s.rec_verify.push_back(r->timings.recognition_verify_ms);
       s.rec_regions.push_back(r->timings.recognition_regions);
       s.rec_kpixels.push_back(static_cast<double>(r->timings.recognition_pixels) / 1000.0);
+      s.rec_kquantized.push_back(static_cast<double>(r->timings.recognition_quantized) / 1000.0);
       s.rec_templates.push_back(static_cast<double>(r->timings.recognition_templates));
       s.rec_tracked.push_back(r->timings.recognition_tracked);
       s.rec_lost.push_back(r->timings.recognition_tracks_lost);

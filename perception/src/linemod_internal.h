@@ -13,6 +13,8 @@
 #include <string>
 #include <vector>
 
+#include <opencv2/core/types.hpp>
+
 #include <opencv2/core/mat.hpp>
 #include <opencv2/rgbd/linemod.hpp>
 
@@ -48,8 +50,11 @@ Result<LinemodImage> PrepareImage(const cv::Mat& color_bgr, const cv::Mat& depth
                                   const LinemodParams& params);
 
 // An aligned rectangle inside `image` (itself aligned) that contains as much
-// of `want` as fits and is at least `min_size`; centred on `want`.
-cv::Rect FitRegion(const cv::Rect& want, cv::Size min_size, cv::Size image, int align);
+// of `want` as fits and is at least `min_size`; centred on `want`, its
+// corner moved down to a multiple of `origin_align` (FrameQuantization needs
+// its coarsest level's grid: 2^(levels - 1)).
+cv::Rect FitRegion(const cv::Rect& want, cv::Size min_size, cv::Size image, int align,
+                   int origin_align = 1);
 
 // Continuous copies of a region, ready for Detector::match/addTemplate.
 std::vector<cv::Mat> Sources(const LinemodImage& image, const cv::Rect& region);
@@ -84,5 +89,93 @@ Result<QuantizedRegion> QuantizeRegion(const cv::linemod::Detector& detector,
 // empty) is zero; `visible` gets the fraction of features counted.
 double ScoreTemplates(const QuantizedRegion& q, const std::vector<cv::linemod::Template>& templates,
                       cv::Point pos, const cv::Mat& ignore, double* visible);
+
+// Quantization shared by all regions of a frame. cv::linemod::Detector::match
+// quantizes (gradients, normals) every region it is given, border included:
+// regions of neighbouring segments overlap, and a region is at least a
+// template plus RegionBorder() each side, so a frame's regions add up to
+// about twice the pixels under its segments. A FrameQuantization computes
+// each pixel's quantized orientation once per frame (with the modalities'
+// own process()/pyrDown()/quantize(), on crops with a margin), only where
+// the feature mask can be non-zero; a caching detector (MakeCachingDetector)
+// serves region crops of it to Detector::match when the region's sources are
+// ROIs of the registered image. Matching (spread, response maps, templates)
+// is cv::linemod's own, unchanged.
+class FrameQuantization {
+ public:
+  // `mask` (frame-size CV_8UC1) is the feature mask of every match this
+  // cache serves: quantized orientations are zero where it is zero.
+  // `areas` (frame coordinates) hold every non-zero pixel of the mask.
+  FrameQuantization(const cv::linemod::Detector& detector, const LinemodImage& image,
+                    const cv::Mat& mask, std::vector<cv::Rect> areas);
+  ~FrameQuantization();
+  FrameQuantization(const FrameQuantization&) = delete;
+  FrameQuantization& operator=(const FrameQuantization&) = delete;
+
+  // Quantizes what is not done yet of the rectangles (frame coordinates).
+  Status Ensure(const std::vector<cv::Rect>& rects);
+  // True while registered (a caching detector serves this image from it).
+  // Registration fails when another cache holds the same image buffers.
+  bool Register();
+  bool registered() const { return registered_; }
+
+  // Quantized image of `modality` at `level` for the level-0 frame rect
+  // `roi` (copied), or false when not computed there.
+  bool Crop(int modality, int level, const cv::Rect& roi, cv::Mat* out) const;
+  const uchar* key(int modality) const { return modality == 0 ? color_key_ : depth_key_; }
+  cv::Size size() const { return size_; }
+  int levels() const { return levels_; }
+  const std::vector<cv::Rect>& areas() const { return areas_; }
+  long pixels() const { return pixels_; }  // level-0 pixels quantized (with margins)
+
+ private:
+  std::vector<cv::Ptr<cv::linemod::Modality>> base_;
+  const LinemodImage& image_;
+  cv::Mat mask_;
+  std::vector<cv::Rect> areas_;
+  const uchar* color_key_ = nullptr;
+  const uchar* depth_key_ = nullptr;
+  cv::Size size_;
+  int levels_ = 1;
+  std::vector<std::vector<cv::Mat>> q_;  // [level][modality]
+  cv::Mat covered_;                      // level 0, non-zero where q_ is valid
+  long pixels_ = 0;
+  bool registered_ = false;
+};
+
+// Spread orientations (bit l at (y, x): orientation l within [y, y+T) x
+// [x, x+T) at that level) of one region, per pyramid level and modality,
+// as Detector::match computes them from the region's quantization.
+struct RegionSpread {
+  cv::Rect region;                        // level-0 frame coordinates
+  std::vector<std::vector<cv::Mat>> s;    // [level][modality], region >> level
+};
+Result<RegionSpread> SpreadRegion(const FrameQuantization& q, const cv::Rect& region,
+                                  const std::vector<int>& T);
+
+// A match of MatchPyramid, in the region's level-0 coordinates, as
+// cv::linemod::Match gives it (similarity in percent).
+struct PyramidMatch {
+  int x = 0, y = 0;
+  float similarity = 0;
+};
+// cv::linemod::Detector::match's search for one template pyramid (level-major,
+// one template per modality and level), done on a RegionSpread: every
+// position of the coarsest level's grid, candidates above its raw threshold
+// refined level by level in the 16 x 16 cells around them, kept at
+// `threshold` (percent). Same scores and positions as Detector::match on the
+// same region, without its response maps and linear memories (which cost
+// more than scoring a few templates). Appends to `out`.
+void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
+                  const std::vector<cv::linemod::Template>& pyramid, float threshold,
+                  std::vector<PyramidMatch>* out);
+
+// A detector whose modalities serve registered FrameQuantizations (and
+// compute as the plain ones for any other image). Same templates, same
+// matching as MakeDetector's.
+cv::Ptr<cv::linemod::Detector> MakeCachingDetector(const LinemodParams& params);
+
+// The plain modalities of a detector (the caching detector's wrapped ones).
+std::vector<cv::Ptr<cv::linemod::Modality>> BaseModalities(const cv::linemod::Detector& detector);
 
 }  // namespace scenekb::perception::linemod_internal

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <mutex>
 #include <numeric>
 #include <string>
 #include <vector>
@@ -102,12 +103,14 @@ Result<LinemodImage> PrepareImage(const cv::Mat& color_bgr, const cv::Mat& depth
   return img;
 }
 
-cv::Rect FitRegion(const cv::Rect& want, cv::Size min_size, cv::Size image, int align) {
+cv::Rect FitRegion(const cv::Rect& want, cv::Size min_size, cv::Size image, int align,
+                   int origin_align) {
   auto fit = [&](int lo, int len, int min_len, int limit) {
     int size = std::max(len, min_len);
     size = (size + align - 1) / align * align;
     size = std::min(size, limit / align * align);
     int start = lo + len / 2 - size / 2;
+    if (origin_align > 1) start -= ((start % origin_align) + origin_align) % origin_align;
     start = std::clamp(start, 0, limit - size);
     return std::pair<int, int>(start, size);
   };
@@ -278,6 +281,379 @@ double ScoreTemplates(const QuantizedRegion& q, const std::vector<cv::linemod::T
   }
   if (visible) *visible = total > 0 ? static_cast<double>(counted) / static_cast<double>(total) : 0.0;
   return counted > 0 ? static_cast<double>(sum) / (4.0 * static_cast<double>(counted)) : 0.0;
+}
+
+// ---- FrameQuantization and the caching detector ----
+
+namespace {
+
+// Caches registered for caching detectors to serve (FrameQuantization::Register).
+std::mutex& RegistryMutex() {
+  static std::mutex m;
+  return m;
+}
+std::vector<const FrameQuantization*>& Registry() {
+  static std::vector<const FrameQuantization*> r;
+  return r;
+}
+
+// A region's quantized pyramid served from a FrameQuantization.
+class CachedPyramid : public cv::linemod::QuantizedPyramid {
+ public:
+  CachedPyramid(const FrameQuantization* cache, int modality, cv::Rect roi)
+      : cache_(cache), modality_(modality), roi_(roi) {}
+  void quantize(cv::Mat& dst) const override {
+    if (!cache_->Crop(modality_, level_, roi_, &dst))
+      dst = cv::Mat::zeros(roi_.height >> level_, roi_.width >> level_, CV_8U);
+  }
+  bool extractTemplate(cv::linemod::Template&) const override { return false; }
+  void pyrDown() override { ++level_; }
+
+ private:
+  const FrameQuantization* cache_;
+  int modality_;
+  cv::Rect roi_;
+  int level_ = 0;
+};
+
+// Wraps a plain modality: a source that is a ROI of a registered
+// FrameQuantization's image is served from it; anything else is processed
+// by the plain modality (a ROI as a continuous copy, as Sources() gives).
+class CachingModality : public cv::linemod::Modality {
+ public:
+  CachingModality(cv::Ptr<cv::linemod::Modality> base, int index)
+      : base_(std::move(base)), index_(index) {}
+  cv::String name() const override { return base_->name(); }
+  void read(const cv::FileNode& fn) override { base_->read(fn); }
+  void write(cv::FileStorage& fs) const override { base_->write(fs); }
+  const cv::Ptr<cv::linemod::Modality>& base() const { return base_; }
+
+ protected:
+  cv::Ptr<cv::linemod::QuantizedPyramid> processImpl(const cv::Mat& src,
+                                                      const cv::Mat& mask) const override {
+    cv::Size whole;
+    cv::Point ofs;
+    src.locateROI(whole, ofs);
+    {
+      std::lock_guard<std::mutex> lock(RegistryMutex());
+      for (const FrameQuantization* c : Registry()) {
+        if (c->key(index_) != src.datastart || c->size() != whole) continue;
+        const cv::Rect roi(ofs, src.size());
+        const int a = 1 << (c->levels() - 1);
+        if (roi.x % a == 0 && roi.y % a == 0 && c->Crop(index_, 0, roi, nullptr))
+          return cv::makePtr<CachedPyramid>(c, index_, roi);
+      }
+    }
+    if (src.isSubmatrix() || !src.isContinuous()) return base_->process(src.clone(), mask);
+    return base_->process(src, mask);
+  }
+
+ private:
+  cv::Ptr<cv::linemod::Modality> base_;
+  int index_;
+};
+
+}  // namespace
+
+cv::Ptr<cv::linemod::Detector> MakeCachingDetector(const LinemodParams& p) {
+  cv::Ptr<cv::linemod::Detector> plain = MakeDetector(p);
+  std::vector<cv::Ptr<cv::linemod::Modality>> modalities;
+  int index = 0;
+  for (const auto& m : plain->getModalities())
+    modalities.push_back(cv::makePtr<CachingModality>(m, index++));
+  return cv::makePtr<cv::linemod::Detector>(modalities, p.T);
+}
+
+std::vector<cv::Ptr<cv::linemod::Modality>> BaseModalities(const cv::linemod::Detector& detector) {
+  std::vector<cv::Ptr<cv::linemod::Modality>> out;
+  for (const auto& m : detector.getModalities()) {
+    const auto* caching = dynamic_cast<const CachingModality*>(m.get());
+    out.push_back(caching ? caching->base() : m);
+  }
+  return out;
+}
+
+FrameQuantization::FrameQuantization(const cv::linemod::Detector& detector,
+                                     const LinemodImage& image, const cv::Mat& mask,
+                                     std::vector<cv::Rect> areas)
+    : base_(BaseModalities(detector)),
+      image_(image),
+      mask_(mask),
+      areas_(std::move(areas)),
+      color_key_(image.color.datastart),
+      depth_key_(image.depth_mm.datastart),
+      size_(image.color.size()),
+      levels_(detector.pyramidLevels()) {
+  q_.assign(static_cast<size_t>(levels_), {});
+  for (int l = 0; l < levels_; ++l)
+    for (size_t m = 0; m < base_.size(); ++m)
+      q_[static_cast<size_t>(l)].push_back(cv::Mat::zeros(size_.height >> l, size_.width >> l, CV_8U));
+  // Where the mask is zero every quantized orientation is zero: valid as is.
+  covered_ = cv::Mat::zeros(size_, CV_8U);
+  if (mask_.size() == size_) {
+    cv::compare(mask_, 0, covered_, cv::CMP_EQ);
+  } else {
+    mask_.release();  // a mask that does not fit: nothing is valid until computed
+  }
+}
+
+FrameQuantization::~FrameQuantization() {
+  if (!registered_) return;
+  std::lock_guard<std::mutex> lock(RegistryMutex());
+  std::erase(Registry(), this);
+}
+
+bool FrameQuantization::Register() {
+  if (registered_) return true;
+  std::lock_guard<std::mutex> lock(RegistryMutex());
+  for (const FrameQuantization* c : Registry())
+    if (c->color_key_ == color_key_ || c->depth_key_ == depth_key_) return false;
+  Registry().push_back(this);
+  registered_ = true;
+  return true;
+}
+
+bool FrameQuantization::Crop(int modality, int level, const cv::Rect& roi, cv::Mat* out) const {
+  if (modality < 0 || modality >= static_cast<int>(base_.size()) || level < 0 || level >= levels_)
+    return false;
+  if ((roi & cv::Rect(0, 0, size_.width, size_.height)) != roi || roi.area() <= 0) return false;
+  if (cv::countNonZero(covered_(roi)) != roi.area()) return false;
+  if (out) {
+    const cv::Rect r(roi.x >> level, roi.y >> level, roi.width >> level, roi.height >> level);
+    q_[static_cast<size_t>(level)][static_cast<size_t>(modality)](r).copyTo(*out);
+  }
+  return true;
+}
+
+Status FrameQuantization::Ensure(const std::vector<cv::Rect>& rects) {
+  const cv::Rect image_rect(0, 0, size_.width, size_.height);
+  // Corners on the coarsest level's grid (level l is every 2^l-th pixel of
+  // level 0), not yet covered.
+  std::vector<cv::Rect> todo;
+  for (const cv::Rect& want : rects) {
+    cv::Rect r = want & image_rect;
+    if (r.area() <= 0) continue;
+    const int a = 1 << (levels_ - 1);
+    const int x0 = r.x & ~(a - 1), y0 = r.y & ~(a - 1);
+    const int x1 = std::min(size_.width, (r.x + r.width + a - 1) & ~(a - 1));
+    const int y1 = std::min(size_.height, (r.y + r.height + a - 1) & ~(a - 1));
+    r = cv::Rect(x0, y0, x1 - x0, y1 - y0);
+    if (cv::countNonZero(covered_(r)) == r.area()) continue;
+    todo.push_back(r);
+  }
+  // Context each side of a computed rectangle: the gradients' blur and
+  // Sobel, the normals' 5-pixel reach and the hysteresis, at level 1 too.
+  constexpr int kMargin = 16;
+  auto cost = [&](const cv::Rect& r) {
+    return static_cast<double>(r.width + 2 * kMargin) * (r.height + 2 * kMargin);
+  };
+  for (bool merged = true; merged;) {
+    merged = false;
+    for (size_t i = 0; i < todo.size() && !merged; ++i) {
+      for (size_t j = i + 1; j < todo.size() && !merged; ++j) {
+        const cv::Rect u = todo[i] | todo[j];
+        if (cost(u) <= cost(todo[i]) + cost(todo[j])) {
+          todo[i] = u;
+          todo.erase(todo.begin() + static_cast<long>(j));
+          merged = true;
+        }
+      }
+    }
+  }
+  for (const cv::Rect& inner : todo) {
+    if (!mask_.empty() && cv::countNonZero(mask_(inner)) == 0) {
+      covered_(inner).setTo(255);
+      continue;
+    }
+    const cv::Rect outer =
+        cv::Rect(inner.x - kMargin, inner.y - kMargin, inner.width + 2 * kMargin,
+                 inner.height + 2 * kMargin) &
+        image_rect;
+    const std::vector<cv::Mat> sources = {image_.color(outer).clone(), image_.depth_mm(outer).clone()};
+    cv::Mat m;
+    if (!mask_.empty()) m = mask_(outer).clone();
+    if (sources.size() != base_.size())
+      return Status::Internal("linemod: detector modalities differ from the sources");
+    try {
+      for (size_t i = 0; i < base_.size(); ++i) {
+        cv::Ptr<cv::linemod::QuantizedPyramid> pyr = base_[i]->process(sources[i], m);
+        for (int l = 0; l < levels_; ++l) {
+          if (l > 0) pyr->pyrDown();
+          cv::Mat q;
+          pyr->quantize(q);
+          const cv::Rect in_l((inner.x - outer.x) >> l, (inner.y - outer.y) >> l, inner.width >> l,
+                              inner.height >> l);
+          const cv::Rect at_l(inner.x >> l, inner.y >> l, inner.width >> l, inner.height >> l);
+          q(in_l & cv::Rect(0, 0, q.cols, q.rows))
+              .copyTo(q_[static_cast<size_t>(l)][i](at_l));
+        }
+      }
+    } catch (const cv::Exception& e) {
+      return Status::Internal(std::string("linemod quantize: ") + e.what());
+    }
+    covered_(inner).setTo(255);
+    pixels_ += outer.area();
+  }
+  return Status::Ok();
+}
+
+namespace {
+
+// cv::linemod's response of a feature with orientation `label` to the spread
+// bits at a pixel: 4 minus the circular distance to the nearest orientation
+// present (0 at >= 4), the SIMILARITY_LUT of computeResponseMaps.
+const std::array<std::array<uint8_t, 256>, 8>& ResponseLut() {
+  static const auto lut = [] {
+    std::array<std::array<uint8_t, 256>, 8> t{};
+    for (int label = 0; label < 8; ++label) {
+      for (int bits = 0; bits < 256; ++bits) {
+        int best = 0;
+        for (int b = 0; b < 8; ++b) {
+          if (!(bits & (1 << b))) continue;
+          const int d = std::abs(b - label);
+          best = std::max(best, 4 - std::min(d, 8 - d));
+        }
+        t[static_cast<size_t>(label)][static_cast<size_t>(bits)] = static_cast<uint8_t>(best);
+      }
+    }
+    return t;
+  }();
+  return lut;
+}
+
+// Template features as offsets into a spread image with `step` bytes a row.
+struct FlatFeature {
+  int x, y;
+  const uint8_t* lut;
+};
+
+}  // namespace
+
+Result<RegionSpread> SpreadRegion(const FrameQuantization& q, const cv::Rect& region,
+                                  const std::vector<int>& T) {
+  RegionSpread out;
+  out.region = region;
+  const int levels = static_cast<int>(T.size());
+  if (levels != q.levels()) return Status::Internal("linemod: spread levels differ from the cache's");
+  out.s.resize(T.size());
+  for (int l = 0; l < levels; ++l) {
+    for (int m = 0; m < 2; ++m) {
+      cv::Mat src;
+      if (!q.Crop(m, l, region, &src)) return Status::Internal("linemod: region not quantized");
+      // cv::linemod's spread(): dst(y, x) |= src(y + r, x + c), r, c < T.
+      const int t = T[static_cast<size_t>(l)];
+      cv::Mat dst = cv::Mat::zeros(src.size(), CV_8U);
+      for (int r = 0; r < t && r < src.rows; ++r) {
+        for (int c = 0; c < t && c < src.cols; ++c) {
+          const cv::Rect from(c, r, src.cols - c, src.rows - r);
+          cv::Mat d = dst(cv::Rect(0, 0, from.width, from.height));
+          cv::bitwise_or(d, src(from), d);
+        }
+      }
+      out.s[static_cast<size_t>(l)].push_back(dst);
+    }
+  }
+  return out;
+}
+
+void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
+                  const std::vector<cv::linemod::Template>& tp, float threshold,
+                  std::vector<PyramidMatch>* out) {
+  const auto& lut = ResponseLut();
+  const int levels = static_cast<int>(T.size());
+  const size_t nm = 2;
+  if (tp.size() != static_cast<size_t>(levels) * nm || spread.s.size() != T.size()) return;
+  // Sum of responses of the level's templates with their top-left at (x, y)
+  // (level coordinates). Features outside the image count 0.
+  auto score = [&](int l, int x, int y) {
+    int sum = 0;
+    for (size_t m = 0; m < nm; ++m) {
+      const cv::Mat& s = spread.s[static_cast<size_t>(l)][m];
+      for (const cv::linemod::Feature& f : tp[static_cast<size_t>(l) * nm + m].features) {
+        const int px = x + f.x, py = y + f.y;
+        if (px < 0 || py < 0 || px >= s.cols || py >= s.rows) continue;
+        sum += lut[static_cast<size_t>(f.label & 7)][s.ptr<uint8_t>(py)[px]];
+      }
+    }
+    return sum;
+  };
+  auto features = [&](int l) {
+    int n = 0;
+    for (size_t m = 0; m < nm; ++m) n += static_cast<int>(tp[static_cast<size_t>(l) * nm + m].features.size());
+    return n;
+  };
+
+  // Coarsest level: every grid position of Detector::matchClass's
+  // similarity(). Its linear memories run on from one row of cells to the
+  // next, so it also tries templates that wrap around the right edge (their
+  // features past it read the next row, from the left): those are scored
+  // the same way here, as their candidates can refine into valid positions.
+  const int top = levels - 1;
+  const int Tl = T[static_cast<size_t>(top)];
+  const cv::Size size = spread.s[static_cast<size_t>(top)][0].size();
+  const int W = size.width / Tl, H = size.height / Tl;
+  const int wf = (tp[static_cast<size_t>(top) * nm].width - 1) / Tl + 1;
+  const int hf = (tp[static_cast<size_t>(top) * nm].height - 1) / Tl + 1;
+  const int nf = features(top);
+  const int raw_threshold =
+      static_cast<int>(2 * nf + (threshold / 100.f) * (2 * nf) + 0.5f);
+  struct Candidate {
+    int x, y;
+    float similarity;
+  };
+  std::vector<Candidate> candidates;
+  const int offset_top = Tl / 2 + (Tl % 2 - 1);
+  auto wrapped_score = [&](int c, int r) {
+    int sum = 0;
+    for (size_t m = 0; m < nm; ++m) {
+      const cv::Mat& s = spread.s[static_cast<size_t>(top)][m];
+      for (const cv::linemod::Feature& f : tp[static_cast<size_t>(top) * nm + m].features) {
+        int cx = c + f.x / Tl, cy = r + f.y / Tl;
+        if (cx >= W) cx -= W, ++cy;
+        const int px = cx * Tl + f.x % Tl, py = cy * Tl + f.y % Tl;
+        if (px < 0 || py < 0 || px >= s.cols || py >= s.rows) continue;
+        sum += lut[static_cast<size_t>(f.label & 7)][s.ptr<uint8_t>(py)[px]];
+      }
+    }
+    return sum;
+  };
+  for (int r = 0; r <= H - hf; ++r) {
+    const int last = r < H - hf ? W - 1 : W - wf;
+    for (int c = 0; c <= last; ++c) {
+      const int raw = c <= W - wf ? score(top, c * Tl, r * Tl) : wrapped_score(c, r);
+      if (raw > raw_threshold)
+        candidates.push_back({c * Tl + offset_top, r * Tl + offset_top,
+                              (raw * 100.f) / (4 * nf) + 0.5f});
+    }
+  }
+  // Refinement, level by level (Detector::matchClass).
+  for (int l = levels - 2; l >= 0 && !candidates.empty(); --l) {
+    const int t = T[static_cast<size_t>(l)];
+    const cv::Size sz = spread.s[static_cast<size_t>(l)][0].size();
+    const int border = 8 * t;
+    const int offset = t / 2 + (t % 2 - 1);
+    const int max_x = sz.width - tp[static_cast<size_t>(l) * nm].width - border;
+    const int max_y = sz.height - tp[static_cast<size_t>(l) * nm].height - border;
+    const int n = features(l);
+    for (Candidate& cand : candidates) {
+      int x = cand.x * 2 + 1, y = cand.y * 2 + 1;
+      x = std::min(std::max(x, border), max_x);
+      y = std::min(std::max(y, border), max_y);
+      const int ox = (x / t - 8) * t, oy = (y / t - 8) * t;
+      int best = 0, best_r = -1, best_c = -1;
+      for (int rr = 0; rr < 16; ++rr) {
+        for (int cc = 0; cc < 16; ++cc) {
+          const int v = score(l, ox + cc * t, oy + rr * t);
+          if (v > best) best = v, best_r = rr, best_c = cc;
+        }
+      }
+      cand.x = (x / t - 8 + best_c) * t + offset;
+      cand.y = (y / t - 8 + best_r) * t + offset;
+      cand.similarity = (best * 100.f) / (4 * n);
+    }
+    std::erase_if(candidates, [&](const Candidate& c) { return c.similarity < threshold; });
+  }
+  for (const Candidate& c : candidates) out->push_back({c.x, c.y, c.similarity});
 }
 
 }  // namespace linemod_internal

@@ -149,6 +149,7 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
     out.timings.recognition_regions = rec->regions;
     out.timings.recognition_pixels = rec->pixels_matched;
     out.timings.recognition_templates = rec->templates_matched;
+    out.timings.recognition_quantized = rec->pixels_quantized;
     out.timings.recognition_tracked = rec->tracked;
     out.timings.recognition_tracks_lost = rec->tracks_lost;
     out.timings.recognition_skipped = rec->skipped;

@@ -118,7 +118,7 @@ struct Recognizer::Impl {
 
 Recognizer::Recognizer(RecognizerConfig config)
     : config_(std::move(config)), impl_(std::make_unique<Impl>()) {
-  impl_->detector = li::MakeDetector(config_.linemod);
+  impl_->detector = li::MakeCachingDetector(config_.linemod);
 }
 Recognizer::~Recognizer() = default;
 Recognizer::Recognizer(Recognizer&&) noexcept = default;
@@ -132,7 +132,7 @@ size_t Recognizer::template_count() const { return impl_->templates; }
 Status Recognizer::SetModels(std::vector<std::shared_ptr<const ObjectModel>> models) {
   if (Status s = config_.Validate(); !s.ok()) return s;
   auto impl = std::make_unique<Impl>();
-  impl->detector = li::MakeDetector(config_.linemod);
+  impl->detector = li::MakeCachingDetector(config_.linemod);
   std::vector<std::string> skipped;
   for (auto& m : models) {
     if (!m) continue;
@@ -178,21 +178,31 @@ struct RegionJob {
   double threshold = 0;     // similarity in [0, 1]; 0 = the configured threshold
 };
 
-// Matches `classes` in `region` of the prepared image; appends frame matches.
-Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
-                   const li::LinemodImage& image, const cv::Rect& want, std::vector<int> classes,
-                   const cv::Mat& mask, double threshold, std::vector<RawMatch>* out,
-                   RecognitionResult* stats) {
-  if (classes.empty()) return Status::Ok();
-  const int align = li::RegionAlignment(cfg.linemod);
+// The aligned region Detector::match gets for `want` and `classes`.
+cv::Rect JobRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg, cv::Size img,
+                   const cv::Rect& want, const std::vector<int>& classes) {
   const int border = li::RegionBorder(cfg.linemod);
-  const cv::Size img = image.color.size();
   cv::Size need(0, 0);
   for (int c : classes) {
     need.width = std::max(need.width, impl.classes[static_cast<size_t>(c)].max_size.width + 2 * border);
     need.height = std::max(need.height, impl.classes[static_cast<size_t>(c)].max_size.height + 2 * border);
   }
-  const cv::Rect region = li::FitRegion(want, need, img, align);
+  return li::FitRegion(want, need, img, li::RegionAlignment(cfg.linemod),
+                       1 << (cfg.linemod.pyramid_levels() - 1));
+}
+
+// Matches `classes` in `region` of the prepared image; appends frame matches.
+// `cached`: the image is registered with a FrameQuantization that covers
+// the region, so its sources are handed over as ROIs (served from it).
+Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
+                   const li::LinemodImage& image, const cv::Rect& want, std::vector<int> classes,
+                   const cv::Mat& mask, double threshold, std::vector<RawMatch>* out,
+                   RecognitionResult* stats, const li::FrameQuantization* cache = nullptr,
+                   bool direct = false) {
+  const bool cached = cache != nullptr;
+  if (classes.empty()) return Status::Ok();
+  const int border = li::RegionBorder(cfg.linemod);
+  const cv::Rect region = JobRegion(impl, cfg, image.color.size(), want, classes);
   // Templates that do not fit (larger than the image allows) are not tried.
   std::vector<cv::String> ids;
   for (int c : classes) {
@@ -207,6 +217,28 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
     stats->pixels_matched += region.area();
   }
   std::vector<cv::linemod::Match> matches;
+  if (cache && direct) {
+    // Few templates: scored directly on the region's spread orientations
+    // (li::MatchPyramid: Detector::match's search without its per-region
+    // response maps and linear memories).
+    Result<li::RegionSpread> spread = li::SpreadRegion(*cache, region, cfg.linemod.T);
+    if (!spread.ok()) return spread.status();
+    std::vector<li::PyramidMatch> found;
+    for (const cv::String& id : ids) {
+      auto it = impl.class_index.find(id);
+      if (it == impl.class_index.end()) continue;
+      const Recognizer::Impl::ClassInfo& c = impl.classes[static_cast<size_t>(it->second)];
+      for (size_t t = 0; t < c.views.size(); ++t) {
+        found.clear();
+        const ModelView& v = impl.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(c.views[t])];
+        li::MatchPyramid(*spread, cfg.linemod.T, v.templates, static_cast<float>(threshold * 100.0), &found);
+        for (const li::PyramidMatch& p : found)
+          matches.emplace_back(p.x, p.y, p.similarity, id, static_cast<int>(t));
+      }
+    }
+    std::sort(matches.begin(), matches.end());
+    matches.erase(std::unique(matches.begin(), matches.end()), matches.end());
+  } else
   try {
     std::vector<cv::Mat> masks;
     if (!mask.empty()) {
@@ -215,8 +247,11 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
       mask(inside).copyTo(m(inside - region.tl()));
       masks = {m, m};
     }
-    impl.detector->match(li::Sources(image, region), static_cast<float>(threshold * 100.0), matches,
-                         ids, cv::noArray(), masks);
+    const std::vector<cv::Mat> sources =
+        cached ? std::vector<cv::Mat>{image.color(region), image.depth_mm(region)}
+               : li::Sources(image, region);
+    impl.detector->match(sources, static_cast<float>(threshold * 100.0), matches, ids,
+                         cv::noArray(), masks);
   } catch (const cv::Exception& e) {
     return Status::Internal(std::string("linemod match: ") + e.what());
   }
@@ -247,7 +282,24 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
 // own list and counters.
 Status MatchJobs(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
                  const li::LinemodImage& image, const std::vector<RegionJob>& jobs,
-                 std::vector<RawMatch>* out, RecognitionResult* stats) {
+                 std::vector<RawMatch>* out, RecognitionResult* stats,
+                 li::FrameQuantization* cache = nullptr) {
+  // The frame's quantization, once, where the jobs' regions meet the
+  // segments (the feature mask is zero elsewhere).
+  bool cached = false;
+  if (cache && cache->registered()) {
+    std::vector<cv::Rect> pieces;
+    for (const RegionJob& job : jobs) {
+      if (job.classes.empty()) continue;
+      const cv::Rect region = JobRegion(impl, cfg, image.color.size(), job.want, job.classes);
+      for (const cv::Rect& r : cache->areas()) {
+        const cv::Rect piece = r & region;
+        if (piece.area() > 0) pieces.push_back(piece);
+      }
+    }
+    if (Status s = cache->Ensure(pieces); !s.ok()) return s;
+    cached = true;
+  }
   std::vector<std::vector<RawMatch>> found(jobs.size());
   std::vector<RecognitionResult> counts(jobs.size());
   std::vector<Status> status(jobs.size(), Status::Ok());
@@ -257,7 +309,8 @@ Status MatchJobs(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
       status[static_cast<size_t>(i)] =
           MatchRegion(impl, cfg, image, job.want, job.classes, job.mask,
                       job.threshold > 0 ? job.threshold : cfg.similarity_threshold,
-                      &found[static_cast<size_t>(i)], &counts[static_cast<size_t>(i)]);
+                      &found[static_cast<size_t>(i)], &counts[static_cast<size_t>(i)],
+                      cached ? cache : nullptr);
     }
   });
   for (size_t i = 0; i < jobs.size(); ++i) {
@@ -437,6 +490,7 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
   std::vector<const Segment*> segments;
   std::vector<int> tracked_model;  // per entry of `segments`: model index, -1 = full library
   cv::Mat objects_mask;            // where features count (empty: everywhere)
+  std::optional<li::FrameQuantization> quantization;  // over objects_mask, shared by the regions
   std::vector<cv::Mat> occluders;  // per entry of `segments`: nearer segments' pixels (or empty)
   std::vector<double> thresholds;  // per entry of `segments`
   std::vector<char> occlusion_candidate;  // per entry of `segments`
@@ -524,6 +578,22 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
       }
     }
     jobs = SegmentJobs(config_, frame, segments, classes, objects_mask, thresholds);
+    if (!objects_mask.empty()) {
+      // Where the feature mask can be non-zero: the segments' boxes, dilated.
+      std::vector<cv::Rect> areas;
+      const int d = config_.mask_dilation_px;
+      for (const Segment& s : seg->segments) {
+        if (s.mask.size() != frame.color.size() || s.bbox.area() <= 0) continue;
+        const cv::Rect a =
+            cv::Rect(s.bbox.x - d, s.bbox.y - d, s.bbox.width + 2 * d, s.bbox.height + 2 * d) &
+            frame_rect;
+        if (a.area() > 0) areas.push_back(a);
+      }
+      quantization.emplace(*impl_->detector, *image, objects_mask, std::move(areas));
+      // Another Recognize() on the same image buffers holds the registry:
+      // this one matches as without a cache.
+      (void)quantization->Register();
+    }
   } else {
     jobs.push_back({frame_rect, impl_->Select(0, 0, {}), cv::Mat()});
   }
@@ -538,7 +608,10 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
     all->clear();
   };
   std::vector<RawMatch> matched;
-  if (Status s = MatchJobs(*impl_, config_, *image, jobs, &matched, &result); !s.ok()) return s;
+  if (Status s = MatchJobs(*impl_, config_, *image, jobs, &matched, &result,
+                           quantization ? &*quantization : nullptr);
+      !s.ok())
+    return s;
   split(&matched);
   const auto t2 = Clock::now();
   Verify(frame, seg, raw, &result);
@@ -662,7 +735,7 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
       const auto t3 = Clock::now();
       if (Status s = MatchJobs(*impl_, config_, *image,
                                SegmentJobs(config_, frame, lost, classes, objects_mask, lost_thresholds),
-                               &matched, &result);
+                               &matched, &result, quantization ? &*quantization : nullptr);
           !s.ok())
         return s;
       split(&matched);
@@ -675,6 +748,7 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
       ms_retry += Ms(t3, Clock::now());
     }
   }
+  if (quantization) result.pixels_quantized = quantization->pixels();
   result.ms_prepare = Ms(t0, t1);
   result.ms_match = Ms(t1, t2) + ms_retry;
   result.ms_verify = Ms(t2, Clock::now()) - ms_retry;

@@ -92,6 +92,7 @@ struct StepTimings {
   double recognition_prepare_ms = 0, recognition_match_ms = 0, recognition_verify_ms = 0;
   int recognition_regions = 0;
   long recognition_pixels = 0, recognition_templates = 0;
+  long recognition_quantized = 0;  // RecognitionResult::pixels_quantized
   int recognition_tracked = 0, recognition_tracks_lost = 0, recognition_skipped = 0;
   int recognition_occlusion_checked = 0, recognition_occlusion_found = 0;
   double total_ms() const { return segmentation_ms + recognition_ms + unknown_ms + world_ms + facts_ms; }

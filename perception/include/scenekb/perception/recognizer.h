@@ -97,6 +97,9 @@ struct RecognitionResult {
   int regions = 0;
   long pixels_matched = 0;
   long templates_matched = 0;  // sum over regions of templates tried
+  // Pixels whose gradients and normals were computed (once per frame, shared
+  // by the regions; margins included).
+  long pixels_quantized = 0;
   int tracked = 0;             // segments first matched against their track's model only
   int tracks_lost = 0;         // of which matched again against the whole library
   int skipped = 0;             // segments not matched this frame (SegmentTrack::skip)
