@@ -1,13 +1,14 @@
 // Segmentation timing per 640x480 frame, per stage (normals incl. building
-// the grid and its chromaticity, planes, clustering incl. splitting and
-// mapping back, segment features) and total, on the real mOSD captures and on
+// the grid, planes, clustering incl. the candidates' chromaticity, splitting
+// and mapping back, segment features) and total, on the real mOSD captures and on
 // rendered frames (a mixed table, the ground, and flush stacks + touching
 // neighbours + a ball). Whole-process driver:
 //
 //   segmentation_bench [--reps N] [--data DIR] [--scene FILE.json]... [--dump FILE]
 //
 // DIR defaults to $SCENEKB_DATA, else ../shared/data beside the source tree.
-// Prints the median and the minimum over N repetitions of every frame (each
+// Prints the median and the minimum over N repetitions of every frame, in
+// wall time per stage and in the thread's CPU time per call (each
 // mOSD capture and bench scene N times in a row; a --scene's frames in
 // order, N times over, as a moving robot sees them). --dump writes every
 // frame's segments, to compare two builds (diff the files).
@@ -15,6 +16,7 @@
 #include <cstdint>
 #include <cstdio>
 #include <cstdlib>
+#include <ctime>
 #include <filesystem>
 #include <string>
 #include <vector>
@@ -29,15 +31,24 @@ namespace sp = scenekb::perception;
 namespace {
 
 struct Times {
-  std::vector<double> normals, planes, clusters, features, total;
-  void Add(const sp::SegmentationResult& r) {
+  std::vector<double> normals, planes, clusters, features, total, cpu;
+  void Add(const sp::SegmentationResult& r, double cpu_ms) {
     normals.push_back(r.ms_normals);
     planes.push_back(r.ms_planes);
     clusters.push_back(r.ms_clusters);
     features.push_back(r.ms_features);
     total.push_back(r.ms_normals + r.ms_planes + r.ms_clusters + r.ms_features);
+    cpu.push_back(cpu_ms);
   }
 };
+
+// CPU time of the calling thread: what a Segment() call costs on its core,
+// without the time other processes had it (the machine is shared).
+double ThreadCpuMs() {
+  timespec ts{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
+  return static_cast<double>(ts.tv_sec) * 1e3 + static_cast<double>(ts.tv_nsec) / 1e6;
+}
 
 double Median(std::vector<double> v) {
   if (v.empty()) return 0;
@@ -51,10 +62,12 @@ double Min(const std::vector<double>& v) {
 void Print(const char* what, const Times& t) {
   std::printf(
       "%-10s frames=%zu  median ms: normals %.2f planes %.2f clusters %.2f features %.2f "
-      "TOTAL %.2f -> %.0f frames/s | min ms: %.2f %.2f %.2f %.2f TOTAL %.2f\n",
+      "TOTAL %.2f -> %.0f frames/s | min ms: %.2f %.2f %.2f %.2f TOTAL %.2f | thread CPU ms "
+      "median %.2f min %.2f\n",
       what, t.total.size(), Median(t.normals), Median(t.planes), Median(t.clusters),
       Median(t.features), Median(t.total), 1000.0 / std::max(1e-6, Median(t.total)),
-      Min(t.normals), Min(t.planes), Min(t.clusters), Min(t.features), Min(t.total));
+      Min(t.normals), Min(t.planes), Min(t.clusters), Min(t.features), Min(t.total),
+      Median(t.cpu), Min(t.cpu));
 }
 
 // A rendered bench scene: a static camera at `position` looking at
@@ -127,14 +140,16 @@ bool Run(const sp::Segmenter& segmenter,
   for (int o = 0; o < outer; ++o) {
     for (size_t f = 0; f < frames.size(); ++f) {
       for (int r = 0; r < inner; ++r) {
+        const double cpu0 = ThreadCpuMs();
         auto res = segmenter.Segment(frames[f].second);
+        const double cpu_ms = ThreadCpuMs() - cpu0;
         if (!res.ok()) {
           std::fprintf(stderr, "%s: %s\n", frames[f].first.c_str(),
                        res.status().ToString().c_str());
           return false;
         }
-        per[f].Add(*res);
-        all.Add(*res);
+        per[f].Add(*res, cpu_ms);
+        all.Add(*res, cpu_ms);
         last[f] = std::move(*res);
       }
     }

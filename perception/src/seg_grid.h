@@ -25,8 +25,9 @@ struct Grid {
   std::vector<uint8_t> valid;
   std::vector<uint8_t> candidate;        // object candidate (above the support plane)
   // Chromaticity (R, G) / (R + G + B) of the cell's pixel block: invariant to
-  // shading under white light. chroma_ok[i] == 0 where the frame has no color
-  // or the block is too dark for a stable estimate.
+  // shading under white light. chroma_ok[i] == 0 where the frame has no color,
+  // the block is too dark for a stable estimate, or the cell is no candidate
+  // (only filled for candidates: the clusters' cells).
   std::vector<Eigen::Vector2f> chroma;
   std::vector<uint8_t> chroma_ok;
   // Camera frame to support frame (z up), for footprints.
@@ -89,7 +90,7 @@ std::vector<std::vector<int>> OrganizedComponents(int w, int h, Ok ok, Same same
       if (same(i, u)) {
         if (li == kNone) {
           li = label[u];
-        } else if (label[u] != kNone) {
+        } else if (label[u] != kNone && label[u] != li) {  // (equal: one root already)
           const unsigned r1 = root(li), r2 = root(label[u]);
           if (r1 < r2) {
             run[r2] = r1;

@@ -12,6 +12,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdint>
 #include <cstdio>
 #include <string>
 #include <tuple>
@@ -75,18 +76,50 @@ size_t PercentileRank(size_t n, double q) {
   return std::min(n - 1, static_cast<size_t>(q * static_cast<double>(n)));
 }
 
-// The lo and hi quantiles of v (lo < hi; v is reordered): the elements at
-// ranks PercentileRank(n, lo) and PercentileRank(n, hi) of the sorted v. The
-// second selection searches only above the first rank.
-std::pair<float, float> Percentiles(std::vector<float>& v, double lo, double hi) {
-  if (v.empty()) return {0.0f, 0.0f};
-  const size_t kl = PercentileRank(v.size(), lo), kh = PercentileRank(v.size(), hi);
-  std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(kl), v.end());
-  if (kh > kl) {
-    std::nth_element(v.begin() + static_cast<std::ptrdiff_t>(kl) + 1,
-                     v.begin() + static_cast<std::ptrdiff_t>(kh), v.end());
+// The lo and hi quantiles of v: the elements at ranks PercentileRank(n, lo)
+// and PercentileRank(n, hi) of the sorted v (what std::nth_element would put
+// there). Large v: a histogram over [min, max] (the bin is monotonic in the
+// value) finds the bin holding each rank; only that bin's values are
+// selected from.
+std::pair<float, float> Percentiles(const std::vector<float>& v, double lo, double hi) {
+  const size_t n = v.size();
+  if (n == 0) return {0.0f, 0.0f};
+  const size_t rank[2] = {PercentileRank(n, lo), PercentileRank(n, hi)};
+  std::vector<float> buf;
+  constexpr size_t kSmall = 512;
+  const auto [mn_it, mx_it] = std::minmax_element(v.begin(), v.end());
+  const float mn = *mn_it, mx = *mx_it;
+  if (n < kSmall || !(mx > mn) || !std::isfinite(mx - mn)) {
+    float out[2];
+    buf.assign(v.begin(), v.end());
+    for (int j = 0; j < 2; ++j) {
+      std::nth_element(buf.begin(), buf.begin() + static_cast<std::ptrdiff_t>(rank[j]), buf.end());
+      out[j] = buf[rank[j]];
+    }
+    return {out[0], out[1]};
   }
-  return {v[kl], v[std::max(kl, kh)]};
+  constexpr int kBins = 1024;
+  const float scale = static_cast<float>(kBins) / (mx - mn);
+  auto bin_of = [&](float x) {
+    const float t = (x - mn) * scale;
+    return t >= static_cast<float>(kBins - 1) ? kBins - 1 : (t > 0 ? static_cast<int>(t) : 0);
+  };
+  std::vector<uint32_t> count(kBins, 0);
+  for (float x : v) ++count[static_cast<size_t>(bin_of(x))];
+  float out[2];
+  for (int j = 0; j < 2; ++j) {
+    size_t before = 0;
+    int b = 0;
+    while (before + count[static_cast<size_t>(b)] <= rank[j]) before += count[static_cast<size_t>(b++)];
+    buf.clear();
+    for (float x : v) {
+      if (bin_of(x) == b) buf.push_back(x);
+    }
+    const size_t k = rank[j] - before;
+    std::nth_element(buf.begin(), buf.begin() + static_cast<std::ptrdiff_t>(k), buf.end());
+    out[j] = buf[k];
+  }
+  return {out[0], out[1]};
 }
 
 }  // namespace
@@ -193,31 +226,6 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     return Status::InvalidArgument(
         fmt::format("{}: no valid depth within {:.2f} m", name, config_.max_range_m));
   }
-  // Chromaticity of each cell's s x s pixel block.
-  if (!frame.color.empty()) {
-    g.chroma.assign(N, Eigen::Vector2f::Zero());
-    g.chroma_ok.assign(N, 0);
-    for (int y = 0; y < g.h; ++y) {
-      for (int x = 0; x < g.w; ++x) {
-        const int i = y * g.w + x;
-        if (!g.valid[i]) continue;
-        int r = 0, gr = 0, b = 0;
-        for (int dy = 0; dy < s; ++dy) {
-          const cv::Vec3b* crow = frame.color.ptr<cv::Vec3b>(y * s + dy);
-          for (int dx = 0; dx < s; ++dx) {
-            const cv::Vec3b& px = crow[x * s + dx];
-            b += px[0], gr += px[1], r += px[2];
-          }
-        }
-        const int sum = r + gr + b;
-        if (sum < 60 * s * s) continue;  // too dark: chromaticity is noise
-        g.chroma[i] = Eigen::Vector2f(static_cast<float>(r), static_cast<float>(gr)) /
-                      static_cast<float>(sum);
-        g.chroma_ok[i] = 1;
-      }
-    }
-  }
-
   // ---- 3. normals ----
   if (config_.normals == Config::Normals::kIntegralImage) {
     auto cloud = std::make_shared<pcl::PointCloud<pcl::PointXYZ>>(g.w, g.h);
@@ -385,6 +393,32 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
 
   // ---- 5. Euclidean connected components on the candidates ----
   const auto t2 = Clock::now();
+  // Chromaticity of each candidate cell's s x s pixel block (only the
+  // clusters' cells are ever looked at).
+  if (!frame.color.empty()) {
+    g.chroma.assign(N, Eigen::Vector2f::Zero());
+    g.chroma_ok.assign(N, 0);
+    for (int y = 0; y < g.h; ++y) {
+      for (int x = 0; x < g.w; ++x) {
+        const int i = y * g.w + x;
+        if (!g.candidate[i]) continue;
+        int r = 0, gr = 0, b = 0;
+        for (int dy = 0; dy < s; ++dy) {
+          const cv::Vec3b* crow = frame.color.ptr<cv::Vec3b>(y * s + dy);
+          for (int dx = 0; dx < s; ++dx) {
+            const cv::Vec3b& px = crow[x * s + dx];
+            b += px[0], gr += px[1], r += px[2];
+          }
+        }
+        const int sum = r + gr + b;
+        if (sum < 60 * s * s) continue;  // too dark: chromaticity is noise
+        g.chroma[i] = Eigen::Vector2f(static_cast<float>(r), static_cast<float>(gr)) /
+                      static_cast<float>(sum);
+        g.chroma_ok[i] = 1;
+      }
+    }
+  }
+
   // pcl::OrganizedConnectedComponentSegmentation with the depth-dependent
   // pcl::EuclideanClusterComparator on the candidates: neighbours join when
   // their distance is below cluster_distance_m * z^2 (z of the later one).
