@@ -10,6 +10,7 @@
 //                       [--full-every N] (PipelineConfig::full_library_every; 1 = no tracking)
 //                       [--unmatched-every N] (PipelineConfig::unmatched_every)
 //                       [--occlusion-slack X] (RecognizerConfig::occlusion_slack; 0 = off)
+//                       [--local-tracking 0|1] (RecognizerConfig::local_tracking)
 //                       [--trace]  (pass 1: per segment its true object, the detections
 //                                   on it and every model's best raw similarity)
 //
@@ -48,7 +49,7 @@ namespace sp = scenekb::perception;
 namespace {
 
 struct Series {
-  std::vector<double> seg, seg_normals, seg_planes, seg_clusters, seg_features, rec, rec_prepare, rec_match, rec_verify, rec_regions, rec_kpixels, rec_kquantized, rec_templates, rec_tracked, rec_lost, rec_skipped, rec_occ_checked, rec_occ_found, unk, world, facts, kb, total, cpu;
+  std::vector<double> seg, seg_normals, seg_planes, seg_clusters, seg_features, rec, rec_prepare, rec_match, rec_verify, rec_regions, rec_kpixels, rec_kquantized, rec_templates, rec_tracked, rec_tracked_local, rec_lost, rec_skipped, rec_occ_checked, rec_occ_found, unk, world, facts, kb, total, cpu;
 };
 
 double Quantile(std::vector<double> v, double q) {
@@ -90,6 +91,7 @@ void Print(const char* title, const Series& s) {
   row("  (kpixels quantized)", s.rec_kquantized);
   row("  (templates tried)", s.rec_templates);
   row("  (segments tracked)", s.rec_tracked);
+  row("  (of which searched locally)", s.rec_tracked_local);
   row("  (tracks lost)", s.rec_lost);
   row("  (segments skipped)", s.rec_skipped);
   row("  (occlusion re-checks)", s.rec_occ_checked);
@@ -188,6 +190,7 @@ int main(int argc, char** argv) {
   int dilate = -1, unmatched_every = 0;
   double occlusion_slack = -1;
   int full_every = 0;  // 0: the pipeline's default
+  int local_tracking = -1;  // -1: the recognizer's default
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--scene") && i + 1 < argc) scene_path = argv[++i];
     else if (!std::strcmp(argv[i], "--models") && i + 1 < argc) models = argv[++i];
@@ -198,12 +201,13 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--trace")) trace = true;
     else if (!std::strcmp(argv[i], "--no-mask-features")) no_mask = true;
     else if (!std::strcmp(argv[i], "--types")) types = true;
+    else if (!std::strcmp(argv[i], "--local-tracking") && i + 1 < argc) local_tracking = std::atoi(argv[++i]) != 0;
     else if (!std::strcmp(argv[i], "--occlusion-slack") && i + 1 < argc) occlusion_slack = std::atof(argv[++i]);
     else if (!std::strcmp(argv[i], "--unmatched-every") && i + 1 < argc) unmatched_every = std::max(1, std::atoi(argv[++i]));
     else if (!std::strcmp(argv[i], "--dilate") && i + 1 < argc) dilate = std::atoi(argv[++i]);
     else if (!std::strcmp(argv[i], "--full-every") && i + 1 < argc) full_every = std::max(1, std::atoi(argv[++i]));
     else {
-      std::fprintf(stderr, "usage: %s [--scene FILE.json] [--models DIR] [--passes N] [--frames N] [--threads N] [--default-malloc] [--full-every N] [--unmatched-every N] [--occlusion-slack X] [--trace] [--types]\n",
+      std::fprintf(stderr, "usage: %s [--scene FILE.json] [--models DIR] [--passes N] [--frames N] [--threads N] [--default-malloc] [--full-every N] [--unmatched-every N] [--occlusion-slack X] [--local-tracking 0|1] [--trace] [--types]\n",
                    argv[0]);
       return 2;
     }
@@ -258,6 +262,7 @@ int main(int argc, char** argv) {
   if (dilate >= 0) config.recognition.mask_dilation_px = dilate;
   if (unmatched_every > 0) config.unmatched_every = unmatched_every;
   if (occlusion_slack >= 0) config.recognition.occlusion_slack = occlusion_slack;
+  if (local_tracking >= 0) config.recognition.local_tracking = local_tracking != 0;
   auto pipeline = sp::Pipeline::Create(config);
   if (!pipeline.ok()) {
     std::fprintf(stderr, "%s\n", pipeline.status().ToString().c_str());
@@ -310,6 +315,7 @@ int main(int argc, char** argv) {
       s.rec_kquantized.push_back(static_cast<double>(r->timings.recognition_quantized) / 1000.0);
       s.rec_templates.push_back(static_cast<double>(r->timings.recognition_templates));
       s.rec_tracked.push_back(r->timings.recognition_tracked);
+      s.rec_tracked_local.push_back(r->timings.recognition_tracked_local);
       s.rec_lost.push_back(r->timings.recognition_tracks_lost);
       s.rec_skipped.push_back(r->timings.recognition_skipped);
       s.rec_occ_checked.push_back(r->timings.recognition_occlusion_checked);

@@ -149,6 +149,11 @@ class FrameQuantization {
 struct RegionSpread {
   cv::Rect region;                        // level-0 frame coordinates
   std::vector<std::vector<cv::Mat>> s;    // [level][modality], region >> level
+  // Refinement levels (all but the coarsest), per modality and phase
+  // (py, px) of that level's T: phases[l][m][py * T + px](16 + i, 16 + j) =
+  // s[l][m](i * T + py, j * T + px), zero outside: a window's T-spaced
+  // positions are contiguous bytes (MatchPyramid scores 16 at once).
+  std::vector<std::vector<std::vector<cv::Mat>>> phases;
 };
 Result<RegionSpread> SpreadRegion(const FrameQuantization& q, const cv::Rect& region,
                                   const std::vector<int>& T);
@@ -166,9 +171,14 @@ struct PyramidMatch {
 // `threshold` (percent). Same scores and positions as Detector::match on the
 // same region, without its response maps and linear memories (which cost
 // more than scoring a few templates). Appends to `out`.
+//
+// `near` (region level-0 coordinates, optional, two-level pyramids): only
+// the coarse positions whose refinement window (16 x 16 cells of T[0]
+// around them) can reach a template top-left within that rectangle: a local
+// search, whose matches are those of the full search that come from there.
 void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
                   const std::vector<cv::linemod::Template>& pyramid, float threshold,
-                  std::vector<PyramidMatch>* out);
+                  std::vector<PyramidMatch>* out, const cv::Rect* near = nullptr);
 
 // A detector whose modalities serve registered FrameQuantizations (and
 // compute as the plain ones for any other image). Same templates, same

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <array>
 #include <cmath>
+#include <cstdint>
 #include <mutex>
 #include <numeric>
 #include <string>
@@ -13,6 +14,10 @@
 #include <opencv2/imgproc.hpp>
 
 #include "linemod_internal.h"
+
+#if defined(__x86_64__) || defined(__i386__)
+#include <immintrin.h>
+#endif
 
 namespace scenekb::perception {
 
@@ -527,6 +532,82 @@ struct FlatFeature {
   const uint8_t* lut;
 };
 
+// Nibble tables of ResponseLut(): response = max(lo[v & 15], hi[v >> 4]).
+struct NibbleLut {
+  alignas(16) uint8_t lo[8][16];
+  alignas(16) uint8_t hi[8][16];
+};
+const NibbleLut& Nibbles() {
+  static const NibbleLut n = [] {
+    NibbleLut t{};
+    const auto& lut = ResponseLut();
+    for (int l = 0; l < 8; ++l) {
+      for (int v = 0; v < 16; ++v) {
+        t.lo[l][v] = lut[static_cast<size_t>(l)][static_cast<size_t>(v)];
+        t.hi[l][v] = lut[static_cast<size_t>(l)][static_cast<size_t>(v << 4)];
+      }
+    }
+    return t;
+  }();
+  return n;
+}
+
+// A feature for the window scorer: its phase image and cell offset.
+struct PhaseFeature {
+  const cv::Mat* phase;
+  int dx, dy, label;
+};
+
+// Scores of the 16 x 16 window of T-spaced positions whose top-left cell
+// is (cx0, cy0), into out[row * 16 + col]; false when the window reads
+// outside the padded phase images (the caller scores it position by position).
+#if defined(__x86_64__) || defined(__i386__)
+__attribute__((target("ssse3"))) bool WindowSsse3(const std::vector<PhaseFeature>* features,
+                                                  size_t modalities, int cx0, int cy0, int* out) {
+  const NibbleLut& nl = Nibbles();
+  const __m128i low4 = _mm_set1_epi8(0x0f);
+  __m128i acc_lo[16], acc_hi[16];
+  for (int r = 0; r < 16; ++r) acc_lo[r] = acc_hi[r] = _mm_setzero_si128();
+  for (size_t m = 0; m < modalities; ++m) {
+    __m128i a8[16];
+    for (int r = 0; r < 16; ++r) a8[r] = _mm_setzero_si128();
+    for (const PhaseFeature& f : features[m]) {
+      const int row = 16 + cy0 + f.dy, col = 16 + cx0 + f.dx;
+      if (row < 0 || col < 0 || row + 16 > f.phase->rows || col + 16 > f.phase->cols) return false;
+      const uint8_t* p = f.phase->ptr<uint8_t>(row) + col;
+      const size_t step = f.phase->step1();
+      const __m128i lo = _mm_load_si128(reinterpret_cast<const __m128i*>(nl.lo[f.label]));
+      const __m128i hi = _mm_load_si128(reinterpret_cast<const __m128i*>(nl.hi[f.label]));
+      for (int r = 0; r < 16; ++r) {
+        const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(p + static_cast<size_t>(r) * step));
+        const __m128i a = _mm_shuffle_epi8(lo, _mm_and_si128(v, low4));
+        const __m128i b = _mm_shuffle_epi8(hi, _mm_and_si128(_mm_srli_epi16(v, 4), low4));
+        a8[r] = _mm_add_epi8(a8[r], _mm_max_epu8(a, b));
+      }
+    }
+    const __m128i zero = _mm_setzero_si128();
+    for (int r = 0; r < 16; ++r) {
+      acc_lo[r] = _mm_add_epi16(acc_lo[r], _mm_unpacklo_epi8(a8[r], zero));
+      acc_hi[r] = _mm_add_epi16(acc_hi[r], _mm_unpackhi_epi8(a8[r], zero));
+    }
+  }
+  for (int r = 0; r < 16; ++r) {
+    alignas(16) int16_t v[16];
+    _mm_store_si128(reinterpret_cast<__m128i*>(v), acc_lo[r]);
+    _mm_store_si128(reinterpret_cast<__m128i*>(v + 8), acc_hi[r]);
+    for (int c = 0; c < 16; ++c) out[r * 16 + c] = v[c];
+  }
+  return true;
+}
+bool HaveSsse3() {
+  static const bool have = __builtin_cpu_supports("ssse3");
+  return have;
+}
+#else
+bool WindowSsse3(const std::vector<PhaseFeature>*, size_t, int, int, int*) { return false; }
+bool HaveSsse3() { return false; }
+#endif
+
 }  // namespace
 
 Result<RegionSpread> SpreadRegion(const FrameQuantization& q, const cv::Rect& region,
@@ -553,34 +634,77 @@ Result<RegionSpread> SpreadRegion(const FrameQuantization& q, const cv::Rect& re
       out.s[static_cast<size_t>(l)].push_back(dst);
     }
   }
+  out.phases.resize(T.size());
+  for (int l = 0; l + 1 < levels; ++l) {
+    const int t = T[static_cast<size_t>(l)];
+    for (const cv::Mat& sp : out.s[static_cast<size_t>(l)]) {
+      std::vector<cv::Mat> ph;
+      const int hc = (sp.rows + t - 1) / t, wc = (sp.cols + t - 1) / t;
+      for (int i = 0; i < t * t; ++i) ph.push_back(cv::Mat::zeros(hc + 32, wc + 32, CV_8U));
+      for (int y = 0; y < sp.rows; ++y) {
+        const uint8_t* row = sp.ptr<uint8_t>(y);
+        for (int x = 0; x < sp.cols; ++x)
+          ph[static_cast<size_t>((y % t) * t + x % t)].ptr<uint8_t>(16 + y / t)[16 + x / t] = row[x];
+      }
+      out.phases[static_cast<size_t>(l)].push_back(std::move(ph));
+    }
+  }
   return out;
 }
 
 void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
                   const std::vector<cv::linemod::Template>& tp, float threshold,
-                  std::vector<PyramidMatch>* out) {
+                  std::vector<PyramidMatch>* out, const cv::Rect* near) {
   const auto& lut = ResponseLut();
   const int levels = static_cast<int>(T.size());
-  const size_t nm = 2;
+  constexpr size_t nm = 2;
   if (tp.size() != static_cast<size_t>(levels) * nm || spread.s.size() != T.size()) return;
-  // Sum of responses of the level's templates with their top-left at (x, y)
+  for (const auto& level : spread.s)
+    if (level.size() != nm || level[0].size() != level[1].size()) return;
+
+  // Per level: the features as byte offsets into that level's spread
+  // images, and how far they reach (positions where all fit skip the
+  // bounds checks).
+  struct Level {
+    std::vector<FlatFeature> f[nm];
+    int reach_x = 0, reach_y = 0, n = 0;
+  };
+  std::vector<Level> lv(static_cast<size_t>(levels));
+  for (int l = 0; l < levels; ++l) {
+    Level& L = lv[static_cast<size_t>(l)];
+    for (size_t m = 0; m < nm; ++m) {
+      for (const cv::linemod::Feature& f : tp[static_cast<size_t>(l) * nm + m].features) {
+        L.f[m].push_back({f.x, f.y, lut[static_cast<size_t>(f.label & 7)].data()});
+        L.reach_x = std::max(L.reach_x, f.x);
+        L.reach_y = std::max(L.reach_y, f.y);
+      }
+      L.n += static_cast<int>(L.f[m].size());
+    }
+  }
+  // Sum of responses of level l's templates with their top-left at (x, y)
   // (level coordinates). Features outside the image count 0.
   auto score = [&](int l, int x, int y) {
+    const Level& L = lv[static_cast<size_t>(l)];
+    const cv::Mat& s0 = spread.s[static_cast<size_t>(l)][0];
     int sum = 0;
+    if (x >= 0 && y >= 0 && x + L.reach_x < s0.cols && y + L.reach_y < s0.rows) {
+      for (size_t m = 0; m < nm; ++m) {
+        const cv::Mat& s = spread.s[static_cast<size_t>(l)][m];
+        const uint8_t* base = s.ptr<uint8_t>(y) + x;
+        const size_t step = s.step1();
+        for (const FlatFeature& f : L.f[m]) sum += f.lut[base[static_cast<size_t>(f.y) * step + static_cast<size_t>(f.x)]];
+      }
+      return sum;
+    }
     for (size_t m = 0; m < nm; ++m) {
       const cv::Mat& s = spread.s[static_cast<size_t>(l)][m];
-      for (const cv::linemod::Feature& f : tp[static_cast<size_t>(l) * nm + m].features) {
+      for (const FlatFeature& f : L.f[m]) {
         const int px = x + f.x, py = y + f.y;
         if (px < 0 || py < 0 || px >= s.cols || py >= s.rows) continue;
-        sum += lut[static_cast<size_t>(f.label & 7)][s.ptr<uint8_t>(py)[px]];
+        sum += f.lut[s.ptr<uint8_t>(py)[px]];
       }
     }
     return sum;
-  };
-  auto features = [&](int l) {
-    int n = 0;
-    for (size_t m = 0; m < nm; ++m) n += static_cast<int>(tp[static_cast<size_t>(l) * nm + m].features.size());
-    return n;
   };
 
   // Coarsest level: every grid position of Detector::matchClass's
@@ -594,15 +718,9 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
   const int W = size.width / Tl, H = size.height / Tl;
   const int wf = (tp[static_cast<size_t>(top) * nm].width - 1) / Tl + 1;
   const int hf = (tp[static_cast<size_t>(top) * nm].height - 1) / Tl + 1;
-  const int nf = features(top);
-  const int raw_threshold =
-      static_cast<int>(2 * nf + (threshold / 100.f) * (2 * nf) + 0.5f);
-  struct Candidate {
-    int x, y;
-    float similarity;
-  };
-  std::vector<Candidate> candidates;
-  const int offset_top = Tl / 2 + (Tl % 2 - 1);
+  const int nf = lv[static_cast<size_t>(top)].n;
+  if (nf <= 0) return;
+  const int raw_threshold = static_cast<int>(2 * nf + (threshold / 100.f) * (2 * nf) + 0.5f);
   auto wrapped_score = [&](int c, int r) {
     int sum = 0;
     for (size_t m = 0; m < nm; ++m) {
@@ -617,16 +735,41 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
     }
     return sum;
   };
+  // A local search (two levels): the level-0 window a coarse cell refines in.
+  const bool local = near != nullptr && levels == 2;
+  const int t0 = T[0];
+  const cv::Size size0 = spread.s[0][0].size();
+  const int border0 = 8 * t0;
+  const int max_x0 = size0.width - tp[0].width - border0;
+  const int max_y0 = size0.height - tp[0].height - border0;
+  auto window_reaches = [&](int coarse, int border, int max, int lo, int hi) {
+    const int x = std::min(std::max(coarse * 2 + 1, border), max);
+    const int first = (x / t0 - 8) * t0, last = first + 15 * t0;
+    return last >= lo && first <= hi;
+  };
+  const int offset_top = Tl / 2 + (Tl % 2 - 1);
+  struct Candidate {
+    int x, y;
+    float similarity;
+  };
+  std::vector<Candidate> candidates;
   for (int r = 0; r <= H - hf; ++r) {
+    if (local && !window_reaches(r * Tl + offset_top, border0, max_y0, near->y,
+                                 near->y + near->height - 1))
+      continue;
     const int last = r < H - hf ? W - 1 : W - wf;
     for (int c = 0; c <= last; ++c) {
+      if (local && !window_reaches(c * Tl + offset_top, border0, max_x0, near->x,
+                                   near->x + near->width - 1))
+        continue;
       const int raw = c <= W - wf ? score(top, c * Tl, r * Tl) : wrapped_score(c, r);
       if (raw > raw_threshold)
-        candidates.push_back({c * Tl + offset_top, r * Tl + offset_top,
-                              (raw * 100.f) / (4 * nf) + 0.5f});
+        candidates.push_back({c * Tl + offset_top, r * Tl + offset_top, (raw * 100.f) / (4 * nf) + 0.5f});
     }
   }
-  // Refinement, level by level (Detector::matchClass).
+  // Refinement, level by level (Detector::matchClass). Refinement windows of
+  // neighbouring candidates overlap: scores are computed once per position.
+  std::vector<int> memo;
   for (int l = levels - 2; l >= 0 && !candidates.empty(); --l) {
     const int t = T[static_cast<size_t>(l)];
     const cv::Size sz = spread.s[static_cast<size_t>(l)][0].size();
@@ -634,16 +777,44 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
     const int offset = t / 2 + (t % 2 - 1);
     const int max_x = sz.width - tp[static_cast<size_t>(l) * nm].width - border;
     const int max_y = sz.height - tp[static_cast<size_t>(l) * nm].height - border;
-    const int n = features(l);
+    const int n = lv[static_cast<size_t>(l)].n;
+    // Window positions are multiples of t from -8t: memo over that grid.
+    const int gw = sz.width / t + 16, gh = sz.height / t + 16;
+    memo.assign(static_cast<size_t>(gw) * static_cast<size_t>(gh), -1);
+    // The window scorer's features (phase images of this level).
+    std::vector<PhaseFeature> pf[nm];
+    const bool simd = HaveSsse3() && spread.phases.size() > static_cast<size_t>(l) &&
+                      spread.phases[static_cast<size_t>(l)].size() == nm;
+    if (simd) {
+      for (size_t m = 0; m < nm; ++m) {
+        for (const cv::linemod::Feature& f : tp[static_cast<size_t>(l) * nm + m].features) {
+          const cv::Mat* ph = &spread.phases[static_cast<size_t>(l)][m][static_cast<size_t>((f.y % t) * t + f.x % t)];
+          pf[m].push_back({ph, f.x / t, f.y / t, f.label & 7});
+        }
+      }
+    }
+    int window[256];
     for (Candidate& cand : candidates) {
       int x = cand.x * 2 + 1, y = cand.y * 2 + 1;
       x = std::min(std::max(x, border), max_x);
       y = std::min(std::max(y, border), max_y);
-      const int ox = (x / t - 8) * t, oy = (y / t - 8) * t;
+      const int cx0 = x / t - 8, cy0 = y / t - 8;
       int best = 0, best_r = -1, best_c = -1;
+      if (simd && WindowSsse3(pf, nm, cx0, cy0, window)) {
+        for (int i = 0; i < 256; ++i)
+          if (window[i] > best) best = window[i], best_r = i / 16, best_c = i % 16;
+      } else
       for (int rr = 0; rr < 16; ++rr) {
         for (int cc = 0; cc < 16; ++cc) {
-          const int v = score(l, ox + cc * t, oy + rr * t);
+          const int gx = cx0 + cc + 8, gy = cy0 + rr + 8;
+          int v;
+          if (gx >= 0 && gy >= 0 && gx < gw && gy < gh) {
+            int& slot = memo[static_cast<size_t>(gy) * static_cast<size_t>(gw) + static_cast<size_t>(gx)];
+            if (slot < 0) slot = score(l, (cx0 + cc) * t, (cy0 + rr) * t);
+            v = slot;
+          } else {
+            v = score(l, (cx0 + cc) * t, (cy0 + rr) * t);
+          }
           if (v > best) best = v, best_r = rr, best_c = cc;
         }
       }

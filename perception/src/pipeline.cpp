@@ -137,7 +137,16 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
           // Skipped, or matched again as left unverified before.
           hints.push_back({segments[k].id, "", step - t.last_full < config_.unmatched_every});
         } else if (step - t.last_full < config_.full_library_every) {
-          hints.push_back({segments[k].id, t.model, false});
+          SegmentTrack h{segments[k].id, t.model, false};
+          if (t.box.area() > 0 && t.segment_bbox.area() > 0) {
+            // The model's last box, moved as its segment moved.
+            const cv::Rect& now = segments[k].bbox;
+            const cv::Point shift(
+                (2 * now.x + now.width - 2 * t.segment_bbox.x - t.segment_bbox.width) / 2,
+                (2 * now.y + now.height - 2 * t.segment_bbox.y - t.segment_bbox.height) / 2);
+            h.box = t.box + shift;
+          }
+          hints.push_back(std::move(h));
         }
       }
     }
@@ -151,6 +160,7 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
     out.timings.recognition_templates = rec->templates_matched;
     out.timings.recognition_quantized = rec->pixels_quantized;
     out.timings.recognition_tracked = rec->tracked;
+    out.timings.recognition_tracked_local = rec->tracked_local;
     out.timings.recognition_tracks_lost = rec->tracks_lost;
     out.timings.recognition_skipped = rec->skipped;
     out.timings.recognition_occlusion_checked = rec->occlusion_checked;
@@ -184,6 +194,10 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
       Track t;
       t.model = best->model;
       t.position_world = SegmentWorldCenter(frame, segments[k]);
+      // A box clipped at the frame's left or top edge does not give the
+      // template's position.
+      if (best->bbox.x > 0 && best->bbox.y > 0) t.box = best->bbox;
+      t.segment_bbox = segments[k].bbox;
       // New tracks are staggered, so segments get the whole library on
       // different frames.
       t.last_full = held ? track_of[k]->last_full

@@ -65,6 +65,8 @@ Status RecognizerConfig::Validate() const {
       !(min_visible_features > 0 && min_visible_features <= 1))
     return Status::InvalidArgument(
         "recognizer: occlusion_slack must be in [0, 1), min_visible_features in (0, 1]");
+  if (local_reach_px < 0 || local_reach_px > 256)
+    return Status::InvalidArgument("recognizer: local_reach_px must be in [0, 256]");
   if (!(nms_iou >= 0 && nms_iou <= 1)) return Status::InvalidArgument("recognizer: nms_iou not in [0, 1]");
   if (max_models_per_object < 1) return Status::InvalidArgument("recognizer: max_models_per_object < 1");
   if (!(segment_overlap > 0 && segment_overlap <= 1))
@@ -273,6 +275,56 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
     r.similarity = std::clamp(m.similarity / 100.0, 0.0, 1.0);
     r.box = local + region.tl();
     out->push_back(r);
+  }
+  return Status::Ok();
+}
+
+// A tracked model's local search: its classes in the region Detector::match
+// would get for `want`, scored on the frame's quantization (li::MatchPyramid)
+// from only the coarse positions whose refinement reaches `predicted` (the
+// template's top-left expected from the last frame, frame coordinates)
+// within RecognizerConfig::local_reach_px. Appends frame matches.
+Status MatchLocal(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
+                  const li::LinemodImage& image, li::FrameQuantization* cache, const cv::Rect& want,
+                  const std::vector<int>& classes, double threshold, cv::Point predicted,
+                  std::vector<RawMatch>* out, RecognitionResult* stats) {
+  if (classes.empty()) return Status::Ok();
+  const int border = li::RegionBorder(cfg.linemod);
+  const cv::Rect region = JobRegion(impl, cfg, image.color.size(), want, classes);
+  std::vector<cv::Rect> pieces;
+  for (const cv::Rect& r : cache->areas())
+    if ((r & region).area() > 0) pieces.push_back(r & region);
+  if (Status s = cache->Ensure(pieces); !s.ok()) return s;
+  Result<li::RegionSpread> spread = li::SpreadRegion(*cache, region, cfg.linemod.T);
+  if (!spread.ok()) return spread.status();
+  const int reach = cfg.local_reach_px;
+  // Positions are reported one pixel past where they are scored (linemod's offset).
+  const cv::Rect near(predicted.x - region.x - 1 - reach, predicted.y - region.y - 1 - reach,
+                      2 * reach + 1, 2 * reach + 1);
+  std::vector<li::PyramidMatch> found;
+  for (int ci : classes) {
+    const Recognizer::Impl::ClassInfo& c = impl.classes[static_cast<size_t>(ci)];
+    const cv::Size s = c.max_size;
+    if (s.width + 2 * border > region.width || s.height + 2 * border > region.height) continue;
+    stats->templates_matched += static_cast<long>(c.views.size());
+    for (int view : c.views) {
+      const ModelView& v = impl.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(view)];
+      found.clear();
+      li::MatchPyramid(*spread, cfg.linemod.T, v.templates, static_cast<float>(threshold * 100.0),
+                       &found, &near);
+      for (const li::PyramidMatch& p : found) {
+        const cv::Rect local(p.x, p.y, v.width(), v.height());
+        if (local.x < 0 || local.y < 0 || local.x + local.width > region.width ||
+            local.y + local.height > region.height)
+          continue;
+        RawMatch r;
+        r.model = c.model;
+        r.view = view;
+        r.similarity = std::clamp(p.similarity / 100.0, 0.0, 1.0);
+        r.box = local + region.tl();
+        out->push_back(r);
+      }
+    }
   }
   return Status::Ok();
 }
@@ -489,6 +541,10 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
   const bool use_segments = seg && config_.regions_from_segments;
   std::vector<const Segment*> segments;
   std::vector<int> tracked_model;  // per entry of `segments`: model index, -1 = full library
+  std::vector<cv::Rect> track_box;  // per entry of `segments`: predicted box of the tracked model
+  // Per entry of `segments`: the tracked model's classes when searched
+  // locally around track_box (li::MatchPyramid), else empty.
+  std::vector<std::vector<int>> local_classes;
   cv::Mat objects_mask;            // where features count (empty: everywhere)
   std::optional<li::FrameQuantization> quantization;  // over objects_mask, shared by the regions
   std::vector<cv::Mat> occluders;  // per entry of `segments`: nearer segments' pixels (or empty)
@@ -504,12 +560,13 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
     for (const Segment& s : seg->segments) {
       int model = -1;
       bool skip = false, unverified = false;
+      cv::Rect box;
       for (const SegmentTrack& t : tracks) {
         if (t.segment_id != s.id) continue;
         skip = skip || t.skip;
         unverified = unverified || (!t.skip && t.model.empty());
         for (size_t m = 0; m < impl_->models.size(); ++m)
-          if (impl_->models[m]->name == t.model) model = static_cast<int>(m);
+          if (impl_->models[m]->name == t.model) model = static_cast<int>(m), box = t.box;
       }
       if (skip) {
         ++result.skipped;
@@ -525,6 +582,7 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
       occluders.emplace_back();
       thresholds.push_back(config_.similarity_threshold);
       tracked_model.push_back(model);
+      track_box.push_back(model >= 0 ? box : cv::Rect());
       classes.push_back(std::move(c));
       result.tracked += model >= 0;
     }
@@ -577,7 +635,6 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
         }
       }
     }
-    jobs = SegmentJobs(config_, frame, segments, classes, objects_mask, thresholds);
     if (!objects_mask.empty()) {
       // Where the feature mask can be non-zero: the segments' boxes, dilated.
       std::vector<cv::Rect> areas;
@@ -594,6 +651,19 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
       // this one matches as without a cache.
       (void)quantization->Register();
     }
+    // A tracked segment with a predicted box is searched locally, on the
+    // frame's quantization, not by Detector::match (RecognizerConfig::
+    // local_tracking).
+    local_classes.assign(segments.size(), {});
+    if (config_.local_tracking && quantization && quantization->registered() &&
+        config_.linemod.pyramid_levels() == 2) {
+      for (size_t k = 0; k < segments.size(); ++k) {
+        if (tracked_model[k] < 0 || track_box[k].area() <= 0) continue;
+        local_classes[k] = std::move(classes[k]);
+        classes[k].clear();
+      }
+    }
+    jobs = SegmentJobs(config_, frame, segments, classes, objects_mask, thresholds);
   } else {
     jobs.push_back({frame_rect, impl_->Select(0, 0, {}), cv::Mat()});
   }
@@ -612,6 +682,19 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
                            quantization ? &*quantization : nullptr);
       !s.ok())
     return s;
+  for (size_t k = 0; k < segments.size(); ++k) {
+    if (local_classes[k].empty()) continue;
+    const Segment& sg = *segments[k];
+    const int m = config_.region_margin_px;
+    const cv::Rect want =
+        cv::Rect(sg.bbox.x - m, sg.bbox.y - m, sg.bbox.width + 2 * m, sg.bbox.height + 2 * m) &
+        frame_rect;
+    if (Status s = MatchLocal(*impl_, config_, *image, &*quantization, want, local_classes[k],
+                              thresholds[k], track_box[k].tl(), &matched, &result);
+        !s.ok())
+      return s;
+    ++result.tracked_local;
+  }
   split(&matched);
   const auto t2 = Clock::now();
   Verify(frame, seg, raw, &result);

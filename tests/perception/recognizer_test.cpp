@@ -3,8 +3,10 @@
 // under test.
 #include "scenekb/perception/recognizer.h"
 
+#include <algorithm>
 #include <cstdio>
 #include <map>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -17,6 +19,8 @@
 #include "scenekb/perception/scene_description.h"
 #include "scenekb/perception/training.h"
 #include "support/truth_segments.h"
+// The LINE-MOD plumbing under test (private to the library).
+#include "../../perception/src/linemod_internal.h"
 
 namespace sp = scenekb::perception;
 
@@ -137,6 +141,113 @@ TEST_F(RecognizerTest, KnownObjectsRecognisedInMostFrames) {
   }
 }
 
+// The frame's shared quantization and li::MatchPyramid give exactly what
+// cv::linemod's own Detector::match gives on the same region: every match
+// (template, position, similarity), with the regions' sources served from
+// the cache (caching detector) or scored directly; a local search returns
+// those of the full search that come from near the predicted position.
+TEST_F(RecognizerTest, DirectScoringEqualsLinemodMatch) {
+  namespace li = sp::linemod_internal;
+  for (const auto& m : *models_) ASSERT_NE(m, nullptr);
+  const sp::LinemodParams params;
+  cv::Ptr<cv::linemod::Detector> plain = li::MakeDetector(params);
+  cv::Ptr<cv::linemod::Detector> caching = li::MakeCachingDetector(params);
+  std::vector<cv::String> ids;
+  std::map<cv::String, const sp::ObjectModel*> model_of;
+  for (size_t i = 0; i < models_->size(); ++i) {
+    const cv::String id = "m" + std::to_string(i);
+    ids.push_back(id);
+    model_of[id] = (*models_)[i].get();
+    for (const sp::ModelView& v : (*models_)[i]->views) {
+      plain->addSyntheticTemplate(v.templates, id);
+      caching->addSyntheticTemplate(v.templates, id);
+    }
+  }
+  const std::string objects = R"(
+    {"id": "box", "kind": "box", "size": [0.12, 0.10, 0.10], "position": [-0.2, 0.05], "yaw_deg": 20, "color": "red"},
+    {"id": "ball", "kind": "sphere", "diameter": 0.11, "position": [0.1, 0.0], "color": "blue"})";
+  auto renderer = sp::Renderer::Create(*sp::ParseScene(GroundScene(objects, 2, 3)));
+  ASSERT_TRUE(renderer.ok());
+  sp::RenderedFrame rf = (*renderer)->Render(0);
+  sp::SegmentationResult seg = TruthSegments(rf);
+  auto image = li::PrepareImage(rf.frame.color, rf.frame.depth, params);
+  ASSERT_TRUE(image.ok());
+  cv::Mat mask = cv::Mat::zeros(image->color.size(), CV_8UC1);
+  std::vector<cv::Rect> areas;
+  for (const sp::Segment& s : seg.segments) {
+    cv::Mat grown;
+    cv::dilate(s.mask, grown, cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(25, 25)));
+    mask(cv::Rect(0, 0, grown.cols, grown.rows)) |= grown;
+    areas.push_back(cv::Rect(s.bbox.x - 12, s.bbox.y - 12, s.bbox.width + 24, s.bbox.height + 24) &
+                    cv::Rect(0, 0, mask.cols, mask.rows));
+  }
+  li::FrameQuantization q(*caching, *image, mask, areas);
+  ASSERT_TRUE(q.Register());
+  auto key = [](const cv::linemod::Match& m) {
+    return std::string(m.class_id) + "/" + std::to_string(m.template_id) + "@" + std::to_string(m.x) +
+           "," + std::to_string(m.y) + "=" + std::to_string(m.similarity);
+  };
+  int compared = 0, local_found = 0;
+  for (const sp::Segment& s : seg.segments) {
+    const cv::Rect region = li::FitRegion(s.bbox, cv::Size(200, 200), image->color.size(),
+                                          li::RegionAlignment(params), 2);
+    std::vector<cv::Rect> pieces;
+    for (const cv::Rect& a : areas) pieces.push_back(a & region);
+    ASSERT_TRUE(q.Ensure(pieces).ok());
+    cv::Mat m = mask(region).clone();
+    const std::vector<cv::Mat> masks = {m, m};
+    std::vector<cv::linemod::Match> expected, served, direct;
+    plain->match(li::Sources(*image, region), 75.0f, expected, ids, cv::noArray(), masks);
+    caching->match({image->color(region), image->depth_mm(region)}, 75.0f, served, ids,
+                   cv::noArray(), masks);
+    auto spread = li::SpreadRegion(q, region, params.T);
+    ASSERT_TRUE(spread.ok()) << spread.status().ToString();
+    for (const cv::String& id : ids) {
+      const auto& views = model_of[id]->views;
+      for (size_t t = 0; t < views.size(); ++t) {
+        std::vector<li::PyramidMatch> found;
+        li::MatchPyramid(*spread, params.T, views[t].templates, 75.0f, &found);
+        for (const auto& p : found) direct.emplace_back(p.x, p.y, p.similarity, id, static_cast<int>(t));
+      }
+    }
+    std::set<std::string> a, b, c, all;
+    for (const auto& x : direct) all.insert(key(x));
+    // Detector::match's own de-duplication: sorted, equal position,
+    // similarity and class are one match.
+    std::sort(direct.begin(), direct.end());
+    direct.erase(std::unique(direct.begin(), direct.end()), direct.end());
+    for (const auto& x : expected) a.insert(key(x));
+    for (const auto& x : served) b.insert(key(x));
+    for (const auto& x : direct) c.insert(key(x));
+    ASSERT_FALSE(a.empty()) << "no match to compare on segment " << s.id;
+    // The plain detector quantizes the region alone (its borders differ
+    // from the frame's): equal where it matters, so compare the sets.
+    EXPECT_EQ(b, c) << "segment " << s.id;
+    size_t same = 0;
+    for (const auto& k : a) same += b.count(k);
+    EXPECT_GE(same, a.size() * 9 / 10) << "segment " << s.id;
+    compared += static_cast<int>(c.size());
+    // Local search around the best match: a subset of the full search
+    // that still holds the best match.
+    const cv::linemod::Match& best = served.front();
+    const cv::Rect near(best.x - 1 - 8, best.y - 1 - 8, 17, 17);
+    const auto& views = model_of[best.class_id]->views;
+    std::vector<li::PyramidMatch> found;
+    li::MatchPyramid(*spread, params.T, views[static_cast<size_t>(best.template_id)].templates, 75.0f,
+                     &found, &near);
+    bool has_best = false;
+    for (const auto& p : found) {
+      const cv::linemod::Match lm(p.x, p.y, p.similarity, best.class_id, best.template_id);
+      EXPECT_TRUE(all.count(key(lm))) << "local match not in the full search: " << key(lm);
+      has_best = has_best || key(lm) == key(best);
+    }
+    EXPECT_TRUE(has_best) << "local search lost the best match " << key(best);
+    local_found += has_best;
+  }
+  EXPECT_GT(compared, 0);
+  EXPECT_GT(local_found, 0);
+}
+
 // A red and a blue box of one shape: LINE-MOD (shape) matches both models on
 // each box, the H-S check verifies only the right color, and both
 // detections are reported on the intersecting region.
@@ -200,7 +311,7 @@ TEST_F(RecognizerTest, TrackHoldsOrFallsBackToTheWholeLibrary) {
       if (d->model == model && d->source == sp::DetectionSource::kLinemodHs) return true;
     return false;
   };
-  int held = 0, recovered = 0, checked = 0;
+  int held = 0, recovered = 0, checked = 0, local_held = 0;
   for (int i = 0; i < (*renderer)->frame_count(); ++i) {
     sp::RenderedFrame rf = (*renderer)->Render(i);
     sp::SegmentationResult seg = TruthSegments(rf);
@@ -227,6 +338,26 @@ TEST_F(RecognizerTest, TrackHoldsOrFallsBackToTheWholeLibrary) {
       held += verified(*tracked, t.segment_id, t.model);
       recovered += verified(*lost, t.segment_id, t.model);
     }
+    // With the model's box (as the pipeline predicts it from the last
+    // frame; here this frame's full-search box): searched locally, and the
+    // track holds wherever it held searched over the whole region.
+    std::vector<sp::SegmentTrack> boxed = good;
+    for (sp::SegmentTrack& t : boxed)
+      for (const auto& d : full->detections)
+        if (d.segment_id == t.segment_id && d.model == t.model && d.bbox.x > 0 && d.bbox.y > 0)
+          t.box = d.bbox;
+    auto local = rec.Recognize(rf.frame, &seg, boxed);
+    ASSERT_TRUE(local.ok());
+    int with_box = 0;
+    for (const sp::SegmentTrack& t : boxed) with_box += t.box.area() > 0;
+    EXPECT_EQ(local->tracked_local, with_box);
+    EXPECT_LE(local->templates_matched, tracked->templates_matched);
+    for (const sp::SegmentTrack& t : boxed) {
+      if (t.box.area() <= 0) continue;
+      EXPECT_EQ(verified(*local, t.segment_id, t.model), verified(*tracked, t.segment_id, t.model))
+          << t.model << " on segment " << t.segment_id;
+      local_held += verified(*local, t.segment_id, t.model);
+    }
     // A skipped segment gets no detection at all.
     std::vector<sp::SegmentTrack> skip = {{good[0].segment_id, "", true}};
     auto skipped = rec.Recognize(rf.frame, &seg, skip);
@@ -237,6 +368,7 @@ TEST_F(RecognizerTest, TrackHoldsOrFallsBackToTheWholeLibrary) {
   ASSERT_GT(checked, 0) << "no frame with a verified detection to track";
   EXPECT_GT(held, 0);
   EXPECT_EQ(held, recovered);
+  EXPECT_GT(local_held, 0);
 }
 
 // Occlusion: a yellow block with a green cube standing on it (its top and

@@ -76,7 +76,9 @@ struct PipelineConfig {
   // full_library_every = 1 disables tracking. A segment the whole library
   // left without an HS-verified match is matched again only every
   // unmatched_every frames (1: every frame): what no model explained from
-  // one view rarely changes in the next.
+  // one view rarely changes in the next. A tracked segment's model is
+  // searched only around its last box moved with the segment
+  // (RecognizerConfig::local_tracking, SegmentTrack::box).
   int full_library_every = 4;
   int unmatched_every = 2;
   double track_match_m = 0.04;
@@ -94,6 +96,7 @@ struct StepTimings {
   long recognition_pixels = 0, recognition_templates = 0;
   long recognition_quantized = 0;  // RecognitionResult::pixels_quantized
   int recognition_tracked = 0, recognition_tracks_lost = 0, recognition_skipped = 0;
+  int recognition_tracked_local = 0;  // RecognitionResult::tracked_local
   int recognition_occlusion_checked = 0, recognition_occlusion_found = 0;
   double total_ms() const { return segmentation_ms + recognition_ms + unknown_ms + world_ms + facts_ms; }
 };
@@ -141,6 +144,8 @@ class Pipeline {
     std::string model;               // found HS-verified on the segment ("" = none)
     Eigen::Vector3d position_world;  // the segment's centre
     int64_t last_full = 0;           // last step the segment got the whole library
+    cv::Rect box;                    // the model's template box (empty: unknown)
+    cv::Rect segment_bbox;           // the segment's image box
   };
 
   Pipeline(const PipelineConfig& config, WorldModel world);

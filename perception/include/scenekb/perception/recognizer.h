@@ -71,6 +71,15 @@ struct RecognizerConfig {
   // from part of the object alone is too weak to vote). 0 disables.
   double occlusion_slack = 0.1;
   double min_visible_features = 0.6;
+  // Tracking: a tracked segment whose track gives the model's predicted box
+  // (SegmentTrack::box) is searched locally: the model's templates, scored
+  // as cv::linemod scores them, from only the coarse positions whose
+  // refinement can reach a top-left within local_reach_px of the predicted
+  // one (the matches are those of the full search that come from there).
+  // The track's fallback (lost: whole library) is unchanged. false: the
+  // tracked model is matched over the segment's whole region.
+  bool local_tracking = true;
+  int local_reach_px = 8;
   double nms_iou = 0.3;               // same-model matches overlapping more are one
   int max_models_per_object = 3;      // detections kept per object region (best first)
   // A detection belongs to the segment holding this fraction of its mask
@@ -101,6 +110,7 @@ struct RecognitionResult {
   // by the regions; margins included).
   long pixels_quantized = 0;
   int tracked = 0;             // segments first matched against their track's model only
+  int tracked_local = 0;       // of which searched locally (RecognizerConfig::local_tracking)
   int tracks_lost = 0;         // of which matched again against the whole library
   int skipped = 0;             // segments not matched this frame (SegmentTrack::skip)
   int occlusion_checked = 0;   // segments matched again for occlusion
@@ -127,6 +137,10 @@ struct SegmentTrack {
   // An empty model without skip: left unverified before (see
   // RecognizerConfig::occlusion_slack); matched against the whole library.
   bool skip = false;
+  // Where the model's template box is expected in this frame (frame
+  // coordinates; the previous match moved with its segment). Empty: the
+  // model is searched over the segment's whole region.
+  cv::Rect box{};
 };
 
 class Recognizer {
