@@ -57,15 +57,16 @@ void ComputeNormals(Grid& g, int radius, float max_depth_change) {
       sm_ok[i] = 1;
     }
   }
-  const float nan = std::numeric_limits<float>::quiet_NaN();
-  g.n.assign(static_cast<size_t>(w) * h, Eigen::Vector3f(nan, nan, nan));
+  const Eigen::Vector3f none = Eigen::Vector3f::Constant(std::numeric_limits<float>::quiet_NaN());
+  g.n.resize(static_cast<size_t>(w) * h);  // every cell written below (no fill first)
   const int r = std::max(1, radius / 2);
   // A depth jump between the cell and its difference partners is an
   // occluding edge: no normal there.
-  for (int y = radius; y < h - radius; ++y) {
-    for (int x = radius; x < w - radius; ++x) {
+  for (int y = 0; y < h; ++y) {
+    for (int x = 0; x < w; ++x) {
       const int i = y * w + x;
-      if (!sm_ok[i]) continue;
+      g.n[i] = none;
+      if (y < radius || y >= h - radius || x < radius || x >= w - radius || !sm_ok[i]) continue;
       const int l = i - r, rr = i + r, u = i - r * w, d = i + r * w;
       if (!(sm_ok[l] & sm_ok[rr] & sm_ok[u] & sm_ok[d])) continue;  // (sm_ok implies valid)
       const float z = g.p[i].z();

@@ -63,6 +63,18 @@ Eigen::Isometry3d SupportFromPlane(const Eigen::Vector3d& n, double d) {
   return t;
 }
 
+// Largest in-plane extent of a plane's inliers, metres.
+double InPlaneExtent(const PlaneFit& pf, const std::vector<Eigen::Vector3f>& points) {
+  const Eigen::Isometry3d st = SupportFromPlane(pf.n, pf.d);
+  Eigen::Vector2d lo(1e9, 1e9), hi(-1e9, -1e9);
+  for (int c : pf.cells) {
+    const Eigen::Vector3d q = st * points[c].cast<double>();
+    lo = lo.cwiseMin(q.head<2>());
+    hi = hi.cwiseMax(q.head<2>());
+  }
+  return (hi - lo).maxCoeff();
+}
+
 SupportPlane MakeSupportPlane(const PlaneFit& pf, int step) {
   SupportPlane sp;
   sp.normal_camera = pf.n;
@@ -106,18 +118,33 @@ std::pair<float, float> Percentiles(const std::vector<float>& v, double lo, doub
   };
   std::vector<uint32_t> count(kBins, 0);
   for (float x : v) ++count[static_cast<size_t>(bin_of(x))];
+  int bin[2];
+  size_t before[2];
+  for (int j = 0; j < 2; ++j) {
+    size_t n_before = 0;
+    int b = 0;
+    while (n_before + count[static_cast<size_t>(b)] <= rank[j]) {
+      n_before += count[static_cast<size_t>(b++)];
+    }
+    bin[j] = b;
+    before[j] = n_before;
+  }
+  std::vector<float> buf_hi;  // the hi rank's bin, when it is another bin
+  const bool one_bin = bin[0] == bin[1];
+  for (float x : v) {
+    const int b = bin_of(x);
+    if (b == bin[0]) {
+      buf.push_back(x);
+    } else if (b == bin[1]) {
+      buf_hi.push_back(x);
+    }
+  }
   float out[2];
   for (int j = 0; j < 2; ++j) {
-    size_t before = 0;
-    int b = 0;
-    while (before + count[static_cast<size_t>(b)] <= rank[j]) before += count[static_cast<size_t>(b++)];
-    buf.clear();
-    for (float x : v) {
-      if (bin_of(x) == b) buf.push_back(x);
-    }
-    const size_t k = rank[j] - before;
-    std::nth_element(buf.begin(), buf.begin() + static_cast<std::ptrdiff_t>(k), buf.end());
-    out[j] = buf[k];
+    std::vector<float>& in_bin = j == 0 || one_bin ? buf : buf_hi;
+    const size_t k = rank[j] - before[j];
+    std::nth_element(in_bin.begin(), in_bin.begin() + static_cast<std::ptrdiff_t>(k), in_bin.end());
+    out[j] = in_bin[k];
   }
   return {out[0], out[1]};
 }
@@ -206,16 +233,20 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   g.fx = in.fx;
   g.cluster_k = static_cast<float>(config_.cluster_distance_m);
   const int N = g.size();
-  g.p.assign(N, Eigen::Vector3f::Zero());
-  g.valid.assign(N, 0);
+  g.p.resize(N);  // every cell written below (no fill first)
+  g.valid.resize(N);
   const float max_z = static_cast<float>(config_.max_range_m);
   int n_valid = 0;
   for (int y = 0; y < g.h; ++y) {
     const float* drow = frame.depth.ptr<float>(y * s);
     for (int x = 0; x < g.w; ++x) {
       const float z = drow[x * s];
-      if (!(z > 0.05f) || z > max_z) continue;  // NaN fails the first test
       const int i = y * g.w + x;
+      if (!(z > 0.05f) || z > max_z) {  // NaN fails the first test
+        g.p[i] = Eigen::Vector3f::Zero();
+        g.valid[i] = 0;
+        continue;
+      }
       const Eigen::Vector3d q = in.Unproject(x * s, y * s, z);
       g.p[i] = Eigen::Vector3f(static_cast<float>(q.x()), static_cast<float>(q.y()), z);
       g.valid[i] = 1;
@@ -286,7 +317,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     auto same = [&](int i, int j) {
       const PlaneCell& a = pc[i];
       const PlaneCell& b = pc[j];
-      return std::fabs(a.d - b.d) < a.thr && a.n.dot(b.n) > cos_angle;
+      return (std::fabs(a.d - b.d) < a.thr) & (a.n.dot(b.n) > cos_angle);  // (no branch)
     };
     for (std::vector<int>& cells : seg::OrganizedComponents(g.w, g.h, ok, same, min_inliers + 1)) {
       // pcl::computeMeanAndCovarianceMatrix, shifted by the first point.
@@ -333,15 +364,6 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       pf.d = plane[3] / norm;
       if (pf.d < 0) pf.n = -pf.n, pf.d = -pf.d;  // normal towards the camera
       pf.cells = std::move(cells);
-      // In-plane extent.
-      const Eigen::Isometry3d st = SupportFromPlane(pf.n, pf.d);
-      Eigen::Vector2d lo(1e9, 1e9), hi(-1e9, -1e9);
-      for (int c : pf.cells) {
-        const Eigen::Vector3d q = st * g.p[c].cast<double>();
-        lo = lo.cwiseMin(q.head<2>());
-        hi = hi.cwiseMax(q.head<2>());
-      }
-      pf.extent = (hi - lo).maxCoeff();
       planes.push_back(std::move(pf));
     }
   }
@@ -372,8 +394,9 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   g.candidate.assign(N, 0);
   std::vector<uint8_t> removed(N, 0);
   for (size_t k = 0; k < planes.size(); ++k) {
-    const PlaneFit& pf = planes[k];
+    PlaneFit& pf = planes[k];
     const bool coplanar = k == 0 || (pf.n.dot(sup.n) > std::cos(5 * kDeg) && std::abs(pf.d - sup.d) < 0.02);
+    if (!coplanar) pf.extent = InPlaneExtent(pf, g.p);  // (the support's own is not needed)
     if (coplanar || pf.extent > config_.max_object_extent_m) {
       for (int c : pf.cells) removed[c] = 1;
     }
