@@ -641,10 +641,15 @@ Result<RegionSpread> SpreadRegion(const FrameQuantization& q, const cv::Rect& re
       std::vector<cv::Mat> ph;
       const int hc = (sp.rows + t - 1) / t, wc = (sp.cols + t - 1) / t;
       for (int i = 0; i < t * t; ++i) ph.push_back(cv::Mat::zeros(hc + 32, wc + 32, CV_8U));
-      for (int y = 0; y < sp.rows; ++y) {
-        const uint8_t* row = sp.ptr<uint8_t>(y);
-        for (int x = 0; x < sp.cols; ++x)
-          ph[static_cast<size_t>((y % t) * t + x % t)].ptr<uint8_t>(16 + y / t)[16 + x / t] = row[x];
+      for (int py = 0; py < t; ++py) {
+        for (int px = 0; px < t; ++px) {
+          cv::Mat& dst = ph[static_cast<size_t>(py * t + px)];
+          for (int y = py, i = 16; y < sp.rows; y += t, ++i) {
+            const uint8_t* row = sp.ptr<uint8_t>(y);
+            uint8_t* d = dst.ptr<uint8_t>(i) + 16;
+            for (int x = px; x < sp.cols; x += t) *d++ = row[x];
+          }
+        }
       }
       out.phases[static_cast<size_t>(l)].push_back(std::move(ph));
     }
