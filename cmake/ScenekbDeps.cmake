@@ -34,6 +34,8 @@ string(REGEX MATCH "PLBASE=\"([^\"]*)\"" _m "${_swipl_vars}")
 set(SWIPL_HOME "${CMAKE_MATCH_1}" CACHE PATH "SWI-Prolog home (PLBASE)")
 message(STATUS "SWI-Prolog home: ${SWIPL_HOME}")
 pkg_check_modules(LIBEDIT IMPORTED_TARGET libedit)
+# libdeflate: inflates PNG frames about twice as fast as zlib (png_decode.cpp).
+pkg_check_modules(LIBDEFLATE REQUIRED IMPORTED_TARGET libdeflate)
 
 # PCL's own CMake targets vary between versions; wrap them in one target
 # that only the perception .cpp files which need PCL link against.

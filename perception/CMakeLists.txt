@@ -11,7 +11,7 @@ target_include_directories(scenekb_perception PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}
 target_include_directories(scenekb_perception SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
 target_link_libraries(scenekb_perception
   PUBLIC ${OpenCV_LIBS} Eigen3::Eigen Threads::Threads
-  PRIVATE scenekb_pcl nlohmann_json::nlohmann_json fmt::fmt scenekb_warnings)
+  PRIVATE scenekb_pcl PkgConfig::LIBDEFLATE nlohmann_json::nlohmann_json fmt::fmt scenekb_warnings)
 set_target_properties(scenekb_perception PROPERTIES POSITION_INDEPENDENT_CODE ON)
 
 file(GLOB SCENEKB_PERCEPTION_TOOLS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/tools/*.cpp)

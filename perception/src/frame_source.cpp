@@ -17,6 +17,7 @@
 #include <vector>
 
 #include "scenekb/perception/pcd_io.h"
+#include "scenekb/perception/png_decode.h"
 #include "scenekb/perception/renderer.h"
 #include "scenekb/perception/tum_source.h"
 
@@ -30,6 +31,13 @@ std::string TypeName(const cv::Mat& m) {
   return fmt::format("{}C{}", depths[m.depth()], m.channels());
 }
 
+bool IsPngPath(const std::string& path) {
+  if (path.size() < 4) return false;
+  std::string ext = path.substr(path.size() - 4);
+  for (char& c : ext) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return ext == ".png";
+}
+
 // cv::imread with the failure modes told apart.
 Result<cv::Mat> ReadImage(const std::string& path, int flags) {
   std::error_code ec;
@@ -40,6 +48,21 @@ Result<cv::Mat> ReadImage(const std::string& path, int flags) {
   if (fs::file_size(path, ec) == 0)
     return Status::Corrupt(fmt::format("{}: empty image file", path));
   cv::Mat m;
+  if (flags == cv::IMREAD_UNCHANGED && IsPngPath(path)) {
+    // Replays are mostly PNG: the fast decoder, OpenCV for forms it leaves.
+    thread_local std::vector<uint8_t> bytes;
+    bytes.resize(static_cast<size_t>(fs::file_size(path, ec)));
+    std::ifstream in(path, std::ios::binary);
+    if (!in.read(reinterpret_cast<char*>(bytes.data()), static_cast<std::streamsize>(bytes.size())))
+      return Status::IoError(fmt::format("{}: cannot read", path));
+    if (auto png = DecodePng(bytes.data(), bytes.size())) {
+      if (!png->ok()) {
+        return Status::Corrupt(
+            fmt::format("{}: cannot decode image: {}", path, png->status().message()));
+      }
+      return std::move(png->value());
+    }
+  }
   try {
     m = cv::imread(path, flags);
   } catch (const cv::Exception& e) {

@@ -40,11 +40,13 @@ struct PerceptionOptions {
   // most of the CPU time. Needs CAP_SYS_NICE below 0; without it the threads
   // stay at the daemon's priority (logged once).
   int nice = -5;
-  // CPUs the perception thread (and so its OpenCV workers) runs on:
-  // "auto" = every CPU the daemon may use but the first, when it may use two
-  // or more (the first is left to the server, so a query never waits for a
-  // CPU that perception holds); "all" = no placement; or a list "1", "1-3",
-  // "1,3". OpenCV gets as many worker threads as perception has CPUs.
+  // CPUs the perception thread runs on, and the frame reader and OpenCV
+  // workers it starts: "auto" = every CPU the daemon may use but the first,
+  // when it may use two or more (the first is left to the server, so a query
+  // never waits for a CPU that perception holds); "all" = no placement; or a
+  // list "1", "1-3", "1,3". OpenCV gets as many worker threads as perception
+  // has CPUs. Measured on 2 CPUs, 8 clients, 30 Hz: query p99 ~0.35 ms
+  // placed against 3-4 ms with "all" (perception's bursts on both CPUs).
   std::string cpus = "auto";
 };
 

@@ -1,0 +1,143 @@
+// frame_read_bench: reading a replay's frames, the frame reader's work in
+// scenekbd (--source tum:DIR). Times, per color + depth PNG pair of a TUM
+// directory: cv::imread of both files, DecodePng (libdeflate) of both, and
+// the whole Next() of the tum: source (decode + checks + conversion). Without
+// a directory it renders examples/scenes/tabletop_ten.json (24 frames) into
+// a temporary one first (not timed).
+//
+//   frame_read_bench [--dir TUM_DIR] [--frames N] [--passes N]
+//
+// Frame-sized allocations are set up as scenekbd sets them
+// (ConfigureAllocatorForFrames). Prints median and mean ms per pair for each. Compare ratios within one
+// run: the machines are noisy.
+#include <CLI/CLI.hpp>
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <opencv2/imgcodecs.hpp>
+#include <string>
+#include <vector>
+
+#include "scenekb/perception/frame_allocator.h"
+#include "scenekb/perception/frame_source.h"
+#include "scenekb/perception/png_decode.h"
+#include "scenekb/perception/renderer.h"
+#include "scenekb/perception/scene_description.h"
+#include "support/temp_dir.h"
+
+namespace fs = std::filesystem;
+using Clock = std::chrono::steady_clock;
+
+namespace {
+
+std::vector<uint8_t> ReadBytes(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  return std::vector<uint8_t>((std::istreambuf_iterator<char>(in)),
+                              std::istreambuf_iterator<char>());
+}
+
+void Report(const char* what, std::vector<double> ms) {
+  std::sort(ms.begin(), ms.end());
+  double sum = 0;
+  for (double v : ms) sum += v;
+  std::printf("| %s | %.2f | %.2f |\n", what, ms[ms.size() / 2], sum / static_cast<double>(ms.size()));
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"frame reading: cv::imread vs DecodePng vs the tum: source"};
+  std::string dir;
+  int frames = 24, passes = 3;
+  app.add_option("--dir", dir, "TUM directory (rgb.txt, depth.txt, rgb/, depth/)");
+  app.add_option("--frames", frames, "Frames per pass")->capture_default_str();
+  app.add_option("--passes", passes, "Passes over the frames")->capture_default_str();
+  CLI11_PARSE(app, argc, argv);
+  // As scenekbd does: frame-sized buffers are reused, not mapped afresh.
+  scenekb::perception::ConfigureAllocatorForFrames();
+
+  scenekb::testing::TempDir tmp("scenekb_frame_read_bench");
+  if (dir.empty()) {
+    auto scene = scenekb::perception::LoadScene(
+        std::string(SCENEKB_SOURCE_DIR) + "/examples/scenes/tabletop_ten.json");
+    if (!scene.ok()) {
+      std::fprintf(stderr, "%s\n", scene.status().ToString().c_str());
+      return 1;
+    }
+    auto renderer = scenekb::perception::Renderer::Create(*scene);
+    if (!renderer.ok() || !scenekb::perception::WriteTumDataset(**renderer, tmp.path()).ok()) {
+      std::fprintf(stderr, "cannot render the scene\n");
+      return 1;
+    }
+    dir = tmp.path();
+  }
+  std::vector<std::pair<std::string, std::string>> pairs;
+  // The pairs, from the directory's lists (first N).
+  auto list = [&](const char* name) {
+    std::vector<std::string> files;
+    std::ifstream in(dir + "/" + name);
+    std::string line;
+    while (std::getline(in, line) && static_cast<int>(files.size()) < frames) {
+      if (line.empty() || line[0] == '#') continue;
+      files.push_back(dir + "/" + line.substr(line.find(' ') + 1));
+    }
+    return files;
+  };
+  auto rgb = list("rgb.txt"), depth = list("depth.txt");
+  for (size_t i = 0; i < std::min(rgb.size(), depth.size()); ++i) pairs.push_back({rgb[i], depth[i]});
+  if (pairs.empty()) {
+    std::fprintf(stderr, "%s: no frames\n", dir.c_str());
+    return 1;
+  }
+
+  auto time = [&](const std::function<bool(const std::pair<std::string, std::string>&)>& fn) {
+    std::vector<double> ms;
+    for (int p = 0; p < passes; ++p) {
+      for (const auto& pr : pairs) {
+        auto t0 = Clock::now();
+        if (!fn(pr)) return std::vector<double>{};
+        ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
+      }
+    }
+    return ms;
+  };
+  auto imread = time([](const auto& pr) {
+    return !cv::imread(pr.first, cv::IMREAD_UNCHANGED).empty() &&
+           !cv::imread(pr.second, cv::IMREAD_UNCHANGED).empty();
+  });
+  auto fast = time([](const auto& pr) {
+    for (const auto& path : {pr.first, pr.second}) {
+      auto bytes = ReadBytes(path);
+      auto m = scenekb::perception::DecodePng(bytes.data(), bytes.size());
+      if (!m || !m->ok()) {
+        std::fprintf(stderr, "%s: not decoded by DecodePng\n", path.c_str());
+        return false;
+      }
+    }
+    return true;
+  });
+  std::vector<double> source_ms;
+  for (int p = 0; p < passes; ++p) {
+    auto source = scenekb::perception::OpenSource("tum:" + dir);
+    if (!source.ok()) {
+      std::fprintf(stderr, "%s\n", source.status().ToString().c_str());
+      return 1;
+    }
+    for (size_t i = 0; i < pairs.size(); ++i) {
+      auto t0 = Clock::now();
+      auto f = (*source)->Next();
+      if (!f.ok()) break;
+      source_ms.push_back(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
+    }
+  }
+  if (imread.empty() || fast.empty() || source_ms.empty()) return 1;
+  std::printf("%zu color + depth pairs of %s, %d passes\n\n", pairs.size(), dir.c_str(), passes);
+  std::printf("| reading one pair | median ms | mean ms |\n|---|---:|---:|\n");
+  Report("cv::imread x2", imread);
+  Report("DecodePng x2 (file read + decode)", fast);
+  Report("tum: source Next() (decode + checks + conversion)", source_ms);
+  return 0;
+}
