@@ -249,13 +249,14 @@ Result<QuantizedRegion> QuantizeRegion(const cv::linemod::Detector& detector,
   return out;
 }
 
-double ScoreTemplates(const QuantizedRegion& q, const std::vector<cv::linemod::Template>& templates,
-                      cv::Point pos, const cv::Mat& ignore, double* visible) {
-  // cv::linemod's similarity: per feature 4 minus the circular distance
-  // between its label and the nearest orientation present (0 at >= 4),
-  // summed and divided by 4 x features.
-  static const auto kResponse = [] {
-    std::array<std::array<uint8_t, 256>, 8> lut{};
+namespace {
+
+// cv::linemod's response of a feature with orientation `label` to the spread
+// bits at a pixel: 4 minus the circular distance to the nearest orientation
+// present (0 at >= 4), the SIMILARITY_LUT of computeResponseMaps.
+const std::array<std::array<uint8_t, 256>, 8>& ResponseLut() {
+  static const auto lut = [] {
+    std::array<std::array<uint8_t, 256>, 8> t{};
     for (int label = 0; label < 8; ++label) {
       for (int bits = 0; bits < 256; ++bits) {
         int best = 0;
@@ -264,11 +265,21 @@ double ScoreTemplates(const QuantizedRegion& q, const std::vector<cv::linemod::T
           const int d = std::abs(b - label);
           best = std::max(best, 4 - std::min(d, 8 - d));
         }
-        lut[static_cast<size_t>(label)][static_cast<size_t>(bits)] = static_cast<uint8_t>(best);
+        t[static_cast<size_t>(label)][static_cast<size_t>(bits)] = static_cast<uint8_t>(best);
       }
     }
-    return lut;
+    return t;
   }();
+  return lut;
+}
+
+}  // namespace
+
+double ScoreTemplates(const QuantizedRegion& q, const std::vector<cv::linemod::Template>& templates,
+                      cv::Point pos, const cv::Mat& ignore, double* visible) {
+  // cv::linemod's similarity: per feature its response (ResponseLut),
+  // summed and divided by 4 x features.
+  const auto& kResponse = ResponseLut();
   long sum = 0, counted = 0, total = 0;
   for (size_t m = 0; m < q.spread.size() && m < templates.size(); ++m) {
     const cv::linemod::Template& t = templates[m];  // level 0: one per modality
@@ -504,27 +515,6 @@ Status FrameQuantization::Ensure(const std::vector<cv::Rect>& rects) {
 
 namespace {
 
-// cv::linemod's response of a feature with orientation `label` to the spread
-// bits at a pixel: 4 minus the circular distance to the nearest orientation
-// present (0 at >= 4), the SIMILARITY_LUT of computeResponseMaps.
-const std::array<std::array<uint8_t, 256>, 8>& ResponseLut() {
-  static const auto lut = [] {
-    std::array<std::array<uint8_t, 256>, 8> t{};
-    for (int label = 0; label < 8; ++label) {
-      for (int bits = 0; bits < 256; ++bits) {
-        int best = 0;
-        for (int b = 0; b < 8; ++b) {
-          if (!(bits & (1 << b))) continue;
-          const int d = std::abs(b - label);
-          best = std::max(best, 4 - std::min(d, 8 - d));
-        }
-        t[static_cast<size_t>(label)][static_cast<size_t>(bits)] = static_cast<uint8_t>(best);
-      }
-    }
-    return t;
-  }();
-  return lut;
-}
 
 // Template features as offsets into a spread image with `step` bytes a row.
 struct FlatFeature {

@@ -193,6 +193,26 @@ cv::Rect JobRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg, cv
                        1 << (cfg.linemod.pyramid_levels() - 1));
 }
 
+// Appends view `view` of class `c` matched at (x, y) of `region` with
+// `similarity` (percent) as a frame match, unless the template reaches past
+// the region (linemod lets templates wrap around the row ends at the
+// coarsest level).
+void AppendMatch(const Recognizer::Impl& impl, const Recognizer::Impl::ClassInfo& c, int view,
+                 int x, int y, float similarity, const cv::Rect& region,
+                 std::vector<RawMatch>* out) {
+  const ModelView& v = impl.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(view)];
+  const cv::Rect local(x, y, v.width(), v.height());
+  if (local.x < 0 || local.y < 0 || local.x + local.width > region.width ||
+      local.y + local.height > region.height)
+    return;
+  RawMatch r;
+  r.model = c.model;
+  r.view = view;
+  r.similarity = std::clamp(similarity / 100.0, 0.0, 1.0);
+  r.box = local + region.tl();
+  out->push_back(r);
+}
+
 // Matches `classes` in `region` of the prepared image; appends frame matches.
 // `cached`: the image is registered with a FrameQuantization that covers
 // the region, so its sources are handed over as ROIs (served from it).
@@ -262,19 +282,8 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
     if (it == impl.class_index.end()) continue;
     const Recognizer::Impl::ClassInfo& c = impl.classes[static_cast<size_t>(it->second)];
     if (m.template_id < 0 || m.template_id >= static_cast<int>(c.views.size())) continue;
-    const int view = c.views[static_cast<size_t>(m.template_id)];
-    const ModelView& v = impl.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(view)];
-    const cv::Rect local(m.x, m.y, v.width(), v.height());
-    // linemod lets templates wrap around the row ends at the coarsest level.
-    if (local.x < 0 || local.y < 0 || local.x + local.width > region.width ||
-        local.y + local.height > region.height)
-      continue;
-    RawMatch r;
-    r.model = c.model;
-    r.view = view;
-    r.similarity = std::clamp(m.similarity / 100.0, 0.0, 1.0);
-    r.box = local + region.tl();
-    out->push_back(r);
+    AppendMatch(impl, c, c.views[static_cast<size_t>(m.template_id)], m.x, m.y, m.similarity,
+                region, out);
   }
   return Status::Ok();
 }
@@ -312,18 +321,8 @@ Status MatchLocal(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
       found.clear();
       li::MatchPyramid(*spread, cfg.linemod.T, v.templates, static_cast<float>(threshold * 100.0),
                        &found, &near);
-      for (const li::PyramidMatch& p : found) {
-        const cv::Rect local(p.x, p.y, v.width(), v.height());
-        if (local.x < 0 || local.y < 0 || local.x + local.width > region.width ||
-            local.y + local.height > region.height)
-          continue;
-        RawMatch r;
-        r.model = c.model;
-        r.view = view;
-        r.similarity = std::clamp(p.similarity / 100.0, 0.0, 1.0);
-        r.box = local + region.tl();
-        out->push_back(r);
-      }
+      for (const li::PyramidMatch& p : found)
+        AppendMatch(impl, c, view, p.x, p.y, p.similarity, region, out);
     }
   }
   return Status::Ok();
