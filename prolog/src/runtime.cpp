@@ -84,6 +84,13 @@ ThreadEngine::ThreadEngine(size_t stack_limit_bytes) {
     return;
   }
   if (PL_thread_self() > 0) return;  // this thread already has an engine
+  // The engine installs its own alternate signal stack and frees it when
+  // destroyed without uninstalling it; a signal delivered on this thread
+  // afterwards would be written into freed heap memory (seen as glibc's
+  // "unaligned tcache chunk" abort when an admin engine's thread exited, and
+  // as ASan failing to unmap the thread's signal stack). Put back the one
+  // this thread had.
+  if (sigaltstack(nullptr, &saved_altstack_) != 0) saved_altstack_.ss_flags = SS_DISABLE;
   PL_thread_attr_t attr{};
   size_t limit = stack_limit_bytes ? stack_limit_bytes : g_stack_limit;
   attr.stack_limit = limit;
@@ -95,7 +102,10 @@ ThreadEngine::ThreadEngine(size_t stack_limit_bytes) {
 }
 
 ThreadEngine::~ThreadEngine() {
-  if (attached_) PL_thread_destroy_engine();
+  if (!attached_) return;
+  PL_thread_destroy_engine();
+  if (saved_altstack_.ss_flags & SS_DISABLE) saved_altstack_.ss_sp = nullptr;
+  sigaltstack(&saved_altstack_, nullptr);
 }
 
 }  // namespace scenekb::prolog

@@ -7,6 +7,8 @@
 // it calls into Prolog. No SWI-Prolog type appears in this header.
 #pragma once
 
+#include <signal.h>
+
 #include <cstddef>
 #include <string>
 #include <vector>
@@ -56,6 +58,7 @@ class ThreadEngine {
  private:
   bool attached_ = false;
   Status status_;
+  stack_t saved_altstack_{};  // the thread's signal stack before the engine's
 };
 
 }  // namespace scenekb::prolog
