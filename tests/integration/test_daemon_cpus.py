@@ -50,10 +50,11 @@ def placement(spec, quiet=True):
         deadline = time.time() + 30
         while time.time() < deadline:
             threads = threads_by_name(d.process.pid)
-            if "sk-perception" in threads and "sk-reader" in threads:
+            # The engines name themselves once their Prolog engine is up.
+            if all(n in threads for n in ("sk-perception", "sk-reader", "sk-engine")):
                 return threads, d.log()
             time.sleep(0.1)
-        raise AssertionError(f"no sk-perception/sk-reader thread appeared:\n{d.log()}")
+        raise AssertionError(f"no sk-perception/sk-reader/sk-engine thread appeared:\n{d.log()}")
 
 
 def main():
