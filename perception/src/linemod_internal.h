@@ -154,6 +154,16 @@ struct RegionSpread {
   // s[l][m](i * T + py, j * T + px), zero outside: a window's T-spaced
   // positions are contiguous bytes (MatchPyramid scores 16 at once).
   std::vector<std::vector<std::vector<cv::Mat>>> phases;
+  // The coarsest level as cv::linemod's linear memories: per modality and
+  // phase (py, px) of its T, linear[m][py * T + px][cy * cells.width + cx] =
+  // s[top][m](cy * T + py, cx * T + px) for the whole cells of that level,
+  // then kLinearPad zero bytes. A template's score at grid position (c, r) is
+  // then one byte per feature at r * cells.width + c plus a fixed offset, so
+  // MatchPyramid scores 16 or 32 positions at once (and, as linemod does,
+  // templates running past the right edge read on in the next row of cells).
+  static constexpr int kLinearPad = 64;
+  cv::Size cells;
+  std::vector<std::vector<std::vector<uint8_t>>> linear;
 };
 Result<RegionSpread> SpreadRegion(const FrameQuantization& q, const cv::Rect& region,
                                   const std::vector<int>& T);

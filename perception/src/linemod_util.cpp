@@ -598,6 +598,104 @@ bool WindowSsse3(const std::vector<PhaseFeature>*, size_t, int, int, int*) { ret
 bool HaveSsse3() { return false; }
 #endif
 
+// A coarse-level feature for the linear scorers: its phase's linear memory
+// from the feature's offset on (RegionSpread::linear), and its label.
+struct LinearFeature {
+  const uint8_t* mem;
+  int label;
+};
+
+// Features summed in 8 bits at a time: 63 responses of at most 4 fit.
+constexpr size_t kChunk8 = 63;
+
+// scores[i] = the sum over `features` of their responses at linear
+// position i, for 0 <= i < n.
+void CoarseScalar(const std::vector<LinearFeature>& features, int n, int16_t* scores) {
+  const auto& lut = ResponseLut();
+  for (int i = 0; i < n; ++i) {
+    int sum = 0;
+    for (const LinearFeature& f : features) sum += lut[static_cast<size_t>(f.label)][f.mem[i]];
+    scores[i] = static_cast<int16_t>(sum);
+  }
+}
+
+#if defined(__x86_64__) || defined(__i386__)
+// CoarseScalar 16 positions at a time; scores must hold n rounded up to 16,
+// and the memories must be readable that far (RegionSpread::kLinearPad).
+__attribute__((target("ssse3"))) void CoarseSsse3(const std::vector<LinearFeature>& features,
+                                                  int n, int16_t* scores) {
+  const NibbleLut& nl = Nibbles();
+  const __m128i low4 = _mm_set1_epi8(0x0f), zero = _mm_setzero_si128();
+  for (int i = 0; i < n; i += 16) {
+    __m128i lo16 = zero, hi16 = zero;
+    for (size_t c = 0; c < features.size(); c += kChunk8) {
+      __m128i a8 = zero;
+      for (size_t k = c; k < std::min(features.size(), c + kChunk8); ++k) {
+        const LinearFeature& f = features[k];
+        const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(f.mem + i));
+        const __m128i lo = _mm_load_si128(reinterpret_cast<const __m128i*>(nl.lo[f.label]));
+        const __m128i hi = _mm_load_si128(reinterpret_cast<const __m128i*>(nl.hi[f.label]));
+        const __m128i a = _mm_shuffle_epi8(lo, _mm_and_si128(v, low4));
+        const __m128i b = _mm_shuffle_epi8(hi, _mm_and_si128(_mm_srli_epi16(v, 4), low4));
+        a8 = _mm_add_epi8(a8, _mm_max_epu8(a, b));
+      }
+      lo16 = _mm_add_epi16(lo16, _mm_unpacklo_epi8(a8, zero));
+      hi16 = _mm_add_epi16(hi16, _mm_unpackhi_epi8(a8, zero));
+    }
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(scores + i), lo16);
+    _mm_storeu_si128(reinterpret_cast<__m128i*>(scores + i + 8), hi16);
+  }
+}
+
+// The same 32 positions at a time (scores: n rounded up to 32).
+__attribute__((target("avx2"))) void CoarseAvx2(const std::vector<LinearFeature>& features, int n,
+                                                int16_t* scores) {
+  const NibbleLut& nl = Nibbles();
+  const __m256i low4 = _mm256_set1_epi8(0x0f), zero = _mm256_setzero_si256();
+  for (int i = 0; i < n; i += 32) {
+    __m256i lo16 = zero, hi16 = zero;
+    for (size_t c = 0; c < features.size(); c += kChunk8) {
+      __m256i a8 = zero;
+      for (size_t k = c; k < std::min(features.size(), c + kChunk8); ++k) {
+        const LinearFeature& f = features[k];
+        const __m256i v = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(f.mem + i));
+        const __m256i lo = _mm256_broadcastsi128_si256(
+            _mm_load_si128(reinterpret_cast<const __m128i*>(nl.lo[f.label])));
+        const __m256i hi = _mm256_broadcastsi128_si256(
+            _mm_load_si128(reinterpret_cast<const __m128i*>(nl.hi[f.label])));
+        const __m256i a = _mm256_shuffle_epi8(lo, _mm256_and_si256(v, low4));
+        const __m256i b = _mm256_shuffle_epi8(hi, _mm256_and_si256(_mm256_srli_epi16(v, 4), low4));
+        a8 = _mm256_add_epi8(a8, _mm256_max_epu8(a, b));
+      }
+      lo16 = _mm256_add_epi16(lo16, _mm256_cvtepu8_epi16(_mm256_castsi256_si128(a8)));
+      hi16 = _mm256_add_epi16(hi16, _mm256_cvtepu8_epi16(_mm256_extracti128_si256(a8, 1)));
+    }
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(scores + i), lo16);
+    _mm256_storeu_si256(reinterpret_cast<__m256i*>(scores + i + 16), hi16);
+  }
+}
+bool HaveAvx2() {
+  static const bool have = __builtin_cpu_supports("avx2");
+  return have;
+}
+#else
+void CoarseSsse3(const std::vector<LinearFeature>& f, int n, int16_t* s) { CoarseScalar(f, n, s); }
+void CoarseAvx2(const std::vector<LinearFeature>& f, int n, int16_t* s) { CoarseScalar(f, n, s); }
+bool HaveAvx2() { return false; }
+#endif
+
+// The scores of `features` at linear positions [0, n) (CoarseScalar), with
+// the widest vector unit the CPU has; `scores` is resized to fit.
+void CoarseScores(const std::vector<LinearFeature>& features, int n, std::vector<int16_t>* scores) {
+  scores->assign(static_cast<size_t>((n + 31) / 32 * 32), 0);
+  if (HaveAvx2())
+    CoarseAvx2(features, n, scores->data());
+  else if (HaveSsse3())
+    CoarseSsse3(features, n, scores->data());
+  else
+    CoarseScalar(features, n, scores->data());
+}
+
 }  // namespace
 
 Result<RegionSpread> SpreadRegion(const FrameQuantization& q, const cv::Rect& region,
@@ -642,6 +740,26 @@ Result<RegionSpread> SpreadRegion(const FrameQuantization& q, const cv::Rect& re
         }
       }
       out.phases[static_cast<size_t>(l)].push_back(std::move(ph));
+    }
+  }
+  // The coarsest level's linear memories (RegionSpread::linear).
+  const int top = levels - 1;
+  const int tt = T[static_cast<size_t>(top)];
+  const std::vector<cv::Mat>& coarse = out.s[static_cast<size_t>(top)];
+  out.cells = cv::Size(coarse[0].cols / tt, coarse[0].rows / tt);
+  const size_t cells = static_cast<size_t>(out.cells.area());
+  out.linear.resize(coarse.size());
+  for (size_t m = 0; m < coarse.size(); ++m) {
+    auto& mems = out.linear[m];
+    mems.assign(static_cast<size_t>(tt * tt), std::vector<uint8_t>(cells + RegionSpread::kLinearPad, 0));
+    for (int y = 0; y < out.cells.height * tt; ++y) {
+      const uint8_t* row = coarse[m].ptr<uint8_t>(y);
+      const int py = y % tt, cy = y / tt;
+      for (int px = 0; px < tt; ++px) {
+        uint8_t* d = mems[static_cast<size_t>(py * tt + px)].data() +
+                     static_cast<size_t>(cy) * static_cast<size_t>(out.cells.width);
+        for (int cx = 0, x = px; cx < out.cells.width; ++cx, x += tt) d[cx] = row[x];
+      }
     }
   }
   return out;
@@ -703,33 +821,33 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
   };
 
   // Coarsest level: every grid position of Detector::matchClass's
-  // similarity(). Its linear memories run on from one row of cells to the
-  // next, so it also tries templates that wrap around the right edge (their
-  // features past it read the next row, from the left): those are scored
-  // the same way here, as their candidates can refine into valid positions.
+  // similarity(), on the linear memories as it does. They run on from one
+  // row of cells to the next, so it also tries templates that wrap around
+  // the right edge (their features past it read the next row, from the
+  // left): those are scored the same way here, as their candidates can
+  // refine into valid positions.
   const int top = levels - 1;
   const int Tl = T[static_cast<size_t>(top)];
-  const cv::Size size = spread.s[static_cast<size_t>(top)][0].size();
-  const int W = size.width / Tl, H = size.height / Tl;
+  const int W = spread.cells.width, H = spread.cells.height;
   const int wf = (tp[static_cast<size_t>(top) * nm].width - 1) / Tl + 1;
   const int hf = (tp[static_cast<size_t>(top) * nm].height - 1) / Tl + 1;
   const int nf = lv[static_cast<size_t>(top)].n;
-  if (nf <= 0) return;
+  if (nf <= 0 || spread.linear.size() != nm || W < wf || H < hf) return;
   const int raw_threshold = static_cast<int>(2 * nf + (threshold / 100.f) * (2 * nf) + 0.5f);
-  auto wrapped_score = [&](int c, int r) {
-    int sum = 0;
-    for (size_t m = 0; m < nm; ++m) {
-      const cv::Mat& s = spread.s[static_cast<size_t>(top)][m];
-      for (const cv::linemod::Feature& f : tp[static_cast<size_t>(top) * nm + m].features) {
-        int cx = c + f.x / Tl, cy = r + f.y / Tl;
-        if (cx >= W) cx -= W, ++cy;
-        const int px = cx * Tl + f.x % Tl, py = cy * Tl + f.y % Tl;
-        if (px < 0 || py < 0 || px >= s.cols || py >= s.rows) continue;
-        sum += lut[static_cast<size_t>(f.label & 7)][s.ptr<uint8_t>(py)[px]];
-      }
+  // Positions r * W + c: every c of rows r < H - hf, and c <= W - wf of the last.
+  const int positions = (H - hf) * W + (W - wf) + 1;
+  std::vector<LinearFeature> linear;
+  for (size_t m = 0; m < nm; ++m) {
+    for (const cv::linemod::Feature& f : tp[static_cast<size_t>(top) * nm + m].features) {
+      const auto& mem = spread.linear[m][static_cast<size_t>((f.y % Tl) * Tl + f.x % Tl)];
+      const size_t offset = static_cast<size_t>((f.y / Tl) * W + f.x / Tl);
+      // Rounded up to 32 positions, the reads stay inside the padding.
+      if (offset + static_cast<size_t>((positions + 31) / 32 * 32) > mem.size()) return;
+      linear.push_back({mem.data() + offset, f.label & 7});
     }
-    return sum;
-  };
+  }
+  std::vector<int16_t> raw;
+  CoarseScores(linear, positions, &raw);
   // A local search (two levels): the level-0 window a coarse cell refines in.
   const bool local = near != nullptr && levels == 2;
   const int t0 = T[0];
@@ -748,19 +866,16 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
     float similarity;
   };
   std::vector<Candidate> candidates;
-  for (int r = 0; r <= H - hf; ++r) {
-    if (local && !window_reaches(r * Tl + offset_top, border0, max_y0, near->y,
-                                 near->y + near->height - 1))
+  for (int i = 0; i < positions; ++i) {
+    if (raw[static_cast<size_t>(i)] <= raw_threshold) continue;
+    const int r = i / W, c = i % W;
+    if (local && !(window_reaches(r * Tl + offset_top, border0, max_y0, near->y,
+                                  near->y + near->height - 1) &&
+                   window_reaches(c * Tl + offset_top, border0, max_x0, near->x,
+                                  near->x + near->width - 1)))
       continue;
-    const int last = r < H - hf ? W - 1 : W - wf;
-    for (int c = 0; c <= last; ++c) {
-      if (local && !window_reaches(c * Tl + offset_top, border0, max_x0, near->x,
-                                   near->x + near->width - 1))
-        continue;
-      const int raw = c <= W - wf ? score(top, c * Tl, r * Tl) : wrapped_score(c, r);
-      if (raw > raw_threshold)
-        candidates.push_back({c * Tl + offset_top, r * Tl + offset_top, (raw * 100.f) / (4 * nf) + 0.5f});
-    }
+    candidates.push_back({c * Tl + offset_top, r * Tl + offset_top,
+                          (raw[static_cast<size_t>(i)] * 100.f) / (4 * nf) + 0.5f});
   }
   // Refinement, level by level (Detector::matchClass). Refinement windows of
   // neighbouring candidates overlap: scores are computed once per position.

@@ -240,9 +240,10 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
   }
   std::vector<cv::linemod::Match> matches;
   if (cache && direct) {
-    // Few templates: scored directly on the region's spread orientations
-    // (li::MatchPyramid: Detector::match's search without its per-region
-    // response maps and linear memories).
+    // Scored directly on the region's spread orientations (li::MatchPyramid:
+    // Detector::match's search, with the same matches, without its
+    // per-region response maps and per-template allocations; about twice as
+    // fast on a frame's regions).
     Result<li::RegionSpread> spread = li::SpreadRegion(*cache, region, cfg.linemod.T);
     if (!spread.ok()) return spread.status();
     std::vector<li::PyramidMatch> found;
@@ -361,7 +362,7 @@ Status MatchJobs(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
           MatchRegion(impl, cfg, image, job.want, job.classes, job.mask,
                       job.threshold > 0 ? job.threshold : cfg.similarity_threshold,
                       &found[static_cast<size_t>(i)], &counts[static_cast<size_t>(i)],
-                      cached ? cache : nullptr);
+                      cached ? cache : nullptr, /*direct=*/cached);
     }
   });
   for (size_t i = 0; i < jobs.size(); ++i) {
