@@ -190,6 +190,16 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
                   const std::vector<cv::linemod::Template>& pyramid, float threshold,
                   std::vector<PyramidMatch>* out, const cv::Rect* near = nullptr);
 
+// cv::linemod::ColorGradient's quantized orientations of `color` (CV_8UC3)
+// at `levels` pyramid levels, byte for byte what ColorGradient(weak_threshold,
+// ...)::process(color, mask) followed by quantize() (and pyrDown() before
+// each further level) gives, in about a fifth of its time: GaussianBlur,
+// Sobel, phase and pyrDown are OpenCV's own calls; the per-pixel choice of
+// the strongest channel and the 3 x 3 orientation vote are vector code
+// (linemod_color.cpp).
+std::vector<cv::Mat> QuantizeColorGradient(const cv::Mat& color, const cv::Mat& mask,
+                                           float weak_threshold, int levels);
+
 // A detector whose modalities serve registered FrameQuantizations (and
 // compute as the plain ones for any other image). Same templates, same
 // matching as MakeDetector's.

@@ -492,11 +492,22 @@ Status FrameQuantization::Ensure(const std::vector<cv::Rect>& rects) {
       return Status::Internal("linemod: detector modalities differ from the sources");
     try {
       for (size_t i = 0; i < base_.size(); ++i) {
-        cv::Ptr<cv::linemod::QuantizedPyramid> pyr = base_[i]->process(sources[i], m);
+        // Per level, the crop's quantized orientations: the color gradients
+        // by QuantizeColorGradient (the same bytes, faster), the rest by the
+        // modality itself.
+        std::vector<cv::Mat> levels;
+        const auto* gradient = dynamic_cast<const cv::linemod::ColorGradient*>(base_[i].get());
+        if (gradient && sources[i].type() == CV_8UC3) {
+          levels = QuantizeColorGradient(sources[i], m, gradient->weak_threshold, levels_);
+        } else {
+          cv::Ptr<cv::linemod::QuantizedPyramid> pyr = base_[i]->process(sources[i], m);
+          for (int l = 0; l < levels_; ++l) {
+            if (l > 0) pyr->pyrDown();
+            pyr->quantize(levels.emplace_back());
+          }
+        }
         for (int l = 0; l < levels_; ++l) {
-          if (l > 0) pyr->pyrDown();
-          cv::Mat q;
-          pyr->quantize(q);
+          const cv::Mat& q = levels[static_cast<size_t>(l)];
           const cv::Rect in_l((inner.x - outer.x) >> l, (inner.y - outer.y) >> l, inner.width >> l,
                               inner.height >> l);
           const cv::Rect at_l(inner.x >> l, inner.y >> l, inner.width >> l, inner.height >> l);
