@@ -248,6 +248,73 @@ TEST_F(RecognizerTest, DirectScoringEqualsLinemodMatch) {
   EXPECT_GT(local_found, 0);
 }
 
+// Unmasked, on a region quantized on its own (as Recognizer::Match does for
+// unknown-object reasoning): li::MatchPyramid gives exactly Detector::match's
+// matches, also where templates come close to the region's edges.
+TEST_F(RecognizerTest, DirectScoringEqualsLinemodMatchOnUnmaskedRegion) {
+  namespace li = sp::linemod_internal;
+  const sp::LinemodParams params;
+  cv::Ptr<cv::linemod::Detector> plain = li::MakeDetector(params);
+  std::vector<cv::String> ids;
+  std::map<cv::String, const sp::ObjectModel*> model_of;
+  for (size_t i = 0; i < models_->size(); ++i) {
+    const cv::String id = "m" + std::to_string(i);
+    ids.push_back(id);
+    model_of[id] = (*models_)[i].get();
+    for (const sp::ModelView& v : (*models_)[i]->views) plain->addSyntheticTemplate(v.templates, id);
+  }
+  const std::string objects = R"(
+    {"id": "box", "kind": "box", "size": [0.12, 0.10, 0.10], "position": [-0.2, 0.05], "yaw_deg": 20, "color": "red"},
+    {"id": "ball", "kind": "sphere", "diameter": 0.11, "position": [0.1, 0.0], "color": "blue"})";
+  auto renderer = sp::Renderer::Create(*sp::ParseScene(GroundScene(objects, 2, 3)));
+  ASSERT_TRUE(renderer.ok());
+  sp::RenderedFrame rf = (*renderer)->Render(0);
+  auto image = li::PrepareImage(rf.frame.color, rf.frame.depth, params);
+  ASSERT_TRUE(image.ok());
+  auto key = [](const cv::linemod::Match& m) {
+    return std::string(m.class_id) + "/" + std::to_string(m.template_id) + "@" + std::to_string(m.x) +
+           "," + std::to_string(m.y) + "=" + std::to_string(m.similarity);
+  };
+  long compared = 0;
+  for (const sp::Segment& s : TruthSegments(rf).segments) {
+    // Tight regions, as the reasoner's padded crops are.
+    for (const cv::Size min : {cv::Size(160, 160), cv::Size(208, 176)}) {
+      const cv::Rect region = li::FitRegion(s.bbox, min, image->color.size(),
+                                            li::RegionAlignment(params), 2);
+      const std::vector<cv::Mat> crop = li::Sources(*image, region);
+      std::vector<cv::linemod::Match> expected, direct;
+      plain->match(crop, 60.0f, expected, ids);
+      li::LinemodImage own{crop[0], crop[1], region.size()};
+      const cv::Rect whole(0, 0, region.width, region.height);
+      li::FrameQuantization q(*plain, own, cv::Mat(), {whole});
+      ASSERT_TRUE(q.Ensure({whole}).ok());
+      auto spread = li::SpreadRegion(q, whole, params.T);
+      ASSERT_TRUE(spread.ok()) << spread.status().ToString();
+      for (const cv::String& id : ids) {
+        const auto& views = model_of[id]->views;
+        for (size_t t = 0; t < views.size(); ++t) {
+          if (views[t].width() + 64 > region.width || views[t].height() + 64 > region.height) continue;
+          std::vector<li::PyramidMatch> found;
+          li::MatchPyramid(*spread, params.T, views[t].templates, 60.0f, &found);
+          for (const auto& p : found) direct.emplace_back(p.x, p.y, p.similarity, id, static_cast<int>(t));
+        }
+      }
+      std::sort(direct.begin(), direct.end());
+      direct.erase(std::unique(direct.begin(), direct.end()), direct.end());
+      std::set<std::string> a, c;
+      for (const auto& x : expected) {
+        const auto& v = model_of[x.class_id]->views[static_cast<size_t>(x.template_id)];
+        if (v.width() + 64 <= region.width && v.height() + 64 <= region.height) a.insert(key(x));
+      }
+      for (const auto& x : direct) c.insert(key(x));
+      ASSERT_FALSE(a.empty()) << "no match to compare on segment " << s.id;
+      EXPECT_EQ(a, c) << "segment " << s.id << " region " << region;
+      compared += static_cast<long>(a.size());
+    }
+  }
+  EXPECT_GT(compared, 0);
+}
+
 // A red and a blue box of one shape: LINE-MOD (shape) matches both models on
 // each box, the H-S check verifies only the right color, and both
 // detections are reported on the intersecting region.
