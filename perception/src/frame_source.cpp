@@ -32,8 +32,7 @@ std::string TypeName(const cv::Mat& m) {
 }
 
 bool IsPngPath(const std::string& path) {
-  if (path.size() < 4) return false;
-  std::string ext = path.substr(path.size() - 4);
+  std::string ext = fs::path(path).extension().string();
   for (char& c : ext) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
   return ext == ".png";
 }
@@ -45,13 +44,14 @@ Result<cv::Mat> ReadImage(const std::string& path, int flags) {
   if (!fs::is_regular_file(path, ec)) {
     return Status::InvalidArgument(fmt::format("{}: not a regular file", path));
   }
-  if (fs::file_size(path, ec) == 0)
-    return Status::Corrupt(fmt::format("{}: empty image file", path));
+  const uintmax_t size = fs::file_size(path, ec);
+  if (ec) return Status::IoError(fmt::format("{}: cannot stat: {}", path, ec.message()));
+  if (size == 0) return Status::Corrupt(fmt::format("{}: empty image file", path));
   cv::Mat m;
   if (flags == cv::IMREAD_UNCHANGED && IsPngPath(path)) {
     // Replays are mostly PNG: the fast decoder, OpenCV for forms it leaves.
     thread_local std::vector<uint8_t> bytes;
-    bytes.resize(static_cast<size_t>(fs::file_size(path, ec)));
+    bytes.resize(static_cast<size_t>(size));
     std::ifstream in(path, std::ios::binary);
     if (!in.read(reinterpret_cast<char*>(bytes.data()), static_cast<std::streamsize>(bytes.size())))
       return Status::IoError(fmt::format("{}: cannot read", path));
