@@ -12,10 +12,10 @@
 // decoded without a data-dependent branch (selects) and copied as four
 // 8-byte blocks in order (writing up to 31 bytes past the token, which later
 // tokens overwrite; no block reads a byte this token has yet to write).
-// Other tokens (runs of a short period, long references) and the last bytes
-// go through DecodeToken, which checks every bound as pcl::lzfDecompress
-// does. Same bytes and the same failures as pcl::lzfDecompress for every
-// input.
+// Other references (runs of a short period, long ones) go through
+// CopyReference, the last bytes through DecodeToken, which checks every
+// bound as pcl::lzfDecompress does. Same bytes and the same failures as
+// pcl::lzfDecompress for every input.
 #include <pcl/io/lzf.h>
 
 #include <cstdint>
@@ -26,30 +26,9 @@
 namespace scenekb::perception::internal {
 namespace {
 
-// Decodes the token at *ip; false on damaged input or output overflow.
-inline bool DecodeToken(const uint8_t*& ip, const uint8_t* in_end, uint8_t*& op, uint8_t* const out,
-                        uint8_t* const out_end) {
-  const size_t ctrl = *ip++;
-  if (ctrl < 32) {  // literal run
-    const size_t len = ctrl + 1;
-    if (len > static_cast<size_t>(out_end - op) || len > static_cast<size_t>(in_end - ip)) {
-      return false;
-    }
-    std::memcpy(op, ip, len);
-    op += len;
-    ip += len;
-    return true;
-  }
-  size_t len = ctrl >> 5;  // back reference
-  if (ip >= in_end) return false;
-  if (len == 7) {
-    len += *ip++;
-    if (ip >= in_end) return false;
-  }
-  const size_t off = ((ctrl & 0x1f) << 8) + *ip++ + 1;
-  len += 2;
-  const size_t room = static_cast<size_t>(out_end - op);
-  if (len > room || off > static_cast<size_t>(op - out)) return false;
+// Copies the back reference of `len` bytes from `off` bytes back to `op`
+// (off <= bytes written so far, len <= room = bytes left in the output).
+inline void CopyReference(uint8_t* op, size_t off, size_t len, size_t room) {
   const uint8_t* ref = op - off;
   if (off >= 8 && room >= len + 16) {
     size_t k = 0;
@@ -77,6 +56,33 @@ inline bool DecodeToken(const uint8_t*& ip, const uint8_t* in_end, uint8_t*& op,
   } else {
     for (size_t k = 0; k < len; ++k) op[k] = ref[k];
   }
+}
+
+// Decodes the token at *ip; false on damaged input or output overflow.
+inline bool DecodeToken(const uint8_t*& ip, const uint8_t* in_end, uint8_t*& op, uint8_t* const out,
+                        uint8_t* const out_end) {
+  const size_t ctrl = *ip++;
+  if (ctrl < 32) {  // literal run
+    const size_t len = ctrl + 1;
+    if (len > static_cast<size_t>(out_end - op) || len > static_cast<size_t>(in_end - ip)) {
+      return false;
+    }
+    std::memcpy(op, ip, len);
+    op += len;
+    ip += len;
+    return true;
+  }
+  size_t len = ctrl >> 5;  // back reference
+  if (ip >= in_end) return false;
+  if (len == 7) {
+    len += *ip++;
+    if (ip >= in_end) return false;
+  }
+  const size_t off = ((ctrl & 0x1f) << 8) + *ip++ + 1;
+  len += 2;
+  const size_t room = static_cast<size_t>(out_end - op);
+  if (len > room || off > static_cast<size_t>(op - out)) return false;
+  CopyReference(op, off, len, room);
   op += len;
   return true;
 }
@@ -103,11 +109,12 @@ size_t LzfDecompress(const uint8_t* in, size_t in_len, uint8_t* out, size_t out_
     const size_t pos = static_cast<size_t>(op - out);
     const bool simple = ((lit != 0) | ((off >= 8) & (off <= pos))) & (len <= 32);
     if (!simple) [[unlikely]] {
-      const uint8_t* tip = ip;
-      uint8_t* top = op;
-      if (!DecodeToken(tip, in_end, top, out, out_end)) return 0;
-      ip = tip;
-      op = top;
+      // A back reference (literals are simple here): short period or long.
+      const size_t room = static_cast<size_t>(out_end - op);
+      if (off > pos || len > room) return 0;
+      CopyReference(op, off, len, room);
+      op += len;
+      ip += 2 - long_ref;  // 2, or 3 for a long reference
       continue;
     }
     const uintptr_t from = (reinterpret_cast<uintptr_t>(ip + 1) & lit) |
