@@ -437,8 +437,9 @@ void FillLabels(const Column& l, cv::Mat* labels) {
         }
         break;
       default:
-        for (int u = 0; u < w; ++u)
+        for (int u = 0; u < w; ++u) {
           lrow[u] = LabelFromNumber(LoadNumber(l.at(row + u), l.datatype));
+        }
     }
   }
 }
