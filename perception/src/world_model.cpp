@@ -196,9 +196,13 @@ bool BoxFromDepth(const Detection& d, const cv::Rect& rect, const Frame& frame,
     }
     for (int k = 0; k < 3; ++k) {
       auto& a = axes[k];
-      std::sort(a.begin(), a.end());
-      const double lo = a[static_cast<size_t>(q * (a.size() - 1))];
-      const double hi = a[static_cast<size_t>((1 - q) * (a.size() - 1))];
+      // The two order statistics (what a full sort would put there).
+      const size_t i_lo = static_cast<size_t>(q * (a.size() - 1));
+      const size_t i_hi = static_cast<size_t>((1 - q) * (a.size() - 1));
+      std::nth_element(a.begin(), a.begin() + static_cast<long>(i_lo), a.end());
+      const double lo = a[i_lo];
+      std::nth_element(a.begin(), a.begin() + static_cast<long>(i_hi), a.end());
+      const double hi = a[i_hi];
       box->center[k] = (lo + hi) / 2;
       box->size[k] = hi - lo;
     }
