@@ -159,7 +159,7 @@ struct RegionSpread {
   // s[top][m](cy * T + py, cx * T + px) for the whole cells of that level,
   // then kLinearPad zero bytes. A template's score at grid position (c, r) is
   // then one byte per feature at r * cells.width + c plus a fixed offset, so
-  // MatchPyramid scores 16 or 32 positions at once (and, as linemod does,
+  // MatchPyramid scores 32 positions at once with AVX2 (and, as linemod does,
   // templates running past the right edge read on in the next row of cells).
   static constexpr int kLinearPad = 64;
   cv::Size cells;
@@ -167,6 +167,10 @@ struct RegionSpread {
 };
 Result<RegionSpread> SpreadRegion(const FrameQuantization& q, const cv::Rect& region,
                                   const std::vector<int>& T);
+
+// MatchPyramid's vector code (AVX2, SSSE3) on or off, for tests of its
+// scalar fallback; on by default (where the CPU has it).
+void UseVectorInstructions(bool on);
 
 // A match of MatchPyramid, in the region's level-0 coordinates, as
 // cv::linemod::Match gives it (similarity in percent).

@@ -2,6 +2,7 @@
 // checks and view extraction (see linemod_internal.h).
 #include <algorithm>
 #include <array>
+#include <atomic>
 #include <cmath>
 #include <cstdint>
 #include <mutex>
@@ -527,6 +528,9 @@ Status FrameQuantization::Ensure(const std::vector<cv::Rect>& rects) {
 namespace {
 
 
+std::atomic<bool> g_vector_instructions{true};
+bool VectorInstructions() { return g_vector_instructions.load(std::memory_order_relaxed); }
+
 // Template features as offsets into a spread image with `step` bytes a row.
 struct FlatFeature {
   int x, y;
@@ -602,7 +606,7 @@ __attribute__((target("ssse3"))) bool WindowSsse3(const std::vector<PhaseFeature
 }
 bool HaveSsse3() {
   static const bool have = __builtin_cpu_supports("ssse3");
-  return have;
+  return have && VectorInstructions();
 }
 #else
 bool WindowSsse3(const std::vector<PhaseFeature>*, size_t, int, int, int*) { return false; }
@@ -631,34 +635,8 @@ void CoarseScalar(const std::vector<LinearFeature>& features, int n, int16_t* sc
 }
 
 #if defined(__x86_64__) || defined(__i386__)
-// CoarseScalar 16 positions at a time; scores must hold n rounded up to 16,
-// and the memories must be readable that far (RegionSpread::kLinearPad).
-__attribute__((target("ssse3"))) void CoarseSsse3(const std::vector<LinearFeature>& features,
-                                                  int n, int16_t* scores) {
-  const NibbleLut& nl = Nibbles();
-  const __m128i low4 = _mm_set1_epi8(0x0f), zero = _mm_setzero_si128();
-  for (int i = 0; i < n; i += 16) {
-    __m128i lo16 = zero, hi16 = zero;
-    for (size_t c = 0; c < features.size(); c += kChunk8) {
-      __m128i a8 = zero;
-      for (size_t k = c; k < std::min(features.size(), c + kChunk8); ++k) {
-        const LinearFeature& f = features[k];
-        const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(f.mem + i));
-        const __m128i lo = _mm_load_si128(reinterpret_cast<const __m128i*>(nl.lo[f.label]));
-        const __m128i hi = _mm_load_si128(reinterpret_cast<const __m128i*>(nl.hi[f.label]));
-        const __m128i a = _mm_shuffle_epi8(lo, _mm_and_si128(v, low4));
-        const __m128i b = _mm_shuffle_epi8(hi, _mm_and_si128(_mm_srli_epi16(v, 4), low4));
-        a8 = _mm_add_epi8(a8, _mm_max_epu8(a, b));
-      }
-      lo16 = _mm_add_epi16(lo16, _mm_unpacklo_epi8(a8, zero));
-      hi16 = _mm_add_epi16(hi16, _mm_unpackhi_epi8(a8, zero));
-    }
-    _mm_storeu_si128(reinterpret_cast<__m128i*>(scores + i), lo16);
-    _mm_storeu_si128(reinterpret_cast<__m128i*>(scores + i + 8), hi16);
-  }
-}
-
-// The same 32 positions at a time (scores: n rounded up to 32).
+// CoarseScalar 32 positions at a time; scores must hold n rounded up to
+// 32, and the memories must be readable that far (RegionSpread::kLinearPad).
 __attribute__((target("avx2"))) void CoarseAvx2(const std::vector<LinearFeature>& features, int n,
                                                 int16_t* scores) {
   const NibbleLut& nl = Nibbles();
@@ -687,27 +665,26 @@ __attribute__((target("avx2"))) void CoarseAvx2(const std::vector<LinearFeature>
 }
 bool HaveAvx2() {
   static const bool have = __builtin_cpu_supports("avx2");
-  return have;
+  return have && VectorInstructions();
 }
 #else
-void CoarseSsse3(const std::vector<LinearFeature>& f, int n, int16_t* s) { CoarseScalar(f, n, s); }
 void CoarseAvx2(const std::vector<LinearFeature>& f, int n, int16_t* s) { CoarseScalar(f, n, s); }
 bool HaveAvx2() { return false; }
 #endif
 
-// The scores of `features` at linear positions [0, n) (CoarseScalar), with
-// the widest vector unit the CPU has; `scores` is resized to fit.
+// The scores of `features` at linear positions [0, n) (CoarseScalar), 32
+// at a time where the CPU has AVX2; `scores` is resized to fit.
 void CoarseScores(const std::vector<LinearFeature>& features, int n, std::vector<int16_t>* scores) {
   scores->assign(static_cast<size_t>((n + 31) / 32 * 32), 0);
   if (HaveAvx2())
     CoarseAvx2(features, n, scores->data());
-  else if (HaveSsse3())
-    CoarseSsse3(features, n, scores->data());
   else
     CoarseScalar(features, n, scores->data());
 }
 
 }  // namespace
+
+void UseVectorInstructions(bool on) { g_vector_instructions.store(on); }
 
 Result<RegionSpread> SpreadRegion(const FrameQuantization& q, const cv::Rect& region,
                                   const std::vector<int>& T) {

@@ -83,6 +83,36 @@ std::string GroundScene(const std::string& objects, int frames, int seed) {
     "objects": [)" + objects + "]}";
 }
 
+// A red box and a blue ball on the ground (GroundScene objects).
+constexpr const char* kBoxAndBall = R"(
+    {"id": "box", "kind": "box", "size": [0.12, 0.10, 0.10], "position": [-0.2, 0.05], "yaw_deg": 20, "color": "red"},
+    {"id": "ball", "kind": "sphere", "diameter": 0.11, "position": [0.1, 0.0], "color": "blue"})";
+
+// `models` as cv::linemod classes m0, m1, ... of every detector: the class
+// ids, and the model of each.
+struct LinemodClasses {
+  std::vector<cv::String> ids;
+  std::map<cv::String, const sp::ObjectModel*> model_of;
+};
+LinemodClasses AddClasses(const std::vector<std::shared_ptr<const sp::ObjectModel>>& models,
+                          const std::vector<cv::linemod::Detector*>& detectors) {
+  LinemodClasses out;
+  for (size_t i = 0; i < models.size(); ++i) {
+    const cv::String id = "m" + std::to_string(i);
+    out.ids.push_back(id);
+    out.model_of[id] = models[i].get();
+    for (const sp::ModelView& v : models[i]->views)
+      for (cv::linemod::Detector* d : detectors) d->addSyntheticTemplate(v.templates, id);
+  }
+  return out;
+}
+
+// A linemod match as text: class/template@x,y=similarity.
+std::string MatchKey(const cv::linemod::Match& m) {
+  return std::string(m.class_id) + "/" + std::to_string(m.template_id) + "@" + std::to_string(m.x) +
+         "," + std::to_string(m.y) + "=" + std::to_string(m.similarity);
+}
+
 class RecognizerTest : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
@@ -152,21 +182,8 @@ TEST_F(RecognizerTest, DirectScoringEqualsLinemodMatch) {
   const sp::LinemodParams params;
   cv::Ptr<cv::linemod::Detector> plain = li::MakeDetector(params);
   cv::Ptr<cv::linemod::Detector> caching = li::MakeCachingDetector(params);
-  std::vector<cv::String> ids;
-  std::map<cv::String, const sp::ObjectModel*> model_of;
-  for (size_t i = 0; i < models_->size(); ++i) {
-    const cv::String id = "m" + std::to_string(i);
-    ids.push_back(id);
-    model_of[id] = (*models_)[i].get();
-    for (const sp::ModelView& v : (*models_)[i]->views) {
-      plain->addSyntheticTemplate(v.templates, id);
-      caching->addSyntheticTemplate(v.templates, id);
-    }
-  }
-  const std::string objects = R"(
-    {"id": "box", "kind": "box", "size": [0.12, 0.10, 0.10], "position": [-0.2, 0.05], "yaw_deg": 20, "color": "red"},
-    {"id": "ball", "kind": "sphere", "diameter": 0.11, "position": [0.1, 0.0], "color": "blue"})";
-  auto renderer = sp::Renderer::Create(*sp::ParseScene(GroundScene(objects, 2, 3)));
+  const auto [ids, model_of] = AddClasses(*models_, {plain.get(), caching.get()});
+  auto renderer = sp::Renderer::Create(*sp::ParseScene(GroundScene(kBoxAndBall, 2, 3)));
   ASSERT_TRUE(renderer.ok());
   sp::RenderedFrame rf = (*renderer)->Render(0);
   sp::SegmentationResult seg = TruthSegments(rf);
@@ -183,10 +200,7 @@ TEST_F(RecognizerTest, DirectScoringEqualsLinemodMatch) {
   }
   li::FrameQuantization q(*caching, *image, mask, areas);
   ASSERT_TRUE(q.Register());
-  auto key = [](const cv::linemod::Match& m) {
-    return std::string(m.class_id) + "/" + std::to_string(m.template_id) + "@" + std::to_string(m.x) +
-           "," + std::to_string(m.y) + "=" + std::to_string(m.similarity);
-  };
+  const auto key = MatchKey;
   int compared = 0, local_found = 0;
   for (const sp::Segment& s : seg.segments) {
     const cv::Rect region = li::FitRegion(s.bbox, cv::Size(200, 200), image->color.size(),
@@ -203,7 +217,7 @@ TEST_F(RecognizerTest, DirectScoringEqualsLinemodMatch) {
     auto spread = li::SpreadRegion(q, region, params.T);
     ASSERT_TRUE(spread.ok()) << spread.status().ToString();
     for (const cv::String& id : ids) {
-      const auto& views = model_of[id]->views;
+      const auto& views = model_of.at(id)->views;
       for (size_t t = 0; t < views.size(); ++t) {
         std::vector<li::PyramidMatch> found;
         li::MatchPyramid(*spread, params.T, views[t].templates, 75.0f, &found);
@@ -231,7 +245,7 @@ TEST_F(RecognizerTest, DirectScoringEqualsLinemodMatch) {
     // that still holds the best match.
     const cv::linemod::Match& best = served.front();
     const cv::Rect near(best.x - 1 - 8, best.y - 1 - 8, 17, 17);
-    const auto& views = model_of[best.class_id]->views;
+    const auto& views = model_of.at(best.class_id)->views;
     std::vector<li::PyramidMatch> found;
     li::MatchPyramid(*spread, params.T, views[static_cast<size_t>(best.template_id)].templates, 75.0f,
                      &found, &near);
@@ -255,28 +269,19 @@ TEST_F(RecognizerTest, DirectScoringEqualsLinemodMatchOnUnmaskedRegion) {
   namespace li = sp::linemod_internal;
   const sp::LinemodParams params;
   cv::Ptr<cv::linemod::Detector> plain = li::MakeDetector(params);
-  std::vector<cv::String> ids;
-  std::map<cv::String, const sp::ObjectModel*> model_of;
-  for (size_t i = 0; i < models_->size(); ++i) {
-    const cv::String id = "m" + std::to_string(i);
-    ids.push_back(id);
-    model_of[id] = (*models_)[i].get();
-    for (const sp::ModelView& v : (*models_)[i]->views) plain->addSyntheticTemplate(v.templates, id);
-  }
-  const std::string objects = R"(
-    {"id": "box", "kind": "box", "size": [0.12, 0.10, 0.10], "position": [-0.2, 0.05], "yaw_deg": 20, "color": "red"},
-    {"id": "ball", "kind": "sphere", "diameter": 0.11, "position": [0.1, 0.0], "color": "blue"})";
-  auto renderer = sp::Renderer::Create(*sp::ParseScene(GroundScene(objects, 2, 3)));
+  const auto [ids, model_of] = AddClasses(*models_, {plain.get()});
+  auto renderer = sp::Renderer::Create(*sp::ParseScene(GroundScene(kBoxAndBall, 2, 3)));
   ASSERT_TRUE(renderer.ok());
   sp::RenderedFrame rf = (*renderer)->Render(0);
   auto image = li::PrepareImage(rf.frame.color, rf.frame.depth, params);
   ASSERT_TRUE(image.ok());
-  auto key = [](const cv::linemod::Match& m) {
-    return std::string(m.class_id) + "/" + std::to_string(m.template_id) + "@" + std::to_string(m.x) +
-           "," + std::to_string(m.y) + "=" + std::to_string(m.similarity);
-  };
+  const auto key = MatchKey;
   long compared = 0;
+  // With the vector code and with its scalar fallback.
+  for (const bool vectors : {true, false})
   for (const sp::Segment& s : TruthSegments(rf).segments) {
+    li::UseVectorInstructions(vectors);
+    SCOPED_TRACE(vectors ? "vector code" : "scalar fallback");
     // Tight regions, as the reasoner's padded crops are.
     for (const cv::Size min : {cv::Size(160, 160), cv::Size(208, 176)}) {
       const cv::Rect region = li::FitRegion(s.bbox, min, image->color.size(),
@@ -291,7 +296,7 @@ TEST_F(RecognizerTest, DirectScoringEqualsLinemodMatchOnUnmaskedRegion) {
       auto spread = li::SpreadRegion(q, whole, params.T);
       ASSERT_TRUE(spread.ok()) << spread.status().ToString();
       for (const cv::String& id : ids) {
-        const auto& views = model_of[id]->views;
+        const auto& views = model_of.at(id)->views;
         for (size_t t = 0; t < views.size(); ++t) {
           if (views[t].width() + 64 > region.width || views[t].height() + 64 > region.height) continue;
           std::vector<li::PyramidMatch> found;
@@ -303,7 +308,7 @@ TEST_F(RecognizerTest, DirectScoringEqualsLinemodMatchOnUnmaskedRegion) {
       direct.erase(std::unique(direct.begin(), direct.end()), direct.end());
       std::set<std::string> a, c;
       for (const auto& x : expected) {
-        const auto& v = model_of[x.class_id]->views[static_cast<size_t>(x.template_id)];
+        const auto& v = model_of.at(x.class_id)->views[static_cast<size_t>(x.template_id)];
         if (v.width() + 64 <= region.width && v.height() + 64 <= region.height) a.insert(key(x));
       }
       for (const auto& x : direct) c.insert(key(x));
@@ -312,6 +317,7 @@ TEST_F(RecognizerTest, DirectScoringEqualsLinemodMatchOnUnmaskedRegion) {
       compared += static_cast<long>(a.size());
     }
   }
+  li::UseVectorInstructions(true);
   EXPECT_GT(compared, 0);
 }
 
