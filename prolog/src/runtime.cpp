@@ -3,6 +3,7 @@
 #include <SWI-Prolog.h>
 
 #include <clocale>
+#include <csignal>
 #include <cstdlib>
 #include <mutex>
 
@@ -38,6 +39,13 @@ Status ConsultFile(const std::string& path) {
   return st;
 }
 
+// A Prolog thread-exit hook (PL_thread_at_exit): no alternate signal stack.
+void UninstallSignalStack(void*) {
+  stack_t off{};
+  off.ss_flags = SS_DISABLE;
+  sigaltstack(&off, nullptr);
+}
+
 }  // namespace
 
 std::string Runtime::PrologDir() {
@@ -68,6 +76,12 @@ Status Runtime::Initialize(const Options& options) {
         return;
       }
       std::setlocale(LC_NUMERIC, "C");
+      // Every engine, also of threads Prolog creates itself (thread_create/3,
+      // a stock library(mqi) server started inside the daemon), frees the
+      // alternate signal stack it installed without uninstalling it:
+      // uninstall it as the engine goes (ThreadEngine then puts back the
+      // thread's own).
+      PL_thread_at_exit(&UninstallSignalStack, nullptr, TRUE);
       g_initialized = true;
     }
     g_stack_limit = options.stack_limit_bytes;
