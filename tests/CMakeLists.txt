@@ -63,3 +63,7 @@ foreach(py ${py_tests})
   set_tests_properties(${folder}_py_${name} PROPERTIES LABELS ${folder} TIMEOUT 600 SKIP_RETURN_CODE 77
     ENVIRONMENT "${SCENEKB_TEST_ENV}")
 endforeach()
+# The stock MQI suite counts the machine's swipl processes before and after
+# each test (its tearDown fails when the count changed): no other test, some
+# of which start swipl, may run beside it.
+set_tests_properties(integration_py_test_conformance_mqi PROPERTIES RUN_SERIAL TRUE)
