@@ -458,8 +458,8 @@ Status FrameQuantization::Ensure(const std::vector<cv::Rect>& rects) {
     if (cv::countNonZero(covered_(r)) == r.area()) continue;
     todo.push_back(r);
   }
-  // Context each side of a computed rectangle: the gradients' blur and
-  // Sobel, the normals' 5-pixel reach and the hysteresis, at level 1 too.
+  // Context each side of a computed rectangle: the gradients' blur, Sobel
+  // and hysteresis, at level 1 too (the normals need less: kDepthMargin).
   constexpr int kMargin = 16;
   auto cost = [&](const cv::Rect& r) {
     return static_cast<double>(r.width + 2 * kMargin) * (r.height + 2 * kMargin);
@@ -482,17 +482,24 @@ Status FrameQuantization::Ensure(const std::vector<cv::Rect>& rects) {
       covered_(inner).setTo(255);
       continue;
     }
-    const cv::Rect outer =
-        cv::Rect(inner.x - kMargin, inner.y - kMargin, inner.width + 2 * kMargin,
-                 inner.height + 2 * kMargin) &
-        image_rect;
-    const std::vector<cv::Mat> sources = {image_.color(outer).clone(), image_.depth_mm(outer).clone()};
-    cv::Mat m;
-    if (!mask_.empty()) m = mask_(outer).clone();
+    auto grown = [&](int margin) {
+      return cv::Rect(inner.x - margin, inner.y - margin, inner.width + 2 * margin,
+                      inner.height + 2 * margin) &
+             image_rect;
+    };
+    // The normals need less context: 5 pixels (6 right and below) and the
+    // 5 x 5 median; level 1 is level 0 subsampled.
+    constexpr int kDepthMargin = 8;
+    const cv::Rect outers[] = {grown(kMargin), grown(kDepthMargin)};
+    const std::vector<cv::Mat> sources = {image_.color(outers[0]).clone(),
+                                          image_.depth_mm(outers[1]).clone()};
     if (sources.size() != base_.size())
       return Status::Internal("linemod: detector modalities differ from the sources");
     try {
       for (size_t i = 0; i < base_.size(); ++i) {
+        const cv::Rect& outer = outers[i];
+        cv::Mat m;
+        if (!mask_.empty()) m = mask_(outer).clone();
         // Per level, the crop's quantized orientations: the color gradients
         // by QuantizeColorGradient (the same bytes, faster), the rest by the
         // modality itself.
@@ -520,7 +527,7 @@ Status FrameQuantization::Ensure(const std::vector<cv::Rect>& rects) {
       return Status::Internal(std::string("linemod quantize: ") + e.what());
     }
     covered_(inner).setTo(255);
-    pixels_ += outer.area();
+    pixels_ += outers[0].area();
   }
   return Status::Ok();
 }

@@ -1,7 +1,9 @@
 // QuantizeColorGradient must give, byte for byte, what cv::linemod's own
 // ColorGradient modality gives (process, quantize, pyrDown) on the same
 // image and mask: rendered and real frames, crops touching the image's
-// borders, odd sizes, masks, other thresholds, noise and flat images.
+// borders, odd sizes, masks, other thresholds, noise and flat images. And a
+// FrameQuantization (crops with margins) must give what both modalities
+// give on the whole frame.
 #include <string>
 #include <vector>
 
@@ -130,4 +132,53 @@ TEST(LinemodColor, RealCaptureEqualsOpenCv) {
   EXPECT_EQ(Differences(color(cv::Rect(130, 80, 340, 290)).clone(),
                         mask(cv::Rect(130, 80, 340, 290)).clone(), 10.0f, 2),
             0);
+}
+
+// FrameQuantization computes crops around its areas with a margin per
+// modality: inside the areas, the same bytes as the modalities on the whole
+// frame, at both levels, for color gradients and normals.
+TEST(LinemodQuantization, FrameCropsEqualWholeFrame) {
+  const sp::RenderedFrame rf = RenderTabletop();
+  const sp::LinemodParams params;
+  cv::Ptr<cv::linemod::Detector> detector = li::MakeDetector(params);
+  auto image = li::PrepareImage(rf.frame.color, rf.frame.depth, params);
+  ASSERT_TRUE(image.ok()) << image.status().ToString();
+  const cv::Rect frame(0, 0, image->color.cols, image->color.rows);
+  cv::Mat mask = cv::Mat::zeros(image->color.size(), CV_8UC1);
+  cv::circle(mask, cv::Point(300, 250), 150, cv::Scalar(255), -1);
+  // Areas: each object's box with some room, overlapping, plus pieces on
+  // every edge of the frame.
+  std::vector<cv::Rect> areas = {cv::Rect(0, 0, 64, 48), cv::Rect(frame.width - 70, frame.height - 40, 70, 40),
+                                 cv::Rect(0, 300, 41, 77), cv::Rect(333, 0, 58, 31)};
+  for (const sp::ObjectTruth& o : rf.truth.objects) {
+    const cv::Rect box = cv::boundingRect(rf.object_ids == o.label);
+    ASSERT_GT(box.area(), 100) << o.id;
+    areas.push_back(cv::Rect(box.x - 11, box.y - 7, box.width + 23, box.height + 15) & frame);
+  }
+  for (const cv::Mat& m : {cv::Mat(), mask}) {
+    li::FrameQuantization q(*detector, *image, m, areas);
+    ASSERT_TRUE(q.Ensure(areas).ok());
+    const std::vector<cv::Ptr<cv::linemod::Modality>> modalities = detector->getModalities();
+    const std::vector<cv::Mat> sources = {image->color, image->depth_mm};
+    long nonzero = 0;
+    for (size_t i = 0; i < modalities.size(); ++i) {
+      cv::Ptr<cv::linemod::QuantizedPyramid> pyr = modalities[i]->process(sources[i], m);
+      for (int l = 0; l < detector->pyramidLevels(); ++l) {
+        if (l > 0) pyr->pyrDown();
+        cv::Mat whole;
+        pyr->quantize(whole);
+        for (const cv::Rect& a : areas) {
+          const cv::Rect inside = a & frame;
+          cv::Mat got;
+          ASSERT_TRUE(q.Crop(static_cast<int>(i), l, inside, &got));
+          const cv::Rect at_l(inside.x >> l, inside.y >> l, inside.width >> l, inside.height >> l);
+          ASSERT_EQ(got.size(), at_l.size());
+          EXPECT_EQ(cv::countNonZero(got != whole(at_l)), 0)
+              << modalities[i]->name() << " level " << l << " area " << a << (m.empty() ? "" : " masked");
+          nonzero += cv::countNonZero(got);
+        }
+      }
+    }
+    EXPECT_GT(nonzero, 5000);
+  }
 }
