@@ -458,9 +458,11 @@ Status FrameQuantization::Ensure(const std::vector<cv::Rect>& rects) {
     if (cv::countNonZero(covered_(r)) == r.area()) continue;
     todo.push_back(r);
   }
-  // Context each side of a computed rectangle: the gradients' blur, Sobel
-  // and hysteresis, at level 1 too (the normals need less: kDepthMargin).
-  constexpr int kMargin = 16;
+  // Context each side of a computed rectangle for the gradients: the 7 x 7
+  // blur, Sobel and the 3 x 3 vote reach 5 pixels; at level 1 that is 10
+  // level-0 pixels, and pyrDown's 5 taps 2 more (the normals need less:
+  // kDepthMargin). FrameCropsEqualWholeFrame fails at 8.
+  constexpr int kMargin = 12;
   auto cost = [&](const cv::Rect& r) {
     return static_cast<double>(r.width + 2 * kMargin) * (r.height + 2 * kMargin);
   };
