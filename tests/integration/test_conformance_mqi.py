@@ -44,6 +44,21 @@ def find_suite():
     return None
 
 
+def wait_for_no_swipl(seconds=30):
+    """The suite's tearDown fails a test when the machine's count of swipl
+    processes (pgrep swipl) differs from its setUp's: a swipl left exiting by
+    an earlier test (ctest runs this one alone) would fail the first test.
+    Waits until none runs, or `seconds`."""
+    import subprocess
+    import time
+    deadline = time.time() + seconds
+    while time.time() < deadline:
+        if subprocess.run(["pgrep", "swipl"], capture_output=True).returncode != 0:
+            return
+        time.sleep(0.5)
+    print("note: swipl processes still running; the suite's process counts may differ")
+
+
 def main():
     suite_dir = find_suite()
     if suite_dir is None:
@@ -51,6 +66,7 @@ def main():
         return 0
     sys.path.insert(0, suite_dir)
     import test_prologserver as t  # noqa: E402
+    wait_for_no_swipl()
 
     with ScenekbDaemon(admin=True, args=["--admin-engines", "32"]) as daemon:
         names = unittest.TestLoader().getTestCaseNames(t.TestPrologMQI)
