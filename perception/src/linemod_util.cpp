@@ -536,7 +536,7 @@ Status FrameQuantization::Ensure(const std::vector<cv::Rect>& rects) {
 
 namespace {
 
-
+// Off: MatchPyramid's scalar code only (UseVectorInstructions).
 std::atomic<bool> g_vector_instructions{true};
 bool VectorInstructions() { return g_vector_instructions.load(std::memory_order_relaxed); }
 
