@@ -214,14 +214,13 @@ void AppendMatch(const Recognizer::Impl& impl, const Recognizer::Impl::ClassInfo
 }
 
 // Matches `classes` in `region` of the prepared image; appends frame matches.
-// `cached`: the image is registered with a FrameQuantization that covers
-// the region, so its sources are handed over as ROIs (served from it).
+// `cache`: a FrameQuantization of the image that covers the region, made
+// with `mask` as its feature mask; the region is then scored on it directly.
+// Without, cv::linemod matches the region (quantized on its own).
 Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
                    const li::LinemodImage& image, const cv::Rect& want, std::vector<int> classes,
                    const cv::Mat& mask, double threshold, std::vector<RawMatch>* out,
-                   RecognitionResult* stats, const li::FrameQuantization* cache = nullptr,
-                   bool direct = false) {
-  const bool cached = cache != nullptr;
+                   RecognitionResult* stats, const li::FrameQuantization* cache = nullptr) {
   if (classes.empty()) return Status::Ok();
   const int border = li::RegionBorder(cfg.linemod);
   const cv::Rect region = JobRegion(impl, cfg, image.color.size(), want, classes);
@@ -239,7 +238,7 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
     stats->pixels_matched += region.area();
   }
   std::vector<cv::linemod::Match> matches;
-  if (cache && direct) {
+  if (cache) {
     // Scored directly on the region's spread orientations (li::MatchPyramid:
     // Detector::match's search, with the same matches, without its
     // per-region response maps and per-template allocations; about twice as
@@ -270,11 +269,8 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
       mask(inside).copyTo(m(inside - region.tl()));
       masks = {m, m};
     }
-    const std::vector<cv::Mat> sources =
-        cached ? std::vector<cv::Mat>{image.color(region), image.depth_mm(region)}
-               : li::Sources(image, region);
-    impl.detector->match(sources, static_cast<float>(threshold * 100.0), matches, ids,
-                         cv::noArray(), masks);
+    impl.detector->match(li::Sources(image, region), static_cast<float>(threshold * 100.0),
+                         matches, ids, cv::noArray(), masks);
   } catch (const cv::Exception& e) {
     return Status::Internal(std::string("linemod match: ") + e.what());
   }
@@ -362,7 +358,7 @@ Status MatchJobs(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
           MatchRegion(impl, cfg, image, job.want, job.classes, job.mask,
                       job.threshold > 0 ? job.threshold : cfg.similarity_threshold,
                       &found[static_cast<size_t>(i)], &counts[static_cast<size_t>(i)],
-                      cached ? cache : nullptr, /*direct=*/cached);
+                      cached ? cache : nullptr);
     }
   });
   for (size_t i = 0; i < jobs.size(); ++i) {
