@@ -774,7 +774,8 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
 
   // Per level: the features as byte offsets into that level's spread
   // images, and how far they reach (positions where all fit skip the
-  // bounds checks).
+  // bounds checks); the coarsest level, scored on the linear memories,
+  // only counts them.
   struct Level {
     std::vector<FlatFeature> f[nm];
     int reach_x = 0, reach_y = 0, n = 0;
@@ -782,6 +783,11 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
   std::vector<Level> lv(static_cast<size_t>(levels));
   for (int l = 0; l < levels; ++l) {
     Level& L = lv[static_cast<size_t>(l)];
+    if (l == levels - 1) {
+      for (size_t m = 0; m < nm; ++m)
+        L.n += static_cast<int>(tp[static_cast<size_t>(l) * nm + m].features.size());
+      continue;
+    }
     for (size_t m = 0; m < nm; ++m) {
       for (const cv::linemod::Feature& f : tp[static_cast<size_t>(l) * nm + m].features) {
         L.f[m].push_back({f.x, f.y, lut[static_cast<size_t>(f.label & 7)].data()});
