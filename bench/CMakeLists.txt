@@ -5,7 +5,7 @@ foreach(src ${bench_sources})
   get_filename_component(name ${src} NAME_WE)
   add_executable(${name} ${src})
   target_link_libraries(${name} PRIVATE scenekb::server scenekb::client scenekb::perception
-    benchmark::benchmark nlohmann_json::nlohmann_json fmt::fmt scenekb_warnings)
+    scenekb::perception_sim     benchmark::benchmark nlohmann_json::nlohmann_json fmt::fmt scenekb_warnings)
   target_include_directories(${name} PRIVATE ${CMAKE_SOURCE_DIR}/tests)
   target_compile_definitions(${name} PRIVATE
     SCENEKB_SOURCE_DIR="${CMAKE_SOURCE_DIR}" SCENEKB_BINARY_DIR="${CMAKE_BINARY_DIR}")

@@ -29,13 +29,14 @@
 #include <string>
 #include <vector>
 
-#include "../perception/src/pcd_internal.h"
-#include "scenekb/perception/frame_allocator.h"
-#include "scenekb/perception/frame_source.h"
-#include "scenekb/perception/pcd_io.h"
-#include "scenekb/perception/png_decode.h"
-#include "scenekb/perception/renderer.h"
-#include "scenekb/perception/scene_description.h"
+#include "../perception/frames/src/pcd_internal.h"
+#include "scenekb/perception/frames/frame_allocator.h"
+#include "scenekb/perception/frames/frame_source.h"
+#include "scenekb/perception/frames/pcd_io.h"
+#include "scenekb/perception/frames/png_decode.h"
+#include "scenekb/perception/sim/renderer.h"
+#include "scenekb/perception/sim/scene_description.h"
+#include "scenekb/perception/sources.h"
 #include "support/temp_dir.h"
 
 namespace fs = std::filesystem;

@@ -37,11 +37,11 @@
 #include <opencv2/imgproc.hpp>
 #include <ctime>
 
-#include "scenekb/perception/frame_allocator.h"
+#include "scenekb/perception/frames/frame_allocator.h"
 #include "scenekb/perception/pipeline.h"
-#include "scenekb/perception/renderer.h"
-#include "scenekb/perception/scene_description.h"
-#include "scenekb/perception/training.h"
+#include "scenekb/perception/sim/render_training.h"
+#include "scenekb/perception/sim/renderer.h"
+#include "scenekb/perception/sim/scene_description.h"
 #include "scenekb/prolog/knowledge_base.h"
 
 namespace sp = scenekb::perception;

@@ -21,11 +21,11 @@
 #include <opencv2/core.hpp>
 #include <opencv2/imgproc.hpp>
 
-#include "scenekb/perception/hs_histogram.h"
-#include "scenekb/perception/recognizer.h"
-#include "scenekb/perception/renderer.h"
-#include "scenekb/perception/scene_description.h"
-#include "scenekb/perception/training.h"
+#include "scenekb/perception/recognition/recognizer.h"
+#include "scenekb/perception/segmentation/hs_histogram.h"
+#include "scenekb/perception/sim/render_training.h"
+#include "scenekb/perception/sim/renderer.h"
+#include "scenekb/perception/sim/scene_description.h"
 #include "support/truth_segments.h"
 
 namespace sp = scenekb::perception;

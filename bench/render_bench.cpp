@@ -6,9 +6,10 @@
 #include <filesystem>
 #include <string>
 
-#include "scenekb/perception/frame_source.h"
-#include "scenekb/perception/pcd_io.h"
-#include "scenekb/perception/renderer.h"
+#include "scenekb/perception/frames/frame_source.h"
+#include "scenekb/perception/frames/pcd_io.h"
+#include "scenekb/perception/sim/renderer.h"
+#include "scenekb/perception/sources.h"
 
 namespace {
 

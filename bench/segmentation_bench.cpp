@@ -21,10 +21,10 @@
 #include <string>
 #include <vector>
 
-#include "scenekb/perception/pcd_io.h"
-#include "scenekb/perception/renderer.h"
-#include "scenekb/perception/scene_description.h"
-#include "scenekb/perception/segmentation.h"
+#include "scenekb/perception/frames/pcd_io.h"
+#include "scenekb/perception/segmentation/segmentation.h"
+#include "scenekb/perception/sim/renderer.h"
+#include "scenekb/perception/sim/scene_description.h"
 
 namespace sp = scenekb::perception;
 

@@ -11,7 +11,7 @@
 #include <random>
 #include <vector>
 
-#include "scenekb/perception/world_model.h"
+#include "scenekb/perception/world/world_model.h"
 
 namespace scenekb::perception {
 namespace {

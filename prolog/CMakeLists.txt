@@ -1,13 +1,13 @@
 # scenekb::prolog — the embedded SWI-Prolog engine, the KB schema
-# (scene.pl), fact sync, history and foreign predicates. Knows perception's
-# result types (FactSet), nothing of sockets.
+# (scene.pl), fact sync, history and foreign predicates. Knows only the
+# shared vocabulary (scenekb::common: Status, FactSet): no perception, no sockets.
 file(GLOB SCENEKB_PROLOG_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/src/*.cpp)
 add_library(scenekb_prolog STATIC ${SCENEKB_PROLOG_SOURCES})
 add_library(scenekb::prolog ALIAS scenekb_prolog)
 target_include_directories(scenekb_prolog PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include
                                           PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(scenekb_prolog
-  PUBLIC scenekb::perception PkgConfig::SWIPL Threads::Threads
+  PUBLIC scenekb::common PkgConfig::SWIPL Threads::Threads
   PRIVATE fmt::fmt scenekb_warnings)
 # Where scene.pl lives: the source tree (for builds and tests) and the
 # install prefix. SCENEKB_PROLOG_DIR at run time overrides both.

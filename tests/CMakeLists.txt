@@ -14,11 +14,15 @@ set(SCENEKB_TEST_ENV
   "SWIPL_HOME=${SWIPL_HOME}"
   "PYTHONPATH=${SWIPL_HOME}/lib:${CMAKE_SOURCE_DIR}/client/python:${CMAKE_SOURCE_DIR}/tests")
 
+# folder may be nested (perception/frames): the target is then
+# perception_frames_<name>, labelled with the top folder (perception).
 function(scenekb_add_gtests folder libs)
   file(GLOB test_sources CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/${folder}/*_test.cpp)
+  string(REPLACE "/" "_" prefix ${folder})
+  string(REGEX REPLACE "/.*" "" label ${folder})
   foreach(src ${test_sources})
     get_filename_component(name ${src} NAME_WE)
-    set(target ${folder}_${name})
+    set(target ${prefix}_${name})
     add_executable(${target} ${src})
     target_include_directories(${target} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
     target_link_libraries(${target} PRIVATE ${libs} GTest::gtest GTest::gtest_main GTest::gmock
@@ -27,16 +31,22 @@ function(scenekb_add_gtests folder libs)
       SCENEKB_SOURCE_DIR="${CMAKE_SOURCE_DIR}" SCENEKB_BINARY_DIR="${CMAKE_BINARY_DIR}"
       SCENEKB_DEFAULT_DATA="${SCENEKB_DEFAULT_DATA}")
     add_test(NAME ${target} COMMAND ${target})
-    set_tests_properties(${target} PROPERTIES LABELS ${folder} TIMEOUT 600
+    set_tests_properties(${target} PROPERTIES LABELS ${label} TIMEOUT 600
       ENVIRONMENT "${SCENEKB_TEST_ENV}")
   endforeach()
 endfunction()
 
-scenekb_add_gtests(perception scenekb::perception)
+# Perception's tests mirror its stages (tests/perception/<stage>/); the
+# pipeline's are at the top. They link every stage: the fixtures render scenes.
+set(SCENEKB_PERCEPTION_ALL scenekb::perception_eval scenekb::perception_sim scenekb::perception)
+foreach(stage frames segmentation recognition world sim eval)
+  scenekb_add_gtests(perception/${stage} "${SCENEKB_PERCEPTION_ALL}")
+endforeach()
+scenekb_add_gtests(perception "${SCENEKB_PERCEPTION_ALL}")
 scenekb_add_gtests(prolog "scenekb::prolog")
 scenekb_add_gtests(server "scenekb::server")
 scenekb_add_gtests(client "scenekb::client")
-scenekb_add_gtests(integration "scenekb::server;scenekb::client;scenekb::perception")
+scenekb_add_gtests(integration "scenekb::server;scenekb::client;${SCENEKB_PERCEPTION_ALL}")
 
 # plunit files: tests/<folder>/<name>.plt, run with swipl.
 file(GLOB plunit_files CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*/*.plt)

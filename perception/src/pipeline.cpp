@@ -1,6 +1,6 @@
 #include "scenekb/perception/pipeline.h"
 
-#include "scenekb/perception/training.h"
+#include "scenekb/perception/recognition/training.h"
 
 #include <algorithm>
 #include <chrono>

@@ -26,10 +26,11 @@
 #include <opencv2/imgproc.hpp>
 #include <random>
 
-#include "scenekb/perception/evaluation.h"
-#include "scenekb/perception/frame_source.h"
+#include "scenekb/perception/eval/evaluation.h"
+#include "scenekb/perception/frames/frame_source.h"
 #include "scenekb/perception/pipeline.h"
-#include "scenekb/perception/renderer.h"
+#include "scenekb/perception/sim/renderer.h"
+#include "scenekb/perception/sources.h"
 
 using namespace scenekb::perception;
 

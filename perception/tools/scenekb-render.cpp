@@ -8,8 +8,8 @@
 #include <cstdio>
 #include <string>
 
-#include "scenekb/perception/renderer.h"
-#include "scenekb/perception/scene_description.h"
+#include "scenekb/perception/sim/renderer.h"
+#include "scenekb/perception/sim/scene_description.h"
 
 int main(int argc, char** argv) {
   using namespace scenekb::perception;

@@ -21,8 +21,9 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
-#include "scenekb/perception/frame_source.h"
-#include "scenekb/perception/segmentation.h"
+#include "scenekb/perception/frames/frame_source.h"
+#include "scenekb/perception/segmentation/segmentation.h"
+#include "scenekb/perception/sources.h"
 
 namespace sp = scenekb::perception;
 

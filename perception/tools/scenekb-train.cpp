@@ -28,10 +28,10 @@
 
 #include <opencv2/core.hpp>
 
-#include "scenekb/perception/model_library.h"
-#include "scenekb/perception/pcd_io.h"
-#include "scenekb/perception/scene_description.h"
-#include "scenekb/perception/training.h"
+#include "scenekb/perception/frames/pcd_io.h"
+#include "scenekb/perception/recognition/model_library.h"
+#include "scenekb/perception/sim/render_training.h"
+#include "scenekb/perception/sim/scene_description.h"
 
 namespace sp = scenekb::perception;
 

@@ -9,7 +9,7 @@
 #include <vector>
 
 #include "belief_producer.h"
-#include "scenekb/perception/fact_set.h"
+#include "scenekb/fact_set.h"
 
 namespace scenekb::daemon {
 

@@ -13,7 +13,7 @@
 #include <string>
 #include <vector>
 
-#include "scenekb/perception/frame_allocator.h"
+#include "scenekb/perception/frames/frame_allocator.h"
 #include "belief_producer.h"
 #include "facts_replay.h"
 #include "perception_producer.h"

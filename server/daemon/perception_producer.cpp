@@ -21,6 +21,7 @@
 #include <optional>
 #include <sstream>
 
+#include "scenekb/perception/sources.h"
 #include "scenekb/prolog/runtime.h"
 
 namespace scenekb::daemon {

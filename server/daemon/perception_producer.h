@@ -20,7 +20,7 @@
 #include <vector>
 
 #include "belief_producer.h"
-#include "scenekb/perception/frame_source.h"
+#include "scenekb/perception/frames/frame_source.h"
 #include "scenekb/perception/pipeline.h"
 
 namespace scenekb::daemon {

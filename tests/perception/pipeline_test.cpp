@@ -9,9 +9,9 @@
 #include <optional>
 #include <string>
 
-#include "scenekb/perception/renderer.h"
-#include "scenekb/perception/scene_description.h"
-#include "scenekb/perception/training.h"
+#include "scenekb/perception/sim/render_training.h"
+#include "scenekb/perception/sim/renderer.h"
+#include "scenekb/perception/sim/scene_description.h"
 #include "support/data.h"
 #include "support/temp_dir.h"
 

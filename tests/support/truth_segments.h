@@ -8,9 +8,9 @@
 #include <opencv2/core.hpp>
 #include <opencv2/imgproc.hpp>
 
-#include "scenekb/perception/hs_histogram.h"
-#include "scenekb/perception/renderer.h"
-#include "scenekb/perception/segment.h"
+#include "scenekb/perception/segmentation/hs_histogram.h"
+#include "scenekb/perception/segmentation/segment.h"
+#include "scenekb/perception/sim/renderer.h"
 
 namespace scenekb::testing {
 

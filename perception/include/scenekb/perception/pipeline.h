@@ -26,16 +26,16 @@
 #include <string>
 #include <vector>
 
-#include "scenekb/perception/detection.h"
-#include "scenekb/perception/fact_set.h"
-#include "scenekb/perception/frame.h"
-#include "scenekb/perception/model_library.h"
-#include "scenekb/perception/recognizer.h"
-#include "scenekb/perception/relations.h"
-#include "scenekb/perception/segment.h"
-#include "scenekb/perception/segmentation.h"
-#include "scenekb/perception/unknown_objects.h"
-#include "scenekb/perception/world_model.h"
+#include "scenekb/fact_set.h"
+#include "scenekb/perception/frames/frame.h"
+#include "scenekb/perception/recognition/detection.h"
+#include "scenekb/perception/recognition/model_library.h"
+#include "scenekb/perception/recognition/recognizer.h"
+#include "scenekb/perception/recognition/unknown_objects.h"
+#include "scenekb/perception/segmentation/segment.h"
+#include "scenekb/perception/segmentation/segmentation.h"
+#include "scenekb/perception/world/relations.h"
+#include "scenekb/perception/world/world_model.h"
 #include "scenekb/status.h"
 
 namespace scenekb::perception {

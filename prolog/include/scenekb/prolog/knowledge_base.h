@@ -20,7 +20,7 @@
 #include <string>
 #include <vector>
 
-#include "scenekb/perception/fact_set.h"
+#include "scenekb/fact_set.h"
 #include "scenekb/status.h"
 
 namespace scenekb::prolog {

@@ -1,0 +1,343 @@
+// Evaluation harness (issue 6, "scenekb-eval"): generates rendered scenario
+// suites with a seeded RNG, runs the Pipeline on their frames, matches the
+// believed objects to the renderer's truth objects and scores the believed
+// relations (paper Tables 2/4) and the unknown objects' attributes (Tables
+// 1/3) against the truth. Truth comes only from the renderer (its geometry),
+// never from the code under test.
+//
+// Matching: after the last frame of a scene, each believed object's reported
+// box centre is taken to the world (= renderer support) frame with
+// world_T_support() and matched greedily (nearest first) to the nearest
+// unmatched truth object within `match_distance_m` of its centre (or within
+// its true box grown by 2 cm). Unmatched believed objects take part in the
+// relations under their own name, so every relation they appear in is a
+// false positive; truth relations of unmatched truth objects are false
+// negatives.
+//
+// Thread-safety: plain functions; each call owns its pipeline.
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <map>
+#include <memory>
+#include <opencv2/core/mat.hpp>
+#include <random>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "scenekb/perception/frames/frame.h"
+#include "scenekb/perception/frames/geometry.h"
+#include "scenekb/perception/sim/render_training.h"
+#include "scenekb/perception/sim/scene_description.h"
+#include "scenekb/perception/world/relations.h"
+#include "scenekb/status.h"
+
+namespace scenekb::perception {
+
+struct RenderedFrame;  // renderer.h
+struct StepResult;     // pipeline.h
+
+enum class RelationSceneKind { kOn, kNear, kNone };
+const char* RelationSceneKindName(RelationSceneKind kind);
+
+// Makes `scene` a ground scene with the suites' ground support: a 5 x 5 m
+// grey floor with noise texture at height 0 (scenario "ground").
+void UseGroundSupport(SceneDescription* scene);
+
+// A random scene of the relations suite: kOn has one object resting on
+// another (plus a far one), kNear two objects with a 1.5-3.5 cm gap, kNone
+// 2-3 objects at least 12 cm apart. Camera: a short arc (`frames` poses) in
+// front of the objects. Deterministic for a given rng state.
+SceneDescription GenerateRelationScene(RelationSceneKind kind, Scenario scenario, int frames,
+                                       std::mt19937_64& rng, const std::string& name);
+
+struct Counts {
+  int tp = 0, fp = 0, fn = 0;
+  double precision() const { return tp + fp == 0 ? 1.0 : double(tp) / (tp + fp); }
+  double recall() const { return tp + fn == 0 ? 1.0 : double(tp) / (tp + fn); }
+  double f_score() const {
+    double p = precision(), r = recall();
+    return p + r == 0 ? 0.0 : 2 * p * r / (p + r);
+  }
+};
+
+struct RelationSuiteOptions {
+  Scenario scenario = Scenario::kTabletop;
+  int scenes_per_kind = 20;  // N on, N near, N no-relation scenes
+  int frames = 4;            // frames per scene
+  uint64_t seed = 1;
+  double match_distance_m = 0.05;
+};
+
+struct SceneOutcome {
+  std::string name;
+  RelationSceneKind kind = RelationSceneKind::kNone;
+  int truth_objects = 0, believed = 0, matched = 0;
+  std::vector<std::string> false_positives, false_negatives;  // relation texts
+  // "stability(o2) 0.43 (truth 0.78)" for every believed top of an on pair.
+  std::vector<std::string> stability;
+};
+
+struct RelationSuiteResult {
+  Scenario scenario = Scenario::kTabletop;
+  // Keys: on, stable, on_table|on_ground, clear, near (in that order in
+  // `order`).
+  std::vector<std::string> order;
+  std::map<std::string, Counts> counts;
+  std::vector<SceneOutcome> scenes;
+  int frames_processed = 0, frame_errors = 0;
+  double seconds = 0;
+};
+
+// Renders and runs the suite. Fails only on invalid options or when the
+// pipeline cannot be created; frames the pipeline rejects are counted in
+// frame_errors.
+Result<RelationSuiteResult> RunRelationSuite(const RelationSuiteOptions& options);
+
+// Markdown table: relation | TP | FP | FN | precision | recall | F-score.
+std::string RelationTableMarkdown(const RelationSuiteResult& result);
+
+// ---------------------------------------------------------------------------
+// Unknown objects (paper Tables 1 and 3; evaluation_unknown.cpp).
+//
+// The paper's experiment: models of some objects are trained (here from
+// rendered views, training.h); each of the other objects is shown
+// `trials` times (random pose, camera position on an arc, noise seed), the
+// real Segmenter segments the frame, the segment covering the object (best
+// IoU with the renderer's object mask, >= min_segment_iou) is reasoned about
+// by UnknownObjectReasoner::Reason against the trained library, and the
+// reasoned shape and color are tabulated against the renderer's truth. A
+// trial whose object no segment covers is counted as `missed`. The
+// recognizer also runs on the frame: trials where a known model's verified
+// detection explains the segment are counted (`recognized`), as the pipeline
+// would not treat the object as unknown there.
+
+struct UnknownSuiteOptions {
+  Scenario scenario = Scenario::kGround;
+  std::vector<ObjectDesc> known;    // trained into the library (id = model name)
+  std::vector<ObjectDesc> unknown;  // shown one at a time (id = row name)
+  int trials = 5;                   // per unknown object
+  uint64_t seed = 1;
+  double min_segment_iou = 0.3;
+  // When true the segments come from the renderer's masks (isolates the
+  // reasoning from segmentation); default: the real Segmenter.
+  bool truth_segments = false;
+  TrainingOptions training;  // scenario field set from `scenario` when empty
+};
+
+// The paper's object sets: ground (known: large black box, beach ball,
+// green and red cylinders; unknown: green pin, red pin, pink ball, small
+// black box) and tabletop (known: pink box, brown tape (cylinder), yellow
+// toy car, beige globe; unknown: red car, pumpkin, wagon, plastic bag).
+// Renderer substitutes: the beach ball is yellow (the renderer has no
+// multi-coloured surface), the pumpkin an orange sphere, the plastic bag a
+// white sphere, the wagon a beige box.
+UnknownSuiteOptions PaperUnknownSuite(Scenario scenario);
+
+struct UnknownTrial {
+  std::string object;
+  int trial = 0;
+  bool segmented = false;
+  double segment_iou = 0;
+  std::string shape, color;              // reasoned ("" when not segmented)
+  std::string shape_model, color_model;  // known models that gave them
+  double shape_similarity = 0, color_correlation = 0;
+  std::string error;  // reasoning error, if any
+  // The known model whose verified (LINE-MOD&HS) detection explains the
+  // segment ("" = none): the pipeline would take the object for that known
+  // one and never reason about it. The reasoning is tabulated regardless.
+  std::string recognized_as;
+};
+
+struct UnknownSuiteResult {
+  Scenario scenario = Scenario::kGround;
+  std::vector<std::string> objects;  // row order
+  std::map<std::string, std::string> truth_shape, truth_color;
+  std::vector<std::string> shape_columns;  // prism cylinder sphere none
+  std::vector<std::string> color_columns;  // known models' colors, none
+  // object -> value -> trials
+  std::map<std::string, std::map<std::string, int>> shapes, colors;
+  std::map<std::string, int> missed;
+  std::map<std::string, int> recognized;  // trials with recognized_as set
+  std::vector<UnknownTrial> trials;
+  int trials_run = 0;
+  double train_seconds = 0, seconds = 0;
+  // Over segmented trials: reasoned value equals the truth.
+  double shape_accuracy() const;
+  double color_accuracy() const;
+};
+
+// InvalidArgument for empty object lists or trials < 1; training errors.
+Result<UnknownSuiteResult> RunUnknownSuite(const UnknownSuiteOptions& options);
+
+// Markdown: object | truth | shape columns | color columns | missed.
+std::string UnknownTableMarkdown(const UnknownSuiteResult& result);
+
+// ---------------------------------------------------------------------------
+// Moving robot (paper Tables 5 and 6) and labelled sequences
+// (evaluation_sequence.cpp).
+//
+// A sequence of frames with (optional) truth per frame is run through one
+// Pipeline. For every frame with truth, each LINE-MOD detection (sources
+// linemod and linemod_hs) is attributed to the truth object under it — the
+// renderer's object-id image under the detection's mask/box (majority, at
+// least `attribution_min_fraction` of its pixels), or for labelled data the
+// labelled box with the best IoU (>= attribution_min_iou) — and its type is
+// counted (Table 5); linemod_hs detections also count their color (Table 6,
+// the paper's LINE-MOD&HS colors). Detections attributed to no object are
+// counted under "(background)". The final interpretation is the world
+// model's belief (type/2, color/2), after the last frame, of the tracked
+// object the truth object matched in the last labelled frame showing it. Relations are scored at
+// every labelled frame that lists relations, as in the relations suite.
+
+struct TruthObject {
+  std::string id;
+  std::string type, shape, color;  // "" = not labelled
+  cv::Rect bbox;                   // image box (empty = none)
+  bool has_box = false;            // world-frame box below
+  Box3 box;
+  uint16_t label = 0;  // renderer id in `labels` (0 = none)
+};
+
+struct TruthRelationsLabel {
+  bool labelled = false;
+  std::vector<std::pair<std::string, std::string>> on, near;  // near: either direction
+  std::vector<std::string> on_support, clear, stable;
+  bool has_stable = false;             // stable labelled (else not scored)
+  std::vector<std::string> uncertain;  // relation texts left out of scoring
+};
+
+struct FrameLabel {
+  std::vector<TruthObject> objects;
+  cv::Mat labels;  // optional CV_16UC1 renderer object ids
+  TruthRelationsLabel relations;
+};
+
+struct SequenceOptions {
+  Scenario scenario = Scenario::kGround;
+  std::string models_dir;  // model library the pipeline loads ("" = none)
+  bool learn_unknown = false;
+  double attribution_min_fraction = 0.5;
+  double attribution_min_iou = 0.3;
+  double match_distance_m = 0.08;  // believed-to-truth matching with world boxes
+  double match_min_iou = 0.3;      // ... with image boxes (believed box projected)
+  // Each frame is its own scene (single captures): a fresh pipeline per
+  // frame, the frame processed `repeat` times (belief needs a few steps).
+  bool independent = false;
+  int repeat = 3;
+};
+
+struct ObjectInterpretation {
+  std::string id, truth_type, truth_color;
+  std::map<std::string, int> type_counts, color_counts;
+  std::string believed_id, believed_type, believed_color;  // "" = not believed
+  bool believed = false;
+};
+
+struct SequenceResult {
+  Scenario scenario = Scenario::kGround;
+  std::vector<ObjectInterpretation> objects;  // truth order; last "(background)" if any
+  std::vector<std::string> type_columns, color_columns;
+  std::vector<std::string> relation_order;
+  std::map<std::string, Counts> relation_counts;
+  std::vector<std::string> relation_errors;  // "frame k: FP on(a,b)"
+  int frames = 0, frame_errors = 0, labelled_frames = 0, relation_frames = 0;
+  int believed_final = 0, unmatched_believed_final = 0;
+  double seconds = 0;
+  // Objects whose believed type / color equals the truth (labelled ones).
+  int types_right() const;
+  int colors_right() const;
+};
+
+// Incremental evaluator: feed frames in order.
+class SequenceEvaluator {
+ public:
+  static Result<std::unique_ptr<SequenceEvaluator>> Create(const SequenceOptions& options);
+  ~SequenceEvaluator();
+  // `label` may be null (frame without truth). Pipeline errors on a frame are
+  // counted, not returned; only invalid labels fail.
+  Status Add(const Frame& frame, const FrameLabel* label);
+  SequenceResult Finish();
+  // The last frame's step (segments, detections, facts), for figures.
+  const StepResult* last_step() const;
+
+ private:
+  struct Impl;
+  explicit SequenceEvaluator(std::unique_ptr<Impl> impl);
+  std::unique_ptr<Impl> impl_;
+};
+
+// The truth of a rendered frame (objects with masks, world boxes and the
+// relations of the renderer).
+FrameLabel LabelFromRendering(const RenderedFrame& rendered, Scenario scenario);
+
+// The paper's §4.3 moving-robot scene: two cylinders (red, green), three
+// small balls (pink, purple, yellow), two big balls (orange, beach ball —
+// yellow-white here), three pins (red, green, blue) on the ground, the
+// robot's camera moving along a line past them looking at them. Types:
+// cylinder, small_ball, big_ball, pin. Object layout fixed; `seed` sets the
+// noise.
+SceneDescription PaperMovingScene(int frames, uint64_t seed);
+
+struct MovingRunOptions {
+  SceneDescription scene;    // objects to train and render; trajectory
+  std::string models_dir;    // "" = a fresh temporary directory (removed)
+  TrainingOptions training;  // scenario field set from the scene
+  SequenceOptions sequence;  // models_dir and scenario set by the run
+  // Called after each frame with the pipeline's step (figures); optional.
+  std::function<void(const Frame&, const StepResult&, int frame_index)> on_frame;
+};
+
+// Trains one model per scene object (type/color from the description;
+// objects sharing type and color share a model), renders the trajectory and
+// evaluates it; relations are scored after the last frame only.
+Result<SequenceResult> RunMovingRun(const MovingRunOptions& options);
+
+// Tables 5 and 6: object | counts per type (color) | interpretation.
+std::string TypeTableMarkdown(const SequenceResult& result);
+std::string ColorTableMarkdown(const SequenceResult& result);
+// The sequence's relation table (same layout as RelationTableMarkdown).
+std::string SequenceRelationTableMarkdown(const SequenceResult& result);
+
+// ---------------------------------------------------------------------------
+// Truth files for labelled real sequences (`scenekb-eval --truth FILE`).
+//
+// JSON, one entry per labelled frame:
+// {
+//   "scenario": "tabletop" | "ground",            // optional
+//   "independent": false,                         // true: every frame its own scene
+//   "frames": [                                   // or "scenes" (implies independent;
+//                                                 //  the mOSD relations.json reads as is)
+//     {"frame": 0,                                // index in the source, or
+//      "file": "learn6.pcd",                      //  a name matched against the end of
+//                                                 //  Frame::name ("name" also accepted), or
+//      "timestamp": 1305031102.175,               //  seconds (within 5 ms)
+//      "objects": [{"id": "a" | 2, "type": "cylinder", "shape": "cylinder",
+//                   "color": "red",               // all optional
+//                   "bbox_xyxy": [x0, y0, x1, y1] | "bbox": [x, y, w, h]}],
+//      // relations (each key optional; a missing key is not scored):
+//      "on": [[top, bottom]], "near": [[a, b]], "clear": [a],
+//      "on_table": [a] | "on_ground": [a], "stable": [a],
+//      "uncertain": ["on(3,2)"]}                  // left out of the scores
+//   ]
+// }
+// Errors name the file and the JSON path.
+struct TruthFileFrame {
+  int index = -1;  // -1 = match by name/timestamp
+  std::string name;
+  double timestamp = -1;
+  FrameLabel label;
+};
+struct TruthFile {
+  std::string scenario;  // "" = not given
+  bool independent = false;
+  std::vector<TruthFileFrame> frames;
+};
+Result<TruthFile> LoadTruthFile(const std::string& path);
+Result<TruthFile> ParseTruthFile(const std::string& json_text, const std::string& origin);
+// The truth entry for source frame `index` (null when none).
+const TruthFileFrame* FindTruthFrame(const TruthFile& truth, int index, const Frame& frame);
+
+}  // namespace scenekb::perception

@@ -1,0 +1,107 @@
+// UnknownObjectReasoner: models for objects no model explains (paper §3.2,
+// lifelong learning of models).
+//
+// For a segment that no detection explains:
+//   - LINE-MOD templates are made automatically from its mask and depth
+//     (plus resampled copies, so it is found again a little nearer or
+//     farther), and its H-S histogram;
+//   - shape: the known models' templates are matched on the segment,
+//     resampled to each template's size; the most similar model whose match
+//     covers the segment, above half the recognition threshold, gives the
+//     shape; else `none`;
+//   - color: H-S correlation of the segment against the known models'
+//     histograms; the best above 0.2 gives the color; else `none`;
+//   - size: the segment's support-frame box;
+//   - the model (named unknown_N) is added to the library, which saves it,
+//     so it is recognised as itself from then on and survives a restart.
+//
+// "Known" models are those not learned this way (ObjectModel::learned).
+//
+// Thread-safety: Learn() modifies the library; callers serialise it with
+// other users of the library.
+#pragma once
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "scenekb/perception/frames/frame.h"
+#include "scenekb/perception/recognition/detection.h"
+#include "scenekb/perception/recognition/model.h"
+#include "scenekb/perception/recognition/model_library.h"
+#include "scenekb/perception/segmentation/segment.h"
+#include "scenekb/status.h"
+
+namespace scenekb::perception {
+
+struct UnknownObjectConfig {
+  double recognition_threshold = 0.8;  // shape needs > half of it (paper)
+  double shape_factor = 0.5;
+  double color_threshold = 0.2;        // best H-S correlation must exceed it
+  // A known model's match "covers" the segment when the boxes' IoU is at least this.
+  double shape_min_iou = 0.5;
+  std::string name_prefix = "unknown_";
+  // Resampling factors for the learned templates (1 = as observed).
+  std::vector<double> scales = {0.87, 1.0, 1.15};
+  // A detection explains a segment when it is attached to it
+  // (Detection::segment_id) or covers this fraction of the segment's box.
+  double explained_iou = 0.3;
+  // Whether a LINE-MOD match the H-S check rejected (source linemod) still
+  // explains a segment. Off: a same-shape object of another color is a new
+  // object to learn (the world model still gets the unverified detection).
+  bool unverified_explains = false;
+  // Shape comparison is size-normalised: the segment is resampled so that it
+  // has the image size of each known template (steps of this factor, within
+  // [1/max_scale, max_scale]); a small box is compared with a big box's
+  // templates, a small ball with a beach ball's.
+  double scale_step = 1.15;
+  double max_scale = 4.0;
+  LinemodParams linemod;
+
+  static UnknownObjectConfig Ground();    // recognition threshold 0.8
+  static UnknownObjectConfig Tabletop();  // 0.9
+};
+
+struct LearnedObject {
+  ObjectModel model;         // as added to the library
+  std::string shape_model;   // the known model that gave the shape ("" = none)
+  double shape_similarity = 0;  // its best match similarity on the segment
+  std::string color_model;   // the known model that gave the color ("" = none)
+  double color_correlation = 0;
+};
+
+class UnknownObjectReasoner {
+ public:
+  explicit UnknownObjectReasoner(UnknownObjectConfig config = {});
+  const UnknownObjectConfig& config() const { return config_; }
+
+  // Ids of the segments no detection explains.
+  std::vector<int> UnexplainedSegments(const SegmentationResult& segmentation,
+                                       const std::vector<Detection>& detections) const;
+
+  // Reasons out the attributes of the object in `segment` of `frame`,
+  // creates its model and adds it to `library` (saved when the library has a
+  // directory). InvalidArgument for a bad frame/segment; NotFound when the
+  // segment has too few features for a template; errors of saving.
+  Result<LearnedObject> Learn(const Frame& frame, const Segment& segment, ModelLibrary& library) const;
+  // The same with the attributes already reasoned (e.g. when the object was
+  // first seen: Reason() costs a match of every known template): `reasoned`
+  // gives shape, color and their provenance; the histogram and size come
+  // from this segment. Skips the reasoning.
+  Result<LearnedObject> Learn(const Frame& frame, const Segment& segment, ModelLibrary& library,
+                              const LearnedObject& reasoned) const;
+
+  // The attribute reasoning alone (no model creation, library unchanged).
+  Result<LearnedObject> Reason(const Frame& frame, const Segment& segment,
+                               const ModelLibrary& library) const;
+
+ private:
+  // The shape matcher (a Recognizer over the known models, any scale) is
+  // built once per set of known models and reused: building it costs as
+  // much as the matching. Shared by copies; guarded by its own mutex.
+  struct ShapeMatcherCache;
+  UnknownObjectConfig config_;
+  std::shared_ptr<ShapeMatcherCache> cache_;
+};
+
+}  // namespace scenekb::perception

@@ -1,0 +1,983 @@
+// LINE-MOD + H-S recognition over a model library (recognizer.h).
+#include "scenekb/perception/recognition/recognizer.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <map>
+#include <optional>
+#include <set>
+
+#include <fmt/format.h>
+#include <opencv2/core.hpp>
+#include <opencv2/core/utility.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "linemod_internal.h"
+#include "scenekb/perception/segmentation/hs_histogram.h"
+
+namespace scenekb::perception {
+namespace li = linemod_internal;
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double Ms(Clock::time_point a, Clock::time_point b) {
+  return std::chrono::duration<double, std::milli>(b - a).count();
+}
+
+double Iou(const cv::Rect& a, const cv::Rect& b) {
+  const double inter = (a & b).area();
+  if (inter <= 0) return 0;
+  return inter / (a.area() + b.area() - inter);
+}
+
+// Scale bands of views: log-spaced by kBandStep; views without a depth get
+// band kNoBand and are always used.
+constexpr double kBandStep = 1.12;
+constexpr int kNoBand = -1000;
+int BandOf(double depth_m) {
+  if (!(depth_m > 0)) return kNoBand;
+  return static_cast<int>(std::floor(std::log(depth_m) / std::log(kBandStep)));
+}
+
+}  // namespace
+
+RecognizerConfig RecognizerConfig::Ground() {
+  RecognizerConfig c;
+  c.similarity_threshold = 0.8;
+  return c;
+}
+RecognizerConfig RecognizerConfig::Tabletop() {
+  RecognizerConfig c;
+  c.similarity_threshold = 0.9;
+  return c;
+}
+
+Status RecognizerConfig::Validate() const {
+  if (!(similarity_threshold > 0 && similarity_threshold <= 1))
+    return Status::InvalidArgument("recognizer: similarity_threshold must be in (0, 1]");
+  if (!(hs_threshold >= -1 && hs_threshold <= 1))
+    return Status::InvalidArgument("recognizer: hs_threshold must be in [-1, 1]");
+  if (region_margin_px < 0 || mask_dilation_px < 0 || mask_dilation_px > 64)
+    return Status::InvalidArgument("recognizer: region_margin_px / mask_dilation_px out of range");
+  if (!(occlusion_slack >= 0 && occlusion_slack < 1) ||
+      !(min_visible_features > 0 && min_visible_features <= 1))
+    return Status::InvalidArgument(
+        "recognizer: occlusion_slack must be in [0, 1), min_visible_features in (0, 1]");
+  if (local_reach_px < 0 || local_reach_px > 256)
+    return Status::InvalidArgument("recognizer: local_reach_px must be in [0, 256]");
+  if (!(nms_iou >= 0 && nms_iou <= 1)) return Status::InvalidArgument("recognizer: nms_iou not in [0, 1]");
+  if (max_models_per_object < 1) return Status::InvalidArgument("recognizer: max_models_per_object < 1");
+  if (!(segment_overlap > 0 && segment_overlap <= 1))
+    return Status::InvalidArgument("recognizer: segment_overlap must be in (0, 1]");
+  return linemod.Validate();
+}
+
+struct Recognizer::Impl {
+  struct ClassInfo {
+    std::string id;
+    int model = 0;
+    int band = kNoBand;
+    std::vector<int> views;  // linemod template id -> model view index
+    cv::Size max_size;       // largest level-0 template
+    cv::Size min_size;       // smallest
+  };
+  std::vector<std::shared_ptr<const ObjectModel>> models;
+  cv::Ptr<cv::linemod::Detector> detector;
+  std::vector<ClassInfo> classes;
+  std::map<std::string, int> class_index;
+  size_t templates = 0;
+
+  // Classes to try for an object at depth_m (<= 0: all), restricted to
+  // models, and (when `object` is not empty) to templates of a size that can
+  // explain an object of that image size (`size_ratio` either way).
+  std::vector<int> Select(double depth_m, double depth_band, const std::vector<int>& only,
+                          cv::Size object = {}, double size_ratio = 0) const {
+    std::vector<int> out;
+    const bool all_depths = !(depth_m > 0) || depth_band <= 1;
+    const double lo = all_depths ? 0 : depth_m / depth_band;
+    const double hi = all_depths ? 0 : depth_m * depth_band;
+    for (size_t i = 0; i < classes.size(); ++i) {
+      const ClassInfo& c = classes[i];
+      if (!only.empty() && std::find(only.begin(), only.end(), c.model) == only.end()) continue;
+      if (!all_depths && c.band != kNoBand) {
+        const double b_lo = std::pow(kBandStep, c.band), b_hi = b_lo * kBandStep;
+        if (b_hi < lo || b_lo > hi) continue;
+      }
+      if (object.area() > 0 && size_ratio > 1) {
+        const bool too_small = c.max_size.width * size_ratio < object.width &&
+                               c.max_size.height * size_ratio < object.height;
+        const bool too_large = c.min_size.width > object.width * size_ratio ||
+                               c.min_size.height > object.height * size_ratio;
+        if (too_small || too_large) continue;
+      }
+      out.push_back(static_cast<int>(i));
+    }
+    return out;
+  }
+};
+
+Recognizer::Recognizer(RecognizerConfig config)
+    : config_(std::move(config)), impl_(std::make_unique<Impl>()) {
+  impl_->detector = li::MakeCachingDetector(config_.linemod);
+}
+Recognizer::~Recognizer() = default;
+Recognizer::Recognizer(Recognizer&&) noexcept = default;
+Recognizer& Recognizer::operator=(Recognizer&&) noexcept = default;
+
+const std::vector<std::shared_ptr<const ObjectModel>>& Recognizer::models() const {
+  return impl_->models;
+}
+size_t Recognizer::template_count() const { return impl_->templates; }
+
+Status Recognizer::SetModels(std::vector<std::shared_ptr<const ObjectModel>> models) {
+  if (Status s = config_.Validate(); !s.ok()) return s;
+  auto impl = std::make_unique<Impl>();
+  impl->detector = li::MakeCachingDetector(config_.linemod);
+  std::vector<std::string> skipped;
+  for (auto& m : models) {
+    if (!m) continue;
+    if (m->pyramid_levels != config_.linemod.pyramid_levels()) {
+      skipped.push_back(fmt::format("{} ({} pyramid levels, recognizer uses {})", m->name,
+                                    m->pyramid_levels, config_.linemod.pyramid_levels()));
+      continue;
+    }
+    const int model_index = static_cast<int>(impl->models.size());
+    impl->models.push_back(m);
+    for (size_t v = 0; v < m->views.size(); ++v) {
+      const ModelView& view = m->views[v];
+      if (!li::CheckTemplates(view.templates, m->pyramid_levels).empty()) continue;
+      const int band = BandOf(view.depth_m);
+      const std::string id = fmt::format("{}#{}", model_index, band);
+      auto [it, inserted] = impl->class_index.emplace(id, static_cast<int>(impl->classes.size()));
+      if (inserted) impl->classes.push_back({id, model_index, band, {}, {0, 0}, {1 << 20, 1 << 20}});
+      Impl::ClassInfo& c = impl->classes[static_cast<size_t>(it->second)];
+      impl->detector->addSyntheticTemplate(view.templates, id);
+      c.views.push_back(static_cast<int>(v));
+      c.max_size.width = std::max(c.max_size.width, view.width());
+      c.max_size.height = std::max(c.max_size.height, view.height());
+      c.min_size.width = std::min(c.min_size.width, view.width());
+      c.min_size.height = std::min(c.min_size.height, view.height());
+      ++impl->templates;
+    }
+  }
+  impl_ = std::move(impl);
+  if (!skipped.empty()) {
+    std::string msg = "recognizer: models skipped:";
+    for (const auto& s : skipped) msg += " " + s;
+    return Status::InvalidArgument(msg);
+  }
+  return Status::Ok();
+}
+
+namespace {
+
+struct RegionJob {
+  cv::Rect want;            // area of interest (frame coordinates)
+  std::vector<int> classes;
+  cv::Mat mask;             // frame-size CV_8UC1: where features count (empty = everywhere)
+  double threshold = 0;     // similarity in [0, 1]; 0 = the configured threshold
+};
+
+// The aligned region Detector::match gets for `want` and `classes`.
+cv::Rect JobRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg, cv::Size img,
+                   const cv::Rect& want, const std::vector<int>& classes) {
+  const int border = li::RegionBorder(cfg.linemod);
+  cv::Size need(0, 0);
+  for (int c : classes) {
+    need.width = std::max(need.width, impl.classes[static_cast<size_t>(c)].max_size.width + 2 * border);
+    need.height = std::max(need.height, impl.classes[static_cast<size_t>(c)].max_size.height + 2 * border);
+  }
+  return li::FitRegion(want, need, img, li::RegionAlignment(cfg.linemod),
+                       1 << (cfg.linemod.pyramid_levels() - 1));
+}
+
+// Appends view `view` of class `c` matched at (x, y) of `region` with
+// `similarity` (percent) as a frame match, unless the template reaches past
+// the region (linemod lets templates wrap around the row ends at the
+// coarsest level).
+void AppendMatch(const Recognizer::Impl& impl, const Recognizer::Impl::ClassInfo& c, int view,
+                 int x, int y, float similarity, const cv::Rect& region,
+                 std::vector<RawMatch>* out) {
+  const ModelView& v = impl.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(view)];
+  const cv::Rect local(x, y, v.width(), v.height());
+  if (local.x < 0 || local.y < 0 || local.x + local.width > region.width ||
+      local.y + local.height > region.height)
+    return;
+  RawMatch r;
+  r.model = c.model;
+  r.view = view;
+  r.similarity = std::clamp(similarity / 100.0, 0.0, 1.0);
+  r.box = local + region.tl();
+  out->push_back(r);
+}
+
+// Matches `classes` in `region` of the prepared image; appends frame matches.
+// `cache`: a FrameQuantization of the image that covers the region, made
+// with `mask` as its feature mask; the region is then scored on it directly.
+// Without, cv::linemod matches the region (quantized on its own).
+Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
+                   const li::LinemodImage& image, const cv::Rect& want, std::vector<int> classes,
+                   const cv::Mat& mask, double threshold, std::vector<RawMatch>* out,
+                   RecognitionResult* stats, const li::FrameQuantization* cache = nullptr) {
+  if (classes.empty()) return Status::Ok();
+  const int border = li::RegionBorder(cfg.linemod);
+  const cv::Rect region = JobRegion(impl, cfg, image.color.size(), want, classes);
+  // Templates that do not fit (larger than the image allows) are not tried.
+  std::vector<cv::String> ids;
+  for (int c : classes) {
+    const cv::Size s = impl.classes[static_cast<size_t>(c)].max_size;
+    if (s.width + 2 * border <= region.width && s.height + 2 * border <= region.height)
+      ids.push_back(impl.classes[static_cast<size_t>(c)].id);
+    if (stats) stats->templates_matched += static_cast<long>(impl.classes[static_cast<size_t>(c)].views.size());
+  }
+  if (ids.empty()) return Status::Ok();
+  if (stats) {
+    ++stats->regions;
+    stats->pixels_matched += region.area();
+  }
+  std::vector<cv::linemod::Match> matches;
+  if (cache) {
+    // Scored directly on the region's spread orientations (li::MatchPyramid:
+    // Detector::match's search, with the same matches, without its
+    // per-region response maps and per-template allocations; about twice as
+    // fast on a frame's regions).
+    Result<li::RegionSpread> spread = li::SpreadRegion(*cache, region, cfg.linemod.T);
+    if (!spread.ok()) return spread.status();
+    std::vector<li::PyramidMatch> found;
+    for (const cv::String& id : ids) {
+      auto it = impl.class_index.find(id);
+      if (it == impl.class_index.end()) continue;
+      const Recognizer::Impl::ClassInfo& c = impl.classes[static_cast<size_t>(it->second)];
+      for (size_t t = 0; t < c.views.size(); ++t) {
+        found.clear();
+        const ModelView& v = impl.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(c.views[t])];
+        li::MatchPyramid(*spread, cfg.linemod.T, v.templates, static_cast<float>(threshold * 100.0), &found);
+        for (const li::PyramidMatch& p : found)
+          matches.emplace_back(p.x, p.y, p.similarity, id, static_cast<int>(t));
+      }
+    }
+    std::sort(matches.begin(), matches.end());
+    matches.erase(std::unique(matches.begin(), matches.end()), matches.end());
+  } else
+  try {
+    std::vector<cv::Mat> masks;
+    if (!mask.empty()) {
+      cv::Mat m = cv::Mat::zeros(region.size(), CV_8UC1);
+      const cv::Rect inside = region & cv::Rect(0, 0, mask.cols, mask.rows);
+      mask(inside).copyTo(m(inside - region.tl()));
+      masks = {m, m};
+    }
+    impl.detector->match(li::Sources(image, region), static_cast<float>(threshold * 100.0),
+                         matches, ids, cv::noArray(), masks);
+  } catch (const cv::Exception& e) {
+    return Status::Internal(std::string("linemod match: ") + e.what());
+  }
+  for (const cv::linemod::Match& m : matches) {
+    auto it = impl.class_index.find(m.class_id);
+    if (it == impl.class_index.end()) continue;
+    const Recognizer::Impl::ClassInfo& c = impl.classes[static_cast<size_t>(it->second)];
+    if (m.template_id < 0 || m.template_id >= static_cast<int>(c.views.size())) continue;
+    AppendMatch(impl, c, c.views[static_cast<size_t>(m.template_id)], m.x, m.y, m.similarity,
+                region, out);
+  }
+  return Status::Ok();
+}
+
+// A tracked model's local search: its classes in the region Detector::match
+// would get for `want`, scored on the frame's quantization (li::MatchPyramid)
+// from only the coarse positions whose refinement reaches `predicted` (the
+// template's top-left expected from the last frame, frame coordinates)
+// within RecognizerConfig::local_reach_px. Appends frame matches.
+Status MatchLocal(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
+                  const li::LinemodImage& image, li::FrameQuantization* cache, const cv::Rect& want,
+                  const std::vector<int>& classes, double threshold, cv::Point predicted,
+                  std::vector<RawMatch>* out, RecognitionResult* stats) {
+  if (classes.empty()) return Status::Ok();
+  const int border = li::RegionBorder(cfg.linemod);
+  const cv::Rect region = JobRegion(impl, cfg, image.color.size(), want, classes);
+  std::vector<cv::Rect> pieces;
+  for (const cv::Rect& r : cache->areas())
+    if ((r & region).area() > 0) pieces.push_back(r & region);
+  if (Status s = cache->Ensure(pieces); !s.ok()) return s;
+  Result<li::RegionSpread> spread = li::SpreadRegion(*cache, region, cfg.linemod.T);
+  if (!spread.ok()) return spread.status();
+  const int reach = cfg.local_reach_px;
+  // Positions are reported one pixel past where they are scored (linemod's offset).
+  const cv::Rect near(predicted.x - region.x - 1 - reach, predicted.y - region.y - 1 - reach,
+                      2 * reach + 1, 2 * reach + 1);
+  std::vector<li::PyramidMatch> found;
+  for (int ci : classes) {
+    const Recognizer::Impl::ClassInfo& c = impl.classes[static_cast<size_t>(ci)];
+    const cv::Size s = c.max_size;
+    if (s.width + 2 * border > region.width || s.height + 2 * border > region.height) continue;
+    stats->templates_matched += static_cast<long>(c.views.size());
+    for (int view : c.views) {
+      const ModelView& v = impl.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(view)];
+      found.clear();
+      li::MatchPyramid(*spread, cfg.linemod.T, v.templates, static_cast<float>(threshold * 100.0),
+                       &found, &near);
+      for (const li::PyramidMatch& p : found)
+        AppendMatch(impl, c, view, p.x, p.y, p.similarity, region, out);
+    }
+  }
+  return Status::Ok();
+}
+
+// The regions' matches, in job order. Regions are matched in parallel on
+// OpenCV's threads (cv::setNumThreads; 1 = in this thread), each into its
+// own list and counters.
+Status MatchJobs(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
+                 const li::LinemodImage& image, const std::vector<RegionJob>& jobs,
+                 std::vector<RawMatch>* out, RecognitionResult* stats,
+                 li::FrameQuantization* cache = nullptr) {
+  // The frame's quantization, once, where the jobs' regions meet the
+  // segments (the feature mask is zero elsewhere).
+  bool cached = false;
+  if (cache && cache->registered()) {
+    std::vector<cv::Rect> pieces;
+    for (const RegionJob& job : jobs) {
+      if (job.classes.empty()) continue;
+      const cv::Rect region = JobRegion(impl, cfg, image.color.size(), job.want, job.classes);
+      for (const cv::Rect& r : cache->areas()) {
+        const cv::Rect piece = r & region;
+        if (piece.area() > 0) pieces.push_back(piece);
+      }
+    }
+    if (Status s = cache->Ensure(pieces); !s.ok()) return s;
+    cached = true;
+  }
+  std::vector<std::vector<RawMatch>> found(jobs.size());
+  std::vector<RecognitionResult> counts(jobs.size());
+  std::vector<Status> status(jobs.size(), Status::Ok());
+  cv::parallel_for_(cv::Range(0, static_cast<int>(jobs.size())), [&](const cv::Range& r) {
+    for (int i = r.start; i < r.end; ++i) {
+      const RegionJob& job = jobs[static_cast<size_t>(i)];
+      status[static_cast<size_t>(i)] =
+          MatchRegion(impl, cfg, image, job.want, job.classes, job.mask,
+                      job.threshold > 0 ? job.threshold : cfg.similarity_threshold,
+                      &found[static_cast<size_t>(i)], &counts[static_cast<size_t>(i)],
+                      cached ? cache : nullptr);
+    }
+  });
+  for (size_t i = 0; i < jobs.size(); ++i) {
+    if (!status[i].ok()) return status[i];
+    out->insert(out->end(), found[i].begin(), found[i].end());
+    stats->regions += counts[i].regions;
+    stats->pixels_matched += counts[i].pixels_matched;
+    stats->templates_matched += counts[i].templates_matched;
+  }
+  return Status::Ok();
+}
+
+Status CheckFrame(const Frame& frame) {
+  if (frame.color.empty() || frame.color.type() != CV_8UC3)
+    return Status::InvalidArgument(fmt::format("recognizer: frame '{}' has no CV_8UC3 color", frame.name));
+  if (frame.depth.size() != frame.color.size() ||
+      (frame.depth.type() != CV_32FC1 && frame.depth.type() != CV_16UC1))
+    return Status::InvalidArgument(
+        fmt::format("recognizer: frame '{}' depth must be CV_32FC1 and color-sized", frame.name));
+  return Status::Ok();
+}
+
+double DepthAt(const cv::Mat& depth, int u, int v) {
+  if (depth.type() == CV_32FC1) {
+    const float z = depth.at<float>(v, u);
+    return std::isfinite(z) && z > 0 ? z : 0.0;
+  }
+  return depth.at<uint16_t>(v, u) / 1000.0;
+}
+
+// Support-frame box and world position of the depth points under `mask`
+// (within `box`). False when there are too few points.
+bool BoxFromDepth(const Frame& frame, const cv::Mat& mask, const cv::Rect& box,
+                  const SupportPlane* support, Detection* d) {
+  std::vector<Eigen::Vector3d> pts;
+  const int step = std::max(1, static_cast<int>(std::sqrt(box.area() / 2000.0)));
+  for (int v = box.y; v < box.y + box.height; v += step) {
+    const uint8_t* m = mask.ptr<uint8_t>(v);
+    for (int u = box.x; u < box.x + box.width; u += step) {
+      if (!m[u]) continue;
+      const double z = DepthAt(frame.depth, u, v);
+      if (z > 0) pts.push_back(frame.intrinsics.Unproject(u, v, z));
+    }
+  }
+  if (pts.size() < 10) return false;
+  // Depth outliers (background seen through the mask's edge): keep points
+  // within 10 cm of the median depth... scaled with the object size.
+  std::vector<double> zs;
+  for (const auto& p : pts) zs.push_back(p.z());
+  std::nth_element(zs.begin(), zs.begin() + static_cast<long>(zs.size() / 2), zs.end());
+  const double zmed = zs[zs.size() / 2];
+  Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
+  std::vector<Eigen::Vector3d> kept;
+  for (const auto& p : pts) {
+    if (std::abs(p.z() - zmed) < 0.15) kept.push_back(p);
+  }
+  if (kept.size() < 10) return false;
+  for (const auto& p : kept) centroid += p;
+  centroid /= static_cast<double>(kept.size());
+  if (!support) {
+    d->position_world = frame.world_T_camera * centroid;
+    return true;
+  }
+  std::vector<double> xs, ys, zz;
+  for (const auto& p : kept) {
+    const Eigen::Vector3d s = support->support_T_camera * p;
+    xs.push_back(s.x());
+    ys.push_back(s.y());
+    zz.push_back(s.z());
+  }
+  auto pct = [](std::vector<double>& v, double q) {
+    const size_t k = std::min(v.size() - 1, static_cast<size_t>(q * static_cast<double>(v.size())));
+    std::nth_element(v.begin(), v.begin() + static_cast<long>(k), v.end());
+    return v[k];
+  };
+  const Eigen::Vector3d lo(pct(xs, 0.03), pct(ys, 0.03), pct(zz, 0.03));
+  const Eigen::Vector3d hi(pct(xs, 0.97), pct(ys, 0.97), pct(zz, 0.97));
+  d->box.center = (lo + hi) / 2;
+  d->box.size = hi - lo;
+  d->has_box = true;
+  d->position_world = frame.world_T_camera * (support->support_T_camera.inverse() * d->box.center);
+  return true;
+}
+
+}  // namespace
+
+Result<std::vector<RawMatch>> Recognizer::Match(const Frame& frame, const cv::Rect& region,
+                                                double threshold, double depth_m,
+                                                const std::vector<int>& models,
+                                                cv::Size object) const {
+  if (Status s = CheckFrame(frame); !s.ok()) return s;
+  if (!(threshold > 0 && threshold <= 1))
+    return Status::InvalidArgument("recognizer: match threshold must be in (0, 1]");
+  Result<li::LinemodImage> image = li::PrepareImage(frame.color, frame.depth, config_.linemod);
+  if (!image.ok()) return image.status();
+  std::vector<RawMatch> out;
+  const cv::Rect want = region & cv::Rect(0, 0, frame.color.cols, frame.color.rows);
+  if (want.area() <= 0) return out;
+  if (Status s = MatchRegion(*impl_, config_, *image, want,
+                             impl_->Select(depth_m, config_.depth_band, models, object,
+                                           config_.size_ratio),
+                             cv::Mat(),
+                             threshold, &out, nullptr);
+      !s.ok())
+    return s;
+  std::sort(out.begin(), out.end(),
+            [](const RawMatch& a, const RawMatch& b) { return a.similarity > b.similarity; });
+  return out;
+}
+
+namespace {
+
+// Segments' regions (box plus margin) with their classes, all sharing one
+// feature mask; heavily overlapping regions merged so shared pixels are
+// processed once.
+std::vector<RegionJob> SegmentJobs(const RecognizerConfig& config, const Frame& frame,
+                                   const std::vector<const Segment*>& segments,
+                                   const std::vector<std::vector<int>>& classes,
+                                   const cv::Mat& objects_mask,
+                                   const std::vector<double>& thresholds) {
+  const cv::Rect frame_rect(0, 0, frame.color.cols, frame.color.rows);
+  std::vector<RegionJob> jobs;
+  for (size_t k = 0; k < segments.size(); ++k) {
+    const Segment& s = *segments[k];
+    if (s.bbox.area() <= 0 || classes[k].empty()) continue;
+    const int m = config.region_margin_px;
+    RegionJob job;
+    job.want = cv::Rect(s.bbox.x - m, s.bbox.y - m, s.bbox.width + 2 * m, s.bbox.height + 2 * m) &
+               frame_rect;
+    job.classes = classes[k];
+    job.mask = objects_mask;
+    job.threshold = thresholds[k];
+    jobs.push_back(std::move(job));
+  }
+  for (bool merged = true; merged;) {
+    merged = false;
+    for (size_t i = 0; i < jobs.size() && !merged; ++i) {
+      for (size_t j = i + 1; j < jobs.size() && !merged; ++j) {
+        // Merge when one region costs less than two (pixels are the cost).
+        const cv::Rect u = jobs[i].want | jobs[j].want;
+        if (u.area() < jobs[i].want.area() + jobs[j].want.area()) {
+          jobs[i].want |= jobs[j].want;
+          jobs[i].threshold = std::min(jobs[i].threshold, jobs[j].threshold);
+          std::set<int> cu(jobs[i].classes.begin(), jobs[i].classes.end());
+          cu.insert(jobs[j].classes.begin(), jobs[j].classes.end());
+          jobs[i].classes.assign(cu.begin(), cu.end());
+          jobs.erase(jobs.begin() + static_cast<long>(j));
+          merged = true;
+        }
+      }
+    }
+  }
+  return jobs;
+}
+
+}  // namespace
+
+Result<RecognitionResult> Recognizer::Recognize(const Frame& frame,
+                                                const SegmentationResult* seg) const {
+  return Recognize(frame, seg, {});
+}
+
+Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const SegmentationResult* seg,
+                                                const std::vector<SegmentTrack>& tracks) const {
+  if (Status s = config_.Validate(); !s.ok()) return s;
+  if (Status s = CheckFrame(frame); !s.ok()) return s;
+  RecognitionResult result;
+  if (impl_->classes.empty()) return result;
+  const auto t0 = Clock::now();
+  Result<li::LinemodImage> image = li::PrepareImage(frame.color, frame.depth, config_.linemod);
+  if (!image.ok()) return image.status();
+  const cv::Rect frame_rect(0, 0, frame.color.cols, frame.color.rows);
+
+  // 1. Regions. A tracked segment first gets only its track's model.
+  std::vector<RegionJob> jobs;
+  const bool use_segments = seg && config_.regions_from_segments;
+  std::vector<const Segment*> segments;
+  std::vector<int> tracked_model;  // per entry of `segments`: model index, -1 = full library
+  std::vector<cv::Rect> track_box;  // per entry of `segments`: predicted box of the tracked model
+  // Per entry of `segments`: the tracked model's classes when searched
+  // locally around track_box (li::MatchPyramid), else empty.
+  std::vector<std::vector<int>> local_classes;
+  cv::Mat objects_mask;            // where features count (empty: everywhere)
+  std::optional<li::FrameQuantization> quantization;  // over objects_mask, shared by the regions
+  std::vector<cv::Mat> occluders;  // per entry of `segments`: nearer segments' pixels (or empty)
+  std::vector<double> thresholds;  // per entry of `segments`
+  std::vector<char> occlusion_candidate;  // per entry of `segments`
+  const double low = std::max(0.01, config_.similarity_threshold - config_.occlusion_slack);
+  auto full_classes = [&](const Segment& s, const std::vector<int>& only) {
+    const double depth = s.center_camera.z() > 0 ? s.center_camera.z() : 0.0;
+    return impl_->Select(depth, config_.depth_band, only, s.bbox.size(), config_.size_ratio);
+  };
+  if (use_segments) {
+    std::vector<std::vector<int>> classes;
+    for (const Segment& s : seg->segments) {
+      int model = -1;
+      bool skip = false, unverified = false;
+      cv::Rect box;
+      for (const SegmentTrack& t : tracks) {
+        if (t.segment_id != s.id) continue;
+        skip = skip || t.skip;
+        unverified = unverified || (!t.skip && t.model.empty());
+        for (size_t m = 0; m < impl_->models.size(); ++m)
+          if (impl_->models[m]->name == t.model) model = static_cast<int>(m), box = t.box;
+      }
+      if (skip) {
+        ++result.skipped;
+        continue;
+      }
+      std::vector<int> c = model >= 0 ? full_classes(s, {model}) : std::vector<int>{};
+      if (c.empty()) model = -1;  // no view of the tracked model at this scale
+      if (model < 0) c = full_classes(s, {});
+      segments.push_back(&s);
+      // Matched lower when occluded (below): only what was left unverified
+      // before, or the one model of a track (cheap).
+      occlusion_candidate.push_back(unverified || model >= 0);
+      occluders.emplace_back();
+      thresholds.push_back(config_.similarity_threshold);
+      tracked_model.push_back(model);
+      track_box.push_back(model >= 0 ? box : cv::Rect());
+      classes.push_back(std::move(c));
+      result.tracked += model >= 0;
+    }
+    if (config_.mask_features) {
+      // Features count only on and around the segments (outlines keep their
+      // gradients): the support's texture gives no spurious candidates. All
+      // segments, not just the region's own: an object split into two
+      // segments (a car's cabin and body) still shows both to its templates.
+      objects_mask = cv::Mat::zeros(frame.color.size(), CV_8UC1);
+      cv::Rect all;
+      for (const Segment& s : seg->segments) {
+        if (s.mask.size() != frame.color.size() || s.mask.type() != CV_8UC1 || s.bbox.area() <= 0)
+          continue;
+        cv::bitwise_or(objects_mask(s.bbox), s.mask(s.bbox), objects_mask(s.bbox));
+        all |= s.bbox;
+      }
+      const int d = config_.mask_dilation_px;
+      const cv::Rect roi =
+          cv::Rect(all.x - d, all.y - d, all.width + 2 * d, all.height + 2 * d) & frame_rect;
+      if (roi.area() > 0 && d > 0) {
+        cv::Mat grown;
+        cv::dilate(objects_mask(roi), grown,
+                   cv::getStructuringElement(cv::MORPH_ELLIPSE, cv::Size(2 * d + 1, 2 * d + 1)));
+        grown.copyTo(objects_mask(roi));
+      }
+    }
+    // Occluders: nearer segments around each segment (the other segment's
+    // centre is not behind this one's far side). Regions with an occluded
+    // segment are matched lower; those matches are only re-scored.
+    if (config_.occlusion_slack > 0) {
+      for (size_t k = 0; k < segments.size(); ++k) {
+        if (!occlusion_candidate[k]) continue;
+        const Segment& s = *segments[k];
+        const int grow = std::max(s.bbox.width, s.bbox.height) / 2;
+        const cv::Rect around = cv::Rect(s.bbox.x - grow, s.bbox.y - grow, s.bbox.width + 2 * grow,
+                                         s.bbox.height + 2 * grow) &
+                                frame_rect;
+        const double far = s.center_camera.z() + 0.5 * s.box.size.maxCoeff();
+        cv::Mat occluder;
+        for (const Segment& o : seg->segments) {
+          const cv::Rect r = o.bbox & around;
+          if (o.id == s.id || r.area() <= 0 || o.mask.size() != frame.color.size()) continue;
+          if (!(o.center_camera.z() > 0 && o.center_camera.z() < far)) continue;
+          if (occluder.empty()) occluder = cv::Mat::zeros(frame.color.size(), CV_8UC1);
+          cv::bitwise_or(occluder(r), o.mask(r), occluder(r));
+        }
+        if (!occluder.empty() && cv::countNonZero(occluder(around)) > 0) {
+          occluders[k] = occluder;
+          thresholds[k] = low;
+        }
+      }
+    }
+    if (!objects_mask.empty()) {
+      // Where the feature mask can be non-zero: the segments' boxes, dilated.
+      std::vector<cv::Rect> areas;
+      const int d = config_.mask_dilation_px;
+      for (const Segment& s : seg->segments) {
+        if (s.mask.size() != frame.color.size() || s.bbox.area() <= 0) continue;
+        const cv::Rect a =
+            cv::Rect(s.bbox.x - d, s.bbox.y - d, s.bbox.width + 2 * d, s.bbox.height + 2 * d) &
+            frame_rect;
+        if (a.area() > 0) areas.push_back(a);
+      }
+      quantization.emplace(*impl_->detector, *image, objects_mask, std::move(areas));
+      // Another Recognize() on the same image buffers holds the registry:
+      // this one matches as without a cache.
+      (void)quantization->Register();
+    }
+    // A tracked segment with a predicted box is searched locally, on the
+    // frame's quantization, not by Detector::match (RecognizerConfig::
+    // local_tracking).
+    local_classes.assign(segments.size(), {});
+    if (config_.local_tracking && quantization && quantization->registered() &&
+        config_.linemod.pyramid_levels() == 2) {
+      for (size_t k = 0; k < segments.size(); ++k) {
+        if (tracked_model[k] < 0 || track_box[k].area() <= 0) continue;
+        local_classes[k] = std::move(classes[k]);
+        classes[k].clear();
+      }
+    }
+    jobs = SegmentJobs(config_, frame, segments, classes, objects_mask, thresholds);
+  } else {
+    jobs.push_back({frame_rect, impl_->Select(0, 0, {}), cv::Mat()});
+  }
+  const auto t1 = Clock::now();
+
+  // 2. Matching. Matches below the threshold (regions with occluded
+  // segments) are kept apart for the occlusion re-scoring.
+  std::vector<RawMatch> raw, below;
+  auto split = [&](std::vector<RawMatch>* all) {
+    for (const RawMatch& r : *all)
+      (r.similarity >= config_.similarity_threshold ? raw : below).push_back(r);
+    all->clear();
+  };
+  std::vector<RawMatch> matched;
+  if (Status s = MatchJobs(*impl_, config_, *image, jobs, &matched, &result,
+                           quantization ? &*quantization : nullptr);
+      !s.ok())
+    return s;
+  for (size_t k = 0; k < segments.size(); ++k) {
+    if (local_classes[k].empty()) continue;
+    const Segment& sg = *segments[k];
+    const int m = config_.region_margin_px;
+    const cv::Rect want =
+        cv::Rect(sg.bbox.x - m, sg.bbox.y - m, sg.bbox.width + 2 * m, sg.bbox.height + 2 * m) &
+        frame_rect;
+    if (Status s = MatchLocal(*impl_, config_, *image, &*quantization, want, local_classes[k],
+                              thresholds[k], track_box[k].tl(), &matched, &result);
+        !s.ok())
+      return s;
+    ++result.tracked_local;
+  }
+  split(&matched);
+  const auto t2 = Clock::now();
+  Verify(frame, seg, raw, &result);
+
+  // 3b. Occlusion: a segment without an HS-verified match, with nearer
+  // segments around it: its low matches re-scored without the template
+  // features that fall on those segments (RecognizerConfig).
+  auto rescue = [&](const std::vector<size_t>& which) -> Status {
+    std::vector<RawMatch> extra;
+    for (size_t k : which) {
+      if (occluders[k].empty()) continue;
+      const Segment& s = *segments[k];
+      bool verified = false;
+      for (const Detection& d : result.detections)
+        verified = verified || (d.segment_id == s.id && d.source == DetectionSource::kLinemodHs);
+      if (verified) continue;
+      ++result.occlusion_checked;
+      // Candidates: the best 8 matches per model on the segment whose
+      // template has some (3 %) of its features on the occluders.
+      std::vector<RawMatch> candidates;
+      std::map<int, int> per_model;
+      std::vector<RawMatch> sorted = below;
+      std::stable_sort(sorted.begin(), sorted.end(), [](const RawMatch& a, const RawMatch& b) {
+        return a.similarity > b.similarity;
+      });
+      cv::Rect need;
+      for (const RawMatch& r : sorted) {
+        if ((r.box & s.bbox).area() < 0.5 * std::min(r.box.area(), s.bbox.area())) continue;
+        if (per_model[r.model] >= 8) continue;
+        const ModelView& v =
+            impl_->models[static_cast<size_t>(r.model)]->views[static_cast<size_t>(r.view)];
+        double visible = 1;
+        int counted = 0, total = 0;
+        for (size_t t = 0; t < v.templates.size() && t < 2; ++t) {
+          for (const cv::linemod::Feature& f : v.templates[t].features) {
+            const cv::Point p = r.box.tl() + cv::Point(f.x, f.y);
+            ++total;
+            counted += !(p.x >= 0 && p.y >= 0 && p.x < occluders[k].cols && p.y < occluders[k].rows &&
+                         occluders[k].at<uint8_t>(p.y, p.x));
+          }
+        }
+        if (total > 0) visible = static_cast<double>(counted) / total;
+        if (visible > 0.97) continue;
+        ++per_model[r.model];
+        candidates.push_back(r);
+        need |= cv::Rect(r.box.x - 2 * config_.linemod.T[0], r.box.y - 2 * config_.linemod.T[0],
+                         v.width() + 4 * config_.linemod.T[0], v.height() + 4 * config_.linemod.T[0]);
+      }
+      if (candidates.empty()) continue;
+      std::optional<li::QuantizedRegion> q;
+      for (RawMatch r : candidates) {
+        const ModelView& v =
+            impl_->models[static_cast<size_t>(r.model)]->views[static_cast<size_t>(r.view)];
+        if (!q) {
+          const cv::Rect qr = need & cv::Rect(0, 0, image->color.cols, image->color.rows);
+          Result<li::QuantizedRegion> made =
+              li::QuantizeRegion(*impl_->detector, *image, qr, objects_mask, config_.linemod.T[0]);
+          if (!made.ok()) return made.status();
+          q = std::move(made).value();
+        }
+        // The match's position is on linemod's sampling grid: look around it.
+        double best = 0, best_visible = 0;
+        cv::Point best_pos = r.box.tl();
+        const int step = std::max(1, config_.linemod.T[0] / 2), reach = config_.linemod.T[0];
+        for (int dy = -reach; dy <= reach; dy += step) {
+          for (int dx = -reach; dx <= reach; dx += step) {
+            double visible = 0;
+            const cv::Point pos = r.box.tl() + cv::Point(dx, dy);
+            const double score = li::ScoreTemplates(*q, v.templates, pos, occluders[k], &visible);
+            if (visible >= config_.min_visible_features && score > best)
+              best = score, best_visible = visible, best_pos = pos;
+          }
+        }
+        if (best < config_.similarity_threshold || best_visible >= 0.999) continue;
+        r.similarity = best;
+        r.occluded = true;
+        r.box = cv::Rect(best_pos.x, best_pos.y, v.width(), v.height());
+        extra.push_back(r);
+      }
+    }
+    if (!extra.empty()) {
+      result.occlusion_found += static_cast<int>(extra.size());
+      raw.insert(raw.end(), extra.begin(), extra.end());
+      result.detections.clear();
+      result.info.clear();
+      Verify(frame, seg, raw, &result);
+    }
+    return Status::Ok();
+  };
+  double ms_retry = 0;
+  if (use_segments && config_.occlusion_slack > 0) {
+    const auto t4 = Clock::now();
+    std::vector<size_t> all(segments.size());
+    for (size_t k = 0; k < all.size(); ++k) all[k] = k;
+    if (Status s = rescue(all); !s.ok()) return s;
+    ms_retry += Ms(t4, Clock::now());
+  }
+
+  // A track holds when its model is found on its segment, HS-verified;
+  // the other tracked segments are matched against the whole library.
+  if (result.tracked > 0) {
+    std::vector<const Segment*> lost;
+    std::vector<size_t> lost_k;
+    std::vector<std::vector<int>> classes;
+    std::vector<double> lost_thresholds;
+    for (size_t k = 0; k < segments.size(); ++k) {
+      if (tracked_model[k] < 0) continue;
+      const std::string& name = impl_->models[static_cast<size_t>(tracked_model[k])]->name;
+      bool held = false;
+      for (const Detection& d : result.detections)
+        held = held || (d.segment_id == segments[k]->id && d.model == name &&
+                        d.source == DetectionSource::kLinemodHs);
+      if (held) continue;
+      lost.push_back(segments[k]);
+      lost_k.push_back(k);
+      classes.push_back(full_classes(*segments[k], {}));
+      lost_thresholds.push_back(thresholds[k]);
+    }
+    result.tracks_lost = static_cast<int>(lost.size());
+    if (!lost.empty()) {
+      const auto t3 = Clock::now();
+      if (Status s = MatchJobs(*impl_, config_, *image,
+                               SegmentJobs(config_, frame, lost, classes, objects_mask, lost_thresholds),
+                               &matched, &result, quantization ? &*quantization : nullptr);
+          !s.ok())
+        return s;
+      split(&matched);
+      result.detections.clear();
+      result.info.clear();
+      Verify(frame, seg, raw, &result);
+      if (config_.occlusion_slack > 0) {
+        if (Status s = rescue(lost_k); !s.ok()) return s;
+      }
+      ms_retry += Ms(t3, Clock::now());
+    }
+  }
+  if (quantization) result.pixels_quantized = quantization->pixels();
+  result.ms_prepare = Ms(t0, t1);
+  result.ms_match = Ms(t1, t2) + ms_retry;
+  result.ms_verify = Ms(t2, Clock::now()) - ms_retry;
+  return result;
+}
+
+void Recognizer::Verify(const Frame& frame, const SegmentationResult* seg, std::vector<RawMatch> raw,
+                        RecognitionResult* out) const {
+  RecognitionResult& result = *out;
+  const cv::Rect frame_rect(0, 0, frame.color.cols, frame.color.rows);
+  // 3. NMS per model.
+  std::stable_sort(raw.begin(), raw.end(),
+                   [](const RawMatch& a, const RawMatch& b) { return a.similarity > b.similarity; });
+  std::vector<RawMatch> kept;
+  for (RawMatch r : raw) {
+    r.box &= frame_rect;
+    bool suppressed = false;
+    for (const RawMatch& k : kept) {
+      if (k.model == r.model && (Iou(k.box, r.box) > config_.nms_iou ||
+                                 (k.box & r.box).area() > 0.7 * std::min(k.box.area(), r.box.area()))) {
+        suppressed = true;
+        break;
+      }
+    }
+    if (!suppressed && r.box.area() > 0) kept.push_back(r);
+  }
+
+  // 4-5. Detections, verification, segments, 3D.
+  std::vector<int> per_object;  // detections kept per object cluster
+  std::vector<cv::Rect> clusters;
+  std::vector<int> cluster_segment;
+  for (const RawMatch& r : kept) {
+    const ObjectModel& model = *impl_->models[static_cast<size_t>(r.model)];
+    const ModelView& view = model.views[static_cast<size_t>(r.view)];
+    Detection d;
+    d.model = model.name;
+    d.type = model.type.empty() ? model.name : model.type;
+    d.shape = model.shape;
+    d.material = model.material;
+    d.similarity = r.similarity;
+    d.bbox = r.box;
+    d.mask = cv::Mat::zeros(frame.color.size(), CV_8UC1);
+    {
+      // r.box is the template box clipped to the frame; place the view mask.
+      const cv::Rect full(r.box.x, r.box.y, view.width(), view.height());
+      const cv::Rect inside = full & frame_rect;
+      if (!view.mask.empty() && inside.area() > 0) {
+        view.mask(cv::Rect(inside.x - full.x, inside.y - full.y, inside.width, inside.height))
+            .copyTo(d.mask(inside));
+      } else if (inside.area() > 0) {
+        d.mask(inside).setTo(255);
+      }
+    }
+    // Segment overlap.
+    int best_segment = -1;
+    double best_overlap = 0;
+    const int det_pixels = cv::countNonZero(d.mask(d.bbox));
+    if (seg && det_pixels > 0) {
+      for (const Segment& s : seg->segments) {
+        const cv::Rect inter = s.bbox & d.bbox;
+        if (inter.area() <= 0 || s.mask.size() != d.mask.size()) continue;
+        cv::Mat both;
+        cv::bitwise_and(s.mask(inter), d.mask(inter), both);
+        const int n = cv::countNonZero(both);
+        const int seg_pixels = s.indices.empty() ? cv::countNonZero(s.mask(s.bbox))
+                                                 : static_cast<int>(s.indices.size());
+        const double overlap = n / static_cast<double>(std::max(1, std::min(det_pixels, seg_pixels)));
+        if (overlap > best_overlap) {
+          best_overlap = overlap;
+          best_segment = s.id;
+        }
+      }
+    }
+    if (best_overlap >= config_.segment_overlap) d.segment_id = best_segment;
+
+    // Cap the detections per object (segment or overlapping cluster).
+    int cluster = -1;
+    for (size_t c = 0; c < clusters.size(); ++c) {
+      const bool same = d.segment_id >= 0 ? cluster_segment[c] == d.segment_id
+                                          : (cluster_segment[c] < 0 && Iou(clusters[c], d.bbox) > config_.nms_iou);
+      if (same) {
+        cluster = static_cast<int>(c);
+        break;
+      }
+    }
+    if (cluster < 0) {
+      clusters.push_back(d.bbox);
+      cluster_segment.push_back(d.segment_id);
+      per_object.push_back(0);
+      cluster = static_cast<int>(clusters.size()) - 1;
+    }
+    if (per_object[static_cast<size_t>(cluster)] >= config_.max_models_per_object) continue;
+    ++per_object[static_cast<size_t>(cluster)];
+
+    // H-S verification over the matched region (restricted to the segment
+    // when there is one: the template mask may include some background).
+    cv::Mat region_mask = d.mask(d.bbox).clone();
+    const Segment* segment = nullptr;
+    if (seg && d.segment_id >= 0) {
+      for (const Segment& s : seg->segments)
+        if (s.id == d.segment_id) segment = &s;
+      if (segment) {
+        cv::Mat both;
+        cv::bitwise_and(region_mask, segment->mask(d.bbox), both);
+        if (cv::countNonZero(both) > 0.3 * det_pixels) region_mask = both;
+      }
+    }
+    MatchInfo info;
+    info.model = model.name;
+    info.view = r.view;
+    info.hs_correlation = model.hs_hist.empty()
+                              ? 0.0
+                              : CompareHsHistograms(ComputeHsHistogram(frame.color(d.bbox), region_mask),
+                                                    model.hs_hist);
+    if (!model.hs_hist.empty() && info.hs_correlation >= config_.hs_threshold) {
+      d.source = DetectionSource::kLinemodHs;
+      d.color = model.color;
+    } else {
+      // A match kept only by the occlusion re-scoring needs its color too.
+      if (r.occluded) {
+        --per_object[static_cast<size_t>(cluster)];
+        continue;
+      }
+      d.source = DetectionSource::kLinemod;
+    }
+
+    // Box and position: the segment's when attached, else from depth.
+    const SupportPlane* support = seg && seg->has_support ? &seg->support : nullptr;
+    if (segment && support) {
+      d.has_box = true;
+      d.box = segment->box;
+      d.position_world = frame.world_T_camera * (support->support_T_camera.inverse() * d.box.center);
+    } else {
+      cv::Mat m3 = d.mask;
+      if (segment) {
+        m3 = cv::Mat::zeros(d.mask.size(), CV_8UC1);
+        cv::bitwise_and(d.mask, segment->mask, m3);
+      }
+      if (!BoxFromDepth(frame, m3, d.bbox, support, &d)) {
+        const double z = DepthAt(frame.depth, d.bbox.x + d.bbox.width / 2, d.bbox.y + d.bbox.height / 2);
+        if (z > 0)
+          d.position_world = frame.world_T_camera *
+                             frame.intrinsics.Unproject(d.bbox.x + d.bbox.width / 2.0,
+                                                        d.bbox.y + d.bbox.height / 2.0, z);
+      }
+    }
+    result.detections.push_back(std::move(d));
+    result.info.push_back(std::move(info));
+  }
+}
+
+
+}  // namespace scenekb::perception

@@ -1,0 +1,166 @@
+// Segmenter: organized point-cloud segmentation of one RGB-D frame into a
+// support plane and object candidates (paper §3.2, after Trevor et al.).
+//
+// Pipeline (all PCL work is inside perception/segmentation/src/*.cpp):
+//   1. range cut (points farther than max_range_m become invalid);
+//   2. an organized cloud subsampled by `subsample` (2 = every other row and
+//      column of a VGA frame, i.e. 320x240), invalid points NaN;
+//   3. normals: box-filtered 3D gradients (the AVERAGE_3D_GRADIENT estimate
+//      of pcl::IntegralImageNormalEstimation, computed faster; PCL selectable);
+//   4. pcl::OrganizedMultiPlaneSegmentation: planes with at least
+//      min_plane_inliers (counted at full resolution) are reported; the
+//      support plane is chosen among them (see Config::max_support_tilt_deg);
+//   5. pcl::OrganizedConnectedComponentSegmentation with
+//      pcl::EuclideanClusterComparator (depth-dependent threshold) on the
+//      points above the support plane (4 and 5 are PCL's algorithms written
+//      out on the subsampled grid: the same comparisons in the same order,
+//      so the same planes and clusters, at a fraction of the cost);
+//   6. clusters not resting on the support plane (or on a kept part), too
+//      small or too large are dropped; a rounded cluster whose base is hidden
+//      (a ball seen from above) rests on the plane when its surface curves
+//      under; merged stacks are split at horizontal support levels (the top
+//      face of a lower object that a higher one stands on), touching
+//      neighbours at the footprint of a tall object, and flush stacks at
+//      horizontal color bands (see Config). Known limits: a same-colored
+//      flush stack stays one segment; a tall box standing right behind a low
+//      one (its foot hidden) looks like a box standing on the low one;
+//   7. labels are mapped back to full resolution and each segment gets its
+//      mask, indices, support-frame box, centroid and H-S histogram.
+//
+// Support frame: origin = the point of the support plane nearest to the
+// camera centre, z = plane normal (up, towards the camera side), x = the
+// camera x axis projected onto the plane, y = z cross x.
+//
+// Thread-safety: Segment() is const and keeps no state between calls, so one
+// Segmenter may be used from several threads at once.
+#pragma once
+
+#include "scenekb/perception/frames/frame.h"
+#include "scenekb/perception/segmentation/segment.h"
+#include "scenekb/status.h"
+
+namespace scenekb::perception {
+
+class Segmenter {
+ public:
+  struct Config {
+    // --- input ---
+    double max_range_m = 2.0;  // points farther than this are ignored
+    int subsample = 2;         // 1 = full resolution, 2 = half (default)
+
+    // --- normals, on the subsampled grid ---
+    // kBoxFilter: points box-filtered (OpenCV) and crossed central
+    // differences, the same estimate as PCL's AVERAGE_3D_GRADIENT integral
+    // images at a fraction of the cost; kIntegralImage: PCL's
+    // IntegralImageNormalEstimation (AVERAGE_3D_GRADIENT), slower.
+    enum class Normals { kBoxFilter, kIntegralImage };
+    Normals normals = Normals::kBoxFilter;
+    float normal_smoothing_px = 2.0f;        // window half-size, subsampled pixels
+    float normal_max_depth_change = 0.02f;   // depth jump factor (per pixel, times z)
+
+    // --- planes (pcl::OrganizedMultiPlaneSegmentation) ---
+    int min_plane_inliers = 10000;           // at full resolution (scaled by subsample^2)
+    double plane_angular_threshold_deg = 3.0;
+    double plane_distance_threshold_m = 0.02;
+    // The support plane is the largest plane whose normal is within this angle
+    // of the image "up" direction (-y of the camera); if none is, the largest.
+    double max_support_tilt_deg = 75.0;
+    // Points higher than this (depth-dependent: a + b*z^2) above the support
+    // plane are object candidates.
+    double min_object_height_m = 0.008;
+    double min_object_height_z2 = 0.004;
+    // Other planes whose in-plane extent exceeds this are walls/shelves, not
+    // object faces, and their inliers are removed as well.
+    double max_object_extent_m = 1.0;
+    double max_object_height_m = 1.0;  // candidates above this are ignored
+    // Full-resolution pixels next to a segment join it down to this fraction
+    // of the candidate height above (the object's foot, which the cluster
+    // threshold leaves to the plane).
+    double mask_foot_fraction = 0.5;
+
+    // --- clusters (OrganizedConnectedComponentSegmentation + EuclideanClusterComparator) ---
+    // Neighbours join when their 3D distance < cluster_distance_m * z^2
+    // (depth-dependent, z in metres), measured on the subsampled grid.
+    double cluster_distance_m = 0.02;
+    // Cluster size limits in "points at 1 m": n * z^2, with n the number of
+    // full-resolution points and z the cluster's median depth. This makes the
+    // limits independent of distance (an object of 2,000-20,000 points at
+    // 0.7-0.9 m has 1,000-16,000).
+    double min_cluster_points_1m = 300;
+    double max_cluster_points_1m = 100000;
+    // A cluster rests on the support plane when its lowest points (2nd
+    // percentile) are at most this high.
+    double max_base_height_m = 0.03;
+    // A rounded object seen from above (a ball) shows no points near its
+    // base: it rests on the plane too when its surface curves under at its
+    // lowest visible points (mean normal . up below -0.1 there) and those
+    // are lower than this fraction of its top height.
+    double max_undercut_base_fraction = 0.5;
+
+    // --- splitting merged clusters ---
+    bool split_support_levels = true;
+    // A horizontal patch (normal within this angle of the plane normal).
+    double horizontal_max_angle_deg = 25.0;
+    // Minimum visible area of a support level's patch, m^2.
+    double min_level_area_m2 = 0.0012;
+    // Minimum height of an object below a support level (keeps laptops,
+    // trays and lids whole), and minimum height of what stands on it.
+    double min_lower_height_m = 0.03;
+    double min_upper_height_m = 0.02;
+    // A support level's patch must drop off (to lower points or no data) along
+    // at least this fraction of its outline; concave floors (the inside of a
+    // bowl or mug) never do.
+    double min_level_dropoff_fraction = 0.15;
+    // A tall object that continues below a support level may touch a low
+    // object standing beside it: the part of the lower cluster outside the
+    // tall object's footprint (grown by this) is split off.
+    double footprint_tolerance_m = 0.005;
+
+    // Color cues (chromaticity (R,G)/(R+G+B), which ignores shading). Used
+    // only where the frame has color:
+    //  - flush stacks (a block on an equal-footprint block shows no support
+    //    level): a cluster whose color profile along the height falls into
+    //    horizontal bands, each uniform, at least min_lower/min_upper_height
+    //    tall and color_step away from its neighbours' color (the cells away
+    //    from the joints on the side of their color), is cut at the band
+    //    boundaries; a block's hidden top is taken to cover the footprint of
+    //    the block on it;
+    //  - a support-level cut between two parts of the same uniform color is
+    //    undone (a toy car's cabin on its body).
+    // So same-colored stacks of uniform color stay one segment; textured
+    // objects (not uniform) are never cut or joined by color.
+    bool split_color_steps = true;
+    double color_step = 0.08;           // chromaticity distance of different colors
+    double color_uniform_radius = 0.05; // a uniform part: most cells within this ...
+    double color_uniform_fraction = 0.8;  // ... fraction of its colored cells
+    double color_purity = 0.92;         // cells on the side of their color
+
+    // Print the splitting decisions (support levels, walks, color steps) to
+    // stderr; for debugging a scene (scenekb-segment --trace).
+    bool trace = false;
+
+    // Defaults for a table seen from a robot (tabletop) and for the floor.
+    static Config Tabletop();
+    static Config Ground();
+
+    // InvalidArgument naming the first bad field.
+    Status Validate() const;
+  };
+
+  explicit Segmenter(Config config);
+
+  const Config& config() const { return config_; }
+
+  // Segments one frame. Fails with InvalidArgument when the frame is empty,
+  // its color and depth differ in size or type, or its intrinsics do not
+  // match the image size; with NotFound when no support plane is found
+  // (e.g. all depth missing or out of range) — then no segments are returned.
+  // A config that failed Validate() makes every call fail.
+  Result<SegmentationResult> Segment(const Frame& frame) const;
+
+ private:
+  Config config_;
+  Status config_status_;
+};
+
+}  // namespace scenekb::perception

@@ -1,0 +1,787 @@
+// Segmenter implementation. The only translation unit that instantiates the
+// PCL templates used for segmentation (integral-image normals, the plane
+// fit's eigen solver), for pcl::PointXYZ. The multi-plane segmentation and
+// the Euclidean connected components are PCL's algorithms
+// (OrganizedMultiPlaneSegmentation with PlaneCoefficientComparator,
+// OrganizedConnectedComponentSegmentation with EuclideanClusterComparator)
+// written out on the grid (seg::OrganizedComponents): the same comparisons
+// in the same order, so the same planes and clusters, without a virtual call
+// and a cloud copy per pair and frame.
+#include "scenekb/perception/segmentation/segmentation.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdint>
+#include <cstdio>
+#include <string>
+#include <tuple>
+#include <utility>
+
+#include <fmt/format.h>
+#include <opencv2/imgproc.hpp>
+#include <pcl/common/eigen.h>
+#include <pcl/features/integral_image_normal.h>
+#include <pcl/point_cloud.h>
+#include <pcl/point_types.h>
+
+#include "scenekb/perception/segmentation/hs_histogram.h"
+#include "seg_grid.h"
+
+namespace scenekb::perception {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double MsSince(Clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+}
+constexpr float kNaN = std::numeric_limits<float>::quiet_NaN();
+constexpr double kDeg = M_PI / 180.0;
+
+struct PlaneFit {
+  Eigen::Vector3d n;
+  double d = 0;
+  std::vector<int> cells;  // grid cells
+  double extent = 0;       // largest in-plane extent of its inliers, metres
+};
+
+// Support frame from a plane n.p + d = 0 (n towards the camera).
+Eigen::Isometry3d SupportFromPlane(const Eigen::Vector3d& n, double d) {
+  const Eigen::Vector3d z = n.normalized();
+  Eigen::Vector3d x = Eigen::Vector3d::UnitX() - z * z.x();
+  if (x.norm() < 1e-6) x = Eigen::Vector3d::UnitZ() - z * z.z();
+  x.normalize();
+  const Eigen::Vector3d y = z.cross(x);
+  Eigen::Matrix3d r;  // rows = support axes in camera coordinates
+  r.row(0) = x.transpose();
+  r.row(1) = y.transpose();
+  r.row(2) = z.transpose();
+  const Eigen::Vector3d origin_camera = -d * z;  // foot of the camera centre
+  Eigen::Isometry3d t = Eigen::Isometry3d::Identity();
+  t.linear() = r;
+  t.translation() = -r * origin_camera;
+  return t;
+}
+
+// Largest in-plane extent of a plane's inliers, metres.
+double InPlaneExtent(const PlaneFit& pf, const std::vector<Eigen::Vector3f>& points) {
+  const Eigen::Isometry3d st = SupportFromPlane(pf.n, pf.d);
+  Eigen::Vector2d lo(1e9, 1e9), hi(-1e9, -1e9);
+  for (int c : pf.cells) {
+    const Eigen::Vector3d q = st * points[c].cast<double>();
+    lo = lo.cwiseMin(q.head<2>());
+    hi = hi.cwiseMax(q.head<2>());
+  }
+  return (hi - lo).maxCoeff();
+}
+
+SupportPlane MakeSupportPlane(const PlaneFit& pf, int step) {
+  SupportPlane sp;
+  sp.normal_camera = pf.n;
+  sp.d_camera = pf.d;
+  sp.support_T_camera = SupportFromPlane(pf.n, pf.d);
+  sp.inliers = pf.cells.size() * static_cast<size_t>(step * step);
+  return sp;
+}
+
+size_t PercentileRank(size_t n, double q) {
+  return std::min(n - 1, static_cast<size_t>(q * static_cast<double>(n)));
+}
+
+// The lo and hi quantiles of v: the elements at ranks PercentileRank(n, lo)
+// and PercentileRank(n, hi) of the sorted v (what std::nth_element would put
+// there). Large v: a histogram over [min, max] (the bin is monotonic in the
+// value) finds the bin holding each rank; only that bin's values are
+// selected from.
+std::pair<float, float> Percentiles(const std::vector<float>& v, double lo, double hi) {
+  const size_t n = v.size();
+  if (n == 0) return {0.0f, 0.0f};
+  const size_t rank[2] = {PercentileRank(n, lo), PercentileRank(n, hi)};
+  std::vector<float> buf;
+  constexpr size_t kSmall = 512;
+  const auto [mn_it, mx_it] = std::minmax_element(v.begin(), v.end());
+  const float mn = *mn_it, mx = *mx_it;
+  if (n < kSmall || !(mx > mn) || !std::isfinite(mx - mn)) {
+    float out[2];
+    buf.assign(v.begin(), v.end());
+    for (int j = 0; j < 2; ++j) {
+      std::nth_element(buf.begin(), buf.begin() + static_cast<std::ptrdiff_t>(rank[j]), buf.end());
+      out[j] = buf[rank[j]];
+    }
+    return {out[0], out[1]};
+  }
+  constexpr int kBins = 1024;
+  const float scale = static_cast<float>(kBins) / (mx - mn);
+  auto bin_of = [&](float x) {
+    const float t = (x - mn) * scale;
+    return t >= static_cast<float>(kBins - 1) ? kBins - 1 : (t > 0 ? static_cast<int>(t) : 0);
+  };
+  std::vector<uint32_t> count(kBins, 0);
+  for (float x : v) ++count[static_cast<size_t>(bin_of(x))];
+  int bin[2];
+  size_t before[2];
+  for (int j = 0; j < 2; ++j) {
+    size_t n_before = 0;
+    int b = 0;
+    while (n_before + count[static_cast<size_t>(b)] <= rank[j]) {
+      n_before += count[static_cast<size_t>(b++)];
+    }
+    bin[j] = b;
+    before[j] = n_before;
+  }
+  std::vector<float> buf_hi;  // the hi rank's bin, when it is another bin
+  const bool one_bin = bin[0] == bin[1];
+  for (float x : v) {
+    const int b = bin_of(x);
+    if (b == bin[0]) {
+      buf.push_back(x);
+    } else if (b == bin[1]) {
+      buf_hi.push_back(x);
+    }
+  }
+  float out[2];
+  for (int j = 0; j < 2; ++j) {
+    std::vector<float>& in_bin = j == 0 || one_bin ? buf : buf_hi;
+    const size_t k = rank[j] - before[j];
+    std::nth_element(in_bin.begin(), in_bin.begin() + static_cast<std::ptrdiff_t>(k), in_bin.end());
+    out[j] = in_bin[k];
+  }
+  return {out[0], out[1]};
+}
+
+}  // namespace
+
+Segmenter::Config Segmenter::Config::Tabletop() { return Config{}; }
+
+Segmenter::Config Segmenter::Config::Ground() {
+  Config c;
+  c.min_cluster_points_1m = 500;
+  c.max_cluster_points_1m = 200000;
+  c.max_object_extent_m = 1.5;
+  c.max_object_height_m = 1.5;
+  return c;
+}
+
+Status Segmenter::Config::Validate() const {
+  auto bad = [](const std::string& f) { return Status::InvalidArgument("Segmenter::Config: " + f); };
+  if (!(max_range_m > 0)) return bad("max_range_m must be > 0");
+  if (subsample < 1 || subsample > 8) return bad("subsample must be in 1..8");
+  if (!(normal_smoothing_px > 0)) return bad("normal_smoothing_px must be > 0");
+  if (!(normal_max_depth_change > 0)) return bad("normal_max_depth_change must be > 0");
+  if (min_plane_inliers < 1) return bad("min_plane_inliers must be >= 1");
+  if (!(plane_angular_threshold_deg > 0) || !(plane_distance_threshold_m > 0)) {
+    return bad("plane thresholds must be > 0");
+  }
+  if (!(cluster_distance_m > 0)) return bad("cluster_distance_m must be > 0");
+  if (!(min_cluster_points_1m >= 0) || !(max_cluster_points_1m > min_cluster_points_1m)) {
+    return bad("need 0 <= min_cluster_points_1m < max_cluster_points_1m");
+  }
+  if (!(max_object_extent_m > 0) || !(max_object_height_m > 0)) {
+    return bad("max_object_extent_m and max_object_height_m must be > 0");
+  }
+  if (!(horizontal_max_angle_deg > 0 && horizontal_max_angle_deg < 90)) {
+    return bad("horizontal_max_angle_deg must be in (0, 90)");
+  }
+  if (!(footprint_tolerance_m >= 0)) return bad("footprint_tolerance_m must be >= 0");
+  if (!(mask_foot_fraction >= 0 && mask_foot_fraction <= 1)) {
+    return bad("mask_foot_fraction must be in [0, 1]");
+  }
+  if (!(color_step > 0) || !(color_uniform_radius > 0)) {
+    return bad("color_step and color_uniform_radius must be > 0");
+  }
+  if (!(color_uniform_fraction > 0 && color_uniform_fraction <= 1) ||
+      !(color_purity > 0 && color_purity <= 1)) {
+    return bad("color_uniform_fraction and color_purity must be in (0, 1]");
+  }
+  return Status::Ok();
+}
+
+Segmenter::Segmenter(Config config) : config_(config), config_status_(config.Validate()) {}
+
+Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
+  if (!config_status_.ok()) return config_status_;
+  const std::string name = frame.name.empty() ? "frame" : frame.name;
+  if (frame.depth.empty()) return Status::InvalidArgument(name + ": empty depth image");
+  if (frame.depth.type() != CV_32FC1) {
+    return Status::InvalidArgument(name + ": depth must be CV_32FC1 metres");
+  }
+  if (!frame.color.empty() && (frame.color.type() != CV_8UC3 || frame.color.size() != frame.depth.size())) {
+    return Status::InvalidArgument(
+        fmt::format("{}: color ({}x{}, type {}) does not match depth ({}x{}, CV_8UC3 expected)",
+                    name, frame.color.cols, frame.color.rows, frame.color.type(), frame.depth.cols,
+                    frame.depth.rows));
+  }
+  const Intrinsics& in = frame.intrinsics;
+  if (in.width != frame.depth.cols || in.height != frame.depth.rows) {
+    return Status::InvalidArgument(fmt::format("{}: intrinsics are for {}x{} but the image is {}x{}",
+                                               name, in.width, in.height, frame.depth.cols,
+                                               frame.depth.rows));
+  }
+  if (!(in.fx > 0) || !(in.fy > 0)) return Status::InvalidArgument(name + ": bad focal length");
+  const int s = config_.subsample;
+  const int W = frame.depth.cols, H = frame.depth.rows;
+  if (W < 8 * s || H < 8 * s) return Status::InvalidArgument(name + ": image too small");
+
+  SegmentationResult res;
+  const auto t0 = Clock::now();
+
+  // ---- 1-2. range cut, subsampled organized cloud (NaN = invalid) ----
+  seg::Grid g;
+  g.w = W / s;
+  g.h = H / s;
+  g.step = s;
+  g.fx = in.fx;
+  g.cluster_k = static_cast<float>(config_.cluster_distance_m);
+  const int N = g.size();
+  g.p.resize(N);  // every cell written below (no fill first)
+  g.valid.resize(N);
+  const float max_z = static_cast<float>(config_.max_range_m);
+  int n_valid = 0;
+  for (int y = 0; y < g.h; ++y) {
+    const float* drow = frame.depth.ptr<float>(y * s);
+    for (int x = 0; x < g.w; ++x) {
+      const float z = drow[x * s];
+      const int i = y * g.w + x;
+      if (!(z > 0.05f) || z > max_z) {  // NaN fails the first test
+        g.p[i] = Eigen::Vector3f::Zero();
+        g.valid[i] = 0;
+        continue;
+      }
+      const Eigen::Vector3d q = in.Unproject(x * s, y * s, z);
+      g.p[i] = Eigen::Vector3f(static_cast<float>(q.x()), static_cast<float>(q.y()), z);
+      g.valid[i] = 1;
+      ++n_valid;
+    }
+  }
+  if (n_valid == 0) {
+    return Status::InvalidArgument(
+        fmt::format("{}: no valid depth within {:.2f} m", name, config_.max_range_m));
+  }
+  // ---- 3. normals ----
+  if (config_.normals == Config::Normals::kIntegralImage) {
+    auto cloud = std::make_shared<pcl::PointCloud<pcl::PointXYZ>>(g.w, g.h);
+    for (int i = 0; i < N; ++i) {
+      pcl::PointXYZ& pt = (*cloud)[i];
+      if (g.valid[i]) {
+        pt.getVector3fMap() = g.p[i];
+      } else {
+        pt.x = pt.y = pt.z = kNaN;
+      }
+    }
+    cloud->is_dense = false;
+    auto normals = std::make_shared<pcl::PointCloud<pcl::Normal>>();
+    pcl::IntegralImageNormalEstimation<pcl::PointXYZ, pcl::Normal> ne;
+    ne.setNormalEstimationMethod(ne.AVERAGE_3D_GRADIENT);
+    ne.setMaxDepthChangeFactor(config_.normal_max_depth_change);
+    ne.setNormalSmoothingSize(config_.normal_smoothing_px);
+    ne.setInputCloud(cloud);
+    ne.compute(*normals);
+    g.n.resize(N);
+    for (int i = 0; i < N; ++i) {
+      const pcl::Normal& nm = (*normals)[i];
+      g.n[i] = Eigen::Vector3f(nm.normal_x, nm.normal_y, nm.normal_z);
+    }
+  } else {
+    seg::ComputeNormals(g, static_cast<int>(std::lround(config_.normal_smoothing_px)),
+                        config_.normal_max_depth_change);
+  }
+  res.ms_normals = MsSince(t0);
+
+  // ---- 4. planes ----
+  const auto t1 = Clock::now();
+  std::vector<PlaneFit> planes;
+  {
+    // pcl::OrganizedMultiPlaneSegmentation::segment: neighbours join when
+    // their normals are within the angular threshold and their planes'
+    // distances to the origin (n . p) within the depth-dependent distance
+    // threshold; each component with more than min_inliers cells gets a
+    // least-squares plane (pcl::computeMeanAndCovarianceMatrix, eigen33),
+    // kept when its curvature is below 0.01.
+    const unsigned min_inliers = static_cast<unsigned>(std::max(1, config_.min_plane_inliers / (s * s)));
+    const float cos_angle = std::cos(static_cast<float>(config_.plane_angular_threshold_deg * kDeg));
+    const float dist = static_cast<float>(config_.plane_distance_threshold_m);
+    constexpr double kMaxCurvature = 0.01;  // OMPS compares in double
+    // Per cell: normal and n . p (NaN for invalid points or normals), and
+    // the distance threshold at its depth.
+    struct PlaneCell {
+      Eigen::Vector3f n;
+      float d;
+      float thr;
+    };
+    std::vector<PlaneCell> pc(N);
+    for (int i = 0; i < N; ++i) {
+      const float z = g.p[i].z();
+      pc[i] = {g.n[i], g.valid[i] ? g.p[i].dot(g.n[i]) : kNaN, dist * (z * z)};
+    }
+    auto ok = [&](int i) { return g.valid[i] != 0; };
+    auto same = [&](int i, int j) {
+      const PlaneCell& a = pc[i];
+      const PlaneCell& b = pc[j];
+      return (std::fabs(a.d - b.d) < a.thr) & (a.n.dot(b.n) > cos_angle);  // (no branch)
+    };
+    for (std::vector<int>& cells : seg::OrganizedComponents(g.w, g.h, ok, same, min_inliers + 1)) {
+      // pcl::computeMeanAndCovarianceMatrix, shifted by the first point.
+      Eigen::Matrix<float, 1, 9, Eigen::RowMajor> accu =
+          Eigen::Matrix<float, 1, 9, Eigen::RowMajor>::Zero();
+      const Eigen::Vector3f k0 = g.p[cells.front()];
+      for (int c : cells) {
+        const float x = g.p[c].x() - k0.x(), y = g.p[c].y() - k0.y(), z = g.p[c].z() - k0.z();
+        accu[0] += x * x;
+        accu[1] += x * y;
+        accu[2] += x * z;
+        accu[3] += y * y;
+        accu[4] += y * z;
+        accu[5] += z * z;
+        accu[6] += x;
+        accu[7] += y;
+        accu[8] += z;
+      }
+      accu /= static_cast<float>(cells.size());
+      Eigen::Vector4f centroid(accu[6] + k0.x(), accu[7] + k0.y(), accu[8] + k0.z(), 1.0f);
+      Eigen::Matrix3f cov;
+      cov.coeffRef(0) = accu[0] - accu[6] * accu[6];
+      cov.coeffRef(1) = accu[1] - accu[6] * accu[7];
+      cov.coeffRef(2) = accu[2] - accu[6] * accu[8];
+      cov.coeffRef(4) = accu[3] - accu[7] * accu[7];
+      cov.coeffRef(5) = accu[4] - accu[7] * accu[8];
+      cov.coeffRef(8) = accu[5] - accu[8] * accu[8];
+      cov.coeffRef(3) = cov.coeff(1);
+      cov.coeffRef(6) = cov.coeff(2);
+      cov.coeffRef(7) = cov.coeff(5);
+      float eigen_value = 0;
+      Eigen::Vector3f eigen_vector;
+      pcl::eigen33(cov, eigen_value, eigen_vector);
+      const float eig_sum = cov.coeff(0) + cov.coeff(4) + cov.coeff(8);
+      const float curvature = eig_sum != 0 ? std::abs(eigen_value / eig_sum) : 0.0f;
+      if (!(curvature < kMaxCurvature)) continue;
+      Eigen::Vector4f plane(eigen_vector[0], eigen_vector[1], eigen_vector[2], 0.0f);
+      plane[3] = -1 * plane.dot(centroid);
+      PlaneFit pf;
+      pf.n = Eigen::Vector3d(plane[0], plane[1], plane[2]);
+      const double norm = pf.n.norm();
+      if (!(norm > 0)) continue;
+      pf.n /= norm;
+      pf.d = plane[3] / norm;
+      if (pf.d < 0) pf.n = -pf.n, pf.d = -pf.d;  // normal towards the camera
+      pf.cells = std::move(cells);
+      planes.push_back(std::move(pf));
+    }
+  }
+  std::sort(planes.begin(), planes.end(),
+            [](const PlaneFit& a, const PlaneFit& b) { return a.cells.size() > b.cells.size(); });
+  int support = -1;
+  const double cos_tilt = std::cos(config_.max_support_tilt_deg * kDeg);
+  for (size_t k = 0; k < planes.size() && support < 0; ++k) {
+    if (planes[k].n.dot(Eigen::Vector3d(0, -1, 0)) > cos_tilt) support = static_cast<int>(k);
+  }
+  if (support < 0 && !planes.empty()) support = 0;
+  if (support < 0) {
+    res.ms_planes = MsSince(t1);
+    return res;  // no plane: nothing rests on anything
+  }
+  if (support > 0) std::swap(planes[0], planes[support]);
+  const PlaneFit& sup = planes[0];
+  res.has_support = true;
+  res.support = MakeSupportPlane(sup, s);
+  for (const PlaneFit& pf : planes) res.planes.push_back(MakeSupportPlane(pf, s));
+
+  // Object candidates: above the support plane, not on it or on a plane too
+  // large to be an object face (coplanar parts of the support count as it).
+  const Eigen::Vector3f up = sup.n.cast<float>();
+  const float d_sup = static_cast<float>(sup.d);
+  g.height.assign(N, 0.0f);
+  g.up.assign(N, 0.0f);
+  g.candidate.assign(N, 0);
+  std::vector<uint8_t> removed(N, 0);
+  for (size_t k = 0; k < planes.size(); ++k) {
+    PlaneFit& pf = planes[k];
+    const bool coplanar = k == 0 || (pf.n.dot(sup.n) > std::cos(5 * kDeg) && std::abs(pf.d - sup.d) < 0.02);
+    if (!coplanar) pf.extent = InPlaneExtent(pf, g.p);  // (the support's own is not needed)
+    if (coplanar || pf.extent > config_.max_object_extent_m) {
+      for (int c : pf.cells) removed[c] = 1;
+    }
+  }
+  const float hmin_a = static_cast<float>(config_.min_object_height_m);
+  const float hmin_b = static_cast<float>(config_.min_object_height_z2);
+  const float hmax = static_cast<float>(config_.max_object_height_m);
+  for (int i = 0; i < N; ++i) {
+    if (!g.valid[i]) continue;
+    const float hgt = up.dot(g.p[i]) + d_sup;
+    g.height[i] = hgt;
+    if (std::isfinite(g.n[i].x())) g.up[i] = g.n[i].dot(up);
+    const float z = g.p[i].z();
+    if (!removed[i] && hgt > hmin_a + hmin_b * z * z && hgt < hmax) g.candidate[i] = 1;
+  }
+  res.ms_planes = MsSince(t1);
+
+  // ---- 5. Euclidean connected components on the candidates ----
+  const auto t2 = Clock::now();
+  // Chromaticity of each candidate cell's s x s pixel block (only the
+  // clusters' cells are ever looked at).
+  if (!frame.color.empty()) {
+    g.chroma.assign(N, Eigen::Vector2f::Zero());
+    g.chroma_ok.assign(N, 0);
+    for (int y = 0; y < g.h; ++y) {
+      for (int x = 0; x < g.w; ++x) {
+        const int i = y * g.w + x;
+        if (!g.candidate[i]) continue;
+        int r = 0, gr = 0, b = 0;
+        for (int dy = 0; dy < s; ++dy) {
+          const cv::Vec3b* crow = frame.color.ptr<cv::Vec3b>(y * s + dy);
+          for (int dx = 0; dx < s; ++dx) {
+            const cv::Vec3b& px = crow[x * s + dx];
+            b += px[0], gr += px[1], r += px[2];
+          }
+        }
+        const int sum = r + gr + b;
+        if (sum < 60 * s * s) continue;  // too dark: chromaticity is noise
+        g.chroma[i] = Eigen::Vector2f(static_cast<float>(r), static_cast<float>(gr)) /
+                      static_cast<float>(sum);
+        g.chroma_ok[i] = 1;
+      }
+    }
+  }
+
+  // pcl::OrganizedConnectedComponentSegmentation with the depth-dependent
+  // pcl::EuclideanClusterComparator on the candidates: neighbours join when
+  // their distance is below cluster_distance_m * z^2 (z of the later one).
+  std::vector<std::vector<int>> cluster_indices;
+  {
+    const float k = static_cast<float>(config_.cluster_distance_m);
+    auto ok = [&](int i) { return g.candidate[i] != 0; };
+    auto same = [&](int i, int j) {
+      if (!g.candidate[j]) return false;
+      const float z = g.p[i].z();
+      return (g.p[i] - g.p[j]).norm() < k * (z * z);
+    };
+    cluster_indices = seg::OrganizedComponents(g.w, g.h, ok, same, 8);
+  }
+
+  // ---- 6. size limits, resting test, splitting ----
+  seg::SplitParams sp;
+  sp.cos_horizontal = static_cast<float>(std::cos(config_.horizontal_max_angle_deg * kDeg));
+  sp.min_level_area_m2 = static_cast<float>(config_.min_level_area_m2);
+  sp.min_lower_height_m = static_cast<float>(config_.min_lower_height_m);
+  sp.min_upper_height_m = static_cast<float>(config_.min_upper_height_m);
+  sp.min_dropoff_fraction = static_cast<float>(config_.min_level_dropoff_fraction);
+  sp.footprint_tol_m = static_cast<float>(config_.footprint_tolerance_m);
+  sp.color_cues = config_.split_color_steps;
+  sp.color_step = static_cast<float>(config_.color_step);
+  sp.uniform_radius = static_cast<float>(config_.color_uniform_radius);
+  sp.uniform_fraction = static_cast<float>(config_.color_uniform_fraction);
+  sp.color_purity = static_cast<float>(config_.color_purity);
+  sp.trace = config_.trace;
+  g.support_T_camera = res.support.support_T_camera.cast<float>();
+  std::vector<int> scratch(N, -1);
+  std::vector<seg::Part> parts;
+  const double s2 = static_cast<double>(s * s);
+  auto points_1m = [&](const std::vector<int>& cells) {
+    double z2 = 0;
+    for (int c : cells) z2 += static_cast<double>(g.p[c].z()) * g.p[c].z();
+    return z2 * s2;  // sum over full-resolution points of z^2
+  };
+  // Footprint (support-frame x/y, 2nd-98th percentile) and height range.
+  struct Extent {
+    float x0, x1, y0, y1, bottom, top;
+  };
+  const Eigen::Isometry3f st_grid = res.support.support_T_camera.cast<float>();
+  auto extent_of = [&](const std::vector<int>& cells) {
+    std::vector<float> xs, ys, hs;
+    xs.reserve(cells.size());
+    ys.reserve(cells.size());
+    hs.reserve(cells.size());
+    for (int c : cells) {
+      const Eigen::Vector3f q = st_grid * g.p[c];
+      xs.push_back(q.x());
+      ys.push_back(q.y());
+      hs.push_back(g.height[c]);
+    }
+    Extent e;
+    std::tie(e.x0, e.x1) = Percentiles(xs, 0.02, 0.98);
+    std::tie(e.y0, e.y1) = Percentiles(ys, 0.02, 0.98);
+    std::tie(e.bottom, e.top) = Percentiles(hs, 0.02, 0.98);
+    return e;
+  };
+  auto split = [&](seg::Part cl) {
+    std::vector<seg::Part> levels;
+    if (config_.split_support_levels) {
+      levels = seg::SplitAtSupportLevels(g, cl, sp, scratch);
+    } else {
+      levels.push_back(std::move(cl));
+    }
+    for (seg::Part& p : levels) {
+      for (auto& q : seg::SplitAtColorSteps(g, p, sp, scratch)) parts.push_back(std::move(q));
+    }
+  };
+  // The surface at the lowest visible cells (lowest 10 % with normals)
+  // faces down on average (normal . up < -0.1; a vertical side gives 0 within
+  // a few degrees): it curves under, out of view.
+  auto undercut = [&](const std::vector<int>& cells) {
+    std::vector<std::pair<float, float>> hu;  // height, normal . up
+    for (int c : cells) {
+      if (std::isfinite(g.n[c].x())) hu.emplace_back(g.height[c], g.up[c]);
+    }
+    if (hu.size() < 20) return false;
+    const size_t k = hu.size() / 10;
+    std::nth_element(hu.begin(), hu.begin() + static_cast<std::ptrdiff_t>(k), hu.end());
+    double sum = 0;
+    for (size_t i = 0; i < k; ++i) sum += hu[i].second;
+    return k > 0 && sum / static_cast<double>(k) < -0.1;
+  };
+  struct Raised {
+    seg::Part part;
+    Extent e;
+    bool curves_under = false;
+  };
+  std::vector<Raised> raised;  // clusters not touching the plane
+  for (std::vector<int>& ci : cluster_indices) {
+    seg::Part cl;
+    cl.cells = std::move(ci);
+    const double n1m = points_1m(cl.cells);
+    if (n1m < config_.min_cluster_points_1m || n1m > config_.max_cluster_points_1m) {
+      if (config_.trace) {
+        std::fprintf(stderr, "cluster of %zu cells dropped: %.0f points at 1 m, outside [%.0f, %.0f]\n",
+                     cl.cells.size(), n1m, config_.min_cluster_points_1m,
+                     config_.max_cluster_points_1m);
+      }
+      continue;
+    }
+    const Extent e = extent_of(cl.cells);
+    const bool curves_under = undercut(cl.cells);
+    if (e.bottom <= config_.max_base_height_m) {
+      cl.undercut_base = curves_under;
+      split(std::move(cl));
+      continue;
+    }
+    if (e.bottom < config_.max_undercut_base_fraction * e.top && curves_under) {
+      if (config_.trace) {
+        std::fprintf(stderr, "cluster of %zu cells: bottom %.3f m, curving under: rests on the plane\n",
+                     cl.cells.size(), e.bottom);
+      }
+      cl.undercut_base = true;
+      split(std::move(cl));
+      continue;
+    }
+    if (config_.trace) {
+      std::fprintf(stderr, "cluster of %zu cells raised: bottom %.3f m above the plane (top %.3f)\n",
+                   cl.cells.size(), e.bottom, e.top);
+    }
+    raised.push_back(Raised{std::move(cl), e, curves_under});
+  }
+  // A raised cluster is kept when it rests on a kept part (the top of a stack
+  // that depth edges separated from the rest): its base lies at that part's
+  // top and their footprints overlap — or, for a rounded cluster (a ball on
+  // a block, its base hidden as on the plane above), its lowest visible
+  // points lie above that top by less than max_undercut_base_fraction of its
+  // height over it. Repeated for taller stacks.
+  const float tol_rest = static_cast<float>(config_.max_base_height_m);
+  for (bool grew = true; grew && !raised.empty();) {
+    grew = false;
+    std::vector<Extent> kept;
+    for (const seg::Part& p : parts) kept.push_back(extent_of(p.cells));
+    for (auto it = raised.begin(); it != raised.end();) {
+      const Extent& e = it->e;
+      float support_top = -1;
+      int support = -1;
+      bool rounded_rest = false;
+      const float undercut_fraction = static_cast<float>(config_.max_undercut_base_fraction);
+      for (size_t k = 0; k < kept.size(); ++k) {
+        const Extent& ke = kept[k];
+        const bool overlap = std::min(e.x1, ke.x1) > std::max(e.x0, ke.x0) &&
+                             std::min(e.y1, ke.y1) > std::max(e.y0, ke.y0);
+        if (!overlap || !(ke.top > support_top)) continue;
+        const bool rests = std::abs(e.bottom - ke.top) < tol_rest;
+        const bool rounded = !rests && it->curves_under && e.bottom > ke.top &&
+                             e.bottom - ke.top < undercut_fraction * (e.top - ke.top);
+        if (rests || rounded) {
+          support_top = ke.top;
+          support = static_cast<int>(k);
+          rounded_rest = rounded;
+        }
+      }
+      if (support < 0) {
+        ++it;
+        continue;
+      }
+      if (parts[support].undercut_base) {
+        // Nothing stands on a rounded bottom: this is the rest of that
+        // object (a bowl's inside above its outer wall, cut off by the rim).
+        if (config_.trace) {
+          std::fprintf(stderr, "raised cluster of %zu cells joins the rounded part below it\n",
+                       it->part.cells.size());
+        }
+        parts[support].cells.insert(parts[support].cells.end(), it->part.cells.begin(),
+                                    it->part.cells.end());
+      } else {
+        if (config_.trace && rounded_rest) {
+          std::fprintf(stderr, "raised cluster of %zu cells, curving under: rests on the part below\n",
+                       it->part.cells.size());
+        }
+        it->part.base_height = support_top;
+        it->part.undercut_base = rounded_rest;
+        split(std::move(it->part));
+      }
+      it = raised.erase(it);
+      grew = true;
+    }
+  }
+  // A rounded part (resting on a bottom that curves under) is seen from its
+  // front: its footprint is taken as deep as it is wide, away from the
+  // camera (support-frame +y). Another resting part inside that footprint is
+  // the same object: two objects' footprints do not overlap unless one stands
+  // on the other (e.g. a bowl's inside, separated from its outer wall by the
+  // occluding rim).
+  for (size_t u = 0; u < parts.size(); ++u) {
+    // (A rounded part resting on another part — a ball on a block — shares
+    // its support's footprint by standing on it.)
+    if (!parts[u].undercut_base || parts[u].cells.empty() || parts[u].base_height > 0) continue;
+    Extent eu = extent_of(parts[u].cells);
+    eu.y1 = std::max(eu.y1, eu.y0 + (eu.x1 - eu.x0));
+    const float area_u = (eu.x1 - eu.x0) * (eu.y1 - eu.y0);
+    for (size_t q = 0; q < parts.size(); ++q) {
+      if (q == u || parts[q].cells.empty() || parts[q].base_height > 0) continue;
+      const Extent eq = extent_of(parts[q].cells);
+      const float ox = std::min(eu.x1, eq.x1) - std::max(eu.x0, eq.x0);
+      const float oy = std::min(eu.y1, eq.y1) - std::max(eu.y0, eq.y0);
+      const float area_q = (eq.x1 - eq.x0) * (eq.y1 - eq.y0);
+      if (!(ox > 0 && oy > 0) || ox * oy < 0.5f * std::min(area_u, area_q)) continue;
+      if (config_.trace) {
+        std::fprintf(stderr, "rounded part of %zu cells and part of %zu cells share a footprint: one object\n",
+                     parts[u].cells.size(), parts[q].cells.size());
+      }
+      parts[q].cells.insert(parts[q].cells.end(), parts[u].cells.begin(), parts[u].cells.end());
+      parts[q].undercut_base = true;
+      parts[u].cells.clear();
+      break;
+    }
+  }
+  // Parts below the size limit after splitting are dropped too.
+  std::erase_if(parts, [&](const seg::Part& p) {
+    return p.cells.empty() || points_1m(p.cells) < config_.min_cluster_points_1m;
+  });
+
+  // ---- 7. back to full resolution ----
+  std::vector<int> cell_label(N, 0);
+  for (size_t k = 0; k < parts.size(); ++k) {
+    for (int c : parts[k].cells) cell_label[c] = static_cast<int>(k) + 1;
+  }
+  const int K = static_cast<int>(parts.size());
+  // Cells with a labelled cell among their 3 x 3 neighbours: only their
+  // pixels can join a segment.
+  std::vector<uint8_t> near_label(N, 0);
+  for (int c = 0; c < N; ++c) {
+    if (cell_label[c] == 0) continue;
+    const int x = c % g.w, y = c / g.w;
+    for (int yy = std::max(0, y - 1); yy <= std::min(g.h - 1, y + 1); ++yy) {
+      for (int xx = std::max(0, x - 1); xx <= std::min(g.w - 1, x + 1); ++xx) near_label[yy * g.w + xx] = 1;
+    }
+  }
+  std::vector<std::vector<int>> full(K);
+  const float kd = static_cast<float>(config_.cluster_distance_m);
+  const float foot = static_cast<float>(config_.mask_foot_fraction);
+  // Pixel (u, v) lies in cell (min(u / s, w - 1), min(v / s, h - 1)).
+  std::vector<int> near_cols;
+  for (int v = 0; v < H; ++v) {
+    const float* drow = frame.depth.ptr<float>(v);
+    const int cy = std::min(v / s, g.h - 1);
+    if (v == 0 || cy != std::min((v - 1) / s, g.h - 1)) {
+      near_cols.clear();
+      const uint8_t* near_row = near_label.data() + static_cast<size_t>(cy) * g.w;
+      for (int cx = 0; cx < g.w; ++cx) {
+        if (near_row[cx]) near_cols.push_back(cx);
+      }
+    }
+    for (const int cx : near_cols) {
+      const int u_end = cx + 1 < g.w ? (cx + 1) * s : W;
+      for (int u = cx * s; u < u_end; ++u) {
+        const float z = drow[u];
+        if (!(z > 0.05f) || z > max_z) continue;
+        // Fast path: the own cell's label; else the nearest labelled neighbour.
+        int best = 0;
+        float best_d = kd * z * z;
+        best_d *= best_d;
+        const Eigen::Vector3f q(static_cast<float>((u - in.cx) * z / in.fx),
+                                static_cast<float>((v - in.cy) * z / in.fy), z);
+        for (int dy = -1; dy <= 1; ++dy) {
+          const int yy = cy + dy;
+          if (yy < 0 || yy >= g.h) continue;
+          for (int dx = -1; dx <= 1; ++dx) {
+            const int xx = cx + dx;
+            if (xx < 0 || xx >= g.w) continue;
+            const int c = yy * g.w + xx;
+            const int l = cell_label[c];
+            if (l == 0) continue;
+            const float dd = (g.p[c] - q).squaredNorm();
+            if (dd < best_d) best_d = dd, best = l;
+          }
+        }
+        if (best == 0) continue;
+        if (up.dot(q) + d_sup < foot * (hmin_a + hmin_b * z * z)) continue;  // the table itself
+        full[best - 1].push_back(v * W + u);
+      }
+    }
+  }
+  res.ms_clusters = MsSince(t2);
+
+  // ---- 8. segment features ----
+  const auto t3 = Clock::now();
+  const Eigen::Isometry3f st = res.support.support_T_camera.cast<float>();
+  for (int k = 0; k < K; ++k) {
+    std::vector<int>& idx = full[k];
+    if (idx.empty()) continue;
+    perception::Segment sg;
+    sg.id = static_cast<int>(res.segments.size()) + 1;
+    sg.mask = cv::Mat::zeros(H, W, CV_8UC1);
+    int u0 = W, v0 = H, u1 = -1, v1 = -1;
+    std::vector<float> xs, ys, zs;
+    xs.reserve(idx.size());
+    ys.reserve(idx.size());
+    zs.reserve(idx.size());
+    Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
+    int v = 0;  // idx is in raster order: rows only advance
+    for (int i : idx) {
+      while (i >= (v + 1) * W) ++v;
+      const int u = i - v * W;
+      sg.mask.at<uint8_t>(v, u) = 255;
+      u0 = std::min(u0, u), u1 = std::max(u1, u);
+      v0 = std::min(v0, v), v1 = std::max(v1, v);
+      const float z = frame.depth.at<float>(v, u);
+      const Eigen::Vector3f q(static_cast<float>((u - in.cx) * z / in.fx),
+                              static_cast<float>((v - in.cy) * z / in.fy), z);
+      centroid += q.cast<double>();
+      const Eigen::Vector3f qs = st * q;
+      xs.push_back(qs.x());
+      ys.push_back(qs.y());
+      zs.push_back(qs.z());
+    }
+    sg.bbox = cv::Rect(u0, v0, u1 - u0 + 1, v1 - v0 + 1);
+    sg.center_camera = centroid / static_cast<double>(idx.size());
+    auto [x0, x1] = Percentiles(xs, 0.01, 0.99);
+    auto [y0, y1] = Percentiles(ys, 0.01, 0.99);
+    if (parts[k].undercut_base) y1 = std::max(y1, y0 + (x1 - x0));  // rounded: as deep as wide
+    if (!parts[k].min_footprint.isEmpty()) {  // hidden under a flush block
+      x0 = std::min(x0, parts[k].min_footprint.min().x());
+      x1 = std::max(x1, parts[k].min_footprint.max().x());
+      y0 = std::min(y0, parts[k].min_footprint.min().y());
+      y1 = std::max(y1, parts[k].min_footprint.max().y());
+    }
+    auto [z0, z1] = Percentiles(zs, 0.01, 0.99);
+    // The hidden base: on the plane, or on the support level it was cut at.
+    if (parts[k].base_height > 0) {
+      z0 = parts[k].base_height;
+    } else if (z0 < config_.max_base_height_m || parts[k].undercut_base) {
+      z0 = 0;
+    }
+    sg.box.center = Eigen::Vector3d((x0 + x1) / 2.0, (y0 + y1) / 2.0, (z0 + z1) / 2.0);
+    sg.box.size = Eigen::Vector3d(x1 - x0, y1 - y0, std::max(0.0f, z1 - z0));
+    if (!frame.color.empty()) {
+      sg.hs_hist = ComputeHsHistogram(frame.color(sg.bbox), sg.mask(sg.bbox));
+    }
+    sg.indices = std::move(idx);
+    res.segments.push_back(std::move(sg));
+  }
+  res.ms_features = MsSince(t3);
+  return res;
+}
+
+}  // namespace scenekb::perception

@@ -1,0 +1,90 @@
+// Spatial relations among believed objects (paper §3.3, Formulas 3 and 4),
+// exactly as defined in notes/CONVENTIONS.md. Pure functions on axis-aligned
+// boxes (Box3) in the support frame (z up = height above the table/ground).
+//
+//   on(A,B)      xy footprints overlap by more than tol_xy in both x and y
+//                (neither DC nor EC in RCC8) AND A is UP of B:
+//                |bottom(A) - top(B)| <= tol_z and centre_z(A) > centre_z(B).
+//   on_table(O) / on_ground(O)  (by scenario): O is on nothing.
+//   clear(O)     nothing is on O.
+//   near(A,B)    A != B, neither on(A,B) nor on(B,A), and in every axis k
+//                |c_A,k - c_B,k| < (s_A,k + s_B,k)/2 + near_margin, i.e. the
+//                boxes' gap is below near_margin in x, y and z. (The paper
+//                compares the centre distance with "the sum of the
+//                corresponding sizes"; half-sizes plus a margin make near mean
+//                "gap below 5 cm", the labelled mOSD data's rule.) Both
+//                directions are reported.
+//   stability(A,S)  for each A that is on something: S = area(footprint(A) ∩
+//                ∪ footprints of A's supports) / area(footprint(A)), in [0,1],
+//                rounded to 0.01. stable(A) iff S >= stable_threshold (0.5).
+//
+// Thread-safety: pure functions on values.
+#pragma once
+
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "scenekb/fact_set.h"
+#include "scenekb/perception/frames/geometry.h"
+#include "scenekb/status.h"
+
+namespace scenekb::perception {
+
+enum class Scenario { kTabletop, kGround };
+
+// "on_table" or "on_ground".
+const char* SupportPredicate(Scenario s);
+
+struct RelationsConfig {
+  Scenario scenario = Scenario::kTabletop;
+  double tol_xy = 0.005;      // m: minimum footprint overlap width (x and y)
+  double tol_z = 0.025;       // m: |bottom(A) - top(B)| for A UP of B
+  double near_margin = 0.05;  // m: maximum gap in every axis for near
+  double stable_threshold = 0.5;
+  double stability_quantum = 0.01;  // stability is rounded to this
+
+  // Invalid: negative or non-finite tolerances, threshold outside [0,1],
+  // non-positive quantum.
+  Status Validate() const;
+};
+
+// v rounded to the nearest multiple of `quantum` (> 0), computed so that
+// e.g. Quantize(0.57, 0.01) is exactly the double 0.57 (facts compare by
+// value, so the same number must always give the same double).
+double Quantize(double v, double quantum);
+
+// Pairwise predicates (exactly the CONVENTIONS.md tests).
+// Overlap width of the xy footprints along x and y (negative = gap).
+Eigen::Vector2d FootprintOverlap(const Box3& a, const Box3& b);
+bool On(const Box3& a, const Box3& b, const RelationsConfig& config);
+// Geometric near test only (the "not on either way" part is checked by
+// ComputeRelations, which knows the on relation).
+bool NearBoxes(const Box3& a, const Box3& b, const RelationsConfig& config);
+
+// Area of footprint(a) ∩ (∪ footprints of supports), exact (coordinate
+// compression over the rectangles' edges), in m².
+double SupportedArea(const Box3& a, const std::vector<const Box3*>& supports);
+
+// Relations of one scene; objects are referred to by their index in the
+// input vector. Every list is sorted.
+struct Relations {
+  std::vector<std::pair<int, int>> on;  // (top, bottom)
+  std::vector<int> on_support;          // on_table / on_ground
+  std::vector<int> clear;
+  std::vector<std::pair<int, int>> near;          // both (a,b) and (b,a)
+  std::vector<std::pair<int, double>> stability;  // for each object on something
+  std::vector<int> stable;
+};
+
+// All relations among `boxes` (all believed objects of a step). O(n log n +
+// k) for k candidate pairs (sweep over x), so 1,000 objects stay cheap.
+Relations ComputeRelations(const std::vector<Box3>& boxes, const RelationsConfig& config);
+
+// Adds on/2, on_table/1 or on_ground/1, clear/1, near/2, stable/1 and
+// stability/2 to `out`, naming object i by ids[i] (ids.size() must equal
+// the number of boxes the relations were computed on).
+void AddRelationFacts(const Relations& relations, const std::vector<std::string>& ids,
+                      const RelationsConfig& config, FactSet* out);
+
+}  // namespace scenekb::perception

@@ -1,0 +1,268 @@
+// WorldModel: temporal anchoring of detections into believed objects (paper
+// §3.1, Formula 2; DESIGN.md step 4), their attributes, and — through
+// relations.h — the spatial relations of step 6. BeliefFacts() is the
+// FactSet the KB commits each step.
+//
+// One Update() per frame:
+//  1. Detections are brought into the model's support frame (the support
+//     frame of the first step that had a support plane; world_T_support()
+//     ties it to the world frame). A detection without a 3D box gets one from
+//     its mask (or image box) and the depth image.
+//  2. Association: detections whose 3D boxes intersect (intersection volume
+//     >= assoc_min_overlap of the smaller box), or, lacking 3D boxes, whose
+//     masks/image boxes intersect (>= assoc_min_overlap_2d of the smaller),
+//     form one region — regardless of their types and colors. Segments are
+//     the measured regions: a recognizer detection joins only the segment
+//     it was matched to (segment_id) or, without one, the segmentation
+//     detection it overlaps most, so a template spilling over a neighbour
+//     never fuses two segments (a cube matched on a stack). A region is
+//     one observation of the tracked object it overlaps most; a region that
+//     overlaps no object creates one.
+//  3. Confidence, exactly Formula 2, with per-source similarity c_ij = the
+//     best similarity of source j's detections in the observation
+//     (segmentation: 1) and weights w_j:
+//        Δ = −miss_penalty (0.1)      if Σ_j f_ij > 0 and Σ_j c_ij = 0
+//        Δ = Σ_j w_j · f_ij · c_ij    if Σ_j c_ij > 0 and c^{t−1} < 1
+//        Δ = 0                        otherwise (out of view; or c^{t−1} ≥ 1)
+//     f_ij for a source that detected the object is 1 (the detection proves
+//     it was in that source's view; sources apply their own range limits);
+//     for an undetected object f_ij is CheckFieldOfView() (frustum, range,
+//     occlusion by nearer depth), the same for all sources. c ≤ 0 deletes
+//     the object.
+//     Cap: by default the value follows the formula exactly, so it can end
+//     in [1, 1 + Σ_j w_j) after its last increment (and then takes that much
+//     longer to decay); confidence/2 reports min(c, 1). clamp_confidence
+//     clamps the stored value to 1 instead.
+//     Belief: an object is reported (object/1 …) from the step its
+//     confidence first reaches belief_threshold until it is deleted, so a
+//     one-frame ghost (e.g. one LINE-MOD match, 0.3 · 0.85) never reaches the
+//     KB, while the paper's gradual deletion is kept for believed objects.
+//  4. Attributes: type, shape, color and material are weighted vote lists
+//     (weight = similarity; per observation and source the best similarity
+//     per value); the belief is the entry with the largest total weight (the
+//     beach-ball case: equal counts, the higher similarities win).
+//  5. Ids: atoms assigned when an object is first believed, from its believed
+//     type then (`cube_1`, `mug_2`; per-type counters, never reused), or
+//     `unknown_N` when it has no type. They stay for the object's lifetime:
+//     if the believed type changes later, type/2 changes, the id does not.
+//  6. Geometry: a region's hidden base is completed down to the surface it
+//     rests on (complete_resting_base). The box is smoothed over observations (running mean for the
+//     first 1/smoothing_alpha_min observations, then an exponential average).
+//     Reported values are quantised with hysteresis (a reported coordinate
+//     changes only when the smoothed one moved at least `hysteresis` from
+//     it, then snaps to the nearest multiple of the quantum), so noise does
+//     not change facts every step and the KB history stays small.
+//
+// Thread-safety: none; one thread calls Update() and reads the results.
+#pragma once
+
+#include <Eigen/Geometry>
+#include <cstdint>
+#include <map>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "scenekb/fact_set.h"
+#include "scenekb/perception/frames/frame.h"
+#include "scenekb/perception/frames/geometry.h"
+#include "scenekb/perception/recognition/detection.h"
+#include "scenekb/perception/world/field_of_view.h"
+#include "scenekb/perception/world/relations.h"
+#include "scenekb/status.h"
+
+namespace scenekb::perception {
+
+// A weighted vote list (paper §3.1: "weighted lists to find the likely
+// values").
+class VoteList {
+ public:
+  struct Entry {
+    std::string value;
+    double weight = 0;  // Σ similarities
+    int count = 0;      // number of observations that voted for it
+  };
+  void Add(const std::string& value, double weight);
+  void Merge(const VoteList& other);
+  // Largest total weight; ties: more votes, then the earlier entry. "" when
+  // empty.
+  const std::string& Best() const;
+  const std::vector<Entry>& entries() const { return entries_; }
+  bool empty() const { return entries_.empty(); }
+
+ private:
+  std::vector<Entry> entries_;  // in order of first vote
+};
+
+// Which sources vote for an attribute.
+struct SourceMask {
+  bool linemod = true, linemod_hs = true, segmentation = true;
+  bool Has(DetectionSource s) const;
+};
+
+struct WorldModelConfig {
+  // Source weights w_j of Formula 2. The paper gives no values; it found
+  // LINE-MOD verified by the HS histogram more reliable than LINE-MOD alone
+  // [5], so linemod_hs weighs most. Segmentation always reports similarity
+  // 1 and fires on any cluster (including clutter), so it weighs least: a
+  // segment seen alone needs 3 frames to be believed (0.2·3 ≥ 0.5), a model
+  // matched by both LINE-MOD sources at ~0.9 is believed in one frame
+  // (0.3·0.9 + 0.5·0.9 + 0.2 = 0.92), and a single spurious LINE-MOD match
+  // (0.3·0.85 ≈ 0.26) stays below the belief threshold and decays.
+  double weight_linemod = 0.3;
+  double weight_linemod_hs = 0.5;
+  double weight_segmentation = 0.2;
+  double miss_penalty = 0.1;      // Formula 2, first case
+  double belief_threshold = 0.5;  // confidence at which object/1 is reported
+  bool clamp_confidence = false;  // see the file comment
+
+  // Association.
+  double assoc_min_overlap = 0.2;     // 3D: vol(∩) / vol(smaller box)
+  double assoc_min_overlap_2d = 0.5;  // masks/image boxes: area(∩)/area(smaller)
+  double assoc_min_extent = 0.01;     // m: box extents below this count as this (flat objects)
+  // Tracked objects whose boxes overlap by this much (3D, of the smaller) are
+  // merged into the older one after each step (0 disables).
+  double merge_overlap = 0.5;
+
+  // Which sources vote for which attribute. Defaults follow the paper
+  // (Tables 5 and 6: types from LINE-MOD, colors from LINE-MOD & HS); shape
+  // and material come from any source (segmentation carries the unknown-
+  // object reasoning of §3.2), color also from segmentation for that reason.
+  SourceMask type_sources{true, true, false};
+  SourceMask color_sources{false, true, true};
+  SourceMask shape_sources{true, true, true};
+  SourceMask material_sources{true, true, true};
+
+  // Geometry smoothing and fact quantisation. Relations are computed on the
+  // reported boxes, so the quantum and hysteresis bound their error: 2 mm
+  // each (5 / 4 mm before) keep an edge within ~3 mm of the smoothed box,
+  // below the margins that decide on, near and stability for 3-5 cm objects.
+  double smoothing_alpha_min = 0.1;
+  double position_quantum = 0.002;     // m (support frame, then world)
+  double position_hysteresis = 0.002;  // m
+  double size_quantum = 0.002;
+  double size_hysteresis = 0.002;
+  double world_position_quantum = 0.001;  // position/4 after the rigid transform
+  double confidence_quantum = 0.05;
+
+  // Box recovery from depth for detections without a 3D box: robust extent
+  // between these quantiles of the back-projected points.
+  double depth_box_quantile = 0.005;
+  // Detections whose frame's support frame is turned by more than this about
+  // z against the model's are re-boxed from their mask and the depth.
+  double rebox_min_angle_rad = 0.035;  // 2°
+  int depth_box_stride = 2;            // pixel stride when back-projecting
+
+  // Hidden bases (steps with a support plane): what the camera sees of an
+  // object often stops above its base (a ball seen from above curves under
+  // out of view; an object standing on another hides its own foot behind
+  // the lower one's top edge). Objects rest on something, so a region whose
+  // lowest measured point lies above the highest surface under its
+  // footprint — the top of another region of the step whose footprint
+  // overlaps it by more than relations.tol_xy (and which lies below it), or
+  // else the support plane — is extended down to that surface, provided
+  // the gap is below resting_gap_fraction of the region's height above it
+  // (larger gaps are not a hidden base: something else is going on, and
+  // the box is left as measured).
+  bool complete_resting_base = true;
+  double resting_gap_fraction = 0.5;
+
+  FieldOfViewConfig fov;
+  RelationsConfig relations;
+
+  // Checks every field (finite, in range). WorldModel::Create calls it once.
+  Status Validate() const;
+  double weight(DetectionSource s) const;
+};
+
+// One step's input.
+struct WorldModelInput {
+  int64_t step = 0;              // must increase (not necessarily by 1)
+  const Frame* frame = nullptr;  // pose, intrinsics, depth (depth may be empty)
+  // The support plane found in this frame (camera frame). Detection boxes
+  // (Detection::box) are in its support frame. Absent: the boxes are taken
+  // to be in the model's support frame already.
+  std::optional<SupportPlane> support;
+  std::vector<Detection> detections;
+};
+
+struct TrackedObject {
+  int64_t uid = 0;  // internal serial number, never reused
+  std::string id;   // KB atom; empty until first believed
+  bool believed = false;
+  double confidence = 0;  // Formula 2 value
+  double last_delta = 0;  // Δ of the last step
+  bool in_view = false;   // f of the last step (1 if seen)
+  bool seen = false;      // detected in the last step
+  ViewCheck::Reason view_reason = ViewCheck::Reason::kInView;
+  Box3 box;           // smoothed, model support frame
+  Box3 reported_box;  // quantised with hysteresis (what facts and relations use)
+  bool geometry_reported = false;
+  int observations = 0;
+  int64_t first_step = 0, last_seen_step = 0;
+  VoteList types, shapes, colors, materials;
+
+  const std::string& type() const { return types.Best(); }
+  bool known() const;  // believed type non-empty and not "unknown"
+};
+
+struct WorldModelStats {
+  int detections = 0, regions = 0, associated = 0, created = 0, deleted = 0, merged = 0;
+  int in_view_unseen = 0, dropped_detections = 0;  // dropped: no 3D region recoverable
+};
+
+class WorldModel {
+ public:
+  using Config = WorldModelConfig;
+
+  // kInvalidArgument when the config does not validate.
+  static Result<WorldModel> Create(const Config& config = {});
+
+  // Processes one step. Bad input (no frame, bad intrinsics, depth or mask
+  // of the wrong size/type, non-finite boxes, similarity outside [0,1],
+  // non-increasing step) returns kInvalidArgument and changes nothing.
+  Status Update(const WorldModelInput& input);
+
+  // All tracked objects (believed or not), in creation order.
+  const std::vector<TrackedObject>& objects() const { return objects_; }
+  std::vector<const TrackedObject*> Believed() const;
+  const TrackedObject* Find(const std::string& id) const;
+
+  // Relations among the believed objects' reported boxes, indexed like
+  // Believed().
+  Relations ComputeBelievedRelations() const;
+
+  // The facts of DESIGN.md's KB schema for the current beliefs: object/1,
+  // type/2 (known objects), shape/2, color/2, material/2 (`none` when
+  // unknown), size/4 (support-frame extents), position/4 (world frame),
+  // confidence/2, known/1 or unknown/1, and the relations. (belief_facts.cpp)
+  FactSet BeliefFacts() const;
+
+  const Config& config() const { return config_; }
+  int64_t step() const { return step_; }
+  bool has_support_frame() const { return has_support_frame_; }
+  // Model support frame → world frame.
+  const Eigen::Isometry3d& world_T_support() const { return world_T_support_; }
+  const WorldModelStats& last_stats() const { return stats_; }
+
+ private:
+  explicit WorldModel(const Config& config) : config_(config) {}
+  void ReportGeometry(TrackedObject* o) const;
+  void AssignId(TrackedObject* o);
+  void MergeDuplicates();
+
+  Config config_;
+  int64_t step_ = -1;
+  bool has_support_frame_ = false;
+  Eigen::Isometry3d world_T_support_ = Eigen::Isometry3d::Identity();
+  std::vector<TrackedObject> objects_;
+  int64_t next_uid_ = 1;
+  std::map<std::string, int> id_counters_;
+  WorldModelStats stats_;
+};
+
+// Lower-case atom-safe slug of a type name ("Big Ball" → "big_ball"); ""
+// when nothing usable is left.
+std::string IdStem(const std::string& type);
+
+}  // namespace scenekb::perception

@@ -1,0 +1,162 @@
+#include "scenekb/perception/world/relations.h"
+
+#include <algorithm>
+#include <cmath>
+#include <numeric>
+
+namespace scenekb::perception {
+
+const char* SupportPredicate(Scenario s) {
+  return s == Scenario::kGround ? "on_ground" : "on_table";
+}
+
+Status RelationsConfig::Validate() const {
+  auto finite_nonneg = [](double v) { return std::isfinite(v) && v >= 0; };
+  if (!finite_nonneg(tol_xy))
+    return Status::InvalidArgument("relations: tol_xy must be finite and >= 0");
+  if (!finite_nonneg(tol_z))
+    return Status::InvalidArgument("relations: tol_z must be finite and >= 0");
+  if (!finite_nonneg(near_margin)) {
+    return Status::InvalidArgument("relations: near_margin must be finite and >= 0");
+  }
+  if (!(stable_threshold >= 0 && stable_threshold <= 1)) {
+    return Status::InvalidArgument("relations: stable_threshold must be in [0, 1]");
+  }
+  if (!(std::isfinite(stability_quantum) && stability_quantum > 0 && stability_quantum <= 1)) {
+    return Status::InvalidArgument("relations: stability_quantum must be in (0, 1]");
+  }
+  return Status::Ok();
+}
+
+double Quantize(double v, double quantum) {
+  if (!(quantum > 0) || !std::isfinite(v)) return v;
+  const double n = std::round(v / quantum);
+  const double inv = 1.0 / quantum;
+  const double inv_round = std::round(inv);
+  // Dividing by an integer (100 for 0.01) gives the double nearest to the
+  // decimal value; multiplying by 0.01 would not (0.57 -> 0.5700000000000001).
+  if (inv_round >= 1 && std::abs(inv - inv_round) < 1e-9 * inv_round) return n / inv_round;
+  return n * quantum;
+}
+
+Eigen::Vector2d FootprintOverlap(const Box3& a, const Box3& b) {
+  const Eigen::Vector3d amin = a.min(), amax = a.max(), bmin = b.min(), bmax = b.max();
+  return {std::min(amax.x(), bmax.x()) - std::max(amin.x(), bmin.x()),
+          std::min(amax.y(), bmax.y()) - std::max(amin.y(), bmin.y())};
+}
+
+bool On(const Box3& a, const Box3& b, const RelationsConfig& config) {
+  const Eigen::Vector2d overlap = FootprintOverlap(a, b);
+  if (!(overlap.x() > config.tol_xy && overlap.y() > config.tol_xy)) return false;  // DC or EC
+  return std::abs(a.bottom() - b.top()) <= config.tol_z && a.center.z() > b.center.z();
+}
+
+bool NearBoxes(const Box3& a, const Box3& b, const RelationsConfig& config) {
+  for (int k = 0; k < 3; ++k) {
+    if (!(std::abs(a.center[k] - b.center[k]) < (a.size[k] + b.size[k]) / 2 + config.near_margin)) {
+      return false;
+    }
+  }
+  return true;
+}
+
+double SupportedArea(const Box3& a, const std::vector<const Box3*>& supports) {
+  const double ax0 = a.min().x(), ax1 = a.max().x(), ay0 = a.min().y(), ay1 = a.max().y();
+  struct Rect {
+    double x0, x1, y0, y1;
+  };
+  std::vector<Rect> rects;
+  std::vector<double> xs = {ax0, ax1}, ys = {ay0, ay1};
+  for (const Box3* b : supports) {
+    Rect r{std::max(ax0, b->min().x()), std::min(ax1, b->max().x()), std::max(ay0, b->min().y()),
+           std::min(ay1, b->max().y())};
+    if (r.x1 <= r.x0 || r.y1 <= r.y0) continue;
+    rects.push_back(r);
+    xs.push_back(r.x0), xs.push_back(r.x1), ys.push_back(r.y0), ys.push_back(r.y1);
+  }
+  if (rects.empty()) return 0.0;
+  std::sort(xs.begin(), xs.end());
+  std::sort(ys.begin(), ys.end());
+  xs.erase(std::unique(xs.begin(), xs.end()), xs.end());
+  ys.erase(std::unique(ys.begin(), ys.end()), ys.end());
+  double area = 0.0;
+  for (size_t i = 0; i + 1 < xs.size(); ++i) {
+    const double mx = (xs[i] + xs[i + 1]) / 2;
+    for (size_t j = 0; j + 1 < ys.size(); ++j) {
+      const double my = (ys[j] + ys[j + 1]) / 2;
+      for (const Rect& r : rects) {
+        if (mx > r.x0 && mx < r.x1 && my > r.y0 && my < r.y1) {
+          area += (xs[i + 1] - xs[i]) * (ys[j + 1] - ys[j]);
+          break;
+        }
+      }
+    }
+  }
+  return area;
+}
+
+Relations ComputeRelations(const std::vector<Box3>& boxes, const RelationsConfig& config) {
+  Relations rel;
+  const int n = static_cast<int>(boxes.size());
+  std::vector<int> order(n);
+  std::iota(order.begin(), order.end(), 0);
+  std::vector<double> minx(n), maxx(n);
+  for (int i = 0; i < n; ++i) minx[i] = boxes[i].min().x(), maxx[i] = boxes[i].max().x();
+  std::sort(order.begin(), order.end(), [&](int a, int b) { return minx[a] < minx[b]; });
+
+  std::vector<std::pair<int, int>> near_candidates;
+  // Sweep over x: a pair can only be on or near if its x gap is below
+  // near_margin (on needs a positive overlap), and with the boxes sorted by
+  // min x the inner loop stops at the first box that starts beyond that.
+  for (int oi = 0; oi < n; ++oi) {
+    const int i = order[oi];
+    for (int oj = oi + 1; oj < n; ++oj) {
+      const int j = order[oj];
+      if (minx[j] >= maxx[i] + config.near_margin) break;
+      const bool ij = On(boxes[i], boxes[j], config);
+      const bool ji = !ij && On(boxes[j], boxes[i], config);
+      if (ij) rel.on.emplace_back(i, j);
+      if (ji) rel.on.emplace_back(j, i);
+      if (!ij && !ji && NearBoxes(boxes[i], boxes[j], config)) {
+        rel.near.emplace_back(i, j);
+        rel.near.emplace_back(j, i);
+      }
+    }
+  }
+  std::sort(rel.on.begin(), rel.on.end());
+  std::sort(rel.near.begin(), rel.near.end());
+
+  std::vector<char> on_something(n, 0), has_top(n, 0);
+  for (const auto& [top, bottom] : rel.on) on_something[top] = 1, has_top[bottom] = 1;
+  for (int i = 0; i < n; ++i) {
+    if (!on_something[i]) rel.on_support.push_back(i);
+    if (!has_top[i]) rel.clear.push_back(i);
+  }
+  // rel.on is sorted by top, so each top's supports are contiguous.
+  for (size_t k = 0; k < rel.on.size();) {
+    const int top = rel.on[k].first;
+    std::vector<const Box3*> supports;
+    for (; k < rel.on.size() && rel.on[k].first == top; ++k)
+      supports.push_back(&boxes[rel.on[k].second]);
+    const Box3& a = boxes[top];
+    const double area = a.size.x() * a.size.y();
+    double s = area > 0 ? SupportedArea(a, supports) / area : 0.0;
+    s = Quantize(std::clamp(s, 0.0, 1.0), config.stability_quantum);
+    rel.stability.emplace_back(top, s);
+    if (s + 1e-9 >= config.stable_threshold) rel.stable.push_back(top);
+  }
+  return rel;
+}
+
+void AddRelationFacts(const Relations& relations, const std::vector<std::string>& ids,
+                      const RelationsConfig& config, FactSet* out) {
+  const char* support = SupportPredicate(config.scenario);
+  for (const auto& [a, b] : relations.on) out->Add(MakeFact("on", A(ids[a]), A(ids[b])));
+  for (int o : relations.on_support) out->Add(MakeFact(support, A(ids[o])));
+  for (int o : relations.clear) out->Add(MakeFact("clear", A(ids[o])));
+  for (const auto& [a, b] : relations.near) out->Add(MakeFact("near", A(ids[a]), A(ids[b])));
+  for (const auto& [o, s] : relations.stability) out->Add(MakeFact("stability", A(ids[o]), F(s)));
+  for (int o : relations.stable) out->Add(MakeFact("stable", A(ids[o])));
+}
+
+}  // namespace scenekb::perception

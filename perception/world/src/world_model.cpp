@@ -1,0 +1,929 @@
+#include "scenekb/perception/world/world_model.h"
+
+#include <fmt/format.h>
+
+#include <algorithm>
+#include <array>
+#include <cctype>
+#include <cmath>
+#include <limits>
+#include <numeric>
+#include <opencv2/core.hpp>
+#include <opencv2/imgproc.hpp>
+
+namespace scenekb::perception {
+
+namespace {
+
+constexpr double kEps = 1e-9;  // Formula 2 arithmetic: 0.3 - 3·0.1 is 5.6e-17, i.e. 0
+
+bool Finite(const Eigen::Vector3d& v) { return v.allFinite(); }
+
+bool FiniteIsometry(const Eigen::Isometry3d& t) { return t.matrix().allFinite(); }
+
+int SourceIndex(DetectionSource s) {
+  switch (s) {
+    case DetectionSource::kLinemod:
+      return 0;
+    case DetectionSource::kLinemodHs:
+      return 1;
+    case DetectionSource::kSegmentation:
+      return 2;
+  }
+  return 2;
+}
+
+Box3 TransformBox(const Box3& b, const Eigen::Isometry3d& t) {
+  Box3 out;
+  out.center = t * b.center;
+  const Eigen::Matrix3d r = t.rotation();
+  if ((r - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff() < 1e-9) {
+    out.size = b.size;
+  } else {
+    out.size = r.cwiseAbs() * b.size;  // axis-aligned hull of the rotated box
+  }
+  return out;
+}
+
+// vol(a ∩ b) / vol(smaller), extents clamped to at least min_extent.
+double Overlap3d(const Box3& a, const Box3& b, double min_extent) {
+  double inter = 1, va = 1, vb = 1;
+  for (int k = 0; k < 3; ++k) {
+    const double sa = std::max(a.size[k], min_extent), sb = std::max(b.size[k], min_extent);
+    const double lo = std::max(a.center[k] - sa / 2, b.center[k] - sb / 2);
+    const double hi = std::min(a.center[k] + sa / 2, b.center[k] + sb / 2);
+    if (hi <= lo) return 0.0;
+    inter *= hi - lo;
+    va *= sa;
+    vb *= sb;
+  }
+  return inter / std::min(va, vb);
+}
+
+double RectOverlap(const cv::Rect2d& a, const cv::Rect2d& b) {
+  const double area = std::min(a.area(), b.area());
+  if (area <= 0) return 0.0;
+  return (a & b).area() / area;
+}
+
+// A validated detection, in the model's support frame.
+struct Prepared {
+  const Detection* det = nullptr;
+  bool has3d = false;
+  Box3 box;         // model support frame
+  cv::Rect2d rect;  // image region (mask bbox or bbox)
+  int group = -1;
+};
+
+double MaskOverlap(const Prepared& a, const Prepared& b) {
+  const cv::Mat& ma = a.det->mask;
+  const cv::Mat& mb = b.det->mask;
+  if (ma.empty() || mb.empty()) return RectOverlap(a.rect, b.rect);
+  const cv::Rect inter = cv::Rect(a.rect) & cv::Rect(b.rect);
+  if (inter.empty()) return 0.0;
+  int both = 0;
+  for (int v = inter.y; v < inter.y + inter.height; ++v) {
+    const uint8_t* pa = ma.ptr<uint8_t>(v);
+    const uint8_t* pb = mb.ptr<uint8_t>(v);
+    for (int u = inter.x; u < inter.x + inter.width; ++u) both += (pa[u] && pb[u]);
+  }
+  const int na = cv::countNonZero(ma), nb = cv::countNonZero(mb);
+  const int smaller = std::min(na, nb);
+  return smaller > 0 ? static_cast<double>(both) / smaller : 0.0;
+}
+
+struct UnionFind {
+  std::vector<int> parent;
+  explicit UnionFind(int n) : parent(n) { std::iota(parent.begin(), parent.end(), 0); }
+  int Find(int x) {
+    while (parent[x] != x) x = parent[x] = parent[parent[x]];
+    return x;
+  }
+  void Join(int a, int b) {
+    a = Find(a), b = Find(b);
+    if (a != b) parent[std::max(a, b)] = std::min(a, b);
+  }
+};
+
+// Hysteresis quantisation of one coordinate.
+double Hysteresis(double value, double reported, bool first, double quantum, double hysteresis) {
+  if (first || std::abs(value - reported) >= hysteresis) return Quantize(value, quantum);
+  return reported;
+}
+
+// Robust box of the depth points under a detection's mask (or image box),
+// in the model frame. False when too few points.
+// With `second_T_camera` and `second`, the same points are also measured in
+// a second frame (one pass over the mask serves both boxes).
+bool BoxFromDepth(const Detection& d, const cv::Rect& rect, const Frame& frame,
+                  const Eigen::Isometry3d& model_T_camera, const WorldModelConfig& config,
+                  Box3* out, const Eigen::Isometry3d* second_T_camera = nullptr,
+                  Box3* second = nullptr) {
+  if (frame.depth.empty() || rect.empty()) return false;
+  const int stride = std::max(1, config.depth_box_stride);
+  std::vector<Eigen::Vector3d> cam;
+  std::vector<double> zs;
+  // Per row, the masked pixels and their depth (NaN where the sensor gave
+  // none): an object's silhouette rim is seen at a grazing angle and often
+  // has no depth (the renderer and real sensors drop it), which would shrink
+  // the measured width by the rim. With a mask, a masked pixel without depth
+  // takes the depth of the nearest masked pixel with depth in its row (the
+  // mask says the object is there; the rim lies at about the depth next to
+  // it), if that pixel is the next one in the same run of mask pixels. Without a mask the image box also holds background: no filling.
+  std::vector<std::pair<int, double>> row;
+  std::vector<size_t> next_valid;
+  for (int v = rect.y; v < rect.y + rect.height; v += stride) {
+    row.clear();
+    for (int u = rect.x; u < rect.x + rect.width; u += stride) {
+      if (!d.mask.empty() && !d.mask.at<uint8_t>(v, u)) continue;
+      row.emplace_back(u, DepthAt(frame.depth, u, v));
+    }
+    // Nearest pixel with depth on each side (two linear passes).
+    const bool fill = !d.mask.empty();
+    const size_t m = row.size(), none = m;
+    next_valid.assign(m, none);
+    for (size_t i = m, last = none; i-- > 0;) {
+      if (std::isfinite(row[i].second)) last = i;
+      next_valid[i] = last;
+    }
+    for (size_t i = 0, prev = none; i < m; ++i) {
+      double z = row[i].second;
+      if (std::isfinite(z)) {
+        prev = i;
+      } else if (fill) {
+        // Only from the same run of mask pixels, a few pixels away: across
+        // a gap (something nearer occludes the object there) or farther on,
+        // the depth is another surface's.
+        auto usable = [&](size_t j) {
+          constexpr int kMaxFillSteps = 1;
+          if (j == none) return false;
+          const size_t a = std::min(i, j), b = std::max(i, j);
+          return b - a <= kMaxFillSteps &&
+                 row[b].first - row[a].first == static_cast<int>(b - a) * stride;
+        };
+        const size_t r = next_valid[i];
+        size_t best = none;
+        if (usable(prev)) best = prev;
+        if (usable(r) && (best == none || r - i < i - prev)) best = r;
+        if (best != none) z = row[best].second;
+      }
+      if (!std::isfinite(z)) continue;
+      cam.push_back(frame.intrinsics.Unproject(row[i].first, v, z));
+      zs.push_back(z);
+    }
+  }
+  if (cam.size() < 10) return false;
+  // Without a mask the image box also shows what lies behind the object:
+  // keep the points near the median depth.
+  if (d.mask.empty()) {
+    std::vector<double> sorted = zs;
+    std::nth_element(sorted.begin(), sorted.begin() + sorted.size() / 2, sorted.end());
+    const double median = sorted[sorted.size() / 2];
+    size_t w = 0;
+    for (size_t i = 0; i < cam.size(); ++i) {
+      if (std::abs(zs[i] - median) <= 0.15) cam[w++] = cam[i];
+    }
+    cam.resize(w);
+  }
+  if (cam.size() < 10) return false;
+  const double q = config.depth_box_quantile;
+  std::array<std::vector<double>, 3> axes;
+  auto measure = [&](const Eigen::Isometry3d& t, Box3* box) {
+    for (auto& a : axes) a.clear();
+    for (const Eigen::Vector3d& c : cam) {
+      const Eigen::Vector3d p = t * c;
+      for (int k = 0; k < 3; ++k) axes[k].push_back(p[k]);
+    }
+    for (int k = 0; k < 3; ++k) {
+      auto& a = axes[k];
+      // The two order statistics (what a full sort would put there).
+      const size_t i_lo = static_cast<size_t>(q * (a.size() - 1));
+      const size_t i_hi = static_cast<size_t>((1 - q) * (a.size() - 1));
+      std::nth_element(a.begin(), a.begin() + static_cast<long>(i_lo), a.end());
+      const double lo = a[i_lo];
+      std::nth_element(a.begin(), a.begin() + static_cast<long>(i_hi), a.end());
+      const double hi = a[i_hi];
+      box->center[k] = (lo + hi) / 2;
+      box->size[k] = hi - lo;
+    }
+  };
+  measure(model_T_camera, out);
+  if (second_T_camera && second) measure(*second_T_camera, second);
+  return true;
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------- VoteList
+
+void VoteList::Add(const std::string& value, double weight) {
+  for (Entry& e : entries_) {
+    if (e.value == value) {
+      e.weight += weight;
+      ++e.count;
+      return;
+    }
+  }
+  entries_.push_back(Entry{value, weight, 1});
+}
+
+void VoteList::Merge(const VoteList& other) {
+  for (const Entry& o : other.entries_) {
+    auto it = std::find_if(entries_.begin(), entries_.end(),
+                           [&](const Entry& e) { return e.value == o.value; });
+    if (it == entries_.end()) {
+      entries_.push_back(o);
+    } else {
+      it->weight += o.weight;
+      it->count += o.count;
+    }
+  }
+}
+
+const std::string& VoteList::Best() const {
+  static const std::string kEmpty;
+  const Entry* best = nullptr;
+  for (const Entry& e : entries_) {
+    if (!best || e.weight > best->weight + kEps ||
+        (std::abs(e.weight - best->weight) <= kEps && e.count > best->count)) {
+      best = &e;
+    }
+  }
+  return best ? best->value : kEmpty;
+}
+
+bool SourceMask::Has(DetectionSource s) const {
+  switch (s) {
+    case DetectionSource::kLinemod:
+      return linemod;
+    case DetectionSource::kLinemodHs:
+      return linemod_hs;
+    case DetectionSource::kSegmentation:
+      return segmentation;
+  }
+  return false;
+}
+
+bool TrackedObject::known() const {
+  const std::string& t = types.Best();
+  return !t.empty() && t != "unknown";
+}
+
+std::string IdStem(const std::string& type) {
+  std::string s;
+  for (unsigned char c : type) {
+    if (std::isalnum(c)) {
+      s += static_cast<char>(std::tolower(c));
+    } else if (!s.empty() && s.back() != '_') {
+      s += '_';
+    }
+  }
+  while (!s.empty() && s.back() == '_') s.pop_back();
+  if (!s.empty() && !std::isalpha(static_cast<unsigned char>(s[0]))) s = "o_" + s;
+  return s;
+}
+
+// ---------------------------------------------------------------- Config
+
+double WorldModelConfig::weight(DetectionSource s) const {
+  switch (s) {
+    case DetectionSource::kLinemod:
+      return weight_linemod;
+    case DetectionSource::kLinemodHs:
+      return weight_linemod_hs;
+    case DetectionSource::kSegmentation:
+      return weight_segmentation;
+  }
+  return 0;
+}
+
+Status WorldModelConfig::Validate() const {
+  auto bad = [](const char* what) {
+    return Status::InvalidArgument(std::string("world model config: ") + what);
+  };
+  auto nonneg = [](double v) { return std::isfinite(v) && v >= 0; };
+  auto pos = [](double v) { return std::isfinite(v) && v > 0; };
+  if (!nonneg(weight_linemod) || !nonneg(weight_linemod_hs) || !nonneg(weight_segmentation)) {
+    return bad("source weights must be finite and >= 0");
+  }
+  if (!pos(miss_penalty)) return bad("miss_penalty must be finite and > 0");
+  if (!(belief_threshold > 0 && std::isfinite(belief_threshold))) {
+    return bad("belief_threshold must be finite and > 0");
+  }
+  if (!(assoc_min_overlap > 0 && assoc_min_overlap <= 1))
+    return bad("assoc_min_overlap must be in (0, 1]");
+  if (!(assoc_min_overlap_2d > 0 && assoc_min_overlap_2d <= 1)) {
+    return bad("assoc_min_overlap_2d must be in (0, 1]");
+  }
+  if (!pos(assoc_min_extent)) return bad("assoc_min_extent must be finite and > 0");
+  if (!(merge_overlap >= 0 && merge_overlap <= 1)) return bad("merge_overlap must be in [0, 1]");
+  if (!(smoothing_alpha_min > 0 && smoothing_alpha_min <= 1)) {
+    return bad("smoothing_alpha_min must be in (0, 1]");
+  }
+  if (!pos(position_quantum) || !pos(size_quantum) || !pos(world_position_quantum) ||
+      !pos(confidence_quantum)) {
+    return bad("quanta must be finite and > 0");
+  }
+  if (!nonneg(position_hysteresis) || !nonneg(size_hysteresis)) {
+    return bad("hysteresis must be finite and >= 0");
+  }
+  if (!(depth_box_quantile >= 0 && depth_box_quantile < 0.5)) {
+    return bad("depth_box_quantile must be in [0, 0.5)");
+  }
+  if (depth_box_stride < 1) return bad("depth_box_stride must be >= 1");
+  if (!nonneg(rebox_min_angle_rad)) return bad("rebox_min_angle_rad must be finite and >= 0");
+  if (!(resting_gap_fraction >= 0 && resting_gap_fraction <= 1)) {
+    return bad("resting_gap_fraction must be in [0, 1]");
+  }
+  if (Status s = fov.Validate(); !s.ok()) return s;
+  if (Status s = relations.Validate(); !s.ok()) return s;
+  return Status::Ok();
+}
+
+// ---------------------------------------------------------------- WorldModel
+
+Result<WorldModel> WorldModel::Create(const Config& config) {
+  if (Status s = config.Validate(); !s.ok()) return s;
+  return WorldModel(config);
+}
+
+std::vector<const TrackedObject*> WorldModel::Believed() const {
+  std::vector<const TrackedObject*> out;
+  for (const TrackedObject& o : objects_) {
+    if (o.believed) out.push_back(&o);
+  }
+  return out;
+}
+
+const TrackedObject* WorldModel::Find(const std::string& id) const {
+  for (const TrackedObject& o : objects_) {
+    if (!id.empty() && o.id == id) return &o;
+  }
+  return nullptr;
+}
+
+Relations WorldModel::ComputeBelievedRelations() const {
+  std::vector<Box3> boxes;
+  for (const TrackedObject* o : Believed()) boxes.push_back(o->reported_box);
+  return ComputeRelations(boxes, config_.relations);
+}
+
+void WorldModel::AssignId(TrackedObject* o) {
+  std::string stem = o->known() ? IdStem(o->type()) : "";
+  if (stem.empty()) stem = "unknown";
+  o->id = fmt::format("{}_{}", stem, ++id_counters_[stem]);
+}
+
+void WorldModel::ReportGeometry(TrackedObject* o) const {
+  const bool first = !o->geometry_reported;
+  o->geometry_reported = true;
+  for (int k = 0; k < 3; ++k) {
+    o->reported_box.center[k] = Hysteresis(o->box.center[k], o->reported_box.center[k], first,
+                                           config_.position_quantum, config_.position_hysteresis);
+    o->reported_box.size[k] = Hysteresis(o->box.size[k], o->reported_box.size[k], first,
+                                         config_.size_quantum, config_.size_hysteresis);
+  }
+}
+
+void WorldModel::MergeDuplicates() {
+  if (config_.merge_overlap <= 0 || objects_.size() < 2) return;
+  const double me = config_.assoc_min_extent;
+  const size_t n = objects_.size();
+  std::vector<size_t> order(n);
+  std::iota(order.begin(), order.end(), 0);
+  auto lo = [&](size_t i) {
+    return objects_[i].box.center.x() - std::max(objects_[i].box.size.x(), me) / 2;
+  };
+  auto hi = [&](size_t i) {
+    return objects_[i].box.center.x() + std::max(objects_[i].box.size.x(), me) / 2;
+  };
+  std::sort(order.begin(), order.end(), [&](size_t a, size_t b) { return lo(a) < lo(b); });
+  std::vector<std::pair<size_t, size_t>> pairs;  // (older, younger) by index = creation order
+  for (size_t a = 0; a < n; ++a) {
+    for (size_t b = a + 1; b < n && lo(order[b]) < hi(order[a]); ++b) {
+      if (Overlap3d(objects_[order[a]].box, objects_[order[b]].box, me) >= config_.merge_overlap) {
+        pairs.emplace_back(std::min(order[a], order[b]), std::max(order[a], order[b]));
+      }
+    }
+  }
+  if (pairs.empty()) return;
+  std::sort(pairs.begin(), pairs.end());
+  std::vector<char> removed(n, 0);
+  for (auto [i, j] : pairs) {
+    if (removed[i] || removed[j]) continue;
+    TrackedObject& a = objects_[i];
+    TrackedObject& b = objects_[j];
+    // Keep the older object unless only the younger already has an id.
+    if (a.id.empty() && !b.id.empty()) std::swap(a, b);
+    const double wa = a.observations, wb = b.observations;
+    if (wa + wb > 0) {
+      a.box.center = (a.box.center * wa + b.box.center * wb) / (wa + wb);
+      a.box.size = (a.box.size * wa + b.box.size * wb) / (wa + wb);
+    }
+    a.confidence = std::max(a.confidence, b.confidence);
+    a.believed = a.believed || b.believed;
+    a.seen = a.seen || b.seen;
+    a.in_view = a.in_view || b.in_view;
+    a.observations += b.observations;
+    a.first_step = std::min(a.first_step, b.first_step);
+    a.last_seen_step = std::max(a.last_seen_step, b.last_seen_step);
+    a.types.Merge(b.types);
+    a.shapes.Merge(b.shapes);
+    a.colors.Merge(b.colors);
+    a.materials.Merge(b.materials);
+    removed[j] = 1;
+    ++stats_.merged;
+  }
+  size_t w = 0;
+  for (size_t i = 0; i < n; ++i) {
+    if (!removed[i]) {
+      if (w != i) objects_[w] = std::move(objects_[i]);
+      ++w;
+    }
+  }
+  objects_.resize(w);
+}
+
+Status WorldModel::Update(const WorldModelInput& in) {
+  // ---- validate everything before changing anything
+  if (!in.frame) return Status::InvalidArgument("world model: step has no frame");
+  const Frame& frame = *in.frame;
+  const Intrinsics& K = frame.intrinsics;
+  if (!(K.fx > 0 && K.fy > 0 && std::isfinite(K.fx) && std::isfinite(K.fy) && std::isfinite(K.cx) &&
+        std::isfinite(K.cy) && K.width > 0 && K.height > 0)) {
+    return Status::InvalidArgument("world model: invalid intrinsics in frame '" + frame.name + "'");
+  }
+  if (!frame.depth.empty() &&
+      (frame.depth.cols != K.width || frame.depth.rows != K.height ||
+       (frame.depth.type() != CV_32FC1 && frame.depth.type() != CV_16UC1))) {
+    return Status::InvalidArgument("world model: depth of frame '" + frame.name +
+                                   "' must be CV_32FC1 or CV_16UC1 of the intrinsics' size");
+  }
+  if (!FiniteIsometry(frame.world_T_camera)) {
+    return Status::InvalidArgument("world model: non-finite camera pose");
+  }
+  if (in.step <= step_) {
+    return Status::InvalidArgument(
+        fmt::format("world model: step {} after step {}", in.step, step_));
+  }
+  if (in.support && (!FiniteIsometry(in.support->support_T_camera))) {
+    return Status::InvalidArgument("world model: non-finite support plane transform");
+  }
+  for (size_t i = 0; i < in.detections.size(); ++i) {
+    const Detection& d = in.detections[i];
+    if (!(d.similarity >= 0 && d.similarity <= 1)) {
+      return Status::InvalidArgument(fmt::format(
+          "world model: detection {} has similarity {} outside [0,1]", i, d.similarity));
+    }
+    if (d.has_box && (!Finite(d.box.center) || !Finite(d.box.size) || d.box.size.minCoeff() < 0)) {
+      return Status::InvalidArgument(
+          fmt::format("world model: detection {} has an invalid box", i));
+    }
+    if (!d.mask.empty() &&
+        (d.mask.type() != CV_8UC1 || d.mask.cols != K.width || d.mask.rows != K.height)) {
+      return Status::InvalidArgument(fmt::format(
+          "world model: detection {} mask must be CV_8UC1 {}x{}", i, K.width, K.height));
+    }
+  }
+
+  stats_ = WorldModelStats{};
+  stats_.detections = static_cast<int>(in.detections.size());
+  step_ = in.step;
+
+  // ---- frames
+  if (!has_support_frame_) {
+    if (in.support)
+      world_T_support_ = frame.world_T_camera * in.support->support_T_camera.inverse();
+    else
+      world_T_support_ = Eigen::Isometry3d::Identity();
+    has_support_frame_ = in.support.has_value() || !in.detections.empty();
+  }
+  const Eigen::Isometry3d support_T_world = world_T_support_.inverse();
+  const Eigen::Isometry3d model_T_camera = support_T_world * frame.world_T_camera;
+  const Eigen::Isometry3d camera_T_model = model_T_camera.inverse();
+  const Eigen::Isometry3d model_T_frame_support =
+      in.support ? model_T_camera * in.support->support_T_camera.inverse()
+                 : Eigen::Isometry3d::Identity();
+
+  // ---- prepare detections
+  const cv::Rect image(0, 0, K.width, K.height);
+  std::vector<Prepared> dets(in.detections.size());
+  // Segments present this step, (segment id, detection index): a recognizer
+  // detection matched to one of them joins it by id (below), so its own box
+  // is never used and is not re-measured.
+  std::vector<std::pair<int, int>> segment_dets;
+  for (size_t i = 0; i < in.detections.size(); ++i) {
+    const Detection& d = in.detections[i];
+    if (d.source == DetectionSource::kSegmentation && d.segment_id >= 0)
+      segment_dets.emplace_back(d.segment_id, static_cast<int>(i));
+  }
+  std::sort(segment_dets.begin(), segment_dets.end());
+  // The segmentation detection of the segment a recognizer detection was
+  // matched to, or -1.
+  auto segment_det_of = [&](const Detection& d) {
+    if (d.source == DetectionSource::kSegmentation || d.segment_id < 0) return -1;
+    auto it = std::lower_bound(segment_dets.begin(), segment_dets.end(), std::pair<int, int>(d.segment_id, -1));
+    return it != segment_dets.end() && it->first == d.segment_id ? it->second : -1;
+  };
+  for (size_t i = 0; i < dets.size(); ++i) {
+    Prepared& p = dets[i];
+    p.det = &in.detections[i];
+    cv::Rect rect;
+    if (p.det->mask.empty()) {
+      rect = p.det->bbox;
+    } else if (const cv::Rect inside = p.det->bbox & image; inside.area() > 0) {
+      // The mask lies inside the image box (segments, placed templates):
+      // scan only that part of the frame-size mask.
+      rect = cv::boundingRect(p.det->mask(inside)) + inside.tl();
+    } else {
+      rect = cv::boundingRect(p.det->mask);
+    }
+    rect &= image;
+    p.rect = cv::Rect2d(rect);
+    const bool joins_by_id = segment_det_of(*p.det) >= 0;
+    if (p.det->has_box) {
+      // A support frame turned about z against the model's (a moving
+      // camera: the segmenter's x axis follows the camera) would inflate the
+      // axis-aligned box; with a mask and depth, measure it in the model
+      // frame instead.
+      const Eigen::Matrix3d r = model_T_frame_support.rotation();
+      const bool turned = std::abs(r(0, 1)) > std::sin(config_.rebox_min_angle_rad);
+      Box3 visible;  // the same points in the frame's support frame
+      if (!(turned && !joins_by_id && !p.det->mask.empty() &&
+            BoxFromDepth(*p.det, rect, frame, model_T_camera, config_, &p.box,
+                         in.support ? &in.support->support_T_camera : nullptr, &visible))) {
+        p.box = TransformBox(p.det->box, model_T_frame_support);
+      } else if (in.support) {
+        // The re-measured box holds only the visible points; the detection's
+        // box may know more (the segmenter puts a base on the plane, gives a
+        // block the footprint hidden under the block standing on it). Keep
+        // that: measure the same visible points in the frame's support
+        // frame, and add what the detection's box adds to them, per side, as
+        // it shows in the model frame (the hulls of both turned alike).
+        {
+          const Box3 known = TransformBox(p.det->box, model_T_frame_support);
+          const Box3 seen = TransformBox(visible, model_T_frame_support);
+          const Eigen::Vector3d lo =
+              p.box.min() - (seen.min() - known.min()).cwiseMax(Eigen::Vector3d::Zero());
+          const Eigen::Vector3d hi =
+              p.box.max() + (known.max() - seen.max()).cwiseMax(Eigen::Vector3d::Zero());
+          p.box.center = (lo + hi) / 2;
+          p.box.size = hi - lo;
+        }
+      }
+      p.has3d = true;
+    } else {
+      p.has3d = BoxFromDepth(*p.det, rect, frame, model_T_camera, config_, &p.box);
+    }
+  }
+
+  // ---- group detections on one region (union-find; 3D sweep over x)
+  // Segments are the measured regions: segmentation detections that
+  // intersect are one region. Every other detection is ANCHORED to one
+  // segment region — the segment it was matched to (segment_id), else the
+  // segmentation detection it overlaps most — and joins only that one, so a
+  // template whose box or mask spills over a neighbour (a cube matched on a
+  // stack of two) never fuses two segments into one object. Detections that
+  // overlap no segment group among themselves by overlap, as before.
+  const int n = static_cast<int>(dets.size());
+  UnionFind uf(n);
+  {
+    auto is_seg = [&](int i) { return dets[i].det->source == DetectionSource::kSegmentation; };
+    std::vector<int> anchor(n, -1);
+    std::vector<double> anchor_overlap(n, 0.0);
+    for (int i = 0; i < n; ++i) {
+      if (const int j = segment_det_of(*dets[i].det); j >= 0) {
+        anchor[i] = j;
+        anchor_overlap[i] = 2.0;  // beats any geometric overlap
+      }
+    }
+    // Candidate pairs: 3D overlap (sweep over x), then 2D for detections
+    // without a 3D box.
+    std::vector<std::pair<int, int>> pairs;
+    std::vector<double> pair_overlap;
+    std::vector<int> idx3;
+    for (int i = 0; i < n; ++i) {
+      if (dets[i].has3d) idx3.push_back(i);
+    }
+    const double me = config_.assoc_min_extent;
+    auto lo = [&](int i) {
+      return dets[i].box.center.x() - std::max(dets[i].box.size.x(), me) / 2;
+    };
+    auto hi = [&](int i) {
+      return dets[i].box.center.x() + std::max(dets[i].box.size.x(), me) / 2;
+    };
+    std::sort(idx3.begin(), idx3.end(), [&](int a, int b) { return lo(a) < lo(b); });
+    for (size_t a = 0; a < idx3.size(); ++a) {
+      for (size_t b = a + 1; b < idx3.size() && lo(idx3[b]) < hi(idx3[a]); ++b) {
+        const double ov = Overlap3d(dets[idx3[a]].box, dets[idx3[b]].box, me);
+        if (ov >= config_.assoc_min_overlap) {
+          pairs.emplace_back(idx3[a], idx3[b]);
+          pair_overlap.push_back(ov);
+        }
+      }
+    }
+    for (int i = 0; i < n; ++i) {
+      if (dets[i].has3d) continue;
+      for (int j = 0; j < n; ++j) {
+        if (j == i || (!dets[j].has3d && j < i)) continue;  // each 2D-2D pair once
+        const double ov = MaskOverlap(dets[i], dets[j]);
+        if (ov >= config_.assoc_min_overlap_2d) {
+          pairs.emplace_back(i, j);
+          pair_overlap.push_back(ov);
+        }
+      }
+    }
+    // Segment-segment pairs join; a mixed pair proposes an anchor.
+    for (size_t k = 0; k < pairs.size(); ++k) {
+      auto [a, b] = pairs[k];
+      if (is_seg(a) && is_seg(b)) {
+        uf.Join(a, b);
+      } else if (is_seg(a) != is_seg(b)) {
+        const int other = is_seg(a) ? b : a, seg = is_seg(a) ? a : b;
+        if (pair_overlap[k] > anchor_overlap[other]) {
+          anchor[other] = seg;
+          anchor_overlap[other] = pair_overlap[k];
+        }
+      }
+    }
+    for (int i = 0; i < n; ++i) {
+      if (anchor[i] >= 0) uf.Join(i, anchor[i]);
+    }
+    // Unanchored detections (no segment under them) group among themselves.
+    for (auto [a, b] : pairs) {
+      if (!is_seg(a) && !is_seg(b) && anchor[a] < 0 && anchor[b] < 0) uf.Join(a, b);
+    }
+  }
+  struct Group {
+    std::vector<int> members;
+    bool has3d = false;
+    Box3 box;
+    cv::Rect2d rect;
+    int object = -1;  // index into objects_
+  };
+  std::vector<Group> groups;
+  {
+    std::vector<int> root_to_group(n, -1);
+    for (int i = 0; i < n; ++i) {
+      const int r = uf.Find(i);
+      if (root_to_group[r] < 0) {
+        root_to_group[r] = static_cast<int>(groups.size());
+        groups.emplace_back();
+      }
+      dets[i].group = root_to_group[r];
+      groups[root_to_group[r]].members.push_back(i);
+    }
+  }
+  // A region's box: the union of its segmentation boxes (measured points;
+  // the union also covers an object split into two segments), else the box of
+  // its most similar detection.
+  for (Group& g : groups) {
+    bool have_seg = false;
+    Eigen::Vector3d lo, hi;
+    const Prepared* best = nullptr;
+    for (int i : g.members) {
+      const Prepared& p = dets[i];
+      g.rect = g.rect.area() > 0 ? (g.rect | p.rect) : p.rect;
+      if (!p.has3d) continue;
+      if (p.det->source == DetectionSource::kSegmentation) {
+        lo = have_seg ? lo.cwiseMin(p.box.min()) : p.box.min();
+        hi = have_seg ? hi.cwiseMax(p.box.max()) : p.box.max();
+        have_seg = true;
+      }
+      if (!best || p.det->similarity > best->det->similarity) best = &p;
+    }
+    if (have_seg) {
+      g.has3d = true;
+      g.box.center = (lo + hi) / 2;
+      g.box.size = hi - lo;
+    } else if (best) {
+      g.has3d = true;
+      g.box = best->box;
+    }
+  }
+  stats_.regions = static_cast<int>(groups.size());
+
+  // ---- hidden bases: a region rests on the highest surface under it
+  // (see WorldModelConfig::complete_resting_base). rest[g] is the height
+  // its base is completed down to, NaN when left as measured. Sweep over x
+  // (regions sorted by min x; a support must start within the widest
+  // region's width before this one's min x).
+  std::vector<double> rest(groups.size(), std::numeric_limits<double>::quiet_NaN());
+  if (config_.complete_resting_base && in.support) {
+    std::vector<int> idx;
+    double max_width = 0;
+    for (size_t gi = 0; gi < groups.size(); ++gi) {
+      if (!groups[gi].has3d) continue;
+      idx.push_back(static_cast<int>(gi));
+      max_width = std::max(max_width, groups[gi].box.size.x());
+    }
+    std::sort(idx.begin(), idx.end(), [&](int a, int b) {
+      return groups[a].box.min().x() < groups[b].box.min().x();
+    });
+    std::vector<double> xmin(idx.size());
+    for (size_t k = 0; k < idx.size(); ++k) xmin[k] = groups[idx[k]].box.min().x();
+    for (size_t k = 0; k < idx.size(); ++k) {
+      const Box3& a = groups[idx[k]].box;
+      const double bottom = a.bottom();
+      double surface = 0;  // the support plane
+      auto first = std::lower_bound(xmin.begin(), xmin.end(), a.min().x() - max_width);
+      for (size_t j = static_cast<size_t>(first - xmin.begin());
+           j < idx.size() && xmin[j] < a.max().x(); ++j) {
+        if (j == k) continue;
+        const Box3& b = groups[idx[j]].box;
+        const Eigen::Vector2d ov = FootprintOverlap(a, b);
+        // Every region under it counts, however little its footprint
+        // overlaps, also one reaching above its bottom (then it rests
+        // there already: gap <= 0, nothing to complete).
+        if (ov.x() > 0 && ov.y() > 0 && b.center.z() < a.center.z()) {
+          surface = std::max(surface, b.top());
+        }
+      }
+      const double gap = bottom - surface;
+      if (gap > 0 && gap < config_.resting_gap_fraction * (a.top() - surface)) {
+        rest[static_cast<size_t>(idx[k])] = surface;
+      }
+    }
+  }
+
+  // ---- match regions to tracked objects (best overlap; sorted by min x)
+  {
+    const double me = config_.assoc_min_extent;
+    std::vector<int> order(objects_.size());
+    std::iota(order.begin(), order.end(), 0);
+    std::vector<double> omin(objects_.size());
+    double max_ext = me;
+    for (size_t i = 0; i < objects_.size(); ++i) {
+      const double sx = std::max(objects_[i].box.size.x(), me);
+      omin[i] = objects_[i].box.center.x() - sx / 2;
+      max_ext = std::max(max_ext, sx);
+    }
+    std::sort(order.begin(), order.end(), [&](int a, int b) { return omin[a] < omin[b]; });
+    std::vector<double> sorted_min(order.size());
+    for (size_t k = 0; k < order.size(); ++k) sorted_min[k] = omin[order[k]];
+    std::vector<cv::Rect2d> projected;  // lazily, for 2D-only regions
+    for (Group& g : groups) {
+      double best = 0;
+      if (g.has3d) {
+        const double gx0 = g.box.center.x() - std::max(g.box.size.x(), me) / 2;
+        const double gx1 = g.box.center.x() + std::max(g.box.size.x(), me) / 2;
+        auto first = std::lower_bound(sorted_min.begin(), sorted_min.end(), gx0 - max_ext);
+        for (size_t k = static_cast<size_t>(first - sorted_min.begin());
+             k < order.size() && sorted_min[k] < gx1; ++k) {
+          const double ov = Overlap3d(g.box, objects_[order[k]].box, me);
+          if (ov >= config_.assoc_min_overlap && ov > best) best = ov, g.object = order[k];
+        }
+      } else {
+        if (projected.empty() && !objects_.empty()) {
+          projected.resize(objects_.size());
+          for (size_t i = 0; i < objects_.size(); ++i) {
+            projected[i] =
+                CheckFieldOfView(objects_[i].box, camera_T_model, K, cv::Mat(), config_.fov)
+                    .projected;
+          }
+        }
+        for (size_t i = 0; i < objects_.size(); ++i) {
+          const double ov = RectOverlap(g.rect, projected[i]);
+          if (ov >= config_.assoc_min_overlap_2d && ov > best)
+            best = ov, g.object = static_cast<int>(i);
+        }
+      }
+    }
+  }
+
+  // ---- create objects for unmatched 3D regions
+  const size_t n_existing = objects_.size();
+  for (Group& g : groups) {
+    if (g.object >= 0) continue;
+    if (!g.has3d) {
+      stats_.dropped_detections += static_cast<int>(g.members.size());
+      continue;
+    }
+    TrackedObject o;
+    o.uid = next_uid_++;
+    o.first_step = in.step;
+    o.box = g.box;
+    g.object = static_cast<int>(objects_.size());
+    objects_.push_back(std::move(o));
+    ++stats_.created;
+  }
+
+  // ---- observations: Formula 2, votes, geometry
+  std::vector<std::vector<int>> obs_groups(objects_.size());
+  for (size_t gi = 0; gi < groups.size(); ++gi) {
+    if (groups[gi].object >= 0) obs_groups[groups[gi].object].push_back(static_cast<int>(gi));
+  }
+  for (size_t oi = 0; oi < objects_.size(); ++oi) {
+    TrackedObject& o = objects_[oi];
+    const double prev = o.confidence;
+    o.seen = false;
+    if (obs_groups[oi].empty()) {
+      const ViewCheck vc = CheckFieldOfView(o.box, camera_T_model, K, frame.depth, config_.fov);
+      o.in_view = vc.in_view;
+      o.view_reason = vc.reason;
+      o.last_delta = vc.in_view ? -config_.miss_penalty : 0.0;
+      if (vc.in_view) ++stats_.in_view_unseen;
+    } else {
+      if (oi < n_existing) ++stats_.associated;
+      // c_ij: best similarity per source; f_ij = 1 for each detecting source.
+      std::array<double, 3> c{0, 0, 0};
+      // Per attribute, source and value: the best similarity of the step.
+      std::array<std::map<std::string, double>, 3> type_v, shape_v, color_v, material_v;
+      bool have_seg = false;
+      Eigen::Vector3d lo, hi;
+      const Prepared* best_box = nullptr;
+      for (int gi : obs_groups[oi]) {
+        for (int di : groups[gi].members) {
+          const Prepared& p = dets[di];
+          const Detection& d = *p.det;
+          const int s = SourceIndex(d.source);
+          c[s] = std::max(c[s], d.similarity);
+          auto vote = [&](const SourceMask& mask, const std::string& value,
+                          std::array<std::map<std::string, double>, 3>& acc) {
+            if (value.empty() || !mask.Has(d.source)) return;
+            double& w = acc[s][value];
+            w = std::max(w, d.similarity);
+          };
+          vote(config_.type_sources, d.type.empty() ? d.model : d.type, type_v);
+          vote(config_.shape_sources, d.shape, shape_v);
+          vote(config_.color_sources, d.color, color_v);
+          vote(config_.material_sources, d.material, material_v);
+          if (!p.has3d) continue;
+          if (d.source == DetectionSource::kSegmentation) {
+            lo = have_seg ? lo.cwiseMin(p.box.min()) : p.box.min();
+            hi = have_seg ? hi.cwiseMax(p.box.max()) : p.box.max();
+            have_seg = true;
+          }
+          if (!best_box || d.similarity > best_box->det->similarity) best_box = &p;
+        }
+      }
+      const double sum_c = c[0] + c[1] + c[2];
+      if (sum_c > 0) {
+        o.seen = true;
+        o.in_view = true;
+        o.view_reason = ViewCheck::Reason::kInView;
+        o.last_seen_step = in.step;
+        o.last_delta = 0;
+        if (prev < 1) {
+          o.last_delta = config_.weight_linemod * c[0] + config_.weight_linemod_hs * c[1] +
+                         config_.weight_segmentation * c[2];
+        }
+      } else {
+        // Detections with similarity 0 are no sighting; treat as unseen.
+        const ViewCheck vc = CheckFieldOfView(o.box, camera_T_model, K, frame.depth, config_.fov);
+        o.in_view = vc.in_view;
+        o.view_reason = vc.reason;
+        o.last_delta = vc.in_view ? -config_.miss_penalty : 0.0;
+      }
+      for (int s = 0; s < 3; ++s) {
+        for (const auto& [v, w] : type_v[s]) o.types.Add(v, w);
+        for (const auto& [v, w] : shape_v[s]) o.shapes.Add(v, w);
+        for (const auto& [v, w] : color_v[s]) o.colors.Add(v, w);
+        for (const auto& [v, w] : material_v[s]) o.materials.Add(v, w);
+      }
+      // Geometry: measured box, running mean then exponential average.
+      Box3 meas;
+      bool have_meas = true;
+      if (have_seg) {
+        meas.center = (lo + hi) / 2;
+        meas.size = hi - lo;
+      } else if (best_box) {
+        meas = best_box->box;
+      } else {
+        have_meas = false;
+      }
+      // A hidden base completed this step (the lowest of its regions').
+      for (int gi : obs_groups[oi]) {
+        const double r = rest[static_cast<size_t>(gi)];
+        if (!have_meas || !std::isfinite(r) || !(r < meas.bottom())) continue;
+        const double top = meas.top();
+        meas.center.z() = (r + top) / 2;
+        meas.size.z() = top - r;
+      }
+      if (have_meas && o.seen) {
+        ++o.observations;
+        const double alpha = std::max(1.0 / o.observations, config_.smoothing_alpha_min);
+        o.box.center += alpha * (meas.center - o.box.center);
+        o.box.size += alpha * (meas.size - o.box.size);
+      }
+    }
+    o.confidence = prev + o.last_delta;
+    if (config_.clamp_confidence) o.confidence = std::min(o.confidence, 1.0);
+  }
+
+  // ---- deletions, beliefs, duplicates, reported geometry
+  const size_t before = objects_.size();
+  objects_.erase(std::remove_if(objects_.begin(), objects_.end(),
+                                [](const TrackedObject& o) { return o.confidence <= kEps; }),
+                 objects_.end());
+  stats_.deleted = static_cast<int>(before - objects_.size());
+  MergeDuplicates();
+  for (TrackedObject& o : objects_) {
+    if (!o.believed && o.confidence + kEps >= config_.belief_threshold) o.believed = true;
+    if (o.believed && o.id.empty()) AssignId(&o);
+    ReportGeometry(&o);
+  }
+  return Status::Ok();
+}
+
+}  // namespace scenekb::perception

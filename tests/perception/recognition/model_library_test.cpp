@@ -1,0 +1,243 @@
+// Object models on disk and the model library: round trips, corrupt files
+// (clear error naming the file, the rest still loads), names.
+#include "scenekb/perception/recognition/model_library.h"
+
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <string>
+
+#include <gtest/gtest.h>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+
+#include "scenekb/perception/recognition/training.h"
+#include "scenekb/perception/segmentation/hs_histogram.h"
+#include "support/temp_dir.h"
+
+namespace fs = std::filesystem;
+namespace sp = scenekb::perception;
+
+namespace {
+
+// Temp directories named after this test.
+struct TempDir : scenekb::testing::TempDir {
+  TempDir() : scenekb::testing::TempDir("scenekb_model_test") {}
+};
+
+// An RGB-D image of a coloured rectangle at 0.9 m in front of a grey wall at
+// 1.2 m, and its mask (a stand-in for a real masked crop).
+struct Synthetic {
+  cv::Mat color, depth, mask;
+};
+Synthetic MakeSynthetic(cv::Rect object, cv::Scalar bgr) {
+  Synthetic s;
+  s.color = cv::Mat(240, 320, CV_8UC3, cv::Scalar(128, 128, 128));
+  s.depth = cv::Mat(240, 320, CV_16UC1, cv::Scalar(1200));
+  s.mask = cv::Mat::zeros(240, 320, CV_8UC1);
+  s.color(object).setTo(bgr);
+  // A slanted front face gives the depth normals something to quantise.
+  for (int v = object.y; v < object.y + object.height; ++v)
+    for (int u = object.x; u < object.x + object.width; ++u)
+      s.depth.at<uint16_t>(v, u) = static_cast<uint16_t>(880 + (u - object.x) / 2);
+  s.mask(object).setTo(255);
+  return s;
+}
+
+sp::ObjectModel MakeModel(const std::string& name, cv::Scalar bgr) {
+  sp::ObjectModel m;
+  m.name = name;
+  m.type = "block";
+  m.shape = "prism";
+  m.color = "red";
+  m.material = "wood";
+  m.size = {0.1, 0.08, 0.06};
+  m.origin = "test";
+  for (cv::Rect r : {cv::Rect(100, 70, 90, 70), cv::Rect(110, 80, 70, 60)}) {
+    Synthetic s = MakeSynthetic(r, bgr);
+    auto view = sp::ExtractModelView(s.color, s.depth, s.mask, {});
+    EXPECT_TRUE(view.ok()) << view.status().ToString();
+    if (view.ok()) m.views.push_back(*view);
+    m.hs_hist = sp::ComputeHsHistogram(s.color, s.mask);
+  }
+  return m;
+}
+
+void WriteFile(const fs::path& p, const std::string& text) {
+  std::ofstream out(p, std::ios::binary | std::ios::trunc);
+  out << text;
+}
+
+TEST(ModelTest, SaveLoadRoundTrip) {
+  TempDir tmp;
+  sp::ObjectModel m = MakeModel("red_block", cv::Scalar(30, 30, 200));
+  ASSERT_EQ(m.views.size(), 2u);
+  const std::string dir = (fs::path(tmp.path()) / "red_block").string();
+  ASSERT_TRUE(sp::SaveModel(m, dir).ok());
+  EXPECT_TRUE(fs::exists(fs::path(dir) / "model.json"));
+  EXPECT_TRUE(fs::exists(fs::path(dir) / "templates.yml.gz"));
+  auto back = sp::LoadModel(dir);
+  ASSERT_TRUE(back.ok()) << back.status().ToString();
+  EXPECT_EQ(back->name, "red_block");
+  EXPECT_EQ(back->type, "block");
+  EXPECT_EQ(back->shape, "prism");
+  EXPECT_EQ(back->color, "red");
+  EXPECT_EQ(back->material, "wood");
+  EXPECT_NEAR(back->size.y(), 0.08, 1e-9);
+  ASSERT_EQ(back->views.size(), m.views.size());
+  for (size_t i = 0; i < m.views.size(); ++i) {
+    const auto& a = m.views[i];
+    const auto& b = back->views[i];
+    ASSERT_EQ(a.templates.size(), b.templates.size());
+    for (size_t t = 0; t < a.templates.size(); ++t) {
+      EXPECT_EQ(a.templates[t].width, b.templates[t].width);
+      ASSERT_EQ(a.templates[t].features.size(), b.templates[t].features.size());
+      for (size_t f = 0; f < a.templates[t].features.size(); ++f) {
+        EXPECT_EQ(a.templates[t].features[f].x, b.templates[t].features[f].x);
+        EXPECT_EQ(a.templates[t].features[f].label, b.templates[t].features[f].label);
+      }
+    }
+    EXPECT_EQ(cv::norm(a.mask, b.mask, cv::NORM_INF), 0);
+    EXPECT_NEAR(a.depth_m, b.depth_m, 1e-9);
+  }
+  EXPECT_GT(sp::CompareHsHistograms(m.hs_hist, back->hs_hist), 0.999);
+}
+
+TEST(ModelTest, ValidateRejectsUnsafeTemplates) {
+  sp::ObjectModel m = MakeModel("m", cv::Scalar(30, 30, 200));
+  ASSERT_TRUE(sp::ValidateModel(m).ok());
+  sp::ObjectModel bad = m;
+  bad.views[0].templates[0].features.resize(64, bad.views[0].templates[0].features[0]);
+  EXPECT_FALSE(sp::ValidateModel(bad).ok());  // > 63 features would break linemod
+  bad = m;
+  bad.views[0].templates[1].features[0].label = 9;
+  EXPECT_FALSE(sp::ValidateModel(bad).ok());
+  bad = m;
+  bad.name = "../evil";
+  EXPECT_FALSE(sp::ValidateModel(bad).ok());
+}
+
+TEST(ModelLibraryTest, AddSavesAndLoadFindsEveryModel) {
+  TempDir tmp;
+  sp::ModelLibrary lib;
+  ASSERT_TRUE(lib.Load(tmp.path()).ok());
+  EXPECT_TRUE(lib.empty());
+  ASSERT_TRUE(lib.Add(MakeModel("b_block", cv::Scalar(200, 60, 40))).ok());
+  ASSERT_TRUE(lib.Add(MakeModel("a_block", cv::Scalar(30, 30, 200))).ok());
+  EXPECT_FALSE(lib.Add(MakeModel("a_block", cv::Scalar(30, 30, 200))).ok());  // duplicate
+  EXPECT_TRUE(lib.Add(MakeModel("a_block", cv::Scalar(30, 30, 200)), /*replace=*/true).ok());
+  sp::ObjectModel bad = MakeModel("x", cv::Scalar(0, 0, 0));
+  bad.name = "has space";
+  EXPECT_EQ(lib.Add(bad).code(), scenekb::Status::Code::kInvalidArgument);
+
+  sp::ModelLibrary again;
+  ASSERT_TRUE(again.Load(tmp.path()).ok());
+  EXPECT_TRUE(again.load_errors().empty());
+  ASSERT_EQ(again.size(), 2u);
+  EXPECT_EQ(again.Names(), (std::vector<std::string>{"a_block", "b_block"}));
+  ASSERT_NE(again.Find("b_block"), nullptr);
+  EXPECT_EQ(again.Find("b_block")->views.size(), 2u);
+  EXPECT_EQ(again.Find("nope"), nullptr);
+}
+
+TEST(ModelLibraryTest, CorruptFilesNameTheFileAndTheRestLoads) {
+  TempDir tmp;
+  sp::ModelLibrary lib;
+  ASSERT_TRUE(lib.Load(tmp.path()).ok());
+  for (const char* n : {"good", "bad_json", "bad_templates", "bad_features", "missing_views"})
+    ASSERT_TRUE(lib.Add(MakeModel(n, cv::Scalar(30, 30, 200))).ok());
+  const fs::path root(tmp.path());
+  WriteFile(root / "bad_json" / "model.json", "{\"format\": 1, \"name\": \"bad_json\", ");
+  WriteFile(root / "bad_templates" / "templates.yml.gz", "this is not gzip, nor YAML");
+  // Parses, but a template with a label linemod would index out of bounds.
+  WriteFile(root / "bad_features" / "templates.yml.gz", "");
+  fs::remove(root / "bad_features" / "templates.yml.gz");
+  WriteFile(root / "bad_features" / "templates.yml",
+            "%YAML:1.0\n---\nclass_id: bad_features\nmodalities: [ColorGradient, DepthNormal]\n"
+            "pyramid_levels: 2\ntemplate_pyramids:\n  - template_id: 0\n    templates:\n"
+            "      - {width: 10, height: 10, pyramid_level: 0, features: [[1, 1, 42]]}\n");
+  // Gzip of it would be nicer; the loader reads templates.yml.gz only, so
+  // rename the plain file: FileStorage sniffs the content, not the suffix.
+  fs::rename(root / "bad_features" / "templates.yml", root / "bad_features" / "templates.yml.gz");
+  fs::remove(root / "missing_views" / "views.yml.gz");
+  fs::create_directories(root / "stray_dir");
+
+  sp::ModelLibrary again;
+  ASSERT_TRUE(again.Load(tmp.path()).ok());
+  EXPECT_EQ(again.Names(), (std::vector<std::string>{"good"}));
+  ASSERT_EQ(again.load_errors().size(), 5u);
+  auto has_error = [&](const std::string& file) {
+    for (const auto& e : again.load_errors())
+      if (e.message().find(file) != std::string::npos) return true;
+    return false;
+  };
+  EXPECT_TRUE(has_error((root / "bad_json" / "model.json").string()));
+  EXPECT_TRUE(has_error((root / "bad_templates" / "templates.yml.gz").string()));
+  EXPECT_TRUE(has_error((root / "bad_features" / "templates.yml.gz").string()));
+  EXPECT_TRUE(has_error((root / "missing_views" / "views.yml.gz").string()));
+  EXPECT_TRUE(has_error((root / "stray_dir" / "model.json").string()));
+  for (const auto& e : again.load_errors()) EXPECT_FALSE(e.ok());
+  // A new learned name does not reuse a name on disk.
+  EXPECT_EQ(again.NextName("bad_json"), "bad_json1");
+}
+
+TEST(ModelLibraryTest, MissingDirectoryAndNextName) {
+  TempDir tmp;
+  sp::ModelLibrary lib;
+  const std::string dir = (fs::path(tmp.path()) / "models").string();
+  EXPECT_TRUE(lib.Load(dir).IsNotFound());
+  ASSERT_TRUE(lib.Load(dir, /*create=*/true).ok());
+  EXPECT_TRUE(fs::is_directory(dir));
+  EXPECT_EQ(lib.NextName(), "unknown_1");
+  ASSERT_TRUE(lib.Add(MakeModel("unknown_7", cv::Scalar(0, 200, 0))).ok());
+  EXPECT_EQ(lib.NextName(), "unknown_8");
+  EXPECT_EQ(lib.NextName("cube_"), "cube_1");
+}
+
+TEST(ModelLibraryTest, NameMustMatchDirectory) {
+  TempDir tmp;
+  sp::ObjectModel m = MakeModel("alpha", cv::Scalar(30, 30, 200));
+  const fs::path dir = fs::path(tmp.path()) / "beta";
+  ASSERT_TRUE(sp::SaveModel(m, dir.string()).ok());
+  auto r = sp::LoadModel(dir.string());
+  ASSERT_FALSE(r.ok());
+  EXPECT_NE(r.status().message().find("model.json"), std::string::npos);
+}
+
+TEST(TrainingTest, TrainsFromMaskedCropFilesAndNamesMissingFiles) {
+  TempDir tmp;
+  const fs::path root(tmp.path());
+  for (const char* d : {"color", "depth", "mask"}) fs::create_directories(root / d);
+  int i = 0;
+  for (cv::Rect r : {cv::Rect(100, 70, 90, 70), cv::Rect(120, 60, 80, 90)}) {
+    Synthetic s = MakeSynthetic(r, cv::Scalar(40, 160, 40));
+    const std::string n = "view" + std::to_string(i++) + ".png";
+    ASSERT_TRUE(cv::imwrite((root / "color" / n).string(), s.color));
+    ASSERT_TRUE(cv::imwrite((root / "depth" / n).string(), s.depth));
+    ASSERT_TRUE(cv::imwrite((root / "mask" / n).string(), s.mask));
+  }
+  auto crops = sp::LoadCrops(tmp.path());
+  ASSERT_TRUE(crops.ok()) << crops.status().ToString();
+  ASSERT_EQ(crops->size(), 2u);
+  EXPECT_EQ((*crops)[0].depth.at<uint16_t>(75, 105), 882);  // millimetres kept
+  sp::ObjectModel attrs;
+  attrs.name = "green_block";
+  attrs.shape = "prism";
+  attrs.color = "green";
+  sp::TrainingStats st;
+  auto m = sp::TrainFromCrops(attrs, *crops, {}, &st);
+  ASSERT_TRUE(m.ok()) << m.status().ToString();
+  EXPECT_EQ(m->views.size(), 2u);
+  EXPECT_EQ(st.views_ok, 2);
+  EXPECT_EQ(m->origin, "crops");
+  EXPECT_FALSE(m->hs_hist.empty());
+  EXPECT_TRUE(sp::ValidateModel(*m).ok());
+
+  fs::remove(root / "mask" / "view1.png");
+  auto missing = sp::LoadCrops(tmp.path());
+  ASSERT_FALSE(missing.ok());
+  EXPECT_NE(missing.status().message().find((root / "mask" / "view1.png").string()), std::string::npos);
+}
+
+}  // namespace

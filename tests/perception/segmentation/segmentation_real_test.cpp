@@ -1,0 +1,164 @@
+// Segmentation on real captures: the labelled mOSD learn scenes (object
+// recall/precision at mask IoU >= 0.5 against the dataset's per-point labels)
+// and the unlabelled PCL grabber floor frame (regions from its SOURCE.md).
+#include <gtest/gtest.h>
+
+#include <cstdio>
+#include <cstdlib>
+#include <fstream>
+#include <map>
+#include <string>
+
+#include <nlohmann/json.hpp>
+#include <opencv2/core.hpp>
+
+#include "scenekb/perception/frames/frame_source.h"
+#include "scenekb/perception/frames/pcd_io.h"
+#include "scenekb/perception/segmentation/segmentation.h"
+#include "support/data.h"
+
+namespace scenekb::perception {
+namespace {
+
+// IoU of a segment mask with the pixels whose label // 10 == id.
+double MaskIou(const Segment& s, const cv::Mat& labels, int id) {
+  int inter = 0, uni = 0;
+  for (int v = 0; v < labels.rows; ++v) {
+    const int* lr = labels.ptr<int>(v);
+    const uint8_t* mr = s.mask.ptr<uint8_t>(v);
+    for (int u = 0; u < labels.cols; ++u) {
+      const bool a = mr[u] != 0, b = lr[u] / 10 == id;
+      inter += a && b;
+      uni += a || b;
+    }
+  }
+  return uni ? static_cast<double>(inter) / uni : 0.0;
+}
+
+TEST(SegmentationReal, MosdObjectsRecallPrecision) {
+  SCENEKB_REQUIRE_DATA(dir, "mosd");
+  std::ifstream in(testing::SourceDir() + "/tests/data/mosd_expected.json");
+  ASSERT_TRUE(in.good());
+  const nlohmann::json expected = nlohmann::json::parse(in);
+  const double min_iou = expected.at("min_iou");
+  Segmenter seg(Segmenter::Config::Tabletop());
+  int n_true = 0, n_found = 0, n_segments = 0, n_correct = 0;
+  for (const auto& cap : expected.at("captures")) {
+    const std::string file = cap.at("file");
+    auto pf = ReadPcdFrame(dir + "/" + file);
+    ASSERT_TRUE(pf.ok()) << pf.status().ToString();
+    ASSERT_FALSE(pf->labels.empty()) << file;
+    auto r = seg.Segment(pf->frame);
+    ASSERT_TRUE(r.ok()) << file << ": " << r.status().ToString();
+    EXPECT_TRUE(r->has_support) << file << ": no table plane";
+    // The table: its labelled points (1-9) lie on the reported plane.
+    if (r->has_support) {
+      int on = 0, total = 0;
+      const Eigen::Vector3d n = r->support.normal_camera;
+      for (int v = 0; v < pf->labels.rows; v += 2) {
+        for (int u = 0; u < pf->labels.cols; u += 2) {
+          const int l = pf->labels.at<int>(v, u);
+          const float z = pf->frame.depth.at<float>(v, u);
+          if (l < 1 || l > 9 || !(z > 0)) continue;
+          const Eigen::Vector3d p = pf->frame.intrinsics.Unproject(u, v, z);
+          ++total;
+          on += std::abs(n.dot(p) + r->support.d_camera) < 0.02;
+        }
+      }
+      EXPECT_GT(on, 0.9 * total) << file << ": table points off the support plane";
+    }
+    std::string line = file + ":";
+    std::vector<bool> seg_ok(r->segments.size(), false);
+    for (const auto& obj : cap.at("objects")) {
+      const int id = obj.at("id");
+      double best = 0;
+      int best_k = -1;
+      for (size_t k = 0; k < r->segments.size(); ++k) {
+        const double iou = MaskIou(r->segments[k], pf->labels, id);
+        if (iou > best) best = iou, best_k = static_cast<int>(k);
+      }
+      ++n_true;
+      if (best >= min_iou) {
+        ++n_found;
+        seg_ok[best_k] = true;
+      }
+      char buf[64];
+      std::snprintf(buf, sizeof buf, " obj%d=%.2f(seg%d)", id, best, best_k + 1);
+      line += buf;
+    }
+    for (size_t k = 0; k < r->segments.size(); ++k) {
+      ++n_segments;
+      n_correct += seg_ok[k];
+      if (!seg_ok[k]) {
+        const Segment& s = r->segments[k];
+        char buf[128];
+        std::snprintf(buf, sizeof buf, " [extra seg%zu: %zu px at (%d,%d %dx%d)]", k + 1,
+                      s.indices.size(), s.bbox.x, s.bbox.y, s.bbox.width, s.bbox.height);
+        line += buf;
+      }
+    }
+    std::printf("%s  (%.1f ms)\n", line.c_str(),
+                r->ms_normals + r->ms_planes + r->ms_clusters + r->ms_features);
+  }
+  const double recall = n_true ? static_cast<double>(n_found) / n_true : 0;
+  const double precision = n_segments ? static_cast<double>(n_correct) / n_segments : 0;
+  std::printf("mOSD: %d objects, %d found (recall %.3f); %d segments, %d correct (precision %.3f)\n",
+              n_true, n_found, recall, n_segments, n_correct, precision);
+  EXPECT_GE(recall, expected.at("min_recall").get<double>());
+  EXPECT_GE(precision, expected.at("min_precision").get<double>());
+}
+
+// The PCL grabber TIFF pair: floor plane, the laptop and the box touching it
+// (regions given by eye in ../shared/data/pcl-grabber-floor/SOURCE.md).
+TEST(SegmentationReal, GrabberFloorLaptopAndBox) {
+  SCENEKB_REQUIRE_DATA(dir, "pcl-grabber-floor");
+  const std::string stem = dir + "/frame_20121214T142255.814212";
+  auto xml = ReadGrabberXml(stem + ".xml");
+  ASSERT_TRUE(xml.ok()) << xml.status().ToString();
+  auto frame = ReadImagePair(stem + "_rgb.tiff", stem + "_depth.tiff", xml->depth_scale,
+                             xml->intrinsics);
+  ASSERT_TRUE(frame.ok()) << frame.status().ToString();
+  Segmenter seg(Segmenter::Config::Ground());
+  auto r = seg.Segment(*frame);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  ASSERT_TRUE(r->has_support);
+  // SOURCE.md: n = (0.068, -0.692, -0.719), d = 0.71 m.
+  const Eigen::Vector3d n_ref(0.068, -0.692, -0.719);
+  const double angle = std::acos(std::min(1.0, std::abs(r->support.normal_camera.dot(n_ref.normalized()))));
+  std::printf("floor: n = (%.3f, %.3f, %.3f), d = %.3f, angle to reference %.1f deg, %zu segments\n",
+              r->support.normal_camera.x(), r->support.normal_camera.y(),
+              r->support.normal_camera.z(), r->support.d_camera, angle * 180 / M_PI,
+              r->segments.size());
+  EXPECT_LT(angle, 5 * M_PI / 180);
+  EXPECT_NEAR(r->support.d_camera, 0.71, 0.05);
+  // Each object: one segment covering most of its region and lying mostly
+  // inside it (a segment that merged laptop and box would fail the second).
+  struct Region {
+    const char* name;
+    cv::Rect rect;
+  };
+  const Region regions[] = {{"laptop", cv::Rect(130, 145, 375 - 130, 320 - 145)},
+                            {"box", cv::Rect(375, 180, 505 - 375, 315 - 180)}};
+  for (const Region& reg : regions) {
+    int valid = 0;
+    for (int v = reg.rect.y; v < reg.rect.br().y; ++v) {
+      for (int u = reg.rect.x; u < reg.rect.br().x; ++u) valid += frame->depth.at<float>(v, u) > 0;
+    }
+    double best_cover = 0, best_inside = 0;
+    for (const Segment& s : r->segments) {
+      const int in_region = cv::countNonZero(s.mask(reg.rect));
+      const double cover = static_cast<double>(in_region) / valid;
+      if (cover > best_cover) {
+        best_cover = cover;
+        best_inside = static_cast<double>(in_region) / s.indices.size();
+      }
+    }
+    std::printf("%s: best segment covers %.2f of the region's valid pixels, %.2f of it inside\n",
+                reg.name, best_cover, best_inside);
+    EXPECT_GT(best_cover, 0.4) << reg.name;
+    EXPECT_GT(best_inside, 0.8) << reg.name;
+  }
+}
+
+}  // namespace
+}  // namespace scenekb::perception

@@ -1,0 +1,219 @@
+// Relations on hand-made boxes: each rule of notes/CONVENTIONS.md, its edge
+// cases (EC footprints, tolerances, bridging two supports) and the facts.
+#include "scenekb/perception/world/relations.h"
+
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <random>
+
+namespace scenekb::perception {
+namespace {
+
+// Box from its min corner and size (metres).
+Box3 B(double x, double y, double z, double sx, double sy, double sz) {
+  Box3 b;
+  b.size = {sx, sy, sz};
+  b.center = Eigen::Vector3d(x, y, z) + b.size / 2;
+  return b;
+}
+
+bool Has(const std::vector<std::pair<int, int>>& v, int a, int b) {
+  return std::find(v.begin(), v.end(), std::make_pair(a, b)) != v.end();
+}
+
+TEST(RelationsTest, StackedBoxesAreOnAndUpdateOnTableAndClear) {
+  RelationsConfig cfg;
+  // 0: 10 cm cube on the table, 1: 6 cm cube resting on it.
+  std::vector<Box3> boxes = {B(0, 0, 0, 0.1, 0.1, 0.1), B(0.02, 0.02, 0.1, 0.06, 0.06, 0.06)};
+  EXPECT_TRUE(On(boxes[1], boxes[0], cfg));
+  EXPECT_FALSE(On(boxes[0], boxes[1], cfg));
+  Relations r = ComputeRelations(boxes, cfg);
+  EXPECT_EQ(r.on, (std::vector<std::pair<int, int>>{{1, 0}}));
+  EXPECT_EQ(r.on_support, std::vector<int>{0});
+  EXPECT_EQ(r.clear, std::vector<int>{1});
+  EXPECT_TRUE(r.near.empty());  // an on pair is never near
+  ASSERT_EQ(r.stability.size(), 1u);
+  EXPECT_EQ(r.stability[0].first, 1);
+  EXPECT_DOUBLE_EQ(r.stability[0].second, 1.0);
+  EXPECT_EQ(r.stable, std::vector<int>{1});
+}
+
+TEST(RelationsTest, ExternallyConnectedOrDisconnectedFootprintsAreNotOn) {
+  RelationsConfig cfg;
+  Box3 bottom = B(0, 0, 0, 0.1, 0.1, 0.1);
+  // EC: footprints touch along x = 0.1 exactly, top at the right height.
+  EXPECT_FALSE(On(B(0.1, 0, 0.1, 0.05, 0.05, 0.05), bottom, cfg));
+  // DC: 1 cm apart.
+  EXPECT_FALSE(On(B(0.11, 0, 0.1, 0.05, 0.05, 0.05), bottom, cfg));
+  // Overlap of 4 mm (< tol_xy = 5 mm) counts as touching; 6 mm is overlap.
+  EXPECT_FALSE(On(B(0.096, 0, 0.1, 0.05, 0.05, 0.05), bottom, cfg));
+  EXPECT_TRUE(On(B(0.094, 0, 0.1, 0.05, 0.05, 0.05), bottom, cfg));
+  // Same in y.
+  EXPECT_FALSE(On(B(0, 0.096, 0.1, 0.05, 0.05, 0.05), bottom, cfg));
+  EXPECT_TRUE(On(B(0, 0.094, 0.1, 0.05, 0.05, 0.05), bottom, cfg));
+}
+
+TEST(RelationsTest, VerticalToleranceAndUpDirection) {
+  RelationsConfig cfg;  // tol_z = 2.5 cm
+  Box3 bottom = B(0, 0, 0, 0.1, 0.1, 0.1);
+  EXPECT_TRUE(On(B(0, 0, 0.124, 0.05, 0.05, 0.05), bottom, cfg));   // 2.4 cm gap
+  EXPECT_FALSE(On(B(0, 0, 0.126, 0.05, 0.05, 0.05), bottom, cfg));  // 2.6 cm gap
+  EXPECT_TRUE(On(B(0, 0, 0.08, 0.05, 0.05, 0.05), bottom, cfg));    // 2 cm interpenetration (noise)
+  EXPECT_FALSE(On(B(0, 0, 0.07, 0.05, 0.05, 0.05), bottom, cfg));   // 3 cm
+  // Two thin boxes at the same height: bottom(A) within tol of top(B) both
+  // ways, but neither centre is above the other.
+  Box3 a = B(0, 0, 0, 0.1, 0.1, 0.01), b = B(0.05, 0, 0, 0.1, 0.1, 0.01);
+  EXPECT_FALSE(On(a, b, cfg));
+  EXPECT_FALSE(On(b, a, cfg));
+  // Truth's stricter tolerance (1 cm).
+  RelationsConfig truth;
+  truth.tol_z = 0.01;
+  EXPECT_FALSE(On(B(0, 0, 0.115, 0.05, 0.05, 0.05), bottom, truth));
+  EXPECT_TRUE(On(B(0, 0, 0.105, 0.05, 0.05, 0.05), bottom, truth));
+}
+
+TEST(RelationsTest, BridgingTwoSupports) {
+  RelationsConfig cfg;
+  // Two 10 cm cubes 10 cm apart, a 30 cm plank across them.
+  std::vector<Box3> boxes = {B(0, 0, 0, 0.1, 0.1, 0.1), B(0.2, 0, 0, 0.1, 0.1, 0.1),
+                             B(0, 0, 0.1, 0.3, 0.1, 0.02)};
+  Relations r = ComputeRelations(boxes, cfg);
+  EXPECT_TRUE(Has(r.on, 2, 0));
+  EXPECT_TRUE(Has(r.on, 2, 1));
+  EXPECT_EQ(r.on.size(), 2u);
+  EXPECT_EQ(r.on_support, (std::vector<int>{0, 1}));
+  EXPECT_EQ(r.clear, std::vector<int>{2});
+  ASSERT_EQ(r.stability.size(), 1u);
+  EXPECT_DOUBLE_EQ(r.stability[0].second, 0.67);  // 2/3 of the plank is supported
+  EXPECT_EQ(r.stable, std::vector<int>{2});
+  // The two supports are 10 cm apart in x: not near (gap 10 cm > 5 cm).
+  EXPECT_FALSE(Has(r.near, 0, 1));
+}
+
+TEST(RelationsTest, OverlappingSupportsAreCountedOnce) {
+  std::vector<const Box3*> supports;
+  Box3 top = B(0, 0, 0.1, 0.2, 0.1, 0.05);
+  Box3 s1 = B(0, 0, 0, 0.12, 0.1, 0.1), s2 = B(0.04, 0, 0, 0.04, 0.1, 0.1);  // s2 inside s1
+  supports = {&s1, &s2};
+  EXPECT_NEAR(SupportedArea(top, supports), 0.12 * 0.1, 1e-12);
+}
+
+TEST(RelationsTest, OverhangingTopIsUnstable) {
+  RelationsConfig cfg;
+  // 10 cm cube; a 10 cm cube on it shifted by 7 cm: 30 % supported.
+  std::vector<Box3> boxes = {B(0, 0, 0, 0.1, 0.1, 0.1), B(0.07, 0, 0.1, 0.1, 0.1, 0.1)};
+  Relations r = ComputeRelations(boxes, cfg);
+  ASSERT_EQ(r.on, (std::vector<std::pair<int, int>>{{1, 0}}));
+  ASSERT_EQ(r.stability.size(), 1u);
+  EXPECT_DOUBLE_EQ(r.stability[0].second, 0.3);
+  EXPECT_TRUE(r.stable.empty());
+  // Exactly half supported is stable (S >= 0.5).
+  boxes[1] = B(0.05, 0, 0.1, 0.1, 0.1, 0.1);
+  r = ComputeRelations(boxes, cfg);
+  ASSERT_EQ(r.stability.size(), 1u);
+  EXPECT_DOUBLE_EQ(r.stability[0].second, 0.5);
+  EXPECT_EQ(r.stable, std::vector<int>{1});
+}
+
+TEST(RelationsTest, NearUsesGapBelowMarginInEveryAxisBothDirections) {
+  RelationsConfig cfg;  // near_margin 5 cm
+  std::vector<Box3> boxes = {B(0, 0, 0, 0.1, 0.1, 0.1), B(0.14, 0, 0, 0.1, 0.1, 0.1),  // gap 4 cm
+                             B(0.30, 0, 0, 0.1, 0.1, 0.1)};  // gap 6 cm to 1
+  Relations r = ComputeRelations(boxes, cfg);
+  EXPECT_EQ(r.near, (std::vector<std::pair<int, int>>{{0, 1}, {1, 0}}));
+  EXPECT_TRUE(r.on.empty());
+  EXPECT_EQ(r.on_support, (std::vector<int>{0, 1, 2}));
+  EXPECT_EQ(r.clear, (std::vector<int>{0, 1, 2}));
+  // Close in x and y but 10 cm apart in z (floating above): not near.
+  EXPECT_FALSE(NearBoxes(B(0, 0, 0, 0.1, 0.1, 0.1), B(0.12, 0, 0.2, 0.1, 0.1, 0.1), cfg));
+  // Diagonal neighbours: gap 4 cm in x and in y.
+  EXPECT_TRUE(NearBoxes(B(0, 0, 0, 0.1, 0.1, 0.1), B(0.14, 0.14, 0, 0.1, 0.1, 0.1), cfg));
+  // Boundary: a gap of exactly the margin is not near (strict <).
+  EXPECT_FALSE(NearBoxes(B(0, 0, 0, 0.1, 0.1, 0.1), B(0.15, 0, 0, 0.1, 0.1, 0.1), cfg));
+  // Touching boxes (gap 0) are near.
+  EXPECT_TRUE(NearBoxes(B(0, 0, 0, 0.1, 0.1, 0.1), B(0.1, 0, 0, 0.1, 0.1, 0.1), cfg));
+}
+
+TEST(RelationsTest, SideBySideTouchingIsNearNotOn) {
+  RelationsConfig cfg;
+  std::vector<Box3> boxes = {B(0, 0, 0, 0.1, 0.1, 0.1), B(0.1, 0, 0, 0.1, 0.1, 0.05)};
+  Relations r = ComputeRelations(boxes, cfg);
+  EXPECT_TRUE(r.on.empty());
+  EXPECT_EQ(r.near.size(), 2u);
+}
+
+TEST(RelationsTest, FactsUseScenarioPredicate) {
+  RelationsConfig cfg;
+  cfg.scenario = Scenario::kGround;
+  std::vector<Box3> boxes = {B(0, 0, 0, 0.1, 0.1, 0.1), B(0.07, 0, 0.1, 0.1, 0.1, 0.1),
+                             B(0.5, 0.5, 0, 0.1, 0.1, 0.1)};
+  FactSet facts;
+  AddRelationFacts(ComputeRelations(boxes, cfg), {"box_1", "box_2", "ball_1"}, cfg, &facts);
+  EXPECT_TRUE(facts.Contains(MakeFact("on", A("box_2"), A("box_1"))));
+  EXPECT_TRUE(facts.Contains(MakeFact("on_ground", A("box_1"))));
+  EXPECT_TRUE(facts.Contains(MakeFact("on_ground", A("ball_1"))));
+  EXPECT_FALSE(facts.Contains(MakeFact("on_ground", A("box_2"))));
+  EXPECT_FALSE(facts.Contains(MakeFact("on_table", A("box_1"))));
+  EXPECT_TRUE(facts.Contains(MakeFact("clear", A("box_2"))));
+  EXPECT_FALSE(facts.Contains(MakeFact("clear", A("box_1"))));
+  EXPECT_TRUE(facts.Contains(MakeFact("stability", A("box_2"), F(0.3))));
+  EXPECT_FALSE(facts.Contains(MakeFact("stable", A("box_2"))));
+  // on, on_ground x2, clear x2 (box_2, ball_1), stability; no near, no stable.
+  EXPECT_EQ(facts.size(), 6u);
+}
+
+TEST(RelationsTest, QuantizeGivesTheDecimalDouble) {
+  EXPECT_EQ(Quantize(0.5712, 0.01), 0.57);
+  EXPECT_EQ(Quantize(0.1049, 0.005), 0.105);
+  EXPECT_EQ(Quantize(-0.0326, 0.005), -0.035);
+  EXPECT_EQ(Quantize(0.67, 0.05), 0.65);
+}
+
+TEST(RelationsTest, ConfigValidation) {
+  RelationsConfig cfg;
+  EXPECT_TRUE(cfg.Validate().ok());
+  cfg.tol_z = -1;
+  EXPECT_FALSE(cfg.Validate().ok());
+  cfg = {};
+  cfg.stable_threshold = 1.5;
+  EXPECT_FALSE(cfg.Validate().ok());
+  cfg = {};
+  cfg.near_margin = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_FALSE(cfg.Validate().ok());
+}
+
+// The x sweep must find exactly the pairs a plain double loop finds.
+TEST(RelationsTest, SweepMatchesAllPairs) {
+  RelationsConfig cfg;
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> pos(0, 1.0), size(0.03, 0.2);
+  std::uniform_int_distribution<int> level(0, 2);
+  for (int trial = 0; trial < 20; ++trial) {
+    std::vector<Box3> boxes;
+    for (int i = 0; i < 60; ++i) {
+      const double sz = size(rng);
+      boxes.push_back(B(pos(rng), pos(rng), level(rng) * 0.1, size(rng), size(rng), sz));
+    }
+    Relations r = ComputeRelations(boxes, cfg);
+    std::vector<std::pair<int, int>> on, near;
+    for (int i = 0; i < 60; ++i) {
+      for (int j = 0; j < 60; ++j) {
+        if (i == j) continue;
+        if (On(boxes[i], boxes[j], cfg)) on.emplace_back(i, j);
+      }
+    }
+    for (int i = 0; i < 60; ++i) {
+      for (int j = 0; j < 60; ++j) {
+        if (i != j && !Has(on, i, j) && !Has(on, j, i) && NearBoxes(boxes[i], boxes[j], cfg)) {
+          near.emplace_back(i, j);
+        }
+      }
+    }
+    EXPECT_EQ(r.on, on);
+    EXPECT_EQ(r.near, near);
+  }
+}
+
+}  // namespace
+}  // namespace scenekb::perception

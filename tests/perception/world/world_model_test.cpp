@@ -1,0 +1,578 @@
+// WorldModel: Formula 2 step by step, field of view (frustum, range,
+// occlusion), conflicting detections (the paper's beach-ball case), ids,
+// quantisation with hysteresis, frames, bad input. The scenes are hand-made
+// geometry ray-cast in this file (truth never comes from the code under test).
+#include "scenekb/perception/world/world_model.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <limits>
+#include <random>
+
+namespace scenekb::perception {
+namespace {
+
+constexpr double kTol = 1e-12;
+
+Box3 Cube(double x, double y, double s, double z_bottom = 0) {
+  Box3 b;
+  b.size = {s, s, s};
+  b.center = {x, y, z_bottom + s / 2};
+  return b;
+}
+
+// Camera pose (support/world frame, z up) looking from `eye` at `target`,
+// optical frame: x right, y down, z forward.
+Eigen::Isometry3d LookFrom(const Eigen::Vector3d& eye, const Eigen::Vector3d& target) {
+  const Eigen::Vector3d z = (target - eye).normalized();
+  Eigen::Vector3d x = z.cross(Eigen::Vector3d::UnitZ());
+  if (x.norm() < 1e-6) x = Eigen::Vector3d::UnitX();
+  x.normalize();
+  const Eigen::Vector3d y = z.cross(x);
+  Eigen::Isometry3d t = Eigen::Isometry3d::Identity();
+  t.linear().col(0) = x;
+  t.linear().col(1) = y;
+  t.linear().col(2) = z;
+  t.translation() = eye;
+  return t;
+}
+
+// Ray–box intersection (slab method); returns the entry distance or inf.
+double RayBox(const Eigen::Vector3d& o, const Eigen::Vector3d& d, const Box3& b) {
+  double t0 = 0, t1 = std::numeric_limits<double>::infinity();
+  for (int k = 0; k < 3; ++k) {
+    const double lo = b.min()[k], hi = b.max()[k];
+    if (std::abs(d[k]) < 1e-12) {
+      if (o[k] < lo || o[k] > hi) return std::numeric_limits<double>::infinity();
+      continue;
+    }
+    double a = (lo - o[k]) / d[k], c = (hi - o[k]) / d[k];
+    if (a > c) std::swap(a, c);
+    t0 = std::max(t0, a);
+    t1 = std::min(t1, c);
+    if (t0 > t1) return std::numeric_limits<double>::infinity();
+  }
+  return t0;
+}
+
+// A small RGB-D rig over a table (the support frame is the world frame
+// shifted by world_T_support).
+struct Rig {
+  Intrinsics K;
+  Eigen::Isometry3d world_T_support = Eigen::Isometry3d::Identity();
+  Rig() { K.width = 320, K.height = 240, K.fx = K.fy = 262.5, K.cx = 159.5, K.cy = 119.5; }
+
+  // Renders depth of the table plane (z = 0, bounded by table_extent) and
+  // the boxes, seen from support_T_camera. masks[i] = pixels where box i is
+  // the first hit.
+  Frame Render(const Eigen::Isometry3d& support_T_camera, const std::vector<Box3>& boxes,
+               std::vector<cv::Mat>* masks = nullptr, double table_extent = 1.5) const {
+    Frame f;
+    f.intrinsics = K;
+    f.depth =
+        cv::Mat(K.height, K.width, CV_32FC1, cv::Scalar(std::numeric_limits<float>::quiet_NaN()));
+    f.color = cv::Mat(K.height, K.width, CV_8UC3, cv::Scalar(128, 128, 128));
+    f.world_T_camera = world_T_support * support_T_camera;
+    f.has_pose = true;
+    if (masks) masks->assign(boxes.size(), cv::Mat(K.height, K.width, CV_8UC1, cv::Scalar(0)));
+    if (masks) {
+      for (auto& m : *masks) m = cv::Mat(K.height, K.width, CV_8UC1, cv::Scalar(0));
+    }
+    const Eigen::Matrix3d R = support_T_camera.rotation();
+    const Eigen::Vector3d o = support_T_camera.translation();
+    for (int v = 0; v < K.height; ++v) {
+      for (int u = 0; u < K.width; ++u) {
+        const Eigen::Vector3d dc((u - K.cx) / K.fx, (v - K.cy) / K.fy, 1.0);  // z = 1
+        const Eigen::Vector3d d = R * dc;
+        double best = std::numeric_limits<double>::infinity();
+        int hit = -1;
+        if (d.z() < -1e-9) {
+          const double t = -o.z() / d.z();
+          const Eigen::Vector3d p = o + t * d;
+          if (std::abs(p.x()) <= table_extent && std::abs(p.y()) <= table_extent) best = t;
+        }
+        for (size_t i = 0; i < boxes.size(); ++i) {
+          const double t = RayBox(o, d, boxes[i]);
+          if (t < best) best = t, hit = static_cast<int>(i);
+        }
+        if (std::isfinite(best)) f.depth.at<float>(v, u) = static_cast<float>(best);  // dc.z = 1
+        if (masks && hit >= 0) (*masks)[hit].at<uint8_t>(v, u) = 255;
+      }
+    }
+    return f;
+  }
+
+  // The support plane z = 0 in the camera frame.
+  SupportPlane Plane(const Eigen::Isometry3d& support_T_camera) const {
+    SupportPlane p;
+    const Eigen::Isometry3d camera_T_support = support_T_camera.inverse();
+    p.normal_camera = camera_T_support.rotation() * Eigen::Vector3d::UnitZ();
+    p.d_camera = -p.normal_camera.dot(camera_T_support.translation());
+    p.support_T_camera = support_T_camera;
+    p.inliers = 20000;
+    return p;
+  }
+};
+
+Detection Seg(const Box3& b) {
+  Detection d;
+  d.source = DetectionSource::kSegmentation;
+  d.similarity = 1.0;
+  d.has_box = true;
+  d.box = b;
+  return d;
+}
+
+Detection Lm(DetectionSource src, const Box3& b, const std::string& type, double sim,
+             const std::string& color = "") {
+  Detection d;
+  d.source = src;
+  d.model = type;
+  d.type = type;
+  d.color = color;
+  d.shape = "prism";
+  d.similarity = sim;
+  d.has_box = true;
+  d.box = b;
+  return d;
+}
+
+class WorldModelTest : public ::testing::Test {
+ protected:
+  Rig rig;
+  // Looks at the origin from 0.9 m away, 0.6 m up.
+  Eigen::Isometry3d cam_a = LookFrom({0, -0.7, 0.6}, {0, 0, 0});
+  // Looks away from the table (towards +x, far from the objects).
+  Eigen::Isometry3d cam_away = LookFrom({0, -0.7, 0.6}, {-3, -0.7, 0.3});
+  // Sees the origin from 3 m (beyond the 2 m recognition range).
+  Eigen::Isometry3d cam_far = LookFrom({0, -2.8, 1.2}, {0, 0, 0});
+  int64_t step = 0;
+  Frame last_frame;
+
+  Status Step(WorldModel& wm, const Eigen::Isometry3d& cam, const std::vector<Box3>& scene,
+              std::vector<Detection> dets, bool with_plane = true) {
+    last_frame = rig.Render(cam, scene);
+    WorldModelInput in;
+    in.step = ++step;
+    in.frame = &last_frame;
+    if (with_plane) in.support = rig.Plane(cam);
+    in.detections = std::move(dets);
+    return wm.Update(in);
+  }
+};
+
+WorldModel Make(WorldModelConfig cfg = {}) {
+  auto r = WorldModel::Create(cfg);
+  EXPECT_TRUE(r.ok()) << r.status().ToString();
+  return std::move(r).value();
+}
+
+TEST_F(WorldModelTest, Formula2StepByStep) {
+  WorldModel wm = Make();
+  const Box3 cube = Cube(0, 0, 0.08);
+
+  // Seen by segmentation alone: Δ = w_seg · 1 = 0.2 per step.
+  ASSERT_TRUE(Step(wm, cam_a, {cube}, {Seg(cube)}).ok());
+  ASSERT_EQ(wm.objects().size(), 1u);
+  EXPECT_NEAR(wm.objects()[0].confidence, 0.2, kTol);
+  EXPECT_FALSE(wm.objects()[0].believed);
+  EXPECT_TRUE(wm.BeliefFacts().empty());  // below the belief threshold
+  ASSERT_TRUE(Step(wm, cam_a, {cube}, {Seg(cube)}).ok());
+  EXPECT_NEAR(wm.objects()[0].confidence, 0.4, kTol);
+  ASSERT_TRUE(Step(wm, cam_a, {cube}, {Seg(cube)}).ok());
+  EXPECT_NEAR(wm.objects()[0].confidence, 0.6, kTol);
+  ASSERT_TRUE(wm.objects()[0].believed);
+  EXPECT_EQ(wm.objects()[0].id, "unknown_1");
+  FactSet facts = wm.BeliefFacts();
+  EXPECT_TRUE(facts.Contains(MakeFact("object", A("unknown_1"))));
+  EXPECT_TRUE(facts.Contains(MakeFact("unknown", A("unknown_1"))));
+  EXPECT_TRUE(facts.Contains(MakeFact("confidence", A("unknown_1"), F(0.6))));
+
+  // Out of view (camera turned away): preserved.
+  for (int i = 0; i < 3; ++i) {
+    ASSERT_TRUE(Step(wm, cam_away, {cube}, {}).ok());
+    ASSERT_EQ(wm.objects().size(), 1u);
+    EXPECT_NEAR(wm.objects()[0].confidence, 0.6, kTol);
+    EXPECT_FALSE(wm.objects()[0].in_view);
+    EXPECT_NE(wm.objects()[0].view_reason, ViewCheck::Reason::kOccluded);
+  }
+  // Occluded by a nearer object (a board hanging between camera and cube):
+  // preserved, not decremented.
+  Box3 board;
+  board.center = {0, -0.3, 0.35};
+  board.size = {0.4, 0.02, 0.4};
+  for (int i = 0; i < 2; ++i) {
+    ASSERT_TRUE(Step(wm, cam_a, {cube, board}, {}).ok());
+    EXPECT_NEAR(wm.objects()[0].confidence, 0.6, kTol);
+    EXPECT_EQ(wm.objects()[0].view_reason, ViewCheck::Reason::kOccluded);
+  }
+  // Beyond the recognition range: preserved.
+  ASSERT_TRUE(Step(wm, cam_far, {cube}, {}).ok());
+  EXPECT_NEAR(wm.objects()[0].confidence, 0.6, kTol);
+  EXPECT_EQ(wm.objects()[0].view_reason, ViewCheck::Reason::kOutOfRange);
+
+  // In view and nobody sees it (it was taken away): −0.1 per step, deleted
+  // at 0.
+  for (double expected : {0.5, 0.4, 0.3, 0.2, 0.1}) {
+    ASSERT_TRUE(Step(wm, cam_a, {}, {}).ok());
+    ASSERT_EQ(wm.objects().size(), 1u);
+    EXPECT_NEAR(wm.objects()[0].confidence, expected, 1e-9);
+    EXPECT_TRUE(wm.objects()[0].in_view);
+    EXPECT_NEAR(wm.objects()[0].last_delta, -0.1, kTol);
+  }
+  ASSERT_TRUE(Step(wm, cam_a, {}, {}).ok());
+  EXPECT_TRUE(wm.objects().empty());
+  EXPECT_EQ(wm.last_stats().deleted, 1);
+  EXPECT_TRUE(wm.BeliefFacts().empty());
+
+  // Seen by two LINE-MOD sources with different weights (and segmentation):
+  // Δ = 0.3·0.8 + 0.5·0.9 + 0.2·1 = 0.89.
+  const Box3 block = Cube(0.1, 0.05, 0.06);
+  auto seen = [&] {
+    return std::vector<Detection>{Lm(DetectionSource::kLinemod, block, "cube", 0.8),
+                                  Lm(DetectionSource::kLinemodHs, block, "cube", 0.9), Seg(block)};
+  };
+  ASSERT_TRUE(Step(wm, cam_a, {block}, seen()).ok());
+  ASSERT_EQ(wm.objects().size(), 1u);
+  EXPECT_NEAR(wm.objects()[0].confidence, 0.89, kTol);
+  EXPECT_EQ(wm.objects()[0].id, "cube_1");
+  ASSERT_TRUE(Step(wm, cam_a, {block}, seen()).ok());
+  EXPECT_NEAR(wm.objects()[0].confidence, 1.78, kTol);  // c^{t-1} = 0.89 < 1
+  ASSERT_TRUE(Step(wm, cam_a, {block}, seen()).ok());
+  EXPECT_NEAR(wm.objects()[0].confidence, 1.78, kTol);  // c^{t-1} >= 1: held
+  EXPECT_NEAR(wm.objects()[0].last_delta, 0.0, kTol);
+  EXPECT_TRUE(
+      wm.BeliefFacts().Contains(MakeFact("confidence", A("cube_1"), F(1.0))));  // reported min(c,1)
+  // Uncapped: it now takes 18 unseen steps to delete it.
+  for (int i = 0; i < 17; ++i) ASSERT_TRUE(Step(wm, cam_a, {}, {}).ok());
+  ASSERT_EQ(wm.objects().size(), 1u);
+  EXPECT_NEAR(wm.objects()[0].confidence, 0.08, 1e-9);
+  ASSERT_TRUE(Step(wm, cam_a, {}, {}).ok());
+  EXPECT_TRUE(wm.objects().empty());
+}
+
+TEST_F(WorldModelTest, SeveralDetectionsOfOneSourceOnOneRegionAreOneObservation) {
+  WorldModel wm = Make();
+  const Box3 b = Cube(0, 0, 0.08);
+  Box3 b2 = b;
+  b2.center.x() += 0.01;  // a second template match, slightly shifted
+  ASSERT_TRUE(Step(wm, cam_a, {b},
+                   {Lm(DetectionSource::kLinemod, b, "cube", 0.7),
+                    Lm(DetectionSource::kLinemod, b2, "cube", 0.8)})
+                  .ok());
+  ASSERT_EQ(wm.objects().size(), 1u);
+  EXPECT_NEAR(wm.objects()[0].confidence, 0.3 * 0.8, kTol);  // best similarity of the source
+}
+
+TEST_F(WorldModelTest, ClampOptionCapsAtOne) {
+  WorldModelConfig cfg;
+  cfg.clamp_confidence = true;
+  WorldModel wm = Make(cfg);
+  const Box3 b = Cube(0, 0, 0.08);
+  std::vector<Detection> d = {Lm(DetectionSource::kLinemodHs, b, "cube", 1.0), Seg(b)};
+  ASSERT_TRUE(Step(wm, cam_a, {b}, d).ok());
+  EXPECT_NEAR(wm.objects()[0].confidence, 0.7, kTol);
+  ASSERT_TRUE(Step(wm, cam_a, {b}, d).ok());
+  EXPECT_NEAR(wm.objects()[0].confidence, 1.0, kTol);
+}
+
+TEST_F(WorldModelTest, BeachBallEqualCountsHigherSimilarityWins) {
+  WorldModel wm = Make();
+  Box3 ball = Cube(0, 0, 0.3);
+  // Table 5: 14 detections as small ball, 14 as big ball; the big-ball ones
+  // have higher similarity. Table 6: 8 mixed, 3 yellow (from LINE-MOD & HS).
+  for (int i = 0; i < 28; ++i) {
+    const bool big = i % 2 == 0;
+    std::vector<Detection> d = {
+        Lm(DetectionSource::kLinemod, ball, big ? "big_ball" : "small_ball", big ? 0.93 : 0.85)};
+    if (i < 11) {
+      d.push_back(Lm(DetectionSource::kLinemodHs, ball, big ? "big_ball" : "small_ball", 0.9,
+                     i < 8 ? "mixed" : "yellow"));
+      // Counts: big/small votes from linemod_hs are balanced below.
+    }
+    ASSERT_TRUE(Step(wm, cam_a, {ball}, d).ok());
+  }
+  ASSERT_EQ(wm.objects().size(), 1u);
+  const TrackedObject& o = wm.objects()[0];
+  EXPECT_EQ(o.type(), "big_ball");
+  EXPECT_EQ(o.colors.Best(), "mixed");
+  ASSERT_EQ(o.types.entries().size(), 2u);
+  int big = 0, small = 0;
+  for (const auto& e : o.types.entries()) (e.value == "big_ball" ? big : small) = e.count;
+  EXPECT_EQ(big, small + 1);  // 14+6 vs 14+5: linemod_hs saw 6 big, 5 small
+  EXPECT_EQ(o.id, "big_ball_1");
+}
+
+TEST_F(WorldModelTest, EqualCountsDecidedBySimilarityOnly) {
+  WorldModelConfig cfg;
+  cfg.type_sources = {true, false, false};
+  WorldModel wm = Make(cfg);
+  Box3 ball = Cube(0, 0, 0.3);
+  for (int i = 0; i < 28; ++i) {
+    const bool big = i % 2 == 1;  // the lower-similarity type comes first
+    ASSERT_TRUE(Step(wm, cam_a, {ball},
+                     {Lm(DetectionSource::kLinemod, ball, big ? "big_ball" : "small_ball",
+                         big ? 0.93 : 0.85)})
+                    .ok());
+  }
+  const TrackedObject& o = wm.objects()[0];
+  ASSERT_EQ(o.types.entries().size(), 2u);
+  EXPECT_EQ(o.types.entries()[0].count, 14);
+  EXPECT_EQ(o.types.entries()[1].count, 14);
+  EXPECT_EQ(o.type(), "big_ball");
+}
+
+TEST_F(WorldModelTest, ConflictingDetectionsOnOneRegionAreOneObject) {
+  WorldModel wm = Make();
+  Box3 b = Cube(0, 0, 0.1);
+  Box3 shifted = b;
+  shifted.center += Eigen::Vector3d(0.02, -0.01, 0.005);
+  ASSERT_TRUE(Step(wm, cam_a, {b},
+                   {Lm(DetectionSource::kLinemodHs, b, "cube", 0.85, "red"),
+                    Lm(DetectionSource::kLinemod, shifted, "mug", 0.91, "pink"),
+                    Lm(DetectionSource::kLinemodHs, shifted, "mug", 0.95, "pink"), Seg(b)})
+                  .ok());
+  ASSERT_EQ(wm.objects().size(), 1u);
+  const TrackedObject& o = wm.objects()[0];
+  EXPECT_EQ(o.type(), "mug");          // 0.91 + 0.95 vs 0.85
+  EXPECT_EQ(o.colors.Best(), "pink");  // 0.95 vs 0.85 (colors from linemod_hs)
+  EXPECT_EQ(o.types.entries().size(), 2u);
+  // Same step: Δ = 0.3·0.91 + 0.5·0.95 + 0.2 (best per source).
+  EXPECT_NEAR(o.confidence, 0.3 * 0.91 + 0.5 * 0.95 + 0.2, kTol);
+
+  // Disjoint regions are different objects.
+  WorldModel wm2 = Make();
+  Box3 far = Cube(0.2, 0, 0.1);
+  ASSERT_TRUE(Step(wm2, cam_a, {b, far}, {Seg(b), Seg(far)}).ok());
+  EXPECT_EQ(wm2.objects().size(), 2u);
+  EXPECT_EQ(wm2.last_stats().regions, 2);
+}
+
+TEST_F(WorldModelTest, OneFrameGhostNeverBelievedAndDecays) {
+  WorldModel wm = Make();
+  Box3 real = Cube(0, 0, 0.08), ghost = Cube(0.15, 0.1, 0.05);
+  std::vector<Detection> d = {Lm(DetectionSource::kLinemodHs, real, "cube", 0.9), Seg(real)};
+  std::vector<Detection> with_ghost = d;
+  with_ghost.push_back(Lm(DetectionSource::kLinemod, ghost, "ball", 0.85));
+  ASSERT_TRUE(Step(wm, cam_a, {real}, with_ghost).ok());
+  EXPECT_EQ(wm.objects().size(), 2u);
+  int steps = 0;
+  while (wm.objects().size() > 1 && steps < 10) {
+    ASSERT_TRUE(Step(wm, cam_a, {real}, d).ok());
+    ++steps;
+    for (const Fact& f : wm.BeliefFacts())
+      EXPECT_NE(f.ToProlog().find("cube_1"), std::string::npos) << f.ToProlog();
+  }
+  EXPECT_EQ(steps, 3);  // 0.255 → 0.155 → 0.055 → deleted
+  EXPECT_EQ(wm.objects().size(), 1u);
+}
+
+TEST_F(WorldModelTest, IdStaysWhenTheBelievedTypeChanges) {
+  WorldModel wm = Make();
+  Box3 b = Cube(0, 0, 0.08), c = Cube(0.2, 0, 0.08);
+  ASSERT_TRUE(Step(wm, cam_a, {b}, {Lm(DetectionSource::kLinemodHs, b, "cube", 0.9), Seg(b)}).ok());
+  ASSERT_EQ(wm.objects()[0].id, "cube_1");
+  for (int i = 0; i < 3; ++i) {
+    ASSERT_TRUE(Step(wm, cam_a, {b, c},
+                     {Lm(DetectionSource::kLinemodHs, b, "Toy Mug", 0.95), Seg(b),
+                      Lm(DetectionSource::kLinemodHs, c, "cube", 0.9), Seg(c)})
+                    .ok());
+  }
+  const TrackedObject* o = wm.Find("cube_1");
+  ASSERT_NE(o, nullptr);
+  EXPECT_EQ(o->type(), "Toy Mug");
+  FactSet facts = wm.BeliefFacts();
+  EXPECT_TRUE(facts.Contains(MakeFact("type", A("cube_1"), A("Toy Mug"))));
+  EXPECT_TRUE(facts.Contains(MakeFact("known", A("cube_1"))));
+  EXPECT_NE(wm.Find("cube_2"), nullptr);  // per-type counter
+  EXPECT_EQ(IdStem("Toy Mug"), "toy_mug");
+  EXPECT_EQ(IdStem("3D-box"), "o_3d_box");
+}
+
+TEST_F(WorldModelTest, NoisyObservationsDoNotChurnFacts) {
+  WorldModel wm = Make();
+  std::mt19937 rng(3);
+  std::normal_distribution<double> noise(0, 0.002);  // 2 mm
+  const Box3 truth = Cube(0.05, 0.02, 0.08);
+  FactSet prev;
+  int changes = 0;
+  for (int i = 0; i < 300; ++i) {
+    Box3 m = truth;
+    for (int k = 0; k < 3; ++k) m.center[k] += noise(rng), m.size[k] += noise(rng);
+    ASSERT_TRUE(
+        Step(wm, cam_a, {truth}, {Lm(DetectionSource::kLinemodHs, m, "cube", 0.9), Seg(m)}).ok());
+    FactSet facts = wm.BeliefFacts();
+    if (i > 0 && !(facts == prev)) ++changes;
+    prev = facts;
+  }
+  // The first steps settle the running mean; after that noise of 2 mm never
+  // moves the smoothed value by the 4 mm hysteresis.
+  EXPECT_LE(changes, 4);
+  const TrackedObject& o = wm.objects()[0];
+  EXPECT_NEAR(o.reported_box.center.x(), truth.center.x(), 0.005);
+  EXPECT_NEAR(o.reported_box.size.z(), 0.08, 0.005);
+}
+
+TEST_F(WorldModelTest, PositionIsInTheWorldFrameSizeInTheSupportFrame) {
+  rig.world_T_support =
+      Eigen::Translation3d(1.0, 2.0, 0.7) * Eigen::AngleAxisd(M_PI / 2, Eigen::Vector3d::UnitZ());
+  WorldModel wm = Make();
+  Box3 b;
+  b.center = {0.1, 0.0, 0.05};
+  b.size = {0.2, 0.05, 0.1};
+  for (int i = 0; i < 2; ++i) {
+    ASSERT_TRUE(
+        Step(wm, cam_a, {b}, {Lm(DetectionSource::kLinemodHs, b, "book", 0.9), Seg(b)}).ok());
+  }
+  const Eigen::Vector3d w = rig.world_T_support * b.center;  // (1.0, 2.1, 0.75)
+  FactSet facts = wm.BeliefFacts();
+  EXPECT_NEAR(w.y(), 2.1, 1e-9);
+  EXPECT_TRUE(facts.Contains(MakeFact("position", A("book_1"), F(1.0), F(2.1), F(0.75))))
+      << w.transpose();
+  EXPECT_TRUE(facts.Contains(MakeFact("size", A("book_1"), F(0.2), F(0.05), F(0.1))));
+  EXPECT_TRUE(facts.Contains(MakeFact("shape", A("book_1"), A("prism"))));
+  EXPECT_TRUE(facts.Contains(MakeFact("color", A("book_1"), A("none"))));
+  EXPECT_TRUE(facts.Contains(MakeFact("material", A("book_1"), A("none"))));
+  EXPECT_TRUE(facts.Contains(MakeFact("on_table", A("book_1"))));
+  EXPECT_TRUE(facts.Contains(MakeFact("clear", A("book_1"))));
+}
+
+TEST_F(WorldModelTest, StackBecomesOnRelationFacts) {
+  WorldModelConfig cfg;
+  cfg.relations.scenario = Scenario::kGround;
+  WorldModel wm = Make(cfg);
+  Box3 bottom = Cube(0, 0, 0.1), top = Cube(0.01, 0, 0.06, 0.1);
+  for (int i = 0; i < 2; ++i) {
+    ASSERT_TRUE(Step(wm, cam_a, {bottom, top},
+                     {Lm(DetectionSource::kLinemodHs, bottom, "block", 0.9), Seg(bottom),
+                      Lm(DetectionSource::kLinemodHs, top, "cube", 0.9), Seg(top)})
+                    .ok());
+  }
+  ASSERT_EQ(wm.objects().size(), 2u);
+  FactSet facts = wm.BeliefFacts();
+  EXPECT_TRUE(facts.Contains(MakeFact("on", A("cube_1"), A("block_1"))));
+  EXPECT_TRUE(facts.Contains(MakeFact("on_ground", A("block_1"))));
+  EXPECT_FALSE(facts.Contains(MakeFact("on_ground", A("cube_1"))));
+  EXPECT_TRUE(facts.Contains(MakeFact("clear", A("cube_1"))));
+  EXPECT_FALSE(facts.Contains(MakeFact("clear", A("block_1"))));
+  EXPECT_TRUE(facts.Contains(MakeFact("stability", A("cube_1"), F(1.0))));
+  EXPECT_TRUE(facts.Contains(MakeFact("stable", A("cube_1"))));
+  EXPECT_FALSE(facts.Contains(MakeFact("near", A("cube_1"), A("block_1"))));
+}
+
+TEST_F(WorldModelTest, DetectionWithoutBoxIsBoxedFromMaskAndDepth) {
+  WorldModel wm = Make();
+  const Box3 b = Cube(0.05, 0.05, 0.1);
+  std::vector<cv::Mat> masks;
+  last_frame = rig.Render(cam_a, {b}, &masks);
+  Detection d;
+  d.source = DetectionSource::kLinemodHs;
+  d.type = "cube";
+  d.similarity = 0.9;
+  d.mask = masks[0];
+  WorldModelInput in;
+  in.step = ++step;
+  in.frame = &last_frame;
+  in.support = rig.Plane(cam_a);
+  in.detections = {d};
+  ASSERT_TRUE(wm.Update(in).ok());
+  ASSERT_EQ(wm.objects().size(), 1u);
+  // Only the visible faces are measured: the centre is pulled towards the
+  // camera by at most half the depth of the cube, the top is right.
+  const Box3& got = wm.objects()[0].box;
+  EXPECT_NEAR(got.center.x(), b.center.x(), 0.01);
+  EXPECT_NEAR(got.top(), b.top(), 0.01);
+  EXPECT_NEAR(got.bottom(), b.bottom(), 0.01);
+  EXPECT_NEAR(got.center.y(), b.center.y(), 0.051);
+}
+
+TEST_F(WorldModelTest, BadInputIsRejectedAndChangesNothing) {
+  WorldModel wm = Make();
+  const Box3 b = Cube(0, 0, 0.08);
+  ASSERT_TRUE(Step(wm, cam_a, {b}, {Seg(b)}).ok());
+  const double c = wm.objects()[0].confidence;
+
+  WorldModelInput none;
+  none.step = 100;
+  EXPECT_EQ(wm.Update(none).code(), Status::Code::kInvalidArgument);
+
+  Detection bad = Seg(b);
+  bad.similarity = 1.5;
+  Status s = Step(wm, cam_a, {b}, {Seg(b), bad});
+  EXPECT_EQ(s.code(), Status::Code::kInvalidArgument);
+  EXPECT_NE(s.message().find("similarity"), std::string::npos);
+
+  Detection nan = Seg(b);
+  nan.box.center.x() = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_FALSE(Step(wm, cam_a, {b}, {nan}).ok());
+
+  Detection mask = Seg(b);
+  mask.mask = cv::Mat(10, 10, CV_8UC1, cv::Scalar(255));
+  EXPECT_FALSE(Step(wm, cam_a, {b}, {mask}).ok());
+
+  Frame f = rig.Render(cam_a, {b});
+  f.depth = cv::Mat(5, 5, CV_32FC1, cv::Scalar(1.0));
+  WorldModelInput in;
+  in.step = 200;
+  in.frame = &f;
+  EXPECT_FALSE(wm.Update(in).ok());
+
+  Frame ok_frame = rig.Render(cam_a, {b});
+  in.frame = &ok_frame;
+  in.step = 0;  // not after step 1
+  EXPECT_FALSE(wm.Update(in).ok());
+
+  ASSERT_EQ(wm.objects().size(), 1u);
+  EXPECT_EQ(wm.objects()[0].confidence, c);
+  EXPECT_EQ(wm.step(), 1);
+}
+
+TEST(WorldModelConfigTest, InvalidConfigsAreRejected) {
+  WorldModelConfig cfg;
+  EXPECT_TRUE(WorldModel::Create(cfg).ok());
+  cfg.weight_linemod = -0.1;
+  EXPECT_FALSE(WorldModel::Create(cfg).ok());
+  cfg = {};
+  cfg.belief_threshold = 0;
+  EXPECT_FALSE(WorldModel::Create(cfg).ok());
+  cfg = {};
+  cfg.fov.max_range = 0.1;  // below min_range
+  EXPECT_FALSE(WorldModel::Create(cfg).ok());
+  cfg = {};
+  cfg.relations.tol_z = -1;
+  EXPECT_FALSE(WorldModel::Create(cfg).ok());
+}
+
+TEST_F(WorldModelTest, FieldOfViewChecks) {
+  const Box3 b = Cube(0, 0, 0.08);
+  FieldOfViewConfig fov;
+  const Eigen::Isometry3d camera_T_support = cam_a.inverse();
+  Frame clear = rig.Render(cam_a, {b});
+  ViewCheck v = CheckFieldOfView(b, camera_T_support, rig.K, clear.depth, fov);
+  EXPECT_TRUE(v.in_view) << ReasonName(v.reason);
+  EXPECT_NEAR(v.center_depth, std::hypot(0.7, 0.6 - 0.04) * std::cos(0), 0.05);
+  // Object gone (table behind visible): still expected in view.
+  Frame gone = rig.Render(cam_a, {});
+  EXPECT_TRUE(CheckFieldOfView(b, camera_T_support, rig.K, gone.depth, fov).in_view);
+  // All depth missing: not expected (cannot be measured).
+  Frame nodepth = gone;
+  nodepth.depth = cv::Mat(rig.K.height, rig.K.width, CV_32FC1,
+                          cv::Scalar(std::numeric_limits<float>::quiet_NaN()));
+  EXPECT_EQ(CheckFieldOfView(b, camera_T_support, rig.K, nodepth.depth, fov).reason,
+            ViewCheck::Reason::kOccluded);
+  // 16-bit millimetre depth works the same.
+  cv::Mat mm;
+  clear.depth.convertTo(mm, CV_16UC1, 1000.0);
+  EXPECT_TRUE(CheckFieldOfView(b, camera_T_support, rig.K, mm, fov).in_view);
+  // Partly outside the image.
+  Box3 edge = Cube(0.55, 0, 0.08);
+  EXPECT_EQ(CheckFieldOfView(edge, camera_T_support, rig.K, cv::Mat(), fov).reason,
+            ViewCheck::Reason::kOutsideImage);
+  // Behind the camera.
+  Box3 behind = Cube(0, -1.5, 0.08);
+  EXPECT_FALSE(CheckFieldOfView(behind, camera_T_support, rig.K, cv::Mat(), fov).in_view);
+}
+
+}  // namespace
+}  // namespace scenekb::perception
