@@ -2,9 +2,11 @@
 
 #include <SWI-Prolog.h>
 
+#include <algorithm>
 #include <clocale>
 #include <csignal>
 #include <cstdlib>
+#include <initializer_list>
 #include <mutex>
 
 namespace scenekb::prolog {
@@ -46,6 +48,32 @@ void UninstallSignalStack(void*) {
   sigaltstack(&off, nullptr);
 }
 
+// The host's signal dispositions, saved before PL_initialise installs
+// Prolog's. Prolog keeps SIGSEGV (its C-stack guard, which needs SA_ONSTACK
+// on the engine's alternate stack) and SIGUSR2 (the alert signal
+// thread_signal/2 sends to wake a blocked engine: the default action of
+// SIGUSR2 would end the process); SIGINT, SIGTERM, SIGHUP, SIGPIPE, ...
+// stay the host's, as with --signals=false.
+class HostSignals {
+ public:
+  HostSignals() {
+    for (int s = 1; s < kCount; ++s) saved_[s] = sigaction(s, nullptr, &old_[s]) == 0;
+  }
+  void RestoreAllBut(std::initializer_list<int> keep) {
+    for (int s = 1; s < kCount; ++s) {
+      if (!saved_[s] || std::find(keep.begin(), keep.end(), s) != keep.end()) continue;
+      struct sigaction now {};
+      if (sigaction(s, nullptr, &now) != 0) continue;
+      if (now.sa_handler != old_[s].sa_handler) sigaction(s, &old_[s], nullptr);
+    }
+  }
+
+ private:
+  static constexpr int kCount = 65;  // 1..SIGRTMAX on Linux
+  struct sigaction old_[kCount] {};
+  bool saved_[kCount] = {};
+};
+
 }  // namespace
 
 std::string Runtime::PrologDir() {
@@ -59,8 +87,12 @@ Status Runtime::Initialize(const Options& options) {
       g_initialized = true;
       g_status = Status::Ok();
     } else {
-      std::vector<std::string> args = {options.program_name, "--signals=false", "--no-tty",
-                                       "-q", "--no-packs"};
+      // Signals on, so that SWI-Prolog installs its SIGSEGV handler: on the
+      // engine's alternate signal stack it turns a C-stack overflow (a term
+      // nested 50,000 deep read from a query or written by term_string/2)
+      // into resource_error(c_stack) instead of killing the process. Every
+      // other signal is given back to the host right after (see below).
+      std::vector<std::string> args = {options.program_name, "--no-tty", "-q", "--no-packs"};
       if (options.stack_limit_bytes) {
         args.push_back("--stack-limit=" + std::to_string(options.stack_limit_bytes / 1024) + "k");
       }
@@ -70,12 +102,14 @@ Status Runtime::Initialize(const Options& options) {
       argv.push_back(nullptr);
       // PL_initialise may set LC_NUMERIC from the environment; the host
       // (and our number formatting) needs "C".
-      if (!PL_initialise(static_cast<int>(args.size()), argv.data())) {
-        std::setlocale(LC_NUMERIC, "C");
+      HostSignals host;
+      bool initialised = PL_initialise(static_cast<int>(args.size()), argv.data());
+      host.RestoreAllBut({SIGSEGV, SIGUSR2});
+      std::setlocale(LC_NUMERIC, "C");
+      if (!initialised) {
         g_status = Status::Internal("PL_initialise failed");
         return;
       }
-      std::setlocale(LC_NUMERIC, "C");
       // Every engine, also of threads Prolog creates itself (thread_create/3,
       // a stock library(mqi) server started inside the daemon), frees the
       // alternate signal stack it installed without uninstalling it:

@@ -27,8 +27,10 @@ class Runtime {
     std::vector<std::string> extra_args;
   };
 
-  // Initialises SWI-Prolog with --signals=false (the host keeps its signal
-  // handlers), no init file, LC_NUMERIC restored to "C", and loads
+  // Initialises SWI-Prolog with its signal handling, then gives every
+  // signal but SIGSEGV (Prolog's C-stack guard: a C-stack overflow becomes
+  // resource_error(c_stack)) and SIGUSR2 (its thread alert) back to the
+  // host's handlers; no init file, LC_NUMERIC restored to "C", and loads
   // prolog/scene.pl (module scene). Fails with a Status when the runtime or
   // scene.pl cannot be loaded.
   static Status Initialize(const Options& options);
