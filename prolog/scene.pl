@@ -470,37 +470,177 @@ journal_executed(A, T, Outcome) :-
 
 %!  load_rules(+File) is det.
 %
-%   Loads a user rule file into module scene. The file is first read
-%   completely; on a syntax error it throws
-%   error(syntax_error(Msg), file(File, Line, LinePos, CharNo)) and nothing
-%   of it is loaded. Write role only (not sandbox-safe).
+%   Loads a user rule file into module scene: clauses (facts, rules, DCG
+%   rules) and only the declarations dynamic/1, discontiguous/1,
+%   multifile/1 (of schema/1 and can/1), table/1 and op/3. The file is
+%   read once, completely, and checked before anything of it is loaded
+%   (from the text read, so it cannot change in between):
+%
+%     - a syntax error throws error(syntax_error(Msg), file(File, Line,
+%       LinePos, CharNo));
+%     - any other directive (shell/1, initialization/1, use_module/1...),
+%       a clause for another module, for term_expansion/2 & co. or for a
+%       built-in throws error(permission_error(load, rule_file, Culprit),
+%       context(_, 'File:Line: why'));
+%     - a declaration that raises an error throws
+%       error(rule_directive(File, Line, Directive, Message), _).
+%
+%   The predicates it defines become callable by the read/write roles
+%   (client_callable/1); their clauses are still checked by the sandbox
+%   when called. Write role only (not sandbox-safe).
 
 load_rules(File) :-
     must_be(atom, File),
     absolute_file_name(File, Path, [access(read), extensions(['', pl])]),
-    check_syntax(Path),
-    load_files(scene:Path, [if(true), silent(true)]).
-
-check_syntax(Path) :-
+    read_file_to_string(Path, Text, [encoding(utf8)]),
     setup_call_cleanup(
-        open(Path, read, In),
-        read_all(In, Path),
-        close(In)).
+        open_string(Text, In),
+        ( set_stream(In, file_name(Path)), read_rules(In, Path, Terms) ),
+        close(In)),
+    check_rules(Terms, Path),
+    setup_call_cleanup(
+        open_string(Text, In2),
+        load_files(scene:Path, [stream(In2), if(true), silent(true)]),
+        close(In2)),
+    forall(( member(t(_, T), Terms), defines(T, PI), \+ rule_predicate(PI) ),
+           assertz(rule_predicate(PI))).
 
-read_all(In, Path) :-
-    catch(read_term(In, T, [module(scene), syntax_errors(error)]),
+:- dynamic rule_predicate/1.            % Name/Arity defined by a rule file
+
+% PI is defined or declared by the rule-file term T.
+defines(T, N/A) :-
+    rule_head(T, H0),
+    strip_module(H0, _, H),
+    functor(H, N, A).
+defines((:- D), PI) :-
+    nonvar(D),
+    D =.. [Decl, Spec],
+    memberchk(Decl, [dynamic, discontiguous, table]),
+    comma_member(PI0, Spec),
+    nonvar(PI0),
+    strip_module(PI0, _, PI1),
+    (   PI1 = N/A -> true
+    ;   PI1 = N//A0, integer(A0) -> A is A0 + 2
+    ;   callable(PI1), \+ PI1 = _/_ -> functor(PI1, N, A)   % table p(_,_)
+    ),
+    atom(N), integer(A),
+    PI = N/A.
+
+% Reads all terms (with their line), applying op/3 directives as it goes
+% so later terms parse as load_files/2 will parse them.
+read_rules(In, Path, Terms) :-
+    catch(read_term(In, T, [module(scene), syntax_errors(error),
+                            term_position(Pos)]),
           error(syntax_error(Msg), Ctx), true),
     (   nonvar(Msg)
     ->  syntax_context(Ctx, Path, Line, LinePos, CharNo),
         throw(error(syntax_error(Msg), file(Path, Line, LinePos, CharNo)))
     ;   T == end_of_file
-    ->  true
-    ;   (   T = (:- op(P, Type, Ops))
-        ->  op(P, Type, scene:Ops)
+    ->  Terms = []
+    ;   stream_position_data(line_count, Pos, Line),
+        (   T = (:- op(P, Type, Ops))
+        ->  rule_directive(Path, Line, op(P, Type, scene:Ops))
         ;   true
         ),
-        read_all(In, Path)
+        Terms = [t(Line, T)|Rest],
+        read_rules(In, Path, Rest)
     ).
+
+check_rules([], _).
+check_rules([t(Line, T)|Ts], Path) :-
+    check_rule(T, Path, Line),
+    check_rules(Ts, Path).
+
+check_rule(T, Path, Line) :-
+    var(T), !,
+    rule_refused(Path, Line, T, 'a variable is not a clause').
+check_rule((:- D), Path, Line) :- !,
+    (   allowed_directive(D)
+    ->  (   D = op(_, _, _)
+        ->  true                            % applied while reading
+        ;   rule_directive(Path, Line, D)
+        )
+    ;   rule_refused(Path, Line, (:- D),
+                     'only dynamic/1, discontiguous/1, multifile/1, table/1 and op/3 \c
+                      directives are allowed in a rule file')
+    ).
+check_rule((?- D), Path, Line) :- !,
+    check_rule((:- D), Path, Line).
+check_rule(T, Path, Line) :-
+    (   rule_head(T, H)
+    ->  (   var(H)
+        ->  rule_refused(Path, Line, T, 'the head is a variable')
+        ;   H = M:_, M \== scene
+        ->  rule_refused(Path, Line, T, 'clauses must be for module scene')
+        ;   strip_module(H, _, PH), \+ callable(PH)
+        ->  rule_refused(Path, Line, T, 'the head is not callable')
+        ;   strip_module(H, _, PH), functor(PH, N, A),
+            forbidden_rule_head(N, A)
+        ->  rule_refused(Path, Line, N/A, 'this predicate cannot be defined by a rule file')
+        ;   strip_module(H, _, PH),
+            predicate_property(system:PH, built_in)
+        ->  functor(PH, N, A),
+            rule_refused(Path, Line, N/A, 'a built-in predicate cannot be redefined')
+        ;   true
+        )
+    ;   rule_refused(Path, Line, T, 'not a clause')
+    ).
+
+% The head of a clause or DCG rule (a DCG rule N//A defines N/(A+2)).
+rule_head(T, _) :- var(T), !, fail.
+rule_head((:- _), _) :- !, fail.
+rule_head((?- _), _) :- !, fail.
+rule_head((H0 --> B), H) :- !,
+    catch(dcg_translate_rule((H0 --> B), (H :- _)), _, fail).
+rule_head((H :- _), H) :- !.
+rule_head(H, H).
+
+forbidden_rule_head(term_expansion, 2).
+forbidden_rule_head(term_expansion, 4).
+forbidden_rule_head(goal_expansion, 2).
+forbidden_rule_head(goal_expansion, 4).
+forbidden_rule_head(N, A) :-                % scene.pl's own (non-multifile) code
+    functor(H, N, A),
+    predicate_property(scene:H, file(F)),
+    module_property(scene, file(F)),
+    \+ predicate_property(scene:H, multifile).
+forbidden_rule_head(N, _) :-
+    sub_atom(N, 0, _, _, '$').
+
+allowed_directive(D) :- var(D), !, fail.
+allowed_directive(dynamic(_)).
+allowed_directive(discontiguous(_)).
+allowed_directive(table(_)).
+allowed_directive(op(_, _, _)).
+allowed_directive(multifile(Spec)) :-
+    nonvar(Spec),
+    forall(comma_member(PI, Spec),
+           ( nonvar(PI),
+             ( PI = scene:PI1 -> true ; PI1 = PI ),
+             memberchk(PI1, [schema/1, can/1]) )).
+
+comma_member(X, V) :- var(V), !, X = V.
+comma_member(X, (A, B)) :- !, ( comma_member(X, A) ; comma_member(X, B) ).
+comma_member(X, L) :- is_list(L), !, member(X, L).
+comma_member(X, X).
+
+% Runs an allowed declaration in module scene; an error names the file,
+% the line and the directive.
+rule_directive(Path, Line, D) :-
+    catch(scene:D, E, true),
+    (   var(E)
+    ->  true
+    ;   '$kb_error_string'(E, Msg),
+        throw(error(rule_directive(Path, Line, D, Msg), _))
+    ).
+
+rule_refused(Path, Line, Culprit, Why) :-
+    format(atom(Msg), '~w:~w: ~w', [Path, Line, Why]),
+    throw(error(permission_error(load, rule_file, Culprit), context(_, Msg))).
+
+:- multifile prolog:error_message//1.
+prolog:error_message(rule_directive(Path, Line, D, Msg)) -->
+    [ '~w:~w: directive ~q failed: ~w'-[Path, Line, D, Msg] ].
 
 syntax_context(stream(_, Line, LinePos, CharNo), _, Line, LinePos, CharNo) :- !.
 syntax_context(file(_, Line, LinePos, CharNo), _, Line, LinePos, CharNo) :- !.
@@ -680,6 +820,34 @@ sandbox:safe_meta(scene:wait_change(G, _, _, _, _), [G]).
 sandbox:safe_meta(scene:query_isolated(G, _), [G]).
 sandbox:safe_meta(scene:isolated_findall(_, G, _), [G]).
 sandbox:safe_primitive(scene:belief(_)).
+
+% Read-only introspection of module scene (the read role may look at the
+% rules it queries): clause/2, predicate_property/2 and current_predicate/1
+% on scene's predicates, and listing/1 of them (its text goes to the
+% current output: with_output_to/2 collects it).
+% (Written as sandbox:(Head :- Body): library(sandbox)'s check of
+% safe_primitive/1 declarations refuses meta-predicates such as these, whose
+% argument here is restricted to module scene by the body.)
+sandbox:(safe_primitive(system:clause(H, _)) :- scene:scene_head(H)).
+sandbox:(safe_primitive('$syspreds':predicate_property(H, _)) :- scene:scene_head(H)).
+sandbox:(safe_primitive(system:current_predicate(Spec)) :- scene:scene_spec(Spec)).
+sandbox:(safe_primitive(system:current_predicate(_, H)) :- scene:scene_head(H)).
+sandbox:(safe_primitive(prolog_listing:listing(Spec)) :- scene:scene_spec(Spec)).
+
+scene_head(H) :-
+    nonvar(H),
+    strip_module(H, M, H1),
+    M == scene,
+    ( var(H1) -> true ; callable(H1) ).
+
+scene_spec(Spec) :-
+    nonvar(Spec),
+    strip_module(Spec, M, S),
+    M == scene,
+    (   var(S) -> true
+    ;   S = N/A -> ( var(N) ; atom(N) ), ( var(A) ; integer(A) )
+    ;   atom(S)
+    ).
 
 		 /*******************************
 		 *        FOR THE C++ KB        *

@@ -139,6 +139,10 @@ check_policy(_, Role, Goal, Goal0) :-
     ->  policy_error(Why, Culprit)
     ;   true
     ),
+    (   refused_scene_call(Goal, Culprit)
+    ->  policy_error(internal, Culprit)
+    ;   true
+    ),
     safe_goal(scene:Goal),
     (   Goal =@= Goal0
     ->  '$scenekb_policy_ok'(true)
@@ -167,13 +171,66 @@ denied_name(Role, Name, Why) :-
 denied_name(read, Name, Why) :-
     write_api(Name), !,
     Why = write_api.
+denied_name(_, Name, Why) :-
+    uninterruptible(Name), !,
+    Why = uninterruptible.
 
 policy_error(modify(Role), Culprit) :-
     format(atom(Msg), 'the ~w role cannot change the KB', [Role]),
     throw(error(permission_error(modify, knowledge_base, Culprit), context(_, Msg))).
+policy_error(uninterruptible, Culprit) :-
+    throw(error(permission_error(call, uninterruptible, Culprit),
+                context(_, 'runs goals with signals blocked: the time limit could not stop it'))).
+policy_error(internal, Culprit) :-
+    throw(error(permission_error(call, internal_predicate, Culprit),
+                context(_, 'not part of the KB\'s API'))).
 policy_error(write_api, Culprit) :-
     throw(error(permission_error(call, write_role_required, Culprit),
                 context(_, 'needs the write role'))).
+
+%  refused_scene_call(+Goal, -Culprit): Goal calls, itself or through a
+%  meta-argument (call/N, findall/3, maplist/2, wait_change/4, ...), a
+%  predicate defined in module scene that is not client_callable/1: an
+%  explicit allow-list, so scene's internals ('$kb_commit'/4,
+%  maybe_checkpoint/1, '$kb_replay_executed'/1, ...), which
+%  library(sandbox) would accept because they only assert into scene,
+%  stay out of reach. The exported predicates may still call them.
+refused_scene_call(Goal, Culprit) :-
+    called_goal(Goal, G),
+    scene_defined(G),
+    \+ client_callable(G),
+    functor(G, N, A),
+    Culprit = N/A,
+    !.
+
+called_goal(G, _) :- var(G), !, fail.
+called_goal(_:G, S) :- !, called_goal(G, S).
+called_goal(G, _) :- \+ callable(G), !, fail.
+called_goal(G, G).
+called_goal(G, S) :-
+    catch('$define_predicate'(scene:G), _, true),      % autoload: meta spec
+    predicate_property(scene:G, meta_predicate(Spec)),
+    arg(I, Spec, K),
+    arg(I, G, A0),
+    meta_goal(K, A0, A),
+    called_goal(A, S).
+
+meta_goal(K, A0, A) :-
+    integer(K), !,
+    nonvar(A0),
+    strip_module(A0, _, C),
+    callable(C),
+    length(Extra, K),
+    C =.. L0, append(L0, Extra, L), A =.. L.
+meta_goal(^, A0, A) :- !, nonvar(A0), strip_carets(A0, A).
+meta_goal(//, A0, A) :- !, meta_goal(2, A0, A).
+
+scene_defined(G) :-
+    predicate_property(scene:G, defined),
+    predicate_property(scene:G, implementation_module(scene)).
+
+client_callable(G) :- predicate_property(scene:G, exported), !.
+client_callable(G) :- functor(G, N, A), scene:rule_predicate(N/A).
 
 modifies(assert).      modifies(asserta).     modifies(assertz).
 modifies(retract).     modifies(retractall).  modifies(abolish).
@@ -186,6 +243,14 @@ modifies(abolish_shared_tables).              modifies(abolish_table_subgoals).
 modifies(abolish_module_tables).              modifies(abolish_nonincremental_tables).
 modifies(setenv).      modifies(unsetenv).    modifies(set_stream).
 modifies(set_random).  modifies(mutex_lock).
+
+% SWI-Prolog runs their Setup (and, once the goal is done, the Cleanup)
+% with signals blocked: a loop there would outlast any time limit and keep
+% a thread busy for good (the server abandons such an engine, see
+% Worker::CheckDeadline, but cannot stop its thread).
+uninterruptible(setup_call_cleanup).
+uninterruptible(setup_call_catcher_cleanup).
+uninterruptible(call_cleanup).
 
 write_api(record_executed).
 write_api(load_rules).
