@@ -8,6 +8,7 @@
 #include <CLI/CLI.hpp>
 #include <atomic>
 #include <cstdio>
+#include <cstdlib>
 #include <fstream>
 #include <memory>
 #include <string>
@@ -95,8 +96,9 @@ int main(int argc, char** argv) {
   app.add_option("--rules", rule_files, "Load a rule file into module scene (repeatable)");
   app.add_option("--data-dir", data_dir, "Keep the KB journal in this directory");
   app.add_option("--query-timeout", so.query_timeout_s,
-                 "Per-query time limit in seconds for the read/write roles")
-      ->capture_default_str();
+                 "Per-query time limit in seconds for the read/write roles (> 0)")
+      ->capture_default_str()
+      ->check(CLI::PositiveNumber);
   app.add_option("--max-connections", so.max_connections, "Maximum client connections")
       ->capture_default_str();
   app.add_option("--engines", so.engines, "Prolog engines shared by read/write queries")
@@ -140,6 +142,11 @@ int main(int argc, char** argv) {
   app.add_flag("--once", once_flag, "Process the source's frames once, then keep serving (the default)");
   app.add_flag("--no-learn", no_learn_flag, "Do not learn models of unknown objects");
   CLI11_PARSE(app, argc, argv);
+  if (!facts_file.empty() && !po.source.empty()) {
+    std::fprintf(stderr, "scenekbd: --facts and --source cannot be used together (both would "
+                         "commit steps to the one KB)\n");
+    return 2;
+  }
 
   auto logger = spdlog::stderr_color_mt("scenekbd");
   spdlog::set_default_logger(logger);
@@ -202,10 +209,10 @@ int main(int argc, char** argv) {
     producers.push_back(std::move(producer).value());
   }
   if (!facts_file.empty()) {
-    auto steps = scenekb::daemon::ReadFactsFile(facts_file);
-    if (!steps.ok()) return Fail(steps.status());
+    auto summary = scenekb::daemon::CheckFactsFile(facts_file);
+    if (!summary.ok()) return Fail(summary.status());
     producers.push_back(std::make_unique<scenekb::daemon::FactsReplay>(
-        facts_file, std::move(steps).value(), rate_hz));
+        facts_file, summary.value(), rate_hz, po.loop));
   }
   // -------------------------------------------------------------------------
 
@@ -238,6 +245,14 @@ int main(int argc, char** argv) {
   stop = true;
   for (auto& p : producers) p->Join();
   srv.reset();
+  if (int stuck = scenekb::server::StuckEngines(); stuck > 0) {
+    // A goal that blocks every signal still runs: do not wait for it (nor
+    // run exit handlers under it); the journal is already on disk.
+    spdlog::warn("stopped ({} engine(s) left running a goal that ignores signals)", stuck);
+    spdlog::shutdown();
+    std::fflush(nullptr);
+    std::_Exit(run.ok() ? 0 : 1);
+  }
   spdlog::info("stopped");
   return run.ok() ? 0 : Fail(run);
 }

@@ -6,6 +6,10 @@
 
 #include <pthread.h>
 #include <signal.h>
+#include <sys/resource.h>
+#include <unistd.h>
+
+#include <malloc.h>
 
 #include <algorithm>
 #include <cstring>
@@ -41,7 +45,8 @@ const char* ReasonAtom(int reason) {
 }
 
 void EmitEvent(JobEvent::Kind kind, std::string json, bool final) {
-  if (!t_job || !t_job->sink) return;
+  if (!t_job || !t_job->sink || t_job->abandoned.load()) return;
+  if (final && t_job->finished.exchange(true)) return;
   JobEvent ev;
   ev.kind = kind;
   ev.json = std::move(json);
@@ -55,6 +60,10 @@ std::string ExceptionJson(const char* atom) {
   json += "],\"functor\":\"exception\"}\n";
   return json;
 }
+
+const char kAtomSpaceJson[] =
+    "{\"args\":[{\"args\":[\"atom_space\"],\"functor\":\"resource_error\"}],"
+    "\"functor\":\"exception\"}\n";
 
 // Encodes `t` or raises the Prolog error naming why it cannot be encoded.
 bool EncodeOrRaise(term_t t, std::string* json) {
@@ -83,10 +92,17 @@ foreign_t PlEmit(term_t reply, term_t final) {
   if (!t_job) return FALSE;
   int fin = 0;
   if (!PL_get_bool_ex(final, &fin)) return FALSE;
-  std::string json;
-  if (!EncodeOrRaise(reply, &json)) return FALSE;
-  if (fin) t_job->final_sent = true;
   static const functor_t kException = PL_new_functor(PL_new_atom("exception"), 1);
+  std::string json;
+  if (fin && t_job->over_memory.load() && PL_is_functor(reply, kException)) {
+    json = kAtomSpaceJson;
+  } else if (fin && t_job->timed_out.load() && PL_is_functor(reply, kException)) {
+    // Whatever the goal made of the time limit ('$aborted', a rethrow...).
+    json = ExceptionJson("time_limit_exceeded");
+  } else if (!EncodeOrRaise(reply, &json)) {
+    return FALSE;
+  }
+  if (fin) t_job->final_sent = true;
   if (fin && t_job->cacheable && t_answers && t_job->kind == Job::Kind::kRun &&
       !PL_is_functor(reply, kException)) {
     t_answers->Insert(t_job->role, t_job->text, t_job->cache_gen, json);
@@ -170,7 +186,7 @@ foreign_t PlControl(term_t cmd) {
   return TRUE;
 }
 
-// SWI-Prolog runs with --signals=false (the host owns signals), so a
+// SWI-Prolog leaves the host its signals but SIGSEGV/SIGUSR2, so a
 // thread_signal/2 is only seen when the target next enters the VM: a goal
 // blocked in sleep/1 or a read would not notice a cancel or time limit.
 // After signalling, the supervisor also sends the worker this no-op OS
@@ -215,48 +231,6 @@ std::string InstallProlog() {
 
   Status st = LoadPrologText("scenekb_mqi", kPrologSource);
   return st.ok() ? std::string() : st.message();
-}
-
-Status LoadPrologText(const std::string& name, const std::string& text) {
-  fid_t fid = PL_open_foreign_frame();
-  Status result;
-  IOSTREAM* in = Sopen_string(nullptr, const_cast<char*>(text.data()), text.size(), "r");
-  term_t av = PL_new_term_refs(2);
-  term_t stream = PL_new_term_ref();
-  if (!in || !PL_unify_stream(stream, in)) {
-    PL_discard_foreign_frame(fid);
-    return Status::Internal("cannot open a string stream for " + name);
-  }
-  PL_put_atom_chars(av, name.c_str());
-  term_t opts = PL_new_term_ref();
-  PL_put_nil(opts);
-  functor_t f_stream = PL_new_functor(PL_new_atom("stream"), 1);
-  functor_t f_silent = PL_new_functor(PL_new_atom("silent"), 1);
-  term_t o1 = PL_new_term_ref();
-  term_t o2 = PL_new_term_ref();
-  term_t t_true = PL_new_term_ref();
-  PL_put_atom_chars(t_true, "true");
-  if (!PL_cons_functor(o1, f_stream, stream) || !PL_cons_functor(o2, f_silent, t_true) ||
-      !PL_cons_list(opts, o2, opts) || !PL_cons_list(opts, o1, opts) ||
-      !PL_put_term(av + 1, opts)) {
-    PL_discard_foreign_frame(fid);
-    return Status::Internal("cannot build load_files/2 options");
-  }
-  predicate_t load = PL_predicate("load_files", 2, "system");
-  qid_t q = PL_open_query(nullptr, PL_Q_CATCH_EXCEPTION | PL_Q_NODEBUG, load, av);
-  if (!PL_next_solution(q)) {
-    term_t ex = PL_exception(q);
-    char* msg = nullptr;
-    if (ex && PL_get_chars(ex, &msg, CVT_WRITEQ | BUF_STACK | REP_UTF8)) {
-      result = Status::Internal("loading " + name + ": " + msg);
-    } else {
-      result = Status::Internal("loading " + name + " failed");
-    }
-  }
-  PL_cut_query(q);
-  Sclose(in);
-  PL_discard_foreign_frame(fid);
-  return result;
 }
 
 bool SignalPrologThread(int tid, int reason) {
@@ -451,20 +425,87 @@ void Worker::SetDeadline(uint64_t job_id, double seconds) {
 void Worker::Interrupt(uint64_t job_id, int reason) {
   std::lock_guard lock(mu_);
   if (running_job_ != job_id || job_id == 0) return;
-  if (reason == kTimeLimit) has_deadline_ = false;  // fire once
   if (SignalPrologThread(prolog_tid_.load(), reason)) pthread_kill(native_, WakeSignal());
 }
 
 bool Worker::CheckDeadline(std::chrono::steady_clock::time_point now) {
-  std::lock_guard lock(mu_);
-  if (!has_deadline_ || running_job_ == 0 || now < deadline_) return false;
-  has_deadline_ = false;
-  if (SignalPrologThread(prolog_tid_.load(), kTimeLimit)) pthread_kill(native_, WakeSignal());
+  std::shared_ptr<Job> give_up;
+  {
+    std::lock_guard lock(mu_);
+    if (running_job_ == 0) return false;
+    if (abandoned_) {
+      // Still signalled, now and then, in case the goal becomes
+      // interruptible again.
+      if (now - last_fire_ >= std::chrono::milliseconds(500)) {
+        last_fire_ = now;
+        if (SignalPrologThread(prolog_tid_.load(), kAbort)) pthread_kill(native_, WakeSignal());
+      }
+      return false;
+    }
+    if (!has_deadline_ || now < deadline_) return false;
+    if (!fired_) {
+      fired_ = true;
+      first_fire_ = last_fire_ = now;
+      if (running_ref_) running_ref_->timed_out = true;
+      if (SignalPrologThread(prolog_tid_.load(), kTimeLimit)) pthread_kill(native_, WakeSignal());
+      return false;
+    }
+    if (now - last_fire_ >= kRefire) {
+      last_fire_ = now;
+      if (SignalPrologThread(prolog_tid_.load(), kAbort)) pthread_kill(native_, WakeSignal());
+    }
+    if (dedicated_ || now - first_fire_ < kAbandonAfter) return false;
+    abandoned_ = true;
+    give_up = running_ref_;
+  }
+  if (int tid = os_tid_.load()) setpriority(PRIO_PROCESS, static_cast<id_t>(tid), 19);
+  spdlog::warn("engine {}: a goal ignored its time limit for {} ms; its client got "
+               "time_limit_exceeded and the engine is replaced",
+               alias_, kAbandonAfter.count());
+  if (give_up) {
+    give_up->abandoned = true;
+    if (!give_up->finished.exchange(true) && give_up->sink) {
+      JobEvent ev;
+      if (give_up->kind == Job::Kind::kRunAsync) {
+        // The ack was sent when it started; this is the result.
+        ev.kind = JobEvent::Kind::kResult;
+      }
+      ev.json = give_up->over_memory ? std::string(kAtomSpaceJson)
+                                     : ExceptionJson("time_limit_exceeded");
+      ev.final = true;
+      give_up->sink(std::move(ev));
+    }
+  }
   return true;
+}
+
+bool Worker::StopForMemory() {
+  std::lock_guard lock(mu_);
+  if (running_job_ == 0 || dedicated_ || abandoned_ || !running_ref_) return false;
+  running_ref_->over_memory = true;
+  auto now = std::chrono::steady_clock::now();
+  if (!has_deadline_ || deadline_ > now) deadline_ = now;
+  has_deadline_ = true;
+  return true;
+}
+
+bool Worker::JoinFor(std::chrono::steady_clock::duration timeout) {
+  if (!thread_.joinable()) return true;
+  auto end = std::chrono::steady_clock::now() + timeout;
+  while (!exited_.load() && std::chrono::steady_clock::now() < end) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+  if (exited_.load()) {
+    thread_.join();
+    return true;
+  }
+  thread_.detach();
+  return false;
 }
 
 void Worker::Main() {
   pthread_setname_np(pthread_self(), "sk-engine");  // shown by top -H, perf, gdb
+  os_tid_ = static_cast<int>(gettid());
   {
     prolog::ThreadEngine engine(limits_->stack_limit_bytes);
     if (engine.ok()) {
@@ -478,7 +519,10 @@ void Worker::Main() {
     // that is gone. (A pool worker without an engine answers the shared
     // queue's jobs with resource_error until shutdown closes it.)
     if (dedicated_) queue_->Close();
-    while (auto job = queue_->Pop()) {
+    // (An abandoned pool worker leaves the shared queue to its replacement.)
+    while (!abandoned_) {
+      auto job = queue_->Pop();
+      if (!job) break;
       if (!job->sink) continue;
       JobEvent ev;
       if (job->kind == Job::Kind::kRunAsync) {
@@ -513,7 +557,9 @@ void Worker::Serve() {
   t_answers = answers_;
   t_limits = limits_;
   t_worker = this;
-  while (auto job = queue_->Pop()) {
+  while (!abandoned_) {
+    auto job = queue_->Pop();
+    if (!job) break;
     RunJob(job);
     if (job->exit_worker_after) break;
   }
@@ -531,7 +577,9 @@ void Worker::RunJob(const std::shared_ptr<Job>& job) {
   {
     std::lock_guard lock(mu_);
     running_job_ = job->id;
+    running_ref_ = job;
     has_deadline_ = false;
+    fired_ = false;
   }
   // A cancel that arrived while queued (or just now, before running_job_
   // was published) is honoured here; later ones are delivered as signals.
@@ -570,8 +618,11 @@ void Worker::RunJob(const std::shared_ptr<Job>& job) {
     {
       std::lock_guard lock(mu_);
       running_job_ = 0;
+      running_ref_.reset();
       has_deadline_ = false;
     }
+    if (job->timed_out.load()) escaped = "time_limit_exceeded";
+    if (job->over_memory.load()) escaped = "$atom_space";
     // A signal sent just before running_job_ was cleared is still pending:
     // run it now so it cannot hit the next job.
     if (PL_handle_signals() < 0) PL_clear_exception();
@@ -579,12 +630,16 @@ void Worker::RunJob(const std::shared_ptr<Job>& job) {
     if (!job->final_sent) {
       job->final_sent = true;
       EmitEvent(JobEvent::Kind::kResult,
-                ExceptionJson(escaped.empty() ? "cancel_goal" : escaped.c_str()), true);
+                escaped == "$atom_space"
+                    ? std::string(kAtomSpaceJson)
+                    : ExceptionJson(escaped.empty() ? "cancel_goal" : escaped.c_str()),
+                true);
     }
   } else {
     {
       std::lock_guard lock(mu_);
       running_job_ = 0;
+      running_ref_.reset();
     }
     job->final_sent = true;
     if (job->kind == Job::Kind::kRunAsync) EmitEvent(JobEvent::Kind::kAck, {}, false);
@@ -628,6 +683,61 @@ void Supervisor::Interrupt(std::shared_ptr<Job> job, int reason) {
   cv_.notify_all();
 }
 
+namespace {
+// statistics(atom_space, Bytes), or -1.
+int64_t AtomSpace() {
+  static predicate_t stats = PL_predicate("statistics", 2, "system");
+  fid_t fid = PL_open_foreign_frame();
+  term_t av = PL_new_term_refs(2);
+  int64_t bytes = -1;
+  if (PL_put_atom_chars(av, "atom_space") &&
+      PL_call_predicate(nullptr, PL_Q_CATCH_EXCEPTION | PL_Q_NODEBUG, stats, av)) {
+    if (!PL_get_int64(av + 1, &bytes)) bytes = -1;
+  }
+  PL_discard_foreign_frame(fid);
+  return bytes;
+}
+
+void CollectAtoms() {
+  static predicate_t agc = PL_predicate("garbage_collect_atoms", 0, "system");
+  PL_call_predicate(nullptr, PL_Q_CATCH_EXCEPTION | PL_Q_NODEBUG, agc, PL_new_term_refs(0));
+  malloc_trim(0);  // give the freed atom texts back to the system
+}
+}  // namespace
+
+void Supervisor::WatchAtomSpace(const std::vector<std::weak_ptr<Worker>>& workers,
+                                std::chrono::steady_clock::time_point now) {
+  if (now < next_atom_check_) return;
+  next_atom_check_ = now + std::chrono::milliseconds(50);
+  int64_t space = AtomSpace();
+  if (space < 0) return;
+  bool busy = false;
+  for (auto& w : workers) {
+    if (auto worker = w.lock(); worker && worker->busy()) busy = true;
+  }
+  if (!busy) {
+    if (atom_collect_pending_) {
+      atom_collect_pending_ = false;
+      CollectAtoms();
+      space = AtomSpace();
+    }
+    atom_baseline_ = space;
+    return;
+  }
+  if (atom_baseline_ < 0) atom_baseline_ = space;
+  if (space - atom_baseline_ <= static_cast<int64_t>(atom_space_limit_)) return;
+  int stopped = 0;
+  for (auto& w : workers) {
+    if (auto worker = w.lock(); worker && worker->StopForMemory()) ++stopped;
+  }
+  if (stopped > 0) {
+    spdlog::warn("atom space grew by {} MB during queries: stopped {} of them", 
+                 (space - atom_baseline_) >> 20, stopped);
+    atom_collect_pending_ = true;
+    atom_baseline_ = space;  // (stop each only once for this growth)
+  }
+}
+
 void Supervisor::Main() {
   pthread_setname_np(pthread_self(), "sk-supervisor");
   prolog::ThreadEngine engine;
@@ -660,10 +770,11 @@ void Supervisor::Main() {
       }
     }
     auto now = std::chrono::steady_clock::now();
+    if (atom_space_limit_ > 0) WatchAtomSpace(workers, now);
     bool prune = false;
     for (auto& w : workers) {
       if (auto worker = w.lock()) {
-        worker->CheckDeadline(now);
+        if (worker->CheckDeadline(now) && on_abandon_) on_abandon_(worker);
       } else {
         prune = true;
       }

@@ -117,6 +117,12 @@ struct Job {
   // (cancelled while queued).
   std::atomic<int> cancel_reason{0};
   bool final_sent = false;  // worker thread only
+  // Exactly one final event reaches the sink: the worker's, or the
+  // supervisor's time-out when it gave up waiting for the worker.
+  std::atomic<bool> finished{false};
+  std::atomic<bool> abandoned{false};  // the supervisor answered: drop the rest
+  std::atomic<bool> timed_out{false};  // its time limit fired: report that
+  std::atomic<bool> over_memory{false};  // stopped for atom space: report that
 };
 
 enum CancelReason : int { kNotCancelled = 0, kCancelGoal = 1, kAbort = 2, kTimeLimit = 3 };
@@ -184,10 +190,34 @@ class Worker : public std::enable_shared_from_this<Worker> {
   const std::string& alias() const { return alias_; }
 
   // Supervisor thread only: raise `reason` in this worker if it is running
-  // `job_id`; CheckDeadline raises time_limit_exceeded once the running
-  // job's deadline has passed.
-  void Interrupt(uint64_t job_id, int reason);
+  // `job_id`. CheckDeadline enforces the running job's time limit, which
+  // the goal cannot catch or defer: at the deadline it raises
+  // time_limit_exceeded, then every kRefire '$aborted' (which catch/3
+  // cannot swallow: its recovery is cut and it is re-thrown), so a goal
+  // that catches the first or sleeps in a handler still ends. A goal that
+  // still runs kAbandonAfter past the deadline (signals blocked, e.g. in
+  // the setup of setup_call_cleanup/3) is abandoned: its client gets the
+  // time-out now, the worker's thread (niced to 19, still signalled) ends
+  // whenever the goal does, and CheckDeadline returns true so the pool
+  // replaces it. Dedicated (admin) workers are never abandoned.
   bool CheckDeadline(std::chrono::steady_clock::time_point now);
+  void Interrupt(uint64_t job_id, int reason);
+  bool abandoned() const { return abandoned_.load(); }
+  // Supervisor thread: the process's atom space grew past the limit while
+  // this (read/write) worker ran its job: end the job as if its time limit
+  // had passed, reporting resource_error(atom_space). True if it had one.
+  bool StopForMemory();
+  // A read/write job is running (not an admin's).
+  bool busy() {
+    std::lock_guard lock(mu_);
+    return running_job_ != 0 && !dedicated_;
+  }
+  // Shutdown: waits up to `timeout` for the thread to finish, then joins
+  // it; a thread still running a goal then is detached (false).
+  bool JoinFor(std::chrono::steady_clock::duration timeout);
+
+  static constexpr std::chrono::milliseconds kRefire{100};
+  static constexpr std::chrono::milliseconds kAbandonAfter{1500};
   // Worker thread: the running job must finish within `seconds`.
   void SetDeadline(uint64_t job_id, double seconds);
 
@@ -209,10 +239,16 @@ class Worker : public std::enable_shared_from_this<Worker> {
   std::atomic<int> prolog_tid_{-1};
   pthread_t native_{};  // guarded by mu_ (set once the engine is up)
 
-  std::mutex mu_;               // guards the three below
+  std::atomic<bool> abandoned_{false};
+  std::atomic<int> os_tid_{0};
+
+  std::mutex mu_;               // guards the members below
   uint64_t running_job_ = 0;    // job inside Prolog, 0 = none
+  std::shared_ptr<Job> running_ref_;
   bool has_deadline_ = false;
   std::chrono::steady_clock::time_point deadline_;
+  bool fired_ = false;          // the time limit was raised at least once
+  std::chrono::steady_clock::time_point first_fire_, last_fire_;
 
   friend struct WorkerAccess;
 };
@@ -228,6 +264,18 @@ class Supervisor {
   void Stop();
 
   void Register(std::shared_ptr<Worker> worker);
+  // Before Start(): called (supervisor thread) with each worker abandoned
+  // by CheckDeadline.
+  void set_on_abandon(std::function<void(std::shared_ptr<Worker>)> f) {
+    on_abandon_ = std::move(f);
+  }
+  // Before Start(): atoms and strings live outside the Prolog stacks, so
+  // the stack limit does not bound them (atom_concat/3 doubling an atom):
+  // when the atom space grows more than `bytes` above what it was while no
+  // read/write job ran, the running read/write jobs are stopped
+  // (resource_error(atom_space)), then atoms are collected and the freed
+  // memory is given back to the system. 0 = no limit.
+  void set_atom_space_limit(size_t bytes) { atom_space_limit_ = bytes; }
   // Cancels `job`: if it is still queued it will not run; if it runs, the
   // worker gets throw(cancel_goal) (kCancelGoal) or abort (kAbort).
   void Interrupt(std::shared_ptr<Job> job, int reason);
@@ -238,13 +286,20 @@ class Supervisor {
     int reason;
   };
   void Main();
+  void WatchAtomSpace(const std::vector<std::weak_ptr<Worker>>& workers,
+                      std::chrono::steady_clock::time_point now);
 
+  std::chrono::steady_clock::time_point next_atom_check_{};
+  int64_t atom_baseline_ = -1;  // supervisor thread only
+  bool atom_collect_pending_ = false;
   std::mutex mu_;
   std::condition_variable cv_;
   std::vector<Request> requests_;
   std::vector<std::weak_ptr<Worker>> workers_;
   bool stop_ = false;
   std::thread thread_;
+  std::function<void(std::shared_ptr<Worker>)> on_abandon_;
+  size_t atom_space_limit_ = 0;
 };
 
 // Loads the server's Prolog module (scenekb_mqi) and registers its foreign

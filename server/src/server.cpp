@@ -23,6 +23,12 @@ namespace scenekb::server {
 namespace asio = boost::asio;
 using asio::ip::tcp;
 
+namespace {
+std::atomic<int> g_stuck_engines{0};
+}  // namespace
+
+int StuckEngines() { return g_stuck_engines.load(); }
+
 // ------------------------------------------------------------- ServerCore
 
 std::shared_ptr<Worker> ServerCore::NewDedicatedWorker(uint64_t session_id) {
@@ -64,6 +70,37 @@ void ServerCore::ReapRetired() {
 }
 
 void ServerCore::RemoveSession(uint64_t id) { sessions.erase(id); }
+
+std::shared_ptr<Worker> ServerCore::NewPoolWorker() {
+  int n = static_cast<int>(pool.size()) + replaced_engines + 1;
+  auto w = std::make_shared<Worker>(shared_queue, &supervisor, &policy_cache, &answer_cache,
+                                    &limits, "scenekb_engine_" + std::to_string(n));
+  w->Start();
+  return w;
+}
+
+void ServerCore::ReplaceAbandoned(std::shared_ptr<Worker> worker) {
+  std::erase(pool, worker);
+  abandoned.push_back(std::move(worker));
+  ReapAbandoned();
+  if (stopping) return;
+  if (static_cast<int>(abandoned.size()) > kMaxAbandoned) {
+    spdlog::error("{} engines are stuck in goals that ignore their time limit: not replacing "
+                  "another ({} shared engines left)",
+                  abandoned.size(), pool.size());
+    return;
+  }
+  ++replaced_engines;
+  pool.push_back(NewPoolWorker());
+}
+
+void ServerCore::ReapAbandoned() {
+  std::erase_if(abandoned, [](const std::shared_ptr<Worker>& w) {
+    if (!w->exited()) return false;
+    w->Join();
+    return true;
+  });
+}
 
 void ServerCore::RequestStop() {
   if (stopping.exchange(true)) return;
@@ -121,10 +158,25 @@ struct Server::Impl {
   }
 
   void StartSession(Session::Socket socket, bool is_tcp) {
+    // Connections that have not sent the password yet have their own small
+    // limit (max_connections counts authenticated sessions only): when it
+    // is reached the oldest of them is closed to make room, so idle or
+    // slow sockets can neither take a real client's slot nor keep a new
+    // client from authenticating.
+    while (core.unauthed_sessions.load() >= core.options.max_unauthenticated &&
+           !core.pending_auth.empty()) {
+      auto oldest = core.pending_auth.front().lock();
+      core.pending_auth.pop_front();
+      if (oldest && oldest->CloseIfUnauthenticated()) {
+        spdlog::info("session {}: closed to make room ({} connections still to authenticate)",
+                     oldest->id(), core.options.max_unauthenticated);
+      }
+    }
     uint64_t id = core.next_session_id++;
-    bool over = static_cast<int>(core.sessions.size()) >= core.options.max_connections;
-    auto session = std::make_shared<Session>(&core, std::move(socket), id, is_tcp, over);
+    auto session = std::make_shared<Session>(&core, std::move(socket), id, is_tcp);
     core.sessions[id] = session;
+    std::erase_if(core.pending_auth, [](const std::weak_ptr<Session>& w) { return w.expired(); });
+    core.pending_auth.push_back(session);
     session->Start();
   }
 
@@ -152,6 +204,7 @@ struct Server::Impl {
     reaper.async_wait([this](const boost::system::error_code& ec) {
       if (ec) return;
       core.ReapRetired();
+      core.ReapAbandoned();
       Reap();
     });
   }
@@ -173,15 +226,28 @@ struct Server::Impl {
     core.io.stop();
   }
 
+  // Every running goal was aborted (DoStop); a goal that ignores that too
+  // (signals blocked) does not hold up the shutdown: its thread is left
+  // running after a grace period and counted in StuckEngines().
   void JoinEngines() {
     if (!started_threads) return;
     core.shared_queue->Close();
     for (auto& w : core.retired) w->queue()->Close();
-    for (auto& w : core.pool) w->Join();
-    for (auto& w : core.retired) w->Join();
-    core.pool.clear();
-    core.retired.clear();
-    core.supervisor.Stop();
+    std::chrono::milliseconds grace(2000);
+    int stuck = 0;
+    for (auto* list : {&core.pool, &core.retired, &core.abandoned}) {
+      for (auto& w : *list) {
+        if (!w->JoinFor(grace)) ++stuck;
+        grace = std::chrono::milliseconds(100);  // the others had as long
+      }
+      list->clear();
+    }
+    if (stuck > 0) {
+      spdlog::warn("{} engine(s) still running a goal that ignores signals: not waiting", stuck);
+      g_stuck_engines += stuck;
+    } else {
+      core.supervisor.Stop();  // (with stuck engines, the supervisor keeps signalling them)
+    }
     started_threads = false;
   }
 };
@@ -195,7 +261,13 @@ Server::~Server() {
     impl_->core.io.restart();
     impl_->core.io.poll();
   }
+  int stuck = StuckEngines();
   impl_->JoinEngines();
+  if (StuckEngines() > stuck) {
+    // Detached threads still use the server's tables: keep them (the
+    // process is about to exit; see StuckEngines()).
+    (void)impl_.release();
+  }
 }
 
 Result<std::unique_ptr<Server>> Server::Create(const ServerOptions& options) {
@@ -207,6 +279,9 @@ Result<std::unique_ptr<Server>> Server::Create(const ServerOptions& options) {
     return Status::InvalidArgument("neither a TCP address nor a Unix socket to listen on");
   }
   if (options.engines < 1) return Status::InvalidArgument("--engines must be >= 1");
+  if (!(options.query_timeout_s > 0)) {
+    return Status::InvalidArgument("the query time limit must be > 0 seconds");
+  }
   auto impl = std::make_unique<Impl>();
   ServerCore& core = impl->core;
   core.options = options;
@@ -266,13 +341,12 @@ Result<std::unique_ptr<Server>> Server::Create(const ServerOptions& options) {
     ::chmod(options.unix_path.c_str(), 0600);
   }
 
+  core.supervisor.set_on_abandon([&core](std::shared_ptr<Worker> w) {
+    asio::post(core.io, [&core, w = std::move(w)]() mutable { core.ReplaceAbandoned(std::move(w)); });
+  });
+  core.supervisor.set_atom_space_limit(options.max_atom_space_growth_bytes);
   core.supervisor.Start();
-  for (int i = 0; i < options.engines; ++i) {
-    auto w = std::make_shared<Worker>(core.shared_queue, &core.supervisor, &core.policy_cache,
-                                      &core.answer_cache, &core.limits, "scenekb_engine_" + std::to_string(i + 1));
-    w->Start();
-    core.pool.push_back(std::move(w));
-  }
+  for (int i = 0; i < options.engines; ++i) core.pool.push_back(core.NewPoolWorker());
   impl->started_threads = true;
   Impl* raw = impl.get();
   core.on_stop = [raw] { raw->DoStop(); };

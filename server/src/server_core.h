@@ -6,6 +6,7 @@
 #include <boost/asio.hpp>
 
 #include <atomic>
+#include <deque>
 #include <memory>
 #include <string>
 #include <unordered_map>
@@ -28,7 +29,16 @@ struct ServerCore {
   std::shared_ptr<JobQueue> shared_queue = std::make_shared<JobQueue>();
   std::vector<std::shared_ptr<Worker>> pool;
   std::vector<std::shared_ptr<Worker>> retired;  // dedicated workers to join
+  // Pool workers abandoned by the supervisor (a goal that ignored its time
+  // limit), joined once their goal ends; Asio thread only.
+  std::vector<std::shared_ptr<Worker>> abandoned;
+  int replaced_engines = 0;
   int admin_sessions = 0;  // sessions holding a dedicated worker
+  // Sessions that passed / have not yet passed the password handshake
+  // (any thread).
+  std::atomic<int> authed_sessions{0};
+  std::atomic<int> unauthed_sessions{0};
+  std::deque<std::weak_ptr<Session>> pending_auth;  // oldest first (Asio thread)
   std::unordered_map<uint64_t, std::weak_ptr<Session>> sessions;
   std::atomic<uint64_t> next_job_id{1};
   uint64_t next_session_id = 1;
@@ -44,6 +54,13 @@ struct ServerCore {
   // running goal).
   void ReapRetired();
   void RemoveSession(uint64_t id);
+  // Asio thread: `worker` was abandoned; a new pool worker takes its place
+  // (at most kMaxAbandoned abandoned workers may be alive at once: each
+  // holds a thread that is still running its goal).
+  void ReplaceAbandoned(std::shared_ptr<Worker> worker);
+  void ReapAbandoned();
+  std::shared_ptr<Worker> NewPoolWorker();
+  static constexpr int kMaxAbandoned = 8;
   void RequestStop();
   std::function<void()> on_stop;  // set by Server: closes acceptors etc.
 };

@@ -86,14 +86,16 @@ bool ConstantTimeEquals(const std::string& a, const std::string& b) {
 
 }  // namespace
 
-Session::Session(ServerCore* core, Socket socket, uint64_t id, bool tcp, bool over_limit)
+Session::Session(ServerCore* core, Socket socket, uint64_t id, bool tcp)
     : core_(core),
       socket_(std::move(socket)),
       id_(id),
       tcp_(tcp),
-      over_limit_(over_limit),
+      auth_timer_(core->io),
       decoder_(core->options.max_message_bytes),
-      async_timer_(core->io) {}
+      async_timer_(core->io) {
+  ++core_->unauthed_sessions;
+}
 
 Session::~Session() = default;
 
@@ -104,6 +106,18 @@ void Session::Start() {
     ::setsockopt(socket_.native_handle(), IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
     ::setsockopt(socket_.native_handle(), SOL_SOCKET, SO_KEEPALIVE, &one, sizeof one);
   }
+  // Until the password arrives: a socket that sends nothing, or half a
+  // frame, is closed after auth_timeout_s.
+  auth_timer_.expires_after(std::chrono::duration_cast<std::chrono::steady_clock::duration>(
+      std::chrono::duration<double>(core_->options.auth_timeout_s)));
+  auth_timer_.async_wait([self = shared_from_this()](const boost::system::error_code& ec) {
+    if (ec) return;
+    std::lock_guard lock(self->mu_);
+    if (self->authed_ || self->closed_) return;
+    spdlog::info("session {}: no password within {} s: closed", self->id_,
+                 self->core_->options.auth_timeout_s);
+    self->Close();
+  });
   DoRead();
 }
 
@@ -112,6 +126,14 @@ void Session::Shutdown() {
   std::lock_guard lock(mu_);
   CancelRunning(kAbort);
   Close();
+}
+
+bool Session::CloseIfUnauthenticated() {
+  auto self = shared_from_this();
+  std::lock_guard lock(mu_);
+  if (authed_ || closed_) return false;
+  Close();
+  return true;
 }
 
 void Session::DoRead() {
@@ -215,7 +237,7 @@ void Session::HandleHandshake(const std::string& msg) {
     CloseAfterWrites();
     return;
   }
-  if (over_limit_) {
+  if (core_->authed_sessions.load() >= o.max_connections) {
     Reply(
         "{\"args\":[{\"args\":[\"max_connections\"],\"functor\":\"resource_error\"}],"
         "\"functor\":\"exception\"}\n");
@@ -236,6 +258,9 @@ void Session::HandleHandshake(const std::string& msg) {
     goal = worker_->alias();
   }
   authed_ = true;
+  --core_->unauthed_sessions;
+  ++core_->authed_sessions;
+  auth_timer_.cancel();
   spdlog::debug("session {}: authenticated as {}", id_, RoleName(role_));
   std::string json = "{\"args\":[[[{\"args\":[";
   AppendJsonString(&json, comm.data(), comm.size());
@@ -567,9 +592,15 @@ void Session::CancelRunning(int reason) {
 void Session::Close() {
   if (closed_) return;
   closed_ = true;
+  if (authed_) {
+    --core_->authed_sessions;
+  } else {
+    --core_->unauthed_sessions;
+  }
   auto keep = std::move(pin_);
   boost::system::error_code ignored;
   async_timer_.cancel();
+  auth_timer_.cancel();
   socket_.shutdown(Socket::shutdown_both, ignored);
   socket_.close(ignored);
   if (worker_) worker_->queue()->Close();

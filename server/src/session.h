@@ -33,12 +33,14 @@ class Session : public std::enable_shared_from_this<Session> {
  public:
   using Socket = boost::asio::generic::stream_protocol::socket;
 
-  Session(ServerCore* core, Socket socket, uint64_t id, bool tcp, bool over_limit);
+  Session(ServerCore* core, Socket socket, uint64_t id, bool tcp);
   ~Session();
   void Start();
   // Server shutdown: abort the running goal and close.
   void Shutdown();
   uint64_t id() const { return id_; }
+  // Closes the session if it has not authenticated yet (true if it did).
+  bool CloseIfUnauthenticated();
   // A job's event (any thread; the job's sink calls it).
   void OnJobEvent(uint64_t job_id, JobEvent ev);
   // Called by the server's periodic tick: sends a heartbeat '.' when a
@@ -79,7 +81,7 @@ class Session : public std::enable_shared_from_this<Session> {
   Socket socket_;
   uint64_t id_;
   bool tcp_;
-  bool over_limit_;
+  boost::asio::steady_timer auth_timer_;  // closes a session slow to authenticate
   std::array<char, 65536> read_buf_{};
   FrameDecoder decoder_;
   std::deque<Incoming> incoming_;

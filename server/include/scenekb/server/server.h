@@ -42,11 +42,21 @@ struct ServerOptions {
   bool allow_quit = false;     // `quit` stops the daemon (else closes the client)
   int engines = 4;             // shared engines for read/write queries
   int max_admin_engines = 16;  // dedicated engines (one per admin connection)
-  int max_connections = 256;
-  double query_timeout_s = 5.0;  // read/write: default and cap per query
+  int max_connections = 256;     // authenticated sessions
+  // Connections still to send the password: at most this many at once, and
+  // each must authenticate within auth_timeout_s or it is closed.
+  int max_unauthenticated = 32;
+  double auth_timeout_s = 5.0;
+  // read/write: default and cap per query (> 0). A goal that ignores it
+  // (catches the time-out, blocks signals) is abandoned: see
+  // Worker::CheckDeadline in src/engine_pool.h.
+  double query_timeout_s = 5.0;
   size_t max_answer_bytes = size_t{8} << 20;
   size_t max_message_bytes = size_t{16} << 20;
   size_t stack_limit_bytes = size_t{256} << 20;  // per engine
+  // Atom space (outside the stacks) that running read/write queries may
+  // add before they are stopped with resource_error(atom_space); 0 = none.
+  size_t max_atom_space_growth_bytes = size_t{256} << 20;
   double heartbeat_s = 2.0;
   // Reuse the reply of a run/2 goal proven pure (only KB predicates and
   // side-effect-free builtins) until the KB next changes (scenekbd
@@ -80,6 +90,12 @@ class Server {
   explicit Server(std::unique_ptr<Impl> impl);
   std::unique_ptr<Impl> impl_;
 };
+
+// Engines that were still running a goal that ignores every signal when a
+// Server was destroyed: their threads were left running (and that Server's
+// memory with them). A process should then exit without waiting for them
+// (scenekbd does, with _Exit, after its other threads are done).
+int StuckEngines();
 
 // A fresh random password (128 bits, decimal digits, like library(mqi)'s).
 std::string GeneratePassword();
