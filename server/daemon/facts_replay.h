@@ -1,32 +1,30 @@
 // Replay of a facts file (--facts FILE): Prolog text with one term
 //   step(Stamp, [Fact, ...]).
-// per step, Stamp in seconds, each Fact a ground atom or compound with atom,
-// integer or float arguments. Each step is committed as the whole belief
-// state at that time; --rate HZ paces the commits (0 = all at once).
+// per step, Stamp in seconds (never decreasing), each Fact a ground atom or
+// compound with atom, integer or float arguments. Each step is committed as
+// the whole belief state at that time; --rate HZ paces the commits (0 = all
+// at once); --loop replays the file again and again (steps keep
+// increasing, stamps are shifted by the file's span each pass).
+//
+// The file is read one step at a time (facts_reader.h): checked completely
+// once at start-up, then read again as it is replayed.
 #pragma once
 
+#include <atomic>
+#include <memory>
+#include <string>
 #include <thread>
-#include <vector>
 
 #include "belief_producer.h"
+#include "facts_reader.h"
 #include "scenekb/fact_set.h"
 
 namespace scenekb::daemon {
 
-struct FactsStep {
-  int line = 0;  // where the step/2 term starts
-  double stamp_s = 0;
-  perception::FactSet facts;
-};
-
-// Reads and checks the whole file (needs a Prolog engine in this thread).
-// Errors name the file and line: "blocks.facts:7: syntax error: ...".
-Result<std::vector<FactsStep>> ReadFactsFile(const std::string& path);
-
 class FactsReplay : public BeliefProducer {
  public:
-  FactsReplay(std::string path, std::vector<FactsStep> steps, double rate_hz)
-      : path_(std::move(path)), steps_(std::move(steps)), rate_hz_(rate_hz) {}
+  FactsReplay(std::string path, FactsSummary summary, double rate_hz, bool loop)
+      : path_(std::move(path)), summary_(summary), rate_hz_(rate_hz), loop_(loop) {}
   ~FactsReplay() override { Join(); }
   std::string name() const override { return "facts replay of " + path_; }
   Status Start(prolog::KnowledgeBase* kb, const std::atomic<bool>* stop) override;
@@ -35,9 +33,12 @@ class FactsReplay : public BeliefProducer {
   }
 
  private:
+  void Run(prolog::KnowledgeBase* kb, const std::atomic<bool>* stop);
+
   std::string path_;
-  std::vector<FactsStep> steps_;
+  FactsSummary summary_;
   double rate_hz_;
+  bool loop_;
   std::thread thread_;
 };
 
