@@ -10,7 +10,7 @@
 #include <memory>
 #include <string>
 
-#include "scenekb/perception/fact_set.h"
+#include "scenekb/fact_set.h"
 #include "scenekb/status.h"
 
 namespace scenekb::daemon {
