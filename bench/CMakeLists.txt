@@ -10,3 +10,6 @@ foreach(src ${bench_sources})
   target_compile_definitions(${name} PRIVATE
     SCENEKB_SOURCE_DIR="${CMAKE_SOURCE_DIR}" SCENEKB_BINARY_DIR="${CMAKE_BINARY_DIR}")
 endforeach()
+# kb_lifelong_bench generates history straight into the store (prolog/src).
+target_include_directories(kb_lifelong_bench PRIVATE ${CMAKE_SOURCE_DIR}/prolog/src)
+target_link_libraries(kb_lifelong_bench PRIVATE scenekb::prolog SQLite::SQLite3)

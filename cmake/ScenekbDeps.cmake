@@ -15,6 +15,7 @@ find_package(nlohmann_json 3 REQUIRED)
 find_package(CLI11 REQUIRED)
 find_package(fmt REQUIRED)
 find_package(spdlog REQUIRED)
+find_package(SQLite3 REQUIRED)  # the history store (prolog/src/history_store.cpp)
 find_package(GTest REQUIRED)
 find_package(benchmark REQUIRED)
 # Debian's python3: the reference MQI client swiplserver comes with

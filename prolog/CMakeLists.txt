@@ -8,7 +8,7 @@ target_include_directories(scenekb_prolog PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/inc
                                           PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_link_libraries(scenekb_prolog
   PUBLIC scenekb::perception PkgConfig::SWIPL Threads::Threads
-  PRIVATE fmt::fmt scenekb_warnings)
+  PRIVATE fmt::fmt SQLite::SQLite3 scenekb_warnings)
 # Where scene.pl lives: the source tree (for builds and tests) and the
 # install prefix. SCENEKB_PROLOG_DIR at run time overrides both.
 target_compile_definitions(scenekb_prolog PRIVATE

@@ -56,11 +56,27 @@
       checkpoint(Bucket, Step, Facts)         sorted belief state after Step,
                                               one per >= 1024 steps
       last_checkpoint(Step)
+      hist_stamp(T, Seconds)                  stamp/2 of the steps in memory
+      hist_boundary(B)                        see LIFELONG HISTORY below
+      hist_window(W)                          the window, steps (0: all)
     Key is term_hash/2 of the (ground) Fact, so the first-argument JIT index
     makes holds_at/2 of a ground fact a hash lookup plus a scan of that
     fact's own intervals. hist_closed/5 also gets JIT indexes on From and
     Until, used by state_at/2 to replay at most 1024 steps from the
     nearest checkpoint.
+
+    LIFELONG HISTORY. With a history store (the C++ KB's --data-dir, an
+    SQLite database written in the same commit before the step becomes
+    visible here) memory keeps only a recent window: every commit that
+    makes a checkpoint moves the boundary B to Step - W and forgets the
+    closed intervals that stopped at or before B, the stamps of steps =< B
+    and the checkpoints before B. Those are answered from the store by the
+    read-only foreign predicates '$kb_db_holds'/4, '$kb_db_holds_at'/3,
+    '$kb_db_state_at'/4 and '$kb_db_stamp'/3 (prolog/src/history_read.cpp),
+    so holds/3, holds_at/2, state_at/2 and stamp/2 give the same answers,
+    in the same order, whichever side of B an interval is. Open intervals
+    (current beliefs) and executed/3 always stay in memory. Without a store
+    B stays -1 and nothing is forgotten.
 */
 :- module(scene,
           [ object/1, type/2, shape/2, color/2, material/2, size/4,
@@ -120,10 +136,13 @@ schema(stability(atom, number)).
     clear/1, near/2, stable/1, stability/2.
 
 :- dynamic
-    now/1, stamp/2, executed/3,
-    hist_open/3, hist_closed/5, checkpoint/3, last_checkpoint/1.
+    now/1, executed/3, hist_stamp/2,
+    hist_open/3, hist_closed/5, checkpoint/3, last_checkpoint/1,
+    hist_boundary/1, hist_window/1.
 
 now(-1).
+hist_boundary(-1).
+hist_window(0).
 
 %!  belief(?Fact) is nondet.
 %
@@ -163,7 +182,15 @@ belief(Fact) :-
 
 %!  stamp(?T, ?Seconds) is nondet.
 %
-%   Seconds is the time stamp of committed step T.
+%   Seconds is the time stamp of committed step T (in step order).
+
+stamp(T, S) :-
+    hist_boundary(B),
+    (   B >= 0,
+        ( var(T) -> true ; integer(T), T =< B ),
+        '$kb_db_stamp'(T, S, B)
+    ;   hist_stamp(T, S)
+    ).
 
 %!  executed(?Action, ?T, ?Outcome) is nondet.
 %
@@ -262,6 +289,9 @@ holds(Fact, From, To) :-
     fact_key(Fact, Key),
     (   hist_open(Key, Fact, From),
         To = now
+    ;   hist_boundary(B),
+        B >= 0,
+        '$kb_db_holds'(Fact, From, To, B)
     ;   hist_closed(Key, Fact, From, To, _)
     ).
 
@@ -291,6 +321,9 @@ holds_at(Fact, T) :-
             From =< T,
             T < Until
         ->  true
+        ;   hist_boundary(B),
+            T < B
+        ->  '$kb_db_holds_at'(Fact, T, B)
         )
     ;   state_at(T, Facts),
         member(Fact, Facts)
@@ -312,15 +345,27 @@ state_at(T, Facts) :-
         sort(Fs, Facts)
     ;   latest_checkpoint(T, C, CpFacts)
     ->  state_from_checkpoint(C, CpFacts, T, Facts)
+    ;   hist_boundary(B),                   % no checkpoint in memory
+        B >= 0,
+        '$kb_db_state_at'(T, Cp0, Gone0, New0)
+    ->  sort(Cp0, CpFacts),
+        sort(Gone0, Gone),
+        sort(New0, New),
+        ord_subtract(CpFacts, Gone, Kept),
+        ord_union(Kept, New, Facts)
     ;   Facts = []
     ).
 
 cp_bucket_size(1024).
 
+% Only checkpoints at or after the boundary are in memory (and only from
+% those is a replay from memory complete).
 latest_checkpoint(T, C, Facts) :-
     cp_bucket_size(K),
     B0 is T // K,
-    between_down(B0, 0, B),
+    hist_boundary(HB),
+    Low is max(0, HB // K),
+    between_down(B0, Low, B),
     checkpoint(B, C, Facts),
     C =< T,
     !.
@@ -386,7 +431,7 @@ commit_(Step, Stamp, Added, Removed) :-
     remove_all(Removed, Prev, Step),
     add_all(Added, Step),
     assertz(now(Step)),
-    assertz(stamp(Step, Stamp)),
+    assertz(hist_stamp(Step, Stamp)),
     maybe_checkpoint(Step).
 
 remove_all([], _, _).
@@ -418,8 +463,34 @@ maybe_checkpoint(Step) :-
         B is Step // K,
         findall(F, hist_open(_, F, _), Fs),
         sort(Fs, Facts),
-        assertz(checkpoint(B, Step, Facts))
+        assertz(checkpoint(B, Step, Facts)),
+        evict_window(Step)
     ).
+
+% With a store and a window W: forget what stopped at or before Step - W
+% (the store has it). Stamps are per committed step and every Until is a
+% committed step, so walking the steps from the oldest stamp in memory
+% finds all of them by index.
+evict_window(Step) :-
+    hist_window(W),
+    W > 0,
+    B is Step - W,
+    hist_boundary(B0),
+    B > B0,
+    !,
+    (   hist_stamp(First, _)
+    ->  S0 is max(B0 + 1, First)
+    ;   S0 = B
+    ),
+    retract(hist_boundary(B0)),
+    assertz(hist_boundary(B)),
+    forall(between(S0, B, S),
+           ( retractall(hist_stamp(S, _)),
+             retractall(hist_closed(_, _, _, _, S))
+           )),
+    forall(( checkpoint(Bk, C, _), C < B ),
+           retractall(checkpoint(Bk, C, _))).
+evict_window(_).
 
 		 /*******************************
 		 *         WRITE ROLE           *
@@ -449,23 +520,32 @@ record_executed(Action, T, Outcome) :-
                  assertz(executed(A, T, Outcome))
                )).
 
-% '$kb_journal_executed'/1 (foreign, defined by the C++ KnowledgeBase)
-% appends the record to the KB's journal when it has one. Neither it nor
-% with_mutex/2 is sandbox-safe, which keeps record_executed/3 out of the
-% sandbox.
+% '$kb_journal_executed'/3 (foreign, defined by the C++ KnowledgeBase)
+% stores the record in the KB's history store when it has one. Neither it
+% nor with_mutex/2 is sandbox-safe, which keeps record_executed/3 out of
+% the sandbox.
 journal_executed(A, T, Outcome) :-
-    (   current_predicate('$kb_journal_executed'/1)
-    ->  format(string(S), "~k", [executed(A, T, Outcome)]),
-        '$kb_journal_executed'(S)
+    (   current_predicate('$kb_journal_executed'/3)
+    ->  format(string(S), "~k", [A]),
+        '$kb_journal_executed'(S, T, Outcome)
     ;   true
     ).
 
 %   '$kb_replay_executed'(+Text) is det.
 %
-%   Re-asserts an execution record read back from the journal.
+%   Re-asserts an execution record read back from the store.
 
 '$kb_replay_executed'(Text) :-
     term_string(executed(A, T, O), Text),
+    assertz(executed(A, T, O)).
+
+%   '$kb_migrate_executed'(+Text) is det.
+%
+%   An execution record of an old journal: asserted and stored.
+
+'$kb_migrate_executed'(Text) :-
+    term_string(executed(A, T, O), Text),
+    journal_executed(A, T, O),
     assertz(executed(A, T, O)).
 
 %!  load_rules(+File) is det.
@@ -680,6 +760,19 @@ sandbox:safe_meta(scene:wait_change(G, _, _, _, _), [G]).
 sandbox:safe_meta(scene:query_isolated(G, _), [G]).
 sandbox:safe_meta(scene:isolated_findall(_, G, _), [G]).
 sandbox:safe_primitive(scene:belief(_)).
+% The history store's readers (read-only connections, history_read.cpp,
+% registered before this file is loaded). Loaded without the C++ KB (plain
+% swipl, scene.plt) there is no store: they fail.
+:- if(\+ current_predicate('$kb_db_holds'/4)).
+'$kb_db_holds'(_, _, _, _) :- fail.
+'$kb_db_holds_at'(_, _, _) :- fail.
+'$kb_db_state_at'(_, _, _, _) :- fail.
+'$kb_db_stamp'(_, _, _) :- fail.
+:- endif.
+sandbox:safe_primitive(scene:'$kb_db_holds'(_, _, _, _)).
+sandbox:safe_primitive(scene:'$kb_db_holds_at'(_, _, _)).
+sandbox:safe_primitive(scene:'$kb_db_state_at'(_, _, _, _)).
+sandbox:safe_primitive(scene:'$kb_db_stamp'(_, _, _)).
 
 		 /*******************************
 		 *        FOR THE C++ KB        *
@@ -702,13 +795,71 @@ reset_ :-
     forall(( schema(Spec), functor(Spec, N, A), functor(H, N, A) ),
            retractall(H)),
     retractall(now(_)),
-    retractall(stamp(_, _)),
+    retractall(hist_stamp(_, _)),
+    retractall(hist_boundary(_)),
+    retractall(hist_window(_)),
     retractall(executed(_, _, _)),
     retractall(hist_open(_, _, _)),
     retractall(hist_closed(_, _, _, _, _)),
     retractall(checkpoint(_, _, _)),
     retractall(last_checkpoint(_)),
-    assertz(now(-1)).
+    assertz(now(-1)),
+    assertz(hist_boundary(-1)),
+    assertz(hist_window(0)).
+
+%   '$kb_restore'(+Window, +Now, +Boundary, +LastCp, +Open, +Closed,
+%                 +Stamps, +Checkpoints) is det.
+%
+%   Resumes from a history store without replaying it: Open are Fact-From
+%   (the current beliefs), Closed c(Fact, From, To, Until) with Until >
+%   Boundary in closing order, Stamps T-Seconds of the steps > Boundary,
+%   Checkpoints Step-Facts of the checkpoints >= Boundary.
+
+'$kb_restore'(W, Now, B, LastCp, Open, Closed, Stamps, Cps) :-
+    with_mutex(scene_commit,
+               ( flag(scene_commit_seq, S0, S0 + 1),
+                 call_cleanup(transaction(restore_(W, Now, B, LastCp, Open, Closed,
+                                                   Stamps, Cps)),
+                              flag(scene_commit_seq, S1, S1 + 1))
+               )),
+    thread_update(true, [module(scene)]).
+
+restore_(W, Now, B, LastCp, Open, Closed, Stamps, Cps) :-
+    reset_,
+    retractall(now(_)),
+    assertz(now(Now)),
+    retractall(hist_boundary(_)),
+    assertz(hist_boundary(B)),
+    retractall(hist_window(_)),
+    assertz(hist_window(W)),
+    (   LastCp >= 0
+    ->  assertz(last_checkpoint(LastCp))
+    ;   true
+    ),
+    forall(member(F-From, Open),
+           ( assertz(F),
+             term_hash(F, Key),
+             assertz(hist_open(Key, F, From))
+           )),
+    forall(member(c(F, From, To, Until), Closed),
+           ( term_hash(F, Key),
+             assertz(hist_closed(Key, F, From, To, Until))
+           )),
+    forall(member(T-S, Stamps), assertz(hist_stamp(T, S))),
+    cp_bucket_size(K),
+    forall(member(C-Fs0, Cps),
+           ( Bk is C // K,
+             sort(Fs0, Fs),
+             assertz(checkpoint(Bk, C, Fs))
+           )).
+
+%   '$kb_set_window'(+W) is det.
+%
+%   Keeps W steps of history in memory (0: all), the rest in the store.
+
+'$kb_set_window'(W) :-
+    retractall(hist_window(_)),
+    assertz(hist_window(W)).
 
 %   '$kb_error_string'(+Error, -String) is det.
 %

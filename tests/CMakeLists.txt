@@ -34,6 +34,9 @@ endfunction()
 
 scenekb_add_gtests(perception scenekb::perception)
 scenekb_add_gtests(prolog "scenekb::prolog")
+# Writes old journals (prolog/src/journal.h) and foreign SQLite files.
+target_include_directories(prolog_history_store_test PRIVATE ${CMAKE_SOURCE_DIR}/prolog/src)
+target_link_libraries(prolog_history_store_test PRIVATE SQLite::SQLite3)
 scenekb_add_gtests(server "scenekb::server")
 scenekb_add_gtests(client "scenekb::client")
 scenekb_add_gtests(integration "scenekb::server;scenekb::client;scenekb::perception")

@@ -258,6 +258,12 @@ Status Journal::Replay(const std::function<Status(const JournalRecord&)>& apply,
     pos += 8 + len;
   }
   if (pos < data.size()) {
+    if (warning) {
+      *warning = fmt::format(
+          "{}: cut a partial last record of {} bytes at byte {} (after step {}; a crash while "
+          "writing it)",
+          path_, data.size() - pos, pos, last_step);
+    }
     if (Status st = truncate_tail(pos); !st.ok()) return st;
   }
   return Status::Ok();

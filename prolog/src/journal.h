@@ -1,4 +1,6 @@
-// Journal: the KB's append-only persistence file (internal, not installed).
+// Journal: the KB's former append-only persistence file (internal, not
+// installed). Superseded by the history store (history_store.h): only read
+// to migrate an old data directory, and by tests that write old journals.
 //
 // File <dir>/scenekb.journal = header "SCENEKBJ1\n" then records
 //   u32 payload_length, u32 crc32(payload), payload
@@ -44,7 +46,8 @@ class Journal {
   ~Journal();
 
   // Calls `apply` for every whole record in file order. Stops at the first
-  // failing apply (returning its status). A partial last record is cut off.
+  // failing apply (returning its status). A partial last record is cut off
+  // (*warning says how many bytes at which offset).
   // On a corrupt record: kCorrupt (file untouched), or with `recover` the
   // rest of the file is moved to <path>.corrupt-<offset>, the journal
   // truncated there, Ok returned and *warning set.

@@ -5,11 +5,15 @@
 
 #include <atomic>
 #include <cmath>
+#include <filesystem>
 #include <map>
 #include <mutex>
+#include <optional>
 #include <unordered_map>
 #include <utility>
 
+#include "history_read.h"
+#include "history_store.h"
 #include "journal.h"
 #include "prolog_util.h"
 #include "scenekb/prolog/runtime.h"
@@ -36,20 +40,26 @@ struct SequenceBump {
   ~SequenceBump() { g_commit_seq.fetch_add(1); }
 };
 
-// The open KB's journal, for record_executed/3 (called from any engine).
+// The open KB's store, for record_executed/3 (called from any engine).
 std::mutex g_exec_mu;
-Journal* g_exec_journal = nullptr;  // guarded by g_exec_mu
+HistoryStore* g_exec_store = nullptr;  // guarded by g_exec_mu
 
-// scene:'$kb_journal_executed'(+Text): appends an execution record.
-foreign_t PlJournalExecuted(term_t text) {
+// scene:'$kb_journal_executed'(+ActionText, +T, +Outcome): stores an
+// execution record.
+foreign_t PlJournalExecuted(term_t text, term_t step, term_t outcome) {
   char* s = nullptr;
   size_t len = 0;
-  if (!PL_get_nchars(text, &len, &s, CVT_STRING | CVT_ATOM | CVT_EXCEPTION | REP_UTF8)) {
+  int64_t t;
+  char* o = nullptr;
+  if (!PL_get_nchars(text, &len, &s, CVT_STRING | CVT_ATOM | CVT_EXCEPTION | REP_UTF8) ||
+      !PL_get_int64_ex(step, &t)) {
     return FALSE;
   }
+  std::string action(s, len);
+  if (!PL_get_chars(outcome, &o, CVT_ATOM | CVT_EXCEPTION)) return FALSE;
   std::lock_guard lock(g_exec_mu);
-  if (!g_exec_journal) return TRUE;
-  Status st = g_exec_journal->AppendExecuted(std::string(s, len));
+  if (!g_exec_store) return TRUE;
+  Status st = g_exec_store->AppendExecuted(action, t, o);
   if (st.ok()) return TRUE;
   term_t ex = PL_new_term_ref();
   if (!ex || !PL_unify_term(ex, PL_FUNCTOR_CHARS, "error", 2, PL_FUNCTOR_CHARS, "io_error", 2,
@@ -60,18 +70,19 @@ foreign_t PlJournalExecuted(term_t text) {
   return PL_raise_exception(ex);
 }
 
-void SetExecutedJournal(Journal* j) {
+void SetExecutedStore(HistoryStore* h) {
   std::lock_guard lock(g_exec_mu);
-  g_exec_journal = j;
+  g_exec_store = h;
 }
 
-Status RecordExecutedText(const std::string& text) {
+// '$kb_replay_executed'/1 (restore) or '$kb_migrate_executed'/1 (journal).
+Status RecordExecutedText(const std::string& text, const char* how = "$kb_replay_executed") {
   FrameGuard frame;
   term_t a = PL_new_term_ref();
   if (!PL_put_string_nchars(a, text.size(), text.data())) {
     return Status::ResourceExhausted("string");
   }
-  predicate_t pred = PL_predicate("$kb_replay_executed", 1, "scene");
+  predicate_t pred = PL_predicate(how, 1, "scene");
   qid_t q = PL_open_query(nullptr, PL_Q_CATCH_EXCEPTION | PL_Q_NODEBUG, pred, a);
   Status st;
   if (!PL_next_solution(q)) {
@@ -94,7 +105,9 @@ struct KnowledgeBase::Impl {
   std::map<std::pair<std::string, size_t>, functor_t> functors;
   std::unordered_map<std::string, atom_t> atoms;
   std::vector<std::function<void(const CommitDiff&)>> listeners;
-  std::unique_ptr<Journal> journal;
+  std::unique_ptr<HistoryStore> store;
+  std::map<Fact, int64_t> open_ids;  // store row of each current belief
+  std::optional<int64_t> last_checkpoint;  // mirrors scene.pl's last_checkpoint/1
   predicate_t commit_pred = nullptr;
   std::string journal_warning;
 
@@ -113,6 +126,13 @@ struct KnowledgeBase::Impl {
   Result<CommitDiff> CommitLocked(int64_t step, double stamp_s, const FactSet& facts,
                                   bool journal_it);
   Status LoadRulesLocked(const std::string& path);
+  Status OpenStore();
+  Status MigrateJournal();
+  Status Restore();
+  void AddWarning(const std::string& w) {
+    if (w.empty()) return;
+    journal_warning += (journal_warning.empty() ? "" : "; ") + w;
+  }
 };
 
 KnowledgeBase::KnowledgeBase() : impl_(std::make_unique<Impl>()) {}
@@ -120,9 +140,10 @@ KnowledgeBase::KnowledgeBase() : impl_(std::make_unique<Impl>()) {}
 KnowledgeBase::~KnowledgeBase() {
   if (impl_) {
     std::lock_guard lock(impl_->mu);
-    if (impl_->journal) {
-      SetExecutedJournal(nullptr);
-      (void)impl_->journal->Sync();
+    if (impl_->store) {
+      SetExecutedStore(nullptr);
+      SetHistoryReadPath("");
+      impl_->store.reset();
     }
   }
   g_kb_open = false;
@@ -296,9 +317,10 @@ Result<std::unique_ptr<KnowledgeBase>> KnowledgeBase::Open(const Options& option
   if (!engine.ok()) return engine.status();
   static std::once_flag registered;
   std::call_once(registered, [] {
-    PL_register_foreign_in_module("scene", "$kb_journal_executed", 1,
+    PL_register_foreign_in_module("scene", "$kb_journal_executed", 3,
                                   reinterpret_cast<pl_function_t>(PlJournalExecuted), 0);
   });
+  RegisterHistoryReadPredicates();
   {
     SequenceBump bump;
     if (Status st = CallPrologGoal("scene", "$kb_reset"); !st.ok()) return st;
@@ -309,25 +331,167 @@ Result<std::unique_ptr<KnowledgeBase>> KnowledgeBase::Open(const Options& option
     if (Status st = impl.LoadRulesLocked(f); !st.ok()) return st;
   }
   if (!options.journal_dir.empty()) {
-    auto journal = Journal::Open(options.journal_dir, impl.options.fsync_every_steps);
-    if (!journal.ok()) return journal.status();
-    impl.journal = std::move(journal).value();
-    Status replay = impl.journal->Replay(
-        [&](const JournalRecord& rec) -> Status {
-          if (rec.kind == JournalRecord::Kind::kStep) {
-            FactSet next = impl.prev;
-            for (const auto& f : rec.removed) next.Remove(f);
-            for (const auto& f : rec.added) next.Add(f);
-            auto r = impl.CommitLocked(rec.step, rec.stamp_s, next, /*journal_it=*/false);
-            return r.ok() ? Status::Ok() : r.status();
-          }
-          return RecordExecutedText(rec.executed_text);
-        },
-        options.recover_corrupt_journal, &impl.journal_warning);
-    if (!replay.ok()) return replay;
-    SetExecutedJournal(impl.journal.get());
+    if (Status st = impl.OpenStore(); !st.ok()) return st;
   }
   return kb;
+}
+
+Status KnowledgeBase::Impl::OpenStore() {
+  HistoryStore::Options ho;
+  ho.dir = options.journal_dir;
+  ho.fsync_every_steps = options.fsync_every_steps;
+  ho.recover = options.recover_corrupt_journal;
+  std::string warning;
+  auto opened = HistoryStore::Open(ho, &warning);
+  if (!opened.ok()) return opened.status();
+  AddWarning(warning);
+  store = std::move(opened).value();
+  SetExecutedStore(store.get());
+  std::error_code ec;
+  bool has_journal = std::filesystem::exists(store->journal_path(), ec);
+  Status st;
+  if (has_journal && store->LastStep() < 0) {
+    st = MigrateJournal();
+  } else {
+    if (has_journal) {
+      AddWarning(store->journal_path() + " was not migrated: " + store->path() +
+                 " already has history");
+    }
+    st = Restore();
+  }
+  if (!st.ok()) {
+    SetExecutedStore(nullptr);
+    store.reset();
+    return st;
+  }
+  SetHistoryReadPath(store->path());
+  return Status::Ok();
+}
+
+// An old journal: replayed step by step into the KB and the store in one
+// store transaction (so a crash midway leaves the store empty and the
+// journal is migrated again), then kept as <journal>.migrated.
+Status KnowledgeBase::Impl::MigrateJournal() {
+  if (Status st = CallPrologGoal("scene", "$kb_reset"); !st.ok()) return st;
+  {
+    FrameGuard frame;
+    term_t w = PL_new_term_ref();
+    if (!PL_put_int64(w, options.history_window_steps)) return Status::ResourceExhausted("int");
+    predicate_t p = PL_predicate("$kb_set_window", 1, "scene");
+    if (!PL_call_predicate(nullptr, PL_Q_NODEBUG, p, w)) {
+      return Status::Internal("scene:'$kb_set_window'/1 failed");
+    }
+  }
+  auto journal = Journal::Open(options.journal_dir, 1);
+  if (!journal.ok()) return journal.status();
+  if (Status st = store->BeginBatch(); !st.ok()) return st;
+  size_t steps = 0;
+  std::string warning;
+  Status replay = journal.value()->Replay(
+      [&](const JournalRecord& rec) -> Status {
+        if (rec.kind == JournalRecord::Kind::kStep) {
+          FactSet next = prev;
+          for (const auto& f : rec.removed) next.Remove(f);
+          for (const auto& f : rec.added) next.Add(f);
+          auto r = CommitLocked(rec.step, rec.stamp_s, next, /*journal_it=*/true);
+          ++steps;
+          return r.ok() ? Status::Ok() : r.status();
+        }
+        return RecordExecutedText(rec.executed_text, "$kb_migrate_executed");
+      },
+      options.recover_corrupt_journal, &warning);
+  if (!replay.ok()) {
+    (void)store->AbortBatch();
+    return replay;
+  }
+  if (Status st = store->EndBatch(); !st.ok()) return st;
+  AddWarning(warning);
+  std::string path = journal.value()->path();
+  journal.value().reset();
+  std::error_code ec;
+  std::filesystem::rename(path, path + ".migrated", ec);
+  if (ec) return Status::IoError(fmt::format("rename {}: {}", path, ec.message()));
+  AddWarning(fmt::format("migrated {} steps of {} into {} (the journal is kept as {}.migrated)",
+                         steps, path, store->path(), path));
+  return Status::Ok();
+}
+
+// Resumes from the store: the current beliefs and the recent window only.
+Status KnowledgeBase::Impl::Restore() {
+  int64_t window = std::max<int64_t>(0, options.history_window_steps);
+  int64_t last = store->LastStep();
+  int64_t boundary = window > 0 && last >= 0 ? std::max<int64_t>(-1, last - window) : -1;
+  HistoryStore::Resume r;
+  if (Status st = store->Load(boundary, &r); !st.ok()) return st;
+  FrameGuard frame;
+  term_t args = PL_new_term_refs(8);
+  functor_t minus = PL_new_functor(PL_new_atom("-"), 2);
+  functor_t c4 = PL_new_functor(PL_new_atom("c"), 4);
+  auto parse = [&](const std::string& text, term_t t) -> Status {
+    if (!PL_put_term_from_chars(t, REP_UTF8, text.size(), text.data())) {
+      PL_clear_exception();
+      return Status::Corrupt(fmt::format("{}: unreadable fact {}", store->path(), text));
+    }
+    return Status::Ok();
+  };
+  term_t f = PL_new_term_ref(), x = PL_new_term_ref(), y = PL_new_term_ref(),
+         z = PL_new_term_ref(), cell = PL_new_term_ref();
+  if (!PL_put_int64(args, window) || !PL_put_int64(args + 1, r.now) ||
+      !PL_put_int64(args + 2, boundary) || !PL_put_int64(args + 3, r.last_checkpoint)) {
+    return Status::ResourceExhausted("restore");
+  }
+  bool ok = true;
+  PL_put_nil(args + 4);
+  for (auto it = r.open.rbegin(); ok && it != r.open.rend(); ++it) {
+    if (Status st = parse(it->fact, f); !st.ok()) return st;
+    auto fact = TermToFact(f);
+    if (!fact) return Status::Corrupt(store->path() + ": not a belief: " + it->fact);
+    prev.Add(*fact);
+    open_ids[*fact] = it->id;
+    ok = PL_put_int64(x, it->from) && PL_cons_functor(cell, minus, f, x) &&
+         PL_cons_list(args + 4, cell, args + 4);
+  }
+  PL_put_nil(args + 5);
+  for (auto it = r.closed.rbegin(); ok && it != r.closed.rend(); ++it) {
+    if (Status st = parse(it->fact, f); !st.ok()) return st;
+    term_t u = PL_new_term_ref();
+    ok = PL_put_int64(x, it->from) && PL_put_int64(y, it->to) && PL_put_int64(u, it->until) &&
+         PL_cons_functor(cell, c4, f, x, y, u) && PL_cons_list(args + 5, cell, args + 5);
+  }
+  PL_put_nil(args + 6);
+  for (auto it = r.stamps.rbegin(); ok && it != r.stamps.rend(); ++it) {
+    ok = PL_put_int64(x, it->first) && PL_put_float(y, it->second) &&
+         PL_cons_functor(cell, minus, x, y) && PL_cons_list(args + 6, cell, args + 6);
+  }
+  PL_put_nil(args + 7);
+  for (auto it = r.checkpoints.rbegin(); ok && it != r.checkpoints.rend(); ++it) {
+    if (Status st = parse(it->second, z); !st.ok()) return st;
+    ok = PL_put_int64(x, it->first) && PL_cons_functor(cell, minus, x, z) &&
+         PL_cons_list(args + 7, cell, args + 7);
+  }
+  if (!ok) {
+    PL_clear_exception();
+    return Status::ResourceExhausted("out of Prolog stack restoring the history window");
+  }
+  {
+    SequenceBump bump;
+    predicate_t p = PL_predicate("$kb_restore", 8, "scene");
+    qid_t q = PL_open_query(nullptr, PL_Q_CATCH_EXCEPTION | PL_Q_NODEBUG, p, args);
+    int rc = PL_next_solution(q);
+    Status st;
+    if (!rc) {
+      term_t ex = PL_exception(q);
+      st = Status::Internal("restore failed: " + (ex ? ExceptionString(ex) : std::string("?")));
+    }
+    PL_cut_query(q);
+    if (!st.ok()) return st;
+  }
+  now = r.now;
+  if (r.last_checkpoint >= 0) last_checkpoint = r.last_checkpoint;
+  for (const auto& e : r.executions) {
+    if (Status st = RecordExecutedText(e); !st.ok()) return st;
+  }
+  return Status::Ok();
 }
 
 Result<CommitDiff> KnowledgeBase::Impl::CommitLocked(int64_t step, double stamp_s,
@@ -352,11 +516,27 @@ Result<CommitDiff> KnowledgeBase::Impl::CommitLocked(int64_t step, double stamp_
   }
   EnsureEngine engine;
   if (!engine.ok()) return engine.status();
-  uint64_t journal_mark = 0;
-  if (journal_it && journal) {
-    auto mark = journal->AppendStep(step, stamp_s, diff.added, diff.removed);
-    if (!mark.ok()) return mark.status();
-    journal_mark = mark.value();
+  bool checkpoint =
+      !last_checkpoint || step - *last_checkpoint >= HistoryStore::kCheckpointEvery;
+  bool persist = journal_it && store;
+  if (persist) {
+    std::string cp_text;
+    if (checkpoint) {
+      FactSet next = prev;
+      for (const Fact& f : diff.removed) next.Remove(f);
+      for (const Fact& f : diff.added) next.Add(f);
+      cp_text = "[";
+      for (const Fact& f : next) {
+        if (cp_text.size() > 1) cp_text += ',';
+        cp_text += FactText(f);
+      }
+      cp_text += ']';
+    }
+    if (Status st = store->AppendStep(step, current, stamp_s, diff.added, diff.removed, cp_text,
+                                      &open_ids);
+        !st.ok()) {
+      return st;
+    }
   }
   Status applied;
   {
@@ -364,7 +544,7 @@ Result<CommitDiff> KnowledgeBase::Impl::CommitLocked(int64_t step, double stamp_
     applied = ApplyStep(step, stamp_s, diff.added, diff.removed);
   }
   if (Status st = applied; !st.ok()) {
-    if (journal_it && journal) journal->TruncateTo(journal_mark);
+    if (persist) (void)store->UndoStep(step, diff.removed, &open_ids);
     return st;
   }
   // Update the C++ mirror by the diff (O(changes log n)), not by copying
@@ -372,6 +552,14 @@ Result<CommitDiff> KnowledgeBase::Impl::CommitLocked(int64_t step, double stamp_
   for (const Fact& f : diff.removed) prev.Remove(f);
   for (const Fact& f : diff.added) prev.Add(f);
   now = step;
+  if (checkpoint) {
+    last_checkpoint = step;
+    if (persist && (options.history_keep_steps > 0 || options.history_keep_seconds > 0)) {
+      auto dropped = store->ApplyRetention(options.history_keep_steps,
+                                           options.history_keep_seconds, step, stamp_s);
+      if (!dropped.ok()) AddWarning(dropped.status().ToString());
+    }
+  }
   for (const auto& l : listeners) l(diff);
   return diff;
 }

@@ -7,6 +7,8 @@
 #include <cstdlib>
 #include <mutex>
 
+#include "history_read.h"
+
 namespace scenekb::prolog {
 
 namespace {
@@ -85,6 +87,8 @@ Status Runtime::Initialize(const Options& options) {
       g_initialized = true;
     }
     g_stack_limit = options.stack_limit_bytes;
+    // Before scene.pl, which declares them sandbox-safe.
+    RegisterHistoryReadPredicates();
     g_status = ConsultFile(PrologDir() + "/scene.pl");
   });
   return g_status;

@@ -10,7 +10,9 @@
 #include <cstdio>
 #include <fstream>
 #include <memory>
+#include <stdexcept>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "scenekb/perception/frame_allocator.h"
@@ -50,6 +52,28 @@ Result<std::string> PasswordFromFile(const std::string& path) {
   std::string pw = scenekb::server::GeneratePassword();
   if (Status s = WriteFileAtomically(path, pw + "\n"); !s.ok()) return s;
   return pw;
+}
+
+// --history-keep: "N" steps, or N followed by s, m, h or d (seconds).
+// Returns the amount and whether it is seconds.
+scenekb::Result<std::pair<int64_t, bool>> ParseHistoryKeep(const std::string& text) {
+  size_t used = 0;
+  long long n = 0;
+  try {
+    n = std::stoll(text, &used);
+  } catch (const std::exception&) {
+    used = 0;
+  }
+  std::string unit = text.substr(used);
+  static const std::pair<const char*, int64_t> kUnits[] = {
+      {"", 0}, {"s", 1}, {"m", 60}, {"h", 3600}, {"d", 86400}};
+  for (const auto& [u, secs] : kUnits) {
+    if (used > 0 && n > 0 && unit == u) {
+      return std::pair<int64_t, bool>(secs ? n * secs : n, secs != 0);
+    }
+  }
+  return Status::InvalidArgument("--history-keep " + text +
+                                 ": expected N steps or a duration like 30d, 12h, 90m, 3600s");
 }
 
 int Fail(const Status& s) {
@@ -93,7 +117,28 @@ int main(int argc, char** argv) {
                  "Replay rate of --facts steps or --source frames per second (0 = as fast as possible)")
       ->capture_default_str();
   app.add_option("--rules", rule_files, "Load a rule file into module scene (repeatable)");
-  app.add_option("--data-dir", data_dir, "Keep the KB journal in this directory");
+  // History store (prolog/src/history_store.h; README "History store").
+  scenekb::prolog::KnowledgeBase::Options ko;
+  std::string history_keep;
+  app.add_option("--data-dir", data_dir,
+                 "Keep the KB's history in DIR/scenekb.db (SQLite; an old DIR/scenekb.journal is "
+                 "migrated once)");
+  app.add_option("--fsync-every", ko.fsync_every_steps,
+                 "fsync the history every N steps (the others survive a crash of the process, "
+                 "not of the machine)")
+      ->capture_default_str()
+      ->check(CLI::PositiveNumber);
+  app.add_option("--history-window", ko.history_window_steps,
+                 "Steps of history kept in memory; older ones are read from the store "
+                 "(0 = all in memory)")
+      ->capture_default_str()
+      ->check(CLI::NonNegativeNumber);
+  app.add_option("--history-keep", history_keep,
+                 "Forget history older than N steps, or a duration like 30d, 12h, 90m, 3600s "
+                 "(default: keep everything)");
+  app.add_flag("--recover-history,--recover-journal", ko.recover_corrupt_journal,
+               "Move a damaged scenekb.db aside and start a new one, or keep the valid prefix of "
+               "a damaged journal being migrated (default: refuse to start)");
   app.add_option("--query-timeout", so.query_timeout_s,
                  "Per-query time limit in seconds for the read/write roles")
       ->capture_default_str();
@@ -174,11 +219,22 @@ int main(int argc, char** argv) {
   ro.stack_limit_bytes = so.stack_limit_bytes;
   if (Status s = scenekb::prolog::Runtime::Initialize(ro); !s.ok()) return Fail(s);
 
-  scenekb::prolog::KnowledgeBase::Options ko;
   ko.rule_files = rule_files;
   ko.journal_dir = data_dir;
+  if (!history_keep.empty()) {
+    auto keep = ParseHistoryKeep(history_keep);
+    if (!keep.ok()) return Fail(keep.status());
+    if (keep.value().second) {
+      ko.history_keep_seconds = static_cast<double>(keep.value().first);
+    } else {
+      ko.history_keep_steps = keep.value().first;
+    }
+  }
   auto kb = scenekb::prolog::KnowledgeBase::Open(ko);
   if (!kb.ok()) return Fail(kb.status());
+  if (!kb.value()->journal_warning().empty()) {
+    spdlog::warn("history: {}", kb.value()->journal_warning());
+  }
 
   // ---- Belief producers -------------------------------------------------
   // Each producer commits whole belief states to the KB from its own thread.

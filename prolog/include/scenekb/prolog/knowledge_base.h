@@ -36,15 +36,28 @@ class KnowledgeBase {
  public:
   struct Options {
     std::vector<std::string> rule_files;  // --rules FILE, loaded into scene
-    std::string journal_dir;              // "" = no persistence
-    // fsync the journal every N steps (1 = every step).
+    // --data-dir: the history store <journal_dir>/scenekb.db (SQLite; an old
+    // scenekb.journal there is migrated once and kept as .migrated).
+    // "" = no persistence.
+    std::string journal_dir;
+    // fsync the store every N steps (1 = every step); the steps between
+    // survive a crash of the process, not of the machine.
     int fsync_every_steps = 1;
-    // A journal with a corrupt record (bad checksum or content, not just a
-    // partial last record) makes Open() fail with kCorrupt and leaves the
-    // file untouched. With this set, Open() instead keeps the valid prefix,
-    // moves the rest to <journal>.corrupt-<offset> and continues
-    // (journal_warning() says what was set aside).
+    // A damaged store is refused (Open() fails with kCorrupt naming the
+    // file, which is left untouched). With this set (--recover-history) a
+    // damaged database is moved aside to scenekb.db.corrupt-<time> and a new
+    // one started, and a journal being migrated keeps its valid prefix (the
+    // rest moved to <journal>.corrupt-<offset>); journal_warning() says what
+    // was set aside.
     bool recover_corrupt_journal = false;
+    // With a store: the steps of history kept in Prolog memory (older
+    // closed intervals and stamps are answered from the store by the same
+    // predicates). 0 = keep everything in memory.
+    int64_t history_window_steps = 36000;
+    // With a store: retention, forget history older than this many steps
+    // or seconds of stamps (0 = keep everything).
+    int64_t history_keep_steps = 0;
+    double history_keep_seconds = 0;
   };
 
   // Initialises the Prolog runtime if needed, loads scene.pl, the rule files
@@ -63,7 +76,8 @@ class KnowledgeBase {
   int64_t now() const;
   perception::FactSet current() const;
 
-  // Non-empty after Open() recovered from a corrupt journal.
+  // Non-empty after Open() recovered from a damaged store or journal, cut a
+  // journal's partial last record or migrated a journal (to be logged).
   const std::string& journal_warning() const;
 
   // Called after each successful commit, in the committing thread, after the

@@ -1,0 +1,323 @@
+// kb_lifelong_bench: months of history in the SQLite store, bounded RAM,
+// restart without replay (issue 17).
+//
+// Generates the history of a robot watching 50 objects at 30 Hz directly
+// into the history store (the same HistoryStore::AppendStep the KB's commit
+// uses, many steps per transaction, without waiting: "the equivalent of D
+// days"), then opens a KnowledgeBase on it as a restarted daemon would and
+// measures: time to open (restart to serving), RSS, ground holds_at/2 and
+// state_at/2 over the whole history (answers checked against the
+// generator), and the live commit cost. Repeats at each length of --days
+// (cumulative), so the scaling is printed.
+//
+// Change model (like the rendered tabletop, ~15 intervals/s at 30 Hz):
+// every 2nd step one object moves (object (t/2) mod 50; its position
+// interval closes and a new one opens: 0.5 intervals/step), and every 3000
+// steps one odd object is stacked on / unstacked from its even neighbour
+// (on/on_table/clear/stable flip).
+//
+//   kb_lifelong_bench [--days 0.1,1,3] [--dir DIR] [--keep] [--queries N]
+//                     [--window STEPS]
+#include <SWI-Prolog.h>
+#include <fmt/format.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <random>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "history_store.h"
+#include "scenekb/prolog/knowledge_base.h"
+
+namespace {
+
+namespace fs = std::filesystem;
+using scenekb::perception::A;
+using scenekb::perception::F;
+using scenekb::perception::Fact;
+using scenekb::perception::FactSet;
+using scenekb::perception::MakeFact;
+using scenekb::prolog::HistoryStore;
+using Clock = std::chrono::steady_clock;
+
+constexpr int kObjects = 50;
+constexpr double kRate = 30.0;
+constexpr int64_t kStackEvery = 3000;
+
+long RssKb() {
+  std::ifstream in("/proc/self/status");
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.rfind("VmRSS:", 0) == 0) return std::atol(line.c_str() + 6);
+  }
+  return -1;
+}
+
+// The generator's ground truth, a pure function of the step.
+int64_t Moves(int o, int64_t t) {  // moves of object o at steps 2k <= t with k % 50 == o
+  int64_t k = t / 2;
+  return k >= o ? (k - o) / kObjects + 1 : 0;
+}
+bool Stacked(int o, int64_t t) {  // odd o is on o-1 during odd flips of its turn
+  if (o % 2 == 0) return false;
+  int64_t flips = t / kStackEvery;  // flip f toggles object (f * 7) % 50 when odd
+  int64_t n = 0;
+  for (int64_t f = 1; f <= flips; ++f) {
+    if ((f * 7) % kObjects == o) ++n;
+  }
+  return n % 2 == 1;
+}
+Fact Position(int o, int64_t m, bool stacked) {
+  return MakeFact("position", A(fmt::format("o{}", o)), F(0.01 * static_cast<double>(m % 40)),
+                  F(0.1 * (o / 10) + 0.02 * static_cast<double>((m / 40) % 20)),
+                  F(stacked ? 0.075 : 0.025));
+}
+
+struct World {
+  std::vector<int64_t> moves = std::vector<int64_t>(kObjects, 0);
+  std::vector<bool> stacked = std::vector<bool>(kObjects, false);
+  void Advance(int64_t t) {
+    if (t % 2 == 0) moves[(t / 2) % kObjects]++;
+    if (t > 0 && t % kStackEvery == 0) {
+      int o = static_cast<int>((t / kStackEvery) * 7 % kObjects);
+      if (o % 2 == 1) stacked[o] = !stacked[o];
+    }
+  }
+  FactSet Facts() const {
+    FactSet s;
+    static const char* kColors[] = {"red", "green", "blue", "yellow", "pink"};
+    for (int i = 0; i < kObjects; ++i) {
+      std::string o = fmt::format("o{}", i);
+      s.Add(MakeFact("object", A(o)));
+      s.Add(MakeFact("type", A(o), A("block")));
+      s.Add(MakeFact("shape", A(o), A(i % 3 ? "prism" : "cylinder")));
+      s.Add(MakeFact("color", A(o), A(kColors[i % 5])));
+      s.Add(MakeFact("material", A(o), A("wood")));
+      s.Add(MakeFact("size", A(o), F(0.05), F(0.05), F(0.05)));
+      s.Add(Position(i, moves[i], stacked[i]));
+      s.Add(MakeFact("confidence", A(o), F(0.9)));
+      s.Add(MakeFact("known", A(o)));
+      if (stacked[i]) {
+        s.Add(MakeFact("on", A(o), A(fmt::format("o{}", i - 1))));
+        s.Add(MakeFact("stable", A(o)));
+      } else {
+        s.Add(MakeFact("on_table", A(o)));
+      }
+      bool covered = i % 2 == 0 && i + 1 < kObjects && stacked[i + 1];
+      if (!covered) s.Add(MakeFact("clear", A(o)));
+    }
+    return s;
+  }
+};
+
+std::string CheckpointText(const FactSet& s) {
+  std::string t = "[";
+  for (const Fact& f : s) {
+    if (t.size() > 1) t += ',';
+    t += scenekb::prolog::FactText(f);
+  }
+  return t + "]";
+}
+
+// Runs each goal once (C API call, as a server engine would), returning the
+// mean latency in microseconds and counting successes.
+double TimeGoals(const std::vector<std::string>& goals, int* hits) {
+  predicate_t call = PL_predicate("call", 1, "user");
+  double total = 0;
+  for (const auto& g : goals) {
+    fid_t fid = PL_open_foreign_frame();
+    term_t t = PL_new_term_ref();
+    if (!PL_chars_to_term(("scene:(" + g + ")").c_str(), t)) {
+      fmt::print(stderr, "bad goal {}\n", g);
+      std::exit(1);
+    }
+    auto t0 = Clock::now();
+    qid_t q = PL_open_query(nullptr, PL_Q_CATCH_EXCEPTION | PL_Q_NODEBUG, call, t);
+    if (PL_next_solution(q)) ++*hits;
+    PL_cut_query(q);
+    total += std::chrono::duration<double, std::micro>(Clock::now() - t0).count();
+    PL_discard_foreign_frame(fid);
+  }
+  return total / static_cast<double>(goals.size());
+}
+
+uintmax_t DirBytes(const fs::path& d) {
+  uintmax_t n = 0;
+  for (const auto& e : fs::directory_iterator(d)) n += e.file_size();
+  return n;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::vector<double> days = {0.1, 1, 3};
+  std::string dir = fmt::format("/tmp/kb_lifelong_bench_{}", ::getpid());
+  bool keep = false;
+  int queries = 2000;
+  int64_t window = 36000;
+  for (int i = 1; i < argc; ++i) {
+    if (!std::strcmp(argv[i], "--days") && i + 1 < argc) {
+      days.clear();
+      std::stringstream ss(argv[++i]);
+      for (std::string d; std::getline(ss, d, ',');) days.push_back(std::stod(d));
+    } else if (!std::strcmp(argv[i], "--dir") && i + 1 < argc) {
+      dir = argv[++i];
+    } else if (!std::strcmp(argv[i], "--keep")) {
+      keep = true;
+    } else if (!std::strcmp(argv[i], "--queries") && i + 1 < argc) {
+      queries = std::atoi(argv[++i]);
+    } else if (!std::strcmp(argv[i], "--window") && i + 1 < argc) {
+      window = std::atoll(argv[++i]);
+    } else {
+      fmt::print(stderr, "usage: kb_lifelong_bench [--days 0.1,1,3] [--dir DIR] [--keep] "
+                         "[--queries N] [--window STEPS]\n");
+      return 2;
+    }
+  }
+  fs::remove_all(dir);
+  fmt::print("kb_lifelong_bench: {} objects at {} Hz, ~{:.1f} intervals/s; store {}; window {} "
+             "steps\n",
+             kObjects, kRate, kRate * (0.5 + 8.0 / kStackEvery), dir, window);
+  World w;
+  FactSet prev;
+  std::map<Fact, int64_t> open_ids;
+  int64_t next = 0;  // next step to generate
+  int64_t last_cp = -1;
+  double gen_secs = 0;
+  long rss_start = RssKb();
+  for (double d : days) {
+    int64_t target = static_cast<int64_t>(d * 86400 * kRate);
+    // ---- generate (bulk) -------------------------------------------------
+    {
+      std::string warning;
+      auto store = HistoryStore::Open({dir, 1000000, false}, &warning);
+      if (!store.ok()) {
+        fmt::print(stderr, "{}\n", store.status().ToString());
+        return 1;
+      }
+      auto t0 = Clock::now();
+      while (next < target) {
+        if (!store.value()->BeginBatch().ok()) return 1;
+        for (int k = 0; k < 200000 && next < target; ++k, ++next) {
+          w.Advance(next);
+          FactSet cur = w.Facts();
+          std::vector<Fact> added, removed;
+          FactSet::Diff(prev, cur, &added, &removed);
+          bool cp = last_cp < 0 || next - last_cp >= HistoryStore::kCheckpointEvery;
+          auto st = store.value()->AppendStep(next, next - 1, static_cast<double>(next) / kRate,
+                                              added, removed, cp ? CheckpointText(cur) : "",
+                                              &open_ids);
+          if (!st.ok()) {
+            fmt::print(stderr, "step {}: {}\n", next, st.ToString());
+            return 1;
+          }
+          if (cp) last_cp = next;
+          prev = std::move(cur);
+        }
+        if (!store.value()->EndBatch().ok()) return 1;
+      }
+      gen_secs += std::chrono::duration<double>(Clock::now() - t0).count();
+    }
+    int64_t last = next - 1;
+    fmt::print("\n{} days = {} steps ({:.1f} h): generated in {:.0f} s total; store {:.2f} GB\n",
+               d, next, static_cast<double>(next) / kRate / 3600, gen_secs,
+               static_cast<double>(DirBytes(dir)) / 1e9);
+    // ---- restart: open a KB on it --------------------------------------------
+    scenekb::prolog::KnowledgeBase::Options o;
+    o.journal_dir = dir;
+    o.fsync_every_steps = 30;
+    o.history_window_steps = window;
+    long rss0 = RssKb();
+    auto t0 = Clock::now();
+    auto kb = scenekb::prolog::KnowledgeBase::Open(o);
+    double open_ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+    if (!kb.ok()) {
+      fmt::print(stderr, "{}\n", kb.status().ToString());
+      return 1;
+    }
+    long rss1 = RssKb();
+    bool same = kb.value()->now() == last && kb.value()->current() == prev;
+    fmt::print("  restart (KnowledgeBase::Open): {:.0f} ms; now {}, current beliefs {} ({})\n",
+               open_ms, kb.value()->now(), kb.value()->current().size(),
+               same ? "= generator" : "DIFFER from the generator");
+    // ---- queries over the whole history -------------------------------------
+    std::mt19937_64 rng(7);
+    std::uniform_int_distribution<int64_t> pick_t(0, last);
+    std::uniform_int_distribution<int> pick_o(0, kObjects - 1);
+    std::vector<std::string> ground, ground_old, states, states_old;
+    int64_t old_limit = std::max<int64_t>(0, last - window - 1);
+    std::uniform_int_distribution<int64_t> pick_old(0, old_limit);
+    for (int k = 0; k < queries; ++k) {
+      for (bool old : {false, true}) {
+        int o = pick_o(rng);
+        int64_t t = old ? pick_old(rng) : pick_t(rng);
+        Fact p = Position(o, Moves(o, t), Stacked(o, t));
+        (old ? ground_old : ground)
+            .push_back(fmt::format("holds_at({},{})", scenekb::prolog::FactText(p), t));
+        if (k < queries / 10) {
+          (old ? states_old : states)
+              .push_back(fmt::format("state_at({},S), aggregate_all(count, "
+                                     "member(position(_,_,_,_),S), {})",
+                                     t, kObjects));
+        }
+      }
+    }
+    auto report = [](const char* what, const std::vector<std::string>& goals) {
+      int hits = 0;
+      double us = TimeGoals(goals, &hits);
+      fmt::print("  {:<44} {:9.1f} us  ({} of {} right)\n", what, us, hits, goals.size());
+    };
+    report("holds_at(position(O,X,Y,Z),T) ground, any T", ground);
+    report("  ... T older than the window (store)", ground_old);
+    report("state_at(T,S) any T", states);
+    report("  ... T older than the window (store)", states_old);
+    // ---- live commits (the daemon's path, fsync every 30 steps) --------------
+    {
+      World live = w;
+      auto c0 = Clock::now();
+      int n = 3000;
+      for (int k = 0; k < n; ++k) {
+        live.Advance(next + k);
+        auto r = kb.value()->Commit(next + k, static_cast<double>(next + k) / kRate, live.Facts());
+        if (!r.ok()) {
+          fmt::print(stderr, "commit: {}\n", r.status().ToString());
+          return 1;
+        }
+      }
+      double us = std::chrono::duration<double, std::micro>(Clock::now() - c0).count() / n;
+      fmt::print("  live commit (KB + store, fsync every 30): {:.0f} us/step incl. building the "
+                 "FactSet\n",
+                 us);
+      // Keep the generator in step with what was committed.
+      for (int k = 0; k < n; ++k) w.Advance(next + k);
+      prev = w.Facts();
+      next += n;
+      last_cp = -1;
+    }
+    long rss2 = RssKb();
+    fmt::print("  RSS: {:.0f} MB at start, {:.0f} MB before Open, {:.0f} MB after Open, {:.0f} MB "
+               "after the queries and commits\n",
+               rss_start / 1024.0, rss0 / 1024.0, rss1 / 1024.0, rss2 / 1024.0);
+    kb = scenekb::Status::Internal("closed");
+    // The generator continues from the store's own open intervals.
+    std::string warning;
+    auto store = HistoryStore::Open({dir, 1000000, false}, &warning);
+    HistoryStore::Resume r;
+    if (!store.ok() || !store.value()->Load(next, &r).ok()) return 1;
+    open_ids.clear();
+    for (const auto& oi : r.open) {
+      for (const Fact& f : prev) {
+        if (scenekb::prolog::FactText(f) == oi.fact) open_ids[f] = oi.id;
+      }
+    }
+    last_cp = r.last_checkpoint;
+  }
+  if (!keep) fs::remove_all(dir);
+  return 0;
+}

@@ -1,0 +1,386 @@
+#include "history_read.h"
+
+#include <fmt/format.h>
+#include <sqlite3.h>
+
+#include <atomic>
+#include <memory>
+#include <mutex>
+
+#include "history_store.h"
+
+namespace scenekb::prolog {
+
+namespace {
+
+using perception::Atom;
+using perception::Fact;
+
+std::mutex g_path_mu;
+std::string g_path;  // guarded by g_path_mu
+std::atomic<uint64_t> g_generation{0};
+
+// One read-only connection per thread, reopened when the store changes.
+struct ReadConnection {
+  sqlite3* db = nullptr;
+  uint64_t generation = 0;
+  sqlite3_stmt* holds_at = nullptr;
+  sqlite3_stmt* checkpoint = nullptr;
+  sqlite3_stmt* gone = nullptr;
+  sqlite3_stmt* opened = nullptr;
+
+  ~ReadConnection() { Close(); }
+  void Close() {
+    for (sqlite3_stmt* s : {holds_at, checkpoint, gone, opened}) sqlite3_finalize(s);
+    holds_at = checkpoint = gone = opened = nullptr;
+    if (db) sqlite3_close(db);
+    db = nullptr;
+  }
+  // Null when there is no store (or it cannot be opened: *error says why).
+  sqlite3* Get(std::string* error) {
+    uint64_t gen = g_generation.load();
+    if (gen == generation && db) return db;
+    Close();
+    generation = gen;
+    std::string path;
+    {
+      std::lock_guard lock(g_path_mu);
+      path = g_path;
+    }
+    if (path.empty()) return nullptr;
+    if (sqlite3_open_v2(path.c_str(), &db, SQLITE_OPEN_READONLY | SQLITE_OPEN_NOMUTEX,
+                        nullptr) != SQLITE_OK) {
+      *error = fmt::format("{}: {}", path, db ? sqlite3_errmsg(db) : "cannot open");
+      Close();
+      return nullptr;
+    }
+    sqlite3_busy_timeout(db, 5000);
+    const struct {
+      sqlite3_stmt** s;
+      const char* sql;
+    } all[] = {
+        // Intervals of one fact never overlap: the first that stops after T
+        // is the only one that can hold at T.
+        {&holds_at,
+         "SELECT fact, from_step FROM intervals WHERE key = ?1 AND until_step > ?2 "
+         "AND until_step <= ?3 ORDER BY until_step"},
+        {&checkpoint,
+         "SELECT step, next_id, facts FROM checkpoints WHERE step <= ?1 "
+         "ORDER BY step DESC LIMIT 1"},
+        {&gone,
+         "SELECT fact FROM intervals WHERE until_step > ?1 AND until_step <= ?2 "
+         "AND from_step <= ?1"},
+        {&opened, "SELECT fact, from_step, until_step FROM intervals WHERE id >= ?1 ORDER BY id"},
+    };
+    for (const auto& a : all) {
+      if (sqlite3_prepare_v3(db, a.sql, -1, SQLITE_PREPARE_PERSISTENT, a.s, nullptr) !=
+          SQLITE_OK) {
+        *error = fmt::format("{}: {}", path, sqlite3_errmsg(db));
+        Close();
+        return nullptr;
+      }
+    }
+    return db;
+  }
+};
+
+thread_local ReadConnection t_conn;
+
+int RaiseStoreError(const std::string& msg) {
+  term_t ex = PL_new_term_ref();
+  if (!ex || !PL_unify_term(ex, PL_FUNCTOR_CHARS, "error", 2, PL_FUNCTOR_CHARS,
+                            "history_store_error", 1, PL_UTF8_STRING, msg.c_str(), PL_VARIABLE)) {
+    return FALSE;
+  }
+  return PL_raise_exception(ex);
+}
+
+int RaiseSqlError(sqlite3* db) { return RaiseStoreError(sqlite3_errmsg(db)); }
+
+// Unifies t with the term read from column i.
+bool UnifyText(sqlite3_stmt* s, int i, term_t t) {
+  const char* p = reinterpret_cast<const char*>(sqlite3_column_text(s, i));
+  if (!p) return false;
+  term_t v = PL_new_term_ref();
+  if (!PL_put_term_from_chars(v, REP_UTF8, static_cast<size_t>(sqlite3_column_bytes(s, i)), p)) {
+    PL_clear_exception();
+    return false;
+  }
+  return PL_unify(t, v);
+}
+
+// Cons the fact of column 0 of every row onto *list (a fresh term ref).
+bool ConsText(sqlite3_stmt* s, int i, term_t list) {
+  const char* p = reinterpret_cast<const char*>(sqlite3_column_text(s, i));
+  term_t v = PL_new_term_ref();
+  if (!p || !PL_put_term_from_chars(v, REP_UTF8, static_cast<size_t>(sqlite3_column_bytes(s, i)),
+                                    p)) {
+    PL_clear_exception();
+    return true;  // an unreadable row is skipped, not fatal
+  }
+  return PL_cons_list(list, v, list);
+}
+
+struct Cursor {
+  sqlite3_stmt* stmt = nullptr;
+  ~Cursor() { sqlite3_finalize(stmt); }
+};
+
+bool BindArg(sqlite3_stmt* s, int i, term_t a) {
+  char* chars;
+  size_t len;
+  int64_t n;
+  double d;
+  if (PL_is_atom(a) && PL_get_nchars(a, &len, &chars, CVT_ATOM | REP_UTF8)) {
+    return sqlite3_bind_text(s, i, chars, static_cast<int>(len), SQLITE_TRANSIENT) == SQLITE_OK;
+  }
+  if (PL_is_integer(a) && PL_get_int64(a, &n)) return sqlite3_bind_int64(s, i, n) == SQLITE_OK;
+  if (PL_is_float(a) && PL_get_float(a, &d)) return sqlite3_bind_double(s, i, d) == SQLITE_OK;
+  return false;
+}
+
+// '$kb_db_holds'(?Fact, -From, -To, +Boundary)
+foreign_t PlDbHolds(term_t a0, int, control_t h) {
+  std::unique_ptr<Cursor> c;
+  switch (PL_foreign_control(h)) {
+    case PL_FIRST_CALL: {
+      int64_t boundary;
+      if (!PL_get_int64_ex(a0 + 3, &boundary)) return FALSE;
+      std::string error;
+      sqlite3* db = t_conn.Get(&error);
+      if (!db) return error.empty() ? FALSE : RaiseStoreError(error);
+      c = std::make_unique<Cursor>();
+      term_t fact = a0;
+      atom_t name;
+      size_t arity;
+      std::string sql = "SELECT fact, from_step, to_step FROM intervals WHERE until_step <= ?1";
+      int mode = 0;  // 0 all, 1 ground key, 2 pred, 3 pred + arg1
+      term_t arg1 = PL_new_term_ref();
+      if (PL_is_ground(fact)) {
+        mode = 1;
+        sql += " AND key = ?2";
+      } else if (PL_get_name_arity(fact, &name, &arity)) {
+        mode = 2;
+        sql += " AND pred = ?2";
+        if (arity > 0 && PL_get_arg(1, fact, arg1) && PL_is_atomic(arg1) &&
+            (PL_is_atom(arg1) || PL_is_number(arg1))) {
+          mode = 3;
+          sql += " AND arg1 = ?3";
+        }
+      }
+      sql += " ORDER BY until_step, close_ord";
+      if (sqlite3_prepare_v2(db, sql.c_str(), -1, &c->stmt, nullptr) != SQLITE_OK) {
+        return RaiseSqlError(db);
+      }
+      sqlite3_bind_int64(c->stmt, 1, boundary);
+      if (mode == 1) {
+        auto f = TermToFact(fact);
+        if (!f) return FALSE;
+        sqlite3_bind_int64(c->stmt, 2, FactKey(FactText(*f)));
+      } else if (mode >= 2) {
+        const char* n = PL_atom_chars(name);
+        sqlite3_bind_text(c->stmt, 2, n, -1, SQLITE_TRANSIENT);
+        if (mode == 3 && !BindArg(c->stmt, 3, arg1)) return FALSE;
+      }
+      break;
+    }
+    case PL_REDO:
+      c.reset(static_cast<Cursor*>(PL_foreign_context_address(h)));
+      break;
+    case PL_PRUNED:
+      delete static_cast<Cursor*>(PL_foreign_context_address(h));
+      return TRUE;
+    default:
+      return FALSE;
+  }
+  int rc;
+  while ((rc = sqlite3_step(c->stmt)) == SQLITE_ROW) {
+    fid_t fid = PL_open_foreign_frame();
+    if (UnifyText(c->stmt, 0, a0) && PL_unify_int64(a0 + 1, sqlite3_column_int64(c->stmt, 1)) &&
+        PL_unify_int64(a0 + 2, sqlite3_column_int64(c->stmt, 2))) {
+      PL_close_foreign_frame(fid);
+      PL_retry_address(c.release());
+    }
+    PL_discard_foreign_frame(fid);
+  }
+  if (rc != SQLITE_DONE) return RaiseSqlError(sqlite3_db_handle(c->stmt));
+  return FALSE;
+}
+
+// '$kb_db_holds_at'(+GroundFact, +T, +Boundary)
+foreign_t PlDbHoldsAt(term_t fact, term_t tt, term_t bt) {
+  int64_t t, boundary;
+  if (!PL_get_int64_ex(tt, &t) || !PL_get_int64_ex(bt, &boundary)) return FALSE;
+  auto f = TermToFact(fact);
+  if (!f) return FALSE;
+  std::string error;
+  sqlite3* db = t_conn.Get(&error);
+  if (!db) return error.empty() ? FALSE : RaiseStoreError(error);
+  std::string text = FactText(*f);
+  sqlite3_stmt* s = t_conn.holds_at;
+  sqlite3_bind_int64(s, 1, FactKey(text));
+  sqlite3_bind_int64(s, 2, t);
+  sqlite3_bind_int64(s, 3, boundary);
+  int rc;
+  bool found = false;
+  while ((rc = sqlite3_step(s)) == SQLITE_ROW) {
+    const char* p = reinterpret_cast<const char*>(sqlite3_column_text(s, 0));
+    if (p && text == p) {  // else a hash collision: another fact
+      found = sqlite3_column_int64(s, 1) <= t;
+      rc = SQLITE_DONE;
+      break;
+    }
+  }
+  sqlite3_reset(s);
+  if (rc != SQLITE_DONE) return RaiseSqlError(db);
+  return found;
+}
+
+// '$kb_db_state_at'(+T, -Checkpoint, -Gone, -New): the stored checkpoint
+// at the greatest step C =< T, the facts that held at C and stopped by T,
+// and those that started in (C, T] and still held at T.
+foreign_t PlDbStateAt(term_t tt, term_t cp, term_t gone, term_t added) {
+  int64_t t;
+  if (!PL_get_int64_ex(tt, &t)) return FALSE;
+  std::string error;
+  sqlite3* db = t_conn.Get(&error);
+  if (!db) return error.empty() ? FALSE : RaiseStoreError(error);
+  sqlite3_stmt* s = t_conn.checkpoint;
+  sqlite3_bind_int64(s, 1, t);
+  int rc = sqlite3_step(s);
+  if (rc != SQLITE_ROW) {
+    sqlite3_reset(s);
+    return rc == SQLITE_DONE ? FALSE : RaiseSqlError(db);
+  }
+  int64_t c = sqlite3_column_int64(s, 0);
+  int64_t next_id = sqlite3_column_int64(s, 1);
+  bool ok = UnifyText(s, 2, cp);
+  sqlite3_reset(s);
+  if (!ok) return RaiseStoreError(fmt::format("unreadable checkpoint at step {}", c));
+  term_t list = PL_new_term_ref();
+  PL_put_nil(list);
+  s = t_conn.gone;
+  sqlite3_bind_int64(s, 1, c);
+  sqlite3_bind_int64(s, 2, t);
+  while ((rc = sqlite3_step(s)) == SQLITE_ROW) {
+    if (!ConsText(s, 0, list)) break;
+  }
+  sqlite3_reset(s);
+  if (rc != SQLITE_DONE) return PL_exception(0) ? FALSE : RaiseSqlError(db);
+  if (!PL_unify(gone, list)) return FALSE;
+  list = PL_new_term_ref();
+  PL_put_nil(list);
+  s = t_conn.opened;
+  sqlite3_bind_int64(s, 1, next_id);
+  while ((rc = sqlite3_step(s)) == SQLITE_ROW) {
+    if (sqlite3_column_int64(s, 1) > t) {  // from_step grows with id
+      rc = SQLITE_DONE;
+      break;
+    }
+    if (sqlite3_column_type(s, 2) == SQLITE_NULL || sqlite3_column_int64(s, 2) > t) {
+      if (!ConsText(s, 0, list)) break;
+    }
+  }
+  sqlite3_reset(s);
+  if (rc != SQLITE_DONE) return PL_exception(0) ? FALSE : RaiseSqlError(db);
+  return PL_unify(added, list);
+}
+
+// '$kb_db_stamp'(?T, ?Seconds, +Boundary)
+foreign_t PlDbStamp(term_t a0, int, control_t h) {
+  std::unique_ptr<Cursor> c;
+  switch (PL_foreign_control(h)) {
+    case PL_FIRST_CALL: {
+      int64_t boundary, t = 0;
+      if (!PL_get_int64_ex(a0 + 2, &boundary)) return FALSE;
+      bool bound = !PL_is_variable(a0);
+      if (bound && !PL_get_int64(a0, &t)) return FALSE;
+      std::string error;
+      sqlite3* db = t_conn.Get(&error);
+      if (!db) return error.empty() ? FALSE : RaiseStoreError(error);
+      c = std::make_unique<Cursor>();
+      const char* sql = bound ? "SELECT step, stamp FROM steps WHERE step = ?2 AND step <= ?1"
+                              : "SELECT step, stamp FROM steps WHERE step <= ?1 ORDER BY step";
+      if (sqlite3_prepare_v2(db, sql, -1, &c->stmt, nullptr) != SQLITE_OK) {
+        return RaiseSqlError(db);
+      }
+      sqlite3_bind_int64(c->stmt, 1, boundary);
+      if (bound) sqlite3_bind_int64(c->stmt, 2, t);
+      break;
+    }
+    case PL_REDO:
+      c.reset(static_cast<Cursor*>(PL_foreign_context_address(h)));
+      break;
+    case PL_PRUNED:
+      delete static_cast<Cursor*>(PL_foreign_context_address(h));
+      return TRUE;
+    default:
+      return FALSE;
+  }
+  int rc;
+  while ((rc = sqlite3_step(c->stmt)) == SQLITE_ROW) {
+    fid_t fid = PL_open_foreign_frame();
+    if (PL_unify_int64(a0, sqlite3_column_int64(c->stmt, 0)) &&
+        PL_unify_float(a0 + 1, sqlite3_column_double(c->stmt, 1))) {
+      PL_close_foreign_frame(fid);
+      PL_retry_address(c.release());
+    }
+    PL_discard_foreign_frame(fid);
+  }
+  if (rc != SQLITE_DONE) return RaiseSqlError(sqlite3_db_handle(c->stmt));
+  return FALSE;
+}
+
+}  // namespace
+
+std::optional<Fact> TermToFact(term_t t) {
+  atom_t name;
+  size_t arity;
+  if (!PL_get_name_arity(t, &name, &arity)) return std::nullopt;
+  Fact f;
+  size_t len;
+  const char* n = PL_atom_nchars(name, &len);
+  if (!n) return std::nullopt;
+  f.name.assign(n, len);
+  term_t a = PL_new_term_ref();
+  for (size_t i = 1; i <= arity; ++i) {
+    if (!PL_get_arg(i, t, a)) return std::nullopt;
+    int64_t v;
+    double d;
+    char* chars;
+    if (PL_is_atom(a) && PL_get_nchars(a, &len, &chars, CVT_ATOM | REP_UTF8)) {
+      f.args.emplace_back(Atom{std::string(chars, len)});
+    } else if (PL_is_integer(a) && PL_get_int64(a, &v)) {
+      f.args.emplace_back(v);
+    } else if (PL_is_float(a) && PL_get_float(a, &d)) {
+      f.args.emplace_back(d);
+    } else {
+      return std::nullopt;
+    }
+  }
+  return f;
+}
+
+void RegisterHistoryReadPredicates() {
+  static std::once_flag once;
+  std::call_once(once, [] {
+    PL_register_foreign_in_module("scene", "$kb_db_holds", 4,
+                                  reinterpret_cast<pl_function_t>(PlDbHolds),
+                                  PL_FA_NONDETERMINISTIC | PL_FA_VARARGS);
+    PL_register_foreign_in_module("scene", "$kb_db_holds_at", 3,
+                                  reinterpret_cast<pl_function_t>(PlDbHoldsAt), 0);
+    PL_register_foreign_in_module("scene", "$kb_db_state_at", 4,
+                                  reinterpret_cast<pl_function_t>(PlDbStateAt), 0);
+    PL_register_foreign_in_module("scene", "$kb_db_stamp", 3,
+                                  reinterpret_cast<pl_function_t>(PlDbStamp),
+                                  PL_FA_NONDETERMINISTIC | PL_FA_VARARGS);
+  });
+}
+
+void SetHistoryReadPath(const std::string& path) {
+  std::lock_guard lock(g_path_mu);
+  g_path = path;
+  g_generation.fetch_add(1);
+}
+
+}  // namespace scenekb::prolog

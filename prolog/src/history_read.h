@@ -1,0 +1,35 @@
+// The history store's read side: foreign predicates in module scene that
+// answer holds/3, holds_at/2, state_at/2 and stamp/2 for the steps that
+// left the KB's in-memory window (internal, not installed).
+//
+// All of them are read-only: each thread opens its own read-only SQLite
+// connection (SQLITE_OPEN_READONLY) to the store set by SetHistoryReadPath,
+// kept for the thread's life. Safe for the read role (declared sandbox-safe
+// in scene.pl):
+//   '$kb_db_holds'(?Fact, -From, -To, +Boundary)        nondet
+//   '$kb_db_holds_at'(+GroundFact, +T, +Boundary)       semidet
+//   '$kb_db_state_at'(+T, -Checkpoint, -Gone, -New)     semidet
+//   '$kb_db_stamp'(?T, ?Seconds, +Boundary)             nondet
+// Only intervals that stopped at or before Boundary and stamps of steps at or
+// before it are answered (the rest is in memory); a store error raises
+// error(history_store_error(Message), _).
+#pragma once
+
+#include <SWI-Prolog.h>
+
+#include <optional>
+#include <string>
+
+#include "scenekb/perception/fact_set.h"
+
+namespace scenekb::prolog {
+
+// Registers the predicates (once per process).
+void RegisterHistoryReadPredicates();
+// The database readers use ("" = none: the predicates fail).
+void SetHistoryReadPath(const std::string& path);
+
+// A ground term of atoms and numbers as a Fact; nullopt otherwise.
+std::optional<perception::Fact> TermToFact(term_t t);
+
+}  // namespace scenekb::prolog
