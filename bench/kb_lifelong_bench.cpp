@@ -17,11 +17,12 @@
 // (on/on_table/clear/stable flip).
 //
 //   kb_lifelong_bench [--days 0.1,1,3] [--dir DIR] [--keep] [--queries N]
-//                     [--window STEPS]
+//                     [--window STEPS] [--fsync-every N]
 #include <SWI-Prolog.h>
 #include <fmt/format.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cstring>
 #include <filesystem>
@@ -89,30 +90,71 @@ struct World {
       if (o % 2 == 1) stacked[o] = !stacked[o];
     }
   }
-  FactSet Facts() const {
+  // The objects whose facts step t changes (before Advance(t)).
+  std::vector<int> Affected(int64_t t) const {
+    std::vector<int> out;
+    if (t % 2 == 0) out.push_back(static_cast<int>((t / 2) % kObjects));
+    if (t > 0 && t % kStackEvery == 0) {
+      int o = static_cast<int>((t / kStackEvery) * 7 % kObjects);
+      if (o % 2 == 1) {
+        out.push_back(o);
+        out.push_back(o - 1);
+      }
+    }
+    return out;
+  }
+  FactSet ObjectFacts(int i) const {
     FactSet s;
     static const char* kColors[] = {"red", "green", "blue", "yellow", "pink"};
+    std::string o = fmt::format("o{}", i);
+    s.Add(MakeFact("object", A(o)));
+    s.Add(MakeFact("type", A(o), A("block")));
+    s.Add(MakeFact("shape", A(o), A(i % 3 ? "prism" : "cylinder")));
+    s.Add(MakeFact("color", A(o), A(kColors[i % 5])));
+    s.Add(MakeFact("material", A(o), A("wood")));
+    s.Add(MakeFact("size", A(o), F(0.05), F(0.05), F(0.05)));
+    s.Add(Position(i, moves[i], stacked[i]));
+    s.Add(MakeFact("confidence", A(o), F(0.9)));
+    s.Add(MakeFact("known", A(o)));
+    if (stacked[i]) {
+      s.Add(MakeFact("on", A(o), A(fmt::format("o{}", i - 1))));
+      s.Add(MakeFact("stable", A(o)));
+    } else {
+      s.Add(MakeFact("on_table", A(o)));
+    }
+    bool covered = i % 2 == 0 && i + 1 < kObjects && stacked[i + 1];
+    if (!covered) s.Add(MakeFact("clear", A(o)));
+    return s;
+  }
+  FactSet Facts() const {
+    FactSet s;
     for (int i = 0; i < kObjects; ++i) {
-      std::string o = fmt::format("o{}", i);
-      s.Add(MakeFact("object", A(o)));
-      s.Add(MakeFact("type", A(o), A("block")));
-      s.Add(MakeFact("shape", A(o), A(i % 3 ? "prism" : "cylinder")));
-      s.Add(MakeFact("color", A(o), A(kColors[i % 5])));
-      s.Add(MakeFact("material", A(o), A("wood")));
-      s.Add(MakeFact("size", A(o), F(0.05), F(0.05), F(0.05)));
-      s.Add(Position(i, moves[i], stacked[i]));
-      s.Add(MakeFact("confidence", A(o), F(0.9)));
-      s.Add(MakeFact("known", A(o)));
-      if (stacked[i]) {
-        s.Add(MakeFact("on", A(o), A(fmt::format("o{}", i - 1))));
-        s.Add(MakeFact("stable", A(o)));
-      } else {
-        s.Add(MakeFact("on_table", A(o)));
-      }
-      bool covered = i % 2 == 0 && i + 1 < kObjects && stacked[i + 1];
-      if (!covered) s.Add(MakeFact("clear", A(o)));
+      for (const Fact& f : ObjectFacts(i)) s.Add(f);
     }
     return s;
+  }
+  // Advances to step t, updating *cur and returning its diff (O(changes)).
+  void Step(int64_t t, FactSet* cur, std::vector<Fact>* added, std::vector<Fact>* removed) {
+    if (cur->empty()) {  // the first step: everything is new
+      Advance(t);
+      FactSet all = Facts();
+      FactSet::Diff(*cur, all, added, removed);
+      *cur = std::move(all);
+      return;
+    }
+    std::vector<int> aff = Affected(t);
+    std::sort(aff.begin(), aff.end());
+    aff.erase(std::unique(aff.begin(), aff.end()), aff.end());
+    std::vector<FactSet> before;
+    for (int i : aff) before.push_back(ObjectFacts(i));
+    Advance(t);
+    for (size_t k = 0; k < aff.size(); ++k) {
+      FactSet::Diff(before[k], ObjectFacts(aff[k]), added, removed);
+    }
+    std::sort(added->begin(), added->end());
+    std::sort(removed->begin(), removed->end());
+    for (const Fact& f : *removed) cur->Remove(f);
+    for (const Fact& f : *added) cur->Add(f);
   }
 };
 
@@ -161,6 +203,7 @@ int main(int argc, char** argv) {
   bool keep = false;
   int queries = 2000;
   int64_t window = 36000;
+  int fsync_every = 30;
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--days") && i + 1 < argc) {
       days.clear();
@@ -172,11 +215,13 @@ int main(int argc, char** argv) {
       keep = true;
     } else if (!std::strcmp(argv[i], "--queries") && i + 1 < argc) {
       queries = std::atoi(argv[++i]);
+    } else if (!std::strcmp(argv[i], "--fsync-every") && i + 1 < argc) {
+      fsync_every = std::atoi(argv[++i]);
     } else if (!std::strcmp(argv[i], "--window") && i + 1 < argc) {
       window = std::atoll(argv[++i]);
     } else {
       fmt::print(stderr, "usage: kb_lifelong_bench [--days 0.1,1,3] [--dir DIR] [--keep] "
-                         "[--queries N] [--window STEPS]\n");
+                         "[--queries N] [--window STEPS] [--fsync-every N]\n");
       return 2;
     }
   }
@@ -205,20 +250,17 @@ int main(int argc, char** argv) {
       while (next < target) {
         if (!store.value()->BeginBatch().ok()) return 1;
         for (int k = 0; k < 200000 && next < target; ++k, ++next) {
-          w.Advance(next);
-          FactSet cur = w.Facts();
           std::vector<Fact> added, removed;
-          FactSet::Diff(prev, cur, &added, &removed);
+          w.Step(next, &prev, &added, &removed);
           bool cp = last_cp < 0 || next - last_cp >= HistoryStore::kCheckpointEvery;
           auto st = store.value()->AppendStep(next, next - 1, static_cast<double>(next) / kRate,
-                                              added, removed, cp ? CheckpointText(cur) : "",
+                                              added, removed, cp ? CheckpointText(prev) : "",
                                               &open_ids);
           if (!st.ok()) {
             fmt::print(stderr, "step {}: {}\n", next, st.ToString());
             return 1;
           }
           if (cp) last_cp = next;
-          prev = std::move(cur);
         }
         if (!store.value()->EndBatch().ok()) return 1;
       }
@@ -231,7 +273,7 @@ int main(int argc, char** argv) {
     // ---- restart: open a KB on it --------------------------------------------
     scenekb::prolog::KnowledgeBase::Options o;
     o.journal_dir = dir;
-    o.fsync_every_steps = 30;
+    o.fsync_every_steps = fsync_every;
     o.history_window_steps = window;
     long rss0 = RssKb();
     auto t0 = Clock::now();
@@ -279,26 +321,22 @@ int main(int argc, char** argv) {
     report("  ... T older than the window (store)", states_old);
     // ---- live commits (the daemon's path, fsync every 30 steps) --------------
     {
-      World live = w;
-      auto c0 = Clock::now();
+      double commit_us = 0;
       int n = 3000;
       for (int k = 0; k < n; ++k) {
-        live.Advance(next + k);
-        auto r = kb.value()->Commit(next + k, static_cast<double>(next + k) / kRate, live.Facts());
+        std::vector<Fact> added, removed;
+        w.Step(next + k, &prev, &added, &removed);
+        auto c0 = Clock::now();
+        auto r = kb.value()->Commit(next + k, static_cast<double>(next + k) / kRate, prev);
+        commit_us += std::chrono::duration<double, std::micro>(Clock::now() - c0).count();
         if (!r.ok()) {
           fmt::print(stderr, "commit: {}\n", r.status().ToString());
           return 1;
         }
       }
-      double us = std::chrono::duration<double, std::micro>(Clock::now() - c0).count() / n;
-      fmt::print("  live commit (KB + store, fsync every 30): {:.0f} us/step incl. building the "
-                 "FactSet\n",
-                 us);
-      // Keep the generator in step with what was committed.
-      for (int k = 0; k < n; ++k) w.Advance(next + k);
-      prev = w.Facts();
+      fmt::print("  live KnowledgeBase::Commit (Prolog + store, fsync every {}): {:.0f} us/step\n",
+                 fsync_every, commit_us / n);
       next += n;
-      last_cp = -1;
     }
     long rss2 = RssKb();
     fmt::print("  RSS: {:.0f} MB at start, {:.0f} MB before Open, {:.0f} MB after Open, {:.0f} MB "

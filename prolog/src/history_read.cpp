@@ -4,8 +4,12 @@
 #include <sqlite3.h>
 
 #include <atomic>
+#include <charconv>
+#include <cstring>
 #include <memory>
 #include <mutex>
+#include <string_view>
+#include <vector>
 
 #include "history_store.h"
 
@@ -102,20 +106,15 @@ bool UnifyText(sqlite3_stmt* s, int i, term_t t) {
   const char* p = reinterpret_cast<const char*>(sqlite3_column_text(s, i));
   if (!p) return false;
   term_t v = PL_new_term_ref();
-  if (!PL_put_term_from_chars(v, REP_UTF8, static_cast<size_t>(sqlite3_column_bytes(s, i)), p)) {
-    PL_clear_exception();
-    return false;
-  }
+  if (!PutStoredTerm(v, p, static_cast<size_t>(sqlite3_column_bytes(s, i)))) return false;
   return PL_unify(t, v);
 }
 
-// Cons the fact of column 0 of every row onto *list (a fresh term ref).
+// Conses the fact of column i onto list.
 bool ConsText(sqlite3_stmt* s, int i, term_t list) {
   const char* p = reinterpret_cast<const char*>(sqlite3_column_text(s, i));
   term_t v = PL_new_term_ref();
-  if (!p || !PL_put_term_from_chars(v, REP_UTF8, static_cast<size_t>(sqlite3_column_bytes(s, i)),
-                                    p)) {
-    PL_clear_exception();
+  if (!p || !PutStoredTerm(v, p, static_cast<size_t>(sqlite3_column_bytes(s, i)))) {
     return true;  // an unreadable row is skipped, not fatal
   }
   return PL_cons_list(list, v, list);
@@ -331,7 +330,176 @@ foreign_t PlDbStamp(term_t a0, int, control_t h) {
   return FALSE;
 }
 
+// A reader for the store's own text (FactText: name(arg, ...) with plain or
+// quoted atoms, integers and floats; checkpoints: a list of them), about ten
+// times faster than the Prolog reader, which measures ~4 us a fact here and
+// is kept as the fallback for anything else.
+class FactReader {
+ public:
+  FactReader(const char* p, size_t n) : p_(p), end_(p + n) {}
+
+  bool Term(term_t t) {
+    if (p_ >= end_ || *p_ != '[') return Fact(t);
+    ++p_;
+    term_t list = PL_new_term_ref();
+    PL_put_nil(list);
+    if (p_ < end_ && *p_ == ']') {
+      ++p_;
+      return PL_put_term(t, list);
+    }
+    std::vector<term_t> heads;  // read front to back, consed from the end
+    while (true) {
+      term_t h = PL_new_term_ref();
+      if (!Fact(h)) return false;
+      heads.push_back(h);
+      if (p_ < end_ && *p_ == ',') {
+        ++p_;
+      } else if (p_ < end_ && *p_ == ']') {
+        ++p_;
+        break;
+      } else {
+        return false;
+      }
+    }
+    for (auto it = heads.rbegin(); it != heads.rend(); ++it) {
+      if (!PL_cons_list(list, *it, list)) return false;
+    }
+    return PL_put_term(t, list);
+  }
+  bool AtEnd() const { return p_ == end_; }
+
+ private:
+  bool Fact(term_t t) {
+    std::string name;
+    if (!AtomText(&name)) return false;
+    atom_t a = PL_new_atom_nchars(name.size(), name.data());
+    if (p_ >= end_ || *p_ != '(') {
+      bool ok = PL_put_atom(t, a);
+      PL_unregister_atom(a);
+      return ok;
+    }
+    ++p_;
+    term_t args = PL_new_term_refs(8);
+    size_t n = 0;
+    while (true) {
+      if (n == 8 || !Arg(args + n)) {
+        PL_unregister_atom(a);
+        return false;
+      }
+      ++n;
+      if (p_ < end_ && *p_ == ',') {
+        ++p_;
+        continue;
+      }
+      if (p_ < end_ && *p_ == ')') {
+        ++p_;
+        break;
+      }
+      PL_unregister_atom(a);
+      return false;
+    }
+    functor_t f = PL_new_functor_sz(a, n);
+    PL_unregister_atom(a);
+    return PL_cons_functor_v(t, f, args);
+  }
+  bool Arg(term_t t) {
+    if (p_ >= end_) return false;
+    char c = *p_;
+    if (c == '-' || (c >= '0' && c <= '9')) {
+      const char* q = p_;
+      if (*q == '-') ++q;
+      while (q < end_ && ((*q >= '0' && *q <= '9') || *q == '.' || *q == 'e' || *q == 'E' ||
+                          *q == '+' || *q == '-')) {
+        ++q;
+      }
+      std::string_view num(p_, static_cast<size_t>(q - p_));
+      if (num.find_first_of(".eE") == std::string_view::npos) {
+        int64_t v;
+        auto r = std::from_chars(p_, q, v);
+        if (r.ec != std::errc() || r.ptr != q) return false;
+        p_ = q;
+        return PL_put_int64(t, v);
+      }
+      double d;
+      auto r = std::from_chars(p_, q, d);
+      if (r.ec != std::errc() || r.ptr != q) return false;
+      p_ = q;
+      return PL_put_float(t, d);
+    }
+    std::string name;
+    if (!AtomText(&name)) return false;
+    return PL_put_atom_nchars(t, name.size(), name.data());
+  }
+  // A plain atom (lower-case letter, then alphanumerics and _), [] or a
+  // quoted atom with QuoteAtom's escapes.
+  bool AtomText(std::string* out) {
+    if (p_ >= end_) return false;
+    if (*p_ == '\'') {
+      ++p_;
+      while (p_ < end_) {
+        char c = *p_++;
+        if (c == '\'') {
+          if (p_ < end_ && *p_ == '\'') {  // '' inside quotes
+            out->push_back('\'');
+            ++p_;
+            continue;
+          }
+          return true;
+        }
+        if (c == '\\') {
+          if (p_ >= end_) return false;
+          char e = *p_++;
+          if (e == 'n') {
+            out->push_back('\n');
+          } else if (e == '\\' || e == '\'') {
+            out->push_back(e);
+          } else {
+            return false;  // other escapes: the Prolog reader
+          }
+          continue;
+        }
+        out->push_back(c);
+      }
+      return false;
+    }
+    if (end_ - p_ >= 2 && p_[0] == '[' && p_[1] == ']') {
+      p_ += 2;
+      *out = "[]";
+      return true;
+    }
+    if (!(*p_ >= 'a' && *p_ <= 'z')) return false;
+    const char* q = p_;
+    while (q < end_ && ((*q >= 'a' && *q <= 'z') || (*q >= 'A' && *q <= 'Z') ||
+                        (*q >= '0' && *q <= '9') || *q == '_')) {
+      ++q;
+    }
+    out->assign(p_, static_cast<size_t>(q - p_));
+    p_ = q;
+    return true;
+  }
+
+  const char* p_;
+  const char* end_;
+};
+
 }  // namespace
+
+bool PutStoredTerm(term_t t, const char* text, size_t len) {
+  {
+    fid_t fid = PL_open_foreign_frame();
+    FactReader r(text, len);
+    if (r.Term(t) && r.AtEnd()) {
+      PL_close_foreign_frame(fid);
+      return true;
+    }
+    PL_discard_foreign_frame(fid);
+  }
+  if (!PL_put_term_from_chars(t, REP_UTF8, len, text)) {
+    PL_clear_exception();
+    return false;
+  }
+  return true;
+}
 
 std::optional<Fact> TermToFact(term_t t) {
   atom_t name;

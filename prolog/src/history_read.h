@@ -29,6 +29,10 @@ void RegisterHistoryReadPredicates();
 // The database readers use ("" = none: the predicates fail).
 void SetHistoryReadPath(const std::string& path);
 
+// Puts the term of a stored text (a fact, or a checkpoint's list of facts)
+// in t; false if it cannot be read.
+bool PutStoredTerm(term_t t, const char* text, size_t len);
+
 // A ground term of atoms and numbers as a Fact; nullopt otherwise.
 std::optional<perception::Fact> TermToFact(term_t t);
 

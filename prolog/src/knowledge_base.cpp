@@ -428,8 +428,7 @@ Status KnowledgeBase::Impl::Restore() {
   functor_t minus = PL_new_functor(PL_new_atom("-"), 2);
   functor_t c4 = PL_new_functor(PL_new_atom("c"), 4);
   auto parse = [&](const std::string& text, term_t t) -> Status {
-    if (!PL_put_term_from_chars(t, REP_UTF8, text.size(), text.data())) {
-      PL_clear_exception();
+    if (!PutStoredTerm(t, text.data(), text.size())) {
       return Status::Corrupt(fmt::format("{}: unreadable fact {}", store->path(), text));
     }
     return Status::Ok();
