@@ -312,6 +312,12 @@ Result<std::unique_ptr<KnowledgeBase>> KnowledgeBase::Open(const Options& option
   Impl& impl = *kb->impl_;
   impl.options = options;
   if (impl.options.fsync_every_steps < 1) impl.options.fsync_every_steps = 1;
+  // Memory never holds more history than the store keeps.
+  if (impl.options.history_keep_steps > 0 &&
+      (impl.options.history_window_steps == 0 ||
+       impl.options.history_window_steps > impl.options.history_keep_steps)) {
+    impl.options.history_window_steps = impl.options.history_keep_steps;
+  }
   std::lock_guard lock(impl.mu);
   EnsureEngine engine;
   if (!engine.ok()) return engine.status();

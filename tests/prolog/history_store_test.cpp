@@ -400,5 +400,71 @@ TEST_F(WindowProperty, AnswersAreTheSameAcrossTheMemoryStoreBoundary) {
   }
 }
 
+TEST_F(WindowProperty, RetentionForgetsOldStepsAndKeepsTheRest) {
+  auto steps = RandomSteps(5, 3000);
+  int64_t last = steps.back().step;
+  std::vector<std::string> probes;
+  std::mt19937 rng(9);
+  for (int i = 0; i < 200; ++i) {
+    std::string ts = std::to_string(rng() % static_cast<uint32_t>(last + 1));
+    probes.push_back("state_at(" + ts + ",F)");
+    probes.push_back("holds_at(on(a,b)," + ts + ")");
+    probes.push_back("holds_at(position(b,0.1,0.5,0.25)," + ts + ")");
+    probes.push_back("stamp(" + ts + ",F)");
+  }
+  auto run = [&](const KnowledgeBase::Options& o, int64_t* first) {
+    auto kb = KnowledgeBase::Open(o);
+    EXPECT_TRUE(kb.ok()) << kb.status().ToString();
+    for (const auto& s : steps) {
+      EXPECT_TRUE(kb.value()->Commit(s.step, static_cast<double>(s.step), s.facts).ok());
+    }
+    *first = std::stoll(One("T", "stamp(T,_)"));
+    std::vector<std::string> out;
+    for (const auto& p : probes) {
+      out.push_back(p);
+      for (const auto& a : Query("F", p)) out.back() += " " + a;
+    }
+    return out;
+  };
+  int64_t first_all, first_kept;
+  auto expected = run(KnowledgeBase::Options{}, &first_all);
+  auto o = Opts(dir_);
+  o.fsync_every_steps = 1000;
+  o.history_window_steps = 300;
+  o.history_keep_steps = 2500;  // steps, not seconds
+  auto got = run(o, &first_kept);
+  // Cut at a checkpoint at least 2500 steps before the last commit; it moves
+  // when a commit makes a checkpoint, so up to two checkpoint spans more
+  // are kept.
+  EXPECT_GT(first_kept, first_all);
+  EXPECT_LE(first_kept, last - 2500);
+  EXPECT_GT(first_kept, last - 2500 - 2 * 1100);
+  size_t compared = 0;
+  for (size_t i = 0; i < probes.size(); i += 4) {
+    int64_t t = std::stoll(probes[i].substr(9));
+    if (t < first_kept) {
+      EXPECT_EQ(got[i], probes[i] + " []") << "forgotten";  // as before the first commit
+      EXPECT_EQ(got[i + 3], probes[i + 3]) << "no stamp";
+      continue;
+    }
+    for (size_t k = i; k < i + 4; ++k) EXPECT_EQ(got[k], expected[k]);
+    ++compared;
+  }
+  EXPECT_GT(compared, 20u);
+  sqlite3* conn = nullptr;
+  ASSERT_EQ(sqlite3_open_v2(db().c_str(), &conn, SQLITE_OPEN_READONLY, nullptr), SQLITE_OK);
+  sqlite3_stmt* st = nullptr;
+  ASSERT_EQ(sqlite3_prepare_v2(conn, "SELECT min(step), (SELECT count(*) FROM intervals "
+                                   "WHERE until_step < ?1) FROM steps",
+                               -1, &st, nullptr),
+            SQLITE_OK);
+  sqlite3_bind_int64(st, 1, first_kept);
+  ASSERT_EQ(sqlite3_step(st), SQLITE_ROW);
+  EXPECT_EQ(sqlite3_column_int64(st, 0), first_kept);
+  EXPECT_EQ(sqlite3_column_int64(st, 1), 0);  // no interval that stopped before the cut
+  sqlite3_finalize(st);
+  sqlite3_close(conn);
+}
+
 }  // namespace
 }  // namespace scenekb::prolog
