@@ -11,6 +11,19 @@ target_link_libraries(scenekb_server
   PUBLIC scenekb::prolog Boost::system Threads::Threads
   PRIVATE nlohmann_json::nlohmann_json fmt::fmt spdlog::spdlog scenekb_warnings)
 
+# The live view's page (server/web: plain HTML, CSS, JavaScript; no build
+# step) is embedded in the binary by cmake/EmbedWeb.cmake.
+file(GLOB SCENEKB_WEB_FILES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/web/*.html
+     ${CMAKE_CURRENT_SOURCE_DIR}/web/*.js ${CMAKE_CURRENT_SOURCE_DIR}/web/*.css)
+set(SCENEKB_WEB_INC ${CMAKE_CURRENT_BINARY_DIR}/generated/web_assets.inc)
+add_custom_command(OUTPUT ${SCENEKB_WEB_INC}
+  COMMAND ${CMAKE_COMMAND} -DDIR=${CMAKE_CURRENT_SOURCE_DIR}/web -DOUT=${SCENEKB_WEB_INC}
+          -P ${PROJECT_SOURCE_DIR}/cmake/EmbedWeb.cmake
+  DEPENDS ${SCENEKB_WEB_FILES} ${PROJECT_SOURCE_DIR}/cmake/EmbedWeb.cmake
+  COMMENT "Embedding the live view's page")
+target_sources(scenekb_server PRIVATE ${SCENEKB_WEB_INC})
+target_include_directories(scenekb_server PRIVATE ${CMAKE_CURRENT_BINARY_DIR}/generated)
+
 file(GLOB SCENEKBD_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/daemon/*.cpp)
 if(SCENEKBD_SOURCES)
   add_executable(scenekbd ${SCENEKBD_SOURCES})

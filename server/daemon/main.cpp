@@ -16,6 +16,7 @@
 #include "scenekb/perception/frame_allocator.h"
 #include "belief_producer.h"
 #include "facts_replay.h"
+#include "live_frames.h"
 #include "perception_producer.h"
 #include "scenekb/prolog/knowledge_base.h"
 #include "scenekb/prolog/runtime.h"
@@ -87,6 +88,9 @@ int main(int argc, char** argv) {
                  "Enable the write role with this password file");
   app.add_option("--admin-password-file", admin_password_file,
                  "Enable the unrestricted admin role with this password file");
+  app.add_option("--http", so.http_listen,
+                 "Live view in the browser on HOST:PORT (e.g. 127.0.0.1:8080; read-role "
+                 "password; off unless given)");
   app.add_flag("--allow-quit", so.allow_quit, "Let a client's `quit` stop the daemon");
   app.add_option("--facts", facts_file, "Replay this facts file (step(Stamp, [Fact, ...]).)");
   app.add_option("--rate", rate_hz,
@@ -185,6 +189,23 @@ int main(int argc, char** argv) {
   // Selected from the command line: the perception pipeline (--source,
   // perception_producer.cpp) and/or a facts replay (--facts).
   std::vector<std::unique_ptr<scenekb::daemon::BeliefProducer>> producers;
+  // --http with --source: frames for the page, encoded off the perception
+  // thread (live_frames.h); the server is bound once it exists.
+  std::atomic<scenekb::server::Server*> live_server{nullptr};
+  std::unique_ptr<scenekb::daemon::LiveFrames> live_frames;
+  if (!so.http_listen.empty() && !po.source.empty()) {
+    live_frames = std::make_unique<scenekb::daemon::LiveFrames>(
+        [&live_server] {
+          auto* s = live_server.load();
+          return s != nullptr && s->LiveFrameWanted();
+        },
+        [&live_server](std::string message) {
+          if (auto* s = live_server.load()) s->PublishLiveFrame(std::move(message));
+        });
+    po.live_frames = live_frames.get();
+  }
+  so.http_frames = live_frames != nullptr;
+  so.http_source = !po.source.empty() ? po.source : facts_file.empty() ? "" : "facts:" + facts_file;
   if (!po.source.empty()) {
     // Per-frame buffers stay in the heap instead of fresh mmap'ed pages.
     (void)scenekb::perception::ConfigureAllocatorForFrames();
@@ -212,6 +233,7 @@ int main(int argc, char** argv) {
   auto server = scenekb::server::Server::Create(so);
   if (!server.ok()) return Fail(server.status());
   std::unique_ptr<scenekb::server::Server> srv = std::move(server).value();
+  live_server = srv.get();
 
   if (!port_file.empty() && srv->tcp_port() != 0) {
     if (Status s = WriteFileAtomically(port_file, std::to_string(srv->tcp_port()) + "\n");
@@ -227,6 +249,10 @@ int main(int argc, char** argv) {
   spdlog::info("serving MQI on {}{}{}", so.listen.empty() ? "" : "127.0.0.1:",
                so.listen.empty() ? so.unix_path : std::to_string(srv->tcp_port()),
                so.unix_path.empty() || so.listen.empty() ? "" : " and " + so.unix_path);
+  if (srv->http_port() != 0) {
+    const std::string host = so.http_listen.substr(0, so.http_listen.rfind(':'));
+    spdlog::info("live view on http://{}:{}/", host.empty() ? "127.0.0.1" : host, srv->http_port());
+  }
 
   std::atomic<bool> stop{false};
   for (auto& p : producers) {
@@ -237,6 +263,8 @@ int main(int argc, char** argv) {
   Status run = srv->Run();
   stop = true;
   for (auto& p : producers) p->Join();
+  live_frames.reset();  // its encoder publishes to the server
+  live_server = nullptr;
   srv.reset();
   spdlog::info("stopped");
   return run.ok() ? 0 : Fail(run);

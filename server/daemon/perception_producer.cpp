@@ -290,6 +290,7 @@ void PerceptionProducer::Run(prolog::KnowledgeBase* kb, const std::atomic<bool>*
       spdlog::error("perception: step {} rejected by the KB: {}", step, diff.status().ToString());
       continue;
     }
+    if (options_.live_frames) options_.live_frames->Offer(frame.value(), *result, pipeline_->world());
     ++frames;
     ++step;
     if (options_.progress && Clock::now() - t_last_progress > std::chrono::seconds(1)) {

@@ -20,6 +20,7 @@
 #include <vector>
 
 #include "belief_producer.h"
+#include "live_frames.h"
 #include "scenekb/perception/frame_source.h"
 #include "scenekb/perception/pipeline.h"
 
@@ -48,6 +49,9 @@ struct PerceptionOptions {
   // has CPUs. Measured on 2 CPUs, 8 clients, 30 Hz: query p99 ~0.35 ms
   // placed against 3-4 ms with "all" (perception's bursts on both CPUs).
   std::string cpus = "auto";
+  // --http: each committed step is offered here (a cheap copy, only while a
+  // page looks; encoded in LiveFrames' own thread). nullptr = none.
+  LiveFrames* live_frames = nullptr;
 };
 
 // The CPU set of a --perception-cpus spec, given the CPUs the daemon may use

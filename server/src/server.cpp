@@ -14,6 +14,7 @@
 #include <thread>
 
 #include "engine_pool.h"
+#include "http_live.h"
 #include "scenekb/prolog/runtime.h"
 #include "server_core.h"
 #include "session.h"
@@ -24,6 +25,26 @@ namespace asio = boost::asio;
 using asio::ip::tcp;
 
 // ------------------------------------------------------------- ServerCore
+
+Result<tcp::endpoint> ParseListenAddress(const std::string& listen, const std::string& option) {
+  auto colon = listen.rfind(':');
+  if (colon == std::string::npos) {
+    return Status::InvalidArgument(option + " wants HOST:PORT, got '" + listen + "'");
+  }
+  std::string host = listen.substr(0, colon);
+  if (host.size() > 2 && host.front() == '[' && host.back() == ']') {
+    host = host.substr(1, host.size() - 2);
+  }
+  char* end = nullptr;
+  long port = std::strtol(listen.c_str() + colon + 1, &end, 10);
+  if (end == listen.c_str() + colon + 1 || *end != '\0' || port < 0 || port > 65535) {
+    return Status::InvalidArgument("bad port in " + option + " '" + listen + "'");
+  }
+  boost::system::error_code ec;
+  auto addr = asio::ip::make_address(host == "localhost" || host.empty() ? "127.0.0.1" : host, ec);
+  if (ec) return Status::InvalidArgument("bad address '" + host + "': " + ec.message());
+  return tcp::endpoint(addr, static_cast<uint16_t>(port));
+}
 
 std::shared_ptr<Worker> ServerCore::NewDedicatedWorker(uint64_t session_id) {
   // The limit counts live admin sessions; engines still winding down after
@@ -81,6 +102,7 @@ struct Server::Impl {
   asio::signal_set signals{core.io};
   asio::steady_timer reaper{core.io};
   asio::steady_timer ticker{core.io};
+  std::unique_ptr<LiveView> live;  // --http
   uint16_t port = 0;
   bool started_threads = false;
 
@@ -163,6 +185,7 @@ struct Server::Impl {
       unix_acceptor->close(ignored);
       ::unlink(core.options.unix_path.c_str());
     }
+    if (live) live->Stop();
     signals.cancel(ignored);
     reaper.cancel();
     ticker.cancel();
@@ -227,26 +250,12 @@ Result<std::unique_ptr<Server>> Server::Create(const ServerOptions& options) {
 
   boost::system::error_code ec;
   if (!options.listen.empty()) {
-    auto colon = options.listen.rfind(':');
-    if (colon == std::string::npos) {
-      return Status::InvalidArgument("--listen wants HOST:PORT, got '" + options.listen + "'");
-    }
-    std::string host = options.listen.substr(0, colon);
-    if (host.size() > 2 && host.front() == '[' && host.back() == ']') {
-      host = host.substr(1, host.size() - 2);
-    }
-    char* end = nullptr;
-    long port = std::strtol(options.listen.c_str() + colon + 1, &end, 10);
-    if (*end != '\0' || port < 0 || port > 65535) {
-      return Status::InvalidArgument("bad port in --listen '" + options.listen + "'");
-    }
-    auto addr = asio::ip::make_address(host == "localhost" ? "127.0.0.1" : host, ec);
-    if (ec) return Status::InvalidArgument("bad address '" + host + "': " + ec.message());
-    tcp::endpoint ep(addr, static_cast<uint16_t>(port));
+    auto ep = ParseListenAddress(options.listen, "--listen");
+    if (!ep.ok()) return ep.status();
     impl->tcp_acceptor = std::make_unique<tcp::acceptor>(core.io);
-    impl->tcp_acceptor->open(ep.protocol(), ec);
+    impl->tcp_acceptor->open(ep->protocol(), ec);
     if (!ec) impl->tcp_acceptor->set_option(tcp::acceptor::reuse_address(true), ec);
-    if (!ec) impl->tcp_acceptor->bind(ep, ec);
+    if (!ec) impl->tcp_acceptor->bind(ep.value(), ec);
     if (!ec) impl->tcp_acceptor->listen(asio::socket_base::max_listen_connections, ec);
     if (ec) {
       return Status::Unavailable("cannot listen on " + options.listen + ": " + ec.message());
@@ -274,6 +283,12 @@ Result<std::unique_ptr<Server>> Server::Create(const ServerOptions& options) {
     core.pool.push_back(std::move(w));
   }
   impl->started_threads = true;
+  if (!options.http_listen.empty()) {
+    auto live = LiveView::Create(&core, options.http_listen);
+    if (!live.ok()) return live.status();
+    impl->live = std::move(live).value();
+    impl->live->Start();
+  }
   Impl* raw = impl.get();
   core.on_stop = [raw] { raw->DoStop(); };
   if (impl->tcp_acceptor) impl->AcceptTcp();
@@ -293,6 +308,14 @@ Result<std::unique_ptr<Server>> Server::Create(const ServerOptions& options) {
 }
 
 uint16_t Server::tcp_port() const { return impl_->port; }
+
+uint16_t Server::http_port() const { return impl_->live ? impl_->live->port() : 0; }
+
+bool Server::LiveFrameWanted() const { return impl_->live && impl_->live->FrameWanted(); }
+
+void Server::PublishLiveFrame(std::string message) {
+  if (impl_->live) impl_->live->PublishFrame(std::move(message));
+}
 
 Status Server::Run() {
   impl_->core.io.run();

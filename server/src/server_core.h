@@ -18,6 +18,11 @@ namespace scenekb::server {
 
 class Session;
 
+// "HOST:PORT" (HOST may be [v6], localhost; PORT 0 = ephemeral) as an
+// endpoint; `option` names the flag in the error.
+Result<boost::asio::ip::tcp::endpoint> ParseListenAddress(const std::string& listen,
+                                                          const std::string& option);
+
 struct ServerCore {
   ServerOptions options;
   ExecLimits limits;

@@ -53,6 +53,12 @@ struct ServerOptions {
   // --no-answer-cache turns it off).
   bool answer_cache = true;
   bool handle_signals = false;  // Run() stops on SIGINT/SIGTERM
+  // Live view in the browser (scenekbd --http, server/src/http_live.h):
+  // "HOST:PORT" of its HTTP/WebSocket listener, "" = off. The page logs in
+  // with read_password and runs its goals in the read role.
+  std::string http_listen;
+  bool http_frames = false;  // frames will come (PublishLiveFrame); the page says so
+  std::string http_source;   // what the beliefs come from, shown on the page
 };
 
 class Server {
@@ -66,6 +72,16 @@ class Server {
 
   // The bound TCP port (useful with port 0), 0 if no TCP listener.
   uint16_t tcp_port() const;
+  // The live view's bound port, 0 if off.
+  uint16_t http_port() const;
+  // Any thread: true when a live-view page is open and the last frame is at
+  // least 100 ms old (so frames are made at most 10 times a second, and
+  // only while someone looks).
+  bool LiveFrameWanted() const;
+  // Any thread: the newest frame for the live view's pages: a 4-byte
+  // big-endian length L, L bytes of overlay JSON, then the JPEG. A page
+  // still receiving the previous frame gets only the newest one.
+  void PublishLiveFrame(std::string message);
   // Serves until Stop() (or a signal if handle_signals). Returns OK on a
   // clean stop.
   Status Run();
