@@ -300,10 +300,12 @@ const canvas = $("frame");
 const ctx = canvas.getContext("2d");
 let decoding = false, waitingFrame = null;
 
+// A stable colour per KB id; ids that differ in one character (cube_1,
+// cube_2) get hues far apart (golden angle).
 function colorOf(id) {
   let h = 0;
-  for (const ch of id) h = (h * 31 + ch.charCodeAt(0)) % 360;
-  return `hsl(${(h * 7) % 360}, 80%, 50%)`;
+  for (const ch of id) h = (h * 31 + ch.charCodeAt(0)) % 100003;
+  return `hsl(${Math.round((h * 137.508) % 360)}, 85%, 55%)`;
 }
 
 function onFrame(buf) {
