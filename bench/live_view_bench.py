@@ -26,6 +26,7 @@ import time
 HERE = os.path.dirname(os.path.abspath(__file__))
 SOURCE_DIR = os.path.dirname(HERE)
 sys.path.insert(0, os.path.join(SOURCE_DIR, "tests", "integration"))
+sys.path.insert(0, "/usr/lib/swi-prolog/lib")
 from scenekb_daemon import ScenekbDaemon  # noqa: E402
 
 
@@ -93,12 +94,61 @@ def run(tum, seconds, with_page):
     return fps, (f1 - f0) / (t1 - t0), sorted(lat)
 
 
+def run_raw(tum, seconds):
+    """Commit -> WebSocket latency without a browser: a raw WebSocket client
+    (tests/integration/test_live_view_bad_input.Ws) takes each update's step
+    and arrival time; an MQI client polling now/1 every ~2 ms in a thread
+    notes when each step first became visible. Latency = arrival - first
+    seen by MQI (so it leaves out the up to 2 ms poll period)."""
+    import threading
+    from test_live_view_bad_input import Ws, http_port, login
+    args = ["--source", "tum:" + tum, "--loop", "--rate", "0", "--http", "127.0.0.1:0"]
+    seen, arrived = {}, {}
+    with ScenekbDaemon(args=args, startup_timeout=60) as d:
+        port = http_port(d)
+        _, cookie = login(port, d.password)
+        ws = Ws(port, cookie)
+        ws.recv_json("hello")
+        stop = threading.Event()
+
+        def poll():
+            with d.mqi() as mqi, mqi.create_thread() as t:
+                while not stop.is_set():
+                    s = now_step(t)
+                    seen.setdefault(s, time.perf_counter())
+                    time.sleep(0.002)
+        th = threading.Thread(target=poll)
+        th.start()
+        t0 = time.time()
+        frames = 0
+        ws.s.settimeout(1)
+        while time.time() - t0 < seconds:
+            op, payload = ws.recv()
+            if op == 2:
+                frames += 1
+            elif op == 9:
+                ws.send_frame(10, payload)
+            elif op == 1:
+                import json
+                msg = json.loads(payload)
+                if msg["type"] == "update":
+                    sol = msg["replies"][-1]["args"][0][0]
+                    step = {b["args"][0]: b["args"][1] for b in sol}["T"]
+                    arrived.setdefault(step, time.perf_counter())
+        stop.set()
+        th.join()
+        ws.close()
+    lat = sorted((arrived[s] - seen[s]) * 1000 for s in arrived if s in seen)
+    return lat, frames / seconds, len(arrived) / seconds
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=15)
     ap.add_argument("--scene", default=os.path.join(SOURCE_DIR, "examples/scenes/tabletop_blocks.json"))
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--no-browser", action="store_true", help="only the raw WebSocket client")
     args = ap.parse_args()
     print(f"cores: {os.cpu_count()}, load avg: {os.getloadavg()}")
     work = tempfile.mkdtemp(prefix="scenekb_live_bench_")
@@ -108,7 +158,7 @@ def main():
                         str(args.frames)], check=True, stdout=subprocess.DEVNULL)
         print(f"== {os.path.basename(args.scene)}, {args.frames} frames replayed in a loop, "
               f"{args.seconds:.0f} s windows")
-        for _ in range(args.repeat):
+        for _ in range(0 if args.no_browser else args.repeat):
             for with_page in (False, True):
                 fps, page_fps, lat = run(tum, args.seconds, with_page)
                 line = f"  page {'open' if with_page else 'none'}: perception {fps:.1f} frames/s"
@@ -120,6 +170,12 @@ def main():
                     line += (f"; page got {page_fps:.1f} frames/s; update shown {p50:.0f} ms "
                              f"(p50), {worst:.0f} ms (max) after MQI saw the commit")
                 print(line, flush=True)
+        lat, fps, ups = run_raw(tum, args.seconds)
+        if lat:
+            print(f"  raw WebSocket client: {ups:.1f} updates/s, {fps:.1f} frames/s; commit -> "
+                  f"update latency p50 {lat[len(lat) // 2]:.1f} ms, p99 "
+                  f"{lat[min(len(lat) - 1, int(0.99 * len(lat)))]:.1f} ms, max {lat[-1]:.1f} ms "
+                  f"({len(lat)} steps)")
     finally:
         shutil.rmtree(work, ignore_errors=True)
 

@@ -206,7 +206,7 @@ function addChanges(changes) {
 function renderTimeline() {
   const ol = $("timeline");
   ol.textContent = "";
-  const steps = [...state.changes.keys()].filter((s) => s <= state.now).sort((a, b) => b - a).slice(0, 300);
+  const steps = [...state.changes.keys()].filter((s) => s <= state.now).sort((a, b) => b - a).slice(0, 100);
   const shown = state.viewStep === null ? state.now : state.viewStep;
   let current = null;
   for (const s of steps) if (s <= shown && (current === null || s > current)) current = s;
@@ -232,8 +232,10 @@ function renderTimeline() {
     li.addEventListener("click", () => showStep(s));
     ol.appendChild(li);
   }
+  let oldest = state.now;
+  for (const k of state.changes.keys()) if (k < oldest) oldest = k;
   $("timeline-note").textContent = state.first >= 0
-    ? `${state.changes.size} steps with changes since step ${Math.min(...state.changes.keys(), state.now)} (the KB's history starts at step ${state.first}); click one to see it.`
+    ? `${state.changes.size} steps with changes since step ${oldest} (the KB's history starts at step ${state.first}; the latest ${steps.length} listed); click one to see it.`
     : "no step committed yet";
 }
 
@@ -287,12 +289,32 @@ function onUpdate(msg) {
   state.stamp = last.S;
   state.first = last.F0;
   state.liveFacts = last.Facts;
-  $("now-step").textContent = state.now;
-  $("now-stamp").textContent = `(t = ${fmtNum(state.stamp)} s)`;
-  document.body.dataset.now = state.now;
-  if (state.viewStep === null) renderBeliefs();
-  renderTimeline();
-  renderSlider();
+  // Old steps go (the slider still reaches them through state_at/2).
+  if (state.changes.size > 5000) {
+    const keep = [...state.changes.keys()].sort((a, b) => b - a).slice(0, 4000);
+    const kept = new Map(keep.map((k) => [k, state.changes.get(k)]));
+    state.changes = kept;
+  }
+  scheduleRender();
+}
+
+// Rendering follows the updates at most every 50 ms: a fast perception
+// source commits 30 times a second, and re-drawing the tables that often
+// would keep the page busy and its frames waiting.
+let renderTimer = null, lastRender = 0;
+function scheduleRender() {
+  if (renderTimer !== null) return;
+  const wait = Math.max(0, lastRender + 50 - performance.now());
+  renderTimer = setTimeout(() => {
+    renderTimer = null;
+    lastRender = performance.now();
+    $("now-step").textContent = state.now;
+    $("now-stamp").textContent = `(t = ${fmtNum(state.stamp)} s)`;
+    if (state.viewStep === null) renderBeliefs();
+    renderTimeline();
+    renderSlider();
+    document.body.dataset.now = state.now;
+  }, wait);
 }
 
 // ---- frames
