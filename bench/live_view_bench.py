@@ -27,19 +27,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 SOURCE_DIR = os.path.dirname(HERE)
 sys.path.insert(0, os.path.join(SOURCE_DIR, "tests", "integration"))
 sys.path.insert(0, "/usr/lib/swi-prolog/lib")
-from scenekb_daemon import ScenekbDaemon  # noqa: E402
-
-
-def binary(rel):
-    d = os.environ.get("SCENEKB_BINARY_DIR")
-    if d and os.path.exists(os.path.join(d, rel)):
-        return os.path.join(d, rel)
-    import glob
-    c = sorted(glob.glob(os.path.join(SOURCE_DIR, "build*", rel)), key=os.path.getmtime,
-               reverse=True)
-    if not c:
-        sys.exit(f"{rel} not found: set SCENEKB_BINARY_DIR")
-    return c[0]
+from scenekb_daemon import ScenekbDaemon, find_binary  # noqa: E402
 
 
 def now_step(t):
@@ -154,7 +142,7 @@ def main():
     work = tempfile.mkdtemp(prefix="scenekb_live_bench_")
     try:
         tum = os.path.join(work, "tum")
-        subprocess.run([binary("perception/scenekb-render"), args.scene, tum, "--frames",
+        subprocess.run([find_binary("perception/scenekb-render"), args.scene, tum, "--frames",
                         str(args.frames)], check=True, stdout=subprocess.DEVNULL)
         print(f"== {os.path.basename(args.scene)}, {args.frames} frames replayed in a loop, "
               f"{args.seconds:.0f} s windows")

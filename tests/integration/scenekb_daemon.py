@@ -39,6 +39,19 @@ def find_scenekbd():
     raise FileNotFoundError("scenekbd not found: set SCENEKBD or SCENEKB_BINARY_DIR")
 
 
+def find_binary(rel):
+    """A built binary by its path in the build tree (e.g. perception/scenekb-render):
+    under $SCENEKB_BINARY_DIR, else the newest build*/ under the source tree."""
+    binary_dir = os.environ.get("SCENEKB_BINARY_DIR")
+    if binary_dir and os.path.exists(os.path.join(binary_dir, rel)):
+        return os.path.join(binary_dir, rel)
+    candidates = sorted(glob.glob(os.path.join(SOURCE_DIR, "build*", rel)), key=os.path.getmtime,
+                        reverse=True)
+    if not candidates:
+        raise FileNotFoundError(f"{rel} not found: set SCENEKB_BINARY_DIR")
+    return candidates[0]
+
+
 class ScenekbDaemon:
     """A scenekbd process serving on an ephemeral 127.0.0.1 port."""
 

@@ -33,7 +33,7 @@ import tempfile
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from scenekb_daemon import ScenekbDaemon, SOURCE_DIR  # noqa: E402
+from scenekb_daemon import ScenekbDaemon, SOURCE_DIR, find_binary  # noqa: E402
 
 SCENE = os.path.join(SOURCE_DIR, "examples", "scenes", "blocks_stack.json")
 FACTS = os.path.join(SOURCE_DIR, "examples", "facts", "blocks.facts")
@@ -56,18 +56,6 @@ except ImportError:
     skip("python3-selenium is not installed (apt-get install python3-selenium)")
 if not os.path.exists(CHROMIUM) or not os.path.exists(CHROMEDRIVER):
     skip("chromium / chromium-driver are not installed (apt-get install chromium chromium-driver)")
-
-
-def find_binary(rel):
-    binary_dir = os.environ.get("SCENEKB_BINARY_DIR")
-    if binary_dir and os.path.exists(os.path.join(binary_dir, rel)):
-        return os.path.join(binary_dir, rel)
-    import glob
-    cands = sorted(glob.glob(os.path.join(SOURCE_DIR, "build*", rel)), key=os.path.getmtime,
-                   reverse=True)
-    if not cands:
-        raise FileNotFoundError(rel)
-    return cands[0]
 
 
 def browser():
@@ -132,6 +120,18 @@ def log_in(driver, url, password):
     box.clear()
     box.send_keys(password)
     driver.find_element(By.ID, "login-button").click()
+
+
+def run_goal(driver, goal):
+    """Runs `goal` in the page's query box; the text of its answer."""
+    box = driver.find_element(By.ID, "goal")
+    box.clear()
+    box.send_keys(goal)
+    driver.find_element(By.ID, "run").click()
+    head = "?- " + goal + ".\n"
+    out = wait_for(f"the answer to {goal}", lambda: (
+        lambda t: t if t.startswith(head) else None)(driver.find_element(By.ID, "answers").text))
+    return out.split("\n\n")[0][len(head):]
 
 
 def artifact_dir():
@@ -232,21 +232,10 @@ def test_perception(driver, tmp):
         assert frames0 >= 1
         print(f"frame overlay labels: {sorted(labels)}")
         # The query box, in the read role: a goal the role forbids, then object(O).
-        goal = driver.find_element(By.ID, "goal")
-        goal.clear()
-        goal.send_keys("record_executed(stack(a, b), 0, success)")
-        driver.find_element(By.ID, "run").click()
-        out = wait_for("the refusal", lambda: (
-            lambda t: t if t.startswith("?- record_executed") else None)(
-                driver.find_element(By.ID, "answers").text))
-        assert "ERROR" in out.split("\n\n")[0], out
-        goal.clear()
-        goal.send_keys("object(O)")
-        driver.find_element(By.ID, "run").click()
-        out = wait_for("the query's answers", lambda: (
-            lambda t: t if t.startswith("?- object(O).") else None)(
-                driver.find_element(By.ID, "answers").text))
-        got = set(re.findall(r"O = (\w+)", out.split("\n\n")[0]))
+        out = run_goal(driver, "record_executed(stack(a, b), 0, success)")
+        assert out.startswith("ERROR"), out
+        out = run_goal(driver, "object(O)")
+        got = set(re.findall(r"O = (\w+)", out))
         assert got == set(table), (got, set(table))
         print("query box: record_executed/3 refused in the read role; object(O) answered")
         time.sleep(0.5)
