@@ -19,12 +19,21 @@
     a (fresh) variable; integers beyond 32 bits arrive as digit strings and
     are read back as integers.
 
+    The password: scenekbd writes it to the file given with --password-file
+    (or prints it, labelled, on stdout without that option). Give it as
+    password_file(F) / password(P), or in the environment:
+
+        $ SCENEKB_PASSWORD_FILE=kb.pw swipl
+        ?- use_module('client/prolog/scenekb_client.pl').
+        ?- remote(on(X, Y)).
+
     Errors: ISO error terms raised by the remote goal are re-thrown as
     error(Formal, context(remote/2, _)) (MQI only sends the formal part);
     time_limit_exceeded as itself; anything else as
     scenekb_remote_exception(E). Connection problems raise
     error(scenekb(Reason), _) with Reason auth_failed, closed or
-    protocol(Detail), or the socket library's own errors.
+    protocol(Detail), or the socket library's own errors. All of them print
+    with print_message/2 (messages at the end of this file).
 */
 :- module(scenekb_client,
           [ scenekb_connect/2,          % +Options, -Conn
@@ -41,6 +50,7 @@
 :- use_module(library(lists)).
 :- use_module(library(apply)).
 :- use_module(library(readutil)).
+:- use_module(library(time), []).       % message of time_limit_exceeded
 
 %   The default connection of each thread, made by remote/1 on first use.
 :- thread_local default_connection/1.
@@ -137,7 +147,11 @@ handshake(Conn, Password) :-
     ;   Reply = json(true, _)
     ->  throw(error(scenekb(protocol(unsupported_version(Reply))), _))
     ;   Reply = json(exception, password_mismatch)
-    ->  throw(error(scenekb(auth_failed), context(scenekb_connect/2, password_mismatch)))
+    ->  (   Password == ""
+        ->  Why = no_password
+        ;   Why = password_mismatch
+        ),
+        throw(error(scenekb(auth_failed), context(scenekb_connect/2, Why)))
     ;   throw(error(scenekb(protocol(Reply)), _))
     ).
 
@@ -403,3 +417,46 @@ binding_term(J, Name = Value, A0, A) :-
     j2t(ValueJ, Value, A0, A).
 binding_term(J, T, A0, A) :-
     j2t(J, T, A0, A).
+
+		 /*******************************
+		 *           MESSAGES           *
+		 *******************************/
+
+%   print_message/2 texts for the errors this library raises. Remote
+%   errors carry no server-side context (MQI sends only the formal part), so
+%   resource errors are described here instead of by the stack-overflow
+%   message, which needs the local stack statistics.
+:- multifile prolog:message//1.
+
+prolog:message(error(scenekb(Reason), context(Where, Detail))) -->
+    { ground(Where) },
+    [ '~q: '-[Where] ],
+    scenekb_message(Reason, Detail).
+prolog:message(error(scenekb(Reason), Context)) -->
+    { \+ ( nonvar(Context), Context = context(W, _), ground(W) ) },
+    scenekb_message(Reason, Context).
+prolog:message(error(resource_error(Resource), context(remote/2, _))) -->
+    [ 'remote/2: Not enough resources on the server: ~w'-[Resource], nl,
+      '  (the goal hit the server\'s stack or answer-size limit; scenekbd \c
+      --stack-limit-mb, --max-answer-kb)'-[] ].
+prolog:message(scenekb_remote_exception(E)) -->
+    [ 'remote/2: the server raised ~p'-[E] ].
+
+scenekb_message(auth_failed, no_password) -->
+    !,
+    [ 'no password given: set SCENEKB_PASSWORD_FILE (the file scenekbd \c
+      --password-file wrote) or SCENEKB_PASSWORD, or pass password_file(File) \c
+      to scenekb_connect/2'-[] ].
+scenekb_message(auth_failed, _) -->
+    !,
+    [ 'the server refused the password (check SCENEKB_PASSWORD_FILE / \c
+      SCENEKB_PASSWORD or the password_file(File) option: the file scenekbd \c
+      --password-file wrote)'-[] ].
+scenekb_message(closed, _) -->
+    !,
+    [ 'the server closed the connection'-[] ].
+scenekb_message(protocol(Detail), _) -->
+    !,
+    [ 'MQI protocol error: ~p'-[Detail] ].
+scenekb_message(Reason, _) -->
+    [ '~p'-[Reason] ].
