@@ -7,4 +7,4 @@ set -euo pipefail
 build=$1
 models=$2
 scene=${3:-examples/scenes/blocks_stack.json}
-"$build/perception/scenekb-train" scene "$scene" --library "$models"
+"$build/perception/scenekb-train" scene "$scene" --models "$models"

@@ -283,7 +283,7 @@ struct Outputs {
     std::cout << text << "\n";
     if (!md_dir.empty() && !WriteText(md_dir + "/" + base + ".md", text)) {
       std::cerr << "scenekb-eval: cannot write " << md_dir << "/" << base << ".md\n";
-      rc = 1;
+      rc = 2;
     }
   }
   void Png(const std::string& base, const cv::Mat& img) {
@@ -291,7 +291,7 @@ struct Outputs {
     const std::string path = png_dir + "/" + base + ".png";
     if (img.empty() || !cv::imwrite(path, img)) {
       std::cerr << "scenekb-eval: cannot write " << path << "\n";
-      rc = 1;
+      rc = 2;
     }
   }
 };
@@ -310,7 +310,7 @@ int LabelledSequence(const std::string& source_spec, const std::string& truth_pa
   auto truth = LoadTruthFile(truth_path);
   if (!truth.ok()) {
     std::cerr << "scenekb-eval: " << truth.status().ToString() << "\n";
-    return 1;
+    return 2;
   }
   std::string sname = !truth->scenario.empty() ? truth->scenario
                       : scenario_opt == "both" ? "tabletop"
@@ -318,7 +318,7 @@ int LabelledSequence(const std::string& source_spec, const std::string& truth_pa
   auto source = OpenSource(source_spec);
   if (!source.ok()) {
     std::cerr << "scenekb-eval: " << source.status().ToString() << "\n";
-    return 1;
+    return 2;
   }
   SequenceOptions so;
   so.scenario = sname == "ground" ? Scenario::kGround : Scenario::kTabletop;
@@ -328,7 +328,7 @@ int LabelledSequence(const std::string& source_spec, const std::string& truth_pa
   auto ev = SequenceEvaluator::Create(so);
   if (!ev.ok()) {
     std::cerr << "scenekb-eval: " << ev.status().ToString() << "\n";
-    return 1;
+    return 2;
   }
   int index = 0, bad = 0;
   cv::Mat annotated;
@@ -344,7 +344,7 @@ int LabelledSequence(const std::string& source_spec, const std::string& truth_pa
     const TruthFileFrame* tf = FindTruthFrame(*truth, index, *frame);
     if (scenekb::Status st = (*ev)->Add(*frame, tf ? &tf->label : nullptr); !st.ok()) {
       std::cerr << "scenekb-eval: " << st.ToString() << "\n";
-      return 1;
+      return 2;
     }
     if (tf && (*ev)->last_step()) annotated = Annotate(*frame, *(*ev)->last_step(), &tf->label);
     ++index;
@@ -367,6 +367,18 @@ int LabelledSequence(const std::string& source_spec, const std::string& truth_pa
   return 0;
 }
 
+
+// The tools' shared exit convention: 0 ok, 1 false or failed, 2 usage or
+// error; CLI11's own codes (105-109 for parse errors) become 2.
+int ParseCommandLine(CLI::App& app, int argc, char** argv) {
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e) == 0 ? 0 : 2;
+  }
+  return -1;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -378,6 +390,7 @@ int main(int argc, char** argv) {
   int scenes = 20, frames = 4, trials = 5, moving_frames = 40, repeat = 3;
   bool independent = false;
   uint64_t seed = 1;
+  app.option_defaults()->always_capture_default();
   app.add_option("--suite", suite, "relations (Tables 2/4) | unknown (1/3) | moving (5/6) | all")
       ->check(CLI::IsMember({"relations", "unknown", "moving", "all"}));
   app.add_option("--scenario", scenario, "tabletop | ground | both (moving: always ground)")
@@ -403,13 +416,13 @@ int main(int argc, char** argv) {
   app.add_option("--repeat", repeat, "independent frames: steps per frame")
       ->check(CLI::Range(1, 100));
   app.add_flag("--independent", independent, "labelled sequence: every frame its own scene");
-  CLI11_PARSE(app, argc, argv);
+  if (int rc = ParseCommandLine(app, argc, argv); rc >= 0) return rc;
   if (source.empty() != truth.empty()) {
     std::cerr << "scenekb-eval: --source and --truth go together\n";
     return 2;
   }
   Outputs o{out, png.empty() ? out : png};
-  if (!MakeDir(o.md_dir) || !MakeDir(o.png_dir)) return 1;
+  if (!MakeDir(o.md_dir) || !MakeDir(o.png_dir)) return 2;
   if (!source.empty()) {
     int rc = LabelledSequence(source, truth, scenario, models, repeat, independent, o);
     return rc != 0 ? rc : o.rc;
@@ -427,7 +440,7 @@ int main(int argc, char** argv) {
       auto u = RunUnknownSuite(uo);
       if (!u.ok()) {
         std::cerr << "scenekb-eval: " << u.status().ToString() << "\n";
-        return 1;
+        return 2;
       }
       o.Table("unknown_" + sname,
               fmt::format("## Unknown objects ({}; paper Table {})\n\n{}", sname,
@@ -451,7 +464,7 @@ int main(int argc, char** argv) {
       auto r = RunRelationSuite(ro);
       if (!r.ok()) {
         std::cerr << "scenekb-eval: " << r.status().ToString() << "\n";
-        return 1;
+        return 2;
       }
       o.Table("relations_" + sname,
               fmt::format("## Relations ({}; paper Table {})\n\n{}", sname,
@@ -476,7 +489,7 @@ int main(int argc, char** argv) {
       auto scene = LoadScene(scene_file);
       if (!scene.ok()) {
         std::cerr << "scenekb-eval: " << scene.status().ToString() << "\n";
-        return 1;
+        return 2;
       }
       mo.scene = std::move(scene).value();
       moving_frames = int(mo.scene.trajectory.size());
@@ -488,7 +501,7 @@ int main(int argc, char** argv) {
     auto r = RunMovingRun(mo);
     if (!r.ok()) {
       std::cerr << "scenekb-eval: " << r.status().ToString() << "\n";
-      return 1;
+      return 2;
     }
     if (!scene_file.empty()) std::cout << "Scene " << scene_file << "\n\n";
     o.Table("moving_types", "## Moving robot: types (paper Table 5)\n\n" + TypeTableMarkdown(*r));

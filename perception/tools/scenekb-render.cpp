@@ -11,6 +11,21 @@
 #include "scenekb/perception/renderer.h"
 #include "scenekb/perception/scene_description.h"
 
+namespace {
+
+// The tools' shared exit convention: 0 ok, 1 false or failed, 2 usage or
+// error; CLI11's own codes (105-109 for parse errors) become 2.
+int ParseCommandLine(CLI::App& app, int argc, char** argv) {
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e) == 0 ? 0 : 2;
+  }
+  return -1;
+}
+}  // namespace
+
+// Exit codes: 0 written, 2 usage or error (as every scenekb tool).
 int main(int argc, char** argv) {
   using namespace scenekb::perception;
   CLI::App app{
@@ -20,26 +35,27 @@ int main(int argc, char** argv) {
   int max_frames = -1;
   bool no_noise = false;
   int64_t seed = -1;
+  app.option_defaults()->always_capture_default();
   app.add_option("scene", scene_path, "scene description (JSON)")->required();
   app.add_option("outdir", out_dir, "output directory (created)")->required();
   app.add_option("--depth-scale", depth_scale, "depth PNG units per metre (5000 = TUM, 1000 = mm)")
       ->check(CLI::IsMember({5000.0, 1000.0}));
-  app.add_option("--frames", max_frames, "write at most this many frames");
+  app.add_option("--frames", max_frames, "write at most this many frames (-1: all)");
   app.add_flag("--no-noise", no_noise, "switch the sensor noise model off (exact depth)");
-  app.add_option("--seed", seed, "override the noise seed");
-  CLI11_PARSE(app, argc, argv);
+  app.add_option("--seed", seed, "override the noise seed (-1: the scene's)");
+  if (int rc = ParseCommandLine(app, argc, argv); rc >= 0) return rc;
 
   auto scene = LoadScene(scene_path);
   if (!scene.ok()) {
     std::fprintf(stderr, "scenekb-render: %s\n", scene.status().ToString().c_str());
-    return 1;
+    return 2;
   }
   if (no_noise) scene->noise.enabled = false;
   if (seed >= 0) scene->noise.seed = static_cast<uint64_t>(seed);
   auto renderer = Renderer::Create(std::move(scene).value());
   if (!renderer.ok()) {
     std::fprintf(stderr, "scenekb-render: %s\n", renderer.status().ToString().c_str());
-    return 1;
+    return 2;
   }
   const auto t0 = std::chrono::steady_clock::now();
   DatasetWriteOptions opts;
@@ -47,7 +63,7 @@ int main(int argc, char** argv) {
   opts.max_frames = max_frames;
   if (auto s = WriteTumDataset(**renderer, out_dir, opts); !s.ok()) {
     std::fprintf(stderr, "scenekb-render: %s\n", s.ToString().c_str());
-    return 1;
+    return 2;
   }
   const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   const int n = max_frames < 0 ? (*renderer)->frame_count()

@@ -28,6 +28,17 @@ namespace sp = scenekb::perception;
 
 namespace {
 
+// The tools' shared exit convention: 0 ok, 1 false or failed, 2 usage or
+// error; CLI11's own codes (105-109 for parse errors) become 2.
+int ParseCommandLine(CLI::App& app, int argc, char** argv) {
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e) == 0 ? 0 : 2;
+  }
+  return -1;
+}
+
 std::string SpecOf(const std::string& input) {
   namespace fs = std::filesystem;
   if (input.find(':') != std::string::npos && !fs::exists(input)) return input;  // a spec
@@ -57,7 +68,10 @@ int main(int argc, char** argv) {
   std::string input, scenario = "tabletop", png, labels_png;
   bool json = false, trace = false, no_color = false;
   int frame_index = 0;
-  app.add_option("INPUT", input, "organized PCD, TUM directory, RGB,DEPTH[,XML] pair or source spec")
+  app.option_defaults()->always_capture_default();
+  app.add_option("INPUT", input,
+                 "organized PCD, TUM directory, RGB,DEPTH[,XML] pair or source spec (tum:DIR, "
+                 "pcd:FILE, pair:RGB,DEPTH[,XML], tiff:DIR, render:SCENE.json)")
       ->required();
   app.add_option("--scenario", scenario, "tabletop or ground")
       ->check(CLI::IsMember({"tabletop", "ground"}));
@@ -68,19 +82,19 @@ int main(int argc, char** argv) {
       ->check(CLI::NonNegativeNumber);
   app.add_flag("--trace", trace, "print the splitting decisions to stderr");
   app.add_flag("--no-color", no_color, "do not use color cues for splitting");
-  CLI11_PARSE(app, argc, argv);
+  if (int rc = ParseCommandLine(app, argc, argv); rc >= 0) return rc;
 
   const std::string spec = SpecOf(input);
   auto source = sp::OpenSource(spec);
   if (!source.ok()) {
     std::fprintf(stderr, "scenekb-segment: %s\n", source.status().ToString().c_str());
-    return 1;
+    return 2;
   }
   auto frame = (*source)->Next();
   for (int k = 0; k < frame_index && frame.ok(); ++k) frame = (*source)->Next();
   if (!frame.ok()) {
     std::fprintf(stderr, "scenekb-segment: %s\n", frame.status().ToString().c_str());
-    return 1;
+    return 2;
   }
   sp::Segmenter::Config config =
       scenario == "ground" ? sp::Segmenter::Config::Ground() : sp::Segmenter::Config::Tabletop();
@@ -90,7 +104,7 @@ int main(int argc, char** argv) {
   auto r = seg.Segment(*frame);
   if (!r.ok()) {
     std::fprintf(stderr, "scenekb-segment: %s\n", r.status().ToString().c_str());
-    return 1;
+    return 2;
   }
 
   if (json) {
@@ -165,7 +179,7 @@ int main(int argc, char** argv) {
     }
     if (!cv::imwrite(png, img)) {
       std::fprintf(stderr, "scenekb-segment: cannot write %s\n", png.c_str());
-      return 1;
+      return 2;
     }
   }
   if (!labels_png.empty()) {
@@ -173,7 +187,7 @@ int main(int argc, char** argv) {
     for (const auto& s : r->segments) lab.setTo(cv::Scalar(s.id), s.mask);
     if (!cv::imwrite(labels_png, lab)) {
       std::fprintf(stderr, "scenekb-segment: cannot write %s\n", labels_png.c_str());
-      return 1;
+      return 2;
     }
   }
   return 0;

@@ -2,11 +2,15 @@
 // attributes) into a model library directory.
 //
 //   scenekb-train render --name red_box --object '{"kind": "box", "size": [0.1, 0.1, 0.1],
-//                        "color": "red"}' --library models/
-//   scenekb-train scene examples/scenes/ground_objects.json --library models/ [--only ID ...]
+//                        "color": "red"}' --models models/
+//   scenekb-train scene examples/scenes/ground_objects.json --models models/ [--only ID ...]
 //   scenekb-train crops --crops DIR --name mug --shape cylinder --color red --size 0.08,0.08,0.1
-//                       --library models/
-//   scenekb-train labelled learn17.pcd learn20.pcd --library models/ [--min-points 500]
+//                       --models models/
+//   scenekb-train labelled learn17.pcd learn20.pcd --models models/ [--min-points 500]
+//
+// --models is the model library directory, as for scenekbd and scenekb-eval
+// (--library / -l are kept as aliases). Exit codes: 0 trained, 1 nothing
+// could be trained, 2 usage or error.
 //
 // `render` and `scene` render a view sphere around each described object
 // (renderer, noise off unless --noise); `crops` reads real masked RGB-D
@@ -39,7 +43,18 @@ namespace {
 
 int Fail(const scenekb::Status& s) {
   std::fprintf(stderr, "scenekb-train: %s\n", s.ToString().c_str());
-  return 1;
+  return 2;
+}
+
+// The tools' shared exit convention: 0 ok, 1 false or failed, 2 usage or
+// error; CLI11's own codes (105-109 for parse errors) become 2.
+int ParseCommandLine(CLI::App& app, int argc, char** argv) {
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e) == 0 ? 0 : 2;
+  }
+  return -1;
 }
 
 std::vector<double> ParseList(const std::string& text) {
@@ -64,18 +79,23 @@ int Save(sp::ModelLibrary& lib, sp::ObjectModel model, const sp::TrainingStats& 
 int main(int argc, char** argv) {
   CLI::App app{"scenekb-train: build object models into a model library"};
   app.require_subcommand(1);
+  app.option_defaults()->always_capture_default();
   std::string library = "models";
   std::string distances = "0.7,1.0,1.4", elevations = "30,50", scenario = "tabletop";
   int azimuths = 6;
   bool noise = false;
+  // --models as in scenekbd and scenekb-eval; the old names stay as hidden aliases.
+  auto add_models = [&](CLI::App* c) {
+    c->add_option("--models", library, "model library directory (created if missing)");
+    c->add_option("--library,-l", library)->group("");
+  };
   auto add_sphere = [&](CLI::App* c) {
-    c->add_option("--library,-l", library, "model library directory (created if missing)")
-        ->capture_default_str();
+    add_models(c);
     c->add_option("--distances", distances, "camera distances, metres")->capture_default_str();
     c->add_option("--elevations", elevations, "camera elevations, degrees")->capture_default_str();
     c->add_option("--azimuths", azimuths, "views around the object")->capture_default_str();
     c->add_option("--scenario", scenario, "tabletop or ground (support drawn under the object)")
-        ->capture_default_str();
+        ->check(CLI::IsMember({"tabletop", "ground"}));
     c->add_flag("--noise", noise, "render with the Kinect-like noise model");
   };
 
@@ -98,24 +118,23 @@ int main(int argc, char** argv) {
   double depth_scale = 1000;
   crops_cmd->add_option("--crops", crops_dir, "directory with color|rgb/, depth/, mask/")->required();
   crops_cmd->add_option("--name", name, "model name")->required();
-  crops_cmd->add_option("--type", type, "type (default: name)");
-  crops_cmd->add_option("--shape", shape)->capture_default_str();
-  crops_cmd->add_option("--color", color)->capture_default_str();
-  crops_cmd->add_option("--material", material)->capture_default_str();
-  crops_cmd->add_option("--size", size, "x,y,z metres")->capture_default_str();
-  crops_cmd->add_option("--depth-scale", depth_scale, "depth PNG units per metre")->capture_default_str();
-  crops_cmd->add_option("--library,-l", library, "model library directory")->capture_default_str();
+  crops_cmd->add_option("--type", type, "type/2 of the object (empty: the name)");
+  crops_cmd->add_option("--shape", shape, "shape/2 of the object (prism, cylinder, sphere, ...)");
+  crops_cmd->add_option("--color", color, "color/2 of the object (red, green, ...)");
+  crops_cmd->add_option("--material", material, "material/2 of the object (wood, plastic, ...)");
+  crops_cmd->add_option("--size", size, "size x,y,z in metres");
+  crops_cmd->add_option("--depth-scale", depth_scale, "depth PNG units per metre");
+  add_models(crops_cmd);
 
   auto* labelled_cmd =
       app.add_subcommand("labelled", "train every labelled object of organized PCDs (mOSD labels)");
   std::vector<std::string> pcds;
   int min_points = 500;
   labelled_cmd->add_option("pcd", pcds, "organized PCD files with a label field")->required();
-  labelled_cmd->add_option("--min-points", min_points, "skip objects with fewer labelled pixels")
-      ->capture_default_str();
-  labelled_cmd->add_option("--library,-l", library, "model library directory")->capture_default_str();
+  labelled_cmd->add_option("--min-points", min_points, "skip objects with fewer labelled pixels");
+  add_models(labelled_cmd);
 
-  CLI11_PARSE(app, argc, argv);
+  if (int rc = ParseCommandLine(app, argc, argv); rc >= 0) return rc;
 
   sp::TrainingOptions opt;
   try {
@@ -196,7 +215,10 @@ int main(int argc, char** argv) {
         ++trained;
       }
     }
-    if (trained == 0) return Fail(scenekb::Status::NotFound("no labelled object could be trained"));
+    if (trained == 0) {
+      std::fprintf(stderr, "scenekb-train: no labelled object could be trained\n");
+      return 1;
+    }
     return 0;
   }
   // crops

@@ -54,7 +54,7 @@ def main():
         lib = os.path.join(work, "models")
         pcds = [os.path.join(mosd, f"{c}.pcd") for c in CAPTURES]
         out = subprocess.run([find_binary("perception/scenekb-train"), "labelled", *pcds,
-                              "--library", lib], capture_output=True, text=True)
+                              "--models", lib], capture_output=True, text=True)
         assert out.returncode == 0, out.stderr
         all_models = set().union(*CAPTURES.values())
         assert set(os.listdir(lib)) == all_models, sorted(os.listdir(lib))
@@ -68,7 +68,7 @@ def main():
         with open(empty, "w") as f:
             f.write("not a pcd\n")
         bad = subprocess.run([find_binary("perception/scenekb-train"), "labelled", empty,
-                              "--library", lib], capture_output=True, text=True)
+                              "--models", lib], capture_output=True, text=True)
         assert bad.returncode != 0 and "nolabel.pcd" in bad.stderr, bad.stderr
 
         for capture, truth in CAPTURES.items():
