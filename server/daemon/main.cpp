@@ -1,6 +1,9 @@
 // scenekbd: the scenekb daemon. Opens the KB (module scene, optional journal
 // in --data-dir), starts the belief producer(s) and serves the KB over
 // SWI-Prolog's MQI protocol (TCP and/or a Unix socket) until SIGINT/SIGTERM.
+// Exit codes (as every scenekb tool): 0 stopped cleanly, 1 stopped on a
+// runtime error, 2 usage or start-up error (bad option, missing file, port
+// in use).
 #include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
 #include <sys/stat.h>
@@ -8,6 +11,8 @@
 #include <CLI/CLI.hpp>
 #include <atomic>
 #include <cstdio>
+#include <cstdlib>
+#include <filesystem>
 #include <fstream>
 #include <memory>
 #include <string>
@@ -52,9 +57,34 @@ Result<std::string> PasswordFromFile(const std::string& path) {
   return pw;
 }
 
-int Fail(const Status& s) {
+constexpr int kExitFailed = 1;  // stopped on a runtime error
+constexpr int kExitError = 2;   // usage or start-up error
+
+int Fail(const Status& s, int code = kExitError) {
   std::fprintf(stderr, "scenekbd: %s\n", s.ToString().c_str());
-  return 1;
+  return code;
+}
+
+// --models DIR: created only when unknown objects are learned into it (and
+// then logged); with --no-learn a missing library is an error, not an empty
+// folder made behind the user's back.
+Status PrepareModelsDir(const std::string& dir, bool learn) {
+  std::error_code ec;
+  if (dir.empty() || std::filesystem::is_directory(dir, ec)) return Status::Ok();
+  if (std::filesystem::exists(dir, ec)) {
+    return Status::InvalidArgument("--models " + dir + ": not a directory");
+  }
+  if (!learn) {
+    return Status::NotFound("--models " + dir +
+                            ": no such directory (with --no-learn nothing would be learned into "
+                            "it, so it is not created)");
+  }
+  if (!std::filesystem::create_directories(dir, ec) && ec) {
+    return Status::IoError("--models " + dir + ": cannot create: " + ec.message());
+  }
+  spdlog::info("created the model library {} (empty: objects are learned into it as they are seen)",
+               dir);
+  return Status::Ok();
 }
 
 }  // namespace
@@ -75,14 +105,16 @@ int main(int argc, char** argv) {
   std::string scenario = "tabletop";
   double depth_scale = 0;
 
-  app.add_option("--listen", so.listen, "TCP address HOST:PORT (port 0 = any free port)")
+  app.add_option("--listen", so.listen,
+                 "TCP address HOST:PORT (port 0 = any free port; without --listen, "
+                 "127.0.0.1:$SCENEKB_PORT when that is set, as for the clients)")
       ->capture_default_str();
   app.add_flag("--no-tcp", no_tcp, "Do not listen on TCP (use with --unix)");
   app.add_option("--unix", so.unix_path, "Also listen on this Unix domain socket");
   app.add_option("--port-file", port_file, "Write the bound TCP port to this file");
   app.add_option("--password-file", password_file,
                  "Read-role password (generated and written there if the file is absent; "
-                 "without this option a generated password is printed on stdout)");
+                 "without this option a generated password is printed on stdout, labelled)");
   app.add_option("--write-password-file", write_password_file,
                  "Enable the write role with this password file");
   app.add_option("--admin-password-file", admin_password_file,
@@ -118,7 +150,8 @@ int main(int argc, char** argv) {
                  "Run perception on frames from tum:DIR | pcd:FILE_OR_DIR | pair:RGB,DEPTH[,XML] | "
                  "openni2[:DEVICE] | render:SCENE.json");
   app.add_option("--models", po.pipeline.models_dir,
-                 "Object model library directory (learned models are saved here)");
+                 "Object model library directory (learned models are saved here; created when "
+                 "missing unless --no-learn)");
   app.add_option("--scenario", scenario, "tabletop or ground (thresholds, on_table/on_ground)")
       ->check(CLI::IsMember({"tabletop", "ground"}))
       ->capture_default_str();
@@ -139,7 +172,16 @@ int main(int argc, char** argv) {
   bool once_flag = false, no_learn_flag = false;
   app.add_flag("--once", once_flag, "Process the source's frames once, then keep serving (the default)");
   app.add_flag("--no-learn", no_learn_flag, "Do not learn models of unknown objects");
-  CLI11_PARSE(app, argc, argv);
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e) == 0 ? 0 : kExitError;  // CLI11's 105-109 are usage errors too
+  }
+  if (app.count("--listen") == 0) {
+    if (const char* port = std::getenv("SCENEKB_PORT"); port != nullptr && *port != '\0') {
+      so.listen = std::string("127.0.0.1:") + port;
+    }
+  }
 
   auto logger = spdlog::stderr_color_mt("scenekbd");
   spdlog::set_default_logger(logger);
@@ -194,6 +236,7 @@ int main(int argc, char** argv) {
                              : scenekb::perception::Scenario::kTabletop);
     po.pipeline.models_dir = models_dir;
     po.pipeline.learn_unknown = app.count("--no-learn") == 0;
+    if (Status s = PrepareModelsDir(models_dir, po.pipeline.learn_unknown); !s.ok()) return Fail(s);
     if (depth_scale > 0) po.source_options.depth_scale = depth_scale;
     po.rate_hz = rate_hz;
     po.progress = !quiet;
@@ -220,8 +263,12 @@ int main(int argc, char** argv) {
     }
   }
   if (print_password) {
-    // Like library(mqi)'s write_connection_values: port, then password.
-    std::printf("%u\n%s\n", static_cast<unsigned>(srv->tcp_port()), so.read_password.c_str());
+    // Labelled, one per line (library(mqi)'s write_connection_values prints
+    // them bare, for the client that launched it; nobody launches scenekbd so).
+    if (srv->tcp_port() != 0) std::printf("port: %u\n", static_cast<unsigned>(srv->tcp_port()));
+    std::printf("password: %s   (read role; --password-file FILE keeps it in FILE, for "
+                "clients' --password-file or SCENEKB_PASSWORD_FILE)\n",
+                so.read_password.c_str());
     std::fflush(stdout);
   }
   spdlog::info("serving MQI on {}{}{}", so.listen.empty() ? "" : "127.0.0.1:",
@@ -239,5 +286,5 @@ int main(int argc, char** argv) {
   for (auto& p : producers) p->Join();
   srv.reset();
   spdlog::info("stopped");
-  return run.ok() ? 0 : Fail(run);
+  return run.ok() ? 0 : Fail(run, kExitFailed);
 }

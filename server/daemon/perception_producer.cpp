@@ -12,6 +12,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <condition_variable>
 #include <cerrno>
 #include <cstdio>
@@ -304,19 +305,33 @@ void PerceptionProducer::Run(prolog::KnowledgeBase* kb, const std::atomic<bool>*
   queue.Close();
   reader.join();
   if (options_.progress && frames > 0) std::fprintf(stderr, "\n");
+  // Objects tracked but below the belief threshold are not in the KB yet:
+  // say how many frames that takes, so a short replay is not a mystery.
+  const perception::WorldModelConfig& wc = pipeline_->world().config();
+  const size_t believed = pipeline_->world().Believed().size();
+  const size_t pending = pipeline_->world().objects().size() - believed;
+  std::string pending_text;
+  if (pending > 0) {
+    pending_text = fmt::format(
+        ", {} seen but not yet believed (an object is believed at confidence {:.2g}: {} frames "
+        "seen by segmentation alone, 1 when a model and its colors match)",
+        pending, wc.belief_threshold,
+        wc.weight_segmentation > 0
+            ? static_cast<int>(std::ceil(wc.belief_threshold / wc.weight_segmentation - 1e-9))
+            : 0);
+  }
   double secs = std::chrono::duration<double>(Clock::now() - t_start).count();
   spdlog::info(
       "perception on {}: {} frames committed, {} skipped, {:.1f} frames/s "
       "({:.1f} ms perception + {:.2f} ms KB commit per frame; frames read ahead, {:.1f} ms "
-      "each{}), {} objects believed, {} models",
+      "each{}), {} objects believed{}, {} models",
       options_.source, frames, bad, secs > 0 ? static_cast<double>(frames) / secs : 0.0,
       frames ? perception_ms / static_cast<double>(frames) : 0.0,
       frames ? commit_ms / static_cast<double>(frames) : 0.0,
       frames + bad ? read_ms / static_cast<double>(frames + bad) : 0.0,
       queue.dropped() ? fmt::format(", {} dropped as perception fell behind", queue.dropped())
                       : std::string(),
-      pipeline_->world().Believed().size(),
-      pipeline_->library().size());
+      believed, pending_text, pipeline_->library().size());
 }
 
 }  // namespace scenekb::daemon
