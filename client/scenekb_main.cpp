@@ -59,7 +59,8 @@ struct CommonOptions {
 void AddCommonOptions(CLI::App& app, CommonOptions& o) {
   app.add_option("--host", o.host, "server host (default 127.0.0.1, env SCENEKB_HOST)");
   app.add_option("--port", o.port, "server TCP port (default 7474, env SCENEKB_PORT)")
-      ->check(CLI::Range(1, 65535));
+      ->check(CLI::Range(1, 65535))
+      ->default_str("");
   app.add_option("--unix", o.unix_socket, "connect to this Unix domain socket instead of TCP");
   app.add_option("--password", o.password,
                  "password (prefer --password-file or env SCENEKB_PASSWORD)");
@@ -108,9 +109,103 @@ void PrintError(const Status& s) {
   }
 }
 
-nlohmann::json ErrorJson(const Status& s) {
+std::string StripFullStop(std::string g) {
+  while (!g.empty() && std::isspace(static_cast<unsigned char>(g.back()))) g.pop_back();
+  if (!g.empty() && g.back() == '.' && scenekb::client::EndsWithFullStop(g)) g.pop_back();
+  return g;
+}
+
+// Each line of a print_message/2 text with swipl's "ERROR: " prefix.
+void PrintMessageLines(const std::string& text) {
+  std::cout << std::flush;  // what the goal printed comes first, as in swipl
+  size_t start = 0;
+  for (;;) {
+    size_t nl = text.find('\n', start);
+    std::cerr << "ERROR: " << text.substr(start, nl - start) << "\n";
+    if (nl == std::string::npos) break;
+    start = nl + 1;
+  }
+}
+
+// The formal parts of ISO errors, which MQI sends without their error/2
+// wrapper (`exception(type_error(integer, b))`).
+bool IsErrorFormal(const Value& t) {
+  static const std::set<std::pair<std::string, size_t>> kFormal = {
+      {"instantiation_error", 0}, {"uninstantiation_error", 1}, {"type_error", 2},
+      {"domain_error", 2},        {"existence_error", 2},       {"existence_error", 3},
+      {"permission_error", 3},    {"representation_error", 1},  {"evaluation_error", 1},
+      {"resource_error", 1},      {"syntax_error", 1}};
+  if (t.is_atom()) return kFormal.count({t.text(), 0}) > 0;
+  return t.is_compound() && kFormal.count({t.functor(), t.arity()}) > 0;
+}
+
+// library(sandbox) reports an unknown predicate with the goal itself,
+// existence_error(procedure, scene:foo(_)); swipl reports (and words) it with
+// the predicate indicator scene:foo/1.
+Value UnknownProcedureAsIndicator(const Value& t) {
+  if (!t.is_compound() || t.functor() != "existence_error" || t.arity() != 2 ||
+      !t.arg(0).is_atom() || t.arg(0).text() != "procedure") {
+    return t;
+  }
+  const Value& p = t.arg(1);
+  const bool qualified = p.is_compound() && p.functor() == ":" && p.arity() == 2;
+  const Value& g = qualified ? p.arg(1) : p;
+  if (!g.is_atom() && !(g.is_compound() && g.functor() != "/")) return t;
+  Value pi = Value::Compound(
+      "/", {Value::Atom(g.text()), Value::Integer(static_cast<int64_t>(g.is_atom() ? 0 : g.arity()))});
+  if (qualified) pi = Value::Compound(":", {p.arg(0), pi});
+  return Value::Compound("existence_error", {t.arg(0), pi});
+}
+
+// The text swipl's print_message/2 gives for an exception the server sent,
+// rendered by the server itself (message_to_string/2 is sandbox-safe), so
+// it reads exactly as in swipl. A syntax error in `goal` is re-read there
+// to get its position and the `** here **` marker. nullopt when the server
+// cannot render it (then the raw term is printed).
+std::optional<std::string> RenderException(Connection& conn, const Value& term,
+                                           const std::string& goal) {
+  std::string query;
+  if (term.is_compound() && term.functor() == "syntax_error" && !goal.empty()) {
+    query = fmt::format(
+        "catch((term_string(_, {}), SCENEKB_M = none), SCENEKB_E, "
+        "message_to_string(SCENEKB_E, SCENEKB_M))",
+        Value::String(goal).ToString());
+  } else if (term.is_atom() && term.text() == "time_limit_exceeded") {
+    return "Time limit exceeded";  // library(time)'s text, loaded or not
+  } else {
+    query = fmt::format("message_to_string({}, SCENEKB_M)",
+                        IsErrorFormal(term) ? "error(" + UnknownProcedureAsIndicator(term).ToString() + ", _)"
+                                            : term.ToString());
+  }
+  auto r = conn.Query(query, 5.0);
+  if (!r.ok() || r->empty()) return std::nullopt;
+  const Value* m = (*r)[0].Find("SCENEKB_M");
+  if (m == nullptr || m->text() == "none" || m->text() == "_") return std::nullopt;
+  return m->text();  // text starting with a capital arrives as a "variable": text() holds it
+}
+
+// Prints a failed query's status as swipl would: the message text for a
+// Prolog exception (raw term if that cannot be rendered), else our own.
+void PrintQueryError(Connection& conn, const Status& s, const std::string& goal) {
+  if (s.code() == Status::Code::kPrologException && s.term() != nullptr) {
+    if (auto text = RenderException(conn, *s.term(), goal)) {
+      PrintMessageLines(*text);
+      return;
+    }
+  } else if (s.code() == Status::Code::kQueryTimeLimit) {
+    PrintMessageLines("Time limit exceeded");
+    return;
+  }
+  PrintError(s);
+}
+
+// {"result":"error","error":{"code":..., "message":..., "term":<MQI JSON>,
+//  "text":<print_message text>}}: `term` only for Prolog exceptions, `text`
+// when the server could render it.
+nlohmann::json ErrorJson(const Status& s, const std::optional<std::string>& text = std::nullopt) {
   nlohmann::json e = {{"code", Status::CodeName(s.code())}, {"message", s.message()}};
   if (s.term() != nullptr) e["term"] = nlohmann::json::parse(s.term()->ToJson());
+  if (text.has_value()) e["text"] = *text;
   return {{"result", "error"}, {"error", e}};
 }
 
@@ -130,14 +225,24 @@ struct QueryOptions {
 int RunQuery(const CommonOptions& common, const QueryOptions& q) {
   auto conn = ConnectFromOptions(common);
   if (!conn.ok()) {
-    if (q.json) std::cout << ErrorJson(conn.status()).dump() << "\n";
+    if (q.json) {
+      std::cout << ErrorJson(conn.status()).dump() << "\n";
+      return kExitError;
+    }
     PrintError(conn.status());
     return kExitError;
   }
   auto r = (*conn)->Query(q.goal, TimeoutArg(q.timeout_s));
   if (!r.ok()) {
-    if (q.json) std::cout << ErrorJson(r.status()).dump() << "\n";
-    PrintError(r.status());
+    if (q.json) {
+      std::optional<std::string> text;
+      if (r.status().term() != nullptr) {
+        text = RenderException(**conn, *r.status().term(), StripFullStop(q.goal));
+      }
+      std::cout << ErrorJson(r.status(), text).dump() << "\n";
+      return kExitError;
+    }
+    PrintQueryError(**conn, r.status(), StripFullStop(q.goal));
     return kExitError;
   }
   if (q.json) {
@@ -152,16 +257,10 @@ int RunQuery(const CommonOptions& common, const QueryOptions& q) {
 
 struct WatchOptions {
   std::string goal;
-  double timeout_s = 0;  // per wait; 0: the server's default
+  double timeout_s = 0;  // end the watch after this long (0: never)
   int64_t count = 0;     // stop after this many change lines (0: never)
   bool no_initial = false;
 };
-
-std::string StripFullStop(std::string g) {
-  while (!g.empty() && std::isspace(static_cast<unsigned char>(g.back()))) g.pop_back();
-  if (!g.empty() && g.back() == '.' && scenekb::client::EndsWithFullStop(g)) g.pop_back();
-  return g;
-}
 
 // The solution set as printed instances, from a binding `L` = list of instances.
 scenekb::client::Result<std::set<std::string>> Instances(const Bindings& b) {
@@ -173,6 +272,16 @@ scenekb::client::Result<std::set<std::string>> Instances(const Bindings& b) {
   return out;
 }
 
+// "  % step 7, stamp 3.5": where a line's solution set comes from. The stamp
+// is stamp/2's (seconds of the source), absent on servers without it.
+std::string StepNote(const Bindings& b) {
+  const Value* t = b.Find("SCENEKB_T");
+  const Value* s = b.Find("SCENEKB_S");
+  std::string note = "  % step " + (t != nullptr ? t->ToString() : "?");
+  if (s != nullptr && s->is_number()) note += ", stamp " + s->ToString();
+  return note;
+}
+
 int RunWatch(const CommonOptions& common, const WatchOptions& w) {
   auto conn_r = ConnectFromOptions(common);
   if (!conn_r.ok()) {
@@ -181,10 +290,19 @@ int RunWatch(const CommonOptions& common, const WatchOptions& w) {
   }
   Connection& conn = **conn_r;
   std::string goal = StripFullStop(w.goal);
-  // Current step and solution set, in one query.
-  auto init = conn.Query(fmt::format("now(SCENEKB_T), findall(({0}), ({0}), SCENEKB_L)", goal));
+  using Clock = std::chrono::steady_clock;
+  const bool has_deadline = w.timeout_s > 0;
+  const Clock::time_point deadline =
+      Clock::now() + std::chrono::duration_cast<Clock::duration>(
+                         std::chrono::duration<double>(has_deadline ? w.timeout_s : 0.0));
+  // The step, its stamp and the solution set, in one query.
+  const std::string state = fmt::format(
+      "now(SCENEKB_T), (catch(stamp(SCENEKB_T, SCENEKB_S), _, fail) -> true ; SCENEKB_S = none), "
+      "findall(({0}), ({0}), SCENEKB_L)",
+      goal);
+  auto init = conn.Query(state);
   if (!init.ok()) {
-    PrintError(init.status());
+    PrintQueryError(conn, init.status(), goal);
     return kExitError;
   }
   if (init->empty()) {
@@ -198,14 +316,17 @@ int RunWatch(const CommonOptions& common, const WatchOptions& w) {
     return kExitError;
   }
   int64_t printed = 0;
-  auto emit = [&](char sign, const std::string& inst) {
-    std::cout << sign << ' ' << inst << '\n' << std::flush;
+  // `=` lines: the solutions when the watch started; `+` / `-`: changes.
+  // --count counts them all, so `watch G --count 1` waits until G holds.
+  auto emit = [&](char sign, const std::string& inst, const std::string& note) {
+    std::cout << sign << ' ' << inst << note << '\n' << std::flush;
     ++printed;
     return w.count > 0 && printed >= w.count;
   };
   if (!w.no_initial) {
+    const std::string note = StepNote((*init)[0]);
     for (const auto& inst : *current) {
-      if (emit('+', inst)) return kExitSolutions;
+      if (emit('=', inst, note)) return kExitSolutions;
     }
   }
   // One blocking run per change: wait_change/4 returns when the solution set
@@ -213,19 +334,24 @@ int RunWatch(const CommonOptions& common, const WatchOptions& w) {
   // this client last saw, so a commit that lands between wait_change and
   // findall is never lost (the next wait returns at once for it).
   for (;;) {
-    auto start = std::chrono::steady_clock::now();
-    auto r = conn.Query(fmt::format("wait_change(({0}), {1}, _, _), now(SCENEKB_T), "
-                                    "findall(({0}), ({0}), SCENEKB_L)",
-                                    goal, since.ToString()),
-                        TimeoutArg(w.timeout_s));
+    std::optional<double> limit;  // the server's default per wait
+    if (has_deadline) {
+      double left = std::chrono::duration<double>(deadline - Clock::now()).count();
+      if (left <= 0) break;
+      limit = left;
+    }
+    auto start = Clock::now();
+    auto r = conn.Query(fmt::format("wait_change(({0}), {1}, _, _), {2}", goal, since.ToString(),
+                                    state),
+                        limit);
     if (!r.ok()) {
       if (r.status().code() == Status::Code::kQueryTimeLimit) continue;  // nothing changed
-      PrintError(r.status());
+      PrintQueryError(conn, r.status(), goal);
       return kExitError;
     }
     if (r->empty()) {
       // wait_change timed out on its own; avoid spinning if it fails at once.
-      if (std::chrono::steady_clock::now() - start < std::chrono::milliseconds(50)) {
+      if (Clock::now() - start < std::chrono::milliseconds(50)) {
         std::this_thread::sleep_for(std::chrono::milliseconds(200));
       }
       continue;
@@ -236,14 +362,17 @@ int RunWatch(const CommonOptions& common, const WatchOptions& w) {
       PrintError(next.status());
       return kExitError;
     }
+    const std::string note = StepNote((*r)[0]);
     for (const auto& inst : *current) {
-      if (next->count(inst) == 0 && emit('-', inst)) return kExitSolutions;
+      if (next->count(inst) == 0 && emit('-', inst, note)) return kExitSolutions;
     }
     for (const auto& inst : *next) {
-      if (current->count(inst) == 0 && emit('+', inst)) return kExitSolutions;
+      if (current->count(inst) == 0 && emit('+', inst, note)) return kExitSolutions;
     }
     current = std::move(next);
   }
+  // --timeout ended it: fine without --count, short of it with one.
+  return w.count > 0 ? kExitFalse : kExitSolutions;
 }
 
 // ---------------------------------------------------------------- console
@@ -329,9 +458,17 @@ constexpr const char* kConsoleHelp =
     "  ?- color(O, red), shape(O, S).\n"
     "  ?- holds(on(A, B), From, To).\n"
     "End a goal with '.' (it may span lines). After an answer:\n"
-    "  ;  or space, n, r    next solution\n"
-    "  Enter, c, a or .     stop\n"
+    "  ;  or space, n, r, Tab    next solution\n"
+    "  Enter, c, a or .          stop\n"
+    "  h or ?                    these keys\n"
+    "Variables starting with _ are not shown; what the goal prints is shown\n"
+    "before its answer. With input from a pipe every answer is printed.\n"
     "Ctrl-C cancels a running goal. help. shows this; halt. or end of input leaves.\n";
+
+constexpr const char* kActionHelp =
+    "Actions:\n"
+    "; (n,r,space,TAB): next solution    c (a,RET,.): stop\n"
+    "h (?):             help\n";
 
 // Waits for the next async result, cancelling on Ctrl-C.
 scenekb::client::Result<AsyncAnswer> NextAnswer(Connection& conn, bool* cancelled) {
@@ -346,60 +483,115 @@ scenekb::client::Result<AsyncAnswer> NextAnswer(Connection& conn, bool* cancelle
   }
 }
 
-// Runs one goal interactively; false when the connection is lost.
+// The goal as the console sends it: all solutions of the user's goal as a
+// list of its variables' values (SCENEKB_L), what it printed (SCENEKB_O,
+// each solution's output ended by \x01, since MQI servers send a goal's
+// output to their own stdout) and, for an error, its print_message/2 text
+// rendered on the server with the error's full context (SCENEKB_M).
+std::string ConsoleGoalText(const std::string& goal, const std::vector<std::string>& names) {
+  std::string tmpl = "[";
+  for (size_t i = 0; i < names.size(); ++i) tmpl += (i ? "," : "") + names[i];
+  tmpl += "]";
+  return fmt::format(
+      "with_output_to(string(SCENEKB_O), catch(findall({0}, (({1}\n), format('\\x01\\', [])), "
+      "SCENEKB_L), error(SCENEKB_F, SCENEKB_C), message_to_string(error(SCENEKB_F, SCENEKB_C), "
+      "SCENEKB_M)))",
+      tmpl, goal);
+}
+
+// Splits the captured output at the \x01 marks: one piece before each
+// solution, and what was printed after the last one.
+std::vector<std::string> OutputPieces(const std::string& out) {
+  std::vector<std::string> pieces(1);
+  for (char c : out) {
+    if (c == '\x01') {
+      pieces.emplace_back();
+    } else {
+      pieces.back() += c;
+    }
+  }
+  return pieces;
+}
+
+// Runs one goal; false when the connection is lost.
 bool ConsoleGoal(Connection& conn, LineInput& in, const std::string& goal) {
-  Status s = conn.RunAsync(goal, /*find_all=*/false);
+  const std::vector<std::string> names = scenekb::client::GoalVariableNames(goal);
+  Status s = conn.RunAsync(ConsoleGoalText(goal, names), /*find_all=*/true);
   if (!s.ok()) {
-    PrintError(s);
+    PrintQueryError(conn, s, goal);
     return !s.IsConnectionLost();
   }
   bool cancelled = false;
   auto a = NextAnswer(conn, &cancelled);
-  for (;;) {
-    if (!a.ok()) {
-      if (a.status().code() == Status::Code::kCancelled && cancelled) {
-        std::cout << "% Cancelled.\n";
-      } else {
-        PrintError(a.status());
-      }
-      return !a.status().IsConnectionLost();
+  if (!a.ok()) {
+    if (a.status().code() == Status::Code::kCancelled && cancelled) {
+      std::cout << "% Cancelled.\n";
+    } else {
+      std::cout << std::flush;
+      PrintQueryError(conn, a.status(), goal);
     }
-    if (a->kind == AsyncAnswer::Kind::kFalse || a->kind == AsyncAnswer::Kind::kDone) {
-      std::cout << "false.\n\n";
-      if (a->kind == AsyncAnswer::Kind::kFalse) (void)conn.AsyncResult(5.0);  // its no_more_results
-      return true;
-    }
-    std::string text = scenekb::client::FormatSolution(a->solutions.at(0));
-    // Look one answer ahead so a last answer ends with `.` like the toplevel.
-    auto ahead = conn.AsyncResult(0.05);
-    if (ahead.ok() && ahead->kind == AsyncAnswer::Kind::kDone) {
-      std::cout << text << ".\n\n";
-      return true;
-    }
-    if (!ahead.ok() && ahead.status().code() != Status::Code::kResultNotAvailable) {
-      std::cout << text << "\n";
-      a = std::move(ahead);
-      continue;
-    }
-    std::cout << text << " " << std::flush;
-    char action = in.ReadAction();
-    if (action == ';' || action == ' ' || action == 'n' || action == 'r' || action == '\t') {
-      std::cout << ";\n";
-      if (ahead.ok()) {
-        a = std::move(ahead);
-      } else {
-        a = NextAnswer(conn, &cancelled);
-      }
-      continue;
-    }
-    std::cout << ".\n\n";
-    Status d = conn.CancelAndDrain();
-    if (!d.ok()) {
-      PrintError(d);
-      return !d.IsConnectionLost();
-    }
+    return !a.status().IsConnectionLost();
+  }
+  if (a->kind != AsyncAnswer::Kind::kSolutions || a->solutions.empty()) {
+    std::cout << "false.\n\n";  // cannot happen: the wrapper always succeeds
     return true;
   }
+  const Bindings& reply = a->solutions.at(0);
+  const Value* out = reply.Find("SCENEKB_O");
+  const Value* msg = reply.Find("SCENEKB_M");
+  const Value* list = reply.Find("SCENEKB_L");
+  std::vector<std::string> pieces = OutputPieces(out != nullptr ? out->text() : "");
+  if (msg != nullptr && msg->text() != "_") {
+    std::string all;
+    for (const auto& p : pieces) all += p;
+    std::cout << all << std::flush;
+    PrintMessageLines(msg->text());
+    return true;
+  }
+  if (list == nullptr || !list->is_list()) {
+    PrintError(Status::ProtocolError("answer without the solution list"));
+    return true;
+  }
+  const std::vector<Value>& solutions = list->args();
+  for (size_t i = 0; i < solutions.size(); ++i) {
+    std::cout << pieces.at(i);
+    Bindings b;
+    const Value& values = solutions[i];
+    for (size_t k = 0; k < names.size() && k < values.arity(); ++k) {
+      if (names[k][0] != '_') b.Set(names[k], values.arg(k));  // swipl hides _X too
+    }
+    std::cout << scenekb::client::FormatSolution(b);
+    // The last answer ends with `.` unless the goal printed more while
+    // looking for another (then it is shown on `;`, with `false.`).
+    const bool last = i + 1 == solutions.size() && pieces.back().empty();
+    if (last) {
+      std::cout << ".\n\n";
+      return true;
+    }
+    if (!in.tty()) {  // piped: every answer, as `scenekb query` prints them
+      std::cout << " ;\n";
+      continue;
+    }
+    std::cout << " " << std::flush;
+    for (;;) {
+      char action = in.ReadAction();
+      if (action == ';' || action == ' ' || action == 'n' || action == 'r' || action == '\t') {
+        std::cout << ";\n";
+        break;
+      }
+      if (action == '\n' || action == '\r' || action == 'c' || action == 'a' || action == '.') {
+        std::cout << ".\n\n";
+        return true;
+      }
+      if (action == 'h' || action == '?') {
+        std::cout << "\n" << kActionHelp << "Action? " << std::flush;
+        continue;
+      }
+      std::cout << "Unknown action: " << action << " (h for help)\nAction? " << std::flush;
+    }
+  }
+  std::cout << pieces.back() << "false.\n\n";
+  return true;
 }
 
 int RunConsole(const CommonOptions& common) {
@@ -493,6 +685,10 @@ int main(int argc, char** argv) {
   CLI::App app{"scenekb: query the live scene knowledge base of scenekbd (MQI 1.0)"};
   app.require_subcommand(1);
   app.fallthrough();
+  app.option_defaults()->always_capture_default();
+  app.footer(
+      "Exit codes: 0 solutions (or a clean end), 1 the goal failed (watch: --count not reached "
+      "in --timeout), 2 usage or error.");
   CommonOptions common;
   AddCommonOptions(app, common);
 
@@ -500,7 +696,14 @@ int main(int argc, char** argv) {
   CLI::App* query =
       app.add_subcommand("query", "run a goal, print all solutions like the SWI toplevel");
   query->add_option("goal", q.goal, "Prolog goal, e.g. 'on(X, Y)'")->required();
-  query->add_flag("--json", q.json, "print the solutions as JSON");
+  query->add_flag("--json", q.json,
+                  "print {\"result\": \"true\"|\"false\", \"solutions\": [{VAR: VALUE}]} "
+                  "with values in MQI's JSON: atoms and strings as JSON strings, compounds as "
+                  "{\"functor\": F, \"args\": [...]}, lists as arrays; an unbound variable is a "
+                  "string starting with _ or a capital (\"_\" alone when it occurs once, \"A\", "
+                  "\"B\", ... when shared), exactly as MQI clients such as swiplserver get it; "
+                  "errors as {\"result\": \"error\", \"error\": {\"code\", \"message\", "
+                  "\"term\", \"text\"}}");
   query->add_option("--timeout", q.timeout_s,
                     "server-side time limit in seconds (0: server default, <0: none)");
 
@@ -508,9 +711,15 @@ int main(int argc, char** argv) {
   CLI::App* watch = app.add_subcommand("watch", "print + / - lines as the goal's solutions change");
   watch->add_option("goal", w.goal, "Prolog goal, e.g. 'on(X, Y)'")->required();
   watch->add_option("--timeout", w.timeout_s,
-                    "time limit of one wait in seconds (0: server default)");
-  watch->add_option("--count", w.count, "exit after this many + / - lines");
-  watch->add_flag("--no-initial", w.no_initial, "do not print the current solutions first");
+                    "end the watch after this many seconds (0: never); with --count, exit 1 "
+                    "when fewer changes came");
+  watch->add_option("--count", w.count,
+                    "exit after this many = / + / - lines (0: never; 1: until the goal holds)");
+  watch->add_flag("--no-initial", w.no_initial,
+                  "do not print the current solutions (the `=` lines) first");
+  watch->footer(
+      "Prints `= on(a,b)  % step 7, stamp 3.5` for each solution when it starts, then "
+      "`+ ...` / `- ...` lines with the step and stamp of the change.");
 
   CLI::App* console =
       app.add_subcommand("console", "interactive Prolog console against the live KB");
@@ -521,7 +730,21 @@ int main(int argc, char** argv) {
   exp->add_option("--aleph", x.aleph_dir, "directory for scene.b, scene.f, scene.n (Aleph)");
   exp->add_option("--popper", x.popper_dir, "directory for bk.pl, exs.pl, bias.pl (Popper)");
 
-  CLI11_PARSE(app, argc, argv);
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    // A mistyped command: CLI11 would only say that one is required.
+    if (dynamic_cast<const CLI::RequiredError*>(&e) != nullptr && app.get_subcommands().empty()) {
+      for (const std::string& arg : app.remaining()) {
+        if (!arg.empty() && arg[0] != '-') {
+          std::cerr << "scenekb: unknown command '" << arg
+                    << "' (commands: query, watch, console, export; --help for more)\n";
+          return kExitError;
+        }
+      }
+    }
+    return app.exit(e) == 0 ? kExitSolutions : kExitError;  // CLI11's 105-109 are usage errors
+  }
   ::signal(SIGPIPE, SIG_IGN);
   if (*query) return RunQuery(common, q);
   if (*watch) return RunWatch(common, w);

@@ -1,6 +1,8 @@
 // Toplevel-style answer formatting.
 #include "scenekb/client/toplevel.h"
 
+#include <algorithm>
+#include <cctype>
 #include <map>
 
 namespace scenekb::client {
@@ -80,36 +82,72 @@ std::string AnswersToJson(const std::vector<Bindings>& solutions) {
   return out;
 }
 
-size_t FullStopPosition(std::string_view text) {
+namespace {
+
+enum class Token { kFullStopCandidate, kVariable, kOther };
+
+// Scans Prolog text the way the reader splits it into tokens, as far as the
+// console needs: comments and layout are skipped, quoted items (with
+// escapes and doubled quotes), 0'c codes and numbers are one token each,
+// words are variables when they start with a capital or `_`. Calls
+// `on(kind, begin, end)` per token. False when a quote or block comment is
+// left open (the text needs more lines).
+template <typename F>
+bool ScanTokens(std::string_view text, F&& on) {
   auto is_symbol = [](char c) {
     return std::string_view("#$&*+-./:<=>?@^~\\").find(c) != std::string_view::npos;
   };
   auto is_space = [](char c) { return c == ' ' || c == '\t' || c == '\n' || c == '\r'; };
-  size_t ended = std::string_view::npos;  // position of the last token if a full stop
+  auto is_alnum = [](char c) {
+    return std::isalnum(static_cast<unsigned char>(c)) != 0 || c == '_' ||
+           static_cast<unsigned char>(c) >= 0x80;
+  };
   size_t i = 0;
   while (i < text.size()) {
-    char c = text[i];
+    const char c = text[i];
     if (is_space(c)) {
       ++i;
       continue;
     }
-    // Comments do not change whether the text ended with a full stop.
     if (c == '%') {
       while (i < text.size() && text[i] != '\n') ++i;
       continue;
     }
     if (c == '/' && i + 1 < text.size() && text[i + 1] == '*') {
       size_t end = text.find("*/", i + 2);
-      if (end == std::string_view::npos) return std::string_view::npos;  // open comment
+      if (end == std::string_view::npos) return false;  // open comment
       i = end + 2;
       continue;
     }
-    ended = std::string_view::npos;
-    if (c == '0' && i + 1 < text.size() && text[i + 1] == '\'') {
-      // 0'c character code: skip the quote and the (possibly escaped) char.
-      i += 2;
-      if (i < text.size() && text[i] == '\\') ++i;
-      if (i < text.size()) ++i;
+    const size_t begin = i;
+    if (std::isdigit(static_cast<unsigned char>(c)) != 0) {
+      if (c == '0' && i + 1 < text.size() && text[i + 1] == '\'') {
+        // 0'c character code: skip the quote and the (possibly escaped) char.
+        i += 2;
+        if (i < text.size() && text[i] == '\\') ++i;
+        if (i < text.size()) ++i;
+      } else {
+        // Digits, radix/hex letters, `_` digit groups, a fraction and an
+        // exponent: 1.5e10 is one token, `1.` followed by layout is not.
+        while (i < text.size() && is_alnum(text[i])) ++i;
+        if (i + 1 < text.size() && text[i] == '.' &&
+            std::isdigit(static_cast<unsigned char>(text[i + 1])) != 0) {
+          ++i;
+          while (i < text.size() && is_alnum(text[i])) ++i;
+          if (i + 1 < text.size() && (text[i] == '+' || text[i] == '-') &&
+              (text[i - 1] == 'e' || text[i - 1] == 'E')) {
+            ++i;
+            while (i < text.size() && is_alnum(text[i])) ++i;
+          }
+        }
+      }
+      on(Token::kOther, begin, i);
+      continue;
+    }
+    if (is_alnum(c)) {
+      while (i < text.size() && is_alnum(text[i])) ++i;
+      const bool var = c == '_' || (c >= 'A' && c <= 'Z');
+      on(var ? Token::kVariable : Token::kOther, begin, i);
       continue;
     }
     if (c == '\'' || c == '"' || c == '`') {
@@ -130,23 +168,47 @@ size_t FullStopPosition(std::string_view text) {
         }
         ++j;
       }
-      if (!closed) return std::string_view::npos;  // open quote
+      if (!closed) return false;  // open quote
       i = j + 1;
+      on(Token::kOther, begin, i);
       continue;
     }
     if (is_symbol(c)) {
       size_t j = i;
       while (j < text.size() && is_symbol(text[j])) ++j;
       // A lone `.` followed by layout or the end is the full stop.
-      if (j == i + 1 && c == '.' && (j == text.size() || is_space(text[j]) || text[j] == '%')) {
-        ended = i;
-      }
+      const bool stop =
+          j == i + 1 && c == '.' && (j == text.size() || is_space(text[j]) || text[j] == '%');
       i = j;
+      on(stop ? Token::kFullStopCandidate : Token::kOther, begin, i);
       continue;
     }
     ++i;
+    on(Token::kOther, begin, i);
   }
-  return ended;
+  return true;
+}
+
+}  // namespace
+
+size_t FullStopPosition(std::string_view text) {
+  size_t ended = std::string_view::npos;  // position of the last token if a full stop
+  const bool complete = ScanTokens(text, [&](Token kind, size_t begin, size_t) {
+    ended = kind == Token::kFullStopCandidate ? begin : std::string_view::npos;
+  });
+  return complete ? ended : std::string_view::npos;
+}
+
+std::vector<std::string> GoalVariableNames(std::string_view text) {
+  std::vector<std::string> names;
+  ScanTokens(text, [&](Token kind, size_t begin, size_t end) {
+    if (kind != Token::kVariable) return;
+    std::string name(text.substr(begin, end - begin));
+    if (name != "_" && std::find(names.begin(), names.end(), name) == names.end()) {
+      names.push_back(std::move(name));
+    }
+  });
+  return names;
 }
 
 bool EndsWithFullStop(std::string_view text) {

@@ -120,6 +120,7 @@ scenekb::client::Result<Check> CheckAction(Connection& conn, const Value& action
 
 int main(int argc, char** argv) {
   CLI::App app{"Check the STRIPS preconditions of a blocks-world plan against the live scene KB"};
+  app.option_defaults()->always_capture_default();
   ConnectOptions options;
   std::string host, password, password_file, unix_socket;
   int port = 0;
@@ -127,14 +128,18 @@ int main(int argc, char** argv) {
   double wait_s = 0;
   bool record = false;
   app.add_option("--host", host, "server host (default 127.0.0.1, env SCENEKB_HOST)");
-  app.add_option("--port", port, "server TCP port (default 7474, env SCENEKB_PORT)");
+  app.add_option("--port", port, "server TCP port (default 7474, env SCENEKB_PORT)")->default_str("");
   app.add_option("--unix", unix_socket, "Unix domain socket instead of TCP");
   app.add_option("--password", password, "password (or env SCENEKB_PASSWORD)");
   app.add_option("--password-file", password_file, "file whose first line is the password");
   app.add_option("--plan", plan, "the plan: actions separated by commas");
-  app.add_option("--wait", wait_s, "seconds to wait for the KB to satisfy a failing action");
+  app.add_option("--wait", wait_s, "seconds to wait for the KB to satisfy a failing action (0: no wait)");
   app.add_flag("--record", record, "record executed(Action, T, Outcome) (write role)");
-  CLI11_PARSE(app, argc, argv);
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e) == 0 ? 0 : 2;  // usage errors exit 2, as for every scenekb tool
+  }
 
   auto env = scenekb::client::OptionsFromEnvironment();
   if (!env.ok()) {

@@ -190,6 +190,16 @@ TEST(ToplevelTest, FormatsLikeSwiToplevel) {
   EXPECT_EQ(AnswersToJson({}), R"({"result":"false","solutions":[]})");
 }
 
+TEST(ToplevelTest, GoalVariableNames) {
+  using V = std::vector<std::string>;
+  EXPECT_EQ(GoalVariableNames("on(X, Y), color(X, _C), _"), (V{"X", "Y", "_C"}));
+  EXPECT_EQ(GoalVariableNames("X = 'Y', Z = \"W\", Q = 0'A, R = `S`"), (V{"X", "Z", "Q", "R"}));
+  EXPECT_EQ(GoalVariableNames("X = 1.5e10 % Comment Var\n, Y /* Z */ = f(Ab_1)"),
+            (V{"X", "Y", "Ab_1"}));
+  EXPECT_EQ(GoalVariableNames("atom_length(abc, N), N > 0x1F"), (V{"N"}));
+  EXPECT_EQ(GoalVariableNames("true"), V{});
+}
+
 TEST(ToplevelTest, EndsWithFullStop) {
   EXPECT_TRUE(EndsWithFullStop("on(X, Y)."));
   EXPECT_TRUE(EndsWithFullStop("member(X,\n [a,b]).  \n"));

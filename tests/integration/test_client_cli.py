@@ -1,6 +1,7 @@
 """The scenekb CLI (query, --json, exit codes, console via stdin and a pty,
 watch) against a stock library(mqi) server loaded with a fake scene."""
 import json
+import re
 import os
 import pty
 import select
@@ -31,13 +32,17 @@ def test_query(c, srv):
          "X = Y,\nZ = f(X, _),\nW = (a:-b),\nU = ü,\nQ = 'hello world'.\n")
     r = cs.run_cli(["query", "atom_length(a, b)"], srv.port, srv.password)
     c.eq("exception exit 2", r.returncode, 2)
-    c.true("exception on stderr", "type_error(integer,b)" in r.stderr, r.stderr)
+    # As swipl prints it (print_message/2 text, rendered by the server).
+    c.eq("exception on stderr", r.stderr,
+         "ERROR: Type error: `integer' expected, found `b' (an atom)\n")
     r = cs.run_cli(["query", "foo("], srv.port, srv.password)
     c.eq("syntax error exit 2", r.returncode, 2)
-    c.true("syntax error named", "syntax_error" in r.stderr, r.stderr)
+    c.eq("syntax error with swipl's ** here ** marker", r.stderr,
+         "ERROR: Syntax error: Unexpected end of clause\nERROR: foo(\nERROR: ** here **\n"
+         "ERROR:  . \n")
     r = cs.run_cli(["query", "sleep(5)", "--timeout", "0.2"], srv.port, srv.password)
     c.eq("time limit exit 2", r.returncode, 2)
-    c.true("time limit named", "time limit" in r.stderr, r.stderr)
+    c.eq("time limit named", r.stderr, "ERROR: Time limit exceeded\n")
     r = cs.run_cli(["query", "true"], srv.port, "wrong")
     c.eq("wrong password exit 2", r.returncode, 2)
     c.true("wrong password named", "authentication failed" in r.stderr, r.stderr)
@@ -70,23 +75,36 @@ def test_json(c, srv):
     doc = json.loads(r.stdout)
     c.eq("json error", (doc["result"], doc["error"]["term"]["functor"], r.returncode),
          ("error", "evaluation_error", 2))
+    c.true("json error text", "evaluation error" in doc["error"].get("text", ""), doc)
+    c.eq("json error only on stdout", r.stderr, "")
+    # Unbound variables as MQI sends them: "_" once, "A", "B" when shared.
+    r = cs.run_cli(["query", "--json", "X = f(Y, Z, Z, _)"], srv.port, srv.password)
+    c.eq("json variables (MQI convention)", json.loads(r.stdout)["solutions"],
+         [{"X": {"functor": "f", "args": ["A", "B", "B", "_"]}, "Y": "A", "Z": "B"}])
 
 
 def test_console_stdin(c, srv):
-    script = ("member(X,\n  [a,b,c]).\n;\n\n"       # multi-line goal, ; then stop
+    # Piped input: every answer is printed (no line is eaten as the answer
+    # to "more?"), as `scenekb query` does.
+    script = ("member(X,\n  [a,b,c]).\n"          # multi-line goal
               "help.\n"
               "fail.\n"
-              "member(X, [p, q]).\n;\n"            # runs to the last answer
+              "member(X, [p, q]).\n"
               "X is 1/0.\n"
+              "format(\"hi ~w~n\", [there]), _Hidden = 1, Y = 2.\n"
+              "member(X, [1, 2]), format(\"x~w~n\", [X]).\n"
               "halt.\nX = never_run.\n")
     r = cs.run_cli(["console"], srv.port, srv.password, stdin_text=script)
     out = r.stdout
     c.eq("console exit 0", r.returncode, 0)
-    c.true("console multi-line + ;", "X = a ;\nX = b .\n" in out, out)
+    c.true("console multi-line, all answers", "X = a ;\nX = b ;\nX = c.\n" in out, out)
     c.true("console help", "next solution" in out, out)
     c.true("console false", "false.\n" in out, out)
     c.true("console last answer ends with .", "X = p ;\nX = q.\n" in out, out)
-    c.true("console error", "evaluation_error(zero_divisor)" in r.stderr, r.stderr)
+    c.true("console error as swipl prints it",
+           "ERROR: " in r.stderr and "Arithmetic: evaluation error" in r.stderr, r.stderr)
+    c.true("console shows the goal's output, hides _X", "hi there\nY = 2.\n" in out, out)
+    c.true("console output before each answer", "x1\nX = 1 ;\nx2\nX = 2.\n" in out, out)
     c.true("console halt stops", "never_run" not in out, out)
 
 
@@ -119,6 +137,9 @@ def test_console_pty(c, srv):
         os.write(fd, b"X).\r")
         out = read_until(fd, "X = 1 ")
         c.true("pty first answer", "X = 1 " in out, out)
+        os.write(fd, b"x")
+        out = read_until(fd, "Action? ")
+        c.true("pty unknown key says so", "Unknown action: x (h for help)" in out, out)
         os.write(fd, b";")
         out = read_until(fd, "X = 2 ")
         c.true("pty ; gives next", "X = 2 " in out, out)
@@ -156,14 +177,16 @@ def test_watch(c, srv):
     # Each commit waits for the line it must produce, so a loaded machine
     # cannot merge two steps into one change.
     try:
-        c.eq("watch initial", out.expect("+ on(a,b)"), "+ on(a,b)")
+        line = out.expect("= on(a,b)")
+        c.true("watch initial (marked =, with step)",
+               line is not None and re.fullmatch(r"= on\(a,b\)  % step \d+(, stamp [\d.]+)?", line), line)
         commit("[on(a, b), on(c, a)]")
-        c.eq("watch addition", out.expect("+ on(c,a)"), "+ on(c,a)")
+        c.eq("watch addition", (out.expect("+ on(c,a)") or "").split("  %")[0], "+ on(c,a)")
         commit("[on(c, a), clear(b)]")           # unrelated change to clear/1 too
-        c.eq("watch removal", out.expect("- on(a,b)"), "- on(a,b)")
+        c.eq("watch removal", (out.expect("- on(a,b)") or "").split("  %")[0], "- on(a,b)")
         commit("[on(c, a), clear(b), clear(d)]")  # no on/2 change: no output
         commit("[]")
-        c.eq("watch last removal", out.expect("- on(c,a)"), "- on(c,a)")
+        c.eq("watch last removal", (out.expect("- on(c,a)") or "").split("  %")[0], "- on(c,a)")
         c.eq("watch exit after --count", w.wait(timeout=15), 0)
     finally:
         w.kill()

@@ -2,6 +2,7 @@
 library(mqi) server running the real KB schema (prolog/scene.pl: now/1,
 can/1, wait_change/4,5), with commits made through tests/client/scene_fixture.pl."""
 import os
+import re
 import subprocess
 import sys
 import time
@@ -29,12 +30,14 @@ def test_watch(c, srv):
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
     out = cs.LineReader(w)
     try:
-        c.eq("watch initial (real scene.pl)", out.expect("+ on(c,a)"), "+ on(c,a)")
+        line = out.expect("= on(c,a)") or ""
+        c.true("watch initial (real scene.pl): = line with step and stamp",
+               re.fullmatch(r"= on\(c,a\)  % step \d+, stamp [\d.]+", line), line)
         commit(srv, 2, UNSTACKED)
-        c.eq("watch removal", out.expect("- on(c,a)"), "- on(c,a)")
+        c.eq("watch removal", (out.expect("- on(c,a)") or "").split("  %")[0], "- on(c,a)")
         commit(srv, 3, UNSTACKED.replace("clear(a), ", ""))  # no on/2 change: nothing printed
         commit(srv, 4, ON_B)
-        c.eq("watch addition", out.expect("+ on(a,b)"), "+ on(a,b)")
+        c.eq("watch addition", (out.expect("+ on(a,b)") or "").split("  %")[0], "+ on(a,b)")
         c.eq("watch exit", w.wait(timeout=15), 0)
         c.eq("watch stderr", w.stderr.read().decode(), "")
     finally:

@@ -3,6 +3,7 @@ scenekbd replaying examples/facts/blocks.facts (final step: b on c, a and c
 on the table)."""
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -40,14 +41,16 @@ def test_cli(c, d):
     c.eq("wrong password exit 2", r.returncode, 2)
     c.true("wrong password named", "authentication failed" in r.stderr, r.stderr)
     r = cs.run_cli(["query", "atom_length(a, b)"], d.port, d.password)
-    c.true("exception term", r.returncode == 2 and "type_error(integer,b)" in r.stderr, r.stderr)
+    c.true("exception as swipl prints it",
+           r.returncode == 2 and "Type error: `integer' expected, found `b'" in r.stderr, r.stderr)
 
 
 def test_console(c, d):
     r = cs.run_cli(["console"], d.port, d.password,
-                   stdin_text="color(O,\n  C).\n;\n\nstack_of(b, S).\nhalt.\n")
+                   stdin_text="color(O,\n  C).\nstack_of(b, S).\nhalt.\n")
     c.eq("console exit", r.returncode, 0)
-    c.true("console multi-line and ;", "O = a,\nC = red ;\nO = b,\nC = green ." in r.stdout, r.stdout)
+    c.true("console multi-line, all answers when piped",
+           "O = a,\nC = red ;\nO = b,\nC = green ;\nO = c,\nC = yellow.\n" in r.stdout, r.stdout)
 
 
 def test_prolog_client(c, d):
@@ -82,7 +85,14 @@ def test_watch_replay(c):
         try:
             r = subprocess.run([cs.scenekb_cli(), "--port", str(d.port), "watch", "on(X, Y)", "--count", "1"],
                                capture_output=True, text=True, timeout=30, env=env)
-            c.eq("watch sees on(b,c) during the replay", (r.stdout, r.returncode), ("+ on(b,c)\n", 0))
+            c.true("watch sees on(b,c) during the replay, with step and stamp",
+                   r.returncode == 0 and
+                   re.fullmatch(r"[+=] on\(b,c\)  % step \d+, stamp 1\.0\n", r.stdout), r.stdout)
+            r = subprocess.run([cs.scenekb_cli(), "--port", str(d.port), "watch", "on(a, c)",
+                                "--count", "1", "--timeout", "1"],
+                               capture_output=True, text=True, timeout=30, env=env)
+            c.eq("watch --timeout ends it; --count not reached exits 1", (r.stdout, r.returncode),
+                 ("", 1))
         except subprocess.TimeoutExpired:
             c.true("watch sees on(b,c) during the replay", False, "timed out")
 

@@ -30,4 +30,9 @@ bool EndsWithFullStop(std::string_view text);
 // The offset of that terminating `.`, or std::string_view::npos.
 size_t FullStopPosition(std::string_view text);
 
+// The named variables of a goal text in order of first occurrence (the
+// anonymous `_` left out), by Prolog's token rules: not inside quotes,
+// 0'c codes or comments. The console builds its answer template from them.
+std::vector<std::string> GoalVariableNames(std::string_view text);
+
 }  // namespace scenekb::client
