@@ -243,6 +243,11 @@ bind_one(Answer, Name = Var) :-
     (   memberchk(Name = Value, Answer) -> Var = Value ; true ).
 
 throw_remote(time_limit_exceeded) :- !, throw(time_limit_exceeded).
+throw_remote(existence_error(procedure, M:G)) :-
+    % library(sandbox) names the goal; print_message/2 wants Name/Arity.
+    callable(G), \+ G = _/_, !,
+    functor(G, Name, Arity),
+    throw(error(existence_error(procedure, M:Name/Arity), context(remote/2, _))).
 throw_remote(E) :-
     iso_error(E), !,
     throw(error(E, context(remote/2, _))).

@@ -8,6 +8,8 @@
 #
 #   bash examples/demo/run.sh [--exit] [--scene FILE.json] [--port P] [--with-models]
 #
+# Exit codes: 0 ok, 1 scenekbd did not start or stopped on an error, 2 usage.
+#
 # By default the model library starts empty, so every object is an unknown
 # found by segmentation and a model is learned for it (paper §3.2); with
 # --with-models the scene's objects are first trained as known models (the
@@ -33,8 +35,13 @@ while [ $# -gt 0 ]; do
 done
 
 build=${SCENEKB_BUILD_DIR:-build}
-if [ ! -x "$build/server/scenekbd" ] || [ ! -x "$build/client/scenekb" ] || [ "${SCENEKB_REBUILD:-1}" = 1 ]; then
+# A configured tree is only brought up to date (ninja, a no-op when nothing
+# changed: no CMake configure, no package check); the first run, or
+# SCENEKB_REBUILD=1, goes through .ci/setup (packages, configure, build).
+if [ "${SCENEKB_REBUILD:-0}" = 1 ] || [ ! -f "$build/build.ninja" ]; then
   bash .ci/setup
+else
+  cmake --build "$build" --target scenekbd scenekb scenekb-train >/dev/null
 fi
 
 work=$build/demo
