@@ -15,7 +15,8 @@ import blocks_world  # noqa: E402
 def main():
     with ScenekbDaemon(facts="examples/facts/blocks.facts", write=True) as d:
         out = io.StringIO()
-        context = blocks_world.run(d.port, d.password, d.write_password, out=out)
+        action, _, context = blocks_world.run(d.port, d.password, d.write_password, out=out)
+        assert action == "stack(a, b)", action  # read from the KB: b on c, a free
         text = out.getvalue()
         print(text)
         assert "can(stack(a, b)) -> yes" in text, text
