@@ -623,9 +623,10 @@ void Worker::RunJob(const std::shared_ptr<Job>& job) {
     }
     if (job->timed_out.load()) escaped = "time_limit_exceeded";
     if (job->over_memory.load()) escaped = "$atom_space";
-    // A signal sent just before running_job_ was cleared is still pending:
-    // run it now so it cannot hit the next job.
-    if (PL_handle_signals() < 0) PL_clear_exception();
+    // Signals sent before running_job_ was cleared are still pending
+    // (several, if the goal sat in one long C call while the supervisor
+    // re-raised its time limit): run them all now so none hits the next job.
+    for (int i = 0; i < 1000 && PL_handle_signals() < 0; ++i) PL_clear_exception();
     PL_discard_foreign_frame(fid);
     if (!job->final_sent) {
       job->final_sent = true;
