@@ -65,17 +65,16 @@ Status EnsureReader() {
   return loaded;
 }
 
-// Term text for error messages: bounded in depth and length (a fact
-// nested 100,000 deep must not be written out whole).
-std::string TermText(term_t t) {
-  static predicate_t text = PL_predicate("$facts_text", 2, "scenekbd_facts");
+// Calls scenekbd_facts:Name(In, -Text) and returns Text, or `fallback`.
+std::string CallForText(const char* name, term_t in, const char* fallback) {
+  predicate_t pred = PL_predicate(name, 2, "scenekbd_facts");
   fid_t fid = PL_open_foreign_frame();
   term_t av = PL_new_term_refs(2);
-  std::string out = "?";
+  std::string out = fallback;
   char* s = nullptr;
   size_t len = 0;
-  if (PL_put_term(av, t) &&
-      PL_call_predicate(nullptr, PL_Q_CATCH_EXCEPTION | PL_Q_NODEBUG, text, av) &&
+  if (PL_put_term(av, in) &&
+      PL_call_predicate(nullptr, PL_Q_CATCH_EXCEPTION | PL_Q_NODEBUG, pred, av) &&
       PL_get_nchars(av + 1, &len, &s, CVT_STRING | BUF_DISCARDABLE | REP_UTF8)) {
     out.assign(s, len);
   }
@@ -83,21 +82,11 @@ std::string TermText(term_t t) {
   return out;
 }
 
-std::string MessageText(term_t ex) {
-  static predicate_t message = PL_predicate("$facts_message", 2, "scenekbd_facts");
-  fid_t fid = PL_open_foreign_frame();
-  term_t av = PL_new_term_refs(2);
-  std::string out = "failed";
-  char* s = nullptr;
-  size_t len = 0;
-  if (PL_put_term(av, ex) &&
-      PL_call_predicate(nullptr, PL_Q_CATCH_EXCEPTION | PL_Q_NODEBUG, message, av) &&
-      PL_get_nchars(av + 1, &len, &s, CVT_STRING | BUF_DISCARDABLE | REP_UTF8)) {
-    out.assign(s, len);
-  }
-  PL_discard_foreign_frame(fid);
-  return out;
-}
+// Term text for error messages: bounded in depth and length (a fact
+// nested 100,000 deep must not be written out whole).
+std::string TermText(term_t t) { return CallForText("$facts_text", t, "?"); }
+
+std::string MessageText(term_t ex) { return CallForText("$facts_message", ex, "failed"); }
 
 Status ToFact(term_t t, perception::Fact* fact) {
   atom_t name;

@@ -124,6 +124,23 @@ class ScenekbDaemon:
             self.tmpdir = None
         return rc
 
+    def wait_for_step(self, step, timeout=10.0):
+        """Waits until now/1 (read role) is at least `step` (e.g. the last
+        step of a --facts replay); returns now/1."""
+        import re
+        from raw_mqi import RawMqi
+        c = RawMqi(self.port, self.password, timeout=timeout)
+        deadline = time.time() + timeout
+        try:
+            while True:
+                m = re.search(rb'"N",(-?\d+)', c.call("run(now(N), -1).\n"))
+                now = int(m.group(1)) if m else -2
+                if now >= step or time.time() > deadline:
+                    return now
+                time.sleep(0.05)
+        finally:
+            c.s.close()
+
     def alive(self):
         return self.process is not None and self.process.poll() is None
 
