@@ -67,3 +67,7 @@ endforeach()
 # each test (its tearDown fails when the count changed): no other test, some
 # of which start swipl, may run beside it.
 set_tests_properties(integration_py_test_conformance_mqi PROPERTIES RUN_SERIAL TRUE)
+# The hostile-client suite (issue 21) is the slow part of the hardening
+# tests: label `hostile` (ctest -L hostile to run it alone, -LE hostile to
+# skip it; CI runs every label).
+set_tests_properties(integration_py_test_hostile_clients PROPERTIES LABELS "integration;hostile")
