@@ -175,7 +175,7 @@ class Starvation(DaemonCase):
             t.start()
         for t in threads:
             t.join(60)
-        return out
+        return [r or (b"no reply within 60 s", 60.0) for r in out]
 
     def test_time_limit_cannot_be_escaped(self):
         # Four at a time: as many as there are engines.
