@@ -132,8 +132,10 @@ std::optional<Result<cv::Mat>> DecodePng(const uint8_t* data, size_t size) {
     const uint8_t* body = data + pos + 8;
     const uint32_t crc = Be32(body + len);
     if (libdeflate_crc32(0, type, len + 4) != crc) {
-      return corrupt(fmt::format("CRC mismatch in chunk {:.4s} at byte {}",
-                                 reinterpret_cast<const char*>(type), pos));
+      // The type is 4 bytes, not a C string: a precision would still make fmt
+      // look for its end past them.
+      return corrupt(fmt::format("CRC mismatch in chunk {} at byte {}",
+                                 std::string_view(reinterpret_cast<const char*>(type), 4), pos));
     }
     if (!have_header) {
       if (std::memcmp(type, "IHDR", 4) != 0 || len != 13) return corrupt("IHDR is not first");
