@@ -700,7 +700,7 @@ void LiveView::Tick() {
 // changes since the last update (holds/3 of the steps in between), shared by
 // every page.
 void LiveView::StartUpdate() {
-  if (update_running_) return;
+  if (update_running_ || Clock::now() < update_retry_at_) return;
   const uint64_t seq = prolog::KbCommitSequence();
   if ((seq & 1) != 0 || seq == seen_seq_) return;  // a commit is running, or nothing new
   seen_seq_ = seq;
@@ -741,8 +741,14 @@ void LiveView::OnUpdateReply(std::string json) {
     }
   }
   if (step == -2) {
-    spdlog::warn("live view: the update goal failed: {}", json.substr(0, 300));
-    seen_seq_ = ~uint64_t{0};  // try again at the next tick
+    // Tried again a second later; logged at most once a minute.
+    auto now = Clock::now();
+    if (now - last_update_warning_ > std::chrono::minutes(1)) {
+      last_update_warning_ = now;
+      spdlog::warn("live view: the update goal failed: {}", json.substr(0, 300));
+    }
+    seen_seq_ = ~uint64_t{0};
+    update_retry_at_ = now + std::chrono::seconds(1);
     return;
   }
   next_lo_ = step + 1;
