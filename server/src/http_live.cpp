@@ -33,6 +33,7 @@ constexpr size_t kMaxRequestBytes = 16 << 10;
 constexpr size_t kMaxWsMessageBytes = 64 << 10;
 constexpr size_t kMaxPendingUpdateBytes = size_t{16} << 20;
 constexpr int kMaxGoalsInFlight = 4;
+constexpr size_t kMaxPages = 64;  // open WebSockets
 constexpr auto kHttpTimeout = std::chrono::seconds(30);
 constexpr auto kStuckWrite = std::chrono::seconds(20);
 constexpr auto kLoginLifetime = std::chrono::hours(12);
@@ -444,6 +445,10 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
       return Write(Plain(req, http::status::not_found, "no such socket\n"));
     if (!live_->LoggedIn(std::string(Sv(req[http::field::cookie])))) {
       return Write(Plain(req, http::status::unauthorized, "log in first\n"));
+    }
+    if (live_->pages() >= kMaxPages) {
+      return Write(Plain(req, http::status::service_unavailable,
+                         "too many pages open (" + std::to_string(kMaxPages) + ")\n"));
     }
     // Pages of other sites may not open it (the cookie is SameSite=Strict
     // too): the Origin's host must be this Host.

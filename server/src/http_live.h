@@ -29,7 +29,7 @@
 //   {"op":"state_at","id":N,"step":T}.
 //
 // Bounds: requests of at most 16 KB, WebSocket messages of at most 64 KB,
-// 4 goals per page in flight, a page whose pending updates pass 16 MB or
+// 64 pages open, 4 goals per page in flight, a page whose pending updates pass 16 MB or
 // whose write is stuck for 20 s is closed; Beast timeouts on every stream
 // (HTTP 30 s per request, WebSocket handshake 10 s and idle 30 s with
 // pings).
@@ -83,6 +83,7 @@ class LiveView {
   void Register(const std::shared_ptr<LiveSocket>& socket);
   void Unregister(uint64_t id);
   uint64_t NextId() { return next_id_++; }
+  size_t pages() const { return sockets_.size(); }
 
  private:
   explicit LiveView(ServerCore* core);
