@@ -107,7 +107,7 @@ class LiveView {
   int64_t next_lo_ = -1;     // first step whose changes the next update reads
   bool want_recent_ = true;  // a new page: the next update reads the recent history
   bool update_running_ = false;
-  std::chrono::steady_clock::time_point update_retry_at_{};      // after a failed update
+  std::chrono::steady_clock::time_point update_retry_at_{};  // after a failed update
   std::chrono::steady_clock::time_point last_update_warning_{};
 
   std::atomic<int> pages_{0};
