@@ -33,6 +33,7 @@ constexpr size_t kMaxRequestBytes = 16 << 10;
 constexpr size_t kMaxWsMessageBytes = 64 << 10;
 constexpr size_t kMaxPendingUpdateBytes = size_t{16} << 20;
 constexpr int kMaxGoalsInFlight = 4;
+constexpr size_t kMaxPages = 64;  // open WebSockets
 constexpr auto kHttpTimeout = std::chrono::seconds(30);
 constexpr auto kStuckWrite = std::chrono::seconds(20);
 constexpr auto kLoginLifetime = std::chrono::hours(12);
@@ -445,6 +446,10 @@ class HttpSession : public std::enable_shared_from_this<HttpSession> {
     if (!live_->LoggedIn(std::string(Sv(req[http::field::cookie])))) {
       return Write(Plain(req, http::status::unauthorized, "log in first\n"));
     }
+    if (live_->pages() >= kMaxPages) {
+      return Write(Plain(req, http::status::service_unavailable,
+                         "too many pages open (" + std::to_string(kMaxPages) + ")\n"));
+    }
     // Pages of other sites may not open it (the cookie is SameSite=Strict
     // too): the Origin's host must be this Host.
     std::string_view origin = Sv(req[http::field::origin]);
@@ -700,7 +705,7 @@ void LiveView::Tick() {
 // changes since the last update (holds/3 of the steps in between), shared by
 // every page.
 void LiveView::StartUpdate() {
-  if (update_running_) return;
+  if (update_running_ || Clock::now() < update_retry_at_) return;
   const uint64_t seq = prolog::KbCommitSequence();
   if ((seq & 1) != 0 || seq == seen_seq_) return;  // a commit is running, or nothing new
   seen_seq_ = seq;
@@ -741,8 +746,14 @@ void LiveView::OnUpdateReply(std::string json) {
     }
   }
   if (step == -2) {
-    spdlog::warn("live view: the update goal failed: {}", json.substr(0, 300));
-    seen_seq_ = ~uint64_t{0};  // try again at the next tick
+    // Tried again a second later; logged at most once a minute.
+    auto now = Clock::now();
+    if (now - last_update_warning_ > std::chrono::minutes(1)) {
+      last_update_warning_ = now;
+      spdlog::warn("live view: the update goal failed: {}", json.substr(0, 300));
+    }
+    seen_seq_ = ~uint64_t{0};
+    update_retry_at_ = now + std::chrono::seconds(1);
     return;
   }
   next_lo_ = step + 1;
