@@ -23,11 +23,14 @@
 #include <algorithm>
 #include <cerrno>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <limits>
 #include <memory>
+#include <sstream>
+#include <vector>
 
 #include "pcd_internal.h"
 
@@ -210,11 +213,54 @@ struct PcdHeader {
   uint32_t compressed_size = 0;
 };
 
+// PCL's readHeader allocates the declared points' bytes before anything
+// looks at the file, so a 300-byte header declaring 68M points would take
+// gigabytes. Declared bytes beyond what the file could hold, even
+// LZF-compressed (at most about 100:1), are refused first.
+Status CheckDeclaredSize(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  std::error_code ec;
+  const uint64_t file_size = fs::file_size(path, ec);
+  if (!in || ec) return Status::IoError(fmt::format("{}: cannot read", path));
+  uint64_t record = 0, points = 0, width = 0, height = 1;
+  std::vector<uint64_t> sizes, counts;
+  std::string line;
+  for (int lines = 0; lines < 64 && std::getline(in, line); ++lines) {
+    std::istringstream words(line);
+    std::string key;
+    words >> key;
+    std::vector<uint64_t> values;
+    for (std::string w; words >> w;) {
+      values.push_back(std::strtoull(w.c_str(), nullptr, 10));
+    }
+    if (key == "SIZE") sizes = values;
+    if (key == "COUNT") counts = values;
+    if (key == "WIDTH" && !values.empty()) width = values[0];
+    if (key == "HEIGHT" && !values.empty()) height = values[0];
+    if (key == "POINTS" && !values.empty()) points = values[0];
+    if (key == "DATA") break;
+  }
+  for (size_t i = 0; i < sizes.size(); ++i) {
+    record += std::min<uint64_t>(sizes[i], 8) *
+              std::min<uint64_t>(i < counts.size() ? counts[i] : 1, 1u << 20);
+  }
+  points = std::max(points, std::min<uint64_t>(width, 1ull << 32) *
+                                std::min<uint64_t>(height, 1ull << 32));
+  constexpr uint64_t kMaxRatio = 128;
+  if (record > 0 && points > (kMaxRatio * file_size + 4096) / record) {
+    return Status::Corrupt(fmt::format(
+        "{}: PCD header declares {} points of {} bytes, more than a {}-byte file holds", path,
+        points, record, file_size));
+  }
+  return Status::Ok();
+}
+
 // Reads and checks the header; Ok when the data can be read. May throw (PCL).
 Status ReadHeader(const std::string& path, PcdHeader* hd) {
   Eigen::Vector4f origin;
   Eigen::Quaternionf orientation;
   int version = 0;
+  if (Status s = CheckDeclaredSize(path); !s.ok()) return s;
   pcl::PCDReader reader;
   // Header first: PCDReader::read on a damaged header can misreport, so
   // check it separately for a clearer message.

@@ -470,5 +470,22 @@ TEST(PcdIoFast, LzfDecoderMatchesPcl) {
   EXPECT_EQ(internal::LzfDecompress(nullptr, 0, nullptr, 0), 0u);
 }
 
+// A tiny header declaring 68M points (the PCD fuzzer's find): refused before
+// PCL's readHeader allocates gigabytes for them, by both readers alike.
+TEST(PcdIoFast, HeaderDeclaringFarMorePointsThanTheFileHoldsIsCorrupt) {
+  TempDir dir;
+  const std::string path = dir.file("huge.pcd");
+  {
+    std::ofstream out(path, std::ios::binary);
+    out << "VERSION .7\nFIELDS x y z rgba\nSIZE 4 4 4 4\nTYPE F F F U\nCOUNT 1 1 1 1\n"
+           "WIDTH 8192\nHEIGHT 8192\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 67108864\nDATA binary\n";
+    out << std::string(64, '\0');
+  }
+  auto r = ReadBothWays(path, PcdReadPath::kNone);
+  ASSERT_FALSE(r.ok());
+  EXPECT_EQ(r.status().code(), Status::Code::kCorrupt) << r.status().ToString();
+  EXPECT_THAT(r.status().message(), ::testing::HasSubstr("declares 67108864 points"));
+}
+
 }  // namespace
 }  // namespace scenekb::perception
