@@ -13,17 +13,16 @@ import subprocess
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "client"))
+import client_support as cs  # noqa: E402
 import readme_recipes as rr  # noqa: E402
 
 SRC = rr.SOURCE_DIR
-failures = []
+C = cs.Checker()
 
 
 def check(cond, what, detail=""):
-    print(("ok:   " if cond else "FAIL: ") + what)
-    if not cond:
-        print("      " + str(detail).replace("\n", "\n      "))
-        failures.append(what)
+    C.true(what, cond, str(detail)[:3000])
 
 
 def show(r):
@@ -148,10 +147,7 @@ def main():
     for t in (test_main_readme, test_demo, test_blocks_world, test_ilp_export, test_planner):
         print("--", t.__name__)
         t()
-    if failures:
-        print(f"{len(failures)} failed")
-        sys.exit(1)
-    print("all passed")
+    C.finish()
 
 
 if __name__ == "__main__":

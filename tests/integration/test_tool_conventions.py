@@ -16,6 +16,8 @@ import tempfile
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "client"))
+import client_support as cs  # noqa: E402
 from scenekb_daemon import SOURCE_DIR, find_scenekbd  # noqa: E402
 
 BIN = os.environ.get("SCENEKB_BINARY_DIR", os.path.join(SOURCE_DIR, "build"))
@@ -29,14 +31,11 @@ TOOLS = {
     "example_planner_preconditions": os.path.join(BIN, "examples", "example_planner_preconditions"),
 }
 SCENE = os.path.join(SOURCE_DIR, "examples", "scenes", "blocks_stack.json")
-failures = []
+C = cs.Checker()
 
 
 def check(cond, what, detail=""):
-    print(("ok:   " if cond else "FAIL: ") + what)
-    if not cond:
-        print("      " + str(detail).replace("\n", "\n      ")[:3000])
-        failures.append(what)
+    C.true(what, cond, str(detail)[:3000])
 
 
 def run(args, timeout=60, **kw):
@@ -119,10 +118,7 @@ def main():
     for t in (test_exit_codes, test_daemon_messages):
         print("--", t.__name__)
         t()
-    if failures:
-        print(f"{len(failures)} failed")
-        sys.exit(1)
-    print("all passed")
+    C.finish()
 
 
 if __name__ == "__main__":
