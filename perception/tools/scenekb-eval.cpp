@@ -26,6 +26,7 @@
 #include <opencv2/imgproc.hpp>
 #include <random>
 
+#include "tool_cli.h"
 #include "scenekb/perception/evaluation.h"
 #include "scenekb/perception/frame_source.h"
 #include "scenekb/perception/pipeline.h"
@@ -367,18 +368,6 @@ int LabelledSequence(const std::string& source_spec, const std::string& truth_pa
   return 0;
 }
 
-
-// The tools' shared exit convention: 0 ok, 1 false or failed, 2 usage or
-// error; CLI11's own codes (105-109 for parse errors) become 2.
-int ParseCommandLine(CLI::App& app, int argc, char** argv) {
-  try {
-    app.parse(argc, argv);
-  } catch (const CLI::ParseError& e) {
-    return app.exit(e) == 0 ? 0 : 2;
-  }
-  return -1;
-}
-
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -416,7 +405,7 @@ int main(int argc, char** argv) {
   app.add_option("--repeat", repeat, "independent frames: steps per frame")
       ->check(CLI::Range(1, 100));
   app.add_flag("--independent", independent, "labelled sequence: every frame its own scene");
-  if (int rc = ParseCommandLine(app, argc, argv); rc >= 0) return rc;
+  if (int rc = scenekb::tools::ParseCommandLine(app, argc, argv); rc >= 0) return rc;
   if (source.empty() != truth.empty()) {
     std::cerr << "scenekb-eval: --source and --truth go together\n";
     return 2;

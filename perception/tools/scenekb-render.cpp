@@ -8,22 +8,9 @@
 #include <cstdio>
 #include <string>
 
+#include "tool_cli.h"
 #include "scenekb/perception/renderer.h"
 #include "scenekb/perception/scene_description.h"
-
-namespace {
-
-// The tools' shared exit convention: 0 ok, 1 false or failed, 2 usage or
-// error; CLI11's own codes (105-109 for parse errors) become 2.
-int ParseCommandLine(CLI::App& app, int argc, char** argv) {
-  try {
-    app.parse(argc, argv);
-  } catch (const CLI::ParseError& e) {
-    return app.exit(e) == 0 ? 0 : 2;
-  }
-  return -1;
-}
-}  // namespace
 
 // Exit codes: 0 written, 2 usage or error (as every scenekb tool).
 int main(int argc, char** argv) {
@@ -43,7 +30,7 @@ int main(int argc, char** argv) {
   app.add_option("--frames", max_frames, "write at most this many frames (-1: all)");
   app.add_flag("--no-noise", no_noise, "switch the sensor noise model off (exact depth)");
   app.add_option("--seed", seed, "override the noise seed (-1: the scene's)");
-  if (int rc = ParseCommandLine(app, argc, argv); rc >= 0) return rc;
+  if (int rc = scenekb::tools::ParseCommandLine(app, argc, argv); rc >= 0) return rc;
 
   auto scene = LoadScene(scene_path);
   if (!scene.ok()) {

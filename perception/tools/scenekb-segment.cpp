@@ -21,23 +21,13 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "tool_cli.h"
 #include "scenekb/perception/frame_source.h"
 #include "scenekb/perception/segmentation.h"
 
 namespace sp = scenekb::perception;
 
 namespace {
-
-// The tools' shared exit convention: 0 ok, 1 false or failed, 2 usage or
-// error; CLI11's own codes (105-109 for parse errors) become 2.
-int ParseCommandLine(CLI::App& app, int argc, char** argv) {
-  try {
-    app.parse(argc, argv);
-  } catch (const CLI::ParseError& e) {
-    return app.exit(e) == 0 ? 0 : 2;
-  }
-  return -1;
-}
 
 std::string SpecOf(const std::string& input) {
   namespace fs = std::filesystem;
@@ -82,7 +72,7 @@ int main(int argc, char** argv) {
       ->check(CLI::NonNegativeNumber);
   app.add_flag("--trace", trace, "print the splitting decisions to stderr");
   app.add_flag("--no-color", no_color, "do not use color cues for splitting");
-  if (int rc = ParseCommandLine(app, argc, argv); rc >= 0) return rc;
+  if (int rc = scenekb::tools::ParseCommandLine(app, argc, argv); rc >= 0) return rc;
 
   const std::string spec = SpecOf(input);
   auto source = sp::OpenSource(spec);

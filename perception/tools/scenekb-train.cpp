@@ -32,6 +32,7 @@
 
 #include <opencv2/core.hpp>
 
+#include "tool_cli.h"
 #include "scenekb/perception/model_library.h"
 #include "scenekb/perception/pcd_io.h"
 #include "scenekb/perception/scene_description.h"
@@ -44,17 +45,6 @@ namespace {
 int Fail(const scenekb::Status& s) {
   std::fprintf(stderr, "scenekb-train: %s\n", s.ToString().c_str());
   return 2;
-}
-
-// The tools' shared exit convention: 0 ok, 1 false or failed, 2 usage or
-// error; CLI11's own codes (105-109 for parse errors) become 2.
-int ParseCommandLine(CLI::App& app, int argc, char** argv) {
-  try {
-    app.parse(argc, argv);
-  } catch (const CLI::ParseError& e) {
-    return app.exit(e) == 0 ? 0 : 2;
-  }
-  return -1;
 }
 
 std::vector<double> ParseList(const std::string& text) {
@@ -134,7 +124,7 @@ int main(int argc, char** argv) {
   labelled_cmd->add_option("--min-points", min_points, "skip objects with fewer labelled pixels");
   add_models(labelled_cmd);
 
-  if (int rc = ParseCommandLine(app, argc, argv); rc >= 0) return rc;
+  if (int rc = scenekb::tools::ParseCommandLine(app, argc, argv); rc >= 0) return rc;
 
   sp::TrainingOptions opt;
   try {
