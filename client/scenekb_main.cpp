@@ -152,7 +152,8 @@ Value UnknownProcedureAsIndicator(const Value& t) {
   const Value& g = qualified ? p.arg(1) : p;
   if (!g.is_atom() && !(g.is_compound() && g.functor() != "/")) return t;
   Value pi = Value::Compound(
-      "/", {Value::Atom(g.text()), Value::Integer(static_cast<int64_t>(g.is_atom() ? 0 : g.arity()))});
+      "/",
+      {Value::Atom(g.text()), Value::Integer(static_cast<int64_t>(g.is_atom() ? 0 : g.arity()))});
   if (qualified) pi = Value::Compound(":", {p.arg(0), pi});
   return Value::Compound("existence_error", {t.arg(0), pi});
 }
@@ -174,8 +175,9 @@ std::optional<std::string> RenderException(Connection& conn, const Value& term,
     return "Time limit exceeded";  // library(time)'s text, loaded or not
   } else {
     query = fmt::format("message_to_string({}, SCENEKB_M)",
-                        IsErrorFormal(term) ? "error(" + UnknownProcedureAsIndicator(term).ToString() + ", _)"
-                                            : term.ToString());
+                        IsErrorFormal(term)
+                            ? "error(" + UnknownProcedureAsIndicator(term).ToString() + ", _)"
+                            : term.ToString());
   }
   auto r = conn.Query(query, 5.0);
   if (!r.ok() || r->empty()) return std::nullopt;
@@ -341,9 +343,8 @@ int RunWatch(const CommonOptions& common, const WatchOptions& w) {
       limit = left;
     }
     auto start = Clock::now();
-    auto r = conn.Query(fmt::format("wait_change(({0}), {1}, _, _), {2}", goal, since.ToString(),
-                                    state),
-                        limit);
+    auto r = conn.Query(
+        fmt::format("wait_change(({0}), {1}, _, _), {2}", goal, since.ToString(), state), limit);
     if (!r.ok()) {
       if (r.status().code() == Status::Code::kQueryTimeLimit) continue;  // nothing changed
       PrintQueryError(conn, r.status(), goal);

@@ -128,12 +128,14 @@ int main(int argc, char** argv) {
   double wait_s = 0;
   bool record = false;
   app.add_option("--host", host, "server host (default 127.0.0.1, env SCENEKB_HOST)");
-  app.add_option("--port", port, "server TCP port (default 7474, env SCENEKB_PORT)")->default_str("");
+  app.add_option("--port", port, "server TCP port (default 7474, env SCENEKB_PORT)")
+      ->default_str("");
   app.add_option("--unix", unix_socket, "Unix domain socket instead of TCP");
   app.add_option("--password", password, "password (or env SCENEKB_PASSWORD)");
   app.add_option("--password-file", password_file, "file whose first line is the password");
   app.add_option("--plan", plan, "the plan: actions separated by commas");
-  app.add_option("--wait", wait_s, "seconds to wait for the KB to satisfy a failing action (0: no wait)");
+  app.add_option("--wait", wait_s,
+                 "seconds to wait for the KB to satisfy a failing action (0: no wait)");
   app.add_flag("--record", record, "record executed(Action, T, Outcome) (write role)");
   try {
     app.parse(argc, argv);

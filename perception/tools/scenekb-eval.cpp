@@ -26,11 +26,11 @@
 #include <opencv2/imgproc.hpp>
 #include <random>
 
-#include "tool_cli.h"
 #include "scenekb/perception/evaluation.h"
 #include "scenekb/perception/frame_source.h"
 #include "scenekb/perception/pipeline.h"
 #include "scenekb/perception/renderer.h"
+#include "tool_cli.h"
 
 using namespace scenekb::perception;
 

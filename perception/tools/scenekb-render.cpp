@@ -8,9 +8,9 @@
 #include <cstdio>
 #include <string>
 
-#include "tool_cli.h"
 #include "scenekb/perception/renderer.h"
 #include "scenekb/perception/scene_description.h"
+#include "tool_cli.h"
 
 // Exit codes: 0 written, 2 usage or error (as every scenekb tool).
 int main(int argc, char** argv) {

@@ -11,19 +11,19 @@
 // segments the K-th frame of the source (0 = first); --trace prints the
 // splitting decisions (support levels, continuity walks, color bands) to
 // stderr; --no-color turns the color cues off (Config::split_color_steps).
-#include <cstdio>
-#include <filesystem>
-#include <string>
+#include <fmt/format.h>
 
 #include <CLI/CLI.hpp>
-#include <fmt/format.h>
+#include <cstdio>
+#include <filesystem>
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <string>
 
-#include "tool_cli.h"
 #include "scenekb/perception/frame_source.h"
 #include "scenekb/perception/segmentation.h"
+#include "tool_cli.h"
 
 namespace sp = scenekb::perception;
 

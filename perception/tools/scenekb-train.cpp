@@ -19,24 +19,23 @@
 // `label` field in the mOSD/OSD convention (object id = label / 10, ids >= 2;
 // 0 and 1 are background and table), named <file stem>_<id>, one real view
 // each (attributes none: nobody told us what the objects are).
+#include <fmt/format.h>
+
+#include <CLI/CLI.hpp>
 #include <algorithm>
 #include <cstdio>
 #include <filesystem>
 #include <map>
+#include <opencv2/core.hpp>
 #include <sstream>
 #include <string>
 #include <vector>
 
-#include <CLI/CLI.hpp>
-#include <fmt/format.h>
-
-#include <opencv2/core.hpp>
-
-#include "tool_cli.h"
 #include "scenekb/perception/model_library.h"
 #include "scenekb/perception/pcd_io.h"
 #include "scenekb/perception/scene_description.h"
 #include "scenekb/perception/training.h"
+#include "tool_cli.h"
 
 namespace sp = scenekb::perception;
 

@@ -18,10 +18,10 @@
 #include <string>
 #include <vector>
 
-#include "scenekb/perception/frame_allocator.h"
 #include "belief_producer.h"
 #include "facts_replay.h"
 #include "perception_producer.h"
+#include "scenekb/perception/frame_allocator.h"
 #include "scenekb/prolog/knowledge_base.h"
 #include "scenekb/prolog/runtime.h"
 #include "scenekb/server/server.h"
@@ -148,7 +148,7 @@ int main(int argc, char** argv) {
                "Run every query in Prolog (no reuse of a pure goal's reply until the next commit)");
   app.add_option("--source", po.source,
                  "Run perception on frames from tum:DIR | pcd:FILE_OR_DIR | pair:RGB,DEPTH[,XML] | "
-                 "openni2[:DEVICE] | render:SCENE.json");
+                 "tiff:DIR | openni2[:DEVICE] | render:SCENE.json");
   app.add_option("--models", po.pipeline.models_dir,
                  "Object model library directory (learned models are saved here; created when "
                  "missing unless --no-learn)");
@@ -266,9 +266,10 @@ int main(int argc, char** argv) {
     // Labelled, one per line (library(mqi)'s write_connection_values prints
     // them bare, for the client that launched it; nobody launches scenekbd so).
     if (srv->tcp_port() != 0) std::printf("port: %u\n", static_cast<unsigned>(srv->tcp_port()));
-    std::printf("password: %s   (read role; --password-file FILE keeps it in FILE, for "
-                "clients' --password-file or SCENEKB_PASSWORD_FILE)\n",
-                so.read_password.c_str());
+    std::printf(
+        "password: %s   (read role; --password-file FILE keeps it in FILE, for "
+        "clients' --password-file or SCENEKB_PASSWORD_FILE)\n",
+        so.read_password.c_str());
     std::fflush(stdout);
   }
   spdlog::info("serving MQI on {}{}{}", so.listen.empty() ? "" : "127.0.0.1:",
