@@ -11,34 +11,24 @@
 // segments the K-th frame of the source (0 = first); --trace prints the
 // splitting decisions (support levels, continuity walks, color bands) to
 // stderr; --no-color turns the color cues off (Config::split_color_steps).
-#include <cstdio>
-#include <filesystem>
-#include <string>
+#include <fmt/format.h>
 
 #include <CLI/CLI.hpp>
-#include <fmt/format.h>
+#include <cstdio>
+#include <filesystem>
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <string>
 
 #include "scenekb/perception/frames/frame_source.h"
 #include "scenekb/perception/segmentation/segmentation.h"
 #include "scenekb/perception/sources.h"
+#include "tool_cli.h"
 
 namespace sp = scenekb::perception;
 
 namespace {
-
-// The tools' shared exit convention: 0 ok, 1 false or failed, 2 usage or
-// error; CLI11's own codes (105-109 for parse errors) become 2.
-int ParseCommandLine(CLI::App& app, int argc, char** argv) {
-  try {
-    app.parse(argc, argv);
-  } catch (const CLI::ParseError& e) {
-    return app.exit(e) == 0 ? 0 : 2;
-  }
-  return -1;
-}
 
 std::string SpecOf(const std::string& input) {
   namespace fs = std::filesystem;
@@ -83,7 +73,7 @@ int main(int argc, char** argv) {
       ->check(CLI::NonNegativeNumber);
   app.add_flag("--trace", trace, "print the splitting decisions to stderr");
   app.add_flag("--no-color", no_color, "do not use color cues for splitting");
-  if (int rc = ParseCommandLine(app, argc, argv); rc >= 0) return rc;
+  if (int rc = scenekb::tools::ParseCommandLine(app, argc, argv); rc >= 0) return rc;
 
   const std::string spec = SpecOf(input);
   auto source = sp::OpenSource(spec);
