@@ -220,15 +220,17 @@ int main(int argc, char** argv) {
     } else if (!std::strcmp(argv[i], "--window") && i + 1 < argc) {
       window = std::atoll(argv[++i]);
     } else {
-      fmt::print(stderr, "usage: kb_lifelong_bench [--days 0.1,1,3] [--dir DIR] [--keep] "
-                         "[--queries N] [--window STEPS] [--fsync-every N]\n");
+      fmt::print(stderr,
+                 "usage: kb_lifelong_bench [--days 0.1,1,3] [--dir DIR] [--keep] "
+                 "[--queries N] [--window STEPS] [--fsync-every N]\n");
       return 2;
     }
   }
   fs::remove_all(dir);
-  fmt::print("kb_lifelong_bench: {} objects at {} Hz, ~{:.1f} intervals/s; store {}; window {} "
-             "steps\n",
-             kObjects, kRate, kRate * (0.5 + 8.0 / kStackEvery), dir, window);
+  fmt::print(
+      "kb_lifelong_bench: {} objects at {} Hz, ~{:.1f} intervals/s; store {}; window {} "
+      "steps\n",
+      kObjects, kRate, kRate * (0.5 + 8.0 / kStackEvery), dir, window);
   World w;
   FactSet prev;
   std::map<Fact, int64_t> open_ids;
@@ -253,9 +255,9 @@ int main(int argc, char** argv) {
           std::vector<Fact> added, removed;
           w.Step(next, &prev, &added, &removed);
           bool cp = last_cp < 0 || next - last_cp >= HistoryStore::kCheckpointEvery;
-          auto st = store.value()->AppendStep(next, next - 1, static_cast<double>(next) / kRate,
-                                              added, removed, cp ? CheckpointText(prev) : "",
-                                              &open_ids);
+          auto st =
+              store.value()->AppendStep(next, next - 1, static_cast<double>(next) / kRate, added,
+                                        removed, cp ? CheckpointText(prev) : "", &open_ids);
           if (!st.ok()) {
             fmt::print(stderr, "step {}: {}\n", next, st.ToString());
             return 1;
@@ -267,8 +269,9 @@ int main(int argc, char** argv) {
       gen_secs += std::chrono::duration<double>(Clock::now() - t0).count();
     }
     int64_t last = next - 1;
-    fmt::print("\n{} days = {} steps ({:.1f} h): generated in {:.0f} s total; store {:.2f} GB\n",
-               d, next, static_cast<double>(next) / kRate / 3600, gen_secs,
+    std::fflush(stdout);
+    fmt::print("\n{} days = {} steps ({:.1f} h): generated in {:.0f} s total; store {:.2f} GB\n", d,
+               next, static_cast<double>(next) / kRate / 3600, gen_secs,
                static_cast<double>(DirBytes(dir)) / 1e9);
     // ---- restart: open a KB on it --------------------------------------------
     scenekb::prolog::KnowledgeBase::Options o;
@@ -339,9 +342,10 @@ int main(int argc, char** argv) {
       next += n;
     }
     long rss2 = RssKb();
-    fmt::print("  RSS: {:.0f} MB at start, {:.0f} MB before Open, {:.0f} MB after Open, {:.0f} MB "
-               "after the queries and commits\n",
-               rss_start / 1024.0, rss0 / 1024.0, rss1 / 1024.0, rss2 / 1024.0);
+    fmt::print(
+        "  RSS: {:.0f} MB at start, {:.0f} MB before Open, {:.0f} MB after Open, {:.0f} MB "
+        "after the queries and commits\n",
+        rss_start / 1024.0, rss0 / 1024.0, rss1 / 1024.0, rss2 / 1024.0);
     kb = scenekb::Status::Internal("closed");
     // The generator continues from the store's own open intervals.
     std::string warning;

@@ -52,8 +52,8 @@ struct ReadConnection {
       path = g_path;
     }
     if (path.empty()) return nullptr;
-    if (sqlite3_open_v2(path.c_str(), &db, SQLITE_OPEN_READONLY | SQLITE_OPEN_NOMUTEX,
-                        nullptr) != SQLITE_OK) {
+    if (sqlite3_open_v2(path.c_str(), &db, SQLITE_OPEN_READONLY | SQLITE_OPEN_NOMUTEX, nullptr) !=
+        SQLITE_OK) {
       *error = fmt::format("{}: {}", path, db ? sqlite3_errmsg(db) : "cannot open");
       Close();
       return nullptr;
@@ -77,8 +77,7 @@ struct ReadConnection {
         {&opened, "SELECT fact, from_step, until_step FROM intervals WHERE id >= ?1 ORDER BY id"},
     };
     for (const auto& a : all) {
-      if (sqlite3_prepare_v3(db, a.sql, -1, SQLITE_PREPARE_PERSISTENT, a.s, nullptr) !=
-          SQLITE_OK) {
+      if (sqlite3_prepare_v3(db, a.sql, -1, SQLITE_PREPARE_PERSISTENT, a.s, nullptr) != SQLITE_OK) {
         *error = fmt::format("{}: {}", path, sqlite3_errmsg(db));
         Close();
         return nullptr;
@@ -125,6 +124,39 @@ struct Cursor {
   ~Cursor() { sqlite3_finalize(stmt); }
 };
 
+// The control half of a nondeterministic predicate over a Cursor: false when
+// Prolog pruned it (freed); else *c is null on the first call (the caller
+// makes one) or the cursor to resume.
+bool ResumeCursor(control_t h, std::unique_ptr<Cursor>* c) {
+  switch (PL_foreign_control(h)) {
+    case PL_REDO:
+      c->reset(static_cast<Cursor*>(PL_foreign_context_address(h)));
+      return true;
+    case PL_PRUNED:
+      delete static_cast<Cursor*>(PL_foreign_context_address(h));
+      return false;
+    default:
+      return true;
+  }
+}
+
+// Steps c's rows until `unify` succeeds for one (keeping its bindings and
+// leaving a choice point) or they run out (false).
+template <typename Unify>
+foreign_t NextRow(std::unique_ptr<Cursor> c, const Unify& unify) {
+  int rc;
+  while ((rc = sqlite3_step(c->stmt)) == SQLITE_ROW) {
+    fid_t fid = PL_open_foreign_frame();
+    if (unify(c->stmt)) {
+      PL_close_foreign_frame(fid);
+      PL_retry_address(c.release());
+    }
+    PL_discard_foreign_frame(fid);
+  }
+  if (rc != SQLITE_DONE) return RaiseSqlError(sqlite3_db_handle(c->stmt));
+  return FALSE;
+}
+
 bool BindArg(sqlite3_stmt* s, int i, term_t a) {
   char* chars;
   size_t len;
@@ -141,69 +173,51 @@ bool BindArg(sqlite3_stmt* s, int i, term_t a) {
 // '$kb_db_holds'(?Fact, -From, -To, +Boundary)
 foreign_t PlDbHolds(term_t a0, int, control_t h) {
   std::unique_ptr<Cursor> c;
-  switch (PL_foreign_control(h)) {
-    case PL_FIRST_CALL: {
-      int64_t boundary;
-      if (!PL_get_int64_ex(a0 + 3, &boundary)) return FALSE;
-      std::string error;
-      sqlite3* db = t_conn.Get(&error);
-      if (!db) return error.empty() ? FALSE : RaiseStoreError(error);
-      c = std::make_unique<Cursor>();
-      term_t fact = a0;
-      atom_t name;
-      size_t arity;
-      std::string sql = "SELECT fact, from_step, to_step FROM intervals WHERE until_step <= ?1";
-      int mode = 0;  // 0 all, 1 ground key, 2 pred, 3 pred + arg1
-      term_t arg1 = PL_new_term_ref();
-      if (PL_is_ground(fact)) {
-        mode = 1;
-        sql += " AND key = ?2";
-      } else if (PL_get_name_arity(fact, &name, &arity)) {
-        mode = 2;
-        sql += " AND pred = ?2";
-        if (arity > 0 && PL_get_arg(1, fact, arg1) && PL_is_atomic(arg1) &&
-            (PL_is_atom(arg1) || PL_is_number(arg1))) {
-          mode = 3;
-          sql += " AND arg1 = ?3";
-        }
+  if (!ResumeCursor(h, &c)) return TRUE;
+  if (!c) {
+    int64_t boundary;
+    if (!PL_get_int64_ex(a0 + 3, &boundary)) return FALSE;
+    std::string error;
+    sqlite3* db = t_conn.Get(&error);
+    if (!db) return error.empty() ? FALSE : RaiseStoreError(error);
+    c = std::make_unique<Cursor>();
+    term_t fact = a0;
+    atom_t name;
+    size_t arity;
+    std::string sql = "SELECT fact, from_step, to_step FROM intervals WHERE until_step <= ?1";
+    int mode = 0;  // 0 all, 1 ground key, 2 pred, 3 pred + arg1
+    term_t arg1 = PL_new_term_ref();
+    if (PL_is_ground(fact)) {
+      mode = 1;
+      sql += " AND key = ?2";
+    } else if (PL_get_name_arity(fact, &name, &arity)) {
+      mode = 2;
+      sql += " AND pred = ?2";
+      if (arity > 0 && PL_get_arg(1, fact, arg1) && PL_is_atomic(arg1) &&
+          (PL_is_atom(arg1) || PL_is_number(arg1))) {
+        mode = 3;
+        sql += " AND arg1 = ?3";
       }
-      sql += " ORDER BY until_step, close_ord";
-      if (sqlite3_prepare_v2(db, sql.c_str(), -1, &c->stmt, nullptr) != SQLITE_OK) {
-        return RaiseSqlError(db);
-      }
-      sqlite3_bind_int64(c->stmt, 1, boundary);
-      if (mode == 1) {
-        auto f = TermToFact(fact);
-        if (!f) return FALSE;
-        sqlite3_bind_int64(c->stmt, 2, FactKey(FactText(*f)));
-      } else if (mode >= 2) {
-        const char* n = PL_atom_chars(name);
-        sqlite3_bind_text(c->stmt, 2, n, -1, SQLITE_TRANSIENT);
-        if (mode == 3 && !BindArg(c->stmt, 3, arg1)) return FALSE;
-      }
-      break;
     }
-    case PL_REDO:
-      c.reset(static_cast<Cursor*>(PL_foreign_context_address(h)));
-      break;
-    case PL_PRUNED:
-      delete static_cast<Cursor*>(PL_foreign_context_address(h));
-      return TRUE;
-    default:
-      return FALSE;
-  }
-  int rc;
-  while ((rc = sqlite3_step(c->stmt)) == SQLITE_ROW) {
-    fid_t fid = PL_open_foreign_frame();
-    if (UnifyText(c->stmt, 0, a0) && PL_unify_int64(a0 + 1, sqlite3_column_int64(c->stmt, 1)) &&
-        PL_unify_int64(a0 + 2, sqlite3_column_int64(c->stmt, 2))) {
-      PL_close_foreign_frame(fid);
-      PL_retry_address(c.release());
+    sql += " ORDER BY until_step, close_ord";
+    if (sqlite3_prepare_v2(db, sql.c_str(), -1, &c->stmt, nullptr) != SQLITE_OK) {
+      return RaiseSqlError(db);
     }
-    PL_discard_foreign_frame(fid);
+    sqlite3_bind_int64(c->stmt, 1, boundary);
+    if (mode == 1) {
+      auto f = TermToFact(fact);
+      if (!f) return FALSE;
+      sqlite3_bind_int64(c->stmt, 2, FactKey(FactText(*f)));
+    } else if (mode >= 2) {
+      const char* n = PL_atom_chars(name);
+      sqlite3_bind_text(c->stmt, 2, n, -1, SQLITE_TRANSIENT);
+      if (mode == 3 && !BindArg(c->stmt, 3, arg1)) return FALSE;
+    }
   }
-  if (rc != SQLITE_DONE) return RaiseSqlError(sqlite3_db_handle(c->stmt));
-  return FALSE;
+  return NextRow(std::move(c), [&](sqlite3_stmt* s) {
+    return UnifyText(s, 0, a0) && PL_unify_int64(a0 + 1, sqlite3_column_int64(s, 1)) &&
+           PL_unify_int64(a0 + 2, sqlite3_column_int64(s, 2));
+  });
 }
 
 // '$kb_db_holds_at'(+GroundFact, +T, +Boundary)
@@ -288,46 +302,28 @@ foreign_t PlDbStateAt(term_t tt, term_t cp, term_t gone, term_t added) {
 // '$kb_db_stamp'(?T, ?Seconds, +Boundary)
 foreign_t PlDbStamp(term_t a0, int, control_t h) {
   std::unique_ptr<Cursor> c;
-  switch (PL_foreign_control(h)) {
-    case PL_FIRST_CALL: {
-      int64_t boundary, t = 0;
-      if (!PL_get_int64_ex(a0 + 2, &boundary)) return FALSE;
-      bool bound = !PL_is_variable(a0);
-      if (bound && !PL_get_int64(a0, &t)) return FALSE;
-      std::string error;
-      sqlite3* db = t_conn.Get(&error);
-      if (!db) return error.empty() ? FALSE : RaiseStoreError(error);
-      c = std::make_unique<Cursor>();
-      const char* sql = bound ? "SELECT step, stamp FROM steps WHERE step = ?2 AND step <= ?1"
-                              : "SELECT step, stamp FROM steps WHERE step <= ?1 ORDER BY step";
-      if (sqlite3_prepare_v2(db, sql, -1, &c->stmt, nullptr) != SQLITE_OK) {
-        return RaiseSqlError(db);
-      }
-      sqlite3_bind_int64(c->stmt, 1, boundary);
-      if (bound) sqlite3_bind_int64(c->stmt, 2, t);
-      break;
+  if (!ResumeCursor(h, &c)) return TRUE;
+  if (!c) {
+    int64_t boundary, t = 0;
+    if (!PL_get_int64_ex(a0 + 2, &boundary)) return FALSE;
+    bool bound = !PL_is_variable(a0);
+    if (bound && !PL_get_int64(a0, &t)) return FALSE;
+    std::string error;
+    sqlite3* db = t_conn.Get(&error);
+    if (!db) return error.empty() ? FALSE : RaiseStoreError(error);
+    c = std::make_unique<Cursor>();
+    const char* sql = bound ? "SELECT step, stamp FROM steps WHERE step = ?2 AND step <= ?1"
+                            : "SELECT step, stamp FROM steps WHERE step <= ?1 ORDER BY step";
+    if (sqlite3_prepare_v2(db, sql, -1, &c->stmt, nullptr) != SQLITE_OK) {
+      return RaiseSqlError(db);
     }
-    case PL_REDO:
-      c.reset(static_cast<Cursor*>(PL_foreign_context_address(h)));
-      break;
-    case PL_PRUNED:
-      delete static_cast<Cursor*>(PL_foreign_context_address(h));
-      return TRUE;
-    default:
-      return FALSE;
+    sqlite3_bind_int64(c->stmt, 1, boundary);
+    if (bound) sqlite3_bind_int64(c->stmt, 2, t);
   }
-  int rc;
-  while ((rc = sqlite3_step(c->stmt)) == SQLITE_ROW) {
-    fid_t fid = PL_open_foreign_frame();
-    if (PL_unify_int64(a0, sqlite3_column_int64(c->stmt, 0)) &&
-        PL_unify_float(a0 + 1, sqlite3_column_double(c->stmt, 1))) {
-      PL_close_foreign_frame(fid);
-      PL_retry_address(c.release());
-    }
-    PL_discard_foreign_frame(fid);
-  }
-  if (rc != SQLITE_DONE) return RaiseSqlError(sqlite3_db_handle(c->stmt));
-  return FALSE;
+  return NextRow(std::move(c), [&](sqlite3_stmt* s) {
+    return PL_unify_int64(a0, sqlite3_column_int64(s, 0)) &&
+           PL_unify_float(a0 + 1, sqlite3_column_double(s, 1));
+  });
 }
 
 // A reader for the store's own text (FactText: name(arg, ...) with plain or

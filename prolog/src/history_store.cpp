@@ -122,7 +122,7 @@ bool QueryInt(sqlite3* db, const char* sql, int64_t* out) {
   int rc = sqlite3_step(s);
   bool ok = rc == SQLITE_ROW || rc == SQLITE_DONE;
   *out = rc == SQLITE_ROW && sqlite3_column_type(s, 0) != SQLITE_NULL ? sqlite3_column_int64(s, 0)
-                                                                       : -1;
+                                                                      : -1;
   sqlite3_finalize(s);
   return ok;
 }
@@ -158,8 +158,8 @@ Result<std::unique_ptr<HistoryStore>> HistoryStore::Open(const Options& options,
     bool exists = fs::exists(h->path_, ec);
     int flags = SQLITE_OPEN_READWRITE | SQLITE_OPEN_NOMUTEX | (exists ? 0 : SQLITE_OPEN_CREATE);
     if (sqlite3_open_v2(h->path_.c_str(), &h->db_, flags, nullptr) != SQLITE_OK) {
-      Status st = Status::IoError(fmt::format("cannot open the history database {}: {}",
-                                              h->path_, h->db_ ? sqlite3_errmsg(h->db_) : "?"));
+      Status st = Status::IoError(fmt::format("cannot open the history database {}: {}", h->path_,
+                                              h->db_ ? sqlite3_errmsg(h->db_) : "?"));
       sqlite3_close(h->db_);
       h->db_ = nullptr;
       return st;
@@ -218,7 +218,6 @@ Result<std::unique_ptr<HistoryStore>> HistoryStore::Open(const Options& options,
     break;
   }
   if (options.recover) {
-    int64_t dummy;
     sqlite3_stmt* s = nullptr;
     std::string result = "?";
     if (sqlite3_prepare_v2(h->db_, "PRAGMA quick_check(1)", -1, &s, nullptr) == SQLITE_OK &&
@@ -226,7 +225,6 @@ Result<std::unique_ptr<HistoryStore>> HistoryStore::Open(const Options& options,
       result = reinterpret_cast<const char*>(sqlite3_column_text(s, 0));
     }
     sqlite3_finalize(s);
-    (void)dummy;
     if (result != "ok") {
       return Status::Corrupt(fmt::format(
           "{}: quick_check reports damage ({}); salvage it with the sqlite3 shell (.recover)",
@@ -320,8 +318,8 @@ Status HistoryStore::Load(int64_t boundary, Resume* out) {
         "SELECT fact, from_step, to_step, until_step FROM intervals WHERE until_step > ?1 "
         "ORDER BY until_step, close_ord",
         boundary, [&](sqlite3_stmt* s) {
-          out->closed.push_back({text(s, 0), sqlite3_column_int64(s, 1),
-                                 sqlite3_column_int64(s, 2), sqlite3_column_int64(s, 3)});
+          out->closed.push_back({text(s, 0), sqlite3_column_int64(s, 1), sqlite3_column_int64(s, 2),
+                                 sqlite3_column_int64(s, 3)});
         });
   }
   if (st.ok()) {
@@ -337,11 +335,10 @@ Status HistoryStore::Load(int64_t boundary, Resume* out) {
               });
   }
   if (st.ok()) {
-    st = each("SELECT action, step, outcome FROM executions ORDER BY id", 0,
-              [&](sqlite3_stmt* s) {
-                out->executions.push_back(fmt::format("executed({},{},{})", text(s, 0),
-                                                      sqlite3_column_int64(s, 1), text(s, 2)));
-              });
+    st = each("SELECT action, step, outcome FROM executions ORDER BY id", 0, [&](sqlite3_stmt* s) {
+      out->executions.push_back(
+          fmt::format("executed({},{},{})", text(s, 0), sqlite3_column_int64(s, 1), text(s, 2)));
+    });
   }
   return st;
 }
@@ -367,10 +364,9 @@ Status HistoryStore::CommitStep() {
   return Status::Ok();
 }
 
-Status HistoryStore::AppendStep(int64_t step, int64_t prev_step, double stamp_s, const std::vector<Fact>& added,
-                                const std::vector<Fact>& removed,
-                                const std::string& checkpoint,
-                                std::map<Fact, int64_t>* open_ids) {
+Status HistoryStore::AppendStep(int64_t step, int64_t prev_step, double stamp_s,
+                                const std::vector<Fact>& added, const std::vector<Fact>& removed,
+                                const std::string& checkpoint, std::map<Fact, int64_t>* open_ids) {
   std::lock_guard lock(mu_);
   bool sync = unsynced_ + 1 >= options_.fsync_every_steps;
   if (!in_batch_) {
@@ -415,8 +411,8 @@ Status HistoryStore::AppendStep(int64_t step, int64_t prev_step, double stamp_s,
   }
   if (!checkpoint.empty()) {
     sqlite3_bind_int64(st_.ins_checkpoint, 1, step);
-    sqlite3_bind_text(st_.ins_checkpoint, 2, checkpoint.data(),
-                      static_cast<int>(checkpoint.size()), SQLITE_TRANSIENT);
+    sqlite3_bind_text(st_.ins_checkpoint, 2, checkpoint.data(), static_cast<int>(checkpoint.size()),
+                      SQLITE_TRANSIENT);
     if (!Step(st_.ins_checkpoint)) return fail("insert checkpoint");
   }
   if (!in_batch_) {
@@ -428,8 +424,8 @@ Status HistoryStore::AppendStep(int64_t step, int64_t prev_step, double stamp_s,
   return Status::Ok();
 }
 
-Status HistoryStore::UndoStep(int64_t step, const std::vector<Fact>& removed,
-                              std::map<Fact, int64_t>* open_ids) {
+Status HistoryStore::UndoStep(int64_t step, const std::vector<Fact>& added,
+                              const std::vector<Fact>& removed, std::map<Fact, int64_t>* open_ids) {
   std::lock_guard lock(mu_);
   // The ids of the intervals the step closed.
   std::vector<std::pair<Fact, int64_t>> reopened;
@@ -466,6 +462,7 @@ Status HistoryStore::UndoStep(int64_t step, const std::vector<Fact>& removed,
   if (!in_batch_) {
     if (Status st = CommitStep(); !st.ok()) return st;
   }
+  for (const Fact& f : added) open_ids->erase(f);
   for (auto& [f, id] : reopened) (*open_ids)[f] = id;
   return Status::Ok();
 }
@@ -511,8 +508,8 @@ Status HistoryStore::AbortBatch() {
   return Step(st_.rollback) ? Status::Ok() : Error("rollback");
 }
 
-Result<int64_t> HistoryStore::ApplyRetention(int64_t keep_steps, double keep_seconds,
-                                             int64_t now, double now_stamp) {
+Result<int64_t> HistoryStore::ApplyRetention(int64_t keep_steps, double keep_seconds, int64_t now,
+                                             double now_stamp) {
   std::lock_guard lock(mu_);
   if (in_batch_ || (keep_steps <= 0 && keep_seconds <= 0)) return int64_t{0};
   auto run = [&](const char* sql, int64_t v) {
@@ -561,12 +558,6 @@ Result<int64_t> HistoryStore::ApplyRetention(int64_t keep_steps, double keep_sec
     if (Status st = CommitStep(); !st.ok()) return st;
   }
   return dropped;
-}
-
-Status HistoryStore::Sync() {
-  std::lock_guard lock(mu_);
-  if (in_batch_) return Status::Ok();
-  return Exec("PRAGMA wal_checkpoint(PASSIVE)");
 }
 
 }  // namespace scenekb::prolog

@@ -58,8 +58,7 @@ class HistoryStore {
   // (kCorrupt: damaged or not a scenekb database; kIoError: cannot open)
   // and changes nothing on disk in that case. *warning is set when
   // something was recovered or set aside.
-  static Result<std::unique_ptr<HistoryStore>> Open(const Options& options,
-                                                    std::string* warning);
+  static Result<std::unique_ptr<HistoryStore>> Open(const Options& options, std::string* warning);
   ~HistoryStore();
 
   const std::string& path() const { return path_; }
@@ -79,11 +78,11 @@ class HistoryStore {
   struct Resume {
     int64_t now = -1;
     int64_t last_checkpoint = -1;
-    std::vector<OpenInterval> open;            // in opening order
-    std::vector<ClosedInterval> closed;        // until > boundary, in closing order
-    std::vector<std::pair<int64_t, double>> stamps;       // step > boundary
+    std::vector<OpenInterval> open;                            // in opening order
+    std::vector<ClosedInterval> closed;                        // until > boundary, in closing order
+    std::vector<std::pair<int64_t, double>> stamps;            // step > boundary
     std::vector<std::pair<int64_t, std::string>> checkpoints;  // step >= boundary
-    std::vector<std::string> executions;       // executed(A,T,O) texts, all
+    std::vector<std::string> executions;                       // executed(A,T,O) texts, all
   };
   Status Load(int64_t boundary, Resume* out);
   int64_t LastStep();
@@ -94,12 +93,14 @@ class HistoryStore {
   // stored when non-empty. Within a batch (BeginBatch) the step joins the
   // batch's transaction. On failure nothing of the step is stored
   // (*open_ids unchanged).
-  Status AppendStep(int64_t step, int64_t prev_step, double stamp_s, const std::vector<perception::Fact>& added,
-                    const std::vector<perception::Fact>& removed,
-                    const std::string& checkpoint, std::map<perception::Fact, int64_t>* open_ids);
+  Status AppendStep(int64_t step, int64_t prev_step, double stamp_s,
+                    const std::vector<perception::Fact>& added,
+                    const std::vector<perception::Fact>& removed, const std::string& checkpoint,
+                    std::map<perception::Fact, int64_t>* open_ids);
   // Removes step `step` again (the KB could not apply it): its stamp, the
   // intervals it opened, and reopens those it closed (ids into *open_ids).
-  Status UndoStep(int64_t step, const std::vector<perception::Fact>& removed,
+  Status UndoStep(int64_t step, const std::vector<perception::Fact>& added,
+                  const std::vector<perception::Fact>& removed,
                   std::map<perception::Fact, int64_t>* open_ids);
   // An execution record (always synced). action_text is canonical text.
   Status AppendExecuted(const std::string& action_text, int64_t step, const std::string& outcome);
@@ -116,8 +117,6 @@ class HistoryStore {
   // intervals dropped.
   Result<int64_t> ApplyRetention(int64_t keep_steps, double keep_seconds, int64_t now,
                                  double now_stamp);
-
-  Status Sync();
 
  private:
   HistoryStore() = default;

@@ -549,7 +549,7 @@ Result<CommitDiff> KnowledgeBase::Impl::CommitLocked(int64_t step, double stamp_
     applied = ApplyStep(step, stamp_s, diff.added, diff.removed);
   }
   if (Status st = applied; !st.ok()) {
-    if (persist) (void)store->UndoStep(step, diff.removed, &open_ids);
+    if (persist) (void)store->UndoStep(step, diff.added, diff.removed, &open_ids);
     return st;
   }
   // Update the C++ mirror by the diff (O(changes log n)), not by copying

@@ -1,12 +1,10 @@
 // Persistence: the SQLite history store (restart without replay, the
 // in-memory window and the store answering the same), migration of old
 // journals (truncated, corrupt), and stores that are damaged or not ours.
-#include <gtest/gtest.h>
-#include <unistd.h>
-
-#include <sqlite3.h>
-
 #include <fmt/format.h>
+#include <gtest/gtest.h>
+#include <sqlite3.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <filesystem>
@@ -14,7 +12,6 @@
 #include <random>
 
 #include "journal.h"  // prolog/src: to write old journals
-
 #include "prolog/prolog_test_util.h"
 #include "scenekb/prolog/knowledge_base.h"
 
@@ -66,7 +63,8 @@ class HistoryStoreTest : public ::testing::Test {
     EXPECT_TRUE(j.ok()) << j.status().ToString();
     if (!j.ok()) return sizes;
     std::string none;
-    EXPECT_TRUE(j.value()->Replay([](const JournalRecord&) { return Status::Ok(); }, false, &none)
+    EXPECT_TRUE(j.value()
+                    ->Replay([](const JournalRecord&) { return Status::Ok(); }, false, &none)
                     .ok());  // writes the header
     sizes.push_back(fs::file_size(journal()));
     FactSet prev;
@@ -87,7 +85,6 @@ class HistoryStoreTest : public ::testing::Test {
 
   fs::path dir_;
 };
-
 
 TEST_F(HistoryStoreTest, RestartRestoresHistoryStampsAndExecutions) {
   {
@@ -233,8 +230,9 @@ TEST_F(HistoryStoreTest, AnotherDatabaseIsRefusedAndLeftUntouched) {
   fs::create_directories(dir_);
   sqlite3* other = nullptr;
   ASSERT_EQ(sqlite3_open(db().c_str(), &other), SQLITE_OK);
-  ASSERT_EQ(sqlite3_exec(other, "CREATE TABLE accounts(id INTEGER, name TEXT);"
-                                "INSERT INTO accounts VALUES(1, 'x');",
+  ASSERT_EQ(sqlite3_exec(other,
+                         "CREATE TABLE accounts(id INTEGER, name TEXT);"
+                         "INSERT INTO accounts VALUES(1, 'x');",
                          nullptr, nullptr, nullptr),
             SQLITE_OK);
   sqlite3_close(other);
@@ -454,8 +452,9 @@ TEST_F(WindowProperty, RetentionForgetsOldStepsAndKeepsTheRest) {
   sqlite3* conn = nullptr;
   ASSERT_EQ(sqlite3_open_v2(db().c_str(), &conn, SQLITE_OPEN_READONLY, nullptr), SQLITE_OK);
   sqlite3_stmt* st = nullptr;
-  ASSERT_EQ(sqlite3_prepare_v2(conn, "SELECT min(step), (SELECT count(*) FROM intervals "
-                                   "WHERE until_step < ?1) FROM steps",
+  ASSERT_EQ(sqlite3_prepare_v2(conn,
+                               "SELECT min(step), (SELECT count(*) FROM intervals "
+                               "WHERE until_step < ?1) FROM steps",
                                -1, &st, nullptr),
             SQLITE_OK);
   sqlite3_bind_int64(st, 1, first_kept);
