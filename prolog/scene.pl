@@ -57,7 +57,7 @@
                                               one per >= 1024 steps
       last_checkpoint(Step)
       hist_stamp(T, Seconds)                  stamp/2 of the steps in memory
-      hist_boundary(B)                        see LIFELONG HISTORY below
+      hist_boundary(B), hist_evicted(E)       see LIFELONG HISTORY below
       hist_window(W)                          the window, steps (0: all)
     Key is term_hash/2 of the (ground) Fact, so the first-argument JIT index
     makes holds_at/2 of a ground fact a hash lookup plus a scan of that
@@ -68,9 +68,14 @@
     LIFELONG HISTORY. With a history store (the C++ KB's --data-dir, an
     SQLite database written in the same commit before the step becomes
     visible here) memory keeps only a recent window: every commit that
-    makes a checkpoint moves the boundary B to Step - W and forgets the
-    closed intervals that stopped at or before B, the stamps of steps =< B
-    and the checkpoints before B. Those are answered from the store by the
+    makes a checkpoint moves the boundary B to Step - W, and the history
+    up to the previous boundary E is forgotten (the closed intervals that
+    stopped at or before E, the stamps of steps =< E, the checkpoints
+    before E). Queries read B once and take what is =< B from the store
+    and what is > B from memory; keeping (E, B] one more checkpoint span
+    (>= 1024 steps) means a query that overlaps a commit (outside
+    isolated_findall/3) still finds all of it. The part =< B is answered
+    from the store by the
     read-only foreign predicates '$kb_db_holds'/4, '$kb_db_holds_at'/3,
     '$kb_db_state_at'/4 and '$kb_db_stamp'/3 (prolog/src/history_read.cpp),
     so holds/3, holds_at/2, state_at/2 and stamp/2 give the same answers,
@@ -138,10 +143,11 @@ schema(stability(atom, number)).
 :- dynamic
     now/1, executed/3, hist_stamp/2,
     hist_open/3, hist_closed/5, checkpoint/3, last_checkpoint/1,
-    hist_boundary/1, hist_window/1.
+    hist_boundary/1, hist_evicted/1, hist_window/1.
 
 now(-1).
 hist_boundary(-1).
+hist_evicted(-1).
 hist_window(0).
 
 %!  belief(?Fact) is nondet.
@@ -189,7 +195,8 @@ stamp(T, S) :-
     (   B >= 0,
         ( var(T) -> true ; integer(T), T =< B ),
         '$kb_db_stamp'(T, S, B)
-    ;   hist_stamp(T, S)
+    ;   hist_stamp(T, S),
+        T > B
     ).
 
 %!  executed(?Action, ?T, ?Outcome) is nondet.
@@ -290,9 +297,11 @@ holds(Fact, From, To) :-
     (   hist_open(Key, Fact, From),
         To = now
     ;   hist_boundary(B),
-        B >= 0,
-        '$kb_db_holds'(Fact, From, To, B)
-    ;   hist_closed(Key, Fact, From, To, _)
+        (   B >= 0,
+            '$kb_db_holds'(Fact, From, To, B)
+        ;   hist_closed(Key, Fact, From, To, Until),
+            Until > B
+        )
     ).
 
 fact_key(Fact, Key) :-
@@ -358,8 +367,8 @@ state_at(T, Facts) :-
 
 cp_bucket_size(1024).
 
-% Only checkpoints at or after the boundary are in memory (and only from
-% those is a replay from memory complete).
+% Only from a checkpoint at or after the boundary is a replay from memory
+% complete.
 latest_checkpoint(T, C, Facts) :-
     cp_bucket_size(K),
     B0 is T // K,
@@ -368,6 +377,7 @@ latest_checkpoint(T, C, Facts) :-
     between_down(B0, Low, B),
     checkpoint(B, C, Facts),
     C =< T,
+    C >= HB,
     !.
 
 between_down(H, L, X) :-
@@ -478,17 +488,20 @@ evict_window(Step) :-
     hist_boundary(B0),
     B > B0,
     !,
+    hist_evicted(E0),
     (   hist_stamp(First, _)
-    ->  S0 is max(B0 + 1, First)
-    ;   S0 = B
+    ->  S0 is max(E0 + 1, First)
+    ;   S0 = B0
     ),
     retract(hist_boundary(B0)),
     assertz(hist_boundary(B)),
-    forall(between(S0, B, S),
+    retract(hist_evicted(E0)),
+    assertz(hist_evicted(B0)),
+    forall(between(S0, B0, S),
            ( retractall(hist_stamp(S, _)),
              retractall(hist_closed(_, _, _, _, S))
            )),
-    forall(( checkpoint(Bk, C, _), C < B ),
+    forall(( checkpoint(Bk, C, _), C < B0 ),
            retractall(checkpoint(Bk, C, _))).
 evict_window(_).
 
@@ -797,6 +810,7 @@ reset_ :-
     retractall(now(_)),
     retractall(hist_stamp(_, _)),
     retractall(hist_boundary(_)),
+    retractall(hist_evicted(_)),
     retractall(hist_window(_)),
     retractall(executed(_, _, _)),
     retractall(hist_open(_, _, _)),
@@ -805,6 +819,7 @@ reset_ :-
     retractall(last_checkpoint(_)),
     assertz(now(-1)),
     assertz(hist_boundary(-1)),
+    assertz(hist_evicted(-1)),
     assertz(hist_window(0)).
 
 %   '$kb_restore'(+Window, +Now, +Boundary, +LastCp, +Open, +Closed,
@@ -830,6 +845,8 @@ restore_(W, Now, B, LastCp, Open, Closed, Stamps, Cps) :-
     assertz(now(Now)),
     retractall(hist_boundary(_)),
     assertz(hist_boundary(B)),
+    retractall(hist_evicted(_)),
+    assertz(hist_evicted(B)),
     retractall(hist_window(_)),
     assertz(hist_window(W)),
     (   LastCp >= 0

@@ -1,19 +1,24 @@
 // Persistence: the SQLite history store (restart without replay, the
 // in-memory window and the store answering the same), migration of old
 // journals (truncated, corrupt), and stores that are damaged or not ours.
+#include "history_store.h"  // prolog/src: FactText
+
 #include <fmt/format.h>
 #include <gtest/gtest.h>
 #include <sqlite3.h>
 #include <unistd.h>
 
 #include <algorithm>
+#include <atomic>
 #include <filesystem>
 #include <fstream>
 #include <random>
+#include <thread>
 
 #include "journal.h"  // prolog/src: to write old journals
 #include "prolog/prolog_test_util.h"
 #include "scenekb/prolog/knowledge_base.h"
+#include "scenekb/prolog/runtime.h"
 
 namespace scenekb::prolog {
 namespace {
@@ -396,6 +401,67 @@ TEST_F(WindowProperty, AnswersAreTheSameAcrossTheMemoryStoreBoundary) {
     auto after = Answers(last, seed);
     for (size_t i = 0; i < after.size(); ++i) EXPECT_EQ(after[i], expected[i]) << "seed " << seed;
   }
+}
+
+// Readers on their own engines (their own read connections) query old and
+// recent history while the window moves under commits: every answer is the
+// generator's.
+TEST_F(WindowProperty, ConcurrentReadersSeeTheSameHistoryWhileTheWindowMoves) {
+  auto steps = RandomSteps(11, 4000);
+  auto o = Opts(dir_);
+  o.fsync_every_steps = 1000;
+  o.history_window_steps = 200;
+  auto kb = KnowledgeBase::Open(o);
+  ASSERT_TRUE(kb.ok()) << kb.status().ToString();
+  std::atomic<int64_t> committed{-1};
+  std::atomic<bool> stop{false};
+  std::atomic<int> wrong{0}, reads{0}, errors{0};
+  std::vector<std::thread> readers;
+  // The state of step i as state_at/2 prints it: the committed facts in
+  // standard order (msort), computed before any commit.
+  std::vector<std::string> expected(steps.size());
+  for (size_t i = 0; i < steps.size(); ++i) {
+    std::string list = "[";
+    for (const auto& f : steps[i].facts) list += (list.size() > 1 ? "," : "") + FactText(f);
+    expected[i] = One("S", "msort(" + list + "], S)");
+  }
+  for (int r = 0; r < 3; ++r) {
+    readers.emplace_back([&, r] {
+      ThreadEngine engine;
+      if (!engine.ok()) {
+        ++errors;
+        return;
+      }
+      std::mt19937 rng(static_cast<uint32_t>(r + 1));
+      while (!stop) {
+        int64_t c = committed.load();
+        if (c < 1) continue;
+        size_t i = rng() % static_cast<uint32_t>(c);
+        auto ans = Query("S", "state_at(" + std::to_string(steps[i].step) + ", S)");
+        if (ans.size() != 1) {
+          if (errors++ < 3)
+            std::fprintf(stderr, "%zu answers: %s\n", ans.size(),
+                         ans.empty() ? "" : ans[0].c_str());
+          continue;
+        }
+        if (ans[0] != expected[i] && wrong++ < 3) {
+          std::fprintf(stderr, "step %ld: %s != %s\n", static_cast<long>(steps[i].step),
+                       ans[0].c_str(), expected[i].c_str());
+        }
+        ++reads;
+      }
+    });
+  }
+  for (size_t i = 0; i < steps.size(); ++i) {
+    ASSERT_TRUE(kb.value()->Commit(steps[i].step, 1.0, steps[i].facts).ok());
+    committed = static_cast<int64_t>(i) + 1;
+  }
+  stop = true;
+  for (auto& t : readers) t.join();
+  EXPECT_EQ(wrong.load(), 0);
+  EXPECT_EQ(errors.load(), 0);
+  EXPECT_GT(reads.load(), 100);
+  EXPECT_GT(std::stoll(One("B", "hist_boundary(B)")), 5000);
 }
 
 TEST_F(WindowProperty, RetentionForgetsOldStepsAndKeepsTheRest) {
