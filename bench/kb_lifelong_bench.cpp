@@ -25,6 +25,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cstring>
+#include <ctime>
 #include <filesystem>
 #include <fstream>
 #include <map>
@@ -50,6 +51,14 @@ using Clock = std::chrono::steady_clock;
 constexpr int kObjects = 50;
 constexpr double kRate = 30.0;
 constexpr int64_t kStackEvery = 3000;
+
+// CPU time of this process: on a machine shared with other work the wall
+// times below stretch with the load, the CPU times much less.
+double CpuUs() {
+  timespec ts{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+  return static_cast<double>(ts.tv_sec) * 1e6 + static_cast<double>(ts.tv_nsec) / 1e3;
+}
 
 long RssKb() {
   std::ifstream in("/proc/self/status");
@@ -169,9 +178,10 @@ std::string CheckpointText(const FactSet& s) {
 
 // Runs each goal once (C API call, as a server engine would), returning the
 // mean latency in microseconds and counting successes.
-double TimeGoals(const std::vector<std::string>& goals, int* hits) {
+double TimeGoals(const std::vector<std::string>& goals, int* hits, double* cpu_us) {
   predicate_t call = PL_predicate("call", 1, "user");
   double total = 0;
+  double cpu0 = CpuUs();
   for (const auto& g : goals) {
     fid_t fid = PL_open_foreign_frame();
     term_t t = PL_new_term_ref();
@@ -186,6 +196,7 @@ double TimeGoals(const std::vector<std::string>& goals, int* hits) {
     total += std::chrono::duration<double, std::micro>(Clock::now() - t0).count();
     PL_discard_foreign_frame(fid);
   }
+  *cpu_us = (CpuUs() - cpu0) / static_cast<double>(goals.size());
   return total / static_cast<double>(goals.size());
 }
 
@@ -280,17 +291,21 @@ int main(int argc, char** argv) {
     o.history_window_steps = window;
     long rss0 = RssKb();
     auto t0 = Clock::now();
+    double cpu0 = CpuUs();
     auto kb = scenekb::prolog::KnowledgeBase::Open(o);
     double open_ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+    double open_cpu_ms = (CpuUs() - cpu0) / 1e3;
     if (!kb.ok()) {
       fmt::print(stderr, "{}\n", kb.status().ToString());
       return 1;
     }
     long rss1 = RssKb();
     bool same = kb.value()->now() == last && kb.value()->current() == prev;
-    fmt::print("  restart (KnowledgeBase::Open): {:.0f} ms; now {}, current beliefs {} ({})\n",
-               open_ms, kb.value()->now(), kb.value()->current().size(),
-               same ? "= generator" : "DIFFER from the generator");
+    fmt::print(
+        "  restart (KnowledgeBase::Open): {:.0f} ms ({:.0f} ms CPU); now {}, current beliefs {} "
+        "({})\n",
+        open_ms, open_cpu_ms, kb.value()->now(), kb.value()->current().size(),
+        same ? "= generator" : "DIFFER from the generator");
     // ---- queries over the whole history -------------------------------------
     std::mt19937_64 rng(7);
     std::uniform_int_distribution<int64_t> pick_t(0, last);
@@ -315,8 +330,10 @@ int main(int argc, char** argv) {
     }
     auto report = [](const char* what, const std::vector<std::string>& goals) {
       int hits = 0;
-      double us = TimeGoals(goals, &hits);
-      fmt::print("  {:<44} {:9.1f} us  ({} of {} right)\n", what, us, hits, goals.size());
+      double cpu = 0;
+      double us = TimeGoals(goals, &hits, &cpu);
+      fmt::print("  {:<44} {:9.1f} us ({:.1f} us CPU)  ({} of {} right)\n", what, us, cpu, hits,
+                 goals.size());
     };
     report("holds_at(position(O,X,Y,Z),T) ground, any T", ground);
     report("  ... T older than the window (store)", ground_old);
