@@ -19,6 +19,7 @@
 #include <string>
 #include <vector>
 
+#include "kb_bench_util.h"
 #include "scenekb/prolog/knowledge_base.h"
 
 namespace {
@@ -32,14 +33,6 @@ using Clock = std::chrono::steady_clock;
 
 constexpr int kObjects = 50;
 
-long RssKb() {
-  std::ifstream in("/proc/self/status");
-  std::string line;
-  while (std::getline(in, line)) {
-    if (line.rfind("VmRSS:", 0) == 0) return std::atol(line.c_str() + 6);
-  }
-  return -1;
-}
 
 struct World {
   std::vector<int> moves = std::vector<int>(kObjects, 0);
@@ -86,7 +79,6 @@ struct World {
 // returning the mean latency in microseconds (C API call, as a server would).
 double TimeGoal(const std::string& make, int n, int64_t steps, std::mt19937* rng,
                 int* hits) {
-  predicate_t call = PL_predicate("call", 1, "user");
   std::uniform_int_distribution<int64_t> pick_t(0, steps);
   std::uniform_int_distribution<int> pick_o(0, kObjects - 1);
   std::vector<std::string> goals;
@@ -103,22 +95,7 @@ double TimeGoal(const std::string& make, int n, int64_t steps, std::mt19937* rng
     rep("$X", fmt::format("{}", 0.01 * (t % 50)));
     goals.push_back("scene:(" + g + ")");
   }
-  double total = 0;
-  for (const auto& g : goals) {
-    fid_t fid = PL_open_foreign_frame();
-    term_t t = PL_new_term_ref();
-    if (!PL_chars_to_term(g.c_str(), t)) {
-      fmt::print(stderr, "bad goal {}\n", g);
-      std::exit(1);
-    }
-    auto t0 = Clock::now();
-    qid_t q = PL_open_query(nullptr, PL_Q_CATCH_EXCEPTION | PL_Q_NODEBUG, call, t);
-    if (PL_next_solution(q)) ++*hits;
-    PL_cut_query(q);
-    total += std::chrono::duration<double, std::micro>(Clock::now() - t0).count();
-    PL_discard_foreign_frame(fid);
-  }
-  return total / n;
+  return scenekb::bench::TimeGoals(goals, hits);
 }
 
 std::string PrologStat(const char* key) {
@@ -144,13 +121,13 @@ int main(int argc, char** argv) {
     if (!std::strcmp(argv[i], "--steps") && i + 1 < argc) steps = std::atoll(argv[++i]);
     else if (!std::strcmp(argv[i], "--queries") && i + 1 < argc) queries = std::atoi(argv[++i]);
   }
-  long rss0 = RssKb();
+  long rss0 = scenekb::bench::RssKb();
   auto kb = scenekb::prolog::KnowledgeBase::Open({});
   if (!kb.ok()) {
     fmt::print(stderr, "{}\n", kb.status().ToString());
     return 1;
   }
-  long rss1 = RssKb();
+  long rss1 = scenekb::bench::RssKb();
   World w;
   double changes = 0;
   auto t0 = Clock::now();
@@ -164,7 +141,7 @@ int main(int argc, char** argv) {
     if (s > 0) changes += static_cast<double>(r.value().added.size() + r.value().removed.size());
   }
   double secs = std::chrono::duration<double>(Clock::now() - t0).count();
-  long rss2 = RssKb();
+  long rss2 = scenekb::bench::RssKb();
   fmt::print("kb_history_bench: {} objects, {} facts/step, {} steps, {:.2f} changes/step\n",
              kObjects, w.Facts().size(), steps, changes / steps);
   fmt::print("  change model: 2 objects move per step, 1 stack/unstack every 10 steps\n");

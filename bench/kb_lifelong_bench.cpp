@@ -35,6 +35,7 @@
 #include <vector>
 
 #include "history_store.h"
+#include "kb_bench_util.h"
 #include "scenekb/prolog/knowledge_base.h"
 
 namespace {
@@ -60,14 +61,6 @@ double CpuUs() {
   return static_cast<double>(ts.tv_sec) * 1e6 + static_cast<double>(ts.tv_nsec) / 1e3;
 }
 
-long RssKb() {
-  std::ifstream in("/proc/self/status");
-  std::string line;
-  while (std::getline(in, line)) {
-    if (line.rfind("VmRSS:", 0) == 0) return std::atol(line.c_str() + 6);
-  }
-  return -1;
-}
 
 // The generator's ground truth, a pure function of the step.
 int64_t Moves(int o, int64_t t) {  // moves of object o at steps 2k <= t with k % 50 == o
@@ -179,25 +172,12 @@ std::string CheckpointText(const FactSet& s) {
 // Runs each goal once (C API call, as a server engine would), returning the
 // mean latency in microseconds and counting successes.
 double TimeGoals(const std::vector<std::string>& goals, int* hits, double* cpu_us) {
-  predicate_t call = PL_predicate("call", 1, "user");
-  double total = 0;
+  std::vector<std::string> qualified;
+  for (const auto& g : goals) qualified.push_back("scene:(" + g + ")");
   double cpu0 = CpuUs();
-  for (const auto& g : goals) {
-    fid_t fid = PL_open_foreign_frame();
-    term_t t = PL_new_term_ref();
-    if (!PL_chars_to_term(("scene:(" + g + ")").c_str(), t)) {
-      fmt::print(stderr, "bad goal {}\n", g);
-      std::exit(1);
-    }
-    auto t0 = Clock::now();
-    qid_t q = PL_open_query(nullptr, PL_Q_CATCH_EXCEPTION | PL_Q_NODEBUG, call, t);
-    if (PL_next_solution(q)) ++*hits;
-    PL_cut_query(q);
-    total += std::chrono::duration<double, std::micro>(Clock::now() - t0).count();
-    PL_discard_foreign_frame(fid);
-  }
+  double us = scenekb::bench::TimeGoals(qualified, hits);
   *cpu_us = (CpuUs() - cpu0) / static_cast<double>(goals.size());
-  return total / static_cast<double>(goals.size());
+  return us;
 }
 
 uintmax_t DirBytes(const fs::path& d) {
@@ -248,7 +228,7 @@ int main(int argc, char** argv) {
   int64_t next = 0;  // next step to generate
   int64_t last_cp = -1;
   double gen_secs = 0;
-  long rss_start = RssKb();
+  long rss_start = scenekb::bench::RssKb();
   for (double d : days) {
     int64_t target = static_cast<int64_t>(d * 86400 * kRate);
     // ---- generate (bulk) -------------------------------------------------
@@ -289,7 +269,7 @@ int main(int argc, char** argv) {
     o.journal_dir = dir;
     o.fsync_every_steps = fsync_every;
     o.history_window_steps = window;
-    long rss0 = RssKb();
+    long rss0 = scenekb::bench::RssKb();
     auto t0 = Clock::now();
     double cpu0 = CpuUs();
     auto kb = scenekb::prolog::KnowledgeBase::Open(o);
@@ -299,7 +279,7 @@ int main(int argc, char** argv) {
       fmt::print(stderr, "{}\n", kb.status().ToString());
       return 1;
     }
-    long rss1 = RssKb();
+    long rss1 = scenekb::bench::RssKb();
     bool same = kb.value()->now() == last && kb.value()->current() == prev;
     fmt::print(
         "  restart (KnowledgeBase::Open): {:.0f} ms ({:.0f} ms CPU); now {}, current beliefs {} "
@@ -358,7 +338,7 @@ int main(int argc, char** argv) {
                  fsync_every, commit_us / n);
       next += n;
     }
-    long rss2 = RssKb();
+    long rss2 = scenekb::bench::RssKb();
     fmt::print(
         "  RSS: {:.0f} MB at start, {:.0f} MB before Open, {:.0f} MB after Open, {:.0f} MB "
         "after the queries and commits\n",

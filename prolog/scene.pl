@@ -352,10 +352,11 @@ state_at(T, Facts) :-
     (   T =:= Now
     ->  findall(F, hist_open(_, F, _), Fs),
         sort(Fs, Facts)
-    ;   latest_checkpoint(T, C, CpFacts)
+    ;   \+ ( hist_window(W), W > 0 ),       % no store: all in memory
+        latest_checkpoint(T, C, CpFacts)
     ->  state_from_checkpoint(C, CpFacts, T, Facts)
-    ;   hist_boundary(B),                   % no checkpoint in memory
-        B >= 0,
+    ;   hist_window(W),                     % with a store (measured: its
+        W > 0,                              % replay is 4x cheaper)
         '$kb_db_state_at'(T, Cp0, Gone0, New0)
     ->  sort(Cp0, CpFacts),
         sort(Gone0, Gone),
