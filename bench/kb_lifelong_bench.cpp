@@ -25,6 +25,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cstring>
+#include <ctime>
 #include <filesystem>
 #include <fstream>
 #include <map>
@@ -34,6 +35,7 @@
 #include <vector>
 
 #include "history_store.h"
+#include "kb_bench_util.h"
 #include "scenekb/prolog/knowledge_base.h"
 
 namespace {
@@ -51,14 +53,14 @@ constexpr int kObjects = 50;
 constexpr double kRate = 30.0;
 constexpr int64_t kStackEvery = 3000;
 
-long RssKb() {
-  std::ifstream in("/proc/self/status");
-  std::string line;
-  while (std::getline(in, line)) {
-    if (line.rfind("VmRSS:", 0) == 0) return std::atol(line.c_str() + 6);
-  }
-  return -1;
+// CPU time of this process: on a machine shared with other work the wall
+// times below stretch with the load, the CPU times much less.
+double CpuUs() {
+  timespec ts{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+  return static_cast<double>(ts.tv_sec) * 1e6 + static_cast<double>(ts.tv_nsec) / 1e3;
 }
+
 
 // The generator's ground truth, a pure function of the step.
 int64_t Moves(int o, int64_t t) {  // moves of object o at steps 2k <= t with k % 50 == o
@@ -169,24 +171,13 @@ std::string CheckpointText(const FactSet& s) {
 
 // Runs each goal once (C API call, as a server engine would), returning the
 // mean latency in microseconds and counting successes.
-double TimeGoals(const std::vector<std::string>& goals, int* hits) {
-  predicate_t call = PL_predicate("call", 1, "user");
-  double total = 0;
-  for (const auto& g : goals) {
-    fid_t fid = PL_open_foreign_frame();
-    term_t t = PL_new_term_ref();
-    if (!PL_chars_to_term(("scene:(" + g + ")").c_str(), t)) {
-      fmt::print(stderr, "bad goal {}\n", g);
-      std::exit(1);
-    }
-    auto t0 = Clock::now();
-    qid_t q = PL_open_query(nullptr, PL_Q_CATCH_EXCEPTION | PL_Q_NODEBUG, call, t);
-    if (PL_next_solution(q)) ++*hits;
-    PL_cut_query(q);
-    total += std::chrono::duration<double, std::micro>(Clock::now() - t0).count();
-    PL_discard_foreign_frame(fid);
-  }
-  return total / static_cast<double>(goals.size());
+double TimeGoals(const std::vector<std::string>& goals, int* hits, double* cpu_us) {
+  std::vector<std::string> qualified;
+  for (const auto& g : goals) qualified.push_back("scene:(" + g + ")");
+  double cpu0 = CpuUs();
+  double us = scenekb::bench::TimeGoals(qualified, hits);
+  *cpu_us = (CpuUs() - cpu0) / static_cast<double>(goals.size());
+  return us;
 }
 
 uintmax_t DirBytes(const fs::path& d) {
@@ -220,22 +211,24 @@ int main(int argc, char** argv) {
     } else if (!std::strcmp(argv[i], "--window") && i + 1 < argc) {
       window = std::atoll(argv[++i]);
     } else {
-      fmt::print(stderr, "usage: kb_lifelong_bench [--days 0.1,1,3] [--dir DIR] [--keep] "
-                         "[--queries N] [--window STEPS] [--fsync-every N]\n");
+      fmt::print(stderr,
+                 "usage: kb_lifelong_bench [--days 0.1,1,3] [--dir DIR] [--keep] "
+                 "[--queries N] [--window STEPS] [--fsync-every N]\n");
       return 2;
     }
   }
   fs::remove_all(dir);
-  fmt::print("kb_lifelong_bench: {} objects at {} Hz, ~{:.1f} intervals/s; store {}; window {} "
-             "steps\n",
-             kObjects, kRate, kRate * (0.5 + 8.0 / kStackEvery), dir, window);
+  fmt::print(
+      "kb_lifelong_bench: {} objects at {} Hz, ~{:.1f} intervals/s; store {}; window {} "
+      "steps\n",
+      kObjects, kRate, kRate * (0.5 + 8.0 / kStackEvery), dir, window);
   World w;
   FactSet prev;
   std::map<Fact, int64_t> open_ids;
   int64_t next = 0;  // next step to generate
   int64_t last_cp = -1;
   double gen_secs = 0;
-  long rss_start = RssKb();
+  long rss_start = scenekb::bench::RssKb();
   for (double d : days) {
     int64_t target = static_cast<int64_t>(d * 86400 * kRate);
     // ---- generate (bulk) -------------------------------------------------
@@ -253,9 +246,9 @@ int main(int argc, char** argv) {
           std::vector<Fact> added, removed;
           w.Step(next, &prev, &added, &removed);
           bool cp = last_cp < 0 || next - last_cp >= HistoryStore::kCheckpointEvery;
-          auto st = store.value()->AppendStep(next, next - 1, static_cast<double>(next) / kRate,
-                                              added, removed, cp ? CheckpointText(prev) : "",
-                                              &open_ids);
+          auto st =
+              store.value()->AppendStep(next, next - 1, static_cast<double>(next) / kRate, added,
+                                        removed, cp ? CheckpointText(prev) : "", &open_ids);
           if (!st.ok()) {
             fmt::print(stderr, "step {}: {}\n", next, st.ToString());
             return 1;
@@ -267,27 +260,32 @@ int main(int argc, char** argv) {
       gen_secs += std::chrono::duration<double>(Clock::now() - t0).count();
     }
     int64_t last = next - 1;
-    fmt::print("\n{} days = {} steps ({:.1f} h): generated in {:.0f} s total; store {:.2f} GB\n",
-               d, next, static_cast<double>(next) / kRate / 3600, gen_secs,
+    std::fflush(stdout);
+    fmt::print("\n{} days = {} steps ({:.1f} h): generated in {:.0f} s total; store {:.2f} GB\n", d,
+               next, static_cast<double>(next) / kRate / 3600, gen_secs,
                static_cast<double>(DirBytes(dir)) / 1e9);
     // ---- restart: open a KB on it --------------------------------------------
     scenekb::prolog::KnowledgeBase::Options o;
     o.journal_dir = dir;
     o.fsync_every_steps = fsync_every;
     o.history_window_steps = window;
-    long rss0 = RssKb();
+    long rss0 = scenekb::bench::RssKb();
     auto t0 = Clock::now();
+    double cpu0 = CpuUs();
     auto kb = scenekb::prolog::KnowledgeBase::Open(o);
     double open_ms = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+    double open_cpu_ms = (CpuUs() - cpu0) / 1e3;
     if (!kb.ok()) {
       fmt::print(stderr, "{}\n", kb.status().ToString());
       return 1;
     }
-    long rss1 = RssKb();
+    long rss1 = scenekb::bench::RssKb();
     bool same = kb.value()->now() == last && kb.value()->current() == prev;
-    fmt::print("  restart (KnowledgeBase::Open): {:.0f} ms; now {}, current beliefs {} ({})\n",
-               open_ms, kb.value()->now(), kb.value()->current().size(),
-               same ? "= generator" : "DIFFER from the generator");
+    fmt::print(
+        "  restart (KnowledgeBase::Open): {:.0f} ms ({:.0f} ms CPU); now {}, current beliefs {} "
+        "({})\n",
+        open_ms, open_cpu_ms, kb.value()->now(), kb.value()->current().size(),
+        same ? "= generator" : "DIFFER from the generator");
     // ---- queries over the whole history -------------------------------------
     std::mt19937_64 rng(7);
     std::uniform_int_distribution<int64_t> pick_t(0, last);
@@ -312,8 +310,10 @@ int main(int argc, char** argv) {
     }
     auto report = [](const char* what, const std::vector<std::string>& goals) {
       int hits = 0;
-      double us = TimeGoals(goals, &hits);
-      fmt::print("  {:<44} {:9.1f} us  ({} of {} right)\n", what, us, hits, goals.size());
+      double cpu = 0;
+      double us = TimeGoals(goals, &hits, &cpu);
+      fmt::print("  {:<44} {:9.1f} us ({:.1f} us CPU)  ({} of {} right)\n", what, us, cpu, hits,
+                 goals.size());
     };
     report("holds_at(position(O,X,Y,Z),T) ground, any T", ground);
     report("  ... T older than the window (store)", ground_old);
@@ -338,10 +338,11 @@ int main(int argc, char** argv) {
                  fsync_every, commit_us / n);
       next += n;
     }
-    long rss2 = RssKb();
-    fmt::print("  RSS: {:.0f} MB at start, {:.0f} MB before Open, {:.0f} MB after Open, {:.0f} MB "
-               "after the queries and commits\n",
-               rss_start / 1024.0, rss0 / 1024.0, rss1 / 1024.0, rss2 / 1024.0);
+    long rss2 = scenekb::bench::RssKb();
+    fmt::print(
+        "  RSS: {:.0f} MB at start, {:.0f} MB before Open, {:.0f} MB after Open, {:.0f} MB "
+        "after the queries and commits\n",
+        rss_start / 1024.0, rss0 / 1024.0, rss1 / 1024.0, rss2 / 1024.0);
     kb = scenekb::Status::Internal("closed");
     // The generator continues from the store's own open intervals.
     std::string warning;
