@@ -50,7 +50,7 @@ def main():
         before = open(db_path, "rb").read()
         for extra in ([], ["--recover-history"]):
             rc, out, listened = run_refused(work, other, extra)
-            check(rc == 1 and not listened and db_path in out and "not a scenekb history" in out,
+            check(rc == 2 and not listened and db_path in out and "not a scenekb history" in out,
                   f"another database{' ' + extra[0] if extra else ''}: refused before listening "
                   f"naming it (rc {rc}): {out.strip()[-160:]}")
             check(open(db_path, "rb").read() == before and sorted(os.listdir(other)) ==
@@ -64,7 +64,7 @@ def main():
             f.write(b"garbage garbage!")
         before = open(path, "rb").read()
         rc, out, listened = run_refused(work, dmg)
-        check(rc == 1 and not listened and path in out and "--recover-history" in out,
+        check(rc == 2 and not listened and path in out and "--recover-history" in out,
               f"a damaged store: refused before listening naming it: {out.strip()[-160:]}")
         check(open(path, "rb").read() == before, "  ... and left untouched")
         with ScenekbDaemon(args=["--data-dir", dmg, "--recover-history"]) as d, d.mqi() as mqi, \
@@ -83,13 +83,13 @@ def main():
             f.write(b"SCENEKBJ1\n" + b"\x10\x00\x00\x00\xde\xad\xbe\xef" + b"x" * 16)
         before = open(jpath, "rb").read()
         rc, out, listened = run_refused(work, jdir)
-        check(rc == 1 and not listened and jpath in out and "checksum" in out,
+        check(rc == 2 and not listened and jpath in out and "checksum" in out,
               f"a corrupt journal: refused before listening naming it: {out.strip()[-160:]}")
         check(open(jpath, "rb").read() == before, "  ... and left untouched")
         # A bad --history-keep.
         rc, out, listened = run_refused(work, os.path.join(work, "fresh"),
                                         ["--history-keep", "30 days"])
-        check(rc == 1 and not listened and "--history-keep" in out,
+        check(rc == 2 and not listened and "--history-keep" in out,
               f"--history-keep '30 days' is refused: {out.strip()[-120:]}")
     finally:
         if not os.environ.get("SCENEKB_KEEP_TMP"):
