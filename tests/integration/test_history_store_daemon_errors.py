@@ -6,7 +6,7 @@ message naming the file, and changes nothing (issue 17, issue 21):
     --recover-history it is moved aside and the daemon serves a new store,
   - DIR/scenekb.journal (an old journal to migrate) has a corrupt record,
   - --history-keep is not a number of steps or a duration.
-"Before it listens": no port file is written and the exit code is 1.
+"Before it listens": no port file is written and the exit code is 2 (a start-up error).
 """
 import os
 import shutil
