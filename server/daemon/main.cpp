@@ -136,6 +136,14 @@ int main(int argc, char** argv) {
   app.add_option("--read-ahead", po.read_ahead, "Frames decoded ahead of the perception pipeline")
       ->capture_default_str()
       ->check(CLI::Range(1, 64));
+  app.add_option("--still", po.still,
+                 "Still captures: observe each frame again until its beliefs settle under "
+                 "Formula 2 (auto = for a source of one frame, e.g. pcd:FILE)")
+      ->check(CLI::IsMember({"auto", "on", "off"}))
+      ->capture_default_str();
+  app.add_option("--max-still-views", po.max_still_views, "Views of one still frame at most")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 1000));
   bool once_flag = false, no_learn_flag = false;
   app.add_flag("--once", once_flag, "Process the source's frames once, then keep serving (the default)");
   app.add_flag("--no-learn", no_learn_flag, "Do not learn models of unknown objects");

@@ -195,6 +195,12 @@ Status PerceptionProducer::Start(prolog::KnowledgeBase* kb, const std::atomic<bo
   return Status::Ok();
 }
 
+bool PerceptionProducer::still() const {
+  if (options_.still == "on") return true;
+  if (options_.still == "off") return false;
+  return source_->size() == std::optional<size_t>(1) && !options_.loop;
+}
+
 void PerceptionProducer::ReadFrames(ReadQueue* queue, const std::atomic<bool>* stop) {
   pthread_setname_np(pthread_self(), "sk-reader");
   SetThreadNice(options_.nice, "frame reader");
@@ -245,6 +251,15 @@ void PerceptionProducer::Run(prolog::KnowledgeBase* kb, const std::atomic<bool>*
   std::optional<size_t> total = source_->size();
 
   const bool live = !total.has_value();
+  const bool still_mode = still();
+  size_t still_repeats = 0;  // views beyond the first of still frames
+  if (still_mode) {
+    spdlog::info(
+        "perception: still mode{}: each frame is observed again (same frame, next step) until "
+        "no confidence changes under Formula 2 and no fact changes (at most {} views)",
+        options_.still == "auto" ? " (a source of one frame)" : "",
+        std::max(1, options_.max_still_views));
+  }
   ReadQueue queue(static_cast<size_t>(std::max(1, options_.read_ahead)), live);
   std::thread reader([this, &queue, stop] { ReadFrames(&queue, stop); });
   double read_ms = 0;
@@ -268,31 +283,66 @@ void PerceptionProducer::Run(prolog::KnowledgeBase* kb, const std::atomic<bool>*
       spdlog::warn("perception: frame skipped: {}", frame.status().ToString());
       continue;
     }
-    auto t0 = Clock::now();
-    auto result = pipeline_->Process(frame.value(), step);
-    perception_ms += MsSince(t0);
-    if (!result.ok()) {
+    // One view (still mode: several views of the same frame, until settled).
+    const int max_views = still_mode ? std::max(1, options_.max_still_views) : 1;
+    int views = 0;
+    bool settled = false;
+    double stamp_s = 0;
+    while (views < max_views && !stop->load()) {
+      auto t0 = Clock::now();
+      auto result = pipeline_->Process(frame.value(), step);
+      perception_ms += MsSince(t0);
+      if (!result.ok()) {
+        spdlog::warn("perception: {}", result.status().ToString());
+        break;
+      }
+      for (const auto& name : result->learned) spdlog::info("learned a model: {}", name);
+      for (const auto& name : result->grown) spdlog::info("learned model {}: more views", name);
+      // Replays keep the recording's stamps (0 is a valid first stamp); a live
+      // camera without stamps gets the time since start.
+      if (views == 0) {
+        stamp_s = (frame->stamp_ns > 0 || total)
+                      ? static_cast<double>(frame->stamp_ns) * 1e-9
+                      : std::chrono::duration<double>(Clock::now() - t_start).count();
+      }
+      auto t1 = Clock::now();
+      auto diff = kb->Commit(step, stamp_s, result->facts);
+      commit_ms += MsSince(t1);
+      if (!diff.ok()) {
+        spdlog::error("perception: step {} rejected by the KB: {}", step,
+                      diff.status().ToString());
+        break;
+      }
+      ++step;
+      ++views;
+      if (views > 1) ++still_repeats;
+      if (!still_mode) break;
+      // Settled: Formula 2 moved no confidence and no fact changed.
+      const auto& objects = pipeline_->world().objects();
+      const bool confidences_still =
+          pipeline_->world().last_stats().deleted == 0 &&
+          std::all_of(objects.begin(), objects.end(),
+                      [](const perception::TrackedObject& o) { return o.last_delta == 0; });
+      if (views > 1 && confidences_still && diff->added.empty() && diff->removed.empty()) {
+        settled = true;
+        break;
+      }
+    }
+    if (views == 0) {
       ++bad;
-      spdlog::warn("perception: {}", result.status().ToString());
       continue;
     }
-    for (const auto& name : result->learned) spdlog::info("learned a model: {}", name);
-    for (const auto& name : result->grown) spdlog::info("learned model {}: more views", name);
-    // Replays keep the recording's stamps (0 is a valid first stamp); a live
-    // camera without stamps gets the time since start.
-    double stamp_s = (frame->stamp_ns > 0 || total)
-                         ? static_cast<double>(frame->stamp_ns) * 1e-9
-                         : std::chrono::duration<double>(Clock::now() - t_start).count();
-    auto t1 = Clock::now();
-    auto diff = kb->Commit(step, stamp_s, result->facts);
-    commit_ms += MsSince(t1);
-    if (!diff.ok()) {
-      ++bad;
-      spdlog::error("perception: step {} rejected by the KB: {}", step, diff.status().ToString());
-      continue;
+    if (still_mode) {
+      spdlog::info(
+          "perception: frame {} is a still capture: observed {} time{} ({}), {} objects "
+          "believed, {} tracked",
+          frames + 1, views, views == 1 ? "" : "s",
+          settled ? "until the confidences settled under Formula 2"
+                  : fmt::format("stopped at --max-still-views {} before the confidences settled",
+                                max_views),
+          pipeline_->world().Believed().size(), pipeline_->world().objects().size());
     }
     ++frames;
-    ++step;
     if (options_.progress && Clock::now() - t_last_progress > std::chrono::seconds(1)) {
       t_last_progress = Clock::now();
       double secs = std::chrono::duration<double>(t_last_progress - t_start).count();
@@ -307,12 +357,15 @@ void PerceptionProducer::Run(prolog::KnowledgeBase* kb, const std::atomic<bool>*
   if (options_.progress && frames > 0) std::fprintf(stderr, "\n");
   double secs = std::chrono::duration<double>(Clock::now() - t_start).count();
   spdlog::info(
-      "perception on {}: {} frames committed, {} skipped, {:.1f} frames/s "
-      "({:.1f} ms perception + {:.2f} ms KB commit per frame; frames read ahead, {:.1f} ms "
+      "perception on {}: {} frames committed{}, {} skipped, {:.1f} frames/s "
+      "({:.1f} ms perception + {:.2f} ms KB commit per view; frames read ahead, {:.1f} ms "
       "each{}), {} objects believed, {} models",
-      options_.source, frames, bad, secs > 0 ? static_cast<double>(frames) / secs : 0.0,
-      frames ? perception_ms / static_cast<double>(frames) : 0.0,
-      frames ? commit_ms / static_cast<double>(frames) : 0.0,
+      options_.source, frames,
+      still_repeats ? fmt::format(" (+{} repeated views of still frames)", still_repeats)
+                    : std::string(),
+      bad, secs > 0 ? static_cast<double>(frames) / secs : 0.0,
+      frames ? perception_ms / static_cast<double>(frames + still_repeats) : 0.0,
+      frames ? commit_ms / static_cast<double>(frames + still_repeats) : 0.0,
       frames + bad ? read_ms / static_cast<double>(frames + bad) : 0.0,
       queue.dropped() ? fmt::format(", {} dropped as perception fell behind", queue.dropped())
                       : std::string(),

@@ -12,6 +12,22 @@
 // only the newest frames: when perception is slower than the camera the
 // oldest waiting frame is dropped (counted in the summary), so beliefs follow
 // the scene instead of lagging further behind.
+//
+// Still captures (--still): one frame is one observation, and Formula 2
+// believes a segment-only object after three (DESIGN.md step 4), so a
+// single capture would end with nothing believed. In still mode each frame
+// is taken as a view of a static scene and observed again — the same frame,
+// the next step, the same stamp — until its beliefs settle: no tracked
+// object's confidence changed (every Δ of Formula 2 is 0: each object has
+// reached confidence 1 or was deleted) and the KB commit changed no fact, or
+// max_still_views views were taken. Every view is committed, so the KB
+// history shows the settling; the log says how many views each frame took
+// and whether it settled. "auto" (the default) is still mode for a source
+// of exactly one frame (pcd:FILE, pair:RGB,DEPTH): a single capture then
+// ends with its objects and relations believed. With several frames in
+// still mode (pcd:DIR of separate captures) the frames settle in turn, and
+// the objects of a capture that the next one does not show decay by
+// Formula 2's miss penalty while in view.
 #pragma once
 
 #include <atomic>
@@ -48,6 +64,10 @@ struct PerceptionOptions {
   // has CPUs. Measured on 2 CPUs, 8 clients, 30 Hz: query p99 ~0.35 ms
   // placed against 3-4 ms with "all" (perception's bursts on both CPUs).
   std::string cpus = "auto";
+  // Still mode (see the file comment): "auto" (for a source of one frame),
+  // "on" or "off".
+  std::string still = "auto";
+  int max_still_views = 20;  // views of one still frame at most (>= 1)
 };
 
 // The CPU set of a --perception-cpus spec, given the CPUs the daemon may use
@@ -75,6 +95,7 @@ class PerceptionProducer : public BeliefProducer {
   class ReadQueue;
   void Run(prolog::KnowledgeBase* kb, const std::atomic<bool>* stop);
   void ReadFrames(ReadQueue* queue, const std::atomic<bool>* stop);
+  bool still() const;
 
   PerceptionOptions options_;
   std::unique_ptr<perception::FrameSource> source_;

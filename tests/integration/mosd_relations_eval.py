@@ -1,0 +1,190 @@
+#!/usr/bin/env python3
+"""End-to-end relation scores on labelled real captures (mOSD), through the daemon.
+
+For every scene of a relations file (mOSD's relations.json format: scenes with
+`file`, `objects` [{id, centroid_m}], `on` [[top, bottom]], `on_table`, `clear`,
+`uncertain`), it starts `scenekbd --source pcd:FILE` exactly as a user would
+(a single capture: the daemon's still mode observes it until its beliefs
+settle), waits for the producer's summary line in the log, and reads over MQI
+(swiplserver, read role) object/1 with position/4, on/2, on_table/1 and
+clear/1. Believed objects are matched one-to-one to the labelled objects by
+the distance of their position (box centre, camera = world frame for a PCD) to
+the labelled visible centroid (greedy, nearest first, at most --match-m). A
+relation of an unmatched believed object counts as a false positive; a
+labelled relation of an unmatched object as a false negative. Relations listed
+in `uncertain` are left out of the scoring. Prints per scene and in total
+P/R/F of on/on_table/clear and the matched-object count.
+
+    python3 tests/integration/mosd_relations_eval.py \
+        --relations ../shared/data/mosd/relations.json --data ../shared/data/mosd
+
+Exit 77 when the data is absent; 1 with --min-f F when a total F is below F.
+"""
+import argparse
+import json
+import math
+import os
+import re
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from scenekb_daemon import ScenekbDaemon  # noqa: E402
+
+
+def atoms(ans, var):
+    if ans is False:
+        return []
+    return [a[var] for a in ans]
+
+
+def run_scene(pcd, extra_args, timeout_s):
+    args = ["--source", f"pcd:{pcd}"] + list(extra_args)
+    with ScenekbDaemon(args=args) as d:
+        deadline = time.time() + timeout_s
+        summary = None
+        while time.time() < deadline:
+            m = re.search(r"perception on .*: \d+ frames committed.*", d.log())
+            if m:
+                summary = m.group(0)
+                break
+            if not d.alive():
+                raise RuntimeError(f"scenekbd exited:\n{d.log()}")
+            time.sleep(0.05)
+        if summary is None:
+            raise RuntimeError(f"no perception summary in {timeout_s} s:\n{d.log()}")
+        still = re.findall(r"frame \d+ is a still capture: .*", d.log())
+        with d.mqi() as mqi, mqi.create_thread() as kb:
+            pos = kb.query("object(O), position(O, X, Y, Z)")
+            objects = {a["O"]: (a["X"], a["Y"], a["Z"]) for a in (pos or [])}
+            on = [(a["X"], a["Y"]) for a in (kb.query("on(X, Y)") or [])]
+            on_table = atoms(kb.query("on_table(X)"), "X")
+            clear = atoms(kb.query("clear(X)"), "X")
+        return objects, on, on_table, clear, summary, still
+
+
+def match(objects, labelled, max_m):
+    pairs = []
+    for kb_id, p in objects.items():
+        for o in labelled:
+            pairs.append((math.dist(p, o["centroid_m"]), kb_id, o["id"]))
+    pairs.sort()
+    kb_to_label, used = {}, set()
+    for dist, kb_id, lid in pairs:
+        if dist > max_m or kb_id in kb_to_label or lid in used:
+            continue
+        kb_to_label[kb_id] = lid
+        used.add(lid)
+    return kb_to_label
+
+
+class Score:
+    def __init__(self):
+        self.tp = self.fp = self.fn = 0
+
+    def add(self, found, truth, skip=()):
+        found = {x for x in found if x not in skip}
+        truth = {x for x in truth if x not in skip}
+        self.tp += len(found & truth)
+        self.fp += len(found - truth)
+        self.fn += len(truth - found)
+
+    def prf(self):
+        p = self.tp / (self.tp + self.fp) if self.tp + self.fp else 1.0
+        r = self.tp / (self.tp + self.fn) if self.tp + self.fn else 1.0
+        f = 2 * p * r / (p + r) if p + r else 0.0
+        return p, r, f
+
+    def __str__(self):
+        p, r, f = self.prf()
+        return f"P {p:.3f} R {r:.3f} F {f:.3f} (tp {self.tp} fp {self.fp} fn {self.fn})"
+
+
+def uncertain_keys(scene):
+    """Relations of `uncertain` as ('on', (a, b)) / ('on_table', a) / ('clear', a)."""
+    out = set()
+    for u in scene.get("uncertain", []):
+        if isinstance(u, dict):
+            rel = u.get("relation") or u.get("rel")
+            args = u.get("args") or u.get("objects")
+        elif isinstance(u, (list, tuple)) and u:
+            rel, args = u[0], list(u[1:])
+        else:
+            continue
+        if rel == "on" and args and len(args) == 2:
+            out.add(("on", tuple(args)))
+        elif rel in ("on_table", "clear") and args:
+            out.add((rel, args[0]))
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    data_default = ""
+    for base in (os.environ.get("SCENEKB_DATA"), os.environ.get("SCENEKB_DEFAULT_DATA")):
+        if base and os.path.isdir(os.path.join(base, "mosd")):
+            data_default = os.path.join(base, "mosd")
+            break
+    ap.add_argument("--data", default=data_default, help="default: $SCENEKB_DATA/mosd")
+    ap.add_argument("--relations", default=None, help="default: DATA/relations.json")
+    ap.add_argument("--match-m", type=float, default=0.08)
+    ap.add_argument("--timeout", type=float, default=120)
+    ap.add_argument("--min-f", type=float, default=None)
+    ap.add_argument("--scenes", default=None, help="comma-separated scene names to run")
+    ap.add_argument("daemon_args", nargs="*", help="extra scenekbd arguments (after --)")
+    a = ap.parse_args()
+    rel_path = a.relations or os.path.join(a.data, "relations.json")
+    if not os.path.exists(rel_path):
+        print(f"skipped: {rel_path} not found (set SCENEKB_DATA)")
+        sys.exit(77)
+    scenes = json.load(open(rel_path))["scenes"]
+    if a.scenes:
+        keep = set(a.scenes.split(","))
+        scenes = [s for s in scenes if s.get("scene") in keep]
+    totals = {k: Score() for k in ("on", "on_table", "clear")}
+    matched = labelled_n = believed_n = 0
+    for scene in scenes:
+        pcd = os.path.join(a.data, scene["file"])
+        if not os.path.exists(pcd):
+            print(f"skipped: {pcd} not found")
+            sys.exit(77)
+        t0 = time.time()
+        objects, on, on_table, clear, summary, still = run_scene(pcd, a.daemon_args, a.timeout)
+        m = match(objects, scene["objects"], a.match_m)
+        # Unmatched believed objects get ids no label has (so they count as FP).
+        lab = lambda kb_id: m.get(kb_id, "kb:" + kb_id)  # noqa: E731
+        unc = uncertain_keys(scene)
+        s_on, s_t, s_c = Score(), Score(), Score()
+        for score, total, found, truth, skip in (
+                (s_on, totals["on"], {(lab(x), lab(y)) for x, y in on},
+                 {tuple(p) for p in scene["on"]}, {k[1] for k in unc if k[0] == "on"}),
+                (s_t, totals["on_table"], {lab(x) for x in on_table}, set(scene["on_table"]),
+                 {k[1] for k in unc if k[0] == "on_table"}),
+                (s_c, totals["clear"], {lab(x) for x in clear}, set(scene["clear"]),
+                 {k[1] for k in unc if k[0] == "clear"})):
+            score.add(found, truth, skip)
+            total.add(found, truth, skip)
+        matched += len(m)
+        labelled_n += len(scene["objects"])
+        believed_n += len(objects)
+        print(f"{scene['scene']}: {len(objects)} believed, {len(m)}/{len(scene['objects'])} "
+              f"matched; on {s_on.tp}/{s_on.tp + s_on.fn} (+{s_on.fp} fp), "
+              f"on_table {s_t.tp}/{s_t.tp + s_t.fn} (+{s_t.fp}), "
+              f"clear {s_c.tp}/{s_c.tp + s_c.fn} (+{s_c.fp}); {time.time() - t0:.1f} s")
+        print(f"  kb on={sorted(on)} on_table={sorted(on_table)} clear={sorted(clear)} "
+              f"match={m}")
+        for line in still:
+            print("  " + line)
+    print(f"total: {len(scenes)} scenes, {believed_n} believed, {matched}/{labelled_n} labelled "
+          f"objects matched")
+    for k, s in totals.items():
+        print(f"  {k:9s} {s}")
+    if a.min_f is not None:
+        low = [k for k, s in totals.items() if s.prf()[2] < a.min_f]
+        if low:
+            print(f"FAIL: F below {a.min_f}: {low}")
+            sys.exit(1)
+
+
+if __name__ == "__main__":
+    main()
