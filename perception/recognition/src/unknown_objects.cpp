@@ -37,6 +37,73 @@ Status CheckInput(const Frame& frame, const Segment& segment) {
 
 }  // namespace
 
+std::string ColorNameOfPixels(const cv::Mat& bgr, const cv::Mat& mask) {
+  if (bgr.empty() || bgr.type() != CV_8UC3 || mask.size() != bgr.size() || mask.type() != CV_8UC1)
+    return "none";
+  const cv::Rect box = cv::boundingRect(mask);
+  if (box.area() == 0) return "none";
+  cv::Mat hsv;
+  cv::cvtColor(bgr(box), hsv, cv::COLOR_BGR2HSV_FULL);  // H 0-255 for 0-360 degrees
+  const cv::Mat m = mask(box);
+  // Chromatic pixels: saturated and lit enough for their hue to mean
+  // something. Specular highlights (bright, unsaturated) and deep shadows
+  // (dark) are neither chromatic nor used for the hue; shading changes V but
+  // hardly H, so the hue is a circular mean over the chromatic pixels.
+  std::vector<float> v_all, s_chroma, v_chroma;
+  double hx = 0, hy = 0;
+  for (int y = 0; y < hsv.rows; ++y) {
+    const auto* px = hsv.ptr<cv::Vec3b>(y);
+    const auto* mk = m.ptr<uint8_t>(y);
+    for (int x = 0; x < hsv.cols; ++x) {
+      if (!mk[x]) continue;
+      const float h = px[x][0] * (360.0f / 256.0f), sat = px[x][1] / 255.0f, val = px[x][2] / 255.0f;
+      v_all.push_back(val);
+      if (sat >= 0.28f && val >= 0.18f) {
+        const double a = h * M_PI / 180.0;
+        hx += sat * std::cos(a);
+        hy += sat * std::sin(a);
+        s_chroma.push_back(sat);
+        v_chroma.push_back(val);
+      }
+    }
+  }
+  if (v_all.size() < 20) return "none";
+  auto quantile = [](std::vector<float> v, double q) {
+    const size_t k = std::min(v.size() - 1, static_cast<size_t>(q * static_cast<double>(v.size())));
+    std::nth_element(v.begin(), v.begin() + static_cast<long>(k), v.end());
+    return v[k];
+  };
+  const double chroma_fraction =
+      static_cast<double>(s_chroma.size()) / static_cast<double>(v_all.size());
+  if (chroma_fraction < 0.35) {
+    // Achromatic: the lit part (upper V quantile) for white, the median for
+    // black (its highlights are few), grey in between.
+    if (quantile(v_all, 0.5) < 0.25) return "black";
+    if (quantile(v_all, 0.75) > 0.62) return "white";
+    return "grey";
+  }
+  double hue = std::atan2(hy, hx) * 180.0 / M_PI;
+  if (hue < 0) hue += 360.0;
+  const double sat = quantile(s_chroma, 0.5);
+  const double val = quantile(v_chroma, 0.8);  // the lit side: shading darkens, not hue-shifts
+  // Hue sectors of the KB's color names (the renderer's palette: red 0°,
+  // orange 31°, brown 28° dark, beige 42° pale, yellow 54°, green 130°,
+  // blue 229°, purple 284°, pink 330° pale).
+  if (hue >= 345 || hue < 15) return (sat < 0.5 && val > 0.75) ? "pink" : "red";
+  if (hue < 42) {
+    if (sat < 0.4 && val > 0.6) return "beige";
+    return val < 0.6 ? "brown" : "orange";
+  }
+  if (hue < 72) {
+    if (sat < 0.45 && val > 0.6) return "beige";
+    return val < 0.45 ? "brown" : "yellow";
+  }
+  if (hue < 190) return "green";
+  if (hue < 262) return "blue";
+  if (hue < 305) return "purple";
+  return "pink";
+}
+
 UnknownObjectConfig UnknownObjectConfig::Ground() {
   UnknownObjectConfig c;
   c.recognition_threshold = 0.8;
@@ -181,6 +248,11 @@ Result<LearnedObject> UnknownObjectReasoner::Reason(const Frame& frame, const Se
       out.color_correlation = c;
       out.model.color = m->color;
     }
+  }
+  // No known model similar enough in color: the name of the segment's own
+  // pixels (the similarity rule above stays first).
+  if (out.model.color == "none" && config_.color_from_pixels) {
+    out.model.color = ColorNameOfPixels(frame.color, segment.mask);
   }
   out.model.size = segment.box.size;
   return out;

@@ -10,7 +10,8 @@
 //     covers the segment, above half the recognition threshold, gives the
 //     shape; else `none`;
 //   - color: H-S correlation of the segment against the known models'
-//     histograms; the best above 0.2 gives the color; else `none`;
+//     histograms; the best above 0.2 gives the color; else the color name
+//     of the segment's own pixels (ColorNameOfPixels);
 //   - size: the segment's support-frame box;
 //   - the model (named unknown_N) is added to the library, which saves it,
 //     so it is recognised as itself from then on and survives a restart.
@@ -50,6 +51,9 @@ struct UnknownObjectConfig {
   // explains a segment. Off: a same-shape object of another color is a new
   // object to learn (the world model still gets the unverified detection).
   bool unverified_explains = false;
+  // Without a similar known model, the color is named from the segment's
+  // own pixels (ColorNameOfPixels); off: `none`.
+  bool color_from_pixels = true;
   // Shape comparison is size-normalised: the segment is resampled so that it
   // has the image size of each known template (steps of this factor, within
   // [1/max_scale, max_scale]); a small box is compared with a big box's
@@ -69,6 +73,14 @@ struct LearnedObject {
   std::string color_model;   // the known model that gave the color ("" = none)
   double color_correlation = 0;
 };
+
+// The KB color name (the renderer's palette: red, green, blue, yellow, pink,
+// purple, orange, brown, beige, white, black, grey) of the masked pixels of
+// a BGR image, from hue, saturation and value: the circular mean hue of the
+// saturated, lit pixels when they are at least a third of the mask (else
+// white/grey/black from the value), so shading and specular highlights do
+// not change the name. "none" for fewer than 20 pixels or bad input.
+std::string ColorNameOfPixels(const cv::Mat& bgr, const cv::Mat& mask);
 
 class UnknownObjectReasoner {
  public:

@@ -1,0 +1,167 @@
+#!/usr/bin/env python3
+"""A single capture gives its beliefs (issue 14 item 5), through the daemon and MQI.
+
+scenekbd --source on a source of ONE frame runs in still mode (perception_producer.h):
+the frame is observed again until the confidences settle under Formula 2, so the
+capture's objects and relations end believed, and the log says what it did.
+
+- Rendered: examples/scenes/blocks_stack.json rendered to one frame (tum:DIR of 1
+  frame); truth from the renderer's truth.json: 3 objects, b on c, a and c on the
+  table, a and b clear; each believed object matched to the truth object nearest in
+  3-D (world frame, box centres), and its color/2 (named from its own pixels: no
+  model library) must be the truth's color.
+- Real: mOSD learn21 (pcd:FILE, with and without --once): 3 boxes stacked, labels
+  from ../shared/data/mosd/relations.json (skipped without the data).
+- --still off keeps the old behaviour: one observation believes nothing.
+"""
+import json
+import math
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from scenekb_daemon import SOURCE_DIR, ScenekbDaemon  # noqa: E402
+from test_daemon_perception import find_binary  # noqa: E402
+
+FAILURES = []
+
+
+def check(cond, what):
+    print(("ok   " if cond else "FAIL ") + what)
+    if not cond:
+        FAILURES.append(what)
+
+
+def wait_summary(d, timeout=120):
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        m = re.search(r"perception on .*: \d+ frames committed.*", d.log())
+        if m:
+            return m.group(0)
+        if not d.alive():
+            break
+        time.sleep(0.05)
+    raise RuntimeError(f"no perception summary:\n{d.log()}")
+
+
+def beliefs(kb):
+    pos = kb.query("object(O), position(O, X, Y, Z), color(O, C)") or []
+    objects = {a["O"]: ((a["X"], a["Y"], a["Z"]), a["C"]) for a in pos}
+    on = {(a["X"], a["Y"]) for a in (kb.query("on(X, Y)") or [])}
+    on_table = {a["X"] for a in (kb.query("on_table(X)") or [])}
+    clear = {a["X"] for a in (kb.query("clear(X)") or [])}
+    return objects, on, on_table, clear
+
+
+def nearest(objects, target, dims):
+    best, best_d = None, 1e9
+    for kb_id, (p, _) in objects.items():
+        d = math.dist(p[:dims], target[:dims])
+        if d < best_d:
+            best, best_d = kb_id, d
+    return best, best_d
+
+
+def rendered(work):
+    out = os.path.join(work, "r")
+    subprocess.run([find_binary("perception/scenekb-render"),
+                    os.path.join(SOURCE_DIR, "examples/scenes/blocks_stack.json"), out,
+                    "--frames", "1"], check=True, stdout=subprocess.DEVNULL)
+    truth = json.load(open(os.path.join(out, "truth.json")))
+    args = ["--source", f"tum:{out}", "--no-learn"]
+    with ScenekbDaemon(args=args) as d:
+        summary = wait_summary(d)
+        print(summary)
+        check(re.search(r"still mode \(a source of one frame\)", d.log()) is not None,
+              "the log says it runs in still mode")
+        m = re.search(r"frame 1 is a still capture: observed (\d+) times \(until the "
+                      r"confidences settled", d.log())
+        check(m is not None and int(m.group(1)) >= 3,
+              f"the log says how often the frame was observed and that it settled: "
+              f"{m.group(0) if m else d.log()}")
+        with d.mqi() as mqi, mqi.create_thread() as kb:
+            objects, on, on_table, clear = beliefs(kb)
+    n = len(truth["objects"])
+    check(len(objects) == n, f"{n} objects believed (got {len(objects)}: {objects})")
+    name = {}
+    for o in truth["objects"]:
+        kb_id, dist = nearest(objects, o["box"]["center"], 3)
+        check(kb_id is not None and dist < 0.03,
+              f"truth {o['id']} at {o['position'][:2]} believed ({kb_id}, {dist:.3f} m)")
+        if kb_id is not None:
+            name[o["id"]] = kb_id
+            check(objects[kb_id][1] == o["color"],
+                  f"color of {o['id']}: {objects[kb_id][1]} (truth {o['color']})")
+    rel = truth["relations"]
+    check(on == {(name.get(a), name.get(b)) for a, b in rel["on"]},
+          f"on/2 {sorted(on)} (truth {rel['on']})")
+    check(on_table == {name.get(a) for a in rel["on_table"]},
+          f"on_table/1 {sorted(on_table)} (truth {rel['on_table']})")
+    check(clear == {name.get(a) for a in rel["clear"]},
+          f"clear/1 {sorted(clear)} (truth {rel['clear']})")
+
+    # The old behaviour stays available: one observation believes nothing.
+    with ScenekbDaemon(args=args + ["--still", "off"]) as d:
+        wait_summary(d)
+        with d.mqi() as mqi, mqi.create_thread() as kb:
+            objects, _, _, _ = beliefs(kb)
+    check(not objects, f"--still off: one observation, nothing believed (got {objects})")
+
+
+def real():
+    mosd = None
+    for base in (os.environ.get("SCENEKB_DATA"), os.environ.get("SCENEKB_DEFAULT_DATA")):
+        if base and os.path.isfile(os.path.join(base, "mosd", "relations.json")):
+            mosd = os.path.join(base, "mosd")
+            break
+    if mosd is None:
+        print("SKIPPED (real part): real data 'mosd' not found: set SCENEKB_DATA or put "
+              "../shared/data beside the source tree")
+        return False
+    scene = next(s for s in json.load(open(os.path.join(mosd, "relations.json")))["scenes"]
+                 if s["scene"] == "learn21")
+    for extra in ([], ["--once"]):
+        args = ["--source", f"pcd:{os.path.join(mosd, scene['file'])}"] + extra
+        with ScenekbDaemon(args=args) as d:
+            print(wait_summary(d))
+            with d.mqi() as mqi, mqi.create_thread() as kb:
+                objects, on, on_table, clear = beliefs(kb)
+        what = "learn21" + (" --once" if extra else "")
+        check(len(objects) == len(scene["objects"]),
+              f"{what}: {len(scene['objects'])} objects believed (got {len(objects)})")
+        name = {}
+        for o in scene["objects"]:
+            kb_id, dist = nearest(objects, o["centroid_m"], 3)
+            if kb_id is not None and dist < 0.08:
+                name[o["id"]] = kb_id
+        check(len(set(name.values())) == len(scene["objects"]),
+              f"{what}: each labelled box has its own believed object ({name})")
+        check(on == {(name.get(a), name.get(b)) for a, b in scene["on"]},
+              f"{what}: on/2 {sorted(on)} (labels {scene['on']})")
+        check(on_table == {name.get(a) for a in scene["on_table"]},
+              f"{what}: on_table/1 {sorted(on_table)} (labels {scene['on_table']})")
+        check(clear == {name.get(a) for a in scene["clear"]},
+              f"{what}: clear/1 {sorted(clear)} (labels {scene['clear']})")
+    return True
+
+
+def main():
+    work = tempfile.mkdtemp(prefix="scenekb_still_")
+    try:
+        rendered(work)
+        real()
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+    if FAILURES:
+        print(f"FAILED: {len(FAILURES)} checks failed:", *FAILURES, sep="\n  ")
+        sys.exit(1)
+    print("all checks passed")
+
+
+if __name__ == "__main__":
+    main()
