@@ -249,7 +249,10 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
       // frame, the others wait for their next sighting.
       --reasoning_left;
       pending_[index].reasoned = true;
-      if (auto reasoned = reasoner_.Reason(frame, *s, library_); reasoned.ok()) {
+      if (auto reasoned = reasoner_.Reason(
+              frame, *s, library_,
+              out.segmentation.has_support ? &out.segmentation.support : nullptr);
+          reasoned.ok()) {
         pending_[index].shape = reasoned->model.shape;
         pending_[index].color = reasoned->model.color;
         pending_[index].reasoning = std::move(reasoned).value();

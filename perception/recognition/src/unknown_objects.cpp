@@ -104,6 +104,92 @@ std::string ColorNameOfPixels(const cv::Mat& bgr, const cv::Mat& mask) {
   return "pink";
 }
 
+Result<GeometryFit> FitSegmentGeometry(const Frame& frame, const Segment& segment,
+                                       const SupportPlane& support,
+                                       const GeometryFitConfig& config) {
+  if (frame.depth.type() != CV_32FC1 || segment.mask.size() != frame.depth.size() ||
+      segment.mask.type() != CV_8UC1)
+    return Status::InvalidArgument("geometry fit: depth or mask missing or of the wrong type");
+  const cv::Rect box = segment.bbox & cv::Rect(0, 0, frame.depth.cols, frame.depth.rows);
+  std::vector<Eigen::Vector3d> pts;
+  const int stride = std::max(1, config.stride);
+  for (int v = box.y; v < box.y + box.height; v += stride) {
+    const auto* mk = segment.mask.ptr<uint8_t>(v);
+    const auto* dp = frame.depth.ptr<float>(v);
+    for (int u = box.x; u < box.x + box.width; u += stride) {
+      if (!mk[u] || !std::isfinite(dp[u]) || dp[u] <= 0) continue;
+      const Eigen::Vector3d p = support.support_T_camera * frame.intrinsics.Unproject(u, v, dp[u]);
+      if (p.z() >= config.min_height_m) pts.push_back(p);
+    }
+  }
+  if (static_cast<int>(pts.size()) < config.min_points)
+    return Status::NotFound(fmt::format("geometry fit: segment {} has {} points above the plane",
+                                        segment.id, pts.size()));
+  std::vector<double> z;
+  z.reserve(pts.size());
+  for (const auto& p : pts) z.push_back(p.z());
+  std::sort(z.begin(), z.end());
+  const double top = z[std::min(z.size() - 1, static_cast<size_t>(0.98 * static_cast<double>(z.size())))];
+  std::vector<cv::Point2f> band, all;
+  for (const auto& p : pts) {
+    all.emplace_back(static_cast<float>(p.x()), static_cast<float>(p.y()));
+    if (p.z() >= top - config.top_band_m && p.z() <= top + config.top_band_m)
+      band.emplace_back(static_cast<float>(p.x()), static_cast<float>(p.y()));
+  }
+  if (band.size() < 8) return Status::NotFound("geometry fit: no top face");
+  // Robust extent (2-98 %) of a point set along its principal axes.
+  auto extent = [](const std::vector<cv::Point2f>& p) {
+    cv::Mat data(static_cast<int>(p.size()), 2, CV_32F, const_cast<cv::Point2f*>(p.data()));
+    cv::PCA pca(data, cv::Mat(), cv::PCA::DATA_AS_ROW);
+    double e = 0;
+    for (int k = 0; k < 2; ++k) {
+      std::vector<float> proj(p.size());
+      for (size_t i = 0; i < p.size(); ++i)
+        proj[i] = (p[i].x - pca.mean.at<float>(0)) * pca.eigenvectors.at<float>(k, 0) +
+                  (p[i].y - pca.mean.at<float>(1)) * pca.eigenvectors.at<float>(k, 1);
+      std::sort(proj.begin(), proj.end());
+      const size_t n = proj.size();
+      e = std::max(e, static_cast<double>(proj[std::min(n - 1, n * 98 / 100)] - proj[n * 2 / 100]));
+    }
+    return e;
+  };
+  GeometryFit fit;
+  const double whole = extent(all);
+  fit.cap_ratio = whole > 0 ? extent(band) / whole : 1.0;
+  std::vector<cv::Point2f> hull;
+  cv::convexHull(band, hull);
+  const cv::RotatedRect rect = cv::minAreaRect(hull);
+  const double rect_area = static_cast<double>(rect.size.area());
+  fit.fill = rect_area > 0 ? cv::contourArea(hull) / rect_area : 0.0;
+  if (fit.cap_ratio < config.sphere_cap_ratio) {
+    fit.shape = "sphere";
+    fit.size = Eigen::Vector3d(top, top, top);
+    cv::Point2f c;
+    float r = 0;
+    cv::minEnclosingCircle(all, c, r);
+    fit.center_xy = {c.x, c.y};
+  } else if (fit.fill < config.round_fill) {
+    fit.shape = "cylinder";
+    cv::Point2f c;
+    float r = 0;
+    cv::minEnclosingCircle(hull, c, r);
+    fit.size = Eigen::Vector3d(2.0 * r, 2.0 * r, top);
+    fit.center_xy = {c.x, c.y};
+  } else {
+    fit.shape = "prism";
+    double l = rect.size.width, w = rect.size.height;
+    double yaw = rect.angle * M_PI / 180.0;
+    if (w > l) {
+      std::swap(l, w);
+      yaw += M_PI / 2;
+    }
+    fit.size = Eigen::Vector3d(l, w, top);
+    fit.yaw_rad = std::remainder(yaw, M_PI);  // a box's yaw is defined modulo 180°
+    fit.center_xy = {rect.center.x, rect.center.y};
+  }
+  return fit;
+}
+
 UnknownObjectConfig UnknownObjectConfig::Ground() {
   UnknownObjectConfig c;
   c.recognition_threshold = 0.8;
@@ -149,7 +235,8 @@ std::vector<int> UnknownObjectReasoner::UnexplainedSegments(
 }
 
 Result<LearnedObject> UnknownObjectReasoner::Reason(const Frame& frame, const Segment& segment,
-                                                    const ModelLibrary& library) const {
+                                                    const ModelLibrary& library,
+                                                    const SupportPlane* support) const {
   if (Status s = CheckInput(frame, segment); !s.ok()) return s;
   LearnedObject out;
   out.model.shape = "none";
@@ -247,6 +334,12 @@ Result<LearnedObject> UnknownObjectReasoner::Reason(const Frame& frame, const Se
       out.color_model = m->name;
       out.color_correlation = c;
       out.model.color = m->color;
+    }
+  }
+  if (support) {
+    if (auto fit = FitSegmentGeometry(frame, segment, *support, config_.geometry); fit.ok()) {
+      out.geometry = *fit;
+      if (out.model.shape == "none" && config_.shape_from_geometry) out.model.shape = fit->shape;
     }
   }
   // No known model similar enough in color: the name of the segment's own

@@ -139,8 +139,68 @@ TEST_F(UnknownObjectsTest, ObjectUnlikeAnyModelHasShapeNone) {
   ASSERT_TRUE(lib.Add(*library_->Find("beach_ball")).ok());
   std::map<std::string, int> shapes, colors;
   Trials(R"("kind": "pin", "diameter": 0.06, "height": 0.19, "color": "purple")", lib, &shapes, &colors);
-  EXPECT_GE(shapes["none"], 4);
-  EXPECT_GE(colors["none"], 4);  // no purple-ish model
+  EXPECT_GE(shapes["none"], 4);  // no support plane given: no shape from geometry
+  // No purple-ish model: the color is named from the pin's own pixels.
+  EXPECT_GE(colors["purple"], 4);
+}
+
+// Issue 14 item 6: with an empty library, color, shape and size come from
+// the object itself. Off-palette colors (the name a person gives them is
+// the truth), random yaw up to 45 degrees; truth sizes from the scene
+// description.
+TEST_F(UnknownObjectsTest, OffPaletteObjectsGetColorShapeAndSizeFromThemselves) {
+  struct Case {
+    const char* object;
+    const char* color;  // the palette name a person gives it
+    const char* shape;
+    double l, w, h;  // truth extents (length >= width), m
+  };
+  const Case cases[] = {
+      {R"("kind": "box", "size": [0.12, 0.07, 0.06], "color": [130, 22, 22])", "red", "prism", 0.12,
+       0.07, 0.06},
+      {R"("kind": "cylinder", "diameter": 0.08, "height": 0.12, "color": [0, 128, 105])", "green",
+       "cylinder", 0.08, 0.08, 0.12},
+      {R"("kind": "box", "size": [0.10, 0.10, 0.05], "color": [25, 35, 110])", "blue", "prism", 0.10,
+       0.10, 0.05},
+      {R"("kind": "sphere", "diameter": 0.12, "color": [205, 165, 40])", "yellow", "sphere", 0.12,
+       0.12, 0.12},
+      {R"("kind": "cylinder", "diameter": 0.07, "height": 0.14, "color": [140, 80, 200])", "purple",
+       "cylinder", 0.07, 0.07, 0.14},
+      {R"("kind": "box", "size": [0.15, 0.08, 0.08], "color": [240, 240, 240])", "white", "prism",
+       0.15, 0.08, 0.08},
+      {R"("kind": "box", "size": [0.09, 0.06, 0.10], "color": [25, 25, 25])", "black", "prism", 0.09,
+       0.06, 0.10},
+  };
+  const sp::ModelLibrary empty;
+  sp::UnknownObjectReasoner reasoner(sp::UnknownObjectConfig::Ground());
+  int color_right = 0, shape_right = 0, n = 0;
+  double worst_size = 0;
+  for (const Case& c : cases) {
+    for (int trial = 0; trial < 3; ++trial) {
+      sp::RenderedFrame rf = RenderTrial(c.object, trial);
+      sp::SegmentationResult seg = TruthSegments(rf);
+      ASSERT_EQ(seg.segments.size(), 1u);
+      auto r = reasoner.Reason(rf.frame, seg.segments[0], empty, &seg.support);
+      ASSERT_TRUE(r.ok()) << r.status().ToString();
+      ASSERT_TRUE(r->geometry.has_value());
+      const Eigen::Vector3d& sz = r->geometry->size;
+      const double err = std::max({std::abs(sz.x() - c.l), std::abs(sz.y() - c.w),
+                                   std::abs(sz.z() - c.h)});
+      std::printf("  %-8s trial %d: color %s shape %s (fill %.2f cap %.2f) size %.3f %.3f %.3f "
+                  "(truth %.3f %.3f %.3f, err %.1f cm)\n",
+                  c.color, trial, r->model.color.c_str(), r->model.shape.c_str(), r->geometry->fill,
+                  r->geometry->cap_ratio, sz.x(), sz.y(), sz.z(), c.l, c.w, c.h, 100 * err);
+      ++n;
+      color_right += r->model.color == c.color;
+      shape_right += r->model.shape == c.shape;
+      worst_size = std::max(worst_size, err);
+      EXPECT_EQ(r->model.color, c.color) << c.object << " trial " << trial;
+      EXPECT_EQ(r->model.shape, c.shape) << c.object << " trial " << trial;
+      EXPECT_LE(err, 0.01) << c.object << " trial " << trial;
+    }
+  }
+  std::printf("off-palette: color right %d/%d, shape right %d/%d, worst size error %.1f cm\n",
+              color_right, n, shape_right, n, 100 * worst_size);
 }
 
 TEST_F(UnknownObjectsTest, UnexplainedSegmentsAreThoseWithoutDetections) {

@@ -8,7 +8,8 @@
 //   - shape: the known models' templates are matched on the segment,
 //     resampled to each template's size; the most similar model whose match
 //     covers the segment, above half the recognition threshold, gives the
-//     shape; else `none`;
+//     shape; else, given the support plane, the class of the segment's own
+//     geometry (FitSegmentGeometry: prism, cylinder or sphere); else `none`;
 //   - color: H-S correlation of the segment against the known models'
 //     histograms; the best above 0.2 gives the color; else the color name
 //     of the segment's own pixels (ColorNameOfPixels);
@@ -23,6 +24,7 @@
 #pragma once
 
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -34,6 +36,43 @@
 #include "scenekb/status.h"
 
 namespace scenekb::perception {
+
+// The geometry of a segment's points standing on `support` (support frame,
+// z up): its shape class and oriented extents in the support plane.
+// Boxes and cylinders seen from above show their flat top whole, and their
+// vertical sides project onto its outline; a sphere shows a small cap whose
+// outline is well inside the footprint of its visible sides. So:
+//   top band = points within top_band_m of the top (the top face: mixed
+//   depth-edge pixels lie lower and drop out);
+//   sphere   if the top band's extent is below sphere_cap_ratio of the whole
+//            footprint's (2-98 % quantiles along its principal axes);
+//   cylinder if the top band fills its minimum-area rectangle by less than
+//            round_fill (a disc fills pi/4 of its square, a rectangle all);
+//   prism    otherwise.
+// Extents: prism — the top band's minimum-area rectangle (length >= width;
+// yaw of the length axis about z), cylinder — its enclosing circle's
+// diameter twice, sphere — the height; height = the top's height above the
+// plane (objects rest on something; a base hidden behind another object is
+// not measured). NotFound when fewer than min_points points lie above the
+// plane.
+struct GeometryFit {
+  std::string shape;                                  // prism, cylinder, sphere
+  Eigen::Vector3d size = Eigen::Vector3d::Zero();     // length, width, height (m)
+  double yaw_rad = 0;                                 // of the length axis, support frame
+  Eigen::Vector2d center_xy = Eigen::Vector2d::Zero();  // footprint centre, support frame
+  double fill = 0, cap_ratio = 0;                     // the measures that decided
+};
+struct GeometryFitConfig {
+  double top_band_m = 0.012;
+  double min_height_m = 0.008;  // points below this height are the table
+  double sphere_cap_ratio = 0.75;
+  double round_fill = 0.88;
+  int min_points = 40;
+  int stride = 2;  // pixel stride
+};
+Result<GeometryFit> FitSegmentGeometry(const Frame& frame, const Segment& segment,
+                                       const SupportPlane& support,
+                                       const GeometryFitConfig& config = {});
 
 struct UnknownObjectConfig {
   double recognition_threshold = 0.8;  // shape needs > half of it (paper)
@@ -54,6 +93,10 @@ struct UnknownObjectConfig {
   // Without a similar known model, the color is named from the segment's
   // own pixels (ColorNameOfPixels); off: `none`.
   bool color_from_pixels = true;
+  // Without a similar known model, the shape is the class of the segment's
+  // geometry (FitSegmentGeometry; needs the support plane); off: `none`.
+  bool shape_from_geometry = true;
+  GeometryFitConfig geometry;
   // Shape comparison is size-normalised: the segment is resampled so that it
   // has the image size of each known template (steps of this factor, within
   // [1/max_scale, max_scale]); a small box is compared with a big box's
@@ -72,6 +115,7 @@ struct LearnedObject {
   double shape_similarity = 0;  // its best match similarity on the segment
   std::string color_model;   // the known model that gave the color ("" = none)
   double color_correlation = 0;
+  std::optional<GeometryFit> geometry;  // when fitted (a support plane was given)
 };
 
 // The KB color name (the renderer's palette: red, green, blue, yellow, pink,
@@ -104,8 +148,11 @@ class UnknownObjectReasoner {
                               const LearnedObject& reasoned) const;
 
   // The attribute reasoning alone (no model creation, library unchanged).
+  // `support` (the frame's support plane, camera frame) enables the shape
+  // from geometry when no model is similar.
   Result<LearnedObject> Reason(const Frame& frame, const Segment& segment,
-                               const ModelLibrary& library) const;
+                               const ModelLibrary& library,
+                               const SupportPlane* support = nullptr) const;
 
  private:
   // The shape matcher (a Recognizer over the known models, any scale) is
