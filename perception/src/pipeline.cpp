@@ -302,9 +302,13 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
     d.position_world = SegmentWorldCenter(frame, s);
     d.segment_id = s.id;
     if (static_cast<size_t>(s.id) < pending_of_segment.size() && pending_of_segment[s.id] >= 0) {
+      // Not reasoned about yet (max_reasoning_per_step): no vote, rather
+      // than a vote for `none` that would outweigh the reasoned value later.
       const PendingUnknown* p = &pending_[pending_of_segment[s.id]];
-      d.shape = p->shape.empty() ? "none" : p->shape;
-      d.color = p->color.empty() ? "none" : p->color;
+      if (p->reasoned) {
+        d.shape = p->shape.empty() ? "none" : p->shape;
+        d.color = p->color.empty() ? "none" : p->color;
+      }
     }
     out.detections.push_back(std::move(d));
   }

@@ -10,6 +10,9 @@ capture's objects and relations end believed, and the log says what it did.
   table, a and b clear; each believed object matched to the truth object nearest in
   3-D (world frame, box centres), and its color/2 (named from its own pixels: no
   model library) must be the truth's color.
+- Rendered, off-palette (item 6): tests/data/scenes/offpalette_yawed.json, one frame, no
+  model library: dark red, teal, navy, mustard, violet and white objects, boxes yawed up to
+  40 degrees; color/2, shape/2 and size/4 (oriented, within 1 cm) from the objects themselves.
 - Real: mOSD learn21 (pcd:FILE, with and without --once): 3 boxes stacked, labels
   from ../shared/data/mosd/relations.json (skipped without the data).
 - --still off keeps the old behaviour: one observation believes nothing.
@@ -113,6 +116,53 @@ def rendered(work):
     check(not objects, f"--still off: one observation, nothing believed (got {objects})")
 
 
+# The name a person gives each off-palette color of tests/data/scenes/offpalette_yawed.json
+# (the renderer's truth.json names an [r, g, b] color by the nearest palette RGB, which calls
+# dark red brown, navy black and mustard orange).
+OFFPALETTE_NAMES = {"darkred_box": "red", "teal_can": "green", "navy_box": "blue",
+                    "mustard_ball": "yellow", "violet_can": "purple", "white_box": "white"}
+# (A black box is left out here: on this table the segmenter does not find it, issue 14
+# item 3; tests/perception/recognition/unknown_objects_test.cpp names black from truth masks.)
+
+
+def offpalette(work):
+    """Issue 14 item 6 end to end: an empty library, off-palette colors, yawed boxes."""
+    out = os.path.join(work, "o")
+    subprocess.run([find_binary("perception/scenekb-render"),
+                    os.path.join(SOURCE_DIR, "tests/data/scenes/offpalette_yawed.json"), out,
+                    "--frames", "1"], check=True, stdout=subprocess.DEVNULL)
+    truth = json.load(open(os.path.join(out, "truth.json")))
+    with ScenekbDaemon(args=["--source", f"tum:{out}", "--no-learn"]) as d:
+        print(wait_summary(d))
+        with d.mqi() as mqi, mqi.create_thread() as kb:
+            rows = kb.query("object(O), position(O, X, Y, Z), color(O, C), shape(O, S), "
+                            "size(O, SX, SY, SZ)") or []
+    objects = {a["O"]: ((a["X"], a["Y"], a["Z"]), a) for a in rows}
+    check(len(objects) == len(truth["objects"]),
+          f"off-palette: {len(truth['objects'])} objects believed (got {len(objects)})")
+    color_ok = shape_ok = 0
+    worst = 0.0
+    for o in truth["objects"]:
+        kb_id, dist = nearest(objects, o["box"]["center"], 3)
+        if kb_id is None or dist > 0.04:
+            check(False, f"off-palette: {o['id']} believed (nearest {kb_id} at {dist:.3f} m)")
+            continue
+        a = objects[kb_id][1]
+        size = sorted([a["SX"], a["SY"]], reverse=True) + [a["SZ"]]
+        want = sorted(o["size"][:2], reverse=True) + [o["size"][2]]
+        err = max(abs(x - y) for x, y in zip(size, want))
+        worst = max(worst, err)
+        color_ok += a["C"] == OFFPALETTE_NAMES[o["id"]]
+        shape_ok += a["S"] == o["shape"]
+        print(f"  {o['id']}: color {a['C']} shape {a['S']} size {size} (truth "
+              f"{OFFPALETTE_NAMES[o['id']]} {o['shape']} {want}, err {100 * err:.1f} cm)")
+        check(a["C"] == OFFPALETTE_NAMES[o["id"]], f"off-palette: color of {o['id']}: {a['C']}")
+        check(a["S"] == o["shape"], f"off-palette: shape of {o['id']}: {a['S']}")
+        check(err <= 0.01, f"off-palette: size of {o['id']} within 1 cm ({100 * err:.1f} cm)")
+    print(f"off-palette: color right {color_ok}/{len(truth['objects'])}, shape right "
+          f"{shape_ok}/{len(truth['objects'])}, worst size error {100 * worst:.1f} cm")
+
+
 def real():
     mosd = None
     for base in (os.environ.get("SCENEKB_DATA"), os.environ.get("SCENEKB_DEFAULT_DATA")):
@@ -154,6 +204,7 @@ def main():
     work = tempfile.mkdtemp(prefix="scenekb_still_")
     try:
         rendered(work)
+        offpalette(work)
         real()
     finally:
         shutil.rmtree(work, ignore_errors=True)

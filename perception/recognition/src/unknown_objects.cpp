@@ -159,8 +159,12 @@ Result<GeometryFit> FitSegmentGeometry(const Frame& frame, const Segment& segmen
   std::vector<cv::Point2f> hull;
   cv::convexHull(band, hull);
   const cv::RotatedRect rect = cv::minAreaRect(hull);
-  const double rect_area = static_cast<double>(rect.size.area());
-  fit.fill = rect_area > 0 ? cv::contourArea(hull) / rect_area : 0.0;
+  const double hull_area = cv::contourArea(hull);
+  cv::Point2f circle_center;
+  float circle_r = 0;
+  cv::minEnclosingCircle(hull, circle_center, circle_r);
+  const double circle_area = M_PI * static_cast<double>(circle_r) * circle_r;
+  fit.fill = circle_area > 0 ? hull_area / circle_area : 0.0;
   if (fit.cap_ratio < config.sphere_cap_ratio) {
     fit.shape = "sphere";
     fit.size = Eigen::Vector3d(top, top, top);
@@ -168,13 +172,10 @@ Result<GeometryFit> FitSegmentGeometry(const Frame& frame, const Segment& segmen
     float r = 0;
     cv::minEnclosingCircle(all, c, r);
     fit.center_xy = {c.x, c.y};
-  } else if (fit.fill < config.round_fill) {
+  } else if (fit.fill >= config.round_fill) {
     fit.shape = "cylinder";
-    cv::Point2f c;
-    float r = 0;
-    cv::minEnclosingCircle(hull, c, r);
-    fit.size = Eigen::Vector3d(2.0 * r, 2.0 * r, top);
-    fit.center_xy = {c.x, c.y};
+    fit.size = Eigen::Vector3d(2.0 * circle_r, 2.0 * circle_r, top);
+    fit.center_xy = {circle_center.x, circle_center.y};
   } else {
     fit.shape = "prism";
     double l = rect.size.width, w = rect.size.height;

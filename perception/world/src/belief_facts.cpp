@@ -33,7 +33,8 @@ FactSet WorldModel::BeliefFacts() const {
     out.Add(MakeFact("shape", id, A(OrNone(o->shapes.Best()))));
     out.Add(MakeFact("color", id, A(OrNone(o->colors.Best()))));
     out.Add(MakeFact("material", id, A(OrNone(o->materials.Best()))));
-    const Eigen::Vector3d& s = o->reported_box.size;
+    Eigen::Vector3d s = o->reported_box.size;
+    if (o->has_footprint) s.head<2>() = o->reported_footprint;  // oriented, not axis-aligned
     out.Add(MakeFact("size", id, F(Quantize(s.x(), config_.size_quantum)),
                      F(Quantize(s.y(), config_.size_quantum)),
                      F(Quantize(s.z(), config_.size_quantum))));

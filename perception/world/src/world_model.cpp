@@ -383,6 +383,13 @@ void WorldModel::ReportGeometry(TrackedObject* o) const {
     o->reported_box.size[k] = Hysteresis(o->box.size[k], o->reported_box.size[k], first,
                                          config_.size_quantum, config_.size_hysteresis);
   }
+  if (o->has_footprint) {
+    const bool first_fp = o->reported_footprint.isZero();
+    for (int k = 0; k < 2; ++k) {
+      o->reported_footprint[k] = Hysteresis(o->footprint[k], o->reported_footprint[k], first_fp,
+                                            config_.size_quantum, config_.size_hysteresis);
+    }
+  }
 }
 
 void WorldModel::MergeDuplicates() {
@@ -830,6 +837,8 @@ Status WorldModel::Update(const WorldModelInput& in) {
       // Per attribute, source and value: the best similarity of the step.
       std::array<std::map<std::string, double>, 3> type_v, shape_v, color_v, material_v;
       bool have_seg = false;
+      int seg_masks = 0;
+      const Detection* seg_det = nullptr;
       Eigen::Vector3d lo, hi;
       const Prepared* best_box = nullptr;
       for (int gi : obs_groups[oi]) {
@@ -850,6 +859,8 @@ Status WorldModel::Update(const WorldModelInput& in) {
           vote(config_.material_sources, d.material, material_v);
           if (!p.has3d) continue;
           if (d.source == DetectionSource::kSegmentation) {
+            ++seg_masks;
+            if (!d.mask.empty()) seg_det = &d;
             lo = have_seg ? lo.cwiseMin(p.box.min()) : p.box.min();
             hi = have_seg ? hi.cwiseMax(p.box.max()) : p.box.max();
             have_seg = true;
@@ -905,6 +916,23 @@ Status WorldModel::Update(const WorldModelInput& in) {
         const double alpha = std::max(1.0 / o.observations, config_.smoothing_alpha_min);
         o.box.center += alpha * (meas.center - o.box.center);
         o.box.size += alpha * (meas.size - o.box.size);
+      }
+      // Oriented footprint of the one segment this object was seen as.
+      if (config_.oriented_size && o.seen && seg_masks == 1 && seg_det && in.support &&
+          seg_det->mask.size() == frame.depth.size() && frame.depth.type() == CV_32FC1) {
+        Segment view;
+        view.mask = seg_det->mask;
+        view.bbox = cv::Rect(seg_det->bbox) & cv::Rect(0, 0, frame.depth.cols, frame.depth.rows);
+        if (auto fit = FitSegmentGeometry(frame, view, *in.support); fit.ok()) {
+          const double c = std::abs(std::cos(fit->yaw_rad));
+          Eigen::Vector2d f = c >= std::sqrt(0.5) ? Eigen::Vector2d(fit->size.x(), fit->size.y())
+                                                  : Eigen::Vector2d(fit->size.y(), fit->size.x());
+          ++o.footprint_observations;
+          const double alpha =
+              std::max(1.0 / o.footprint_observations, config_.smoothing_alpha_min);
+          o.footprint = o.has_footprint ? Eigen::Vector2d(o.footprint + alpha * (f - o.footprint)) : f;
+          o.has_footprint = true;
+        }
       }
     }
     o.confidence = prev + o.last_delta;

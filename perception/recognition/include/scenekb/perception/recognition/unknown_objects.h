@@ -46,8 +46,9 @@ namespace scenekb::perception {
 //   depth-edge pixels lie lower and drop out);
 //   sphere   if the top band's extent is below sphere_cap_ratio of the whole
 //            footprint's (2-98 % quantiles along its principal axes);
-//   cylinder if the top band fills its minimum-area rectangle by less than
-//            round_fill (a disc fills pi/4 of its square, a rectangle all);
+//   cylinder if the top band's convex hull fills its enclosing circle by
+//            round_fill or more (a disc fills it; no rectangle fills more
+//            than 2/pi = 0.64 of it, a square);
 //   prism    otherwise.
 // Extents: prism — the top band's minimum-area rectangle (length >= width;
 // yaw of the length axis about z), cylinder — its enclosing circle's
@@ -60,13 +61,13 @@ struct GeometryFit {
   Eigen::Vector3d size = Eigen::Vector3d::Zero();     // length, width, height (m)
   double yaw_rad = 0;                                 // of the length axis, support frame
   Eigen::Vector2d center_xy = Eigen::Vector2d::Zero();  // footprint centre, support frame
-  double fill = 0, cap_ratio = 0;                     // the measures that decided
+  double fill = 0, cap_ratio = 0;  // the measures that decided (fill: of the circle)
 };
 struct GeometryFitConfig {
   double top_band_m = 0.012;
   double min_height_m = 0.008;  // points below this height are the table
   double sphere_cap_ratio = 0.75;
-  double round_fill = 0.88;
+  double round_fill = 0.8;
   int min_points = 40;
   int stride = 2;  // pixel stride
 };

@@ -67,6 +67,7 @@
 #include "scenekb/perception/frames/frame.h"
 #include "scenekb/perception/frames/geometry.h"
 #include "scenekb/perception/recognition/detection.h"
+#include "scenekb/perception/recognition/unknown_objects.h"
 #include "scenekb/perception/world/field_of_view.h"
 #include "scenekb/perception/world/relations.h"
 #include "scenekb/status.h"
@@ -167,6 +168,12 @@ struct WorldModelConfig {
   bool complete_resting_base = true;
   double resting_gap_fraction = 0.5;
 
+  // Oriented sizes (steps with a support plane and a depth image): each
+  // segmentation mask's points are fitted (FitSegmentGeometry) for the
+  // extents of the object's footprint in the support plane; off: size/4
+  // reports the axis-aligned box.
+  bool oriented_size = true;
+
   FieldOfViewConfig fov;
   RelationsConfig relations;
 
@@ -197,6 +204,14 @@ struct TrackedObject {
   ViewCheck::Reason view_reason = ViewCheck::Reason::kInView;
   Box3 box;           // smoothed, model support frame
   Box3 reported_box;  // quantised with hysteresis (what facts and relations use)
+  // Oriented footprint extents in the support plane (x: the extent along
+  // the axis nearer the support frame's x), from FitSegmentGeometry on the
+  // segmentation masks; smoothed like the box. size/4 reports it instead of
+  // the axis-aligned box's x, y (a yawed box's box is larger than the box).
+  bool has_footprint = false;
+  int footprint_observations = 0;
+  Eigen::Vector2d footprint = Eigen::Vector2d::Zero();
+  Eigen::Vector2d reported_footprint = Eigen::Vector2d::Zero();
   bool geometry_reported = false;
   int observations = 0;
   int64_t first_step = 0, last_seen_step = 0;
