@@ -7,9 +7,9 @@ For every scene of a relations file (mOSD's relations.json format: scenes with
 (a single capture: the daemon's still mode observes it until its beliefs
 settle), waits for the producer's summary line in the log, and reads over MQI
 (swiplserver, read role) object/1 with position/4, on/2, on_table/1 and
-clear/1. Believed objects are matched one-to-one to the labelled objects by
-the distance of their position (box centre, camera = world frame for a PCD) to
-the labelled visible centroid (greedy, nearest first, at most --match-m). A
+clear/1. Believed objects are matched one-to-one to the labelled objects (see match():
+by their position, camera = world frame for a PCD, against the labelled
+centroid, or projected into the labelled image box; greedy, nearest first). A
 relation of an unmatched believed object counts as a false positive; a
 labelled relation of an unmatched object as a false negative. Relations listed
 in `uncertain` are left out of the scoring. Prints per scene and in total
@@ -63,15 +63,32 @@ def run_scene(pcd, extra_args, timeout_s):
         return objects, on, on_table, clear, summary, still
 
 
-def match(objects, labelled, max_m):
+def project(p, fx=525.0, fy=525.0, cx=319.5, cy=239.5):
+    return (fx * p[0] / p[2] + cx, fy * p[1] / p[2] + cy) if p[2] > 0 else (-1e9, -1e9)
+
+
+def match(objects, labelled, max_m, margin_px=10):
+    """Believed object -> labelled id. By 3-D distance to the labelled centroid when the
+    file gives centroids (centroid_m), else by the image: the believed position projected
+    with the mOSD intrinsics must fall inside the labelled bbox (+ margin); nearest bbox
+    centre first."""
     pairs = []
     for kb_id, p in objects.items():
         for o in labelled:
-            pairs.append((math.dist(p, o["centroid_m"]), kb_id, o["id"]))
+            if "centroid_m" in o:
+                cost = math.dist(p, o["centroid_m"])
+                if cost <= max_m:
+                    pairs.append((cost, kb_id, o["id"]))
+            else:
+                u, v = project(p)
+                x0, y0, x1, y1 = o["bbox_xyxy"]
+                if x0 - margin_px <= u <= x1 + margin_px and y0 - margin_px <= v <= y1 + margin_px:
+                    pairs.append((math.dist((u, v), ((x0 + x1) / 2, (y0 + y1) / 2)) / 1000.0,
+                                  kb_id, o["id"]))
     pairs.sort()
     kb_to_label, used = {}, set()
-    for dist, kb_id, lid in pairs:
-        if dist > max_m or kb_id in kb_to_label or lid in used:
+    for _, kb_id, lid in pairs:
+        if kb_id in kb_to_label or lid in used:
             continue
         kb_to_label[kb_id] = lid
         used.add(lid)
@@ -101,17 +118,23 @@ class Score:
 
 
 def uncertain_keys(scene):
-    """Relations of `uncertain` as ('on', (a, b)) / ('on_table', a) / ('clear', a)."""
+    """Relations of `uncertain` as ('on', (a, b)) / ('on_table', a) / ('clear', a); entries
+    are texts like "on(3,2)" (or lists of them) or [rel, args...] lists."""
     out = set()
+    items = []
     for u in scene.get("uncertain", []):
-        if isinstance(u, dict):
-            rel = u.get("relation") or u.get("rel")
-            args = u.get("args") or u.get("objects")
+        items += u if isinstance(u, list) and all(isinstance(x, str) for x in u) else [u]
+    for u in items:
+        rel, args = None, []
+        if isinstance(u, str):
+            m = re.match(r"\s*(\w+)\((.*)\)\s*$", u)
+            if m:
+                rel, args = m.group(1), [int(x) for x in m.group(2).split(",") if x.strip()]
+        elif isinstance(u, dict):
+            rel, args = u.get("relation") or u.get("rel"), u.get("args") or []
         elif isinstance(u, (list, tuple)) and u:
             rel, args = u[0], list(u[1:])
-        else:
-            continue
-        if rel == "on" and args and len(args) == 2:
+        if rel == "on" and len(args) == 2:
             out.add(("on", tuple(args)))
         elif rel in ("on_table", "clear") and args:
             out.add((rel, args[0]))
@@ -149,7 +172,12 @@ def main():
             print(f"skipped: {pcd} not found")
             sys.exit(77)
         t0 = time.time()
-        objects, on, on_table, clear, summary, still = run_scene(pcd, a.daemon_args, a.timeout)
+        try:
+            objects, on, on_table, clear, summary, still = run_scene(pcd, a.daemon_args,
+                                                                     a.timeout)
+        except RuntimeError as e:  # e.g. a file the daemon refuses: nothing believed
+            print(f"{scene['scene']}: daemon failed: {str(e).splitlines()[0]}")
+            objects, on, on_table, clear, summary, still = {}, [], [], [], "", []
         m = match(objects, scene["objects"], a.match_m)
         # Unmatched believed objects get ids no label has (so they count as FP).
         lab = lambda kb_id: m.get(kb_id, "kb:" + kb_id)  # noqa: E731

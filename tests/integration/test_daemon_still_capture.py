@@ -70,12 +70,16 @@ def nearest(objects, target, dims):
     return best, best_d
 
 
+def render_one_frame(scene, out):
+    """Renders one frame of `scene` (relative to the source tree) to the TUM dir `out`."""
+    subprocess.run([find_binary("perception/scenekb-render"), os.path.join(SOURCE_DIR, scene),
+                    out, "--frames", "1"], check=True, stdout=subprocess.DEVNULL)
+    return json.load(open(os.path.join(out, "truth.json")))
+
+
 def rendered(work):
     out = os.path.join(work, "r")
-    subprocess.run([find_binary("perception/scenekb-render"),
-                    os.path.join(SOURCE_DIR, "examples/scenes/blocks_stack.json"), out,
-                    "--frames", "1"], check=True, stdout=subprocess.DEVNULL)
-    truth = json.load(open(os.path.join(out, "truth.json")))
+    truth = render_one_frame("examples/scenes/blocks_stack.json", out)
     args = ["--source", f"tum:{out}", "--no-learn"]
     with ScenekbDaemon(args=args) as d:
         summary = wait_summary(d)
@@ -128,10 +132,7 @@ OFFPALETTE_NAMES = {"darkred_box": "red", "teal_can": "green", "navy_box": "blue
 def offpalette(work):
     """Issue 14 item 6 end to end: an empty library, off-palette colors, yawed boxes."""
     out = os.path.join(work, "o")
-    subprocess.run([find_binary("perception/scenekb-render"),
-                    os.path.join(SOURCE_DIR, "tests/data/scenes/offpalette_yawed.json"), out,
-                    "--frames", "1"], check=True, stdout=subprocess.DEVNULL)
-    truth = json.load(open(os.path.join(out, "truth.json")))
+    truth = render_one_frame("tests/data/scenes/offpalette_yawed.json", out)
     with ScenekbDaemon(args=["--source", f"tum:{out}", "--no-learn"]) as d:
         print(wait_summary(d))
         with d.mqi() as mqi, mqi.create_thread() as kb:
