@@ -249,7 +249,10 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
       // frame, the others wait for their next sighting.
       --reasoning_left;
       pending_[index].reasoned = true;
-      if (auto reasoned = reasoner_.Reason(frame, *s, library_); reasoned.ok()) {
+      if (auto reasoned = reasoner_.Reason(
+              frame, *s, library_,
+              out.segmentation.has_support ? &out.segmentation.support : nullptr);
+          reasoned.ok()) {
         pending_[index].shape = reasoned->model.shape;
         pending_[index].color = reasoned->model.color;
         pending_[index].reasoning = std::move(reasoned).value();
@@ -299,9 +302,13 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
     d.position_world = SegmentWorldCenter(frame, s);
     d.segment_id = s.id;
     if (static_cast<size_t>(s.id) < pending_of_segment.size() && pending_of_segment[s.id] >= 0) {
+      // Not reasoned about yet (max_reasoning_per_step): no vote, rather
+      // than a vote for `none` that would outweigh the reasoned value later.
       const PendingUnknown* p = &pending_[pending_of_segment[s.id]];
-      d.shape = p->shape.empty() ? "none" : p->shape;
-      d.color = p->color.empty() ? "none" : p->color;
+      if (p->reasoned) {
+        d.shape = p->shape.empty() ? "none" : p->shape;
+        d.color = p->color.empty() ? "none" : p->color;
+      }
     }
     out.detections.push_back(std::move(d));
   }

@@ -37,6 +37,160 @@ Status CheckInput(const Frame& frame, const Segment& segment) {
 
 }  // namespace
 
+std::string ColorNameOfPixels(const cv::Mat& bgr, const cv::Mat& mask) {
+  if (bgr.empty() || bgr.type() != CV_8UC3 || mask.size() != bgr.size() || mask.type() != CV_8UC1)
+    return "none";
+  const cv::Rect box = cv::boundingRect(mask);
+  if (box.area() == 0) return "none";
+  cv::Mat hsv;
+  cv::cvtColor(bgr(box), hsv, cv::COLOR_BGR2HSV_FULL);  // H 0-255 for 0-360 degrees
+  const cv::Mat m = mask(box);
+  // Chromatic pixels: saturated and lit enough for their hue to mean
+  // something. Specular highlights (bright, unsaturated) and deep shadows
+  // (dark) are neither chromatic nor used for the hue; shading changes V but
+  // hardly H, so the hue is a circular mean over the chromatic pixels.
+  std::vector<float> v_all, s_chroma, v_chroma;
+  double hx = 0, hy = 0;
+  for (int y = 0; y < hsv.rows; ++y) {
+    const auto* px = hsv.ptr<cv::Vec3b>(y);
+    const auto* mk = m.ptr<uint8_t>(y);
+    for (int x = 0; x < hsv.cols; ++x) {
+      if (!mk[x]) continue;
+      const float h = px[x][0] * (360.0f / 256.0f), sat = px[x][1] / 255.0f, val = px[x][2] / 255.0f;
+      v_all.push_back(val);
+      if (sat >= 0.28f && val >= 0.18f) {
+        const double a = h * M_PI / 180.0;
+        hx += sat * std::cos(a);
+        hy += sat * std::sin(a);
+        s_chroma.push_back(sat);
+        v_chroma.push_back(val);
+      }
+    }
+  }
+  if (v_all.size() < 20) return "none";
+  auto quantile = [](std::vector<float> v, double q) {
+    const size_t k = std::min(v.size() - 1, static_cast<size_t>(q * static_cast<double>(v.size())));
+    std::nth_element(v.begin(), v.begin() + static_cast<long>(k), v.end());
+    return v[k];
+  };
+  const double chroma_fraction =
+      static_cast<double>(s_chroma.size()) / static_cast<double>(v_all.size());
+  if (chroma_fraction < 0.35) {
+    // Achromatic: the lit part (upper V quantile) for white, the median for
+    // black (its highlights are few), grey in between.
+    if (quantile(v_all, 0.5) < 0.25) return "black";
+    if (quantile(v_all, 0.75) > 0.62) return "white";
+    return "grey";
+  }
+  double hue = std::atan2(hy, hx) * 180.0 / M_PI;
+  if (hue < 0) hue += 360.0;
+  const double sat = quantile(s_chroma, 0.5);
+  const double val = quantile(v_chroma, 0.8);  // the lit side: shading darkens, not hue-shifts
+  // Hue sectors of the KB's color names (the renderer's palette: red 0°,
+  // orange 31°, brown 28° dark, beige 42° pale, yellow 54°, green 130°,
+  // blue 229°, purple 284°, pink 330° pale).
+  if (hue >= 345 || hue < 15) return (sat < 0.5 && val > 0.75) ? "pink" : "red";
+  if (hue < 42) {
+    if (sat < 0.4 && val > 0.6) return "beige";
+    return val < 0.6 ? "brown" : "orange";
+  }
+  if (hue < 72) {
+    if (sat < 0.45 && val > 0.6) return "beige";
+    return val < 0.45 ? "brown" : "yellow";
+  }
+  if (hue < 190) return "green";
+  if (hue < 262) return "blue";
+  if (hue < 305) return "purple";
+  return "pink";
+}
+
+Result<GeometryFit> FitSegmentGeometry(const Frame& frame, const Segment& segment,
+                                       const SupportPlane& support,
+                                       const GeometryFitConfig& config) {
+  if (frame.depth.type() != CV_32FC1 || segment.mask.size() != frame.depth.size() ||
+      segment.mask.type() != CV_8UC1)
+    return Status::InvalidArgument("geometry fit: depth or mask missing or of the wrong type");
+  const cv::Rect box = segment.bbox & cv::Rect(0, 0, frame.depth.cols, frame.depth.rows);
+  std::vector<Eigen::Vector3d> pts;
+  const int stride = std::max(1, config.stride);
+  for (int v = box.y; v < box.y + box.height; v += stride) {
+    const auto* mk = segment.mask.ptr<uint8_t>(v);
+    const auto* dp = frame.depth.ptr<float>(v);
+    for (int u = box.x; u < box.x + box.width; u += stride) {
+      if (!mk[u] || !std::isfinite(dp[u]) || dp[u] <= 0) continue;
+      const Eigen::Vector3d p = support.support_T_camera * frame.intrinsics.Unproject(u, v, dp[u]);
+      if (p.z() >= config.min_height_m) pts.push_back(p);
+    }
+  }
+  if (static_cast<int>(pts.size()) < config.min_points)
+    return Status::NotFound(fmt::format("geometry fit: segment {} has {} points above the plane",
+                                        segment.id, pts.size()));
+  std::vector<double> z;
+  z.reserve(pts.size());
+  for (const auto& p : pts) z.push_back(p.z());
+  std::sort(z.begin(), z.end());
+  const double top = z[std::min(z.size() - 1, static_cast<size_t>(0.98 * static_cast<double>(z.size())))];
+  std::vector<cv::Point2f> band, all;
+  for (const auto& p : pts) {
+    all.emplace_back(static_cast<float>(p.x()), static_cast<float>(p.y()));
+    if (p.z() >= top - config.top_band_m && p.z() <= top + config.top_band_m)
+      band.emplace_back(static_cast<float>(p.x()), static_cast<float>(p.y()));
+  }
+  if (band.size() < 8) return Status::NotFound("geometry fit: no top face");
+  // Robust extent (2-98 %) of a point set along its principal axes.
+  auto extent = [](const std::vector<cv::Point2f>& p) {
+    cv::Mat data(static_cast<int>(p.size()), 2, CV_32F, const_cast<cv::Point2f*>(p.data()));
+    cv::PCA pca(data, cv::Mat(), cv::PCA::DATA_AS_ROW);
+    double e = 0;
+    for (int k = 0; k < 2; ++k) {
+      std::vector<float> proj(p.size());
+      for (size_t i = 0; i < p.size(); ++i)
+        proj[i] = (p[i].x - pca.mean.at<float>(0)) * pca.eigenvectors.at<float>(k, 0) +
+                  (p[i].y - pca.mean.at<float>(1)) * pca.eigenvectors.at<float>(k, 1);
+      std::sort(proj.begin(), proj.end());
+      const size_t n = proj.size();
+      e = std::max(e, static_cast<double>(proj[std::min(n - 1, n * 98 / 100)] - proj[n * 2 / 100]));
+    }
+    return e;
+  };
+  GeometryFit fit;
+  const double whole = extent(all);
+  fit.cap_ratio = whole > 0 ? extent(band) / whole : 1.0;
+  std::vector<cv::Point2f> hull;
+  cv::convexHull(band, hull);
+  const cv::RotatedRect rect = cv::minAreaRect(hull);
+  const double hull_area = cv::contourArea(hull);
+  cv::Point2f circle_center;
+  float circle_r = 0;
+  cv::minEnclosingCircle(hull, circle_center, circle_r);
+  const double circle_area = M_PI * static_cast<double>(circle_r) * circle_r;
+  fit.fill = circle_area > 0 ? hull_area / circle_area : 0.0;
+  if (fit.cap_ratio < config.sphere_cap_ratio) {
+    fit.shape = "sphere";
+    fit.size = Eigen::Vector3d(top, top, top);
+    cv::Point2f c;
+    float r = 0;
+    cv::minEnclosingCircle(all, c, r);
+    fit.center_xy = {c.x, c.y};
+  } else if (fit.fill >= config.round_fill) {
+    fit.shape = "cylinder";
+    fit.size = Eigen::Vector3d(2.0 * circle_r, 2.0 * circle_r, top);
+    fit.center_xy = {circle_center.x, circle_center.y};
+  } else {
+    fit.shape = "prism";
+    double l = rect.size.width, w = rect.size.height;
+    double yaw = rect.angle * M_PI / 180.0;
+    if (w > l) {
+      std::swap(l, w);
+      yaw += M_PI / 2;
+    }
+    fit.size = Eigen::Vector3d(l, w, top);
+    fit.yaw_rad = std::remainder(yaw, M_PI);  // a box's yaw is defined modulo 180°
+    fit.center_xy = {rect.center.x, rect.center.y};
+  }
+  return fit;
+}
+
 UnknownObjectConfig UnknownObjectConfig::Ground() {
   UnknownObjectConfig c;
   c.recognition_threshold = 0.8;
@@ -82,7 +236,8 @@ std::vector<int> UnknownObjectReasoner::UnexplainedSegments(
 }
 
 Result<LearnedObject> UnknownObjectReasoner::Reason(const Frame& frame, const Segment& segment,
-                                                    const ModelLibrary& library) const {
+                                                    const ModelLibrary& library,
+                                                    const SupportPlane* support) const {
   if (Status s = CheckInput(frame, segment); !s.ok()) return s;
   LearnedObject out;
   out.model.shape = "none";
@@ -181,6 +336,17 @@ Result<LearnedObject> UnknownObjectReasoner::Reason(const Frame& frame, const Se
       out.color_correlation = c;
       out.model.color = m->color;
     }
+  }
+  if (support) {
+    if (auto fit = FitSegmentGeometry(frame, segment, *support, config_.geometry); fit.ok()) {
+      out.geometry = *fit;
+      if (out.model.shape == "none" && config_.shape_from_geometry) out.model.shape = fit->shape;
+    }
+  }
+  // No known model similar enough in color: the name of the segment's own
+  // pixels (the similarity rule above stays first).
+  if (out.model.color == "none" && config_.color_from_pixels) {
+    out.model.color = ColorNameOfPixels(frame.color, segment.mask);
   }
   out.model.size = segment.box.size;
   return out;
