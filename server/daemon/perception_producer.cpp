@@ -314,6 +314,7 @@ void PerceptionProducer::Run(prolog::KnowledgeBase* kb, const std::atomic<bool>*
                       diff.status().ToString());
         break;
       }
+      if (options_.live_frames) options_.live_frames->Offer(frame.value(), *result, pipeline_->world());
       ++step;
       ++views;
       if (views > 1) ++still_repeats;
@@ -343,7 +344,6 @@ void PerceptionProducer::Run(prolog::KnowledgeBase* kb, const std::atomic<bool>*
                                 max_views),
           pipeline_->world().Believed().size(), pipeline_->world().objects().size());
     }
-    if (options_.live_frames) options_.live_frames->Offer(frame.value(), *result, pipeline_->world());
     ++frames;
     if (options_.progress && Clock::now() - t_last_progress > std::chrono::seconds(1)) {
       t_last_progress = Clock::now();
