@@ -241,8 +241,14 @@ Status CheckDeclaredSize(const std::string& path) {
     if (key == "DATA") break;
   }
   for (size_t i = 0; i < sizes.size(); ++i) {
-    record += std::min<uint64_t>(sizes[i], 8) *
-              std::min<uint64_t>(i < counts.size() ? counts[i] : 1, 1u << 20);
+    const uint64_t count = i < counts.size() ? counts[i] : 1;
+    // PCD fields are 1, 2, 4 or 8 bytes; PCL sizes its buffers by SIZE x COUNT
+    // unchecked, so anything else would be allocated before being refused.
+    if ((sizes[i] != 1 && sizes[i] != 2 && sizes[i] != 4 && sizes[i] != 8) || count > (1u << 20)) {
+      return Status::Corrupt(fmt::format("{}: PCD header has a field of SIZE {} COUNT {}", path,
+                                         sizes[i], count));
+    }
+    record += sizes[i] * count;
   }
   points = std::max(points, std::min<uint64_t>(width, 1ull << 32) *
                                 std::min<uint64_t>(height, 1ull << 32));
