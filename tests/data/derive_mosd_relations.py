@@ -349,6 +349,10 @@ def main():
             entry.update(got)
             entry.pop("width")
             entry.pop("height")
+            # truth-file form (evaluation.h): "on(3,2)" texts, the reasons apart
+            entry["uncertain_why"] = {"%s(%s)" % (u["relation"], ",".join(map(str, u["args"]))):
+                                      u["why"] for u in got["uncertain"]}
+            entry["uncertain"] = list(entry["uncertain_why"])
         scenes.append(entry)
         print("%s: %d objects, on %s, on_table %s, near %s, uncertain %d" % (name, len(entry["objects"]), entry["on"], entry["on_table"], entry["near"],
                                                        len(entry["uncertain"])))

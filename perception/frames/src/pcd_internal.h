@@ -25,7 +25,8 @@ enum class PcdReadPath { kNone, kGeneric, kBinary, kCompressed };
 
 // ReadPcdFrame with the fast paths allowed or not. `used` (optional) gets the
 // path that read the data (kNone when the file failed before its data was read).
-Result<PcdFrame> ReadPcdFrameVia(const std::string& path, bool allow_fast, PcdReadPath* used);
+Result<PcdFrame> ReadPcdFrameVia(const std::string& path, bool allow_fast, PcdReadPath* used,
+                                 const PcdReadOptions& options = {});
 
 // The generic path only (the reference for the fast ones).
 inline Result<PcdFrame> ReadPcdFrameGeneric(const std::string& path) {

@@ -233,7 +233,6 @@ Status ReadHeader(const std::string& path, PcdHeader* hd) {
       header_only.point_step == 0) {
     return Status::Corrupt(fmt::format("{}: PCD header declares no points", path));
   }
-  if (header_only.height <= 1) return NotOrganized(path, header_only.width, header_only.height);
   if (!FindField(header_only, "x") || !FindField(header_only, "y") ||
       !FindField(header_only, "z")) {
     return Status::InvalidArgument(fmt::format("{}: PCD has no x/y/z fields", path));
@@ -274,7 +273,55 @@ Status ReadHeader(const std::string& path, PcdHeader* hd) {
 // ---------------------------------------------------------------------------
 // The generic path: PCL reads the data into a point-major cloud.
 
-Result<PcdFrame> ReadGeneric(const std::string& path) {
+// An unorganized cloud (N x 1 points in the camera frame) put on the image
+// grid of `k`: every valid point goes to its pixel round(fx·x/z + cx),
+// round(fy·y/z + cy); where several land on one pixel the nearest wins
+// (a z-buffer); points outside the image are dropped. depth = z, so
+// Unproject gives the point back within half a pixel.
+Result<PcdFrame> ProjectUnorganized(const std::string& path, const pcl::PCLPointCloud2& cloud,
+                                    const pcl::PCLPointField& fx_field,
+                                    const pcl::PCLPointField& fy_field,
+                                    const pcl::PCLPointField& fz_field,
+                                    const pcl::PCLPointField* color_field,
+                                    const pcl::PCLPointField* label_field, const Intrinsics& k) {
+  if (k.width < 2 || k.height < 2 || !(k.fx > 0) || !(k.fy > 0)) {
+    return Status::InvalidArgument(
+        fmt::format("{}: PCD is not organized and the intrinsics to project it are invalid "
+                    "({}x{}, fx {}, fy {})",
+                    path, k.width, k.height, k.fx, k.fy));
+  }
+  const size_t n = static_cast<size_t>(cloud.width) * cloud.height;
+  PcdFrame out;
+  Frame& frame = out.frame;
+  frame.name = path;
+  frame.intrinsics = k;
+  frame.depth.create(k.height, k.width, CV_32FC1);
+  frame.depth.setTo(cv::Scalar(std::numeric_limits<float>::quiet_NaN()));
+  frame.color.create(k.height, k.width, CV_8UC3);
+  frame.color.setTo(cv::Scalar(128, 128, 128));
+  if (label_field) out.labels = cv::Mat::zeros(k.height, k.width, CV_32SC1);
+  size_t valid = 0;
+  for (size_t i = 0; i < n; ++i) {
+    const uint8_t* p = cloud.data.data() + i * cloud.point_step;
+    const double x = ReadNumber(p, fx_field), y = ReadNumber(p, fy_field),
+                 z = ReadNumber(p, fz_field);
+    if (!(std::isfinite(x) && std::isfinite(y) && std::isfinite(z) && z > 0)) continue;
+    const double uf = std::round(k.fx * x / z + k.cx), vf = std::round(k.fy * y / z + k.cy);
+    if (!(uf >= 0 && uf < k.width && vf >= 0 && vf < k.height)) continue;
+    const int u = static_cast<int>(uf), v = static_cast<int>(vf);
+    float& d = frame.depth.at<float>(v, u);
+    if (std::isfinite(d) && d <= z) continue;
+    valid += !std::isfinite(d);
+    d = static_cast<float>(z);
+    if (color_field) frame.color.at<cv::Vec3b>(v, u) = ColorFromPacked(ReadPacked(p, *color_field));
+    if (label_field) out.labels.at<int32_t>(v, u) = LabelFromNumber(ReadNumber(p, *label_field));
+  }
+  if (valid == 0) return NoValidDepth(path);
+  out.intrinsics_fit_rms_px = 0;
+  return out;
+}
+
+Result<PcdFrame> ReadGeneric(const std::string& path, const PcdReadOptions& options) {
   pcl::PCLPointCloud2 cloud;
   Eigen::Vector4f origin;
   Eigen::Quaternionf orientation;
@@ -289,7 +336,6 @@ Result<PcdFrame> ReadGeneric(const std::string& path) {
   if (rc < 0) return DataUnreadable(path);
 
   const int w = static_cast<int>(cloud.width), h = static_cast<int>(cloud.height);
-  if (h <= 1 || w <= 1) return NotOrganized(path, w, h);
   if (static_cast<uint64_t>(cloud.data.size()) < static_cast<uint64_t>(w) * h * cloud.point_step) {
     return Status::Corrupt(fmt::format("{}: PCD data shorter than {}x{} points", path, w, h));
   }
@@ -316,6 +362,10 @@ Result<PcdFrame> ReadGeneric(const std::string& path) {
     label_field = nullptr;
   }
 
+  if (h <= 1 || w <= 1) {
+    return ProjectUnorganized(path, cloud, *fx_field, *fy_field, *fz_field, color_field,
+                              label_field, options.unorganized);
+  }
   PcdFrame out;
   Frame& frame = out.frame;
   frame.name = path;
@@ -511,7 +561,8 @@ Result<PcdFrame> ReadFast(const std::string& path, const PcdHeader& hd) {
 
 namespace internal {
 
-Result<PcdFrame> ReadPcdFrameVia(const std::string& path, bool allow_fast, PcdReadPath* used) {
+Result<PcdFrame> ReadPcdFrameVia(const std::string& path, bool allow_fast, PcdReadPath* used,
+                                 const PcdReadOptions& options) {
   if (used) *used = PcdReadPath::kNone;
   std::error_code ec;
   if (!fs::exists(path, ec)) return Status::NotFound(fmt::format("{}: no such PCD file", path));
@@ -521,7 +572,9 @@ Result<PcdFrame> ReadPcdFrameVia(const std::string& path, bool allow_fast, PcdRe
   PcdHeader hd;
   try {
     if (Status s = ReadHeader(path, &hd); !s.ok()) return s;
-    if (allow_fast && hd.data_type != 0 && PlainLayout(hd.cloud, hd.data_type == 2)) {
+    // Unorganized clouds are projected by the generic path.
+    if (allow_fast && hd.data_type != 0 && hd.cloud.height > 1 && hd.cloud.width > 1 &&
+        PlainLayout(hd.cloud, hd.data_type == 2)) {
       if (used) *used = hd.data_type == 2 ? PcdReadPath::kCompressed : PcdReadPath::kBinary;
       return ReadFast(path, hd);
     }
@@ -529,7 +582,7 @@ Result<PcdFrame> ReadPcdFrameVia(const std::string& path, bool allow_fast, PcdRe
     return Status::Corrupt(fmt::format("{}: cannot read PCD: {}", path, e.what()));
   }
   if (used) *used = PcdReadPath::kGeneric;
-  return ReadGeneric(path);
+  return ReadGeneric(path, options);
 }
 
 Status WritePclCloud(const std::string& path, const std::vector<PcdFieldSpec>& fields,
@@ -583,8 +636,8 @@ Status WritePclCloud(const std::string& path, const std::vector<PcdFieldSpec>& f
 
 }  // namespace internal
 
-Result<PcdFrame> ReadPcdFrame(const std::string& path) {
-  return internal::ReadPcdFrameVia(path, /*allow_fast=*/true, nullptr);
+Result<PcdFrame> ReadPcdFrame(const std::string& path, const PcdReadOptions& options) {
+  return internal::ReadPcdFrameVia(path, /*allow_fast=*/true, nullptr, options);
 }
 
 Status WritePcdFrame(const std::string& path, const Frame& frame, const cv::Mat& labels,
@@ -636,7 +689,8 @@ Status WritePcdFrame(const std::string& path, const Frame& frame, const cv::Mat&
   return Status::Ok();
 }
 
-Result<std::unique_ptr<PcdSource>> PcdSource::Open(const std::string& file_or_dir) {
+Result<std::unique_ptr<PcdSource>> PcdSource::Open(const std::string& file_or_dir,
+                                                   const PcdReadOptions& options) {
   std::error_code ec;
   if (!fs::exists(file_or_dir, ec)) {
     return Status::NotFound(fmt::format("{}: no such PCD file or directory", file_or_dir));
@@ -652,13 +706,13 @@ Result<std::unique_ptr<PcdSource>> PcdSource::Open(const std::string& file_or_di
   } else {
     files.push_back(file_or_dir);
   }
-  return std::unique_ptr<PcdSource>(new PcdSource(file_or_dir, std::move(files)));
+  return std::unique_ptr<PcdSource>(new PcdSource(file_or_dir, std::move(files), options));
 }
 
 Result<PcdFrame> PcdSource::NextPcd() {
   if (next_ >= files_.size()) return Status::EndOfStream();
   const size_t index = next_++;
-  auto r = ReadPcdFrame(files_[index]);
+  auto r = ReadPcdFrame(files_[index], options_);
   if (!r.ok()) return r.status();
   r->frame.stamp_ns = static_cast<int64_t>(index) * 1'000'000'000LL / 30;
   return r;
@@ -674,8 +728,9 @@ std::string PcdSource::Describe() const {
   return fmt::format("pcd:{} ({} file{})", path_, files_.size(), files_.size() == 1 ? "" : "s");
 }
 
-Result<std::unique_ptr<FrameSource>> OpenPcdSource(const std::string& file_or_dir) {
-  auto r = PcdSource::Open(file_or_dir);
+Result<std::unique_ptr<FrameSource>> OpenPcdSource(const std::string& file_or_dir,
+                                                   const PcdReadOptions& options) {
+  auto r = PcdSource::Open(file_or_dir, options);
   if (!r.ok()) return r.status();
   return std::unique_ptr<FrameSource>(std::move(r).value());
 }

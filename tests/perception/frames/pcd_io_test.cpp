@@ -292,15 +292,36 @@ TEST(PcdIoFast, EqualsGenericOnWritePcdFrameAndRealCaptures) {
   for (const auto& e : fs::directory_iterator(mosd)) {
     if (e.path().extension() != ".pcd") continue;
     ++files;
-    // SOURCE.md: test43 and test56 are unorganized (N x 1) clouds; both
-    // readers must give them the same answer too.
+    // SOURCE.md: test43 and test56 are unorganized (N x 1) clouds: the
+    // generic reader projects them onto the 640x480 grid of the default
+    // intrinsics (SOURCE.md's), both readers giving the same answer.
     const bool organized = !HeaderSaysUnorganized(e.path().string());
     auto m = ReadBothWays(e.path().string(),
-                          organized ? PcdReadPath::kCompressed : PcdReadPath::kNone);
-    if (!organized) continue;
+                          organized ? PcdReadPath::kCompressed : PcdReadPath::kGeneric);
     ASSERT_TRUE(m.ok()) << m.status().ToString();
     EXPECT_NEAR(m->frame.intrinsics.fx, 525.0, 0.05);  // SOURCE.md
+    EXPECT_EQ(m->frame.depth.size(), cv::Size(640, 480)) << e.path();
     EXPECT_FALSE(m->labels.empty());
+    if (!organized) {
+      // The points came from that grid: they land on distinct pixels (a
+      // z-buffer keeps one where two meet), every valid pixel labelled, and
+      // the table (labels 1-9) and some objects (>= 20) both present.
+      int valid = 0, labelled = 0, table = 0, objects = 0;
+      for (int v = 0; v < 480; ++v) {
+        for (int u = 0; u < 640; ++u) {
+          if (!(m->frame.depth.at<float>(v, u) > 0)) continue;
+          const int l = m->labels.at<int32_t>(v, u);
+          ++valid;
+          labelled += l > 0;
+          table += l >= 1 && l <= 9;
+          objects += l >= 20;
+        }
+      }
+      EXPECT_GT(valid, 100000) << e.path();
+      EXPECT_EQ(labelled, valid) << e.path();
+      EXPECT_GT(table, valid / 4) << e.path();
+      EXPECT_GT(objects, valid / 20) << e.path();
+    }
   }
   EXPECT_GE(files, 8);  // at least the 8 scenes of SOURCE.md's first table
 }

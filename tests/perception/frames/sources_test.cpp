@@ -393,9 +393,26 @@ TEST(PcdIo, BadFilesGetClearErrors) {
   auto unorganized = ReadPcdFrame(WriteFile(
       dir.path() / "flat.pcd", header + "WIDTH 3\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 3\n"
                                         "DATA ascii\n0 0 1\n0.1 0 1\n0 0.1 1\n"));
-  ASSERT_FALSE(unorganized.ok());
-  EXPECT_THAT(unorganized.status().message(), HasSubstr("not organized"));
-  EXPECT_THAT(unorganized.status().message(), HasSubstr("flat.pcd"));
+  // Not refused: projected onto the default 640x480 grid (fx = fy = 525,
+  // cx = 319.5, cy = 239.5; pixel = round(f·x/z + c)).
+  ASSERT_TRUE(unorganized.ok()) << unorganized.status().ToString();
+  ASSERT_EQ(unorganized->frame.depth.size(), cv::Size(640, 480));
+  EXPECT_EQ(cv::countNonZero(unorganized->frame.depth == unorganized->frame.depth), 3);
+  EXPECT_FLOAT_EQ(unorganized->frame.depth.at<float>(240, 320), 1.0f);
+  EXPECT_FLOAT_EQ(unorganized->frame.depth.at<float>(240, 372), 1.0f);
+  EXPECT_FLOAT_EQ(unorganized->frame.depth.at<float>(292, 320), 1.0f);
+  // Other intrinsics: a 320x240 grid at half the focal length.
+  PcdReadOptions half;
+  half.unorganized = {262.5, 262.5, 159.5, 119.5, 320, 240};
+  auto small = ReadPcdFrame((dir.path() / "flat.pcd").string(), half);
+  ASSERT_TRUE(small.ok()) << small.status().ToString();
+  ASSERT_EQ(small->frame.depth.size(), cv::Size(320, 240));
+  EXPECT_FLOAT_EQ(small->frame.depth.at<float>(120, 186), 1.0f);
+  EXPECT_DOUBLE_EQ(small->frame.intrinsics.fx, 262.5);
+  half.unorganized.fx = 0;
+  auto bad = ReadPcdFrame((dir.path() / "flat.pcd").string(), half);
+  ASSERT_FALSE(bad.ok());
+  EXPECT_THAT(bad.status().message(), HasSubstr("flat.pcd"));
 
   auto all_nan = ReadPcdFrame(
       WriteFile(dir.path() / "nan.pcd",
