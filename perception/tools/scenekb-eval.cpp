@@ -18,6 +18,8 @@
 
 #include <CLI/CLI.hpp>
 #include <algorithm>
+#include <cmath>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
@@ -368,6 +370,46 @@ int LabelledSequence(const std::string& source_spec, const std::string& truth_pa
   return 0;
 }
 
+// "fx,fy,cx,cy" (image size 640x480 scaled by cx, cy: 2·c + 1).
+bool ParseIntrinsics(const std::string& text, Intrinsics* k) {
+  double v[4];
+  if (std::sscanf(text.c_str(), "%lf,%lf,%lf,%lf", &v[0], &v[1], &v[2], &v[3]) != 4) return false;
+  if (!(v[0] > 0 && v[1] > 0 && v[2] > 0 && v[3] > 0)) return false;
+  k->fx = v[0], k->fy = v[1], k->cx = v[2], k->cy = v[3];
+  k->width = int(std::lround(2 * v[2] + 1));
+  k->height = int(std::lround(2 * v[3] + 1));
+  return true;
+}
+
+int RealSuite(const std::string& data, const std::string& relations, const Intrinsics& k,
+              int repeat, Outputs& out) {
+  RealSuiteOptions ro;
+  ro.data_dir = data;
+  ro.relations_file = relations;
+  ro.png_dir = out.png_dir;
+  ro.read.unorganized = k;
+  ro.repeat = repeat;
+  auto r = RunRealSuite(ro);
+  if (!r.ok()) {
+    std::cerr << "scenekb-eval: " << r.status().ToString() << "\n";
+    return 1;
+  }
+  for (const RealScene& s : r->scenes) {
+    std::string line = fmt::format("  {} ({}){}:", s.file, s.category,
+                                   s.has_support ? "" : " NO SUPPORT PLANE");
+    for (const RealObject& o : s.objects) {
+      line += fmt::format(" {}={:.2f}{}", o.id, o.best_iou, o.found ? "" : "!");
+    }
+    line += fmt::format("; {} segments, {} stray, {} over, {} under, {:.0f} ms", s.segments,
+                        s.segments - s.correct, s.over, s.under, s.ms_per_frame);
+    if (!s.png.empty()) line += " -> " + s.png;
+    std::cerr << line << "\n";
+    for (const auto& e : s.relation_errors) std::cerr << "    " << e << "\n";
+  }
+  out.Table("real", fmt::format("## Real captures ({})\n\n{}", data, RealTableMarkdown(*r)));
+  return 0;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -376,11 +418,21 @@ int main(int argc, char** argv) {
       "sequences"};
   app.footer(kTruthHelp);
   std::string suite = "relations", scenario = "both", out, png, source, truth, models, scene_file;
+  std::string data, relations, intrinsics = "525,525,319.5,239.5";
   int scenes = 20, frames = 4, trials = 5, moving_frames = 40, repeat = 3;
   bool independent = false;
   uint64_t seed = 1;
-  app.add_option("--suite", suite, "relations (Tables 2/4) | unknown (1/3) | moving (5/6) | all")
-      ->check(CLI::IsMember({"relations", "unknown", "moving", "all"}));
+  app.add_option("--suite", suite,
+                 "relations (Tables 2/4) | unknown (1/3) | moving (5/6) | all (the rendered "
+                 "ones) | real (labelled real captures: --data)")
+      ->check(CLI::IsMember({"relations", "unknown", "moving", "all", "real"}));
+  app.add_option("--data", data,
+                 "real: folder of labelled PCD captures (mOSD: object id = label // 10, "
+                 "table = labels 1-9)");
+  app.add_option("--relations", relations,
+                 "real: relation truth file (e.g. tests/data/mosd_relations.json)");
+  app.add_option("--intrinsics", intrinsics,
+                 "real: fx,fy,cx,cy that unorganized clouds are projected with");
   app.add_option("--scenario", scenario, "tabletop | ground | both (moving: always ground)")
       ->check(CLI::IsMember({"tabletop", "ground", "both"}));
   app.add_option("--scenes", scenes, "relations: scenes per kind (on, near, none)")
@@ -411,6 +463,16 @@ int main(int argc, char** argv) {
   }
   Outputs o{out, png.empty() ? out : png};
   if (!MakeDir(o.md_dir) || !MakeDir(o.png_dir)) return 1;
+  if (suite == "real") {
+    Intrinsics k;
+    if (data.empty() || !ParseIntrinsics(intrinsics, &k)) {
+      std::cerr << "scenekb-eval: --suite real needs --data DIR (and --intrinsics "
+                   "fx,fy,cx,cy with positive values)\n";
+      return 2;
+    }
+    int rc = RealSuite(data, relations, k, repeat, o);
+    return rc != 0 ? rc : o.rc;
+  }
   if (!source.empty()) {
     int rc = LabelledSequence(source, truth, scenario, models, repeat, independent, o);
     return rc != 0 ? rc : o.rc;

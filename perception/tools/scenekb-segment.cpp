@@ -7,10 +7,13 @@
 // (PNG or TIFF, e.g. a PCL grabber pair), or any source spec of
 // frame_source.h (tum:DIR, pcd:FILE, pair:RGB,DEPTH[,XML], tiff:DIR,
 // render:SCENE.json). --png draws the masks and boxes on the color image;
+// An unorganized PCD (N x 1 points) is projected onto the image grid of
+// --intrinsics fx,fy,cx,cy (default 525,525,319.5,239.5: 640x480).
 // --labels writes a 16-bit label image (0 = none, k = segment k). --frame K
 // segments the K-th frame of the source (0 = first); --trace prints the
 // splitting decisions (support levels, continuity walks, color bands) to
 // stderr; --no-color turns the color cues off (Config::split_color_steps).
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <string>
@@ -22,6 +25,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "scenekb/perception/frames/frame_source.h"
+#include "scenekb/perception/frames/pcd_io.h"
 #include "scenekb/perception/segmentation/segmentation.h"
 #include "scenekb/perception/sources.h"
 
@@ -55,7 +59,7 @@ cv::Scalar ColorOf(int k) {
 
 int main(int argc, char** argv) {
   CLI::App app{"Segment one RGB-D frame into a support plane and object segments"};
-  std::string input, scenario = "tabletop", png, labels_png;
+  std::string input, scenario = "tabletop", png, labels_png, intrinsics = "525,525,319.5,239.5";
   bool json = false, trace = false, no_color = false;
   int frame_index = 0;
   app.add_option("INPUT", input, "organized PCD, TUM directory, RGB,DEPTH[,XML] pair or source spec")
@@ -69,10 +73,24 @@ int main(int argc, char** argv) {
       ->check(CLI::NonNegativeNumber);
   app.add_flag("--trace", trace, "print the splitting decisions to stderr");
   app.add_flag("--no-color", no_color, "do not use color cues for splitting");
+  app.add_option("--intrinsics", intrinsics,
+                 "fx,fy,cx,cy that an unorganized PCD is projected with (image 2cx+1 x 2cy+1)");
   CLI11_PARSE(app, argc, argv);
 
   const std::string spec = SpecOf(input);
-  auto source = sp::OpenSource(spec);
+  sp::PcdReadOptions read;
+  {
+    double v[4];
+    if (std::sscanf(intrinsics.c_str(), "%lf,%lf,%lf,%lf", &v[0], &v[1], &v[2], &v[3]) != 4 ||
+        !(v[0] > 0 && v[1] > 0 && v[2] > 0 && v[3] > 0)) {
+      std::fprintf(stderr, "scenekb-segment: --intrinsics wants fx,fy,cx,cy (positive)\n");
+      return 2;
+    }
+    read.unorganized = {v[0], v[1], v[2], v[3], int(std::lround(2 * v[2] + 1)),
+                        int(std::lround(2 * v[3] + 1))};
+  }
+  auto source = spec.rfind("pcd:", 0) == 0 ? sp::OpenPcdSource(spec.substr(4), read)
+                                            : sp::OpenSource(spec);
   if (!source.ok()) {
     std::fprintf(stderr, "scenekb-segment: %s\n", source.status().ToString().c_str());
     return 1;

@@ -410,9 +410,9 @@ TEST(PcdIo, BadFilesGetClearErrors) {
   EXPECT_FLOAT_EQ(small->frame.depth.at<float>(120, 186), 1.0f);
   EXPECT_DOUBLE_EQ(small->frame.intrinsics.fx, 262.5);
   half.unorganized.fx = 0;
-  auto bad = ReadPcdFrame((dir.path() / "flat.pcd").string(), half);
-  ASSERT_FALSE(bad.ok());
-  EXPECT_THAT(bad.status().message(), HasSubstr("flat.pcd"));
+  auto bad_k = ReadPcdFrame((dir.path() / "flat.pcd").string(), half);
+  ASSERT_FALSE(bad_k.ok());
+  EXPECT_THAT(bad_k.status().message(), HasSubstr("flat.pcd"));
 
   auto all_nan = ReadPcdFrame(
       WriteFile(dir.path() / "nan.pcd",

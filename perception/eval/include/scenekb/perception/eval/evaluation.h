@@ -29,6 +29,7 @@
 
 #include "scenekb/perception/frames/frame.h"
 #include "scenekb/perception/frames/geometry.h"
+#include "scenekb/perception/frames/pcd_io.h"
 #include "scenekb/perception/sim/render_training.h"
 #include "scenekb/perception/sim/scene_description.h"
 #include "scenekb/perception/world/relations.h"
@@ -339,5 +340,75 @@ Result<TruthFile> LoadTruthFile(const std::string& path);
 Result<TruthFile> ParseTruthFile(const std::string& json_text, const std::string& origin);
 // The truth entry for source frame `index` (null when none).
 const TruthFileFrame* FindTruthFrame(const TruthFile& truth, int index, const Frame& frame);
+
+// ---------------------------------------------------------------------------
+// Real captures (`scenekb-eval --suite real --data DIR`): every labelled PCD
+// of a folder (mOSD convention: object id = label // 10 for labels >= 20,
+// table = labels 1-9) runs through the daemon's pipeline (a fresh Pipeline
+// per capture, the capture processed `repeat` times as one static scene, the
+// path of `scenekbd --source pcd:`). Segments are scored against the labels:
+// an object is found when a segment's mask has IoU >= min_iou with it (such
+// pairs are one-to-one: both sides are disjoint masks); precision = segments
+// that found an object / segments. Over-segmented: an object not found that
+// holds two or more segments each more than half inside it (and >= 10 % of
+// it); under-segmented: a segment holding more than half of two or more
+// objects. Relations (on, on_table, clear, near) are scored against a truth
+// file (the format above; tests/data/mosd_relations.json), believed objects
+// matched to truth objects by image box as in SequenceEvaluator. With a
+// png_dir, every capture with a missed object or a stray segment gets
+// <scene>_miss.png: segments filled, truth outlines green (found) or red.
+
+// OSD category of a capture from its file name: learn 0-16 boxes, 17-24
+// stacked, 25-32 occluded, 33-44 cylindric; test 0-15 boxes, 16-23 stacked,
+// 24-42 occluded/cylindric, 43-54 mixed, 55- complex; else "other".
+std::string OsdCategory(const std::string& file_name);
+
+struct RealSuiteOptions {
+  std::string data_dir;        // folder (or one file) of labelled PCDs
+  std::string relations_file;  // "" = relations not scored
+  std::string png_dir;         // "" = no overlays
+  PcdReadOptions read;         // intrinsics for unorganized clouds
+  double min_iou = 0.5;
+  int repeat = 3;  // steps per capture (beliefs need a few)
+};
+
+struct RealObject {
+  int id = 0, pixels = 0;
+  double best_iou = 0;
+  bool found = false, over_segmented = false;
+};
+
+struct RealScene {
+  std::string file, category, png;
+  bool has_support = false, relations_scored = false;
+  std::vector<RealObject> objects;
+  int segments = 0, correct = 0, over = 0, under = 0;
+  double ms_per_frame = 0, segmentation_ms = 0;
+  std::map<std::string, Counts> relation_counts;
+  std::vector<std::string> relation_errors;
+};
+
+struct RealTotals {
+  int scenes = 0, objects = 0, found = 0, segments = 0, correct = 0, over = 0, under = 0;
+  int no_support = 0, relation_scenes = 0;
+  double iou_sum = 0, ms_sum = 0, segmentation_ms_sum = 0;
+  std::map<std::string, Counts> relations;
+  double recall() const { return objects ? double(found) / objects : 1.0; }
+  double precision() const { return segments ? double(correct) / segments : 1.0; }
+  double mean_iou() const { return objects ? iou_sum / objects : 0.0; }
+};
+
+struct RealSuiteResult {
+  std::vector<RealScene> scenes;
+  std::vector<std::string> category_order, relation_order;
+  std::map<std::string, RealTotals> categories;
+  RealTotals total;
+};
+
+// Fails with the reader's error on an unreadable capture, NotFound when the
+// folder holds no labelled capture, the truth file's error on a bad one.
+Result<RealSuiteResult> RunRealSuite(const RealSuiteOptions& options);
+// One row per category and a total row.
+std::string RealTableMarkdown(const RealSuiteResult& result);
 
 }  // namespace scenekb::perception
