@@ -625,6 +625,48 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       grew = true;
     }
   }
+  // An object standing behind another has its foot hidden by it: a raised
+  // cluster left over whose lowest visible cells (within occluded_base_band_m
+  // of its bottom) mostly border, in the image, object cells nearer to the
+  // camera by more than occlusion_gap_m rests on the plane behind them.
+  if (!raised.empty() && config_.min_occluded_base_fraction <= 1.0) {
+    std::vector<uint8_t> in(static_cast<size_t>(g.size()), 0);
+    const float gap = static_cast<float>(config_.occlusion_gap_m);
+    const float band = static_cast<float>(config_.occluded_base_band_m);
+    for (auto it = raised.begin(); it != raised.end();) {
+      for (int c : it->part.cells) in[c] = 1;
+      int boundary = 0, occluded = 0;
+      for (int c : it->part.cells) {
+        if (g.height[c] > it->e.bottom + band) continue;
+        const int x = c % g.w, y = c / g.w;
+        bool edge = false, hidden = false;
+        const int nb[4][2] = {{1, 0}, {-1, 0}, {0, 1}, {0, -1}};
+        for (const auto& d : nb) {
+          const int xx = x + d[0], yy = y + d[1];
+          if (xx < 0 || yy < 0 || xx >= g.w || yy >= g.h) continue;
+          const int j = yy * g.w + xx;
+          if (in[j]) continue;
+          edge = true;
+          hidden = hidden || (g.valid[j] && g.candidate[j] && g.p[j].norm() + gap < g.p[c].norm());
+        }
+        boundary += edge;
+        occluded += hidden;
+      }
+      for (int c : it->part.cells) in[c] = 0;
+      if (boundary == 0 || occluded < config_.min_occluded_base_fraction * boundary) {
+        ++it;
+        continue;
+      }
+      if (config_.trace) {
+        std::fprintf(stderr,
+                     "raised cluster of %zu cells: %d of %d base edge cells behind a nearer "
+                     "object: rests on the plane, its foot hidden\n",
+                     it->part.cells.size(), occluded, boundary);
+      }
+      split(std::move(it->part));
+      it = raised.erase(it);
+    }
+  }
   // A rounded part (resting on a bottom that curves under) is seen from its
   // front: its footprint is taken as deep as it is wide, away from the
   // camera (support-frame +y). Another resting part inside that footprint is

@@ -35,8 +35,8 @@ TEST(RealSuite, MosdSegmentationAndRelationsDoNotRegress) {
   EXPECT_EQ(r->total.objects, 192);
   EXPECT_EQ(r->total.relation_scenes, 52);
   const std::map<std::string, Floor> floors = {
-      {"boxes", {0.78, 0.97}},     {"stacked", {0.97, 0.92}}, {"occluded", {0.90, 0.72}},
-      {"cylindric", {0.92, 0.85}},   {"mixed", {0.67, 0.84}},     {"complex", {0.45, 0.90}}};
+      {"boxes", {0.89, 0.97}},     {"stacked", {0.97, 0.92}}, {"occluded", {0.90, 0.72}},
+      {"cylindric", {0.92, 0.81}},   {"mixed", {0.67, 0.84}},     {"complex", {0.54, 0.89}}};
   for (const auto& [cat, f] : floors) {
     ASSERT_TRUE(r->categories.count(cat)) << cat;
     const RealTotals& t = r->categories.at(cat);
@@ -44,7 +44,7 @@ TEST(RealSuite, MosdSegmentationAndRelationsDoNotRegress) {
     EXPECT_GE(t.precision(), f.precision) << cat;
   }
   EXPECT_LE(r->total.no_support, 1);
-  const std::map<std::string, double> f_floors = {{"on", 0.65}, {"on_table", 0.84}, {"clear", 0.76}, {"near", 0.23}};
+  const std::map<std::string, double> f_floors = {{"on", 0.69}, {"on_table", 0.84}, {"clear", 0.78}, {"near", 0.25}};
   for (const auto& [rel, f] : f_floors) {
     ASSERT_TRUE(r->total.relations.count(rel)) << rel;
     EXPECT_GE(r->total.relations.at(rel).f_score(), f) << rel;

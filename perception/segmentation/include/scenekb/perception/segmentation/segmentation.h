@@ -96,6 +96,13 @@ class Segmenter {
     // lowest visible points (mean normal . up below -0.1 there) and those
     // are lower than this fraction of its top height.
     double max_undercut_base_fraction = 0.5;
+    // An object behind another (its foot hidden) rests on the plane when at
+    // least this fraction of the edge cells of its lowest visible band
+    // (occluded_base_band_m high) border object cells nearer to the camera
+    // by more than occlusion_gap_m (> 1 disables the test).
+    double min_occluded_base_fraction = 0.3;
+    double occluded_base_band_m = 0.02;
+    double occlusion_gap_m = 0.02;
 
     // --- splitting merged clusters ---
     bool split_support_levels = true;
