@@ -11,6 +11,13 @@
 //                       [--unmatched-every N] (PipelineConfig::unmatched_every)
 //                       [--occlusion-slack X] (RecognizerConfig::occlusion_slack; 0 = off)
 //                       [--local-tracking 0|1] (RecognizerConfig::local_tracking)
+//                       [--distractors N[,N...]] (the scene's models plus N random
+//                                   distractor models, bench/distractors.h; one table row
+//                                   per N, unpruned and pruned, interleaved)
+//                       [--distractor-cache DIR] (default $SCENEKB_DISTRACTOR_CACHE or
+//                                   <tmp>/scenekb_distractors; trained once, reused)
+//                       [--prune 0|1] (RecognizerConfig::prune; with --distractors
+//                                   default both)
 //                       [--trace]  (pass 1: per segment its true object, the detections
 //                                   on it and every model's best raw similarity)
 //
@@ -36,6 +43,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <ctime>
+#include <sys/resource.h>
 
 #include "scenekb/perception/frames/frame_allocator.h"
 #include "scenekb/perception/pipeline.h"
@@ -43,6 +51,7 @@
 #include "scenekb/perception/sim/renderer.h"
 #include "scenekb/perception/sim/scene_description.h"
 #include "scenekb/prolog/knowledge_base.h"
+#include "distractors.h"
 
 namespace sp = scenekb::perception;
 
@@ -178,107 +187,66 @@ void PrintTypes(const sp::Pipeline& pipeline, const sp::FactSet& facts,
   std::printf("types right: %d/%zu\n", right, truth.size());
 }
 
-}  // namespace
 
-int main(int argc, char** argv) {
-  std::string scene_path = std::string(SCENEKB_SOURCE_DIR) + "/examples/scenes/tabletop_ten.json";
-  std::string models;
+struct Options {
   int passes = 3, max_frames = 0;
-  bool default_malloc = false;
-  bool trace = false;
-  bool no_mask = false, types = false;
-  int dilate = -1, unmatched_every = 0;
+  bool trace = false, no_mask = false, types = false, quiet = false;
+  int dilate = -1, unmatched_every = 0, full_every = 0, local_tracking = -1, prune = -1;
   double occlusion_slack = -1;
-  int full_every = 0;  // 0: the pipeline's default
-  int local_tracking = -1;  // -1: the recognizer's default
-  for (int i = 1; i < argc; ++i) {
-    if (!std::strcmp(argv[i], "--scene") && i + 1 < argc) scene_path = argv[++i];
-    else if (!std::strcmp(argv[i], "--models") && i + 1 < argc) models = argv[++i];
-    else if (!std::strcmp(argv[i], "--passes") && i + 1 < argc) passes = std::max(1, std::atoi(argv[++i]));
-    else if (!std::strcmp(argv[i], "--frames") && i + 1 < argc) max_frames = std::atoi(argv[++i]);
-    else if (!std::strcmp(argv[i], "--threads") && i + 1 < argc) cv::setNumThreads(std::atoi(argv[++i]));
-    else if (!std::strcmp(argv[i], "--default-malloc")) default_malloc = true;
-    else if (!std::strcmp(argv[i], "--trace")) trace = true;
-    else if (!std::strcmp(argv[i], "--no-mask-features")) no_mask = true;
-    else if (!std::strcmp(argv[i], "--types")) types = true;
-    else if (!std::strcmp(argv[i], "--local-tracking") && i + 1 < argc) local_tracking = std::atoi(argv[++i]) != 0;
-    else if (!std::strcmp(argv[i], "--occlusion-slack") && i + 1 < argc) occlusion_slack = std::atof(argv[++i]);
-    else if (!std::strcmp(argv[i], "--unmatched-every") && i + 1 < argc) unmatched_every = std::max(1, std::atoi(argv[++i]));
-    else if (!std::strcmp(argv[i], "--dilate") && i + 1 < argc) dilate = std::atoi(argv[++i]);
-    else if (!std::strcmp(argv[i], "--full-every") && i + 1 < argc) full_every = std::max(1, std::atoi(argv[++i]));
-    else {
-      std::fprintf(stderr, "usage: %s [--scene FILE.json] [--models DIR] [--passes N] [--frames N] [--threads N] [--default-malloc] [--full-every N] [--unmatched-every N] [--occlusion-slack X] [--local-tracking 0|1] [--trace] [--types]\n",
-                   argv[0]);
-      return 2;
-    }
-  }
-  // As scenekbd does (frame_allocator.h); --default-malloc to see the difference.
-  if (!default_malloc && !sp::ConfigureAllocatorForFrames()) {
-    std::fprintf(stderr, "warning: allocator settings not applied\n");
-  }
-  auto scene = sp::LoadScene(scene_path);
-  if (!scene.ok()) {
-    std::fprintf(stderr, "%s\n", scene.status().ToString().c_str());
-    return 1;
-  }
-  std::string tmp;
-  if (models.empty()) {
-    tmp = (std::filesystem::temp_directory_path() / "scenekb_pipeline_step_bench").string();
-    std::filesystem::remove_all(tmp);
-    sp::ModelLibrary lib;
-    if (auto st = lib.Load(tmp, /*create=*/true); !st.ok()) {
-      std::fprintf(stderr, "%s\n", st.ToString().c_str());
-      return 1;
-    }
-    for (const sp::ObjectDesc& o : scene->objects) {
-      sp::TrainingOptions opt;
-      if (scene->scenario == "ground") opt.scenario = "ground";
-      auto m = sp::TrainFromRendering(o.id, o, opt);
-      if (!m.ok() || !lib.Add(std::move(m).value()).ok()) {
-        std::fprintf(stderr, "training %s failed\n", o.id.c_str());
-        return 1;
-      }
-    }
-    models = tmp;
-  }
-  auto renderer = sp::Renderer::Create(*scene);
-  if (!renderer.ok()) return 1;
-  int n = (*renderer)->frame_count();
-  if (max_frames > 0) n = std::min(n, max_frames);
-  std::vector<sp::Frame> frames;
-  std::vector<cv::Mat> truth_ids;  // renderer object ids per pixel (for --trace)
-  for (int i = 0; i < n; ++i) {
-    sp::RenderedFrame rf = (*renderer)->Render(i);
-    frames.push_back(std::move(rf.frame));
-    truth_ids.push_back(rf.object_ids);
-  }
+};
 
-  const sp::Scenario scenario = scene->scenario == "ground" ? sp::Scenario::kGround : sp::Scenario::kTabletop;
+// One row of the --distractors table (steady state: passes 2..).
+struct Row {
+  size_t models = 0;
+  bool prune = false;
+  double templates = 0, match_ms = 0, step_ms = 0, step_cpu_ms = 0;
+  double unknown_p90 = 0, unknown_first = 0, load_ms = 0;
+  size_t believed = 0;
+};
+
+// Runs the pipeline over the frames with the library `models`; prints the
+// stage tables unless quiet; fills `row`. False on error (printed).
+bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::string& models,
+                const std::vector<sp::Frame>& frames, const std::vector<cv::Mat>& truth_ids,
+                const sp::Renderer& renderer, bool prune, Row* row) {
+  const int n = static_cast<int>(frames.size());
+  const sp::Scenario scenario = scene.scenario == "ground" ? sp::Scenario::kGround : sp::Scenario::kTabletop;
   auto config = sp::PipelineConfig::For(scenario);
   config.models_dir = models;
-  config.learn_unknown = false;  // the library stays the 10 given models
-  if (full_every > 0) config.full_library_every = full_every;
-  if (no_mask) config.recognition.mask_features = false;
-  if (dilate >= 0) config.recognition.mask_dilation_px = dilate;
-  if (unmatched_every > 0) config.unmatched_every = unmatched_every;
-  if (occlusion_slack >= 0) config.recognition.occlusion_slack = occlusion_slack;
-  if (local_tracking >= 0) config.recognition.local_tracking = local_tracking != 0;
+  config.learn_unknown = false;  // the library stays the given models
+  if (o.full_every > 0) config.full_library_every = o.full_every;
+  if (o.no_mask) config.recognition.mask_features = false;
+  if (o.dilate >= 0) config.recognition.mask_dilation_px = o.dilate;
+  if (o.unmatched_every > 0) config.unmatched_every = o.unmatched_every;
+  if (o.occlusion_slack >= 0) config.recognition.occlusion_slack = o.occlusion_slack;
+  if (o.local_tracking >= 0) config.recognition.local_tracking = o.local_tracking != 0;
+  config.recognition.prune = prune;
+  config.unknown.prune = prune;
+  const auto tl = std::chrono::steady_clock::now();
   auto pipeline = sp::Pipeline::Create(config);
+  row->load_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - tl).count();
   if (!pipeline.ok()) {
     std::fprintf(stderr, "%s\n", pipeline.status().ToString().c_str());
-    return 1;
+    return false;
   }
   auto kb = scenekb::prolog::KnowledgeBase::Open({});
   if (!kb.ok()) {
     std::fprintf(stderr, "%s\n", kb.status().ToString().c_str());
-    return 1;
+    return false;
   }
-  std::printf("pipeline_step_bench: %s, %d frames x %d passes, %zu models, one thread\n",
-              scene->name.c_str(), n, passes, (*pipeline)->library().size());
+  if (!o.quiet)
+    std::printf("pipeline_step_bench: %s, %d frames x %d passes, %zu models, prune %d\n",
+                scene.name.c_str(), n, o.passes, (*pipeline)->library().size(), prune ? 1 : 0);
+  // First sighting of an unknown: the attribute reasoning (shape and color
+  // by similarity, paper §3.2) of a fresh reasoner on every segment of the
+  // first frames, as if each were new (the first call includes building
+  // the shape matcher over the known models).
+  std::vector<double> unknown_ms;
   Series first, steady;
   int64_t step = 0;
   size_t believed = 0;
-  for (int pass = 0; pass < passes; ++pass) {
+  sp::UnknownObjectReasoner reasoner(config.unknown);
+  for (int pass = 0; pass < o.passes; ++pass) {
     Series& s = pass == 0 ? first : steady;
     for (int i = 0; i < n; ++i) {
       // There and back along the trajectory, so consecutive frames stay near.
@@ -295,11 +263,20 @@ int main(int argc, char** argv) {
           std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
       if (!diff.ok()) {
         std::fprintf(stderr, "commit: %s\n", diff.status().ToString().c_str());
-        return 1;
+        return false;
       }
-      if (trace && pass == 0) {
+      const double cpu1 = ProcessCpuMs();
+      if (o.trace && pass == 0) {
         const size_t fi = static_cast<size_t>(i);
-        TraceFrame(i, frames[fi], truth_ids[fi], (*renderer)->objects(), *r, (*pipeline)->recognizer());
+        TraceFrame(i, frames[fi], truth_ids[fi], renderer.objects(), *r, (*pipeline)->recognizer());
+      }
+      if (pass == 0 && i < 3) {
+        for (const sp::Segment& sg : r->segmentation.segments) {
+          const auto u0 = std::chrono::steady_clock::now();
+          (void)reasoner.Reason(frame, sg, (*pipeline)->library());
+          unknown_ms.push_back(
+              std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - u0).count());
+        }
       }
       s.seg.push_back(r->timings.segmentation_ms);
       s.seg_normals.push_back(r->segmentation.ms_normals);
@@ -325,14 +302,155 @@ int main(int argc, char** argv) {
       s.facts.push_back(r->timings.facts_ms);
       s.kb.push_back(kb_ms);
       s.total.push_back(r->timings.total_ms() + kb_ms);
-      s.cpu.push_back(ProcessCpuMs() - cpu0);
+      s.cpu.push_back(cpu1 - cpu0);
       believed = (*pipeline)->world().Believed().size();
-      if (types && pass == 0 && i == n - 1) PrintTypes(**pipeline, r->facts, (*renderer)->objects());
+      if (o.types && pass == 0 && i == n - 1) PrintTypes(**pipeline, r->facts, renderer.objects());
     }
   }
-  Print("pass 1 (includes reasoning about unknowns)", first);
-  if (passes > 1) Print("passes 2.. (steady state)", steady);
-  std::printf("objects believed at the end: %zu\n", believed);
+  if (!o.quiet) {
+    Print("pass 1 (includes reasoning about unknowns)", first);
+    if (o.passes > 1) Print("passes 2.. (steady state)", steady);
+    std::printf("objects believed at the end: %zu\n", believed);
+  }
+  const Series& st = o.passes > 1 ? steady : first;
+  row->models = (*pipeline)->library().size();
+  row->prune = prune;
+  row->templates = Mean(st.rec_templates);
+  row->match_ms = Mean(st.rec_match);
+  row->step_ms = Mean(st.total);
+  row->step_cpu_ms = Mean(st.cpu);
+  row->unknown_p90 = Quantile(unknown_ms, 0.9);
+  row->unknown_first = unknown_ms.empty() ? 0 : unknown_ms.front();
+  row->believed = believed;
+  return true;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  std::string scene_path = std::string(SCENEKB_SOURCE_DIR) + "/examples/scenes/tabletop_ten.json";
+  std::string models, distractors, cache = scenekb::bench::DefaultDistractorCache();
+  bool default_malloc = false;
+  Options o;
+  for (int i = 1; i < argc; ++i) {
+    if (!std::strcmp(argv[i], "--scene") && i + 1 < argc) scene_path = argv[++i];
+    else if (!std::strcmp(argv[i], "--models") && i + 1 < argc) models = argv[++i];
+    else if (!std::strcmp(argv[i], "--passes") && i + 1 < argc) o.passes = std::max(1, std::atoi(argv[++i]));
+    else if (!std::strcmp(argv[i], "--frames") && i + 1 < argc) o.max_frames = std::atoi(argv[++i]);
+    else if (!std::strcmp(argv[i], "--threads") && i + 1 < argc) cv::setNumThreads(std::atoi(argv[++i]));
+    else if (!std::strcmp(argv[i], "--default-malloc")) default_malloc = true;
+    else if (!std::strcmp(argv[i], "--trace")) o.trace = true;
+    else if (!std::strcmp(argv[i], "--no-mask-features")) o.no_mask = true;
+    else if (!std::strcmp(argv[i], "--types")) o.types = true;
+    else if (!std::strcmp(argv[i], "--local-tracking") && i + 1 < argc) o.local_tracking = std::atoi(argv[++i]) != 0;
+    else if (!std::strcmp(argv[i], "--occlusion-slack") && i + 1 < argc) o.occlusion_slack = std::atof(argv[++i]);
+    else if (!std::strcmp(argv[i], "--unmatched-every") && i + 1 < argc) o.unmatched_every = std::max(1, std::atoi(argv[++i]));
+    else if (!std::strcmp(argv[i], "--dilate") && i + 1 < argc) o.dilate = std::atoi(argv[++i]);
+    else if (!std::strcmp(argv[i], "--full-every") && i + 1 < argc) o.full_every = std::max(1, std::atoi(argv[++i]));
+    else if (!std::strcmp(argv[i], "--distractors") && i + 1 < argc) distractors = argv[++i];
+    else if (!std::strcmp(argv[i], "--distractor-cache") && i + 1 < argc) cache = argv[++i];
+    else if (!std::strcmp(argv[i], "--prune") && i + 1 < argc) o.prune = std::atoi(argv[++i]) != 0;
+    else {
+      std::fprintf(stderr, "usage: %s [--scene FILE.json] [--models DIR] [--passes N] [--frames N] [--threads N] [--default-malloc] [--full-every N] [--unmatched-every N] [--occlusion-slack X] [--local-tracking 0|1] [--distractors N[,N...]] [--distractor-cache DIR] [--prune 0|1] [--trace] [--types]\n",
+                   argv[0]);
+      return 2;
+    }
+  }
+  std::vector<int> counts;
+  if (!distractors.empty()) {
+    counts = scenekb::bench::ParseCounts(distractors);
+    if (counts.empty()) {
+      std::fprintf(stderr, "--distractors: a comma-separated list of counts, e.g. 10,100,1000\n");
+      return 2;
+    }
+  }
+  // As scenekbd does (frame_allocator.h); --default-malloc to see the difference.
+  if (!default_malloc && !sp::ConfigureAllocatorForFrames()) {
+    std::fprintf(stderr, "warning: allocator settings not applied\n");
+  }
+  auto scene = sp::LoadScene(scene_path);
+  if (!scene.ok()) {
+    std::fprintf(stderr, "%s\n", scene.status().ToString().c_str());
+    return 1;
+  }
+  std::string tmp;
+  if (models.empty()) {
+    tmp = (std::filesystem::temp_directory_path() / "scenekb_pipeline_step_bench").string();
+    std::filesystem::remove_all(tmp);
+    sp::ModelLibrary lib;
+    if (auto st = lib.Load(tmp, /*create=*/true); !st.ok()) {
+      std::fprintf(stderr, "%s\n", st.ToString().c_str());
+      return 1;
+    }
+    for (const sp::ObjectDesc& od : scene->objects) {
+      sp::TrainingOptions opt;
+      if (scene->scenario == "ground") opt.scenario = "ground";
+      auto m = sp::TrainFromRendering(od.id, od, opt);
+      if (!m.ok() || !lib.Add(std::move(m).value()).ok()) {
+        std::fprintf(stderr, "training %s failed\n", od.id.c_str());
+        return 1;
+      }
+    }
+    models = tmp;
+  }
+  auto renderer = sp::Renderer::Create(*scene);
+  if (!renderer.ok()) return 1;
+  int n = (*renderer)->frame_count();
+  if (o.max_frames > 0) n = std::min(n, o.max_frames);
+  std::vector<sp::Frame> frames;
+  std::vector<cv::Mat> truth_ids;  // renderer object ids per pixel (for --trace)
+  for (int i = 0; i < n; ++i) {
+    sp::RenderedFrame rf = (*renderer)->Render(i);
+    frames.push_back(std::move(rf.frame));
+    truth_ids.push_back(rf.object_ids);
+  }
+
+  int rc = 0;
+  if (counts.empty()) {
+    Row row;
+    if (!RunLibrary(o, *scene, models, frames, truth_ids, **renderer, o.prune != 0, &row)) rc = 1;
+  } else {
+    const std::string scenario = scene->scenario == "ground" ? "ground" : "tabletop";
+    const int most = *std::max_element(counts.begin(), counts.end());
+    scenekb::bench::DistractorStats ds;
+    const auto t0 = std::chrono::steady_clock::now();
+    if (!scenekb::bench::EnsureDistractors(cache, scenario, most, &ds)) return 1;
+    std::printf("distractors: %d from the cache %s, %d trained now (%.0f ms per model, %.1f s in all)\n",
+                ds.from_cache, cache.c_str(), ds.trained, ds.trained ? ds.train_ms / ds.trained : 0.0,
+                std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    std::vector<Row> rows;
+    o.quiet = true;
+    for (int c : counts) {
+      const std::string lib =
+          (std::filesystem::temp_directory_path() / ("scenekb_distractor_lib_" + std::to_string(c))).string();
+      if (!scenekb::bench::LinkLibrary(models, cache, scenario, c, lib)) {
+        std::fprintf(stderr, "cannot make the library %s\n", lib.c_str());
+        return 1;
+      }
+      // Unpruned then pruned, one after the other (the machine's load drifts).
+      for (int p : {0, 1}) {
+        if (o.prune >= 0 && p != o.prune) continue;
+        Row row;
+        if (!RunLibrary(o, *scene, lib, frames, truth_ids, **renderer, p != 0, &row)) return 1;
+        rows.push_back(row);
+        std::fprintf(stderr, "  %zu models, prune %d: %.1f ms/step\n", row.models, p, row.step_ms);
+      }
+      std::filesystem::remove_all(lib);
+    }
+    rusage ru{};
+    getrusage(RUSAGE_SELF, &ru);
+    std::printf("\n%s, %d frames x %d passes, steady state (passes 2..), cv threads %d\n",
+                scene->name.c_str(), n, o.passes, cv::getNumThreads());
+    std::printf("| library | pruned | templates tried / frame | LINE-MOD match ms | whole step ms (mean) | "
+                "frames/s (wall) | frames/s (CPU) | first sighting of an unknown p90 ms (first) | "
+                "pipeline create ms | believed |\n|---:|:-:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    for (const Row& r : rows)
+      std::printf("| %zu | %s | %.0f | %.1f | %.1f | %.1f | %.1f | %.0f (%.0f) | %.0f | %zu |\n", r.models,
+                  r.prune ? "yes" : "no", r.templates, r.match_ms, r.step_ms,
+                  r.step_ms > 0 ? 1000 / r.step_ms : 0, r.step_cpu_ms > 0 ? 1000 / r.step_cpu_ms : 0,
+                  r.unknown_p90, r.unknown_first, r.load_ms, r.believed);
+    std::printf("peak RSS of the process: %.0f MB\n", static_cast<double>(ru.ru_maxrss) / 1024.0);
+  }
   if (!tmp.empty()) std::filesystem::remove_all(tmp);
-  return 0;
+  return rc;
 }

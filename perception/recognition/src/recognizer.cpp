@@ -67,6 +67,10 @@ Status RecognizerConfig::Validate() const {
         "recognizer: occlusion_slack must be in [0, 1), min_visible_features in (0, 1]");
   if (local_reach_px < 0 || local_reach_px > 256)
     return Status::InvalidArgument("recognizer: local_reach_px must be in [0, 256]");
+  if (!(prune_size_over >= 1) || !(prune_size_under >= 0 && prune_size_under <= 1) ||
+      !(prune_size_margin_m >= 0) || !(prune_hs_margin >= 0))
+    return Status::InvalidArgument(
+        "recognizer: prune_size_over must be >= 1, prune_size_under in [0, 1], margins >= 0");
   if (!(nms_iou >= 0 && nms_iou <= 1)) return Status::InvalidArgument("recognizer: nms_iou not in [0, 1]");
   if (max_models_per_object < 1) return Status::InvalidArgument("recognizer: max_models_per_object < 1");
   if (!(segment_overlap > 0 && segment_overlap <= 1))
@@ -98,9 +102,15 @@ struct Recognizer::Impl {
     const bool all_depths = !(depth_m > 0) || depth_band <= 1;
     const double lo = all_depths ? 0 : depth_m / depth_band;
     const double hi = all_depths ? 0 : depth_m * depth_band;
+    std::vector<char> allowed;  // per model, when `only` is given
+    if (!only.empty()) {
+      allowed.assign(models.size(), 0);
+      for (int m : only)
+        if (m >= 0 && m < static_cast<int>(models.size())) allowed[static_cast<size_t>(m)] = 1;
+    }
     for (size_t i = 0; i < classes.size(); ++i) {
       const ClassInfo& c = classes[i];
-      if (!only.empty() && std::find(only.begin(), only.end(), c.model) == only.end()) continue;
+      if (!allowed.empty() && !allowed[static_cast<size_t>(c.model)]) continue;
       if (!all_depths && c.band != kNoBand) {
         const double b_lo = std::pow(kBandStep, c.band), b_hi = b_lo * kBandStep;
         if (b_hi < lo || b_lo > hi) continue;
@@ -130,6 +140,35 @@ const std::vector<std::shared_ptr<const ObjectModel>>& Recognizer::models() cons
   return impl_->models;
 }
 size_t Recognizer::template_count() const { return impl_->templates; }
+
+std::vector<int> Recognizer::Candidates(const Segment& segment, bool isolated) const {
+  const auto& models = impl_->models;
+  std::vector<int> out;
+  out.reserve(models.size());
+  const Eigen::Vector3d ss = segment.box.size;
+  const bool has_size = ss.allFinite() && ss.minCoeff() >= 0 && ss.maxCoeff() > 0;
+  const double s_h = ss.z(), s_xy = std::max(ss.x(), ss.y());
+  const double over = config_.prune_size_over, under = config_.prune_size_under;
+  const double margin = config_.prune_size_margin_m;
+  const double hs_min = config_.hs_threshold - config_.prune_hs_margin;
+  for (size_t i = 0; i < models.size(); ++i) {
+    const ObjectModel& m = *models[i];
+    if (config_.prune) {
+      const Eigen::Vector3d& ms = m.size;
+      if (has_size && ms.allFinite() && ms.minCoeff() > 0) {
+        const double m_h = ms.z(), m_xy = std::hypot(ms.x(), ms.y());
+        const double m_min = std::min(ms.x(), ms.y());
+        if (s_h > over * m_h + margin || s_xy > over * m_xy + margin) continue;
+        if (isolated && (s_h < under * m_h - margin || s_xy < under * m_min - margin)) continue;
+      }
+      if (!segment.hs_hist.empty() && !m.hs_hist.empty() &&
+          CompareHsHistograms(segment.hs_hist, m.hs_hist) < hs_min)
+        continue;
+    }
+    out.push_back(static_cast<int>(i));
+  }
+  return out;
+}
 
 Status Recognizer::SetModels(std::vector<std::shared_ptr<const ObjectModel>> models) {
   if (Status s = config_.Validate(); !s.ok()) return s;
@@ -547,8 +586,25 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
   std::vector<double> thresholds;  // per entry of `segments`
   std::vector<char> occlusion_candidate;  // per entry of `segments`
   const double low = std::max(0.01, config_.similarity_threshold - config_.occlusion_slack);
+  // A segment is isolated when no other segment lies within half its size
+  // in the image (nothing occludes or splits it; RecognizerConfig::prune).
+  auto isolated = [&](const Segment& s) {
+    const int grow = std::max(s.bbox.width, s.bbox.height) / 2;
+    const cv::Rect around(s.bbox.x - grow, s.bbox.y - grow, s.bbox.width + 2 * grow,
+                          s.bbox.height + 2 * grow);
+    for (const Segment& o : seg->segments)
+      if (o.id != s.id && (o.bbox & around).area() > 0) return false;
+    return true;
+  };
   auto full_classes = [&](const Segment& s, const std::vector<int>& only) {
     const double depth = s.center_camera.z() > 0 ? s.center_camera.z() : 0.0;
+    if (only.empty() && config_.prune) {
+      // Pruned by size and colors first (RecognizerConfig::prune).
+      const std::vector<int> candidates = Candidates(s, seg->has_support && isolated(s));
+      result.models_pruned += static_cast<long>(impl_->models.size() - candidates.size());
+      if (candidates.empty()) return std::vector<int>{};
+      return impl_->Select(depth, config_.depth_band, candidates, s.bbox.size(), config_.size_ratio);
+    }
     return impl_->Select(depth, config_.depth_band, only, s.bbox.size(), config_.size_ratio);
   };
   if (use_segments) {

@@ -35,6 +35,27 @@ Status CheckInput(const Frame& frame, const Segment& segment) {
   return Status::Ok();
 }
 
+// The known models (indices into `models`) the shape search tries
+// (UnknownObjectConfig::prune): proportions within prune_aspect.
+std::vector<int> ShapeCandidates(const UnknownObjectConfig& config, const Segment& segment,
+                                 const std::vector<std::shared_ptr<const ObjectModel>>& models) {
+  std::vector<int> out;
+  const Eigen::Vector3d& ss = segment.box.size;
+  const double s_xy = std::max(ss.x(), ss.y());
+  const bool use = config.prune && config.prune_aspect > 1 && ss.allFinite() && ss.z() > 0 && s_xy > 0;
+  const double aspect = use ? ss.z() / s_xy : 0;
+  for (size_t i = 0; i < models.size(); ++i) {
+    const Eigen::Vector3d& ms = models[i]->size;
+    if (use && ms.allFinite() && ms.minCoeff() > 0) {
+      // A view shows between the footprint's smallest side and its diagonal.
+      const double hi = ms.z() / std::min(ms.x(), ms.y()), lo = ms.z() / std::hypot(ms.x(), ms.y());
+      if (aspect > hi * config.prune_aspect || aspect < lo / config.prune_aspect) continue;
+    }
+    out.push_back(static_cast<int>(i));
+  }
+  return out;
+}
+
 }  // namespace
 
 UnknownObjectConfig UnknownObjectConfig::Ground() {
@@ -115,10 +136,11 @@ Result<LearnedObject> UnknownObjectReasoner::Reason(const Frame& frame, const Se
     const double threshold = config_.recognition_threshold * config_.shape_factor;
     // Scales that bring the segment to the size of the known templates.
     const double seg_size = std::sqrt(static_cast<double>(segment.bbox.area()));
+    const std::vector<int> candidates = ShapeCandidates(config_, segment, recognizer.models());
     std::set<int> steps;
     const double log_step = std::log(std::max(1.01, config_.scale_step));
-    for (const auto& m : recognizer.models()) {
-      for (const ModelView& v : m->views) {
+    for (int c : candidates) {
+      for (const ModelView& v : recognizer.models()[static_cast<size_t>(c)]->views) {
         const double s = std::sqrt(static_cast<double>(v.width()) * v.height()) / seg_size;
         if (s < 1.0 / config_.max_scale || s > config_.max_scale) continue;
         steps.insert(static_cast<int>(std::lround(std::log(s) / log_step)));
@@ -152,8 +174,8 @@ Result<LearnedObject> UnknownObjectReasoner::Reason(const Frame& frame, const Se
                              static_cast<int>(std::lround(segment.bbox.width * s)),
                              static_cast<int>(std::lround(segment.bbox.height * s)));
       Result<std::vector<RawMatch>> matches =
-          recognizer.Match(scaled, cv::Rect(0, 0, padded.width, padded.height), threshold, 0, {},
-                           seg_box.size());
+          recognizer.Match(scaled, cv::Rect(0, 0, padded.width, padded.height), threshold, 0,
+                           candidates, seg_box.size());
       if (!matches.ok()) return matches.status();
       for (const RawMatch& m : *matches) {  // best first
         if (Iou(m.box, seg_box) < config_.shape_min_iou) continue;

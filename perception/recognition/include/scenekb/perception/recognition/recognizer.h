@@ -80,6 +80,32 @@ struct RecognizerConfig {
   // tracked model is matched over the segment's whole region.
   bool local_tracking = true;
   int local_reach_px = 8;
+  // Pruning (issue 15): before any template is tried on a segment, the
+  // models its metric size and colors rule out are dropped, so the cost
+  // grows with the models that could be there, not with the library:
+  //   - size: a segment whose support-frame height exceeds a model's by
+  //     more than prune_size_over times (plus prune_size_margin_m), or whose
+  //     horizontal extent exceeds the model's footprint diagonal so, cannot
+  //     be that model; an isolated segment (no other segment within half its
+  //     size in the image: nothing occludes or splits it) also not when
+  //     smaller than prune_size_under times the model's height and smallest
+  //     horizontal extent (minus the margin). Partial views only shrink a
+  //     segment, so the upper bounds hold under occlusion;
+  //   - color: the segment's H-S histogram against the model's (the paper's
+  //     verification moved first as a cheap filter): below
+  //     hs_threshold - prune_hs_margin the model is dropped (the margin: the
+  //     verification looks at the matched region only, the filter at the
+  //     whole segment).
+  // Models without a size or histogram are never dropped by that test; a
+  // tracked segment's model is never dropped. HS-verified detections are
+  // those of the unpruned path (tests/perception/recognition/
+  // pruning_test.cpp); LINE-MOD-only detections of a model whose colors the
+  // segment does not show are gone, as intended.
+  bool prune = true;
+  double prune_size_over = 1.5;
+  double prune_size_under = 0.35;
+  double prune_size_margin_m = 0.03;
+  double prune_hs_margin = 0.25;
   double nms_iou = 0.3;               // same-model matches overlapping more are one
   int max_models_per_object = 3;      // detections kept per object region (best first)
   // A detection belongs to the segment holding this fraction of its mask
@@ -115,6 +141,7 @@ struct RecognitionResult {
   int skipped = 0;             // segments not matched this frame (SegmentTrack::skip)
   int occlusion_checked = 0;   // segments matched again for occlusion
   int occlusion_found = 0;     // matches kept by the occlusion re-scoring
+  long models_pruned = 0;      // sum over segments of models dropped before matching
   double ms_prepare = 0, ms_match = 0, ms_verify = 0;
 };
 
@@ -159,6 +186,11 @@ class Recognizer {
   Status SetModels(const ModelLibrary& library) { return SetModels(library.models()); }
   const std::vector<std::shared_ptr<const ObjectModel>>& models() const;
   size_t template_count() const;
+
+  // The models (indices into models()) that may be on `segment` by
+  // RecognizerConfig's pruning (all models when config().prune is false).
+  // `isolated`: no other segment near it (see RecognizerConfig::prune).
+  std::vector<int> Candidates(const Segment& segment, bool isolated) const;
 
   // Recognises the models in a frame. `segmentation` (optional) gives the
   // candidate regions, the segments detections are attached to and the

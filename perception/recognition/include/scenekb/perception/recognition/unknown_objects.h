@@ -56,6 +56,13 @@ struct UnknownObjectConfig {
   // templates, a small ball with a beach ball's.
   double scale_step = 1.15;
   double max_scale = 4.0;
+  // Pruning (issue 15): the shape search tries only the known models whose
+  // proportions (support-frame height over horizontal extent, a ratio that
+  // does not depend on size) are within prune_aspect of the segment's, and
+  // only the scales their templates need. The comparison is
+  // size-normalised, so size and color do not prune it.
+  bool prune = true;
+  double prune_aspect = 2.5;
   LinemodParams linemod;
 
   static UnknownObjectConfig Ground();    // recognition threshold 0.8

@@ -1,0 +1,152 @@
+// Distractor models for the benchmarks (`--distractors N[,N...]`): a lifelong
+// robot's library grows, and recognition must stay fast. Model k is a
+// deterministic random primitive (seed k: a box, cylinder or sphere of
+// 3-30 cm in one of the CONVENTIONS.md colors), trained with the rendered
+// trainer (TrainFromRendering) into a cache folder once and reused by later
+// runs; a library of the scene's models plus the first N distractors is a
+// folder of symbolic links into the caches (ModelLibrary follows them).
+//
+// Header-only, for bench/ (not a library: only benchmarks need it).
+#pragma once
+
+#include <chrono>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <random>
+#include <string>
+#include <vector>
+
+#include <fmt/format.h>
+
+#include "scenekb/perception/recognition/model_library.h"
+#include "scenekb/perception/sim/render_training.h"
+#include "scenekb/perception/sim/scene_description.h"
+
+namespace scenekb::bench {
+
+namespace sp = scenekb::perception;
+
+// The default cache: $SCENEKB_DISTRACTOR_CACHE or <tmp>/scenekb_distractors.
+inline std::string DefaultDistractorCache() {
+  if (const char* e = std::getenv("SCENEKB_DISTRACTOR_CACHE"); e && *e) return e;
+  return (std::filesystem::temp_directory_path() / "scenekb_distractors").string();
+}
+
+// "10,100,1000" -> {10, 100, 1000}; empty on a bad list.
+inline std::vector<int> ParseCounts(const std::string& s) {
+  std::vector<int> out;
+  size_t pos = 0;
+  while (pos <= s.size()) {
+    const size_t comma = s.find(',', pos);
+    const std::string part = s.substr(pos, comma == std::string::npos ? std::string::npos : comma - pos);
+    char* end = nullptr;
+    const long v = std::strtol(part.c_str(), &end, 10);
+    if (part.empty() || *end != '\0' || v < 0 || v > 100000) return {};
+    out.push_back(static_cast<int>(v));
+    if (comma == std::string::npos) break;
+    pos = comma + 1;
+  }
+  return out;
+}
+
+inline std::string DistractorName(int k) { return fmt::format("distractor_{:04d}", k); }
+
+// The description of distractor k (attempt a > 0: another draw, for a size
+// the trainer could not make templates of).
+inline sp::ObjectDesc DistractorDesc(int k, int attempt = 0) {
+  static const char* kColorNames[] = {"red",    "green", "blue",  "yellow", "pink",  "purple",
+                                      "orange", "brown", "beige", "white",  "black", "grey"};
+  std::mt19937_64 rng(0x5eed0000ULL + static_cast<uint64_t>(k) * 7919ULL + static_cast<uint64_t>(attempt));
+  std::uniform_real_distribution<double> size(0.03, 0.30);
+  sp::ObjectDesc o;
+  o.id = DistractorName(k);
+  const int kind = static_cast<int>(rng() % 3);
+  if (kind == 0) {
+    o.kind = sp::PrimitiveKind::kBox;
+    o.size = {size(rng), size(rng), size(rng)};
+  } else if (kind == 1) {
+    o.kind = sp::PrimitiveKind::kCylinder;
+    const double d = size(rng);
+    o.size = {d, d, size(rng)};
+  } else {
+    o.kind = sp::PrimitiveKind::kSphere;
+    const double d = size(rng);
+    o.size = {d, d, d};
+  }
+  o.type = sp::PrimitiveKindName(o.kind);
+  o.color_name = kColorNames[rng() % 12];
+  sp::ColorByName(o.color_name, &o.rgb);
+  o.material = "plastic";
+  return o;
+}
+
+struct DistractorStats {
+  int trained = 0;           // this run (the others came from the cache)
+  double train_ms = 0;       // wall time of those
+  int from_cache = 0;
+};
+
+// Ensures distractors 0..n-1 exist under <cache>/<scenario>/; trains the
+// missing ones (printing progress). False (message printed) on failure.
+inline bool EnsureDistractors(const std::string& cache, const std::string& scenario, int n,
+                              DistractorStats* stats) {
+  namespace fs = std::filesystem;
+  const fs::path dir = fs::path(cache) / scenario;
+  std::error_code ec;
+  fs::create_directories(dir, ec);
+  for (int k = 0; k < n; ++k) {
+    const fs::path m = dir / DistractorName(k);
+    if (fs::exists(m / "model.json", ec)) {
+      ++stats->from_cache;
+      continue;
+    }
+    sp::TrainingOptions opt;
+    opt.scenario = scenario;
+    const auto t0 = std::chrono::steady_clock::now();
+    bool done = false;
+    for (int attempt = 0; attempt < 8 && !done; ++attempt) {
+      auto model = sp::TrainFromRendering(DistractorName(k), DistractorDesc(k, attempt), opt);
+      if (!model.ok()) continue;
+      if (auto s = sp::SaveModel(*model, m.string()); !s.ok()) {
+        std::fprintf(stderr, "%s\n", s.ToString().c_str());
+        return false;
+      }
+      done = true;
+    }
+    if (!done) {
+      std::fprintf(stderr, "distractor %d: no trainable draw\n", k);
+      return false;
+    }
+    ++stats->trained;
+    stats->train_ms += std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+    if (stats->trained % 25 == 0)
+      std::fprintf(stderr, "  trained %d distractors (%.0f ms each)\n", stats->trained,
+                   stats->train_ms / stats->trained);
+  }
+  return true;
+}
+
+// A library folder `out` (recreated) holding links to every model of
+// `base` and to distractors 0..n-1 of the cache.
+inline bool LinkLibrary(const std::string& base, const std::string& cache, const std::string& scenario,
+                        int n, const std::string& out) {
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  fs::remove_all(out, ec);
+  fs::create_directories(out, ec);
+  if (ec) return false;
+  for (fs::directory_iterator it(base, ec), end; !ec && it != end; it.increment(ec)) {
+    if (!fs::exists(it->path() / "model.json")) continue;
+    fs::create_directory_symlink(fs::absolute(it->path()), fs::path(out) / it->path().filename(), ec);
+    if (ec) return false;
+  }
+  for (int k = 0; k < n; ++k) {
+    fs::create_directory_symlink(fs::absolute(fs::path(cache) / scenario / DistractorName(k)),
+                                 fs::path(out) / DistractorName(k), ec);
+    if (ec) return false;
+  }
+  return true;
+}
+
+}  // namespace scenekb::bench

@@ -1,0 +1,236 @@
+// Pruning before matching (RecognizerConfig::prune, UnknownObjectConfig::
+// prune; issue 15) must never drop the true model: on rendered scenes (with
+// distractor models of the same sizes in other colors and the same colors
+// in other sizes) and on the mOSD labelled models, the pipeline with pruning
+// gives exactly the HS-verified detections (model, segment, box, color) and
+// the believed types and colors of the pipeline without, frame by frame,
+// while trying fewer templates. The unpruned path is the reference; the
+// scenes' truth says the reference is right (pipeline_test.cpp and
+// scenekb-eval).
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <map>
+#include <string>
+#include <vector>
+
+#include <fmt/format.h>
+
+#include "scenekb/perception/frames/pcd_io.h"
+#include "scenekb/perception/pipeline.h"
+#include "scenekb/perception/recognition/training.h"
+#include "scenekb/perception/recognition/unknown_objects.h"
+#include "scenekb/perception/sim/render_training.h"
+#include "scenekb/perception/sim/renderer.h"
+#include "scenekb/perception/sim/scene_description.h"
+#include "support/data.h"
+#include "support/temp_dir.h"
+
+namespace sp = scenekb::perception;
+
+namespace {
+
+// Distractors: near misses of the scene objects (same size, other color;
+// same color, other size) and unrelated ones.
+std::vector<sp::ObjectDesc> Distractors() {
+  struct D {
+    sp::PrimitiveKind kind;
+    Eigen::Vector3d size;
+    const char* color;
+  };
+  const D ds[] = {
+      {sp::PrimitiveKind::kBox, {0.06, 0.06, 0.06}, "blue"},        // red_cube's size
+      {sp::PrimitiveKind::kBox, {0.20, 0.16, 0.18}, "red"},         // red, large
+      {sp::PrimitiveKind::kCylinder, {0.066, 0.066, 0.12}, "red"},  // green_can's size
+      {sp::PrimitiveKind::kSphere, {0.07, 0.07, 0.07}, "green"},    // orange_ball's size
+      {sp::PrimitiveKind::kSphere, {0.25, 0.25, 0.25}, "orange"},   // orange, large
+      {sp::PrimitiveKind::kBox, {0.12, 0.08, 0.04}, "purple"},      // yellow_block's size
+  };
+  std::vector<sp::ObjectDesc> out;
+  int k = 0;
+  for (const D& d : ds) {
+    sp::ObjectDesc o;
+    o.id = fmt::format("distractor_{}", k++);
+    o.kind = d.kind;
+    o.type = sp::PrimitiveKindName(d.kind);
+    o.size = d.size;
+    o.color_name = d.color;
+    EXPECT_TRUE(sp::ColorByName(d.color, &o.rgb));
+    out.push_back(o);
+  }
+  return out;
+}
+
+std::vector<std::string> Verified(const sp::StepResult& r) {
+  std::vector<std::string> out;
+  for (const sp::Detection& d : r.detections) {
+    if (d.source != sp::DetectionSource::kLinemodHs) continue;
+    out.push_back(fmt::format("{} seg {} box {},{},{}x{} {} {:.4f}", d.model, d.segment_id, d.bbox.x,
+                              d.bbox.y, d.bbox.width, d.bbox.height, d.color, d.similarity));
+  }
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+// type/2 and color/2 facts of the believed objects.
+std::vector<std::string> Beliefs(const sp::FactSet& facts) {
+  std::vector<std::string> out;
+  for (const sp::Fact& f : facts) {
+    if ((f.name == "type" || f.name == "color") && f.args.size() == 2)
+      out.push_back(f.name + "(" + std::get<sp::Atom>(f.args[0]).name + ", " +
+                    std::get<sp::Atom>(f.args[1]).name + ")");
+  }
+  std::sort(out.begin(), out.end());
+  return out;
+}
+
+// Runs pipelines with and without pruning over the frames (there and back
+// twice, so tracking and the library's full passes both happen) and
+// compares them step by step. Returns the templates tried (pruned,
+// unpruned).
+std::pair<long, long> Compare(sp::PipelineConfig config, const std::vector<sp::Frame>& frames) {
+  config.learn_unknown = false;
+  config.recognition.prune = false;
+  config.unknown.prune = false;
+  auto plain = sp::Pipeline::Create(config);
+  config.recognition.prune = true;
+  config.unknown.prune = true;
+  auto pruned = sp::Pipeline::Create(config);
+  EXPECT_TRUE(plain.ok() && pruned.ok());
+  if (!plain.ok() || !pruned.ok()) return {0, 0};
+  long tried_plain = 0, tried_pruned = 0;
+  int64_t step = 0;
+  const int n = static_cast<int>(frames.size());
+  for (int pass = 0; pass < 2; ++pass) {
+    for (int i = 0; i < n; ++i) {
+      const sp::Frame& f = frames[static_cast<size_t>(pass % 2 == 0 ? i : n - 1 - i)];
+      ++step;
+      auto a = (*plain)->Process(f, step);
+      auto b = (*pruned)->Process(f, step);
+      EXPECT_TRUE(a.ok() && b.ok()) << f.name;
+      if (!a.ok() || !b.ok()) return {0, 0};
+      tried_plain += a->timings.recognition_templates;
+      tried_pruned += b->timings.recognition_templates;
+      EXPECT_EQ(Verified(*a), Verified(*b)) << "step " << step << " " << f.name;
+      EXPECT_EQ(Beliefs(a->facts), Beliefs(b->facts)) << "step " << step << " " << f.name;
+    }
+  }
+  return {tried_pruned, tried_plain};
+}
+
+void RenderedSuite(const std::string& scene_name, int distractors) {
+  auto scene = sp::LoadScene(scenekb::testing::SourceDir() + "/examples/scenes/" + scene_name);
+  ASSERT_TRUE(scene.ok()) << scene.status().ToString();
+  const bool ground = scene->scenario == "ground";
+  scenekb::testing::TempDir dir("scenekb_pruning");
+  sp::ModelLibrary lib;
+  ASSERT_TRUE(lib.Load(dir.path(), /*create=*/true).ok());
+  sp::TrainingOptions opt;
+  if (ground) opt.scenario = "ground";
+  std::vector<sp::ObjectDesc> objects = scene->objects;
+  const std::vector<sp::ObjectDesc> extra = Distractors();
+  objects.insert(objects.end(), extra.begin(), extra.begin() + std::min<long>(distractors, static_cast<long>(extra.size())));
+  for (const sp::ObjectDesc& o : objects) {
+    auto model = sp::TrainFromRendering(o.id, o, opt);
+    ASSERT_TRUE(model.ok()) << o.id << ": " << model.status().ToString();
+    ASSERT_TRUE(lib.Add(std::move(model).value()).ok());
+  }
+  auto renderer = sp::Renderer::Create(*scene);
+  ASSERT_TRUE(renderer.ok());
+  std::vector<sp::Frame> frames;
+  for (int i = 0; i < (*renderer)->frame_count(); ++i) frames.push_back((*renderer)->Render(i).frame);
+  auto config = sp::PipelineConfig::For(ground ? sp::Scenario::kGround : sp::Scenario::kTabletop);
+  config.models_dir = dir.path();
+  const auto [pruned, plain] = Compare(config, frames);
+  EXPECT_LT(pruned, plain * 3 / 4) << "pruning should leave out a good part of the templates";
+}
+
+}  // namespace
+
+TEST(RecognitionPruning, TabletopTenSameAsUnpruned) { RenderedSuite("tabletop_ten.json", 6); }
+
+TEST(RecognitionPruning, GroundObjectsSameAsUnpruned) { RenderedSuite("ground_objects.json", 0); }
+
+TEST(RecognitionPruning, BlocksStackSameAsUnpruned) { RenderedSuite("blocks_stack.json", 6); }
+
+// mOSD: models of the labelled objects of some captures (as `scenekb-train
+// labelled` makes them), recognised in the learn captures.
+TEST(RecognitionPruning, MosdLabelledSameAsUnpruned) {
+  SCENEKB_REQUIRE_DATA(mosd, "mosd");
+  scenekb::testing::TempDir dir("scenekb_pruning_mosd");
+  sp::ModelLibrary lib;
+  ASSERT_TRUE(lib.Load(dir.path(), /*create=*/true).ok());
+  std::vector<sp::Frame> frames;
+  for (int k : {0, 4, 8, 12, 16, 20, 24, 28}) {
+    auto pcd = sp::ReadPcdFrame(fmt::format("{}/learn{}.pcd", mosd, k));
+    ASSERT_TRUE(pcd.ok()) << pcd.status().ToString();
+    frames.push_back(pcd->frame);
+    if (k > 12 || pcd->labels.empty()) continue;  // models from the first captures only
+    std::map<int, int> pixels;
+    for (int v = 0; v < pcd->labels.rows; ++v)
+      for (int u = 0; u < pcd->labels.cols; ++u)
+        if (int id = pcd->labels.at<int32_t>(v, u) / 10; id >= 2) ++pixels[id];
+    for (const auto& [id, count] : pixels) {
+      if (count < 500) continue;
+      sp::MaskedCrop crop;
+      crop.color = pcd->frame.color;
+      crop.depth = pcd->frame.depth;
+      crop.mask = cv::Mat::zeros(pcd->labels.size(), CV_8UC1);
+      for (int v = 0; v < crop.mask.rows; ++v)
+        for (int u = 0; u < crop.mask.cols; ++u)
+          if (pcd->labels.at<int32_t>(v, u) / 10 == id) crop.mask.at<uint8_t>(v, u) = 255;
+      sp::ObjectModel attrs;
+      attrs.name = fmt::format("learn{}_{}", k, id);
+      attrs.type = attrs.name;
+      auto m = sp::TrainFromCrops(std::move(attrs), {crop});
+      if (m.ok()) {
+        ASSERT_TRUE(lib.Add(std::move(m).value()).ok());
+      }
+    }
+  }
+  ASSERT_GE(lib.size(), 5u);
+  auto config = sp::PipelineConfig::For(sp::Scenario::kTabletop);
+  config.models_dir = dir.path();
+  const auto [pruned, plain] = Compare(config, frames);
+  EXPECT_LE(pruned, plain);
+}
+
+// The unknown-object reasoner's shape search with pruning gives the shape
+// and color it gives without, on every segment of a rendered scene whose
+// objects are unknown to a library of other models.
+TEST(RecognitionPruning, UnknownReasoningSameAsUnpruned) {
+  auto scene = sp::LoadScene(scenekb::testing::SourceDir() + "/examples/scenes/tabletop_ten.json");
+  ASSERT_TRUE(scene.ok());
+  sp::ModelLibrary lib;
+  for (const sp::ObjectDesc& o : Distractors()) {
+    auto model = sp::TrainFromRendering(o.id, o);
+    ASSERT_TRUE(model.ok()) << o.id;
+    ASSERT_TRUE(lib.Add(std::move(model).value()).ok());
+  }
+  auto renderer = sp::Renderer::Create(*scene);
+  ASSERT_TRUE(renderer.ok());
+  auto config = sp::PipelineConfig::For(sp::Scenario::kTabletop);
+  config.learn_unknown = false;
+  auto pipeline = sp::Pipeline::Create(config);  // no models: segments only
+  ASSERT_TRUE(pipeline.ok());
+  sp::UnknownObjectConfig plain_cfg = config.unknown, pruned_cfg = config.unknown;
+  plain_cfg.prune = false;
+  pruned_cfg.prune = true;
+  const sp::UnknownObjectReasoner plain(plain_cfg), pruned(pruned_cfg);
+  int segments = 0;
+  for (int i = 0; i < (*renderer)->frame_count(); i += 6) {
+    const sp::Frame frame = (*renderer)->Render(i).frame;
+    auto r = (*pipeline)->Process(frame, i + 1);
+    ASSERT_TRUE(r.ok());
+    for (const sp::Segment& s : r->segmentation.segments) {
+      auto a = plain.Reason(frame, s, lib);
+      auto b = pruned.Reason(frame, s, lib);
+      ASSERT_TRUE(a.ok() && b.ok());
+      EXPECT_EQ(a->model.shape, b->model.shape) << "frame " << i << " segment " << s.id;
+      EXPECT_EQ(a->shape_model, b->shape_model) << "frame " << i << " segment " << s.id;
+      EXPECT_EQ(a->model.color, b->model.color) << "frame " << i << " segment " << s.id;
+      ++segments;
+    }
+  }
+  EXPECT_GE(segments, 20);
+}
