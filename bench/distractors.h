@@ -19,6 +19,7 @@
 
 #include <fmt/format.h>
 
+#include "scenekb/perception/recognition/model.h"
 #include "scenekb/perception/recognition/model_library.h"
 #include "scenekb/perception/sim/render_training.h"
 #include "scenekb/perception/sim/scene_description.h"
@@ -87,15 +88,29 @@ struct DistractorStats {
   int from_cache = 0;
 };
 
-// Ensures distractors 0..n-1 exist under <cache>/<scenario>/; trains the
-// missing ones (printing progress). False (message printed) on failure.
+// Where distractor k lives: trained under <cache>/<scenario>/, or, for
+// k >= distinct (> 0), a copy of distractor k % distinct under another name
+// in <cache>/<scenario>-copies/ (a large library without training every
+// model: the same sizes and colors again, the same templates).
+inline std::filesystem::path DistractorDir(const std::string& cache, const std::string& scenario, int k,
+                                           int distinct) {
+  if (distinct > 0 && k >= distinct)
+    return std::filesystem::path(cache) / (scenario + "-copies") / DistractorName(k);
+  return std::filesystem::path(cache) / scenario / DistractorName(k);
+}
+
+// Ensures distractors 0..n-1 exist; trains the missing ones (printing
+// progress), copies the ones past `distinct` (0: all trained). False
+// (message printed) on failure.
 inline bool EnsureDistractors(const std::string& cache, const std::string& scenario, int n,
-                              DistractorStats* stats) {
+                              DistractorStats* stats, int distinct = 0) {
   namespace fs = std::filesystem;
   const fs::path dir = fs::path(cache) / scenario;
   std::error_code ec;
   fs::create_directories(dir, ec);
-  for (int k = 0; k < n; ++k) {
+  fs::create_directories(fs::path(cache) / (scenario + "-copies"), ec);
+  const int trained = distinct > 0 ? std::min(n, distinct) : n;
+  for (int k = 0; k < trained; ++k) {
     const fs::path m = dir / DistractorName(k);
     if (fs::exists(m / "model.json", ec)) {
       ++stats->from_cache;
@@ -124,13 +139,27 @@ inline bool EnsureDistractors(const std::string& cache, const std::string& scena
       std::fprintf(stderr, "  trained %d distractors (%.0f ms each)\n", stats->trained,
                    stats->train_ms / stats->trained);
   }
+  for (int k = trained; k < n; ++k) {
+    const fs::path m = DistractorDir(cache, scenario, k, distinct);
+    if (fs::exists(m / "model.json", ec)) continue;
+    auto model = sp::LoadModel(DistractorDir(cache, scenario, k % distinct, distinct).string());
+    if (!model.ok()) {
+      std::fprintf(stderr, "%s\n", model.status().ToString().c_str());
+      return false;
+    }
+    model->name = DistractorName(k);
+    if (auto s = sp::SaveModel(*model, m.string()); !s.ok()) {
+      std::fprintf(stderr, "%s\n", s.ToString().c_str());
+      return false;
+    }
+  }
   return true;
 }
 
 // A library folder `out` (recreated) holding links to every model of
 // `base` and to distractors 0..n-1 of the cache.
 inline bool LinkLibrary(const std::string& base, const std::string& cache, const std::string& scenario,
-                        int n, const std::string& out) {
+                        int n, const std::string& out, int distinct = 0) {
   namespace fs = std::filesystem;
   std::error_code ec;
   fs::remove_all(out, ec);
@@ -142,7 +171,7 @@ inline bool LinkLibrary(const std::string& base, const std::string& cache, const
     if (ec) return false;
   }
   for (int k = 0; k < n; ++k) {
-    fs::create_directory_symlink(fs::absolute(fs::path(cache) / scenario / DistractorName(k)),
+    fs::create_directory_symlink(fs::absolute(DistractorDir(cache, scenario, k, distinct)),
                                  fs::path(out) / DistractorName(k), ec);
     if (ec) return false;
   }

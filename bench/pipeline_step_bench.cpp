@@ -16,6 +16,9 @@
 //                                   per N, unpruned and pruned, interleaved)
 //                       [--distractor-cache DIR] (default $SCENEKB_DISTRACTOR_CACHE or
 //                                   <tmp>/scenekb_distractors; trained once, reused)
+//                       [--distractor-distinct D] (distractors past D are renamed copies of
+//                                   the first D, for a 1,000-model library without
+//                                   training 1,000 models; 0 = all trained)
 //                       [--prune 0|1] (RecognizerConfig::prune; with --distractors
 //                                   default both)
 //                       [--trace]  (pass 1: per segment its true object, the detections
@@ -44,6 +47,7 @@
 #include <opencv2/imgproc.hpp>
 #include <ctime>
 #include <sys/resource.h>
+#include <unistd.h>
 
 #include "scenekb/perception/frames/frame_allocator.h"
 #include "scenekb/perception/pipeline.h"
@@ -52,6 +56,7 @@
 #include "scenekb/perception/sim/scene_description.h"
 #include "scenekb/prolog/knowledge_base.h"
 #include "distractors.h"
+#include <fmt/format.h>
 
 namespace sp = scenekb::perception;
 
@@ -74,6 +79,16 @@ double ProcessCpuMs() {
   timespec ts{};
   clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
   return static_cast<double>(ts.tv_sec) * 1e3 + static_cast<double>(ts.tv_nsec) / 1e6;
+}
+
+// Resident memory of the process now (/proc/self/statm), MB.
+double ResidentMb() {
+  long pages = 0, resident = 0;
+  if (FILE* f = std::fopen("/proc/self/statm", "r")) {
+    if (std::fscanf(f, "%ld %ld", &pages, &resident) != 2) resident = 0;
+    std::fclose(f);
+  }
+  return static_cast<double>(resident) * static_cast<double>(sysconf(_SC_PAGESIZE)) / (1024.0 * 1024.0);
 }
 
 double Mean(const std::vector<double>& v) {
@@ -201,6 +216,7 @@ struct Row {
   bool prune = false;
   double templates = 0, match_ms = 0, step_ms = 0, step_cpu_ms = 0;
   double unknown_p90 = 0, unknown_first = 0, load_ms = 0;
+  double rss_mb = 0;  // resident memory after the pipeline (library, recognizer) was created
   size_t believed = 0;
 };
 
@@ -225,6 +241,7 @@ bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::
   const auto tl = std::chrono::steady_clock::now();
   auto pipeline = sp::Pipeline::Create(config);
   row->load_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - tl).count();
+  row->rss_mb = ResidentMb();
   if (!pipeline.ok()) {
     std::fprintf(stderr, "%s\n", pipeline.status().ToString().c_str());
     return false;
@@ -238,8 +255,8 @@ bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::
     std::printf("pipeline_step_bench: %s, %d frames x %d passes, %zu models, prune %d\n",
                 scene.name.c_str(), n, o.passes, (*pipeline)->library().size(), prune ? 1 : 0);
   // First sighting of an unknown: the attribute reasoning (shape and color
-  // by similarity, paper §3.2) of a fresh reasoner on every segment of the
-  // first frames, as if each were new (the first call includes building
+  // by similarity, paper §3.2) of a fresh reasoner on the segments of the
+  // first two frames (at most 12), as if each were new (the first call includes building
   // the shape matcher over the known models).
   std::vector<double> unknown_ms;
   Series first, steady;
@@ -270,8 +287,9 @@ bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::
         const size_t fi = static_cast<size_t>(i);
         TraceFrame(i, frames[fi], truth_ids[fi], renderer.objects(), *r, (*pipeline)->recognizer());
       }
-      if (pass == 0 && i < 3) {
+      if (pass == 0 && i < 2) {
         for (const sp::Segment& sg : r->segmentation.segments) {
+          if (unknown_ms.size() >= 12) break;
           const auto u0 = std::chrono::steady_clock::now();
           (void)reasoner.Reason(frame, sg, (*pipeline)->library());
           unknown_ms.push_back(
@@ -331,6 +349,7 @@ int main(int argc, char** argv) {
   std::string scene_path = std::string(SCENEKB_SOURCE_DIR) + "/examples/scenes/tabletop_ten.json";
   std::string models, distractors, cache = scenekb::bench::DefaultDistractorCache();
   bool default_malloc = false;
+  int distinct = 0;
   Options o;
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--scene") && i + 1 < argc) scene_path = argv[++i];
@@ -350,8 +369,9 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--distractors") && i + 1 < argc) distractors = argv[++i];
     else if (!std::strcmp(argv[i], "--distractor-cache") && i + 1 < argc) cache = argv[++i];
     else if (!std::strcmp(argv[i], "--prune") && i + 1 < argc) o.prune = std::atoi(argv[++i]) != 0;
+    else if (!std::strcmp(argv[i], "--distractor-distinct") && i + 1 < argc) distinct = std::max(0, std::atoi(argv[++i]));
     else {
-      std::fprintf(stderr, "usage: %s [--scene FILE.json] [--models DIR] [--passes N] [--frames N] [--threads N] [--default-malloc] [--full-every N] [--unmatched-every N] [--occlusion-slack X] [--local-tracking 0|1] [--distractors N[,N...]] [--distractor-cache DIR] [--prune 0|1] [--trace] [--types]\n",
+      std::fprintf(stderr, "usage: %s [--scene FILE.json] [--models DIR] [--passes N] [--frames N] [--threads N] [--default-malloc] [--full-every N] [--unmatched-every N] [--occlusion-slack X] [--local-tracking 0|1] [--distractors N[,N...]] [--distractor-cache DIR] [--distractor-distinct D] [--prune 0|1] [--trace] [--types]\n",
                    argv[0]);
       return 2;
     }
@@ -414,16 +434,17 @@ int main(int argc, char** argv) {
     const int most = *std::max_element(counts.begin(), counts.end());
     scenekb::bench::DistractorStats ds;
     const auto t0 = std::chrono::steady_clock::now();
-    if (!scenekb::bench::EnsureDistractors(cache, scenario, most, &ds)) return 1;
-    std::printf("distractors: %d from the cache %s, %d trained now (%.0f ms per model, %.1f s in all)\n",
+    if (!scenekb::bench::EnsureDistractors(cache, scenario, most, &ds, distinct)) return 1;
+    std::printf("distractors: %d from the cache %s, %d trained now (%.0f ms per model, %.1f s in all)%s\n",
                 ds.from_cache, cache.c_str(), ds.trained, ds.trained ? ds.train_ms / ds.trained : 0.0,
-                std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+                std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(),
+                distinct > 0 ? fmt::format("; past {}, renamed copies", distinct).c_str() : "");
     std::vector<Row> rows;
     o.quiet = true;
     for (int c : counts) {
       const std::string lib =
           (std::filesystem::temp_directory_path() / ("scenekb_distractor_lib_" + std::to_string(c))).string();
-      if (!scenekb::bench::LinkLibrary(models, cache, scenario, c, lib)) {
+      if (!scenekb::bench::LinkLibrary(models, cache, scenario, c, lib, distinct)) {
         std::fprintf(stderr, "cannot make the library %s\n", lib.c_str());
         return 1;
       }
@@ -443,12 +464,12 @@ int main(int argc, char** argv) {
                 scene->name.c_str(), n, o.passes, cv::getNumThreads());
     std::printf("| library | pruned | templates tried / frame | LINE-MOD match ms | whole step ms (mean) | "
                 "frames/s (wall) | frames/s (CPU) | first sighting of an unknown p90 ms (first) | "
-                "pipeline create ms | believed |\n|---:|:-:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+                "pipeline create ms | RSS after create MB | believed |\n|---:|:-:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
     for (const Row& r : rows)
-      std::printf("| %zu | %s | %.0f | %.1f | %.1f | %.1f | %.1f | %.0f (%.0f) | %.0f | %zu |\n", r.models,
+      std::printf("| %zu | %s | %.0f | %.1f | %.1f | %.1f | %.1f | %.0f (%.0f) | %.0f | %.0f | %zu |\n", r.models,
                   r.prune ? "yes" : "no", r.templates, r.match_ms, r.step_ms,
                   r.step_ms > 0 ? 1000 / r.step_ms : 0, r.step_cpu_ms > 0 ? 1000 / r.step_cpu_ms : 0,
-                  r.unknown_p90, r.unknown_first, r.load_ms, r.believed);
+                  r.unknown_p90, r.unknown_first, r.load_ms, r.rss_mb, r.believed);
     std::printf("peak RSS of the process: %.0f MB\n", static_cast<double>(ru.ru_maxrss) / 1024.0);
   }
   if (!tmp.empty()) std::filesystem::remove_all(tmp);

@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <iterator>
 #include <map>
 #include <optional>
 #include <set>
@@ -217,13 +218,29 @@ struct RegionJob {
   std::vector<int> classes;
   cv::Mat mask;             // frame-size CV_8UC1: where features count (empty = everywhere)
   double threshold = 0;     // similarity in [0, 1]; 0 = the configured threshold
+  // At least this room (template plus borders) for the region: the classes
+  // before pruning need it, and the region (so the matches) must be the
+  // unpruned path's (RecognizerConfig::prune).
+  cv::Size need{0, 0};
 };
 
-// The aligned region Detector::match gets for `want` and `classes`.
-cv::Rect JobRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg, cv::Size img,
-                   const cv::Rect& want, const std::vector<int>& classes) {
+// The room `classes` need (largest template plus linemod's borders).
+cv::Size NeedOf(const Recognizer::Impl& impl, const RecognizerConfig& cfg, const std::vector<int>& classes) {
   const int border = li::RegionBorder(cfg.linemod);
   cv::Size need(0, 0);
+  for (int c : classes) {
+    need.width = std::max(need.width, impl.classes[static_cast<size_t>(c)].max_size.width + 2 * border);
+    need.height = std::max(need.height, impl.classes[static_cast<size_t>(c)].max_size.height + 2 * border);
+  }
+  return need;
+}
+
+// The aligned region Detector::match gets for `want` and `classes` (and at
+// least `need0` of room).
+cv::Rect JobRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg, cv::Size img,
+                   const cv::Rect& want, const std::vector<int>& classes, cv::Size need0 = {}) {
+  const int border = li::RegionBorder(cfg.linemod);
+  cv::Size need = need0;
   for (int c : classes) {
     need.width = std::max(need.width, impl.classes[static_cast<size_t>(c)].max_size.width + 2 * border);
     need.height = std::max(need.height, impl.classes[static_cast<size_t>(c)].max_size.height + 2 * border);
@@ -259,10 +276,11 @@ void AppendMatch(const Recognizer::Impl& impl, const Recognizer::Impl::ClassInfo
 Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
                    const li::LinemodImage& image, const cv::Rect& want, std::vector<int> classes,
                    const cv::Mat& mask, double threshold, std::vector<RawMatch>* out,
-                   RecognitionResult* stats, const li::FrameQuantization* cache = nullptr) {
+                   RecognitionResult* stats, const li::FrameQuantization* cache = nullptr,
+                   cv::Size need = {}) {
   if (classes.empty()) return Status::Ok();
   const int border = li::RegionBorder(cfg.linemod);
-  const cv::Rect region = JobRegion(impl, cfg, image.color.size(), want, classes);
+  const cv::Rect region = JobRegion(impl, cfg, image.color.size(), want, classes, need);
   // Templates that do not fit (larger than the image allows) are not tried.
   std::vector<cv::String> ids;
   for (int c : classes) {
@@ -378,7 +396,7 @@ Status MatchJobs(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
     std::vector<cv::Rect> pieces;
     for (const RegionJob& job : jobs) {
       if (job.classes.empty()) continue;
-      const cv::Rect region = JobRegion(impl, cfg, image.color.size(), job.want, job.classes);
+      const cv::Rect region = JobRegion(impl, cfg, image.color.size(), job.want, job.classes, job.need);
       for (const cv::Rect& r : cache->areas()) {
         const cv::Rect piece = r & region;
         if (piece.area() > 0) pieces.push_back(piece);
@@ -397,7 +415,7 @@ Status MatchJobs(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
           MatchRegion(impl, cfg, image, job.want, job.classes, job.mask,
                       job.threshold > 0 ? job.threshold : cfg.similarity_threshold,
                       &found[static_cast<size_t>(i)], &counts[static_cast<size_t>(i)],
-                      cached ? cache : nullptr);
+                      cached ? cache : nullptr, job.need);
     }
   });
   for (size_t i = 0; i < jobs.size(); ++i) {
@@ -517,12 +535,16 @@ std::vector<RegionJob> SegmentJobs(const RecognizerConfig& config, const Frame& 
                                    const std::vector<const Segment*>& segments,
                                    const std::vector<std::vector<int>>& classes,
                                    const cv::Mat& objects_mask,
-                                   const std::vector<double>& thresholds) {
+                                   const std::vector<double>& thresholds,
+                                   const std::vector<cv::Size>& needs) {
   const cv::Rect frame_rect(0, 0, frame.color.cols, frame.color.rows);
   std::vector<RegionJob> jobs;
   for (size_t k = 0; k < segments.size(); ++k) {
     const Segment& s = *segments[k];
-    if (s.bbox.area() <= 0 || classes[k].empty()) continue;
+    // A segment whose models were all pruned still takes part in merging
+    // (the regions stay the unpruned path's); it adds no classes.
+    const cv::Size need = k < needs.size() ? needs[k] : cv::Size();
+    if (s.bbox.area() <= 0 || (classes[k].empty() && need.area() <= 0)) continue;
     const int m = config.region_margin_px;
     RegionJob job;
     job.want = cv::Rect(s.bbox.x - m, s.bbox.y - m, s.bbox.width + 2 * m, s.bbox.height + 2 * m) &
@@ -530,6 +552,7 @@ std::vector<RegionJob> SegmentJobs(const RecognizerConfig& config, const Frame& 
     job.classes = classes[k];
     job.mask = objects_mask;
     job.threshold = thresholds[k];
+    job.need = need;
     jobs.push_back(std::move(job));
   }
   for (bool merged = true; merged;) {
@@ -541,6 +564,8 @@ std::vector<RegionJob> SegmentJobs(const RecognizerConfig& config, const Frame& 
         if (u.area() < jobs[i].want.area() + jobs[j].want.area()) {
           jobs[i].want |= jobs[j].want;
           jobs[i].threshold = std::min(jobs[i].threshold, jobs[j].threshold);
+          jobs[i].need.width = std::max(jobs[i].need.width, jobs[j].need.width);
+          jobs[i].need.height = std::max(jobs[i].need.height, jobs[j].need.height);
           std::set<int> cu(jobs[i].classes.begin(), jobs[i].classes.end());
           cu.insert(jobs[j].classes.begin(), jobs[j].classes.end());
           jobs[i].classes.assign(cu.begin(), cu.end());
@@ -587,8 +612,13 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
   std::vector<char> occlusion_candidate;  // per entry of `segments`
   const double low = std::max(0.01, config_.similarity_threshold - config_.occlusion_slack);
   // A segment is isolated when no other segment lies within half its size
-  // in the image (nothing occludes or splits it; RecognizerConfig::prune).
+  // in the image and it does not touch the image border (nothing occludes,
+  // splits or cuts it; RecognizerConfig::prune).
   auto isolated = [&](const Segment& s) {
+    // Cut by the image border: a partial view too.
+    if (s.bbox.x <= 2 || s.bbox.y <= 2 || s.bbox.x + s.bbox.width >= frame_rect.width - 2 ||
+        s.bbox.y + s.bbox.height >= frame_rect.height - 2)
+      return false;
     const int grow = std::max(s.bbox.width, s.bbox.height) / 2;
     const cv::Rect around(s.bbox.x - grow, s.bbox.y - grow, s.bbox.width + 2 * grow,
                           s.bbox.height + 2 * grow);
@@ -596,17 +626,30 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
       if (o.id != s.id && (o.bbox & around).area() > 0) return false;
     return true;
   };
-  auto full_classes = [&](const Segment& s, const std::vector<int>& only) {
+  // The classes to match on `s` (of `only`, or of the pruned library) and
+  // the room their region needs (that of the unpruned classes).
+  auto full_classes = [&](const Segment& s, const std::vector<int>& only, cv::Size* need,
+                          std::vector<int>* rest = nullptr) {
     const double depth = s.center_camera.z() > 0 ? s.center_camera.z() : 0.0;
-    if (only.empty() && config_.prune) {
+    std::vector<int> all = impl_->Select(depth, config_.depth_band, only, s.bbox.size(), config_.size_ratio);
+    *need = NeedOf(*impl_, config_, all);
+    if (rest) rest->clear();
+    if (only.empty() && config_.prune && !all.empty()) {
       // Pruned by size and colors first (RecognizerConfig::prune).
       const std::vector<int> candidates = Candidates(s, seg->has_support && isolated(s));
       result.models_pruned += static_cast<long>(impl_->models.size() - candidates.size());
-      if (candidates.empty()) return std::vector<int>{};
-      return impl_->Select(depth, config_.depth_band, candidates, s.bbox.size(), config_.size_ratio);
+      std::vector<int> kept;
+      if (!candidates.empty())
+        kept = impl_->Select(depth, config_.depth_band, candidates, s.bbox.size(), config_.size_ratio);
+      if (rest) std::set_difference(all.begin(), all.end(), kept.begin(), kept.end(), std::back_inserter(*rest));
+      return kept;
     }
-    return impl_->Select(depth, config_.depth_band, only, s.bbox.size(), config_.size_ratio);
+    return all;
   };
+  std::vector<cv::Size> needs;  // per entry of `segments`: room of its unpruned classes
+  // Per entry of `segments`: the classes pruning left out (matched after all
+  // when the segment ends without an HS-verified detection).
+  std::vector<std::vector<int>> pruned_classes;
   if (use_segments) {
     std::vector<std::vector<int>> classes;
     for (const Segment& s : seg->segments) {
@@ -624,9 +667,12 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
         ++result.skipped;
         continue;
       }
-      std::vector<int> c = model >= 0 ? full_classes(s, {model}) : std::vector<int>{};
+      cv::Size need;
+      std::vector<int> c = model >= 0 ? full_classes(s, {model}, &need) : std::vector<int>{};
       if (c.empty()) model = -1;  // no view of the tracked model at this scale
-      if (model < 0) c = full_classes(s, {});
+      pruned_classes.emplace_back();
+      if (model < 0) c = full_classes(s, {}, &need, &pruned_classes.back());
+      needs.push_back(need);
       segments.push_back(&s);
       // Matched lower when occluded (below): only what was left unverified
       // before, or the one model of a track (cheap).
@@ -713,9 +759,10 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
         if (tracked_model[k] < 0 || track_box[k].area() <= 0) continue;
         local_classes[k] = std::move(classes[k]);
         classes[k].clear();
+        needs[k] = cv::Size();
       }
     }
-    jobs = SegmentJobs(config_, frame, segments, classes, objects_mask, thresholds);
+    jobs = SegmentJobs(config_, frame, segments, classes, objects_mask, thresholds, needs);
   } else {
     jobs.push_back({frame_rect, impl_->Select(0, 0, {}), cv::Mat()});
   }
@@ -748,8 +795,41 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
     ++result.tracked_local;
   }
   split(&matched);
-  const auto t2 = Clock::now();
   Verify(frame, seg, raw, &result);
+  // Pruning's fallback: a segment left without an HS-verified detection is
+  // matched against the models pruning left out, too, so its LINE-MOD-only
+  // evidence (a type vote without color) is what it is without pruning.
+  if (use_segments && config_.prune) {
+    std::vector<const Segment*> open;
+    std::vector<std::vector<int>> open_classes;
+    std::vector<double> open_thresholds;
+    std::vector<cv::Size> open_needs;
+    for (size_t k = 0; k < segments.size(); ++k) {
+      if (k >= pruned_classes.size() || pruned_classes[k].empty()) continue;
+      bool verified = false;
+      for (const Detection& d : result.detections)
+        verified = verified || (d.segment_id == segments[k]->id && d.source == DetectionSource::kLinemodHs);
+      if (verified) continue;
+      open.push_back(segments[k]);
+      open_classes.push_back(pruned_classes[k]);
+      open_thresholds.push_back(thresholds[k]);
+      open_needs.push_back(needs[k]);
+    }
+    if (!open.empty()) {
+      if (Status s = MatchJobs(*impl_, config_, *image,
+                               SegmentJobs(config_, frame, open, open_classes, objects_mask,
+                                           open_thresholds, open_needs),
+                               &matched, &result, quantization ? &*quantization : nullptr);
+          !s.ok())
+        return s;
+      split(&matched);
+      result.detections.clear();
+      result.info.clear();
+      Verify(frame, seg, raw, &result);
+      result.pruning_fallbacks += static_cast<int>(open.size());
+    }
+  }
+  const auto t2 = Clock::now();
 
   // 3b. Occlusion: a segment without an HS-verified match, with nearer
   // segments around it: its low matches re-scored without the template
@@ -852,6 +932,7 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
     std::vector<size_t> lost_k;
     std::vector<std::vector<int>> classes;
     std::vector<double> lost_thresholds;
+    std::vector<cv::Size> lost_needs;
     for (size_t k = 0; k < segments.size(); ++k) {
       if (tracked_model[k] < 0) continue;
       const std::string& name = impl_->models[static_cast<size_t>(tracked_model[k])]->name;
@@ -862,14 +943,16 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
       if (held) continue;
       lost.push_back(segments[k]);
       lost_k.push_back(k);
-      classes.push_back(full_classes(*segments[k], {}));
+      cv::Size need;
+      classes.push_back(full_classes(*segments[k], {}, &need));
+      lost_needs.push_back(need);
       lost_thresholds.push_back(thresholds[k]);
     }
     result.tracks_lost = static_cast<int>(lost.size());
     if (!lost.empty()) {
       const auto t3 = Clock::now();
       if (Status s = MatchJobs(*impl_, config_, *image,
-                               SegmentJobs(config_, frame, lost, classes, objects_mask, lost_thresholds),
+                               SegmentJobs(config_, frame, lost, classes, objects_mask, lost_thresholds, lost_needs),
                                &matched, &result, quantization ? &*quantization : nullptr);
           !s.ok())
         return s;

@@ -87,7 +87,8 @@ struct RecognizerConfig {
   //     more than prune_size_over times (plus prune_size_margin_m), or whose
   //     horizontal extent exceeds the model's footprint diagonal so, cannot
   //     be that model; an isolated segment (no other segment within half its
-  //     size in the image: nothing occludes or splits it) also not when
+  //     size in the image, clear of the image border: nothing occludes,
+  //     splits or cuts it) also not when
   //     smaller than prune_size_under times the model's height and smallest
   //     horizontal extent (minus the margin). Partial views only shrink a
   //     segment, so the upper bounds hold under occlusion;
@@ -97,10 +98,15 @@ struct RecognizerConfig {
   //     verification looks at the matched region only, the filter at the
   //     whole segment).
   // Models without a size or histogram are never dropped by that test; a
-  // tracked segment's model is never dropped. HS-verified detections are
-  // those of the unpruned path (tests/perception/recognition/
-  // pruning_test.cpp); LINE-MOD-only detections of a model whose colors the
-  // segment does not show are gone, as intended.
+  // tracked segment's model is never dropped. A segment left without an
+  // HS-verified detection is then matched against the dropped models too
+  // (its LINE-MOD-only type evidence stays), so the cost saved is on the
+  // segments a model explains. The regions matched are those of the
+  // unpruned path, so are the matches of the models kept: HS-verified
+  // detections are the unpruned path's, plus, where the unpruned path had
+  // max_models_per_object detections on a segment, verified ones that
+  // unverified matches of dropped models had pushed out
+  // (tests/perception/recognition/pruning_test.cpp).
   bool prune = true;
   double prune_size_over = 1.5;
   double prune_size_under = 0.35;
@@ -142,6 +148,7 @@ struct RecognitionResult {
   int occlusion_checked = 0;   // segments matched again for occlusion
   int occlusion_found = 0;     // matches kept by the occlusion re-scoring
   long models_pruned = 0;      // sum over segments of models dropped before matching
+  int pruning_fallbacks = 0;   // segments matched against the pruned models too (unverified)
   double ms_prepare = 0, ms_match = 0, ms_verify = 0;
 };
 
