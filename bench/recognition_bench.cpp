@@ -3,6 +3,13 @@
 // pipeline runs it), and training time per model.
 //
 //   recognition_bench [--quick] [--repeat N]
+//                     [--distractors N[,N...]] [--distractor-cache DIR] [--distractor-distinct D]
+//
+// --distractors: instead of the template counts, the 10 models (all their
+// views) plus N random distractor models (bench/distractors.h; the
+// tabletop-trained cache pipeline_step_bench fills, trained when missing),
+// around segments, without and with pruning (RecognizerConfig::prune),
+// interleaved per repetition.
 //
 // Models are trained from rendered view spheres (200 views each, subsampled
 // for the smaller counts); the frame is a rendered ground scene with 5
@@ -27,6 +34,7 @@
 #include "scenekb/perception/sim/renderer.h"
 #include "scenekb/perception/sim/scene_description.h"
 #include "support/truth_segments.h"
+#include "distractors.h"
 
 namespace sp = scenekb::perception;
 using Clock = std::chrono::steady_clock;
@@ -83,10 +91,19 @@ std::shared_ptr<sp::ObjectModel> Subsample(const sp::ObjectModel& m, int n) {
 
 int main(int argc, char** argv) {
   bool quick = false;
-  int repeat = 10;
+  int repeat = 10, distinct = 0;
+  std::string distractors, cache = scenekb::bench::DefaultDistractorCache();
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--quick")) quick = true;
     if (!std::strcmp(argv[i], "--repeat") && i + 1 < argc) repeat = std::atoi(argv[++i]);
+    if (!std::strcmp(argv[i], "--distractors") && i + 1 < argc) distractors = argv[++i];
+    if (!std::strcmp(argv[i], "--distractor-cache") && i + 1 < argc) cache = argv[++i];
+    if (!std::strcmp(argv[i], "--distractor-distinct") && i + 1 < argc) distinct = std::atoi(argv[++i]);
+  }
+  std::vector<int> counts;
+  if (!distractors.empty() && (counts = scenekb::bench::ParseCounts(distractors)).empty()) {
+    std::fprintf(stderr, "--distractors: a comma-separated list of counts, e.g. 10,100,1000\n");
+    return 2;
   }
   sp::TrainingOptions t;
   t.scenario = "ground";
@@ -127,6 +144,54 @@ int main(int argc, char** argv) {
   std::vector<sp::RenderedFrame> frames;
   for (int i = 0; i < (*renderer)->frame_count(); ++i) frames.push_back((*renderer)->Render(i));
 
+  if (!counts.empty()) {
+    scenekb::bench::DistractorStats ds;
+    const int most = *std::max_element(counts.begin(), counts.end());
+    if (!scenekb::bench::EnsureDistractors(cache, "tabletop", most, &ds, distinct)) return 1;
+    std::printf("distractors: %d from the cache %s, %d trained now\n", ds.from_cache, cache.c_str(), ds.trained);
+    std::printf("| library | pruned | templates tried / frame | CPU median ms | wall median ms | detections |\n"
+                "|---:|:-:|---:|---:|---:|---:|\n");
+    for (int c : counts) {
+      std::vector<std::shared_ptr<const sp::ObjectModel>> models;
+      for (const auto& m : full) models.push_back(std::make_shared<const sp::ObjectModel>(m));
+      for (int k = 0; k < c; ++k) {
+        auto m = sp::LoadModel(scenekb::bench::DistractorDir(cache, "tabletop", k, distinct).string());
+        if (!m.ok()) {
+          std::fprintf(stderr, "%s\n", m.status().ToString().c_str());
+          return 1;
+        }
+        models.push_back(std::make_shared<const sp::ObjectModel>(std::move(m).value()));
+      }
+      sp::RecognizerConfig on = sp::RecognizerConfig::Ground(), off = on;
+      off.prune = false;
+      sp::Recognizer pruned(on), plain(off);
+      (void)pruned.SetModels(models);
+      (void)plain.SetModels(models);
+      std::vector<double> ms[2], cpu[2];
+      double templates[2] = {0, 0}, dets[2] = {0, 0};
+      for (int r = 0; r < repeat; ++r) {
+        const sp::RenderedFrame& rf = frames[static_cast<size_t>(r) % frames.size()];
+        sp::SegmentationResult seg = TruthSegments(rf);
+        for (int p = 0; p < 2; ++p) {
+          const auto a = Clock::now();
+          const double c0 = CpuMs();
+          auto res = (p ? pruned : plain).Recognize(rf.frame, &seg);
+          cpu[p].push_back(CpuMs() - c0);
+          ms[p].push_back(Ms(a, Clock::now()));
+          if (!res.ok()) return 1;
+          templates[p] += res->templates_matched;
+          dets[p] += res->detections.size();
+        }
+      }
+      for (int p = 0; p < 2; ++p) {
+        std::sort(ms[p].begin(), ms[p].end());
+        std::sort(cpu[p].begin(), cpu[p].end());
+        std::printf("| %zu | %s | %.0f | %.1f | %.1f | %.1f |\n", models.size(), p ? "yes" : "no",
+                    templates[p] / repeat, cpu[p][cpu[p].size() / 2], ms[p][ms[p].size() / 2], dets[p] / repeat);
+      }
+    }
+    return 0;
+  }
   for (int n : {1, 10, 50, 200}) {
     std::vector<std::shared_ptr<const sp::ObjectModel>> models;
     for (const auto& m : full) models.push_back(Subsample(m, n));
