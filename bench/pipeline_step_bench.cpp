@@ -19,6 +19,7 @@
 //                       [--distractor-distinct D] (distractors past D are renamed copies of
 //                                   the first D, for a 1,000-model library without
 //                                   training 1,000 models; 0 = all trained)
+//                       [--unknown-samples K] (first sightings of an unknown timed, default 12)
 //                       [--prune 0|1] (RecognizerConfig::prune; with --distractors
 //                                   default both)
 //                       [--trace]  (pass 1: per segment its true object, the detections
@@ -208,6 +209,7 @@ struct Options {
   bool trace = false, no_mask = false, types = false, quiet = false;
   int dilate = -1, unmatched_every = 0, full_every = 0, local_tracking = -1, prune = -1;
   double occlusion_slack = -1;
+  int unknown_samples = 12;  // first-sighting reasonings timed (segments of frames 1-2)
 };
 
 // One row of the --distractors table (steady state: passes 2..).
@@ -289,7 +291,7 @@ bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::
       }
       if (pass == 0 && i < 2) {
         for (const sp::Segment& sg : r->segmentation.segments) {
-          if (unknown_ms.size() >= 12) break;
+          if (static_cast<int>(unknown_ms.size()) >= o.unknown_samples) break;
           const auto u0 = std::chrono::steady_clock::now();
           (void)reasoner.Reason(frame, sg, (*pipeline)->library());
           unknown_ms.push_back(
@@ -368,10 +370,11 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--full-every") && i + 1 < argc) o.full_every = std::max(1, std::atoi(argv[++i]));
     else if (!std::strcmp(argv[i], "--distractors") && i + 1 < argc) distractors = argv[++i];
     else if (!std::strcmp(argv[i], "--distractor-cache") && i + 1 < argc) cache = argv[++i];
+    else if (!std::strcmp(argv[i], "--unknown-samples") && i + 1 < argc) o.unknown_samples = std::max(0, std::atoi(argv[++i]));
     else if (!std::strcmp(argv[i], "--prune") && i + 1 < argc) o.prune = std::atoi(argv[++i]) != 0;
     else if (!std::strcmp(argv[i], "--distractor-distinct") && i + 1 < argc) distinct = std::max(0, std::atoi(argv[++i]));
     else {
-      std::fprintf(stderr, "usage: %s [--scene FILE.json] [--models DIR] [--passes N] [--frames N] [--threads N] [--default-malloc] [--full-every N] [--unmatched-every N] [--occlusion-slack X] [--local-tracking 0|1] [--distractors N[,N...]] [--distractor-cache DIR] [--distractor-distinct D] [--prune 0|1] [--trace] [--types]\n",
+      std::fprintf(stderr, "usage: %s [--scene FILE.json] [--models DIR] [--passes N] [--frames N] [--threads N] [--default-malloc] [--full-every N] [--unmatched-every N] [--occlusion-slack X] [--local-tracking 0|1] [--distractors N[,N...]] [--distractor-cache DIR] [--distractor-distinct D] [--unknown-samples K] [--prune 0|1] [--trace] [--types]\n",
                    argv[0]);
       return 2;
     }
@@ -439,8 +442,13 @@ int main(int argc, char** argv) {
                 ds.from_cache, cache.c_str(), ds.trained, ds.trained ? ds.train_ms / ds.trained : 0.0,
                 std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(),
                 distinct > 0 ? fmt::format("; past {}, renamed copies", distinct).c_str() : "");
-    std::vector<Row> rows;
     o.quiet = true;
+    std::printf("\n%s, %d frames x %d passes, steady state (passes 2..), cv threads %d\n",
+                scene->name.c_str(), n, o.passes, cv::getNumThreads());
+    std::printf("| library | pruned | templates tried / frame | LINE-MOD match ms | whole step ms (mean) | "
+                "frames/s (wall) | frames/s (CPU) | first sighting of an unknown p90 ms (first) | "
+                "pipeline create ms | RSS after create MB | believed |\n|---:|:-:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    std::fflush(stdout);
     for (int c : counts) {
       const std::string lib =
           (std::filesystem::temp_directory_path() / ("scenekb_distractor_lib_" + std::to_string(c))).string();
@@ -453,23 +461,18 @@ int main(int argc, char** argv) {
         if (o.prune >= 0 && p != o.prune) continue;
         Row row;
         if (!RunLibrary(o, *scene, lib, frames, truth_ids, **renderer, p != 0, &row)) return 1;
-        rows.push_back(row);
+        const Row& r = row;
+        std::printf("| %zu | %s | %.0f | %.1f | %.1f | %.1f | %.1f | %.0f (%.0f) | %.0f | %.0f | %zu |\n", r.models,
+                    r.prune ? "yes" : "no", r.templates, r.match_ms, r.step_ms,
+                    r.step_ms > 0 ? 1000 / r.step_ms : 0, r.step_cpu_ms > 0 ? 1000 / r.step_cpu_ms : 0,
+                    r.unknown_p90, r.unknown_first, r.load_ms, r.rss_mb, r.believed);
+        std::fflush(stdout);
         std::fprintf(stderr, "  %zu models, prune %d: %.1f ms/step\n", row.models, p, row.step_ms);
       }
       std::filesystem::remove_all(lib);
     }
     rusage ru{};
     getrusage(RUSAGE_SELF, &ru);
-    std::printf("\n%s, %d frames x %d passes, steady state (passes 2..), cv threads %d\n",
-                scene->name.c_str(), n, o.passes, cv::getNumThreads());
-    std::printf("| library | pruned | templates tried / frame | LINE-MOD match ms | whole step ms (mean) | "
-                "frames/s (wall) | frames/s (CPU) | first sighting of an unknown p90 ms (first) | "
-                "pipeline create ms | RSS after create MB | believed |\n|---:|:-:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
-    for (const Row& r : rows)
-      std::printf("| %zu | %s | %.0f | %.1f | %.1f | %.1f | %.1f | %.0f (%.0f) | %.0f | %.0f | %zu |\n", r.models,
-                  r.prune ? "yes" : "no", r.templates, r.match_ms, r.step_ms,
-                  r.step_ms > 0 ? 1000 / r.step_ms : 0, r.step_cpu_ms > 0 ? 1000 / r.step_cpu_ms : 0,
-                  r.unknown_p90, r.unknown_first, r.load_ms, r.rss_mb, r.believed);
     std::printf("peak RSS of the process: %.0f MB\n", static_cast<double>(ru.ru_maxrss) / 1024.0);
   }
   if (!tmp.empty()) std::filesystem::remove_all(tmp);

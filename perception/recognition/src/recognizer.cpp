@@ -796,6 +796,20 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
   }
   split(&matched);
   Verify(frame, seg, raw, &result);
+  // More segments matched with other classes; the detections verified anew.
+  auto rematch = [&](const std::vector<const Segment*>& which, const std::vector<std::vector<int>>& cls,
+                     const std::vector<double>& thr, const std::vector<cv::Size>& room) -> Status {
+    if (Status s = MatchJobs(*impl_, config_, *image,
+                             SegmentJobs(config_, frame, which, cls, objects_mask, thr, room), &matched,
+                             &result, quantization ? &*quantization : nullptr);
+        !s.ok())
+      return s;
+    split(&matched);
+    result.detections.clear();
+    result.info.clear();
+    Verify(frame, seg, raw, &result);
+    return Status::Ok();
+  };
   // Pruning's fallback: a segment left without an HS-verified detection is
   // matched against the models pruning left out, too, so its LINE-MOD-only
   // evidence (a type vote without color) is what it is without pruning.
@@ -816,16 +830,7 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
       open_needs.push_back(needs[k]);
     }
     if (!open.empty()) {
-      if (Status s = MatchJobs(*impl_, config_, *image,
-                               SegmentJobs(config_, frame, open, open_classes, objects_mask,
-                                           open_thresholds, open_needs),
-                               &matched, &result, quantization ? &*quantization : nullptr);
-          !s.ok())
-        return s;
-      split(&matched);
-      result.detections.clear();
-      result.info.clear();
-      Verify(frame, seg, raw, &result);
+      if (Status s = rematch(open, open_classes, open_thresholds, open_needs); !s.ok()) return s;
       result.pruning_fallbacks += static_cast<int>(open.size());
     }
   }
@@ -951,15 +956,7 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
     result.tracks_lost = static_cast<int>(lost.size());
     if (!lost.empty()) {
       const auto t3 = Clock::now();
-      if (Status s = MatchJobs(*impl_, config_, *image,
-                               SegmentJobs(config_, frame, lost, classes, objects_mask, lost_thresholds, lost_needs),
-                               &matched, &result, quantization ? &*quantization : nullptr);
-          !s.ok())
-        return s;
-      split(&matched);
-      result.detections.clear();
-      result.info.clear();
-      Verify(frame, seg, raw, &result);
+      if (Status s = rematch(lost, classes, lost_thresholds, lost_needs); !s.ok()) return s;
       if (config_.occlusion_slack > 0) {
         if (Status s = rescue(lost_k); !s.ok()) return s;
       }

@@ -326,7 +326,11 @@ TEST_F(RecognizerTest, DirectScoringEqualsLinemodMatchOnUnmaskedRegion) {
 // detections are reported on the intersecting region.
 TEST_F(RecognizerTest, HsVerificationRejectsSameShapeOtherColor) {
   ASSERT_NE(*blue_box_, nullptr);
-  sp::Recognizer rec(sp::RecognizerConfig::Ground());
+  // The verification and tracking themselves: without pruning, which would
+  // leave the other color's model out before matching (pruning_test.cpp).
+  sp::RecognizerConfig config = sp::RecognizerConfig::Ground();
+  config.prune = false;
+  sp::Recognizer rec(config);
   ASSERT_TRUE(rec.SetModels({(*models_)[0], *blue_box_}).ok());
   const std::string objects = R"(
     {"id": "red", "kind": "box", "size": [0.12, 0.10, 0.10], "position": [-0.15, 0.05], "yaw_deg": 10, "color": "red"},
@@ -370,7 +374,11 @@ TEST_F(RecognizerTest, HsVerificationRejectsSameShapeOtherColor) {
 // the whole library in the same call, which finds the right model.
 TEST_F(RecognizerTest, TrackHoldsOrFallsBackToTheWholeLibrary) {
   for (const auto& m : *models_) ASSERT_NE(m, nullptr);
-  sp::Recognizer rec(sp::RecognizerConfig::Ground());
+  // The verification and tracking themselves: without pruning, which would
+  // leave the other color's model out before matching (pruning_test.cpp).
+  sp::RecognizerConfig config = sp::RecognizerConfig::Ground();
+  config.prune = false;
+  sp::Recognizer rec(config);
   ASSERT_TRUE(rec.SetModels(*models_).ok());
   const std::string objects = R"(
     {"id": "box", "kind": "box", "size": [0.12, 0.10, 0.10], "position": [-0.3, 0.05], "yaw_deg": 20, "color": "red"},
