@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <iterator>
 #include <map>
 #include <optional>
 #include <set>
@@ -67,6 +68,10 @@ Status RecognizerConfig::Validate() const {
         "recognizer: occlusion_slack must be in [0, 1), min_visible_features in (0, 1]");
   if (local_reach_px < 0 || local_reach_px > 256)
     return Status::InvalidArgument("recognizer: local_reach_px must be in [0, 256]");
+  if (!(prune_size_over >= 1) || !(prune_size_under >= 0 && prune_size_under <= 1) ||
+      !(prune_size_margin_m >= 0) || !(prune_hs_margin >= 0))
+    return Status::InvalidArgument(
+        "recognizer: prune_size_over must be >= 1, prune_size_under in [0, 1], margins >= 0");
   if (!(nms_iou >= 0 && nms_iou <= 1)) return Status::InvalidArgument("recognizer: nms_iou not in [0, 1]");
   if (max_models_per_object < 1) return Status::InvalidArgument("recognizer: max_models_per_object < 1");
   if (!(segment_overlap > 0 && segment_overlap <= 1))
@@ -98,9 +103,15 @@ struct Recognizer::Impl {
     const bool all_depths = !(depth_m > 0) || depth_band <= 1;
     const double lo = all_depths ? 0 : depth_m / depth_band;
     const double hi = all_depths ? 0 : depth_m * depth_band;
+    std::vector<char> allowed;  // per model, when `only` is given
+    if (!only.empty()) {
+      allowed.assign(models.size(), 0);
+      for (int m : only)
+        if (m >= 0 && m < static_cast<int>(models.size())) allowed[static_cast<size_t>(m)] = 1;
+    }
     for (size_t i = 0; i < classes.size(); ++i) {
       const ClassInfo& c = classes[i];
-      if (!only.empty() && std::find(only.begin(), only.end(), c.model) == only.end()) continue;
+      if (!allowed.empty() && !allowed[static_cast<size_t>(c.model)]) continue;
       if (!all_depths && c.band != kNoBand) {
         const double b_lo = std::pow(kBandStep, c.band), b_hi = b_lo * kBandStep;
         if (b_hi < lo || b_lo > hi) continue;
@@ -130,6 +141,35 @@ const std::vector<std::shared_ptr<const ObjectModel>>& Recognizer::models() cons
   return impl_->models;
 }
 size_t Recognizer::template_count() const { return impl_->templates; }
+
+std::vector<int> Recognizer::Candidates(const Segment& segment, bool isolated) const {
+  const auto& models = impl_->models;
+  std::vector<int> out;
+  out.reserve(models.size());
+  const Eigen::Vector3d ss = segment.box.size;
+  const bool has_size = ss.allFinite() && ss.minCoeff() >= 0 && ss.maxCoeff() > 0;
+  const double s_h = ss.z(), s_xy = std::max(ss.x(), ss.y());
+  const double over = config_.prune_size_over, under = config_.prune_size_under;
+  const double margin = config_.prune_size_margin_m;
+  const double hs_min = config_.hs_threshold - config_.prune_hs_margin;
+  for (size_t i = 0; i < models.size(); ++i) {
+    const ObjectModel& m = *models[i];
+    if (config_.prune) {
+      const Eigen::Vector3d& ms = m.size;
+      if (has_size && ms.allFinite() && ms.minCoeff() > 0) {
+        const double m_h = ms.z(), m_xy = std::hypot(ms.x(), ms.y());
+        const double m_min = std::min(ms.x(), ms.y());
+        if (s_h > over * m_h + margin || s_xy > over * m_xy + margin) continue;
+        if (isolated && (s_h < under * m_h - margin || s_xy < under * m_min - margin)) continue;
+      }
+      if (!segment.hs_hist.empty() && !m.hs_hist.empty() &&
+          CompareHsHistograms(segment.hs_hist, m.hs_hist) < hs_min)
+        continue;
+    }
+    out.push_back(static_cast<int>(i));
+  }
+  return out;
+}
 
 Status Recognizer::SetModels(std::vector<std::shared_ptr<const ObjectModel>> models) {
   if (Status s = config_.Validate(); !s.ok()) return s;
@@ -178,13 +218,29 @@ struct RegionJob {
   std::vector<int> classes;
   cv::Mat mask;             // frame-size CV_8UC1: where features count (empty = everywhere)
   double threshold = 0;     // similarity in [0, 1]; 0 = the configured threshold
+  // At least this room (template plus borders) for the region: the classes
+  // before pruning need it, and the region (so the matches) must be the
+  // unpruned path's (RecognizerConfig::prune).
+  cv::Size need{0, 0};
 };
 
-// The aligned region Detector::match gets for `want` and `classes`.
-cv::Rect JobRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg, cv::Size img,
-                   const cv::Rect& want, const std::vector<int>& classes) {
+// The room `classes` need (largest template plus linemod's borders).
+cv::Size NeedOf(const Recognizer::Impl& impl, const RecognizerConfig& cfg, const std::vector<int>& classes) {
   const int border = li::RegionBorder(cfg.linemod);
   cv::Size need(0, 0);
+  for (int c : classes) {
+    need.width = std::max(need.width, impl.classes[static_cast<size_t>(c)].max_size.width + 2 * border);
+    need.height = std::max(need.height, impl.classes[static_cast<size_t>(c)].max_size.height + 2 * border);
+  }
+  return need;
+}
+
+// The aligned region Detector::match gets for `want` and `classes` (and at
+// least `need0` of room).
+cv::Rect JobRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg, cv::Size img,
+                   const cv::Rect& want, const std::vector<int>& classes, cv::Size need0 = {}) {
+  const int border = li::RegionBorder(cfg.linemod);
+  cv::Size need = need0;
   for (int c : classes) {
     need.width = std::max(need.width, impl.classes[static_cast<size_t>(c)].max_size.width + 2 * border);
     need.height = std::max(need.height, impl.classes[static_cast<size_t>(c)].max_size.height + 2 * border);
@@ -220,10 +276,11 @@ void AppendMatch(const Recognizer::Impl& impl, const Recognizer::Impl::ClassInfo
 Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
                    const li::LinemodImage& image, const cv::Rect& want, std::vector<int> classes,
                    const cv::Mat& mask, double threshold, std::vector<RawMatch>* out,
-                   RecognitionResult* stats, const li::FrameQuantization* cache = nullptr) {
+                   RecognitionResult* stats, const li::FrameQuantization* cache = nullptr,
+                   cv::Size need = {}) {
   if (classes.empty()) return Status::Ok();
   const int border = li::RegionBorder(cfg.linemod);
-  const cv::Rect region = JobRegion(impl, cfg, image.color.size(), want, classes);
+  const cv::Rect region = JobRegion(impl, cfg, image.color.size(), want, classes, need);
   // Templates that do not fit (larger than the image allows) are not tried.
   std::vector<cv::String> ids;
   for (int c : classes) {
@@ -339,7 +396,7 @@ Status MatchJobs(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
     std::vector<cv::Rect> pieces;
     for (const RegionJob& job : jobs) {
       if (job.classes.empty()) continue;
-      const cv::Rect region = JobRegion(impl, cfg, image.color.size(), job.want, job.classes);
+      const cv::Rect region = JobRegion(impl, cfg, image.color.size(), job.want, job.classes, job.need);
       for (const cv::Rect& r : cache->areas()) {
         const cv::Rect piece = r & region;
         if (piece.area() > 0) pieces.push_back(piece);
@@ -358,7 +415,7 @@ Status MatchJobs(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
           MatchRegion(impl, cfg, image, job.want, job.classes, job.mask,
                       job.threshold > 0 ? job.threshold : cfg.similarity_threshold,
                       &found[static_cast<size_t>(i)], &counts[static_cast<size_t>(i)],
-                      cached ? cache : nullptr);
+                      cached ? cache : nullptr, job.need);
     }
   });
   for (size_t i = 0; i < jobs.size(); ++i) {
@@ -478,12 +535,16 @@ std::vector<RegionJob> SegmentJobs(const RecognizerConfig& config, const Frame& 
                                    const std::vector<const Segment*>& segments,
                                    const std::vector<std::vector<int>>& classes,
                                    const cv::Mat& objects_mask,
-                                   const std::vector<double>& thresholds) {
+                                   const std::vector<double>& thresholds,
+                                   const std::vector<cv::Size>& needs) {
   const cv::Rect frame_rect(0, 0, frame.color.cols, frame.color.rows);
   std::vector<RegionJob> jobs;
   for (size_t k = 0; k < segments.size(); ++k) {
     const Segment& s = *segments[k];
-    if (s.bbox.area() <= 0 || classes[k].empty()) continue;
+    // A segment whose models were all pruned still takes part in merging
+    // (the regions stay the unpruned path's); it adds no classes.
+    const cv::Size need = k < needs.size() ? needs[k] : cv::Size();
+    if (s.bbox.area() <= 0 || (classes[k].empty() && need.area() <= 0)) continue;
     const int m = config.region_margin_px;
     RegionJob job;
     job.want = cv::Rect(s.bbox.x - m, s.bbox.y - m, s.bbox.width + 2 * m, s.bbox.height + 2 * m) &
@@ -491,6 +552,7 @@ std::vector<RegionJob> SegmentJobs(const RecognizerConfig& config, const Frame& 
     job.classes = classes[k];
     job.mask = objects_mask;
     job.threshold = thresholds[k];
+    job.need = need;
     jobs.push_back(std::move(job));
   }
   for (bool merged = true; merged;) {
@@ -502,6 +564,8 @@ std::vector<RegionJob> SegmentJobs(const RecognizerConfig& config, const Frame& 
         if (u.area() < jobs[i].want.area() + jobs[j].want.area()) {
           jobs[i].want |= jobs[j].want;
           jobs[i].threshold = std::min(jobs[i].threshold, jobs[j].threshold);
+          jobs[i].need.width = std::max(jobs[i].need.width, jobs[j].need.width);
+          jobs[i].need.height = std::max(jobs[i].need.height, jobs[j].need.height);
           std::set<int> cu(jobs[i].classes.begin(), jobs[i].classes.end());
           cu.insert(jobs[j].classes.begin(), jobs[j].classes.end());
           jobs[i].classes.assign(cu.begin(), cu.end());
@@ -547,10 +611,45 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
   std::vector<double> thresholds;  // per entry of `segments`
   std::vector<char> occlusion_candidate;  // per entry of `segments`
   const double low = std::max(0.01, config_.similarity_threshold - config_.occlusion_slack);
-  auto full_classes = [&](const Segment& s, const std::vector<int>& only) {
-    const double depth = s.center_camera.z() > 0 ? s.center_camera.z() : 0.0;
-    return impl_->Select(depth, config_.depth_band, only, s.bbox.size(), config_.size_ratio);
+  // A segment is isolated when no other segment lies within half its size
+  // in the image and it does not touch the image border (nothing occludes,
+  // splits or cuts it; RecognizerConfig::prune).
+  auto isolated = [&](const Segment& s) {
+    // Cut by the image border: a partial view too.
+    if (s.bbox.x <= 2 || s.bbox.y <= 2 || s.bbox.x + s.bbox.width >= frame_rect.width - 2 ||
+        s.bbox.y + s.bbox.height >= frame_rect.height - 2)
+      return false;
+    const int grow = std::max(s.bbox.width, s.bbox.height) / 2;
+    const cv::Rect around(s.bbox.x - grow, s.bbox.y - grow, s.bbox.width + 2 * grow,
+                          s.bbox.height + 2 * grow);
+    for (const Segment& o : seg->segments)
+      if (o.id != s.id && (o.bbox & around).area() > 0) return false;
+    return true;
   };
+  // The classes to match on `s` (of `only`, or of the pruned library) and
+  // the room their region needs (that of the unpruned classes).
+  auto full_classes = [&](const Segment& s, const std::vector<int>& only, cv::Size* need,
+                          std::vector<int>* rest = nullptr) {
+    const double depth = s.center_camera.z() > 0 ? s.center_camera.z() : 0.0;
+    std::vector<int> all = impl_->Select(depth, config_.depth_band, only, s.bbox.size(), config_.size_ratio);
+    *need = NeedOf(*impl_, config_, all);
+    if (rest) rest->clear();
+    if (only.empty() && config_.prune && !all.empty()) {
+      // Pruned by size and colors first (RecognizerConfig::prune).
+      const std::vector<int> candidates = Candidates(s, seg->has_support && isolated(s));
+      result.models_pruned += static_cast<long>(impl_->models.size() - candidates.size());
+      std::vector<int> kept;
+      if (!candidates.empty())
+        kept = impl_->Select(depth, config_.depth_band, candidates, s.bbox.size(), config_.size_ratio);
+      if (rest) std::set_difference(all.begin(), all.end(), kept.begin(), kept.end(), std::back_inserter(*rest));
+      return kept;
+    }
+    return all;
+  };
+  std::vector<cv::Size> needs;  // per entry of `segments`: room of its unpruned classes
+  // Per entry of `segments`: the classes pruning left out (matched after all
+  // when the segment ends without an HS-verified detection).
+  std::vector<std::vector<int>> pruned_classes;
   if (use_segments) {
     std::vector<std::vector<int>> classes;
     for (const Segment& s : seg->segments) {
@@ -568,9 +667,12 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
         ++result.skipped;
         continue;
       }
-      std::vector<int> c = model >= 0 ? full_classes(s, {model}) : std::vector<int>{};
+      cv::Size need;
+      std::vector<int> c = model >= 0 ? full_classes(s, {model}, &need) : std::vector<int>{};
       if (c.empty()) model = -1;  // no view of the tracked model at this scale
-      if (model < 0) c = full_classes(s, {});
+      pruned_classes.emplace_back();
+      if (model < 0) c = full_classes(s, {}, &need, &pruned_classes.back());
+      needs.push_back(need);
       segments.push_back(&s);
       // Matched lower when occluded (below): only what was left unverified
       // before, or the one model of a track (cheap).
@@ -657,9 +759,10 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
         if (tracked_model[k] < 0 || track_box[k].area() <= 0) continue;
         local_classes[k] = std::move(classes[k]);
         classes[k].clear();
+        needs[k] = cv::Size();
       }
     }
-    jobs = SegmentJobs(config_, frame, segments, classes, objects_mask, thresholds);
+    jobs = SegmentJobs(config_, frame, segments, classes, objects_mask, thresholds, needs);
   } else {
     jobs.push_back({frame_rect, impl_->Select(0, 0, {}), cv::Mat()});
   }
@@ -692,8 +795,46 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
     ++result.tracked_local;
   }
   split(&matched);
-  const auto t2 = Clock::now();
   Verify(frame, seg, raw, &result);
+  // More segments matched with other classes; the detections verified anew.
+  auto rematch = [&](const std::vector<const Segment*>& which, const std::vector<std::vector<int>>& cls,
+                     const std::vector<double>& thr, const std::vector<cv::Size>& room) -> Status {
+    if (Status s = MatchJobs(*impl_, config_, *image,
+                             SegmentJobs(config_, frame, which, cls, objects_mask, thr, room), &matched,
+                             &result, quantization ? &*quantization : nullptr);
+        !s.ok())
+      return s;
+    split(&matched);
+    result.detections.clear();
+    result.info.clear();
+    Verify(frame, seg, raw, &result);
+    return Status::Ok();
+  };
+  // Pruning's fallback: a segment left without an HS-verified detection is
+  // matched against the models pruning left out, too, so its LINE-MOD-only
+  // evidence (a type vote without color) is what it is without pruning.
+  if (use_segments && config_.prune) {
+    std::vector<const Segment*> open;
+    std::vector<std::vector<int>> open_classes;
+    std::vector<double> open_thresholds;
+    std::vector<cv::Size> open_needs;
+    for (size_t k = 0; k < segments.size(); ++k) {
+      if (k >= pruned_classes.size() || pruned_classes[k].empty()) continue;
+      bool verified = false;
+      for (const Detection& d : result.detections)
+        verified = verified || (d.segment_id == segments[k]->id && d.source == DetectionSource::kLinemodHs);
+      if (verified) continue;
+      open.push_back(segments[k]);
+      open_classes.push_back(pruned_classes[k]);
+      open_thresholds.push_back(thresholds[k]);
+      open_needs.push_back(needs[k]);
+    }
+    if (!open.empty()) {
+      if (Status s = rematch(open, open_classes, open_thresholds, open_needs); !s.ok()) return s;
+      result.pruning_fallbacks += static_cast<int>(open.size());
+    }
+  }
+  const auto t2 = Clock::now();
 
   // 3b. Occlusion: a segment without an HS-verified match, with nearer
   // segments around it: its low matches re-scored without the template
@@ -796,6 +937,7 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
     std::vector<size_t> lost_k;
     std::vector<std::vector<int>> classes;
     std::vector<double> lost_thresholds;
+    std::vector<cv::Size> lost_needs;
     for (size_t k = 0; k < segments.size(); ++k) {
       if (tracked_model[k] < 0) continue;
       const std::string& name = impl_->models[static_cast<size_t>(tracked_model[k])]->name;
@@ -806,21 +948,15 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
       if (held) continue;
       lost.push_back(segments[k]);
       lost_k.push_back(k);
-      classes.push_back(full_classes(*segments[k], {}));
+      cv::Size need;
+      classes.push_back(full_classes(*segments[k], {}, &need));
+      lost_needs.push_back(need);
       lost_thresholds.push_back(thresholds[k]);
     }
     result.tracks_lost = static_cast<int>(lost.size());
     if (!lost.empty()) {
       const auto t3 = Clock::now();
-      if (Status s = MatchJobs(*impl_, config_, *image,
-                               SegmentJobs(config_, frame, lost, classes, objects_mask, lost_thresholds),
-                               &matched, &result, quantization ? &*quantization : nullptr);
-          !s.ok())
-        return s;
-      split(&matched);
-      result.detections.clear();
-      result.info.clear();
-      Verify(frame, seg, raw, &result);
+      if (Status s = rematch(lost, classes, lost_thresholds, lost_needs); !s.ok()) return s;
       if (config_.occlusion_slack > 0) {
         if (Status s = rescue(lost_k); !s.ok()) return s;
       }
