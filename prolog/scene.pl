@@ -319,23 +319,28 @@ fact_key(Fact, Key) :-
 
 holds_at(Fact, T) :-
     must_be(integer, T),
-    now(Now),
-    T =< Now,
     (   ground(Fact)
-    ->  term_hash(Fact, Key),
-        (   hist_open(Key, Fact, From),
-            From =< T
-        ->  true
-        ;   hist_closed(Key, Fact, From, _, Until),
-            From =< T,
-            T < Until
-        ->  true
-        ;   hist_boundary(B),
-            T < B
-        ->  '$kb_db_holds_at'(Fact, T, B)
-        )
+    ->  isolated_findall(t, holds_at_ground(Fact, T), [_])
     ;   state_at(T, Facts),
         member(Fact, Facts)
+    ).
+
+% Its calls (now/1, the intervals in memory, the boundary) must see one
+% committed step, hence isolated_findall/3 above (as in state_at/2).
+holds_at_ground(Fact, T) :-
+    now(Now),
+    T =< Now,
+    term_hash(Fact, Key),
+    (   hist_open(Key, Fact, From),
+        From =< T
+    ->  true
+    ;   hist_closed(Key, Fact, From, _, Until),
+        From =< T,
+        T < Until
+    ->  true
+    ;   hist_boundary(B),
+        T < B
+    ->  '$kb_db_holds_at'(Fact, T, B)
     ).
 
 %!  state_at(+T, -Facts) is semidet.
@@ -343,10 +348,15 @@ holds_at(Fact, T) :-
 %   Facts is the sorted list of all beliefs at step T (for framing
 %   hypotheses over an execution context). [] before the first commit;
 %   fails for T > now. Cost: one checkpoint plus at most 1024 steps of
-%   changes.
+%   changes. All its reads see one committed step (isolated_findall/3):
+%   now/1 and the current beliefs read by two calls could otherwise come
+%   from two steps when a commit runs between them.
 
 state_at(T, Facts) :-
     must_be(integer, T),
+    isolated_findall(Fs, state_at_(T, Fs), [Facts]).
+
+state_at_(T, Facts) :-
     now(Now),
     T =< Now,
     (   T =:= Now
