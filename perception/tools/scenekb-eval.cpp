@@ -88,9 +88,14 @@ cv::Mat RelationChart(const std::vector<std::string>& order,
     if (it != counts.end()) {
       const Counts& c = it->second;
       double v[3] = {c.precision(), c.recall(), c.f_score()};
+      bool defined[3] = {c.has_precision(), c.has_recall(), c.has_f_score()};
       for (int k = 0; k < 3; ++k) {
         int x0 = left + g * gw + 10 + k * (gw - 20) / 3;
         int x1 = x0 + (gw - 20) / 3 - 4;
+        if (!defined[k]) {  // nothing measured: no bar, not a full one
+          Label(img, "n/a", {x0, h - bottom - 10}, 0.4);
+          continue;
+        }
         int y = h - bottom - int(plot_h * v[k]);
         cv::rectangle(img, {x0, y}, {x1, h - bottom}, colors[k], cv::FILLED);
       }

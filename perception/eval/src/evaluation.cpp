@@ -280,10 +280,17 @@ std::string RelationTableMarkdown(const RelationSuiteResult& result) {
   out += "|---|---:|---:|---:|---:|---:|---:|\n";
   for (const auto& key : result.order) {
     const Counts& c = result.counts.at(key);
-    out += fmt::format("| {} | {} | {} | {} | {:.3f} | {:.3f} | {:.3f} |\n", key, c.tp, c.fp, c.fn,
-                       c.precision(), c.recall(), c.f_score());
+    out += fmt::format("| {} | {} |\n", key, c.MarkdownCells());
   }
   return out;
+}
+
+std::string Counts::MarkdownCells() const {
+  auto ratio = [](bool defined, double v) {
+    return defined ? fmt::format("{:.3f}", v) : std::string("n/a");
+  };
+  return fmt::format("{} | {} | {} | {} | {} | {}", tp, fp, fn, ratio(has_precision(), precision()),
+                     ratio(has_recall(), recall()), ratio(has_f_score(), f_score()));
 }
 
 }  // namespace scenekb::perception

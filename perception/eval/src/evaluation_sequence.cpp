@@ -585,8 +585,7 @@ std::string SequenceRelationTableMarkdown(const SequenceResult& r) {
       continue;
     }
     const Counts& c = it->second;
-    out += fmt::format("| {} | {} | {} | {} | {:.3f} | {:.3f} | {:.3f} |\n", key, c.tp, c.fp, c.fn,
-                       c.precision(), c.recall(), c.f_score());
+    out += fmt::format("| {} | {} |\n", key, c.MarkdownCells());
   }
   return out;
 }

@@ -272,8 +272,9 @@ std::string UnknownTableMarkdown(const UnknownSuiteResult& r) {
       r.objects.empty() ? 0 : r.trials_run / int(r.objects.size()), r.shape_accuracy(),
       r.color_accuracy(), r.train_seconds, r.seconds);
   out += "| object | truth shape/color |";
-  for (const auto& c : r.shape_columns) out += " " + c + " |";
-  for (const auto& c : r.color_columns) out += " " + c + " |";
+  // Both groups end in "none": say whose.
+  for (const auto& c : r.shape_columns) out += " " + (c == "none" ? "no shape" : c) + " |";
+  for (const auto& c : r.color_columns) out += " " + (c == "none" ? "no color" : c) + " |";
   out += " not segmented | recognized as known |\n|---|---|";
   for (size_t i = 0; i < r.shape_columns.size() + r.color_columns.size() + 2; ++i) out += "---:|";
   out += "\n";

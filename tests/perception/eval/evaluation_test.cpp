@@ -141,7 +141,13 @@ TEST(RunUnknownSuite, SmallBallAndSmallBoxGetTheirShapes) {
   o.seed = 5;
   auto r = RunUnknownSuite(o);
   ASSERT_TRUE(r.ok()) << r.status().ToString();
-  std::cout << UnknownTableMarkdown(*r);
+  const std::string table = UnknownTableMarkdown(*r);
+  std::cout << table;
+  // Each header cell names one column: the two groups' "none" are told apart.
+  const std::string header = table.substr(table.find("| object |"));
+  EXPECT_EQ(header.substr(0, header.find('\n')).find(" none |"), std::string::npos) << header;
+  EXPECT_NE(table.find(" no shape |"), std::string::npos);
+  EXPECT_NE(table.find(" no color |"), std::string::npos);
   EXPECT_EQ(r->trials_run, 6);
   EXPECT_EQ(r->missed.at("pink_ball") + r->missed.at("black_box"), 0);
   // Unknown to the recognizer too (no known model's verified match).
@@ -153,6 +159,14 @@ TEST(RunUnknownSuite, SmallBallAndSmallBoxGetTheirShapes) {
   EXPECT_EQ(r->color_columns.back(), "none");
   EXPECT_NE(std::find(r->color_columns.begin(), r->color_columns.end(), "green"),
             r->color_columns.end());
+}
+
+// A relation with no instance at all has no precision, recall or F-score:
+// its row says n/a, not 1.000.
+TEST(Counts, MarkdownCellsSayNaForWhatMeasuredNothing) {
+  EXPECT_EQ(Counts{}.MarkdownCells(), "0 | 0 | 0 | n/a | n/a | n/a");
+  EXPECT_EQ((Counts{0, 0, 2}).MarkdownCells(), "0 | 0 | 2 | n/a | 0.000 | 0.000");
+  EXPECT_EQ((Counts{3, 1, 0}).MarkdownCells(), "3 | 1 | 0 | 0.750 | 1.000 | 0.857");
 }
 
 TEST(RunUnknownSuite, RejectsEmptyLists) {

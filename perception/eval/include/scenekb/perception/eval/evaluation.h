@@ -62,6 +62,14 @@ struct Counts {
     double p = precision(), r = recall();
     return p + r == 0 ? 0.0 : 2 * p * r / (p + r);
   }
+  // Whether precision / recall / F-score measured anything (not 0/0): with no
+  // instance at all a table says n/a rather than 1.000.
+  bool has_precision() const { return tp + fp > 0; }
+  bool has_recall() const { return tp + fn > 0; }
+  bool has_f_score() const { return tp + fp + fn > 0; }
+  // "TP | FP | FN | precision | recall | F-score" cells of a markdown row,
+  // n/a for a ratio that measured nothing.
+  std::string MarkdownCells() const;
 };
 
 struct RelationSuiteOptions {
