@@ -6,7 +6,8 @@
 // TUM-style directory (first frame), or an image pair "RGB,DEPTH[,XML]"
 // (PNG or TIFF, e.g. a PCL grabber pair), or any source spec of
 // frame_source.h (tum:DIR, pcd:FILE, pair:RGB,DEPTH[,XML], tiff:DIR,
-// render:SCENE.json). --png draws the masks and boxes on the color image;
+// render:SCENE.json). --png draws the masks, boxes and ids on the color
+// image, the support plane hatched;
 // An unorganized PCD (N x 1 points) is projected onto the image grid of
 // --intrinsics fx,fy,cx,cy (default 525,525,319.5,239.5: 640x480).
 // --labels writes a 16-bit label image (0 = none, k = segment k). --frame K
@@ -48,6 +49,10 @@ std::string SpecOf(const std::string& input) {
   if (fs::path(input).extension() == ".json") return "render:" + input;
   return "pcd:" + input;
 }
+
+// BGR, like the frames: the support plane's hatching (grey-blue, unlike
+// every segment color).
+const cv::Scalar kPlaneColor(160, 110, 80);
 
 cv::Scalar ColorOf(int k) {
   static const cv::Scalar kColors[] = {{60, 60, 230},  {60, 200, 60},  {230, 120, 40},
@@ -176,15 +181,39 @@ int main(int argc, char** argv) {
   if (!png.empty()) {
     cv::Mat img = frame->color.empty() ? cv::Mat(frame->depth.size(), CV_8UC3, cv::Scalar::all(128))
                                        : frame->color.clone();
+    if (r->has_support) {
+      // The support plane: every point within kPlaneBand of it, hatched.
+      constexpr double kPlaneBand = 0.015;
+      const cv::Mat& depth = frame->depth;  // CV_32FC1 metres, NaN = none
+      cv::Mat on_plane = cv::Mat::zeros(depth.size(), CV_8UC1);
+      for (int v = 0; v < depth.rows; ++v) {
+        for (int u = 0; u < depth.cols; ++u) {
+          const float z = depth.at<float>(v, u);
+          if (!(z > 0)) continue;
+          const Eigen::Vector3d p = frame->intrinsics.Unproject(u, v, z);
+          const double h = r->support.normal_camera.dot(p) + r->support.d_camera;
+          if (std::abs(h) < kPlaneBand && (u + v) % 8 < 4) on_plane.at<uint8_t>(v, u) = 255;
+        }
+      }
+      img.setTo(kPlaneColor, on_plane);
+    }
     for (const auto& s : r->segments) {
       cv::Mat overlay = img.clone();
       overlay.setTo(ColorOf(s.id - 1), s.mask);
       cv::addWeighted(overlay, 0.5, img, 0.5, 0, img);
     }
+    // Ids large enough to read: white digits with a dark outline on a box of
+    // the segment's color, inside the bounding box's corner.
     for (const auto& s : r->segments) {
       cv::rectangle(img, s.bbox, ColorOf(s.id - 1), 2);
-      cv::putText(img, std::to_string(s.id), s.bbox.tl() + cv::Point(3, 16),
-                  cv::FONT_HERSHEY_SIMPLEX, 0.6, ColorOf(s.id - 1), 2);
+      const std::string id = std::to_string(s.id);
+      int base = 0;
+      const cv::Size text = cv::getTextSize(id, cv::FONT_HERSHEY_SIMPLEX, 1.0, 2, &base);
+      const cv::Point at = s.bbox.tl() + cv::Point(4, text.height + 6);
+      cv::rectangle(img, s.bbox.tl(), at + cv::Point(text.width + 4, base + 2),
+                    ColorOf(s.id - 1), cv::FILLED);
+      cv::putText(img, id, at, cv::FONT_HERSHEY_SIMPLEX, 1.0, cv::Scalar::all(0), 5);
+      cv::putText(img, id, at, cv::FONT_HERSHEY_SIMPLEX, 1.0, cv::Scalar::all(255), 2);
     }
     if (!cv::imwrite(png, img)) {
       std::fprintf(stderr, "scenekb-segment: cannot write %s\n", png.c_str());
