@@ -26,10 +26,10 @@ function(scenekb_fuzzer name)
   file(MAKE_DIRECTORY ${corpus})
   add_test(NAME fuzz_${name}
     COMMAND ${name} -max_total_time=${SCENEKB_FUZZ_SECONDS} -max_len=${F_MAX_LEN}
-            -rss_limit_mb=2048 -timeout=10 -print_final_stats=1
+            -rss_limit_mb=4096 -malloc_limit_mb=512 -timeout=10 -print_final_stats=1
             ${corpus} ${CMAKE_CURRENT_SOURCE_DIR}/seeds/${name})
   set_tests_properties(fuzz_${name} PROPERTIES LABELS fuzz
-    TIMEOUT 300 ENVIRONMENT "ASAN_OPTIONS=detect_leaks=0:allocator_may_return_null=1")
+    TIMEOUT 300 ENVIRONMENT "ASAN_OPTIONS=detect_leaks=0:allocator_may_return_null=1:quarantine_size_mb=64")
 endfunction()
 
 scenekb_fuzzer(fuzz_frame_codec MAX_LEN 4096

@@ -225,7 +225,8 @@ Status CheckDeclaredSize(const std::string& path) {
   uint64_t record = 0, points = 0, width = 0, height = 1;
   std::vector<uint64_t> sizes, counts;
   std::string line;
-  for (int lines = 0; lines < 64 && std::getline(in, line); ++lines) {
+  // PCL reads header lines until DATA, however many: so does this.
+  while (std::getline(in, line)) {
     std::istringstream words(line);
     std::string key;
     words >> key;
@@ -250,10 +251,12 @@ Status CheckDeclaredSize(const std::string& path) {
     }
     record += sizes[i] * count;
   }
-  points = std::max(points, std::min<uint64_t>(width, 1ull << 32) *
-                                std::min<uint64_t>(height, 1ull << 32));
+  // Capped so that the product cannot wrap around.
+  points = std::max(std::min<uint64_t>(points, 1ull << 62),
+                    std::min<uint64_t>(width, 1ull << 31) * std::min<uint64_t>(height, 1ull << 31));
+  record = std::max<uint64_t>(record, 1);  // no SIZE line: still at least a byte a point
   constexpr uint64_t kMaxRatio = 128;
-  if (record > 0 && points > (kMaxRatio * file_size + 4096) / record) {
+  if (points > (kMaxRatio * file_size + 4096) / record) {
     return Status::Corrupt(fmt::format(
         "{}: PCD header declares {} points of {} bytes, more than a {}-byte file holds", path,
         points, record, file_size));
