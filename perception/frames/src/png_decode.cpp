@@ -166,8 +166,8 @@ std::optional<Result<cv::Mat>> DecodePng(const uint8_t* data, size_t size) {
       return std::nullopt;  // transparency or palette: OpenCV decides how to expand it
     } else if (!(type[0] & 0x20)) {
       // An unknown critical chunk (uppercase first letter) must not be skipped.
-      return corrupt(fmt::format("unknown critical chunk {:.4s}",
-                                 reinterpret_cast<const char*>(type)));
+      return corrupt(fmt::format("unknown critical chunk {}",
+                                 std::string_view(reinterpret_cast<const char*>(type), 4)));
     }
     pos += 12 + size_t{len};
   }
