@@ -11,6 +11,15 @@ if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
                       "-DCMAKE_C_COMPILER=clang)")
 endif()
 set(SCENEKB_FUZZ_SECONDS 20 CACHE STRING "Seconds each fuzz test runs")
+# With RUNS > 0 each harness runs that many inputs from seed 1 instead of for
+# SCENEKB_FUZZ_SECONDS: the same inputs on every machine, so a CI run is
+# reproducible (a time budget explores more but differs from run to run).
+set(SCENEKB_FUZZ_RUNS 0 CACHE STRING "Inputs each fuzz test runs (0: run for SCENEKB_FUZZ_SECONDS)")
+if(SCENEKB_FUZZ_RUNS GREATER 0)
+  set(SCENEKB_FUZZ_BUDGET -runs=${SCENEKB_FUZZ_RUNS} -seed=1)
+else()
+  set(SCENEKB_FUZZ_BUDGET -max_total_time=${SCENEKB_FUZZ_SECONDS})
+endif()
 set(SCENEKB_FUZZ_FLAGS -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefined
     -fno-omit-frame-pointer -g -O1)
 set(S ${CMAKE_SOURCE_DIR})
@@ -25,7 +34,7 @@ function(scenekb_fuzzer name)
   set(corpus ${CMAKE_CURRENT_BINARY_DIR}/corpus/${name})
   file(MAKE_DIRECTORY ${corpus})
   add_test(NAME fuzz_${name}
-    COMMAND ${name} -max_total_time=${SCENEKB_FUZZ_SECONDS} -max_len=${F_MAX_LEN}
+    COMMAND ${name} ${SCENEKB_FUZZ_BUDGET} -max_len=${F_MAX_LEN}
             -rss_limit_mb=4096 -malloc_limit_mb=512 -timeout=10 -print_final_stats=1
             ${corpus} ${CMAKE_CURRENT_SOURCE_DIR}/seeds/${name})
   set_tests_properties(fuzz_${name} PROPERTIES LABELS fuzz
