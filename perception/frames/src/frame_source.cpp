@@ -3,6 +3,7 @@
 #include "scenekb/perception/frames/frame_source.h"
 
 #include <fmt/format.h>
+#include <fmt/ranges.h>
 
 #include <algorithm>
 #include <cctype>
@@ -391,22 +392,19 @@ Result<std::unique_ptr<FrameSource>> OpenFrameSource(const std::string& spec,
   const std::string scheme = colon == std::string::npos ? spec : spec.substr(0, colon);
   const std::string arg = colon == std::string::npos ? "" : spec.substr(colon + 1);
   if (scheme == "openni2") return OpenOpenNI2Source(arg);
-  std::string usages = "tum:DIR, pcd:FILE_OR_DIR, pair:RGB,DEPTH[,XML], tiff:DIR";
-  std::string names = "tum, pcd, pair, tiff, openni2";
-  for (size_t i = 0; i < more.size(); ++i) {
-    usages += fmt::format(", {}", more[i].usage);
-    names += fmt::format(", {}", more[i].name);
+  // "a, b, ... or z" of every scheme's usage; the names for an unknown one.
+  std::vector<std::string> usages = {"tum:DIR", "pcd:FILE_OR_DIR", "pair:RGB,DEPTH[,XML]",
+                                     "tiff:DIR", "openni2[:DEVICE]"};
+  std::vector<std::string> names = {"tum", "pcd", "pair", "tiff", "openni2"};
+  for (const SourceScheme& s : more) {
+    usages.push_back(s.usage);
+    names.push_back(s.name);
   }
-  // The last alternative is joined by "or": openni2 when there are no more.
-  const std::string openni2 = "openni2[:DEVICE]";
-  if (more.empty()) {
-    usages += " or " + openni2;
-  } else {
-    const size_t last = usages.rfind(", ");
-    usages = usages.substr(0, last) + ", " + openni2 + " or " + usages.substr(last + 2);
-  }
+  const std::string last = usages.back();
+  usages.pop_back();
+  const std::string expected = fmt::format("{} or {}", fmt::join(usages, ", "), last);
   if (arg.empty()) {
-    return Status::InvalidArgument(fmt::format("'{}': expected {}", spec, usages));
+    return Status::InvalidArgument(fmt::format("'{}': expected {}", spec, expected));
   }
   if (scheme == "tum") return OpenTumSource(arg, options);
   if (scheme == "pcd") return OpenPcdSource(arg);
@@ -416,7 +414,7 @@ Result<std::unique_ptr<FrameSource>> OpenFrameSource(const std::string& spec,
     if (scheme == s.name) return s.open(arg, options);
   }
   return Status::InvalidArgument(
-      fmt::format("'{}': unknown source '{}' ({})", spec, scheme, names));
+      fmt::format("'{}': unknown source '{}' ({})", spec, scheme, fmt::join(names, ", ")));
 }
 
 }  // namespace scenekb::perception
