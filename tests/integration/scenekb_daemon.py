@@ -17,6 +17,7 @@ import os
 import shutil
 import signal
 import subprocess
+import sys
 import tempfile
 import time
 
@@ -195,3 +196,18 @@ class ScenekbDaemon:
                     return text
             time.sleep(0.02)
         raise RuntimeError(f"password file {path} not written")
+
+
+def remove_work_dir(work):
+    """Removes a test's scratch folder, unless SCENEKB_KEEP_TMP asks to keep it."""
+    if not os.environ.get("SCENEKB_KEEP_TMP"):
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def report(failures):
+    """Ends a single-check-list test script: the failed checks and exit 1, or
+    the plain closing line ctest's log shows."""
+    if failures:
+        print(f"{len(failures)} checks failed:", *failures, sep="\n  ")
+        sys.exit(1)
+    print("1 passed, 0 failed")

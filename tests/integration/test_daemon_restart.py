@@ -13,13 +13,12 @@ intervals, then SIGKILLs the daemon mid-replay. A second scenekbd on the same
     says (truth from the generated facts, not from the daemon).
 """
 import os
-import shutil
 import sys
 import tempfile
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from scenekb_daemon import ScenekbDaemon  # noqa: E402
+from scenekb_daemon import ScenekbDaemon, remove_work_dir, report  # noqa: E402
 
 N_STEPS = 400  # at 20 Hz the replay is still running when it is killed
 
@@ -116,12 +115,8 @@ def main():
                   ans == [{"From": first + 5, "To": first + 15}],
                   f"holds(on(a,b)) is the closed interval from step {first + 5}: {ans}")
     finally:
-        if not os.environ.get("SCENEKB_KEEP_TMP"):
-            shutil.rmtree(work, ignore_errors=True)
-    if failures:
-        print(f"{len(failures)} checks failed:", *failures, sep="\n  ")
-        sys.exit(1)
-    print("1 passed, 0 failed")
+        remove_work_dir(work)
+    report(failures)
 
 
 if __name__ == "__main__":

@@ -9,14 +9,13 @@ message naming the file, and changes nothing (issue 17, issue 21):
 "Before it listens": no port file is written and the exit code is 2 (a start-up error).
 """
 import os
-import shutil
 import sqlite3
 import subprocess
 import sys
 import tempfile
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from scenekb_daemon import ScenekbDaemon, find_scenekbd  # noqa: E402
+from scenekb_daemon import ScenekbDaemon, find_scenekbd, remove_work_dir, report  # noqa: E402
 
 
 def run_refused(work, data_dir, extra=()):
@@ -92,12 +91,8 @@ def main():
         check(rc == 2 and not listened and "--history-keep" in out,
               f"--history-keep '30 days' is refused: {out.strip()[-120:]}")
     finally:
-        if not os.environ.get("SCENEKB_KEEP_TMP"):
-            shutil.rmtree(work, ignore_errors=True)
-    if failures:
-        print(f"{len(failures)} checks failed:", *failures, sep="\n  ")
-        sys.exit(1)
-    print("1 passed, 0 failed")
+        remove_work_dir(work)
+    report(failures)
 
 
 if __name__ == "__main__":

@@ -13,14 +13,13 @@ the store's WAL reaches the limit:
     every fact the generator says.
 """
 import os
-import shutil
 import sqlite3
 import sys
 import tempfile
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from scenekb_daemon import ScenekbDaemon, find_scenekbd  # noqa: E402
+from scenekb_daemon import ScenekbDaemon, find_scenekbd, remove_work_dir, report  # noqa: E402
 
 LIMIT = 1 << 20
 N_STEPS = 4000
@@ -106,12 +105,8 @@ def main():
             check(now == stuck and ans and sorted(ans[0]["As"]) == sorted(facts_at(now)),
                   f"a restart without the limit resumes at step {now} with its beliefs")
     finally:
-        if not os.environ.get("SCENEKB_KEEP_TMP"):
-            shutil.rmtree(work, ignore_errors=True)
-    if failures:
-        print(f"{len(failures)} checks failed:", *failures, sep="\n  ")
-        sys.exit(1)
-    print("1 passed, 0 failed")
+        remove_work_dir(work)
+    report(failures)
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ import tempfile
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from scenekb_daemon import ScenekbDaemon  # noqa: E402
+from scenekb_daemon import ScenekbDaemon, remove_work_dir, report  # noqa: E402
 
 N_STEPS = 3000
 ROUNDS = 4
@@ -160,12 +160,8 @@ def main():
                   f"the README's sqlite3 recipe lists the {len(expect)} intervals of on/2 "
                   f"(rc {out.returncode}, {len(rows)} rows) {out.stderr.strip()}")
     finally:
-        if not os.environ.get("SCENEKB_KEEP_TMP"):
-            shutil.rmtree(work, ignore_errors=True)
-    if failures:
-        print(f"{len(failures)} checks failed:", *failures, sep="\n  ")
-        sys.exit(1)
-    print("1 passed, 0 failed")
+        remove_work_dir(work)
+    report(failures)
 
 
 if __name__ == "__main__":
