@@ -1,7 +1,7 @@
 // Organized PCD files <-> Frames. The only place PCD parsing happens.
 //
-// Reading: the header is parsed by pcl::PCDReader::readHeader and checked
-// here. The data of DATA binary and binary_compressed files with a plain
+// Reading: the header is parsed and checked here (ParseHeader; never by
+// PCL's readHeader). The data of DATA binary and binary_compressed files with a plain
 // layout (known field types, COUNT >= 1, fields packed in order: what PCL
 // writes; no "_" padding when compressed) is then read in place: binary from the file bytes,
 // point-major; binary_compressed LZF-decompressed (pcd_lzf.cpp) into one buffer and read
@@ -21,6 +21,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <charconv>
 #include <cerrno>
 #include <cmath>
 #include <cstdlib>
@@ -29,7 +30,8 @@
 #include <fstream>
 #include <limits>
 #include <memory>
-#include <sstream>
+#include <optional>
+#include <string_view>
 #include <vector>
 
 #include "pcd_internal.h"
@@ -213,72 +215,218 @@ struct PcdHeader {
   uint32_t compressed_size = 0;
 };
 
-// PCL's readHeader allocates the declared points' bytes before anything
-// looks at the file, so a 300-byte header declaring 68M points would take
-// gigabytes. Declared bytes beyond what the file could hold, even
-// LZF-compressed (at most about 100:1), are refused first.
-Status CheckDeclaredSize(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  std::error_code ec;
-  const uint64_t file_size = fs::file_size(path, ec);
-  if (!in || ec) return Status::IoError(fmt::format("{}: cannot read", path));
-  uint64_t record = 0, points = 0, width = 0, height = 1;
+// The header, parsed here rather than by pcl::PCDReader::readHeader: PCL's
+// parser (not built with the sanitizers, and trusting the file) corrupted the
+// heap on some malformed headers, found by tests/fuzz/fuzz_pcd. This one
+// reads at most kMaxHeaderBytes, accepts what PCL writes and reads (the PCD
+// 0.7 keys in any order, '#' comments, COLUMNS for FIELDS, COUNT and HEIGHT
+// optional, POINTS equal to WIDTH x HEIGHT) and refuses anything else with a
+// message naming the line; PCL's reader (the generic path) only ever sees a
+// header that passed it.
+constexpr size_t kMaxHeaderBytes = 1 << 16;
+constexpr uint64_t kMaxFieldCount = 1u << 20;
+
+// Whitespace-separated words of a header line (PCL splits on " \t\r").
+std::vector<std::string_view> Words(std::string_view line) {
+  std::vector<std::string_view> out;
+  size_t i = 0;
+  while (i < line.size()) {
+    while (i < line.size() && (line[i] == ' ' || line[i] == '\t' || line[i] == '\r')) ++i;
+    const size_t start = i;
+    while (i < line.size() && line[i] != ' ' && line[i] != '\t' && line[i] != '\r') ++i;
+    if (i > start) out.push_back(line.substr(start, i - start));
+  }
+  return out;
+}
+
+bool ParseUnsigned(std::string_view w, uint64_t* out) {
+  const auto [end, ec] = std::from_chars(w.data(), w.data() + w.size(), *out);
+  return ec == std::errc() && end == w.data() + w.size();
+}
+
+int PclDatatype(uint64_t size, std::string_view type) {
+  if (type.size() != 1) return -1;
+  switch (type[0]) {
+    case 'I':
+      return size == 1 ? pcl::PCLPointField::INT8
+             : size == 2 ? pcl::PCLPointField::INT16
+             : size == 4 ? pcl::PCLPointField::INT32
+                         : -1;
+    case 'U':
+      return size == 1 ? pcl::PCLPointField::UINT8
+             : size == 2 ? pcl::PCLPointField::UINT16
+             : size == 4 ? pcl::PCLPointField::UINT32
+                         : -1;
+    case 'F':
+      return size == 4 ? pcl::PCLPointField::FLOAT32 : size == 8 ? pcl::PCLPointField::FLOAT64 : -1;
+    default:
+      return -1;
+  }
+}
+
+Status ParseHeader(const std::string& path, uint64_t file_size, PcdHeader* hd) {
+  std::string head(std::min<uint64_t>(file_size, kMaxHeaderBytes), '\0');
+  {
+    std::ifstream in(path, std::ios::binary);
+    if (!in) return Status::IoError(fmt::format("{}: cannot read", path));
+    in.read(head.data(), static_cast<std::streamsize>(head.size()));
+    head.resize(static_cast<size_t>(in.gcount()));
+  }
+  auto bad = [&](int line_no, const std::string& why) {
+    return Status::Corrupt(fmt::format("{}: PCD header line {}: {}", path, line_no, why));
+  };
+  std::vector<std::string> names;
   std::vector<uint64_t> sizes, counts;
-  std::string line;
-  // PCL reads header lines until DATA, however many: so does this.
-  while (std::getline(in, line)) {
-    std::istringstream words(line);
-    std::string key;
-    words >> key;
-    std::vector<uint64_t> values;
-    for (std::string w; words >> w;) {
-      values.push_back(std::strtoull(w.c_str(), nullptr, 10));
+  std::vector<std::string_view> types;
+  std::optional<uint64_t> width, height, points;
+  size_t pos = 0;
+  int line_no = 0;
+  bool data = false;
+  while (!data) {
+    const size_t nl = head.find('\n', pos);
+    if (nl == std::string::npos) {
+      if (line_no == 0 && head.find("FIELDS") == std::string::npos) {
+        return Status::Corrupt(fmt::format("{}: not a PCD file (no FIELDS in the header)", path));
+      }
+      return Status::Corrupt(fmt::format(
+          "{}: unreadable PCD header (no DATA line within its first {} bytes)", path,
+          kMaxHeaderBytes));
     }
-    if (key == "SIZE") sizes = values;
-    if (key == "COUNT") counts = values;
-    if (key == "WIDTH" && !values.empty()) width = values[0];
-    if (key == "HEIGHT" && !values.empty()) height = values[0];
-    if (key == "POINTS" && !values.empty()) points = values[0];
-    if (key == "DATA") break;
-  }
-  for (size_t i = 0; i < sizes.size(); ++i) {
-    const uint64_t count = i < counts.size() ? counts[i] : 1;
-    // PCD fields are 1, 2, 4 or 8 bytes; PCL sizes its buffers by SIZE x COUNT
-    // unchecked, so anything else would be allocated before being refused.
-    if ((sizes[i] != 1 && sizes[i] != 2 && sizes[i] != 4 && sizes[i] != 8) || count > (1u << 20)) {
-      return Status::Corrupt(fmt::format("{}: PCD header has a field of SIZE {} COUNT {}", path,
-                                         sizes[i], count));
+    const std::string_view line(head.data() + pos, nl - pos);
+    pos = nl + 1;
+    ++line_no;
+    const auto w = Words(line);
+    if (w.empty() || w[0][0] == '#') continue;
+    const std::string_view key = w[0];
+    const size_t nv = w.size() - 1;
+    auto unsigned_list = [&](std::vector<uint64_t>* out) -> Status {
+      if (names.empty()) return bad(line_no, fmt::format("{} before FIELDS", key));
+      if (nv != names.size()) {
+        return bad(line_no, fmt::format("{} has {} values for {} fields", key, nv, names.size()));
+      }
+      out->clear();
+      for (size_t i = 1; i < w.size(); ++i) {
+        uint64_t v = 0;
+        if (!ParseUnsigned(w[i], &v)) {
+          return bad(line_no, fmt::format("{} value '{:.20}' is not a number", key, w[i]));
+        }
+        out->push_back(v);
+      }
+      return Status::Ok();
+    };
+    auto one_unsigned = [&](std::optional<uint64_t>* out) -> Status {
+      uint64_t v = 0;
+      if (nv != 1 || !ParseUnsigned(w[1], &v) || v > (1ull << 31)) {
+        return bad(line_no, fmt::format("{} needs one number below 2^31", key));
+      }
+      *out = v;
+      return Status::Ok();
+    };
+    Status s = Status::Ok();
+    if (key == "VERSION") {
+    } else if (key == "FIELDS" || key == "COLUMNS") {
+      if (!names.empty()) return bad(line_no, "FIELDS given twice");
+      if (nv == 0) return bad(line_no, "FIELDS names no field");
+      if (nv > 4096) return bad(line_no, "more than 4096 fields");
+      for (size_t i = 1; i < w.size(); ++i) names.emplace_back(w[i]);
+    } else if (key == "SIZE") {
+      s = unsigned_list(&sizes);
+    } else if (key == "COUNT") {
+      s = unsigned_list(&counts);
+    } else if (key == "TYPE") {
+      if (names.empty()) return bad(line_no, "TYPE before FIELDS");
+      if (nv != names.size()) {
+        return bad(line_no, fmt::format("TYPE has {} values for {} fields", nv, names.size()));
+      }
+      types.assign(w.begin() + 1, w.end());
+    } else if (key == "WIDTH") {
+      s = one_unsigned(&width);
+    } else if (key == "HEIGHT") {
+      s = one_unsigned(&height);
+    } else if (key == "POINTS") {
+      s = one_unsigned(&points);
+    } else if (key == "VIEWPOINT") {
+      if (nv != 7) return bad(line_no, "VIEWPOINT needs 7 numbers");
+    } else if (key == "DATA") {
+      if (nv != 1) return bad(line_no, "DATA needs one of ascii, binary, binary_compressed");
+      if (w[1] == "ascii") {
+        hd->data_type = 0;
+      } else if (w[1] == "binary") {
+        hd->data_type = 1;
+      } else if (w[1] == "binary_compressed") {
+        hd->data_type = 2;
+      } else {
+        return bad(line_no, fmt::format("unknown DATA '{:.20}'", w[1]));
+      }
+      data = true;
+    } else {
+      if (line_no == 1 && names.empty() && key != "VERSION") {
+        // Not even the first line looks like PCD.
+        if (head.find("FIELDS") == std::string::npos) {
+          return Status::Corrupt(fmt::format("{}: not a PCD file (no FIELDS in the header)", path));
+        }
+      }
+      return bad(line_no, fmt::format("unknown key '{:.20}'", key));
     }
-    record += sizes[i] * count;
+    if (!s.ok()) return s;
   }
-  // Capped so that the product cannot wrap around.
-  points = std::max(std::min<uint64_t>(points, 1ull << 62),
-                    std::min<uint64_t>(width, 1ull << 31) * std::min<uint64_t>(height, 1ull << 31));
-  record = std::max<uint64_t>(record, 1);  // no SIZE line: still at least a byte a point
+  hd->data_idx = static_cast<unsigned int>(pos);
+  if (names.empty()) {
+    return Status::Corrupt(fmt::format("{}: not a PCD file (no FIELDS in the header)", path));
+  }
+  if (sizes.empty() || types.empty()) {
+    return Status::Corrupt(fmt::format("{}: PCD header has no SIZE or no TYPE", path));
+  }
+  if (counts.empty()) counts.assign(names.size(), 1);
+  if (!width) return Status::Corrupt(fmt::format("{}: PCD header has no WIDTH", path));
+  if (!height) height = 1;
+  if (points && *points != *width * *height) {
+    return Status::Corrupt(fmt::format("{}: PCD header: WIDTH {} x HEIGHT {} != POINTS {}", path,
+                                       *width, *height, *points));
+  }
+  pcl::PCLPointCloud2& c = hd->cloud;
+  c.fields.clear();
+  uint64_t offset = 0;
+  for (size_t i = 0; i < names.size(); ++i) {
+    const int datatype = PclDatatype(sizes[i], types[i]);
+    if (datatype < 0 || counts[i] > kMaxFieldCount) {
+      return Status::Corrupt(fmt::format("{}: PCD header has a field of SIZE {} TYPE {:.4} COUNT {}",
+                                         path, sizes[i], types[i], counts[i]));
+    }
+    pcl::PCLPointField f;
+    f.name = names[i];
+    f.offset = static_cast<uint32_t>(offset);
+    f.datatype = static_cast<uint8_t>(datatype);
+    f.count = static_cast<uint32_t>(counts[i]);
+    c.fields.push_back(f);
+    offset += sizes[i] * counts[i];
+    if (offset > (1u << 24)) {
+      return Status::Corrupt(fmt::format("{}: PCD header declares points of over 16 MB", path));
+    }
+  }
+  c.width = static_cast<uint32_t>(*width);
+  c.height = static_cast<uint32_t>(*height);
+  c.point_step = static_cast<uint32_t>(offset);
+  c.row_step = static_cast<uint32_t>(std::min<uint64_t>(offset * *width, UINT32_MAX));
+  // Declared bytes beyond what the file could hold, even LZF-compressed (at
+  // most about 100:1), are refused before anything is allocated for them.
+  const uint64_t n = *width * *height, record = std::max<uint64_t>(offset, 1);
   constexpr uint64_t kMaxRatio = 128;
-  if (points > (kMaxRatio * file_size + 4096) / record) {
-    return Status::Corrupt(fmt::format(
-        "{}: PCD header declares {} points of {} bytes, more than a {}-byte file holds", path,
-        points, record, file_size));
+  if (n > (kMaxRatio * file_size + 4096) / record) {
+    return Status::Corrupt(
+        fmt::format("{}: PCD header declares {} points of {} bytes, more than a {}-byte file holds",
+                    path, n, record, file_size));
   }
   return Status::Ok();
 }
 
 // Reads and checks the header; Ok when the data can be read. May throw (PCL).
 Status ReadHeader(const std::string& path, PcdHeader* hd) {
-  Eigen::Vector4f origin;
-  Eigen::Quaternionf orientation;
-  int version = 0;
-  if (Status s = CheckDeclaredSize(path); !s.ok()) return s;
-  pcl::PCDReader reader;
-  // Header first: PCDReader::read on a damaged header can misreport, so
-  // check it separately for a clearer message.
-  pcl::PCLPointCloud2& header_only = hd->cloud;
-  if (reader.readHeader(path, header_only, origin, orientation, version, hd->data_type,
-                        hd->data_idx) < 0) {
-    return Status::Corrupt(fmt::format("{}: unreadable PCD header", path));
-  }
-  header_only.data = {};  // readHeader sizes it for the points; not needed
+  std::error_code ec;
+  const uint64_t file_size = fs::file_size(path, ec);
+  if (ec) return Status::IoError(fmt::format("{}: cannot stat: {}", path, ec.message()));
+  if (Status s = ParseHeader(path, file_size, hd); !s.ok()) return s;
+  const pcl::PCLPointCloud2& header_only = hd->cloud;
   // Validate the header before PCDReader::read: PCL 1.13 crashes on some
   // damaged files (e.g. a header without points) instead of failing.
   if (header_only.fields.empty()) {
@@ -296,9 +444,6 @@ Status ReadHeader(const std::string& path, PcdHeader* hd) {
       static_cast<uint64_t>(header_only.width) * header_only.height * header_only.point_step;
   hd->payload = payload;
   const unsigned int data_idx = hd->data_idx;
-  std::error_code ec;
-  const uint64_t file_size = fs::file_size(path, ec);
-  if (ec) return Status::IoError(fmt::format("{}: cannot stat: {}", path, ec.message()));
   if (hd->data_type == 1 && file_size < data_idx + payload) {
     return Status::Corrupt(
         fmt::format("{}: truncated PCD (binary data needs {} bytes, file has {})", path,
