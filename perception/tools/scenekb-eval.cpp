@@ -33,6 +33,7 @@
 #include "scenekb/perception/pipeline.h"
 #include "scenekb/perception/sim/renderer.h"
 #include "scenekb/perception/sources.h"
+#include "scenekb/perception/world/segment_match.h"
 #include "tool_cli.h"
 
 using namespace scenekb::perception;
@@ -206,43 +207,119 @@ cv::Mat CountFigure(const SequenceResult& r, bool types) {
                  "interpretation", interp);
 }
 
-// A frame with the step's segments and detections (and the labelled truth
-// boxes, when given) drawn on it, and the believed facts in a panel on its
-// right.
+// Text labels placed so that none overlaps another: each tries its wanted
+// spot, then steps up (and then down) by a line until it is free.
+class LabelPlacer {
+ public:
+  explicit LabelPlacer(cv::Size image) : image_(image) {}
+  void Put(cv::Mat& img, const std::string& text, cv::Point want, double scale,
+           cv::Scalar color) {
+    int base = 0;
+    const cv::Size sz = cv::getTextSize(text, cv::FONT_HERSHEY_SIMPLEX, scale, 1, &base);
+    const int step = sz.height + base + 2;
+    cv::Rect r;
+    for (int k = 0; k < 40; ++k) {
+      const int dy = k < 20 ? -k * step : (k - 19) * step;
+      const int x = std::clamp(want.x, 0, std::max(0, image_.width - sz.width - 1));
+      const int y = std::clamp(want.y + dy, sz.height + 1, image_.height - base - 1);
+      r = cv::Rect(x, y - sz.height - 1, sz.width + 2, sz.height + base + 2);
+      if (std::none_of(placed_.begin(), placed_.end(),
+                       [&](const cv::Rect& p) { return (p & r).area() > 0; })) {
+        break;
+      }
+    }
+    placed_.push_back(r);
+    const cv::Point at(r.x + 1, r.y + sz.height + 1);
+    cv::putText(img, text, at, cv::FONT_HERSHEY_SIMPLEX, scale, {0, 0, 0}, 3, cv::LINE_AA);
+    cv::putText(img, text, at, cv::FONT_HERSHEY_SIMPLEX, scale, color, 1, cv::LINE_AA);
+  }
+
+ private:
+  cv::Size image_;
+  std::vector<cv::Rect> placed_;
+};
+
+double Number(const Value& v) {
+  if (const auto* d = std::get_if<double>(&v)) return *d;
+  if (const auto* i = std::get_if<int64_t>(&v)) return static_cast<double>(*i);
+  return 0;
+}
+
+// Each believed object (position/4, size/4 of the step's facts, world frame)
+// and the index of the segment that shows it in this frame (-1: none).
+struct DrawnObject {
+  std::string id;
+  int segment = -1;
+};
+std::vector<DrawnObject> BelievedSegments(const Frame& frame, const StepResult& step) {
+  std::map<std::string, Box3> boxes;
+  for (const Fact& f : step.facts) {
+    const auto* id = f.args.empty() ? nullptr : std::get_if<Atom>(&f.args[0]);
+    if (!id || f.args.size() != 4) continue;
+    const Eigen::Vector3d v(Number(f.args[1]), Number(f.args[2]), Number(f.args[3]));
+    if (f.name == "position") boxes[id->name].center = v;
+    if (f.name == "size") boxes[id->name].size = v;
+  }
+  std::vector<DrawnObject> out;
+  std::vector<Box3> list;
+  for (const auto& [id, box] : boxes) {
+    out.push_back({id});
+    list.push_back(box);
+  }
+  std::vector<Eigen::Vector3d> centers;
+  for (const Segment& s : step.segmentation.segments) centers.push_back(s.center_camera);
+  const std::vector<int> seg =
+      MatchObjectsToSegments(list, centers, frame.world_T_camera.inverse());
+  for (size_t i = 0; i < out.size(); ++i) out[i].segment = seg[i];
+  return out;
+}
+
+// A frame with the step's segments (outlined, with the KB id of the believed
+// object each shows) and detections (and the labelled truth boxes, when
+// given) drawn on it, and the believed facts in a panel on its right. No
+// label covers another.
 cv::Mat Annotate(const Frame& frame, const StepResult& step, const FrameLabel* truth = nullptr) {
   cv::Mat img = frame.color.clone();
+  LabelPlacer labels(img.size());
   if (truth) {  // labelled boxes, red, with their ids
     for (const TruthObject& t : truth->objects) {
       if (t.bbox.empty()) continue;
       cv::rectangle(img, t.bbox, {0, 0, 220}, 1);
-      Label(img, "truth " + t.id, {t.bbox.x, std::min(img.rows - 4, t.bbox.br().y + 14)}, 0.4,
-            {0, 0, 220});
     }
   }
   const cv::Scalar palette[] = {{0, 255, 255}, {255, 0, 255}, {255, 255, 0}, {0, 128, 255}};
-  int k = 0;
-  for (const Segment& s : step.segmentation.segments) {
-    cv::Scalar col = palette[k++ % 4];
-    if (!s.mask.empty()) {
-      std::vector<std::vector<cv::Point>> contours;
-      cv::Mat m = s.mask.clone();
-      cv::findContours(m, contours, cv::RETR_EXTERNAL, cv::CHAIN_APPROX_SIMPLE);
-      cv::drawContours(img, contours, -1, col, 2);
-    }
+  const auto& segments = step.segmentation.segments;
+  for (size_t k = 0; k < segments.size(); ++k) {
+    const Segment& s = segments[k];
+    if (s.mask.empty()) continue;
+    std::vector<std::vector<cv::Point>> contours;
+    cv::Mat m = s.mask.clone();
+    cv::findContours(m, contours, cv::RETR_EXTERNAL, cv::CHAIN_APPROX_SIMPLE);
+    cv::drawContours(img, contours, -1, palette[k % 4], 2);
   }
-  std::map<std::pair<int, int>, int> stacked;  // labels per box corner, stacked upwards
+  // KB ids first (the most wanted labels get their spot), at the top left of
+  // the object's segment.
+  for (const DrawnObject& o : BelievedSegments(frame, step)) {
+    if (o.segment < 0) continue;
+    const cv::Rect& b = segments[o.segment].bbox;
+    labels.Put(img, o.id, {b.x + 2, b.y + 16}, 0.55, palette[o.segment % 4]);
+  }
   for (const Detection& d : step.detections) {
     if (d.source == DetectionSource::kSegmentation) continue;
     cv::rectangle(
         img, d.bbox,
         d.source == DetectionSource::kLinemodHs ? cv::Scalar(0, 200, 0) : cv::Scalar(0, 140, 255),
         1);
-    std::string text = fmt::format("{} {} {:.2f}", d.type.empty() ? d.model : d.type,
-                                   d.color.empty() ? "-" : d.color, d.similarity);
-    int n = stacked[{d.bbox.x, d.bbox.y}]++;
-    cv::Point at(d.bbox.x, std::max(12, d.bbox.y - 4 - 13 * n));
-    cv::putText(img, text, at, cv::FONT_HERSHEY_SIMPLEX, 0.4, {0, 0, 0}, 3, cv::LINE_AA);
-    cv::putText(img, text, at, cv::FONT_HERSHEY_SIMPLEX, 0.4, {255, 255, 255}, 1, cv::LINE_AA);
+    labels.Put(img,
+               fmt::format("{} {} {:.2f}", d.type.empty() ? d.model : d.type,
+                           d.color.empty() ? "-" : d.color, d.similarity),
+               {d.bbox.x, d.bbox.y - 4}, 0.4, {255, 255, 255});
+  }
+  if (truth) {
+    for (const TruthObject& t : truth->objects) {
+      if (t.bbox.empty()) continue;
+      labels.Put(img, "truth " + t.id, {t.bbox.x, t.bbox.br().y + 14}, 0.4, {80, 80, 255});
+    }
   }
   std::vector<std::string> lines;
   for (const auto& f : step.facts) {

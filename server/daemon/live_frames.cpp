@@ -12,6 +12,8 @@
 #include <opencv2/imgproc.hpp>
 #include <vector>
 
+#include "scenekb/perception/world/segment_match.h"
+
 namespace scenekb::daemon {
 
 struct LiveFrames::Snapshot {
@@ -117,31 +119,15 @@ nlohmann::json Box(const cv::Rect& r) { return {r.x, r.y, r.width, r.height}; }
 
 std::string LiveFrames::Encode(const Snapshot& snap) {
   const perception::Intrinsics& k = snap.intrinsics;
-  // Each believed object's centre in the camera frame; its segment is the
-  // one whose centroid is nearest (within half its largest extent and 3 cm:
-  // the box's hidden base is completed, the centroid only sees the visible
-  // part), each segment at most once, nearest pairs first.
-  struct Pair {
-    double d;
-    size_t o, s;
-  };
-  std::vector<Pair> pairs;
+  std::vector<perception::Box3> boxes;
+  for (const auto& obj : snap.objects) boxes.push_back(obj.box);
   std::vector<Eigen::Vector3d> centers;
-  for (size_t o = 0; o < snap.objects.size(); ++o) {
-    const auto& obj = snap.objects[o];
-    centers.push_back(snap.camera_T_support * obj.box.center);
-    double limit = 0.5 * obj.box.size.maxCoeff() + 0.03;
-    for (size_t s = 0; s < snap.segments.size(); ++s) {
-      double d = (snap.segments[s].center_camera - centers.back()).norm();
-      if (d <= limit) pairs.push_back({d, o, s});
-    }
-  }
-  std::sort(pairs.begin(), pairs.end(), [](const Pair& a, const Pair& b) { return a.d < b.d; });
-  std::vector<int> segment_of(snap.objects.size(), -1), object_of(snap.segments.size(), -1);
-  for (const Pair& p : pairs) {
-    if (segment_of[p.o] >= 0 || object_of[p.s] >= 0) continue;
-    segment_of[p.o] = static_cast<int>(p.s);
-    object_of[p.s] = static_cast<int>(p.o);
+  for (const auto& seg : snap.segments) centers.push_back(seg.center_camera);
+  const std::vector<int> segment_of =
+      perception::MatchObjectsToSegments(boxes, centers, snap.camera_T_support);
+  std::vector<int> object_of(snap.segments.size(), -1);
+  for (size_t o = 0; o < segment_of.size(); ++o) {
+    if (segment_of[o] >= 0) object_of[segment_of[o]] = static_cast<int>(o);
   }
 
   nlohmann::json overlay = {{"step", snap.step},
