@@ -21,6 +21,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <cctype>
 #include <charconv>
 #include <cerrno>
 #include <cmath>
@@ -365,6 +366,9 @@ Status ParseHeader(const std::string& path, uint64_t file_size, PcdHeader* hd) {
         if (head.find("FIELDS") == std::string::npos) {
           return Status::Corrupt(fmt::format("{}: not a PCD file (no FIELDS in the header)", path));
         }
+      }
+      if (std::isdigit(static_cast<unsigned char>(key[0])) || key[0] == '-' || key[0] == '.') {
+        return bad(line_no, "numbers before the DATA line (no DATA line?)");
       }
       return bad(line_no, fmt::format("unknown key '{:.20}'", key));
     }

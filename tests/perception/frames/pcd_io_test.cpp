@@ -508,5 +508,52 @@ TEST(PcdIoFast, HeaderDeclaringFarMorePointsThanTheFileHoldsIsCorrupt) {
   EXPECT_THAT(r.status().message(), ::testing::HasSubstr("declares 67108864 points"));
 }
 
+// The header is parsed by scenekb, not PCL: the inputs that once crashed
+// PCL's readHeader (tests/fuzz/regressions/fuzz_pcd) are refused as corrupt,
+// and every refusal names the file and, for a bad line, its number.
+TEST(PcdHeader, FuzzRegressionsAreRefusedAsCorrupt) {
+  const std::string dir = testing::SourceDir() + "/tests/fuzz/regressions/fuzz_pcd";
+  int n = 0;
+  for (const auto& e : std::filesystem::directory_iterator(dir)) {
+    auto r = ReadPcdFrame(e.path().string());
+    ASSERT_FALSE(r.ok()) << e.path();
+    EXPECT_EQ(r.status().code(), Status::Code::kCorrupt) << r.status().ToString();
+    EXPECT_THAT(r.status().message(), ::testing::HasSubstr(e.path().string()));
+    ++n;
+  }
+  EXPECT_GE(n, 3);
+}
+
+TEST(PcdHeader, BadLinesAreNamed) {
+  TempDir dir;
+  const std::string path = dir.file("h.pcd");
+  const std::string good =
+      "# .PCD v0.7\nVERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\n"
+      "WIDTH 2\nHEIGHT 2\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 4\nDATA ascii\n"
+      "0 0 1\n0.1 0 1\n0 0.1 1\n0.1 0.1 1\n";
+  WriteBytes(path, good);
+  ASSERT_TRUE(ReadPcdFrame(path).ok()) << ReadPcdFrame(path).status().ToString();
+  const std::string cases[][3] = {
+      {"POINTS 4", "POINTS 5", "WIDTH 2 x HEIGHT 2 != POINTS 5"},
+      {"SIZE 4 4 4", "SIZE 4 4", "line 4: SIZE has 2 values for 3 fields"},
+      {"TYPE F F F", "TYPE F F Q", "a field of SIZE 4 TYPE Q"},
+      {"WIDTH 2", "WIDTH two", "line 7: WIDTH needs one number"},
+      {"VERSION 0.7", "VERSIO 0.7", "line 2: unknown key 'VERSIO'"},
+      {"DATA ascii", "DATA zip", "line 11: unknown DATA 'zip'"},
+      {"FIELDS x y z\nSIZE", "SIZE", "line 3: SIZE before FIELDS"},
+      {"DATA ascii\n", "", "line 11: numbers before the DATA line"},
+  };
+  for (const auto& c : cases) {
+    std::string bad = good;
+    bad.replace(bad.find(c[0]), c[0].size(), c[1]);
+    WriteBytes(path, bad);
+    auto r = ReadPcdFrame(path);
+    ASSERT_FALSE(r.ok()) << c[1];
+    EXPECT_EQ(r.status().code(), Status::Code::kCorrupt) << r.status().ToString();
+    EXPECT_THAT(r.status().message(), ::testing::HasSubstr(c[2]));
+    EXPECT_THAT(r.status().message(), ::testing::HasSubstr(path));
+  }
+}
+
 }  // namespace
 }  // namespace scenekb::perception
