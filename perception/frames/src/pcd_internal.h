@@ -1,9 +1,11 @@
 // Internal to pcd_io.cpp and its tests/benchmark: the two ways ReadPcdFrame
 // reads a PCD's data, so the fast one can be checked against PCL's.
 //
-// kGeneric: pcl::PCDReader::read into a point-major PCLPointCloud2, then every
-// field of every point through a generic numeric conversion. Handles every
-// layout PCL reads (DATA ascii, "_" padding fields, odd SIZE/TYPE pairs).
+// kGeneric: the data read into a point-major PCLPointCloud2 (DATA ascii and
+// binary by pcd_io.cpp itself; binary_compressed with "_" padding by
+// pcl::PCDReader::read, after the header and LZF sizes were checked), then
+// every field of every point through a generic numeric conversion. Handles
+// every layout PCL writes (DATA ascii, "_" padding fields, odd SIZE/TYPE pairs).
 // kBinary / kCompressed: DATA binary (point-major) or binary_compressed (LZF,
 // field-major) read straight from the file bytes, fields read in place with
 // tight loops. Used when every field has a known type, COUNT >= 1, the

@@ -393,7 +393,9 @@ Status ParseHeader(const std::string& path, uint64_t file_size, PcdHeader* hd) {
   uint64_t offset = 0;
   for (size_t i = 0; i < names.size(); ++i) {
     const int datatype = PclDatatype(sizes[i], types[i]);
-    if (datatype < 0 || counts[i] > kMaxFieldCount) {
+    // COUNT 0: PCL drops such a field, and its layout then differs from the
+    // header's (the fuzzer found heap corruption that way): refused.
+    if (datatype < 0 || counts[i] == 0 || counts[i] > kMaxFieldCount) {
       return Status::Corrupt(fmt::format("{}: PCD header has a field of SIZE {} TYPE {:.4} COUNT {}",
                                          path, sizes[i], types[i], counts[i]));
     }
@@ -525,19 +527,114 @@ Result<PcdFrame> ProjectUnorganized(const std::string& path, const pcl::PCLPoint
   return out;
 }
 
-Result<PcdFrame> ReadGeneric(const std::string& path, const PcdReadOptions& options) {
-  pcl::PCLPointCloud2 cloud;
-  Eigen::Vector4f origin;
-  Eigen::Quaternionf orientation;
-  int version = 0;
-  pcl::PCDReader reader;
-  int rc = -1;
-  try {
-    rc = reader.read(path, cloud, origin, orientation, version);
-  } catch (const std::exception& e) {
-    return Status::Corrupt(fmt::format("{}: cannot read PCD: {}", path, e.what()));
+bool ReadRange(const std::string& path, uint64_t offset, uint64_t length, uint8_t* out);
+
+// One ASCII value into its field's bytes at `q`: integers as integers
+// (negative into unsigned wraps, as iostreams do), floats as floats ("nan"
+// and anything unreadable NaN); an rgb/rgba field written as an integer
+// (PCL writes the packed colour so) keeps those bits even when typed F.
+void StoreAscii(std::string_view w, const pcl::PCLPointField& f, uint8_t* q) {
+  const char* b = w.data();
+  const char* e = b + w.size();
+  auto put = [q](auto v) { std::memcpy(q, &v, sizeof(v)); };
+  int64_t i = 0;
+  const auto [ie, iec] = std::from_chars(b, e, i);
+  const bool integer = iec == std::errc() && ie == e;
+  uint64_t u = 0;
+  const bool unsigned_integer = !integer && std::from_chars(b, e, u).ec == std::errc() &&
+                                std::from_chars(b, e, u).ptr == e;
+  if (f.datatype == pcl::PCLPointField::FLOAT32 || f.datatype == pcl::PCLPointField::FLOAT64) {
+    if ((integer || unsigned_integer) && f.datatype == pcl::PCLPointField::FLOAT32 &&
+        (f.name == "rgb" || f.name == "rgba")) {
+      put(static_cast<uint32_t>(integer ? static_cast<uint64_t>(i) : u));
+      return;
+    }
+    double d = std::numeric_limits<double>::quiet_NaN();
+    const auto [de, dec] = std::from_chars(b, e, d);
+    if (dec != std::errc() || de != e) d = std::numeric_limits<double>::quiet_NaN();
+    if (f.datatype == pcl::PCLPointField::FLOAT32) {
+      put(static_cast<float>(d));
+    } else {
+      put(d);
+    }
+    return;
   }
-  if (rc < 0) return DataUnreadable(path);
+  const uint64_t bits = integer ? static_cast<uint64_t>(i) : unsigned_integer ? u : 0;
+  switch (FieldSize(f.datatype)) {
+    case 1:
+      put(static_cast<uint8_t>(bits));
+      break;
+    case 2:
+      put(static_cast<uint16_t>(bits));
+      break;
+    default:
+      put(static_cast<uint32_t>(bits));
+  }
+}
+
+// The data of a DATA ascii or DATA binary file, point-major into cloud.data
+// with the header's layout: ascii as WIDTH x HEIGHT non-empty lines, each one
+// value per field element (a line with another number of values, or too few
+// lines, is refused naming the line); binary as the bytes after the header.
+Status ReadBody(const std::string& path, const PcdHeader& hd, pcl::PCLPointCloud2* cloud) {
+  *cloud = hd.cloud;
+  cloud->data.assign(hd.payload, 0);
+  if (hd.data_type == 1) {
+    return ReadRange(path, hd.data_idx, hd.payload, cloud->data.data()) ? Status::Ok()
+                                                                     : DataUnreadable(path);
+  }
+  std::ifstream in(path, std::ios::binary);
+  in.seekg(hd.data_idx);
+  if (!in) return DataUnreadable(path);
+  size_t elems = 0;
+  for (const auto& f : hd.cloud.fields) elems += f.count;
+  const uint64_t points = static_cast<uint64_t>(hd.cloud.width) * hd.cloud.height;
+  uint64_t got = 0, line_no = 0;
+  std::string line;
+  std::vector<std::string_view> words;
+  while (got < points && std::getline(in, line)) {
+    ++line_no;
+    words = Words(line);
+    if (words.empty()) continue;
+    if (words.size() != elems) {
+      return Status::Corrupt(fmt::format("{}: PCD data line {} has {} values, the fields need {}",
+                                         path, line_no, words.size(), elems));
+    }
+    uint8_t* p = cloud->data.data() + got * hd.cloud.point_step;
+    size_t k = 0;
+    for (const auto& f : hd.cloud.fields) {
+      const size_t size = FieldSize(f.datatype);
+      for (uint32_t c = 0; c < f.count; ++c) StoreAscii(words[k++], f, p + f.offset + c * size);
+    }
+    ++got;
+  }
+  if (got < points) {
+    return Status::Corrupt(fmt::format("{}: truncated PCD ({} of {} points)", path, got, points));
+  }
+  return Status::Ok();
+}
+
+Result<PcdFrame> ReadGeneric(const std::string& path, const PcdHeader& hd,
+                             const PcdReadOptions& options) {
+  pcl::PCLPointCloud2 cloud;
+  if (hd.data_type == 2) {
+    // binary_compressed with "_" padding fields (what PlainLayout leaves
+    // out): PCL's reader, given a header that passed ParseHeader and LZF
+    // sizes that ReadHeader checked.
+    Eigen::Vector4f origin;
+    Eigen::Quaternionf orientation;
+    int version = 0;
+    pcl::PCDReader reader;
+    int rc = -1;
+    try {
+      rc = reader.read(path, cloud, origin, orientation, version);
+    } catch (const std::exception& e) {
+      return Status::Corrupt(fmt::format("{}: cannot read PCD: {}", path, e.what()));
+    }
+    if (rc < 0) return DataUnreadable(path);
+  } else if (Status s = ReadBody(path, hd, &cloud); !s.ok()) {
+    return s;
+  }
 
   const int w = static_cast<int>(cloud.width), h = static_cast<int>(cloud.height);
   if (static_cast<uint64_t>(cloud.data.size()) < static_cast<uint64_t>(w) * h * cloud.point_step) {
@@ -786,7 +883,7 @@ Result<PcdFrame> ReadPcdFrameVia(const std::string& path, bool allow_fast, PcdRe
     return Status::Corrupt(fmt::format("{}: cannot read PCD: {}", path, e.what()));
   }
   if (used) *used = PcdReadPath::kGeneric;
-  return ReadGeneric(path, options);
+  return ReadGeneric(path, hd, options);
 }
 
 Status WritePclCloud(const std::string& path, const std::vector<PcdFieldSpec>& fields,

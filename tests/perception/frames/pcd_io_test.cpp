@@ -244,6 +244,7 @@ TEST(PcdIoFast, EqualsGenericOnPclWrittenClouds) {
       CloudBuilder cloud(layout.fields, w, h);
       FillScene(&cloud, 17 + n);
       const bool padding = cloud.Has("_");
+      Result<PcdFrame> binary = Status::NotFound("not read yet");
       for (PcdFormat format :
            {PcdFormat::kBinaryCompressed, PcdFormat::kBinary, PcdFormat::kAscii}) {
         const std::string path = dir.file("c" + std::to_string(n++) + ".pcd");
@@ -267,6 +268,22 @@ TEST(PcdIoFast, EqualsGenericOnPclWrittenClouds) {
           EXPECT_NEAR(fast->frame.intrinsics.fx, 200.0, 0.01);
         }
         EXPECT_EQ(fast->labels.empty(), !cloud.Has("label"));
+        // The ASCII text PCL wrote reads as its binary bytes do: the same
+        // colours and labels, depth to the printed digits.
+        if (format == PcdFormat::kBinary) binary = fast;
+        if (format == PcdFormat::kAscii) {
+          ASSERT_TRUE(binary.ok());
+          EXPECT_TRUE(SameBytes(fast->frame.color, binary->frame.color)) << "ascii colors";
+          EXPECT_TRUE(SameBytes(fast->labels, binary->labels)) << "ascii labels";
+          cv::Mat a = fast->frame.depth, b = binary->frame.depth;
+          EXPECT_TRUE(SameBytes(a == a, b == b)) << "ascii valid depth";
+          cv::Mat diff;
+          cv::absdiff(a, b, diff);
+          diff.setTo(0, a != a);
+          double worst = 0;
+          cv::minMaxLoc(diff, nullptr, &worst);
+          EXPECT_LT(worst, 1e-5) << "ascii depth";
+        }
       }
     }
   }
@@ -542,6 +559,9 @@ TEST(PcdHeader, BadLinesAreNamed) {
       {"DATA ascii", "DATA zip", "line 11: unknown DATA 'zip'"},
       {"FIELDS x y z\nSIZE", "SIZE", "line 3: SIZE before FIELDS"},
       {"DATA ascii\n", "", "line 11: numbers before the DATA line"},
+      {"COUNT 1 1 1", "COUNT 1 1 0", "a field of SIZE 4 TYPE F COUNT 0"},
+      {"\n0.1 0 1\n", "\n0.1 0\n", "PCD data line 2 has 2 values, the fields need 3"},
+      {"0.1 0.1 1\n", "", "truncated PCD (3 of 4 points)"},
   };
   for (const auto& c : cases) {
     std::string bad = good;
