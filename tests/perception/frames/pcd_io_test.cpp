@@ -525,18 +525,24 @@ TEST(PcdIoFast, HeaderDeclaringFarMorePointsThanTheFileHoldsIsCorrupt) {
   EXPECT_THAT(r.status().message(), ::testing::HasSubstr("declares 67108864 points"));
 }
 
-// The header is parsed by scenekb, not PCL: the inputs that once crashed
-// PCL's readHeader (tests/fuzz/regressions/fuzz_pcd) are refused as corrupt,
-// and every refusal names the file and, for a bad line, its number.
+// The header and ASCII/binary data are parsed by scenekb, not PCL: the inputs
+// that once crashed PCL's reader (tests/fuzz/regressions/fuzz_pcd) are
+// refused as corrupt, or read (one is a well-formed 3x2 ASCII cloud), and
+// every refusal names the file and, for a bad line, its number.
 TEST(PcdHeader, FuzzRegressionsAreRefusedAsCorrupt) {
   const std::string dir = testing::SourceDir() + "/tests/fuzz/regressions/fuzz_pcd";
   int n = 0;
   for (const auto& e : std::filesystem::directory_iterator(dir)) {
     auto r = ReadPcdFrame(e.path().string());
+    ++n;
+    if (e.path().filename() == "pcl_ascii_body_segv") {  // 6 lines of 6 values: a cloud
+      ASSERT_TRUE(r.ok()) << r.status().ToString();
+      EXPECT_EQ(r->frame.depth.size(), cv::Size(3, 2));
+      continue;
+    }
     ASSERT_FALSE(r.ok()) << e.path();
     EXPECT_EQ(r.status().code(), Status::Code::kCorrupt) << r.status().ToString();
     EXPECT_THAT(r.status().message(), ::testing::HasSubstr(e.path().string()));
-    ++n;
   }
   EXPECT_GE(n, 3);
 }
