@@ -100,6 +100,13 @@ def lzf_decompress(src, out_len):
 
 def read_pcd(path):
     """label, xyz (N x 3), width, height of a binary_compressed PCD (label x y z rgba)."""
+    cols, width, height = read_pcd_columns(path)
+    xyz = np.stack([cols["x"], cols["y"], cols["z"]], axis=1).astype(np.float64)
+    return cols["label"].astype(np.int64), xyz, width, height
+
+
+def read_pcd_columns(path):
+    """{field: array}, width, height of a binary_compressed PCD."""
     with open(path, "rb") as f:
         data = f.read()
     header = {}
@@ -129,8 +136,7 @@ def read_pcd(path):
         dt = {"U": "<u", "F": "<f", "I": "<i"}[typ] + str(size)
         cols[name] = np.frombuffer(buf, dtype=dt, count=n, offset=off)
         off += size * n
-    xyz = np.stack([cols["x"], cols["y"], cols["z"]], axis=1).astype(np.float64)
-    return cols["label"].astype(np.int64), xyz, width, height
+    return cols, width, height
 
 
 def fit_plane(pts):
@@ -284,6 +290,106 @@ def derive(path):
     }
 
 
+# Every derived scene was then checked by eye (render_mosd_scenes.py draws each
+# scene's RGB with the object masks and ids; heights above the table read off
+# per image row where a picture alone did not settle it). What the eye changed,
+# scene by scene: (operation, relation text, reason). "add"/"remove" edit the
+# relation lists; "uncertain" keeps a relation out of scoring (with the reason),
+# "uncertain-" drops such a reason, "certain" scores a relation as true that
+# the derivation had left uncertain (or missed). clear/1 is
+# recomputed from on/2 afterwards (clear(b) is uncertain when every on(_, b)
+# is). Scenes not listed were confirmed as derived.
+EYE_CHECK = {
+    "learn7": [("certain", "on_table(3)", "box 3 stands on the table behind box 2, which hides its base")],
+    "learn8": [("certain", "on_table(3)", "box 3 stands on the table behind box 2, which hides its base")],
+    "learn14": [("certain", "on_table(4)", "box 4 stands on the table behind box 3, which hides its base")],
+    "learn15": [("certain", "on_table(3)", "box 3 stands on the table behind box 2, which hides its base")],
+    "learn16": [("certain", "on_table(3)", "a file of three boxes standing on the table, each behind the one before"),
+                ("certain", "on_table(4)", "a file of three boxes standing on the table, each behind the one before")],
+    "learn18": [("certain", "on(2,3)", "box 2 lies flat on box 3, plainly seen from above")],
+    "learn19": [("certain", "on(3,2)", "box 3 lies flat on box 2, plainly seen from above")],
+    "learn22": [("certain", "on(3,2)", "a three-level stack seen from above: 2 on the table, 3 on 2, 4 on 3"),
+                ("certain", "on(4,3)", "a three-level stack seen from above: 2 on the table, 3 on 2, 4 on 3")],
+    "learn24": [("certain", "on(3,4)", "flat box 3 lies on upright box 4; box 2 in front is 6 cm lower and does not reach 3")],
+    "learn25": [("certain", "on(3,2)", "box 3 lies flat on box 2, plainly seen from above")],
+    "learn26": [("uncertain", "on(2,3)", "box 2 is tilted: its top face rises from 2.6 cm at its near edge, which is on the table, to 12.2 cm at its far edge, which is propped on box 3; leaning on 3 rather than clearly on it")],
+    "learn30": [("certain", "on_table(3)", "a cylinder lying on the table behind box 2; its curved underside hides its lowest points")],
+    "learn32": [("certain", "on_table(3)", "a cylinder lying on the table behind box 2; its curved underside hides its lowest points")],
+    "test46": [("uncertain", "near(5,7)", "label 70 (object 7) covers both the upright box on the right, which cylinder 8 lies on, and the cylinder lying in front of box 5; 7 is near 5 only through that cylinder")],
+    "test51": [("add", "on(7,6)", "box 7 stands on the flat orange package 6: its lowest points (5.6 cm) are 6's top (5.1-5.9 cm), and 6 shows around its base; the derivation skips a top whose low is within 1 cm of the support's low, which a box on a thin package is"),
+               ("remove", "on_table(7)", "7 stands on package 6, not on the table"),
+               ("uncertain-", "on_table(7)", "7 stands on package 6, not on the table"),
+               ("certain", "on_table(6)", "6 is a flat package on the table (top 5.5 cm), its sides hidden by 3, 7 and 8"),
+               ("add", "on(8,6)", "the green can 8 lies tilted: its left end on the table (top 7.6 cm), its right end raised onto package 6 (top 13.9 cm, about 6 cm more, package 6's height)"),
+               ("uncertain", "on_table(8)", "the can's left end is on the table and its right end on package 6: it bridges the two"),
+               ("uncertain", "on(3,2)", "book 3 slopes from the table (0.8 cm at its front edge) to 12 cm at its back, which lies over the right edge of tin 2 (top 7.2 cm): leaning on 2"),
+               ("certain", "on_table(3)", "book 3's front edge is on the table (0.8 cm)")],
+    "test55": [("uncertain", "on(5,3)", "catalog 5 slopes from 3.8 cm at the image border to 7.9 cm at its back edge, which lies over book 3 (top 3.8 cm): its back rests on 3, its front (cut off by the image border) probably on the table")],
+    "test56": [("certain", "on(3,2)", "the upturned bowl 3 sits on tin 2, plainly seen"),
+               ("certain", "on(5,4)", "book 5 lies on book 4, plainly seen"),
+               ("add", "on_table(11)", "box 11's front face shows down to 1.4 cm: it stands on the table behind box 6; its derived on(11,10) is a weak guess"),
+               ("uncertain", "on_table(11)", "box 11's base is hidden by box 6")],
+    "test57": [("add", "on(4,3)", "book 4's front face ends at 6.2 cm, on book 3's top (6.0-6.3 cm), which sticks out in front of it"),
+               ("remove", "on(4,2)", "book 4's left edge is 6 cm above book 2's top (3.7 cm); 4 rests on 3 (still uncertain)"),
+               ("uncertain", "on(3,2)", "books 2 and 3 overlap at 3's left edge; whether 3 lies on 2 is hidden"),
+               ("certain", "on(8,6)", "the DVD box 8 stands on book 6: 8's lowest points (6.4 cm) are on 6's top (5.7-6.1 cm), and 6 shows on both sides of it"),
+               ("remove", "on(8,7)", "8's base is 3.7 cm above 7's top; 8 stands on book 6 (still uncertain)")],
+    "test59": [("certain", "on(3,2)", "the DVD box 3 stands on book 2, plainly seen"),
+               ("uncertain-", "on(7,2)", "box 7 rests on bag 6 (its base 6.0 cm on 6's top 5.9 cm); book 2 is 4 cm lower and 10 cm away in the image"),
+               ("certain", "on(12,11)", "book 12 (top 7.2 cm) lies on book 11 (top 3.7 cm), which shows on both sides of it"),
+               ("remove", "on(13,11)", "box 13's base (7.2 cm) is 3.5 cm above book 11; 13 stands on book 12"),
+               ("uncertain-", "on(13,11)", "13 stands on book 12, not on 11"),
+               ("add", "on(13,12)", "box 13's lowest points (7.2 cm) are book 12's top (7.0-7.3 cm); the derivation skips a top whose low is within 1 cm of the support's low, which a box on a thin book is"),
+               ("certain", "on(16,17)", "the red box 16 stands on the flat green bag 17, which shows on both sides of it"),
+               ("certain", "on_table(11)", "book 11 is the bottom of the pile 11-12-13; its base is hidden")],
+}
+
+
+def parse_relation(text):
+    m = re.match(r"([a-z_]+)\(([\d,]+)\)$", text)
+    return m.group(1), [int(x) for x in m.group(2).split(",")]
+
+
+def apply_eye_check(entry, ops):
+    """The by-eye corrections of one derived scene; clear/1 recomputed."""
+    why = entry["uncertain_why"]
+    changes = []
+    for op, text, reason in ops:
+        rel, args = parse_relation(text)
+        lst = entry[rel]
+        item = args if len(args) == 2 else args[0]
+        if op in ("add", "certain") and item not in lst:
+            lst.append(item)
+        if op == "remove" and item in lst:
+            lst.remove(item)
+        if op == "uncertain":
+            why[text] = reason
+        if op in ("certain", "uncertain-"):
+            why.pop(text, None)
+        changes.append({"op": op, "relation": text, "why": reason})
+    entry["on"] = sorted(entry["on"])
+    ids = [o["id"] for o in entry["objects"]]
+    entry["on_table"] = [i for i in ids if i in entry["on_table"]]
+    return changes
+
+
+def recompute_clear(entry):
+    """clear: nothing on it; uncertain when every on(_, b) is uncertain."""
+    why = entry["uncertain_why"]
+    ids = [o["id"] for o in entry["objects"]]
+    entry["clear"] = [i for i in ids if all(b != i for _, b in entry["on"])]
+    for i in ids:
+        key = "clear(%d)" % i
+        tops = {t for t, b in entry["on"] if b == i}
+        tops |= {parse_relation(k)[1][0] for k in why
+                 if k.startswith("on(") and parse_relation(k)[1][1] == i}
+        if tops and all("on(%d,%d)" % (t, i) in why for t in tops):
+            why.setdefault(key, "whether anything is on %d is uncertain: %s" % (
+                i, ", ".join("on(%d,%d)" % (t, i) for t in sorted(tops))))
+        elif key in why and why[key].startswith("whether anything is on"):
+            del why[key]
+
+
 def scene_key(name):
     m = re.match(r"([a-z]+)(\d+)$", name)
     return (m.group(1), int(m.group(2)))
@@ -338,7 +444,8 @@ def main():
             h = hand[name]
             entry.update({"source": "hand-checked", "on": h["on"], "on_table": h["on_table"],
                           "clear": h["clear"], "near": h["near"], "min_gap_cm": h["min_gap_cm"],
-                          "uncertain": h["uncertain"], "notes": h.get("notes", "")})
+                          "uncertain": h["uncertain"], "notes": h.get("notes", ""),
+                          "eye_check": {"checked": True, "corrections": []}})
             entry["objects"] = [{"id": o["id"], "n_points": o["n_points"],
                                  "bbox_xyxy": o["bbox_xyxy"],
                                  "height_above_table_cm": o["height_above_table_cm"]}
@@ -352,6 +459,9 @@ def main():
             # truth-file form (evaluation.h): "on(3,2)" texts, the reasons apart
             entry["uncertain_why"] = {"%s(%s)" % (u["relation"], ",".join(map(str, u["args"]))):
                                       u["why"] for u in got["uncertain"]}
+            entry["eye_check"] = {"checked": True,
+                                  "corrections": apply_eye_check(entry, EYE_CHECK.get(name, []))}
+            recompute_clear(entry)
             entry["uncertain"] = list(entry["uncertain_why"])
         scenes.append(entry)
         print("%s: %d objects, on %s, on_table %s, near %s, uncertain %d" % (name, len(entry["objects"]), entry["on"], entry["on_table"], entry["near"],
@@ -363,8 +473,9 @@ def main():
            "comment": "Spatial relations of every mOSD capture in ../shared/data/mosd, object id = "
                       "label // 10. Scenes with source 'hand-checked' are copied from the data's "
                       "relations.json; 'derived' ones come from derive_mosd_relations.py (the "
-                      "method of SOURCE.md, not checked by eye). Keep 'uncertain' relations out "
-                      "of pass/fail scoring.",
+                      "method of SOURCE.md) and were then checked by eye against a rendering of "
+                      "each scene: 'eye_check' lists what that changed and why. Keep "
+                      "'uncertain' relations out of pass/fail scoring.",
            "thresholds_cm": {"on_gap": ON_GAP_M * 100, "on_table": ON_TABLE_M * 100,
                              "near": NEAR_M * 100},
            "hand_checked_agreement": {"agree": agree, "total": total},
