@@ -92,6 +92,62 @@ double MaskOverlap(const Prepared& a, const Prepared& b) {
   return smaller > 0 ? static_cast<double>(both) / smaller : 0.0;
 }
 
+// True when segmentation regions a and b look like two pieces of one object
+// cut apart by something nearer (WorldModelConfig::join_occluded_pieces).
+bool OccludedPieces(const Prepared& a, const Prepared& b, const Frame& frame,
+                    const WorldModelConfig& config) {
+  const double tol = config.piece_height_tol;
+  if (!a.has3d || !b.has3d || a.det->mask.empty() || b.det->mask.empty()) return false;
+  if (std::abs(a.box.bottom() - b.box.bottom()) > tol || std::abs(a.box.top() - b.box.top()) > tol)
+    return false;
+  if (std::abs(a.box.min().y() - b.box.min().y()) > tol) return false;
+  if (!(a.box.min().y() < b.box.max().y() && b.box.min().y() < a.box.max().y())) return false;
+  // Left and right piece in the image; their rows in common.
+  const bool a_left = a.rect.x + a.rect.width / 2 < b.rect.x + b.rect.width / 2;
+  const Prepared& l = a_left ? a : b;
+  const Prepared& r = a_left ? b : a;
+  const cv::Rect lr(l.rect), rr(r.rect);
+  const int v0 = std::max(lr.y, rr.y), v1 = std::min(lr.y + lr.height, rr.y + rr.height);
+  if (v1 - v0 < 3) return false;
+  const int stride = std::max(1, config.depth_box_stride);
+  long gap = 0, with_depth = 0, nearer = 0;
+  int rows = 0;
+  for (int v = v0; v < v1; v += stride) {
+    const uint8_t* ml = l.det->mask.ptr<uint8_t>(v);
+    const uint8_t* mr = r.det->mask.ptr<uint8_t>(v);
+    int ul = -1, ur = -1;
+    for (int u = lr.x + lr.width - 1; u >= lr.x; --u) {
+      if (ml[u]) {
+        ul = u;
+        break;
+      }
+    }
+    for (int u = rr.x; u < rr.x + rr.width; ++u) {
+      if (mr[u]) {
+        ur = u;
+        break;
+      }
+    }
+    if (ul < 0 || ur < 0) continue;
+    if (ur - ul < 2) return false;  // touching in the image: not cut apart
+    const double dl = DepthAt(frame.depth, ul, v), dr = DepthAt(frame.depth, ur, v);
+    if (!std::isfinite(dl) || !std::isfinite(dr)) continue;
+    const double limit = std::min(dl, dr) - config.occluder_margin;
+    ++rows;
+    for (int u = ul + 1; u < ur; ++u) {
+      ++gap;
+      const double d = DepthAt(frame.depth, u, v);
+      if (!std::isfinite(d)) continue;
+      ++with_depth;
+      nearer += d < limit;
+    }
+  }
+  // Pixels without depth (a structured-light sensor's shadow beside the
+  // nearer object) count neither way; most of the gap must have depth.
+  return rows >= 3 && with_depth > 0 && 2 * with_depth >= gap &&
+         nearer >= config.piece_occluded_fraction * with_depth;
+}
+
 struct UnionFind {
   std::vector<int> parent;
   explicit UnionFind(int n) : parent(n) { std::iota(parent.begin(), parent.end(), 0); }
@@ -334,6 +390,12 @@ Status WorldModelConfig::Validate() const {
   if (!nonneg(rebox_min_angle_rad)) return bad("rebox_min_angle_rad must be finite and >= 0");
   if (!(resting_gap_fraction >= 0 && resting_gap_fraction <= 1)) {
     return bad("resting_gap_fraction must be in [0, 1]");
+  }
+  if (!nonneg(piece_height_tol) || !nonneg(occluder_margin)) {
+    return bad("piece_height_tol and occluder_margin must be finite and >= 0");
+  }
+  if (!(piece_occluded_fraction > 0 && piece_occluded_fraction <= 1)) {
+    return bad("piece_occluded_fraction must be in (0, 1]");
   }
   if (Status s = fov.Validate(); !s.ok()) return s;
   if (Status s = relations.Validate(); !s.ok()) return s;
@@ -650,6 +712,15 @@ Status WorldModel::Update(const WorldModelInput& in) {
         if (pair_overlap[k] > anchor_overlap[other]) {
           anchor[other] = seg;
           anchor_overlap[other] = pair_overlap[k];
+        }
+      }
+    }
+    if (config_.join_occluded_pieces && !frame.depth.empty()) {
+      for (int a = 0; a < n; ++a) {
+        if (!is_seg(a)) continue;
+        for (int b = a + 1; b < n; ++b) {
+          if (is_seg(b) && uf.Find(a) != uf.Find(b) && OccludedPieces(dets[a], dets[b], frame, config_))
+            uf.Join(a, b);
         }
       }
     }

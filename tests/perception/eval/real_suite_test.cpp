@@ -44,7 +44,7 @@ TEST(RealSuite, MosdSegmentationAndRelationsDoNotRegress) {
     EXPECT_GE(t.precision(), f.precision) << cat;
   }
   EXPECT_LE(r->total.no_support, 1);
-  const std::map<std::string, double> f_floors = {{"on", 0.69}, {"on_table", 0.84}, {"clear", 0.78}, {"near", 0.25}};
+  const std::map<std::string, double> f_floors = {{"on", 0.69}, {"on_table", 0.87}, {"clear", 0.84}, {"near", 0.25}};
   for (const auto& [rel, f] : f_floors) {
     ASSERT_TRUE(r->total.relations.count(rel)) << rel;
     EXPECT_GE(r->total.relations.at(rel).f_score(), f) << rel;

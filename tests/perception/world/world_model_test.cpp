@@ -8,6 +8,7 @@
 
 #include <cmath>
 #include <limits>
+#include <opencv2/imgproc.hpp>
 #include <random>
 
 namespace scenekb::perception {
@@ -487,6 +488,47 @@ TEST_F(WorldModelTest, DetectionWithoutBoxIsBoxedFromMaskAndDepth) {
   EXPECT_NEAR(got.center.y(), b.center.y(), 0.051);
 }
 
+// A long low box behind a tall narrow one, which hides its middle: its two
+// visible ends come as two segments. They are one object (join_occluded_pieces);
+// two boxes of different heights behind it stay two.
+TEST_F(WorldModelTest, PiecesOfABoxCutApartByANearerOneAreOneObject) {
+  Box3 back, front;
+  back.center = {0, 0.12, 0.04}, back.size = {0.36, 0.06, 0.08};
+  front.center = {0, 0, 0.15}, front.size = {0.06, 0.06, 0.30};
+  auto run = [&](bool join, double right_height) {
+    WorldModelConfig cfg;
+    cfg.join_occluded_pieces = join;
+    WorldModel wm = Make(cfg);
+    Box3 right = back;
+    right.size.z() = right_height, right.center.z() = right_height / 2;
+    right.size.x() = 0.17, right.center.x() = 0.095;
+    Box3 left = back;
+    left.size.x() = 0.17, left.center.x() = -0.095;
+    for (int i = 0; i < 3; ++i) {
+      std::vector<cv::Mat> masks;
+      last_frame = rig.Render(cam_a, {left, right, front}, &masks);
+      auto seg = [&](const Box3& b, const cv::Mat& mask) {
+        Detection d = Seg(b);
+        d.mask = mask;
+        d.bbox = cv::boundingRect(mask);
+        return d;
+      };
+      EXPECT_GT(cv::countNonZero(masks[0]), 50);
+      EXPECT_GT(cv::countNonZero(masks[1]), 50);
+      WorldModelInput in;
+      in.step = ++step;
+      in.frame = &last_frame;
+      in.support = rig.Plane(cam_a);
+      in.detections = {seg(left, masks[0]), seg(right, masks[1]), seg(front, masks[2])};
+      EXPECT_TRUE(wm.Update(in).ok());
+    }
+    return wm.objects().size();
+  };
+  EXPECT_EQ(run(true, 0.08), 2u);
+  EXPECT_EQ(run(false, 0.08), 3u);
+  EXPECT_EQ(run(true, 0.12), 3u);
+}
+
 TEST_F(WorldModelTest, BadInputIsRejectedAndChangesNothing) {
   WorldModel wm = Make();
   const Box3 b = Cube(0, 0, 0.08);
@@ -541,6 +583,12 @@ TEST(WorldModelConfigTest, InvalidConfigsAreRejected) {
   EXPECT_FALSE(WorldModel::Create(cfg).ok());
   cfg = {};
   cfg.relations.tol_z = -1;
+  EXPECT_FALSE(WorldModel::Create(cfg).ok());
+  cfg = {};
+  cfg.piece_occluded_fraction = 0;
+  EXPECT_FALSE(WorldModel::Create(cfg).ok());
+  cfg = {};
+  cfg.occluder_margin = -0.01;
   EXPECT_FALSE(WorldModel::Create(cfg).ok());
 }
 

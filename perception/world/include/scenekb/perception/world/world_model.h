@@ -15,7 +15,9 @@
 //     the measured regions: a recognizer detection joins only the segment
 //     it was matched to (segment_id) or, without one, the segmentation
 //     detection it overlaps most, so a template spilling over a neighbour
-//     never fuses two segments (a cube matched on a stack). A region is
+//     never fuses two segments (a cube matched on a stack). Two segments
+//     that are the ends of one object cut apart by a nearer one are one
+//     region too (join_occluded_pieces). A region is
 //     one observation of the tracked object it overlaps most; a region that
 //     overlaps no object creates one.
 //  3. Confidence, exactly Formula 2, with per-source similarity c_ij = the
@@ -167,6 +169,22 @@ struct WorldModelConfig {
   // the box is left as measured).
   bool complete_resting_base = true;
   double resting_gap_fraction = 0.5;
+
+  // Pieces of one object cut apart by an occluder (a box behind a narrower
+  // one, a flat box under one lying across it): two segmentation regions of
+  // the step are one region when their height ranges agree within
+  // piece_height_tol (bottom and top), their near faces lie at the same
+  // distance (the minima of their support-frame y within piece_height_tol,
+  // y ranges overlapping), and in the image everything between them, on
+  // every row both cross, is nearer to the camera than both by at least
+  // occluder_margin (at least piece_occluded_fraction of those pixels with
+  // depth; pixels without depth, a structured-light sensor's shadow beside
+  // the nearer object, count neither way, but at least half of the gap must
+  // have depth). Needs masks and a depth image.
+  bool join_occluded_pieces = true;
+  double piece_height_tol = 0.015;   // m
+  double occluder_margin = 0.02;     // m
+  double piece_occluded_fraction = 0.9;
 
   // Oriented sizes (steps with a support plane and a depth image): each
   // segmentation mask's points are fitted (FitSegmentGeometry) for the
