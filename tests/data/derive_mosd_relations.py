@@ -298,7 +298,8 @@ def derive(path):
 # "uncertain-" drops such a reason, "certain" scores a relation as true that
 # the derivation had left uncertain (or missed). clear/1 is
 # recomputed from on/2 afterwards (clear(b) is uncertain when every on(_, b)
-# is). Scenes not listed were confirmed as derived.
+# is), and near/2 from the gaps (a pair now stacked is not near).
+# Scenes not listed were confirmed as derived.
 EYE_CHECK = {
     "learn7": [("certain", "on_table(3)", "box 3 stands on the table behind box 2, which hides its base")],
     "learn8": [("certain", "on_table(3)", "box 3 stands on the table behind box 2, which hides its base")],
@@ -373,10 +374,19 @@ def apply_eye_check(entry, ops):
     return changes
 
 
-def recompute_clear(entry):
-    """clear: nothing on it; uncertain when every on(_, b) is uncertain."""
+def recompute_clear_near(entry):
+    """clear: nothing on it; uncertain when every on(_, b) is uncertain.
+    near: the derivation's rule again on min_gap_cm (neither on the other)."""
     why = entry["uncertain_why"]
     ids = [o["id"] for o in entry["objects"]]
+    stacked = {frozenset(p) for p in entry["on"]}
+    entry["near"] = sorted([a, b] for i, a in enumerate(ids) for b in ids[i + 1:]
+                           if frozenset((a, b)) not in stacked
+                           and entry["min_gap_cm"]["%d-%d" % (a, b)] <= NEAR_M * 100)
+    for a, b in entry["near"]:
+        stack = [k for k in ("on(%d,%d)" % (a, b), "on(%d,%d)" % (b, a)) if k in why]
+        if stack:
+            why.setdefault("near(%d,%d)" % (a, b), "near unless %s, which is uncertain" % stack[0])
     entry["clear"] = [i for i in ids if all(b != i for _, b in entry["on"])]
     for i in ids:
         key = "clear(%d)" % i
@@ -461,7 +471,7 @@ def main():
                                       u["why"] for u in got["uncertain"]}
             entry["eye_check"] = {"checked": True,
                                   "corrections": apply_eye_check(entry, EYE_CHECK.get(name, []))}
-            recompute_clear(entry)
+            recompute_clear_near(entry)
             entry["uncertain"] = list(entry["uncertain_why"])
         scenes.append(entry)
         print("%s: %d objects, on %s, on_table %s, near %s, uncertain %d" % (name, len(entry["objects"]), entry["on"], entry["on_table"], entry["near"],
