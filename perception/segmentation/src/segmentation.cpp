@@ -45,6 +45,55 @@ struct PlaneFit {
   double extent = 0;       // largest in-plane extent of its inliers, metres
 };
 
+// pcl::OrganizedMultiPlaneSegmentation's plane fit of `cells`
+// (pcl::computeMeanAndCovarianceMatrix shifted by the first point, eigen33):
+// false when the curvature is not below max_curvature. Sets pf.n (towards
+// the camera) and pf.d, not pf.cells.
+bool FitPlane(const std::vector<Eigen::Vector3f>& p, const std::vector<int>& cells,
+              double max_curvature, PlaneFit& pf) {
+  Eigen::Matrix<float, 1, 9, Eigen::RowMajor> accu = Eigen::Matrix<float, 1, 9, Eigen::RowMajor>::Zero();
+  const Eigen::Vector3f k0 = p[cells.front()];
+  for (int c : cells) {
+    const float x = p[c].x() - k0.x(), y = p[c].y() - k0.y(), z = p[c].z() - k0.z();
+    accu[0] += x * x;
+    accu[1] += x * y;
+    accu[2] += x * z;
+    accu[3] += y * y;
+    accu[4] += y * z;
+    accu[5] += z * z;
+    accu[6] += x;
+    accu[7] += y;
+    accu[8] += z;
+  }
+  accu /= static_cast<float>(cells.size());
+  Eigen::Vector4f centroid(accu[6] + k0.x(), accu[7] + k0.y(), accu[8] + k0.z(), 1.0f);
+  Eigen::Matrix3f cov;
+  cov.coeffRef(0) = accu[0] - accu[6] * accu[6];
+  cov.coeffRef(1) = accu[1] - accu[6] * accu[7];
+  cov.coeffRef(2) = accu[2] - accu[6] * accu[8];
+  cov.coeffRef(4) = accu[3] - accu[7] * accu[7];
+  cov.coeffRef(5) = accu[4] - accu[7] * accu[8];
+  cov.coeffRef(8) = accu[5] - accu[8] * accu[8];
+  cov.coeffRef(3) = cov.coeff(1);
+  cov.coeffRef(6) = cov.coeff(2);
+  cov.coeffRef(7) = cov.coeff(5);
+  float eigen_value = 0;
+  Eigen::Vector3f eigen_vector;
+  pcl::eigen33(cov, eigen_value, eigen_vector);
+  const float eig_sum = cov.coeff(0) + cov.coeff(4) + cov.coeff(8);
+  const float curvature = eig_sum != 0 ? std::abs(eigen_value / eig_sum) : 0.0f;
+  if (!(curvature < max_curvature)) return false;
+  Eigen::Vector4f plane(eigen_vector[0], eigen_vector[1], eigen_vector[2], 0.0f);
+  plane[3] = -1 * plane.dot(centroid);
+  pf.n = Eigen::Vector3d(plane[0], plane[1], plane[2]);
+  const double norm = pf.n.norm();
+  if (!(norm > 0)) return false;
+  pf.n /= norm;
+  pf.d = plane[3] / norm;
+  if (pf.d < 0) pf.n = -pf.n, pf.d = -pf.d;  // normal towards the camera
+  return true;
+}
+
 // Support frame from a plane n.p + d = 0 (n towards the camera).
 Eigen::Isometry3d SupportFromPlane(const Eigen::Vector3d& n, double d) {
   const Eigen::Vector3d z = n.normalized();
@@ -169,6 +218,10 @@ Status Segmenter::Config::Validate() const {
   if (!(normal_smoothing_px > 0)) return bad("normal_smoothing_px must be > 0");
   if (!(normal_max_depth_change > 0)) return bad("normal_max_depth_change must be > 0");
   if (min_plane_inliers < 1) return bad("min_plane_inliers must be >= 1");
+  if (min_plane_fragment_inliers < 1) return bad("min_plane_fragment_inliers must be >= 1");
+  if (!(plane_merge_angle_deg >= 0) || !(plane_merge_distance_m >= 0)) {
+    return bad("plane_merge_angle_deg and plane_merge_distance_m must be >= 0");
+  }
   if (!(plane_angular_threshold_deg > 0) || !(plane_distance_threshold_m > 0)) {
     return bad("plane thresholds must be > 0");
   }
@@ -319,52 +372,53 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       const PlaneCell& b = pc[j];
       return (std::fabs(a.d - b.d) < a.thr) & (a.n.dot(b.n) > cos_angle);  // (no branch)
     };
-    for (std::vector<int>& cells : seg::OrganizedComponents(g.w, g.h, ok, same, min_inliers + 1)) {
-      // pcl::computeMeanAndCovarianceMatrix, shifted by the first point.
-      Eigen::Matrix<float, 1, 9, Eigen::RowMajor> accu =
-          Eigen::Matrix<float, 1, 9, Eigen::RowMajor>::Zero();
-      const Eigen::Vector3f k0 = g.p[cells.front()];
-      for (int c : cells) {
-        const float x = g.p[c].x() - k0.x(), y = g.p[c].y() - k0.y(), z = g.p[c].z() - k0.z();
-        accu[0] += x * x;
-        accu[1] += x * y;
-        accu[2] += x * z;
-        accu[3] += y * y;
-        accu[4] += y * z;
-        accu[5] += z * z;
-        accu[6] += x;
-        accu[7] += y;
-        accu[8] += z;
-      }
-      accu /= static_cast<float>(cells.size());
-      Eigen::Vector4f centroid(accu[6] + k0.x(), accu[7] + k0.y(), accu[8] + k0.z(), 1.0f);
-      Eigen::Matrix3f cov;
-      cov.coeffRef(0) = accu[0] - accu[6] * accu[6];
-      cov.coeffRef(1) = accu[1] - accu[6] * accu[7];
-      cov.coeffRef(2) = accu[2] - accu[6] * accu[8];
-      cov.coeffRef(4) = accu[3] - accu[7] * accu[7];
-      cov.coeffRef(5) = accu[4] - accu[7] * accu[8];
-      cov.coeffRef(8) = accu[5] - accu[8] * accu[8];
-      cov.coeffRef(3) = cov.coeff(1);
-      cov.coeffRef(6) = cov.coeff(2);
-      cov.coeffRef(7) = cov.coeff(5);
-      float eigen_value = 0;
-      Eigen::Vector3f eigen_vector;
-      pcl::eigen33(cov, eigen_value, eigen_vector);
-      const float eig_sum = cov.coeff(0) + cov.coeff(4) + cov.coeff(8);
-      const float curvature = eig_sum != 0 ? std::abs(eigen_value / eig_sum) : 0.0f;
-      if (!(curvature < kMaxCurvature)) continue;
-      Eigen::Vector4f plane(eigen_vector[0], eigen_vector[1], eigen_vector[2], 0.0f);
-      plane[3] = -1 * plane.dot(centroid);
+    // A plane is a plane even when objects cut it into many pieces (a
+    // cluttered table): components down to min_plane_fragment_inliers are
+    // fitted, coplanar fragments grouped (normals within
+    // plane_merge_angle_deg, offsets within plane_merge_distance_m) and
+    // every group refitted on all its cells; groups with more than
+    // min_plane_inliers cells are the planes. A lone large component is
+    // fitted exactly as before.
+    const unsigned min_fragment = static_cast<unsigned>(
+        std::max(1, config_.min_plane_fragment_inliers / (s * s)));
+    std::vector<PlaneFit> fragments;
+    for (std::vector<int>& cells :
+         seg::OrganizedComponents(g.w, g.h, ok, same, std::min(min_fragment, min_inliers) + 1)) {
       PlaneFit pf;
-      pf.n = Eigen::Vector3d(plane[0], plane[1], plane[2]);
-      const double norm = pf.n.norm();
-      if (!(norm > 0)) continue;
-      pf.n /= norm;
-      pf.d = plane[3] / norm;
-      if (pf.d < 0) pf.n = -pf.n, pf.d = -pf.d;  // normal towards the camera
+      if (!FitPlane(g.p, cells, kMaxCurvature, pf)) continue;
       pf.cells = std::move(cells);
-      planes.push_back(std::move(pf));
+      fragments.push_back(std::move(pf));
+    }
+    std::sort(fragments.begin(), fragments.end(),
+              [](const PlaneFit& a, const PlaneFit& b) { return a.cells.size() > b.cells.size(); });
+    const double cos_merge = std::cos(config_.plane_merge_angle_deg * kDeg);
+    std::vector<uint8_t> grouped(fragments.size(), 0);
+    for (size_t a = 0; a < fragments.size(); ++a) {
+      if (grouped[a]) continue;
+      grouped[a] = 1;
+      PlaneFit group = std::move(fragments[a]);
+      size_t members = 1;
+      for (size_t b = a + 1; b < fragments.size(); ++b) {
+        if (grouped[b]) continue;
+        const PlaneFit& f = fragments[b];
+        if (f.n.dot(group.n) > cos_merge && std::abs(f.d - group.d) < config_.plane_merge_distance_m) {
+          group.cells.insert(group.cells.end(), f.cells.begin(), f.cells.end());
+          grouped[b] = 1;
+          ++members;
+        }
+      }
+      if (group.cells.size() <= min_inliers) continue;
+      if (members > 1) {
+        PlaneFit refit;
+        if (!FitPlane(g.p, group.cells, 1.0, refit)) continue;  // (coplanar by construction)
+        if (config_.trace) {
+          std::fprintf(stderr, "plane of %zu coplanar fragments, %zu cells\n", members,
+                       group.cells.size());
+        }
+        refit.cells = std::move(group.cells);
+        group = std::move(refit);
+      }
+      planes.push_back(std::move(group));
     }
   }
   std::sort(planes.begin(), planes.end(),
@@ -395,7 +449,10 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   std::vector<uint8_t> removed(N, 0);
   for (size_t k = 0; k < planes.size(); ++k) {
     PlaneFit& pf = planes[k];
-    const bool coplanar = k == 0 || (pf.n.dot(sup.n) > std::cos(5 * kDeg) && std::abs(pf.d - sup.d) < 0.02);
+    // (Coplanar as the support's fragments are: a book lying on the table,
+    // 2 cm above it, is an object.)
+    const bool coplanar = k == 0 || (pf.n.dot(sup.n) > std::cos(config_.plane_merge_angle_deg * kDeg) &&
+                                     std::abs(pf.d - sup.d) < config_.plane_merge_distance_m);
     if (!coplanar) pf.extent = InPlaneExtent(pf, g.p);  // (the support's own is not needed)
     if (coplanar || pf.extent > config_.max_object_extent_m) {
       for (int c : pf.cells) removed[c] = 1;
@@ -633,6 +690,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     std::vector<uint8_t> in(static_cast<size_t>(g.size()), 0);
     const float gap = static_cast<float>(config_.occlusion_gap_m);
     const float band = static_cast<float>(config_.occluded_base_band_m);
+    const float shadow = static_cast<float>(config_.occlusion_shadow_m);
     for (auto it = raised.begin(); it != raised.end();) {
       for (int c : it->part.cells) in[c] = 1;
       int boundary = 0, occluded = 0;
@@ -641,19 +699,34 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
         const int x = c % g.w, y = c / g.w;
         bool edge = false, hidden = false;
         const int nb[4][2] = {{1, 0}, {-1, 0}, {0, 1}, {0, -1}};
+        // The sensor leaves no depth (a shadow) beside an occluding edge:
+        // across invalid cells, up to occlusion_shadow_m in the image plane
+        // at the cell's depth, the first valid cell is the neighbour.
+        const int max_walk = std::max(
+            1, static_cast<int>(shadow * static_cast<float>(g.fx) / (g.p[c].z() * static_cast<float>(s))));
         for (const auto& d : nb) {
-          const int xx = x + d[0], yy = y + d[1];
+          int xx = x + d[0], yy = y + d[1];
           if (xx < 0 || yy < 0 || xx >= g.w || yy >= g.h) continue;
-          const int j = yy * g.w + xx;
+          int j = yy * g.w + xx;
           if (in[j]) continue;
           edge = true;
-          hidden = hidden || (g.valid[j] && g.candidate[j] && g.p[j].norm() + gap < g.p[c].norm());
+          for (int k = 1; !g.valid[j] && k < max_walk; ++k) {
+            const int x2 = xx + d[0], y2 = yy + d[1];
+            if (x2 < 0 || y2 < 0 || x2 >= g.w || y2 >= g.h) break;
+            xx = x2, yy = y2, j = yy * g.w + xx;
+          }
+          hidden = hidden || (g.valid[j] && g.candidate[j] && !in[j] &&
+                              g.p[j].norm() + gap < g.p[c].norm());
         }
         boundary += edge;
         occluded += hidden;
       }
       for (int c : it->part.cells) in[c] = 0;
       if (boundary == 0 || occluded < config_.min_occluded_base_fraction * boundary) {
+        if (config_.trace) {
+          std::fprintf(stderr, "raised cluster of %zu cells: %d of %d base edge cells behind a nearer object\n",
+                       it->part.cells.size(), occluded, boundary);
+        }
         ++it;
         continue;
       }
@@ -695,6 +768,80 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       parts[q].undercut_base = true;
       parts[u].cells.clear();
       break;
+    }
+  }
+  // An object behind a nearer one can be cut by it into a left and a right
+  // piece. Two pieces resting on the plane are one object when, on the
+  // image rows they share, what lies between them is a nearer object (by
+  // more than occlusion_gap_m; sensor shadows allowed) and they agree in
+  // height (top within rejoin_tolerance_m) and in depth on the table (the
+  // smaller footprint depth range within the larger, up to
+  // rejoin_tolerance_m): the two ends of one box or lying can.
+  if (config_.rejoin_occluded_pieces && parts.size() > 1) {
+    const float gap = static_cast<float>(config_.occlusion_gap_m);
+    const float tol = static_cast<float>(config_.rejoin_tolerance_m);
+    struct Rows {
+      std::vector<int> lo, hi;  // per image row: leftmost, rightmost cell (-1: none)
+    };
+    auto rows_of = [&](const std::vector<int>& cells) {
+      Rows r;
+      r.lo.assign(static_cast<size_t>(g.h), -1);
+      r.hi.assign(static_cast<size_t>(g.h), -1);
+      for (int c : cells) {
+        const int x = c % g.w, y = c / g.w;
+        if (r.lo[y] < 0 || x < r.lo[y]) r.lo[y] = x;
+        if (x > r.hi[y]) r.hi[y] = x;
+      }
+      return r;
+    };
+    for (bool merged = true; merged;) {
+      merged = false;
+      std::vector<Extent> ext;
+      std::vector<Rows> rows;
+      for (const seg::Part& p : parts) {
+        ext.push_back(p.cells.empty() ? Extent{} : extent_of(p.cells));
+        rows.push_back(rows_of(p.cells));
+      }
+      for (size_t a = 0; a < parts.size() && !merged; ++a) {
+        if (parts[a].cells.empty() || parts[a].base_height > 0) continue;
+        for (size_t b = 0; b < parts.size() && !merged; ++b) {
+          if (b == a || parts[b].cells.empty() || parts[b].base_height > 0) continue;
+          const Extent& ea = ext[a];
+          const Extent& eb = ext[b];
+          // (The occluder may hide more of one piece: the smaller depth
+          // range lies within the larger one.)
+          const bool a_in_b = ea.y0 > eb.y0 - tol && ea.y1 < eb.y1 + tol;
+          const bool b_in_a = eb.y0 > ea.y0 - tol && eb.y1 < ea.y1 + tol;
+          if (std::abs(ea.top - eb.top) > tol || !(a_in_b || b_in_a)) continue;
+          int shared = 0, bridged = 0;
+          for (int y = 0; y < g.h; ++y) {
+            if (rows[a].hi[y] < 0 || rows[b].lo[y] < 0) continue;
+            const int x0 = rows[a].hi[y], x1 = rows[b].lo[y];  // a's right end, b's left end
+            if (x1 <= x0 + 1) continue;
+            ++shared;
+            const float far = std::min(g.p[y * g.w + x0].norm(), g.p[y * g.w + x1].norm());
+            bool nearer = true, any = false;
+            for (int x = x0 + 1; x < x1 && nearer; ++x) {
+              const int j = y * g.w + x;
+              if (!g.valid[j]) continue;
+              any = true;
+              nearer = g.candidate[j] && g.p[j].norm() + gap < far;
+            }
+            bridged += nearer && any;
+          }
+          if (shared < 3 || bridged * 5 < shared * 4) continue;
+          if (config_.trace) {
+            std::fprintf(stderr,
+                         "parts of %zu and %zu cells: %d of %d shared rows bridged by a nearer object, "
+                         "same top and depth: one object behind it\n",
+                         parts[a].cells.size(), parts[b].cells.size(), bridged, shared);
+          }
+          parts[a].cells.insert(parts[a].cells.end(), parts[b].cells.begin(), parts[b].cells.end());
+          parts[a].undercut_base = parts[a].undercut_base || parts[b].undercut_base;
+          parts[b].cells.clear();
+          merged = true;
+        }
+      }
     }
   }
   // Parts below the size limit after splitting are dropped too.

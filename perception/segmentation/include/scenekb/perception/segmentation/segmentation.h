@@ -7,8 +7,9 @@
 //      column of a VGA frame, i.e. 320x240), invalid points NaN;
 //   3. normals: box-filtered 3D gradients (the AVERAGE_3D_GRADIENT estimate
 //      of pcl::IntegralImageNormalEstimation, computed faster; PCL selectable);
-//   4. pcl::OrganizedMultiPlaneSegmentation: planes with at least
-//      min_plane_inliers (counted at full resolution) are reported; the
+//   4. pcl::OrganizedMultiPlaneSegmentation: coplanar plane components
+//      (fragments of one table between the objects) grouped; planes with at
+//      least min_plane_inliers (counted at full resolution) are reported; the
 //      support plane is chosen among them (see Config::max_support_tilt_deg);
 //   5. pcl::OrganizedConnectedComponentSegmentation with
 //      pcl::EuclideanClusterComparator (depth-dependent threshold) on the
@@ -62,6 +63,14 @@ class Segmenter {
     int min_plane_inliers = 10000;           // at full resolution (scaled by subsample^2)
     double plane_angular_threshold_deg = 3.0;
     double plane_distance_threshold_m = 0.02;
+    // A table cut into pieces by the objects on it is still one plane:
+    // plane components down to this size (full resolution) are fitted, and
+    // coplanar ones (normals within plane_merge_angle_deg, offsets from the
+    // camera within plane_merge_distance_m) form one plane, refitted on all
+    // of them; a group is a plane when it has min_plane_inliers in all.
+    int min_plane_fragment_inliers = 1500;
+    double plane_merge_angle_deg = 5.0;
+    double plane_merge_distance_m = 0.015;
     // The support plane is the largest plane whose normal is within this angle
     // of the image "up" direction (-y of the camera); if none is, the largest.
     double max_support_tilt_deg = 75.0;
@@ -103,6 +112,15 @@ class Segmenter {
     double min_occluded_base_fraction = 0.3;
     double occluded_base_band_m = 0.02;
     double occlusion_gap_m = 0.02;
+    // Depth shadow beside an occluding edge looked across (image-plane width).
+    double occlusion_shadow_m = 0.03;
+    // A box behind a nearer object, cut by it into a left and a right piece,
+    // is one object again when the pieces agree in top height, the depth
+    // range of one footprint lies within the other's (both within
+    // rejoin_tolerance_m), and
+    // what lies between them is nearer (see segmentation.cpp).
+    bool rejoin_occluded_pieces = true;
+    double rejoin_tolerance_m = 0.015;
 
     // --- splitting merged clusters ---
     bool split_support_levels = true;
