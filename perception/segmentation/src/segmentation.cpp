@@ -219,6 +219,7 @@ Status Segmenter::Config::Validate() const {
   if (!(normal_max_depth_change > 0)) return bad("normal_max_depth_change must be > 0");
   if (min_plane_inliers < 1) return bad("min_plane_inliers must be >= 1");
   if (min_plane_fragment_inliers < 1) return bad("min_plane_fragment_inliers must be >= 1");
+  if (!(max_support_step_m >= 0)) return bad("max_support_step_m must be >= 0");
   if (!(plane_merge_angle_deg >= 0) || !(plane_merge_distance_m >= 0)) {
     return bad("plane_merge_angle_deg and plane_merge_distance_m must be >= 0");
   }
@@ -434,6 +435,56 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     return res;  // no plane: nothing rests on anything
   }
   if (support > 0) std::swap(planes[0], planes[support]);
+  {
+    // Books or a tray covering most of a table form a larger plane than the
+    // table pieces seen between them. The support is the lowest: horizontal
+    // cells (normals within plane_merge_angle_deg of the plane's) up to
+    // max_support_step_m below it that are many (min_plane_fragment_inliers,
+    // in one plane_merge_distance_m band of heights, deeper than that band:
+    // not the plane's own noise) are the table the plane lies on; a floor
+    // farther below is not.
+    const PlaneFit& top = planes[0];
+    const Eigen::Vector3f un = top.n.cast<float>();
+    const float ud = static_cast<float>(top.d);
+    const float cos_h = static_cast<float>(std::cos(config_.plane_merge_angle_deg * kDeg));
+    const float step = static_cast<float>(config_.max_support_step_m);
+    const float band = static_cast<float>(config_.plane_merge_distance_m);
+    const float hmin = std::max(static_cast<float>(config_.min_object_height_m), band);
+    constexpr float kBin = 0.005f;
+    const int nbins = static_cast<int>(step / kBin) + 1;
+    std::vector<int> hist(static_cast<size_t>(nbins), 0);
+    for (int i = 0; i < N; ++i) {
+      if (!g.valid[i] || !(g.n[i].dot(un) > cos_h)) continue;  // (NaN normals fail)
+      const float depth = -(un.dot(g.p[i]) + ud);                // below the plane
+      if (depth < hmin || depth >= step) continue;
+      ++hist[static_cast<size_t>(depth / kBin)];
+    }
+    const int bands = std::max(1, static_cast<int>(band / kBin));
+    int best = -1, best_count = 0;
+    for (int b = 0; b + bands <= nbins; ++b) {
+      int c = 0;
+      for (int k = b; k < b + bands; ++k) c += hist[static_cast<size_t>(k)];
+      if (c > best_count) best = b, best_count = c;
+    }
+    if (best >= 0 && best_count * s * s >= config_.min_plane_fragment_inliers) {
+      const float lo = static_cast<float>(best) * kBin, hi = lo + static_cast<float>(bands) * kBin;
+      std::vector<int> cells;
+      for (int i = 0; i < N; ++i) {
+        if (!g.valid[i] || !(g.n[i].dot(un) > cos_h)) continue;
+        const float depth = -(un.dot(g.p[i]) + ud);
+        if (depth >= lo && depth < hi) cells.push_back(i);
+      }
+      PlaneFit lower;
+      if (FitPlane(g.p, cells, 1.0, lower) && lower.n.dot(top.n) > cos_h) {
+        if (config_.trace) {
+          std::fprintf(stderr, "support: %zu horizontal cells %.3f-%.3f m below the largest plane: the table under it\n",
+                       cells.size(), lo, hi);
+        }
+        lower.cells = std::move(cells);
+        planes.insert(planes.begin(), std::move(lower));
+      }
+    }
+  }
   const PlaneFit& sup = planes[0];
   res.has_support = true;
   res.support = MakeSupportPlane(sup, s);
@@ -735,6 +786,36 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
                      "raised cluster of %zu cells: %d of %d base edge cells behind a nearer "
                      "object: rests on the plane, its foot hidden\n",
                      it->part.cells.size(), occluded, boundary);
+      }
+      split(std::move(it->part));
+      it = raised.erase(it);
+    }
+  }
+  // A raised cluster left over that overlaps the footprint of a kept part,
+  // starts below that part's top and rises above it leans on it (a box
+  // tilted against another): nothing holds it up but the plane, where its
+  // foot is hidden or too low to tell from the table.
+  if (!raised.empty()) {
+    std::vector<Extent> kept;
+    for (const seg::Part& p : parts) kept.push_back(extent_of(p.cells));
+    const float tol = static_cast<float>(config_.footprint_tolerance_m);
+    for (auto it = raised.begin(); it != raised.end();) {
+      const Extent& e = it->e;
+      bool leans = false;
+      for (size_t k = 0; k < kept.size() && !leans; ++k) {
+        const Extent& ke = kept[k];
+        const bool overlap = std::min(e.x1, ke.x1) + tol > std::max(e.x0, ke.x0) &&
+                             std::min(e.y1, ke.y1) + tol > std::max(e.y0, ke.y0);
+        leans = overlap && parts[k].base_height <= 0 && e.bottom < ke.top - tol_rest / 2 &&
+                e.top > ke.top + tol_rest / 2;
+      }
+      if (!leans) {
+        ++it;
+        continue;
+      }
+      if (config_.trace) {
+        std::fprintf(stderr, "raised cluster of %zu cells leans on a part beside it: rests on the plane\n",
+                     it->part.cells.size());
       }
       split(std::move(it->part));
       it = raised.erase(it);

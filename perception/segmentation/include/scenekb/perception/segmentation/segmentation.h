@@ -74,6 +74,11 @@ class Segmenter {
     // The support plane is the largest plane whose normal is within this angle
     // of the image "up" direction (-y of the camera); if none is, the largest.
     double max_support_tilt_deg = 75.0;
+    // Books or trays covering most of a table make a larger plane than the
+    // table between them: a band of horizontal cells up to this far below
+    // the largest plane (many: min_plane_fragment_inliers) is the support
+    // instead; a floor lies farther below.
+    double max_support_step_m = 0.1;
     // Points higher than this (depth-dependent: a + b*z^2) above the support
     // plane are object candidates.
     double min_object_height_m = 0.008;
