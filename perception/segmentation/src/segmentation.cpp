@@ -791,36 +791,6 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       it = raised.erase(it);
     }
   }
-  // A raised cluster left over that overlaps the footprint of a kept part,
-  // starts below that part's top and rises above it leans on it (a box
-  // tilted against another): nothing holds it up but the plane, where its
-  // foot is hidden or too low to tell from the table.
-  if (!raised.empty()) {
-    std::vector<Extent> kept;
-    for (const seg::Part& p : parts) kept.push_back(extent_of(p.cells));
-    const float tol = static_cast<float>(config_.footprint_tolerance_m);
-    for (auto it = raised.begin(); it != raised.end();) {
-      const Extent& e = it->e;
-      bool leans = false;
-      for (size_t k = 0; k < kept.size() && !leans; ++k) {
-        const Extent& ke = kept[k];
-        const bool overlap = std::min(e.x1, ke.x1) + tol > std::max(e.x0, ke.x0) &&
-                             std::min(e.y1, ke.y1) + tol > std::max(e.y0, ke.y0);
-        leans = overlap && parts[k].base_height <= 0 && e.bottom < ke.top - tol_rest / 2 &&
-                e.top > ke.top + tol_rest / 2;
-      }
-      if (!leans) {
-        ++it;
-        continue;
-      }
-      if (config_.trace) {
-        std::fprintf(stderr, "raised cluster of %zu cells leans on a part beside it: rests on the plane\n",
-                     it->part.cells.size());
-      }
-      split(std::move(it->part));
-      it = raised.erase(it);
-    }
-  }
   // A rounded part (resting on a bottom that curves under) is seen from its
   // front: its footprint is taken as deep as it is wide, away from the
   // camera (support-frame +y). Another resting part inside that footprint is
