@@ -895,6 +895,70 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       }
     }
   }
+  // The inside of a vessel (a mug, pot or bowl seen from above) is cut off
+  // from its outer wall by the occluding rim. A resting part B is the inside
+  // of a resting part A when B touches A in the image, lies within A's width
+  // (up to occlusion_gap_m) and behind its front, no deeper than A is wide
+  // (a round footprint), does not rise above A's rim, and is concave towards
+  // the camera: on most of its image rows its middle is farther than the
+  // chord between its ends, by 5 mm (a box or can behind A bulges
+  // the other way or is flat).
+  {
+    const float tol = static_cast<float>(config_.occlusion_gap_m);
+    constexpr float dip = 0.005f;
+    std::vector<int> owner(static_cast<size_t>(N), -1);
+    for (size_t k = 0; k < parts.size(); ++k) {
+      for (int c : parts[k].cells) owner[c] = static_cast<int>(k);
+    }
+    auto concave = [&](const std::vector<int>& cells) {
+      std::vector<int> lo(static_cast<size_t>(g.h), -1), hi(static_cast<size_t>(g.h), -1);
+      for (int c : cells) {
+        const int x = c % g.w, y = c / g.w;
+        if (lo[y] < 0 || x < lo[y]) lo[y] = x;
+        if (x > hi[y]) hi[y] = x;
+      }
+      int rows = 0, dips = 0;
+      for (int y = 0; y < g.h; ++y) {
+        if (lo[y] < 0 || hi[y] - lo[y] < 4) continue;
+        const int l = y * g.w + lo[y], r = y * g.w + hi[y], m = y * g.w + (lo[y] + hi[y]) / 2;
+        if (owner[m] != owner[l]) continue;
+        ++rows;
+        dips += g.p[m].norm() > 0.5f * (g.p[l].norm() + g.p[r].norm()) + dip;
+      }
+      return rows >= 3 && dips * 5 >= rows * 3;
+    };
+    for (size_t b = 0; b < parts.size(); ++b) {
+      if (parts[b].cells.empty() || parts[b].base_height > 0) continue;
+      const Extent eb = extent_of(parts[b].cells);
+      std::vector<int> contact(parts.size(), 0);
+      for (int c : parts[b].cells) {
+        const int x = c % g.w, y = c / g.w;
+        const int nb[4] = {x > 0 ? c - 1 : -1, x + 1 < g.w ? c + 1 : -1, y > 0 ? c - g.w : -1,
+                           y + 1 < g.h ? c + g.w : -1};
+        for (int q : nb) {
+          if (q >= 0 && owner[q] >= 0 && owner[q] != static_cast<int>(b)) ++contact[owner[q]];
+        }
+      }
+      bool is_concave = false, tested = false;
+      for (size_t a = 0; a < parts.size(); ++a) {
+        if (a == b || contact[a] < 3 || parts[a].cells.empty() || parts[a].base_height > 0) continue;
+        const Extent ea = extent_of(parts[a].cells);
+        const bool inside = eb.x0 > ea.x0 - tol && eb.x1 < ea.x1 + tol && eb.y0 > ea.y0 &&
+                            eb.y1 < ea.y0 + (ea.x1 - ea.x0) + tol && eb.top < ea.top + tol;
+        if (!inside) continue;
+        if (!tested) is_concave = concave(parts[b].cells), tested = true;
+        if (!is_concave) break;
+        if (config_.trace) {
+          std::fprintf(stderr, "part of %zu cells is the concave inside of the part of %zu cells before it: one vessel\n",
+                       parts[b].cells.size(), parts[a].cells.size());
+        }
+        for (int c : parts[b].cells) owner[c] = static_cast<int>(a);
+        parts[a].cells.insert(parts[a].cells.end(), parts[b].cells.begin(), parts[b].cells.end());
+        parts[b].cells.clear();
+        break;
+      }
+    }
+  }
   // Parts below the size limit after splitting are dropped too.
   std::erase_if(parts, [&](const seg::Part& p) {
     return p.cells.empty() || points_1m(p.cells) < config_.min_cluster_points_1m;

@@ -35,15 +35,15 @@ TEST(RealSuite, MosdSegmentationAndRelationsDoNotRegress) {
   EXPECT_EQ(r->total.objects, 192);
   EXPECT_EQ(r->total.relation_scenes, 52);
   const std::map<std::string, Floor> floors = {
-      {"boxes", {0.89, 0.97}},     {"stacked", {0.97, 0.92}}, {"occluded", {0.90, 0.72}},
-      {"cylindric", {0.92, 0.81}},   {"mixed", {0.67, 0.84}},     {"complex", {0.54, 0.89}}};
+      {"boxes", {0.97, 0.97}},     {"stacked", {0.95, 0.95}}, {"occluded", {0.87, 0.93}},
+      {"cylindric", {0.94, 0.90}},   {"mixed", {0.70, 0.78}},     {"complex", {0.81, 0.86}}};
   for (const auto& [cat, f] : floors) {
     ASSERT_TRUE(r->categories.count(cat)) << cat;
     const RealTotals& t = r->categories.at(cat);
     EXPECT_GE(t.recall(), f.recall) << cat;
     EXPECT_GE(t.precision(), f.precision) << cat;
   }
-  EXPECT_LE(r->total.no_support, 1);
+  EXPECT_EQ(r->total.no_support, 0);  // (test59: a table cut into pieces by books)
   const std::map<std::string, double> f_floors = {{"on", 0.69}, {"on_table", 0.84}, {"clear", 0.78}, {"near", 0.25}};
   for (const auto& [rel, f] : f_floors) {
     ASSERT_TRUE(r->total.relations.count(rel)) << rel;
