@@ -94,6 +94,23 @@ bool FitPlane(const std::vector<Eigen::Vector3f>& p, const std::vector<int>& cel
   return true;
 }
 
+// Per image row of a w x h grid: the leftmost and rightmost of `cells`
+// (-1: none in that row).
+struct RowSpans {
+  std::vector<int> lo, hi;
+};
+RowSpans RowSpansOf(int w, int h, const std::vector<int>& cells) {
+  RowSpans r;
+  r.lo.assign(static_cast<size_t>(h), -1);
+  r.hi.assign(static_cast<size_t>(h), -1);
+  for (int c : cells) {
+    const int x = c % w, y = c / w;
+    if (r.lo[y] < 0 || x < r.lo[y]) r.lo[y] = x;
+    if (x > r.hi[y]) r.hi[y] = x;
+  }
+  return r;
+}
+
 // Support frame from a plane n.p + d = 0 (n towards the camera).
 Eigen::Isometry3d SupportFromPlane(const Eigen::Vector3d& n, double d) {
   const Eigen::Vector3d z = n.normalized();
@@ -831,27 +848,13 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   if (config_.rejoin_occluded_pieces && parts.size() > 1) {
     const float gap = static_cast<float>(config_.occlusion_gap_m);
     const float tol = static_cast<float>(config_.rejoin_tolerance_m);
-    struct Rows {
-      std::vector<int> lo, hi;  // per image row: leftmost, rightmost cell (-1: none)
-    };
-    auto rows_of = [&](const std::vector<int>& cells) {
-      Rows r;
-      r.lo.assign(static_cast<size_t>(g.h), -1);
-      r.hi.assign(static_cast<size_t>(g.h), -1);
-      for (int c : cells) {
-        const int x = c % g.w, y = c / g.w;
-        if (r.lo[y] < 0 || x < r.lo[y]) r.lo[y] = x;
-        if (x > r.hi[y]) r.hi[y] = x;
-      }
-      return r;
-    };
     for (bool merged = true; merged;) {
       merged = false;
       std::vector<Extent> ext;
-      std::vector<Rows> rows;
+      std::vector<RowSpans> rows;
       for (const seg::Part& p : parts) {
         ext.push_back(p.cells.empty() ? Extent{} : extent_of(p.cells));
-        rows.push_back(rows_of(p.cells));
+        rows.push_back(RowSpansOf(g.w, g.h, p.cells));
       }
       for (size_t a = 0; a < parts.size() && !merged; ++a) {
         if (parts[a].cells.empty() || parts[a].base_height > 0) continue;
@@ -911,12 +914,9 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       for (int c : parts[k].cells) owner[c] = static_cast<int>(k);
     }
     auto concave = [&](const std::vector<int>& cells) {
-      std::vector<int> lo(static_cast<size_t>(g.h), -1), hi(static_cast<size_t>(g.h), -1);
-      for (int c : cells) {
-        const int x = c % g.w, y = c / g.w;
-        if (lo[y] < 0 || x < lo[y]) lo[y] = x;
-        if (x > hi[y]) hi[y] = x;
-      }
+      const RowSpans spans = RowSpansOf(g.w, g.h, cells);
+      const std::vector<int>& lo = spans.lo;
+      const std::vector<int>& hi = spans.hi;
       int rows = 0, dips = 0;
       for (int y = 0; y < g.h; ++y) {
         if (lo[y] < 0 || hi[y] - lo[y] < 4) continue;
