@@ -752,7 +752,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   }
   // An object standing behind another has its foot hidden by it: a raised
   // cluster left over whose lowest visible cells (within occluded_base_band_m
-  // of its bottom) mostly border, in the image, object cells nearer to the
+  // of its bottom) mostly border, below them in the image, object cells nearer to the
   // camera by more than occlusion_gap_m rests on the plane behind them.
   if (!raised.empty() && config_.min_occluded_base_fraction <= 1.0) {
     std::vector<uint8_t> in(static_cast<size_t>(g.size()), 0);
@@ -761,7 +761,21 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     const float shadow = static_cast<float>(config_.occlusion_shadow_m);
     for (auto it = raised.begin(); it != raised.end();) {
       for (int c : it->part.cells) in[c] = 1;
-      int boundary = 0, occluded = 0;
+      // The foot lies "down" in the image: the grid direction (of the four)
+      // nearest to the image of the support's down direction at the
+      // cluster. The base cells whose neighbour that way is not the
+      // cluster's are its lower outline; the base band's whole outline
+      // (all four directions) is counted too, and either mostly hidden
+      // will do.
+      Eigen::Vector3f mean = Eigen::Vector3f::Zero();
+      for (int c : it->part.cells) mean += g.p[c];
+      mean /= static_cast<float>(it->part.cells.size());
+      const Eigen::Vector3f below = mean - 0.05f * up;
+      const float du = static_cast<float>(frame.intrinsics.fx) * (below.x() / below.z() - mean.x() / mean.z());
+      const float dv = static_cast<float>(frame.intrinsics.fy) * (below.y() / below.z() - mean.y() / mean.z());
+      const int down[2] = {std::abs(du) > std::abs(dv) ? (du > 0 ? 1 : -1) : 0,
+                           std::abs(du) > std::abs(dv) ? 0 : (dv > 0 ? 1 : -1)};
+      int boundary = 0, occluded = 0, lower = 0, lower_hidden = 0;
       for (int c : it->part.cells) {
         if (g.height[c] > it->e.bottom + band) continue;
         const int x = c % g.w, y = c / g.w;
@@ -783,17 +797,21 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
             if (x2 < 0 || y2 < 0 || x2 >= g.w || y2 >= g.h) break;
             xx = x2, yy = y2, j = yy * g.w + xx;
           }
-          hidden = hidden || (g.valid[j] && g.candidate[j] && !in[j] &&
-                              g.p[j].norm() + gap < g.p[c].norm());
+          const bool behind = g.valid[j] && g.candidate[j] && !in[j] && g.p[j].norm() + gap < g.p[c].norm();
+          hidden = hidden || behind;
+          if (d[0] == down[0] && d[1] == down[1]) ++lower, lower_hidden += behind;
         }
         boundary += edge;
         occluded += hidden;
       }
       for (int c : it->part.cells) in[c] = 0;
-      if (boundary == 0 || occluded < config_.min_occluded_base_fraction * boundary) {
+      const double f = config_.min_occluded_base_fraction;
+      if ((boundary == 0 || occluded < f * boundary) && (lower == 0 || lower_hidden < f * lower)) {
         if (config_.trace) {
-          std::fprintf(stderr, "raised cluster of %zu cells: %d of %d base edge cells behind a nearer object\n",
-                       it->part.cells.size(), occluded, boundary);
+          std::fprintf(stderr,
+                       "raised cluster of %zu cells: %d of %d base edge cells, %d of %d lower outline "
+                       "cells behind a nearer object\n",
+                       it->part.cells.size(), occluded, boundary, lower_hidden, lower);
         }
         ++it;
         continue;
