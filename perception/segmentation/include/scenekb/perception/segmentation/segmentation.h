@@ -22,9 +22,13 @@
 //      under; merged stacks are split at horizontal support levels (the top
 //      face of a lower object that a higher one stands on), touching
 //      neighbours at the footprint of a tall object, and flush stacks at
-//      horizontal color bands (see Config). Known limits: a same-colored
-//      flush stack stays one segment; a tall box standing right behind a low
-//      one (its foot hidden) looks like a box standing on the low one;
+//      horizontal color bands (see Config). A cluster whose foot is hidden
+//      behind a nearer object rests on the plane; two pieces of one object
+//      cut apart by a nearer one are rejoined; the concave inside of a
+//      vessel joins its outer wall. Known limits: a same-colored flush stack
+//      stays one segment, and so do books lying on books; a tall box
+//      standing right behind a low one (its foot hidden) looks like a box
+//      standing on the low one;
 //   7. labels are mapped back to full resolution and each segment gets its
 //      mask, indices, support-frame box, centroid and H-S histogram.
 //
