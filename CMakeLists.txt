@@ -30,10 +30,14 @@ endif()
 
 list(APPEND CMAKE_MODULE_PATH ${CMAKE_CURRENT_SOURCE_DIR}/cmake)
 include(ScenekbDeps)
+include(ScenekbRos)
 
 enable_testing()
 
 add_subdirectory(perception)
+if(SCENEKB_ROS)
+  add_subdirectory(ros)
+endif()
 add_subdirectory(prolog)
 add_subdirectory(server)
 add_subdirectory(client)

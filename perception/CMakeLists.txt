@@ -53,6 +53,10 @@ target_link_libraries(scenekb_perception
          scenekb::perception_segmentation scenekb::perception_frames
   PRIVATE scenekb::perception_sim fmt::fmt scenekb_warnings)
 set_target_properties(scenekb_perception PROPERTIES POSITION_INDEPENDENT_CODE ON)
+if(SCENEKB_ROS)  # ros/ adds the ros and rosbag: schemes
+  target_link_libraries(scenekb_perception PRIVATE scenekb::ros)
+  target_compile_definitions(scenekb_perception PRIVATE SCENEKB_HAVE_ROS)
+endif()
 
 scenekb_perception_stage(eval
   PUBLIC scenekb::perception scenekb::perception_sim PRIVATE nlohmann_json::nlohmann_json)

@@ -29,4 +29,8 @@ if(SCENEKBD_SOURCES)
   add_executable(scenekbd ${SCENEKBD_SOURCES})
   target_link_libraries(scenekbd PRIVATE scenekb::server scenekb::prolog scenekb::perception
     CLI11::CLI11 nlohmann_json::nlohmann_json fmt::fmt spdlog::spdlog scenekb_warnings)
+  if(SCENEKB_ROS)  # daemon/ros_glue.cpp: --ros options, the publisher
+    target_link_libraries(scenekbd PRIVATE scenekb::ros)
+    target_compile_definitions(scenekbd PRIVATE SCENEKB_HAVE_ROS)
+  endif()
 endif()

@@ -24,6 +24,7 @@
 #include "facts_replay.h"
 #include "live_frames.h"
 #include "perception_producer.h"
+#include "ros_glue.h"
 #include "scenekb/perception/frames/frame_allocator.h"
 #include "scenekb/prolog/knowledge_base.h"
 #include "scenekb/prolog/runtime.h"
@@ -198,7 +199,8 @@ int main(int argc, char** argv) {
                "Run every query in Prolog (no reuse of a pure goal's reply until the next commit)");
   app.add_option("--source", po.source,
                  "Run perception on frames from tum:DIR | pcd:FILE_OR_DIR | pair:RGB,DEPTH[,XML] | "
-                 "tiff:DIR | openni2[:DEVICE] | render:SCENE.json");
+                 "tiff:DIR | openni2[:DEVICE] | render:SCENE.json | ros | rosbag:FILE.bag "
+                 "(ros: built with SCENEKB_ROS)");
   app.add_option("--models", po.pipeline.models_dir,
                  "Object model library directory (learned models are saved here; created when "
                  "missing unless --no-learn)");
@@ -227,6 +229,8 @@ int main(int argc, char** argv) {
   app.add_option("--max-still-views", po.max_still_views, "Views of one still frame at most")
       ->capture_default_str()
       ->check(CLI::Range(1, 1000));
+  scenekb::daemon::RosDaemonOptions ros_options;
+  scenekb::daemon::AddRosOptions(app, &ros_options);
   bool once_flag = false, no_learn_flag = false;
   app.add_flag("--once", once_flag, "Process the source's frames once, then keep serving (the default)");
   app.add_flag("--no-learn", no_learn_flag, "Do not learn models of unknown objects");
@@ -295,6 +299,9 @@ int main(int argc, char** argv) {
   if (!kb.value()->journal_warning().empty()) {
     spdlog::warn("history: {}", kb.value()->journal_warning());
   }
+
+  auto ros_glue = scenekb::daemon::RosGlue::Start(ros_options, po.source, kb.value().get());
+  if (!ros_glue.ok()) return Fail(ros_glue.status());
 
   // ---- Belief producers -------------------------------------------------
   // Each producer commits whole belief states to the KB from its own thread.
@@ -381,6 +388,8 @@ int main(int argc, char** argv) {
   Status run = srv->Run();
   stop = true;
   for (auto& p : producers) p->Join();
+  producers.clear();
+  ros_glue.value().reset();  // after the sources: stops the ROS node
   live_frames.reset();  // its encoder publishes to the server
   live_server = nullptr;
   srv.reset();

@@ -403,6 +403,9 @@ Result<std::unique_ptr<FrameSource>> OpenFrameSource(const std::string& spec,
   const std::string last = usages.back();
   usages.pop_back();
   const std::string expected = fmt::format("{} or {}", fmt::join(usages, ", "), last);
+  for (const SourceScheme& s : more) {
+    if (arg.empty() && s.argument_optional && scheme == s.name) return s.open(arg, options);
+  }
   if (arg.empty()) {
     return Status::InvalidArgument(fmt::format("'{}': expected {}", spec, expected));
   }

@@ -1,7 +1,8 @@
 // OpenSource: a frame source from its spec string, with every scheme this
 // build has: the frames stage's (tum:, pcd:, pair:, tiff:, openni2;
 // frames/frame_source.h) and the synthetic renderer's render:SCENE.json
-// (sim/renderer.h). What `scenekbd --source` and the tools open.
+// (sim/renderer.h), and ros / rosbag:FILE.bag when built with ROS
+// (scenekb/ros/ros.h). What `scenekbd --source` and the tools open.
 #pragma once
 
 #include <memory>

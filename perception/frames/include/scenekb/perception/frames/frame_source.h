@@ -16,6 +16,8 @@
 //                           pcl::io::OpenNI2Grabber; DEVICE is an OpenNI2 URI
 //                           or "#1", "#2" … as PCL understands it
 //   render:SCENE.json       the synthetic renderer (sim/renderer.h; sources.h)
+//   ros, rosbag:FILE.bag    ROS 1 camera topics, live or from a bag (ros/,
+//                           built with SCENEKB_ROS; sources.h)
 //
 // Error model: Next() returns
 //   - a Frame, or
@@ -94,6 +96,7 @@ struct SourceScheme {
   std::function<Result<std::unique_ptr<FrameSource>>(const std::string& arg,
                                                      const SourceOptions& options)>
       open;
+  bool argument_optional = false;  // the spec may be the bare name (e.g. "ros")
 };
 Result<std::unique_ptr<FrameSource>> OpenFrameSource(const std::string& spec,
                                                      const SourceOptions& options = {},

@@ -1,0 +1,74 @@
+#include "ros_glue.h"
+
+#ifdef SCENEKB_HAVE_ROS
+#include <spdlog/spdlog.h>
+
+#include "scenekb/ros/publisher.h"
+#include "scenekb/ros/ros.h"
+#endif
+
+namespace scenekb::daemon {
+
+#ifdef SCENEKB_HAVE_ROS
+
+void AddRosOptions(CLI::App& app, RosDaemonOptions* o) {
+  app.add_flag("--ros", o->publish,
+               "Publish the beliefs on ROS 1: /scenekb/objects (MarkerArray) and /scenekb/changes "
+               "(latched JSON diff per step); always on with --source ros");
+  app.add_option("--ros-topics", o->topics,
+                 "Topic preset of --source ros / rosbag: openni2 (also astra), realsense or tum")
+      ->check(CLI::IsMember({"openni2", "astra", "realsense", "tum"}))
+      ->capture_default_str();
+  app.add_option("--ros-color-topic", o->color_topic, "Color image topic (overrides the preset)");
+  app.add_option("--ros-depth-topic", o->depth_topic,
+                 "Registered depth image topic, 16UC1 mm or 32FC1 m (overrides the preset)");
+  app.add_option("--ros-info-topic", o->info_topic,
+                 "CameraInfo topic of the color camera (overrides the preset)");
+  app.add_option("--ros-world-frame", o->world_frame,
+                 "tf2 frame of the camera pose (e.g. map, odom, world): position/4 is then in it; "
+                 "default: no pose, the camera frame");
+}
+
+Result<std::unique_ptr<RosGlue>> RosGlue::Start(const RosDaemonOptions& o,
+                                                const std::string& source,
+                                                prolog::KnowledgeBase* kb) {
+  const bool ros_source = source == "ros" || source.rfind("ros:", 0) == 0;
+  const bool bag_source = source.rfind("rosbag:", 0) == 0;
+  if (!o.publish && !ros_source && !bag_source) return std::unique_ptr<RosGlue>();
+  ros::Options ro;
+  auto topics = ros::TopicsPreset(o.topics);
+  if (!topics.ok()) return topics.status();
+  ro.topics = topics.value();
+  if (!o.color_topic.empty()) ro.topics.color = o.color_topic;
+  if (!o.depth_topic.empty()) ro.topics.depth = o.depth_topic;
+  if (!o.info_topic.empty()) ro.topics.info = o.info_topic;
+  ro.world_frame = o.world_frame;
+  ros::Configure(ro);
+  std::unique_ptr<RosGlue> glue(new RosGlue());
+  if (o.publish || ros_source) {
+    auto publisher = ros::Publisher::Create();
+    if (!publisher.ok()) return publisher.status();
+    std::shared_ptr<ros::Publisher> p = std::move(publisher).value();
+    kb->AddCommitListener([p](const prolog::CommitDiff& d) {
+      p->OnCommit(d.step, d.stamp_s, d.added, d.removed);
+    });
+  }
+  return glue;
+}
+
+RosGlue::~RosGlue() { ros::Shutdown(); }
+
+#else
+
+void AddRosOptions(CLI::App&, RosDaemonOptions*) {}
+
+Result<std::unique_ptr<RosGlue>> RosGlue::Start(const RosDaemonOptions&, const std::string&,
+                                                prolog::KnowledgeBase*) {
+  return std::unique_ptr<RosGlue>();
+}
+
+RosGlue::~RosGlue() = default;
+
+#endif
+
+}  // namespace scenekb::daemon
