@@ -173,10 +173,26 @@ void FrameAssembler::AddDepth(const sensor_msgs::ImageConstPtr& msg) {
   if (InOrder(1, msg->header.stamp)) sync_->sync.add<1>(msg);
 }
 
+void FrameAssembler::Flush() {
+  if (last_[0].isZero() || last_[1].isZero()) return;
+  // The policy emits a set once later messages on every topic show that no
+  // better match can come: two empty sentinels per topic, far later.
+  sentinels_ = std::max(last_[0], last_[1]) + ::ros::Duration(1000.0);
+  for (int k = 0; k < 2; ++k) {
+    auto c = boost::make_shared<sensor_msgs::Image>();
+    c->header.stamp = sentinels_ + ::ros::Duration(static_cast<double>(k));
+    auto d = boost::make_shared<sensor_msgs::Image>(*c);
+    sync_->sync.add<0>(sensor_msgs::ImageConstPtr(c));
+    sync_->sync.add<1>(sensor_msgs::ImageConstPtr(d));
+  }
+}
+
 void FrameAssembler::OnPair(const sensor_msgs::ImageConstPtr& color_msg,
                             const sensor_msgs::ImageConstPtr& depth_msg) {
   const sensor_msgs::Image& color = *color_msg;
   const sensor_msgs::Image& depth = *depth_msg;
+  if (!sentinels_.isZero() && color.header.stamp >= sentinels_) return;  // Flush()'s
+  ++counts_.pairs;
   auto bgr = ColorToBgr(color, options_.topics.color);
   auto metres = DepthToMetres(depth, options_.topics.depth);
   for (const Status* s : {&bgr.status(), &metres.status()}) {

@@ -82,6 +82,9 @@ class FrameAssembler {
   void AddInfo(const sensor_msgs::CameraInfo& info) { info_ = info; }
   void AddColor(const sensor_msgs::ImageConstPtr& msg);
   void AddDepth(const sensor_msgs::ImageConstPtr& msg);
+  // End of input (a bag): emits the pair the policy still holds back while
+  // it waits for later messages. Nothing may be added after it.
+  void Flush();
 
   struct Counts {
     uint64_t color = 0, depth = 0;      // messages received
@@ -108,6 +111,7 @@ class FrameAssembler {
   struct Sync;  // the message_filters synchronizer
   std::unique_ptr<Sync> sync_;
   std::optional<sensor_msgs::CameraInfo> info_;
+  ::ros::Time sentinels_;  // Flush(): pairs from here on are its sentinels
   ::ros::Time last_[2];
   Counts counts_;
   std::set<std::string> warned_;

@@ -47,7 +47,7 @@ class RosbagSource : public perception::FrameSource {
             [this](perception::Frame f) { pending_.push_back(std::move(f)); }) {}
 
   ~RosbagSource() override {
-    spdlog::info("rosbag source {}: {}", path_, assembler_.Summary());
+    if (view_) spdlog::info("rosbag source {}: {}", path_, assembler_.Summary());
   }
 
   Status Open() {
@@ -126,6 +126,10 @@ class RosbagSource : public perception::FrameSource {
       }
       ++it_;
     }
+    if (pending_.empty() && !flushed_) {
+      flushed_ = true;
+      assembler_.Flush();
+    }
     if (pending_.empty()) return Status::EndOfStream();
     perception::Frame f = std::move(pending_.front());
     pending_.pop_front();
@@ -151,6 +155,7 @@ class RosbagSource : public perception::FrameSource {
   rosbag::View::iterator it_;
   size_t colors_ = 0, depths_ = 0;
   std::deque<perception::Frame> pending_;
+  bool flushed_ = false;
   FrameAssembler assembler_;
 };
 

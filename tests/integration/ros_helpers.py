@@ -220,14 +220,16 @@ def beliefs(kb):
 def match_truth(objects, ons, truth, tolerance=0.03):
     """Failures (list of text) comparing believed objects and on/2 with the
     renderer's truth: every truth object has one believed object within
-    `tolerance` (x, y in the world frame), and on/2 is the truth's pairs."""
+    `tolerance` of its centre (world frame, metres), and on/2 is the truth's
+    pairs."""
     failures = []
     by_truth = {}
     for t in truth["objects"]:
-        tx, ty = t["position"][0], t["position"][1]
-        near = [o for o in objects if math.hypot(o[1] - tx, o[2] - ty) <= tolerance]
+        tx, ty, tz = t["position"]
+        near = [o for o in objects
+                if math.sqrt((o[1] - tx) ** 2 + (o[2] - ty) ** 2 + (o[3] - tz) ** 2) <= tolerance]
         if len(near) != 1:
-            failures.append(f"truth object {t['id']} at ({tx:.3f}, {ty:.3f}): believed "
+            failures.append(f"truth object {t['id']} at ({tx:.3f}, {ty:.3f}, {tz:.3f}): believed "
                             f"{len(near)} within {tolerance} m ({objects})")
         else:
             by_truth[t["id"]] = near[0][0]

@@ -1,7 +1,7 @@
 """scenekbd --source rosbag:FILE.bag (issue 16): bags written here with the
 rosbag Python API from examples/scenes/blocks_stack.json rendered by
-scenekb-render replay to the renderer's truth (objects at the truth's x, y
-within 3 cm, its on/2 pair), read over MQI. No master is needed.
+scenekb-render replay to the renderer's truth (objects within 3 cm
+of the truth's centres, its on/2 pair), read over MQI. No master is needed.
 
 1. The openni2 layout (rgb8, 16UC1 mm, CameraInfo, /tf world ->
    camera_rgb_optical_frame), with one depth image recorded out of order:
@@ -66,7 +66,7 @@ def replay(bag, extra, last_stamp, truth, failures, what):
     t0 = time.time()
     with ScenekbDaemon(args=args) as d:
         with d.mqi() as mqi, mqi.create_thread() as kb:
-            deadline = time.time() + 90
+            deadline = time.time() + 60
             stamp = -1.0
             while time.time() < deadline:
                 a = kb.query("now(T), stamp(T, S)")

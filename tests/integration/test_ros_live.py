@@ -8,7 +8,7 @@
    16UC1 depth in mm, CameraInfo) with the camera pose on /tf (world ->
    camera_rgb_optical_frame); first two color images with an unsupported
    encoding, which the log names once. scenekbd --ros-world-frame world
-   believes the truth's objects at the truth's positions (x, y within 3 cm)
+   believes the truth's objects within 3 cm of the truth's centres
    and its on/2 pair (read over MQI).
 3. /scenekb/objects carries a box (frame world, the KB's id) per believed
    object and a label with id, type and confidence; /scenekb/changes carries
@@ -66,8 +66,8 @@ def main():
             log = d.log()
             rh.check(failures, f"http://127.0.0.1:{port}" in log and "roscore" in log,
                      "the error names ROS_MASTER_URI and roscore")
-            rh.check(failures, log.count("no ROS master") == 1,
-                     f"said once while retrying ({log.count('no ROS master')} times)")
+            n = log.count("ros: no ROS master")
+            rh.check(failures, n == 1, f"said once while retrying ({n} times)")
             with d.mqi() as mqi, mqi.create_thread() as kb:
                 rh.check(failures, kb.query("true") is True, "serves MQI without a master")
             t_master = time.time()
@@ -117,7 +117,7 @@ def main():
                 for f in rh.match_truth(objects, ons, truth):
                     failures.append(f)
                 rh.check(failures, not rh.match_truth(objects, ons, truth),
-                         "believes the truth's objects (x, y within 3 cm) and on/2 pair")
+                         "believes the truth's objects (within 3 cm) and on/2 pair")
             log = d.log()
             n_enc = len(re.findall(r"unsupported color encoding 'yuv422'", log))
             rh.check(failures, n_enc == 1,
