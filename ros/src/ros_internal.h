@@ -42,6 +42,8 @@ class Node {
   bool connected() const { return connected_.load(); }
   std::string master_uri() const;
   void Stop();
+  void Interrupt() { interrupted_ = true; }
+  bool interrupted() const { return interrupted_.load(); }
 
   // The camera frame id of the latest frame of a ROS source (markers'
   // frame when there is no world frame).
@@ -60,6 +62,7 @@ class Node {
   std::string camera_frame_;  // guarded by mu_
   std::atomic<bool> connected_{false};
   std::atomic<bool> stop_{false};
+  std::atomic<bool> interrupted_{false};
   std::thread connector_;
 };
 

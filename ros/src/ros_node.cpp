@@ -125,6 +125,8 @@ std::string Node::camera_frame() const {
   return camera_frame_;
 }
 
+void Interrupt() { Node::Get().Interrupt(); }
+
 void Shutdown() { Node::Get().Stop(); }
 
 }  // namespace scenekb::ros

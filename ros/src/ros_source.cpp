@@ -116,7 +116,14 @@ class RosLiveSource : public perception::FrameSource {
   Result<perception::Frame> Next() override {
     std::unique_lock lock(state_->mu);
     const auto timeout = std::chrono::duration<double>(std::max(0.1, state_->options.frame_timeout_s));
-    if (!state_->cv.wait_for(lock, timeout, [this] { return state_->pending.has_value(); })) {
+    const auto deadline = std::chrono::steady_clock::now() + timeout;
+    // In slices, so Interrupt() (the daemon stopping) ends the wait soon.
+    while (!state_->pending && !Node::Get().interrupted() &&
+           std::chrono::steady_clock::now() < deadline) {
+      state_->cv.wait_for(lock, std::chrono::milliseconds(100));
+    }
+    if (Node::Get().interrupted()) return Status::EndOfStream();
+    if (!state_->pending) {
       if (!Node::Get().connected()) {
         return Status::Unavailable(fmt::format(
             "no ROS master at {} (is roscore running?); retrying", Node::Get().master_uri()));

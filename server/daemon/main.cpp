@@ -387,6 +387,7 @@ int main(int argc, char** argv) {
   }
   Status run = srv->Run();
   stop = true;
+  if (ros_glue.value()) ros_glue.value()->Interrupt();
   for (auto& p : producers) p->Join();
   producers.clear();
   ros_glue.value().reset();  // after the sources: stops the ROS node

@@ -58,6 +58,8 @@ Result<std::unique_ptr<RosGlue>> RosGlue::Start(const RosDaemonOptions& o,
 
 RosGlue::~RosGlue() { ros::Shutdown(); }
 
+void RosGlue::Interrupt() { ros::Interrupt(); }
+
 #else
 
 void AddRosOptions(CLI::App&, RosDaemonOptions*) {}
@@ -68,6 +70,8 @@ Result<std::unique_ptr<RosGlue>> RosGlue::Start(const RosDaemonOptions&, const s
 }
 
 RosGlue::~RosGlue() = default;
+
+void RosGlue::Interrupt() {}
 
 #endif
 

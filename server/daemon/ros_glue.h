@@ -34,6 +34,8 @@ class RosGlue {
                                                 const std::string& source,
                                                 prolog::KnowledgeBase* kb);
   ~RosGlue();
+  // The daemon is stopping: live ROS sources stop waiting for frames.
+  void Interrupt();
 
  private:
   RosGlue() = default;

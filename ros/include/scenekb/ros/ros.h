@@ -69,6 +69,10 @@ void Configure(const Options& options);
 // for perception::OpenSource (sources.cpp adds them when built with ROS).
 std::vector<perception::SourceScheme> SourceSchemes();
 
+// Ends the live sources' waits: their Next() returns EndOfStream from now on
+// (the daemon is stopping; call before joining the threads that read them).
+void Interrupt();
+
 // Stops the node (ros::shutdown) if it was started; call after the sources
 // and publishers are gone.
 void Shutdown();
