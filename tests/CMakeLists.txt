@@ -87,9 +87,11 @@ set_tests_properties(integration_py_test_hostile_clients PROPERTIES LABELS "inte
 # ROS 1 (issue 16): integration/test_ros_*.py are labelled `ros` too and skip
 # (exit 77) when SCENEKB_ROS is off; ros/raw_frames.cpp gives their Python
 # publisher the rendered frames as raw pixels.
-add_executable(scenekb_test_raw_frames ${CMAKE_CURRENT_SOURCE_DIR}/ros/raw_frames.cpp)
-target_link_libraries(scenekb_test_raw_frames PRIVATE scenekb::perception fmt::fmt
-                      nlohmann_json::nlohmann_json scenekb_warnings)
+if(SCENEKB_ROS)
+  add_executable(scenekb_test_raw_frames ${CMAKE_CURRENT_SOURCE_DIR}/ros/raw_frames.cpp)
+  target_link_libraries(scenekb_test_raw_frames PRIVATE scenekb::perception fmt::fmt
+                        nlohmann_json::nlohmann_json scenekb_warnings)
+endif()
 file(GLOB ros_py_tests CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/integration/test_ros_*.py)
 foreach(py ${ros_py_tests})
   get_filename_component(name ${py} NAME_WE)

@@ -60,7 +60,9 @@ class RosPublisherIo : public PublisherIo {
                const std::string& changes_json) override {
     std_msgs::Header header;
     header.seq = static_cast<uint32_t>(step);
-    header.stamp = stamp_s > 0 ? ::ros::Time(stamp_s) : ::ros::Time();
+    // ros::Time throws outside [0, 2^32) s; a stamp there (a facts file's
+    // own clock) is published as 0.
+    header.stamp = stamp_s > 0 && stamp_s < 4.0e9 ? ::ros::Time(stamp_s) : ::ros::Time();
     header.frame_id = frame_id;
     visualization_msgs::MarkerArray array;
     for (const ObjectMarker& o : objects) {
