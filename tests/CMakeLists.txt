@@ -98,7 +98,8 @@ foreach(py ${ros_py_tests})
   set_tests_properties(integration_py_${name} PROPERTIES LABELS "integration;ros" TIMEOUT 300
     ENVIRONMENT "${SCENEKB_TEST_ENV};SCENEKB_ROS=${SCENEKB_ROS}")
 endforeach()
-if(SCENEKB_ROS)  # tests/ros/*_test.cpp: the ROS edge without a master (C++17: ROS 1 headers)
+if(SCENEKB_ROS)  # tests/ros/*_test.cpp: the ROS edge without a master (frame_assembler_test
+                #  includes ROS 1 headers: C++17)
   scenekb_add_gtests(ros "scenekb::ros;scenekb_ros_deps")
   target_include_directories(ros_frame_assembler_test PRIVATE ${CMAKE_SOURCE_DIR}/ros/src)
   set_source_files_properties(${CMAKE_CURRENT_SOURCE_DIR}/ros/frame_assembler_test.cpp
