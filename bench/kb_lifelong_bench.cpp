@@ -234,7 +234,7 @@ int main(int argc, char** argv) {
     // ---- generate (bulk) -------------------------------------------------
     {
       std::string warning;
-      auto store = HistoryStore::Open({dir, 1000000, false}, &warning);
+      auto store = HistoryStore::Open({dir, 1000000, false, "", ""}, &warning);
       if (!store.ok()) {
         fmt::print(stderr, "{}\n", store.status().ToString());
         return 1;
@@ -346,7 +346,7 @@ int main(int argc, char** argv) {
     kb = scenekb::Status::Internal("closed");
     // The generator continues from the store's own open intervals.
     std::string warning;
-    auto store = HistoryStore::Open({dir, 1000000, false}, &warning);
+    auto store = HistoryStore::Open({dir, 1000000, false, "", ""}, &warning);
     HistoryStore::Resume r;
     if (!store.ok() || !store.value()->Load(next, &r).ok()) return 1;
     open_ids.clear();

@@ -9,6 +9,12 @@ target_include_directories(scenekb_client PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/inc
 target_link_libraries(scenekb_client
   PUBLIC Threads::Threads
   PRIVATE nlohmann_json::nlohmann_json Boost::system fmt::fmt scenekb_warnings)
+# `scenekb export --history`: read a fleet's PostgreSQL history store.
+if(SCENEKB_POSTGRES)
+  target_sources(scenekb_client PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src/postgres/ilp_export_pg.cpp)
+  target_link_libraries(scenekb_client PRIVATE PkgConfig::LIBPQ)
+  target_compile_definitions(scenekb_client PRIVATE SCENEKB_HAVE_POSTGRES=1)
+endif()
 
 if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/scenekb_main.cpp)
   add_executable(scenekb ${CMAKE_CURRENT_SOURCE_DIR}/scenekb_main.cpp)

@@ -646,6 +646,8 @@ int RunConsole(const CommonOptions& common) {
 // contexts as an ILP problem (ilp_export.h).
 struct ExportOptions {
   std::string aleph_dir, popper_dir;
+  std::string history;              // a fleet's PostgreSQL store instead of a daemon
+  std::vector<std::string> robots;  // of history; empty = all
 };
 
 int RunExport(const CommonOptions& common, const ExportOptions& x) {
@@ -653,12 +655,12 @@ int RunExport(const CommonOptions& common, const ExportOptions& x) {
     std::cerr << "scenekb export: give exactly one of --aleph DIR, --popper DIR\n";
     return kExitError;
   }
-  auto conn_r = ConnectFromOptions(common);
-  if (!conn_r.ok()) {
-    PrintError(conn_r.status());
-    return kExitError;
-  }
-  auto episodes = scenekb::client::FetchEpisodes(**conn_r);
+  auto episodes = [&]() -> scenekb::client::Result<std::vector<scenekb::client::IlpEpisode>> {
+    if (!x.history.empty()) return scenekb::client::FetchEpisodesFromHistory(x.history, x.robots);
+    auto conn_r = ConnectFromOptions(common);
+    if (!conn_r.ok()) return conn_r.status();
+    return scenekb::client::FetchEpisodes(**conn_r);
+  }();
   if (!episodes.ok()) {
     PrintError(episodes.status());
     return kExitError;
@@ -730,6 +732,13 @@ int main(int argc, char** argv) {
       "export", "write the recorded executions and their contexts as an ILP problem");
   exp->add_option("--aleph", x.aleph_dir, "directory for scene.b, scene.f, scene.n (Aleph)");
   exp->add_option("--popper", x.popper_dir, "directory for bk.pl, exs.pl, bias.pl (Popper)");
+  auto* exp_history = exp->add_option(
+      "--history", x.history,
+      "read every robot's executions from this PostgreSQL history store (scenekbd --history), "
+      "not from a daemon");
+  exp->add_option("--robots", x.robots, "only these robots of --history (a,b; default: all)")
+      ->delimiter(',')
+      ->needs(exp_history);
 
   try {
     app.parse(argc, argv);

@@ -35,6 +35,13 @@ string(REGEX MATCH "PLBASE=\"([^\"]*)\"" _m "${_swipl_vars}")
 set(SWIPL_HOME "${CMAKE_MATCH_1}" CACHE PATH "SWI-Prolog home (PLBASE)")
 message(STATUS "SWI-Prolog home: ${SWIPL_HOME}")
 pkg_check_modules(LIBEDIT IMPORTED_TARGET libedit)
+# libpq: the fleet's shared history store in PostgreSQL (--history
+# postgresql://...), on when found.
+pkg_check_modules(LIBPQ IMPORTED_TARGET libpq)
+option(SCENEKB_POSTGRES "PostgreSQL history store for a fleet (libpq)" ${LIBPQ_FOUND})
+if(SCENEKB_POSTGRES AND NOT LIBPQ_FOUND)
+  message(FATAL_ERROR "SCENEKB_POSTGRES=ON needs libpq (Debian: libpq-dev)")
+endif()
 # libdeflate: inflates PNG frames about twice as fast as zlib (png_decode.cpp).
 pkg_check_modules(LIBDEFLATE REQUIRED IMPORTED_TARGET libdeflate)
 

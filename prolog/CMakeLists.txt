@@ -13,3 +13,10 @@ target_link_libraries(scenekb_prolog
 # install prefix. SCENEKB_PROLOG_DIR at run time overrides both.
 target_compile_definitions(scenekb_prolog PRIVATE
   SCENEKB_PROLOG_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
+
+# A fleet's shared history store in PostgreSQL (--history postgresql://...).
+if(SCENEKB_POSTGRES)
+  target_sources(scenekb_prolog PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src/postgres/sql_postgres.cpp)
+  target_link_libraries(scenekb_prolog PRIVATE PkgConfig::LIBPQ)
+  target_compile_definitions(scenekb_prolog PRIVATE SCENEKB_HAVE_POSTGRES=1)
+endif()

@@ -84,3 +84,6 @@ set_tests_properties(integration_py_test_conformance_mqi PROPERTIES RUN_SERIAL T
 # tests: label `hostile` (ctest -L hostile to run it alone, -LE hostile to
 # skip it; CI runs every label).
 set_tests_properties(integration_py_test_hostile_clients PROPERTIES LABELS "integration;hostile")
+# The PostgreSQL history store (issue 17) starts its own server: label
+# `postgres` (ctest -L postgres); it skips itself without SCENEKB_POSTGRES.
+set_tests_properties(integration_py_test_history_postgres PROPERTIES LABELS "integration;postgres")

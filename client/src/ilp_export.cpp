@@ -92,9 +92,9 @@ Problem Build(const std::vector<IlpEpisode>& episodes) {
   for (size_t k = 0; k < episodes.size(); ++k) {
     const IlpEpisode& ep = episodes[k];
     std::string e = EpisodeId(k);
-    p.comments.push_back("% " + e + ": executed(" + ep.action.ToString() + ", " +
-                         std::to_string(ep.step) + ", " + (ep.failed ? "failure" : "success") +
-                         ")");
+    p.comments.push_back("% " + e + ": " + (ep.robot.empty() ? "" : "robot " + ep.robot + ": ") +
+                         "executed(" + ep.action.ToString() + ", " + std::to_string(ep.step) +
+                         ", " + (ep.failed ? "failure" : "success") + ")");
     (ep.failed ? p.pos : p.neg).push_back(e);
     for (const Literal& l : Flatten(ep)) {
       auto key = std::make_pair(l.name, l.args.size());
@@ -161,6 +161,15 @@ Result<std::vector<IlpEpisode>> FetchEpisodes(Connection& conn) {
   }
   return out;
 }
+
+#ifndef SCENEKB_HAVE_POSTGRES
+Result<std::vector<IlpEpisode>> FetchEpisodesFromHistory(const std::string& location,
+                                                         const std::vector<std::string>&) {
+  return Status::InvalidArgument("export --history " + location +
+                                 ": this scenekb was built without PostgreSQL "
+                                 "(cmake -DSCENEKB_POSTGRES=ON, libpq-dev)");
+}
+#endif
 
 Status WriteIlpProblem(const std::vector<IlpEpisode>& episodes, IlpFormat format,
                        const std::string& out_dir) {

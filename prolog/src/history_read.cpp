@@ -1,7 +1,6 @@
 #include "history_read.h"
 
 #include <fmt/format.h>
-#include <sqlite3.h>
 
 #include <atomic>
 #include <charconv>
@@ -12,6 +11,7 @@
 #include <vector>
 
 #include "history_store.h"
+#include "sql_db.h"
 
 namespace scenekb::prolog {
 
@@ -20,70 +20,74 @@ namespace {
 using perception::Atom;
 using perception::Fact;
 
+struct ReadTarget {
+  std::string location;  // "" = none
+  std::string robot;
+  bool postgres = false;
+};
 std::mutex g_path_mu;
-std::string g_path;  // guarded by g_path_mu
+ReadTarget g_target;  // guarded by g_path_mu
 std::atomic<uint64_t> g_generation{0};
 
 // One read-only connection per thread, reopened when the store changes.
 struct ReadConnection {
-  sqlite3* db = nullptr;
+  std::unique_ptr<sql::Db> db;
   uint64_t generation = 0;
-  sqlite3_stmt* holds_at = nullptr;
-  sqlite3_stmt* checkpoint = nullptr;
-  sqlite3_stmt* gone = nullptr;
-  sqlite3_stmt* opened = nullptr;
+  std::unique_ptr<sql::Stmt> holds_at, checkpoint, gone, opened;
 
   ~ReadConnection() { Close(); }
   void Close() {
-    for (sqlite3_stmt* s : {holds_at, checkpoint, gone, opened}) sqlite3_finalize(s);
-    holds_at = checkpoint = gone = opened = nullptr;
-    if (db) sqlite3_close(db);
-    db = nullptr;
+    holds_at.reset();
+    checkpoint.reset();
+    gone.reset();
+    opened.reset();
+    db.reset();
   }
   // Null when there is no store (or it cannot be opened: *error says why).
-  sqlite3* Get(std::string* error) {
+  sql::Db* Get(std::string* error) {
     uint64_t gen = g_generation.load();
-    if (gen == generation && db) return db;
+    if (gen == generation && db) return db.get();
     Close();
     generation = gen;
-    std::string path;
+    ReadTarget target;
     {
       std::lock_guard lock(g_path_mu);
-      path = g_path;
+      target = g_target;
     }
-    if (path.empty()) return nullptr;
-    if (sqlite3_open_v2(path.c_str(), &db, SQLITE_OPEN_READONLY | SQLITE_OPEN_NOMUTEX, nullptr) !=
-        SQLITE_OK) {
-      *error = fmt::format("{}: {}", path, db ? sqlite3_errmsg(db) : "cannot open");
-      Close();
+    if (target.location.empty()) return nullptr;
+    auto opened_db = sql::OpenReader(target.location, target.robot, target.postgres);
+    if (!opened_db.ok()) {
+      *error = opened_db.status().message();
       return nullptr;
     }
-    sqlite3_busy_timeout(db, 5000);
+    db = std::move(opened_db).value();
     const struct {
-      sqlite3_stmt** s;
+      std::unique_ptr<sql::Stmt>* s;
       const char* sql;
     } all[] = {
         // Intervals of one fact never overlap: the first that stops after T
         // is the only one that can hold at T.
         {&holds_at,
-         "SELECT fact, from_step FROM intervals WHERE key = ?1 AND until_step > ?2 "
+         "SELECT fact, from_step FROM intervals WHERE @R AND key = ?1 AND until_step > ?2 "
          "AND until_step <= ?3 ORDER BY until_step"},
         {&checkpoint,
-         "SELECT step, next_id, facts FROM checkpoints WHERE step <= ?1 "
+         "SELECT step, next_id, facts FROM checkpoints WHERE @R AND step <= ?1 "
          "ORDER BY step DESC LIMIT 1"},
         {&gone,
-         "SELECT fact FROM intervals WHERE until_step > ?1 AND until_step <= ?2 "
+         "SELECT fact FROM intervals WHERE @R AND until_step > ?1 AND until_step <= ?2 "
          "AND from_step <= ?1"},
-        {&opened, "SELECT fact, from_step, until_step FROM intervals WHERE id >= ?1 ORDER BY id"},
+        {&opened,
+         "SELECT fact, from_step, until_step FROM intervals WHERE @R AND id >= ?1 ORDER BY id"},
     };
     for (const auto& a : all) {
-      if (sqlite3_prepare_v3(db, a.sql, -1, SQLITE_PREPARE_PERSISTENT, a.s, nullptr) != SQLITE_OK) {
-        *error = fmt::format("{}: {}", path, sqlite3_errmsg(db));
+      *a.s = db->Prepare(a.sql);
+      if (!*a.s) {
+        *error = db->Error("prepare").message();
         Close();
         return nullptr;
       }
     }
-    return db;
+    return db.get();
   }
 };
 
@@ -98,30 +102,31 @@ int RaiseStoreError(const std::string& msg) {
   return PL_raise_exception(ex);
 }
 
-int RaiseSqlError(sqlite3* db) { return RaiseStoreError(sqlite3_errmsg(db)); }
+int RaiseSqlError(sql::Db* db, const char* what) {
+  return RaiseStoreError(db->Error(what).message());
+}
 
 // Unifies t with the term read from column i.
-bool UnifyText(sqlite3_stmt* s, int i, term_t t) {
-  const char* p = reinterpret_cast<const char*>(sqlite3_column_text(s, i));
-  if (!p) return false;
+bool UnifyText(const sql::Stmt* s, int i, term_t t) {
+  std::string_view p = s->Text(i);
   term_t v = PL_new_term_ref();
-  if (!PutStoredTerm(v, p, static_cast<size_t>(sqlite3_column_bytes(s, i)))) return false;
+  if (!PutStoredTerm(v, p.data(), p.size())) return false;
   return PL_unify(t, v);
 }
 
 // Conses the fact of column i onto list.
-bool ConsText(sqlite3_stmt* s, int i, term_t list) {
-  const char* p = reinterpret_cast<const char*>(sqlite3_column_text(s, i));
+bool ConsText(const sql::Stmt* s, int i, term_t list) {
+  std::string_view p = s->Text(i);
   term_t v = PL_new_term_ref();
-  if (!p || !PutStoredTerm(v, p, static_cast<size_t>(sqlite3_column_bytes(s, i)))) {
+  if (!PutStoredTerm(v, p.data(), p.size())) {
     return true;  // an unreadable row is skipped, not fatal
   }
   return PL_cons_list(list, v, list);
 }
 
 struct Cursor {
-  sqlite3_stmt* stmt = nullptr;
-  ~Cursor() { sqlite3_finalize(stmt); }
+  sql::Db* db = nullptr;
+  std::unique_ptr<sql::Stmt> stmt;
 };
 
 // The control half of a nondeterministic predicate over a Cursor: false when
@@ -144,29 +149,35 @@ bool ResumeCursor(control_t h, std::unique_ptr<Cursor>* c) {
 // leaving a choice point) or they run out (false).
 template <typename Unify>
 foreign_t NextRow(std::unique_ptr<Cursor> c, const Unify& unify) {
-  int rc;
-  while ((rc = sqlite3_step(c->stmt)) == SQLITE_ROW) {
+  while (c->stmt->Next()) {
     fid_t fid = PL_open_foreign_frame();
-    if (unify(c->stmt)) {
+    if (unify(c->stmt.get())) {
       PL_close_foreign_frame(fid);
       PL_retry_address(c.release());
     }
     PL_discard_foreign_frame(fid);
   }
-  if (rc != SQLITE_DONE) return RaiseSqlError(sqlite3_db_handle(c->stmt));
+  if (c->stmt->failed()) return RaiseSqlError(c->db, "read");
   return FALSE;
 }
 
-bool BindArg(sqlite3_stmt* s, int i, term_t a) {
+bool BindArg(sql::Stmt* s, int i, term_t a) {
   char* chars;
   size_t len;
   int64_t n;
   double d;
   if (PL_is_atom(a) && PL_get_nchars(a, &len, &chars, CVT_ATOM | REP_UTF8)) {
-    return sqlite3_bind_text(s, i, chars, static_cast<int>(len), SQLITE_TRANSIENT) == SQLITE_OK;
+    s->Bind(i, std::string_view(chars, len));
+    return true;
   }
-  if (PL_is_integer(a) && PL_get_int64(a, &n)) return sqlite3_bind_int64(s, i, n) == SQLITE_OK;
-  if (PL_is_float(a) && PL_get_float(a, &d)) return sqlite3_bind_double(s, i, d) == SQLITE_OK;
+  if (PL_is_integer(a) && PL_get_int64(a, &n)) {
+    s->Bind(i, n);
+    return true;
+  }
+  if (PL_is_float(a) && PL_get_float(a, &d)) {
+    s->Bind(i, d);
+    return true;
+  }
   return false;
 }
 
@@ -178,13 +189,15 @@ foreign_t PlDbHolds(term_t a0, int, control_t h) {
     int64_t boundary;
     if (!PL_get_int64_ex(a0 + 3, &boundary)) return FALSE;
     std::string error;
-    sqlite3* db = t_conn.Get(&error);
+    sql::Db* db = t_conn.Get(&error);
     if (!db) return error.empty() ? FALSE : RaiseStoreError(error);
     c = std::make_unique<Cursor>();
+    c->db = db;
     term_t fact = a0;
     atom_t name;
     size_t arity;
-    std::string sql = "SELECT fact, from_step, to_step FROM intervals WHERE until_step <= ?1";
+    std::string sql =
+        "SELECT fact, from_step, to_step FROM intervals WHERE @R AND until_step <= ?1";
     int mode = 0;  // 0 all, 1 ground key, 2 pred, 3 pred + arg1
     term_t arg1 = PL_new_term_ref();
     if (PL_is_ground(fact)) {
@@ -200,23 +213,21 @@ foreign_t PlDbHolds(term_t a0, int, control_t h) {
       }
     }
     sql += " ORDER BY until_step, close_ord";
-    if (sqlite3_prepare_v2(db, sql.c_str(), -1, &c->stmt, nullptr) != SQLITE_OK) {
-      return RaiseSqlError(db);
-    }
-    sqlite3_bind_int64(c->stmt, 1, boundary);
+    c->stmt = db->Prepare(sql);
+    if (!c->stmt) return RaiseSqlError(db, "prepare holds");
+    c->stmt->Bind(1, boundary);
     if (mode == 1) {
       auto f = TermToFact(fact);
       if (!f) return FALSE;
-      sqlite3_bind_int64(c->stmt, 2, FactKey(FactText(*f)));
+      c->stmt->Bind(2, FactKey(FactText(*f)));
     } else if (mode >= 2) {
-      const char* n = PL_atom_chars(name);
-      sqlite3_bind_text(c->stmt, 2, n, -1, SQLITE_TRANSIENT);
-      if (mode == 3 && !BindArg(c->stmt, 3, arg1)) return FALSE;
+      c->stmt->Bind(2, std::string_view(PL_atom_chars(name)));
+      if (mode == 3 && !BindArg(c->stmt.get(), 3, arg1)) return FALSE;
     }
   }
-  return NextRow(std::move(c), [&](sqlite3_stmt* s) {
-    return UnifyText(s, 0, a0) && PL_unify_int64(a0 + 1, sqlite3_column_int64(s, 1)) &&
-           PL_unify_int64(a0 + 2, sqlite3_column_int64(s, 2));
+  return NextRow(std::move(c), [&](const sql::Stmt* s) {
+    return UnifyText(s, 0, a0) && PL_unify_int64(a0 + 1, s->Int(1)) &&
+           PL_unify_int64(a0 + 2, s->Int(2));
   });
 }
 
@@ -227,25 +238,23 @@ foreign_t PlDbHoldsAt(term_t fact, term_t tt, term_t bt) {
   auto f = TermToFact(fact);
   if (!f) return FALSE;
   std::string error;
-  sqlite3* db = t_conn.Get(&error);
+  sql::Db* db = t_conn.Get(&error);
   if (!db) return error.empty() ? FALSE : RaiseStoreError(error);
   std::string text = FactText(*f);
-  sqlite3_stmt* s = t_conn.holds_at;
-  sqlite3_bind_int64(s, 1, FactKey(text));
-  sqlite3_bind_int64(s, 2, t);
-  sqlite3_bind_int64(s, 3, boundary);
-  int rc;
+  sql::Stmt* s = t_conn.holds_at.get();
+  s->Bind(1, FactKey(text));
+  s->Bind(2, t);
+  s->Bind(3, boundary);
   bool found = false;
-  while ((rc = sqlite3_step(s)) == SQLITE_ROW) {
-    const char* p = reinterpret_cast<const char*>(sqlite3_column_text(s, 0));
-    if (p && text == p) {  // else a hash collision: another fact
-      found = sqlite3_column_int64(s, 1) <= t;
-      rc = SQLITE_DONE;
+  while (s->Next()) {
+    if (s->Text(0) == text) {  // else a hash collision: another fact
+      found = s->Int(1) <= t;
       break;
     }
   }
-  sqlite3_reset(s);
-  if (rc != SQLITE_DONE) return RaiseSqlError(db);
+  bool failed = s->failed();
+  s->Reset();
+  if (failed) return RaiseSqlError(db, "holds_at");
   return found;
 }
 
@@ -256,47 +265,46 @@ foreign_t PlDbStateAt(term_t tt, term_t cp, term_t gone, term_t added) {
   int64_t t;
   if (!PL_get_int64_ex(tt, &t)) return FALSE;
   std::string error;
-  sqlite3* db = t_conn.Get(&error);
+  sql::Db* db = t_conn.Get(&error);
   if (!db) return error.empty() ? FALSE : RaiseStoreError(error);
-  sqlite3_stmt* s = t_conn.checkpoint;
-  sqlite3_bind_int64(s, 1, t);
-  int rc = sqlite3_step(s);
-  if (rc != SQLITE_ROW) {
-    sqlite3_reset(s);
-    return rc == SQLITE_DONE ? FALSE : RaiseSqlError(db);
+  sql::Stmt* s = t_conn.checkpoint.get();
+  s->Bind(1, t);
+  if (!s->Next()) {
+    bool failed = s->failed();
+    s->Reset();
+    return failed ? RaiseSqlError(db, "state_at") : FALSE;
   }
-  int64_t c = sqlite3_column_int64(s, 0);
-  int64_t next_id = sqlite3_column_int64(s, 1);
+  int64_t c = s->Int(0);
+  int64_t next_id = s->Int(1);
   bool ok = UnifyText(s, 2, cp);
-  sqlite3_reset(s);
+  s->Reset();
   if (!ok) return RaiseStoreError(fmt::format("unreadable checkpoint at step {}", c));
-  term_t list = PL_new_term_ref();
-  PL_put_nil(list);
-  s = t_conn.gone;
-  sqlite3_bind_int64(s, 1, c);
-  sqlite3_bind_int64(s, 2, t);
-  while ((rc = sqlite3_step(s)) == SQLITE_ROW) {
-    if (!ConsText(s, 0, list)) break;
-  }
-  sqlite3_reset(s);
-  if (rc != SQLITE_DONE) return PL_exception(0) ? FALSE : RaiseSqlError(db);
-  if (!PL_unify(gone, list)) return FALSE;
-  list = PL_new_term_ref();
-  PL_put_nil(list);
-  s = t_conn.opened;
-  sqlite3_bind_int64(s, 1, next_id);
-  while ((rc = sqlite3_step(s)) == SQLITE_ROW) {
-    if (sqlite3_column_int64(s, 1) > t) {  // from_step grows with id
-      rc = SQLITE_DONE;
-      break;
+  // Conses the facts of the rows that `keep` accepts (it may end the scan).
+  auto collect = [&](sql::Stmt* q, term_t out, const auto& keep) {
+    term_t list = PL_new_term_ref();
+    PL_put_nil(list);
+    bool more = true;
+    while (more && q->Next()) {
+      if (keep(q, &more) && !ConsText(q, 0, list)) break;
     }
-    if (sqlite3_column_type(s, 2) == SQLITE_NULL || sqlite3_column_int64(s, 2) > t) {
-      if (!ConsText(s, 0, list)) break;
+    bool failed = q->failed();
+    q->Reset();
+    if (failed) return PL_exception(0) ? FALSE : RaiseSqlError(db, "state_at");
+    return PL_unify(out, list);
+  };
+  s = t_conn.gone.get();
+  s->Bind(1, c);
+  s->Bind(2, t);
+  if (!collect(s, gone, [](const sql::Stmt*, bool*) { return true; })) return FALSE;
+  s = t_conn.opened.get();
+  s->Bind(1, next_id);
+  return collect(s, added, [t](const sql::Stmt* q, bool* more) {
+    if (q->Int(1) > t) {  // from_step grows with id
+      *more = false;
+      return false;
     }
-  }
-  sqlite3_reset(s);
-  if (rc != SQLITE_DONE) return PL_exception(0) ? FALSE : RaiseSqlError(db);
-  return PL_unify(added, list);
+    return q->IsNull(2) || q->Int(2) > t;
+  });
 }
 
 // '$kb_db_stamp'(?T, ?Seconds, +Boundary)
@@ -309,20 +317,19 @@ foreign_t PlDbStamp(term_t a0, int, control_t h) {
     bool bound = !PL_is_variable(a0);
     if (bound && !PL_get_int64(a0, &t)) return FALSE;
     std::string error;
-    sqlite3* db = t_conn.Get(&error);
+    sql::Db* db = t_conn.Get(&error);
     if (!db) return error.empty() ? FALSE : RaiseStoreError(error);
     c = std::make_unique<Cursor>();
-    const char* sql = bound ? "SELECT step, stamp FROM steps WHERE step = ?2 AND step <= ?1"
-                            : "SELECT step, stamp FROM steps WHERE step <= ?1 ORDER BY step";
-    if (sqlite3_prepare_v2(db, sql, -1, &c->stmt, nullptr) != SQLITE_OK) {
-      return RaiseSqlError(db);
-    }
-    sqlite3_bind_int64(c->stmt, 1, boundary);
-    if (bound) sqlite3_bind_int64(c->stmt, 2, t);
+    c->db = db;
+    c->stmt = db->Prepare(
+        bound ? "SELECT step, stamp FROM steps WHERE @R AND step = ?2 AND step <= ?1"
+              : "SELECT step, stamp FROM steps WHERE @R AND step <= ?1 ORDER BY step");
+    if (!c->stmt) return RaiseSqlError(db, "prepare stamp");
+    c->stmt->Bind(1, boundary);
+    if (bound) c->stmt->Bind(2, t);
   }
-  return NextRow(std::move(c), [&](sqlite3_stmt* s) {
-    return PL_unify_int64(a0, sqlite3_column_int64(s, 0)) &&
-           PL_unify_float(a0 + 1, sqlite3_column_double(s, 1));
+  return NextRow(std::move(c), [&](const sql::Stmt* s) {
+    return PL_unify_int64(a0, s->Int(0)) && PL_unify_float(a0 + 1, s->Double(1));
   });
 }
 
@@ -541,9 +548,9 @@ void RegisterHistoryReadPredicates() {
   });
 }
 
-void SetHistoryReadPath(const std::string& path) {
+void SetHistoryReadTarget(const std::string& location, const std::string& robot, bool postgres) {
   std::lock_guard lock(g_path_mu);
-  g_path = path;
+  g_target = {location, robot, postgres};
   g_generation.fetch_add(1);
 }
 

@@ -2,9 +2,11 @@
 // answer holds/3, holds_at/2, state_at/2 and stamp/2 for the steps that
 // left the KB's in-memory window (internal, not installed).
 //
-// All of them are read-only: each thread opens its own read-only SQLite
-// connection (SQLITE_OPEN_READONLY) to the store set by SetHistoryReadPath,
-// kept for the thread's life. Safe for the read role (declared sandbox-safe
+// All of them are read-only: each thread opens its own read-only
+// connection (sql::OpenReader: SQLITE_OPEN_READONLY, or a PostgreSQL session
+// with default_transaction_read_only) to the store set by
+// SetHistoryReadTarget, kept for the thread's life, and sees the rows of
+// its robot only. Safe for the read role (declared sandbox-safe
 // in scene.pl):
 //   '$kb_db_holds'(?Fact, -From, -To, +Boundary)        nondet
 //   '$kb_db_holds_at'(+GroundFact, +T, +Boundary)       semidet
@@ -26,8 +28,9 @@ namespace scenekb::prolog {
 
 // Registers the predicates (once per process).
 void RegisterHistoryReadPredicates();
-// The database readers use ("" = none: the predicates fail).
-void SetHistoryReadPath(const std::string& path);
+// The store readers use: an SQLite file, or a PostgreSQL location seen as
+// `robot` ("" = none: the predicates fail).
+void SetHistoryReadTarget(const std::string& location, const std::string& robot, bool postgres);
 
 // Puts the term of a stored text (a fact, or a checkpoint's list of facts)
 // in t; false if it cannot be read.

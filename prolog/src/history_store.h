@@ -1,13 +1,16 @@
-// HistoryStore: the KB's persistent history, an SQLite database
-// <dir>/scenekb.db (internal, not installed). It replaces the hand-written
-// journal (journal.h), which is only read to migrate it once.
+// HistoryStore: the KB's persistent history (internal, not installed), an
+// SQLite database <dir>/scenekb.db by default, or one robot's share of a
+// PostgreSQL database that a fleet shares (--history URL, --robot NAME).
+// It replaces the hand-written journal (journal.h), which is only read to
+// migrate it once. The logic is written once over sql::Db (sql_db.h).
 //
-// The schema lives in one place (kSchema in history_store.cpp, documented in
-// README "History store") with a version number (PRAGMA user_version) and
-// the application id 'SKDB' (PRAGMA application_id), so a database that is
-// not ours is refused, never overwritten. WAL mode: the committing thread
-// writes through this object's connection; the server's engines read
-// through their own read-only connections (history_read.cpp).
+// The schema lives with each backend (kSchema in sql_sqlite.cpp and
+// postgres/sql_postgres.cpp, documented in README "History store") with a
+// version number (SQLite: PRAGMA user_version; PostgreSQL: scenekb_meta)
+// and a mark of ownership (the application id 'SKDB'; scenekb_meta), so a
+// database that is not ours is refused, never overwritten. The committing
+// thread writes through this object's connection; the server's engines
+// read through their own read-only connections (history_read.cpp).
 //
 // One SQLite transaction per committed step. Durability follows
 // fsync_every_steps: the WAL is fsynced (synchronous=FULL) on every Nth step
@@ -17,8 +20,6 @@
 //
 // Thread-safety: all methods lock an internal mutex.
 #pragma once
-
-#include <sqlite3.h>
 
 #include <cstdint>
 #include <functional>
@@ -30,6 +31,7 @@
 
 #include "scenekb/fact_set.h"
 #include "scenekb/status.h"
+#include "sql_db.h"
 
 namespace scenekb::prolog {
 
@@ -52,16 +54,23 @@ class HistoryStore {
     // to scenekb.db.corrupt-<unix time> and a new one started; a journal to
     // migrate with a corrupt record keeps its valid prefix.
     bool recover = false;
+    // A PostgreSQL database (URL or libpq conninfo; "" = SQLite in dir) and
+    // the robot whose history this is (required with it).
+    std::string postgres;
+    std::string robot;
   };
 
-  // Opens or creates <dir>/scenekb.db. Fails with a message naming the file
+  // Opens or creates <dir>/scenekb.db (or the PostgreSQL schema). Fails with a message naming the file
   // (kCorrupt: damaged or not a scenekb database; kIoError: cannot open)
   // and changes nothing on disk in that case. *warning is set when
   // something was recovered or set aside.
   static Result<std::unique_ptr<HistoryStore>> Open(const Options& options, std::string* warning);
   ~HistoryStore();
 
+  // The store as named in messages, and the location readers open.
   const std::string& path() const { return path_; }
+  const std::string& read_location() const { return read_location_; }
+  bool postgres() const { return !options_.postgres.empty(); }
   std::string journal_path() const { return options_.dir + "/scenekb.journal"; }
 
   // Everything a KB needs to resume, without replaying: the current
@@ -120,32 +129,21 @@ class HistoryStore {
 
  private:
   HistoryStore() = default;
-  Status Exec(const char* sql);
   Status Prepare();
-  Status Error(const std::string& what) const;
-  Status Begin(bool sync);  // BEGIN, committed with synchronous FULL or NORMAL
+  Status Begin(bool sync);  // BEGIN, committed durably or not
   Status CommitStep();      // COMMIT (ROLLBACK if it fails)
+  void Rollback();
 
   std::mutex mu_;
   Options options_;
-  std::string path_;
-  sqlite3* db_ = nullptr;
+  std::string path_, read_location_;
+  std::unique_ptr<sql::Db> db_;
   bool in_batch_ = false;
   int unsynced_ = 0;
   bool synchronous_full_ = false;
   struct Statements {
-    sqlite3_stmt* begin = nullptr;
-    sqlite3_stmt* commit = nullptr;
-    sqlite3_stmt* rollback = nullptr;
-    sqlite3_stmt* ins_step = nullptr;
-    sqlite3_stmt* ins_interval = nullptr;
-    sqlite3_stmt* close_interval = nullptr;
-    sqlite3_stmt* ins_checkpoint = nullptr;
-    sqlite3_stmt* ins_exec = nullptr;
-    sqlite3_stmt* del_step = nullptr;
-    sqlite3_stmt* del_opened = nullptr;
-    sqlite3_stmt* reopen = nullptr;
-    sqlite3_stmt* del_checkpoint = nullptr;
+    std::unique_ptr<sql::Stmt> ins_step, ins_interval, close_interval, ins_checkpoint, ins_exec,
+        del_step, del_opened, reopen, del_checkpoint, closed_by;
   } st_;
 };
 

@@ -142,7 +142,7 @@ KnowledgeBase::~KnowledgeBase() {
     std::lock_guard lock(impl_->mu);
     if (impl_->store) {
       SetExecutedStore(nullptr);
-      SetHistoryReadPath("");
+      SetHistoryReadTarget("", "", false);
       impl_->store.reset();
     }
   }
@@ -336,7 +336,7 @@ Result<std::unique_ptr<KnowledgeBase>> KnowledgeBase::Open(const Options& option
   for (const auto& f : options.rule_files) {
     if (Status st = impl.LoadRulesLocked(f); !st.ok()) return st;
   }
-  if (!options.journal_dir.empty()) {
+  if (!options.journal_dir.empty() || !options.history_location.empty()) {
     if (Status st = impl.OpenStore(); !st.ok()) return st;
   }
   return kb;
@@ -347,6 +347,8 @@ Status KnowledgeBase::Impl::OpenStore() {
   ho.dir = options.journal_dir;
   ho.fsync_every_steps = options.fsync_every_steps;
   ho.recover = options.recover_corrupt_journal;
+  ho.postgres = options.history_location;
+  ho.robot = options.robot;
   std::string warning;
   auto opened = HistoryStore::Open(ho, &warning);
   if (!opened.ok()) return opened.status();
@@ -354,7 +356,7 @@ Status KnowledgeBase::Impl::OpenStore() {
   store = std::move(opened).value();
   SetExecutedStore(store.get());
   std::error_code ec;
-  bool has_journal = std::filesystem::exists(store->journal_path(), ec);
+  bool has_journal = !store->postgres() && std::filesystem::exists(store->journal_path(), ec);
   Status st;
   if (has_journal && store->LastStep() < 0) {
     st = MigrateJournal();
@@ -370,7 +372,7 @@ Status KnowledgeBase::Impl::OpenStore() {
     store.reset();
     return st;
   }
-  SetHistoryReadPath(store->path());
+  SetHistoryReadTarget(store->read_location(), options.robot, store->postgres());
   return Status::Ok();
 }
 

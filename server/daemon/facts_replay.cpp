@@ -1,10 +1,12 @@
 #include "facts_replay.h"
 
 #include <SWI-Prolog.h>
+#include <fmt/format.h>
 #include <spdlog/spdlog.h>
 
 #include <chrono>
 
+#include "commit_log.h"
 #include "scenekb/prolog/runtime.h"
 
 namespace scenekb::daemon {
@@ -37,6 +39,7 @@ void FactsReplay::Run(prolog::KnowledgeBase* kb, const std::atomic<bool>* stop) 
   double shift = summary_.steps > 1 ? span + span / static_cast<double>(summary_.steps - 1) : 1.0;
   if (shift <= 0) shift = 1.0;
   size_t index = 0, committed = 0;
+  CommitErrorLog errors("facts replay");
   bool failed = false;
   for (int pass = 0; !stop->load() && !failed; ++pass) {
     auto reader = FactsReader::Open(path_);
@@ -69,9 +72,15 @@ void FactsReplay::Run(prolog::KnowledgeBase* kb, const std::atomic<bool>* stop) 
       ++index;
       ++in_pass;
       if (!diff.ok()) {
-        spdlog::error("{}:{}: step rejected: {}", path_, s.line, diff.status().ToString());
+        if (diff.status().code() == Status::Code::kInvalidArgument) {  // this line's facts
+          spdlog::error("{}:{}: step rejected: {}", path_, s.line, diff.status().ToString());
+        } else {  // the store: one line, then a count every 10 s
+          errors.Failed(first + static_cast<int64_t>(index) - 1,
+                        fmt::format("{}:{}: {}", path_, s.line, diff.status().ToString()));
+        }
         continue;
       }
+      errors.Committed(first + static_cast<int64_t>(index) - 1);
       ++committed;
     }
     if (!loop_ || in_pass == 0) break;

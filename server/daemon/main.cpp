@@ -159,6 +159,13 @@ int main(int argc, char** argv) {
   app.add_option("--data-dir", data_dir,
                  "Keep the KB's history in DIR/scenekb.db (SQLite; an old DIR/scenekb.journal is "
                  "migrated once)");
+  auto* history_opt = app.add_option(
+      "--history", ko.history_location,
+      "Keep the history in a PostgreSQL database shared by a fleet: postgresql://HOST[:PORT]/DB "
+      "or a libpq conninfo (PG* variables fill in the rest); needs --robot");
+  app.add_option("--robot", ko.robot, "This robot's name in a shared --history database")
+      ->needs(history_opt);
+  history_opt->excludes(app.get_option("--data-dir"));
   app.add_option("--fsync-every", ko.fsync_every_steps,
                  "fsync the history every N steps (the others survive a crash of the process, "
                  "not of the machine)")

@@ -22,6 +22,7 @@
 #include <optional>
 #include <sstream>
 
+#include "commit_log.h"
 #include "scenekb/perception/sources.h"
 #include "scenekb/prolog/runtime.h"
 
@@ -264,6 +265,7 @@ void PerceptionProducer::Run(prolog::KnowledgeBase* kb, const std::atomic<bool>*
   ReadQueue queue(static_cast<size_t>(std::max(1, options_.read_ahead)), live);
   std::thread reader([this, &queue, stop] { ReadFrames(&queue, stop); });
   double read_ms = 0;
+  CommitErrorLog commit_errors("perception");
 
   while (!stop->load()) {
     if (options_.rate_hz > 0) {
@@ -310,10 +312,10 @@ void PerceptionProducer::Run(prolog::KnowledgeBase* kb, const std::atomic<bool>*
       auto diff = kb->Commit(step, stamp_s, result->facts);
       commit_ms += MsSince(t1);
       if (!diff.ok()) {
-        spdlog::error("perception: step {} rejected by the KB: {}", step,
-                      diff.status().ToString());
+        commit_errors.Failed(step, diff.status().ToString());
         break;
       }
+      commit_errors.Committed(step);
       if (options_.live_frames) options_.live_frames->Offer(frame.value(), *result, pipeline_->world());
       ++step;
       ++views;

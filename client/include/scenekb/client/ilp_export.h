@@ -37,6 +37,7 @@ struct IlpEpisode {
   int64_t step = 0;           // T of executed/3
   bool failed = false;        // Outcome == failure
   std::vector<Value> facts;   // state_at(T, Facts)
+  std::string robot;          // FetchEpisodesFromHistory: whose execution
 };
 
 enum class IlpFormat { kAleph, kPopper };
@@ -44,6 +45,15 @@ enum class IlpFormat { kAleph, kPopper };
 // Reads executed/3 and state_at/2 of every execution. An execution whose
 // state cannot be reconstructed (state_at/2 fails) is an error naming it.
 Result<std::vector<IlpEpisode>> FetchEpisodes(Connection& conn);
+
+// The same, read straight from a fleet's PostgreSQL history store (the
+// --history of scenekbd; a URL or libpq conninfo): the executions of the
+// robots named (all when empty), ordered by robot then recording, each
+// with the facts whose interval covers its step. Needs a build with
+// SCENEKB_POSTGRES (else kInvalidArgument saying so); a database that is
+// not a scenekb history is an error naming it.
+Result<std::vector<IlpEpisode>> FetchEpisodesFromHistory(const std::string& location,
+                                                         const std::vector<std::string>& robots);
 
 // Writes the problem files into out_dir (created when missing). IoError
 // naming the file when one cannot be written; InvalidArgument when there

@@ -58,6 +58,12 @@ class KnowledgeBase {
     // or seconds of stamps (0 = keep everything).
     int64_t history_keep_steps = 0;
     double history_keep_seconds = 0;
+    // --history postgresql://HOST[:PORT]/DB (or a libpq conninfo; PG*
+    // environment variables fill in the rest): the store is that PostgreSQL
+    // database, shared by a fleet, instead of journal_dir's SQLite file;
+    // this KB's rows there carry robot (--robot NAME, required).
+    std::string history_location;
+    std::string robot;
   };
 
   // Initialises the Prolog runtime if needed, loads scene.pl, the rule files
