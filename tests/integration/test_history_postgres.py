@@ -45,13 +45,15 @@ def skip(why):
 
 
 def facts_at(robot, k):
-    """Robot a stacks a on b for k in [10, 30); robot b has c on d for k in [5, 20)."""
+    """Robot a stacks a on b for k in [10, 30), b is stable 3 steps in 7 and moves every 10;
+    robot b has c on d for k in [5, 20)."""
     if robot == "a":
         facts = ["object(a)", "object(b)", "color(a,red)", "color(b,green)"]
         facts += ["on(a,b)", "clear(a)"] if 10 <= k < 30 else ["on_table(a)", "clear(a)", "clear(b)"]
         facts.append("on_table(b)")
+        facts.append(f"position(b,{(k // 10) / 10:.1f},0.25,0.001)")  # floats through the store
         if k % 7 < 3:
-            facts.append("in_hand(b)")
+            facts.append("stable(b)")
     else:
         facts = ["object(c)", "object(d)", "color(c,blue)"]
         facts += ["on(c,d)"] if 5 <= k < 20 else ["on_table(c)"]
@@ -151,11 +153,11 @@ def history_answers(kb, first):
         return ans[0][key] if ans else None
     out = {
         "now": q("now(T)", "T"),
-        "holds": sorted(q("findall(A-F-T, (holds(X, F, T), term_to_atom(X, A)), L)")),
-        "holds_pattern": sorted(q("findall(A-F-T, (holds(on(X, Y), F, T), "
-                                  "term_to_atom(on(X, Y), A)), L)")),
-        "holds_ground": q("findall(F-T, holds(on_table(b), F, T), L)"),
-        "stamps": q("findall(T-S, stamp(T, S), L)"),
+        "holds": sorted(q("findall(A, (holds(X, F, T), term_to_atom(X-F-T, A)), L)")),
+        "holds_pattern": sorted(q("findall(A, (holds(on(X, Y), F, T), "
+                                  "term_to_atom(on(X, Y)-F-T, A)), L)")),
+        "holds_ground": q("findall(A, (holds(on_table(b), F, T), term_to_atom(F-T, A)), L)"),
+        "stamps": q("findall(A, (stamp(T, S), term_to_atom(T-S, A)), L)"),
     }
     for k in (0, 3, 9, 10, 12, 29, 30, 40, N_STEPS - WINDOW - 1, N_STEPS - 2):
         t = first + k
@@ -205,9 +207,9 @@ def main():
             with fleet["b"].mqi(role="write") as m, m.create_thread() as kb:
                 kb.query("record_executed(pick(c), 40, success)")
                 b_holds = kb.query("findall(A, (holds(X, _, _), term_to_atom(X, A)), L)")[0]["L"]
-            check(cluster.psql("fleet", "SELECT string_agg(robot || ':' || n, ',' ORDER BY robot) "
-                               "FROM (SELECT robot, count(*) n FROM steps GROUP BY robot) s")
-                  == f"a:{N_STEPS},b:{N_STEPS}", "the database has both robots' steps")
+            counts = cluster.psql("fleet", "SELECT string_agg(robot || ':' || n, ',' ORDER BY robot) "
+                                  "FROM (SELECT robot, count(*) n FROM steps GROUP BY robot) s")
+            check(counts == f"a:{N_STEPS},b:{N_STEPS}", f"the database has both robots' steps: {counts}")
         finally:
             for d in fleet.values():
                 d.stop()
