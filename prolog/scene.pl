@@ -80,8 +80,12 @@
     '$kb_db_state_at'/4 and '$kb_db_stamp'/3 (prolog/src/history_read.cpp),
     so holds/3, holds_at/2, state_at/2 and stamp/2 give the same answers,
     in the same order, whichever side of B an interval is. Open intervals
-    (current beliefs) and executed/3 always stay in memory. Without a store
-    B stays -1 and nothing is forgotten.
+    (current beliefs) always stay in memory. executed/3: a restart loads
+    only the records after the last one of a step =< B into memory
+    (hist_executed/3); the older ones (store ids =< exec_boundary/1) are
+    answered from the store by '$kb_db_executed'/4, first, so the order
+    stays the order of recording. Without a store B stays -1 and nothing
+    is forgotten.
 */
 :- module(scene,
           [ object/1, type/2, shape/2, color/2, material/2, size/4,
@@ -141,13 +145,14 @@ schema(stability(atom, number)).
     clear/1, near/2, stable/1, stability/2.
 
 :- dynamic
-    now/1, executed/3, hist_stamp/2,
+    now/1, hist_executed/3, exec_boundary/1, hist_stamp/2,
     hist_open/3, hist_closed/5, checkpoint/3, last_checkpoint/1,
     hist_boundary/1, hist_evicted/1, hist_window/1.
 
 now(-1).
 hist_boundary(-1).
 hist_evicted(-1).
+exec_boundary(0).
 hist_window(0).
 
 %!  belief(?Fact) is nondet.
@@ -202,7 +207,14 @@ stamp(T, S) :-
 %!  executed(?Action, ?T, ?Outcome) is nondet.
 %
 %   Action was executed at step T with Outcome success or failure (recorded
-%   by record_executed/3).
+%   by record_executed/3), in the order of recording.
+
+executed(A, T, O) :-
+    exec_boundary(B),
+    (   B > 0,
+        '$kb_db_executed'(A, T, O, B)
+    ;   hist_executed(A, T, O)
+    ).
 
 		 /*******************************
 		 *        DERIVED RULES         *
@@ -541,7 +553,7 @@ record_executed(Action, T, Outcome) :-
     copy_term(Action, A),
     with_mutex(scene_executed,
                ( journal_executed(A, T, Outcome),
-                 assertz(executed(A, T, Outcome))
+                 assertz(hist_executed(A, T, Outcome))
                )).
 
 % '$kb_journal_executed'/3 (foreign, defined by the C++ KnowledgeBase)
@@ -561,7 +573,15 @@ journal_executed(A, T, Outcome) :-
 
 '$kb_replay_executed'(Text) :-
     term_string(executed(A, T, O), Text),
-    assertz(executed(A, T, O)).
+    assertz(hist_executed(A, T, O)).
+
+%   '$kb_set_exec_boundary'(+Id) is det.
+%
+%   After a restore: the store answers the execution records with ids =< Id.
+
+'$kb_set_exec_boundary'(Id) :-
+    retractall(exec_boundary(_)),
+    assertz(exec_boundary(Id)).
 
 %   '$kb_migrate_executed'(+Text) is det.
 %
@@ -570,7 +590,7 @@ journal_executed(A, T, Outcome) :-
 '$kb_migrate_executed'(Text) :-
     term_string(executed(A, T, O), Text),
     journal_executed(A, T, O),
-    assertz(executed(A, T, O)).
+    assertz(hist_executed(A, T, O)).
 
 %!  load_rules(+File) is det.
 %
@@ -932,11 +952,13 @@ sandbox:safe_primitive(scene:belief(_)).
 '$kb_db_holds_at'(_, _, _) :- fail.
 '$kb_db_state_at'(_, _, _, _) :- fail.
 '$kb_db_stamp'(_, _, _) :- fail.
+'$kb_db_executed'(_, _, _, _) :- fail.
 :- endif.
 sandbox:safe_primitive(scene:'$kb_db_holds'(_, _, _, _)).
 sandbox:safe_primitive(scene:'$kb_db_holds_at'(_, _, _)).
 sandbox:safe_primitive(scene:'$kb_db_state_at'(_, _, _, _)).
 sandbox:safe_primitive(scene:'$kb_db_stamp'(_, _, _)).
+sandbox:safe_primitive(scene:'$kb_db_executed'(_, _, _, _)).
 
 % Read-only introspection of module scene (the read role may look at the
 % rules it queries): clause/2, predicate_property/2 and current_predicate/1
@@ -991,7 +1013,9 @@ reset_ :-
     retractall(hist_boundary(_)),
     retractall(hist_evicted(_)),
     retractall(hist_window(_)),
-    retractall(executed(_, _, _)),
+    retractall(hist_executed(_, _, _)),
+    retractall(exec_boundary(_)),
+    assertz(exec_boundary(0)),
     retractall(hist_open(_, _, _)),
     retractall(hist_closed(_, _, _, _, _)),
     retractall(checkpoint(_, _, _)),

@@ -333,6 +333,36 @@ foreign_t PlDbStamp(term_t a0, int, control_t h) {
   });
 }
 
+// '$kb_db_executed'(?Action, ?T, ?Outcome, +IdBoundary): the stored
+// execution records with ids =< IdBoundary, in the order of recording.
+foreign_t PlDbExecuted(term_t a0, int, control_t h) {
+  std::unique_ptr<Cursor> c;
+  if (!ResumeCursor(h, &c)) return TRUE;
+  if (!c) {
+    int64_t boundary, t = 0;
+    if (!PL_get_int64_ex(a0 + 3, &boundary)) return FALSE;
+    bool bound = !PL_is_variable(a0 + 1);
+    if (bound && !PL_get_int64(a0 + 1, &t)) return FALSE;
+    std::string error;
+    sql::Db* db = t_conn.Get(&error);
+    if (!db) return error.empty() ? FALSE : RaiseStoreError(error);
+    c = std::make_unique<Cursor>();
+    c->db = db;
+    c->stmt = db->Prepare(
+        bound ? "SELECT action, step, outcome FROM executions WHERE @R AND id <= ?1 "
+                "AND step = ?2 ORDER BY id"
+              : "SELECT action, step, outcome FROM executions WHERE @R AND id <= ?1 ORDER BY id");
+    if (!c->stmt) return RaiseSqlError(db, "prepare executed");
+    c->stmt->Bind(1, boundary);
+    if (bound) c->stmt->Bind(2, t);
+  }
+  return NextRow(std::move(c), [&](const sql::Stmt* s) {
+    std::string_view o = s->Text(2);
+    return UnifyText(s, 0, a0) && PL_unify_int64(a0 + 1, s->Int(1)) &&
+           PL_unify_atom_nchars(a0 + 2, o.size(), o.data());
+  });
+}
+
 // A reader for the store's own text (FactText: name(arg, ...) with plain or
 // quoted atoms, integers and floats; checkpoints: a list of them), about ten
 // times faster than the Prolog reader, which measures ~4 us a fact here and
@@ -544,6 +574,9 @@ void RegisterHistoryReadPredicates() {
                                   reinterpret_cast<pl_function_t>(PlDbStateAt), 0);
     PL_register_foreign_in_module("scene", "$kb_db_stamp", 3,
                                   reinterpret_cast<pl_function_t>(PlDbStamp),
+                                  PL_FA_NONDETERMINISTIC | PL_FA_VARARGS);
+    PL_register_foreign_in_module("scene", "$kb_db_executed", 4,
+                                  reinterpret_cast<pl_function_t>(PlDbExecuted),
                                   PL_FA_NONDETERMINISTIC | PL_FA_VARARGS);
   });
 }

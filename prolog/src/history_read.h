@@ -12,8 +12,10 @@
 //   '$kb_db_holds_at'(+GroundFact, +T, +Boundary)       semidet
 //   '$kb_db_state_at'(+T, -Checkpoint, -Gone, -New)     semidet
 //   '$kb_db_stamp'(?T, ?Seconds, +Boundary)             nondet
+//   '$kb_db_executed'(?Action, ?T, ?Outcome, +IdBound)  nondet
 // Only intervals that stopped at or before Boundary and stamps of steps at or
-// before it are answered (the rest is in memory); a store error raises
+// before it (executions: with store ids =< IdBound) are answered (the rest
+// is in memory); a store error raises
 // error(history_store_error(Message), _).
 #pragma once
 

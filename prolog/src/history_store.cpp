@@ -170,8 +170,16 @@ Status HistoryStore::Load(int64_t boundary, Resume* out) {
               boundary,
               [&](sql::Stmt* s) { out->checkpoints.emplace_back(s->Int(0), text(s, 1)); });
   }
+  if (st.ok() && boundary >= 0 &&
+      !db_->QueryInt(fmt::format("SELECT coalesce(max(id), 0) FROM executions WHERE @R AND "
+                                 "step <= {}",
+                                 boundary),
+                     &out->exec_boundary)) {
+    st = db_->Error("read the executions");
+  }
   if (st.ok()) {
-    st = each("SELECT action, step, outcome FROM executions WHERE @R ORDER BY id", 0,
+    st = each("SELECT action, step, outcome FROM executions WHERE @R AND id > ?1 ORDER BY id",
+              out->exec_boundary,
               [&](sql::Stmt* s) {
                 out->executions.push_back(
                     fmt::format("executed({},{},{})", text(s, 0), s->Int(1), text(s, 2)));

@@ -91,7 +91,11 @@ class HistoryStore {
     std::vector<ClosedInterval> closed;                        // until > boundary, in closing order
     std::vector<std::pair<int64_t, double>> stamps;            // step > boundary
     std::vector<std::pair<int64_t, std::string>> checkpoints;  // step >= boundary
-    std::vector<std::string> executions;                       // executed(A,T,O) texts, all
+    // Execution records: those with ids > exec_boundary (the last one of a
+    // step =< boundary; 0 = all), as executed(A,T,O) texts; the older ones
+    // stay in the store ('$kb_db_executed'/4).
+    int64_t exec_boundary = 0;
+    std::vector<std::string> executions;
   };
   Status Load(int64_t boundary, Resume* out);
   int64_t LastStep();

@@ -498,6 +498,15 @@ Status KnowledgeBase::Impl::Restore() {
   for (const auto& e : r.executions) {
     if (Status st = RecordExecutedText(e); !st.ok()) return st;
   }
+  if (r.exec_boundary > 0) {
+    FrameGuard f2;
+    term_t b = PL_new_term_ref();
+    if (!PL_put_int64(b, r.exec_boundary) ||
+        !PL_call_predicate(nullptr, PL_Q_NODEBUG, PL_predicate("$kb_set_exec_boundary", 1, "scene"),
+                           b)) {
+      return Status::Internal("scene:'$kb_set_exec_boundary'/1 failed");
+    }
+  }
   return Status::Ok();
 }
 

@@ -122,6 +122,43 @@ TEST_F(HistoryStoreTest, RestartRestoresHistoryStampsAndExecutions) {
   EXPECT_EQ(Query("F-T", "holds(on(a,b),F,T)"), (Strings{"3-3", "6-6"}));
 }
 
+// executed/3 beyond memory: after a restart with a window of 5 steps only
+// the records after the last one of a step =< the boundary are in memory;
+// the store answers the older ones, first, so every query sees all records
+// in the order they were recorded.
+TEST_F(HistoryStoreTest, OldExecutionsAreAnsweredFromTheStoreAfterARestart) {
+  KnowledgeBase::Options o = Opts(dir_);
+  o.history_window_steps = 5;
+  {
+    auto kb = KnowledgeBase::Open(o);
+    ASSERT_TRUE(kb.ok()) << kb.status().ToString();
+    for (int s = 1; s <= 30; ++s) {
+      ASSERT_TRUE(kb.value()->Commit(s, s * 0.5, StepFacts(s)).ok());
+      if (s == 3 || s == 10 || s == 28) {
+        EXPECT_EQ(Query("R", fmt::format("R = ok, record_executed(act({}), {}, {})", s, s,
+                                         s == 10 ? "success" : "failure")),
+                  (Strings{"ok"}));
+      }
+    }
+  }
+  auto kb = KnowledgeBase::Open(o);
+  ASSERT_TRUE(kb.ok()) << kb.status().ToString();
+  const Strings all = {"act(3)-3-failure", "act(10)-10-success", "act(28)-28-failure"};
+  EXPECT_EQ(Query("A-T-O", "executed(A,T,O)"), all);
+  EXPECT_EQ(Query("A", "executed(A,10,_)"), (Strings{"act(10)"}));
+  EXPECT_EQ(Query("T", "executed(act(3),T,failure)"), (Strings{"3"}));
+  // Memory holds only the record after the boundary (step 25).
+  EXPECT_EQ(Query("A", "scene:hist_executed(A,_,_)"), (Strings{"act(28)"}));
+  // A new record joins them, in order, and all survive the next restart.
+  EXPECT_EQ(Query("R", "R = ok, record_executed(act(31), 31, success)"), (Strings{"ok"}));
+  kb = Status::Internal("closed");
+  auto again = KnowledgeBase::Open(o);
+  ASSERT_TRUE(again.ok()) << again.status().ToString();
+  Strings more = all;
+  more.push_back("act(31)-31-success");
+  EXPECT_EQ(Query("A-T-O", "executed(A,T,O)"), more);
+}
+
 TEST_F(HistoryStoreTest, AJournalIsMigratedOnceAndKept) {
   auto sizes = WriteJournal(6);
   ASSERT_EQ(sizes.size(), 7u);
