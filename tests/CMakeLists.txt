@@ -48,6 +48,9 @@ scenekb_add_gtests(prolog "scenekb::prolog")
 target_include_directories(prolog_history_store_test PRIVATE ${CMAKE_SOURCE_DIR}/prolog/src)
 target_link_libraries(prolog_history_store_test PRIVATE SQLite::SQLite3)
 scenekb_add_gtests(server "scenekb::server")
+# The daemon's commit-error log is a header of server/daemon (not a library).
+target_include_directories(server_commit_log_test PRIVATE ${CMAKE_SOURCE_DIR}/server/daemon)
+target_link_libraries(server_commit_log_test PRIVATE spdlog::spdlog)
 scenekb_add_gtests(client "scenekb::client")
 scenekb_add_gtests(integration "scenekb::server;scenekb::client;${SCENEKB_PERCEPTION_ALL}")
 
