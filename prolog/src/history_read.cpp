@@ -307,26 +307,38 @@ foreign_t PlDbStateAt(term_t tt, term_t cp, term_t gone, term_t added) {
   });
 }
 
+// The first call of a predicate over rows with a column =< its Boundary
+// argument (?1), of the step in step_arg (?2) when that is bound: makes
+// *c, or returns what the predicate returns (failure, an error).
+std::optional<foreign_t> OpenStepCursor(term_t step_arg, term_t boundary_arg,
+                                        const char* bound_sql, const char* all_sql,
+                                        std::unique_ptr<Cursor>* c) {
+  int64_t boundary, t = 0;
+  if (!PL_get_int64_ex(boundary_arg, &boundary)) return FALSE;
+  bool bound = !PL_is_variable(step_arg);
+  if (bound && !PL_get_int64(step_arg, &t)) return FALSE;
+  std::string error;
+  sql::Db* db = t_conn.Get(&error);
+  if (!db) return error.empty() ? FALSE : RaiseStoreError(error);
+  *c = std::make_unique<Cursor>();
+  (*c)->db = db;
+  (*c)->stmt = db->Prepare(bound ? bound_sql : all_sql);
+  if (!(*c)->stmt) return RaiseSqlError(db, "prepare");
+  (*c)->stmt->Bind(1, boundary);
+  if (bound) (*c)->stmt->Bind(2, t);
+  return std::nullopt;
+}
+
 // '$kb_db_stamp'(?T, ?Seconds, +Boundary)
 foreign_t PlDbStamp(term_t a0, int, control_t h) {
   std::unique_ptr<Cursor> c;
   if (!ResumeCursor(h, &c)) return TRUE;
   if (!c) {
-    int64_t boundary, t = 0;
-    if (!PL_get_int64_ex(a0 + 2, &boundary)) return FALSE;
-    bool bound = !PL_is_variable(a0);
-    if (bound && !PL_get_int64(a0, &t)) return FALSE;
-    std::string error;
-    sql::Db* db = t_conn.Get(&error);
-    if (!db) return error.empty() ? FALSE : RaiseStoreError(error);
-    c = std::make_unique<Cursor>();
-    c->db = db;
-    c->stmt = db->Prepare(
-        bound ? "SELECT step, stamp FROM steps WHERE @R AND step = ?2 AND step <= ?1"
-              : "SELECT step, stamp FROM steps WHERE @R AND step <= ?1 ORDER BY step");
-    if (!c->stmt) return RaiseSqlError(db, "prepare stamp");
-    c->stmt->Bind(1, boundary);
-    if (bound) c->stmt->Bind(2, t);
+    if (auto r = OpenStepCursor(
+            a0, a0 + 2, "SELECT step, stamp FROM steps WHERE @R AND step = ?2 AND step <= ?1",
+            "SELECT step, stamp FROM steps WHERE @R AND step <= ?1 ORDER BY step", &c)) {
+      return *r;
+    }
   }
   return NextRow(std::move(c), [&](const sql::Stmt* s) {
     return PL_unify_int64(a0, s->Int(0)) && PL_unify_float(a0 + 1, s->Double(1));
@@ -339,22 +351,14 @@ foreign_t PlDbExecuted(term_t a0, int, control_t h) {
   std::unique_ptr<Cursor> c;
   if (!ResumeCursor(h, &c)) return TRUE;
   if (!c) {
-    int64_t boundary, t = 0;
-    if (!PL_get_int64_ex(a0 + 3, &boundary)) return FALSE;
-    bool bound = !PL_is_variable(a0 + 1);
-    if (bound && !PL_get_int64(a0 + 1, &t)) return FALSE;
-    std::string error;
-    sql::Db* db = t_conn.Get(&error);
-    if (!db) return error.empty() ? FALSE : RaiseStoreError(error);
-    c = std::make_unique<Cursor>();
-    c->db = db;
-    c->stmt = db->Prepare(
-        bound ? "SELECT action, step, outcome FROM executions WHERE @R AND id <= ?1 "
-                "AND step = ?2 ORDER BY id"
-              : "SELECT action, step, outcome FROM executions WHERE @R AND id <= ?1 ORDER BY id");
-    if (!c->stmt) return RaiseSqlError(db, "prepare executed");
-    c->stmt->Bind(1, boundary);
-    if (bound) c->stmt->Bind(2, t);
+    if (auto r = OpenStepCursor(
+            a0 + 1, a0 + 3,
+            "SELECT action, step, outcome FROM executions WHERE @R AND id <= ?1 AND step = ?2 "
+            "ORDER BY id",
+            "SELECT action, step, outcome FROM executions WHERE @R AND id <= ?1 ORDER BY id",
+            &c)) {
+      return *r;
+    }
   }
   return NextRow(std::move(c), [&](const sql::Stmt* s) {
     std::string_view o = s->Text(2);

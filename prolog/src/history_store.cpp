@@ -75,17 +75,23 @@ Result<std::unique_ptr<HistoryStore>> HistoryStore::Open(const Options& options,
   std::unique_ptr<HistoryStore> h(new HistoryStore());
   h->options_ = options;
   if (h->options_.fsync_every_steps < 1) h->options_.fsync_every_steps = 1;
-  Result<std::unique_ptr<sql::Db>> db = Status::Ok();
-  if (!options.postgres.empty()) {
-    db = sql::OpenPostgresHistory(options.postgres, options.robot);
-    h->read_location_ = options.postgres;
-  } else {
+  auto db = [&]() -> Result<std::unique_ptr<sql::Db>> {
+    if (!options.postgres.empty()) {
+      if (!sql::IsPostgresLocation(options.postgres)) {
+        return Status::InvalidArgument(fmt::format(
+            "--history {}: not a PostgreSQL location (postgresql://HOST[:PORT]/DB or a libpq "
+            "conninfo \"host=... dbname=...\"); an SQLite store is --data-dir DIR",
+            options.postgres));
+      }
+      h->read_location_ = options.postgres;
+      return sql::OpenPostgresHistory(options.postgres, options.robot);
+    }
     std::error_code ec;
     fs::create_directories(options.dir, ec);
     if (ec) return Status::IoError(fmt::format("history dir {}: {}", options.dir, ec.message()));
     h->read_location_ = options.dir + "/scenekb.db";
-    db = sql::OpenSqliteHistory(h->read_location_, options.recover, warning);
-  }
+    return sql::OpenSqliteHistory(h->read_location_, options.recover, warning);
+  }();
   if (!db.ok()) return db.status();
   h->db_ = std::move(db).value();
   h->path_ = h->db_->name();

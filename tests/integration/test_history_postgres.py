@@ -15,8 +15,8 @@ postgres refuses root), starts postgres on a free port on 127.0.0.1 only
   - `scenekb export --history URL --aleph DIR` writes both robots' episodes,
     `--robots b` only b's, with the contexts the generator says;
   - bad input: a database with a `steps` table that is not ours is refused
-    with an error naming it and left untouched; --history without --robot is
-    refused.
+    with an error naming it and left untouched; --history without --robot, or
+    of a folder, is refused.
 Skipped (exit 77) when scenekbd was built without SCENEKB_POSTGRES or no
 PostgreSQL server binaries are installed (/usr/lib/postgresql/*/bin).
 Everything started is stopped by pid.
@@ -282,6 +282,11 @@ def main():
                            capture_output=True, text=True, timeout=60)
         check(r.returncode != 0 and "--robot" in r.stdout + r.stderr,
               f"--history without --robot is refused: {(r.stdout + r.stderr).strip()[-160:]}")
+        r = subprocess.run([find_scenekbd(), "--listen", "127.0.0.1:0", "--history",
+                            os.path.join(work, "a_folder"), "--robot", "a"],
+                           capture_output=True, text=True, timeout=60)
+        check(r.returncode != 0 and "not a PostgreSQL location" in r.stdout + r.stderr,
+              f"--history of a folder is refused: {(r.stdout + r.stderr).strip()[-160:]}")
         r = subprocess.run([scenekb, "export", "--history", other, "--aleph",
                             os.path.join(work, "x")], capture_output=True, text=True, timeout=60)
         check(r.returncode != 0 and "not a scenekb history" in r.stdout + r.stderr,

@@ -4,6 +4,7 @@
 #include <fmt/format.h>
 #include <libpq-fe.h>
 
+#include <algorithm>
 #include <charconv>
 #include <cstdlib>
 #include <string>
@@ -62,6 +63,12 @@ std::string Shown(const std::string& location) {
   return s;
 }
 
+// A libpq message without its trailing newline.
+std::string Trimmed(std::string msg) {
+  while (!msg.empty() && (msg.back() == '\n' || msg.back() == ' ')) msg.pop_back();
+  return msg;
+}
+
 std::string Quote(PGconn* c, const std::string& v) {
   char* q = PQescapeLiteral(c, v.data(), v.size());
   std::string out = q ? q : "''";
@@ -71,9 +78,9 @@ std::string Quote(PGconn* c, const std::string& v) {
 
 class PgStmt : public Stmt {
  public:
-  PgStmt(PGconn* c, std::string sql, int params)
+  PgStmt(PGconn* c, std::string sql, int params, std::string* last_state)
       : c_(c), sql_(std::move(sql)), values_(static_cast<size_t>(params)),
-        null_(static_cast<size_t>(params), true) {}
+        null_(static_cast<size_t>(params), true), last_state_(last_state) {}
   ~PgStmt() override { PQclear(res_); }
   void Bind(int i, int64_t v) override { Set(i, std::to_string(v)); }
   void Bind(int i, double v) override { Set(i, DoubleText(v)); }
@@ -89,7 +96,10 @@ class PgStmt : public Stmt {
                           nullptr, nullptr, 0);
       ExecStatusType st = PQresultStatus(res_);
       failed_ = st != PGRES_TUPLES_OK && st != PGRES_COMMAND_OK;
-      if (failed_) error_ = PQresultErrorMessage(res_);
+      if (failed_) {
+        const char* state = PQresultErrorField(res_, PG_DIAG_SQLSTATE);
+        *last_state_ = state ? state : "";
+      }
       row_ = -1;
     }
     if (failed_) return false;
@@ -136,8 +146,15 @@ class PgStmt : public Stmt {
   PGresult* res_ = nullptr;
   int row_ = -1;
   bool failed_ = false;
-  std::string error_;
+  std::string* last_state_;  // the Db's SQLSTATE of the last failure
 };
+
+// The Status of an error with this SQLSTATE.
+Status StateError(const std::string& state, std::string msg) {
+  if (state == "53100") return Status::ResourceExhausted(msg + " (disk full)");
+  if (state == "XX001" || state == "XX002") return Status::Corrupt(std::move(msg));
+  return Status::IoError(std::move(msg));
+}
 
 class PgDb : public Db {
  public:
@@ -167,9 +184,13 @@ class PgDb : public Db {
     if (!Alive()) return nullptr;
     int params = 0;
     for (size_t i = 0; i + 1 < portable.size(); ++i) {
-      if (portable[i] == '?') params = std::max(params, std::atoi(portable.data() + i + 1));
+      int n = 0;
+      if (portable[i] == '?') {
+        std::from_chars(portable.data() + i + 1, portable.data() + portable.size(), n);
+      }
+      params = std::max(params, n);
     }
-    return std::make_unique<PgStmt>(c_, Sql(portable), params);
+    return std::make_unique<PgStmt>(c_, Sql(portable), params, &last_state_);
   }
   Status Exec(std::string_view portable) override {
     if (!Alive()) return Error("connect");
@@ -187,18 +208,17 @@ class PgDb : public Db {
   Status Begin() override { return Exec("BEGIN"); }
   bool InTransaction() override { return PQtransactionStatus(c_) != PQTRANS_IDLE; }
   Status Error(const std::string& what) override {
-    return Status::IoError(fmt::format("{}: {}: {}", name_, what, PQerrorMessage(c_)));
+    return StateError(last_state_,
+                      Trimmed(fmt::format("{}: {}: {}", name_, what, PQerrorMessage(c_))));
   }
   const std::string& name() const override { return name_; }
   PGconn* raw() { return c_; }
 
   Status ResultError(PGresult* r, const std::string& what) {
     const char* state = PQresultErrorField(r, PG_DIAG_SQLSTATE);
-    std::string code = state ? state : "";
-    std::string msg = fmt::format("{}: {}: {}", name_, what, PQresultErrorMessage(r));
-    if (code == "53100") return Status::ResourceExhausted(msg + " (disk full)");
-    if (code == "XX001" || code == "XX002") return Status::Corrupt(msg);
-    return Status::IoError(msg);
+    last_state_ = state ? state : "";
+    return StateError(last_state_,
+                      Trimmed(fmt::format("{}: {}: {}", name_, what, PQresultErrorMessage(r))));
   }
 
  private:
@@ -211,6 +231,7 @@ class PgDb : public Db {
   PGconn* c_;
   std::string name_;
   std::string robot_;  // quoted literal
+  std::string last_state_;
 };
 
 Result<std::unique_ptr<PgDb>> Connect(const std::string& location, const std::string& robot) {
@@ -220,9 +241,8 @@ Result<std::unique_ptr<PgDb>> Connect(const std::string& location, const std::st
   }
   PGconn* c = PQconnectdb(location.c_str());
   if (!c || PQstatus(c) != CONNECTION_OK) {
-    std::string why = c ? PQerrorMessage(c) : "out of memory";
+    std::string why = Trimmed(c ? PQerrorMessage(c) : "out of memory");
     PQfinish(c);
-    while (!why.empty() && (why.back() == '\n' || why.back() == ' ')) why.pop_back();
     return Status::IoError(fmt::format("cannot open the history database {}: {}", shown, why));
   }
   auto db = std::make_unique<PgDb>(c, shown, robot);
