@@ -49,7 +49,9 @@
 
     DYNAMIC STATE (all here, nothing else is dynamic; plus the flag
     scene_commit_seq and the mutex scene_commit, see isolated_findall/3):
-      the belief predicates above, now/1, stamp/2, executed/3,
+      the belief predicates above, now/1, stamp/2,
+      hist_executed(Action, T, Outcome)       executed/3 records in memory
+      exec_boundary(Id)                       store ids =< Id: in the store
       hist_open(Key, Fact, From)              belief holding since From
       hist_closed(Key, Fact, From, To, Until) held at steps From..To,
                                               stopped at committed step Until
@@ -66,10 +68,11 @@
     nearest checkpoint.
 
     LIFELONG HISTORY. With a history store (the C++ KB's --data-dir, an
-    SQLite database written in the same commit before the step becomes
-    visible here) memory keeps only a recent window: every commit that
-    makes a checkpoint moves the boundary B to Step - W, and the history
-    up to the previous boundary E is forgotten (the closed intervals that
+    SQLite database, or --history, a fleet's PostgreSQL database, written
+    in the same commit before the step becomes visible here) memory keeps
+    only a recent window: every commit that makes a checkpoint moves the
+    boundary B to Step - W, and the history up to the previous boundary E
+    is forgotten (the closed intervals that
     stopped at or before E, the stamps of steps =< E, the checkpoints
     before E). Queries read B once and take what is =< B from the store
     and what is > B from memory; keeping (E, B] one more checkpoint span
