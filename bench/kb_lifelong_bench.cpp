@@ -17,7 +17,10 @@
 // (on/on_table/clear/stable flip).
 //
 //   kb_lifelong_bench [--days 0.1,1,3] [--dir DIR] [--keep] [--queries N]
-//                     [--window STEPS] [--fsync-every N]
+//                     [--window STEPS] [--fsync-every N] [--postgres URL]
+//
+// --postgres URL: the store is that (empty) PostgreSQL database, as robot
+// `bench` (scenekbd --history URL --robot bench), instead of DIR's SQLite.
 #include <SWI-Prolog.h>
 #include <fmt/format.h>
 #include <unistd.h>
@@ -195,6 +198,7 @@ int main(int argc, char** argv) {
   int queries = 2000;
   int64_t window = 36000;
   int fsync_every = 30;
+  std::string postgres;
   for (int i = 1; i < argc; ++i) {
     if (!std::strcmp(argv[i], "--days") && i + 1 < argc) {
       days.clear();
@@ -210,10 +214,12 @@ int main(int argc, char** argv) {
       fsync_every = std::atoi(argv[++i]);
     } else if (!std::strcmp(argv[i], "--window") && i + 1 < argc) {
       window = std::atoll(argv[++i]);
+    } else if (!std::strcmp(argv[i], "--postgres") && i + 1 < argc) {
+      postgres = argv[++i];
     } else {
       fmt::print(stderr,
                  "usage: kb_lifelong_bench [--days 0.1,1,3] [--dir DIR] [--keep] "
-                 "[--queries N] [--window STEPS] [--fsync-every N]\n");
+                 "[--queries N] [--window STEPS] [--fsync-every N] [--postgres URL]\n");
       return 2;
     }
   }
@@ -221,7 +227,8 @@ int main(int argc, char** argv) {
   fmt::print(
       "kb_lifelong_bench: {} objects at {} Hz, ~{:.1f} intervals/s; store {}; window {} "
       "steps\n",
-      kObjects, kRate, kRate * (0.5 + 8.0 / kStackEvery), dir, window);
+      kObjects, kRate, kRate * (0.5 + 8.0 / kStackEvery), postgres.empty() ? dir : postgres,
+      window);
   World w;
   FactSet prev;
   std::map<Fact, int64_t> open_ids;
@@ -234,7 +241,7 @@ int main(int argc, char** argv) {
     // ---- generate (bulk) -------------------------------------------------
     {
       std::string warning;
-      auto store = HistoryStore::Open({dir, 1000000, false, "", ""}, &warning);
+      auto store = HistoryStore::Open({dir, 1000000, false, postgres, "bench"}, &warning);
       if (!store.ok()) {
         fmt::print(stderr, "{}\n", store.status().ToString());
         return 1;
@@ -266,7 +273,9 @@ int main(int argc, char** argv) {
                static_cast<double>(DirBytes(dir)) / 1e9);
     // ---- restart: open a KB on it --------------------------------------------
     scenekb::prolog::KnowledgeBase::Options o;
-    o.journal_dir = dir;
+    o.journal_dir = postgres.empty() ? dir : "";
+    o.history_location = postgres;
+    o.robot = "bench";
     o.fsync_every_steps = fsync_every;
     o.history_window_steps = window;
     long rss0 = scenekb::bench::RssKb();
@@ -346,7 +355,7 @@ int main(int argc, char** argv) {
     kb = scenekb::Status::Internal("closed");
     // The generator continues from the store's own open intervals.
     std::string warning;
-    auto store = HistoryStore::Open({dir, 1000000, false, "", ""}, &warning);
+    auto store = HistoryStore::Open({dir, 1000000, false, postgres, "bench"}, &warning);
     HistoryStore::Resume r;
     if (!store.ok() || !store.value()->Load(next, &r).ok()) return 1;
     open_ids.clear();
