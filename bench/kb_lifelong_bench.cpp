@@ -270,7 +270,7 @@ int main(int argc, char** argv) {
     std::fflush(stdout);
     fmt::print("\n{} days = {} steps ({:.1f} h): generated in {:.0f} s total; store {:.2f} GB\n", d,
                next, static_cast<double>(next) / kRate / 3600, gen_secs,
-               static_cast<double>(DirBytes(dir)) / 1e9);
+               postgres.empty() ? static_cast<double>(DirBytes(dir)) / 1e9 : 0.0);
     // ---- restart: open a KB on it --------------------------------------------
     scenekb::prolog::KnowledgeBase::Options o;
     o.journal_dir = postgres.empty() ? dir : "";

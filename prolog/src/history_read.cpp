@@ -4,6 +4,7 @@
 
 #include <atomic>
 #include <charconv>
+#include <cstdint>
 #include <cstring>
 #include <memory>
 #include <mutex>
@@ -70,14 +71,18 @@ struct ReadConnection {
         {&holds_at,
          "SELECT fact, from_step FROM intervals WHERE @R AND key = ?1 AND until_step > ?2 "
          "AND until_step <= ?3 ORDER BY until_step"},
+        // ... with the first interval id of the next checkpoint (NULL: none),
+        // which bounds the ids opened by T.
         {&checkpoint,
-         "SELECT step, next_id, facts FROM checkpoints WHERE @R AND step <= ?1 "
+         "SELECT step, next_id, facts, (SELECT next_id FROM checkpoints WHERE @R AND step > ?1 "
+         "ORDER BY step LIMIT 1) FROM checkpoints WHERE @R AND step <= ?1 "
          "ORDER BY step DESC LIMIT 1"},
         {&gone,
          "SELECT fact FROM intervals WHERE @R AND until_step > ?1 AND until_step <= ?2 "
          "AND from_step <= ?1"},
         {&opened,
-         "SELECT fact, from_step, until_step FROM intervals WHERE @R AND id >= ?1 ORDER BY id"},
+         "SELECT fact, from_step, until_step FROM intervals WHERE @R AND id >= ?1 AND id < ?2 "
+         "ORDER BY id"},
     };
     for (const auto& a : all) {
       *a.s = db->Prepare(a.sql);
@@ -276,6 +281,7 @@ foreign_t PlDbStateAt(term_t tt, term_t cp, term_t gone, term_t added) {
   }
   int64_t c = s->Int(0);
   int64_t next_id = s->Int(1);
+  int64_t end_id = s->IsNull(3) ? INT64_MAX : s->Int(3);
   bool ok = UnifyText(s, 2, cp);
   s->Reset();
   if (!ok) return RaiseStoreError(fmt::format("unreadable checkpoint at step {}", c));
@@ -298,6 +304,7 @@ foreign_t PlDbStateAt(term_t tt, term_t cp, term_t gone, term_t added) {
   if (!collect(s, gone, [](const sql::Stmt*, bool*) { return true; })) return FALSE;
   s = t_conn.opened.get();
   s->Bind(1, next_id);
+  s->Bind(2, end_id);
   return collect(s, added, [t](const sql::Stmt* q, bool* more) {
     if (q->Int(1) > t) {  // from_step grows with id
       *more = false;

@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <charconv>
+#include <map>
 #include <cstdlib>
 #include <string>
 #include <vector>
@@ -76,11 +77,30 @@ std::string Quote(PGconn* c, const std::string& v) {
   return out;
 }
 
+// The server-side prepared statements of one connection, by SQL text
+// (a small fixed set: the store's statements), so a statement is parsed
+// and planned once per connection.
+struct Prepared {
+  std::map<std::string, std::string> names;  // sql -> statement name
+  // The name of sql's prepared statement ("" on an error: *res says why).
+  std::string Name(PGconn* c, const std::string& sql, int params, PGresult** res) {
+    auto it = names.find(sql);
+    if (it != names.end()) return it->second;
+    std::string name = "skb" + std::to_string(names.size());
+    *res = PQprepare(c, name.c_str(), sql.c_str(), params, nullptr);
+    if (PQresultStatus(*res) != PGRES_COMMAND_OK) return "";
+    PQclear(*res);
+    *res = nullptr;
+    names.emplace(sql, name);
+    return name;
+  }
+};
+
 class PgStmt : public Stmt {
  public:
-  PgStmt(PGconn* c, std::string sql, int params, std::string* last_state)
+  PgStmt(PGconn* c, std::string sql, int params, std::string* last_state, Prepared* prepared)
       : c_(c), sql_(std::move(sql)), values_(static_cast<size_t>(params)),
-        null_(static_cast<size_t>(params), true), last_state_(last_state) {}
+        null_(static_cast<size_t>(params), true), last_state_(last_state), prepared_(prepared) {}
   ~PgStmt() override { PQclear(res_); }
   void Bind(int i, int64_t v) override { Set(i, std::to_string(v)); }
   void Bind(int i, double v) override { Set(i, DoubleText(v)); }
@@ -92,8 +112,12 @@ class PgStmt : public Stmt {
     if (!res_) {
       std::vector<const char*> p(values_.size());
       for (size_t i = 0; i < p.size(); ++i) p[i] = null_[i] ? nullptr : values_[i].c_str();
-      res_ = PQexecParams(c_, sql_.c_str(), static_cast<int>(p.size()), nullptr, p.data(),
-                          nullptr, nullptr, 0);
+      std::string name =
+          prepared_->Name(c_, sql_, static_cast<int>(values_.size()), &res_);
+      if (!name.empty()) {
+        res_ = PQexecPrepared(c_, name.c_str(), static_cast<int>(p.size()), p.data(), nullptr,
+                              nullptr, 0);
+      }
       ExecStatusType st = PQresultStatus(res_);
       failed_ = st != PGRES_TUPLES_OK && st != PGRES_COMMAND_OK;
       if (failed_) {
@@ -147,6 +171,7 @@ class PgStmt : public Stmt {
   int row_ = -1;
   bool failed_ = false;
   std::string* last_state_;  // the Db's SQLSTATE of the last failure
+  Prepared* prepared_;       // the Db's
 };
 
 // The Status of an error with this SQLSTATE.
@@ -190,7 +215,7 @@ class PgDb : public Db {
       }
       params = std::max(params, n);
     }
-    return std::make_unique<PgStmt>(c_, Sql(portable), params, &last_state_);
+    return std::make_unique<PgStmt>(c_, Sql(portable), params, &last_state_, &prepared_);
   }
   Status Exec(std::string_view portable) override {
     if (!Alive()) return Error("connect");
@@ -226,12 +251,14 @@ class PgDb : public Db {
   bool Alive() {
     if (PQstatus(c_) == CONNECTION_OK) return true;
     PQreset(c_);
+    prepared_.names.clear();  // gone with the old session
     return PQstatus(c_) == CONNECTION_OK;
   }
   PGconn* c_;
   std::string name_;
   std::string robot_;  // quoted literal
   std::string last_state_;
+  Prepared prepared_;
 };
 
 Result<std::unique_ptr<PgDb>> Connect(const std::string& location, const std::string& robot) {
