@@ -33,6 +33,8 @@ CREATE TABLE intervals(
 CREATE INDEX intervals_by_key ON intervals(robot, key, until_step);
 CREATE INDEX intervals_by_pred ON intervals(robot, pred, arg1, until_step, close_ord);
 CREATE INDEX intervals_by_until ON intervals(robot, until_step, close_ord);
+-- state_at/2 reads the ids opened between two checkpoints of one robot.
+CREATE INDEX intervals_by_id ON intervals(robot, id);
 CREATE TABLE checkpoints(
   robot TEXT NOT NULL, step BIGINT NOT NULL, next_id BIGINT NOT NULL, facts TEXT NOT NULL,
   PRIMARY KEY(robot, step));
