@@ -48,6 +48,9 @@ scenekb_add_gtests(prolog "scenekb::prolog")
 target_include_directories(prolog_history_store_test PRIVATE ${CMAKE_SOURCE_DIR}/prolog/src)
 target_link_libraries(prolog_history_store_test PRIVATE SQLite::SQLite3)
 scenekb_add_gtests(server "scenekb::server")
+# The daemon's commit-error log is a header of server/daemon (not a library).
+target_include_directories(server_commit_log_test PRIVATE ${CMAKE_SOURCE_DIR}/server/daemon)
+target_link_libraries(server_commit_log_test PRIVATE spdlog::spdlog)
 scenekb_add_gtests(client "scenekb::client")
 scenekb_add_gtests(integration "scenekb::server;scenekb::client;${SCENEKB_PERCEPTION_ALL}")
 
@@ -105,3 +108,6 @@ if(SCENEKB_ROS)  # tests/ros/*_test.cpp: the ROS edge without a master (frame_as
   set_source_files_properties(${CMAKE_CURRENT_SOURCE_DIR}/ros/frame_assembler_test.cpp
                               PROPERTIES COMPILE_OPTIONS "-std=c++17")
 endif()
+# The PostgreSQL history store (issue 17) starts its own server: label
+# `postgres` (ctest -L postgres); it skips itself without SCENEKB_POSTGRES.
+set_tests_properties(integration_py_test_history_postgres PROPERTIES LABELS "integration;postgres")
