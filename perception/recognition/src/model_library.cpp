@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <cerrno>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -16,6 +17,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include "linemod_internal.h"
+#include "model_cache.h"
 #include "scenekb/perception/segmentation/hs_histogram.h"
 
 namespace fs = std::filesystem;
@@ -57,6 +59,16 @@ Status Commit(const std::string& tmp, const std::string& path) {
   fs::rename(tmp, path, ec);
   if (ec) return Status::IoError(fmt::format("{}: cannot rename into place: {}", path, ec.message()));
   return Status::Ok();
+}
+
+// SCENEKB_MODEL_CACHE=0 reads every model from its YAML (and writes no
+// cache): for measuring what the cache saves.
+bool ModelCacheEnabled() {
+  static const bool on = [] {
+    const char* e = std::getenv("SCENEKB_MODEL_CACHE");
+    return !(e && std::string(e) == "0");
+  }();
+  return on;
 }
 
 bool KnownAtom(const std::string& s) { return IsValidModelName(s) || s == "none"; }
@@ -221,6 +233,8 @@ Status SaveModel(const ObjectModel& m, const std::string& dir) {
 
   const std::string templates = Join(dir, kTemplates);
   const std::string views = Join(dir, kViews);
+  // The cache is of the files replaced now (its key would differ anyway).
+  fs::remove(Join(dir, model_cache::kFile), ec);
   try {
     cv::Ptr<cv::linemod::Detector> det = linemod_internal::MakeIoDetector(m.pyramid_levels);
     for (const ModelView& v : m.views) det->addSyntheticTemplate(v.templates, m.name);
@@ -278,10 +292,21 @@ Result<ObjectModel> LoadModel(const std::string& dir) {
   if (m.name != dir_name)
     return Status::Corrupt(fmt::format("{}: name '{}' does not match its directory '{}'", json_file,
                                        m.name, dir_name));
-  if (Status s = ReadTemplates(Join(dir, kTemplates), &m); !s.ok()) return s;
-  if (Status s = ReadViews(Join(dir, kViews), &m); !s.ok()) return s;
+  // Templates, masks and histogram from the binary cache when it is of
+  // these YAML files, else parsed from them (and the cache rewritten).
+  const std::string templates = Join(dir, kTemplates), views = Join(dir, kViews);
+  const std::string cache = Join(dir, model_cache::kFile);
+  const std::string key =
+      ModelCacheEnabled() ? model_cache::KeyOf(templates, views, m.pyramid_levels) : std::string();
+  const bool cached = !key.empty() && model_cache::Read(cache, key, &m).ok();
+  if (!cached) {
+    if (Status s = ReadTemplates(templates, &m); !s.ok()) return s;
+    if (Status s = ReadViews(views, &m); !s.ok()) return s;
+  }
   if (Status s = ValidateModel(m); !s.ok())
     return Status::Corrupt(fmt::format("{}: {}", dir, s.message()));
+  // A read-only library just stays uncached.
+  if (!cached && !key.empty()) (void)model_cache::Write(cache, key, m);
   return m;
 }
 

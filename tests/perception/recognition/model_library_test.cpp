@@ -2,6 +2,7 @@
 // (clear error naming the file, the rest still loads), names.
 #include "scenekb/perception/recognition/model_library.h"
 
+#include <chrono>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
@@ -16,8 +17,11 @@
 #include "scenekb/perception/segmentation/hs_histogram.h"
 #include "support/temp_dir.h"
 
+#include "../../../perception/recognition/src/model_cache.h"
+
 namespace fs = std::filesystem;
 namespace sp = scenekb::perception;
+namespace smc = scenekb::perception::model_cache;
 
 namespace {
 
@@ -64,6 +68,31 @@ sp::ObjectModel MakeModel(const std::string& name, cv::Scalar bgr) {
   return m;
 }
 
+// The views (templates, masks, depths) and histogram of `b` are those of `a`.
+void ExpectSameViews(const sp::ObjectModel& a, const sp::ObjectModel& b) {
+  ASSERT_EQ(b.views.size(), a.views.size());
+  for (size_t i = 0; i < a.views.size(); ++i) {
+    const auto& va = a.views[i];
+    const auto& vb = b.views[i];
+    ASSERT_EQ(va.templates.size(), vb.templates.size());
+    for (size_t t = 0; t < va.templates.size(); ++t) {
+      EXPECT_EQ(va.templates[t].width, vb.templates[t].width);
+      EXPECT_EQ(va.templates[t].height, vb.templates[t].height);
+      EXPECT_EQ(va.templates[t].pyramid_level, vb.templates[t].pyramid_level);
+      ASSERT_EQ(va.templates[t].features.size(), vb.templates[t].features.size());
+      for (size_t f = 0; f < va.templates[t].features.size(); ++f) {
+        EXPECT_EQ(va.templates[t].features[f].x, vb.templates[t].features[f].x);
+        EXPECT_EQ(va.templates[t].features[f].y, vb.templates[t].features[f].y);
+        EXPECT_EQ(va.templates[t].features[f].label, vb.templates[t].features[f].label);
+      }
+    }
+    ASSERT_EQ(va.mask.size(), vb.mask.size());
+    EXPECT_EQ(cv::norm(va.mask, vb.mask, cv::NORM_INF), 0);
+    EXPECT_NEAR(va.depth_m, vb.depth_m, 1e-9);
+  }
+  EXPECT_GT(sp::CompareHsHistograms(a.hs_hist, b.hs_hist), 0.999);
+}
+
 void WriteFile(const fs::path& p, const std::string& text) {
   std::ofstream out(p, std::ios::binary | std::ios::trunc);
   out << text;
@@ -85,23 +114,68 @@ TEST(ModelTest, SaveLoadRoundTrip) {
   EXPECT_EQ(back->color, "red");
   EXPECT_EQ(back->material, "wood");
   EXPECT_NEAR(back->size.y(), 0.08, 1e-9);
-  ASSERT_EQ(back->views.size(), m.views.size());
-  for (size_t i = 0; i < m.views.size(); ++i) {
-    const auto& a = m.views[i];
-    const auto& b = back->views[i];
-    ASSERT_EQ(a.templates.size(), b.templates.size());
-    for (size_t t = 0; t < a.templates.size(); ++t) {
-      EXPECT_EQ(a.templates[t].width, b.templates[t].width);
-      ASSERT_EQ(a.templates[t].features.size(), b.templates[t].features.size());
-      for (size_t f = 0; f < a.templates[t].features.size(); ++f) {
-        EXPECT_EQ(a.templates[t].features[f].x, b.templates[t].features[f].x);
-        EXPECT_EQ(a.templates[t].features[f].label, b.templates[t].features[f].label);
-      }
-    }
-    EXPECT_EQ(cv::norm(a.mask, b.mask, cv::NORM_INF), 0);
-    EXPECT_NEAR(a.depth_m, b.depth_m, 1e-9);
+  ExpectSameViews(m, *back);
+}
+
+// The binary cache beside the YAML (model_cache.h): written by the first
+// load, read by the next as long as the YAML files are unchanged, and
+// ignored when stale, truncated or damaged (the YAML is read again).
+TEST(ModelTest, BinaryCacheIsReadOnlyWhileTheYamlIsUnchanged) {
+  TempDir tmp;
+  const sp::ObjectModel m = MakeModel("red_block", cv::Scalar(30, 30, 200));
+  const fs::path dir = fs::path(tmp.path()) / "red_block";
+  const fs::path cache = dir / smc::kFile;
+  ASSERT_TRUE(sp::SaveModel(m, dir.string()).ok());
+  EXPECT_FALSE(fs::exists(cache));
+  auto first = sp::LoadModel(dir.string());
+  ASSERT_TRUE(first.ok()) << first.status().ToString();
+  ExpectSameViews(m, *first);
+  ASSERT_TRUE(fs::exists(cache));
+  auto second = sp::LoadModel(dir.string());
+  ASSERT_TRUE(second.ok()) << second.status().ToString();
+  ExpectSameViews(m, *second);
+
+  // A cache of the same key is what the next load returns: one whose first
+  // view's depth differs from the YAML's shows it is read.
+  const std::string key = smc::KeyOf((dir / "templates.yml.gz").string(), (dir / "views.yml.gz").string(),
+                                     m.pyramid_levels);
+  ASSERT_FALSE(key.empty());
+  sp::ObjectModel marked = m;
+  marked.views[0].depth_m = 0.123;
+  ASSERT_TRUE(smc::Write(cache.string(), key, marked).ok());
+  auto from_cache = sp::LoadModel(dir.string());
+  ASSERT_TRUE(from_cache.ok()) << from_cache.status().ToString();
+  EXPECT_NEAR(from_cache->views[0].depth_m, 0.123, 1e-12);
+
+  // The YAML touched: the cache is stale, the YAML's depth is back.
+  const fs::path templates = dir / "templates.yml.gz";
+  fs::last_write_time(templates, fs::last_write_time(templates) + std::chrono::seconds(2));
+  auto stale = sp::LoadModel(dir.string());
+  ASSERT_TRUE(stale.ok()) << stale.status().ToString();
+  ExpectSameViews(m, *stale);
+
+  // Damaged caches (a byte flipped, cut short) of the current key: the YAML.
+  ASSERT_TRUE(smc::Write(cache.string(), smc::KeyOf(templates.string(), (dir / "views.yml.gz").string(),
+                                                    m.pyramid_levels),
+                         marked)
+                  .ok());
+  std::string bytes;
+  {
+    std::ifstream in(cache, std::ios::binary);
+    bytes.assign(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
   }
-  EXPECT_GT(sp::CompareHsHistograms(m.hs_hist, back->hs_hist), 0.999);
+  ASSERT_GT(bytes.size(), 100u);
+  std::string flipped = bytes;
+  flipped[flipped.size() - 7] = static_cast<char>(flipped[flipped.size() - 7] ^ 0x5a);
+  for (const std::string& damaged : {flipped, bytes.substr(0, bytes.size() / 2)}) {
+    WriteFile(cache, damaged);
+    auto back = sp::LoadModel(dir.string());
+    ASSERT_TRUE(back.ok()) << back.status().ToString();
+    ExpectSameViews(m, *back);
+  }
+  // Saving the model again drops its cache.
+  ASSERT_TRUE(sp::SaveModel(m, dir.string()).ok());
+  EXPECT_FALSE(fs::exists(cache));
 }
 
 TEST(ModelTest, ValidateRejectsUnsafeTemplates) {
