@@ -168,6 +168,17 @@ struct RegionSpread {
 Result<RegionSpread> SpreadRegion(const FrameQuantization& q, const cv::Rect& region,
                                   const std::vector<int>& T);
 
+// Detector::match's de-duplication of matches (one per class, position and
+// similarity: the lowest template id), in an order and with a result that
+// do not depend on the other classes in the list. cv::linemod's own
+// (std::sort by similarity and template id, then std::unique, whose
+// Match::operator== ignores the template id) merges only adjacent
+// duplicates: whether a view's match survived depended on which other
+// classes had matches of the same similarity in the region, so pruning
+// models changed the views (boxes, masks) of the models it kept. Sorted by
+// class, similarity (best first), position and template id.
+void DedupMatches(std::vector<cv::linemod::Match>* matches);
+
 // MatchPyramid's vector code (AVX2, SSSE3) on or off, for tests of its
 // scalar fallback; on by default (where the CPU has it).
 void UseVectorInstructions(bool on);

@@ -693,6 +693,19 @@ void CoarseScores(const std::vector<LinearFeature>& features, int n, std::vector
 
 }  // namespace
 
+// Every duplicate is adjacent in this order: std::unique merges them all.
+void DedupMatches(std::vector<cv::linemod::Match>* matches) {
+  auto order = [](const cv::linemod::Match& a, const cv::linemod::Match& b) {
+    if (a.class_id != b.class_id) return a.class_id < b.class_id;
+    if (a.similarity != b.similarity) return a.similarity > b.similarity;
+    if (a.y != b.y) return a.y < b.y;
+    if (a.x != b.x) return a.x < b.x;
+    return a.template_id < b.template_id;
+  };
+  std::sort(matches->begin(), matches->end(), order);
+  matches->erase(std::unique(matches->begin(), matches->end()), matches->end());
+}
+
 void UseVectorInstructions(bool on) { g_vector_instructions.store(on); }
 
 Result<RegionSpread> SpreadRegion(const FrameQuantization& q, const cv::Rect& region,

@@ -315,8 +315,6 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
           matches.emplace_back(p.x, p.y, p.similarity, id, static_cast<int>(t));
       }
     }
-    std::sort(matches.begin(), matches.end());
-    matches.erase(std::unique(matches.begin(), matches.end()), matches.end());
   } else
   try {
     std::vector<cv::Mat> masks;
@@ -331,6 +329,10 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
   } catch (const cv::Exception& e) {
     return Status::Internal(std::string("linemod match: ") + e.what());
   }
+  // On Detector::match's list too: its own std::unique keeps, of each
+  // duplicate group, the lowest template id, so this gives what it gives
+  // on the undeduplicated matches (whatever else was matched with them).
+  li::DedupMatches(&matches);
   for (const cv::linemod::Match& m : matches) {
     auto it = impl.class_index.find(m.class_id);
     if (it == impl.class_index.end()) continue;
@@ -514,15 +516,29 @@ Result<std::vector<RawMatch>> Recognizer::Match(const Frame& frame, const cv::Re
   std::vector<RawMatch> out;
   const cv::Rect want = region & cv::Rect(0, 0, frame.color.cols, frame.color.rows);
   if (want.area() <= 0) return out;
-  if (Status s = MatchRegion(*impl_, config_, *image, want,
-                             impl_->Select(depth_m, config_.depth_band, models, object,
-                                           config_.size_ratio),
-                             cv::Mat(),
-                             threshold, &out, nullptr);
+  const std::vector<int> classes =
+      impl_->Select(depth_m, config_.depth_band, models, object, config_.size_ratio);
+  if (classes.empty()) return out;
+  // Scored on the region's own quantization (li::MatchPyramid), not by
+  // Detector::match on its crop: the same matches (recognizer_test's
+  // DirectScoringEqualsLinemodMatchOnUnmaskedRegion), without its response
+  // maps and linear memories per call (the unknown-object reasoner calls
+  // this at a score of scales).
+  const cv::Rect matched = JobRegion(*impl_, config_, image->color.size(), want, classes);
+  const std::vector<cv::Mat> crop = li::Sources(*image, matched);
+  const li::LinemodImage own{crop[0], crop[1], matched.size()};
+  const cv::Rect whole(0, 0, matched.width, matched.height);
+  li::FrameQuantization quantization(*impl_->detector, own, cv::Mat(), {whole});
+  if (Status s = quantization.Ensure({whole}); !s.ok()) return s;
+  if (Status s = MatchRegion(*impl_, config_, own, whole, classes, cv::Mat(), threshold, &out,
+                             nullptr, &quantization);
       !s.ok())
     return s;
-  std::sort(out.begin(), out.end(),
-            [](const RawMatch& a, const RawMatch& b) { return a.similarity > b.similarity; });
+  for (RawMatch& m : out) m.box += matched.tl();
+  // Stable: ties keep MatchRegion's order (li::DedupMatches'), so the
+  // reasoner's choice among equal matches does not change run to run.
+  std::stable_sort(out.begin(), out.end(),
+                   [](const RawMatch& a, const RawMatch& b) { return a.similarity > b.similarity; });
   return out;
 }
 

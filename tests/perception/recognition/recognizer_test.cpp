@@ -6,10 +6,12 @@
 #include <algorithm>
 #include <cstdio>
 #include <map>
+#include <numeric>
 #include <set>
 #include <string>
 #include <vector>
 
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 #include <opencv2/core.hpp>
 #include <opencv2/imgproc.hpp>
@@ -507,6 +509,57 @@ TEST(RecognizerOcclusionTest, BlockUnderACubeIsFoundWithoutTheCubesFeatures) {
               found[0], (*renderer)->frame_count(), found[1], kept);
   EXPECT_GT(found[1], found[0]);
   EXPECT_GT(kept, 0);
+}
+
+// The de-duplication of a region's matches does not depend on the other
+// classes matched there (the cause of pruned and unpruned recognition
+// choosing different views of a kept model): class "a" has views 0 and 1
+// matched at the same position with the same similarity, class "b" a
+// match of that similarity too. cv::linemod's own sort + unique keeps a's
+// view 1 or not depending on where b's match sorts; DedupMatches gives a's
+// matches alone, in every order of the input.
+TEST(RecognizerDedupTest, DuplicatesAreMergedWhateverElseWasMatched) {
+  namespace li = sp::linemod_internal;
+  using M = cv::linemod::Match;
+  const std::vector<M> a = {M(10, 20, 90.f, "a", 0), M(10, 20, 90.f, "a", 1), M(12, 20, 90.f, "a", 1),
+                            M(10, 20, 85.f, "a", 2), M(10, 20, 90.f, "a", 0)};
+  const std::vector<M> b = {M(10, 20, 90.f, "b", 0), M(40, 20, 90.f, "b", 1)};
+  auto keys = [](const std::vector<M>& v) {
+    std::vector<std::string> out;
+    for (const M& m : v) out.push_back(fmt::format("{} {} {} {:.1f} {}", m.class_id, m.x, m.y, m.similarity, m.template_id));
+    return out;
+  };
+  std::vector<M> alone = a;
+  li::DedupMatches(&alone);
+  // a's view 1 at (10, 20) is a duplicate of view 0 there: three remain.
+  EXPECT_EQ(keys(alone), (std::vector<std::string>{"a 10 20 90.0 0", "a 12 20 90.0 1", "a 10 20 85.0 2"}));
+  std::vector<M> both = a;
+  both.insert(both.end(), b.begin(), b.end());
+  std::vector<M> other = b;
+  li::DedupMatches(&other);
+  std::vector<std::string> want = keys(alone);
+  for (const std::string& k : keys(other)) want.push_back(k);
+  // The old de-duplication, over a's matches with and without b's: it
+  // depends on the order std::sort leaves equal matches of a and b in.
+  std::vector<M> old = both;
+  std::sort(old.begin(), old.end());
+  old.erase(std::unique(old.begin(), old.end()), old.end());
+  std::vector<M> old_alone = a;
+  std::sort(old_alone.begin(), old_alone.end());
+  old_alone.erase(std::unique(old_alone.begin(), old_alone.end()), old_alone.end());
+  std::printf("cv::linemod's de-duplication keeps %zu of a's matches alone, %zu with b's\n", old_alone.size(),
+              old.size() - b.size());
+  std::vector<size_t> order(both.size());
+  std::iota(order.begin(), order.end(), 0);
+  int orders = 0;
+  do {
+    std::vector<M> in;
+    for (size_t i : order) in.push_back(both[i]);
+    li::DedupMatches(&in);
+    ASSERT_EQ(keys(in), want);
+    ++orders;
+  } while (std::next_permutation(order.begin(), order.end()) && orders < 5040);
+  EXPECT_EQ(orders, 5040);
 }
 
 TEST(RecognizerConfigTest, BadInputIsAnError) {
