@@ -206,7 +206,7 @@ void PrintTypes(const sp::Pipeline& pipeline, const sp::FactSet& facts,
 
 struct Options {
   int passes = 3, max_frames = 0;
-  bool trace = false, no_mask = false, types = false, quiet = false;
+  bool trace = false, no_mask = false, types = false, quiet = false, stages = false;
   int dilate = -1, unmatched_every = 0, full_every = 0, local_tracking = -1, prune = -1;
   double occlusion_slack = -1;
   int unknown_samples = 12;  // first-sighting reasonings timed (segments of frames 1-2)
@@ -363,6 +363,7 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--trace")) o.trace = true;
     else if (!std::strcmp(argv[i], "--no-mask-features")) o.no_mask = true;
     else if (!std::strcmp(argv[i], "--types")) o.types = true;
+    else if (!std::strcmp(argv[i], "--stages")) o.stages = true;
     else if (!std::strcmp(argv[i], "--local-tracking") && i + 1 < argc) o.local_tracking = std::atoi(argv[++i]) != 0;
     else if (!std::strcmp(argv[i], "--occlusion-slack") && i + 1 < argc) o.occlusion_slack = std::atof(argv[++i]);
     else if (!std::strcmp(argv[i], "--unmatched-every") && i + 1 < argc) o.unmatched_every = std::max(1, std::atoi(argv[++i]));
@@ -374,7 +375,7 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--prune") && i + 1 < argc) o.prune = std::atoi(argv[++i]) != 0;
     else if (!std::strcmp(argv[i], "--distractor-distinct") && i + 1 < argc) distinct = std::max(0, std::atoi(argv[++i]));
     else {
-      std::fprintf(stderr, "usage: %s [--scene FILE.json] [--models DIR] [--passes N] [--frames N] [--threads N] [--default-malloc] [--full-every N] [--unmatched-every N] [--occlusion-slack X] [--local-tracking 0|1] [--distractors N[,N...]] [--distractor-cache DIR] [--distractor-distinct D] [--unknown-samples K] [--prune 0|1] [--trace] [--types]\n",
+      std::fprintf(stderr, "usage: %s [--scene FILE.json] [--models DIR] [--passes N] [--frames N] [--threads N] [--default-malloc] [--full-every N] [--unmatched-every N] [--occlusion-slack X] [--local-tracking 0|1] [--distractors N[,N...]] [--distractor-cache DIR] [--distractor-distinct D] [--unknown-samples K] [--prune 0|1] [--trace] [--types] [--stages]\n",
                    argv[0]);
       return 2;
     }
@@ -442,7 +443,7 @@ int main(int argc, char** argv) {
                 ds.from_cache, cache.c_str(), ds.trained, ds.trained ? ds.train_ms / ds.trained : 0.0,
                 std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(),
                 distinct > 0 ? fmt::format("; past {}, renamed copies", distinct).c_str() : "");
-    o.quiet = true;
+    o.quiet = !o.stages;  // --stages: each library's stage tables too
     std::printf("\n%s, %d frames x %d passes, steady state (passes 2..), cv threads %d\n",
                 scene->name.c_str(), n, o.passes, cv::getNumThreads());
     std::printf("| library | pruned | templates tried / frame | LINE-MOD match ms | whole step ms (mean) | "
