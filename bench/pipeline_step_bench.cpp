@@ -217,7 +217,7 @@ struct Row {
   size_t models = 0;
   bool prune = false;
   double templates = 0, match_ms = 0, step_ms = 0, step_cpu_ms = 0;
-  double unknown_p90 = 0, unknown_first = 0, load_ms = 0;
+  double unknown_p90 = 0, unknown_first = 0, unknown_cpu_p90 = 0, load_ms = 0;
   double rss_mb = 0;  // resident memory after the pipeline (library, recognizer) was created
   size_t believed = 0;
 };
@@ -260,7 +260,7 @@ bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::
   // by similarity, paper §3.2) of a fresh reasoner on the segments of the
   // first two frames (at most 12), as if each were new (the first call includes building
   // the shape matcher over the known models).
-  std::vector<double> unknown_ms;
+  std::vector<double> unknown_ms, unknown_cpu_ms;  // wall, process CPU
   Series first, steady;
   int64_t step = 0;
   size_t believed = 0;
@@ -293,7 +293,9 @@ bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::
         for (const sp::Segment& sg : r->segmentation.segments) {
           if (static_cast<int>(unknown_ms.size()) >= o.unknown_samples) break;
           const auto u0 = std::chrono::steady_clock::now();
+          const double c0 = ProcessCpuMs();
           (void)reasoner.Reason(frame, sg, (*pipeline)->library());
+          unknown_cpu_ms.push_back(ProcessCpuMs() - c0);
           unknown_ms.push_back(
               std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - u0).count());
         }
@@ -340,6 +342,7 @@ bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::
   row->step_ms = Mean(st.total);
   row->step_cpu_ms = Mean(st.cpu);
   row->unknown_p90 = Quantile(unknown_ms, 0.9);
+  row->unknown_cpu_p90 = Quantile(unknown_cpu_ms, 0.9);
   row->unknown_first = unknown_ms.empty() ? 0 : unknown_ms.front();
   row->believed = believed;
   return true;
@@ -447,7 +450,7 @@ int main(int argc, char** argv) {
     std::printf("\n%s, %d frames x %d passes, steady state (passes 2..), cv threads %d\n",
                 scene->name.c_str(), n, o.passes, cv::getNumThreads());
     std::printf("| library | pruned | templates tried / frame | LINE-MOD match ms | whole step ms (mean) | "
-                "frames/s (wall) | frames/s (CPU) | first sighting of an unknown p90 ms (first) | "
+                "frames/s (wall) | frames/s (CPU) | first sighting of an unknown p90 ms (first) [CPU p90] | "
                 "pipeline create ms | RSS after create MB | believed |\n|---:|:-:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
     std::fflush(stdout);
     for (int c : counts) {
@@ -463,10 +466,10 @@ int main(int argc, char** argv) {
         Row row;
         if (!RunLibrary(o, *scene, lib, frames, truth_ids, **renderer, p != 0, &row)) return 1;
         const Row& r = row;
-        std::printf("| %zu | %s | %.0f | %.1f | %.1f | %.1f | %.1f | %.0f (%.0f) | %.0f | %.0f | %zu |\n", r.models,
+        std::printf("| %zu | %s | %.0f | %.1f | %.1f | %.1f | %.1f | %.0f (%.0f) [%.0f] | %.0f | %.0f | %zu |\n", r.models,
                     r.prune ? "yes" : "no", r.templates, r.match_ms, r.step_ms,
                     r.step_ms > 0 ? 1000 / r.step_ms : 0, r.step_cpu_ms > 0 ? 1000 / r.step_cpu_ms : 0,
-                    r.unknown_p90, r.unknown_first, r.load_ms, r.rss_mb, r.believed);
+                    r.unknown_p90, r.unknown_first, r.unknown_cpu_p90, r.load_ms, r.rss_mb, r.believed);
         std::fflush(stdout);
         std::fprintf(stderr, "  %zu models, prune %d: %.1f ms/step\n", row.models, p, row.step_ms);
       }
