@@ -3,6 +3,7 @@
 
 #include <unistd.h>
 
+#include <atomic>
 #include <cerrno>
 #include <cstdint>
 #include <cstring>
@@ -243,8 +244,10 @@ Status Write(const std::string& file, const std::string& key, const ObjectModel&
   head.Put<uint64_t>(w.bytes().size());
   head.Put<uint64_t>(Checksum(w.bytes().data(), w.bytes().size()));
 
-  // A temporary per process: two loaders of one library never share one.
-  const std::string tmp = fmt::format("{}.tmp{}", file, static_cast<long>(::getpid()));
+  // A temporary per process and call: two loaders of one library (other
+  // processes, other threads) never share one.
+  static std::atomic<unsigned> calls{0};
+  const std::string tmp = fmt::format("{}.tmp{}-{}", file, static_cast<long>(::getpid()), calls++);
   {
     std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
     if (!out) return Status::IoError(fmt::format("{}: cannot write: {}", tmp, std::strerror(errno)));
