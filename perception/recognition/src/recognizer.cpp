@@ -516,25 +516,18 @@ Result<std::vector<RawMatch>> Recognizer::Match(const Frame& frame, const cv::Re
   std::vector<RawMatch> out;
   const cv::Rect want = region & cv::Rect(0, 0, frame.color.cols, frame.color.rows);
   if (want.area() <= 0) return out;
-  const std::vector<int> classes =
-      impl_->Select(depth_m, config_.depth_band, models, object, config_.size_ratio);
-  if (classes.empty()) return out;
-  // Scored on the region's own quantization (li::MatchPyramid), not by
-  // Detector::match on its crop: the same matches (recognizer_test's
-  // DirectScoringEqualsLinemodMatchOnUnmaskedRegion), without its response
-  // maps and linear memories per call (the unknown-object reasoner calls
-  // this at a score of scales).
-  const cv::Rect matched = JobRegion(*impl_, config_, image->color.size(), want, classes);
-  const std::vector<cv::Mat> crop = li::Sources(*image, matched);
-  const li::LinemodImage own{crop[0], crop[1], matched.size()};
-  const cv::Rect whole(0, 0, matched.width, matched.height);
-  li::FrameQuantization quantization(*impl_->detector, own, cv::Mat(), {whole});
-  if (Status s = quantization.Ensure({whole}); !s.ok()) return s;
-  if (Status s = MatchRegion(*impl_, config_, own, whole, classes, cv::Mat(), threshold, &out,
-                             nullptr, &quantization);
+  if (Status s = MatchRegion(*impl_, config_, *image, want,
+                             impl_->Select(depth_m, config_.depth_band, models, object,
+                                           config_.size_ratio),
+                             cv::Mat(), threshold, &out, nullptr);
       !s.ok())
     return s;
-  for (RawMatch& m : out) m.box += matched.tl();
+  // Detector::match on the region's crop, not li::MatchPyramid on its own
+  // quantization (the same matches, recognizer_test's
+  // DirectScoringEqualsLinemodMatchOnUnmaskedRegion): with the reasoner's
+  // many templates on one small crop, linemod's response maps, made once
+  // per call, cost less CPU than scoring template by template (1.5 vs
+  // 1.2 s per segment at 110 models, pipeline_step_bench's [CPU p90]).
   // Stable: ties keep MatchRegion's order (li::DedupMatches'), so the
   // reasoner's choice among equal matches does not change run to run.
   std::stable_sort(out.begin(), out.end(),
