@@ -206,7 +206,7 @@ void PrintTypes(const sp::Pipeline& pipeline, const sp::FactSet& facts,
 
 struct Options {
   int passes = 3, max_frames = 0;
-  bool trace = false, no_mask = false, types = false, quiet = false;
+  bool trace = false, no_mask = false, types = false, quiet = false, stages = false;
   int dilate = -1, unmatched_every = 0, full_every = 0, local_tracking = -1, prune = -1;
   double occlusion_slack = -1;
   int unknown_samples = 12;  // first-sighting reasonings timed (segments of frames 1-2)
@@ -217,7 +217,7 @@ struct Row {
   size_t models = 0;
   bool prune = false;
   double templates = 0, match_ms = 0, step_ms = 0, step_cpu_ms = 0;
-  double unknown_p90 = 0, unknown_first = 0, load_ms = 0;
+  double unknown_p90 = 0, unknown_first = 0, unknown_cpu_p90 = 0, load_ms = 0;
   double rss_mb = 0;  // resident memory after the pipeline (library, recognizer) was created
   size_t believed = 0;
 };
@@ -260,7 +260,7 @@ bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::
   // by similarity, paper §3.2) of a fresh reasoner on the segments of the
   // first two frames (at most 12), as if each were new (the first call includes building
   // the shape matcher over the known models).
-  std::vector<double> unknown_ms;
+  std::vector<double> unknown_ms, unknown_cpu_ms;  // wall, process CPU
   Series first, steady;
   int64_t step = 0;
   size_t believed = 0;
@@ -293,7 +293,9 @@ bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::
         for (const sp::Segment& sg : r->segmentation.segments) {
           if (static_cast<int>(unknown_ms.size()) >= o.unknown_samples) break;
           const auto u0 = std::chrono::steady_clock::now();
+          const double c0 = ProcessCpuMs();
           (void)reasoner.Reason(frame, sg, (*pipeline)->library());
+          unknown_cpu_ms.push_back(ProcessCpuMs() - c0);
           unknown_ms.push_back(
               std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - u0).count());
         }
@@ -340,6 +342,7 @@ bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::
   row->step_ms = Mean(st.total);
   row->step_cpu_ms = Mean(st.cpu);
   row->unknown_p90 = Quantile(unknown_ms, 0.9);
+  row->unknown_cpu_p90 = Quantile(unknown_cpu_ms, 0.9);
   row->unknown_first = unknown_ms.empty() ? 0 : unknown_ms.front();
   row->believed = believed;
   return true;
@@ -363,6 +366,7 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--trace")) o.trace = true;
     else if (!std::strcmp(argv[i], "--no-mask-features")) o.no_mask = true;
     else if (!std::strcmp(argv[i], "--types")) o.types = true;
+    else if (!std::strcmp(argv[i], "--stages")) o.stages = true;
     else if (!std::strcmp(argv[i], "--local-tracking") && i + 1 < argc) o.local_tracking = std::atoi(argv[++i]) != 0;
     else if (!std::strcmp(argv[i], "--occlusion-slack") && i + 1 < argc) o.occlusion_slack = std::atof(argv[++i]);
     else if (!std::strcmp(argv[i], "--unmatched-every") && i + 1 < argc) o.unmatched_every = std::max(1, std::atoi(argv[++i]));
@@ -374,7 +378,7 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--prune") && i + 1 < argc) o.prune = std::atoi(argv[++i]) != 0;
     else if (!std::strcmp(argv[i], "--distractor-distinct") && i + 1 < argc) distinct = std::max(0, std::atoi(argv[++i]));
     else {
-      std::fprintf(stderr, "usage: %s [--scene FILE.json] [--models DIR] [--passes N] [--frames N] [--threads N] [--default-malloc] [--full-every N] [--unmatched-every N] [--occlusion-slack X] [--local-tracking 0|1] [--distractors N[,N...]] [--distractor-cache DIR] [--distractor-distinct D] [--unknown-samples K] [--prune 0|1] [--trace] [--types]\n",
+      std::fprintf(stderr, "usage: %s [--scene FILE.json] [--models DIR] [--passes N] [--frames N] [--threads N] [--default-malloc] [--full-every N] [--unmatched-every N] [--occlusion-slack X] [--local-tracking 0|1] [--distractors N[,N...]] [--distractor-cache DIR] [--distractor-distinct D] [--unknown-samples K] [--prune 0|1] [--trace] [--types] [--stages]\n",
                    argv[0]);
       return 2;
     }
@@ -442,11 +446,11 @@ int main(int argc, char** argv) {
                 ds.from_cache, cache.c_str(), ds.trained, ds.trained ? ds.train_ms / ds.trained : 0.0,
                 std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(),
                 distinct > 0 ? fmt::format("; past {}, renamed copies", distinct).c_str() : "");
-    o.quiet = true;
+    o.quiet = !o.stages;  // --stages: each library's stage tables too
     std::printf("\n%s, %d frames x %d passes, steady state (passes 2..), cv threads %d\n",
                 scene->name.c_str(), n, o.passes, cv::getNumThreads());
     std::printf("| library | pruned | templates tried / frame | LINE-MOD match ms | whole step ms (mean) | "
-                "frames/s (wall) | frames/s (CPU) | first sighting of an unknown p90 ms (first) | "
+                "frames/s (wall) | frames/s (CPU) | first sighting of an unknown p90 ms (first) [CPU p90] | "
                 "pipeline create ms | RSS after create MB | believed |\n|---:|:-:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
     std::fflush(stdout);
     for (int c : counts) {
@@ -462,10 +466,10 @@ int main(int argc, char** argv) {
         Row row;
         if (!RunLibrary(o, *scene, lib, frames, truth_ids, **renderer, p != 0, &row)) return 1;
         const Row& r = row;
-        std::printf("| %zu | %s | %.0f | %.1f | %.1f | %.1f | %.1f | %.0f (%.0f) | %.0f | %.0f | %zu |\n", r.models,
+        std::printf("| %zu | %s | %.0f | %.1f | %.1f | %.1f | %.1f | %.0f (%.0f) [%.0f] | %.0f | %.0f | %zu |\n", r.models,
                     r.prune ? "yes" : "no", r.templates, r.match_ms, r.step_ms,
                     r.step_ms > 0 ? 1000 / r.step_ms : 0, r.step_cpu_ms > 0 ? 1000 / r.step_cpu_ms : 0,
-                    r.unknown_p90, r.unknown_first, r.load_ms, r.rss_mb, r.believed);
+                    r.unknown_p90, r.unknown_first, r.unknown_cpu_p90, r.load_ms, r.rss_mb, r.believed);
         std::fflush(stdout);
         std::fprintf(stderr, "  %zu models, prune %d: %.1f ms/step\n", row.models, p, row.step_ms);
       }

@@ -315,8 +315,6 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
           matches.emplace_back(p.x, p.y, p.similarity, id, static_cast<int>(t));
       }
     }
-    std::sort(matches.begin(), matches.end());
-    matches.erase(std::unique(matches.begin(), matches.end()), matches.end());
   } else
   try {
     std::vector<cv::Mat> masks;
@@ -331,6 +329,10 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
   } catch (const cv::Exception& e) {
     return Status::Internal(std::string("linemod match: ") + e.what());
   }
+  // On Detector::match's list too: its own std::unique keeps, of each
+  // duplicate group, the lowest template id, so this gives what it gives
+  // on the undeduplicated matches (whatever else was matched with them).
+  li::DedupMatches(&matches);
   for (const cv::linemod::Match& m : matches) {
     auto it = impl.class_index.find(m.class_id);
     if (it == impl.class_index.end()) continue;
@@ -517,12 +519,19 @@ Result<std::vector<RawMatch>> Recognizer::Match(const Frame& frame, const cv::Re
   if (Status s = MatchRegion(*impl_, config_, *image, want,
                              impl_->Select(depth_m, config_.depth_band, models, object,
                                            config_.size_ratio),
-                             cv::Mat(),
-                             threshold, &out, nullptr);
+                             cv::Mat(), threshold, &out, nullptr);
       !s.ok())
     return s;
-  std::sort(out.begin(), out.end(),
-            [](const RawMatch& a, const RawMatch& b) { return a.similarity > b.similarity; });
+  // Detector::match on the region's crop, not li::MatchPyramid on its own
+  // quantization (the same matches, recognizer_test's
+  // DirectScoringEqualsLinemodMatchOnUnmaskedRegion): with the reasoner's
+  // many templates on one small crop, linemod's response maps, made once
+  // per call, cost less CPU than scoring template by template (1.5 vs
+  // 1.2 s per segment at 110 models, pipeline_step_bench's [CPU p90]).
+  // Stable: ties keep MatchRegion's order (li::DedupMatches'), so the
+  // reasoner's choice among equal matches does not change run to run.
+  std::stable_sort(out.begin(), out.end(),
+                   [](const RawMatch& a, const RawMatch& b) { return a.similarity > b.similarity; });
   return out;
 }
 
