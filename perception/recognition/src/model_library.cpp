@@ -233,7 +233,7 @@ Status SaveModel(const ObjectModel& m, const std::string& dir) {
 
   const std::string templates = Join(dir, kTemplates);
   const std::string views = Join(dir, kViews);
-  // The cache is of the files replaced now (its key would differ anyway).
+  // The old cache is of the files replaced now (its key would differ anyway).
   fs::remove(Join(dir, model_cache::kFile), ec);
   try {
     cv::Ptr<cv::linemod::Detector> det = linemod_internal::MakeIoDetector(m.pyramid_levels);
@@ -269,6 +269,15 @@ Status SaveModel(const ObjectModel& m, const std::string& dir) {
   }
   if (Status s = Commit(TempFor(templates), templates); !s.ok()) return s;
   if (Status s = Commit(TempFor(views), views); !s.ok()) return s;
+  // The cache of the files just written, from the model itself (what parsing
+  // them gives back), so even the first load of a trained or learned model
+  // skips the YAML; failing to write it only costs that first load.
+  if (ModelCacheEnabled()) {
+    if (const std::string key = model_cache::KeyOf(templates, views, m.pyramid_levels);
+        !key.empty()) {
+      (void)model_cache::Write(Join(dir, model_cache::kFile), key, m);
+    }
+  }
   // model.json last: a directory with a model.json has its other files.
   return WriteTextFile(Join(dir, kModelJson), ToJson(m).dump(2) + "\n");
 }

@@ -117,8 +117,8 @@ TEST(ModelTest, SaveLoadRoundTrip) {
   ExpectSameViews(m, *back);
 }
 
-// The binary cache beside the YAML (model_cache.h): written by the first
-// load, read by the next as long as the YAML files are unchanged, and
+// The binary cache beside the YAML (model_cache.h): written by SaveModel
+// (or the first load), read by the next as long as the YAML files are unchanged, and
 // ignored when stale, truncated or damaged (the YAML is read again).
 TEST(ModelTest, BinaryCacheIsReadOnlyWhileTheYamlIsUnchanged) {
   TempDir tmp;
@@ -126,10 +126,19 @@ TEST(ModelTest, BinaryCacheIsReadOnlyWhileTheYamlIsUnchanged) {
   const fs::path dir = fs::path(tmp.path()) / "red_block";
   const fs::path cache = dir / smc::kFile;
   ASSERT_TRUE(sp::SaveModel(m, dir.string()).ok());
-  EXPECT_FALSE(fs::exists(cache));
+  // SaveModel writes the cache of the files it wrote, from the model: it
+  // must be what parsing the YAML gives (no cache: the YAML is read, and
+  // the cache written again from that).
+  ASSERT_TRUE(fs::exists(cache));
+  auto saved = sp::LoadModel(dir.string());
+  ASSERT_TRUE(saved.ok()) << saved.status().ToString();
+  fs::remove(cache);
   auto first = sp::LoadModel(dir.string());
   ASSERT_TRUE(first.ok()) << first.status().ToString();
   ExpectSameViews(m, *first);
+  ExpectSameViews(*first, *saved);
+  ASSERT_EQ(first->hs_hist.size(), saved->hs_hist.size());
+  EXPECT_EQ(cv::norm(first->hs_hist, saved->hs_hist, cv::NORM_INF), 0.0);
   ASSERT_TRUE(fs::exists(cache));
   auto second = sp::LoadModel(dir.string());
   ASSERT_TRUE(second.ok()) << second.status().ToString();
@@ -173,9 +182,15 @@ TEST(ModelTest, BinaryCacheIsReadOnlyWhileTheYamlIsUnchanged) {
     ASSERT_TRUE(back.ok()) << back.status().ToString();
     ExpectSameViews(m, *back);
   }
-  // Saving the model again drops its cache.
+  // Saving the model again replaces its cache (the marked one is gone).
+  ASSERT_TRUE(smc::Write(cache.string(), smc::KeyOf(templates.string(), (dir / "views.yml.gz").string(),
+                                                    m.pyramid_levels),
+                         marked)
+                  .ok());
   ASSERT_TRUE(sp::SaveModel(m, dir.string()).ok());
-  EXPECT_FALSE(fs::exists(cache));
+  auto resaved = sp::LoadModel(dir.string());
+  ASSERT_TRUE(resaved.ok()) << resaved.status().ToString();
+  ExpectSameViews(m, *resaved);
 }
 
 TEST(ModelTest, ValidateRejectsUnsafeTemplates) {
