@@ -3,6 +3,9 @@
 #ifdef SCENEKB_HAVE_ROS
 #include <spdlog/spdlog.h>
 
+#include <algorithm>
+#include <cctype>
+
 #include "scenekb/ros/publisher.h"
 #include "scenekb/ros/ros.h"
 #endif
@@ -27,6 +30,18 @@ void AddRosOptions(CLI::App& app, RosDaemonOptions* o) {
   app.add_option("--ros-world-frame", o->world_frame,
                  "tf2 frame of the camera pose (e.g. map, odom, world): position/4 is then in it; "
                  "default: no pose, the camera frame");
+  // A ROS base name: a letter, then letters, digits and underscores.
+  auto base_name = [](const std::string& v) -> std::string {
+    const bool ok = !v.empty() && std::isalpha(static_cast<unsigned char>(v[0])) &&
+                    std::all_of(v.begin(), v.end(), [](char c) {
+                      return std::isalnum(static_cast<unsigned char>(c)) || c == '_';
+                    });
+    return ok ? std::string() : "a ROS node name is a letter, then letters, digits or _";
+  };
+  app.add_option("--ros-node-name", o->node_name,
+                 "ROS node name, unique on the master (two daemons on one robot need two)")
+      ->check(base_name)
+      ->capture_default_str();
 }
 
 Result<std::unique_ptr<RosGlue>> RosGlue::Start(const RosDaemonOptions& o,
@@ -43,6 +58,7 @@ Result<std::unique_ptr<RosGlue>> RosGlue::Start(const RosDaemonOptions& o,
   if (!o.depth_topic.empty()) ro.topics.depth = o.depth_topic;
   if (!o.info_topic.empty()) ro.topics.info = o.info_topic;
   ro.world_frame = o.world_frame;
+  ro.node_name = o.node_name;
   ros::Configure(ro);
   std::unique_ptr<RosGlue> glue(new RosGlue());
   if (o.publish || ros_source) {

@@ -20,6 +20,7 @@ struct RosDaemonOptions {
   std::string topics = "openni2";   // --ros-topics preset
   std::string color_topic, depth_topic, info_topic;  // overrides
   std::string world_frame;          // --ros-world-frame
+  std::string node_name = "scenekbd";  // --ros-node-name
 };
 
 void AddRosOptions(CLI::App& app, RosDaemonOptions* options);

@@ -22,6 +22,7 @@ import signal
 import sys
 import tempfile
 import time
+import xmlrpc.client
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import ros_helpers as rh  # noqa: E402
@@ -173,8 +174,14 @@ def main():
                                  f"size({o}, 0.05, 0.05, 0.05), position({o}, 0.{i}, 0.0, 0.025), "
                                  f"confidence({o}, 1.0)" for i, o in enumerate(names))
                 out.write(f"step({k}.0, [{body}]).\n")
-        with ScenekbDaemon(facts=facts, rate=2, args=["--ros"]) as d2:
+        with ScenekbDaemon(facts=facts, rate=2,
+                           args=["--ros", "--ros-node-name", "scenekbd_replay"]) as d2:
             wait_for(lambda: "publishing /scenekb/objects" in d2.log(), 10)
+            # --ros-node-name: the master knows the node by that name.
+            state = xmlrpc.client.ServerProxy(f"http://127.0.0.1:{port}").getSystemState("/test")
+            publishers = {topic: nodes for topic, nodes in state[2][0]}
+            rh.check(failures, "/scenekbd_replay" in publishers.get("/scenekb/objects", []),
+                     f"--ros-node-name names the node on the master: {publishers.get('/scenekb/objects')}")
             done = wait_for(lambda: any(mk.action == Marker.DELETE
                                         for a in marker_arrays[arrays_before:]
                                         for mk in a.markers), 20)
