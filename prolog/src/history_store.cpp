@@ -6,6 +6,8 @@
 #include <filesystem>
 #include <system_error>
 
+#include "scenekb/bytes.h"
+
 namespace scenekb::prolog {
 
 namespace {
@@ -47,14 +49,7 @@ std::string FactText(const Fact& f) {
   return out;
 }
 
-int64_t FactKey(const std::string& text) {
-  uint64_t h = 14695981039346656037ull;
-  for (unsigned char c : text) {
-    h ^= c;
-    h *= 1099511628211ull;
-  }
-  return static_cast<int64_t>(h);
-}
+int64_t FactKey(const std::string& text) { return static_cast<int64_t>(Fnv1a64(text)); }
 
 namespace {
 

@@ -11,6 +11,8 @@
 
 #include <fmt/format.h>
 
+#include "scenekb/bytes.h"
+
 namespace scenekb::prolog {
 
 namespace {
@@ -64,23 +66,10 @@ void PutFact(std::string* out, const Fact& f) {
   }
 }
 
-// Bounds-checked reader over one payload.
-class Reader {
+// Bounds-checked reader over one payload, with the facts' encoding.
+class Reader : public ByteReader {
  public:
-  Reader(const char* p, size_t n) : p_(p), end_(p + n) {}
-  template <typename T>
-  bool Get(T* v) {
-    if (static_cast<size_t>(end_ - p_) < sizeof(T)) return false;
-    std::memcpy(v, p_, sizeof(T));
-    p_ += sizeof(T);
-    return true;
-  }
-  bool GetBytes(size_t n, std::string* s) {
-    if (static_cast<size_t>(end_ - p_) < n) return false;
-    s->assign(p_, n);
-    p_ += n;
-    return true;
-  }
+  using ByteReader::ByteReader;
   bool GetFact(Fact* f) {
     uint16_t nl;
     uint8_t arity;
@@ -111,18 +100,13 @@ class Reader {
   bool GetFacts(std::vector<Fact>* out) {
     uint32_t n;
     if (!Get(&n)) return false;
-    if (n > static_cast<size_t>(end_ - p_)) return false;  // each fact takes >= 1 byte
+    if (n > remaining()) return false;  // each fact takes >= 1 byte
     out->resize(n);
     for (auto& f : *out) {
       if (!GetFact(&f)) return false;
     }
     return true;
   }
-  bool AtEnd() const { return p_ == end_; }
-
- private:
-  const char* p_;
-  const char* end_;
 };
 
 Status Errno(const std::string& what) {
@@ -236,11 +220,11 @@ Status Journal::Replay(const std::function<Status(const JournalRecord&)>& apply,
     if (payload[0] == 'S') {
       rec.kind = JournalRecord::Kind::kStep;
       ok = rd.Get(&rec.step) && rd.Get(&rec.stamp_s) && rd.GetFacts(&rec.added) &&
-           rd.GetFacts(&rec.removed) && rd.AtEnd();
+           rd.GetFacts(&rec.removed) && rd.done();
     } else if (payload[0] == 'E') {
       rec.kind = JournalRecord::Kind::kExecuted;
       uint32_t n;
-      ok = rd.Get(&n) && rd.GetBytes(n, &rec.executed_text) && rd.AtEnd();
+      ok = rd.Get(&n) && rd.GetBytes(n, &rec.executed_text) && rd.done();
     } else {
       ok = false;
     }

@@ -16,19 +16,16 @@
 #include <fmt/format.h>
 #include <opencv2/core.hpp>
 
+#include "scenekb/bytes.h"
+
 namespace fs = std::filesystem;
 
 namespace scenekb::perception::model_cache {
 namespace {
 
-constexpr char kMagic[8] = {'S', 'K', 'B', 'L', 'M', 'C', '0', '1'};
-
-// FNV-1a over the payload: a cache damaged on disk is read as corrupt.
-uint64_t Checksum(const char* p, size_t n) {
-  uint64_t h = 1469598103934665603ull;
-  for (size_t i = 0; i < n; ++i) h = (h ^ static_cast<unsigned char>(p[i])) * 1099511628211ull;
-  return h;
-}
+// Format 02: the payload checksum is the standard FNV-1a (01 used a mistyped
+// offset basis).
+constexpr char kMagic[8] = {'S', 'K', 'B', 'L', 'M', 'C', '0', '2'};
 
 class Writer {
  public:
@@ -42,29 +39,6 @@ class Writer {
 
  private:
   std::string out_;
-};
-
-class Reader {
- public:
-  Reader(const char* p, size_t n) : p_(p), end_(p + n) {}
-  template <typename T>
-  bool Get(T* v) {
-    if (static_cast<size_t>(end_ - p_) < sizeof(T)) return false;
-    std::memcpy(v, p_, sizeof(T));
-    p_ += sizeof(T);
-    return true;
-  }
-  bool Bytes(void* dst, size_t n) {
-    if (static_cast<size_t>(end_ - p_) < n) return false;
-    std::memcpy(dst, p_, n);
-    p_ += n;
-    return true;
-  }
-  bool done() const { return p_ == end_; }
-
- private:
-  const char* p_;
-  const char* end_;
 };
 
 // Mask encodings.
@@ -112,7 +86,7 @@ Status Read(const std::string& file, const std::string& key, ObjectModel* m) {
   if (!in) return Status::NotFound(fmt::format("{}: no cache", file));
   std::string text((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
   auto corrupt = [&](const char* what) { return Status::Corrupt(fmt::format("{}: {}", file, what)); };
-  Reader head(text.data(), text.size());
+  ByteReader head(text.data(), text.size());
   char magic[sizeof(kMagic)];
   uint32_t key_size = 0;
   uint64_t payload_size = 0, checksum = 0;
@@ -125,9 +99,10 @@ Status Read(const std::string& file, const std::string& key, ObjectModel* m) {
   if (!head.Get(&payload_size) || !head.Get(&checksum)) return corrupt("truncated");
   const size_t offset = sizeof(kMagic) + sizeof(uint32_t) + key_size + 2 * sizeof(uint64_t);
   if (text.size() != offset + payload_size) return corrupt("truncated");
-  if (Checksum(text.data() + offset, payload_size) != checksum) return corrupt("checksum differs");
+  // FNV-1a over the payload: a cache damaged on disk is read as corrupt.
+  if (Fnv1a64({text.data() + offset, payload_size}) != checksum) return corrupt("checksum differs");
 
-  Reader r(text.data() + offset, payload_size);
+  ByteReader r(text.data() + offset, payload_size);
   int32_t rows = 0, cols = 0;
   if (!r.Get(&rows) || !r.Get(&cols) || rows < 0 || cols < 0 || rows > 4096 || cols > 4096)
     return corrupt("bad histogram");
@@ -242,7 +217,7 @@ Status Write(const std::string& file, const std::string& key, const ObjectModel&
   head.Put<uint32_t>(static_cast<uint32_t>(key.size()));
   head.Bytes(key.data(), key.size());
   head.Put<uint64_t>(w.bytes().size());
-  head.Put<uint64_t>(Checksum(w.bytes().data(), w.bytes().size()));
+  head.Put<uint64_t>(Fnv1a64(w.bytes()));
 
   // A temporary per process and call: two loaders of one library (other
   // processes, other threads) never share one.
