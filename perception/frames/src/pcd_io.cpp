@@ -541,8 +541,11 @@ void StoreAscii(std::string_view w, const pcl::PCLPointField& f, uint8_t* q) {
   const auto [ie, iec] = std::from_chars(b, e, i);
   const bool integer = iec == std::errc() && ie == e;
   uint64_t u = 0;
-  const bool unsigned_integer = !integer && std::from_chars(b, e, u).ec == std::errc() &&
-                                std::from_chars(b, e, u).ptr == e;
+  bool unsigned_integer = false;
+  if (!integer) {  // above INT64_MAX
+    const auto [ue, uec] = std::from_chars(b, e, u);
+    unsigned_integer = uec == std::errc() && ue == e;
+  }
   if (f.datatype == pcl::PCLPointField::FLOAT32 || f.datatype == pcl::PCLPointField::FLOAT64) {
     if ((integer || unsigned_integer) && f.datatype == pcl::PCLPointField::FLOAT32 &&
         (f.name == "rgb" || f.name == "rgba")) {
