@@ -146,8 +146,11 @@ TEST(ModelTest, BinaryCacheIsReadOnlyWhileTheYamlIsUnchanged) {
 
   // A cache of the same key is what the next load returns: one whose first
   // view's depth differs from the YAML's shows it is read.
-  const std::string key = smc::KeyOf((dir / "templates.yml.gz").string(), (dir / "views.yml.gz").string(),
-                                     m.pyramid_levels);
+  auto current_key = [&] {
+    return smc::KeyOf((dir / "templates.yml.gz").string(), (dir / "views.yml.gz").string(),
+                      m.pyramid_levels);
+  };
+  const std::string key = current_key();
   ASSERT_FALSE(key.empty());
   sp::ObjectModel marked = m;
   marked.views[0].depth_m = 0.123;
@@ -164,10 +167,7 @@ TEST(ModelTest, BinaryCacheIsReadOnlyWhileTheYamlIsUnchanged) {
   ExpectSameViews(m, *stale);
 
   // Damaged caches (a byte flipped, cut short) of the current key: the YAML.
-  ASSERT_TRUE(smc::Write(cache.string(), smc::KeyOf(templates.string(), (dir / "views.yml.gz").string(),
-                                                    m.pyramid_levels),
-                         marked)
-                  .ok());
+  ASSERT_TRUE(smc::Write(cache.string(), current_key(), marked).ok());
   std::string bytes;
   {
     std::ifstream in(cache, std::ios::binary);
@@ -183,11 +183,12 @@ TEST(ModelTest, BinaryCacheIsReadOnlyWhileTheYamlIsUnchanged) {
     ExpectSameViews(m, *back);
   }
   // Saving the model again replaces its cache (the marked one is gone).
-  ASSERT_TRUE(smc::Write(cache.string(), smc::KeyOf(templates.string(), (dir / "views.yml.gz").string(),
-                                                    m.pyramid_levels),
-                         marked)
-                  .ok());
+  ASSERT_TRUE(smc::Write(cache.string(), current_key(), marked).ok());
   ASSERT_TRUE(sp::SaveModel(m, dir.string()).ok());
+  sp::ObjectModel in_cache;
+  in_cache.pyramid_levels = m.pyramid_levels;
+  ASSERT_TRUE(smc::Read(cache.string(), current_key(), &in_cache).ok());
+  ExpectSameViews(m, in_cache);
   auto resaved = sp::LoadModel(dir.string());
   ASSERT_TRUE(resaved.ok()) << resaved.status().ToString();
   ExpectSameViews(m, *resaved);
