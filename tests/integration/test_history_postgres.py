@@ -37,6 +37,11 @@ from scenekb_daemon import (ScenekbDaemon, find_binary, find_scenekbd, remove_wo
 
 N_STEPS = 60
 WINDOW = 8
+# Robot b's history is longer, past two of the store's checkpoints (every 1024
+# steps: 0, 1024, 2048), so the export's context of its execution at
+# B_LATE_STEP is read from the checkpoint at 2048 plus what changed since.
+B_STEPS = 2200
+B_LATE_STEP = 2100
 
 
 def skip(why):
@@ -55,15 +60,24 @@ def facts_at(robot, k):
         if k % 7 < 3:
             facts.append("stable(b)")
     else:
+        # Late on, c is on d again from 1500 (before the checkpoint at 2048:
+        # in it), near(c,d) holds until 2060 (in it, gone by 2100), e appears
+        # at 2050 and stable(d) flips every few steps (after it).
         facts = ["object(c)", "object(d)", "color(c,blue)"]
-        facts += ["on(c,d)"] if 5 <= k < 20 else ["on_table(c)"]
+        facts += ["on(c,d)"] if 5 <= k < 20 or 1500 <= k < 2150 else ["on_table(c)"]
         facts.append("on_table(d)")
+        if 1000 <= k < 2060:
+            facts.append("near(c,d)")
+        if k >= 2050:
+            facts.append("object(e)")
+        if k >= 1000 and k % 7 < 3:
+            facts.append("stable(d)")
     return sorted(facts)
 
 
 def write_facts(path, robot):
     with open(path, "w") as f:
-        for k in range(N_STEPS):
+        for k in range(N_STEPS if robot == "a" else B_STEPS):
             f.write(f"step({k * 0.1:.1f}, [{', '.join(facts_at(robot, k))}]).\n")
 
 
@@ -199,17 +213,22 @@ def main():
             for d in fleet.values():
                 d.start()
             for r, d in fleet.items():
-                check(d.wait_for_step(N_STEPS - 1, timeout=60) == N_STEPS - 1,
-                      f"robot {r} replayed {N_STEPS} steps into PostgreSQL")
+                n = N_STEPS if r == "a" else B_STEPS
+                check(d.wait_for_step(n - 1, timeout=120) == n - 1,
+                      f"robot {r} replayed {n} steps into PostgreSQL")
             with fleet["a"].mqi(role="write") as m, m.create_thread() as kb:
                 kb.query("record_executed(stack(a, b), 20, failure)")
                 answers["pg"] = history_answers(kb, 0)
             with fleet["b"].mqi(role="write") as m, m.create_thread() as kb:
                 kb.query("record_executed(pick(c), 40, success)")
+                kb.query(f"record_executed(pick(e), {B_LATE_STEP}, failure)")
                 b_holds = kb.query("findall(A, (holds(X, _, _), term_to_atom(X, A)), L)")[0]["L"]
             counts = cluster.psql("fleet", "SELECT string_agg(robot || ':' || n, ',' ORDER BY robot) "
                                   "FROM (SELECT robot, count(*) n FROM steps GROUP BY robot) s")
-            check(counts == f"a:{N_STEPS},b:{N_STEPS}", f"the database has both robots' steps: {counts}")
+            check(counts == f"a:{N_STEPS},b:{B_STEPS}", f"the database has both robots' steps: {counts}")
+            cps = cluster.psql("fleet", "SELECT string_agg(step::text, ',' ORDER BY step) "
+                               "FROM checkpoints WHERE robot = 'b'")
+            check(cps == "0,1024,2048", f"robot b's checkpoints are at 0, 1024 and 2048: {cps}")
         finally:
             for d in fleet.values():
                 d.stop()
@@ -250,20 +269,28 @@ def main():
         out_all = os.path.join(work, "aleph_all")
         r = subprocess.run([scenekb, "export", "--history", url, "--aleph", out_all],
                            capture_output=True, text=True, timeout=60)
-        check(r.returncode == 0 and "wrote 2 episodes (1 failed, 1 succeeded)" in r.stdout,
-              f"export of all robots: {r.stdout.strip()} {r.stderr.strip()}")
+        check(r.returncode == 0 and "wrote 3 episodes (2 failed, 1 succeeded)" in r.stdout,
+              f"export of all robots (exit {r.returncode}): {r.stdout.strip()} {r.stderr.strip()}")
         if r.returncode == 0:
             bk = open(os.path.join(out_all, "scene.b")).read()
             pos = open(os.path.join(out_all, "scene.f")).read()
             check("on(e1,a,b)." in bk and "on(e2,c,d)." not in bk and "on_table(e2,c)." in bk,
                   "contexts as generated: a's on(a,b) at 20, b's c on the table at 40")
             check("fails(e1)." in pos and "fails(e2)" not in pos, "robot a's failure is positive")
+            # b's late execution: its context from the checkpoint at 2048 and
+            # the changes after it, exactly as generated.
+            late = sorted(line for line in bk.splitlines() if line.endswith(".") and "(e3" in line)
+            want = sorted(f"{f[:f.index('(') + 1]}e3,{f[f.index('(') + 1:]}."
+                          for f in facts_at("b", B_LATE_STEP) if not f.startswith("color("))
+            got = [line for line in late if not line.startswith(("act_", "blue("))]
+            check(got == want and "blue(e3,c)." in late,
+                  f"the context of b's execution at {B_LATE_STEP} is the generated state: {late} vs {want}")
             check("robot a" in bk and "robot b" in bk, "the episodes name their robots")
         out_b = os.path.join(work, "aleph_b")
         r = subprocess.run([scenekb, "export", "--history", url, "--robots", "b", "--aleph", out_b],
                            capture_output=True, text=True, timeout=60)
-        check(r.returncode == 0 and "wrote 1 episodes (0 failed, 1 succeeded)" in r.stdout,
-              f"export --robots b: {r.stdout.strip()} {r.stderr.strip()}")
+        check(r.returncode == 0 and "wrote 2 episodes (1 failed, 1 succeeded)" in r.stdout,
+              f"export --robots b (exit {r.returncode}): {r.stdout.strip()} {r.stderr.strip()}")
 
         # Bad input: a database that is not ours, and no --robot.
         subprocess.run([cluster.bin("createdb"), "-h", "127.0.0.1", "-p", str(cluster.port), "-U",

@@ -4,10 +4,15 @@
 // needed. Built with SCENEKB_POSTGRES.
 #include <libpq-fe.h>
 
+#include <algorithm>
 #include <charconv>
+#include <cstdint>
 #include <cstdlib>
 #include <memory>
+#include <set>
 #include <string_view>
+#include <utility>
+#include <vector>
 
 #include "scenekb/client/ilp_export.h"
 
@@ -139,10 +144,101 @@ class TermReader {
   size_t i_ = 0;
 };
 
-struct Result_ {
+struct Result_ {  // owns r; never copied (a copy would clear it twice)
   PGresult* r;
   ~Result_() { PQclear(r); }
 };
+
+// Runs a query with text parameters; an error Status says what it read.
+Result<std::unique_ptr<Result_>> Query(PGconn* c, const std::string& location, const char* sql,
+                                      const std::vector<std::string>& params,
+                                      const std::string& what) {
+  std::vector<const char*> p;
+  for (const auto& v : params) p.push_back(v.c_str());
+  auto r = std::make_unique<Result_>(Result_{nullptr});
+  r->r = PQexecParams(c, sql, static_cast<int>(p.size()), nullptr, p.data(), nullptr, nullptr, 0);
+  if (PQresultStatus(r->r) != PGRES_TUPLES_OK) {
+    return Status::IoError(location + ": read " + what + ": " + PQresultErrorMessage(r->r));
+  }
+  return r;
+}
+
+Result<Value> ReadStored(const std::string& location, const char* text, const char* what) {
+  auto v = TermReader(text).Read();
+  if (!v) return Status::InvalidArgument(location + ": unreadable " + what + " " + text);
+  return std::move(*v);
+}
+
+// The context, state_at(T) of `robot`: as history_read.cpp's '$kb_db_state_at'
+// does it, from the stored checkpoint at the greatest step C =< T (written
+// every HistoryStore::kCheckpointEvery steps), minus the facts that held at C
+// and stopped by T, plus those that started in (C, T] and still held at T,
+// so an execution a month back costs one checkpoint and the changes of at
+// most one checkpoint period, not a scan of everything after it. Without a
+// checkpoint at or before T (a store written before checkpoints, or one
+// whose older history was dropped), the intervals covering T.
+// Sorted by their text, as the store prints them.
+Result<std::vector<Value>> StateAt(PGconn* c, const std::string& location,
+                                   const std::string& robot, int64_t t) {
+  std::string ts = std::to_string(t), what = "the state of robot " + robot + " at " + ts;
+  std::vector<Value> out;
+  auto cp = Query(c, location,
+                  "SELECT step, next_id, facts, (SELECT next_id FROM checkpoints WHERE robot = $1 "
+                  "AND step > $2 ORDER BY step LIMIT 1) FROM checkpoints WHERE robot = $1 AND "
+                  "step <= $2 ORDER BY step DESC LIMIT 1",
+                  {robot, ts}, what);
+  if (!cp.ok()) return cp.status();
+  PGresult* r = cp.value()->r;
+  if (PQntuples(r) == 0) {
+    auto all = Query(c, location,
+                     "SELECT fact FROM intervals WHERE robot = $1 AND from_step <= $2 "
+                     "AND (until_step IS NULL OR until_step > $2)",
+                     {robot, ts}, what);
+    if (!all.ok()) return all.status();
+    for (int k = 0; k < PQntuples(all.value()->r); ++k) {
+      auto f = ReadStored(location, PQgetvalue(all.value()->r, k, 0), "fact");
+      if (!f.ok()) return f.status();
+      out.push_back(std::move(f).value());
+    }
+  } else {
+    std::string step = PQgetvalue(r, 0, 0), next_id = PQgetvalue(r, 0, 1);
+    std::string end_id = PQgetisnull(r, 0, 3) ? std::to_string(INT64_MAX) : PQgetvalue(r, 0, 3);
+    auto list = ReadStored(location, PQgetvalue(r, 0, 2), "checkpoint");
+    if (!list.ok()) return list.status();
+    std::set<Value> held;
+    if (list.value().is_list()) {
+      for (const Value& f : list.value().args()) held.insert(f);
+    }
+    auto gone = Query(c, location,
+                      "SELECT fact FROM intervals WHERE robot = $1 AND until_step > $2 "
+                      "AND until_step <= $3 AND from_step <= $2",
+                      {robot, step, ts}, what);
+    if (!gone.ok()) return gone.status();
+    for (int k = 0; k < PQntuples(gone.value()->r); ++k) {
+      auto f = ReadStored(location, PQgetvalue(gone.value()->r, k, 0), "fact");
+      if (!f.ok()) return f.status();
+      held.erase(f.value());
+    }
+    auto opened = Query(c, location,
+                        "SELECT fact FROM intervals WHERE robot = $1 AND id >= $2 AND id < $3 "
+                        "AND from_step <= $4 AND (until_step IS NULL OR until_step > $4)",
+                        {robot, next_id, end_id, ts}, what);
+    if (!opened.ok()) return opened.status();
+    for (int k = 0; k < PQntuples(opened.value()->r); ++k) {
+      auto f = ReadStored(location, PQgetvalue(opened.value()->r, k, 0), "fact");
+      if (!f.ok()) return f.status();
+      held.insert(std::move(f).value());
+    }
+    out.assign(held.begin(), held.end());
+  }
+  std::vector<std::pair<std::string, Value>> keyed;
+  for (Value& f : out) keyed.emplace_back(f.ToString(), std::move(f));
+  std::sort(keyed.begin(), keyed.end(),
+            [](const auto& a, const auto& b) { return a.first < b.first; });
+  out.clear();
+  for (auto& [text, f] : keyed) out.push_back(std::move(f));
+  return out;
+}
 
 }  // namespace
 
@@ -193,23 +289,9 @@ Result<std::vector<IlpEpisode>> FetchEpisodesFromHistory(const std::string& loca
     ep.action = std::move(*a);
     ep.step = std::atoll(PQgetvalue(ex.r, row, 2));
     ep.failed = std::string_view(PQgetvalue(ex.r, row, 3)) == "failure";
-    // The context, state_at(T): the facts whose interval covers T.
-    std::string t = std::to_string(ep.step);
-    const char* p[2] = {ep.robot.c_str(), t.c_str()};
-    Result_ st{PQexecParams(c.get(),
-                            "SELECT fact FROM intervals WHERE robot = $1 AND from_step <= $2 "
-                            "AND (until_step IS NULL OR until_step > $2) ORDER BY fact",
-                            2, nullptr, p, nullptr, nullptr, 0)};
-    if (PQresultStatus(st.r) != PGRES_TUPLES_OK) {
-      return Status::IoError(location + ": read the state of robot " + ep.robot + " at " + t +
-                             ": " + PQresultErrorMessage(st.r));
-    }
-    for (int k = 0; k < PQntuples(st.r); ++k) {
-      std::string text = PQgetvalue(st.r, k, 0);
-      auto f = TermReader(text).Read();
-      if (!f) return Status::InvalidArgument(location + ": unreadable fact " + text);
-      ep.facts.push_back(std::move(*f));
-    }
+    auto facts = StateAt(c.get(), location, ep.robot, ep.step);
+    if (!facts.ok()) return facts.status();
+    ep.facts = std::move(facts).value();
     out.push_back(std::move(ep));
   }
   return out;
