@@ -110,4 +110,5 @@ if(SCENEKB_ROS)  # tests/ros/*_test.cpp: the ROS edge without a master (frame_as
 endif()
 # The PostgreSQL history store (issue 17) starts its own server: label
 # `postgres` (ctest -L postgres); it skips itself without SCENEKB_POSTGRES.
-set_tests_properties(integration_py_test_history_postgres PROPERTIES LABELS "integration;postgres")
+set_tests_properties(integration_py_test_history_postgres integration_py_test_history_postgres_restart
+                     PROPERTIES LABELS "integration;postgres")

@@ -120,11 +120,17 @@ class Cluster:
         return os.path.join(self.bindir, name)
 
     def start(self):
+        """initdb, then run the server."""
+        subprocess.run([self.bin("initdb"), "-D", os.path.join(self.work, "pg"), "-U", "scenekb",
+                        "--auth=trust", "-E", "UTF8", "--no-sync"], check=True,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, cwd=self.work,
+                       **self.user_kw)
+        return self.run()
+
+    def run(self):
+        """Starts the server on the initdb'd folder (again after stop()), waits until it is ready."""
         pgdata = os.path.join(self.work, "pg")
-        subprocess.run([self.bin("initdb"), "-D", pgdata, "-U", "scenekb", "--auth=trust", "-E",
-                        "UTF8", "--no-sync"], check=True, stdout=subprocess.DEVNULL,
-                       stderr=subprocess.STDOUT, cwd=self.work, **self.user_kw)
-        self.log = open(os.path.join(self.work, "postgres.log"), "wb")
+        self.log = open(os.path.join(self.work, "postgres.log"), "ab")
         self.proc = subprocess.Popen(
             [self.bin("postgres"), "-D", pgdata, "-p", str(self.port), "-c",
              "listen_addresses=127.0.0.1", "-k", self.work, "-c", "fsync=off"],

@@ -98,11 +98,25 @@ struct Prepared {
   }
 };
 
+// What a statement needs of its connection (PgDb).
+class Session {
+ public:
+  virtual ~Session() = default;
+  // True when the connection is up; after the server went away, reconnects
+  // when that loses nothing: outside a transaction begun on it (a
+  // transaction cut off is rolled back by the server, and its statements
+  // must fail up to the caller's ROLLBACK, never run on a new session).
+  virtual bool Usable() = 0;
+  virtual bool InTx() const = 0;
+};
+
 class PgStmt : public Stmt {
  public:
-  PgStmt(PGconn* c, std::string sql, int params, std::string* last_state, Prepared* prepared)
+  PgStmt(PGconn* c, std::string sql, int params, std::string* last_state, Prepared* prepared,
+         Session* session)
       : c_(c), sql_(std::move(sql)), values_(static_cast<size_t>(params)),
-        null_(static_cast<size_t>(params), true), last_state_(last_state), prepared_(prepared) {}
+        null_(static_cast<size_t>(params), true), last_state_(last_state), prepared_(prepared),
+        session_(session) {}
   ~PgStmt() override { PQclear(res_); }
   void Bind(int i, int64_t v) override { Set(i, std::to_string(v)); }
   void Bind(int i, double v) override { Set(i, DoubleText(v)); }
@@ -112,19 +126,13 @@ class PgStmt : public Stmt {
   }
   bool Next() override {
     if (!res_) {
-      std::vector<const char*> p(values_.size());
-      for (size_t i = 0; i < p.size(); ++i) p[i] = null_[i] ? nullptr : values_[i].c_str();
-      std::string name =
-          prepared_->Name(c_, sql_, static_cast<int>(values_.size()), &res_);
-      if (!name.empty()) {
-        res_ = PQexecPrepared(c_, name.c_str(), static_cast<int>(p.size()), p.data(), nullptr,
-                              nullptr, 0);
-      }
-      ExecStatusType st = PQresultStatus(res_);
-      failed_ = st != PGRES_TUPLES_OK && st != PGRES_COMMAND_OK;
-      if (failed_) {
-        const char* state = PQresultErrorField(res_, PG_DIAG_SQLSTATE);
-        *last_state_ = state ? state : "";
+      // A statement outside a transaction that finds the server gone (it
+      // restarted since the last one) runs once more on a new connection.
+      for (int attempt = 0; attempt < 2; ++attempt) {
+        PQclear(res_);
+        res_ = nullptr;
+        Run();
+        if (!failed_ || session_->InTx() || PQstatus(c_) == CONNECTION_OK) break;
       }
       row_ = -1;
     }
@@ -160,6 +168,26 @@ class PgStmt : public Stmt {
   }
 
  private:
+  void Run() {
+    if (!session_->Usable()) {
+      failed_ = true;
+      *last_state_ = "08006";  // connection_failure
+      return;
+    }
+    std::vector<const char*> p(values_.size());
+    for (size_t i = 0; i < p.size(); ++i) p[i] = null_[i] ? nullptr : values_[i].c_str();
+    std::string name = prepared_->Name(c_, sql_, static_cast<int>(values_.size()), &res_);
+    if (!name.empty()) {
+      res_ = PQexecPrepared(c_, name.c_str(), static_cast<int>(p.size()), p.data(), nullptr,
+                            nullptr, 0);
+    }
+    ExecStatusType st = PQresultStatus(res_);
+    failed_ = st != PGRES_TUPLES_OK && st != PGRES_COMMAND_OK;
+    if (failed_) {
+      const char* state = PQresultErrorField(res_, PG_DIAG_SQLSTATE);
+      *last_state_ = state ? state : "";
+    }
+  }
   void Set(int i, std::string v) {
     if (i < 1 || static_cast<size_t>(i) > values_.size()) return;
     values_[static_cast<size_t>(i - 1)] = std::move(v);
@@ -174,6 +202,7 @@ class PgStmt : public Stmt {
   bool failed_ = false;
   std::string* last_state_;  // the Db's SQLSTATE of the last failure
   Prepared* prepared_;       // the Db's
+  Session* session_;         // the Db
 };
 
 // The Status of an error with this SQLSTATE.
@@ -183,7 +212,7 @@ Status StateError(const std::string& state, std::string msg) {
   return Status::IoError(std::move(msg));
 }
 
-class PgDb : public Db {
+class PgDb : public Db, public Session {
  public:
   PgDb(PGconn* c, std::string shown, const std::string& robot)
       : c_(c), name_(std::move(shown)), robot_(Quote(c, robot)) {}
@@ -208,7 +237,7 @@ class PgDb : public Db {
     return out;
   }
   std::unique_ptr<Stmt> Prepare(std::string_view portable) override {
-    if (!Alive()) return nullptr;
+    if (!Usable()) return nullptr;
     int params = 0;
     for (size_t i = 0; i + 1 < portable.size(); ++i) {
       int n = 0;
@@ -217,22 +246,60 @@ class PgDb : public Db {
       }
       params = std::max(params, n);
     }
-    return std::make_unique<PgStmt>(c_, Sql(portable), params, &last_state_, &prepared_);
+    return std::make_unique<PgStmt>(c_, Sql(portable), params, &last_state_, &prepared_, this);
   }
   Status Exec(std::string_view portable) override {
-    if (!Alive()) return Error("connect");
     std::string sql = Sql(portable);
+    bool ends_tx = sql.rfind("COMMIT", 0) == 0 || sql.rfind("ROLLBACK", 0) == 0;
+    if (ends_tx && PQstatus(c_) != CONNECTION_OK) {
+      // The server went away mid-transaction: it rolled it back already.
+      tx_ = false;
+      if (sql.rfind("ROLLBACK", 0) == 0) return Status::Ok();
+      last_state_ = "08006";
+      return StateError(last_state_, fmt::format("{}: {}: the connection was lost", name_, sql));
+    }
+    if (!Usable()) return Error("connect");
     PGresult* r = PQexec(c_, sql.c_str());
     ExecStatusType st = PQresultStatus(r);
     Status out = st == PGRES_COMMAND_OK || st == PGRES_TUPLES_OK ? Status::Ok()
                                                                    : ResultError(r, sql);
     PQclear(r);
+    if (ends_tx) tx_ = false;
     return out;
   }
   Status SetDurable(bool durable) override {
-    return Exec(durable ? "SET synchronous_commit = on" : "SET synchronous_commit = off");
+    return SetSession(durable ? "SET synchronous_commit = on" : "SET synchronous_commit = off");
   }
-  Status Begin() override { return Exec("BEGIN"); }
+  Status Begin() override {
+    Status st = Exec("BEGIN");
+    tx_ = st.ok();
+    return st;
+  }
+  // Runs a SET that holds for the session, and again on every new
+  // connection after the server went away.
+  Status SetSession(const std::string& set) {
+    std::string var = set.substr(0, set.find('='));
+    settings_.erase(std::remove_if(settings_.begin(), settings_.end(),
+                                   [&](const std::string& s) { return s.rfind(var, 0) == 0; }),
+                    settings_.end());
+    settings_.push_back(set);
+    return Exec(set);
+  }
+  bool Usable() override {
+    if (PQstatus(c_) == CONNECTION_OK) return true;
+    if (tx_) return false;
+    PQreset(c_);
+    prepared_.names.clear();  // gone with the old session
+    if (PQstatus(c_) != CONNECTION_OK) return false;
+    for (const auto& set : settings_) {
+      PGresult* r = PQexec(c_, set.c_str());
+      bool ok = PQresultStatus(r) == PGRES_COMMAND_OK;
+      PQclear(r);
+      if (!ok) return false;
+    }
+    return true;
+  }
+  bool InTx() const override { return tx_; }
   bool InTransaction() override { return PQtransactionStatus(c_) != PQTRANS_IDLE; }
   Status Error(const std::string& what) override {
     return StateError(last_state_,
@@ -249,18 +316,13 @@ class PgDb : public Db {
   }
 
  private:
-  // Reconnects once after the server went away (outside a transaction).
-  bool Alive() {
-    if (PQstatus(c_) == CONNECTION_OK) return true;
-    PQreset(c_);
-    prepared_.names.clear();  // gone with the old session
-    return PQstatus(c_) == CONNECTION_OK;
-  }
   PGconn* c_;
   std::string name_;
   std::string robot_;  // quoted literal
   std::string last_state_;
   Prepared prepared_;
+  bool tx_ = false;                    // a BEGIN ran on this connection, no COMMIT/ROLLBACK yet
+  std::vector<std::string> settings_;  // SETs of the session (SetSession)
 };
 
 Result<std::unique_ptr<PgDb>> Connect(const std::string& location, const std::string& robot) {
@@ -275,7 +337,7 @@ Result<std::unique_ptr<PgDb>> Connect(const std::string& location, const std::st
     return Status::IoError(fmt::format("cannot open the history database {}: {}", shown, why));
   }
   auto db = std::make_unique<PgDb>(c, shown, robot);
-  if (Status st = db->Exec("SET client_min_messages = warning"); !st.ok()) return st;
+  if (Status st = db->SetSession("SET client_min_messages = warning"); !st.ok()) return st;
   return db;
 }
 
@@ -358,7 +420,7 @@ Result<std::unique_ptr<Db>> OpenPostgresReader(const std::string& location,
   if (ours.value() == 0) {
     return Status::NotFound(fmt::format("{} holds no scenekb history", db->name()));
   }
-  if (Status st = db->Exec("SET default_transaction_read_only = on"); !st.ok()) return st;
+  if (Status st = db->SetSession("SET default_transaction_read_only = on"); !st.ok()) return st;
   return std::unique_ptr<Db>(std::move(db));
 }
 
