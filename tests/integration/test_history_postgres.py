@@ -24,6 +24,7 @@ Everything started is stopped by pid.
 import glob
 import os
 import pwd
+import resource
 import signal
 import socket
 import subprocess
@@ -127,14 +128,23 @@ class Cluster:
                        **self.user_kw)
         return self.run()
 
-    def run(self):
-        """Starts the server on the initdb'd folder (again after stop()), waits until it is ready."""
+    def run(self, file_size_limit=None):
+        """Starts the server on the initdb'd folder (again after stop()), waits until it is ready.
+
+        file_size_limit: bytes no file of the server may grow past (RLIMIT_FSIZE, SIGXFSZ
+        ignored, so a write past it fails as on a full disk)."""
         pgdata = os.path.join(self.work, "pg")
         self.log = open(os.path.join(self.work, "postgres.log"), "ab")
+
+        def limit():
+            if file_size_limit:
+                signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # inherited through exec
+                resource.setrlimit(resource.RLIMIT_FSIZE, (file_size_limit, file_size_limit))
         self.proc = subprocess.Popen(
             [self.bin("postgres"), "-D", pgdata, "-p", str(self.port), "-c",
              "listen_addresses=127.0.0.1", "-k", self.work, "-c", "fsync=off"],
-            stdout=self.log, stderr=subprocess.STDOUT, cwd=self.work, **self.user_kw)
+            stdout=self.log, stderr=subprocess.STDOUT, cwd=self.work, preexec_fn=limit,
+            **self.user_kw)
         deadline = time.time() + 30
         while time.time() < deadline:
             if self.proc.poll() is not None:
