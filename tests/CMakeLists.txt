@@ -111,5 +111,5 @@ endif()
 # The PostgreSQL history store (issue 17) starts its own server: label
 # `postgres` (ctest -L postgres); it skips itself without SCENEKB_POSTGRES.
 set_tests_properties(integration_py_test_history_postgres integration_py_test_history_postgres_restart
-                     integration_py_test_history_postgres_full_disk
+                     integration_py_test_history_postgres_full_disk integration_py_test_history_postgres_kill
                      PROPERTIES LABELS "integration;postgres")

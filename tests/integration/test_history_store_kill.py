@@ -55,6 +55,88 @@ def write_facts(path):
             out.write(f"step({k * 0.05:.2f}, [{', '.join(facts_at(k))}]).\n")
 
 
+def kill_rounds(check, rng, work, store_args, inspect):
+    """The kill -9 rounds against one store. store_args: scenekbd's options naming the
+    store; inspect(): (integrity problems found in the store, its last step) after a kill.
+    Returns the intervals of on(a,b) the generator says: (closed [(from, to)], open [(from, "now")])."""
+    facts = os.path.join(work, "run.facts")
+    write_facts(facts)
+    segments = []  # (first step, last step) of each round's replay
+    want, open_ = [], []
+    for rnd in range(ROUNDS):
+        fsync_every = rng.choice([1, 5, 30])
+        d = ScenekbDaemon(facts=facts, rate=400,
+                          args=store_args + ["--history-window", "200",
+                                             "--fsync-every", str(fsync_every)])
+        d.start()
+        try:
+            with d.mqi() as mqi, mqi.create_thread() as kb:
+                first = None
+                wait_for = rng.randint(150, 1200)
+                deadline = time.time() + 30
+                seen = -1
+                while time.time() < deadline:
+                    seen = kb.query("now(T)")[0]["T"]
+                    if first is None:
+                        first = (segments[-1][1] + 1) if segments else 0
+                    if seen >= first + wait_for:
+                        break
+                    time.sleep(0.01)
+                time.sleep(rng.uniform(0.0, 0.2))  # the kill lands between or in commits
+            os.kill(d.process.pid, signal.SIGKILL)
+            d.process.wait()
+        finally:
+            d.stop()
+        check(seen >= first + wait_for,
+              f"round {rnd}: replay reached step {first + wait_for} (now {seen}), "
+              f"--fsync-every {fsync_every}")
+        problems, last_stored = inspect()
+        check(not problems, f"round {rnd}: the store is consistent after kill -9: {problems}")
+        with ScenekbDaemon(args=store_args) as d2, d2.mqi() as mqi, mqi.create_thread() as kb:
+            now = kb.query("now(T)")[0]["T"]
+            check(now >= seen, f"round {rnd}: now {now} >= {seen} seen before the kill")
+            check(now == last_stored, f"round {rnd}: now {now} is the store's last step")
+            check(now < first + N_STEPS - 1, f"round {rnd}: the kill came mid-replay")
+            segments.append((first, now))
+
+            def truth(s):
+                for a, b in segments:
+                    if a <= s <= b:
+                        return s - a
+                return None
+            samples = set()
+            for a, b in segments:
+                samples.update([a, b, (a + b) // 2])
+                samples.update(rng.randint(a, b) for _ in range(4))
+            bad = []
+            for s in sorted(samples):
+                k = truth(s)
+                ans = kb.query(f"state_at({s}, Fs), maplist(term_to_atom, Fs, As), "
+                               f"stamp({s}, St)")
+                got = sorted(ans[0]["As"]) if ans else None
+                if got != sorted(facts_at(k)) or abs(ans[0]["St"] - k * 0.05) > 1e-6:
+                    bad.append((s, k, got))
+            check(not bad, f"round {rnd}: state_at/2 and stamp/2 at {len(samples)} steps "
+                  f"of {len(segments)} rounds match the generator; wrong: {bad[:2]}")
+            # The intervals of on(a,b) over all rounds, from the generator.
+            want, start = [], None
+            for a, b in segments:
+                for s in range(a, b + 1):
+                    on = "on(a,b)" in facts_at(s - a)
+                    if on and start is None:
+                        start = s
+                    if not on and start is not None:
+                        want.append((start, s - 1))
+                        start = None
+            open_ = [(start, "now")] if start is not None else []
+            ans = kb.query("holds(on(a,b), F, T)") or []
+            got = [(x["F"], x["T"]) for x in ans]
+            check(got == open_ + want,
+                  f"round {rnd}: holds(on(a,b)) has the generator's {len(want)} closed "
+                  f"intervals in order (+ {len(open_)} open): got {len(got)}")
+    return want, open_
+
+
 def main():
     rng = random.Random(int(os.environ.get("SCENEKB_TEST_SEED", "17")))
     work = tempfile.mkdtemp(prefix="scenekb_integ_kill_")
@@ -65,85 +147,15 @@ def main():
         if not cond:
             failures.append(what)
     try:
-        facts = os.path.join(work, "run.facts")
-        write_facts(facts)
         data_dir = os.path.join(work, "kb")
-        segments = []  # (first step, last step) of each round's replay
-        for rnd in range(ROUNDS):
-            fsync_every = rng.choice([1, 5, 30])
-            d = ScenekbDaemon(facts=facts, rate=400,
-                              args=["--data-dir", data_dir, "--history-window", "200",
-                                    "--fsync-every", str(fsync_every)])
-            d.start()
-            try:
-                with d.mqi() as mqi, mqi.create_thread() as kb:
-                    first = None
-                    wait_for = rng.randint(150, 1200)
-                    deadline = time.time() + 30
-                    seen = -1
-                    while time.time() < deadline:
-                        seen = kb.query("now(T)")[0]["T"]
-                        if first is None:
-                            first = (segments[-1][1] + 1) if segments else 0
-                        if seen >= first + wait_for:
-                            break
-                        time.sleep(0.01)
-                    time.sleep(rng.uniform(0.0, 0.2))  # the kill lands between or in commits
-                os.kill(d.process.pid, signal.SIGKILL)
-                d.process.wait()
-            finally:
-                d.stop()
-            check(seen >= first + wait_for,
-                  f"round {rnd}: replay reached step {first + wait_for} (now {seen}), "
-                  f"--fsync-every {fsync_every}")
+
+        def inspect():
             db = sqlite3.connect(os.path.join(data_dir, "scenekb.db"))
             result = db.execute("PRAGMA integrity_check").fetchall()
             last_stored = db.execute("SELECT max(step) FROM steps").fetchone()[0]
             db.close()
-            check(result == [("ok",)], f"round {rnd}: integrity_check after kill -9: {result}")
-            with ScenekbDaemon(args=["--data-dir", data_dir]) as d2, d2.mqi() as mqi, \
-                    mqi.create_thread() as kb:
-                now = kb.query("now(T)")[0]["T"]
-                check(now >= seen, f"round {rnd}: now {now} >= {seen} seen before the kill")
-                check(now == last_stored, f"round {rnd}: now {now} is the store's last step")
-                check(now < first + N_STEPS - 1, f"round {rnd}: the kill came mid-replay")
-                segments.append((first, now))
-
-                def truth(s):
-                    for a, b in segments:
-                        if a <= s <= b:
-                            return s - a
-                    return None
-                samples = set()
-                for a, b in segments:
-                    samples.update([a, b, (a + b) // 2])
-                    samples.update(rng.randint(a, b) for _ in range(4))
-                bad = []
-                for s in sorted(samples):
-                    k = truth(s)
-                    ans = kb.query(f"state_at({s}, Fs), maplist(term_to_atom, Fs, As), "
-                                   f"stamp({s}, St)")
-                    got = sorted(ans[0]["As"]) if ans else None
-                    if got != sorted(facts_at(k)) or abs(ans[0]["St"] - k * 0.05) > 1e-6:
-                        bad.append((s, k, got))
-                check(not bad, f"round {rnd}: state_at/2 and stamp/2 at {len(samples)} steps "
-                      f"of {len(segments)} rounds match the generator; wrong: {bad[:2]}")
-                # The intervals of on(a,b) over all rounds, from the generator.
-                want, start = [], None
-                for a, b in segments:
-                    for s in range(a, b + 1):
-                        on = "on(a,b)" in facts_at(s - a)
-                        if on and start is None:
-                            start = s
-                        if not on and start is not None:
-                            want.append((start, s - 1))
-                            start = None
-                open_ = [(start, "now")] if start is not None else []
-                ans = kb.query("holds(on(a,b), F, T)") or []
-                got = [(x["F"], x["T"]) for x in ans]
-                check(got == open_ + want,
-                      f"round {rnd}: holds(on(a,b)) has the generator's {len(want)} closed "
-                      f"intervals in order (+ {len(open_)} open): got {len(got)}")
+            return ([] if result == [("ok",)] else result), last_stored
+        want, open_ = kill_rounds(check, rng, work, ["--data-dir", data_dir], inspect)
         # README "History store": the sqlite3 shell recipe, as typed.
         readme = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..",
                               "README.md")
