@@ -155,6 +155,10 @@ class Cluster:
             time.sleep(0.1)
         raise RuntimeError("postgres did not start in 30 s")
 
+    def createdb(self, name):
+        subprocess.run([self.bin("createdb"), "-h", "127.0.0.1", "-p", str(self.port), "-U",
+                        "scenekb", name], check=True)
+
     def url(self, db):
         return f"postgresql://scenekb@127.0.0.1:{self.port}/{db}"
 
@@ -174,6 +178,17 @@ class Cluster:
                 self.proc.kill()
                 self.proc.wait()
         self.proc = None
+
+
+def now(kb):
+    """now/1 of a client's KB."""
+    return kb.query("now(T)")[0]["T"]
+
+
+def state(kb, t):
+    """state_at(t) as sorted fact texts, None when it fails."""
+    ans = kb.query(f"state_at({t}, Fs), maplist(term_to_atom, Fs, L)")
+    return sorted(ans[0]["L"]) if ans else None
 
 
 def history_answers(kb, first):
@@ -197,13 +212,17 @@ def history_answers(kb, first):
     return out
 
 
-def main():
+def fleet_test(prefix, body):
+    """The frame of a test against a throwaway PostgreSQL server: skips (exit 77) without
+    the server binaries or a SCENEKB_POSTGRES build; else initdb's and starts one, creates
+    database `fleet`, runs body(cluster, work, check), stops the server by pid, removes
+    the work folder and reports the checks."""
     bindir = pg_bin_dir()
     if not bindir:
         skip("no PostgreSQL server binaries (/usr/lib/postgresql/*/bin/initdb, postgres)")
     if not built_with_postgres():
         skip("scenekbd was built without SCENEKB_POSTGRES (libpq-dev)")
-    work = tempfile.mkdtemp(prefix="scenekb_integ_pg_")
+    work = tempfile.mkdtemp(prefix=prefix)
     failures = []
 
     def check(cond, what):
@@ -214,132 +233,138 @@ def main():
     cluster = Cluster(bindir, work)
     try:
         cluster.start()
-        subprocess.run([cluster.bin("createdb"), "-h", "127.0.0.1", "-p", str(cluster.port), "-U",
-                        "scenekb", "fleet"], check=True)
-        url = cluster.url("fleet")
-        facts = {}
-        for r in ("a", "b"):
-            facts[r] = os.path.join(work, f"{r}.facts")
-            write_facts(facts[r], r)
-        window = ["--history-window", str(WINDOW)]
-        fleet = {r: ScenekbDaemon(facts=facts[r], rate=0, write=True,
-                                  args=["--history", url, "--robot", r] + window) for r in "ab"}
-        answers = {}
-        try:
-            for d in fleet.values():
-                d.start()
-            for r, d in fleet.items():
-                n = N_STEPS if r == "a" else B_STEPS
-                check(d.wait_for_step(n - 1, timeout=120) == n - 1,
-                      f"robot {r} replayed {n} steps into PostgreSQL")
-            with fleet["a"].mqi(role="write") as m, m.create_thread() as kb:
-                kb.query("record_executed(stack(a, b), 20, failure)")
-                answers["pg"] = history_answers(kb, 0)
-            with fleet["b"].mqi(role="write") as m, m.create_thread() as kb:
-                kb.query("record_executed(pick(c), 40, success)")
-                kb.query(f"record_executed(pick(e), {B_LATE_STEP}, failure)")
-                b_holds = kb.query("findall(A, (holds(X, _, _), term_to_atom(X, A)), L)")[0]["L"]
-            counts = cluster.psql("fleet", "SELECT string_agg(robot || ':' || n, ',' ORDER BY robot) "
-                                  "FROM (SELECT robot, count(*) n FROM steps GROUP BY robot) s")
-            check(counts == f"a:{N_STEPS},b:{B_STEPS}", f"the database has both robots' steps: {counts}")
-            cps = cluster.psql("fleet", "SELECT string_agg(step::text, ',' ORDER BY step) "
-                               "FROM checkpoints WHERE robot = 'b'")
-            check(cps == "0,1024,2048", f"robot b's checkpoints are at 0, 1024 and 2048: {cps}")
-        finally:
-            for d in fleet.values():
-                d.stop()
-        check("on(c,d)" in b_holds and
-              not any(h.startswith(("on(a", "color(a", "object(a")) for h in b_holds),
-              f"robot b's history holds only b's facts: {sorted(set(b_holds))}")
-
-        data_dir = os.path.join(work, "sqlite")
-        with ScenekbDaemon(facts=facts["a"], rate=0, args=["--data-dir", data_dir] + window) as d, \
-                d.mqi() as m, m.create_thread() as kb:
-            d.wait_for_step(N_STEPS - 1, timeout=60)
-            answers["sqlite"] = history_answers(kb, 0)
-        with ScenekbDaemon(facts=facts["a"], rate=0) as d, d.mqi() as m, m.create_thread() as kb:
-            d.wait_for_step(N_STEPS - 1, timeout=60)
-            answers["memory"] = history_answers(kb, 0)
-        with ScenekbDaemon(args=["--history", url, "--robot", "a"] + window) as d, d.mqi() as m, \
-                m.create_thread() as kb:
-            answers["pg restarted"] = history_answers(kb, 0)
-            ex = kb.query("executed(stack(a, b), T, O)")
-            check(ex == [{"T": 20, "O": "failure"}], f"robot a's execution survives the restart: {ex}")
-            check(kb.query("executed(pick(c), _, _)") is False, "robot b's execution is not a's")
-
-        mem = answers["memory"]
-        check(mem["now"] == N_STEPS - 1 and len(mem["holds"]) > 5,
-              f"the in-memory reference has {len(mem['holds'])} intervals")
-        for k in (3, 10, 29, 30):
-            check(mem[f"holds_at on(a,b) {k}"] == (10 <= k < 30),
-                  f"holds_at(on(a,b), {k}) is {10 <= k < 30} as generated")
-            check(sorted(mem[f"state_at {k}"]) == facts_at("a", k),
-                  f"state_at({k}) is the generated state")
-        for name in ("sqlite", "pg", "pg restarted"):
-            diff = [key for key in mem if answers[name].get(key) != mem[key]]
-            check(not diff, f"{name}: the same history answers as in memory; differ: "
-                  + "; ".join(f"{k}: {answers[name].get(k)} vs {mem[k]}" for k in diff[:3]))
-
-        # One export reads both robots from the database, no daemon running.
-        scenekb = find_binary("client/scenekb")
-        out_all = os.path.join(work, "aleph_all")
-        r = subprocess.run([scenekb, "export", "--history", url, "--aleph", out_all],
-                           capture_output=True, text=True, timeout=60)
-        check(r.returncode == 0 and "wrote 3 episodes (2 failed, 1 succeeded)" in r.stdout,
-              f"export of all robots (exit {r.returncode}): {r.stdout.strip()} {r.stderr.strip()}")
-        if r.returncode == 0:
-            bk = open(os.path.join(out_all, "scene.b")).read()
-            pos = open(os.path.join(out_all, "scene.f")).read()
-            check("on(e1,a,b)." in bk and "on(e2,c,d)." not in bk and "on_table(e2,c)." in bk,
-                  "contexts as generated: a's on(a,b) at 20, b's c on the table at 40")
-            check("fails(e1)." in pos and "fails(e2)" not in pos, "robot a's failure is positive")
-            # b's late execution: its context from the checkpoint at 2048 and
-            # the changes after it, exactly as generated.
-            late = sorted(line for line in bk.splitlines() if line.endswith(".") and "(e3" in line)
-            want = sorted(f"{f[:f.index('(') + 1]}e3,{f[f.index('(') + 1:]}."
-                          for f in facts_at("b", B_LATE_STEP) if not f.startswith("color("))
-            got = [line for line in late if not line.startswith(("act_", "blue("))]
-            check(got == want and "blue(e3,c)." in late,
-                  f"the context of b's execution at {B_LATE_STEP} is the generated state: {late} vs {want}")
-            check("robot a" in bk and "robot b" in bk, "the episodes name their robots")
-        out_b = os.path.join(work, "aleph_b")
-        r = subprocess.run([scenekb, "export", "--history", url, "--robots", "b", "--aleph", out_b],
-                           capture_output=True, text=True, timeout=60)
-        check(r.returncode == 0 and "wrote 2 episodes (1 failed, 1 succeeded)" in r.stdout,
-              f"export --robots b (exit {r.returncode}): {r.stdout.strip()} {r.stderr.strip()}")
-
-        # Bad input: a database that is not ours, and no --robot.
-        subprocess.run([cluster.bin("createdb"), "-h", "127.0.0.1", "-p", str(cluster.port), "-U",
-                        "scenekb", "other"], check=True)
-        cluster.psql("other", "CREATE TABLE steps(x int); INSERT INTO steps VALUES (42)")
-        other = cluster.url("other")
-        r = subprocess.run([find_scenekbd(), "--listen", "127.0.0.1:0", "--history", other,
-                            "--robot", "a"], capture_output=True, text=True, timeout=60)
-        msg = r.stdout + r.stderr
-        check(r.returncode != 0 and "not a scenekb history" in msg and "/other" in msg,
-              f"a foreign database is refused, naming it: {msg.strip()[-200:]}")
-        check(cluster.psql("other", "SELECT string_agg(tablename, ',') FROM pg_tables "
-                           "WHERE schemaname = 'public'") == "steps" and
-              cluster.psql("other", "SELECT x FROM steps") == "42", "and left untouched")
-        r = subprocess.run([find_scenekbd(), "--listen", "127.0.0.1:0", "--history", url],
-                           capture_output=True, text=True, timeout=60)
-        check(r.returncode != 0 and "--robot" in r.stdout + r.stderr,
-              f"--history without --robot is refused: {(r.stdout + r.stderr).strip()[-160:]}")
-        r = subprocess.run([find_scenekbd(), "--listen", "127.0.0.1:0", "--history",
-                            os.path.join(work, "a_folder"), "--robot", "a"],
-                           capture_output=True, text=True, timeout=60)
-        check(r.returncode != 0 and "not a PostgreSQL location" in r.stdout + r.stderr,
-              f"--history of a folder is refused: {(r.stdout + r.stderr).strip()[-160:]}")
-        r = subprocess.run([scenekb, "export", "--history", other, "--aleph",
-                            os.path.join(work, "x")], capture_output=True, text=True, timeout=60)
-        check(r.returncode != 0 and "not a scenekb history" in r.stdout + r.stderr,
-              f"export from a foreign database is refused: {(r.stdout + r.stderr).strip()[-160:]}")
+        cluster.createdb("fleet")
+        body(cluster, work, check)
     finally:
         cluster.stop()
         if os.geteuid() == 0:
             os.chown(work, 0, 0)
         remove_work_dir(work)
     report(failures)
+
+
+def run(cluster, work, check):
+    url = cluster.url("fleet")
+    facts = {}
+    for r in ("a", "b"):
+        facts[r] = os.path.join(work, f"{r}.facts")
+        write_facts(facts[r], r)
+    window = ["--history-window", str(WINDOW)]
+    fleet = {r: ScenekbDaemon(facts=facts[r], rate=0, write=True,
+                              args=["--history", url, "--robot", r] + window) for r in "ab"}
+    answers = {}
+    try:
+        for d in fleet.values():
+            d.start()
+        for r, d in fleet.items():
+            n = N_STEPS if r == "a" else B_STEPS
+            check(d.wait_for_step(n - 1, timeout=120) == n - 1,
+                  f"robot {r} replayed {n} steps into PostgreSQL")
+        with fleet["a"].mqi(role="write") as m, m.create_thread() as kb:
+            kb.query("record_executed(stack(a, b), 20, failure)")
+            answers["pg"] = history_answers(kb, 0)
+        with fleet["b"].mqi(role="write") as m, m.create_thread() as kb:
+            kb.query("record_executed(pick(c), 40, success)")
+            kb.query(f"record_executed(pick(e), {B_LATE_STEP}, failure)")
+            b_holds = kb.query("findall(A, (holds(X, _, _), term_to_atom(X, A)), L)")[0]["L"]
+        counts = cluster.psql("fleet", "SELECT string_agg(robot || ':' || n, ',' ORDER BY robot) "
+                              "FROM (SELECT robot, count(*) n FROM steps GROUP BY robot) s")
+        check(counts == f"a:{N_STEPS},b:{B_STEPS}", f"the database has both robots' steps: {counts}")
+        cps = cluster.psql("fleet", "SELECT string_agg(step::text, ',' ORDER BY step) "
+                           "FROM checkpoints WHERE robot = 'b'")
+        check(cps == "0,1024,2048", f"robot b's checkpoints are at 0, 1024 and 2048: {cps}")
+    finally:
+        for d in fleet.values():
+            d.stop()
+    check("on(c,d)" in b_holds and
+          not any(h.startswith(("on(a", "color(a", "object(a")) for h in b_holds),
+          f"robot b's history holds only b's facts: {sorted(set(b_holds))}")
+
+    data_dir = os.path.join(work, "sqlite")
+    with ScenekbDaemon(facts=facts["a"], rate=0, args=["--data-dir", data_dir] + window) as d, \
+            d.mqi() as m, m.create_thread() as kb:
+        d.wait_for_step(N_STEPS - 1, timeout=60)
+        answers["sqlite"] = history_answers(kb, 0)
+    with ScenekbDaemon(facts=facts["a"], rate=0) as d, d.mqi() as m, m.create_thread() as kb:
+        d.wait_for_step(N_STEPS - 1, timeout=60)
+        answers["memory"] = history_answers(kb, 0)
+    with ScenekbDaemon(args=["--history", url, "--robot", "a"] + window) as d, d.mqi() as m, \
+            m.create_thread() as kb:
+        answers["pg restarted"] = history_answers(kb, 0)
+        ex = kb.query("executed(stack(a, b), T, O)")
+        check(ex == [{"T": 20, "O": "failure"}], f"robot a's execution survives the restart: {ex}")
+        check(kb.query("executed(pick(c), _, _)") is False, "robot b's execution is not a's")
+
+    mem = answers["memory"]
+    check(mem["now"] == N_STEPS - 1 and len(mem["holds"]) > 5,
+          f"the in-memory reference has {len(mem['holds'])} intervals")
+    for k in (3, 10, 29, 30):
+        check(mem[f"holds_at on(a,b) {k}"] == (10 <= k < 30),
+              f"holds_at(on(a,b), {k}) is {10 <= k < 30} as generated")
+        check(sorted(mem[f"state_at {k}"]) == facts_at("a", k),
+              f"state_at({k}) is the generated state")
+    for name in ("sqlite", "pg", "pg restarted"):
+        diff = [key for key in mem if answers[name].get(key) != mem[key]]
+        check(not diff, f"{name}: the same history answers as in memory; differ: "
+              + "; ".join(f"{k}: {answers[name].get(k)} vs {mem[k]}" for k in diff[:3]))
+
+    # One export reads both robots from the database, no daemon running.
+    scenekb = find_binary("client/scenekb")
+    out_all = os.path.join(work, "aleph_all")
+    r = subprocess.run([scenekb, "export", "--history", url, "--aleph", out_all],
+                       capture_output=True, text=True, timeout=60)
+    check(r.returncode == 0 and "wrote 3 episodes (2 failed, 1 succeeded)" in r.stdout,
+          f"export of all robots (exit {r.returncode}): {r.stdout.strip()} {r.stderr.strip()}")
+    if r.returncode == 0:
+        bk = open(os.path.join(out_all, "scene.b")).read()
+        pos = open(os.path.join(out_all, "scene.f")).read()
+        check("on(e1,a,b)." in bk and "on(e2,c,d)." not in bk and "on_table(e2,c)." in bk,
+              "contexts as generated: a's on(a,b) at 20, b's c on the table at 40")
+        check("fails(e1)." in pos and "fails(e2)" not in pos, "robot a's failure is positive")
+        # b's late execution: its context from the checkpoint at 2048 and
+        # the changes after it, exactly as generated.
+        late = sorted(line for line in bk.splitlines() if line.endswith(".") and "(e3" in line)
+        want = sorted(f"{f[:f.index('(') + 1]}e3,{f[f.index('(') + 1:]}."
+                      for f in facts_at("b", B_LATE_STEP) if not f.startswith("color("))
+        got = [line for line in late if not line.startswith(("act_", "blue("))]
+        check(got == want and "blue(e3,c)." in late,
+              f"the context of b's execution at {B_LATE_STEP} is the generated state: {late} vs {want}")
+        check("robot a" in bk and "robot b" in bk, "the episodes name their robots")
+    out_b = os.path.join(work, "aleph_b")
+    r = subprocess.run([scenekb, "export", "--history", url, "--robots", "b", "--aleph", out_b],
+                       capture_output=True, text=True, timeout=60)
+    check(r.returncode == 0 and "wrote 2 episodes (1 failed, 1 succeeded)" in r.stdout,
+          f"export --robots b (exit {r.returncode}): {r.stdout.strip()} {r.stderr.strip()}")
+
+    # Bad input: a database that is not ours, and no --robot.
+    cluster.createdb("other")
+    cluster.psql("other", "CREATE TABLE steps(x int); INSERT INTO steps VALUES (42)")
+    other = cluster.url("other")
+    r = subprocess.run([find_scenekbd(), "--listen", "127.0.0.1:0", "--history", other,
+                        "--robot", "a"], capture_output=True, text=True, timeout=60)
+    msg = r.stdout + r.stderr
+    check(r.returncode != 0 and "not a scenekb history" in msg and "/other" in msg,
+          f"a foreign database is refused, naming it: {msg.strip()[-200:]}")
+    check(cluster.psql("other", "SELECT string_agg(tablename, ',') FROM pg_tables "
+                       "WHERE schemaname = 'public'") == "steps" and
+          cluster.psql("other", "SELECT x FROM steps") == "42", "and left untouched")
+    r = subprocess.run([find_scenekbd(), "--listen", "127.0.0.1:0", "--history", url],
+                       capture_output=True, text=True, timeout=60)
+    check(r.returncode != 0 and "--robot" in r.stdout + r.stderr,
+          f"--history without --robot is refused: {(r.stdout + r.stderr).strip()[-160:]}")
+    r = subprocess.run([find_scenekbd(), "--listen", "127.0.0.1:0", "--history",
+                        os.path.join(work, "a_folder"), "--robot", "a"],
+                       capture_output=True, text=True, timeout=60)
+    check(r.returncode != 0 and "not a PostgreSQL location" in r.stdout + r.stderr,
+          f"--history of a folder is refused: {(r.stdout + r.stderr).strip()[-160:]}")
+    r = subprocess.run([scenekb, "export", "--history", other, "--aleph",
+                        os.path.join(work, "x")], capture_output=True, text=True, timeout=60)
+    check(r.returncode != 0 and "not a scenekb history" in r.stdout + r.stderr,
+          f"export from a foreign database is refused: {(r.stdout + r.stderr).strip()[-160:]}")
+
+
+def main():
+    fleet_test("scenekb_integ_pg_", run)
 
 
 if __name__ == "__main__":

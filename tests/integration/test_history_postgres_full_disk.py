@@ -16,14 +16,12 @@ full disk, "could not extend file"). A scenekbd (--history URL --robot r,
 Skipped (exit 77) as test_history_postgres is. Everything started is stopped by pid.
 """
 import os
-import subprocess
 import sys
-import tempfile
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from scenekb_daemon import ScenekbDaemon, remove_work_dir, report  # noqa: E402
-from test_history_postgres import Cluster, built_with_postgres, pg_bin_dir, skip  # noqa: E402
+from scenekb_daemon import ScenekbDaemon  # noqa: E402
+from test_history_postgres import fleet_test, now, state  # noqa: E402
 
 N_STEPS = 8000
 RATE = 200
@@ -37,33 +35,9 @@ def facts_at(k):
     return sorted([f"object(o{i})" for i in range(40)] + [f"color(o{i},c{PAD}{k})" for i in range(40)])
 
 
-def main():
-    bindir = pg_bin_dir()
-    if not bindir:
-        skip("no PostgreSQL server binaries (/usr/lib/postgresql/*/bin/initdb, postgres)")
-    if not built_with_postgres():
-        skip("scenekbd was built without SCENEKB_POSTGRES (libpq-dev)")
-    work = tempfile.mkdtemp(prefix="scenekb_integ_pgfull_")
-    failures = []
-
-    def check(cond, what):
-        print(("ok   " if cond else "FAIL ") + what)
-        if not cond:
-            failures.append(what)
-
-    def now(kb):
-        return kb.query("now(T)")[0]["T"]
-
-    def state(kb, t):
-        ans = kb.query(f"state_at({t}, Fs), maplist(term_to_atom, Fs, L)")
-        return sorted(ans[0]["L"]) if ans else None
-
-    cluster = Cluster(bindir, work)
+def run(cluster, work, check):
     daemon = None
     try:
-        cluster.start()
-        subprocess.run([cluster.bin("createdb"), "-h", "127.0.0.1", "-p", str(cluster.port), "-U",
-                        "scenekb", "fleet"], check=True)
         cluster.stop()
         cluster.run(file_size_limit=LIMIT)
         url = cluster.url("fleet")
@@ -120,9 +94,10 @@ def main():
     finally:
         if daemon is not None:
             daemon.stop()
-        cluster.stop()
-        remove_work_dir(work)
-    report(failures)
+
+
+def main():
+    fleet_test("scenekb_integ_pgfull_", run)
 
 
 if __name__ == "__main__":

@@ -10,13 +10,10 @@ Skipped (exit 77) as test_history_postgres is. Everything started is stopped by 
 """
 import os
 import random
-import subprocess
 import sys
-import tempfile
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from scenekb_daemon import remove_work_dir, report  # noqa: E402
-from test_history_postgres import Cluster, built_with_postgres, pg_bin_dir, skip  # noqa: E402
+from test_history_postgres import fleet_test  # noqa: E402
 from test_history_store_kill import kill_rounds  # noqa: E402
 
 CHECKS = {
@@ -34,40 +31,22 @@ CHECKS = {
 }
 
 
-def main():
-    bindir = pg_bin_dir()
-    if not bindir:
-        skip("no PostgreSQL server binaries (/usr/lib/postgresql/*/bin/initdb, postgres)")
-    if not built_with_postgres():
-        skip("scenekbd was built without SCENEKB_POSTGRES (libpq-dev)")
+def run(cluster, work, check):
     rng = random.Random(int(os.environ.get("SCENEKB_TEST_SEED", "17")))
-    work = tempfile.mkdtemp(prefix="scenekb_integ_pgkill_")
-    failures = []
 
-    def check(cond, what):
-        print(("ok   " if cond else "FAIL ") + what)
-        if not cond:
-            failures.append(what)
+    def inspect():
+        problems = [f"{n} {what}" for what, sql in CHECKS.items()
+                    if (n := int(cluster.psql("fleet", sql))) != 0]
+        return problems, int(cluster.psql("fleet", "SELECT max(step) FROM steps WHERE robot = 'k'"))
+    inputs = os.path.join(work, "in")
+    os.makedirs(inputs)
+    want, open_ = kill_rounds(check, rng, inputs, ["--history", cluster.url("fleet"), "--robot", "k"],
+                              inspect)
+    check(len(want) > 10, f"the rounds closed {len(want)} intervals of on(a,b)")
 
-    cluster = Cluster(bindir, work)
-    try:
-        cluster.start()
-        subprocess.run([cluster.bin("createdb"), "-h", "127.0.0.1", "-p", str(cluster.port), "-U",
-                        "scenekb", "fleet"], check=True)
 
-        def inspect():
-            problems = [f"{n} {what}" for what, sql in CHECKS.items()
-                        if (n := int(cluster.psql("fleet", sql))) != 0]
-            return problems, int(cluster.psql("fleet", "SELECT max(step) FROM steps WHERE robot = 'k'"))
-        inputs = os.path.join(work, "in")
-        os.makedirs(inputs)
-        want, open_ = kill_rounds(check, rng, inputs, ["--history", cluster.url("fleet"), "--robot", "k"],
-                                  inspect)
-        check(len(want) > 10, f"the rounds closed {len(want)} intervals of on(a,b)")
-    finally:
-        cluster.stop()
-        remove_work_dir(work)
-    report(failures)
+def main():
+    fleet_test("scenekb_integ_pgkill_", run)
 
 
 if __name__ == "__main__":

@@ -17,14 +17,12 @@ only, stopped by pid). While it runs:
 Skipped (exit 77) as test_history_postgres is. Everything started is stopped by pid.
 """
 import os
-import subprocess
 import sys
-import tempfile
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from scenekb_daemon import ScenekbDaemon, remove_work_dir, report  # noqa: E402
-from test_history_postgres import Cluster, built_with_postgres, pg_bin_dir, skip  # noqa: E402
+from scenekb_daemon import ScenekbDaemon  # noqa: E402
+from test_history_postgres import fleet_test, now, state  # noqa: E402
 
 N_STEPS = 3000
 RATE = 100
@@ -41,35 +39,11 @@ def facts_at(k):
     return sorted(facts)
 
 
-def main():
-    bindir = pg_bin_dir()
-    if not bindir:
-        skip("no PostgreSQL server binaries (/usr/lib/postgresql/*/bin/initdb, postgres)")
-    if not built_with_postgres():
-        skip("scenekbd was built without SCENEKB_POSTGRES (libpq-dev)")
-    work = tempfile.mkdtemp(prefix="scenekb_integ_pgrestart_")
-    failures = []
-
-    def check(cond, what):
-        print(("ok   " if cond else "FAIL ") + what)
-        if not cond:
-            failures.append(what)
-
-    def now(kb):
-        return kb.query("now(T)")[0]["T"]
-
-    def state(kb, t):
-        ans = kb.query(f"state_at({t}, Fs), maplist(term_to_atom, Fs, L)")
-        return sorted(ans[0]["L"]) if ans else None
-
-    cluster = Cluster(bindir, work)
+def run(cluster, work, check):
     daemon = None
     try:
-        cluster.start()
-        os.makedirs(os.path.join(work, "in"), exist_ok=True)
-        subprocess.run([cluster.bin("createdb"), "-h", "127.0.0.1", "-p", str(cluster.port), "-U",
-                        "scenekb", "fleet"], check=True)
         url = cluster.url("fleet")
+        os.makedirs(os.path.join(work, "in"), exist_ok=True)
         facts = os.path.join(work, "in", "r.facts")
         with open(facts, "w") as f:
             for k in range(N_STEPS):
@@ -134,14 +108,15 @@ def main():
             check(state(kb, last) == facts_at(last), "with its beliefs")
             got = {k: state(kb, k) for k in probes}
             bad = [k for k in probes if got[k] != facts_at(k)]
-            check(not bad, f"and the same history answers; wrong: "
+            check(not bad, "and the same history answers; wrong: "
                   + "; ".join(f"{k}: {got[k]} vs {facts_at(k)}" for k in bad[:2]))
     finally:
         if daemon is not None:
             daemon.stop()
-        cluster.stop()
-        remove_work_dir(work)
-    report(failures)
+
+
+def main():
+    fleet_test("scenekb_integ_pgrestart_", run)
 
 
 if __name__ == "__main__":
