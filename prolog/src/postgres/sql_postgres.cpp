@@ -330,7 +330,13 @@ Result<std::unique_ptr<PgDb>> Connect(const std::string& location, const std::st
   if (robot.empty()) {
     return Status::InvalidArgument("history " + shown + ": a shared PostgreSQL store needs --robot NAME");
   }
-  PGconn* c = PQconnectdb(location.c_str());
+  // A server that does not answer stops a connection attempt (and every
+  // reconnection after the server went away, on the commit path too) after
+  // 5 s rather than the TCP default of minutes; the location's own
+  // connect_timeout, given later, overrides it.
+  const char* keys[] = {"connect_timeout", "dbname", nullptr};
+  const char* values[] = {"5", location.c_str(), nullptr};
+  PGconn* c = PQconnectdbParams(keys, values, /*expand_dbname=*/1);
   if (!c || PQstatus(c) != CONNECTION_OK) {
     std::string why = Trimmed(c ? PQerrorMessage(c) : "out of memory");
     PQfinish(c);
