@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <numeric>
 
 namespace scenekb::perception {
@@ -21,6 +22,9 @@ Status RelationsConfig::Validate() const {
   }
   if (!(stable_threshold >= 0 && stable_threshold <= 1)) {
     return Status::InvalidArgument("relations: stable_threshold must be in [0, 1]");
+  }
+  if (!finite_nonneg(support_level_tol)) {
+    return Status::InvalidArgument("relations: support_level_tol must be finite and >= 0");
   }
   if (!(std::isfinite(stability_quantum) && stability_quantum > 0 && stability_quantum <= 1)) {
     return Status::InvalidArgument("relations: stability_quantum must be in (0, 1]");
@@ -48,7 +52,11 @@ Eigen::Vector2d FootprintOverlap(const Box3& a, const Box3& b) {
 bool On(const Box3& a, const Box3& b, const RelationsConfig& config) {
   const Eigen::Vector2d overlap = FootprintOverlap(a, b);
   if (!(overlap.x() > config.tol_xy && overlap.y() > config.tol_xy)) return false;  // DC or EC
-  return std::abs(a.bottom() - b.top()) <= config.tol_z && a.center.z() > b.center.z();
+  // UP: A's base within tol_z of B's top, and A higher than B (its centre
+  // and its top: a flat package whose top is below a tin's top does not lie
+  // on the tin, however close its hidden base measures to the tin's top).
+  return std::abs(a.bottom() - b.top()) <= config.tol_z && a.center.z() > b.center.z() &&
+         a.top() > b.top();
 }
 
 bool NearBoxes(const Box3& a, const Box3& b, const RelationsConfig& config) {
@@ -95,6 +103,37 @@ double SupportedArea(const Box3& a, const std::vector<const Box3*>& supports) {
   return area;
 }
 
+std::vector<std::pair<int, int>> KeepRestingSupports(const std::vector<Box3>& boxes,
+                                                     std::vector<std::pair<int, int>> on,
+                                                     const RelationsConfig& config) {
+  std::sort(on.begin(), on.end());
+  std::vector<std::pair<int, int>> out;
+  const double eps = config.support_level_tol;
+  for (size_t k = 0; k < on.size();) {
+    const int top = on[k].first;
+    size_t end = k;
+    while (end < on.size() && on[end].first == top) ++end;
+    const double base = boxes[top].bottom();
+    // The highest surface under the base that is not above it (within
+    // eps): the support plane (z = 0) when the base is within tol_z of it,
+    // and the tops of the candidate supports.
+    double level = -std::numeric_limits<double>::infinity();
+    if (base <= config.tol_z) level = 0.0;
+    for (size_t i = k; i < end; ++i) {
+      const double t = boxes[on[i].second].top();
+      if (t <= base + eps) level = std::max(level, t);
+    }
+    for (size_t i = k; i < end; ++i) {
+      const double t = boxes[on[i].second].top();
+      // No surface below the base: every candidate (the base measured
+      // inside what carries it); else those at the resting level.
+      if (!std::isfinite(level) || (t <= base + eps && t >= level - eps)) out.push_back(on[i]);
+    }
+    k = end;
+  }
+  return out;
+}
+
 Relations ComputeRelations(const std::vector<Box3>& boxes, const RelationsConfig& config) {
   Relations rel;
   const int n = static_cast<int>(boxes.size());
@@ -117,13 +156,18 @@ Relations ComputeRelations(const std::vector<Box3>& boxes, const RelationsConfig
       const bool ji = !ij && On(boxes[j], boxes[i], config);
       if (ij) rel.on.emplace_back(i, j);
       if (ji) rel.on.emplace_back(j, i);
-      if (!ij && !ji && NearBoxes(boxes[i], boxes[j], config)) {
-        rel.near.emplace_back(i, j);
-        rel.near.emplace_back(j, i);
-      }
+      if (NearBoxes(boxes[i], boxes[j], config)) near_candidates.emplace_back(i, j);
     }
   }
-  std::sort(rel.on.begin(), rel.on.end());
+  rel.on = KeepRestingSupports(boxes, std::move(rel.on), config);
+  for (auto [i, j] : near_candidates) {
+    if (std::binary_search(rel.on.begin(), rel.on.end(), std::make_pair(i, j)) ||
+        std::binary_search(rel.on.begin(), rel.on.end(), std::make_pair(j, i))) {
+      continue;
+    }
+    rel.near.emplace_back(i, j);
+    rel.near.emplace_back(j, i);
+  }
   std::sort(rel.near.begin(), rel.near.end());
 
   std::vector<char> on_something(n, 0), has_top(n, 0);

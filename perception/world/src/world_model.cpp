@@ -268,6 +268,69 @@ bool BoxFromDepth(const Detection& d, const cv::Rect& rect, const Frame& frame,
   return true;
 }
 
+// Whether a footprint fit (FitSegmentGeometry, the segment's support frame)
+// fits the segment's measured box: a round fit's diameter within `tol` of
+// the box's extent in x and in y. One that is not (a can lying on its side
+// taken for an upright one, a circle enclosing rim noise) is not the
+// object's footprint. A rectangle's fit is kept: its top face is seen whole
+// from above, while the box may hold more (front faces, a base the
+// segmenter completed).
+bool FitMatchesBox(const GeometryFit& fit, const Box3& box, double tol) {
+  if (fit.shape == "prism") return true;
+  return std::abs(fit.size.x() - box.size.x()) <= tol &&
+         std::abs(fit.size.y() - box.size.y()) <= tol;
+}
+
+// What the image shows just below a region's lower edge (its lowest pixel
+// with depth in each image column): another region, the table, or the
+// image border (WorldModelConfig::base_occlusion_step).
+struct LowerEdge {
+  int columns = 0;  // columns with a lowest pixel with depth
+  int hidden = 0;   // ... below which a nearer region or the image border hides the rest
+  // Region directly below -> (columns, columns where it is nearer by more
+  // than the step: the region's lower part continues behind it).
+  std::map<int, std::pair<int, int>> below;
+};
+
+// `region_of`: CV_32SC1, the region index of each pixel (-1: none).
+std::vector<LowerEdge> LowerEdges(const cv::Mat& region_of, const std::vector<cv::Rect>& rects,
+                                  const Frame& frame, double step) {
+  constexpr int kLookBelow = 4;  // px: pixels without depth between the two are skipped
+  std::vector<LowerEdge> out(rects.size());
+  const int H = region_of.rows;
+  for (size_t r = 0; r < rects.size(); ++r) {
+    const cv::Rect& rect = rects[r];
+    LowerEdge& e = out[r];
+    for (int u = rect.x; u < rect.x + rect.width; ++u) {
+      int v = rect.y + rect.height - 1;
+      double za = std::numeric_limits<double>::quiet_NaN();
+      for (; v >= rect.y; --v) {
+        if (region_of.at<int32_t>(v, u) != static_cast<int32_t>(r)) continue;
+        za = DepthAt(frame.depth, u, v);
+        if (std::isfinite(za)) break;
+      }
+      if (!std::isfinite(za)) continue;
+      ++e.columns;
+      for (int k = 1; k <= kLookBelow; ++k) {
+        const int vv = v + k;
+        if (vv >= H) {
+          ++e.hidden;  // cut by the image border
+          break;
+        }
+        const int l = region_of.at<int32_t>(vv, u);
+        const double z = DepthAt(frame.depth, u, vv);
+        if (l == static_cast<int>(r) || !std::isfinite(z)) continue;
+        if (l < 0) break;  // the table or the background: the edge is seen
+        auto& b = e.below[l];
+        ++b.first;
+        if (za - z > step) ++b.second, ++e.hidden;
+        break;
+      }
+    }
+  }
+  return out;
+}
+
 }  // namespace
 
 // ---------------------------------------------------------------- VoteList
@@ -391,6 +454,13 @@ Status WorldModelConfig::Validate() const {
   if (!(resting_gap_fraction >= 0 && resting_gap_fraction <= 1)) {
     return bad("resting_gap_fraction must be in [0, 1]");
   }
+  if (!pos(base_occlusion_step)) return bad("base_occlusion_step must be finite and > 0");
+  if (!pos(footprint_fit_tol)) return bad("footprint_fit_tol must be finite and > 0");
+  for (double f : {behind_fraction, hidden_base_fraction, contact_fraction}) {
+    if (!(f > 0 && f <= 1)) {
+      return bad("behind_fraction, hidden_base_fraction and contact_fraction must be in (0, 1]");
+    }
+  }
   if (!nonneg(piece_height_tol) || !nonneg(occluder_margin)) {
     return bad("piece_height_tol and occluder_margin must be finite and >= 0");
   }
@@ -482,6 +552,9 @@ void WorldModel::MergeDuplicates() {
     if (removed[i] || removed[j]) continue;
     TrackedObject& a = objects_[i];
     TrackedObject& b = objects_[j];
+    // Both seen this step, as two regions: two objects, however their
+    // axis-aligned boxes overlap.
+    if (a.seen && b.seen && !config_.join_overlapping_segments) continue;
     // Keep the older object unless only the younger already has an id.
     if (a.id.empty() && !b.id.empty()) std::swap(a, b);
     const double wa = a.observations, wb = b.observations;
@@ -702,11 +775,14 @@ Status WorldModel::Update(const WorldModelInput& in) {
         }
       }
     }
-    // Segment-segment pairs join; a mixed pair proposes an anchor.
+    // A mixed pair proposes an anchor. Segment-segment pairs join only with
+    // join_overlapping_segments: the segmenter's masks are disjoint, and two
+    // boxes side by side (yawed, or an L-shaped neighbour) overlap as
+    // axis-aligned boxes without being one object.
     for (size_t k = 0; k < pairs.size(); ++k) {
       auto [a, b] = pairs[k];
       if (is_seg(a) && is_seg(b)) {
-        uf.Join(a, b);
+        if (config_.join_overlapping_segments) uf.Join(a, b);
       } else if (is_seg(a) != is_seg(b)) {
         const int other = is_seg(a) ? b : a, seg = is_seg(a) ? a : b;
         if (pair_overlap[k] > anchor_overlap[other]) {
@@ -787,6 +863,88 @@ Status WorldModel::Update(const WorldModelInput& in) {
   // (regions sorted by min x; a support must start within the widest
   // region's width before this one's min x).
   std::vector<double> rest(groups.size(), std::numeric_limits<double>::quiet_NaN());
+  // Footprints grown under what is seen standing on them (hidden tops), per
+  // region: the point its footprint must reach, NaN when none.
+  std::vector<Eigen::Vector2d> reach(
+      groups.size(), Eigen::Vector2d::Constant(std::numeric_limits<double>::quiet_NaN()));
+  std::vector<LowerEdge> edges;
+  if (config_.complete_resting_base && in.support && !frame.depth.empty()) {
+    cv::Mat region_of(K.height, K.width, CV_32SC1, cv::Scalar(-1));
+    std::vector<cv::Rect> rects(groups.size());
+    for (size_t gi = 0; gi < groups.size(); ++gi) {
+      for (int i : groups[gi].members) {
+        const Prepared& p = dets[i];
+        if (p.det->source != DetectionSource::kSegmentation || p.det->mask.empty()) continue;
+        const cv::Rect r(p.rect);
+        if (r.empty()) continue;
+        region_of(r).setTo(cv::Scalar(static_cast<int>(gi)), p.det->mask(r));
+        rects[gi] = rects[gi].empty() ? r : (rects[gi] | r);
+      }
+    }
+    edges = LowerEdges(region_of, rects, frame, config_.base_occlusion_step);
+  }
+  auto behind = [&](size_t a, int b) {  // a's lower edge passes behind b
+    if (edges.empty()) return false;
+    auto it = edges[a].below.find(b);
+    if (it == edges[a].below.end()) return false;
+    const auto [cols, nearer] = it->second;
+    return nearer >= 3 && nearer >= config_.behind_fraction * cols;
+  };
+  auto base_hidden = [&](size_t a) {
+    return !edges.empty() && edges[a].columns >= 5 &&
+           edges[a].hidden >= config_.hidden_base_fraction * edges[a].columns;
+  };
+  // Hidden tops: a region B that another one, A, is seen sitting on (A's
+  // lower edge meets B along a good part of it, without passing behind it,
+  // and A's base is at B's top) reaches under A's footprint: what stands on
+  // a box hides the back of its top.
+  if (!edges.empty()) {
+    for (size_t a = 0; a < groups.size(); ++a) {
+      if (!groups[a].has3d) continue;
+      const Box3& A = groups[a].box;
+      for (const auto& [b, cb] : edges[a].below) {
+        const size_t bi = static_cast<size_t>(b);
+        if (!groups[bi].has3d || behind(a, b)) continue;
+        if (cb.first < 5 || cb.first < config_.contact_fraction * edges[a].columns) continue;
+        const Box3& B = groups[bi].box;
+        if (!(B.center.z() < A.center.z() && B.top() < A.top() &&
+              std::abs(A.bottom() - B.top()) <= config_.relations.tol_z)) {
+          continue;
+        }
+        const Eigen::Vector2d ov = FootprintOverlap(A, B);
+        if (!(ov.x() > 0 || ov.y() > 0)) continue;  // apart in both axes: not under A
+        // B's top continues under A at least by twice relations.tol_xy past
+        // the edge where A sits on it (no more is known: an overhanging top
+        // stays overhanging).
+        const double want = 2 * config_.relations.tol_xy;
+        Eigen::Vector2d c = B.center.head<2>();
+        for (int k = 0; k < 2; ++k) {
+          if (ov[k] >= want) continue;
+          c[k] = A.center[k] > B.center[k] ? std::min(A.min()[k] + want, A.center[k])
+                                           : std::max(A.max()[k] - want, A.center[k]);
+        }
+        Eigen::Vector2d& r = reach[bi];
+        if (!r.allFinite()) {
+          r = c;
+        } else {
+          // The farthest point to reach (several regions on it).
+          for (int k = 0; k < 2; ++k) {
+            const double mid = B.center[k];
+            if (std::abs(c[k] - mid) > std::abs(r[k] - mid)) r[k] = c[k];
+          }
+        }
+      }
+    }
+    for (size_t b = 0; b < groups.size(); ++b) {
+      if (!reach[b].allFinite()) continue;
+      Box3& B = groups[b].box;
+      Eigen::Vector3d lo = B.min(), hi = B.max();
+      for (int k = 0; k < 2; ++k)
+        lo[k] = std::min(lo[k], reach[b][k]), hi[k] = std::max(hi[k], reach[b][k]);
+      B.center = (lo + hi) / 2;
+      B.size = hi - lo;
+    }
+  }
   if (config_.complete_resting_base && in.support) {
     std::vector<int> idx;
     double max_width = 0;
@@ -813,12 +971,16 @@ Status WorldModel::Update(const WorldModelInput& in) {
         // Every region under it counts, however little its footprint
         // overlaps, also one reaching above its bottom (then it rests
         // there already: gap <= 0, nothing to complete).
-        if (ov.x() > 0 && ov.y() > 0 && b.center.z() < a.center.z()) {
+        // A region whose lower edge passes behind b stands behind it, its
+        // base hidden by b, not on it.
+        if (ov.x() > 0 && ov.y() > 0 && b.center.z() < a.center.z() &&
+            !behind(static_cast<size_t>(idx[k]), idx[j])) {
           surface = std::max(surface, b.top());
         }
       }
       const double gap = bottom - surface;
-      if (gap > 0 && gap < config_.resting_gap_fraction * (a.top() - surface)) {
+      if (gap > 0 && (gap < config_.resting_gap_fraction * (a.top() - surface) ||
+                      base_hidden(static_cast<size_t>(idx[k])))) {
         rest[static_cast<size_t>(idx[k])] = surface;
       }
     }
@@ -974,6 +1136,15 @@ Status WorldModel::Update(const WorldModelInput& in) {
       } else {
         have_meas = false;
       }
+      // A hidden top's footprint reaching under what stands on it.
+      for (int gi : obs_groups[oi]) {
+        const Eigen::Vector2d& r = reach[static_cast<size_t>(gi)];
+        if (!have_meas || !r.allFinite()) continue;
+        Eigen::Vector3d lo = meas.min(), hi = meas.max();
+        for (int k = 0; k < 2; ++k) lo[k] = std::min(lo[k], r[k]), hi[k] = std::max(hi[k], r[k]);
+        meas.center = (lo + hi) / 2;
+        meas.size = hi - lo;
+      }
       // A hidden base completed this step (the lowest of its regions').
       for (int gi : obs_groups[oi]) {
         const double r = rest[static_cast<size_t>(gi)];
@@ -994,7 +1165,8 @@ Status WorldModel::Update(const WorldModelInput& in) {
         Segment view;
         view.mask = seg_det->mask;
         view.bbox = cv::Rect(seg_det->bbox) & cv::Rect(0, 0, frame.depth.cols, frame.depth.rows);
-        if (auto fit = FitSegmentGeometry(frame, view, *in.support); fit.ok()) {
+        auto fit = FitSegmentGeometry(frame, view, *in.support);
+        if (fit.ok() && FitMatchesBox(*fit, seg_det->box, config_.footprint_fit_tol)) {
           const double c = std::abs(std::cos(fit->yaw_rad));
           Eigen::Vector2d f = c >= std::sqrt(0.5) ? Eigen::Vector2d(fit->size.x(), fit->size.y())
                                                   : Eigen::Vector2d(fit->size.y(), fit->size.x());

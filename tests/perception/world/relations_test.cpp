@@ -66,6 +66,12 @@ TEST(RelationsTest, VerticalToleranceAndUpDirection) {
   Box3 a = B(0, 0, 0, 0.1, 0.1, 0.01), b = B(0.05, 0, 0, 0.1, 0.1, 0.01);
   EXPECT_FALSE(On(a, b, cfg));
   EXPECT_FALSE(On(b, a, cfg));
+  // A flat package (top 6.1 cm, its base hidden, measured at 5.1 cm) beside
+  // a 7.2 cm tin it overlaps: its base is within 2.5 cm of the tin's top and
+  // its centre above the tin's, but its top is below the tin's: not on it.
+  Box3 tin = B(0, 0, 0, 0.1, 0.1, 0.072);
+  EXPECT_FALSE(On(B(0.06, 0.06, 0.051, 0.2, 0.2, 0.010), tin, cfg));
+  EXPECT_TRUE(On(B(0.06, 0.06, 0.062, 0.2, 0.2, 0.012), tin, cfg));
   // Truth's stricter tolerance (1 cm).
   RelationsConfig truth;
   truth.tol_z = 0.01;
@@ -89,6 +95,34 @@ TEST(RelationsTest, BridgingTwoSupports) {
   EXPECT_EQ(r.stable, std::vector<int>{2});
   // The two supports are 10 cm apart in x: not near (gap 10 cm > 5 cm).
   EXPECT_FALSE(Has(r.near, 0, 1));
+}
+
+TEST(RelationsTest, BaseRestsOnTheHighestSurfaceNotAboveIt) {
+  RelationsConfig cfg;  // support_level_tol = 1 cm
+  // A box (base 4.7 cm) on a flat bag (top 4.0 cm) whose footprint also
+  // overlaps a taller neighbour's (top 6.7 cm, 2 cm above the base): on the
+  // bag only.
+  std::vector<Box3> boxes = {B(0, 0, 0, 0.2, 0.2, 0.040), B(0.0, 0.19, 0, 0.1, 0.1, 0.067),
+                             B(0.02, 0.02, 0.047, 0.15, 0.18, 0.06)};
+  ASSERT_TRUE(On(boxes[2], boxes[0], cfg));
+  ASSERT_TRUE(On(boxes[2], boxes[1], cfg));
+  Relations r = ComputeRelations(boxes, cfg);
+  EXPECT_EQ(r.on, (std::vector<std::pair<int, int>>{{2, 0}}));
+  EXPECT_TRUE(Has(r.near, 2, 1));  // beside it instead
+  // A bowl whose base is 0.8 cm up beside a 2.1 cm book it overlaps: the
+  // table is the nearer surface not above the base.
+  boxes = {B(0, 0, 0, 0.2, 0.2, 0.021), B(0.15, 0.15, 0.008, 0.12, 0.12, 0.08)};
+  ASSERT_TRUE(On(boxes[1], boxes[0], cfg));
+  r = ComputeRelations(boxes, cfg);
+  EXPECT_TRUE(r.on.empty());
+  EXPECT_EQ(r.on_support, (std::vector<int>{0, 1}));
+  // No surface below the base: the interpenetrating support carries it
+  // (2 cm of noise, as in VerticalToleranceAndUpDirection).
+  boxes = {B(0, 0, 0, 0.1, 0.1, 0.1), B(0, 0, 0.08, 0.05, 0.05, 0.05)};
+  EXPECT_EQ(ComputeRelations(boxes, cfg).on, (std::vector<std::pair<int, int>>{{1, 0}}));
+  // Supports within 1 cm of each other carry a plank together.
+  boxes = {B(0, 0, 0, 0.1, 0.1, 0.1), B(0.2, 0, 0, 0.1, 0.1, 0.092), B(0, 0, 0.1, 0.3, 0.1, 0.02)};
+  EXPECT_EQ(ComputeRelations(boxes, cfg).on, (std::vector<std::pair<int, int>>{{2, 0}, {2, 1}}));
 }
 
 TEST(RelationsTest, OverlappingSupportsAreCountedOnce) {
@@ -203,6 +237,7 @@ TEST(RelationsTest, SweepMatchesAllPairs) {
         if (On(boxes[i], boxes[j], cfg)) on.emplace_back(i, j);
       }
     }
+    on = KeepRestingSupports(boxes, on, cfg);
     for (int i = 0; i < 60; ++i) {
       for (int j = 0; j < 60; ++j) {
         if (i != j && !Has(on, i, j) && !Has(on, j, i) && NearBoxes(boxes[i], boxes[j], cfg)) {

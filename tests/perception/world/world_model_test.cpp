@@ -9,6 +9,7 @@
 #include <cmath>
 #include <limits>
 #include <opencv2/imgproc.hpp>
+#include <optional>
 #include <random>
 
 namespace scenekb::perception {
@@ -527,6 +528,111 @@ TEST_F(WorldModelTest, PiecesOfABoxCutApartByANearerOneAreOneObject) {
   EXPECT_EQ(run(true, 0.08), 2u);
   EXPECT_EQ(run(false, 0.08), 3u);
   EXPECT_EQ(run(true, 0.12), 3u);
+}
+
+// Box from its min and max corners (support frame, metres).
+Box3 Span(const Eigen::Vector3d& lo, const Eigen::Vector3d& hi) {
+  Box3 b;
+  b.center = (lo + hi) / 2;
+  b.size = hi - lo;
+  return b;
+}
+
+// Two segments of one frame whose axis-aligned boxes overlap (two boxes
+// side by side, yawed) are two objects; join_overlapping_segments restores
+// the old grouping.
+TEST_F(WorldModelTest, SegmentsWhoseBoxesOverlapStayTwoObjects) {
+  const Box3 a = Span({-0.10, -0.05, 0}, {0.05, 0.06, 0.14});
+  const Box3 b = Span({-0.04, 0.00, 0}, {0.10, 0.12, 0.16});
+  for (bool join : {false, true}) {
+    WorldModelConfig cfg;
+    cfg.join_overlapping_segments = join;
+    WorldModel wm = Make(cfg);
+    for (int i = 0; i < 3; ++i) ASSERT_TRUE(Step(wm, cam_a, {a, b}, {Seg(a), Seg(b)}).ok());
+    EXPECT_EQ(wm.Believed().size(), join ? 1u : 2u) << join;
+  }
+}
+
+// Segmentation detections of rendered masks, boxed by the world model from
+// the masks and the depth (what the camera sees of each); `boxes_for` gives
+// a detection a box of its own where set (an inflated axis-aligned box).
+std::vector<Detection> SeenSegments(const std::vector<cv::Mat>& masks,
+                                    const std::vector<std::optional<Box3>>& boxes_for) {
+  std::vector<Detection> out;
+  for (size_t i = 0; i < masks.size(); ++i) {
+    Detection d;
+    d.source = DetectionSource::kSegmentation;
+    d.similarity = 1.0;
+    d.mask = masks[i];
+    d.bbox = cv::boundingRect(masks[i]);
+    d.segment_id = static_cast<int>(i) + 1;
+    if (i < boxes_for.size() && boxes_for[i]) d.has_box = true, d.box = *boxes_for[i];
+    out.push_back(std::move(d));
+  }
+  return out;
+}
+
+// A box standing on the table behind a lower one, 2 cm away, its base
+// hidden by it; the front box's axis-aligned box reaches under the back one
+// (as a yawed box's does). The back box's lower edge passes behind the front
+// one (a depth step along it): it stands on the table, not on the front box.
+TEST_F(WorldModelTest, BoxStandingBehindALowerOneIsNotOnIt) {
+  const Box3 front = Span({-0.10, -0.05, 0}, {0.10, 0.05, 0.10});
+  const Box3 back = Span({-0.08, 0.07, 0}, {0.08, 0.14, 0.20});
+  const Box3 front_aabb = Span({-0.10, -0.05, 0}, {0.10, 0.09, 0.10});
+  auto run = [&](double step_m) {
+    WorldModelConfig cfg;
+    cfg.base_occlusion_step = step_m;
+    WorldModel wm = Make(cfg);
+    for (int i = 0; i < 3; ++i) {
+      std::vector<cv::Mat> masks;
+      last_frame = rig.Render(cam_a, {front, back}, &masks);
+      WorldModelInput in;
+      in.step = ++step;
+      in.frame = &last_frame;
+      in.support = rig.Plane(cam_a);
+      in.detections = SeenSegments(masks, {front_aabb, std::nullopt});
+      EXPECT_TRUE(wm.Update(in).ok());
+    }
+    EXPECT_EQ(wm.Believed().size(), 2u);
+    return wm.ComputeBelievedRelations();
+  };
+  const Relations r = run(0.01);
+  EXPECT_TRUE(r.on.empty());
+  EXPECT_EQ(r.on_support, (std::vector<int>{0, 1}));
+  // Without the depth-step evidence (a step no edge shows), the back box's
+  // visible bottom rests on the front box's top.
+  EXPECT_EQ(run(1.0).on, (std::vector<std::pair<int, int>>{{1, 0}}));
+}
+
+// A box standing at the back edge of a lower one's top, which it hides: its
+// footprint overlaps the lower one's visible top by 2 mm. Seen sitting on
+// it (its lower edge meets the lower box's top without a step), the lower
+// box's top reaches under it: on.
+TEST_F(WorldModelTest, BoxSeenSittingOnAHiddenTopIsOnIt) {
+  const Box3 bottom = Span({-0.10, -0.10, 0}, {0.10, 0.05, 0.08});
+  const Box3 top = Span({-0.08, 0.048, 0.08}, {0.08, 0.09, 0.20});
+  auto run = [&](bool complete) {
+    WorldModelConfig cfg;
+    cfg.complete_resting_base = complete;
+    WorldModel wm = Make(cfg);
+    for (int i = 0; i < 3; ++i) {
+      std::vector<cv::Mat> masks;
+      last_frame = rig.Render(cam_a, {bottom, top}, &masks);
+      WorldModelInput in;
+      in.step = ++step;
+      in.frame = &last_frame;
+      in.support = rig.Plane(cam_a);
+      in.detections = SeenSegments(masks, {});
+      EXPECT_TRUE(wm.Update(in).ok());
+    }
+    EXPECT_EQ(wm.Believed().size(), 2u);
+    return wm.ComputeBelievedRelations();
+  };
+  const Relations r = run(true);
+  EXPECT_EQ(r.on, (std::vector<std::pair<int, int>>{{1, 0}}));
+  EXPECT_EQ(r.clear, std::vector<int>{1});
+  EXPECT_TRUE(run(false).on.empty());
 }
 
 TEST_F(WorldModelTest, BadInputIsRejectedAndChangesNothing) {

@@ -4,7 +4,18 @@
 //
 //   on(A,B)      xy footprints overlap by more than tol_xy in both x and y
 //                (neither DC nor EC in RCC8) AND A is UP of B:
-//                |bottom(A) - top(B)| <= tol_z and centre_z(A) > centre_z(B).
+//                |bottom(A) - top(B)| <= tol_z, centre_z(A) > centre_z(B) and
+//                top(A) > top(B).
+//                Of the B that pass, A rests on those at its resting level
+//                (KeepRestingSupports): the highest surface under its base
+//                that is not above it — the tops of those B, and the support
+//                plane (z = 0) when bottom(A) <= tol_z — within
+//                support_level_tol; a B whose top is above A's base by more
+//                is a neighbour A stands beside (a box on a flat bag beside a
+//                taller box), and a base nearer the table than the top of a
+//                book beside it rests on the table. When no surface is below
+//                the base (within support_level_tol), every B that passes
+//                carries it (the base measured inside its support).
 //   on_table(O) / on_ground(O)  (by scenario): O is on nothing.
 //   clear(O)     nothing is on O.
 //   near(A,B)    A != B, neither on(A,B) nor on(B,A), and in every axis k
@@ -41,6 +52,9 @@ struct RelationsConfig {
   double tol_xy = 0.005;      // m: minimum footprint overlap width (x and y)
   double tol_z = 0.025;       // m: |bottom(A) - top(B)| for A UP of B
   double near_margin = 0.05;  // m: maximum gap in every axis for near
+  // m: surfaces within this of the resting level carry a base together
+  // (bridging), and a support's top may be this far above the base (noise).
+  double support_level_tol = 0.01;
   double stable_threshold = 0.5;
   double stability_quantum = 0.01;  // stability is rounded to this
 
@@ -61,6 +75,12 @@ bool On(const Box3& a, const Box3& b, const RelationsConfig& config);
 // Geometric near test only (the "not on either way" part is checked by
 // ComputeRelations, which knows the on relation).
 bool NearBoxes(const Box3& a, const Box3& b, const RelationsConfig& config);
+
+// The pairs of `on` (top, bottom; all pass On()) whose bottom is at its
+// top's resting level (see the file comment), sorted.
+std::vector<std::pair<int, int>> KeepRestingSupports(const std::vector<Box3>& boxes,
+                                                     std::vector<std::pair<int, int>> on,
+                                                     const RelationsConfig& config);
 
 // Area of footprint(a) ∩ (∪ footprints of supports), exact (coordinate
 // compression over the rectangles' edges), in m².

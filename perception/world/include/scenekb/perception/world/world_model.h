@@ -11,7 +11,8 @@
 //  2. Association: detections whose 3D boxes intersect (intersection volume
 //     >= assoc_min_overlap of the smaller box), or, lacking 3D boxes, whose
 //     masks/image boxes intersect (>= assoc_min_overlap_2d of the smaller),
-//     form one region — regardless of their types and colors. Segments are
+//     form one region — regardless of their types and colors (segmentation
+//     detections only with join_overlapping_segments). Segments are
 //     the measured regions: a recognizer detection joins only the segment
 //     it was matched to (segment_id) or, without one, the segmentation
 //     detection it overlaps most, so a template spilling over a neighbour
@@ -124,8 +125,16 @@ struct WorldModelConfig {
   double assoc_min_overlap_2d = 0.5;  // masks/image boxes: area(∩)/area(smaller)
   double assoc_min_extent = 0.01;     // m: box extents below this count as this (flat objects)
   // Tracked objects whose boxes overlap by this much (3D, of the smaller) are
-  // merged into the older one after each step (0 disables).
+  // merged into the older one after each step (0 disables), unless both were
+  // seen in the step (as two regions: see join_overlapping_segments).
   double merge_overlap = 0.5;
+  // Whether segmentation detections of one step whose boxes overlap (>=
+  // assoc_min_overlap) are one region, and objects seen in one step as two
+  // regions may merge. Off: the segmenter's masks are disjoint, each segment
+  // its own region (two boxes side by side, yawed, overlap as axis-aligned
+  // boxes without being one object); only join_occluded_pieces joins
+  // segments.
+  bool join_overlapping_segments = false;
 
   // Which sources vote for which attribute. Defaults follow the paper
   // (Tables 5 and 6: types from LINE-MOD, colors from LINE-MOD & HS); shape
@@ -169,6 +178,28 @@ struct WorldModelConfig {
   // the box is left as measured).
   bool complete_resting_base = true;
   double resting_gap_fraction = 0.5;
+  // What the image shows just below a region's lower edge (its lowest pixel
+  // with depth, per image column) settles what its base rests on (needs
+  // masks and depth):
+  //  - another region nearer to the camera there by more than
+  //    base_occlusion_step, in at least behind_fraction of the columns where
+  //    it lies below (and 3): the region continues behind it, its base
+  //    hidden, so that one is no surface under it (a box standing behind a
+  //    lower one it touches: a 0.5 cm gap between them still shows as a
+  //    2-10 cm depth step along part of the edge; a box standing on another
+  //    shows none, its face meets the other's top);
+  //  - such occluders and the image border below at least
+  //    hidden_base_fraction of its columns: its base is hidden, and it is
+  //    completed down to its surface whatever the gap;
+  //  - another region below at least contact_fraction of its columns (and
+  //    5), not passed behind, whose top is at its base (within
+  //    relations.tol_z): it sits on that one, whose top then reaches under
+  //    its footprint by at least 2 * relations.tol_xy (what stands on a box
+  //    hides the back of its top; an overhanging top stays overhanging).
+  double base_occlusion_step = 0.01;  // m
+  double behind_fraction = 0.15;
+  double hidden_base_fraction = 0.5;
+  double contact_fraction = 0.3;
 
   // Pieces of one object cut apart by an occluder (a box behind a narrower
   // one, a flat box under one lying across it): two segmentation regions of
@@ -191,6 +222,11 @@ struct WorldModelConfig {
   // extents of the object's footprint in the support plane; off: size/4
   // reports the axis-aligned box.
   bool oriented_size = true;
+  // A round fit (cylinder, sphere) is the footprint only when its diameter
+  // is within this of the segment's box in x and in y (a can lying on its
+  // side fitted as an upright one is not; nor is a circle enclosing rim
+  // noise 2-3 cm beyond the rim's points); rectangles are kept.
+  double footprint_fit_tol = 0.02;  // m
 
   FieldOfViewConfig fov;
   RelationsConfig relations;
