@@ -488,6 +488,13 @@ int RealSuite(const std::string& data, const std::string& relations, const Intri
     if (!s.png.empty()) line += " -> " + s.png;
     std::cerr << line << "\n";
     for (const auto& e : s.relation_errors) std::cerr << "    " << e << "\n";
+    for (const auto& e : s.truth_relation_errors) std::cerr << "    masks " << e << "\n";
+    for (const RealSize& z : s.sizes) {
+      std::cerr << fmt::format(
+          "    size {}: {:.1f} x {:.1f} x {:.1f} cm (labelled {:.1f} x {:.1f} x {:.1f})\n", z.id,
+          100 * z.measured.x(), 100 * z.measured.y(), 100 * z.measured.z(), 100 * z.truth.x(),
+          100 * z.truth.y(), 100 * z.truth.z());
+    }
   }
   out.Table("real", fmt::format("## Real captures ({})\n\n{}", data, RealTableMarkdown(*r)));
   return 0;

@@ -3,14 +3,21 @@
 // per-point labels, relations against a truth file.
 #include <fmt/format.h>
 
+#include <Eigen/Eigenvalues>
 #include <algorithm>
+#include <array>
 #include <chrono>
+#include <cmath>
+#include <cstdlib>
 #include <filesystem>
+#include <limits>
 #include <map>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <regex>
+#include <set>
 
+#include "relation_scoring.h"
 #include "scenekb/perception/eval/evaluation.h"
 #include "scenekb/perception/frames/pcd_io.h"
 #include "scenekb/perception/pipeline.h"
@@ -32,7 +39,194 @@ cv::Scalar PaletteColor(int k) {
   return kColors[((k % 8) + 8) % 8];
 }
 
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+
+// The [lo, hi] quantiles of v (v is reordered).
+std::pair<double, double> Quantiles(std::vector<double>& v, double lo, double hi) {
+  if (v.empty()) return {kNaN, kNaN};
+  const size_t i = static_cast<size_t>(lo * (v.size() - 1));
+  const size_t j = static_cast<size_t>(hi * (v.size() - 1));
+  std::nth_element(v.begin(), v.begin() + long(i), v.end());
+  const double a = v[i];
+  std::nth_element(v.begin(), v.begin() + long(j), v.end());
+  return {a, v[j]};
+}
+
+// Labelled points of one capture, camera frame: object id -> points (with
+// their pixel), and the table's.
+struct LabelledPoints {
+  std::map<int, std::vector<std::pair<cv::Point, Eigen::Vector3d>>> objects;
+  std::vector<Eigen::Vector3d> table;
+};
+
+LabelledPoints CollectLabelled(const Frame& frame, const cv::Mat& labels) {
+  LabelledPoints out;
+  for (int v = 0; v < labels.rows; ++v) {
+    const int32_t* lr = labels.ptr<int32_t>(v);
+    for (int u = 0; u < labels.cols; ++u) {
+      const int l = lr[u];
+      if (l <= 0) continue;
+      const double z = DepthAt(frame.depth, u, v);
+      if (!std::isfinite(z)) continue;
+      const Eigen::Vector3d p = frame.intrinsics.Unproject(u, v, z);
+      if (l < 10) {
+        out.table.push_back(p);
+      } else if (l / 10 >= 2) {
+        out.objects[l / 10].emplace_back(cv::Point(u, v), p);
+      }
+    }
+  }
+  return out;
+}
+
+// Each labelled object as the segmenter's detection of it would be: mask,
+// image box, the 1st-99th percentile box of its points in the support frame.
+std::vector<Detection> LabelledDetections(const Frame& frame, const LabelledPoints& pts,
+                                          const SupportPlane& support) {
+  std::vector<Detection> out;
+  int id = 0;
+  for (const auto& [oid, points] : pts.objects) {
+    if (points.size() < 50) continue;  // a few stray labelled pixels
+    Detection d;
+    d.source = DetectionSource::kSegmentation;
+    d.similarity = 1.0;
+    d.mask = cv::Mat::zeros(frame.intrinsics.height, frame.intrinsics.width, CV_8UC1);
+    std::array<std::vector<double>, 3> axes;
+    Eigen::Vector3d centroid = Eigen::Vector3d::Zero();
+    for (const auto& [px, p] : points) {
+      d.mask.at<uint8_t>(px) = 255;
+      const Eigen::Vector3d q = support.support_T_camera * p;
+      for (int k = 0; k < 3; ++k) axes[k].push_back(q[k]);
+      centroid += p;
+    }
+    d.bbox = cv::boundingRect(d.mask);
+    Eigen::Vector3d lo, hi;
+    for (int k = 0; k < 3; ++k) std::tie(lo[k], hi[k]) = Quantiles(axes[k], 0.01, 0.99);
+    d.has_box = true;
+    d.box.center = (lo + hi) / 2;
+    d.box.size = hi - lo;
+    d.position_world = frame.world_T_camera * (centroid / double(points.size()));
+    d.segment_id = ++id;
+    out.push_back(std::move(d));
+  }
+  return out;
+}
+
+// Least-squares plane n.p + d = 0 through the table points (n towards the
+// camera), refitted three times on the points within 1 cm.
+bool FitTable(const std::vector<Eigen::Vector3d>& table, Eigen::Vector3d* n, double* d) {
+  std::vector<const Eigen::Vector3d*> use;
+  for (const auto& p : table) use.push_back(&p);
+  for (int it = 0; it < 4; ++it) {
+    if (use.size() < 100) return false;
+    Eigen::Vector3d c = Eigen::Vector3d::Zero();
+    for (const auto* p : use) c += *p;
+    c /= double(use.size());
+    Eigen::Matrix3d cov = Eigen::Matrix3d::Zero();
+    for (const auto* p : use) cov += (*p - c) * (*p - c).transpose();
+    Eigen::SelfAdjointEigenSolver<Eigen::Matrix3d> es(cov);
+    *n = es.eigenvectors().col(0);
+    *d = -n->dot(c);
+    if (*d < 0) *n = -*n, *d = -*d;
+    use.clear();
+    for (const auto& p : table) {
+      if (std::abs(n->dot(p) + *d) < 0.01) use.push_back(&p);
+    }
+  }
+  return true;
+}
+
+// Labelled extents (evaluation.h "Sizes") of every object the truth puts on
+// the table or on something: id -> (long, short, height); height NaN when
+// its base is not labelled one way.
+std::map<int, Eigen::Vector3d> LabelledExtents(const LabelledPoints& pts,
+                                               const TruthRelationsLabel& rel) {
+  std::map<int, Eigen::Vector3d> out;
+  Eigen::Vector3d n;
+  double d = 0;
+  if (!FitTable(pts.table, &n, &d)) return out;
+  Eigen::Vector3d e1 = n.cross(Eigen::Vector3d::UnitX());
+  if (e1.norm() < 1e-6) e1 = n.cross(Eigen::Vector3d::UnitY());
+  e1.normalize();
+  const Eigen::Vector3d e2 = n.cross(e1);
+  std::map<int, double> top;
+  std::map<int, Eigen::Vector2d> footprint;
+  for (const auto& [oid, points] : pts.objects) {
+    if (points.size() < 50) continue;
+    std::vector<double> h;
+    std::vector<cv::Point2f> xy;
+    for (const auto& [px, p] : points) {
+      h.push_back(n.dot(p) + d);
+      xy.emplace_back(float(e1.dot(p)), float(e2.dot(p)));
+    }
+    top[oid] = Quantiles(h, 0.02, 0.98).second;
+    const cv::RotatedRect r = cv::minAreaRect(xy);
+    const double a = r.angle * M_PI / 180;
+    const Eigen::Vector2d ax(std::cos(a), std::sin(a)), ay(-std::sin(a), std::cos(a));
+    std::vector<double> s, t;
+    for (const cv::Point2f& q : xy) {
+      s.push_back(ax.x() * q.x + ax.y() * q.y);
+      t.push_back(ay.x() * q.x + ay.y() * q.y);
+    }
+    const auto [s0, s1] = Quantiles(s, 0.01, 0.99);
+    const auto [t0, t1] = Quantiles(t, 0.01, 0.99);
+    footprint[oid] = Eigen::Vector2d(std::max(s1 - s0, t1 - t0), std::min(s1 - s0, t1 - t0));
+  }
+  std::set<std::string> on_table(rel.on_support.begin(), rel.on_support.end());
+  std::map<std::string, double> support_top;  // top id -> highest support's top
+  for (const auto& [a, b] : rel.on) {
+    const int bi = std::atoi(b.c_str());
+    if (!top.count(bi)) continue;
+    auto [it, added] = support_top.emplace(a, top[bi]);
+    if (!added) it->second = std::max(it->second, top[bi]);
+  }
+  for (const auto& [oid, fp] : footprint) {
+    const std::string id = std::to_string(oid);
+    const bool table = on_table.count(id) > 0, on = support_top.count(id) > 0;
+    if (!table && !on) continue;
+    double height = kNaN;
+    if (table && !on) height = top[oid];
+    if (on && !table) height = top[oid] - support_top[id];
+    out[oid] = Eigen::Vector3d(fp.x(), fp.y(), height);
+  }
+  return out;
+}
+
+// The measured sizes of the believed objects matched to labelled ones.
+std::vector<RealSize> MeasuredSizes(const WorldModel& world, const Frame& frame,
+                                    const FrameLabel& label,
+                                    const std::map<int, Eigen::Vector3d>& truth) {
+  std::vector<RealSize> out;
+  SequenceOptions so;
+  so.scenario = Scenario::kTabletop;
+  const std::vector<std::string> names = eval_internal::MatchBelieved(world, frame, label, so);
+  const std::vector<const TrackedObject*> believed = world.Believed();
+  for (size_t b = 0; b < names.size(); ++b) {
+    if (names[b].empty()) continue;
+    auto it = truth.find(std::atoi(names[b].c_str()));
+    if (it == truth.end()) continue;
+    const TrackedObject& o = *believed[b];
+    Eigen::Vector2d f =
+        o.has_footprint ? o.reported_footprint : Eigen::Vector2d(o.reported_box.size.head<2>());
+    if (f.x() < f.y()) std::swap(f.x(), f.y());
+    out.push_back({it->first, it->second, Eigen::Vector3d(f.x(), f.y(), o.reported_box.size.z())});
+  }
+  return out;
+}
+
 }  // namespace
+
+double MedianSizeError(const std::vector<RealSize>& sizes, int k) {
+  std::vector<double> e;
+  for (const RealSize& s : sizes) {
+    if (std::isfinite(s.truth[k])) e.push_back(std::abs(s.measured[k] - s.truth[k]));
+  }
+  if (e.empty()) return kNaN;
+  std::nth_element(e.begin(), e.begin() + long(e.size() / 2), e.end());
+  if (e.size() % 2) return e[e.size() / 2];
+  const double upper = e[e.size() / 2];
+  return (upper + *std::max_element(e.begin(), e.begin() + long(e.size() / 2))) / 2;
+}
 
 std::string OsdCategory(const std::string& file_name) {
   static const std::regex re(R"((learn|test)(\d+)\.pcd$)");
@@ -104,6 +298,32 @@ Result<RealSuiteResult> RunRealSuite(const RealSuiteOptions& options) {
     const std::vector<Segment>& segs = step ? step->segmentation.segments : kNone;
     scene.has_support = step && step->segmentation.has_support;
     if (step) scene.segmentation_ms = step->timings.segmentation_ms;
+
+    if (tf && tf->label.relations.labelled) {
+      const LabelledPoints pts = CollectLabelled(frame, pf->labels);
+      const std::map<int, Eigen::Vector3d> extents = LabelledExtents(pts, tf->label.relations);
+      scene.sizes = MeasuredSizes((*ev)->world(), frame, tf->label, extents);
+      if (options.truth_masks && scene.has_support) {
+        // The labelled masks through the world model (evaluation.h "Truth masks").
+        auto world = WorldModel::Create(PipelineConfig::For(Scenario::kTabletop).world);
+        if (!world.ok()) return world.status();
+        WorldModelInput in;
+        in.frame = &frame;
+        in.support = step->segmentation.support;
+        in.detections = LabelledDetections(frame, pts, step->segmentation.support);
+        for (int k = 0; k < options.repeat; ++k) {
+          in.step = k;
+          if (Status st = world->Update(in); !st.ok()) return st;
+        }
+        SequenceOptions so;
+        so.scenario = Scenario::kTabletop;
+        scene.truth_relations_scored = true;
+        eval_internal::ScoreBelievedRelations(*world, frame, tf->label, so, result.relation_order,
+                                              &scene.truth_relation_counts,
+                                              &scene.truth_relation_errors);
+        scene.truth_sizes = MeasuredSizes(*world, frame, tf->label, extents);
+      }
+    }
 
     // Truth objects (label // 10 >= 2) and the overlap table.
     std::map<int, int> object_of;  // object id -> row
@@ -228,6 +448,12 @@ Result<RealSuiteResult> RunRealSuite(const RealSuiteOptions& options) {
         d.tp += c.tp, d.fp += c.fp, d.fn += c.fn;
       }
     }
+    for (const auto& [rel, c] : s.truth_relation_counts) {
+      Counts& d = t.truth_relations[rel];
+      d.tp += c.tp, d.fp += c.fp, d.fn += c.fn;
+    }
+    t.sizes.insert(t.sizes.end(), s.sizes.begin(), s.sizes.end());
+    t.truth_sizes.insert(t.truth_sizes.end(), s.truth_sizes.begin(), s.truth_sizes.end());
   };
   for (const RealScene& s : result.scenes) {
     if (!result.categories.count(s.category)) result.category_order.push_back(s.category);
@@ -271,6 +497,42 @@ std::string RealTableMarkdown(const RealSuiteResult& r) {
   };
   for (const auto& c : r.category_order) row(c, r.categories.at(c));
   row("**total**", r.total);
+
+  // Relations: segmenter vs labelled masks; sizes.
+  s += "\nRelations from the segments (seg) and from the labelled masks (masks), P/R/F:\n\n"
+       "| category |";
+  for (const auto& rel : r.relation_order) s += fmt::format(" {} seg | {} masks |", rel, rel);
+  s += "\n|---|";
+  for (size_t k = 0; k < 2 * r.relation_order.size(); ++k) s += "---|";
+  s += "\n";
+  auto prf = [](const std::map<std::string, Counts>& m, const std::string& rel) -> std::string {
+    auto it = m.find(rel);
+    if (it == m.end() || !it->second.has_f_score()) return "-";
+    const Counts& c = it->second;
+    return fmt::format("{:.2f}/{:.2f}/{:.2f}", c.precision(), c.recall(), c.f_score());
+  };
+  auto rel_row = [&](const std::string& name, const RealTotals& t) {
+    s += "| " + name + " |";
+    for (const auto& rel : r.relation_order) {
+      s += " " + prf(t.relations, rel) + " | " + prf(t.truth_relations, rel) + " |";
+    }
+    s += "\n";
+  };
+  for (const auto& c : r.category_order) rel_row(c, r.categories.at(c));
+  rel_row("**total**", r.total);
+
+  s += "\nMedian size error (cm) against the labelled extents, long / short / height (objects):\n\n"
+       "| category | segments | labelled masks |\n|---|---|---|\n";
+  auto med = [](const std::vector<RealSize>& v) -> std::string {
+    if (v.empty()) return "-";
+    return fmt::format("{:.1f} / {:.1f} / {:.1f} ({})", 100 * MedianSizeError(v, 0),
+                       100 * MedianSizeError(v, 1), 100 * MedianSizeError(v, 2), v.size());
+  };
+  auto size_row = [&](const std::string& name, const RealTotals& t) {
+    s += fmt::format("| {} | {} | {} |\n", name, med(t.sizes), med(t.truth_sizes));
+  };
+  for (const auto& c : r.category_order) size_row(c, r.categories.at(c));
+  size_row("**total**", r.total);
   return s;
 }
 

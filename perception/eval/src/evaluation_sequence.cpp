@@ -17,6 +17,7 @@
 #include <set>
 #include <sstream>
 
+#include "relation_scoring.h"
 #include "scenekb/perception/eval/evaluation.h"
 #include "scenekb/perception/pipeline.h"
 #include "scenekb/perception/recognition/model_library.h"
@@ -66,10 +67,11 @@ cv::Rect ProjectBox(const Box3& box, const Eigen::Isometry3d& world_T_support, c
   return r & cv::Rect(0, 0, frame.intrinsics.width, frame.intrinsics.height);
 }
 
-// Names of the believed objects (index-aligned with world.Believed()) from
-// the truth objects they match; "" = unmatched.
-std::vector<std::string> MatchBelieved(const WorldModel& world, const Frame& frame,
-                                       const FrameLabel& label, const SequenceOptions& o) {
+}  // namespace
+
+std::vector<std::string> eval_internal::MatchBelieved(const WorldModel& world, const Frame& frame,
+                                                      const FrameLabel& label,
+                                                      const SequenceOptions& o) {
   std::vector<const TrackedObject*> believed = world.Believed();
   struct Cand {
     double score;  // smaller is better
@@ -108,6 +110,10 @@ std::vector<std::string> MatchBelieved(const WorldModel& world, const Frame& fra
   }
   return names;
 }
+
+namespace {
+
+using eval_internal::MatchBelieved;
 
 // The truth object a detection is of (index into label.objects), or -1.
 int Attribute(const Detection& d, const FrameLabel& label, const SequenceOptions& o) {
@@ -162,6 +168,53 @@ std::string Rel2(const std::string& p, const std::string& a, const std::string& 
 }
 
 }  // namespace
+
+void eval_internal::ScoreBelievedRelations(const WorldModel& world, const Frame& frame,
+                                           const FrameLabel& label, const SequenceOptions& options,
+                                           const std::vector<std::string>& order,
+                                           std::map<std::string, Counts>* counts,
+                                           std::vector<std::string>* errors) {
+  std::vector<std::string> names = MatchBelieved(world, frame, label, options);
+  for (size_t b = 0; b < names.size(); ++b) {
+    if (names[b].empty()) names[b] = fmt::format("unmatched_{}", b);
+  }
+  const std::string support = SupportPredicate(options.scenario);
+  std::map<std::string, std::set<std::string>> got, want;
+  Relations rel = world.ComputeBelievedRelations();
+  for (auto [a, b] : rel.on) got["on"].insert(Rel2("on", names[a], names[b]));
+  for (int a : rel.stable) got["stable"].insert(Rel1("stable", names[a]));
+  for (int a : rel.on_support) got[support].insert(Rel1(support, names[a]));
+  for (int a : rel.clear) got["clear"].insert(Rel1("clear", names[a]));
+  for (auto [a, b] : rel.near) got["near"].insert(Rel2("near", names[a], names[b]));
+  const TruthRelationsLabel& tr = label.relations;
+  for (const auto& [a, b] : tr.on) want["on"].insert(Rel2("on", a, b));
+  for (const auto& a : tr.stable) want["stable"].insert(Rel1("stable", a));
+  for (const auto& a : tr.on_support) want[support].insert(Rel1(support, a));
+  for (const auto& a : tr.clear) want["clear"].insert(Rel1("clear", a));
+  for (const auto& [a, b] : tr.near) {
+    want["near"].insert(Rel2("near", a, b));
+    want["near"].insert(Rel2("near", b, a));
+  }
+  const std::set<std::string> uncertain(tr.uncertain.begin(), tr.uncertain.end());
+  for (const auto& key : order) {
+    if (key == "stable" && !tr.has_stable) continue;
+    Counts& c = (*counts)[key];
+    for (const auto& g : got[key]) {
+      if (uncertain.count(g)) continue;
+      if (want[key].count(g)) {
+        ++c.tp;
+      } else {
+        ++c.fp;
+        errors->push_back(fmt::format("{}: FP {}", frame.name, g));
+      }
+    }
+    for (const auto& w : want[key]) {
+      if (uncertain.count(w) || got[key].count(w)) continue;
+      ++c.fn;
+      errors->push_back(fmt::format("{}: FN {}", frame.name, w));
+    }
+  }
+}
 
 // ---------------------------------------------------------------------------
 
@@ -219,48 +272,10 @@ struct SequenceEvaluator::Impl {
   }
 
   void ScoreRelations(const Frame& frame, const FrameLabel& label) {
-    const WorldModel& world = pipe->world();
     ++result.relation_frames;
-    std::vector<std::string> names = MatchBelieved(world, frame, label, options);
-    for (size_t b = 0; b < names.size(); ++b) {
-      if (names[b].empty()) names[b] = fmt::format("unmatched_{}", b);
-    }
-    const std::string support = SupportPredicate(options.scenario);
-    std::map<std::string, std::set<std::string>> got, want;
-    Relations rel = world.ComputeBelievedRelations();
-    for (auto [a, b] : rel.on) got["on"].insert(Rel2("on", names[a], names[b]));
-    for (int a : rel.stable) got["stable"].insert(Rel1("stable", names[a]));
-    for (int a : rel.on_support) got[support].insert(Rel1(support, names[a]));
-    for (int a : rel.clear) got["clear"].insert(Rel1("clear", names[a]));
-    for (auto [a, b] : rel.near) got["near"].insert(Rel2("near", names[a], names[b]));
-    const TruthRelationsLabel& tr = label.relations;
-    for (const auto& [a, b] : tr.on) want["on"].insert(Rel2("on", a, b));
-    for (const auto& a : tr.stable) want["stable"].insert(Rel1("stable", a));
-    for (const auto& a : tr.on_support) want[support].insert(Rel1(support, a));
-    for (const auto& a : tr.clear) want["clear"].insert(Rel1("clear", a));
-    for (const auto& [a, b] : tr.near) {
-      want["near"].insert(Rel2("near", a, b));
-      want["near"].insert(Rel2("near", b, a));
-    }
-    const std::set<std::string> uncertain(tr.uncertain.begin(), tr.uncertain.end());
-    for (const auto& key : result.relation_order) {
-      if (key == "stable" && !tr.has_stable) continue;
-      Counts& c = result.relation_counts[key];
-      for (const auto& g : got[key]) {
-        if (uncertain.count(g)) continue;
-        if (want[key].count(g)) {
-          ++c.tp;
-        } else {
-          ++c.fp;
-          result.relation_errors.push_back(fmt::format("{}: FP {}", frame.name, g));
-        }
-      }
-      for (const auto& w : want[key]) {
-        if (uncertain.count(w) || got[key].count(w)) continue;
-        ++c.fn;
-        result.relation_errors.push_back(fmt::format("{}: FN {}", frame.name, w));
-      }
-    }
+    eval_internal::ScoreBelievedRelations(pipe->world(), frame, label, options,
+                                          result.relation_order, &result.relation_counts,
+                                          &result.relation_errors);
   }
 
   // Believed type/color of the truth objects of `label` (rows with prefix).
@@ -375,6 +390,8 @@ SequenceResult SequenceEvaluator::Finish() {
 const StepResult* SequenceEvaluator::last_step() const {
   return impl_->last ? &*impl_->last : nullptr;
 }
+
+const WorldModel& SequenceEvaluator::world() const { return impl_->pipe->world(); }
 
 int SequenceResult::types_right() const {
   int n = 0;

@@ -4,7 +4,9 @@
 // them when segmentation or relations improve.
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <filesystem>
+#include <limits>
 #include <map>
 #include <string>
 
@@ -44,10 +46,33 @@ TEST(RealSuite, MosdSegmentationAndRelationsDoNotRegress) {
     EXPECT_GE(t.precision(), f.precision) << cat;
   }
   EXPECT_EQ(r->total.no_support, 0);  // (test59: a table cut into pieces by books)
-  const std::map<std::string, double> f_floors = {{"on", 0.69}, {"on_table", 0.87}, {"clear", 0.84}, {"near", 0.25}};
+  // Relation F, from the segments (the daemon's path) and from the labelled
+  // masks (the world model and relations alone: 0.98 / 0.99 / 1.00 / 0.65
+  // when set; what the masks mode misses is the relation code's own).
+  const std::map<std::string, double> f_floors = {
+      {"on", 0.72}, {"on_table", 0.90}, {"clear", 0.88}, {"near", 0.40}};
+  const std::map<std::string, double> mask_f_floors = {
+      {"on", 0.96}, {"on_table", 0.97}, {"clear", 0.98}, {"near", 0.60}};
   for (const auto& [rel, f] : f_floors) {
     ASSERT_TRUE(r->total.relations.count(rel)) << rel;
     EXPECT_GE(r->total.relations.at(rel).f_score(), f) << rel;
+  }
+  for (const auto& [rel, f] : mask_f_floors) {
+    ASSERT_TRUE(r->total.truth_relations.count(rel)) << rel;
+    EXPECT_GE(r->total.truth_relations.at(rel).f_score(), f) << "masks " << rel;
+  }
+  int mask_scenes = 0;
+  for (const RealScene& s : r->scenes) mask_scenes += s.truth_relations_scored;
+  EXPECT_EQ(mask_scenes, 52);
+  // Sizes against the labelled extents: median error of the footprint's
+  // long and short side and of the height, in both modes (0.6 / 0.5 / 0.1 cm
+  // when set), and every labelled object of a labelled relation measured
+  // from its mask.
+  EXPECT_EQ(r->total.truth_sizes.size(), 192u);
+  for (const auto* sizes : {&r->total.sizes, &r->total.truth_sizes}) {
+    EXPECT_LE(MedianSizeError(*sizes, 0), 0.010);
+    EXPECT_LE(MedianSizeError(*sizes, 1), 0.010);
+    EXPECT_LE(MedianSizeError(*sizes, 2), 0.005);
   }
   // A scene that misses gets its overlay.
   for (const RealScene& s : r->scenes) {
@@ -58,6 +83,17 @@ TEST(RealSuite, MosdSegmentationAndRelationsDoNotRegress) {
       EXPECT_TRUE(std::filesystem::exists(s.png)) << s.png;
     }
   }
+}
+
+TEST(RealSuite, MedianSizeErrorSkipsUnlabelledExtents) {
+  const double nan = std::numeric_limits<double>::quiet_NaN();
+  std::vector<RealSize> sizes = {{2, {0.10, 0.05, 0.08}, {0.11, 0.05, 0.08}},
+                                 {3, {0.20, 0.10, nan}, {0.23, 0.10, 0.30}},
+                                 {4, {0.10, 0.10, 0.10}, {0.10, 0.12, 0.11}}};
+  EXPECT_NEAR(MedianSizeError(sizes, 0), 0.01, 1e-12);
+  EXPECT_NEAR(MedianSizeError(sizes, 1), 0.0, 1e-12);
+  EXPECT_NEAR(MedianSizeError(sizes, 2), 0.005, 1e-12);  // of 0 and 0.01; the NaN skipped
+  EXPECT_TRUE(std::isnan(MedianSizeError({}, 0)));
 }
 
 TEST(RealSuite, CategoriesFromFileNames) {

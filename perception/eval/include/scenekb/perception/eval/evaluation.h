@@ -39,6 +39,7 @@ namespace scenekb::perception {
 
 struct RenderedFrame;  // renderer.h
 struct StepResult;     // pipeline.h
+class WorldModel;      // world_model.h
 
 enum class RelationSceneKind { kOn, kNear, kNone };
 const char* RelationSceneKindName(RelationSceneKind kind);
@@ -271,6 +272,8 @@ class SequenceEvaluator {
   SequenceResult Finish();
   // The last frame's step (segments, detections, facts), for figures.
   const StepResult* last_step() const;
+  // The pipeline's world model (after the last frame).
+  const WorldModel& world() const;
 
  private:
   struct Impl;
@@ -365,6 +368,23 @@ const TruthFileFrame* FindTruthFrame(const TruthFile& truth, int index, const Fr
 // matched to truth objects by image box as in SequenceEvaluator. With a
 // png_dir, every capture with a missed object or a stray segment gets
 // <scene>_miss.png: segments filled, truth outlines green (found) or red.
+//
+// Truth masks (truth_masks): the relations are also derived from the
+// LABELLED masks — each labelled object one segmentation detection (mask,
+// image box, the 1st-99th percentile box of its points in the support frame
+// of the plane the segmenter found), fed `repeat` times to a fresh WorldModel
+// with the pipeline's world config, the code path of the daemon's step 4-6 —
+// and scored the same way, so the relation code's own errors show apart
+// from segmentation's.
+//
+// Sizes: each matched believed object's size/4 (the oriented footprint when
+// it has one, sorted long/short, and the height) against the labelled
+// extents: the labelled points' footprint on the table plane fitted to the
+// table labels (the minimum-area rectangle's axes, 1st-99th percentile
+// extents along them) and their height, the 98th percentile above the plane
+// minus the base (0, or the tallest labelled support's 98th percentile for an
+// object labelled on another). Only objects labelled on the table or on
+// something count; per category the median absolute error of each extent.
 
 // OSD category of a capture from its file name: learn 0-16 boxes, 17-24
 // stacked, 25-32 occluded, 33-44 cylindric; test 0-15 boxes, 16-23 stacked,
@@ -378,6 +398,14 @@ struct RealSuiteOptions {
   PcdReadOptions read;         // intrinsics for unorganized clouds
   double min_iou = 0.5;
   int repeat = 3;  // steps per capture (beliefs need a few)
+  bool truth_masks = true;  // also score relations on the labelled masks
+};
+
+// A matched object's measured size against its labelled extents (m).
+struct RealSize {
+  int id = 0;
+  Eigen::Vector3d truth = Eigen::Vector3d::Zero();     // long, short, height
+  Eigen::Vector3d measured = Eigen::Vector3d::Zero();  // size/4, footprint sorted
 };
 
 struct RealObject {
@@ -394,13 +422,19 @@ struct RealScene {
   double ms_per_frame = 0, segmentation_ms = 0;
   std::map<std::string, Counts> relation_counts;
   std::vector<std::string> relation_errors;
+  // The same from the labelled masks (RealSuiteOptions::truth_masks).
+  bool truth_relations_scored = false;
+  std::map<std::string, Counts> truth_relation_counts;
+  std::vector<std::string> truth_relation_errors;
+  std::vector<RealSize> sizes, truth_sizes;  // pipeline / labelled masks
 };
 
 struct RealTotals {
   int scenes = 0, objects = 0, found = 0, segments = 0, correct = 0, over = 0, under = 0;
   int no_support = 0, relation_scenes = 0;
   double iou_sum = 0, ms_sum = 0, segmentation_ms_sum = 0;
-  std::map<std::string, Counts> relations;
+  std::map<std::string, Counts> relations, truth_relations;
+  std::vector<RealSize> sizes, truth_sizes;
   double recall() const { return objects ? double(found) / objects : 1.0; }
   double precision() const { return segments ? double(correct) / segments : 1.0; }
   double mean_iou() const { return objects ? iou_sum / objects : 0.0; }
@@ -416,7 +450,11 @@ struct RealSuiteResult {
 // Fails with the reader's error on an unreadable capture, NotFound when the
 // folder holds no labelled capture, the truth file's error on a bad one.
 Result<RealSuiteResult> RunRealSuite(const RealSuiteOptions& options);
-// One row per category and a total row.
+// One row per category and a total row; then the relations from the
+// labelled masks and the median size errors, per category.
 std::string RealTableMarkdown(const RealSuiteResult& result);
+// Median absolute error of extent k (0 long, 1 short, 2 height) over `sizes`
+// (NaN when empty).
+double MedianSizeError(const std::vector<RealSize>& sizes, int k);
 
 }  // namespace scenekb::perception
