@@ -868,7 +868,10 @@ Status WorldModel::Update(const WorldModelInput& in) {
   std::vector<Eigen::Vector2d> reach(
       groups.size(), Eigen::Vector2d::Constant(std::numeric_limits<double>::quiet_NaN()));
   std::vector<LowerEdge> edges;
-  if (config_.complete_resting_base && in.support && !frame.depth.empty()) {
+  const bool any_mask = std::any_of(dets.begin(), dets.end(), [](const Prepared& p) {
+    return p.det->source == DetectionSource::kSegmentation && !p.det->mask.empty();
+  });
+  if (config_.complete_resting_base && in.support && !frame.depth.empty() && any_mask) {
     cv::Mat region_of(K.height, K.width, CV_32SC1, cv::Scalar(-1));
     std::vector<cv::Rect> rects(groups.size());
     for (size_t gi = 0; gi < groups.size(); ++gi) {
