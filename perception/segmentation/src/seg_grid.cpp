@@ -768,4 +768,413 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
   return {cluster};
 }
 
+bool ConcaveAcrossRows(const Grid& g, const std::vector<int>& cells, float dip_m,
+                       std::vector<int>& scratch) {
+  constexpr int kIn = -5;
+  std::vector<int> lo(static_cast<size_t>(g.h), -1), hi(static_cast<size_t>(g.h), -1);
+  for (int c : cells) {
+    scratch[c] = kIn;
+    const int x = c % g.w, y = c / g.w;
+    if (lo[y] < 0 || x < lo[y]) lo[y] = x;
+    if (x > hi[y]) hi[y] = x;
+  }
+  int rows = 0, dips = 0;
+  for (int y = 0; y < g.h; ++y) {
+    if (lo[y] < 0 || hi[y] - lo[y] < 4) continue;
+    const int l = y * g.w + lo[y], r = y * g.w + hi[y], m = y * g.w + (lo[y] + hi[y]) / 2;
+    if (scratch[m] != kIn) continue;
+    ++rows;
+    dips += g.p[m].norm() > 0.5f * (g.p[l].norm() + g.p[r].norm()) + dip_m;
+  }
+  for (int c : cells) scratch[c] = -1;
+  return rows >= 3 && dips * 5 >= rows * 3;
+}
+
+std::vector<Part> SplitAtCreases(const Grid& g, const Part& cluster, const SplitParams& sp,
+                                 std::vector<int>& scratch) {
+  if (!sp.crease_cues || cluster.cells.size() < 64) return {cluster};
+  const std::vector<int>& cells = cluster.cells;
+  constexpr int kMember = -2, kCrease = -4;
+  for (int c : cells) scratch[c] = kMember;
+  auto member = [&](int q) { return scratch[q] == kMember || scratch[q] == kCrease; };
+  const bool color = !g.chroma_ok.empty();
+  const float cell_m = static_cast<float>(g.step) / static_cast<float>(g.fx);  // per metre of depth
+  // 1. Crease cells: concave creases (four grid directions) and depth
+  // discontinuities (right and down neighbours).
+  int n_crease = 0, n_jump = 0;
+  static constexpr int kDirs[4][2] = {{1, 0}, {0, 1}, {1, 1}, {1, -1}};
+  for (int c : cells) {
+    const Eigen::Vector3f& pc = g.p[c];
+    const float z = pc.z();
+    const int x = c % g.w, y = c / g.w;
+    const int r = std::clamp(static_cast<int>(std::lround(sp.crease_offset_m / (z * cell_m))), 2, 8);
+    const float min_dip = sp.crease_dip_m + sp.crease_dip_z2 * z * z;
+    bool on = false;
+    for (const auto& d : kDirs) {
+      const int xa = x - r * d[0], ya = y - r * d[1], xb = x + r * d[0], yb = y + r * d[1];
+      if (xa < 0 || xb < 0 || xa >= g.w || xb >= g.w || ya < 0 || yb < 0 || ya >= g.h || yb >= g.h) {
+        continue;
+      }
+      const int a = ya * g.w + xa, b = yb * g.w + xb;
+      if (!member(a) || !member(b)) continue;
+      const Eigen::Vector3f& na = g.n[a];
+      const Eigen::Vector3f& nb = g.n[b];
+      const float cs = na.dot(nb);  // (NaN normals fail every test below)
+      if (!(cs < sp.cos_weak_crease)) continue;
+      if (!((na - nb).dot(g.p[a] - g.p[b]) < 0)) continue;  // convex (or NaN)
+      Eigen::Vector3f nm = na + nb;
+      const float len = nm.norm();
+      if (!(len > 1e-3f)) continue;
+      if (!((0.5f * (g.p[a] + g.p[b]) - pc).dot(nm) > min_dip * len)) continue;  // not behind the chord
+      if (cs < sp.cos_crease ||
+          (color && g.chroma_ok[a] && g.chroma_ok[b] && (g.chroma[a] - g.chroma[b]).norm() >= sp.color_step)) {
+        on = true;
+        break;
+      }
+    }
+    if (on) {
+      scratch[c] = kCrease;
+      ++n_crease;
+    }
+  }
+  for (int c : cells) {
+    const int x = c % g.w, y = c / g.w;
+    const float z = g.p[c].z();
+    const float min_step = sp.depth_step_z2 * z * z;
+    for (int k = 0; k < 2; ++k) {
+      const int dx = kDirs[k][0], dy = kDirs[k][1];
+      if (x + dx >= g.w || y + dy >= g.h) continue;
+      const int q = c + dy * g.w + dx;
+      if (!member(q)) continue;
+      const float step = (g.p[q] - g.p[c]).norm();
+      if (!(step > min_step)) continue;
+      // The steps beside it, on a continuous surface about as long.
+      float beside = 0;
+      int n_beside = 0;
+      if (x - dx >= 0 && y - dy >= 0) {
+        const int c0 = c - dy * g.w - dx;
+        if (member(c0)) beside = std::max(beside, (g.p[c] - g.p[c0]).norm()), ++n_beside;
+      }
+      if (x + 2 * dx < g.w && y + 2 * dy < g.h) {
+        const int q1 = q + dy * g.w + dx;
+        if (member(q1)) beside = std::max(beside, (g.p[q1] - g.p[q]).norm()), ++n_beside;
+      }
+      if (n_beside == 0 || !(step > sp.depth_step_ratio * beside)) continue;
+      n_jump += (scratch[c] != kCrease) + (scratch[q] != kCrease);
+      scratch[c] = kCrease;
+      scratch[q] = kCrease;
+    }
+  }
+  auto restore = [&]() {
+    for (int c : cells) scratch[c] = -1;
+  };
+  if (n_crease + n_jump == 0) {
+    restore();
+    return {cluster};
+  }
+  // A crease found on a cell or two less leaks: the band is grown by
+  // crease_grow cells.
+  for (int k = 0; k < sp.crease_grow; ++k) {
+    std::vector<int> grow;
+    for (int c : cells) {
+      if (scratch[c] != kMember) continue;
+      const int x = c % g.w, y = c / g.w;
+      const int nb[4] = {x > 0 ? c - 1 : -1, x + 1 < g.w ? c + 1 : -1, y > 0 ? c - g.w : -1,
+                         y + 1 < g.h ? c + g.w : -1};
+      for (int q : nb) {
+        if (q >= 0 && scratch[q] == kCrease) {
+          grow.push_back(c);
+          break;
+        }
+      }
+    }
+    for (int c : grow) scratch[c] = kCrease;
+  }
+  // 2. Pieces: connected components of the other cells.
+  std::vector<std::vector<int>> comps;
+  std::vector<int> stack;
+  for (int seed : cells) {
+    if (scratch[seed] != kMember) continue;
+    const int id = static_cast<int>(comps.size());
+    comps.emplace_back();
+    scratch[seed] = id;
+    stack.push_back(seed);
+    while (!stack.empty()) {
+      const int c = stack.back();
+      stack.pop_back();
+      comps[id].push_back(c);
+      const int x = c % g.w, y = c / g.w;
+      const int nb[4] = {x > 0 ? c - 1 : -1, x + 1 < g.w ? c + 1 : -1, y > 0 ? c - g.w : -1,
+                         y + 1 < g.h ? c + g.w : -1};
+      for (int q : nb) {
+        if (q < 0 || scratch[q] != kMember || !g.Connected(c, q)) continue;
+        scratch[q] = id;
+        stack.push_back(q);
+      }
+    }
+  }
+  std::vector<int> piece_of(comps.size(), -1);
+  int n_pieces = 0;
+  for (size_t i = 0; i < comps.size(); ++i) {
+    if (PartArea(g, comps[i]) >= sp.min_crease_piece_area_m2) piece_of[i] = n_pieces++;
+  }
+  if (sp.trace) {
+    std::fprintf(stderr, "creases: %zu cells base %.3f: %d crease, %d depth-step cells, %zu pieces, %d large\n",
+                 cells.size(), cluster.base_height, n_crease, n_jump, comps.size(), n_pieces);
+  }
+  if (n_pieces < 2 || ConcaveAcrossRows(g, cells, 0.005f, scratch)) {
+    if (sp.trace && n_pieces >= 2) std::fprintf(stderr, "  concave across its rows (a vessel's inside): whole\n");
+    restore();
+    return {cluster};
+  }
+  // (ConcaveAcrossRows reset the scratch: relabel.)
+  constexpr int kFree = -6;
+  for (int c : cells) scratch[c] = kFree;
+  std::vector<Part> out(static_cast<size_t>(n_pieces));
+  std::vector<int> queue;
+  queue.reserve(cells.size());
+  for (size_t i = 0; i < comps.size(); ++i) {
+    if (piece_of[i] < 0) continue;
+    for (int c : comps[i]) {
+      scratch[c] = piece_of[i];
+      queue.push_back(c);
+    }
+  }
+  // 3. Grow the pieces over the crease cells and small pieces, nearest first.
+  for (size_t head = 0; head < queue.size(); ++head) {
+    const int c = queue[head];
+    const int id = scratch[c];
+    const int x = c % g.w, y = c / g.w;
+    const int nb[4] = {x > 0 ? c - 1 : -1, x + 1 < g.w ? c + 1 : -1, y > 0 ? c - g.w : -1,
+                       y + 1 < g.h ? c + g.w : -1};
+    for (int q : nb) {
+      if (q < 0 || scratch[q] != kFree || !g.Connected(c, q)) continue;
+      scratch[q] = id;
+      queue.push_back(q);
+    }
+  }
+  // (Cells the growth did not reach, across a step wider than the cluster
+  // threshold of Grid::Connected, go to the largest piece.)
+  int largest = -1;
+  for (size_t i = 0; i < comps.size(); ++i) {
+    if (piece_of[i] >= 0 && (largest < 0 || comps[i].size() > comps[static_cast<size_t>(largest)].size())) {
+      largest = static_cast<int>(i);
+    }
+  }
+  for (int c : cells) {
+    const int id = scratch[c] >= 0 ? scratch[c] : piece_of[static_cast<size_t>(largest)];
+    out[static_cast<size_t>(id)].cells.push_back(c);
+  }
+  // 4. The convexity of each cut at the scale of objects: two pieces whose
+  // surfaces within crease_patch_m of their shared boundary (mean normal,
+  // centroid) meet at a clearly convex edge (normals more than the weak
+  // angle apart, (n_p - n_q) . (c_p - c_q) > 0) are one object whose
+  // small-scale crease is a detail (a lid recessed in its rim, a seam).
+  if (out.size() > 1) {
+    const int np = static_cast<int>(out.size());
+    for (int k = 0; k < np; ++k) {
+      for (int c : out[static_cast<size_t>(k)].cells) scratch[c] = k;
+    }
+    // Contact cells of each piece, per neighbouring piece.
+    std::vector<std::vector<int>> seeds(static_cast<size_t>(np * np));
+    for (int k = 0; k < np; ++k) {
+      for (int c : out[static_cast<size_t>(k)].cells) {
+        const int x = c % g.w, y = c / g.w;
+        const int nb[4] = {x > 0 ? c - 1 : -1, x + 1 < g.w ? c + 1 : -1, y > 0 ? c - g.w : -1,
+                           y + 1 < g.h ? c + g.w : -1};
+        for (int q : nb) {
+          if (q >= 0 && scratch[q] >= 0 && scratch[q] != k) {
+            seeds[static_cast<size_t>(k * np + scratch[q])].push_back(c);
+            break;
+          }
+        }
+      }
+    }
+    // Mean normal and centroid of piece k's cells within the patch radius
+    // of its seeds (a breadth-first walk inside the piece).
+    auto patch = [&](int k, const std::vector<int>& sd, Eigen::Vector3f& n, Eigen::Vector3f& ctr) {
+      std::vector<std::pair<int, int>> q;  // cell, steps
+      constexpr int kSeen = -7;
+      for (int c : sd) {
+        if (scratch[c] == k) scratch[c] = kSeen, q.emplace_back(c, 0);
+      }
+      const float z = g.p[sd.front()].z();
+      const int r = std::max(2, static_cast<int>(sp.crease_patch_m / (z * cell_m)));
+      n.setZero();
+      ctr.setZero();
+      int nn = 0;
+      for (size_t h = 0; h < q.size(); ++h) {
+        const int c = q[h].first;
+        ctr += g.p[c];
+        if (std::isfinite(g.n[c].x())) n += g.n[c], ++nn;
+        if (q[h].second >= r) continue;
+        const int x = c % g.w, y = c / g.w;
+        const int nb[4] = {x > 0 ? c - 1 : -1, x + 1 < g.w ? c + 1 : -1, y > 0 ? c - g.w : -1,
+                           y + 1 < g.h ? c + g.w : -1};
+        for (int o : nb) {
+          if (o >= 0 && scratch[o] == k) scratch[o] = kSeen, q.emplace_back(o, q[h].second + 1);
+        }
+      }
+      for (const auto& e : q) scratch[e.first] = k;
+      ctr /= static_cast<float>(q.size());
+      const float len = n.norm();
+      if (nn < 8 || !(len > 0)) return false;
+      n /= len;
+      return true;
+    };
+    std::vector<int> parent(static_cast<size_t>(np));
+    std::iota(parent.begin(), parent.end(), 0);
+    auto find = [&](int a) {
+      while (parent[static_cast<size_t>(a)] != a) a = parent[static_cast<size_t>(a)];
+      return a;
+    };
+    for (int a = 0; a < np; ++a) {
+      for (int b = a + 1; b < np; ++b) {
+        const auto& sa = seeds[static_cast<size_t>(a * np + b)];
+        const auto& sb = seeds[static_cast<size_t>(b * np + a)];
+        if (sa.size() < 4 || sb.size() < 4) continue;
+        Eigen::Vector3f na, ca, nb, cb;
+        if (!patch(a, sa, na, ca) || !patch(b, sb, nb, cb)) continue;
+        const float cs = na.dot(nb);
+        const float convexity = (na - nb).dot(ca - cb);
+        const bool convex = cs < sp.cos_weak_crease && convexity > 0;
+        if (sp.trace) {
+          std::fprintf(stderr, "  pieces %d|%d: %zu/%zu contact cells, patch normals %.0f deg apart, %s\n", a, b,
+                       sa.size(), sb.size(), std::acos(std::clamp(cs, -1.0f, 1.0f)) * 180.0f / static_cast<float>(M_PI),
+                       convex ? "convex: one object" : "concave or parallel: cut");
+        }
+        if (convex) parent[static_cast<size_t>(find(a))] = find(b);
+      }
+    }
+    std::vector<Part> joined;
+    std::vector<int> slot(static_cast<size_t>(np), -1);
+    for (int k = 0; k < np; ++k) {
+      const int r = find(k);
+      if (slot[static_cast<size_t>(r)] < 0) slot[static_cast<size_t>(r)] = static_cast<int>(joined.size()), joined.emplace_back();
+      Part& j = joined[static_cast<size_t>(slot[static_cast<size_t>(r)])];
+      j.cells.insert(j.cells.end(), out[static_cast<size_t>(k)].cells.begin(), out[static_cast<size_t>(k)].cells.end());
+    }
+    out = std::move(joined);
+  }
+  // 5. A piece set into another (a recessed lid inside its rim, an inset
+  // panel) is part of it: most of its outline borders that piece, and
+  // there it is hardly ever nearer to the camera than its neighbour.
+  // Merged into the neighbour, in order of size (smallest first).
+  for (bool merged = true; merged && out.size() > 1;) {
+    merged = false;
+    for (size_t k = 0; k < out.size(); ++k) {
+      for (int c : out[k].cells) scratch[c] = static_cast<int>(k);
+    }
+    std::vector<size_t> order(out.size());
+    std::iota(order.begin(), order.end(), size_t{0});
+    std::sort(order.begin(), order.end(),
+              [&](size_t a, size_t b) { return out[a].cells.size() < out[b].cells.size(); });
+    for (size_t k : order) {
+      int outline = 0;
+      std::vector<int> contact(out.size(), 0), nearer(out.size(), 0);
+      for (int c : out[k].cells) {
+        const int x = c % g.w, y = c / g.w;
+        const int nb[4] = {x > 0 ? c - 1 : -1, x + 1 < g.w ? c + 1 : -1, y > 0 ? c - g.w : -1,
+                           y + 1 < g.h ? c + g.w : -1};
+        int other = -1;
+        bool edge = false;
+        for (int q : nb) {
+          if (q >= 0 && scratch[q] == static_cast<int>(k)) continue;
+          edge = true;
+          if (q >= 0 && scratch[q] >= 0) other = scratch[q];
+        }
+        if (!edge) continue;
+        ++outline;
+        if (other < 0) continue;
+        ++contact[static_cast<size_t>(other)];
+        // (Nearest other neighbour's depth along the ray.)
+        float z_other = 1e9f;
+        for (int q : nb) {
+          if (q >= 0 && scratch[q] == other) z_other = std::min(z_other, g.p[q].norm());
+        }
+        const float z = g.p[c].norm();
+        nearer[static_cast<size_t>(other)] += g.p[c].norm() + sp.depth_step_z2 * z * z < z_other;
+      }
+      size_t best = k;
+      for (size_t j = 0; j < out.size(); ++j) {
+        if (j != k && (best == k || contact[j] > contact[best])) best = j;
+      }
+      if (best == k || !(contact[best] >= 0.6f * static_cast<float>(outline)) ||
+          !(nearer[best] <= 0.2f * static_cast<float>(contact[best]))) {
+        continue;
+      }
+      if (sp.trace) {
+        std::fprintf(stderr, "  piece of %zu cells set into one of %zu (%d of %d outline cells, %d nearer): merged\n",
+                     out[k].cells.size(), out[best].cells.size(), contact[best], outline, nearer[best]);
+      }
+      out[best].cells.insert(out[best].cells.end(), out[k].cells.begin(), out[k].cells.end());
+      out.erase(out.begin() + static_cast<std::ptrdiff_t>(k));
+      merged = true;
+      break;
+    }
+  }
+  restore();
+  if (out.size() < 2) return {cluster};
+  // 6. Bases: a piece whose lowest points lie on the top of another under
+  // it stands on that one.
+  struct Ext {
+    float x0, x1, y0, y1, bottom, top;
+  };
+  std::vector<Ext> ext(out.size());
+  auto quantiles = [](std::vector<float>& v, float& lo, float& hi) {
+    const size_t a = v.size() * 2 / 100, b = v.size() * 98 / 100;
+    std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(a), v.end());
+    lo = v[a];
+    std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(b), v.end());
+    hi = v[b];
+  };
+  for (size_t k = 0; k < out.size(); ++k) {
+    std::vector<float> xs, ys, hs;
+    for (int c : out[k].cells) {
+      const Eigen::Vector3f q = g.support_T_camera * g.p[c];
+      xs.push_back(q.x());
+      ys.push_back(q.y());
+      hs.push_back(g.height[c]);
+    }
+    quantiles(xs, ext[k].x0, ext[k].x1);
+    quantiles(ys, ext[k].y0, ext[k].y1);
+    quantiles(hs, ext[k].bottom, ext[k].top);
+  }
+  constexpr float kRaised = 0.01f;       // above the cluster's base by more: stands on something
+  constexpr float kOverlap = 0.3f;       // of the smaller footprint
+  size_t biggest = 0;
+  for (size_t k = 0; k < out.size(); ++k) {
+    if (out[k].cells.size() > out[biggest].cells.size()) biggest = k;
+  }
+  for (size_t k = 0; k < out.size(); ++k) {
+    Part& p = out[k];
+    p.base_height = cluster.base_height;
+    p.undercut_base = cluster.undercut_base;
+    if (k == biggest) p.min_footprint = cluster.min_footprint;
+    const Ext& e = ext[k];
+    if (!(e.bottom > cluster.base_height + kRaised)) continue;
+    float best_top = -1e9f;
+    for (size_t j = 0; j < out.size(); ++j) {
+      const Ext& f = ext[j];
+      if (j == k || !(f.bottom < e.bottom) || std::abs(e.bottom - f.top) > sp.rest_tol_m) continue;
+      const float ox = std::min(e.x1, f.x1) - std::max(e.x0, f.x0);
+      const float oy = std::min(e.y1, f.y1) - std::max(e.y0, f.y0);
+      const float smaller = std::min((e.x1 - e.x0) * (e.y1 - e.y0), (f.x1 - f.x0) * (f.y1 - f.y0));
+      if (!(ox > 0 && oy > 0) || ox * oy < kOverlap * smaller) continue;
+      best_top = std::max(best_top, f.top);
+    }
+    if (best_top > -1e9f) {
+      p.base_height = std::min(best_top, e.bottom);
+      p.undercut_base = false;
+    }
+  }
+  if (sp.trace) {
+    for (size_t k = 0; k < out.size(); ++k) {
+      std::fprintf(stderr, "  piece %zu: %zu cells height %.3f-%.3f base %.3f\n", k, out[k].cells.size(),
+                   ext[k].bottom, ext[k].top, out[k].base_height);
+    }
+  }
+  return out;
+}
+
 }  // namespace scenekb::perception::seg

@@ -163,6 +163,28 @@ struct SplitParams {
   // footprint of a tall object's upper part (grown by footprint_tol_m) is a
   // separate object when its visible area is at least min_level_area_m2.
   float footprint_tol_m = 0.005f;
+  // Local convexity (see SplitAtCreases). A cell lies on a concave crease
+  // when the normals crease_offset_m to either side of it (along one of four
+  // grid directions) differ by more than the crease angle, the connection is
+  // concave ((n_a - n_b) . (p_a - p_b) < 0, as in LCCP) and the cell lies
+  // behind the chord from p_a to p_b by crease_dip_m + crease_dip_z2 * z^2
+  // (the sensor's noise grows with z^2). Between the weak and the full
+  // angle a crease counts only where the colors on its two sides differ (by
+  // color_step). A depth discontinuity: a neighbour's step along the ray
+  // exceeds depth_step_z2 * z^2 and depth_step_ratio times the steps beside
+  // it. Pieces smaller than min_crease_piece_area_m2 are not split off.
+  bool crease_cues = true;
+  float crease_offset_m = 0.012f;
+  float cos_crease = 0.866f;       // cos(30 deg)
+  float cos_weak_crease = 0.978f;  // cos(12 deg)
+  float crease_dip_m = 0.0015f;
+  float crease_dip_z2 = 0.002f;
+  float depth_step_z2 = 0.008f;
+  float depth_step_ratio = 3.0f;
+  float min_crease_piece_area_m2 = 0.0015f;
+  int crease_grow = 1;           // crease bands grown by this many grid cells (fewer leaks)
+  float crease_patch_m = 0.03f;  // a cut must be concave at this scale (see SplitAtCreases)
+  float rest_tol_m = 0.03f;  // a piece's bottom this near another's top rests on it
   bool trace = false;  // print the splitting decisions to stderr
 };
 
@@ -200,5 +222,30 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
 // one-colored object) the cluster is returned whole.
 std::vector<Part> SplitAtColorSteps(const Grid& g, const Part& cluster, const SplitParams& sp,
                                     std::vector<int>& scratch);
+
+// Splits a cluster at concave creases and depth discontinuities between its
+// surface patches (the local-convexity criterion of PCL's LCCP, on the
+// organized grid instead of a supervoxel graph): cells on a crease (see
+// SplitParams) separate the rest into pieces; pieces of at least
+// min_crease_piece_area_m2 are grown back over the crease cells (nearest
+// piece first). Two pieces whose surfaces within crease_patch_m of their
+// shared boundary meet at a convex edge are joined again (LCCP's test on
+// larger patches), and so is a piece set into another (most of its
+// outline borders it, hardly ever nearer to the camera: a recessed lid).
+// What is left are the parts. Convex edges (a box's) never separate,
+// and a cluster concave across most of its image rows (the inside of a
+// vessel, whose floor meets its wall at a concave crease) is left whole. A
+// piece whose lowest points lie on the top of another piece under it
+// (footprints overlapping) stands on it: base_height = that top; others
+// keep the cluster's base.
+std::vector<Part> SplitAtCreases(const Grid& g, const Part& cluster, const SplitParams& sp,
+                                 std::vector<int>& scratch);
+
+// Most image rows of `cells` (at least 3, each 5 or more cells wide) are
+// farther from the camera in the middle than the chord between their ends,
+// by more than dip_m: a surface concave towards the camera (a vessel's
+// inside). Rows whose middle cell is not in `cells` are skipped.
+bool ConcaveAcrossRows(const Grid& g, const std::vector<int>& cells, float dip_m,
+                       std::vector<int>& scratch);
 
 }  // namespace scenekb::perception::seg

@@ -260,6 +260,15 @@ Status Segmenter::Config::Validate() const {
   if (!(color_step > 0) || !(color_uniform_radius > 0)) {
     return bad("color_step and color_uniform_radius must be > 0");
   }
+  if (!(crease_offset_m > 0) || !(crease_weak_angle_deg > 0) ||
+      !(crease_angle_deg >= crease_weak_angle_deg && crease_angle_deg < 180)) {
+    return bad("need crease_offset_m > 0 and 0 < crease_weak_angle_deg <= crease_angle_deg < 180");
+  }
+  if (!(crease_dip_m >= 0) || !(crease_dip_z2 >= 0) || !(depth_step_z2 > 0) || !(depth_step_ratio >= 1) ||
+      !(min_crease_piece_area_m2 > 0) || !(crease_patch_m > 0)) {
+    return bad("need crease_dip_m, crease_dip_z2 >= 0, depth_step_z2 > 0, depth_step_ratio >= 1, "
+               "min_crease_piece_area_m2 > 0 and crease_patch_m > 0");
+  }
   if (!(color_uniform_fraction > 0 && color_uniform_fraction <= 1) ||
       !(color_purity > 0 && color_purity <= 1)) {
     return bad("color_uniform_fraction and color_purity must be in (0, 1]");
@@ -595,6 +604,17 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   sp.uniform_radius = static_cast<float>(config_.color_uniform_radius);
   sp.uniform_fraction = static_cast<float>(config_.color_uniform_fraction);
   sp.color_purity = static_cast<float>(config_.color_purity);
+  sp.crease_cues = config_.split_creases;
+  sp.crease_offset_m = static_cast<float>(config_.crease_offset_m);
+  sp.cos_crease = static_cast<float>(std::cos(config_.crease_angle_deg * kDeg));
+  sp.cos_weak_crease = static_cast<float>(std::cos(config_.crease_weak_angle_deg * kDeg));
+  sp.crease_dip_m = static_cast<float>(config_.crease_dip_m);
+  sp.crease_dip_z2 = static_cast<float>(config_.crease_dip_z2);
+  sp.depth_step_z2 = static_cast<float>(config_.depth_step_z2);
+  sp.depth_step_ratio = static_cast<float>(config_.depth_step_ratio);
+  sp.min_crease_piece_area_m2 = static_cast<float>(config_.min_crease_piece_area_m2);
+  sp.crease_patch_m = static_cast<float>(config_.crease_patch_m);
+  sp.rest_tol_m = static_cast<float>(config_.max_base_height_m);
   sp.trace = config_.trace;
   g.support_T_camera = res.support.support_T_camera.cast<float>();
   std::vector<int> scratch(N, -1);
@@ -635,7 +655,9 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       levels.push_back(std::move(cl));
     }
     for (seg::Part& p : levels) {
-      for (auto& q : seg::SplitAtColorSteps(g, p, sp, scratch)) parts.push_back(std::move(q));
+      for (auto& q : seg::SplitAtColorSteps(g, p, sp, scratch)) {
+        for (auto& r : seg::SplitAtCreases(g, q, sp, scratch)) parts.push_back(std::move(r));
+      }
     }
   };
   // The surface at the lowest visible cells (lowest 10 % with normals)

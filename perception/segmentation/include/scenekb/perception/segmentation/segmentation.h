@@ -169,6 +169,37 @@ class Segmenter {
     double color_uniform_fraction = 0.8;  // ... fraction of its colored cells
     double color_purity = 0.92;         // cells on the side of their color
 
+    // Local convexity (the criterion of PCL's LCCP, on the organized grid):
+    // a cluster is cut where two surface patches meet at a concave crease
+    // or at a depth discontinuity, and each side of at least
+    // min_crease_piece_area_m2 becomes a part. A cell is on a crease when
+    // the normals crease_offset_m to either side of it (along a row, a
+    // column or a diagonal) are more than crease_angle_deg apart, the
+    // connection is concave ((n_a - n_b) . (p_a - p_b) < 0) and the cell
+    // lies behind the chord from p_a to p_b by crease_dip_m +
+    // crease_dip_z2 * z^2; between crease_weak_angle_deg and
+    // crease_angle_deg only where the colors on its two sides differ by
+    // color_step (the second cue). A depth discontinuity is a step between
+    // neighbours longer than depth_step_z2 * z^2 (the sensor's noise grows
+    // with z^2) and depth_step_ratio times the steps beside it. Each cut is
+    // then judged at the scale of objects, as LCCP judges supervoxels: the
+    // two sides' surfaces within crease_patch_m of their shared boundary
+    // (mean normal, centroid) meeting at a convex edge are one object (a
+    // lid recessed in its rim); so are a piece set into another (most of
+    // its outline bordering it, hardly ever nearer). Convex edges (a box's)
+    // never cut; a cluster concave across most of its rows (a vessel's
+    // inside, its floor creased against its wall) is left whole.
+    bool split_creases = true;
+    double crease_offset_m = 0.012;
+    double crease_angle_deg = 30.0;
+    double crease_weak_angle_deg = 12.0;
+    double crease_dip_m = 0.0015;
+    double crease_dip_z2 = 0.002;
+    double depth_step_z2 = 0.008;
+    double depth_step_ratio = 3.0;
+    double min_crease_piece_area_m2 = 0.0015;
+    double crease_patch_m = 0.03;
+
     // Print the splitting decisions (support levels, walks, color steps) to
     // stderr; for debugging a scene (scenekb-segment --trace).
     bool trace = false;
