@@ -647,6 +647,24 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     std::tie(e.bottom, e.top) = Percentiles(hs, 0.02, 0.98);
     return e;
   };
+  // Extents of the parts, each computed once and again only after the part
+  // changed (changed(k)): the rules below look at every pair of parts.
+  std::vector<Extent> part_ext;
+  std::vector<uint8_t> part_ext_ok;
+  auto ext_of_part = [&](size_t k) {
+    if (part_ext.size() < parts.size()) {
+      part_ext.resize(parts.size());
+      part_ext_ok.resize(parts.size(), 0);
+    }
+    if (!part_ext_ok[k]) {
+      part_ext[k] = parts[k].cells.empty() ? Extent{} : extent_of(parts[k].cells);
+      part_ext_ok[k] = 1;
+    }
+    return part_ext[k];
+  };
+  auto changed = [&](size_t k) {
+    if (k < part_ext_ok.size()) part_ext_ok[k] = 0;
+  };
   auto split = [&](seg::Part cl) {
     std::vector<seg::Part> levels;
     if (config_.split_support_levels) {
@@ -725,7 +743,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   for (bool grew = true; grew && !raised.empty();) {
     grew = false;
     std::vector<Extent> kept;
-    for (const seg::Part& p : parts) kept.push_back(extent_of(p.cells));
+    for (size_t k = 0; k < parts.size(); ++k) kept.push_back(ext_of_part(k));
     for (auto it = raised.begin(); it != raised.end();) {
       const Extent& e = it->e;
       float support_top = -1;
@@ -759,6 +777,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
         }
         parts[support].cells.insert(parts[support].cells.end(), it->part.cells.begin(),
                                     it->part.cells.end());
+        changed(static_cast<size_t>(support));
       } else {
         if (config_.trace && rounded_rest) {
           std::fprintf(stderr, "raised cluster of %zu cells, curving under: rests on the part below\n",
@@ -858,12 +877,12 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     // (A rounded part resting on another part — a ball on a block — shares
     // its support's footprint by standing on it.)
     if (!parts[u].undercut_base || parts[u].cells.empty() || parts[u].base_height > 0) continue;
-    Extent eu = extent_of(parts[u].cells);
+    Extent eu = ext_of_part(u);
     eu.y1 = std::max(eu.y1, eu.y0 + (eu.x1 - eu.x0));
     const float area_u = (eu.x1 - eu.x0) * (eu.y1 - eu.y0);
     for (size_t q = 0; q < parts.size(); ++q) {
       if (q == u || parts[q].cells.empty() || parts[q].base_height > 0) continue;
-      const Extent eq = extent_of(parts[q].cells);
+      const Extent eq = ext_of_part(q);
       const float ox = std::min(eu.x1, eq.x1) - std::max(eu.x0, eq.x0);
       const float oy = std::min(eu.y1, eq.y1) - std::max(eu.y0, eq.y0);
       const float area_q = (eq.x1 - eq.x0) * (eq.y1 - eq.y0);
@@ -875,6 +894,8 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       parts[q].cells.insert(parts[q].cells.end(), parts[u].cells.begin(), parts[u].cells.end());
       parts[q].undercut_base = true;
       parts[u].cells.clear();
+      changed(q);
+      changed(u);
       break;
     }
   }
@@ -893,7 +914,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       std::vector<Extent> ext;
       std::vector<RowSpans> rows;
       for (const seg::Part& p : parts) {
-        ext.push_back(p.cells.empty() ? Extent{} : extent_of(p.cells));
+        ext.push_back(ext_of_part(ext.size()));
         rows.push_back(RowSpansOf(g.w, g.h, p.cells));
       }
       for (size_t a = 0; a < parts.size() && !merged; ++a) {
@@ -933,6 +954,8 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
           parts[a].cells.insert(parts[a].cells.end(), parts[b].cells.begin(), parts[b].cells.end());
           parts[a].undercut_base = parts[a].undercut_base || parts[b].undercut_base;
           parts[b].cells.clear();
+          changed(a);
+          changed(b);
           merged = true;
         }
       }
@@ -969,7 +992,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     };
     for (size_t b = 0; b < parts.size(); ++b) {
       if (parts[b].cells.empty() || parts[b].base_height > 0) continue;
-      const Extent eb = extent_of(parts[b].cells);
+      const Extent eb = ext_of_part(b);
       std::vector<int> contact(parts.size(), 0);
       for (int c : parts[b].cells) {
         const int x = c % g.w, y = c / g.w;
@@ -982,7 +1005,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       bool is_concave = false, tested = false;
       for (size_t a = 0; a < parts.size(); ++a) {
         if (a == b || contact[a] < 3 || parts[a].cells.empty() || parts[a].base_height > 0) continue;
-        const Extent ea = extent_of(parts[a].cells);
+        const Extent ea = ext_of_part(a);
         const bool inside = eb.x0 > ea.x0 - tol && eb.x1 < ea.x1 + tol && eb.y0 > ea.y0 &&
                             eb.y1 < ea.y0 + (ea.x1 - ea.x0) + tol && eb.top < ea.top + tol;
         if (!inside) continue;
@@ -995,6 +1018,8 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
         for (int c : parts[b].cells) owner[c] = static_cast<int>(a);
         parts[a].cells.insert(parts[a].cells.end(), parts[b].cells.begin(), parts[b].cells.end());
         parts[b].cells.clear();
+        changed(a);
+        changed(b);
         break;
       }
     }
@@ -1012,13 +1037,23 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   const int K = static_cast<int>(parts.size());
   // Cells with a labelled cell among their 3 x 3 neighbours: only their
   // pixels can join a segment.
-  std::vector<uint8_t> near_label(N, 0);
+  // Labelled cells whose labelled neighbours all share their label
+  // (uniform) give a pixel near enough to them that label without the
+  // search: the search could find no other.
+  std::vector<uint8_t> near_label(N, 0), uniform(N, 0);
   for (int c = 0; c < N; ++c) {
-    if (cell_label[c] == 0) continue;
+    const int l = cell_label[c];
+    if (l == 0) continue;
     const int x = c % g.w, y = c / g.w;
+    bool same = true;
     for (int yy = std::max(0, y - 1); yy <= std::min(g.h - 1, y + 1); ++yy) {
-      for (int xx = std::max(0, x - 1); xx <= std::min(g.w - 1, x + 1); ++xx) near_label[yy * g.w + xx] = 1;
+      for (int xx = std::max(0, x - 1); xx <= std::min(g.w - 1, x + 1); ++xx) {
+        const int o = cell_label[yy * g.w + xx];
+        same = same && (o == 0 || o == l);
+        near_label[yy * g.w + xx] = 1;
+      }
     }
+    uniform[c] = same;
   }
   std::vector<std::vector<int>> full(K);
   const float kd = static_cast<float>(config_.cluster_distance_m);
@@ -1040,23 +1075,29 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       for (int u = cx * s; u < u_end; ++u) {
         const float z = drow[u];
         if (!(z > 0.05f) || z > max_z) continue;
-        // Fast path: the own cell's label; else the nearest labelled neighbour.
+        // The nearest labelled cell among the 3 x 3 (a uniform own cell near
+        // enough: its label).
         int best = 0;
         float best_d = kd * z * z;
         best_d *= best_d;
         const Eigen::Vector3f q(static_cast<float>((u - in.cx) * z / in.fx),
                                 static_cast<float>((v - in.cy) * z / in.fy), z);
-        for (int dy = -1; dy <= 1; ++dy) {
-          const int yy = cy + dy;
-          if (yy < 0 || yy >= g.h) continue;
-          for (int dx = -1; dx <= 1; ++dx) {
-            const int xx = cx + dx;
-            if (xx < 0 || xx >= g.w) continue;
-            const int c = yy * g.w + xx;
-            const int l = cell_label[c];
-            if (l == 0) continue;
-            const float dd = (g.p[c] - q).squaredNorm();
-            if (dd < best_d) best_d = dd, best = l;
+        const int own = cy * g.w + cx;
+        if (uniform[own] && (g.p[own] - q).squaredNorm() < best_d) {
+          best = cell_label[own];
+        } else {
+          for (int dy = -1; dy <= 1; ++dy) {
+            const int yy = cy + dy;
+            if (yy < 0 || yy >= g.h) continue;
+            for (int dx = -1; dx <= 1; ++dx) {
+              const int xx = cx + dx;
+              if (xx < 0 || xx >= g.w) continue;
+              const int c = yy * g.w + xx;
+              const int l = cell_label[c];
+              if (l == 0) continue;
+              const float dd = (g.p[c] - q).squaredNorm();
+              if (dd < best_d) best_d = dd, best = l;
+            }
           }
         }
         if (best == 0) continue;
