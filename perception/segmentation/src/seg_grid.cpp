@@ -1037,7 +1037,7 @@ std::vector<Part> SplitAtCreases(const Grid& g, const Part& cluster, const Split
         if (!patch(a, sa, na, ca) || !patch(b, sb, nb, cb)) continue;
         const float cs = na.dot(nb);
         const float convexity = (na - nb).dot(ca - cb);
-        const bool convex = cs < sp.cos_weak_crease && convexity > 0;
+        const bool convex = cs < sp.cos_convex_patch && convexity > 0;
         if (sp.trace) {
           std::fprintf(stderr, "  pieces %d|%d: %zu/%zu contact cells, patch normals %.0f deg apart, %s\n", a, b,
                        sa.size(), sb.size(), std::acos(std::clamp(cs, -1.0f, 1.0f)) * 180.0f / static_cast<float>(M_PI),

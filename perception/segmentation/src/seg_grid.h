@@ -184,6 +184,7 @@ struct SplitParams {
   float min_crease_piece_area_m2 = 0.0015f;
   int crease_grow = 1;           // crease bands grown by this many grid cells (fewer leaks)
   float crease_patch_m = 0.03f;  // a cut must be concave at this scale (see SplitAtCreases)
+  float cos_convex_patch = 0.94f;  // cos(20 deg): patches this far apart, convex: one object
   float rest_tol_m = 0.03f;  // a piece's bottom this near another's top rests on it
   bool trace = false;  // print the splitting decisions to stderr
 };

@@ -265,9 +265,10 @@ Status Segmenter::Config::Validate() const {
     return bad("need crease_offset_m > 0 and 0 < crease_weak_angle_deg <= crease_angle_deg < 180");
   }
   if (!(crease_dip_m >= 0) || !(crease_dip_z2 >= 0) || !(depth_step_z2 > 0) || !(depth_step_ratio >= 1) ||
-      !(min_crease_piece_area_m2 > 0) || !(crease_patch_m > 0)) {
+      !(min_crease_piece_area_m2 > 0) || !(crease_patch_m > 0) ||
+      !(crease_convex_patch_deg > 0 && crease_convex_patch_deg < 180)) {
     return bad("need crease_dip_m, crease_dip_z2 >= 0, depth_step_z2 > 0, depth_step_ratio >= 1, "
-               "min_crease_piece_area_m2 > 0 and crease_patch_m > 0");
+               "min_crease_piece_area_m2 > 0, crease_patch_m > 0 and crease_convex_patch_deg in (0, 180)");
   }
   if (!(color_uniform_fraction > 0 && color_uniform_fraction <= 1) ||
       !(color_purity > 0 && color_purity <= 1)) {
@@ -614,6 +615,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   sp.depth_step_ratio = static_cast<float>(config_.depth_step_ratio);
   sp.min_crease_piece_area_m2 = static_cast<float>(config_.min_crease_piece_area_m2);
   sp.crease_patch_m = static_cast<float>(config_.crease_patch_m);
+  sp.cos_convex_patch = static_cast<float>(std::cos(config_.crease_convex_patch_deg * kDeg));
   sp.rest_tol_m = static_cast<float>(config_.max_base_height_m);
   sp.trace = config_.trace;
   g.support_T_camera = res.support.support_T_camera.cast<float>();

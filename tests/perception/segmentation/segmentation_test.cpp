@@ -152,6 +152,28 @@ TEST(SegmentationRendered, TabletopThreeLevelStack) {
   EXPECT_EQ(s.found, s.objects);
 }
 
+// Books lying on books, each pair one color, seen from above as in the mOSD
+// captures (0.5-0.7 m): the lower book (2-2.5 cm) is too thin for a support
+// level and there is no color step, so only the concave crease where the
+// upper book's side meets the lower one's top separates them; the can's
+// convex rim and the box's convex edges must not be cut. (Farther away or
+// from lower down, the strip of the lower book left beside the crease gets
+// too small to be a piece of its own.)
+TEST(SegmentationRendered, BooksLyingOnBooksSplitAtTheirCreases) {
+  const auto s = CheckScene(R"({"name":"books_on_books","scenario":"tabletop",
+    "support":{"kind":"table","extent":[1.4,0.9],"texture":"wood","floor":true},
+    "camera":{"trajectory":{"type":"static","position":[0,-0.5,0.6],"look_at":[0,0.08,0]}},
+    "noise":{"enabled":true,"seed":7},"objects":[
+    {"id":"book1","kind":"box","size":[0.24,0.17,0.025],"position":[-0.13,0.10],"color":"blue"},
+    {"id":"book2","kind":"box","size":[0.17,0.11,0.025],"on":"book1","offset":[0.0,0.02],"yaw_deg":12,"color":"blue"},
+    {"id":"book3","kind":"box","size":[0.21,0.15,0.02],"position":[0.14,0.09],"color":"red"},
+    {"id":"book4","kind":"box","size":[0.14,0.09,0.02],"on":"book3","offset":[0.01,0.02],"yaw_deg":-10,"color":"red"},
+    {"id":"can","kind":"cylinder","diameter":0.066,"height":0.12,"position":[0.02,-0.04],"color":"green"},
+    {"id":"box","kind":"box","size":[0.08,0.06,0.10],"position":[0.02,0.26],"yaw_deg":30,"color":"yellow"}]})");
+  EXPECT_EQ(s.found, s.objects);
+  EXPECT_EQ(s.objects, 6);
+}
+
 // Touching neighbours: the low box beside the tall one is split off outside
 // the tall box's footprint. Eight objects: o5 stands flush enough on the 4 cm
 // box o4 that the uncovered strip of o4's top is too thin for a support
@@ -347,6 +369,15 @@ TEST(SegmentationBadInput, BadConfig) {
   c = Segmenter::Config::Ground();
   c.min_cluster_points_1m = 10;
   c.max_cluster_points_1m = 5;
+  EXPECT_FALSE(c.Validate().ok());
+  c = Segmenter::Config::Tabletop();
+  c.crease_angle_deg = 10;  // below the weak (color-backed) angle
+  EXPECT_NE(c.Validate().message().find("crease"), std::string::npos);
+  c = Segmenter::Config::Tabletop();
+  c.depth_step_ratio = 0.5;
+  EXPECT_NE(c.Validate().message().find("depth_step_ratio"), std::string::npos);
+  c = Segmenter::Config::Tabletop();
+  c.crease_convex_patch_deg = 0;
   EXPECT_FALSE(c.Validate().ok());
 }
 

@@ -184,8 +184,9 @@ class Segmenter {
     // with z^2) and depth_step_ratio times the steps beside it. Each cut is
     // then judged at the scale of objects, as LCCP judges supervoxels: the
     // two sides' surfaces within crease_patch_m of their shared boundary
-    // (mean normal, centroid) meeting at a convex edge are one object (a
-    // lid recessed in its rim); so are a piece set into another (most of
+    // (mean normal, centroid) meeting at a convex edge (more than
+    // crease_convex_patch_deg apart) are one object (a lid recessed in its
+    // rim), nearly parallel ones (a thin box lying on another) stay cut; so are a piece set into another (most of
     // its outline bordering it, hardly ever nearer). Convex edges (a box's)
     // never cut; a cluster concave across most of its rows (a vessel's
     // inside, its floor creased against its wall) is left whole.
@@ -199,6 +200,7 @@ class Segmenter {
     double depth_step_ratio = 3.0;
     double min_crease_piece_area_m2 = 0.0015;
     double crease_patch_m = 0.03;
+    double crease_convex_patch_deg = 20.0;
 
     // Print the splitting decisions (support levels, walks, color steps) to
     // stderr; for debugging a scene (scenekb-segment --trace).
