@@ -181,7 +181,7 @@ struct SplitParams {
   float crease_dip_z2 = 0.002f;
   float depth_step_z2 = 0.008f;
   float depth_step_ratio = 3.0f;
-  float min_crease_piece_area_m2 = 0.0015f;
+  float min_crease_piece_area_m2 = 0.0025f;
   int crease_grow = 1;           // crease bands grown by this many grid cells (fewer leaks)
   float crease_patch_m = 0.03f;  // a cut must be concave at this scale (see SplitAtCreases)
   float cos_convex_patch = 0.94f;  // cos(20 deg): patches this far apart, convex: one object

@@ -198,7 +198,7 @@ class Segmenter {
     double crease_dip_z2 = 0.002;
     double depth_step_z2 = 0.008;
     double depth_step_ratio = 3.0;
-    double min_crease_piece_area_m2 = 0.0015;
+    double min_crease_piece_area_m2 = 0.0025;
     double crease_patch_m = 0.03;
     double crease_convex_patch_deg = 20.0;
 
