@@ -793,6 +793,8 @@ bool ConcaveAcrossRows(const Grid& g, const std::vector<int>& cells, float dip_m
 std::vector<Part> SplitAtCreases(const Grid& g, const Part& cluster, const SplitParams& sp,
                                  std::vector<int>& scratch) {
   if (!sp.crease_cues || cluster.cells.size() < 64) return {cluster};
+  // (Too small to hold two pieces: nothing to look for.)
+  if (PartArea(g, cluster.cells) < 2 * sp.min_crease_piece_area_m2) return {cluster};
   const std::vector<int>& cells = cluster.cells;
   constexpr int kMember = -2, kCrease = -4;
   for (int c : cells) scratch[c] = kMember;

@@ -165,8 +165,11 @@ std::pair<float, float> Percentiles(const std::vector<float>& v, double lo, doub
   const size_t rank[2] = {PercentileRank(n, lo), PercentileRank(n, hi)};
   std::vector<float> buf;
   constexpr size_t kSmall = 512;
-  const auto [mn_it, mx_it] = std::minmax_element(v.begin(), v.end());
-  const float mn = *mn_it, mx = *mx_it;
+  float mn = v[0], mx = v[0];
+  for (const float x : v) {  // (a plain loop: vectorized, unlike std::minmax_element)
+    mn = std::min(mn, x);
+    mx = std::max(mx, x);
+  }
   if (n < kSmall || !(mx > mn) || !std::isfinite(mx - mn)) {
     float out[2];
     buf.assign(v.begin(), v.end());
