@@ -21,14 +21,20 @@
 //      (a ball seen from above) rests on the plane when its surface curves
 //      under; merged stacks are split at horizontal support levels (the top
 //      face of a lower object that a higher one stands on), touching
-//      neighbours at the footprint of a tall object, and flush stacks at
-//      horizontal color bands (see Config). A cluster whose foot is hidden
-//      behind a nearer object rests on the plane; two pieces of one object
-//      cut apart by a nearer one are rejoined; the concave inside of a
-//      vessel joins its outer wall. Known limits: a same-colored flush stack
-//      stays one segment, and so do books lying on books; a tall box
-//      standing right behind a low one (its foot hidden) looks like a box
-//      standing on the low one;
+//      neighbours at the footprint of a tall object, flush stacks at
+//      horizontal color bands, and what is left at concave creases and
+//      depth discontinuities between surface patches (local convexity, the
+//      idea of PCL's LCCP, on the grid: books lying on books, a can on an
+//      upturned bowl; see Config::split_creases). A cluster whose foot is
+//      hidden behind a nearer object rests on the plane; two pieces of one
+//      object cut apart by a nearer one are rejoined; the concave inside of
+//      a vessel joins its outer wall. Known limits: a same-colored flush
+//      stack stays one segment; so does a thin object on another when the
+//      strip of the lower one beside the crease is under
+//      min_crease_piece_area_m2 (far away, or seen from low down); a tall
+//      box standing right behind a low one (its foot hidden) looks like a
+//      box standing on the low one; a leaning box whose lowest visible
+//      points are raised above the table is dropped;
 //   7. labels are mapped back to full resolution and each segment gets its
 //      mask, indices, support-frame box, centroid and H-S histogram.
 //
