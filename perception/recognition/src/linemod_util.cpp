@@ -195,12 +195,12 @@ Result<ModelView> ExtractView(const LinemodParams& params, const std::vector<cv:
   if (std::string err = CheckTemplates(view.templates, params.pyramid_levels()); !err.empty())
     return Status::Internal("linemod produced an unusable template: " + err);
   const cv::Rect inside = bb & cv::Rect(0, 0, mask.cols, mask.rows);
-  view.mask = cv::Mat::zeros(bb.height, bb.width, CV_8UC1);
+  cv::Mat box_mask = cv::Mat::zeros(bb.height, bb.width, CV_8UC1);
   if (inside.area() > 0) {
-    mask(inside).copyTo(view.mask(cv::Rect(inside.x - bb.x, inside.y - bb.y, inside.width,
-                                           inside.height)));
+    mask(inside).copyTo(box_mask(cv::Rect(inside.x - bb.x, inside.y - bb.y, inside.width,
+                                          inside.height)));
   }
-  cv::threshold(view.mask, view.mask, 0, 255, cv::THRESH_BINARY);
+  view.mask = ViewMask(box_mask);
   view.depth_m = MedianDepthM(sources[1], mask);
   if (box) *box = bb;
   return view;
@@ -546,10 +546,14 @@ struct FlatFeature {
   const uint8_t* lut;
 };
 
-// Nibble tables of ResponseLut(): response = max(lo[v & 15], hi[v >> 4]).
+// Nibble tables of ResponseLut(): response = max(lo[v & 15], hi[v >> 4]);
+// its shortfall from the best response 4, 4 - response =
+// min(miss_lo[v & 15], miss_hi[v >> 4]).
 struct NibbleLut {
   alignas(16) uint8_t lo[8][16];
   alignas(16) uint8_t hi[8][16];
+  alignas(16) uint8_t miss_lo[8][16];
+  alignas(16) uint8_t miss_hi[8][16];
 };
 const NibbleLut& Nibbles() {
   static const NibbleLut n = [] {
@@ -559,6 +563,8 @@ const NibbleLut& Nibbles() {
       for (int v = 0; v < 16; ++v) {
         t.lo[l][v] = lut[static_cast<size_t>(l)][static_cast<size_t>(v)];
         t.hi[l][v] = lut[static_cast<size_t>(l)][static_cast<size_t>(v << 4)];
+        t.miss_lo[l][v] = static_cast<uint8_t>(4 - t.lo[l][v]);
+        t.miss_hi[l][v] = static_cast<uint8_t>(4 - t.hi[l][v]);
       }
     }
     return t;
@@ -644,30 +650,85 @@ void CoarseScalar(const std::vector<LinearFeature>& features, int n, int16_t* sc
 }
 
 #if defined(__x86_64__) || defined(__i386__)
-// CoarseScalar 32 positions at a time; scores must hold n rounded up to
-// 32, and the memories must be readable that far (RegionSpread::kLinearPad).
+// CoarseScalar 32 positions at a time, for the positions that can score
+// above `raw_threshold`; the others get 0. A position's shortfall from the
+// best score (4 per feature) only grows feature by feature, so once every
+// one of 32 positions has fallen short by more than 4 x features -
+// raw_threshold - 1, the block's remaining features are not read (at
+// linemod's coarse threshold, half-way between the requested similarity and
+// 100 %, most blocks end after a few features). scores must hold n rounded
+// up to 32, and the memories must be readable that far
+// (RegionSpread::kLinearPad).
 __attribute__((target("avx2"))) void CoarseAvx2(const std::vector<LinearFeature>& features, int n,
-                                                int16_t* scores) {
+                                                int raw_threshold, int16_t* scores) {
   const NibbleLut& nl = Nibbles();
+  const int nf = static_cast<int>(features.size());
+  const int max_miss = 4 * nf - raw_threshold - 1;  // largest shortfall that can still pass
+  if (max_miss < 0) {
+    std::fill(scores, scores + (n + 31) / 32 * 32, int16_t{0});
+    return;
+  }
   const __m256i low4 = _mm256_set1_epi8(0x0f), zero = _mm256_setzero_si256();
-  for (int i = 0; i < n; i += 32) {
-    __m256i lo16 = zero, hi16 = zero;
-    for (size_t c = 0; c < features.size(); c += kChunk8) {
-      __m256i a8 = zero;
-      for (size_t k = c; k < std::min(features.size(), c + kChunk8); ++k) {
-        const LinearFeature& f = features[k];
-        const __m256i v = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(f.mem + i));
-        const __m256i lo = _mm256_broadcastsi128_si256(
-            _mm_load_si128(reinterpret_cast<const __m128i*>(nl.lo[f.label])));
-        const __m256i hi = _mm256_broadcastsi128_si256(
-            _mm_load_si128(reinterpret_cast<const __m128i*>(nl.hi[f.label])));
-        const __m256i a = _mm256_shuffle_epi8(lo, _mm256_and_si256(v, low4));
-        const __m256i b = _mm256_shuffle_epi8(hi, _mm256_and_si256(_mm256_srli_epi16(v, 4), low4));
-        a8 = _mm256_add_epi8(a8, _mm256_max_epu8(a, b));
+  if (max_miss >= 255) {
+    // The shortfall does not fit a saturating byte: every position in full.
+    for (int i = 0; i < n; i += 32) {
+      __m256i lo16 = zero, hi16 = zero;
+      for (size_t c = 0; c < features.size(); c += kChunk8) {
+        __m256i a8 = zero;
+        for (size_t k = c; k < std::min(features.size(), c + kChunk8); ++k) {
+          const LinearFeature& f = features[k];
+          const __m256i v = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(f.mem + i));
+          const __m256i lo = _mm256_broadcastsi128_si256(
+              _mm_load_si128(reinterpret_cast<const __m128i*>(nl.lo[f.label])));
+          const __m256i hi = _mm256_broadcastsi128_si256(
+              _mm_load_si128(reinterpret_cast<const __m128i*>(nl.hi[f.label])));
+          const __m256i a = _mm256_shuffle_epi8(lo, _mm256_and_si256(v, low4));
+          const __m256i b = _mm256_shuffle_epi8(hi, _mm256_and_si256(_mm256_srli_epi16(v, 4), low4));
+          a8 = _mm256_add_epi8(a8, _mm256_max_epu8(a, b));
+        }
+        lo16 = _mm256_add_epi16(lo16, _mm256_cvtepu8_epi16(_mm256_castsi256_si128(a8)));
+        hi16 = _mm256_add_epi16(hi16, _mm256_cvtepu8_epi16(_mm256_extracti128_si256(a8, 1)));
       }
-      lo16 = _mm256_add_epi16(lo16, _mm256_cvtepu8_epi16(_mm256_castsi256_si128(a8)));
-      hi16 = _mm256_add_epi16(hi16, _mm256_cvtepu8_epi16(_mm256_extracti128_si256(a8, 1)));
+      _mm256_storeu_si256(reinterpret_cast<__m256i*>(scores + i), lo16);
+      _mm256_storeu_si256(reinterpret_cast<__m256i*>(scores + i + 16), hi16);
     }
+    return;
+  }
+  const __m256i limit = _mm256_set1_epi8(static_cast<char>(max_miss));
+  const __m256i best = _mm256_set1_epi16(static_cast<int16_t>(4 * nf));
+  // Shortfalls summed in saturating bytes: exact while <= max_miss < 255.
+  for (int i = 0; i < n; i += 32) {
+    __m256i miss = zero;
+    bool alive = true;
+    for (size_t k = 0; k < features.size(); ++k) {
+      const LinearFeature& f = features[k];
+      const __m256i v = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(f.mem + i));
+      const __m256i lo = _mm256_broadcastsi128_si256(
+          _mm_load_si128(reinterpret_cast<const __m128i*>(nl.miss_lo[f.label])));
+      const __m256i hi = _mm256_broadcastsi128_si256(
+          _mm_load_si128(reinterpret_cast<const __m128i*>(nl.miss_hi[f.label])));
+      const __m256i a = _mm256_shuffle_epi8(lo, _mm256_and_si256(v, low4));
+      const __m256i b = _mm256_shuffle_epi8(hi, _mm256_and_si256(_mm256_srli_epi16(v, 4), low4));
+      miss = _mm256_adds_epu8(miss, _mm256_min_epu8(a, b));
+      if ((k & 3) == 3 &&
+          _mm256_movemask_epi8(_mm256_cmpeq_epi8(_mm256_min_epu8(miss, limit), miss)) == 0) {
+        alive = false;
+        break;
+      }
+    }
+    if (!alive) {
+      _mm256_storeu_si256(reinterpret_cast<__m256i*>(scores + i), zero);
+      _mm256_storeu_si256(reinterpret_cast<__m256i*>(scores + i + 16), zero);
+      continue;
+    }
+    // 4 x features - shortfall where it can pass, else 0.
+    const __m256i ok = _mm256_cmpeq_epi8(_mm256_min_epu8(miss, limit), miss);
+    const __m256i lo16 = _mm256_and_si256(
+        _mm256_sub_epi16(best, _mm256_cvtepu8_epi16(_mm256_castsi256_si128(miss))),
+        _mm256_cvtepi8_epi16(_mm256_castsi256_si128(ok)));
+    const __m256i hi16 = _mm256_and_si256(
+        _mm256_sub_epi16(best, _mm256_cvtepu8_epi16(_mm256_extracti128_si256(miss, 1))),
+        _mm256_cvtepi8_epi16(_mm256_extracti128_si256(ok, 1)));
     _mm256_storeu_si256(reinterpret_cast<__m256i*>(scores + i), lo16);
     _mm256_storeu_si256(reinterpret_cast<__m256i*>(scores + i + 16), hi16);
   }
@@ -677,16 +738,18 @@ bool HaveAvx2() {
   return have && VectorInstructions();
 }
 #else
-void CoarseAvx2(const std::vector<LinearFeature>& f, int n, int16_t* s) { CoarseScalar(f, n, s); }
+void CoarseAvx2(const std::vector<LinearFeature>& f, int n, int, int16_t* s) { CoarseScalar(f, n, s); }
 bool HaveAvx2() { return false; }
 #endif
 
-// The scores of `features` at linear positions [0, n) (CoarseScalar), 32
-// at a time where the CPU has AVX2; `scores` is resized to fit.
-void CoarseScores(const std::vector<LinearFeature>& features, int n, std::vector<int16_t>* scores) {
-  scores->assign(static_cast<size_t>((n + 31) / 32 * 32), 0);
+// The scores of `features` at linear positions [0, n) (CoarseScalar) where
+// they exceed `raw_threshold`; elsewhere the score or 0 (with AVX2, 32 at a
+// time, most positions given up early). `scores` is resized to fit.
+void CoarseScores(const std::vector<LinearFeature>& features, int n, int raw_threshold,
+                  std::vector<int16_t>* scores) {
+  scores->resize(static_cast<size_t>((n + 31) / 32 * 32));
   if (HaveAvx2())
-    CoarseAvx2(features, n, scores->data());
+    CoarseAvx2(features, n, raw_threshold, scores->data());
   else
     CoarseScalar(features, n, scores->data());
 }
@@ -785,9 +848,71 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
   for (const auto& level : spread.s)
     if (level.size() != nm || level[0].size() != level[1].size()) return;
 
-  // Per level: the features as byte offsets into that level's spread
-  // images, and how far they reach (positions where all fit skip the
-  // bounds checks); the coarsest level, scored on the linear memories,
+  // Coarsest level: every grid position of Detector::matchClass's
+  // similarity(), on the linear memories as it does. They run on from one
+  // row of cells to the next, so it also tries templates that wrap around
+  // the right edge (their features past it read the next row, from the
+  // left): those are scored the same way here, as their candidates can
+  // refine into valid positions.
+  const int top = levels - 1;
+  const int Tl = T[static_cast<size_t>(top)];
+  const int W = spread.cells.width, H = spread.cells.height;
+  const int wf = (tp[static_cast<size_t>(top) * nm].width - 1) / Tl + 1;
+  const int hf = (tp[static_cast<size_t>(top) * nm].height - 1) / Tl + 1;
+  const int nf = static_cast<int>(tp[static_cast<size_t>(top) * nm].features.size() +
+                                  tp[static_cast<size_t>(top) * nm + 1].features.size());
+  if (nf <= 0 || spread.linear.size() != nm || W < wf || H < hf) return;
+  const int raw_threshold = static_cast<int>(2 * nf + (threshold / 100.f) * (2 * nf) + 0.5f);
+  // Positions r * W + c: every c of rows r < H - hf, and c <= W - wf of the last.
+  const int positions = (H - hf) * W + (W - wf) + 1;
+  // Per thread, reused template after template (regions are matched in
+  // parallel; most templates end at this level, so allocation would count).
+  thread_local std::vector<LinearFeature> linear;
+  thread_local std::vector<int16_t> raw;
+  linear.clear();
+  for (size_t m = 0; m < nm; ++m) {
+    for (const cv::linemod::Feature& f : tp[static_cast<size_t>(top) * nm + m].features) {
+      const auto& mem = spread.linear[m][static_cast<size_t>((f.y % Tl) * Tl + f.x % Tl)];
+      const size_t offset = static_cast<size_t>((f.y / Tl) * W + f.x / Tl);
+      // Rounded up to 32 positions, the reads stay inside the padding.
+      if (offset + static_cast<size_t>((positions + 31) / 32 * 32) > mem.size()) return;
+      linear.push_back({mem.data() + offset, f.label & 7});
+    }
+  }
+  CoarseScores(linear, positions, raw_threshold, &raw);
+  // A local search (two levels): the level-0 window a coarse cell refines in.
+  const bool local = near != nullptr && levels == 2;
+  const int t0 = T[0];
+  const cv::Size size0 = spread.s[0][0].size();
+  const int border0 = 8 * t0;
+  const int max_x0 = size0.width - tp[0].width - border0;
+  const int max_y0 = size0.height - tp[0].height - border0;
+  auto window_reaches = [&](int coarse, int border, int max, int lo, int hi) {
+    const int x = std::min(std::max(coarse * 2 + 1, border), max);
+    const int first = (x / t0 - 8) * t0, last = first + 15 * t0;
+    return last >= lo && first <= hi;
+  };
+  const int offset_top = Tl / 2 + (Tl % 2 - 1);
+  struct Candidate {
+    int x, y;
+    float similarity;
+  };
+  std::vector<Candidate> candidates;
+  for (int i = 0; i < positions; ++i) {
+    if (raw[static_cast<size_t>(i)] <= raw_threshold) continue;
+    const int r = i / W, c = i % W;
+    if (local && !(window_reaches(r * Tl + offset_top, border0, max_y0, near->y,
+                                  near->y + near->height - 1) &&
+                   window_reaches(c * Tl + offset_top, border0, max_x0, near->x,
+                                  near->x + near->width - 1)))
+      continue;
+    candidates.push_back({c * Tl + offset_top, r * Tl + offset_top,
+                          (raw[static_cast<size_t>(i)] * 100.f) / (4 * nf) + 0.5f});
+  }
+  if (candidates.empty()) return;
+  // Per refinement level: the features as byte offsets into that level's
+  // spread images, and how far they reach (positions where all fit skip
+  // the bounds checks); the coarsest level, scored on the linear memories,
   // only counts them.
   struct Level {
     std::vector<FlatFeature> f[nm];
@@ -836,63 +961,6 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
     return sum;
   };
 
-  // Coarsest level: every grid position of Detector::matchClass's
-  // similarity(), on the linear memories as it does. They run on from one
-  // row of cells to the next, so it also tries templates that wrap around
-  // the right edge (their features past it read the next row, from the
-  // left): those are scored the same way here, as their candidates can
-  // refine into valid positions.
-  const int top = levels - 1;
-  const int Tl = T[static_cast<size_t>(top)];
-  const int W = spread.cells.width, H = spread.cells.height;
-  const int wf = (tp[static_cast<size_t>(top) * nm].width - 1) / Tl + 1;
-  const int hf = (tp[static_cast<size_t>(top) * nm].height - 1) / Tl + 1;
-  const int nf = lv[static_cast<size_t>(top)].n;
-  if (nf <= 0 || spread.linear.size() != nm || W < wf || H < hf) return;
-  const int raw_threshold = static_cast<int>(2 * nf + (threshold / 100.f) * (2 * nf) + 0.5f);
-  // Positions r * W + c: every c of rows r < H - hf, and c <= W - wf of the last.
-  const int positions = (H - hf) * W + (W - wf) + 1;
-  std::vector<LinearFeature> linear;
-  for (size_t m = 0; m < nm; ++m) {
-    for (const cv::linemod::Feature& f : tp[static_cast<size_t>(top) * nm + m].features) {
-      const auto& mem = spread.linear[m][static_cast<size_t>((f.y % Tl) * Tl + f.x % Tl)];
-      const size_t offset = static_cast<size_t>((f.y / Tl) * W + f.x / Tl);
-      // Rounded up to 32 positions, the reads stay inside the padding.
-      if (offset + static_cast<size_t>((positions + 31) / 32 * 32) > mem.size()) return;
-      linear.push_back({mem.data() + offset, f.label & 7});
-    }
-  }
-  std::vector<int16_t> raw;
-  CoarseScores(linear, positions, &raw);
-  // A local search (two levels): the level-0 window a coarse cell refines in.
-  const bool local = near != nullptr && levels == 2;
-  const int t0 = T[0];
-  const cv::Size size0 = spread.s[0][0].size();
-  const int border0 = 8 * t0;
-  const int max_x0 = size0.width - tp[0].width - border0;
-  const int max_y0 = size0.height - tp[0].height - border0;
-  auto window_reaches = [&](int coarse, int border, int max, int lo, int hi) {
-    const int x = std::min(std::max(coarse * 2 + 1, border), max);
-    const int first = (x / t0 - 8) * t0, last = first + 15 * t0;
-    return last >= lo && first <= hi;
-  };
-  const int offset_top = Tl / 2 + (Tl % 2 - 1);
-  struct Candidate {
-    int x, y;
-    float similarity;
-  };
-  std::vector<Candidate> candidates;
-  for (int i = 0; i < positions; ++i) {
-    if (raw[static_cast<size_t>(i)] <= raw_threshold) continue;
-    const int r = i / W, c = i % W;
-    if (local && !(window_reaches(r * Tl + offset_top, border0, max_y0, near->y,
-                                  near->y + near->height - 1) &&
-                   window_reaches(c * Tl + offset_top, border0, max_x0, near->x,
-                                  near->x + near->width - 1)))
-      continue;
-    candidates.push_back({c * Tl + offset_top, r * Tl + offset_top,
-                          (raw[static_cast<size_t>(i)] * 100.f) / (4 * nf) + 0.5f});
-  }
   // Refinement, level by level (Detector::matchClass). Refinement windows of
   // neighbouring candidates overlap: scores are computed once per position.
   std::vector<int> memo;
@@ -904,9 +972,10 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
     const int max_x = sz.width - tp[static_cast<size_t>(l) * nm].width - border;
     const int max_y = sz.height - tp[static_cast<size_t>(l) * nm].height - border;
     const int n = lv[static_cast<size_t>(l)].n;
-    // Window positions are multiples of t from -8t: memo over that grid.
+    // Window positions are multiples of t from -8t: memo over that grid
+    // (only for the windows scored position by position; filled then).
     const int gw = sz.width / t + 16, gh = sz.height / t + 16;
-    memo.assign(static_cast<size_t>(gw) * static_cast<size_t>(gh), -1);
+    memo.clear();
     // The window scorer's features (phase images of this level).
     std::vector<PhaseFeature> pf[nm];
     const bool simd = HaveSsse3() && spread.phases.size() > static_cast<size_t>(l) &&
@@ -935,6 +1004,7 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
           const int gx = cx0 + cc + 8, gy = cy0 + rr + 8;
           int v;
           if (gx >= 0 && gy >= 0 && gx < gw && gy < gh) {
+            if (memo.empty()) memo.assign(static_cast<size_t>(gw) * static_cast<size_t>(gh), -1);
             int& slot = memo[static_cast<size_t>(gy) * static_cast<size_t>(gw) + static_cast<size_t>(gx)];
             if (slot < 0) slot = score(l, (cx0 + cc) * t, (cy0 + rr) * t);
             v = slot;

@@ -44,28 +44,6 @@ class Writer {
 // Mask encodings.
 constexpr uint8_t kNoMask = 0, kRawMask = 1, kRunsMask = 2;
 
-// A 0/255 mask as run lengths alternating from 0-valued pixels; false when
-// it holds other values.
-bool Runs(const cv::Mat& mask, std::vector<uint32_t>* runs) {
-  runs->clear();
-  uint8_t value = 0;
-  uint32_t run = 0;
-  for (int y = 0; y < mask.rows; ++y) {
-    const uint8_t* row = mask.ptr<uint8_t>(y);
-    for (int x = 0; x < mask.cols; ++x) {
-      if (row[x] != 0 && row[x] != 255) return false;
-      if (row[x] != value) {
-        runs->push_back(run);
-        run = 0;
-        value = static_cast<uint8_t>(255 - value);
-      }
-      ++run;
-    }
-  }
-  runs->push_back(run);
-  return true;
-}
-
 }  // namespace
 
 std::string KeyOf(const std::string& templates, const std::string& views, int pyramid_levels) {
@@ -139,22 +117,16 @@ Status Read(const std::string& file, const std::string& key, ObjectModel* m) {
     if (!r.Get(&encoding) || !r.Get(&mr) || !r.Get(&mc) || mr < 0 || mc < 0 || mr > 8192 || mc > 8192)
       return corrupt("bad mask");
     if (encoding == kNoMask) continue;
-    v.mask.create(mr, mc, CV_8UC1);
     if (encoding == kRawMask) {
-      if (!r.Bytes(v.mask.data, v.mask.total())) return corrupt("truncated mask");
+      cv::Mat image(mr, mc, CV_8UC1);
+      if (!r.Bytes(image.data, image.total())) return corrupt("truncated mask");
+      v.mask = ViewMask(image);
     } else if (encoding == kRunsMask) {
       uint32_t nruns = 0;
-      if (!r.Get(&nruns)) return corrupt("truncated mask");
-      size_t at = 0;
-      const size_t total = v.mask.total();
-      uint8_t value = 0;
-      for (uint32_t i = 0; i < nruns; ++i, value = static_cast<uint8_t>(255 - value)) {
-        uint32_t run = 0;
-        if (!r.Get(&run) || run > total - at) return corrupt("bad mask runs");
-        std::memset(v.mask.data + at, value, run);
-        at += run;
-      }
-      if (at != total) return corrupt("bad mask runs");
+      if (!r.Get(&nruns) || nruns > r.remaining() / sizeof(uint32_t)) return corrupt("truncated mask");
+      std::vector<uint32_t> runs(nruns);
+      if (!r.Bytes(runs.data(), runs.size() * sizeof(uint32_t))) return corrupt("truncated mask");
+      if (!v.mask.AssignRuns(mr, mc, std::move(runs))) return corrupt("bad mask runs");
     } else {
       return corrupt("unknown mask encoding");
     }
@@ -175,7 +147,6 @@ Status Write(const std::string& file, const std::string& key, const ObjectModel&
   w.Put<int32_t>(hist.empty() ? 0 : hist.cols);
   if (!hist.empty()) w.Bytes(hist.data, hist.total() * sizeof(float));
   w.Put<uint32_t>(static_cast<uint32_t>(m.views.size()));
-  std::vector<uint32_t> runs;
   for (const ModelView& v : m.views) {
     w.Put<double>(v.depth_m);
     w.Put<uint32_t>(static_cast<uint32_t>(v.templates.size()));
@@ -199,18 +170,13 @@ Status Write(const std::string& file, const std::string& key, const ObjectModel&
       w.Put<int32_t>(0);
       continue;
     }
-    if (v.mask.type() != CV_8UC1) return Status::InvalidArgument("model cache: mask is not CV_8UC1");
-    const bool rle = Runs(v.mask, &runs);
-    w.Put<uint8_t>(rle ? kRunsMask : kRawMask);
-    w.Put<int32_t>(v.mask.rows);
-    w.Put<int32_t>(v.mask.cols);
-    if (rle) {
-      w.Put<uint32_t>(static_cast<uint32_t>(runs.size()));
-      w.Bytes(runs.data(), runs.size() * sizeof(uint32_t));
-    } else {
-      const cv::Mat mask = v.mask.isContinuous() ? v.mask : v.mask.clone();
-      w.Bytes(mask.data, mask.total());
-    }
+    // The mask's own runs (ViewMask): the cache holds what the model holds.
+    const std::vector<uint32_t>& runs = v.mask.runs();
+    w.Put<uint8_t>(kRunsMask);
+    w.Put<int32_t>(v.mask.rows());
+    w.Put<int32_t>(v.mask.cols());
+    w.Put<uint32_t>(static_cast<uint32_t>(runs.size()));
+    w.Bytes(runs.data(), runs.size() * sizeof(uint32_t));
   }
   Writer head;
   head.Bytes(kMagic, sizeof(kMagic));

@@ -175,8 +175,9 @@ Status ReadViews(const std::string& file, ObjectModel* m) {
       cv::Mat png;
       (*it)["mask_png"] >> png;
       if (!png.empty()) {
-        v.mask = cv::imdecode(png, cv::IMREAD_GRAYSCALE);
-        if (v.mask.empty()) return Status::Corrupt(fmt::format("{}: view {}: mask does not decode", file, i));
+        const cv::Mat image = cv::imdecode(png, cv::IMREAD_GRAYSCALE);
+        if (image.empty()) return Status::Corrupt(fmt::format("{}: view {}: mask does not decode", file, i));
+        v.mask = ViewMask(image);
       }
     }
   } catch (const cv::Exception& e) {
@@ -186,6 +187,85 @@ Status ReadViews(const std::string& file, ObjectModel* m) {
 }
 
 }  // namespace
+
+ViewMask::ViewMask(const cv::Mat& image) {
+  if (image.empty() || image.type() != CV_8UC1) return;
+  rows_ = image.rows;
+  cols_ = image.cols;
+  bool inside = false;
+  uint32_t run = 0;
+  for (int y = 0; y < image.rows; ++y) {
+    const uint8_t* row = image.ptr<uint8_t>(y);
+    for (int x = 0; x < image.cols; ++x) {
+      if ((row[x] != 0) != inside) {
+        runs_.push_back(run);
+        run = 0;
+        inside = !inside;
+      }
+      ++run;
+    }
+  }
+  runs_.push_back(run);
+}
+
+bool ViewMask::AssignRuns(int rows, int cols, std::vector<uint32_t> runs) {
+  if (rows < 0 || cols < 0) return false;
+  const uint64_t total = static_cast<uint64_t>(rows) * static_cast<uint64_t>(cols);
+  uint64_t sum = 0;
+  for (uint32_t r : runs) sum += r;
+  if (sum != total) return false;
+  // Canonical (ViewMask() would give the same runs): an empty run past the
+  // first joins its neighbours.
+  std::vector<uint32_t> canonical;
+  canonical.reserve(runs.size());
+  for (size_t i = 0; i < runs.size(); ++i) {
+    if (runs[i] == 0 && i > 0 && i + 1 < runs.size()) {
+      canonical.back() += runs[++i];
+      continue;
+    }
+    if (runs[i] == 0 && i > 0) continue;  // a last empty run
+    canonical.push_back(runs[i]);
+  }
+  if (total == 0) canonical.clear();
+  rows_ = rows;
+  cols_ = cols;
+  runs_ = std::move(canonical);
+  return true;
+}
+
+cv::Mat ViewMask::Image() const {
+  if (empty()) return {};
+  cv::Mat out(rows_, cols_, CV_8UC1);
+  CopyTo(cv::Rect(0, 0, cols_, rows_), out);
+  return out;
+}
+
+void ViewMask::CopyTo(const cv::Rect& roi, cv::Mat dst) const {
+  const cv::Rect r = roi & cv::Rect(0, 0, cols_, rows_);
+  if (dst.empty() || dst.type() != CV_8UC1) return;
+  dst.setTo(0);
+  if (r.area() <= 0) return;
+  // Inside runs, cut at the rows they span, clipped to the roi's columns.
+  uint64_t at = 0;
+  const uint64_t w = static_cast<uint64_t>(cols_);
+  for (size_t i = 0; i < runs_.size(); ++i) {
+    const uint64_t begin = at, end = at + runs_[i];
+    at = end;
+    if (i % 2 == 0 || begin == end) continue;  // outside
+    for (uint64_t p = begin; p < end;) {
+      const int y = static_cast<int>(p / w);
+      const uint64_t row_end = std::min(end, (p / w + 1) * w);
+      if (y >= r.y + r.height) return;
+      if (y >= r.y) {
+        const int x0 = std::max(static_cast<int>(p % w), r.x);
+        const int x1 = std::min(static_cast<int>(row_end - static_cast<uint64_t>(y) * w), r.x + r.width);
+        if (x1 > x0 && y - roi.y < dst.rows && x0 - roi.x + (x1 - x0) <= dst.cols)
+          std::memset(dst.ptr<uint8_t>(y - roi.y) + (x0 - roi.x), 255, static_cast<size_t>(x1 - x0));
+      }
+      p = row_end;
+    }
+  }
+}
 
 bool IsValidModelName(std::string_view name) {
   if (name.empty() || name.size() > 64 || name[0] == '-') return false;
@@ -216,9 +296,8 @@ Status ValidateModel(const ObjectModel& m) {
     const ModelView& v = m.views[i];
     if (std::string err = linemod_internal::CheckTemplates(v.templates, m.pyramid_levels); !err.empty())
       return bad(fmt::format("view {}: {}", i, err));
-    if (!v.mask.empty() && (v.mask.type() != CV_8UC1 || v.mask.cols != v.width() ||
-                            v.mask.rows != v.height()))
-      return bad(fmt::format("view {}: mask is not a {}x{} CV_8UC1 image", i, v.width(), v.height()));
+    if (!v.mask.empty() && (v.mask.cols() != v.width() || v.mask.rows() != v.height()))
+      return bad(fmt::format("view {}: mask is not {}x{}", i, v.width(), v.height()));
     if (!std::isfinite(v.depth_m) || v.depth_m < 0 || v.depth_m > 100)
       return bad(fmt::format("view {}: depth_m {} out of range", i, v.depth_m));
   }
@@ -257,7 +336,7 @@ Status SaveModel(const ObjectModel& m, const std::string& dir) {
         out << "{" << "depth_m" << v.depth_m;
         if (!v.mask.empty()) {
           std::vector<uchar> png;
-          cv::imencode(".png", v.mask, png);
+          cv::imencode(".png", v.mask.Image(), png);
           out << "mask_png" << cv::Mat(png, true);
         }
         out << "}";

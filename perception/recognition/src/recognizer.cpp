@@ -6,6 +6,7 @@
 #include <cmath>
 #include <iterator>
 #include <map>
+#include <mutex>
 #include <optional>
 #include <set>
 
@@ -87,12 +88,49 @@ struct Recognizer::Impl {
     std::vector<int> views;  // linemod template id -> model view index
     cv::Size max_size;       // largest level-0 template
     cv::Size min_size;       // smallest
+    double band_lo = 0, band_hi = 0;  // the band's depths, m (band != kNoBand)
   };
   std::vector<std::shared_ptr<const ObjectModel>> models;
+  // The modalities (quantization); its templates only on first use of
+  // cv::linemod's own search (MatchingDetector).
   cv::Ptr<cv::linemod::Detector> detector;
+  mutable std::once_flag detector_templates;
   std::vector<ClassInfo> classes;
   std::map<std::string, int> class_index;
+  std::vector<int> class_rank;  // per class, its id's rank in string order
+  std::vector<std::vector<int>> model_classes;  // per model, its classes (ascending)
+  std::map<std::string, int, std::less<>> model_index;  // ObjectModel::name -> index
   size_t templates = 0;
+
+  // The detector with every class's templates, for Detector::match (regions
+  // without a frame quantization, Match()). Added on first use: the frame's
+  // regions are scored on the models' own templates (li::MatchPyramid), so
+  // a recognizer that never needs Detector::match does not hold a second
+  // copy of the library's templates (80 MB at 1,000 models). Thread-safe.
+  const cv::linemod::Detector& MatchingDetector() const {
+    std::call_once(detector_templates, [this] {
+      for (const ClassInfo& c : classes)
+        for (int v : c.views)
+          detector->addSyntheticTemplate(
+              models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(v)].templates, c.id);
+    });
+    return *detector;
+  }
+
+  // Whether class `c` can be tried at depths [lo, hi] (all_depths: any)
+  // for an object of image size `object` (empty: any).
+  bool Fits(const ClassInfo& c, bool all_depths, double lo, double hi, cv::Size object,
+            double size_ratio) const {
+    if (!all_depths && c.band != kNoBand && (c.band_hi < lo || c.band_lo > hi)) return false;
+    if (object.area() > 0 && size_ratio > 1) {
+      const bool too_small = c.max_size.width * size_ratio < object.width &&
+                             c.max_size.height * size_ratio < object.height;
+      const bool too_large = c.min_size.width > object.width * size_ratio ||
+                             c.min_size.height > object.height * size_ratio;
+      if (too_small || too_large) return false;
+    }
+    return true;
+  }
 
   // Classes to try for an object at depth_m (<= 0: all), restricted to
   // models, and (when `object` is not empty) to templates of a size that can
@@ -103,28 +141,19 @@ struct Recognizer::Impl {
     const bool all_depths = !(depth_m > 0) || depth_band <= 1;
     const double lo = all_depths ? 0 : depth_m / depth_band;
     const double hi = all_depths ? 0 : depth_m * depth_band;
-    std::vector<char> allowed;  // per model, when `only` is given
-    if (!only.empty()) {
-      allowed.assign(models.size(), 0);
-      for (int m : only)
-        if (m >= 0 && m < static_cast<int>(models.size())) allowed[static_cast<size_t>(m)] = 1;
+    if (only.empty()) {
+      for (size_t i = 0; i < classes.size(); ++i)
+        if (Fits(classes[i], all_depths, lo, hi, object, size_ratio)) out.push_back(static_cast<int>(i));
+      return out;
     }
-    for (size_t i = 0; i < classes.size(); ++i) {
-      const ClassInfo& c = classes[i];
-      if (!allowed.empty() && !allowed[static_cast<size_t>(c.model)]) continue;
-      if (!all_depths && c.band != kNoBand) {
-        const double b_lo = std::pow(kBandStep, c.band), b_hi = b_lo * kBandStep;
-        if (b_hi < lo || b_lo > hi) continue;
-      }
-      if (object.area() > 0 && size_ratio > 1) {
-        const bool too_small = c.max_size.width * size_ratio < object.width &&
-                               c.max_size.height * size_ratio < object.height;
-        const bool too_large = c.min_size.width > object.width * size_ratio ||
-                               c.min_size.height > object.height * size_ratio;
-        if (too_small || too_large) continue;
-      }
-      out.push_back(static_cast<int>(i));
+    // Only the given models' classes: the cost follows them, not the library.
+    for (int m : only) {
+      if (m < 0 || m >= static_cast<int>(model_classes.size())) continue;
+      for (int i : model_classes[static_cast<size_t>(m)])
+        if (Fits(classes[static_cast<size_t>(i)], all_depths, lo, hi, object, size_ratio)) out.push_back(i);
     }
+    std::sort(out.begin(), out.end());
+    out.erase(std::unique(out.begin(), out.end()), out.end());
     return out;
   }
 };
@@ -185,15 +214,24 @@ Status Recognizer::SetModels(std::vector<std::shared_ptr<const ObjectModel>> mod
     }
     const int model_index = static_cast<int>(impl->models.size());
     impl->models.push_back(m);
+    impl->model_classes.emplace_back();
+    impl->model_index[m->name] = model_index;  // the last of a name, as a scan would find
     for (size_t v = 0; v < m->views.size(); ++v) {
       const ModelView& view = m->views[v];
       if (!li::CheckTemplates(view.templates, m->pyramid_levels).empty()) continue;
       const int band = BandOf(view.depth_m);
       const std::string id = fmt::format("{}#{}", model_index, band);
       auto [it, inserted] = impl->class_index.emplace(id, static_cast<int>(impl->classes.size()));
-      if (inserted) impl->classes.push_back({id, model_index, band, {}, {0, 0}, {1 << 20, 1 << 20}});
+      if (inserted) {
+        Impl::ClassInfo info{id, model_index, band, {}, {0, 0}, {1 << 20, 1 << 20}};
+        if (band != kNoBand) {
+          info.band_lo = std::pow(kBandStep, band);
+          info.band_hi = info.band_lo * kBandStep;
+        }
+        impl->model_classes.back().push_back(static_cast<int>(impl->classes.size()));
+        impl->classes.push_back(std::move(info));
+      }
       Impl::ClassInfo& c = impl->classes[static_cast<size_t>(it->second)];
-      impl->detector->addSyntheticTemplate(view.templates, id);
       c.views.push_back(static_cast<int>(v));
       c.max_size.width = std::max(c.max_size.width, view.width());
       c.max_size.height = std::max(c.max_size.height, view.height());
@@ -202,6 +240,10 @@ Status Recognizer::SetModels(std::vector<std::shared_ptr<const ObjectModel>> mod
       ++impl->templates;
     }
   }
+  // class_index is ordered by id: its order is the ranks.
+  impl->class_rank.assign(impl->classes.size(), 0);
+  int rank = 0;
+  for (const auto& [id, index] : impl->class_index) impl->class_rank[static_cast<size_t>(index)] = rank++;
   impl_ = std::move(impl);
   if (!skipped.empty()) {
     std::string msg = "recognizer: models skipped:";
@@ -302,19 +344,48 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
     // fast on a frame's regions).
     Result<li::RegionSpread> spread = li::SpreadRegion(*cache, region, cfg.linemod.T);
     if (!spread.ok()) return spread.status();
+    // li::DedupMatches' order and de-duplication, on class ranks (the
+    // classes' ids in string order) instead of the id strings: the same
+    // matches in the same order, without a string per match.
+    struct Scored {
+      int rank;
+      float similarity;
+      int y, x, template_id, cls;
+    };
+    std::vector<Scored> scored;
     std::vector<li::PyramidMatch> found;
-    for (const cv::String& id : ids) {
-      auto it = impl.class_index.find(id);
-      if (it == impl.class_index.end()) continue;
-      const Recognizer::Impl::ClassInfo& c = impl.classes[static_cast<size_t>(it->second)];
+    for (int ci : classes) {
+      const Recognizer::Impl::ClassInfo& c = impl.classes[static_cast<size_t>(ci)];
+      const cv::Size s = c.max_size;
+      if (s.width + 2 * border > region.width || s.height + 2 * border > region.height) continue;
       for (size_t t = 0; t < c.views.size(); ++t) {
         found.clear();
         const ModelView& v = impl.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(c.views[t])];
         li::MatchPyramid(*spread, cfg.linemod.T, v.templates, static_cast<float>(threshold * 100.0), &found);
         for (const li::PyramidMatch& p : found)
-          matches.emplace_back(p.x, p.y, p.similarity, id, static_cast<int>(t));
+          scored.push_back({impl.class_rank[static_cast<size_t>(ci)], p.similarity, p.y, p.x,
+                            static_cast<int>(t), ci});
       }
     }
+    std::sort(scored.begin(), scored.end(), [](const Scored& a, const Scored& b) {
+      if (a.rank != b.rank) return a.rank < b.rank;
+      if (a.similarity != b.similarity) return a.similarity > b.similarity;
+      if (a.y != b.y) return a.y < b.y;
+      if (a.x != b.x) return a.x < b.x;
+      return a.template_id < b.template_id;
+    });
+    scored.erase(std::unique(scored.begin(), scored.end(),
+                             [](const Scored& a, const Scored& b) {
+                               return a.rank == b.rank && a.similarity == b.similarity && a.y == b.y &&
+                                      a.x == b.x;
+                             }),
+                 scored.end());
+    for (const Scored& m : scored) {
+      const Recognizer::Impl::ClassInfo& c = impl.classes[static_cast<size_t>(m.cls)];
+      AppendMatch(impl, c, c.views[static_cast<size_t>(m.template_id)], m.x, m.y, m.similarity, region,
+                  out);
+    }
+    return Status::Ok();
   } else
   try {
     std::vector<cv::Mat> masks;
@@ -324,7 +395,7 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
       mask(inside).copyTo(m(inside - region.tl()));
       masks = {m, m};
     }
-    impl.detector->match(li::Sources(image, region), static_cast<float>(threshold * 100.0),
+    impl.MatchingDetector().match(li::Sources(image, region), static_cast<float>(threshold * 100.0),
                          matches, ids, cv::noArray(), masks);
   } catch (const cv::Exception& e) {
     return Status::Internal(std::string("linemod match: ") + e.what());
@@ -669,8 +740,8 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
         if (t.segment_id != s.id) continue;
         skip = skip || t.skip;
         unverified = unverified || (!t.skip && t.model.empty());
-        for (size_t m = 0; m < impl_->models.size(); ++m)
-          if (impl_->models[m]->name == t.model) model = static_cast<int>(m), box = t.box;
+        if (auto it = impl_->model_index.find(t.model); it != impl_->model_index.end())
+          model = it->second, box = t.box;
       }
       if (skip) {
         ++result.skipped;
@@ -1020,8 +1091,8 @@ void Recognizer::Verify(const Frame& frame, const SegmentationResult* seg, std::
       const cv::Rect full(r.box.x, r.box.y, view.width(), view.height());
       const cv::Rect inside = full & frame_rect;
       if (!view.mask.empty() && inside.area() > 0) {
-        view.mask(cv::Rect(inside.x - full.x, inside.y - full.y, inside.width, inside.height))
-            .copyTo(d.mask(inside));
+        view.mask.CopyTo(cv::Rect(inside.x - full.x, inside.y - full.y, inside.width, inside.height),
+                         d.mask(inside));
       } else if (inside.area() > 0) {
         d.mask(inside).setTo(255);
       }

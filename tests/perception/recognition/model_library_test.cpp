@@ -87,7 +87,10 @@ void ExpectSameViews(const sp::ObjectModel& a, const sp::ObjectModel& b) {
       }
     }
     ASSERT_EQ(va.mask.size(), vb.mask.size());
-    EXPECT_EQ(cv::norm(va.mask, vb.mask, cv::NORM_INF), 0);
+    EXPECT_TRUE(va.mask == vb.mask);
+    if (!va.mask.empty()) {
+      EXPECT_EQ(cv::norm(va.mask.Image(), vb.mask.Image(), cv::NORM_INF), 0);
+    }
     EXPECT_NEAR(va.depth_m, vb.depth_m, 1e-9);
   }
   EXPECT_GT(sp::CompareHsHistograms(a.hs_hist, b.hs_hist), 0.999);
@@ -96,6 +99,48 @@ void ExpectSameViews(const sp::ObjectModel& a, const sp::ObjectModel& b) {
 void WriteFile(const fs::path& p, const std::string& text) {
   std::ofstream out(p, std::ios::binary | std::ios::trunc);
   out << text;
+}
+
+
+// A view's mask is held as runs (ViewMask): the image comes back (non-zero
+// is inside), so does any part of it, runs with empty ones in between give
+// the same mask, and runs that do not cover the mask are refused.
+TEST(ViewMaskTest, RunsGiveTheImageAndItsPartsBack) {
+  cv::Mat image = cv::Mat::zeros(37, 53, CV_8UC1);
+  cv::circle(image, {20, 18}, 12, cv::Scalar(255), -1);
+  cv::rectangle(image, cv::Rect(40, 0, 13, 5), cv::Scalar(7), -1);  // top right corner, not 255
+  image.at<uint8_t>(0, 0) = 255;    // the first run (outside) is empty
+  image.at<uint8_t>(36, 52) = 255;  // the last pixel
+  const sp::ViewMask mask(image);
+  ASSERT_EQ(mask.size(), image.size());
+  const cv::Mat want = image > 0;
+  EXPECT_EQ(cv::norm(mask.Image(), want, cv::NORM_INF), 0);
+  EXPECT_EQ(mask.runs().front(), 0u);
+  for (const cv::Rect roi : {cv::Rect(0, 0, 53, 37), cv::Rect(5, 3, 20, 30), cv::Rect(45, 0, 8, 10),
+                             cv::Rect(50, 30, 10, 10), cv::Rect(0, 36, 53, 1)}) {
+    cv::Mat got(roi.size(), CV_8UC1, cv::Scalar(99));
+    mask.CopyTo(roi, got);
+    cv::Mat expected = cv::Mat::zeros(roi.size(), CV_8UC1);
+    const cv::Rect inside = roi & cv::Rect(0, 0, 53, 37);
+    want(inside).copyTo(expected(inside - roi.tl()));
+    EXPECT_EQ(cv::norm(got, expected, cv::NORM_INF), 0) << roi;
+  }
+  sp::ViewMask again;
+  ASSERT_TRUE(again.AssignRuns(mask.rows(), mask.cols(), mask.runs()));
+  EXPECT_TRUE(again == mask);
+  // An inside run split by an empty outside one: the same mask.
+  std::vector<uint32_t> split = mask.runs();
+  size_t k = 1;
+  while (k < split.size() && split[k] < 2) k += 2;
+  ASSERT_LT(k, split.size());
+  split[k] -= 1;
+  split.insert(split.begin() + static_cast<long>(k) + 1, {0u, 1u});
+  ASSERT_TRUE(again.AssignRuns(mask.rows(), mask.cols(), split));
+  EXPECT_TRUE(again == mask);
+  EXPECT_FALSE(again.AssignRuns(mask.rows(), mask.cols(), {1, 2, 3}));
+  EXPECT_TRUE(again == mask);
+  EXPECT_TRUE(sp::ViewMask(cv::Mat()).empty());
+  EXPECT_TRUE(sp::ViewMask(cv::Mat::zeros(4, 4, CV_16UC1)).empty());
 }
 
 TEST(ModelTest, SaveLoadRoundTrip) {

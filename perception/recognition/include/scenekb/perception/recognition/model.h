@@ -15,6 +15,7 @@
 // Thread-safety: plain values.
 #pragma once
 
+#include <cstdint>
 #include <string>
 #include <string_view>
 #include <vector>
@@ -50,13 +51,48 @@ struct LinemodParams {
   Status Validate() const;
 };
 
+// A view's object mask, held as run lengths (a mask is a blob, a few runs a
+// row): as a plain image it is 17 KB a view on average, 600 MB for a
+// 1,000-model library of 36 views each; as runs about 1 KB a view.
+// Plain value.
+class ViewMask {
+ public:
+  ViewMask() = default;
+  // The non-zero pixels of `image` (CV_8UC1; any other type gives an empty
+  // mask) are inside.
+  explicit ViewMask(const cv::Mat& image);
+  // Run lengths row-major over rows x cols, alternating from outside (the
+  // first may be 0). False, and the mask left as it was, when they do not
+  // cover the rows x cols pixels exactly.
+  bool AssignRuns(int rows, int cols, std::vector<uint32_t> runs);
+
+  bool empty() const { return rows_ <= 0 || cols_ <= 0; }
+  int rows() const { return rows_; }
+  int cols() const { return cols_; }
+  cv::Size size() const { return {cols_, rows_}; }
+  const std::vector<uint32_t>& runs() const { return runs_; }
+  // CV_8UC1, 255 inside, 0 outside; empty when the mask is.
+  cv::Mat Image() const;
+  // The part `roi` (mask coordinates, clipped to the mask) into `dst`
+  // (CV_8UC1 of roi's size, e.g. a ROI of a frame-size mask): 255 inside,
+  // 0 outside.
+  void CopyTo(const cv::Rect& roi, cv::Mat dst) const;
+  bool operator==(const ViewMask& o) const {
+    return rows_ == o.rows_ && cols_ == o.cols_ && runs_ == o.runs_;
+  }
+
+ private:
+  int rows_ = 0, cols_ = 0;
+  std::vector<uint32_t> runs_;  // canonical: no empty run but the first
+};
+
 // One view of the object: a LINE-MOD template pyramid plus what turns a match
 // into a detection.
 struct ModelView {
   // pyramid_levels x 2 templates in linemod order (level-major, then
   // ColorGradient, DepthNormal), features relative to the template box.
   std::vector<cv::linemod::Template> templates;
-  cv::Mat mask;         // CV_8UC1 object mask over the level-0 template box, 255 inside
+  ViewMask mask;        // object mask over the level-0 template box (may be empty)
   double depth_m = 0;   // median object depth in the view (selects scale bands)
 
   int width() const { return templates.empty() ? 0 : templates[0].width; }
