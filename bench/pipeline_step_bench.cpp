@@ -455,7 +455,9 @@ int main(int argc, char** argv) {
     std::fflush(stdout);
     for (int c : counts) {
       const std::string lib =
-          (std::filesystem::temp_directory_path() / ("scenekb_distractor_lib_" + std::to_string(c))).string();
+          (std::filesystem::temp_directory_path() /
+           fmt::format("scenekb_distractor_lib_{}_{}", c, getpid()))  // two runs at once do not share it
+              .string();
       if (!scenekb::bench::LinkLibrary(models, cache, scenario, c, lib, distinct)) {
         std::fprintf(stderr, "cannot make the library %s\n", lib.c_str());
         return 1;
