@@ -10,6 +10,7 @@
 //   - templates have 1..63 features per modality.
 #pragma once
 
+#include <cstdint>
 #include <string>
 #include <vector>
 
@@ -201,9 +202,28 @@ struct PyramidMatch {
 // the coarse positions whose refinement window (16 x 16 cells of T[0]
 // around them) can reach a template top-left within that rectangle: a local
 // search, whose matches are those of the full search that come from there.
+//
+// `coarse` (optional): the pyramid's coarsest level as PackCoarse gave it,
+// read instead of the templates' own features there (the same matches; a
+// library's templates are scattered over the heap, and most of them end at
+// that level, so a packed copy in one buffer is what is read for them).
+struct PackedCoarse {
+  int width = 0, height = 0;           // the coarsest level's template box
+  const uint32_t* features = nullptr;  // PackCoarse's words, both modalities
+  int count = 0;
+};
 void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
                   const std::vector<cv::linemod::Template>& pyramid, float threshold,
-                  std::vector<PyramidMatch>* out, const cv::Rect* near = nullptr);
+                  std::vector<PyramidMatch>* out, const cv::Rect* near = nullptr,
+                  const PackedCoarse* coarse = nullptr);
+
+// The coarsest level's features of `pyramid` for matching with `T`, in
+// MatchPyramid's order (modality, then feature), one word each: cell row and
+// column of that level's T, phase (row % T * T + column % T), modality and
+// label. False (nothing appended) when the pyramid does not fit T's levels
+// or a feature lies 256 cells or more from the box's corner.
+bool PackCoarse(const std::vector<cv::linemod::Template>& pyramid, const std::vector<int>& T,
+                std::vector<uint32_t>* out);
 
 // cv::linemod::ColorGradient's quantized orientations of `color` (CV_8UC3)
 // at `levels` pyramid levels, byte for byte what ColorGradient(weak_threshold,

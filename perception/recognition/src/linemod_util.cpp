@@ -619,12 +619,68 @@ __attribute__((target("ssse3"))) bool WindowSsse3(const std::vector<PhaseFeature
   }
   return true;
 }
+// WindowSsse3 for the positions whose shortfall from the best score (4 a
+// feature) can stay within `max_miss` (0 <= max_miss < 255): those get their
+// score, the others 0. A row of 16 positions all short by more is not read
+// further (as CoarseAvx2 does at the coarsest level); the window's best
+// position, when it passes, is the same.
+__attribute__((target("ssse3"))) bool WindowMissSsse3(const std::vector<PhaseFeature>* features,
+                                                      size_t modalities, int cx0, int cy0,
+                                                      int max_miss, int* out) {
+  int n = 0;
+  for (size_t m = 0; m < modalities; ++m) {
+    for (const PhaseFeature& f : features[m]) {
+      const int row = 16 + cy0 + f.dy, col = 16 + cx0 + f.dx;
+      if (row < 0 || col < 0 || row + 16 > f.phase->rows || col + 16 > f.phase->cols) return false;
+      ++n;
+    }
+  }
+  const NibbleLut& nl = Nibbles();
+  const __m128i low4 = _mm_set1_epi8(0x0f);
+  const __m128i limit = _mm_set1_epi8(static_cast<char>(max_miss));
+  __m128i miss[16];
+  for (int r = 0; r < 16; ++r) miss[r] = _mm_setzero_si128();
+  uint32_t alive = 0xffff;  // rows with a position still within max_miss
+  int k = 0;
+  for (size_t m = 0; m < modalities && alive; ++m) {
+    for (const PhaseFeature& f : features[m]) {
+      const uint8_t* p = f.phase->ptr<uint8_t>(16 + cy0 + f.dy) + 16 + cx0 + f.dx;
+      const size_t step = f.phase->step1();
+      const __m128i lo = _mm_load_si128(reinterpret_cast<const __m128i*>(nl.miss_lo[f.label]));
+      const __m128i hi = _mm_load_si128(reinterpret_cast<const __m128i*>(nl.miss_hi[f.label]));
+      for (uint32_t rows = alive; rows; rows &= rows - 1) {
+        const int r = __builtin_ctz(rows);
+        const __m128i v = _mm_loadu_si128(reinterpret_cast<const __m128i*>(p + static_cast<size_t>(r) * step));
+        const __m128i a = _mm_shuffle_epi8(lo, _mm_and_si128(v, low4));
+        const __m128i b = _mm_shuffle_epi8(hi, _mm_and_si128(_mm_srli_epi16(v, 4), low4));
+        miss[r] = _mm_adds_epu8(miss[r], _mm_min_epu8(a, b));
+      }
+      if ((++k & 7) == 0) {
+        for (uint32_t rows = alive; rows; rows &= rows - 1) {
+          const int r = __builtin_ctz(rows);
+          if (_mm_movemask_epi8(_mm_cmpeq_epi8(_mm_min_epu8(miss[r], limit), miss[r])) == 0)
+            alive &= ~(1u << r);
+        }
+        if (!alive) break;
+      }
+    }
+  }
+  for (int r = 0; r < 16; ++r) {
+    alignas(16) uint8_t v[16];
+    _mm_store_si128(reinterpret_cast<__m128i*>(v), miss[r]);
+    const bool row_alive = (alive >> r) & 1u;
+    for (int c = 0; c < 16; ++c)
+      out[r * 16 + c] = row_alive && v[c] <= max_miss ? 4 * n - v[c] : 0;
+  }
+  return true;
+}
 bool HaveSsse3() {
   static const bool have = __builtin_cpu_supports("ssse3");
   return have && VectorInstructions();
 }
 #else
 bool WindowSsse3(const std::vector<PhaseFeature>*, size_t, int, int, int*) { return false; }
+bool WindowMissSsse3(const std::vector<PhaseFeature>*, size_t, int, int, int, int*) { return false; }
 bool HaveSsse3() { return false; }
 #endif
 
@@ -838,9 +894,32 @@ Result<RegionSpread> SpreadRegion(const FrameQuantization& q, const cv::Rect& re
   return out;
 }
 
+bool PackCoarse(const std::vector<cv::linemod::Template>& tp, const std::vector<int>& T,
+                std::vector<uint32_t>* out) {
+  constexpr size_t nm = 2;
+  const size_t levels = T.size();
+  if (levels == 0 || tp.size() != levels * nm) return false;
+  const int Tl = T[levels - 1];
+  if (Tl < 1 || Tl > 16) return false;
+  const size_t start = out->size();
+  for (size_t m = 0; m < nm; ++m) {
+    for (const cv::linemod::Feature& f : tp[(levels - 1) * nm + m].features) {
+      const int cx = f.x / Tl, cy = f.y / Tl, phase = (f.y % Tl) * Tl + f.x % Tl;
+      if (f.x < 0 || f.y < 0 || cx > 255 || cy > 255) {
+        out->resize(start);
+        return false;
+      }
+      out->push_back(static_cast<uint32_t>(cy) << 24 | static_cast<uint32_t>(cx) << 16 |
+                     static_cast<uint32_t>(phase) << 8 | static_cast<uint32_t>(m) << 3 |
+                     static_cast<uint32_t>(f.label & 7));
+    }
+  }
+  return true;
+}
+
 void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
                   const std::vector<cv::linemod::Template>& tp, float threshold,
-                  std::vector<PyramidMatch>* out, const cv::Rect* near) {
+                  std::vector<PyramidMatch>* out, const cv::Rect* near, const PackedCoarse* coarse) {
   const auto& lut = ResponseLut();
   const int levels = static_cast<int>(T.size());
   constexpr size_t nm = 2;
@@ -857,10 +936,11 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
   const int top = levels - 1;
   const int Tl = T[static_cast<size_t>(top)];
   const int W = spread.cells.width, H = spread.cells.height;
-  const int wf = (tp[static_cast<size_t>(top) * nm].width - 1) / Tl + 1;
-  const int hf = (tp[static_cast<size_t>(top) * nm].height - 1) / Tl + 1;
-  const int nf = static_cast<int>(tp[static_cast<size_t>(top) * nm].features.size() +
-                                  tp[static_cast<size_t>(top) * nm + 1].features.size());
+  const int wf = ((coarse ? coarse->width : tp[static_cast<size_t>(top) * nm].width) - 1) / Tl + 1;
+  const int hf = ((coarse ? coarse->height : tp[static_cast<size_t>(top) * nm].height) - 1) / Tl + 1;
+  const int nf = coarse ? coarse->count
+                        : static_cast<int>(tp[static_cast<size_t>(top) * nm].features.size() +
+                                           tp[static_cast<size_t>(top) * nm + 1].features.size());
   if (nf <= 0 || spread.linear.size() != nm || W < wf || H < hf) return;
   const int raw_threshold = static_cast<int>(2 * nf + (threshold / 100.f) * (2 * nf) + 0.5f);
   // Positions r * W + c: every c of rows r < H - hf, and c <= W - wf of the last.
@@ -870,6 +950,19 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
   thread_local std::vector<LinearFeature> linear;
   thread_local std::vector<int16_t> raw;
   linear.clear();
+  const size_t reads = static_cast<size_t>((positions + 31) / 32 * 32);
+  if (coarse) {
+    linear.resize(static_cast<size_t>(std::max(0, coarse->count)));
+    for (int k = 0; k < coarse->count; ++k) {
+      const uint32_t w = coarse->features[k];
+      const auto& mems = spread.linear[(w >> 3) & 1];
+      if (((w >> 8) & 0xff) >= mems.size()) return;
+      const auto& mem = mems[(w >> 8) & 0xff];
+      const size_t offset = static_cast<size_t>((w >> 24) * static_cast<uint32_t>(W) + ((w >> 16) & 0xff));
+      if (offset + reads > mem.size()) return;
+      linear[static_cast<size_t>(k)] = {mem.data() + offset, static_cast<int>(w & 7)};
+    }
+  } else
   for (size_t m = 0; m < nm; ++m) {
     for (const cv::linemod::Feature& f : tp[static_cast<size_t>(top) * nm + m].features) {
       const auto& mem = spread.linear[m][static_cast<size_t>((f.y % Tl) * Tl + f.x % Tl)];
@@ -885,8 +978,10 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
   const int t0 = T[0];
   const cv::Size size0 = spread.s[0][0].size();
   const int border0 = 8 * t0;
-  const int max_x0 = size0.width - tp[0].width - border0;
-  const int max_y0 = size0.height - tp[0].height - border0;
+  // (Read only for a local search: most templates end without touching
+  // their level-0 templates.)
+  const int max_x0 = local ? size0.width - tp[0].width - border0 : 0;
+  const int max_y0 = local ? size0.height - tp[0].height - border0 : 0;
   auto window_reaches = [&](int coarse, int border, int max, int lo, int hi) {
     const int x = std::min(std::max(coarse * 2 + 1, border), max);
     const int first = (x / t0 - 8) * t0, last = first + 15 * t0;
@@ -918,23 +1013,29 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
     std::vector<FlatFeature> f[nm];
     int reach_x = 0, reach_y = 0, n = 0;
   };
-  std::vector<Level> lv(static_cast<size_t>(levels));
-  for (int l = 0; l < levels; ++l) {
-    Level& L = lv[static_cast<size_t>(l)];
-    if (l == levels - 1) {
-      for (size_t m = 0; m < nm; ++m)
-        L.n += static_cast<int>(tp[static_cast<size_t>(l) * nm + m].features.size());
-      continue;
-    }
-    for (size_t m = 0; m < nm; ++m) {
-      for (const cv::linemod::Feature& f : tp[static_cast<size_t>(l) * nm + m].features) {
-        L.f[m].push_back({f.x, f.y, lut[static_cast<size_t>(f.label & 7)].data()});
-        L.reach_x = std::max(L.reach_x, f.x);
-        L.reach_y = std::max(L.reach_y, f.y);
+  // Built only for the windows scored position by position (the vector
+  // window scorers read the phase images instead).
+  std::vector<Level> lv;
+  auto build_levels = [&] {
+    if (!lv.empty()) return;
+    lv.resize(static_cast<size_t>(levels));
+    for (int l = 0; l < levels; ++l) {
+      Level& L = lv[static_cast<size_t>(l)];
+      if (l == levels - 1) {
+        for (size_t m = 0; m < nm; ++m)
+          L.n += static_cast<int>(tp[static_cast<size_t>(l) * nm + m].features.size());
+        continue;
       }
-      L.n += static_cast<int>(L.f[m].size());
+      for (size_t m = 0; m < nm; ++m) {
+        for (const cv::linemod::Feature& f : tp[static_cast<size_t>(l) * nm + m].features) {
+          L.f[m].push_back({f.x, f.y, lut[static_cast<size_t>(f.label & 7)].data()});
+          L.reach_x = std::max(L.reach_x, f.x);
+          L.reach_y = std::max(L.reach_y, f.y);
+        }
+        L.n += static_cast<int>(L.f[m].size());
+      }
     }
-  }
+  };
   // Sum of responses of level l's templates with their top-left at (x, y)
   // (level coordinates). Features outside the image count 0.
   auto score = [&](int l, int x, int y) {
@@ -971,7 +1072,8 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
     const int offset = t / 2 + (t % 2 - 1);
     const int max_x = sz.width - tp[static_cast<size_t>(l) * nm].width - border;
     const int max_y = sz.height - tp[static_cast<size_t>(l) * nm].height - border;
-    const int n = lv[static_cast<size_t>(l)].n;
+    const int n = static_cast<int>(tp[static_cast<size_t>(l) * nm].features.size() +
+                                   tp[static_cast<size_t>(l) * nm + 1].features.size());
     // Window positions are multiples of t from -8t: memo over that grid
     // (only for the windows scored position by position; filled then).
     const int gw = sz.width / t + 16, gh = sz.height / t + 16;
@@ -982,12 +1084,16 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
                       spread.phases[static_cast<size_t>(l)].size() == nm;
     if (simd) {
       for (size_t m = 0; m < nm; ++m) {
+        pf[m].reserve(tp[static_cast<size_t>(l) * nm + m].features.size());
         for (const cv::linemod::Feature& f : tp[static_cast<size_t>(l) * nm + m].features) {
           const cv::Mat* ph = &spread.phases[static_cast<size_t>(l)][m][static_cast<size_t>((f.y % t) * t + f.x % t)];
           pf[m].push_back({ph, f.x / t, f.y / t, f.label & 7});
         }
       }
     }
+    // The largest shortfall from 4 x n a kept position can have.
+    int max_miss = -1;
+    while (max_miss + 1 <= 4 * n && ((4 * n - (max_miss + 1)) * 100.f) / (4 * n) >= threshold) ++max_miss;
     int window[256];
     for (Candidate& cand : candidates) {
       int x = cand.x * 2 + 1, y = cand.y * 2 + 1;
@@ -995,11 +1101,13 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
       y = std::min(std::max(y, border), max_y);
       const int cx0 = x / t - 8, cy0 = y / t - 8;
       int best = 0, best_r = -1, best_c = -1;
-      if (simd && WindowSsse3(pf, nm, cx0, cy0, window)) {
+      if (simd && ((max_miss >= 0 && max_miss < 255 && WindowMissSsse3(pf, nm, cx0, cy0, max_miss, window)) ||
+                   ((max_miss < 0 || max_miss >= 255) && WindowSsse3(pf, nm, cx0, cy0, window)))) {
         for (int i = 0; i < 256; ++i)
           if (window[i] > best) best = window[i], best_r = i / 16, best_c = i % 16;
       } else
       for (int rr = 0; rr < 16; ++rr) {
+        build_levels();
         for (int cc = 0; cc < 16; ++cc) {
           const int gx = cx0 + cc + 8, gy = cy0 + rr + 8;
           int v;

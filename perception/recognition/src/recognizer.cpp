@@ -80,6 +80,13 @@ Status RecognizerConfig::Validate() const {
   return linemod.Validate();
 }
 
+namespace {
+// cv::linemod::Detector keeps its templates in a protected map by class id.
+struct DetectorAccess : cv::linemod::Detector {
+  static auto Map() { return &DetectorAccess::class_templates; }
+};
+}  // namespace
+
 struct Recognizer::Impl {
   struct ClassInfo {
     std::string id;
@@ -88,32 +95,91 @@ struct Recognizer::Impl {
     std::vector<int> views;  // linemod template id -> model view index
     cv::Size max_size;       // largest level-0 template
     cv::Size min_size;       // smallest
-    double band_lo = 0, band_hi = 0;  // the band's depths, m (band != kNoBand)
+    double band_lo = 0, band_hi = 0;  // the band's depths, m (band != kNoBand; Reindex)
   };
   std::vector<std::shared_ptr<const ObjectModel>> models;
   // The modalities (quantization); its templates only on first use of
   // cv::linemod's own search (MatchingDetector).
   cv::Ptr<cv::linemod::Detector> detector;
-  mutable std::once_flag detector_templates;
+  mutable std::mutex detector_mutex;
+  mutable bool detector_filled = false;  // guarded by detector_mutex
   std::vector<ClassInfo> classes;
   std::map<std::string, int> class_index;
-  std::vector<int> class_rank;  // per class, its id's rank in string order
+  // Derived from models and classes by Reindex() (SetModels; whatever
+  // changes models or classes must call it again):
+  std::vector<int> class_rank;                  // per class, its id's rank in string order
   std::vector<std::vector<int>> model_classes;  // per model, its classes (ascending)
   std::map<std::string, int, std::less<>> model_index;  // ObjectModel::name -> index
+  // Per class, per entry of its views: the view's coarsest level packed
+  // for li::MatchPyramid (li::PackCoarse with T), words in coarse_words;
+  // count < 0 when it could not be packed. One buffer for the library, read
+  // in class order.
+  struct Coarse {
+    int width = 0, height = 0;
+    size_t begin = 0;
+    int count = -1;
+  };
+  std::vector<std::vector<Coarse>> coarse;
+  std::vector<uint32_t> coarse_words;
+  std::vector<int> T;  // the recognizer's LINE-MOD sampling steps
   size_t templates = 0;
 
+  void Reindex() {
+    model_classes.assign(models.size(), {});
+    model_index.clear();
+    for (size_t m = 0; m < models.size(); ++m)
+      model_index[models[m]->name] = static_cast<int>(m);  // the last of a name, as a scan finds
+    for (size_t i = 0; i < classes.size(); ++i) {
+      ClassInfo& c = classes[i];
+      if (c.model >= 0 && c.model < static_cast<int>(models.size()))
+        model_classes[static_cast<size_t>(c.model)].push_back(static_cast<int>(i));
+      if (c.band != kNoBand) {
+        c.band_lo = std::pow(kBandStep, c.band);
+        c.band_hi = c.band_lo * kBandStep;
+      }
+    }
+    coarse.assign(classes.size(), {});
+    coarse_words.clear();
+    for (size_t i = 0; i < classes.size(); ++i) {
+      for (int v : classes[i].views) {
+        const ModelView& view = models[static_cast<size_t>(classes[i].model)]->views[static_cast<size_t>(v)];
+        Coarse c;
+        c.begin = coarse_words.size();
+        if (!T.empty() && li::PackCoarse(view.templates, T, &coarse_words)) {
+          const cv::linemod::Template& top = view.templates[view.templates.size() - 2];
+          c.width = top.width;
+          c.height = top.height;
+          c.count = static_cast<int>(coarse_words.size() - c.begin);
+        }
+        coarse[i].push_back(c);
+      }
+    }
+    class_index.clear();
+    for (size_t i = 0; i < classes.size(); ++i) class_index.emplace(classes[i].id, static_cast<int>(i));
+    // class_index is ordered by id: its order gives the ranks.
+    class_rank.assign(classes.size(), 0);
+    int rank = 0;
+    for (const auto& [id, index] : class_index) class_rank[static_cast<size_t>(index)] = rank++;
+  }
+
   // The detector with every class's templates, for Detector::match (regions
-  // without a frame quantization, Match()). Added on first use: the frame's
-  // regions are scored on the models' own templates (li::MatchPyramid), so
-  // a recognizer that never needs Detector::match does not hold a second
-  // copy of the library's templates (80 MB at 1,000 models). Thread-safe.
+  // without a frame quantization, Match()), filled on first use: the
+  // frame's regions are scored on the models' own templates
+  // (li::MatchPyramid), so a recognizer that never needs Detector::match
+  // holds no second copy of the library's templates (about 80 MB at 1,000
+  // models). Filled from `classes` alone (whatever the detector held before
+  // is replaced); once filled, changes of the classes must be made to the
+  // detector too. Thread-safe.
   const cv::linemod::Detector& MatchingDetector() const {
-    std::call_once(detector_templates, [this] {
+    std::lock_guard<std::mutex> lock(detector_mutex);
+    if (!detector_filled) {
+      (detector.get()->*DetectorAccess::Map()).clear();
       for (const ClassInfo& c : classes)
         for (int v : c.views)
           detector->addSyntheticTemplate(
               models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(v)].templates, c.id);
-    });
+      detector_filled = true;
+    }
     return *detector;
   }
 
@@ -204,6 +270,7 @@ Status Recognizer::SetModels(std::vector<std::shared_ptr<const ObjectModel>> mod
   if (Status s = config_.Validate(); !s.ok()) return s;
   auto impl = std::make_unique<Impl>();
   impl->detector = li::MakeCachingDetector(config_.linemod);
+  impl->T = config_.linemod.T;
   std::vector<std::string> skipped;
   for (auto& m : models) {
     if (!m) continue;
@@ -214,23 +281,13 @@ Status Recognizer::SetModels(std::vector<std::shared_ptr<const ObjectModel>> mod
     }
     const int model_index = static_cast<int>(impl->models.size());
     impl->models.push_back(m);
-    impl->model_classes.emplace_back();
-    impl->model_index[m->name] = model_index;  // the last of a name, as a scan would find
     for (size_t v = 0; v < m->views.size(); ++v) {
       const ModelView& view = m->views[v];
       if (!li::CheckTemplates(view.templates, m->pyramid_levels).empty()) continue;
       const int band = BandOf(view.depth_m);
       const std::string id = fmt::format("{}#{}", model_index, band);
       auto [it, inserted] = impl->class_index.emplace(id, static_cast<int>(impl->classes.size()));
-      if (inserted) {
-        Impl::ClassInfo info{id, model_index, band, {}, {0, 0}, {1 << 20, 1 << 20}};
-        if (band != kNoBand) {
-          info.band_lo = std::pow(kBandStep, band);
-          info.band_hi = info.band_lo * kBandStep;
-        }
-        impl->model_classes.back().push_back(static_cast<int>(impl->classes.size()));
-        impl->classes.push_back(std::move(info));
-      }
+      if (inserted) impl->classes.push_back({id, model_index, band, {}, {0, 0}, {1 << 20, 1 << 20}});
       Impl::ClassInfo& c = impl->classes[static_cast<size_t>(it->second)];
       c.views.push_back(static_cast<int>(v));
       c.max_size.width = std::max(c.max_size.width, view.width());
@@ -240,10 +297,7 @@ Status Recognizer::SetModels(std::vector<std::shared_ptr<const ObjectModel>> mod
       ++impl->templates;
     }
   }
-  // class_index is ordered by id: its order is the ranks.
-  impl->class_rank.assign(impl->classes.size(), 0);
-  int rank = 0;
-  for (const auto& [id, index] : impl->class_index) impl->class_rank[static_cast<size_t>(index)] = rank++;
+  impl->Reindex();
   impl_ = std::move(impl);
   if (!skipped.empty()) {
     std::string msg = "recognizer: models skipped:";
@@ -361,7 +415,13 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
       for (size_t t = 0; t < c.views.size(); ++t) {
         found.clear();
         const ModelView& v = impl.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(c.views[t])];
-        li::MatchPyramid(*spread, cfg.linemod.T, v.templates, static_cast<float>(threshold * 100.0), &found);
+        const auto& packs = impl.coarse[static_cast<size_t>(ci)];
+        li::PackedCoarse packed;
+        const bool use_pack = t < packs.size() && packs[t].count >= 0 && impl.T == cfg.linemod.T;
+        if (use_pack)
+          packed = {packs[t].width, packs[t].height, impl.coarse_words.data() + packs[t].begin, packs[t].count};
+        li::MatchPyramid(*spread, cfg.linemod.T, v.templates, static_cast<float>(threshold * 100.0), &found,
+                         nullptr, use_pack ? &packed : nullptr);
         for (const li::PyramidMatch& p : found)
           scored.push_back({impl.class_rank[static_cast<size_t>(ci)], p.similarity, p.y, p.x,
                             static_cast<int>(t), ci});
@@ -921,6 +981,10 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
   // features that fall on those segments (RecognizerConfig).
   auto rescue = [&](const std::vector<size_t>& which) -> Status {
     std::vector<RawMatch> extra;
+    // The matches below the threshold, best first (stable: ties in match
+    // order), sorted once for all the segments checked.
+    std::vector<RawMatch> sorted;
+    bool sorted_ready = false;
     for (size_t k : which) {
       if (occluders[k].empty()) continue;
       const Segment& s = *segments[k];
@@ -933,10 +997,13 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
       // template has some (3 %) of its features on the occluders.
       std::vector<RawMatch> candidates;
       std::map<int, int> per_model;
-      std::vector<RawMatch> sorted = below;
-      std::stable_sort(sorted.begin(), sorted.end(), [](const RawMatch& a, const RawMatch& b) {
-        return a.similarity > b.similarity;
-      });
+      if (!sorted_ready) {
+        sorted = below;
+        std::stable_sort(sorted.begin(), sorted.end(), [](const RawMatch& a, const RawMatch& b) {
+          return a.similarity > b.similarity;
+        });
+        sorted_ready = true;
+      }
       cv::Rect need;
       for (const RawMatch& r : sorted) {
         if ((r.box & s.bbox).area() < 0.5 * std::min(r.box.area(), s.bbox.area())) continue;
@@ -1058,17 +1125,24 @@ void Recognizer::Verify(const Frame& frame, const SegmentationResult* seg, std::
   std::stable_sort(raw.begin(), raw.end(),
                    [](const RawMatch& a, const RawMatch& b) { return a.similarity > b.similarity; });
   std::vector<RawMatch> kept;
+  // Per model, its kept matches (indices into kept): NMS compares a match
+  // with its own model's only, not with a whole library's.
+  std::vector<std::vector<size_t>> kept_of(impl_->models.size());
   for (RawMatch r : raw) {
     r.box &= frame_rect;
     bool suppressed = false;
-    for (const RawMatch& k : kept) {
-      if (k.model == r.model && (Iou(k.box, r.box) > config_.nms_iou ||
-                                 (k.box & r.box).area() > 0.7 * std::min(k.box.area(), r.box.area()))) {
+    for (size_t i : kept_of[static_cast<size_t>(r.model)]) {
+      const RawMatch& k = kept[i];
+      if (Iou(k.box, r.box) > config_.nms_iou ||
+          (k.box & r.box).area() > 0.7 * std::min(k.box.area(), r.box.area())) {
         suppressed = true;
         break;
       }
     }
-    if (!suppressed && r.box.area() > 0) kept.push_back(r);
+    if (!suppressed && r.box.area() > 0) {
+      kept_of[static_cast<size_t>(r.model)].push_back(kept.size());
+      kept.push_back(r);
+    }
   }
 
   // 4-5. Detections, verification, segments, 3D.
@@ -1085,28 +1159,33 @@ void Recognizer::Verify(const Frame& frame, const SegmentationResult* seg, std::
     d.material = model.material;
     d.similarity = r.similarity;
     d.bbox = r.box;
-    d.mask = cv::Mat::zeros(frame.color.size(), CV_8UC1);
-    {
-      // r.box is the template box clipped to the frame; place the view mask.
-      const cv::Rect full(r.box.x, r.box.y, view.width(), view.height());
-      const cv::Rect inside = full & frame_rect;
-      if (!view.mask.empty() && inside.area() > 0) {
-        view.mask.CopyTo(cv::Rect(inside.x - full.x, inside.y - full.y, inside.width, inside.height),
-                         d.mask(inside));
-      } else if (inside.area() > 0) {
-        d.mask(inside).setTo(255);
-      }
-    }
+    // r.box is the template box clipped to the frame; the view mask is
+    // placed at its top-left. `paint` writes it into `dst`, a zeroed image
+    // over the frame rectangle `at`. The mask within the box decides the
+    // segment, the cap and the colors; the frame-size mask is made only for
+    // the detections kept (a library's matches are mostly dropped).
+    const cv::Rect full(r.box.x, r.box.y, view.width(), view.height());
+    const cv::Rect inside = full & frame_rect;
+    auto paint = [&](cv::Mat dst, const cv::Rect& at) {
+      const cv::Rect part = inside & at;
+      if (part.area() <= 0) return;
+      if (!view.mask.empty())
+        view.mask.CopyTo(part - full.tl(), dst(part - at.tl()));
+      else
+        dst(part - at.tl()).setTo(255);
+    };
+    cv::Mat box_mask = cv::Mat::zeros(d.bbox.size(), CV_8UC1);
+    paint(box_mask, d.bbox);
     // Segment overlap.
     int best_segment = -1;
     double best_overlap = 0;
-    const int det_pixels = cv::countNonZero(d.mask(d.bbox));
+    const int det_pixels = cv::countNonZero(box_mask);
     if (seg && det_pixels > 0) {
       for (const Segment& s : seg->segments) {
         const cv::Rect inter = s.bbox & d.bbox;
-        if (inter.area() <= 0 || s.mask.size() != d.mask.size()) continue;
+        if (inter.area() <= 0 || s.mask.size() != frame.color.size()) continue;
         cv::Mat both;
-        cv::bitwise_and(s.mask(inter), d.mask(inter), both);
+        cv::bitwise_and(s.mask(inter), box_mask(inter - d.bbox.tl()), both);
         const int n = cv::countNonZero(both);
         const int seg_pixels = s.indices.empty() ? cv::countNonZero(s.mask(s.bbox))
                                                  : static_cast<int>(s.indices.size());
@@ -1140,7 +1219,7 @@ void Recognizer::Verify(const Frame& frame, const SegmentationResult* seg, std::
 
     // H-S verification over the matched region (restricted to the segment
     // when there is one: the template mask may include some background).
-    cv::Mat region_mask = d.mask(d.bbox).clone();
+    cv::Mat region_mask = box_mask.clone();
     const Segment* segment = nullptr;
     if (seg && d.segment_id >= 0) {
       for (const Segment& s : seg->segments)
@@ -1169,6 +1248,8 @@ void Recognizer::Verify(const Frame& frame, const SegmentationResult* seg, std::
       }
       d.source = DetectionSource::kLinemod;
     }
+    d.mask = cv::Mat::zeros(frame.color.size(), CV_8UC1);
+    paint(d.mask, frame_rect);
 
     // Box and position: the segment's when attached, else from depth.
     const SupportPlane* support = seg && seg->has_support ? &seg->support : nullptr;
