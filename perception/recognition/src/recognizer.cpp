@@ -6,6 +6,7 @@
 #include <cmath>
 #include <iterator>
 #include <map>
+#include <mutex>
 #include <optional>
 #include <set>
 
@@ -79,6 +80,13 @@ Status RecognizerConfig::Validate() const {
   return linemod.Validate();
 }
 
+namespace {
+// cv::linemod::Detector keeps its templates in a protected map by class id.
+struct DetectorAccess : cv::linemod::Detector {
+  static auto Map() { return &DetectorAccess::class_templates; }
+};
+}  // namespace
+
 struct Recognizer::Impl {
   struct ClassInfo {
     std::string id;
@@ -87,12 +95,108 @@ struct Recognizer::Impl {
     std::vector<int> views;  // linemod template id -> model view index
     cv::Size max_size;       // largest level-0 template
     cv::Size min_size;       // smallest
+    double band_lo = 0, band_hi = 0;  // the band's depths, m (band != kNoBand; Reindex)
   };
   std::vector<std::shared_ptr<const ObjectModel>> models;
+  // The modalities (quantization); its templates only on first use of
+  // cv::linemod's own search (MatchingDetector).
   cv::Ptr<cv::linemod::Detector> detector;
+  mutable std::mutex detector_mutex;
+  mutable bool detector_filled = false;  // guarded by detector_mutex
   std::vector<ClassInfo> classes;
   std::map<std::string, int> class_index;
+  // Derived from models and classes by Reindex() (SetModels; whatever
+  // changes models or classes must call it again):
+  std::vector<int> class_rank;                  // per class, its id's rank in string order
+  std::vector<std::vector<int>> model_classes;  // per model, its classes (ascending)
+  std::map<std::string, int, std::less<>> model_index;  // ObjectModel::name -> index
+  // Per class, per entry of its views: the view's coarsest level packed
+  // for li::MatchPyramid (li::PackCoarse with T), words in coarse_words;
+  // count < 0 when it could not be packed. One buffer for the library, read
+  // in class order.
+  struct Coarse {
+    int width = 0, height = 0;
+    size_t begin = 0;
+    int count = -1;
+  };
+  std::vector<std::vector<Coarse>> coarse;
+  std::vector<uint32_t> coarse_words;
+  std::vector<int> T;  // the recognizer's LINE-MOD sampling steps
   size_t templates = 0;
+
+  void Reindex() {
+    model_classes.assign(models.size(), {});
+    model_index.clear();
+    for (size_t m = 0; m < models.size(); ++m)
+      model_index[models[m]->name] = static_cast<int>(m);  // the last of a name, as a scan finds
+    for (size_t i = 0; i < classes.size(); ++i) {
+      ClassInfo& c = classes[i];
+      if (c.model >= 0 && c.model < static_cast<int>(models.size()))
+        model_classes[static_cast<size_t>(c.model)].push_back(static_cast<int>(i));
+      if (c.band != kNoBand) {
+        c.band_lo = std::pow(kBandStep, c.band);
+        c.band_hi = c.band_lo * kBandStep;
+      }
+    }
+    coarse.assign(classes.size(), {});
+    coarse_words.clear();
+    for (size_t i = 0; i < classes.size(); ++i) {
+      for (int v : classes[i].views) {
+        const ModelView& view = models[static_cast<size_t>(classes[i].model)]->views[static_cast<size_t>(v)];
+        Coarse c;
+        c.begin = coarse_words.size();
+        if (!T.empty() && li::PackCoarse(view.templates, T, &coarse_words)) {
+          const cv::linemod::Template& top = view.templates[view.templates.size() - 2];
+          c.width = top.width;
+          c.height = top.height;
+          c.count = static_cast<int>(coarse_words.size() - c.begin);
+        }
+        coarse[i].push_back(c);
+      }
+    }
+    class_index.clear();
+    for (size_t i = 0; i < classes.size(); ++i) class_index.emplace(classes[i].id, static_cast<int>(i));
+    // class_index is ordered by id: its order gives the ranks.
+    class_rank.assign(classes.size(), 0);
+    int rank = 0;
+    for (const auto& [id, index] : class_index) class_rank[static_cast<size_t>(index)] = rank++;
+  }
+
+  // The detector with every class's templates, for Detector::match (regions
+  // without a frame quantization, Match()), filled on first use: the
+  // frame's regions are scored on the models' own templates
+  // (li::MatchPyramid), so a recognizer that never needs Detector::match
+  // holds no second copy of the library's templates (about 80 MB at 1,000
+  // models). Filled from `classes` alone (whatever the detector held before
+  // is replaced); once filled, changes of the classes must be made to the
+  // detector too. Thread-safe.
+  const cv::linemod::Detector& MatchingDetector() const {
+    std::lock_guard<std::mutex> lock(detector_mutex);
+    if (!detector_filled) {
+      (detector.get()->*DetectorAccess::Map()).clear();
+      for (const ClassInfo& c : classes)
+        for (int v : c.views)
+          detector->addSyntheticTemplate(
+              models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(v)].templates, c.id);
+      detector_filled = true;
+    }
+    return *detector;
+  }
+
+  // Whether class `c` can be tried at depths [lo, hi] (all_depths: any)
+  // for an object of image size `object` (empty: any).
+  bool Fits(const ClassInfo& c, bool all_depths, double lo, double hi, cv::Size object,
+            double size_ratio) const {
+    if (!all_depths && c.band != kNoBand && (c.band_hi < lo || c.band_lo > hi)) return false;
+    if (object.area() > 0 && size_ratio > 1) {
+      const bool too_small = c.max_size.width * size_ratio < object.width &&
+                             c.max_size.height * size_ratio < object.height;
+      const bool too_large = c.min_size.width > object.width * size_ratio ||
+                             c.min_size.height > object.height * size_ratio;
+      if (too_small || too_large) return false;
+    }
+    return true;
+  }
 
   // Classes to try for an object at depth_m (<= 0: all), restricted to
   // models, and (when `object` is not empty) to templates of a size that can
@@ -103,28 +207,19 @@ struct Recognizer::Impl {
     const bool all_depths = !(depth_m > 0) || depth_band <= 1;
     const double lo = all_depths ? 0 : depth_m / depth_band;
     const double hi = all_depths ? 0 : depth_m * depth_band;
-    std::vector<char> allowed;  // per model, when `only` is given
-    if (!only.empty()) {
-      allowed.assign(models.size(), 0);
-      for (int m : only)
-        if (m >= 0 && m < static_cast<int>(models.size())) allowed[static_cast<size_t>(m)] = 1;
+    if (only.empty()) {
+      for (size_t i = 0; i < classes.size(); ++i)
+        if (Fits(classes[i], all_depths, lo, hi, object, size_ratio)) out.push_back(static_cast<int>(i));
+      return out;
     }
-    for (size_t i = 0; i < classes.size(); ++i) {
-      const ClassInfo& c = classes[i];
-      if (!allowed.empty() && !allowed[static_cast<size_t>(c.model)]) continue;
-      if (!all_depths && c.band != kNoBand) {
-        const double b_lo = std::pow(kBandStep, c.band), b_hi = b_lo * kBandStep;
-        if (b_hi < lo || b_lo > hi) continue;
-      }
-      if (object.area() > 0 && size_ratio > 1) {
-        const bool too_small = c.max_size.width * size_ratio < object.width &&
-                               c.max_size.height * size_ratio < object.height;
-        const bool too_large = c.min_size.width > object.width * size_ratio ||
-                               c.min_size.height > object.height * size_ratio;
-        if (too_small || too_large) continue;
-      }
-      out.push_back(static_cast<int>(i));
+    // Only the given models' classes: the cost follows them, not the library.
+    for (int m : only) {
+      if (m < 0 || m >= static_cast<int>(model_classes.size())) continue;
+      for (int i : model_classes[static_cast<size_t>(m)])
+        if (Fits(classes[static_cast<size_t>(i)], all_depths, lo, hi, object, size_ratio)) out.push_back(i);
     }
+    std::sort(out.begin(), out.end());
+    out.erase(std::unique(out.begin(), out.end()), out.end());
     return out;
   }
 };
@@ -175,6 +270,7 @@ Status Recognizer::SetModels(std::vector<std::shared_ptr<const ObjectModel>> mod
   if (Status s = config_.Validate(); !s.ok()) return s;
   auto impl = std::make_unique<Impl>();
   impl->detector = li::MakeCachingDetector(config_.linemod);
+  impl->T = config_.linemod.T;
   std::vector<std::string> skipped;
   for (auto& m : models) {
     if (!m) continue;
@@ -193,7 +289,6 @@ Status Recognizer::SetModels(std::vector<std::shared_ptr<const ObjectModel>> mod
       auto [it, inserted] = impl->class_index.emplace(id, static_cast<int>(impl->classes.size()));
       if (inserted) impl->classes.push_back({id, model_index, band, {}, {0, 0}, {1 << 20, 1 << 20}});
       Impl::ClassInfo& c = impl->classes[static_cast<size_t>(it->second)];
-      impl->detector->addSyntheticTemplate(view.templates, id);
       c.views.push_back(static_cast<int>(v));
       c.max_size.width = std::max(c.max_size.width, view.width());
       c.max_size.height = std::max(c.max_size.height, view.height());
@@ -202,6 +297,7 @@ Status Recognizer::SetModels(std::vector<std::shared_ptr<const ObjectModel>> mod
       ++impl->templates;
     }
   }
+  impl->Reindex();
   impl_ = std::move(impl);
   if (!skipped.empty()) {
     std::string msg = "recognizer: models skipped:";
@@ -302,19 +398,54 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
     // fast on a frame's regions).
     Result<li::RegionSpread> spread = li::SpreadRegion(*cache, region, cfg.linemod.T);
     if (!spread.ok()) return spread.status();
+    // li::DedupMatches' order and de-duplication, on class ranks (the
+    // classes' ids in string order) instead of the id strings: the same
+    // matches in the same order, without a string per match.
+    struct Scored {
+      int rank;
+      float similarity;
+      int y, x, template_id, cls;
+    };
+    std::vector<Scored> scored;
     std::vector<li::PyramidMatch> found;
-    for (const cv::String& id : ids) {
-      auto it = impl.class_index.find(id);
-      if (it == impl.class_index.end()) continue;
-      const Recognizer::Impl::ClassInfo& c = impl.classes[static_cast<size_t>(it->second)];
+    for (int ci : classes) {
+      const Recognizer::Impl::ClassInfo& c = impl.classes[static_cast<size_t>(ci)];
+      const cv::Size s = c.max_size;
+      if (s.width + 2 * border > region.width || s.height + 2 * border > region.height) continue;
       for (size_t t = 0; t < c.views.size(); ++t) {
         found.clear();
         const ModelView& v = impl.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(c.views[t])];
-        li::MatchPyramid(*spread, cfg.linemod.T, v.templates, static_cast<float>(threshold * 100.0), &found);
+        const auto& packs = impl.coarse[static_cast<size_t>(ci)];
+        li::PackedCoarse packed;
+        const bool use_pack = t < packs.size() && packs[t].count >= 0 && impl.T == cfg.linemod.T;
+        if (use_pack)
+          packed = {packs[t].width, packs[t].height, impl.coarse_words.data() + packs[t].begin, packs[t].count};
+        li::MatchPyramid(*spread, cfg.linemod.T, v.templates, static_cast<float>(threshold * 100.0), &found,
+                         nullptr, use_pack ? &packed : nullptr);
         for (const li::PyramidMatch& p : found)
-          matches.emplace_back(p.x, p.y, p.similarity, id, static_cast<int>(t));
+          scored.push_back({impl.class_rank[static_cast<size_t>(ci)], p.similarity, p.y, p.x,
+                            static_cast<int>(t), ci});
       }
     }
+    std::sort(scored.begin(), scored.end(), [](const Scored& a, const Scored& b) {
+      if (a.rank != b.rank) return a.rank < b.rank;
+      if (a.similarity != b.similarity) return a.similarity > b.similarity;
+      if (a.y != b.y) return a.y < b.y;
+      if (a.x != b.x) return a.x < b.x;
+      return a.template_id < b.template_id;
+    });
+    scored.erase(std::unique(scored.begin(), scored.end(),
+                             [](const Scored& a, const Scored& b) {
+                               return a.rank == b.rank && a.similarity == b.similarity && a.y == b.y &&
+                                      a.x == b.x;
+                             }),
+                 scored.end());
+    for (const Scored& m : scored) {
+      const Recognizer::Impl::ClassInfo& c = impl.classes[static_cast<size_t>(m.cls)];
+      AppendMatch(impl, c, c.views[static_cast<size_t>(m.template_id)], m.x, m.y, m.similarity, region,
+                  out);
+    }
+    return Status::Ok();
   } else
   try {
     std::vector<cv::Mat> masks;
@@ -324,7 +455,7 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
       mask(inside).copyTo(m(inside - region.tl()));
       masks = {m, m};
     }
-    impl.detector->match(li::Sources(image, region), static_cast<float>(threshold * 100.0),
+    impl.MatchingDetector().match(li::Sources(image, region), static_cast<float>(threshold * 100.0),
                          matches, ids, cv::noArray(), masks);
   } catch (const cv::Exception& e) {
     return Status::Internal(std::string("linemod match: ") + e.what());
@@ -669,8 +800,8 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
         if (t.segment_id != s.id) continue;
         skip = skip || t.skip;
         unverified = unverified || (!t.skip && t.model.empty());
-        for (size_t m = 0; m < impl_->models.size(); ++m)
-          if (impl_->models[m]->name == t.model) model = static_cast<int>(m), box = t.box;
+        if (auto it = impl_->model_index.find(t.model); it != impl_->model_index.end())
+          model = it->second, box = t.box;
       }
       if (skip) {
         ++result.skipped;
@@ -850,6 +981,10 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
   // features that fall on those segments (RecognizerConfig).
   auto rescue = [&](const std::vector<size_t>& which) -> Status {
     std::vector<RawMatch> extra;
+    // The matches below the threshold, best first (stable: ties in match
+    // order), sorted once for all the segments checked.
+    std::vector<RawMatch> sorted;
+    bool sorted_ready = false;
     for (size_t k : which) {
       if (occluders[k].empty()) continue;
       const Segment& s = *segments[k];
@@ -862,10 +997,13 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
       // template has some (3 %) of its features on the occluders.
       std::vector<RawMatch> candidates;
       std::map<int, int> per_model;
-      std::vector<RawMatch> sorted = below;
-      std::stable_sort(sorted.begin(), sorted.end(), [](const RawMatch& a, const RawMatch& b) {
-        return a.similarity > b.similarity;
-      });
+      if (!sorted_ready) {
+        sorted = below;
+        std::stable_sort(sorted.begin(), sorted.end(), [](const RawMatch& a, const RawMatch& b) {
+          return a.similarity > b.similarity;
+        });
+        sorted_ready = true;
+      }
       cv::Rect need;
       for (const RawMatch& r : sorted) {
         if ((r.box & s.bbox).area() < 0.5 * std::min(r.box.area(), s.bbox.area())) continue;
@@ -987,17 +1125,24 @@ void Recognizer::Verify(const Frame& frame, const SegmentationResult* seg, std::
   std::stable_sort(raw.begin(), raw.end(),
                    [](const RawMatch& a, const RawMatch& b) { return a.similarity > b.similarity; });
   std::vector<RawMatch> kept;
+  // Per model, its kept matches (indices into kept): NMS compares a match
+  // with its own model's only, not with a whole library's.
+  std::vector<std::vector<size_t>> kept_of(impl_->models.size());
   for (RawMatch r : raw) {
     r.box &= frame_rect;
     bool suppressed = false;
-    for (const RawMatch& k : kept) {
-      if (k.model == r.model && (Iou(k.box, r.box) > config_.nms_iou ||
-                                 (k.box & r.box).area() > 0.7 * std::min(k.box.area(), r.box.area()))) {
+    for (size_t i : kept_of[static_cast<size_t>(r.model)]) {
+      const RawMatch& k = kept[i];
+      if (Iou(k.box, r.box) > config_.nms_iou ||
+          (k.box & r.box).area() > 0.7 * std::min(k.box.area(), r.box.area())) {
         suppressed = true;
         break;
       }
     }
-    if (!suppressed && r.box.area() > 0) kept.push_back(r);
+    if (!suppressed && r.box.area() > 0) {
+      kept_of[static_cast<size_t>(r.model)].push_back(kept.size());
+      kept.push_back(r);
+    }
   }
 
   // 4-5. Detections, verification, segments, 3D.
@@ -1014,28 +1159,33 @@ void Recognizer::Verify(const Frame& frame, const SegmentationResult* seg, std::
     d.material = model.material;
     d.similarity = r.similarity;
     d.bbox = r.box;
-    d.mask = cv::Mat::zeros(frame.color.size(), CV_8UC1);
-    {
-      // r.box is the template box clipped to the frame; place the view mask.
-      const cv::Rect full(r.box.x, r.box.y, view.width(), view.height());
-      const cv::Rect inside = full & frame_rect;
-      if (!view.mask.empty() && inside.area() > 0) {
-        view.mask(cv::Rect(inside.x - full.x, inside.y - full.y, inside.width, inside.height))
-            .copyTo(d.mask(inside));
-      } else if (inside.area() > 0) {
-        d.mask(inside).setTo(255);
-      }
-    }
+    // r.box is the template box clipped to the frame; the view mask is
+    // placed at its top-left. `paint` writes it into `dst`, a zeroed image
+    // over the frame rectangle `at`. The mask within the box decides the
+    // segment, the cap and the colors; the frame-size mask is made only for
+    // the detections kept (a library's matches are mostly dropped).
+    const cv::Rect full(r.box.x, r.box.y, view.width(), view.height());
+    const cv::Rect inside = full & frame_rect;
+    auto paint = [&](cv::Mat dst, const cv::Rect& at) {
+      const cv::Rect part = inside & at;
+      if (part.area() <= 0) return;
+      if (!view.mask.empty())
+        view.mask.CopyTo(part - full.tl(), dst(part - at.tl()));
+      else
+        dst(part - at.tl()).setTo(255);
+    };
+    cv::Mat box_mask = cv::Mat::zeros(d.bbox.size(), CV_8UC1);
+    paint(box_mask, d.bbox);
     // Segment overlap.
     int best_segment = -1;
     double best_overlap = 0;
-    const int det_pixels = cv::countNonZero(d.mask(d.bbox));
+    const int det_pixels = cv::countNonZero(box_mask);
     if (seg && det_pixels > 0) {
       for (const Segment& s : seg->segments) {
         const cv::Rect inter = s.bbox & d.bbox;
-        if (inter.area() <= 0 || s.mask.size() != d.mask.size()) continue;
+        if (inter.area() <= 0 || s.mask.size() != frame.color.size()) continue;
         cv::Mat both;
-        cv::bitwise_and(s.mask(inter), d.mask(inter), both);
+        cv::bitwise_and(s.mask(inter), box_mask(inter - d.bbox.tl()), both);
         const int n = cv::countNonZero(both);
         const int seg_pixels = s.indices.empty() ? cv::countNonZero(s.mask(s.bbox))
                                                  : static_cast<int>(s.indices.size());
@@ -1069,7 +1219,7 @@ void Recognizer::Verify(const Frame& frame, const SegmentationResult* seg, std::
 
     // H-S verification over the matched region (restricted to the segment
     // when there is one: the template mask may include some background).
-    cv::Mat region_mask = d.mask(d.bbox).clone();
+    cv::Mat region_mask = box_mask.clone();
     const Segment* segment = nullptr;
     if (seg && d.segment_id >= 0) {
       for (const Segment& s : seg->segments)
@@ -1098,6 +1248,8 @@ void Recognizer::Verify(const Frame& frame, const SegmentationResult* seg, std::
       }
       d.source = DetectionSource::kLinemod;
     }
+    d.mask = cv::Mat::zeros(frame.color.size(), CV_8UC1);
+    paint(d.mask, frame_rect);
 
     // Box and position: the segment's when attached, else from depth.
     const SupportPlane* support = seg && seg->has_support ? &seg->support : nullptr;
