@@ -5,17 +5,21 @@
 #include <cmath>
 #include <map>
 #include <mutex>
+#include <numeric>
+#include <unordered_map>
 #include <set>
 
 #include <fmt/format.h>
 #include <opencv2/core.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "linemod_internal.h"
 #include "scenekb/perception/recognition/recognizer.h"
 #include "scenekb/perception/recognition/training.h"
 #include "scenekb/perception/segmentation/hs_histogram.h"
 
 namespace scenekb::perception {
+namespace li = linemod_internal;
 namespace {
 
 double Iou(const cv::Rect& a, const cv::Rect& b) {
@@ -35,25 +39,40 @@ Status CheckInput(const Frame& frame, const Segment& segment) {
   return Status::Ok();
 }
 
-// The known models (indices into `models`) the shape search tries
-// (UnknownObjectConfig::prune): proportions within prune_aspect.
-std::vector<int> ShapeCandidates(const UnknownObjectConfig& config, const Segment& segment,
-                                 const std::vector<std::shared_ptr<const ObjectModel>>& models) {
-  std::vector<int> out;
-  const Eigen::Vector3d& ss = segment.box.size;
-  const double s_xy = std::max(ss.x(), ss.y());
-  const bool use = config.prune && config.prune_aspect > 1 && ss.allFinite() && ss.z() > 0 && s_xy > 0;
-  const double aspect = use ? ss.z() / s_xy : 0;
-  for (size_t i = 0; i < models.size(); ++i) {
-    const Eigen::Vector3d& ms = models[i]->size;
-    if (use && ms.allFinite() && ms.minCoeff() > 0) {
-      // A view shows between the footprint's smallest side and its diagonal.
-      const double hi = ms.z() / std::min(ms.x(), ms.y()), lo = ms.z() / std::hypot(ms.x(), ms.y());
-      if (aspect > hi * config.prune_aspect || aspect < lo / config.prune_aspect) continue;
-    }
-    out.push_back(static_cast<int>(i));
+// The part of the frame the shape search resamples: the segment's box and
+// a quarter of its size around it.
+cv::Rect ShapeRoi(const Frame& frame, const Segment& segment) {
+  const int margin = std::max(segment.bbox.width, segment.bbox.height) / 4 + 8;
+  return cv::Rect(segment.bbox.x - margin, segment.bbox.y - margin,
+                  segment.bbox.width + 2 * margin, segment.bbox.height + 2 * margin) &
+         cv::Rect(0, 0, frame.color.cols, frame.color.rows);
+}
+
+// `roi` of the frame resampled by `s` (depth as if nearer when larger), with
+// a border for linemod; `seg_box` gets the segment's box in it.
+Frame ScaledCrop(const Frame& frame, const Segment& segment, const cv::Rect& roi, double s,
+                 cv::Rect* seg_box) {
+  Frame scaled;
+  const cv::Size size(std::max(8, static_cast<int>(std::lround(roi.width * s))),
+                      std::max(8, static_cast<int>(std::lround(roi.height * s))));
+  cv::resize(frame.color(roi), scaled.color, size, 0, 0, s < 1 ? cv::INTER_AREA : cv::INTER_LINEAR);
+  cv::Mat depth_m;
+  if (frame.depth.type() == CV_16UC1) {
+    frame.depth(roi).convertTo(depth_m, CV_32F, 0.001);
+  } else {
+    depth_m = frame.depth(roi);
   }
-  return out;
+  cv::resize(depth_m, scaled.depth, size, 0, 0, cv::INTER_NEAREST);
+  scaled.depth /= s;  // as if nearer when larger
+  // Room for linemod's 8-cell border around templates of the segment's size.
+  const int pad = 40;
+  cv::copyMakeBorder(scaled.color, scaled.color, pad, pad, pad, pad, cv::BORDER_REPLICATE);
+  cv::copyMakeBorder(scaled.depth, scaled.depth, pad, pad, pad, pad, cv::BORDER_REPLICATE);
+  *seg_box = cv::Rect(pad + static_cast<int>(std::lround((segment.bbox.x - roi.x) * s)),
+                      pad + static_cast<int>(std::lround((segment.bbox.y - roi.y) * s)),
+                      static_cast<int>(std::lround(segment.bbox.width * s)),
+                      static_cast<int>(std::lround(segment.bbox.height * s)));
+  return scaled;
 }
 
 }  // namespace
@@ -223,11 +242,88 @@ UnknownObjectConfig UnknownObjectConfig::Tabletop() {
   return c;
 }
 
+namespace {
+
+// The known models as the reference's matcher (a Recognizer over them)
+// holds them, so the pruned search orders equal matches as it does: the
+// models it accepts (same pyramid levels), classes `<model>#<depth band>` in
+// its creation order, template ids in view order within a class.
+struct ShapeIndex {
+  struct Class {
+    std::string id;
+    int model = 0;
+    cv::Size max_size{0, 0}, min_size{1 << 20, 1 << 20};
+    std::vector<int> views;  // template id -> view index
+  };
+  std::vector<std::shared_ptr<const ObjectModel>> models;
+  std::vector<Class> classes;
+  std::unordered_map<std::string, int> class_of;  // id -> index into classes
+  cv::Ptr<cv::linemod::Detector> detector;  // its modalities quantize (const use only)
+};
+
+// The recognizer's scale bands (recognizer.cpp's BandOf): log-spaced by
+// 1.12; views without a depth share one band.
+int DepthBand(double depth_m) {
+  if (!(depth_m > 0)) return -1000;
+  return static_cast<int>(std::floor(std::log(depth_m) / std::log(1.12)));
+}
+
+std::shared_ptr<const ShapeIndex> MakeShapeIndex(
+    const std::vector<std::shared_ptr<const ObjectModel>>& known, const LinemodParams& params) {
+  auto ix = std::make_shared<ShapeIndex>();
+  ix->detector = li::MakeDetector(params);
+  std::unordered_map<std::string, int>& index = ix->class_of;
+  for (const auto& m : known) {
+    if (m->pyramid_levels != params.pyramid_levels()) continue;
+    const int model = static_cast<int>(ix->models.size());
+    ix->models.push_back(m);
+    for (size_t v = 0; v < m->views.size(); ++v) {
+      const ModelView& view = m->views[v];
+      if (!li::CheckTemplates(view.templates, m->pyramid_levels).empty()) continue;
+      const std::string id = fmt::format("{}#{}", model, DepthBand(view.depth_m));
+      auto [it, inserted] = index.emplace(id, static_cast<int>(ix->classes.size()));
+      if (inserted) {
+        ix->classes.push_back({});
+        ix->classes.back().id = id;
+        ix->classes.back().model = model;
+      }
+      ShapeIndex::Class& c = ix->classes[static_cast<size_t>(it->second)];
+      c.views.push_back(static_cast<int>(v));
+      c.max_size.width = std::max(c.max_size.width, view.width());
+      c.max_size.height = std::max(c.max_size.height, view.height());
+      c.min_size.width = std::min(c.min_size.width, view.width());
+      c.min_size.height = std::min(c.min_size.height, view.height());
+    }
+  }
+  return ix;
+}
+
+// Top-left positions (of a w x h box) whose IoU with `target` can reach
+// `min_iou`: a superset (each side's overlap bounded by the other side's
+// full overlap); empty when no position can.
+cv::Rect CoveringPositions(cv::Size box, const cv::Rect& target, double min_iou) {
+  const double a = static_cast<double>(box.area()), b = target.area();
+  const double iw = std::min(box.width, target.width), ih = std::min(box.height, target.height);
+  if (a <= 0 || b <= 0 || iw * ih < min_iou * (a + b - iw * ih)) return {};
+  const double inter = min_iou * (a + b) / (1 + min_iou);  // IoU >= t  <=>  inter >= t(a+b)/(1+t)
+  const double ix = inter / ih, iy = inter / iw;            // least overlap along x, along y
+  const int x0 = static_cast<int>(std::floor(target.x + ix - box.width)) - 1;
+  const int x1 = static_cast<int>(std::ceil(target.x + target.width - ix)) + 1;
+  const int y0 = static_cast<int>(std::floor(target.y + iy - box.height)) - 1;
+  const int y1 = static_cast<int>(std::ceil(target.y + target.height - iy)) + 1;
+  if (x1 < x0 || y1 < y0) return {};
+  return {x0, y0, x1 - x0 + 1, y1 - y0 + 1};
+}
+
+}  // namespace
+
 struct UnknownObjectReasoner::ShapeMatcherCache {
   std::mutex mutex;
   std::shared_ptr<const Recognizer> recognizer;
   std::vector<const ObjectModel*> models;                 // the key
   std::vector<std::shared_ptr<const ObjectModel>> keep;  // keeps the key's models alive
+  std::shared_ptr<const ShapeIndex> index;               // the pruned search's
+  std::vector<const ObjectModel*> index_models;          // its key
 };
 
 UnknownObjectReasoner::UnknownObjectReasoner(UnknownObjectConfig config)
@@ -259,90 +355,26 @@ std::vector<int> UnknownObjectReasoner::UnexplainedSegments(
 Result<LearnedObject> UnknownObjectReasoner::Reason(const Frame& frame, const Segment& segment,
                                                     const ModelLibrary& library,
                                                     const SupportPlane* support) const {
+  return Reason(frame, segment, library.models(), support);
+}
+
+Result<LearnedObject> UnknownObjectReasoner::Reason(
+    const Frame& frame, const Segment& segment,
+    const std::vector<std::shared_ptr<const ObjectModel>>& models,
+    const SupportPlane* support) const {
   if (Status s = CheckInput(frame, segment); !s.ok()) return s;
   LearnedObject out;
   out.model.shape = "none";
   out.model.color = "none";
   std::vector<std::shared_ptr<const ObjectModel>> known;
-  for (const auto& m : library.models())
-    if (!m->learned) known.push_back(m);
+  for (const auto& m : models)
+    if (m && !m->learned) known.push_back(m);
 
   // Shape: the known templates most similar on this segment.
   if (!known.empty()) {
-    std::shared_ptr<const Recognizer> matcher;
-    {
-      std::vector<const ObjectModel*> key;
-      for (const auto& m : known) key.push_back(m.get());
-      std::lock_guard<std::mutex> lock(cache_->mutex);
-      if (!cache_->recognizer || cache_->models != key) {
-        RecognizerConfig rc;
-        rc.linemod = config_.linemod;
-        rc.depth_band = 0;  // any scale: a small box may look like a far big one
-        auto fresh = std::make_shared<Recognizer>(rc);
-        // Models with another pyramid layout are skipped (they cannot be compared).
-        (void)fresh->SetModels(known);
-        cache_->recognizer = std::move(fresh);
-        cache_->models = std::move(key);
-        cache_->keep = known;  // the raw pointers in `models` stay valid
-      }
-      matcher = cache_->recognizer;
-    }
-    const Recognizer& recognizer = *matcher;
-    const double threshold = config_.recognition_threshold * config_.shape_factor;
-    // Scales that bring the segment to the size of the known templates.
-    const double seg_size = std::sqrt(static_cast<double>(segment.bbox.area()));
-    const std::vector<int> candidates = ShapeCandidates(config_, segment, recognizer.models());
-    std::set<int> steps;
-    const double log_step = std::log(std::max(1.01, config_.scale_step));
-    for (int c : candidates) {
-      for (const ModelView& v : recognizer.models()[static_cast<size_t>(c)]->views) {
-        const double s = std::sqrt(static_cast<double>(v.width()) * v.height()) / seg_size;
-        if (s < 1.0 / config_.max_scale || s > config_.max_scale) continue;
-        steps.insert(static_cast<int>(std::lround(std::log(s) / log_step)));
-      }
-    }
-    const int margin = std::max(segment.bbox.width, segment.bbox.height) / 4 + 8;
-    const cv::Rect roi = cv::Rect(segment.bbox.x - margin, segment.bbox.y - margin,
-                                  segment.bbox.width + 2 * margin, segment.bbox.height + 2 * margin) &
-                         cv::Rect(0, 0, frame.color.cols, frame.color.rows);
-    for (int k : steps) {
-      const double s = std::exp(k * log_step);
-      Frame scaled;
-      const cv::Size size(std::max(8, static_cast<int>(std::lround(roi.width * s))),
-                          std::max(8, static_cast<int>(std::lround(roi.height * s))));
-      cv::resize(frame.color(roi), scaled.color, size, 0, 0, s < 1 ? cv::INTER_AREA : cv::INTER_LINEAR);
-      cv::Mat depth_m;
-      if (frame.depth.type() == CV_16UC1) {
-        frame.depth(roi).convertTo(depth_m, CV_32F, 0.001);
-      } else {
-        depth_m = frame.depth(roi);
-      }
-      cv::resize(depth_m, scaled.depth, size, 0, 0, cv::INTER_NEAREST);
-      scaled.depth /= s;  // as if nearer when larger
-      // Room for linemod's 8-cell border around templates of the segment's size.
-      const int pad = 40;
-      cv::copyMakeBorder(scaled.color, scaled.color, pad, pad, pad, pad, cv::BORDER_REPLICATE);
-      cv::copyMakeBorder(scaled.depth, scaled.depth, pad, pad, pad, pad, cv::BORDER_REPLICATE);
-      const cv::Size padded = scaled.color.size();
-      const cv::Rect seg_box(pad + static_cast<int>(std::lround((segment.bbox.x - roi.x) * s)),
-                             pad + static_cast<int>(std::lround((segment.bbox.y - roi.y) * s)),
-                             static_cast<int>(std::lround(segment.bbox.width * s)),
-                             static_cast<int>(std::lround(segment.bbox.height * s)));
-      Result<std::vector<RawMatch>> matches =
-          recognizer.Match(scaled, cv::Rect(0, 0, padded.width, padded.height), threshold, 0,
-                           candidates, seg_box.size());
-      if (!matches.ok()) return matches.status();
-      for (const RawMatch& m : *matches) {  // best first
-        if (Iou(m.box, seg_box) < config_.shape_min_iou) continue;
-        if (m.similarity > out.shape_similarity) {
-          const ObjectModel& model = *recognizer.models()[static_cast<size_t>(m.model)];
-          out.shape_model = model.name;
-          out.shape_similarity = m.similarity;
-          out.model.shape = model.shape.empty() ? "none" : model.shape;
-        }
-        break;
-      }
-    }
+    Status st = config_.prune ? ShapeSearchPruned(frame, segment, known, &out)
+                              : ShapeSearch(frame, segment, known, &out);
+    if (!st.ok()) return st;
   }
 
   // Color: the best H-S correlation among the known models.
@@ -374,6 +406,283 @@ Result<LearnedObject> UnknownObjectReasoner::Reason(const Frame& frame, const Se
   return out;
 }
 
+// The reference search (UnknownObjectConfig::prune off): the segment
+// resampled at every scale a known template needs, each matched by
+// cv::linemod against every known model's templates of about that size.
+Status UnknownObjectReasoner::ShapeSearch(const Frame& frame, const Segment& segment,
+                                          const std::vector<std::shared_ptr<const ObjectModel>>& known,
+                                          LearnedObject* out) const {
+  std::shared_ptr<const Recognizer> matcher;
+  {
+    std::vector<const ObjectModel*> key;
+    for (const auto& m : known) key.push_back(m.get());
+    std::lock_guard<std::mutex> lock(cache_->mutex);
+    if (!cache_->recognizer || cache_->models != key) {
+      RecognizerConfig rc;
+      rc.linemod = config_.linemod;
+      rc.depth_band = 0;  // any scale: a small box may look like a far big one
+      auto fresh = std::make_shared<Recognizer>(rc);
+      // Models with another pyramid layout are skipped (they cannot be compared).
+      (void)fresh->SetModels(known);
+      cache_->recognizer = std::move(fresh);
+      cache_->models = std::move(key);
+      cache_->keep = known;  // the raw pointers in `models` stay valid
+    }
+    matcher = cache_->recognizer;
+  }
+  const Recognizer& recognizer = *matcher;
+  const double threshold = config_.recognition_threshold * config_.shape_factor;
+  // Scales that bring the segment to the size of the known templates.
+  const double seg_size = std::sqrt(static_cast<double>(segment.bbox.area()));
+  std::vector<int> candidates(recognizer.models().size());
+  std::iota(candidates.begin(), candidates.end(), 0);
+  std::set<int> steps;
+  const double log_step = std::log(std::max(1.01, config_.scale_step));
+  for (int c : candidates) {
+    for (const ModelView& v : recognizer.models()[static_cast<size_t>(c)]->views) {
+      const double s = std::sqrt(static_cast<double>(v.width()) * v.height()) / seg_size;
+      if (s < 1.0 / config_.max_scale || s > config_.max_scale) continue;
+      steps.insert(static_cast<int>(std::lround(std::log(s) / log_step)));
+    }
+  }
+  const cv::Rect roi = ShapeRoi(frame, segment);
+  for (int k : steps) {
+    const double s = std::exp(k * log_step);
+    cv::Rect seg_box;
+    const Frame scaled = ScaledCrop(frame, segment, roi, s, &seg_box);
+    const cv::Size padded = scaled.color.size();
+    Result<std::vector<RawMatch>> matches =
+        recognizer.Match(scaled, cv::Rect(0, 0, padded.width, padded.height), threshold, 0,
+                         candidates, seg_box.size());
+    if (!matches.ok()) return matches.status();
+    for (const RawMatch& m : *matches) {  // best first
+      if (Iou(m.box, seg_box) < config_.shape_min_iou) continue;
+      if (m.similarity > out->shape_similarity) {
+        const ObjectModel& model = *recognizer.models()[static_cast<size_t>(m.model)];
+        out->shape_model = model.name;
+        out->shape_similarity = m.similarity;
+        out->model.shape = model.shape.empty() ? "none" : model.shape;
+      }
+      break;
+    }
+  }
+  return Status::Ok();
+}
+
+// The pruned search (UnknownObjectConfig::prune): the reference's scales,
+// regions and quantization (each scale's region quantized on its own, as
+// cv::linemod::Detector::match does), scored with li::MatchPyramid (the
+// same matches, recognizer_test's DirectScoringEqualsLinemodMatchOnUnmaskedRegion)
+// and only where a match can count: templates and positions that can cover
+// the segment; refinement only for templates whose coarse score is near the
+// best one. Equal matches are ordered as the reference orders them.
+Status UnknownObjectReasoner::ShapeSearchPruned(
+    const Frame& frame, const Segment& segment,
+    const std::vector<std::shared_ptr<const ObjectModel>>& known, LearnedObject* out) const {
+  std::shared_ptr<const ShapeIndex> index;
+  {
+    std::vector<const ObjectModel*> key;
+    for (const auto& m : known) key.push_back(m.get());
+    std::lock_guard<std::mutex> lock(cache_->mutex);
+    if (!cache_->index || cache_->index_models != key) {
+      cache_->index = MakeShapeIndex(known, config_.linemod);
+      cache_->index_models = std::move(key);
+    }
+    index = cache_->index;
+  }
+  const ShapeIndex& ix = *index;
+  const LinemodParams& lp = config_.linemod;
+  const std::vector<int>& T = lp.T;
+  const int levels = lp.pyramid_levels();
+  const int border = li::RegionBorder(lp);
+  const double threshold = config_.recognition_threshold * config_.shape_factor;
+  const float threshold_pct = static_cast<float>(threshold * 100.0);
+  const double size_ratio = RecognizerConfig().size_ratio;  // the reference's matcher's
+  const double seg_size = std::sqrt(static_cast<double>(segment.bbox.area()));
+  std::set<int> steps;
+  const double log_step = std::log(std::max(1.01, config_.scale_step));
+  for (const auto& model : ix.models) {
+    for (const ModelView& v : model->views) {
+      const double s = std::sqrt(static_cast<double>(v.width()) * v.height()) / seg_size;
+      if (s < 1.0 / config_.max_scale || s > config_.max_scale) continue;
+      steps.insert(static_cast<int>(std::lround(std::log(s) / log_step)));
+    }
+  }
+  const cv::Rect roi = ShapeRoi(frame, segment);
+
+  struct Scale {
+    cv::Rect seg_box;  // in the scaled image
+    cv::Rect region;   // matched (scaled image coordinates)
+    li::RegionSpread spread, coarse;  // all levels; the coarsest alone
+  };
+  struct Work {
+    size_t scale;
+    int cls, tid;
+    float coarse;   // best coarse similarity (percent) that can refine to a covering position
+    cv::Rect near;  // covering top-lefts, region coordinates as MatchPyramid scores them
+  };
+  std::vector<Scale> scales;
+  std::vector<Work> work;
+  std::vector<li::PyramidMatch> found;
+  const std::vector<int> coarse_T = {T.back()};
+  for (int k : steps) {
+    const double s = std::exp(k * log_step);
+    Scale sc;
+    const Frame scaled = ScaledCrop(frame, segment, roi, s, &sc.seg_box);
+    const cv::Size object = sc.seg_box.size();
+    // The reference's class selection (Recognizer::Match: any depth, the
+    // size_ratio rule on the segment's box).
+    std::vector<int> classes;
+    cv::Size need(0, 0);
+    for (size_t i = 0; i < ix.classes.size(); ++i) {
+      const ShapeIndex::Class& c = ix.classes[i];
+      if (object.area() > 0 && size_ratio > 1) {
+        const bool too_small = c.max_size.width * size_ratio < object.width &&
+                               c.max_size.height * size_ratio < object.height;
+        const bool too_large = c.min_size.width > object.width * size_ratio ||
+                               c.min_size.height > object.height * size_ratio;
+        if (too_small || too_large) continue;
+      }
+      classes.push_back(static_cast<int>(i));
+      need.width = std::max(need.width, c.max_size.width + 2 * border);
+      need.height = std::max(need.height, c.max_size.height + 2 * border);
+    }
+    if (classes.empty()) continue;
+    Result<li::LinemodImage> image = li::PrepareImage(scaled.color, scaled.depth, lp);
+    if (!image.ok()) return image.status();
+    const cv::Rect want(0, 0, scaled.color.cols, scaled.color.rows);
+    sc.region = li::FitRegion(want, need, image->color.size(), li::RegionAlignment(lp), 1 << (levels - 1));
+    // The templates that can give a covering match, and where.
+    struct Try {
+      int cls, tid;
+      cv::Rect near;
+    };
+    std::vector<Try> tries;
+    for (int ci : classes) {
+      const ShapeIndex::Class& c = ix.classes[static_cast<size_t>(ci)];
+      if (c.max_size.width + 2 * border > sc.region.width ||
+          c.max_size.height + 2 * border > sc.region.height)
+        continue;  // does not fit: the reference does not try the class
+      for (size_t t = 0; t < c.views.size(); ++t) {
+        const ModelView& v = ix.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(c.views[t])];
+        const cv::Rect covering =
+            CoveringPositions(cv::Size(v.width(), v.height()), sc.seg_box, config_.shape_min_iou);
+        if (covering.area() <= 0) continue;
+        // Region coordinates, one pixel before the reported position (where
+        // MatchPyramid scores it).
+        tries.push_back({ci, static_cast<int>(t), covering - sc.region.tl() - cv::Point(1, 1)});
+      }
+    }
+    if (tries.empty()) continue;
+    const std::vector<cv::Mat> crop = li::Sources(*image, sc.region);
+    const li::LinemodImage own{crop[0], crop[1], sc.region.size()};
+    const cv::Rect whole(0, 0, sc.region.width, sc.region.height);
+    li::FrameQuantization q(*ix.detector, own, cv::Mat(), {whole});
+    if (Status st = q.Ensure({whole}); !st.ok()) return st;
+    Result<li::RegionSpread> spread = li::SpreadRegion(q, whole, T);
+    if (!spread.ok()) return spread.status();
+    sc.spread = std::move(spread).value();
+    sc.coarse.region = sc.spread.region;
+    sc.coarse.s = {sc.spread.s.back()};
+    sc.coarse.cells = sc.spread.cells;
+    sc.coarse.linear = sc.spread.linear;
+    // Coarse: the coarsest level's candidates alone (a one-level search),
+    // those whose refinement window can reach a covering position (the
+    // 16 x 16 cells of T[0] MatchPyramid refines in).
+    const int t0 = T[0];
+    const cv::Size size0 = whole.size();
+    for (const Try& tr : tries) {
+      const ShapeIndex::Class& c = ix.classes[static_cast<size_t>(tr.cls)];
+      const ModelView& v = ix.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(c.views[static_cast<size_t>(tr.tid)])];
+      const std::vector<cv::linemod::Template> top(v.templates.end() - 2, v.templates.end());
+      found.clear();
+      li::MatchPyramid(sc.coarse, coarse_T, top, threshold_pct, &found);
+      const int max_x0 = size0.width - v.width() - 8 * t0, max_y0 = size0.height - v.height() - 8 * t0;
+      auto reaches = [&](int coarse, int max, int lo, int hi) {
+        int x = coarse;
+        for (int l = levels - 1; l > 0; --l) x = x * 2 + 1;  // as MatchPyramid maps it down
+        x = std::min(std::max(x, 8 * t0), max);
+        const int first = (x / t0 - 8) * t0, last = first + 15 * t0;
+        return last >= lo && first <= hi;
+      };
+      float best = -1;
+      for (const li::PyramidMatch& m : found) {
+        if (m.similarity <= best) continue;
+        if (levels > 1 && !(reaches(m.x, max_x0, tr.near.x, tr.near.x + tr.near.width - 1) &&
+                            reaches(m.y, max_y0, tr.near.y, tr.near.y + tr.near.height - 1)))
+          continue;
+        best = m.similarity;
+      }
+      if (best >= 0) work.push_back({scales.size(), tr.cls, tr.tid, best, tr.near});
+    }
+    scales.push_back(std::move(sc));
+  }
+  if (work.empty()) return Status::Ok();
+  // Fine, best coarse score first: a template's refined similarity does not
+  // exceed its coarse one by more than prune_coarse_slack, so once a
+  // covering match is above a template's coarse score plus the slack,
+  // neither it nor any after it can beat (or equal) that match.
+  std::stable_sort(work.begin(), work.end(), [](const Work& a, const Work& b) { return a.coarse > b.coarse; });
+  const float slack = static_cast<float>(config_.prune_coarse_slack * 100.0);
+  float best_fine = -1;
+  std::vector<std::vector<cv::linemod::Match>> per_scale(scales.size());
+  for (const Work& w : work) {
+    if (w.coarse + slack < best_fine) break;
+    const ShapeIndex::Class& c = ix.classes[static_cast<size_t>(w.cls)];
+    const ModelView& v = ix.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(c.views[static_cast<size_t>(w.tid)])];
+    const Scale& sc = scales[w.scale];
+    // Candidates too: linemod keeps a coarse candidate above (100 + t) / 2
+    // percent for threshold t, so t = 2 (best - slack) - 100 drops those
+    // whose refinement cannot reach the best match so far.
+    const float t = std::max(threshold_pct, 2 * (best_fine - slack) - 100);
+    found.clear();
+    li::MatchPyramid(sc.spread, T, v.templates, t, &found, &w.near);
+    for (const li::PyramidMatch& m : found) {
+      per_scale[w.scale].emplace_back(m.x, m.y, m.similarity, c.id, w.tid);
+      const cv::Rect box(m.x + sc.region.x, m.y + sc.region.y, v.width(), v.height());
+      if (m.similarity > best_fine && Iou(box, sc.seg_box) >= config_.shape_min_iou &&
+          m.x >= 0 && m.y >= 0 && m.x + v.width() <= sc.region.width && m.y + v.height() <= sc.region.height)
+        best_fine = m.similarity;
+    }
+  }
+  for (size_t k = 0; k < scales.size(); ++k) {
+    std::vector<cv::linemod::Match>& matches = per_scale[k];
+    if (matches.empty()) continue;
+    li::DedupMatches(&matches);
+    std::vector<RawMatch> raw;
+    const cv::Rect& region = scales[k].region;
+    for (const cv::linemod::Match& m : matches) {
+      auto it = ix.class_of.find(m.class_id);
+      if (it == ix.class_of.end()) continue;
+      const ShapeIndex::Class& c = ix.classes[static_cast<size_t>(it->second)];
+      const ModelView& v = ix.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(c.views[static_cast<size_t>(m.template_id)])];
+      const cv::Rect local(m.x, m.y, v.width(), v.height());
+      if (local.x < 0 || local.y < 0 || local.x + local.width > region.width ||
+          local.y + local.height > region.height)
+        continue;  // as the recognizer's AppendMatch
+      RawMatch r;
+      r.model = c.model;
+      r.view = c.views[static_cast<size_t>(m.template_id)];
+      r.similarity = std::clamp(m.similarity / 100.0, 0.0, 1.0);
+      r.box = local + region.tl();
+      raw.push_back(r);
+    }
+    std::stable_sort(raw.begin(), raw.end(),
+                     [](const RawMatch& a, const RawMatch& b) { return a.similarity > b.similarity; });
+    for (const RawMatch& m : raw) {  // best first
+      if (Iou(m.box, scales[k].seg_box) < config_.shape_min_iou) continue;
+      if (m.similarity > out->shape_similarity) {
+        const ObjectModel& model = *ix.models[static_cast<size_t>(m.model)];
+        out->shape_model = model.name;
+        out->shape_similarity = m.similarity;
+        out->model.shape = model.shape.empty() ? "none" : model.shape;
+      }
+      break;
+    }
+  }
+  return Status::Ok();
+}
+
 Result<LearnedObject> UnknownObjectReasoner::Learn(const Frame& frame, const Segment& segment,
                                                    ModelLibrary& library) const {
   Result<LearnedObject> reasoned = Reason(frame, segment, library);
@@ -384,6 +693,17 @@ Result<LearnedObject> UnknownObjectReasoner::Learn(const Frame& frame, const Seg
 Result<LearnedObject> UnknownObjectReasoner::Learn(const Frame& frame, const Segment& segment,
                                                    ModelLibrary& library,
                                                    const LearnedObject& reasoned) const {
+  Result<LearnedObject> made = MakeModel(frame, segment, reasoned);
+  if (!made.ok()) return made.status();
+  LearnedObject out = std::move(made).value();
+  out.model.name = library.NextName(config_.name_prefix);
+  out.model.type = out.model.name;
+  if (Status s = library.Add(out.model); !s.ok()) return s;
+  return out;
+}
+
+Result<LearnedObject> UnknownObjectReasoner::MakeModel(const Frame& frame, const Segment& segment,
+                                                       const LearnedObject& reasoned) const {
   if (Status s = CheckInput(frame, segment); !s.ok()) return s;
   LearnedObject out = reasoned;
   ObjectModel& m = out.model;
@@ -392,8 +712,8 @@ Result<LearnedObject> UnknownObjectReasoner::Learn(const Frame& frame, const Seg
   m.hs_hist = segment.hs_hist.empty() ? ComputeHsHistogram(frame.color, segment.mask) : segment.hs_hist;
   m.size = segment.box.size;
   m.views.clear();
-  m.name = library.NextName(config_.name_prefix);
-  m.type = m.name;
+  m.name.clear();
+  m.type.clear();
   m.material = "none";
   m.learned = true;
   m.origin = "segment";
@@ -410,7 +730,6 @@ Result<LearnedObject> UnknownObjectReasoner::Learn(const Frame& frame, const Seg
   }
   if (m.views.empty())
     return Status::NotFound(fmt::format("unknown object: segment {}: {}", segment.id, last.message()));
-  if (Status s = library.Add(m); !s.ok()) return s;
   return out;
 }
 

@@ -104,13 +104,25 @@ struct UnknownObjectConfig {
   // templates, a small ball with a beach ball's.
   double scale_step = 1.15;
   double max_scale = 4.0;
-  // Pruning (issue 15): the shape search tries only the known models whose
-  // proportions (support-frame height over horizontal extent, a ratio that
-  // does not depend on size) are within prune_aspect of the segment's, and
-  // only the scales their templates need. The comparison is
-  // size-normalised, so size and color do not prune it.
+  // Pruning (issue 15). Per scale, only the templates whose box can cover
+  // the segment (the IoU of their sizes and top-left positions can reach
+  // shape_min_iou: what the answer needs, an exact bound) and, coarse to
+  // fine, each one's coarsest-level LINE-MOD score where its refinement can
+  // reach a covering position; then the full refinement best coarse score
+  // first, until the best covering match found so far is above the next
+  // template's coarse score plus prune_coarse_slack (similarity, 0-1: the
+  // coarse level, at half resolution with twice the spreading, scores
+  // higher; no refined score was seen more than 0.017 above its coarse one,
+  // against 110 trained models on tabletop_ten). Candidates below what can
+  // still win are not refined either. The answer is the best covering
+  // match, as without pruning (tests/perception/recognition/
+  // unknown_reasoning_test.cpp compares both on rendered scenes and mOSD
+  // captures). The comparison is size-normalised, so metric size does not
+  // prune it, and color is another question (the histograms below). Off:
+  // every template of about the segment's size at every scale, matched by
+  // cv::linemod (the reference).
   bool prune = true;
-  double prune_aspect = 2.5;
+  double prune_coarse_slack = 0.05;
   LinemodParams linemod;
 
   static UnknownObjectConfig Ground();    // recognition threshold 0.8
@@ -161,12 +173,33 @@ class UnknownObjectReasoner {
   Result<LearnedObject> Reason(const Frame& frame, const Segment& segment,
                                const ModelLibrary& library,
                                const SupportPlane* support = nullptr) const;
+  // The same against `models` (e.g. a snapshot of a library's models taken
+  // on the thread that owns the library; the learned ones are skipped).
+  Result<LearnedObject> Reason(const Frame& frame, const Segment& segment,
+                               const std::vector<std::shared_ptr<const ObjectModel>>& models,
+                               const SupportPlane* support = nullptr) const;
+
+  // Learn()'s model without a library: `reasoned`'s attributes, this
+  // segment's templates (config().scales), histogram and size; name and type
+  // empty (the library's owner names it, ModelLibrary::NextName, and adds
+  // it). Pure: safe on any thread. Errors as Learn()'s, saving aside.
+  Result<LearnedObject> MakeModel(const Frame& frame, const Segment& segment,
+                                  const LearnedObject& reasoned) const;
 
  private:
   // The shape matcher (a Recognizer over the known models, any scale) is
   // built once per set of known models and reused: building it costs as
   // much as the matching. Shared by copies; guarded by its own mutex.
   struct ShapeMatcherCache;
+  // The shape of `segment` (out->model.shape, shape_model,
+  // shape_similarity) from the known models: the reference search and the
+  // pruned one (UnknownObjectConfig::prune).
+  Status ShapeSearch(const Frame& frame, const Segment& segment,
+                     const std::vector<std::shared_ptr<const ObjectModel>>& known,
+                     LearnedObject* out) const;
+  Status ShapeSearchPruned(const Frame& frame, const Segment& segment,
+                           const std::vector<std::shared_ptr<const ObjectModel>>& known,
+                           LearnedObject* out) const;
   UnknownObjectConfig config_;
   std::shared_ptr<ShapeMatcherCache> cache_;
 };
