@@ -213,6 +213,100 @@ Status Recognizer::SetModels(std::vector<std::shared_ptr<const ObjectModel>> mod
 
 namespace {
 
+// cv::linemod::Detector keeps its templates in a protected map by class id;
+// a pointer to that member, to rename classes without copying templates.
+struct DetectorAccess : cv::linemod::Detector {
+  static auto Map() { return &DetectorAccess::class_templates; }
+};
+
+}  // namespace
+
+Status Recognizer::InsertModel(size_t index, std::shared_ptr<const ObjectModel> model) {
+  Impl& im = *impl_;
+  if (!model || index > im.models.size())
+    return Status::InvalidArgument("recognizer: no model, or its index is past the end");
+  if (model->pyramid_levels != config_.linemod.pyramid_levels())
+    return Status::InvalidArgument(fmt::format("recognizer: models skipped: {} ({} pyramid levels, recognizer uses {})",
+                                               model->name, model->pyramid_levels,
+                                               config_.linemod.pyramid_levels()));
+  // The models from `index` on move up by one, and so do their class ids
+  // (highest first, so no new id meets an old one).
+  auto& map = (*im.detector).*DetectorAccess::Map();
+  for (auto c = im.classes.rbegin(); c != im.classes.rend(); ++c) {
+    if (c->model < static_cast<int>(index)) continue;
+    auto node = map.extract(c->id);
+    c->id = fmt::format("{}#{}", ++c->model, c->band);
+    if (!node.empty()) {
+      node.key() = c->id;
+      map.insert(std::move(node));
+    }
+  }
+  // Its classes where SetModels puts them: after those of the models before it.
+  std::vector<Impl::ClassInfo> fresh;
+  for (size_t v = 0; v < model->views.size(); ++v) {
+    const ModelView& view = model->views[v];
+    if (!li::CheckTemplates(view.templates, model->pyramid_levels).empty()) continue;
+    const int band = BandOf(view.depth_m);
+    const std::string id = fmt::format("{}#{}", index, band);
+    auto c = std::find_if(fresh.begin(), fresh.end(), [&](const Impl::ClassInfo& x) { return x.id == id; });
+    if (c == fresh.end()) {
+      fresh.push_back({id, static_cast<int>(index), band, {}, {0, 0}, {1 << 20, 1 << 20}});
+      c = fresh.end() - 1;
+    }
+    im.detector->addSyntheticTemplate(view.templates, id);
+    c->views.push_back(static_cast<int>(v));
+    c->max_size.width = std::max(c->max_size.width, view.width());
+    c->max_size.height = std::max(c->max_size.height, view.height());
+    c->min_size.width = std::min(c->min_size.width, view.width());
+    c->min_size.height = std::min(c->min_size.height, view.height());
+    ++im.templates;
+  }
+  const auto at = std::find_if(im.classes.begin(), im.classes.end(),
+                               [&](const Impl::ClassInfo& c) { return c.model > static_cast<int>(index); });
+  im.classes.insert(at, fresh.begin(), fresh.end());
+  im.models.insert(im.models.begin() + static_cast<long>(index), std::move(model));
+  im.class_index.clear();
+  for (size_t i = 0; i < im.classes.size(); ++i) im.class_index.emplace(im.classes[i].id, static_cast<int>(i));
+  return Status::Ok();
+}
+
+Status Recognizer::ExtendModel(size_t index, std::shared_ptr<const ObjectModel> model) {
+  Impl& im = *impl_;
+  if (!model || index >= im.models.size() || model->name != im.models[index]->name ||
+      model->views.size() < im.models[index]->views.size() ||
+      model->pyramid_levels != im.models[index]->pyramid_levels)
+    return Status::InvalidArgument("recognizer: ExtendModel needs the same model with views added");
+  const size_t old_views = im.models[index]->views.size();
+  for (size_t v = old_views; v < model->views.size(); ++v) {
+    const ModelView& view = model->views[v];
+    if (!li::CheckTemplates(view.templates, model->pyramid_levels).empty()) continue;
+    const int band = BandOf(view.depth_m);
+    const std::string id = fmt::format("{}#{}", index, band);
+    auto it = im.class_index.find(id);
+    if (it == im.class_index.end()) {
+      // A new band: after the model's other classes, as SetModels adds it.
+      auto at = std::find_if(im.classes.begin(), im.classes.end(),
+                             [&](const Impl::ClassInfo& c) { return c.model > static_cast<int>(index); });
+      im.classes.insert(at, {id, static_cast<int>(index), band, {}, {0, 0}, {1 << 20, 1 << 20}});
+      im.class_index.clear();
+      for (size_t i = 0; i < im.classes.size(); ++i) im.class_index.emplace(im.classes[i].id, static_cast<int>(i));
+      it = im.class_index.find(id);
+    }
+    Impl::ClassInfo& c = im.classes[static_cast<size_t>(it->second)];
+    im.detector->addSyntheticTemplate(view.templates, id);
+    c.views.push_back(static_cast<int>(v));
+    c.max_size.width = std::max(c.max_size.width, view.width());
+    c.max_size.height = std::max(c.max_size.height, view.height());
+    c.min_size.width = std::min(c.min_size.width, view.width());
+    c.min_size.height = std::min(c.min_size.height, view.height());
+    ++im.templates;
+  }
+  im.models[index] = std::move(model);
+  return Status::Ok();
+}
+
+namespace {
+
 struct RegionJob {
   cv::Rect want;            // area of interest (frame coordinates)
   std::vector<int> classes;

@@ -191,6 +191,16 @@ class Recognizer {
   // with an error in the returned status (the others are used).
   Status SetModels(std::vector<std::shared_ptr<const ObjectModel>> models);
   Status SetModels(const ModelLibrary& library) { return SetModels(library.models()); }
+  // Incremental changes, each leaving the recognizer as SetModels would with
+  // the changed list (the same model indices, classes and ids, so the same
+  // matches in the same order), without rebuilding the other models'
+  // templates (for a library that grows by learning). InsertModel: `model`
+  // becomes models()[index] (InvalidArgument, nothing changed, for another
+  // pyramid layout or an index past the end). ExtendModel: models()[index]
+  // is replaced by `model`, the same model (name, layout) with views added
+  // after its old ones. Not concurrently with anything else (as SetModels).
+  Status InsertModel(size_t index, std::shared_ptr<const ObjectModel> model);
+  Status ExtendModel(size_t index, std::shared_ptr<const ObjectModel> model);
   const std::vector<std::shared_ptr<const ObjectModel>>& models() const;
   size_t template_count() const;
 
