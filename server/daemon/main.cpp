@@ -233,6 +233,9 @@ int main(int argc, char** argv) {
                  "Formula 2 (auto = for a source of one frame, e.g. pcd:FILE)")
       ->check(CLI::IsMember({"auto", "on", "off"}))
       ->capture_default_str();
+  app.add_flag("--sync-learning", po.sync_learning,
+               "Reason about unknown objects and learn them inside the perception step, "
+               "deterministically, also for a live source (replays always do)");
   app.add_option("--max-still-views", po.max_still_views, "Views of one still frame at most")
       ->capture_default_str()
       ->check(CLI::Range(1, 1000));

@@ -174,8 +174,16 @@ Result<std::unique_ptr<PerceptionProducer>> PerceptionProducer::Create(Perceptio
   if (!cpus.ok()) return cpus.status();
   auto source = perception::OpenSource(options.source, options.source_options);
   if (!source.ok()) return source.status();
+  {
+    const std::optional<size_t> frames = source.value()->size();
+    const bool still = options.still == "on" ||
+                       (options.still == "auto" && frames == std::optional<size_t>(1) && !options.loop);
+    options.pipeline.unknown_worker = !options.sync_learning && !frames.has_value() && !still;
+  }
   auto pipeline = perception::Pipeline::Create(options.pipeline);
   if (!pipeline.ok()) return pipeline.status();
+  if (options.pipeline.unknown_worker && options.pipeline.learn_unknown)
+    spdlog::info("unknown objects are reasoned about and learned beside the pipeline (--sync-learning: in the step)");
   for (const auto& e : pipeline.value()->load_errors()) {
     spdlog::warn("model library: {}", e.ToString());
   }

@@ -71,6 +71,11 @@ struct PerceptionOptions {
   // Still mode (see the file comment): "auto" (for a source of one frame),
   // "on" or "off".
   std::string still = "auto";
+  // Unknown objects' reasoning and learning inside the perception step
+  // (deterministic) even for a live source; by default a live source that is
+  // not still runs them beside the pipeline (PipelineConfig::unknown_worker)
+  // so a new object never stalls a step, and replays run them in-step.
+  bool sync_learning = false;
   int max_still_views = 20;  // views of one still frame at most (>= 1)
 };
 

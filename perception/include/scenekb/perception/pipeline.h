@@ -18,7 +18,11 @@
 // learning a second model for the same object.
 //
 // Thread-safety: none; one thread calls Process(). The model library is
-// owned by the pipeline.
+// owned by the pipeline and changed only inside Process(). With
+// PipelineConfig::unknown_worker the pipeline runs one worker thread of its
+// own (see there); the destructor stops it (a job in progress finishes, the
+// queued ones are dropped: those objects are reasoned about and learned
+// again when next seen).
 #pragma once
 
 #include <cstdint>
@@ -64,6 +68,20 @@ struct PipelineConfig {
   // template); the rest are reasoned about at their next sightings, so one
   // frame full of new objects does not stall perception for a second.
   int max_reasoning_per_step = 1;
+  // Reasoning and learning beside the pipeline: the reasoning about a new
+  // unknown, the templates of a learned model and of a learned model's new
+  // views are made on a worker thread the pipeline owns, from copies of the
+  // frame and segment and a snapshot of the known models; Process() hands
+  // them over (at most max_reasoning_per_step new unknowns a step, none when
+  // unknown_queue jobs are already waiting) and takes what has arrived at
+  // its start, so a step never waits for them. Until its reasoning arrives
+  // a new unknown votes the attributes of its own geometry and pixels
+  // (FitSegmentGeometry's class, ColorNameOfPixels); then the reasoned ones.
+  // Learned models are added to the library (saved) and the recognizer on
+  // Process()'s thread. Off (default): all of it inside Process(), in step
+  // order, deterministic (tests, evaluation, replays).
+  bool unknown_worker = false;
+  int unknown_queue = 4;
 
   // Tracking before detection (Recognizer::Recognize with tracks). A
   // segment whose centre lies within track_match_m (capped at half its
@@ -107,6 +125,11 @@ struct StepResult {
   std::vector<Detection> detections;   // all sources, as given to the world model
   std::vector<std::string> learned;    // names of models learned in this step
   std::vector<std::string> grown;      // learned models that got more views in this step
+  // unknown_worker: reasonings whose answers arrived (and were applied) in
+  // this step, and worker jobs still queued or running after it.
+  int reasonings_arrived = 0;
+  int unknown_jobs_pending = 0;
+  int unknowns_first_seen = 0;  // pending unknowns that began in this step
   FactSet facts;                       // the believed facts after this step
   StepTimings timings;
 };
@@ -128,8 +151,18 @@ class Pipeline {
   const std::vector<Status>& load_errors() const { return library_.load_errors(); }
   const PipelineConfig& config() const { return config_; }
 
+  // unknown_worker: jobs queued or running on the worker (0 without one).
+  int unknown_jobs_pending() const;
+  // unknown_worker: blocks until the worker has no job or `timeout_ms` passed;
+  // true when idle. Its answers are applied by the next Process(). For tests
+  // and benchmarks that need them at a known step.
+  bool WaitForUnknownWorker(int timeout_ms) const;
+
+  ~Pipeline();
+
  private:
   struct PendingUnknown {
+    uint64_t uid = 0;  // names it in the worker's answers (indices shift)
     Eigen::Vector3d position_world;
     std::string shape, color;
     LearnedObject reasoning;  // what Reason() gave (valid when `reasoned`)
@@ -138,7 +171,13 @@ class Pipeline {
     bool learn_failed = false;
     bool reasoned = false;  // shape/color reasoned (max_reasoning_per_step)
     std::string model;  // learned model's name ("" = not learned yet)
+    // unknown_worker: reasoning / templates asked for and not back yet; the
+    // attributes of its own geometry and pixels, voted until reasoned.
+    bool reasoning_queued = false, learning_queued = false;
+    bool provisional = false;
+    std::string own_shape, own_color;
   };
+  class UnknownWorker;  // pipeline.cpp
 
   struct Track {
     std::string model;               // found HS-verified on the segment ("" = none)
@@ -155,6 +194,19 @@ class Pipeline {
                   const std::vector<char>& taken) const;
   // Adds the segment's views to the learned model `name`; true if it grew.
   bool AddLearnedViews(const Frame& frame, const Segment& segment, const std::string& name);
+  // The views of the segment a learned model would get (config_.unknown.scales).
+  static std::vector<ModelView> LearnedViews(const UnknownObjectConfig& config, const Frame& frame,
+                                             const Segment& segment, size_t room);
+  // Adds `views` to the learned model `name` (up to max_learned_views) and
+  // gives it to the recognizer; true if it grew.
+  bool GrowLearned(const std::string& name, std::vector<ModelView> views);
+  // Adds a learned model (named here) to the library and the recognizer.
+  Result<std::string> AddLearned(ObjectModel model);
+  // The unknown part of Process() (reasoning, learning, segmentation detections).
+  void ProcessUnknowns(const Frame& frame, int64_t step, StepResult* out);
+  // unknown_worker: applies the worker's answers that have arrived.
+  void ApplyWorkerResults(StepResult* out);
+  PendingUnknown* PendingByUid(uint64_t uid);
 
   PipelineConfig config_;
   Segmenter segmenter_;
@@ -163,7 +215,9 @@ class Pipeline {
   WorldModel world_;
   ModelLibrary library_;
   std::vector<PendingUnknown> pending_;
+  uint64_t next_pending_uid_ = 1;
   std::vector<Track> tracks_;  // of the previous step
+  std::unique_ptr<UnknownWorker> worker_;  // unknown_worker only; last: stopped first
 };
 
 }  // namespace scenekb::perception
