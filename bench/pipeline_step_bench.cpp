@@ -22,6 +22,13 @@
 //                       [--unknown-samples K] (first sightings of an unknown timed, default 12)
 //                       [--prune 0|1] (RecognizerConfig::prune; with --distractors
 //                                   default both)
+//                       [--leave-out K] (the scene's last K objects are not trained: they
+//                                   are unknown, reasoned about and learned as the robot
+//                                   would; the step times of the frames where an unknown is
+//                                   first seen are reported, p99 and max)
+//                       [--worker 0|1] (PipelineConfig::unknown_worker: reasoning and
+//                                   learning beside the pipeline; with --leave-out default
+//                                   both, one after the other)
 //                       [--trace]  (pass 1: per segment its true object, the detections
 //                                   on it and every model's best raw similarity)
 //
@@ -79,6 +86,13 @@ double Quantile(std::vector<double> v, double q) {
 double ProcessCpuMs() {
   timespec ts{};
   clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+  return static_cast<double>(ts.tv_sec) * 1e3 + static_cast<double>(ts.tv_nsec) / 1e6;
+}
+// CPU time of this thread alone (with PipelineConfig::unknown_worker the
+// worker's CPU time is the process's, not the step's).
+double ThreadCpuMs() {
+  timespec ts{};
+  clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts);
   return static_cast<double>(ts.tv_sec) * 1e3 + static_cast<double>(ts.tv_nsec) / 1e6;
 }
 
@@ -210,6 +224,8 @@ struct Options {
   int dilate = -1, unmatched_every = 0, full_every = 0, local_tracking = -1, prune = -1;
   double occlusion_slack = -1;
   int unknown_samples = 12;  // first-sighting reasonings timed (segments of frames 1-2)
+  int leave_out = 0;         // scene objects left out of the library (unknown, learned)
+  int worker = -1;           // PipelineConfig::unknown_worker (-1: both with --leave-out)
 };
 
 // One row of the --distractors table (steady state: passes 2..).
@@ -220,18 +236,29 @@ struct Row {
   double unknown_p90 = 0, unknown_first = 0, unknown_cpu_p90 = 0, load_ms = 0;
   double rss_mb = 0;  // resident memory after the pipeline (library, recognizer) was created
   size_t believed = 0;
+  bool worker = false;
+  // Frames where an unknown was first seen (pass 1): how many, step wall
+  // time p99 and max, the pipeline thread's CPU time p99 and max; models
+  // learned in the run and the mean ms of a step that learned one.
+  int first_frames = 0;
+  double first_p99 = 0, first_max = 0, first_thread_p99 = 0, first_thread_max = 0;
+  int learned = 0;
+  double learn_step_ms = 0, learn_step_thread_ms = 0;
 };
 
 // Runs the pipeline over the frames with the library `models`; prints the
 // stage tables unless quiet; fills `row`. False on error (printed).
 bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::string& models,
                 const std::vector<sp::Frame>& frames, const std::vector<cv::Mat>& truth_ids,
-                const sp::Renderer& renderer, bool prune, Row* row) {
+                const sp::Renderer& renderer, bool prune, bool worker, Row* row) {
   const int n = static_cast<int>(frames.size());
   const sp::Scenario scenario = scene.scenario == "ground" ? sp::Scenario::kGround : sp::Scenario::kTabletop;
   auto config = sp::PipelineConfig::For(scenario);
   config.models_dir = models;
-  config.learn_unknown = false;  // the library stays the given models
+  // The library stays the given models, unless objects were left out: they
+  // are learned (into the library folder; removed after the run).
+  config.learn_unknown = o.leave_out > 0;
+  config.unknown_worker = worker;
   if (o.full_every > 0) config.full_library_every = o.full_every;
   if (o.no_mask) config.recognition.mask_features = false;
   if (o.dilate >= 0) config.recognition.mask_dilation_px = o.dilate;
@@ -244,6 +271,7 @@ bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::
   auto pipeline = sp::Pipeline::Create(config);
   row->load_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - tl).count();
   row->rss_mb = ResidentMb();
+  if (pipeline.ok()) row->models = (*pipeline)->library().size();  // before anything is learned
   if (!pipeline.ok()) {
     std::fprintf(stderr, "%s\n", pipeline.status().ToString().c_str());
     return false;
@@ -256,6 +284,8 @@ bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::
   if (!o.quiet)
     std::printf("pipeline_step_bench: %s, %d frames x %d passes, %zu models, prune %d\n",
                 scene.name.c_str(), n, o.passes, (*pipeline)->library().size(), prune ? 1 : 0);
+  std::vector<double> first_wall, first_thread, learn_wall, learn_thread;
+  int learned = 0;
   // First sighting of an unknown: the attribute reasoning (shape and color
   // by similarity, paper §3.2) of a fresh reasoner on the segments of the
   // first two frames (at most 12), as if each were new (the first call includes building
@@ -270,8 +300,12 @@ bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::
     for (int i = 0; i < n; ++i) {
       // There and back along the trajectory, so consecutive frames stay near.
       const sp::Frame& frame = frames[static_cast<size_t>(pass % 2 == 0 ? i : n - 1 - i)];
-      const double cpu0 = ProcessCpuMs();
+      const double cpu0 = ProcessCpuMs(), thread0 = ThreadCpuMs();
+      const auto w0 = std::chrono::steady_clock::now();
       auto r = (*pipeline)->Process(frame, ++step);
+      const double step_wall =
+          std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - w0).count();
+      const double step_thread = ThreadCpuMs() - thread0;
       if (!r.ok()) {
         std::fprintf(stderr, "frame %d: %s\n", i, r.status().ToString().c_str());
         continue;
@@ -285,6 +319,15 @@ bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::
         return false;
       }
       const double cpu1 = ProcessCpuMs();
+      if (pass == 0 && r->unknowns_first_seen > 0) {
+        first_wall.push_back(step_wall);
+        first_thread.push_back(step_thread);
+      }
+      if (!r->learned.empty()) {
+        learned += static_cast<int>(r->learned.size());
+        learn_wall.push_back(step_wall);
+        learn_thread.push_back(step_thread);
+      }
       if (o.trace && pass == 0) {
         const size_t fi = static_cast<size_t>(i);
         TraceFrame(i, frames[fi], truth_ids[fi], renderer.objects(), *r, (*pipeline)->recognizer());
@@ -335,7 +378,6 @@ bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::
     std::printf("objects believed at the end: %zu\n", believed);
   }
   const Series& st = o.passes > 1 ? steady : first;
-  row->models = (*pipeline)->library().size();
   row->prune = prune;
   row->templates = Mean(st.rec_templates);
   row->match_ms = Mean(st.rec_match);
@@ -345,7 +387,46 @@ bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::
   row->unknown_cpu_p90 = Quantile(unknown_cpu_ms, 0.9);
   row->unknown_first = unknown_ms.empty() ? 0 : unknown_ms.front();
   row->believed = believed;
+  row->worker = worker;
+  row->first_frames = static_cast<int>(first_wall.size());
+  row->first_p99 = Quantile(first_wall, 0.99);
+  row->first_max = first_wall.empty() ? 0 : *std::max_element(first_wall.begin(), first_wall.end());
+  row->first_thread_p99 = Quantile(first_thread, 0.99);
+  row->first_thread_max =
+      first_thread.empty() ? 0 : *std::max_element(first_thread.begin(), first_thread.end());
+  row->learned = learned;
+  row->learn_step_ms = Mean(learn_wall);
+  row->learn_step_thread_ms = Mean(learn_thread);
+  if (o.leave_out > 0) {
+    (void)(*pipeline)->WaitForUnknownWorker(5000);
+    // Learned models go: the next run starts from the same library.
+    for (const std::string& name : (*pipeline)->library().Names())
+      if (name.rfind(config.unknown.name_prefix, 0) == 0) std::filesystem::remove_all(std::filesystem::path(models) / name);
+  }
   return true;
+}
+
+// What learning a model costs the recognizer: a rebuild over the library
+// (SetModels, as before issue 15) against adding the one model
+// (Recognizer::InsertModel), CPU time of this thread.
+void PrintRecognizerUpdate(const std::string& dir, const sp::RecognizerConfig& rc) {
+  sp::ModelLibrary lib;
+  if (!lib.Load(dir).ok() || lib.size() < 2) return;
+  auto models = lib.models();
+  const size_t k = models.size() / 2;
+  auto rest = models;
+  rest.erase(rest.begin() + static_cast<long>(k));
+  sp::Recognizer grown(rc), rebuilt(rc);
+  (void)grown.SetModels(rest);
+  double t0 = ThreadCpuMs();
+  (void)grown.InsertModel(k, models[k]);
+  const double insert_ms = ThreadCpuMs() - t0;
+  t0 = ThreadCpuMs();
+  (void)rebuilt.SetModels(models);
+  const double rebuild_ms = ThreadCpuMs() - t0;
+  std::printf("recognizer update when a model is learned, %zu models (%zu templates): rebuild %.1f ms, "
+              "InsertModel %.2f ms (CPU)\n",
+              models.size(), rebuilt.template_count(), rebuild_ms, insert_ms);
 }
 
 }  // namespace
@@ -376,9 +457,11 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--distractor-cache") && i + 1 < argc) cache = argv[++i];
     else if (!std::strcmp(argv[i], "--unknown-samples") && i + 1 < argc) o.unknown_samples = std::max(0, std::atoi(argv[++i]));
     else if (!std::strcmp(argv[i], "--prune") && i + 1 < argc) o.prune = std::atoi(argv[++i]) != 0;
+    else if (!std::strcmp(argv[i], "--leave-out") && i + 1 < argc) o.leave_out = std::max(0, std::atoi(argv[++i]));
+    else if (!std::strcmp(argv[i], "--worker") && i + 1 < argc) o.worker = std::atoi(argv[++i]) != 0;
     else if (!std::strcmp(argv[i], "--distractor-distinct") && i + 1 < argc) distinct = std::max(0, std::atoi(argv[++i]));
     else {
-      std::fprintf(stderr, "usage: %s [--scene FILE.json] [--models DIR] [--passes N] [--frames N] [--threads N] [--default-malloc] [--full-every N] [--unmatched-every N] [--occlusion-slack X] [--local-tracking 0|1] [--distractors N[,N...]] [--distractor-cache DIR] [--distractor-distinct D] [--unknown-samples K] [--prune 0|1] [--trace] [--types] [--stages]\n",
+      std::fprintf(stderr, "usage: %s [--scene FILE.json] [--models DIR] [--passes N] [--frames N] [--threads N] [--default-malloc] [--full-every N] [--unmatched-every N] [--occlusion-slack X] [--local-tracking 0|1] [--distractors N[,N...]] [--distractor-cache DIR] [--distractor-distinct D] [--unknown-samples K] [--prune 0|1] [--leave-out K] [--worker 0|1] [--trace] [--types] [--stages]\n",
                    argv[0]);
       return 2;
     }
@@ -409,7 +492,9 @@ int main(int argc, char** argv) {
       std::fprintf(stderr, "%s\n", st.ToString().c_str());
       return 1;
     }
-    for (const sp::ObjectDesc& od : scene->objects) {
+    const size_t keep = scene->objects.size() - std::min(scene->objects.size(), static_cast<size_t>(o.leave_out));
+    for (size_t k = 0; k < keep; ++k) {
+      const sp::ObjectDesc& od = scene->objects[k];
       sp::TrainingOptions opt;
       if (scene->scenario == "ground") opt.scenario = "ground";
       auto m = sp::TrainFromRendering(od.id, od, opt);
@@ -433,9 +518,22 @@ int main(int argc, char** argv) {
   }
 
   int rc = 0;
+  std::vector<int> workers = {o.worker < 0 ? 0 : o.worker};
+  if (o.worker < 0 && o.leave_out > 0) workers = {0, 1};
+  auto first_sightings = [](const Row& r) {
+    return fmt::format("{} | {:.0f} / {:.0f} | [{:.0f} / {:.0f}] | {} ({:.0f} [{:.0f}] ms)", r.first_frames, r.first_p99,
+                       r.first_max, r.first_thread_p99, r.first_thread_max, r.learned, r.learn_step_ms,
+                       r.learn_step_thread_ms);
+  };
   if (counts.empty()) {
-    Row row;
-    if (!RunLibrary(o, *scene, models, frames, truth_ids, **renderer, o.prune != 0, &row)) rc = 1;
+    for (int w : workers) {
+      Row row;
+      if (!RunLibrary(o, *scene, models, frames, truth_ids, **renderer, o.prune != 0, w != 0, &row)) rc = 1;
+      if (o.leave_out > 0)
+        std::printf("worker %d: frames with a first sighting | step p99 / max ms (wall) | [pipeline "
+                    "thread CPU p99 / max] | learned (mean ms of those steps [thread CPU]): %s\n",
+                    w, first_sightings(row).c_str());
+    }
   } else {
     const std::string scenario = scene->scenario == "ground" ? "ground" : "tabletop";
     const int most = *std::max_element(counts.begin(), counts.end());
@@ -451,7 +549,9 @@ int main(int argc, char** argv) {
                 scene->name.c_str(), n, o.passes, cv::getNumThreads());
     std::printf("| library | pruned | templates tried / frame | LINE-MOD match ms | whole step ms (mean) | "
                 "frames/s (wall) | frames/s (CPU) | first sighting of an unknown p90 ms (first) [CPU p90] | "
-                "pipeline create ms | RSS after create MB | believed |\n|---:|:-:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+                "pipeline create ms | RSS after create MB | believed | worker | frames with a first sighting "
+                "| their step p99 / max ms (wall) | [pipeline thread CPU p99 / max] | learned (mean ms of those steps [thread CPU]) |\n"
+                "|---:|:-:|---:|---:|---:|---:|---:|---:|---:|---:|---:|:-:|---:|---:|---:|---:|\n");
     std::fflush(stdout);
     for (int c : counts) {
       const std::string lib =
@@ -460,18 +560,26 @@ int main(int argc, char** argv) {
         std::fprintf(stderr, "cannot make the library %s\n", lib.c_str());
         return 1;
       }
+      if (o.leave_out > 0) {
+        PrintRecognizerUpdate(lib, scene->scenario == "ground" ? sp::RecognizerConfig::Ground()
+                                                                : sp::RecognizerConfig::Tabletop());
+        std::fflush(stdout);
+      }
       // Unpruned then pruned, one after the other (the machine's load drifts).
       for (int p : {0, 1}) {
         if (o.prune >= 0 && p != o.prune) continue;
+        for (int w : workers) {
         Row row;
-        if (!RunLibrary(o, *scene, lib, frames, truth_ids, **renderer, p != 0, &row)) return 1;
+        if (!RunLibrary(o, *scene, lib, frames, truth_ids, **renderer, p != 0, w != 0, &row)) return 1;
         const Row& r = row;
-        std::printf("| %zu | %s | %.0f | %.1f | %.1f | %.1f | %.1f | %.0f (%.0f) [%.0f] | %.0f | %.0f | %zu |\n", r.models,
+        std::printf("| %zu | %s | %.0f | %.1f | %.1f | %.1f | %.1f | %.0f (%.0f) [%.0f] | %.0f | %.0f | %zu | %s | %s |\n", r.models,
                     r.prune ? "yes" : "no", r.templates, r.match_ms, r.step_ms,
                     r.step_ms > 0 ? 1000 / r.step_ms : 0, r.step_cpu_ms > 0 ? 1000 / r.step_cpu_ms : 0,
-                    r.unknown_p90, r.unknown_first, r.unknown_cpu_p90, r.load_ms, r.rss_mb, r.believed);
+                    r.unknown_p90, r.unknown_first, r.unknown_cpu_p90, r.load_ms, r.rss_mb, r.believed,
+                    r.worker ? "yes" : "no", first_sightings(r).c_str());
         std::fflush(stdout);
-        std::fprintf(stderr, "  %zu models, prune %d: %.1f ms/step\n", row.models, p, row.step_ms);
+        std::fprintf(stderr, "  %zu models, prune %d, worker %d: %.1f ms/step\n", row.models, p, w, row.step_ms);
+        }
       }
       std::filesystem::remove_all(lib);
     }
