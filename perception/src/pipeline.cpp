@@ -3,6 +3,7 @@
 #include "scenekb/perception/recognition/training.h"
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <condition_variable>
 #include <deque>
@@ -82,6 +83,7 @@ class Pipeline::UnknownWorker {
       stop_ = true;
       jobs_.clear();
     }
+    stopping_.store(true);  // a reasoning in progress ends early
     cv_.notify_all();
     thread_.join();
   }
@@ -143,7 +145,7 @@ class Pipeline::UnknownWorker {
     switch (job.kind) {
       case Kind::kReason: {
         auto r = reasoner_.Reason(job.frame, job.segment, job.models,
-                                  job.support ? &*job.support : nullptr);
+                                  job.support ? &*job.support : nullptr, &stopping_);
         if (r.ok()) a.object = std::move(r).value(); else a.status = r.status();
         break;
       }
@@ -168,6 +170,7 @@ class Pipeline::UnknownWorker {
   std::vector<Answer> answers_;
   bool busy_ = false;
   bool stop_ = false;
+  std::atomic<bool> stopping_{false};
   std::thread thread_;  // last: started once the rest is set up
 };
 

@@ -39,6 +39,8 @@ Status CheckInput(const Frame& frame, const Segment& segment) {
   return Status::Ok();
 }
 
+Status Stopped() { return Status::Unavailable("unknown object: reasoning stopped"); }
+
 // The part of the frame the shape search resamples: the segment's box and
 // a quarter of its size around it.
 cv::Rect ShapeRoi(const Frame& frame, const Segment& segment) {
@@ -364,7 +366,7 @@ Result<LearnedObject> UnknownObjectReasoner::Reason(const Frame& frame, const Se
 Result<LearnedObject> UnknownObjectReasoner::Reason(
     const Frame& frame, const Segment& segment,
     const std::vector<std::shared_ptr<const ObjectModel>>& models,
-    const SupportPlane* support) const {
+    const SupportPlane* support, const std::atomic<bool>* stop) const {
   if (Status s = CheckInput(frame, segment); !s.ok()) return s;
   LearnedObject out;
   out.model.shape = "none";
@@ -375,8 +377,8 @@ Result<LearnedObject> UnknownObjectReasoner::Reason(
 
   // Shape: the known templates most similar on this segment.
   if (!known.empty()) {
-    Status st = config_.prune ? ShapeSearchPruned(frame, segment, known, &out)
-                              : ShapeSearch(frame, segment, known, &out);
+    Status st = config_.prune ? ShapeSearchPruned(frame, segment, known, stop, &out)
+                              : ShapeSearch(frame, segment, known, stop, &out);
     if (!st.ok()) return st;
   }
 
@@ -414,7 +416,7 @@ Result<LearnedObject> UnknownObjectReasoner::Reason(
 // cv::linemod against every known model's templates of about that size.
 Status UnknownObjectReasoner::ShapeSearch(const Frame& frame, const Segment& segment,
                                           const std::vector<std::shared_ptr<const ObjectModel>>& known,
-                                          LearnedObject* out) const {
+                                          const std::atomic<bool>* stop, LearnedObject* out) const {
   std::shared_ptr<const Recognizer> matcher;
   {
     std::vector<const ObjectModel*> key;
@@ -450,6 +452,7 @@ Status UnknownObjectReasoner::ShapeSearch(const Frame& frame, const Segment& seg
   }
   const cv::Rect roi = ShapeRoi(frame, segment);
   for (int k : steps) {
+    if (stop && stop->load(std::memory_order_relaxed)) return Stopped();
     const double s = std::exp(k * log_step);
     cv::Rect seg_box;
     const Frame scaled = ScaledCrop(frame, segment, roi, s, &seg_box);
@@ -481,7 +484,8 @@ Status UnknownObjectReasoner::ShapeSearch(const Frame& frame, const Segment& seg
 // best one. Equal matches are ordered as the reference orders them.
 Status UnknownObjectReasoner::ShapeSearchPruned(
     const Frame& frame, const Segment& segment,
-    const std::vector<std::shared_ptr<const ObjectModel>>& known, LearnedObject* out) const {
+    const std::vector<std::shared_ptr<const ObjectModel>>& known, const std::atomic<bool>* stop,
+    LearnedObject* out) const {
   std::shared_ptr<const ShapeIndex> index;
   {
     std::vector<const ObjectModel*> key;
@@ -529,6 +533,7 @@ Status UnknownObjectReasoner::ShapeSearchPruned(
   std::vector<li::PyramidMatch> found;
   const std::vector<int> coarse_T = {T.back()};
   for (int k : steps) {
+    if (stop && stop->load(std::memory_order_relaxed)) return Stopped();
     const double s = std::exp(k * log_step);
     Scale sc;
     const Frame scaled = ScaledCrop(frame, segment, roi, s, &sc.seg_box);
@@ -628,8 +633,10 @@ Status UnknownObjectReasoner::ShapeSearchPruned(
   const float slack = static_cast<float>(config_.prune_coarse_slack * 100.0);
   float best_fine = -1;
   std::vector<std::vector<cv::linemod::Match>> per_scale(scales.size());
+  size_t done = 0;
   for (const Work& w : work) {
     if (w.coarse + slack < best_fine) break;
+    if (++done % 64 == 0 && stop && stop->load(std::memory_order_relaxed)) return Stopped();
     const ShapeIndex::Class& c = ix.classes[static_cast<size_t>(w.cls)];
     const ModelView& v = ix.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(c.views[static_cast<size_t>(w.tid)])];
     const Scale& sc = scales[w.scale];

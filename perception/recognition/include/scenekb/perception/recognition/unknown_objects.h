@@ -23,6 +23,7 @@
 // other users of the library.
 #pragma once
 
+#include <atomic>
 #include <memory>
 #include <optional>
 #include <string>
@@ -175,9 +176,12 @@ class UnknownObjectReasoner {
                                const SupportPlane* support = nullptr) const;
   // The same against `models` (e.g. a snapshot of a library's models taken
   // on the thread that owns the library; the learned ones are skipped).
+  // `stop` (optional), when set by another thread, ends the shape search
+  // early with Unavailable (a worker shutting down).
   Result<LearnedObject> Reason(const Frame& frame, const Segment& segment,
                                const std::vector<std::shared_ptr<const ObjectModel>>& models,
-                               const SupportPlane* support = nullptr) const;
+                               const SupportPlane* support = nullptr,
+                               const std::atomic<bool>* stop = nullptr) const;
 
   // Learn()'s model without a library: `reasoned`'s attributes, this
   // segment's templates (config().scales), histogram and size; name and type
@@ -196,10 +200,10 @@ class UnknownObjectReasoner {
   // pruned one (UnknownObjectConfig::prune).
   Status ShapeSearch(const Frame& frame, const Segment& segment,
                      const std::vector<std::shared_ptr<const ObjectModel>>& known,
-                     LearnedObject* out) const;
+                     const std::atomic<bool>* stop, LearnedObject* out) const;
   Status ShapeSearchPruned(const Frame& frame, const Segment& segment,
                            const std::vector<std::shared_ptr<const ObjectModel>>& known,
-                           LearnedObject* out) const;
+                           const std::atomic<bool>* stop, LearnedObject* out) const;
   UnknownObjectConfig config_;
   std::shared_ptr<ShapeMatcherCache> cache_;
 };
