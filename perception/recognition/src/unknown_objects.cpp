@@ -256,8 +256,6 @@ struct ShapeIndex {
     int model = 0;
     cv::Size max_size{0, 0}, min_size{1 << 20, 1 << 20};
     std::vector<int> views;  // template id -> view index
-    // Per template id, the view's coarsest level alone (a one-level pyramid).
-    std::vector<std::vector<cv::linemod::Template>> coarse;
   };
   std::vector<std::shared_ptr<const ObjectModel>> models;
   std::vector<Class> classes;
@@ -293,7 +291,6 @@ std::shared_ptr<const ShapeIndex> MakeShapeIndex(
       }
       ShapeIndex::Class& c = ix->classes[static_cast<size_t>(it->second)];
       c.views.push_back(static_cast<int>(v));
-      c.coarse.emplace_back(view.templates.end() - li::kNumModalities, view.templates.end());
       c.max_size.width = std::max(c.max_size.width, view.width());
       c.max_size.height = std::max(c.max_size.height, view.height());
       c.min_size.width = std::min(c.min_size.width, view.width());
@@ -602,8 +599,11 @@ Status UnknownObjectReasoner::ShapeSearchPruned(
     for (const Try& tr : tries) {
       const ShapeIndex::Class& c = ix.classes[static_cast<size_t>(tr.cls)];
       const ModelView& v = ix.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(c.views[static_cast<size_t>(tr.tid)])];
+      // The view's coarsest level alone, a one-level pyramid (copied per
+      // try: kept per view, the copies would be about 50 MB at 1,000 models).
+      const std::vector<cv::linemod::Template> top(v.templates.end() - li::kNumModalities, v.templates.end());
       found.clear();
-      li::MatchPyramid(sc.coarse, coarse_T, c.coarse[static_cast<size_t>(tr.tid)], threshold_pct, &found);
+      li::MatchPyramid(sc.coarse, coarse_T, top, threshold_pct, &found);
       const int max_x0 = size0.width - v.width() - 8 * t0, max_y0 = size0.height - v.height() - 8 * t0;
       auto reaches = [&](int coarse, int max, int lo, int hi) {
         int x = coarse;
