@@ -79,14 +79,18 @@ class PipelineWorker : public ::testing::Test {
     sp::FactSet facts;
     const int passes = p->config().unknown_worker && !wait ? 3 : 2;
     for (int pass = 0; pass < passes; ++pass) {
-      if (pass == 2) EXPECT_TRUE(p->WaitForUnknownWorker(60000));
+      if (pass == 2) {
+        EXPECT_TRUE(p->WaitForUnknownWorker(60000));
+      }
       for (int i = 0; i < n; ++i) {
         auto r = p->Process((*frames_)[static_cast<size_t>(pass % 2 == 0 ? i : n - 1 - i)], ++step);
         EXPECT_TRUE(r.ok()) << r.status().ToString();
         if (!r.ok()) return run;
         run.arrived += r->reasonings_arrived;
         facts = r->facts;
-        if (wait) EXPECT_TRUE(p->WaitForUnknownWorker(60000));
+        if (wait) {
+          EXPECT_TRUE(p->WaitForUnknownWorker(60000));
+        }
       }
     }
     for (const auto& m : p->library().models())

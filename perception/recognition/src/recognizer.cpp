@@ -81,7 +81,8 @@ Status RecognizerConfig::Validate() const {
 }
 
 namespace {
-// cv::linemod::Detector keeps its templates in a protected map by class id.
+// cv::linemod::Detector keeps its templates in a protected map by class id
+// (filled on first use; InsertModel renames classes without copying them).
 struct DetectorAccess : cv::linemod::Detector {
   static auto Map() { return &DetectorAccess::class_templates; }
 };
@@ -307,16 +308,6 @@ Status Recognizer::SetModels(std::vector<std::shared_ptr<const ObjectModel>> mod
   return Status::Ok();
 }
 
-namespace {
-
-// cv::linemod::Detector keeps its templates in a protected map by class id;
-// a pointer to that member, to rename classes without copying templates.
-struct DetectorAccess : cv::linemod::Detector {
-  static auto Map() { return &DetectorAccess::class_templates; }
-};
-
-}  // namespace
-
 Status Recognizer::InsertModel(size_t index, std::shared_ptr<const ObjectModel> model) {
   Impl& im = *impl_;
   if (!model || index > im.models.size())
@@ -325,12 +316,16 @@ Status Recognizer::InsertModel(size_t index, std::shared_ptr<const ObjectModel> 
     return Status::InvalidArgument(fmt::format("recognizer: models skipped: {} ({} pyramid levels, recognizer uses {})",
                                                model->name, model->pyramid_levels,
                                                config_.linemod.pyramid_levels()));
+  // The detector holds templates only once it was filled (MatchingDetector);
+  // then it is changed with the classes, else it is filled from them later.
+  std::lock_guard<std::mutex> lock(im.detector_mutex);
+  const bool filled = im.detector_filled;
   // The models from `index` on move up by one, and so do their class ids
   // (highest first, so no new id meets an old one).
   auto& map = (*im.detector).*DetectorAccess::Map();
   for (auto c = im.classes.rbegin(); c != im.classes.rend(); ++c) {
     if (c->model < static_cast<int>(index)) continue;
-    auto node = map.extract(c->id);
+    auto node = filled ? map.extract(c->id) : decltype(map.extract(c->id)){};
     c->id = fmt::format("{}#{}", ++c->model, c->band);
     if (!node.empty()) {
       node.key() = c->id;
@@ -349,7 +344,7 @@ Status Recognizer::InsertModel(size_t index, std::shared_ptr<const ObjectModel> 
       fresh.push_back({id, static_cast<int>(index), band, {}, {0, 0}, {1 << 20, 1 << 20}});
       c = fresh.end() - 1;
     }
-    im.detector->addSyntheticTemplate(view.templates, id);
+    if (filled) im.detector->addSyntheticTemplate(view.templates, id);
     c->views.push_back(static_cast<int>(v));
     c->max_size.width = std::max(c->max_size.width, view.width());
     c->max_size.height = std::max(c->max_size.height, view.height());
@@ -361,8 +356,7 @@ Status Recognizer::InsertModel(size_t index, std::shared_ptr<const ObjectModel> 
                                [&](const Impl::ClassInfo& c) { return c.model > static_cast<int>(index); });
   im.classes.insert(at, fresh.begin(), fresh.end());
   im.models.insert(im.models.begin() + static_cast<long>(index), std::move(model));
-  im.class_index.clear();
-  for (size_t i = 0; i < im.classes.size(); ++i) im.class_index.emplace(im.classes[i].id, static_cast<int>(i));
+  im.Reindex();  // ranks, per-model classes, names, packed coarse levels
   return Status::Ok();
 }
 
@@ -372,6 +366,8 @@ Status Recognizer::ExtendModel(size_t index, std::shared_ptr<const ObjectModel> 
       model->views.size() < im.models[index]->views.size() ||
       model->pyramid_levels != im.models[index]->pyramid_levels)
     return Status::InvalidArgument("recognizer: ExtendModel needs the same model with views added");
+  std::lock_guard<std::mutex> lock(im.detector_mutex);
+  const bool filled = im.detector_filled;  // as in InsertModel
   const size_t old_views = im.models[index]->views.size();
   for (size_t v = old_views; v < model->views.size(); ++v) {
     const ModelView& view = model->views[v];
@@ -389,7 +385,7 @@ Status Recognizer::ExtendModel(size_t index, std::shared_ptr<const ObjectModel> 
       it = im.class_index.find(id);
     }
     Impl::ClassInfo& c = im.classes[static_cast<size_t>(it->second)];
-    im.detector->addSyntheticTemplate(view.templates, id);
+    if (filled) im.detector->addSyntheticTemplate(view.templates, id);
     c.views.push_back(static_cast<int>(v));
     c.max_size.width = std::max(c.max_size.width, view.width());
     c.max_size.height = std::max(c.max_size.height, view.height());
@@ -398,6 +394,7 @@ Status Recognizer::ExtendModel(size_t index, std::shared_ptr<const ObjectModel> 
     ++im.templates;
   }
   im.models[index] = std::move(model);
+  im.Reindex();
   return Status::Ok();
 }
 

@@ -174,7 +174,9 @@ TEST(UnknownReasoning, PrunedAsReferenceOnMosdCaptures) {
       attrs.shape = k % 8 == 0 ? "prism" : "cylinder";  // any: the test compares two searches
       attrs.color = "red";
       auto m = sp::TrainFromCrops(std::move(attrs), {crop});
-      if (m.ok()) ASSERT_TRUE(lib.Add(std::move(m).value()).ok());
+      if (m.ok()) {
+        ASSERT_TRUE(lib.Add(std::move(m).value()).ok());
+      }
     }
   }
   ASSERT_GE(lib.size(), 5u);
