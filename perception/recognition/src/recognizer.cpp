@@ -126,6 +126,30 @@ struct Recognizer::Impl {
   size_t templates = 0;
 
   void Reindex() {
+    coarse.assign(classes.size(), {});
+    coarse_words.clear();
+    for (size_t i = 0; i < classes.size(); ++i) {
+      for (int v : classes[i].views)
+        coarse[i].push_back(PackView(models[static_cast<size_t>(classes[i].model)]->views[static_cast<size_t>(v)]));
+    }
+    ReindexTables();
+  }
+  // A view's coarsest level appended to coarse_words.
+  Coarse PackView(const ModelView& view) {
+    Coarse c;
+    c.begin = coarse_words.size();
+    if (!T.empty() && li::PackCoarse(view.templates, T, &coarse_words)) {
+      const cv::linemod::Template& top = view.templates[view.templates.size() - 2];
+      c.width = top.width;
+      c.height = top.height;
+      c.count = static_cast<int>(coarse_words.size() - c.begin);
+    }
+    return c;
+  }
+  // Everything Reindex derives but the packed levels (`coarse` must have an
+  // entry per class and view already): what InsertModel/ExtendModel redo,
+  // having packed only the new views.
+  void ReindexTables() {
     model_classes.assign(models.size(), {});
     model_index.clear();
     for (size_t m = 0; m < models.size(); ++m)
@@ -137,22 +161,6 @@ struct Recognizer::Impl {
       if (c.band != kNoBand) {
         c.band_lo = std::pow(kBandStep, c.band);
         c.band_hi = c.band_lo * kBandStep;
-      }
-    }
-    coarse.assign(classes.size(), {});
-    coarse_words.clear();
-    for (size_t i = 0; i < classes.size(); ++i) {
-      for (int v : classes[i].views) {
-        const ModelView& view = models[static_cast<size_t>(classes[i].model)]->views[static_cast<size_t>(v)];
-        Coarse c;
-        c.begin = coarse_words.size();
-        if (!T.empty() && li::PackCoarse(view.templates, T, &coarse_words)) {
-          const cv::linemod::Template& top = view.templates[view.templates.size() - 2];
-          c.width = top.width;
-          c.height = top.height;
-          c.count = static_cast<int>(coarse_words.size() - c.begin);
-        }
-        coarse[i].push_back(c);
       }
     }
     class_index.clear();
@@ -354,9 +362,18 @@ Status Recognizer::InsertModel(size_t index, std::shared_ptr<const ObjectModel> 
   }
   const auto at = std::find_if(im.classes.begin(), im.classes.end(),
                                [&](const Impl::ClassInfo& c) { return c.model > static_cast<int>(index); });
+  // Only the new views are packed (appended to the buffer; the others keep
+  // their words), then the tables derived from the classes are redone.
+  std::vector<std::vector<Impl::Coarse>> packed;
+  for (const Impl::ClassInfo& c : fresh) {
+    packed.emplace_back();
+    for (int v : c.views) packed.back().push_back(im.PackView(model->views[static_cast<size_t>(v)]));
+  }
+  const auto pos = at - im.classes.begin();
   im.classes.insert(at, fresh.begin(), fresh.end());
+  im.coarse.insert(im.coarse.begin() + pos, packed.begin(), packed.end());
   im.models.insert(im.models.begin() + static_cast<long>(index), std::move(model));
-  im.Reindex();  // ranks, per-model classes, names, packed coarse levels
+  im.ReindexTables();  // ranks, per-model classes, names
   return Status::Ok();
 }
 
@@ -379,6 +396,7 @@ Status Recognizer::ExtendModel(size_t index, std::shared_ptr<const ObjectModel> 
       // A new band: after the model's other classes, as SetModels adds it.
       auto at = std::find_if(im.classes.begin(), im.classes.end(),
                              [&](const Impl::ClassInfo& c) { return c.model > static_cast<int>(index); });
+      im.coarse.insert(im.coarse.begin() + (at - im.classes.begin()), std::vector<Impl::Coarse>{});
       im.classes.insert(at, {id, static_cast<int>(index), band, {}, {0, 0}, {1 << 20, 1 << 20}});
       im.class_index.clear();
       for (size_t i = 0; i < im.classes.size(); ++i) im.class_index.emplace(im.classes[i].id, static_cast<int>(i));
@@ -387,6 +405,7 @@ Status Recognizer::ExtendModel(size_t index, std::shared_ptr<const ObjectModel> 
     Impl::ClassInfo& c = im.classes[static_cast<size_t>(it->second)];
     if (filled) im.detector->addSyntheticTemplate(view.templates, id);
     c.views.push_back(static_cast<int>(v));
+    im.coarse[static_cast<size_t>(it->second)].push_back(im.PackView(view));
     c.max_size.width = std::max(c.max_size.width, view.width());
     c.max_size.height = std::max(c.max_size.height, view.height());
     c.min_size.width = std::min(c.min_size.width, view.width());
@@ -394,7 +413,7 @@ Status Recognizer::ExtendModel(size_t index, std::shared_ptr<const ObjectModel> 
     ++im.templates;
   }
   im.models[index] = std::move(model);
-  im.Reindex();
+  im.ReindexTables();
   return Status::Ok();
 }
 
