@@ -175,20 +175,9 @@ int main(int argc, char** argv) {
       if (pcd->labels.empty()) {
         return Fail(scenekb::Status::InvalidArgument(path + ": no label field"));
       }
-      std::map<int, int> pixels;  // object id -> labelled pixels
-      for (int v = 0; v < pcd->labels.rows; ++v)
-        for (int u = 0; u < pcd->labels.cols; ++u)
-          if (int id = pcd->labels.at<int32_t>(v, u) / 10; id >= 2) ++pixels[id];
       const std::string stem = std::filesystem::path(path).stem().string();
-      for (const auto& [id, n] : pixels) {
-        if (n < min_points) continue;
-        sp::MaskedCrop crop;
-        crop.color = pcd->frame.color;
-        crop.depth = pcd->frame.depth;
-        crop.mask = cv::Mat::zeros(pcd->labels.size(), CV_8UC1);
-        for (int v = 0; v < crop.mask.rows; ++v)
-          for (int u = 0; u < crop.mask.cols; ++u)
-            if (pcd->labels.at<int32_t>(v, u) / 10 == id) crop.mask.at<uint8_t>(v, u) = 255;
+      for (auto& [id, crop] :
+           sp::LabelledCrops(pcd->frame.color, pcd->frame.depth, pcd->labels, min_points)) {
         crop.name = fmt::format("{} object {}", path, id);
         sp::ObjectModel attrs;
         attrs.name = fmt::format("{}_{}", stem, id);

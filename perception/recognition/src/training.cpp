@@ -6,6 +6,7 @@
 #include <chrono>
 #include <cmath>
 #include <filesystem>
+#include <map>
 
 #include <fmt/format.h>
 #include <opencv2/core.hpp>
@@ -88,6 +89,27 @@ Result<ModelView> ExtractModelView(const cv::Mat& color_bgr, const cv::Mat& dept
   cv::copyMakeBorder(m, pm, top, h - color.rows - top, left, w - color.cols - left,
                      cv::BORDER_CONSTANT, cv::Scalar(0));
   return li::ExtractView(params, {pc, pd}, pm);
+}
+
+std::vector<std::pair<int, MaskedCrop>> LabelledCrops(const cv::Mat& color, const cv::Mat& depth,
+                                                      const cv::Mat& labels, int min_pixels) {
+  std::map<int, int> pixels;  // object id -> labelled pixels
+  for (int v = 0; v < labels.rows; ++v)
+    for (int u = 0; u < labels.cols; ++u)
+      if (int id = labels.at<int32_t>(v, u) / 10; id >= 2) ++pixels[id];
+  std::vector<std::pair<int, MaskedCrop>> out;
+  for (const auto& [id, n] : pixels) {
+    if (n < min_pixels) continue;
+    MaskedCrop crop;
+    crop.color = color;
+    crop.depth = depth;
+    crop.mask = cv::Mat::zeros(labels.size(), CV_8UC1);
+    for (int v = 0; v < labels.rows; ++v)
+      for (int u = 0; u < labels.cols; ++u)
+        if (labels.at<int32_t>(v, u) / 10 == id) crop.mask.at<uint8_t>(v, u) = 255;
+    out.emplace_back(id, std::move(crop));
+  }
+  return out;
 }
 
 Result<std::vector<MaskedCrop>> LoadCrops(const std::string& dir, double depth_scale) {

@@ -155,19 +155,7 @@ TEST(UnknownReasoning, PrunedAsReferenceOnMosdCaptures) {
       frames.push_back(pcd->frame);
       continue;
     }
-    std::map<int, int> pixels;
-    for (int v = 0; v < pcd->labels.rows; ++v)
-      for (int u = 0; u < pcd->labels.cols; ++u)
-        if (int id = pcd->labels.at<int32_t>(v, u) / 10; id >= 2) ++pixels[id];
-    for (const auto& [id, count] : pixels) {
-      if (count < 500) continue;
-      sp::MaskedCrop crop;
-      crop.color = pcd->frame.color;
-      crop.depth = pcd->frame.depth;
-      crop.mask = cv::Mat::zeros(pcd->labels.size(), CV_8UC1);
-      for (int v = 0; v < crop.mask.rows; ++v)
-        for (int u = 0; u < crop.mask.cols; ++u)
-          if (pcd->labels.at<int32_t>(v, u) / 10 == id) crop.mask.at<uint8_t>(v, u) = 255;
+    for (auto& [id, crop] : sp::LabelledCrops(pcd->frame.color, pcd->frame.depth, pcd->labels, 500)) {
       sp::ObjectModel attrs;
       attrs.name = fmt::format("learn{}_{}", k, id);
       attrs.type = attrs.name;

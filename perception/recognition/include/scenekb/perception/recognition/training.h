@@ -6,6 +6,7 @@
 #pragma once
 
 #include <string>
+#include <utility>
 #include <vector>
 
 #include <opencv2/core/mat.hpp>
@@ -47,6 +48,13 @@ struct MaskedCrop {
 // and dir/mask. Errors name the file (NotFound, Corrupt for undecodable or
 // mismatched images).
 Result<std::vector<MaskedCrop>> LoadCrops(const std::string& dir, double depth_scale = 1000.0);
+
+// The labelled objects of a capture as crops (mOSD convention: object id =
+// label / 10, ids 0 and 1 are background and table), those with at least
+// `min_pixels` labelled pixels, by ascending id: {id, crop sharing the
+// capture's color and depth}. `labels` is CV_32SC1 of the frame's size.
+std::vector<std::pair<int, MaskedCrop>> LabelledCrops(const cv::Mat& color, const cv::Mat& depth,
+                                                      const cv::Mat& labels, int min_pixels);
 
 // Trains from crops; `attributes` supplies name, type, shape, color,
 // material and size (its views and histogram are replaced).
