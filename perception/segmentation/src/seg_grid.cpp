@@ -893,28 +893,11 @@ std::vector<Part> SplitAtCreases(const Grid& g, const Part& cluster, const Split
     for (int c : grow) scratch[c] = kCrease;
   }
   // 2. Pieces: connected components of the other cells.
-  std::vector<std::vector<int>> comps;
-  std::vector<int> stack;
-  for (int seed : cells) {
-    if (scratch[seed] != kMember) continue;
-    const int id = static_cast<int>(comps.size());
-    comps.emplace_back();
-    scratch[seed] = id;
-    stack.push_back(seed);
-    while (!stack.empty()) {
-      const int c = stack.back();
-      stack.pop_back();
-      comps[id].push_back(c);
-      const int x = c % g.w, y = c / g.w;
-      const int nb[4] = {x > 0 ? c - 1 : -1, x + 1 < g.w ? c + 1 : -1, y > 0 ? c - g.w : -1,
-                         y + 1 < g.h ? c + g.w : -1};
-      for (int q : nb) {
-        if (q < 0 || scratch[q] != kMember || !g.Connected(c, q)) continue;
-        scratch[q] = id;
-        stack.push_back(q);
-      }
-    }
-  }
+  std::vector<int> open;
+  open.reserve(cells.size());
+  for (int c : cells)
+    if (scratch[c] == kMember) open.push_back(c);
+  const std::vector<std::vector<int>> comps = Components(g, open, scratch);
   std::vector<int> piece_of(comps.size(), -1);
   int n_pieces = 0;
   for (size_t i = 0; i < comps.size(); ++i) {
