@@ -465,8 +465,9 @@ bool ParseIntrinsics(const std::string& text, Intrinsics* k) {
 }
 
 int RealSuite(const std::string& data, const std::string& relations, const Intrinsics& k,
-              int repeat, Outputs& out) {
+              int repeat, bool mirror, Outputs& out) {
   RealSuiteOptions ro;
+  ro.mirror = mirror;
   ro.data_dir = data;
   ro.relations_file = relations;
   ro.png_dir = out.png_dir;
@@ -496,7 +497,8 @@ int RealSuite(const std::string& data, const std::string& relations, const Intri
           100 * z.truth.y(), 100 * z.truth.z());
     }
   }
-  out.Table("real", fmt::format("## Real captures ({})\n\n{}", data, RealTableMarkdown(*r)));
+  out.Table("real", fmt::format("## Real captures ({}{})\n\n{}", data, mirror ? ", mirrored" : "",
+                                RealTableMarkdown(*r)));
   return 0;
 }
 
@@ -510,7 +512,7 @@ int main(int argc, char** argv) {
   std::string suite = "relations", scenario = "both", out, png, source, truth, models, scene_file;
   std::string data, relations, intrinsics = "525,525,319.5,239.5";
   int scenes = 20, frames = 4, trials = 5, moving_frames = 40, repeat = 3;
-  bool independent = false;
+  bool independent = false, mirror = false;
   uint64_t seed = 1;
   app.option_defaults()->always_capture_default();
   app.add_option("--suite", suite,
@@ -524,6 +526,9 @@ int main(int argc, char** argv) {
                  "real: relation truth file (e.g. tests/data/mosd_relations.json)");
   app.add_option("--intrinsics", intrinsics,
                  "real: fx,fy,cx,cy that unorganized clouds are projected with");
+  app.add_flag("--mirror", mirror,
+               "real: every capture mirrored left to right first (the same scenes seen in a "
+               "mirror: a check that the figures do not depend on scan direction or grid phase)");
   app.add_option("--scenario", scenario, "tabletop | ground | both (moving: always ground)")
       ->check(CLI::IsMember({"tabletop", "ground", "both"}));
   app.add_option("--scenes", scenes, "relations: scenes per kind (on, near, none)")
@@ -561,7 +566,7 @@ int main(int argc, char** argv) {
                    "fx,fy,cx,cy with positive values)\n";
       return 2;
     }
-    int rc = RealSuite(data, relations, k, repeat, o);
+    int rc = RealSuite(data, relations, k, repeat, mirror, o);
     return rc != 0 ? rc : o.rc;
   }
   if (!source.empty()) {

@@ -249,6 +249,24 @@ std::string OsdCategory(const std::string& file_name) {
   return "complex";
 }
 
+void MirrorCapture(PcdFrame* capture) {
+  Frame& f = capture->frame;
+  if (!f.color.empty()) cv::flip(f.color, f.color, 1);
+  if (!f.depth.empty()) cv::flip(f.depth, f.depth, 1);
+  if (!capture->labels.empty()) cv::flip(capture->labels, capture->labels, 1);
+  const int w = !f.depth.empty() ? f.depth.cols : f.intrinsics.width;
+  f.intrinsics.cx = (w - 1) - f.intrinsics.cx;
+}
+
+void MirrorLabel(FrameLabel* label, int width) {
+  for (TruthObject& o : label->objects) {
+    if (o.bbox.area() > 0) o.bbox.x = width - o.bbox.x - o.bbox.width;
+    // (World boxes: a PCD capture's world frame is its camera frame.)
+    if (o.has_box) o.box.center.x() = -o.box.center.x();
+  }
+  if (!label->labels.empty()) cv::flip(label->labels, label->labels, 1);
+}
+
 Result<RealSuiteResult> RunRealSuite(const RealSuiteOptions& options) {
   auto source = PcdSource::Open(options.data_dir, options.read);
   if (!source.ok()) return source.status();
@@ -270,6 +288,7 @@ Result<RealSuiteResult> RunRealSuite(const RealSuiteOptions& options) {
     if (pf.status().code() == Status::Code::kEndOfStream) break;
     if (!pf.ok()) return pf.status();
     if (pf->labels.empty()) continue;  // not labelled
+    if (options.mirror) MirrorCapture(&*pf);
     const Frame& frame = pf->frame;
     RealScene scene;
     scene.file = fs::path(frame.name).filename().string();
@@ -282,6 +301,12 @@ Result<RealSuiteResult> RunRealSuite(const RealSuiteOptions& options) {
     auto ev = SequenceEvaluator::Create(so);
     if (!ev.ok()) return ev.status();
     const TruthFileFrame* tf = truth.frames.empty() ? nullptr : FindTruthFrame(truth, -1, frame);
+    TruthFileFrame mirrored;
+    if (tf && options.mirror) {
+      mirrored = *tf;
+      MirrorLabel(&mirrored.label, frame.depth.cols);
+      tf = &mirrored;
+    }
     const auto t0 = std::chrono::steady_clock::now();
     if (Status st = (*ev)->Add(frame, tf ? &tf->label : nullptr); !st.ok()) return st;
     scene.ms_per_frame =

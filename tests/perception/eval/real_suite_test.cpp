@@ -4,10 +4,12 @@
 // them when segmentation or relations improve.
 #include <gtest/gtest.h>
 
+#include <Eigen/Core>
 #include <cmath>
 #include <filesystem>
 #include <limits>
 #include <map>
+#include <opencv2/core.hpp>
 #include <string>
 
 #include "scenekb/perception/eval/evaluation.h"
@@ -83,6 +85,72 @@ TEST(RealSuite, MosdSegmentationAndRelationsDoNotRegress) {
       EXPECT_TRUE(std::filesystem::exists(s.png)) << s.png;
     }
   }
+}
+
+// The same captures seen in a mirror (RealSuiteOptions::mirror): the same
+// physical scenes, so a method that generalizes gives about the same
+// figures; one fitted to where the grid's cells fall, or to the scan
+// direction, loses objects. The floors are the mirrored figures when they
+// were set (total recall 0.943 / precision 0.892 against 0.974 / 0.935
+// unmirrored; complex 0.867 / 0.788), minus a small margin. The masks mode
+// must not notice the mirror at all.
+TEST(RealSuite, MosdMirroredDoesNotRegress) {
+  SCENEKB_REQUIRE_DATA(dir, "mosd");
+  RealSuiteOptions o;
+  o.data_dir = dir;
+  o.relations_file = testing::SourceDir() + "/tests/data/mosd_relations.json";
+  o.mirror = true;
+  auto r = RunRealSuite(o);
+  ASSERT_TRUE(r.ok()) << r.status().ToString();
+  std::printf("mirrored:\n%s", RealTableMarkdown(*r).c_str());
+  EXPECT_EQ(r->total.scenes, 52);
+  EXPECT_EQ(r->total.objects, 192);
+  const std::map<std::string, Floor> floors = {
+      {"boxes", {0.97, 0.97}},     {"stacked", {0.95, 0.95}}, {"occluded", {0.87, 0.93}},
+      {"cylindric", {0.92, 0.85}}, {"mixed", {0.95, 0.82}},   {"complex", {0.83, 0.75}}};
+  for (const auto& [cat, f] : floors) {
+    ASSERT_TRUE(r->categories.count(cat)) << cat;
+    const RealTotals& t = r->categories.at(cat);
+    EXPECT_GE(t.recall(), f.recall) << cat;
+    EXPECT_GE(t.precision(), f.precision) << cat;
+  }
+  EXPECT_EQ(r->total.no_support, 0);
+  const std::map<std::string, double> f_floors = {{"on", 0.66}, {"on_table", 0.88}, {"clear", 0.86}};
+  const std::map<std::string, double> mask_f_floors = {{"on", 0.96}, {"on_table", 0.97}, {"clear", 0.98}};
+  for (const auto& [rel, f] : f_floors) {
+    ASSERT_TRUE(r->total.relations.count(rel)) << rel;
+    EXPECT_GE(r->total.relations.at(rel).f_score(), f) << rel;
+  }
+  for (const auto& [rel, f] : mask_f_floors) {
+    ASSERT_TRUE(r->total.truth_relations.count(rel)) << rel;
+    EXPECT_GE(r->total.truth_relations.at(rel).f_score(), f) << "masks " << rel;
+  }
+}
+
+TEST(RealSuite, MirrorFlipsPointsAndBoxes) {
+  PcdFrame c;
+  c.frame.intrinsics = Intrinsics{50, 50, 3.2, 2.5, 8, 6};
+  c.frame.depth = cv::Mat(6, 8, CV_32FC1, cv::Scalar(std::numeric_limits<float>::quiet_NaN()));
+  c.frame.color = cv::Mat(6, 8, CV_8UC3, cv::Scalar(0, 0, 0));
+  c.labels = cv::Mat(6, 8, CV_32SC1, cv::Scalar(0));
+  c.frame.depth.at<float>(4, 1) = 0.8f;
+  c.frame.color.at<cv::Vec3b>(4, 1) = cv::Vec3b(10, 20, 30);
+  c.labels.at<int32_t>(4, 1) = 21;
+  const Eigen::Vector3d p = c.frame.intrinsics.Unproject(1, 4, 0.8);
+  MirrorCapture(&c);
+  EXPECT_DOUBLE_EQ(c.frame.intrinsics.cx, 7 - 3.2);
+  EXPECT_EQ(c.frame.depth.at<float>(4, 6), 0.8f);
+  EXPECT_TRUE(std::isnan(c.frame.depth.at<float>(4, 1)));
+  EXPECT_EQ(c.frame.color.at<cv::Vec3b>(4, 6), cv::Vec3b(10, 20, 30));
+  EXPECT_EQ(c.labels.at<int32_t>(4, 6), 21);
+  const Eigen::Vector3d q = c.frame.intrinsics.Unproject(6, 4, 0.8);
+  EXPECT_NEAR(q.x(), -p.x(), 1e-12);
+  EXPECT_NEAR(q.y(), p.y(), 1e-12);
+  FrameLabel label;
+  label.objects.push_back({});
+  label.objects[0].bbox = cv::Rect(1, 2, 3, 2);  // columns 1-3 -> 4-6 of 8
+  MirrorLabel(&label, 8);
+  EXPECT_EQ(label.objects[0].bbox, cv::Rect(4, 2, 3, 2));
 }
 
 TEST(RealSuite, MedianSizeErrorSkipsUnlabelledExtents) {

@@ -399,7 +399,20 @@ struct RealSuiteOptions {
   double min_iou = 0.5;
   int repeat = 3;  // steps per capture (beliefs need a few)
   bool truth_masks = true;  // also score relations on the labelled masks
+  // Every capture mirrored left to right before it is processed (image
+  // columns, labels and truth boxes flipped, cx mirrored: the same physical
+  // scene seen in a mirror, sampled on the grid at the other phase). A method
+  // that holds on real captures gives about the same figures; one that
+  // depends on scan direction or on where the grid's cells fall does not.
+  bool mirror = false;
 };
+
+// The capture seen in a mirror (RealSuiteOptions::mirror): color, depth and
+// labels flipped left to right, cx mirrored, so every point (x, y, z)
+// becomes (-x, y, z).
+void MirrorCapture(PcdFrame* capture);
+// Truth image boxes mirrored for an image `width` pixels wide.
+void MirrorLabel(FrameLabel* label, int width);
 
 // A matched object's measured size against its labelled extents (m).
 struct RealSize {
