@@ -465,9 +465,11 @@ bool ParseIntrinsics(const std::string& text, Intrinsics* k) {
 }
 
 int RealSuite(const std::string& data, const std::string& relations, const Intrinsics& k,
-              int repeat, bool mirror, Outputs& out) {
+              int repeat, bool mirror, const std::vector<int>& shift, Outputs& out) {
   RealSuiteOptions ro;
   ro.mirror = mirror;
+  ro.shift_x = shift[0];
+  ro.shift_y = shift[1];
   ro.data_dir = data;
   ro.relations_file = relations;
   ro.png_dir = out.png_dir;
@@ -497,7 +499,7 @@ int RealSuite(const std::string& data, const std::string& relations, const Intri
           100 * z.truth.y(), 100 * z.truth.z());
     }
   }
-  out.Table("real", fmt::format("## Real captures ({}{})\n\n{}", data, mirror ? ", mirrored" : "",
+  out.Table("real", fmt::format("## Real captures ({}{})\n\n{}", data, (mirror ? ", mirrored" : "") + (shift[0] || shift[1] ? fmt::format(", shifted {},{} px", shift[0], shift[1]) : ""),
                                 RealTableMarkdown(*r)));
   return 0;
 }
@@ -529,6 +531,13 @@ int main(int argc, char** argv) {
   app.add_flag("--mirror", mirror,
                "real: every capture mirrored left to right first (the same scenes seen in a "
                "mirror: a check that the figures do not depend on scan direction or grid phase)");
+  std::vector<int> shift = {0, 0};
+  app.add_option("--shift", shift,
+                 "real: DX,DY: every capture shifted by DX, DY pixels first (0-7; the same scenes "
+                 "seen by a sensor a pixel to the side: subsampled grids read the other pixels)")
+      ->delimiter(',')
+      ->expected(2)
+      ->check(CLI::Range(0, 7));
   app.add_option("--scenario", scenario, "tabletop | ground | both (moving: always ground)")
       ->check(CLI::IsMember({"tabletop", "ground", "both"}));
   app.add_option("--scenes", scenes, "relations: scenes per kind (on, near, none)")
@@ -566,7 +575,7 @@ int main(int argc, char** argv) {
                    "fx,fy,cx,cy with positive values)\n";
       return 2;
     }
-    int rc = RealSuite(data, relations, k, repeat, mirror, o);
+    int rc = RealSuite(data, relations, k, repeat, mirror, shift, o);
     return rc != 0 ? rc : o.rc;
   }
   if (!source.empty()) {

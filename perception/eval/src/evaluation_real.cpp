@@ -267,7 +267,41 @@ void MirrorLabel(FrameLabel* label, int width) {
   if (!label->labels.empty()) cv::flip(label->labels, label->labels, 1);
 }
 
+namespace {
+// m shifted by (dx, dy): out(u, v) = m(u + dx, v + dy), `fill` where that is
+// outside m.
+void ShiftMat(cv::Mat& m, int dx, int dy, const cv::Scalar& fill) {
+  if (m.empty() || (dx == 0 && dy == 0)) return;
+  cv::Mat out(m.size(), m.type(), fill);
+  const int w = m.cols - std::abs(dx), h = m.rows - std::abs(dy);
+  if (w > 0 && h > 0) {
+    m(cv::Rect(std::max(dx, 0), std::max(dy, 0), w, h))
+        .copyTo(out(cv::Rect(std::max(-dx, 0), std::max(-dy, 0), w, h)));
+  }
+  m = out;
+}
+}  // namespace
+
+void ShiftCapture(PcdFrame* capture, int dx, int dy) {
+  Frame& f = capture->frame;
+  ShiftMat(f.color, dx, dy, cv::Scalar(0, 0, 0));
+  ShiftMat(f.depth, dx, dy, cv::Scalar(std::numeric_limits<float>::quiet_NaN()));
+  ShiftMat(capture->labels, dx, dy, cv::Scalar(0));
+  f.intrinsics.cx -= dx;
+  f.intrinsics.cy -= dy;
+}
+
+void ShiftLabel(FrameLabel* label, int dx, int dy) {
+  for (TruthObject& o : label->objects) {
+    if (o.bbox.area() > 0) o.bbox -= cv::Point(dx, dy);
+  }
+  ShiftMat(label->labels, dx, dy, cv::Scalar(0));
+}
+
 Result<RealSuiteResult> RunRealSuite(const RealSuiteOptions& options) {
+  if (options.shift_x < 0 || options.shift_x > 7 || options.shift_y < 0 || options.shift_y > 7) {
+    return Status::InvalidArgument("real suite: shifts must be in 0..7 pixels");
+  }
   auto source = PcdSource::Open(options.data_dir, options.read);
   if (!source.ok()) return source.status();
   TruthFile truth;
@@ -288,6 +322,7 @@ Result<RealSuiteResult> RunRealSuite(const RealSuiteOptions& options) {
     if (pf.status().code() == Status::Code::kEndOfStream) break;
     if (!pf.ok()) return pf.status();
     if (pf->labels.empty()) continue;  // not labelled
+    ShiftCapture(&*pf, options.shift_x, options.shift_y);
     if (options.mirror) MirrorCapture(&*pf);
     const Frame& frame = pf->frame;
     RealScene scene;
@@ -301,11 +336,12 @@ Result<RealSuiteResult> RunRealSuite(const RealSuiteOptions& options) {
     auto ev = SequenceEvaluator::Create(so);
     if (!ev.ok()) return ev.status();
     const TruthFileFrame* tf = truth.frames.empty() ? nullptr : FindTruthFrame(truth, -1, frame);
-    TruthFileFrame mirrored;
-    if (tf && options.mirror) {
-      mirrored = *tf;
-      MirrorLabel(&mirrored.label, frame.depth.cols);
-      tf = &mirrored;
+    TruthFileFrame moved;
+    if (tf && (options.mirror || options.shift_x || options.shift_y)) {
+      moved = *tf;
+      ShiftLabel(&moved.label, options.shift_x, options.shift_y);
+      if (options.mirror) MirrorLabel(&moved.label, frame.depth.cols);
+      tf = &moved;
     }
     const auto t0 = std::chrono::steady_clock::now();
     if (Status st = (*ev)->Add(frame, tf ? &tf->label : nullptr); !st.ok()) return st;

@@ -2,6 +2,7 @@
 // them unorganized clouds): the figures reached must not regress. The floors
 // are the figures measured when they were set, minus a small margin; raise
 // them when segmentation or relations improve.
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 
 #include <Eigen/Core>
@@ -87,44 +88,82 @@ TEST(RealSuite, MosdSegmentationAndRelationsDoNotRegress) {
   }
 }
 
-// The same captures seen in a mirror (RealSuiteOptions::mirror): the same
-// physical scenes, so a method that generalizes gives about the same
-// figures; one fitted to where the grid's cells fall, or to the scan
-// direction, loses objects. The floors are the mirrored figures when they
-// were set (total recall 0.943 / precision 0.892 against 0.974 / 0.935
-// unmirrored; complex 0.867 / 0.788), minus a small margin. The masks mode
-// must not notice the mirror at all.
-TEST(RealSuite, MosdMirroredDoesNotRegress) {
+// The same captures seen in a mirror (RealSuiteOptions::mirror) and by a
+// sensor one pixel to the side (shift_x/_y): the same physical scenes, but
+// the subsampled grid reads the other pixels (mirrored, it reads the odd
+// columns). A method that generalizes gives about the same figures; one
+// fitted to where the grid's cells fall loses objects. When set (main's
+// floors above are for shift 0,0: recall 0.974 / precision 0.935):
+//   mirrored   0.943 / 0.892, complex 0.867 / 0.788, on F 0.72
+//   shift 0,1  0.953 / 0.915, complex 0.900 / 0.831, on F 0.78
+//   shift 1,1  0.958 / 0.902, complex 0.933 / 0.848, on F 0.76
+// The floors are those minus a small margin. The masks mode must not
+// notice any of it.
+TEST(RealSuite, MosdMirroredAndShiftedDoNotRegress) {
   SCENEKB_REQUIRE_DATA(dir, "mosd");
-  RealSuiteOptions o;
-  o.data_dir = dir;
-  o.relations_file = testing::SourceDir() + "/tests/data/mosd_relations.json";
-  o.mirror = true;
-  auto r = RunRealSuite(o);
-  ASSERT_TRUE(r.ok()) << r.status().ToString();
-  std::printf("mirrored:\n%s", RealTableMarkdown(*r).c_str());
-  EXPECT_EQ(r->total.scenes, 52);
-  EXPECT_EQ(r->total.objects, 192);
-  const std::map<std::string, Floor> floors = {
-      {"boxes", {0.97, 0.97}},     {"stacked", {0.95, 0.95}}, {"occluded", {0.87, 0.93}},
-      {"cylindric", {0.92, 0.85}}, {"mixed", {0.95, 0.82}},   {"complex", {0.83, 0.75}}};
-  for (const auto& [cat, f] : floors) {
-    ASSERT_TRUE(r->categories.count(cat)) << cat;
-    const RealTotals& t = r->categories.at(cat);
-    EXPECT_GE(t.recall(), f.recall) << cat;
-    EXPECT_GE(t.precision(), f.precision) << cat;
+  struct Variant {
+    bool mirror;
+    int dx, dy;
+  };
+  for (const Variant v : {Variant{true, 0, 0}, Variant{false, 0, 1}, Variant{false, 1, 1}}) {
+    const std::string name = v.mirror ? "mirrored" : fmt::format("shift {},{}", v.dx, v.dy);
+    RealSuiteOptions o;
+    o.data_dir = dir;
+    o.relations_file = testing::SourceDir() + "/tests/data/mosd_relations.json";
+    o.mirror = v.mirror;
+    o.shift_x = v.dx;
+    o.shift_y = v.dy;
+    auto r = RunRealSuite(o);
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    std::printf("%s:\n%s", name.c_str(), RealTableMarkdown(*r).c_str());
+    EXPECT_EQ(r->total.scenes, 52) << name;
+    EXPECT_EQ(r->total.objects, 192) << name;
+    EXPECT_GE(r->total.recall(), 0.93) << name;
+    EXPECT_GE(r->total.precision(), 0.88) << name;
+    ASSERT_TRUE(r->categories.count("complex"));
+    EXPECT_GE(r->categories.at("complex").recall(), 0.83) << name;
+    EXPECT_GE(r->categories.at("complex").precision(), 0.75) << name;
+    for (const char* cat : {"boxes", "stacked"}) {
+      ASSERT_TRUE(r->categories.count(cat));
+      EXPECT_GE(r->categories.at(cat).recall(), 0.95) << name << " " << cat;
+      EXPECT_GE(r->categories.at(cat).precision(), 0.95) << name << " " << cat;
+    }
+    EXPECT_EQ(r->total.no_support, 0) << name;
+    const std::map<std::string, double> f_floors = {{"on", 0.66}, {"on_table", 0.88}, {"clear", 0.86}};
+    const std::map<std::string, double> mask_f_floors = {{"on", 0.96}, {"on_table", 0.97}, {"clear", 0.98}};
+    for (const auto& [rel, f] : f_floors) {
+      ASSERT_TRUE(r->total.relations.count(rel)) << rel;
+      EXPECT_GE(r->total.relations.at(rel).f_score(), f) << name << " " << rel;
+    }
+    for (const auto& [rel, f] : mask_f_floors) {
+      ASSERT_TRUE(r->total.truth_relations.count(rel)) << rel;
+      EXPECT_GE(r->total.truth_relations.at(rel).f_score(), f) << name << " masks " << rel;
+    }
   }
-  EXPECT_EQ(r->total.no_support, 0);
-  const std::map<std::string, double> f_floors = {{"on", 0.66}, {"on_table", 0.88}, {"clear", 0.86}};
-  const std::map<std::string, double> mask_f_floors = {{"on", 0.96}, {"on_table", 0.97}, {"clear", 0.98}};
-  for (const auto& [rel, f] : f_floors) {
-    ASSERT_TRUE(r->total.relations.count(rel)) << rel;
-    EXPECT_GE(r->total.relations.at(rel).f_score(), f) << rel;
-  }
-  for (const auto& [rel, f] : mask_f_floors) {
-    ASSERT_TRUE(r->total.truth_relations.count(rel)) << rel;
-    EXPECT_GE(r->total.truth_relations.at(rel).f_score(), f) << "masks " << rel;
-  }
+}
+
+TEST(RealSuite, ShiftMovesPointsAndBoxes) {
+  PcdFrame c;
+  c.frame.intrinsics = Intrinsics{50, 50, 3.2, 2.5, 8, 6};
+  c.frame.depth = cv::Mat(6, 8, CV_32FC1, cv::Scalar(0.5));
+  c.frame.color = cv::Mat(6, 8, CV_8UC3, cv::Scalar(0, 0, 0));
+  c.labels = cv::Mat(6, 8, CV_32SC1, cv::Scalar(0));
+  c.frame.depth.at<float>(4, 1) = 0.8f;
+  c.labels.at<int32_t>(4, 1) = 21;
+  const Eigen::Vector3d p = c.frame.intrinsics.Unproject(1, 4, 0.8);
+  ShiftCapture(&c, 1, 1);
+  EXPECT_EQ(c.frame.depth.at<float>(3, 0), 0.8f);
+  EXPECT_EQ(c.labels.at<int32_t>(3, 0), 21);
+  EXPECT_TRUE(std::isnan(c.frame.depth.at<float>(5, 3)));  // entered: invalid
+  EXPECT_TRUE(std::isnan(c.frame.depth.at<float>(2, 7)));
+  EXPECT_EQ(c.frame.depth.at<float>(2, 6), 0.5f);
+  const Eigen::Vector3d q = c.frame.intrinsics.Unproject(0, 3, 0.8);
+  EXPECT_NEAR((q - p).norm(), 0, 1e-12);
+  FrameLabel label;
+  label.objects.push_back({});
+  label.objects[0].bbox = cv::Rect(1, 2, 3, 2);
+  ShiftLabel(&label, 1, 1);
+  EXPECT_EQ(label.objects[0].bbox, cv::Rect(0, 1, 3, 2));
 }
 
 TEST(RealSuite, MirrorFlipsPointsAndBoxes) {

@@ -405,6 +405,12 @@ struct RealSuiteOptions {
   // that holds on real captures gives about the same figures; one that
   // depends on scan direction or on where the grid's cells fall does not.
   bool mirror = false;
+  // Every capture shifted by (shift_x, shift_y) pixels first (pixel (u, v)
+  // moves to (u - shift_x, v - shift_y), the principal point with it; what
+  // leaves the image is lost, what enters is invalid): the same scene seen
+  // by a sensor one pixel to the side, so subsampled grids read the other
+  // pixels. 0..7 each.
+  int shift_x = 0, shift_y = 0;
 };
 
 // The capture seen in a mirror (RealSuiteOptions::mirror): color, depth and
@@ -413,6 +419,10 @@ struct RealSuiteOptions {
 void MirrorCapture(PcdFrame* capture);
 // Truth image boxes mirrored for an image `width` pixels wide.
 void MirrorLabel(FrameLabel* label, int width);
+// The capture shifted by (dx, dy) pixels (RealSuiteOptions::shift_x/_y), and
+// its truth boxes with it.
+void ShiftCapture(PcdFrame* capture, int dx, int dy);
+void ShiftLabel(FrameLabel* label, int dx, int dy);
 
 // A matched object's measured size against its labelled extents (m).
 struct RealSize {
