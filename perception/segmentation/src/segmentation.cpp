@@ -745,57 +745,63 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   // points lie above that top by less than max_undercut_base_fraction of its
   // height over it. Repeated for taller stacks.
   const float tol_rest = static_cast<float>(config_.max_base_height_m);
-  for (bool grew = true; grew && !raised.empty();) {
-    grew = false;
-    std::vector<Extent> kept;
-    for (size_t k = 0; k < parts.size(); ++k) kept.push_back(ext_of_part(k));
-    for (auto it = raised.begin(); it != raised.end();) {
-      const Extent& e = it->e;
-      float support_top = -1;
-      int support = -1;
-      bool rounded_rest = false;
-      const float undercut_fraction = static_cast<float>(config_.max_undercut_base_fraction);
-      for (size_t k = 0; k < kept.size(); ++k) {
-        const Extent& ke = kept[k];
-        const bool overlap = std::min(e.x1, ke.x1) > std::max(e.x0, ke.x0) &&
-                             std::min(e.y1, ke.y1) > std::max(e.y0, ke.y0);
-        if (!overlap || !(ke.top > support_top)) continue;
-        const bool rests = std::abs(e.bottom - ke.top) < tol_rest;
-        const bool rounded = !rests && it->curves_under && e.bottom > ke.top &&
-                             e.bottom - ke.top < undercut_fraction * (e.top - ke.top);
-        if (rests || rounded) {
-          support_top = ke.top;
-          support = static_cast<int>(k);
-          rounded_rest = rounded;
+  // (Run again after the hidden-foot rule below: what rests on a part that
+  // rule kept does not depend on which rule found that part first.)
+  auto rest_on_kept = [&]() {
+    for (bool grew = true; grew && !raised.empty();) {
+      grew = false;
+      std::vector<Extent> kept;
+      for (size_t k = 0; k < parts.size(); ++k) kept.push_back(ext_of_part(k));
+      for (auto it = raised.begin(); it != raised.end();) {
+        const Extent& e = it->e;
+        float support_top = -1;
+        int support = -1;
+        bool rounded_rest = false;
+        const float undercut_fraction = static_cast<float>(config_.max_undercut_base_fraction);
+        for (size_t k = 0; k < kept.size(); ++k) {
+          const Extent& ke = kept[k];
+          const bool overlap = std::min(e.x1, ke.x1) > std::max(e.x0, ke.x0) &&
+                               std::min(e.y1, ke.y1) > std::max(e.y0, ke.y0);
+          if (!overlap || !(ke.top > support_top)) continue;
+          const bool rests = std::abs(e.bottom - ke.top) < tol_rest;
+          const bool rounded = !rests && it->curves_under && e.bottom > ke.top &&
+                               e.bottom - ke.top < undercut_fraction * (e.top - ke.top);
+          if (rests || rounded) {
+            support_top = ke.top;
+            support = static_cast<int>(k);
+            rounded_rest = rounded;
+          }
         }
-      }
-      if (support < 0) {
-        ++it;
-        continue;
-      }
-      if (parts[support].undercut_base) {
-        // Nothing stands on a rounded bottom: this is the rest of that
-        // object (a bowl's inside above its outer wall, cut off by the rim).
-        if (config_.trace) {
-          std::fprintf(stderr, "raised cluster of %zu cells joins the rounded part below it\n",
-                       it->part.cells.size());
+        if (support < 0) {
+          ++it;
+          continue;
         }
-        parts[support].cells.insert(parts[support].cells.end(), it->part.cells.begin(),
-                                    it->part.cells.end());
-        changed(static_cast<size_t>(support));
-      } else {
-        if (config_.trace && rounded_rest) {
-          std::fprintf(stderr, "raised cluster of %zu cells, curving under: rests on the part below\n",
-                       it->part.cells.size());
+        if (parts[support].undercut_base) {
+          // Nothing stands on a rounded bottom: this is the rest of that
+          // object (a bowl's inside above its outer wall, cut off by the rim).
+          if (config_.trace) {
+            std::fprintf(stderr, "raised cluster of %zu cells joins the rounded part below it\n",
+                         it->part.cells.size());
+          }
+          parts[support].cells.insert(parts[support].cells.end(), it->part.cells.begin(),
+                                      it->part.cells.end());
+          changed(static_cast<size_t>(support));
+        } else {
+          if (config_.trace && rounded_rest) {
+            std::fprintf(stderr, "raised cluster of %zu cells, curving under: rests on the part below\n",
+                         it->part.cells.size());
+          }
+          it->part.base_height = support_top;
+          it->part.undercut_base = rounded_rest;
+          split(std::move(it->part));
         }
-        it->part.base_height = support_top;
-        it->part.undercut_base = rounded_rest;
-        split(std::move(it->part));
+        it = raised.erase(it);
+        grew = true;
       }
-      it = raised.erase(it);
-      grew = true;
     }
-  }
+  };
+  rest_on_kept();
+
   // An object standing behind another has its foot hidden by it: a raised
   // cluster left over whose lowest visible cells (within occluded_base_band_m
   // of its bottom) mostly border, below them in the image, object cells nearer to the
@@ -805,6 +811,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     const float gap = static_cast<float>(config_.occlusion_gap_m);
     const float band = static_cast<float>(config_.occluded_base_band_m);
     const float shadow = static_cast<float>(config_.occlusion_shadow_m);
+    bool hidden_foot = false;
     for (auto it = raised.begin(); it != raised.end();) {
       for (int c : it->part.cells) in[c] = 1;
       // The foot lies "down" in the image: the grid direction (of the four)
@@ -870,7 +877,9 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       }
       split(std::move(it->part));
       it = raised.erase(it);
+      hidden_foot = true;
     }
+    if (hidden_foot) rest_on_kept();
   }
   // A rounded part (resting on a bottom that curves under) is seen from its
   // front: its footprint is taken as deep as it is wide, away from the

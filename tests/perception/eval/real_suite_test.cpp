@@ -94,11 +94,12 @@ TEST(RealSuite, MosdSegmentationAndRelationsDoNotRegress) {
 // columns). A method that generalizes gives about the same figures; one
 // fitted to where the grid's cells fall loses objects. When set (main's
 // floors above are for shift 0,0: recall 0.974 / precision 0.935):
-//   mirrored   0.943 / 0.892, complex 0.867 / 0.788, on F 0.72
-//   shift 0,1  0.953 / 0.915, complex 0.900 / 0.831, on F 0.78
+//   mirrored   0.958 / 0.893, complex 0.917 / 0.797, on F 0.74
+//   shift 0,1  0.964 / 0.916, complex 0.933 / 0.836, on F 0.77
 //   shift 1,1  0.958 / 0.902, complex 0.933 / 0.848, on F 0.76
-// The floors are those minus a small margin. The masks mode must not
-// notice any of it.
+// (mirrored and shift 0,1 were 0.943 and 0.953 before raised clusters got
+// a second look for a support after the hidden-foot rule). The floors are
+// those minus a small margin. The masks mode must not notice any of it.
 TEST(RealSuite, MosdMirroredAndShiftedDoNotRegress) {
   SCENEKB_REQUIRE_DATA(dir, "mosd");
   struct Variant {
@@ -118,10 +119,10 @@ TEST(RealSuite, MosdMirroredAndShiftedDoNotRegress) {
     std::printf("%s:\n%s", name.c_str(), RealTableMarkdown(*r).c_str());
     EXPECT_EQ(r->total.scenes, 52) << name;
     EXPECT_EQ(r->total.objects, 192) << name;
-    EXPECT_GE(r->total.recall(), 0.93) << name;
+    EXPECT_GE(r->total.recall(), 0.95) << name;
     EXPECT_GE(r->total.precision(), 0.88) << name;
     ASSERT_TRUE(r->categories.count("complex"));
-    EXPECT_GE(r->categories.at("complex").recall(), 0.83) << name;
+    EXPECT_GE(r->categories.at("complex").recall(), 0.90) << name;
     EXPECT_GE(r->categories.at("complex").precision(), 0.75) << name;
     for (const char* cat : {"boxes", "stacked"}) {
       ASSERT_TRUE(r->categories.count(cat));
@@ -129,7 +130,7 @@ TEST(RealSuite, MosdMirroredAndShiftedDoNotRegress) {
       EXPECT_GE(r->categories.at(cat).precision(), 0.95) << name << " " << cat;
     }
     EXPECT_EQ(r->total.no_support, 0) << name;
-    const std::map<std::string, double> f_floors = {{"on", 0.66}, {"on_table", 0.88}, {"clear", 0.86}};
+    const std::map<std::string, double> f_floors = {{"on", 0.70}, {"on_table", 0.90}, {"clear", 0.89}};
     const std::map<std::string, double> mask_f_floors = {{"on", 0.96}, {"on_table", 0.97}, {"clear", 0.98}};
     for (const auto& [rel, f] : f_floors) {
       ASSERT_TRUE(r->total.relations.count(rel)) << rel;
