@@ -464,6 +464,61 @@ bool ParseIntrinsics(const std::string& text, Intrinsics* k) {
   return true;
 }
 
+// --phases: the suite on the captures as they are, mirrored and shifted by
+// 0,1 and 1,1 pixels (the subsampled grid reads the other pixels each time),
+// a row each and their mean: how a change does on captures it was not
+// tuned to.
+int RealPhases(const std::string& data, const std::string& relations, const Intrinsics& k,
+               int repeat, Outputs& out) {
+  struct Variant {
+    const char* name;
+    bool mirror;
+    int dx, dy;
+  };
+  const Variant variants[] = {{"as captured", false, 0, 0},
+                              {"mirrored", true, 0, 0},
+                              {"shift 0,1", false, 0, 1},
+                              {"shift 1,1", false, 1, 1}};
+  const std::vector<std::string> rels = {"on", "on_table", "clear"};
+  std::string md =
+      "| captures | recall | precision | complex recall | complex precision | on F | on_table F | "
+      "clear F |\n|---|---:|---:|---:|---:|---:|---:|---:|\n";
+  std::vector<double> sum(4 + rels.size(), 0.0);
+  for (const Variant& v : variants) {
+    RealSuiteOptions ro;
+    ro.data_dir = data;
+    ro.relations_file = relations;
+    ro.read.unorganized = k;
+    ro.repeat = repeat;
+    ro.mirror = v.mirror;
+    ro.shift_x = v.dx;
+    ro.shift_y = v.dy;
+    ro.truth_masks = false;
+    auto r = RunRealSuite(ro);
+    if (!r.ok()) {
+      std::cerr << "scenekb-eval: " << r.status().ToString() << "\n";
+      return 1;
+    }
+    const RealTotals none;
+    const RealTotals& c = r->categories.count("complex") ? r->categories.at("complex") : none;
+    std::vector<double> row = {r->total.recall(), r->total.precision(), c.recall(), c.precision()};
+    for (const auto& rel : rels) {
+      row.push_back(r->total.relations.count(rel) ? r->total.relations.at(rel).f_score() : 0.0);
+    }
+    md += fmt::format("| {} |", v.name);
+    for (size_t i = 0; i < row.size(); ++i) {
+      md += fmt::format(" {:.3f} |", row[i]);
+      sum[i] += row[i];
+    }
+    md += "\n";
+  }
+  md += "| **mean** |";
+  for (size_t i = 0; i < 4 + rels.size(); ++i) md += fmt::format(" **{:.3f}** |", sum[i] / 4);
+  md += "\n";
+  out.Table("real_phases", fmt::format("## Real captures, moved ({})\n\n{}", data, md));
+  return 0;
+}
+
 int RealSuite(const std::string& data, const std::string& relations, const Intrinsics& k,
               int repeat, bool mirror, const std::vector<int>& shift, Outputs& out) {
   RealSuiteOptions ro;
@@ -514,7 +569,7 @@ int main(int argc, char** argv) {
   std::string suite = "relations", scenario = "both", out, png, source, truth, models, scene_file;
   std::string data, relations, intrinsics = "525,525,319.5,239.5";
   int scenes = 20, frames = 4, trials = 5, moving_frames = 40, repeat = 3;
-  bool independent = false, mirror = false;
+  bool independent = false, mirror = false, phases = false;
   uint64_t seed = 1;
   app.option_defaults()->always_capture_default();
   app.add_option("--suite", suite,
@@ -531,6 +586,9 @@ int main(int argc, char** argv) {
   app.add_flag("--mirror", mirror,
                "real: every capture mirrored left to right first (the same scenes seen in a "
                "mirror: a check that the figures do not depend on scan direction or grid phase)");
+  app.add_flag("--phases", phases,
+               "real: a summary row for the captures as they are, mirrored, and shifted by 0,1 "
+               "and 1,1 pixels, and their mean (how a change does on captures it was not tuned to)");
   std::vector<int> shift = {0, 0};
   app.add_option("--shift", shift,
                  "real: DX,DY: every capture shifted by DX, DY pixels first (0-7; the same scenes "
@@ -575,7 +633,13 @@ int main(int argc, char** argv) {
                    "fx,fy,cx,cy with positive values)\n";
       return 2;
     }
-    int rc = RealSuite(data, relations, k, repeat, mirror, shift, o);
+    if (phases && (mirror || shift[0] || shift[1])) {
+      std::cerr << "scenekb-eval: --phases runs its own mirrored and shifted copies: "
+                   "no --mirror or --shift with it\n";
+      return 2;
+    }
+    int rc = phases ? RealPhases(data, relations, k, repeat, o)
+                    : RealSuite(data, relations, k, repeat, mirror, shift, o);
     return rc != 0 ? rc : o.rc;
   }
   if (!source.empty()) {
