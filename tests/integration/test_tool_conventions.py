@@ -62,6 +62,37 @@ def test_exit_codes():
           "scenekb-segment --help: source specs and defaults", r.stdout)
     r = run([TOOLS["scenekb-render"], "/no/such/scene.json", "/tmp/out"])
     check(r.returncode == 2, "scenekb-render of a missing scene exits 2", r.returncode)
+    r = run([TOOLS["scenekb-eval"], "--suite", "real", "--data", "/tmp", "--shift", "9,0"])
+    check(r.returncode == 2 and "--shift" in r.stderr, "scenekb-eval --shift is range-checked",
+          r.stderr)
+    r = run([TOOLS["scenekb-eval"], "--suite", "real", "--data", "/tmp", "--phases", "--mirror"])
+    check(r.returncode == 2 and "--phases" in r.stderr,
+          "scenekb-eval --phases with --mirror is refused, saying why", r.stderr)
+
+
+def test_eval_phases():
+    mosd = None
+    for base in (os.environ.get("SCENEKB_DATA"), os.environ.get("SCENEKB_DEFAULT_DATA")):
+        if base and os.path.isfile(os.path.join(base, "mosd", "learn21.pcd")):
+            mosd = os.path.join(base, "mosd")
+            break
+    if mosd is None:
+        print("SKIPPED (eval --phases): real data 'mosd' not found: set SCENEKB_DATA or put "
+              "../shared/data beside the source tree")
+        return
+    # A stack of three boxes (learn21), as a user would type it.
+    r = run([TOOLS["scenekb-eval"], "--suite", "real", "--data", os.path.join(mosd, "learn21.pcd"),
+             "--relations", os.path.join(SOURCE_DIR, "tests", "data", "mosd_relations.json"),
+             "--phases"], timeout=120)
+    rows = re.findall(r"^\| (as captured|mirrored|shift 0,1|shift 1,1|\*\*mean\*\*) \|(.*)\|$",
+                      r.stdout, re.M)
+    check(r.returncode == 0 and [n for n, _ in rows] ==
+          ["as captured", "mirrored", "shift 0,1", "shift 1,1", "**mean**"],
+          "scenekb-eval --phases: a row per moved copy and the mean", r.stdout + r.stderr)
+    for name, cells in rows:
+        values = [float(v.strip().strip("*")) for v in cells.split("|")]
+        # learn21's three stacked boxes are found in every copy.
+        check(len(values) == 7 and values[0] == 1.0, f"--phases {name}: recall 1.000", cells)
 
 
 def daemon(args, wait_for, timeout=60):
@@ -115,7 +146,7 @@ def test_daemon_messages():
 
 
 def main():
-    for t in (test_exit_codes, test_daemon_messages):
+    for t in (test_exit_codes, test_eval_phases, test_daemon_messages):
         print("--", t.__name__)
         t()
     C.finish()
