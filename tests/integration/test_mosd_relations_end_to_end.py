@@ -1,0 +1,59 @@
+"""The relations of the 52 labelled mOSD captures end to end, as a held-out
+set is measured: `scenekbd --source pcd:FILE` per capture (still mode, until
+its beliefs settle), read over MQI and scored by mosd_relations_eval.py, run
+as typed. The floors are the figures when they were set minus about one
+relation: on F 0.831, on_table 0.954, clear 0.946, 189 of 192 labelled
+objects matched. Exit 77 (skipped) without the data."""
+import os
+import re
+import subprocess
+import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+SRC = os.path.dirname(os.path.dirname(HERE))
+FLOORS = {"on": 0.80, "on_table": 0.93, "clear": 0.92}
+MIN_MATCHED = 186
+
+
+def main():
+    data = None
+    for base in (os.environ.get("SCENEKB_DATA"), os.environ.get("SCENEKB_DEFAULT_DATA")):
+        if base and os.path.isfile(os.path.join(base, "mosd", "learn0.pcd")):
+            data = os.path.join(base, "mosd")
+            break
+    if data is None:
+        print("SKIPPED: real data 'mosd' not found: set SCENEKB_DATA or put ../shared/data "
+              "beside the source tree")
+        sys.exit(77)
+    r = subprocess.run([sys.executable, os.path.join(HERE, "mosd_relations_eval.py"), "--data", data,
+                        "--relations", os.path.join(SRC, "tests", "data", "mosd_relations.json")],
+                       capture_output=True, text=True, timeout=900)
+    print(r.stdout[-6000:])
+    if r.returncode != 0:
+        print(f"FAIL: mosd_relations_eval.py exited {r.returncode}\n{r.stderr[-3000:]}")
+        sys.exit(1)
+    failures = []
+    m = re.search(r"^total: (\d+) scenes, (\d+) believed, (\d+)/(\d+) labelled objects matched",
+                  r.stdout, re.M)
+    if not m:
+        print("FAIL: no total line")
+        sys.exit(1)
+    if int(m.group(1)) != 52 or int(m.group(4)) != 192:
+        failures.append(f"{m.group(1)} scenes / {m.group(4)} labelled objects, not 52 / 192")
+    if int(m.group(3)) < MIN_MATCHED:
+        failures.append(f"{m.group(3)} objects matched, floor {MIN_MATCHED}")
+    for rel, floor in FLOORS.items():
+        f = re.search(rf"^  {rel} +P [\d.]+ R [\d.]+ F ([\d.]+)", r.stdout, re.M)
+        if not f:
+            failures.append(f"no total for {rel}")
+        elif float(f.group(1)) < floor:
+            failures.append(f"{rel} F {f.group(1)} below {floor}")
+        else:
+            print(f"ok   {rel} F {f.group(1)} >= {floor}")
+    for x in failures:
+        print("FAIL:", x)
+    sys.exit(1 if failures else 0)
+
+
+if __name__ == "__main__":
+    main()
