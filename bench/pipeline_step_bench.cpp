@@ -22,6 +22,8 @@
 //                       [--unknown-samples K] (first sightings of an unknown timed, default 12)
 //                       [--prune 0|1] (RecognizerConfig::prune; with --distractors
 //                                   default both)
+//                       [--frame-log] (a line per step: segments, tracks, templates, the
+//                                   fallback's work, step wall and pipeline-thread CPU)
 //                       [--leave-out K] (the scene's last K objects are not trained: they
 //                                   are unknown, reasoned about and learned as the robot
 //                                   would; the step times of the frames where an unknown is
@@ -38,8 +40,10 @@
 // before timing. Pass 1 includes the one-off reasoning about unknowns;
 // passes 2..N (the steady state of a robot looking at its scene) are
 // reported separately. Prints median, p90 and mean per stage and frames/s
-// (1000 / mean total ms), in wall time and in process CPU time — compare ratios within one run, the machines are
-// noisy.
+// (1000 / mean total ms), in wall time, in process CPU time and in the
+// pipeline thread's CPU time (with --worker 1 the process's includes the
+// worker's reasoning beside the pipeline) — compare ratios within one run,
+// the machines are noisy.
 #include <algorithm>
 #include <cstdio>
 #include <cstdlib>
@@ -71,6 +75,7 @@ namespace sp = scenekb::perception;
 namespace {
 
 struct Series {
+  std::vector<double> thread_cpu;
   std::vector<double> seg, seg_normals, seg_planes, seg_clusters, seg_features, rec, rec_prepare, rec_match, rec_verify, rec_regions, rec_kpixels, rec_kquantized, rec_templates, rec_tracked, rec_tracked_local, rec_lost, rec_skipped, rec_occ_checked, rec_occ_found, unk, world, facts, kb, total, cpu;
 };
 
@@ -141,9 +146,10 @@ void Print(const char* title, const Series& s) {
   row("KB commit", s.kb);
   row("**total** (wall)", s.total);
   row("**total** (process CPU)", s.cpu);
-  const double mean = Mean(s.total), cpu = Mean(s.cpu);
-  std::printf("frames/s (1000 / mean total): %.1f wall, %.1f per CPU core   (target >= 30)\n",
-              mean > 0 ? 1000 / mean : 0, cpu > 0 ? 1000 / cpu : 0);
+  row("**total** (pipeline thread CPU)", s.thread_cpu);
+  const double mean = Mean(s.total), cpu = Mean(s.cpu), thread = Mean(s.thread_cpu);
+  std::printf("frames/s (1000 / mean total): %.1f wall, %.1f per CPU core, %.1f on the pipeline thread's CPU   (target >= 30)\n",
+              mean > 0 ? 1000 / mean : 0, cpu > 0 ? 1000 / cpu : 0, thread > 0 ? 1000 / thread : 0);
 }
 
 // --trace: per segment, its true object (the renderer's majority id under
@@ -220,7 +226,7 @@ void PrintTypes(const sp::Pipeline& pipeline, const sp::FactSet& facts,
 
 struct Options {
   int passes = 3, max_frames = 0;
-  bool trace = false, no_mask = false, types = false, quiet = false, stages = false;
+  bool trace = false, no_mask = false, types = false, quiet = false, stages = false, frame_log = false;
   int dilate = -1, unmatched_every = 0, full_every = 0, local_tracking = -1, prune = -1;
   double occlusion_slack = -1;
   int unknown_samples = 12;  // first-sighting reasonings timed (segments of frames 1-2)
@@ -233,6 +239,7 @@ struct Row {
   size_t models = 0;
   bool prune = false;
   double templates = 0, match_ms = 0, step_ms = 0, step_cpu_ms = 0;
+  double step_thread_ms = 0;  // the pipeline thread's CPU (without the worker's)
   double unknown_p90 = 0, unknown_first = 0, unknown_cpu_p90 = 0, load_ms = 0;
   double rss_mb = 0;  // resident memory after the pipeline (library, recognizer) was created
   size_t believed = 0;
@@ -328,6 +335,17 @@ bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::
         learn_wall.push_back(step_wall);
         learn_thread.push_back(step_thread);
       }
+      if (o.frame_log) {
+        const sp::StepTimings& t = r->timings;
+        std::printf("step %3lld pass %d: %zu segments, tracked %d, skipped %d, templates %ld (fallback %d "
+                    "segments, %ld templates, %.1f ms), occlusion %.1f ms, recognition %.1f ms, step %.1f ms "
+                    "[thread CPU %.1f], first seen %d, learned %zu, jobs %d\n",
+                    static_cast<long long>(step), pass + 1, r->segmentation.segments.size(),
+                    t.recognition_tracked, t.recognition_skipped, t.recognition_templates,
+                    t.recognition_fallbacks, t.recognition_fallback_templates, t.recognition_fallback_ms,
+                    t.recognition_occlusion_ms, t.recognition_ms, step_wall, step_thread,
+                    r->unknowns_first_seen, r->learned.size(), r->unknown_jobs_pending);
+      }
       if (o.trace && pass == 0) {
         const size_t fi = static_cast<size_t>(i);
         TraceFrame(i, frames[fi], truth_ids[fi], renderer.objects(), *r, (*pipeline)->recognizer());
@@ -368,6 +386,7 @@ bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::
       s.kb.push_back(kb_ms);
       s.total.push_back(r->timings.total_ms() + kb_ms);
       s.cpu.push_back(cpu1 - cpu0);
+      s.thread_cpu.push_back(step_thread);
       believed = (*pipeline)->world().Believed().size();
       if (o.types && pass == 0 && i == n - 1) PrintTypes(**pipeline, r->facts, renderer.objects());
     }
@@ -383,6 +402,7 @@ bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::
   row->match_ms = Mean(st.rec_match);
   row->step_ms = Mean(st.total);
   row->step_cpu_ms = Mean(st.cpu);
+  row->step_thread_ms = Mean(st.thread_cpu);
   row->unknown_p90 = Quantile(unknown_ms, 0.9);
   row->unknown_cpu_p90 = Quantile(unknown_cpu_ms, 0.9);
   row->unknown_first = unknown_ms.empty() ? 0 : unknown_ms.front();
@@ -445,6 +465,7 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--threads") && i + 1 < argc) cv::setNumThreads(std::atoi(argv[++i]));
     else if (!std::strcmp(argv[i], "--default-malloc")) default_malloc = true;
     else if (!std::strcmp(argv[i], "--trace")) o.trace = true;
+    else if (!std::strcmp(argv[i], "--frame-log")) o.frame_log = true;
     else if (!std::strcmp(argv[i], "--no-mask-features")) o.no_mask = true;
     else if (!std::strcmp(argv[i], "--types")) o.types = true;
     else if (!std::strcmp(argv[i], "--stages")) o.stages = true;
@@ -548,10 +569,10 @@ int main(int argc, char** argv) {
     std::printf("\n%s, %d frames x %d passes, steady state (passes 2..), cv threads %d\n",
                 scene->name.c_str(), n, o.passes, cv::getNumThreads());
     std::printf("| library | pruned | templates tried / frame | LINE-MOD match ms | whole step ms (mean) | "
-                "frames/s (wall) | frames/s (CPU) | first sighting of an unknown p90 ms (first) [CPU p90] | "
+                "frames/s (wall) | frames/s (CPU) | frames/s (pipeline thread CPU) | first sighting of an unknown p90 ms (first) [CPU p90] | "
                 "pipeline create ms | RSS after create MB | believed | worker | frames with a first sighting "
                 "| their step p99 / max ms (wall) | [pipeline thread CPU p99 / max] | learned (mean ms of those steps [thread CPU]) |\n"
-                "|---:|:-:|---:|---:|---:|---:|---:|---:|---:|---:|---:|:-:|---:|---:|---:|---:|\n");
+                "|---:|:-:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|:-:|---:|---:|---:|---:|\n");
     std::fflush(stdout);
     for (int c : counts) {
       const std::string lib =
@@ -574,9 +595,10 @@ int main(int argc, char** argv) {
         Row row;
         if (!RunLibrary(o, *scene, lib, frames, truth_ids, **renderer, p != 0, w != 0, &row)) return 1;
         const Row& r = row;
-        std::printf("| %zu | %s | %.0f | %.1f | %.1f | %.1f | %.1f | %.0f (%.0f) [%.0f] | %.0f | %.0f | %zu | %s | %s |\n", r.models,
+        std::printf("| %zu | %s | %.0f | %.1f | %.1f | %.1f | %.1f | %.1f | %.0f (%.0f) [%.0f] | %.0f | %.0f | %zu | %s | %s |\n", r.models,
                     r.prune ? "yes" : "no", r.templates, r.match_ms, r.step_ms,
                     r.step_ms > 0 ? 1000 / r.step_ms : 0, r.step_cpu_ms > 0 ? 1000 / r.step_cpu_ms : 0,
+                    r.step_thread_ms > 0 ? 1000 / r.step_thread_ms : 0,
                     r.unknown_p90, r.unknown_first, r.unknown_cpu_p90, r.load_ms, r.rss_mb, r.believed,
                     r.worker ? "yes" : "no", first_sightings(r).c_str());
         std::fflush(stdout);

@@ -568,6 +568,10 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
     out.timings.recognition_skipped = rec->skipped;
     out.timings.recognition_occlusion_checked = rec->occlusion_checked;
     out.timings.recognition_occlusion_found = rec->occlusion_found;
+    out.timings.recognition_fallbacks = rec->pruning_fallbacks;
+    out.timings.recognition_fallback_templates = rec->fallback_templates;
+    out.timings.recognition_fallback_ms = rec->ms_fallback;
+    out.timings.recognition_occlusion_ms = rec->ms_occlusion;
     // Next step's tracks: per segment, the best HS-verified model on it.
     std::vector<Track> next;
     for (size_t k = 0; k < segments.size(); ++k) {

@@ -1080,8 +1080,12 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
       open_needs.push_back(needs[k]);
     }
     if (!open.empty()) {
+      const auto tf = Clock::now();
+      const long before = result.templates_matched;
       if (Status s = rematch(open, open_classes, open_thresholds, open_needs); !s.ok()) return s;
       result.pruning_fallbacks += static_cast<int>(open.size());
+      result.fallback_templates += result.templates_matched - before;
+      result.ms_fallback += Ms(tf, Clock::now());
     }
   }
   const auto t2 = Clock::now();
@@ -1185,6 +1189,7 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
     for (size_t k = 0; k < all.size(); ++k) all[k] = k;
     if (Status s = rescue(all); !s.ok()) return s;
     ms_retry += Ms(t4, Clock::now());
+    result.ms_occlusion += Ms(t4, Clock::now());
   }
 
   // A track holds when its model is found on its segment, HS-verified;

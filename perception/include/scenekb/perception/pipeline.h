@@ -116,6 +116,11 @@ struct StepTimings {
   int recognition_tracked = 0, recognition_tracks_lost = 0, recognition_skipped = 0;
   int recognition_tracked_local = 0;  // RecognitionResult::tracked_local
   int recognition_occlusion_checked = 0, recognition_occlusion_found = 0;
+  // Pruning's fallback (RecognitionResult): segments, templates, ms; the
+  // occlusion re-scoring's ms.
+  int recognition_fallbacks = 0;
+  long recognition_fallback_templates = 0;
+  double recognition_fallback_ms = 0, recognition_occlusion_ms = 0;
   double total_ms() const { return segmentation_ms + recognition_ms + unknown_ms + world_ms + facts_ms; }
 };
 

@@ -149,6 +149,8 @@ struct RecognitionResult {
   int occlusion_found = 0;     // matches kept by the occlusion re-scoring
   long models_pruned = 0;      // sum over segments of models dropped before matching
   int pruning_fallbacks = 0;   // segments matched against the pruned models too (unverified)
+  long fallback_templates = 0;  // of templates_matched, those of pruning's fallback
+  double ms_fallback = 0, ms_occlusion = 0;  // of ms_match: pruning's fallback, occlusion re-scoring
   double ms_prepare = 0, ms_match = 0, ms_verify = 0;
 };
 
