@@ -22,6 +22,8 @@
 //                       [--unknown-samples K] (first sightings of an unknown timed, default 12)
 //                       [--prune 0|1] (RecognizerConfig::prune; with --distractors
 //                                   default both)
+//                       [--fallback-models N] (RecognizerConfig::fallback_models: dropped
+//                                   models pruning's fallback tries per frame; 0 = all)
 //                       [--frame-log] (a line per step: segments, tracks, templates, the
 //                                   fallback's work, step wall and pipeline-thread CPU)
 //                       [--leave-out K] (the scene's last K objects are not trained: they
@@ -228,6 +230,7 @@ struct Options {
   int passes = 3, max_frames = 0;
   bool trace = false, no_mask = false, types = false, quiet = false, stages = false, frame_log = false;
   int dilate = -1, unmatched_every = 0, full_every = 0, local_tracking = -1, prune = -1;
+  int fallback_models = -1;  // RecognizerConfig::fallback_models (-1: its default)
   double occlusion_slack = -1;
   int unknown_samples = 12;  // first-sighting reasonings timed (segments of frames 1-2)
   int leave_out = 0;         // scene objects left out of the library (unknown, learned)
@@ -274,6 +277,7 @@ bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::
   if (o.local_tracking >= 0) config.recognition.local_tracking = o.local_tracking != 0;
   config.recognition.prune = prune;
   config.unknown.prune = prune;
+  if (o.fallback_models >= 0) config.recognition.fallback_models = o.fallback_models;
   const auto tl = std::chrono::steady_clock::now();
   auto pipeline = sp::Pipeline::Create(config);
   row->load_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - tl).count();
@@ -338,11 +342,12 @@ bool RunLibrary(const Options& o, const sp::SceneDescription& scene, const std::
       if (o.frame_log) {
         const sp::StepTimings& t = r->timings;
         std::printf("step %3lld pass %d: %zu segments, tracked %d, skipped %d, templates %ld (fallback %d "
-                    "segments, %ld templates, %.1f ms), occlusion %.1f ms, recognition %.1f ms, step %.1f ms "
+                    "segments, %ld models, %ld templates, second pass %.1f ms), occlusion %.1f ms, recognition %.1f ms, step %.1f ms "
                     "[thread CPU %.1f], first seen %d, learned %zu, jobs %d\n",
                     static_cast<long long>(step), pass + 1, r->segmentation.segments.size(),
                     t.recognition_tracked, t.recognition_skipped, t.recognition_templates,
-                    t.recognition_fallbacks, t.recognition_fallback_templates, t.recognition_fallback_ms,
+                    t.recognition_fallbacks, t.recognition_fallback_models, t.recognition_fallback_templates,
+                    t.recognition_fallback_ms,
                     t.recognition_occlusion_ms, t.recognition_ms, step_wall, step_thread,
                     r->unknowns_first_seen, r->learned.size(), r->unknown_jobs_pending);
       }
@@ -478,11 +483,12 @@ int main(int argc, char** argv) {
     else if (!std::strcmp(argv[i], "--distractor-cache") && i + 1 < argc) cache = argv[++i];
     else if (!std::strcmp(argv[i], "--unknown-samples") && i + 1 < argc) o.unknown_samples = std::max(0, std::atoi(argv[++i]));
     else if (!std::strcmp(argv[i], "--prune") && i + 1 < argc) o.prune = std::atoi(argv[++i]) != 0;
+    else if (!std::strcmp(argv[i], "--fallback-models") && i + 1 < argc) o.fallback_models = std::max(0, std::atoi(argv[++i]));
     else if (!std::strcmp(argv[i], "--leave-out") && i + 1 < argc) o.leave_out = std::max(0, std::atoi(argv[++i]));
     else if (!std::strcmp(argv[i], "--worker") && i + 1 < argc) o.worker = std::atoi(argv[++i]) != 0;
     else if (!std::strcmp(argv[i], "--distractor-distinct") && i + 1 < argc) distinct = std::max(0, std::atoi(argv[++i]));
     else {
-      std::fprintf(stderr, "usage: %s [--scene FILE.json] [--models DIR] [--passes N] [--frames N] [--threads N] [--default-malloc] [--full-every N] [--unmatched-every N] [--occlusion-slack X] [--local-tracking 0|1] [--distractors N[,N...]] [--distractor-cache DIR] [--distractor-distinct D] [--unknown-samples K] [--prune 0|1] [--leave-out K] [--worker 0|1] [--trace] [--types] [--stages]\n",
+      std::fprintf(stderr, "usage: %s [--scene FILE.json] [--models DIR] [--passes N] [--frames N] [--threads N] [--default-malloc] [--full-every N] [--unmatched-every N] [--occlusion-slack X] [--local-tracking 0|1] [--distractors N[,N...]] [--distractor-cache DIR] [--distractor-distinct D] [--unknown-samples K] [--prune 0|1] [--fallback-models N] [--leave-out K] [--worker 0|1] [--trace] [--types] [--stages]\n",
                    argv[0]);
       return 2;
     }

@@ -537,10 +537,18 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
         track_of[k] = &tracks_[static_cast<size_t>(best)];
         const Track& t = *track_of[k];
         if (t.model.empty()) {
-          // Skipped, or matched again as left unverified before.
-          hints.push_back({segments[k].id, "", step - t.last_full < config_.unmatched_every});
+          // Skipped, or matched again as left unverified before (with what
+          // pruning's fallback tried on it).
+          SegmentTrack h;
+          h.segment_id = segments[k].id;
+          h.skip = step - t.last_full < config_.unmatched_every;
+          h.fallback_hits = t.fallback_hits;
+          h.fallback_next = t.fallback_next;
+          hints.push_back(std::move(h));
         } else if (step - t.last_full < config_.full_library_every) {
-          SegmentTrack h{segments[k].id, t.model, false};
+          SegmentTrack h;
+          h.segment_id = segments[k].id;
+          h.model = t.model;
           if (t.box.area() > 0 && t.segment_bbox.area() > 0) {
             // The model's last box, moved as its segment moved.
             const cv::Rect& now = segments[k].bbox;
@@ -569,6 +577,7 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
     out.timings.recognition_occlusion_checked = rec->occlusion_checked;
     out.timings.recognition_occlusion_found = rec->occlusion_found;
     out.timings.recognition_fallbacks = rec->pruning_fallbacks;
+    out.timings.recognition_fallback_models = rec->fallback_models;
     out.timings.recognition_fallback_templates = rec->fallback_templates;
     out.timings.recognition_fallback_ms = rec->ms_fallback;
     out.timings.recognition_occlusion_ms = rec->ms_occlusion;
@@ -587,10 +596,20 @@ Result<StepResult> Pipeline::Process(const Frame& frame, int64_t step) {
           hinted = h.model, skipped = h.skip;
       if (!best) {
         // Nothing verified: remembered, so the next frame(s) may skip it,
-        // and the recognizer may look for it occluded.
+        // the recognizer may look for it occluded, and pruning's fallback
+        // goes on where it stopped.
         Track t;
         t.position_world = SegmentWorldCenter(frame, segments[k]);
         t.last_full = skipped ? track_of[k]->last_full : step;
+        auto f = std::find_if(rec->fallbacks.begin(), rec->fallbacks.end(),
+                              [&](const RecognitionResult::Fallback& x) { return x.segment_id == segments[k].id; });
+        if (f != rec->fallbacks.end()) {
+          t.fallback_hits = std::move(f->hits);
+          t.fallback_next = std::move(f->next);
+        } else if (track_of[k] && track_of[k]->model.empty()) {
+          t.fallback_hits = track_of[k]->fallback_hits;
+          t.fallback_next = track_of[k]->fallback_next;
+        }
         next.push_back(std::move(t));
         continue;
       }

@@ -73,6 +73,7 @@ Status RecognizerConfig::Validate() const {
       !(prune_size_margin_m >= 0) || !(prune_hs_margin >= 0))
     return Status::InvalidArgument(
         "recognizer: prune_size_over must be >= 1, prune_size_under in [0, 1], margins >= 0");
+  if (fallback_models < 0) return Status::InvalidArgument("recognizer: fallback_models must be >= 0");
   if (!(nms_iou >= 0 && nms_iou <= 1)) return Status::InvalidArgument("recognizer: nms_iou not in [0, 1]");
   if (max_models_per_object < 1) return Status::InvalidArgument("recognizer: max_models_per_object < 1");
   if (!(segment_overlap > 0 && segment_overlap <= 1))
@@ -111,6 +112,8 @@ struct Recognizer::Impl {
   std::vector<int> class_rank;                  // per class, its id's rank in string order
   std::vector<std::vector<int>> model_classes;  // per model, its classes (ascending)
   std::map<std::string, int, std::less<>> model_index;  // ObjectModel::name -> index
+  std::vector<int> by_name;    // model indices in name order (pruning's fallback rotates so)
+  std::vector<int> name_rank;  // per model, its position in by_name
   // Per class, per entry of its views: the view's coarsest level packed
   // for li::MatchPyramid (li::PackCoarse with T), words in coarse_words;
   // count < 0 when it could not be packed. One buffer for the library, read
@@ -154,6 +157,12 @@ struct Recognizer::Impl {
     model_index.clear();
     for (size_t m = 0; m < models.size(); ++m)
       model_index[models[m]->name] = static_cast<int>(m);  // the last of a name, as a scan finds
+    by_name.resize(models.size());
+    for (size_t m = 0; m < models.size(); ++m) by_name[m] = static_cast<int>(m);
+    std::stable_sort(by_name.begin(), by_name.end(),
+                     [&](int a, int b) { return models[static_cast<size_t>(a)]->name < models[static_cast<size_t>(b)]->name; });
+    name_rank.assign(models.size(), 0);
+    for (size_t r = 0; r < by_name.size(); ++r) name_rank[static_cast<size_t>(by_name[r])] = static_cast<int>(r);
     for (size_t i = 0; i < classes.size(); ++i) {
       ClassInfo& c = classes[i];
       if (c.model >= 0 && c.model < static_cast<int>(models.size()))
@@ -428,6 +437,11 @@ struct RegionJob {
   // before pruning need it, and the region (so the matches) must be the
   // unpruned path's (RecognizerConfig::prune).
   cv::Size need{0, 0};
+  // Models among the classes matched only for pruning's fallback of some
+  // segment (no segment of the job keeps them), sorted; and the segments
+  // the job is for (indices into the segments SegmentJobs was given).
+  std::vector<int> fallback;
+  std::vector<int> members;
 };
 
 // The room `classes` need (largest template plus linemod's borders).
@@ -483,7 +497,7 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
                    const li::LinemodImage& image, const cv::Rect& want, std::vector<int> classes,
                    const cv::Mat& mask, double threshold, std::vector<RawMatch>* out,
                    RecognitionResult* stats, const li::FrameQuantization* cache = nullptr,
-                   cv::Size need = {}) {
+                   cv::Size need = {}, const std::vector<int>* fallback = nullptr) {
   if (classes.empty()) return Status::Ok();
   const int border = li::RegionBorder(cfg.linemod);
   const cv::Rect region = JobRegion(impl, cfg, image.color.size(), want, classes, need);
@@ -493,7 +507,12 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
     const cv::Size s = impl.classes[static_cast<size_t>(c)].max_size;
     if (s.width + 2 * border <= region.width && s.height + 2 * border <= region.height)
       ids.push_back(impl.classes[static_cast<size_t>(c)].id);
-    if (stats) stats->templates_matched += static_cast<long>(impl.classes[static_cast<size_t>(c)].views.size());
+    if (stats) {
+      const long views = static_cast<long>(impl.classes[static_cast<size_t>(c)].views.size());
+      stats->templates_matched += views;
+      if (fallback && std::binary_search(fallback->begin(), fallback->end(), impl.classes[static_cast<size_t>(c)].model))
+        stats->fallback_templates += views;
+    }
   }
   if (ids.empty()) return Status::Ok();
   if (stats) {
@@ -627,11 +646,12 @@ Status MatchLocal(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
 
 // The regions' matches, in job order. Regions are matched in parallel on
 // OpenCV's threads (cv::setNumThreads; 1 = in this thread), each into its
-// own list and counters.
+// own list and counters. `job_end` (optional): per job, the size of `out`
+// after its matches.
 Status MatchJobs(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
                  const li::LinemodImage& image, const std::vector<RegionJob>& jobs,
                  std::vector<RawMatch>* out, RecognitionResult* stats,
-                 li::FrameQuantization* cache = nullptr) {
+                 li::FrameQuantization* cache = nullptr, std::vector<size_t>* job_end = nullptr) {
   // The frame's quantization, once, where the jobs' regions meet the
   // segments (the feature mask is zero elsewhere).
   bool cached = false;
@@ -658,15 +678,17 @@ Status MatchJobs(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
           MatchRegion(impl, cfg, image, job.want, job.classes, job.mask,
                       job.threshold > 0 ? job.threshold : cfg.similarity_threshold,
                       &found[static_cast<size_t>(i)], &counts[static_cast<size_t>(i)],
-                      cached ? cache : nullptr, job.need);
+                      cached ? cache : nullptr, job.need, &job.fallback);
     }
   });
   for (size_t i = 0; i < jobs.size(); ++i) {
     if (!status[i].ok()) return status[i];
     out->insert(out->end(), found[i].begin(), found[i].end());
+    if (job_end) job_end->push_back(out->size());
     stats->regions += counts[i].regions;
     stats->pixels_matched += counts[i].pixels_matched;
     stats->templates_matched += counts[i].templates_matched;
+    stats->fallback_templates += counts[i].fallback_templates;
   }
   return Status::Ok();
 }
@@ -780,13 +802,15 @@ namespace {
 
 // Segments' regions (box plus margin) with their classes, all sharing one
 // feature mask; heavily overlapping regions merged so shared pixels are
-// processed once.
-std::vector<RegionJob> SegmentJobs(const RecognizerConfig& config, const Frame& frame,
-                                   const std::vector<const Segment*>& segments,
+// processed once. `fallback` (optional): per segment, the models (sorted)
+// whose classes among its own are there for pruning's fallback only.
+std::vector<RegionJob> SegmentJobs(const Recognizer::Impl& impl, const RecognizerConfig& config,
+                                   const Frame& frame, const std::vector<const Segment*>& segments,
                                    const std::vector<std::vector<int>>& classes,
                                    const cv::Mat& objects_mask,
                                    const std::vector<double>& thresholds,
-                                   const std::vector<cv::Size>& needs) {
+                                   const std::vector<cv::Size>& needs,
+                                   const std::vector<std::vector<int>>* fallback = nullptr) {
   const cv::Rect frame_rect(0, 0, frame.color.cols, frame.color.rows);
   std::vector<RegionJob> jobs;
   for (size_t k = 0; k < segments.size(); ++k) {
@@ -803,8 +827,21 @@ std::vector<RegionJob> SegmentJobs(const RecognizerConfig& config, const Frame& 
     job.mask = objects_mask;
     job.threshold = thresholds[k];
     job.need = need;
+    job.members = {static_cast<int>(k)};
+    if (fallback && k < fallback->size()) job.fallback = (*fallback)[k];
     jobs.push_back(std::move(job));
   }
+  // The models a job keeps (matched for some member's own sake).
+  auto kept_models = [&](const RegionJob& job) {
+    std::vector<int> out;
+    for (int c : job.classes) {
+      const int m = impl.classes[static_cast<size_t>(c)].model;
+      if (!std::binary_search(job.fallback.begin(), job.fallback.end(), m)) out.push_back(m);
+    }
+    std::sort(out.begin(), out.end());
+    out.erase(std::unique(out.begin(), out.end()), out.end());
+    return out;
+  };
   for (bool merged = true; merged;) {
     merged = false;
     for (size_t i = 0; i < jobs.size() && !merged; ++i) {
@@ -816,9 +853,20 @@ std::vector<RegionJob> SegmentJobs(const RecognizerConfig& config, const Frame& 
           jobs[i].threshold = std::min(jobs[i].threshold, jobs[j].threshold);
           jobs[i].need.width = std::max(jobs[i].need.width, jobs[j].need.width);
           jobs[i].need.height = std::max(jobs[i].need.height, jobs[j].need.height);
+          if (!jobs[i].fallback.empty() || !jobs[j].fallback.empty()) {
+            // Matched only for a fallback: unless the other job keeps it.
+            std::vector<int> kept = kept_models(jobs[i]), kept_j = kept_models(jobs[j]), both, fb;
+            std::set_union(kept.begin(), kept.end(), kept_j.begin(), kept_j.end(), std::back_inserter(both));
+            std::set_union(jobs[i].fallback.begin(), jobs[i].fallback.end(), jobs[j].fallback.begin(),
+                           jobs[j].fallback.end(), std::back_inserter(fb));
+            jobs[i].fallback.clear();
+            std::set_difference(fb.begin(), fb.end(), both.begin(), both.end(),
+                                std::back_inserter(jobs[i].fallback));
+          }
           std::set<int> cu(jobs[i].classes.begin(), jobs[i].classes.end());
           cu.insert(jobs[j].classes.begin(), jobs[j].classes.end());
           jobs[i].classes.assign(cu.begin(), cu.end());
+          jobs[i].members.insert(jobs[i].members.end(), jobs[j].members.begin(), jobs[j].members.end());
           jobs.erase(jobs.begin() + static_cast<long>(j));
           merged = true;
         }
@@ -826,6 +874,86 @@ std::vector<RegionJob> SegmentJobs(const RecognizerConfig& config, const Frame& 
     }
   }
   return jobs;
+}
+
+// Pruning's fallback on one segment (RecognizerConfig::fallback_models).
+struct FallbackPick {
+  std::vector<int> classes;  // the classes to match, sorted
+  std::vector<int> models;   // their models, sorted
+  std::string next;          // where the rotation goes on
+  bool whole = false;        // every dropped model is among them
+  long rotated = 0;          // models of the budget (not hits)
+};
+
+// The dropped models (of the classes `dropped`, sorted) in the order the
+// fallback tries them: those named in `hits` (sorted) first, then the
+// others in name order from the first at or after `next`, wrapping around.
+std::vector<int> FallbackOrder(const Recognizer::Impl& impl, const std::vector<int>& dropped,
+                               const std::vector<std::string>& hits, const std::string& next,
+                               size_t* hit_count) {
+  std::vector<int> models;
+  for (int c : dropped) models.push_back(impl.classes[static_cast<size_t>(c)].model);
+  std::sort(models.begin(), models.end());
+  models.erase(std::unique(models.begin(), models.end()), models.end());
+  std::vector<int> first, rest;
+  for (int m : models) {
+    const std::string& name = impl.models[static_cast<size_t>(m)]->name;
+    (std::binary_search(hits.begin(), hits.end(), name) ? first : rest).push_back(m);
+  }
+  const int n = static_cast<int>(impl.by_name.size());
+  auto it = impl.model_index.lower_bound(next);
+  const int from = it == impl.model_index.end() ? 0 : impl.name_rank[static_cast<size_t>(it->second)];
+  auto key = [&](int m) { return (impl.name_rank[static_cast<size_t>(m)] - from + n) % n; };
+  std::sort(rest.begin(), rest.end(), [&](int a, int b) { return key(a) < key(b); });
+  *hit_count = first.size();
+  first.insert(first.end(), rest.begin(), rest.end());
+  return first;
+}
+
+// The fallback's classes for a segment: its hits and up to `budget` more
+// dropped models (budget < 0: all).
+FallbackPick PickFallback(const Recognizer::Impl& impl, const std::vector<int>& dropped,
+                          const std::vector<std::string>& hits, const std::string& next, long budget) {
+  FallbackPick pick;
+  size_t nhits = 0;
+  const std::vector<int> order = FallbackOrder(impl, dropped, hits, next, &nhits);
+  const size_t take = budget < 0 ? order.size() : std::min(order.size(), nhits + static_cast<size_t>(budget));
+  pick.models.assign(order.begin(), order.begin() + static_cast<long>(take));
+  pick.rotated = static_cast<long>(take - std::min(take, nhits));
+  pick.whole = take == order.size();
+  pick.next = next;
+  if (!pick.whole && take > nhits) {
+    // The model after the last one taken, in name order over the library.
+    const int last = order[take - 1];
+    const size_t r = static_cast<size_t>(impl.name_rank[static_cast<size_t>(last)] + 1) % impl.by_name.size();
+    pick.next = impl.models[static_cast<size_t>(impl.by_name[r])]->name;
+  }
+  std::sort(pick.models.begin(), pick.models.end());
+  for (int c : dropped)
+    if (std::binary_search(pick.models.begin(), pick.models.end(), impl.classes[static_cast<size_t>(c)].model))
+      pick.classes.push_back(c);
+  return pick;
+}
+
+// Water-filling: each demand gets all it asks when the demands fit
+// `budget`; otherwise the smaller ones are served in full and the rest
+// share what is left equally (at least one each). budget < 0: unbounded
+// (-1 each: all).
+std::vector<long> FallbackShares(const std::vector<long>& demand, long budget) {
+  std::vector<long> share(demand.size(), -1);
+  if (budget < 0) return share;
+  std::vector<size_t> order(demand.size());
+  for (size_t i = 0; i < order.size(); ++i) order[i] = i;
+  std::sort(order.begin(), order.end(), [&](size_t a, size_t b) { return demand[a] < demand[b]; });
+  long left = budget;
+  for (size_t k = 0; k < order.size(); ++k) {
+    const long n = static_cast<long>(order.size() - k);
+    const long level = std::max(1L, left / n);
+    const size_t i = order[k];
+    share[i] = std::min(demand[i], level);
+    left = std::max(0L, left - share[i]);
+  }
+  return share;
 }
 
 }  // namespace
@@ -900,16 +1028,28 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
   // Per entry of `segments`: the classes pruning left out (matched after all
   // when the segment ends without an HS-verified detection).
   std::vector<std::vector<int>> pruned_classes;
+  // Pruning's fallback (RecognizerConfig::fallback_models), per entry of
+  // `segments`: the track of a segment left unverified before (its memory),
+  // what the fallback tries on it this frame, and of those the models no
+  // kept model needs (matched in the first pass for its sake only).
+  std::vector<const SegmentTrack*> memory;
+  std::vector<std::optional<FallbackPick>> picks;
+  std::vector<std::vector<int>> fallback_only;
+  const long fallback_budget = config_.fallback_models > 0 ? config_.fallback_models : -1;
+  long fallback_used = 0;  // of the budget, by the first pass
+  static const std::vector<std::string> kNoHits;
   if (use_segments) {
     std::vector<std::vector<int>> classes;
     for (const Segment& s : seg->segments) {
       int model = -1;
       bool skip = false, unverified = false;
       cv::Rect box;
+      const SegmentTrack* remembered = nullptr;
       for (const SegmentTrack& t : tracks) {
         if (t.segment_id != s.id) continue;
         skip = skip || t.skip;
         unverified = unverified || (!t.skip && t.model.empty());
+        if (!t.skip && t.model.empty()) remembered = &t;
         if (auto it = impl_->model_index.find(t.model); it != impl_->model_index.end())
           model = it->second, box = t.box;
       }
@@ -932,7 +1072,54 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
       tracked_model.push_back(model);
       track_box.push_back(model >= 0 ? box : cv::Rect());
       classes.push_back(std::move(c));
+      memory.push_back(model < 0 ? remembered : nullptr);
       result.tracked += model >= 0;
+    }
+    picks.assign(segments.size(), std::nullopt);
+    fallback_only.assign(segments.size(), {});
+    if (config_.prune) {
+      // The fallback's first part: a segment left unverified before (an
+      // unknown object, most likely unverified again) gets its share of the
+      // dropped models in this pass, with the kept ones (one region, one
+      // spreading of its orientations, one verification). The budget is
+      // shared with the segments that may need it after this pass (those
+      // without a track).
+      // The dropped models that had a detection on any such segment are
+      // tried again in all of their regions (a detection on a segment may
+      // come from a neighbour's region).
+      std::vector<std::string> hits;
+      for (const SegmentTrack* m : memory)
+        if (m) hits.insert(hits.end(), m->fallback_hits.begin(), m->fallback_hits.end());
+      std::sort(hits.begin(), hits.end());
+      hits.erase(std::unique(hits.begin(), hits.end()), hits.end());
+      std::vector<size_t> who;
+      std::vector<long> demand;
+      for (size_t k = 0; k < segments.size(); ++k) {
+        if (pruned_classes[k].empty()) continue;
+        std::vector<int> models;
+        for (int c : pruned_classes[k]) models.push_back(impl_->classes[static_cast<size_t>(c)].model);
+        std::sort(models.begin(), models.end());
+        models.erase(std::unique(models.begin(), models.end()), models.end());
+        long tried_anyway = 0;
+        if (memory[k])
+          for (const std::string& h : hits)
+            if (auto it = impl_->model_index.find(h); it != impl_->model_index.end())
+              tried_anyway += std::binary_search(models.begin(), models.end(), it->second);
+        who.push_back(k);
+        demand.push_back(static_cast<long>(models.size()) - tried_anyway);
+      }
+      const std::vector<long> share = FallbackShares(demand, fallback_budget);
+      for (size_t i = 0; i < who.size(); ++i) {
+        const size_t k = who[i];
+        if (!memory[k]) continue;  // after this pass, if unverified
+        picks[k] = PickFallback(*impl_, pruned_classes[k], hits, memory[k]->fallback_next, share[i]);
+        fallback_used += picks[k]->rotated;
+        fallback_only[k] = picks[k]->models;
+        std::vector<int> both;
+        std::set_union(classes[k].begin(), classes[k].end(), picks[k]->classes.begin(),
+                       picks[k]->classes.end(), std::back_inserter(both));
+        classes[k] = std::move(both);
+      }
     }
     if (config_.mask_features) {
       // Features count only on and around the segments (outlines keep their
@@ -1012,9 +1199,13 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
         needs[k] = cv::Size();
       }
     }
-    jobs = SegmentJobs(config_, frame, segments, classes, objects_mask, thresholds, needs);
+    jobs = SegmentJobs(*impl_, config_, frame, segments, classes, objects_mask, thresholds, needs,
+                       &fallback_only);
   } else {
-    jobs.push_back({frame_rect, impl_->Select(0, 0, {}), cv::Mat()});
+    RegionJob whole;
+    whole.want = frame_rect;
+    whole.classes = impl_->Select(0, 0, {});
+    jobs.push_back(std::move(whole));
   }
   const auto t1 = Clock::now();
 
@@ -1027,10 +1218,26 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
     all->clear();
   };
   std::vector<RawMatch> matched;
+  std::vector<size_t> job_end;
   if (Status s = MatchJobs(*impl_, config_, *image, jobs, &matched, &result,
-                           quantization ? &*quantization : nullptr);
+                           quantization ? &*quantization : nullptr, &job_end);
       !s.ok())
     return s;
+  // The matches of models matched for a fallback only, apart (with their
+  // job): they count only for a segment no kept model verifies.
+  std::vector<std::pair<RawMatch, size_t>> fallback_matched;
+  if (std::any_of(jobs.begin(), jobs.end(), [](const RegionJob& j) { return !j.fallback.empty(); })) {
+    std::vector<RawMatch> kept;
+    size_t j = 0;
+    for (size_t i = 0; i < matched.size(); ++i) {
+      while (j < job_end.size() && i >= job_end[j]) ++j;
+      if (j < jobs.size() && std::binary_search(jobs[j].fallback.begin(), jobs[j].fallback.end(), matched[i].model))
+        fallback_matched.emplace_back(matched[i], j);
+      else
+        kept.push_back(matched[i]);
+    }
+    matched = std::move(kept);
+  }
   for (size_t k = 0; k < segments.size(); ++k) {
     if (local_classes[k].empty()) continue;
     const Segment& sg = *segments[k];
@@ -1045,12 +1252,57 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
     ++result.tracked_local;
   }
   split(&matched);
-  Verify(frame, seg, raw, &result);
+  auto verified_on = [&](size_t k, const std::vector<int>* except) {
+    for (const Detection& d : result.detections) {
+      if (d.segment_id != segments[k]->id || d.source != DetectionSource::kLinemodHs) continue;
+      if (!except) return true;
+      auto it = impl_->model_index.find(d.model);
+      if (it == impl_->model_index.end() || !std::binary_search(except->begin(), except->end(), it->second))
+        return true;
+    }
+    return false;
+  };
+  if (fallback_matched.empty()) {
+    Verify(frame, seg, raw, &result);
+  } else {
+    // Verified with the first pass's fallback matches; a job whose segments
+    // left unverified before are all verified by kept models now loses them
+    // (and the detections are verified again without).
+    std::vector<char> keep(jobs.size(), 0);
+    auto with = [&]() {
+      std::vector<RawMatch> all = raw;
+      for (const auto& [r, j] : fallback_matched)
+        if (keep[j] && r.similarity >= config_.similarity_threshold) all.push_back(r);
+      return all;
+    };
+    keep.assign(jobs.size(), 1);
+    Verify(frame, seg, with(), &result);
+    std::vector<char> explained(segments.size(), 0);
+    for (size_t k = 0; k < segments.size(); ++k)
+      if (picks[k]) explained[k] = verified_on(k, &fallback_only[k]);
+    bool dropped = false;
+    for (size_t j = 0; j < jobs.size(); ++j) {
+      if (jobs[j].fallback.empty()) continue;
+      keep[j] = std::any_of(jobs[j].members.begin(), jobs[j].members.end(), [&](int k) {
+        return picks[static_cast<size_t>(k)] && !explained[static_cast<size_t>(k)];
+      });
+      dropped = dropped || !keep[j];
+    }
+    for (size_t k = 0; k < segments.size(); ++k)
+      if (explained[k]) picks[k].reset();  // no fallback for it this frame
+    if (dropped) {
+      result.detections.clear();
+      result.info.clear();
+      Verify(frame, seg, with(), &result);
+    }
+    for (const auto& [r, j] : fallback_matched)
+      if (keep[j]) (r.similarity >= config_.similarity_threshold ? raw : below).push_back(r);
+  }
   // More segments matched with other classes; the detections verified anew.
   auto rematch = [&](const std::vector<const Segment*>& which, const std::vector<std::vector<int>>& cls,
                      const std::vector<double>& thr, const std::vector<cv::Size>& room) -> Status {
     if (Status s = MatchJobs(*impl_, config_, *image,
-                             SegmentJobs(config_, frame, which, cls, objects_mask, thr, room), &matched,
+                             SegmentJobs(*impl_, config_, frame, which, cls, objects_mask, thr, room), &matched,
                              &result, quantization ? &*quantization : nullptr);
         !s.ok())
       return s;
@@ -1060,30 +1312,43 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
     Verify(frame, seg, raw, &result);
     return Status::Ok();
   };
-  // Pruning's fallback: a segment left without an HS-verified detection is
-  // matched against the models pruning left out, too, so its LINE-MOD-only
-  // evidence (a type vote without color) is what it is without pruning.
+  // Pruning's fallback, the rest: a segment left without an HS-verified
+  // detection (and not given its share above) is matched against the
+  // models pruning left out, too, so a true model a bad size or histogram
+  // estimate dropped is still found and the segment's LINE-MOD-only
+  // evidence (a type vote without color) is what it is without pruning;
+  // within what is left of the frame's budget (RecognizerConfig::
+  // fallback_models), shared among these segments.
   if (use_segments && config_.prune) {
-    std::vector<const Segment*> open;
-    std::vector<std::vector<int>> open_classes;
-    std::vector<double> open_thresholds;
-    std::vector<cv::Size> open_needs;
+    std::vector<size_t> open_k;
+    std::vector<long> demand;
     for (size_t k = 0; k < segments.size(); ++k) {
-      if (k >= pruned_classes.size() || pruned_classes[k].empty()) continue;
-      bool verified = false;
-      for (const Detection& d : result.detections)
-        verified = verified || (d.segment_id == segments[k]->id && d.source == DetectionSource::kLinemodHs);
-      if (verified) continue;
-      open.push_back(segments[k]);
-      open_classes.push_back(pruned_classes[k]);
-      open_thresholds.push_back(thresholds[k]);
-      open_needs.push_back(needs[k]);
+      if (k >= pruned_classes.size() || pruned_classes[k].empty() || picks[k] || memory[k]) continue;
+      if (verified_on(k, nullptr)) continue;
+      std::vector<int> models;
+      for (int c : pruned_classes[k]) models.push_back(impl_->classes[static_cast<size_t>(c)].model);
+      std::sort(models.begin(), models.end());
+      open_k.push_back(k);
+      demand.push_back(static_cast<long>(std::unique(models.begin(), models.end()) - models.begin()));
     }
-    if (!open.empty()) {
+    if (!open_k.empty()) {
+      const std::vector<long> share =
+          FallbackShares(demand, fallback_budget < 0 ? -1 : std::max(0L, fallback_budget - fallback_used));
+      std::vector<const Segment*> open;
+      std::vector<std::vector<int>> open_classes;
+      std::vector<double> open_thresholds;
+      std::vector<cv::Size> open_needs;
+      for (size_t i = 0; i < open_k.size(); ++i) {
+        const size_t k = open_k[i];
+        picks[k] = PickFallback(*impl_, pruned_classes[k], kNoHits, "", share[i]);
+        open.push_back(segments[k]);
+        open_classes.push_back(picks[k]->classes);
+        open_thresholds.push_back(thresholds[k]);
+        open_needs.push_back(needs[k]);
+      }
       const auto tf = Clock::now();
       const long before = result.templates_matched;
       if (Status s = rematch(open, open_classes, open_thresholds, open_needs); !s.ok()) return s;
-      result.pruning_fallbacks += static_cast<int>(open.size());
       result.fallback_templates += result.templates_matched - before;
       result.ms_fallback += Ms(tf, Clock::now());
     }
@@ -1224,6 +1489,28 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
       }
       ms_retry += Ms(t3, Clock::now());
     }
+  }
+  // What each segment's track keeps of its fallback: the dropped models
+  // that have a detection on it now, and where the rotation goes on.
+  for (size_t k = 0; k < picks.size(); ++k) {
+    if (!picks[k]) continue;
+    RecognitionResult::Fallback f;
+    f.segment_id = segments[k]->id;
+    f.next = picks[k]->next;
+    f.whole = picks[k]->whole;
+    f.tried = static_cast<int>(picks[k]->models.size());
+    f.rotated = static_cast<int>(picks[k]->rotated);
+    for (const Detection& d : result.detections) {
+      if (d.segment_id != f.segment_id || std::find(f.hits.begin(), f.hits.end(), d.model) != f.hits.end())
+        continue;
+      auto it = impl_->model_index.find(d.model);
+      if (it != impl_->model_index.end() &&
+          std::binary_search(picks[k]->models.begin(), picks[k]->models.end(), it->second))
+        f.hits.push_back(d.model);
+    }
+    ++result.pruning_fallbacks;
+    result.fallback_models += static_cast<long>(picks[k]->models.size());
+    result.fallbacks.push_back(std::move(f));
   }
   if (quantization) result.pixels_quantized = quantization->pixels();
   result.ms_prepare = Ms(t0, t1);

@@ -119,7 +119,7 @@ struct StepTimings {
   // Pruning's fallback (RecognitionResult): segments, templates, ms; the
   // occlusion re-scoring's ms.
   int recognition_fallbacks = 0;
-  long recognition_fallback_templates = 0;
+  long recognition_fallback_models = 0, recognition_fallback_templates = 0;
   double recognition_fallback_ms = 0, recognition_occlusion_ms = 0;
   double total_ms() const { return segmentation_ms + recognition_ms + unknown_ms + world_ms + facts_ms; }
 };
@@ -190,6 +190,10 @@ class Pipeline {
     int64_t last_full = 0;           // last step the segment got the whole library
     cv::Rect box;                    // the model's template box (empty: unknown)
     cv::Rect segment_bbox;           // the segment's image box
+    // No model: what pruning's fallback keeps for the segment's next frame
+    // (SegmentTrack::fallback_hits / fallback_next).
+    std::vector<std::string> fallback_hits;
+    std::string fallback_next;
   };
 
   Pipeline(const PipelineConfig& config, WorldModel world);

@@ -100,18 +100,37 @@ struct RecognizerConfig {
   // Models without a size or histogram are never dropped by that test; a
   // tracked segment's model is never dropped. A segment left without an
   // HS-verified detection is then matched against the dropped models too
-  // (its LINE-MOD-only type evidence stays), so the cost saved is on the
-  // segments a model explains. The regions matched are those of the
-  // unpruned path, so are the matches of the models kept: HS-verified
-  // detections are the unpruned path's, plus, where the unpruned path had
-  // max_models_per_object detections on a segment, verified ones that
-  // unverified matches of dropped models had pushed out
-  // (tests/perception/recognition/pruning_test.cpp).
+  // (pruning's fallback: a true model dropped by a bad size or histogram
+  // estimate is still found, and the segment's LINE-MOD-only type evidence
+  // stays), so the cost saved is on the segments a model explains. The
+  // regions matched are those of the unpruned path, so are the matches of
+  // the models kept: HS-verified detections are the unpruned path's, plus,
+  // where the unpruned path had max_models_per_object detections on a
+  // segment, verified ones that unverified matches of dropped models had
+  // pushed out (tests/perception/recognition/pruning_test.cpp).
   bool prune = true;
   double prune_size_over = 1.5;
   double prune_size_under = 0.35;
   double prune_size_margin_m = 0.03;
   double prune_hs_margin = 0.25;
+  // The fallback's cost per frame: at most this many dropped models are
+  // tried in a frame, over all the segments that need the fallback (shared
+  // so that a segment needing fewer gets all of its own, at least one
+  // each); 0: every dropped model every time. With tracks
+  // (SegmentTrack::fallback_hits / _next), a segment that needs it frame
+  // after frame (an unknown object) goes on through its dropped models in
+  // name order where its last frame stopped, so each is tried on it within
+  // ceil(dropped / share) of its matched frames; the dropped models that
+  // had a detection on such a segment last time are tried again on each of
+  // them, outside the budget (a detection may come from a neighbour's
+  // region), so its LINE-MOD-only votes stay. A segment left unverified
+  // before gets its share in the same pass as the kept models (those
+  // matches are dropped again if a kept model verifies it after all).
+  // Without tracks, a segment's share starts at the first model by name.
+  // When a frame's dropped models (summed over those segments) fit the
+  // budget, every one is tried, as with an unbounded fallback. Measured at
+  // 1,000 models: pipeline_step_bench --leave-out (README).
+  int fallback_models = 100;
   double nms_iou = 0.3;               // same-model matches overlapping more are one
   int max_models_per_object = 3;      // detections kept per object region (best first)
   // A detection belongs to the segment holding this fraction of its mask
@@ -149,8 +168,20 @@ struct RecognitionResult {
   int occlusion_found = 0;     // matches kept by the occlusion re-scoring
   long models_pruned = 0;      // sum over segments of models dropped before matching
   int pruning_fallbacks = 0;   // segments matched against the pruned models too (unverified)
+  long fallback_models = 0;    // dropped models tried by the fallback, summed over segments
   long fallback_templates = 0;  // of templates_matched, those of pruning's fallback
-  double ms_fallback = 0, ms_occlusion = 0;  // of ms_match: pruning's fallback, occlusion re-scoring
+  double ms_fallback = 0, ms_occlusion = 0;  // of ms_match: the fallback's second pass, occlusion
+  // Per segment that got pruning's fallback: what its track keeps for the
+  // next frame (SegmentTrack::fallback_hits / fallback_next).
+  struct Fallback {
+    int segment_id = -1;
+    std::vector<std::string> hits;  // dropped models with a detection on it now
+    std::string next;               // where the rotation goes on
+    bool whole = false;             // every dropped model was tried this frame
+    int tried = 0;                  // dropped models tried on it this frame
+    int rotated = 0;                // of which from the rotation (the frame's budget)
+  };
+  std::vector<Fallback> fallbacks;
   double ms_prepare = 0, ms_match = 0, ms_verify = 0;
 };
 
@@ -177,6 +208,13 @@ struct SegmentTrack {
   // coordinates; the previous match moved with its segment). Empty: the
   // model is searched over the segment's whole region.
   cv::Rect box{};
+  // Pruning's fallback on a segment left unverified before (an empty model
+  // without skip; RecognizerConfig::fallback_models), from that frame's
+  // RecognitionResult::Fallback: the dropped models that had a detection on
+  // it (tried again) and the model name its rotation goes on from ("": the
+  // first by name). Names of models no longer loaded are ignored.
+  std::vector<std::string> fallback_hits{};
+  std::string fallback_next{};
 };
 
 class Recognizer {
