@@ -541,6 +541,13 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
       const Recognizer::Impl::ClassInfo& c = impl.classes[static_cast<size_t>(ci)];
       const cv::Size s = c.max_size;
       if (s.width + 2 * border > region.width || s.height + 2 * border > region.height) continue;
+      // A model matched for pruning's fallback only is not matched lower for
+      // occlusion: what the occlusion re-scoring keeps must verify by color,
+      // and a dropped model has the wrong colors or is smaller than what
+      // the segment shows (the bounds that hold under occlusion).
+      const bool fallback_only =
+          fallback && std::binary_search(fallback->begin(), fallback->end(), c.model);
+      const double class_threshold = fallback_only ? std::max(threshold, cfg.similarity_threshold) : threshold;
       for (size_t t = 0; t < c.views.size(); ++t) {
         found.clear();
         const ModelView& v = impl.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(c.views[t])];
@@ -549,8 +556,8 @@ Status MatchRegion(const Recognizer::Impl& impl, const RecognizerConfig& cfg,
         const bool use_pack = t < packs.size() && packs[t].count >= 0 && impl.T == cfg.linemod.T;
         if (use_pack)
           packed = {packs[t].width, packs[t].height, impl.coarse_words.data() + packs[t].begin, packs[t].count};
-        li::MatchPyramid(*spread, cfg.linemod.T, v.templates, static_cast<float>(threshold * 100.0), &found,
-                         nullptr, use_pack ? &packed : nullptr);
+        li::MatchPyramid(*spread, cfg.linemod.T, v.templates, static_cast<float>(class_threshold * 100.0),
+                         &found, nullptr, use_pack ? &packed : nullptr);
         for (const li::PyramidMatch& p : found)
           scored.push_back({impl.class_rank[static_cast<size_t>(ci)], p.similarity, p.y, p.x,
                             static_cast<int>(t), ci});
@@ -1299,11 +1306,14 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
       if (keep[j]) (r.similarity >= config_.similarity_threshold ? raw : below).push_back(r);
   }
   // More segments matched with other classes; the detections verified anew.
+  // `fallback` (optional): per segment, the models matched for pruning's
+  // fallback only.
   auto rematch = [&](const std::vector<const Segment*>& which, const std::vector<std::vector<int>>& cls,
-                     const std::vector<double>& thr, const std::vector<cv::Size>& room) -> Status {
+                     const std::vector<double>& thr, const std::vector<cv::Size>& room,
+                     const std::vector<std::vector<int>>* fallback = nullptr) -> Status {
     if (Status s = MatchJobs(*impl_, config_, *image,
-                             SegmentJobs(*impl_, config_, frame, which, cls, objects_mask, thr, room), &matched,
-                             &result, quantization ? &*quantization : nullptr);
+                             SegmentJobs(*impl_, config_, frame, which, cls, objects_mask, thr, room, fallback),
+                             &matched, &result, quantization ? &*quantization : nullptr);
         !s.ok())
       return s;
     split(&matched);
@@ -1338,18 +1348,18 @@ Result<RecognitionResult> Recognizer::Recognize(const Frame& frame, const Segmen
       std::vector<std::vector<int>> open_classes;
       std::vector<double> open_thresholds;
       std::vector<cv::Size> open_needs;
+      std::vector<std::vector<int>> open_models;
       for (size_t i = 0; i < open_k.size(); ++i) {
         const size_t k = open_k[i];
         picks[k] = PickFallback(*impl_, pruned_classes[k], kNoHits, "", share[i]);
         open.push_back(segments[k]);
         open_classes.push_back(picks[k]->classes);
+        open_models.push_back(picks[k]->models);
         open_thresholds.push_back(thresholds[k]);
         open_needs.push_back(needs[k]);
       }
       const auto tf = Clock::now();
-      const long before = result.templates_matched;
-      if (Status s = rematch(open, open_classes, open_thresholds, open_needs); !s.ok()) return s;
-      result.fallback_templates += result.templates_matched - before;
+      if (Status s = rematch(open, open_classes, open_thresholds, open_needs, &open_models); !s.ok()) return s;
       result.ms_fallback += Ms(tf, Clock::now());
     }
   }
