@@ -572,6 +572,11 @@ TEST(RecognizerConfigTest, BadInputIsAnError) {
   sp::RecognizerConfig bad_occlusion;
   bad_occlusion.min_visible_features = 0;
   EXPECT_FALSE(bad_occlusion.Validate().ok());
+  sp::RecognizerConfig bad_fallback;
+  bad_fallback.fallback_models = -1;
+  EXPECT_FALSE(bad_fallback.Validate().ok());
+  bad_fallback.fallback_models = 0;  // unbounded
+  EXPECT_TRUE(bad_fallback.Validate().ok());
   EXPECT_FALSE(sp::Recognizer(bad).SetModels(std::vector<std::shared_ptr<const sp::ObjectModel>>{}).ok());
 }
 
