@@ -155,6 +155,7 @@ std::vector<Level> FindLevels(const Grid& g, const std::vector<int>& cells, floa
   const int nbins = static_cast<int>((top - base) / kBin) + 3;
   if (nbins < 3 || nbins > 2000) return {};
   std::vector<float> area(nbins, 0.0f), sum_h(nbins, 0.0f);
+  std::vector<Eigen::Vector3f> sum_n(nbins, Eigen::Vector3f::Zero());
   for (int c : cells) {
     if (!(g.up[c] > sp.cos_horizontal)) continue;
     const int b = static_cast<int>((g.height[c] - base) / kBin) + 1;
@@ -162,7 +163,10 @@ std::vector<Level> FindLevels(const Grid& g, const std::vector<int>& cells, floa
     const float a = g.CellArea(c);
     area[b] += a;
     sum_h[b] += a * g.height[c];
+    sum_n[b] += a * g.n[c];
   }
+  // The plane normal in camera coordinates.
+  const Eigen::Vector3f up = g.support_T_camera.linear().row(2).transpose();
   std::vector<float> win(nbins, 0.0f);
   for (int b = 1; b + 1 < nbins; ++b) win[b] = area[b - 1] + area[b] + area[b + 1];
   std::vector<Level> levels;
@@ -175,6 +179,21 @@ std::vector<Level> FindLevels(const Grid& g, const std::vector<int>& cells, floa
       if (k < 0 ? win[o] >= win[b] : win[o] > win[b]) peak = false;
     }
     if (!peak) continue;
+    // A support level is horizontal: its cells' mean normal within the
+    // level tilt of the plane's (a tilted face, a book leaning at 20
+    // degrees, has its cells of every height facing up within
+    // cos_horizontal, but their mean normal is tilted).
+    const Eigen::Vector3f mean_n = sum_n[b - 1] + sum_n[b] + sum_n[b + 1];
+    const float len = mean_n.norm();
+    if (!(len > 0) || mean_n.dot(up) < sp.cos_level_tilt * len) {
+      if (sp.trace) {
+        std::fprintf(stderr, "  level %.3f area %.4f: tilted (mean normal %.0f deg from the plane's)\n",
+                     (sum_h[b - 1] + sum_h[b] + sum_h[b + 1]) / win[b], win[b],
+                     std::acos(std::clamp(len > 0 ? mean_n.dot(up) / len : 0.0f, -1.0f, 1.0f)) * 180.0f /
+                         static_cast<float>(M_PI));
+      }
+      continue;
+    }
     const float hs = sum_h[b - 1] + sum_h[b] + sum_h[b + 1];
     levels.push_back({hs / win[b], win[b]});
   }
@@ -843,6 +862,12 @@ std::vector<Part> SplitAtCreases(const Grid& g, const Part& cluster, const Split
     const int x = c % g.w, y = c / g.w;
     const float z = g.p[c].z();
     const float min_step = sp.depth_step_z2 * z * z;
+    // The steps beside it are looked for within crease_offset_m on either
+    // side: a surface seen at a grazing angle is measured as a staircase
+    // (the sensor's depth quantization), one long step every few cells with
+    // flat treads between; its next riser lies within that reach, while
+    // the surfaces on both sides of a real discontinuity are smooth.
+    const int reach = std::clamp(static_cast<int>(std::lround(sp.crease_offset_m / (z * cell_m))), 1, 8);
     for (int k = 0; k < 2; ++k) {
       const int dx = kDirs[k][0], dy = kDirs[k][1];
       if (x + dx >= g.w || y + dy >= g.h) continue;
@@ -853,13 +878,19 @@ std::vector<Part> SplitAtCreases(const Grid& g, const Part& cluster, const Split
       // The steps beside it, on a continuous surface about as long.
       float beside = 0;
       int n_beside = 0;
-      if (x - dx >= 0 && y - dy >= 0) {
-        const int c0 = c - dy * g.w - dx;
-        if (member(c0)) beside = std::max(beside, (g.p[c] - g.p[c0]).norm()), ++n_beside;
-      }
-      if (x + 2 * dx < g.w && y + 2 * dy < g.h) {
-        const int q1 = q + dy * g.w + dx;
-        if (member(q1)) beside = std::max(beside, (g.p[q1] - g.p[q]).norm()), ++n_beside;
+      for (int side = -1; side <= 1; side += 2) {
+        // From c backwards (side -1) or from q onwards (side +1), along the
+        // members of the cluster.
+        int xa = side < 0 ? x : x + dx, ya = side < 0 ? y : y + dy;
+        for (int j = 0; j < reach; ++j) {
+          const int xb = xa + side * dx, yb = ya + side * dy;
+          if (xb < 0 || yb < 0 || xb >= g.w || yb >= g.h) break;
+          const int a = ya * g.w + xa, b = yb * g.w + xb;
+          if (!member(b)) break;
+          beside = std::max(beside, (g.p[a] - g.p[b]).norm());
+          ++n_beside;
+          xa = xb, ya = yb;
+        }
       }
       if (n_beside == 0 || !(step > sp.depth_step_ratio * beside)) continue;
       n_jump += (scratch[c] != kCrease) + (scratch[q] != kCrease);

@@ -142,6 +142,7 @@ void ComputeNormals(Grid& g, int radius, float max_depth_change);
 
 struct SplitParams {
   float cos_horizontal = 0.966f;   // cos(15 deg)
+  float cos_level_tilt = 0.985f;   // cos(10 deg): a level's mean normal at most this tilted
   float min_level_area_m2 = 0.0012f;
   float min_lower_height_m = 0.03f;
   float min_upper_height_m = 0.02f;

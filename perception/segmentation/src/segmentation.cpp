@@ -256,6 +256,9 @@ Status Segmenter::Config::Validate() const {
   if (!(horizontal_max_angle_deg > 0 && horizontal_max_angle_deg < 90)) {
     return bad("horizontal_max_angle_deg must be in (0, 90)");
   }
+  if (!(level_max_tilt_deg > 0 && level_max_tilt_deg < 90)) {
+    return bad("level_max_tilt_deg must be in (0, 90)");
+  }
   if (!(footprint_tolerance_m >= 0)) return bad("footprint_tolerance_m must be >= 0");
   if (!(mask_foot_fraction >= 0 && mask_foot_fraction <= 1)) {
     return bad("mask_foot_fraction must be in [0, 1]");
@@ -598,6 +601,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   // ---- 6. size limits, resting test, splitting ----
   seg::SplitParams sp;
   sp.cos_horizontal = static_cast<float>(std::cos(config_.horizontal_max_angle_deg * kDeg));
+  sp.cos_level_tilt = static_cast<float>(std::cos(config_.level_max_tilt_deg * kDeg));
   sp.min_level_area_m2 = static_cast<float>(config_.min_level_area_m2);
   sp.min_lower_height_m = static_cast<float>(config_.min_lower_height_m);
   sp.min_upper_height_m = static_cast<float>(config_.min_upper_height_m);
@@ -1011,10 +1015,24 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       for (size_t a = 0; a < parts.size(); ++a) {
         if (a == b || contact[a] < 3 || parts[a].cells.empty() || parts[a].base_height > 0) continue;
         const Extent ea = ext_of_part(a);
-        const bool inside = eb.x0 > ea.x0 - tol && eb.x1 < ea.x1 + tol && eb.y0 > ea.y0 &&
-                            eb.y1 < ea.y0 + (ea.x1 - ea.x0) + tol && eb.top < ea.top + tol;
+        // (A's width from its extreme cells: the 2nd-98th percentiles miss
+        // the sides of a round wall, seen at a grazing angle by few cells.)
+        float ax0 = ea.x0, ax1 = ea.x1;
+        for (int c : parts[a].cells) {
+          const float x = (st_grid * g.p[c]).x();
+          ax0 = std::min(ax0, x), ax1 = std::max(ax1, x);
+        }
+        const bool inside = eb.x0 > ax0 - tol && eb.x1 < ax1 + tol && eb.y0 > ea.y0 &&
+                            eb.y1 < ea.y0 + (ax1 - ax0) + tol && eb.top < ea.top + tol;
         if (!inside) continue;
         if (!tested) is_concave = concave(parts[b].cells), tested = true;
+        if (config_.trace) {
+          std::fprintf(stderr,
+                       "part of %zu cells within the round footprint of the part of %zu cells before it: "
+                       "%s\n",
+                       parts[b].cells.size(), parts[a].cells.size(),
+                       is_concave ? "concave" : "not concave (another object)");
+        }
         if (!is_concave) break;
         if (config_.trace) {
           std::fprintf(stderr, "part of %zu cells is the concave inside of the part of %zu cells before it: one vessel\n",

@@ -141,6 +141,11 @@ class Segmenter {
     bool split_support_levels = true;
     // A horizontal patch (normal within this angle of the plane normal).
     double horizontal_max_angle_deg = 25.0;
+    // A support level is horizontal: the mean normal of its patch's cells
+    // within this angle of the plane normal (a face tilted by more, e.g. a
+    // book leaning on a bowl, has horizontal-ish cells at every height but
+    // no level).
+    double level_max_tilt_deg = 10.0;
     // Minimum visible area of a support level's patch, m^2.
     double min_level_area_m2 = 0.0012;
     // Minimum height of an object below a support level (keeps laptops,
