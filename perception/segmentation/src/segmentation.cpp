@@ -260,6 +260,7 @@ Status Segmenter::Config::Validate() const {
     return bad("level_max_tilt_deg must be in (0, 90)");
   }
   if (!(footprint_tolerance_m >= 0)) return bad("footprint_tolerance_m must be >= 0");
+  if (!(max_hidden_thickness_m >= 0)) return bad("max_hidden_thickness_m must be >= 0");
   if (!(mask_foot_fraction >= 0 && mask_foot_fraction <= 1)) {
     return bad("mask_foot_fraction must be in [0, 1]");
   }
@@ -749,7 +750,9 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   // points lie above that top by less than max_undercut_base_fraction of its
   // height over it. Repeated for taller stacks.
   const float tol_rest = static_cast<float>(config_.max_base_height_m);
-  for (bool grew = true; grew && !raised.empty();) {
+  auto rest_on_parts = [&]() {
+   bool any = false;
+   for (bool grew = true; grew && !raised.empty();) {
     grew = false;
     std::vector<Extent> kept;
     for (size_t k = 0; k < parts.size(); ++k) kept.push_back(ext_of_part(k));
@@ -798,19 +801,24 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       }
       it = raised.erase(it);
       grew = true;
+      any = true;
     }
-  }
+   }
+   return any;
+  };
   // An object standing behind another has its foot hidden by it: a raised
   // cluster left over whose lowest visible cells (within occluded_base_band_m
   // of its bottom) mostly border, below them in the image, object cells nearer to the
   // camera by more than occlusion_gap_m rests on the plane behind them.
-  if (!raised.empty() && config_.min_occluded_base_fraction <= 1.0) {
-    std::vector<uint8_t> in(static_cast<size_t>(g.size()), 0);
+  std::vector<uint8_t> in_raised(static_cast<size_t>(g.size()), 0);  // the cluster's cells
+  auto rest_behind = [&]() {
+    bool any = false;
+    if (raised.empty() || config_.min_occluded_base_fraction > 1.0) return any;
     const float gap = static_cast<float>(config_.occlusion_gap_m);
     const float band = static_cast<float>(config_.occluded_base_band_m);
     const float shadow = static_cast<float>(config_.occlusion_shadow_m);
     for (auto it = raised.begin(); it != raised.end();) {
-      for (int c : it->part.cells) in[c] = 1;
+      for (int c : it->part.cells) in_raised[c] = 1;
       // The foot lies "down" in the image: the grid direction (of the four)
       // nearest to the image of the support's down direction at the
       // cluster. The base cells whose neighbour that way is not the
@@ -840,21 +848,21 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
           int xx = x + d[0], yy = y + d[1];
           if (xx < 0 || yy < 0 || xx >= g.w || yy >= g.h) continue;
           int j = yy * g.w + xx;
-          if (in[j]) continue;
+          if (in_raised[j]) continue;
           edge = true;
           for (int k = 1; !g.valid[j] && k < max_walk; ++k) {
             const int x2 = xx + d[0], y2 = yy + d[1];
             if (x2 < 0 || y2 < 0 || x2 >= g.w || y2 >= g.h) break;
             xx = x2, yy = y2, j = yy * g.w + xx;
           }
-          const bool behind = g.valid[j] && g.candidate[j] && !in[j] && g.p[j].norm() + gap < g.p[c].norm();
+          const bool behind = g.valid[j] && g.candidate[j] && !in_raised[j] && g.p[j].norm() + gap < g.p[c].norm();
           hidden = hidden || behind;
           if (d[0] == down[0] && d[1] == down[1]) ++lower, lower_hidden += behind;
         }
         boundary += edge;
         occluded += hidden;
       }
-      for (int c : it->part.cells) in[c] = 0;
+      for (int c : it->part.cells) in_raised[c] = 0;
       const double f = config_.min_occluded_base_fraction;
       if ((boundary == 0 || occluded < f * boundary) && (lower == 0 || lower_hidden < f * lower)) {
         if (config_.trace) {
@@ -874,7 +882,102 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       }
       split(std::move(it->part));
       it = raised.erase(it);
+      any = true;
     }
+    return any;
+  };
+  // A flat object lying on another whose sides are hidden (a book on a
+  // book, its edges seen edge-on or out of view) shows only its top, raised
+  // above the top of what it lies on by its own thickness. A raised cluster
+  // rests on kept parts that continue under it: along at least
+  // min_occluded_base_fraction of its outline the cells beyond it (across
+  // sensor shadows) are theirs, lower by more than occlusion_gap_m and
+  // farther from the camera (seen past its edge), and its lowest points are
+  // at most max_hidden_thickness_m above their tops.
+  auto rest_on_hidden = [&]() {
+    bool any = false;
+    if (raised.empty() || parts.empty() || config_.min_occluded_base_fraction > 1.0) return any;
+    std::vector<int> owner(static_cast<size_t>(N), -1);
+    for (size_t k = 0; k < parts.size(); ++k) {
+      for (int c : parts[k].cells) owner[c] = static_cast<int>(k);
+    }
+    const float gap = static_cast<float>(config_.occlusion_gap_m);
+    const float shadow = static_cast<float>(config_.occlusion_shadow_m);
+    const float max_thick = static_cast<float>(config_.max_hidden_thickness_m);
+    for (auto it = raised.begin(); it != raised.end();) {
+      for (int c : it->part.cells) in_raised[c] = 1;
+      std::vector<int> under(parts.size(), 0);
+      int outline = 0;
+      for (int c : it->part.cells) {
+        const int x = c % g.w, y = c / g.w;
+        const int max_walk = std::max(
+            1, static_cast<int>(shadow * static_cast<float>(g.fx) / (g.p[c].z() * static_cast<float>(s))));
+        static constexpr int kNb[4][2] = {{1, 0}, {-1, 0}, {0, 1}, {0, -1}};
+        bool edge = false;
+        int below = -1;
+        for (const auto& d : kNb) {
+          int xx = x + d[0], yy = y + d[1];
+          if (xx < 0 || yy < 0 || xx >= g.w || yy >= g.h) continue;
+          int j = yy * g.w + xx;
+          if (in_raised[j]) continue;
+          edge = true;
+          for (int k = 1; !g.valid[j] && k < max_walk; ++k) {
+            const int x2 = xx + d[0], y2 = yy + d[1];
+            if (x2 < 0 || y2 < 0 || x2 >= g.w || y2 >= g.h) break;
+            xx = x2, yy = y2, j = yy * g.w + xx;
+          }
+          // (Lower, and farther along the ray: seen past the cluster's
+          // edge, not in front of it as the foot of something behind.)
+          if (g.valid[j] && owner[j] >= 0 && g.height[j] + gap < g.height[c] &&
+              g.p[j].squaredNorm() > g.p[c].squaredNorm()) {
+            below = owner[j];
+          }
+        }
+        outline += edge;
+        if (below >= 0) ++under[static_cast<size_t>(below)];
+      }
+      for (int c : it->part.cells) in_raised[c] = 0;
+      const Extent& e = it->e;
+      // (What it lies on may be cut into pieces by it: a book's two sides
+      // beside a book on it. Their bordering cells count together; the
+      // base is the top of the piece bordering most.)
+      int support = -1, bordering = 0;
+      for (size_t k = 0; k < parts.size(); ++k) {
+        if (parts[k].cells.empty() || under[k] == 0) continue;
+        const Extent ke = ext_of_part(k);
+        if (!(ke.top < e.bottom) || e.bottom - ke.top > max_thick) continue;
+        bordering += under[k];
+        if (support < 0 || under[k] > under[static_cast<size_t>(support)]) support = static_cast<int>(k);
+      }
+      if (bordering < config_.min_occluded_base_fraction * outline) support = -1;
+      if (support < 0) {
+        if (config_.trace) {
+          std::fprintf(stderr, "raised cluster of %zu cells, %d outline cells: bordering lower parts", it->part.cells.size(), outline);
+          for (size_t k = 0; k < parts.size(); ++k) {
+            if (under[k] > 0) std::fprintf(stderr, " %zu cells (top %.3f): %d", parts[k].cells.size(), ext_of_part(k).top, under[k]);
+          }
+          std::fprintf(stderr, "\n");
+        }
+        ++it;
+        continue;
+      }
+      const float top = ext_of_part(static_cast<size_t>(support)).top;
+      if (config_.trace) {
+        std::fprintf(stderr,
+                     "raised cluster of %zu cells: %d of %d outline cells border lower parts that continue "
+                     "under it, most the part of %zu cells (top %.3f): lies on it\n",
+                     it->part.cells.size(), bordering, outline,
+                     parts[static_cast<size_t>(support)].cells.size(), top);
+      }
+      it->part.base_height = top;
+      split(std::move(it->part));
+      it = raised.erase(it);
+      any = true;
+    }
+    return any;
+  };
+  for (bool any = true; any && !raised.empty();) {
+    any = rest_on_parts() || rest_behind() || rest_on_hidden();
   }
   // A rounded part (resting on a bottom that curves under) is seen from its
   // front: its footprint is taken as deep as it is wide, away from the

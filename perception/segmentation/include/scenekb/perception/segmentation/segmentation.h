@@ -129,6 +129,11 @@ class Segmenter {
     double occlusion_gap_m = 0.02;
     // Depth shadow beside an occluding edge looked across (image-plane width).
     double occlusion_shadow_m = 0.03;
+    // A raised cluster whose outline mostly borders a lower kept part (by
+    // more than occlusion_gap_m, min_occluded_base_fraction of it) that
+    // continues under it lies on that part when its lowest points are at
+    // most this far above the part's top (a book on a book, its sides hidden).
+    double max_hidden_thickness_m = 0.08;
     // A box behind a nearer object, cut by it into a left and a right piece,
     // is one object again when the pieces agree in top height, the depth
     // range of one footprint lies within the other's (both within
