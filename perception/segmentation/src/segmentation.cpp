@@ -260,6 +260,7 @@ Status Segmenter::Config::Validate() const {
     return bad("level_max_tilt_deg must be in (0, 90)");
   }
   if (!(footprint_tolerance_m >= 0)) return bad("footprint_tolerance_m must be >= 0");
+  if (!(rejoin_occluder_gap_m >= 0)) return bad("rejoin_occluder_gap_m must be >= 0");
   if (!(max_hidden_thickness_m >= 0)) return bad("max_hidden_thickness_m must be >= 0");
   if (!(mask_foot_fraction >= 0 && mask_foot_fraction <= 1)) {
     return bad("mask_foot_fraction must be in [0, 1]");
@@ -1013,13 +1014,14 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   }
   // An object behind a nearer one can be cut by it into a left and a right
   // piece. Two pieces resting on the plane are one object when, on the
-  // image rows they share, what lies between them is a nearer object (by
-  // more than occlusion_gap_m; sensor shadows allowed) and they agree in
+  // image rows they share, what lies between them is a nearer object (in
+  // front of the line between the two pieces' ends, where the hidden part
+  // is, by more than rejoin_occluder_gap_m; sensor shadows allowed) and they agree in
   // height (top within rejoin_tolerance_m) and in depth on the table (the
   // smaller footprint depth range within the larger, up to
   // rejoin_tolerance_m): the two ends of one box or lying can.
   if (config_.rejoin_occluded_pieces && parts.size() > 1) {
-    const float gap = static_cast<float>(config_.occlusion_gap_m);
+    const float gap = static_cast<float>(config_.rejoin_occluder_gap_m);
     const float tol = static_cast<float>(config_.rejoin_tolerance_m);
     for (bool merged = true; merged;) {
       merged = false;
@@ -1046,17 +1048,24 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
             const int x0 = rows[a].hi[y], x1 = rows[b].lo[y];  // a's right end, b's left end
             if (x1 <= x0 + 1) continue;
             ++shared;
-            const float far = std::min(g.p[y * g.w + x0].norm(), g.p[y * g.w + x1].norm());
+            const float r0 = g.p[y * g.w + x0].norm(), r1 = g.p[y * g.w + x1].norm();
             bool nearer = true, any = false;
             for (int x = x0 + 1; x < x1 && nearer; ++x) {
               const int j = y * g.w + x;
               if (!g.valid[j]) continue;
               any = true;
-              nearer = g.candidate[j] && g.p[j].norm() + gap < far;
+              const float t = static_cast<float>(x - x0) / static_cast<float>(x1 - x0);
+              nearer = g.candidate[j] && g.p[j].norm() + gap < r0 + t * (r1 - r0);
             }
             bridged += nearer && any;
           }
-          if (shared < 3 || bridged * 5 < shared * 4) continue;
+          if (shared < 3 || bridged * 5 < shared * 4) {
+            if (config_.trace && shared >= 3) {
+              std::fprintf(stderr, "parts of %zu and %zu cells: only %d of %d shared rows bridged by a nearer object\n",
+                           parts[a].cells.size(), parts[b].cells.size(), bridged, shared);
+            }
+            continue;
+          }
           if (config_.trace) {
             std::fprintf(stderr,
                          "parts of %zu and %zu cells: %d of %d shared rows bridged by a nearer object, "
