@@ -810,7 +810,8 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   // An object standing behind another has its foot hidden by it: a raised
   // cluster left over whose lowest visible cells (within occluded_base_band_m
   // of its bottom) mostly border, below them in the image, object cells nearer to the
-  // camera by more than occlusion_gap_m rests on the plane behind them.
+  // camera by more than occlusion_gap_m, or the frame's border, rests on the
+  // plane behind them.
   std::vector<uint8_t> in_raised(static_cast<size_t>(g.size()), 0);  // the cluster's cells
   auto rest_behind = [&]() {
     bool any = false;
@@ -845,18 +846,24 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
         // at the cell's depth, the first valid cell is the neighbour.
         const int max_walk = std::max(
             1, static_cast<int>(shadow * static_cast<float>(g.fx) / (g.p[c].z() * static_cast<float>(s))));
+        // The frame's border hides the foot as a nearer object does: the
+        // object runs on out of view (a box leaning into the bottom edge).
         for (const auto& d : nb) {
           int xx = x + d[0], yy = y + d[1];
-          if (xx < 0 || yy < 0 || xx >= g.w || yy >= g.h) continue;
-          int j = yy * g.w + xx;
-          if (in_raised[j]) continue;
+          bool out_of_view = xx < 0 || yy < 0 || xx >= g.w || yy >= g.h;
+          int j = out_of_view ? c : yy * g.w + xx;
+          if (!out_of_view && in_raised[j]) continue;
           edge = true;
-          for (int k = 1; !g.valid[j] && k < max_walk; ++k) {
+          for (int k = 1; !out_of_view && !g.valid[j] && k < max_walk; ++k) {
             const int x2 = xx + d[0], y2 = yy + d[1];
-            if (x2 < 0 || y2 < 0 || x2 >= g.w || y2 >= g.h) break;
+            if (x2 < 0 || y2 < 0 || x2 >= g.w || y2 >= g.h) {
+              out_of_view = true;
+              break;
+            }
             xx = x2, yy = y2, j = yy * g.w + xx;
           }
-          const bool behind = g.valid[j] && g.candidate[j] && !in_raised[j] && g.p[j].norm() + gap < g.p[c].norm();
+          const bool behind = out_of_view || (g.valid[j] && g.candidate[j] && !in_raised[j] &&
+                                              g.p[j].norm() + gap < g.p[c].norm());
           hidden = hidden || behind;
           if (d[0] == down[0] && d[1] == down[1]) ++lower, lower_hidden += behind;
         }
@@ -897,7 +904,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   // at most max_hidden_thickness_m above their tops.
   auto rest_on_hidden = [&]() {
     bool any = false;
-    if (raised.empty() || parts.empty() || config_.min_occluded_base_fraction > 1.0) return any;
+    if (raised.empty() || config_.min_occluded_base_fraction > 1.0) return any;
     std::vector<int> owner(static_cast<size_t>(N), -1);
     for (size_t k = 0; k < parts.size(); ++k) {
       for (int c : parts[k].cells) owner[c] = static_cast<int>(k);
@@ -905,9 +912,11 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     const float gap = static_cast<float>(config_.occlusion_gap_m);
     const float shadow = static_cast<float>(config_.occlusion_shadow_m);
     const float max_thick = static_cast<float>(config_.max_hidden_thickness_m);
+    const float on_plane = static_cast<float>(config_.plane_distance_threshold_m);
+    const size_t plane = parts.size();  // (index of the support plane in `under`)
     for (auto it = raised.begin(); it != raised.end();) {
       for (int c : it->part.cells) in_raised[c] = 1;
-      std::vector<int> under(parts.size(), 0);
+      std::vector<int> under(parts.size() + 1, 0);
       int outline = 0;
       for (int c : it->part.cells) {
         const int x = c % g.w, y = c / g.w;
@@ -929,9 +938,12 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
           }
           // (Lower, and farther along the ray: seen past the cluster's
           // edge, not in front of it as the foot of something behind.)
-          if (g.valid[j] && owner[j] >= 0 && g.height[j] + gap < g.height[c] &&
-              g.p[j].squaredNorm() > g.p[c].squaredNorm()) {
-            below = owner[j];
+          if (g.valid[j] && g.height[j] + gap < g.height[c] && g.p[j].squaredNorm() > g.p[c].squaredNorm()) {
+            if (owner[j] >= 0) {
+              below = owner[j];
+            } else if (!g.candidate[j] && std::abs(g.height[j]) < on_plane) {
+              below = static_cast<int>(plane);
+            }
           }
         }
         outline += edge;
@@ -943,10 +955,10 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       // beside a book on it. Their bordering cells count together; the
       // base is the top of the piece bordering most.)
       int support = -1, bordering = 0;
-      for (size_t k = 0; k < parts.size(); ++k) {
-        if (parts[k].cells.empty() || under[k] == 0) continue;
-        const Extent ke = ext_of_part(k);
-        if (!(ke.top < e.bottom) || e.bottom - ke.top > max_thick) continue;
+      for (size_t k = 0; k <= parts.size(); ++k) {
+        if (under[k] == 0 || (k < plane && parts[k].cells.empty())) continue;
+        const float top_k = k == plane ? 0.0f : ext_of_part(k).top;
+        if (!(top_k < e.bottom) || e.bottom - top_k > max_thick) continue;
         bordering += under[k];
         if (support < 0 || under[k] > under[static_cast<size_t>(support)]) support = static_cast<int>(k);
       }
@@ -957,18 +969,21 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
           for (size_t k = 0; k < parts.size(); ++k) {
             if (under[k] > 0) std::fprintf(stderr, " %zu cells (top %.3f): %d", parts[k].cells.size(), ext_of_part(k).top, under[k]);
           }
+          if (under[plane] > 0) std::fprintf(stderr, " the plane: %d", under[plane]);
           std::fprintf(stderr, "\n");
         }
         ++it;
         continue;
       }
-      const float top = ext_of_part(static_cast<size_t>(support)).top;
+      const float top = static_cast<size_t>(support) == plane ? 0.0f : ext_of_part(static_cast<size_t>(support)).top;
       if (config_.trace) {
         std::fprintf(stderr,
-                     "raised cluster of %zu cells: %d of %d outline cells border lower parts that continue "
-                     "under it, most the part of %zu cells (top %.3f): lies on it\n",
+                     "raised cluster of %zu cells: %d of %d outline cells border lower surfaces that "
+                     "continue under it, most %s of %zu cells (top %.3f): lies on it\n",
                      it->part.cells.size(), bordering, outline,
-                     parts[static_cast<size_t>(support)].cells.size(), top);
+                     static_cast<size_t>(support) == plane ? "the plane" : "the part",
+                     static_cast<size_t>(support) == plane ? size_t{0} : parts[static_cast<size_t>(support)].cells.size(),
+                     top);
       }
       it->part.base_height = top;
       split(std::move(it->part));
@@ -1085,8 +1100,8 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   // The inside of a vessel (a mug, pot or bowl seen from above) is cut off
   // from its outer wall by the occluding rim. A resting part B is the inside
   // of a resting part A when B touches A in the image, lies within A's width
-  // (up to occlusion_gap_m) and behind its front, no deeper than A is wide
-  // (a round footprint), does not rise above A's rim, and is concave towards
+  // (up to occlusion_gap_m) and behind its front, no deeper than the vessel
+  // is wide (a round footprint; the wider of the two), does not rise above A's rim, and is concave towards
   // the camera: on most of its image rows its middle is farther than the
   // chord between its ends, by 5 mm (a box or can behind A bulges
   // the other way or is flat).
@@ -1127,15 +1142,22 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       for (size_t a = 0; a < parts.size(); ++a) {
         if (a == b || contact[a] < 3 || parts[a].cells.empty() || parts[a].base_height > 0) continue;
         const Extent ea = ext_of_part(a);
-        // (A's width from its extreme cells: the 2nd-98th percentiles miss
-        // the sides of a round wall, seen at a grazing angle by few cells.)
-        float ax0 = ea.x0, ax1 = ea.x1;
+        // (Widths from the extreme cells: the 2nd-98th percentiles miss
+        // the sides of a round wall, seen at a grazing angle by few cells.
+        // The vessel is at least as wide as either part shows it: a strip of
+        // its front wall can be narrower than the inside above it.)
+        float ax0 = ea.x0, ax1 = ea.x1, bx0 = eb.x0, bx1 = eb.x1;
         for (int c : parts[a].cells) {
           const float x = (st_grid * g.p[c]).x();
           ax0 = std::min(ax0, x), ax1 = std::max(ax1, x);
         }
+        for (int c : parts[b].cells) {
+          const float x = (st_grid * g.p[c]).x();
+          bx0 = std::min(bx0, x), bx1 = std::max(bx1, x);
+        }
+        const float diameter = std::max(ax1 - ax0, bx1 - bx0);
         const bool inside = eb.x0 > ax0 - tol && eb.x1 < ax1 + tol && eb.y0 > ea.y0 &&
-                            eb.y1 < ea.y0 + (ax1 - ax0) + tol && eb.top < ea.top + tol;
+                            eb.y1 < ea.y0 + diameter + tol && eb.top < ea.top + tol;
         if (!inside) continue;
         if (!tested) is_concave = concave(parts[b].cells), tested = true;
         if (config_.trace) {
