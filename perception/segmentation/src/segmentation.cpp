@@ -750,6 +750,31 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   // a block, its base hidden as on the plane above), its lowest visible
   // points lie above that top by less than max_undercut_base_fraction of its
   // height over it. Repeated for taller stacks.
+  // B and A fit in the round footprint of one vessel whose front wall is A:
+  // B's middle within A's width (up to occlusion_gap_m), B behind A's front
+  // and no deeper than the two together are wide, not above A's rim.
+  // Widths from the extreme cells: the 2nd-98th percentiles miss the sides
+  // of a round wall, seen at a grazing angle by few cells; a strip of the
+  // front wall can be narrower than the inside above it, or show only one
+  // side of it.
+  auto in_round_footprint = [&](const Extent& ea, const std::vector<int>& a_cells, const Extent& eb,
+                                const std::vector<int>& b_cells) {
+    const float tol = static_cast<float>(config_.occlusion_gap_m);
+    float ax0 = ea.x0, ax1 = ea.x1, bx0 = eb.x0, bx1 = eb.x1;
+    for (int c : a_cells) {
+      const float x = (st_grid * g.p[c]).x();
+      ax0 = std::min(ax0, x), ax1 = std::max(ax1, x);
+    }
+    for (int c : b_cells) {
+      const float x = (st_grid * g.p[c]).x();
+      bx0 = std::min(bx0, x), bx1 = std::max(bx1, x);
+    }
+    const float mid_b = 0.5f * (eb.x0 + eb.x1);
+    const float diameter = std::max(ax1, bx1) - std::min(ax0, bx0);
+    return mid_b > ax0 - tol && mid_b < ax1 + tol && eb.y0 > ea.y0 && eb.y1 < ea.y0 + diameter + tol &&
+           eb.top < ea.top + tol;
+  };
+  constexpr float kVesselDip = 0.005f;  // a vessel's inside: its rows' middles this far behind their chords
   const float tol_rest = static_cast<float>(config_.max_base_height_m);
   auto rest_on_parts = [&]() {
    bool any = false;
@@ -781,12 +806,17 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
         ++it;
         continue;
       }
-      if (parts[support].undercut_base) {
+      // (A strip of a vessel's front wall below its rim, its lower part
+      // curving under out of view, lies before its inside, not on it.)
+      const bool front_wall = !parts[support].undercut_base && e.y0 < kept[support].y0 &&
+                              in_round_footprint(e, it->part.cells, kept[support], parts[support].cells) &&
+                              seg::ConcaveAcrossRows(g, parts[support].cells, kVesselDip, scratch);
+      if (parts[support].undercut_base || front_wall) {
         // Nothing stands on a rounded bottom: this is the rest of that
         // object (a bowl's inside above its outer wall, cut off by the rim).
         if (config_.trace) {
-          std::fprintf(stderr, "raised cluster of %zu cells joins the rounded part below it\n",
-                       it->part.cells.size());
+          std::fprintf(stderr, "raised cluster of %zu cells joins the %s part below it\n",
+                       it->part.cells.size(), front_wall ? "concave inside of a vessel: the front wall of that" : "rounded");
         }
         parts[support].cells.insert(parts[support].cells.end(), it->part.cells.begin(),
                                     it->part.cells.end());
@@ -1099,15 +1129,12 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   }
   // The inside of a vessel (a mug, pot or bowl seen from above) is cut off
   // from its outer wall by the occluding rim. A resting part B is the inside
-  // of a resting part A when B touches A in the image, lies within A's width
-  // (up to occlusion_gap_m) and behind its front, no deeper than the vessel
-  // is wide (a round footprint; the wider of the two), does not rise above A's rim, and is concave towards
-  // the camera: on most of its image rows its middle is farther than the
-  // chord between its ends, by 5 mm (a box or can behind A bulges
-  // the other way or is flat).
+  // of a resting part A when B touches A in the image, lies within A's
+  // round footprint (in_round_footprint) and is concave towards the camera:
+  // on most of its image rows its middle is farther than the chord between
+  // its ends, by 5 mm (a box or can behind A bulges the other way or is flat).
   {
-    const float tol = static_cast<float>(config_.occlusion_gap_m);
-    constexpr float dip = 0.005f;
+    constexpr float dip = kVesselDip;
     std::vector<int> owner(static_cast<size_t>(N), -1);
     for (size_t k = 0; k < parts.size(); ++k) {
       for (int c : parts[k].cells) owner[c] = static_cast<int>(k);
@@ -1142,23 +1169,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       for (size_t a = 0; a < parts.size(); ++a) {
         if (a == b || contact[a] < 3 || parts[a].cells.empty() || parts[a].base_height > 0) continue;
         const Extent ea = ext_of_part(a);
-        // (Widths from the extreme cells: the 2nd-98th percentiles miss
-        // the sides of a round wall, seen at a grazing angle by few cells.
-        // The vessel is at least as wide as either part shows it: a strip of
-        // its front wall can be narrower than the inside above it.)
-        float ax0 = ea.x0, ax1 = ea.x1, bx0 = eb.x0, bx1 = eb.x1;
-        for (int c : parts[a].cells) {
-          const float x = (st_grid * g.p[c]).x();
-          ax0 = std::min(ax0, x), ax1 = std::max(ax1, x);
-        }
-        for (int c : parts[b].cells) {
-          const float x = (st_grid * g.p[c]).x();
-          bx0 = std::min(bx0, x), bx1 = std::max(bx1, x);
-        }
-        const float diameter = std::max(ax1 - ax0, bx1 - bx0);
-        const bool inside = eb.x0 > ax0 - tol && eb.x1 < ax1 + tol && eb.y0 > ea.y0 &&
-                            eb.y1 < ea.y0 + diameter + tol && eb.top < ea.top + tol;
-        if (!inside) continue;
+        if (!in_round_footprint(ea, parts[a].cells, eb, parts[b].cells)) continue;
         if (!tested) is_concave = concave(parts[b].cells), tested = true;
         if (config_.trace) {
           std::fprintf(stderr,
@@ -1186,6 +1197,18 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     return p.cells.empty() || points_1m(p.cells) < config_.min_cluster_points_1m;
   });
 
+  if (config_.trace) {
+    for (size_t k = 0; k < parts.size(); ++k) {
+      int x0 = g.w, x1 = -1, y0 = g.h, y1 = -1;
+      for (int c : parts[k].cells) {
+        x0 = std::min(x0, c % g.w), x1 = std::max(x1, c % g.w);
+        y0 = std::min(y0, c / g.w), y1 = std::max(y1, c / g.w);
+      }
+      std::fprintf(stderr, "segment %zu: %zu cells, pixels x %d-%d y %d-%d, base %.3f%s\n", k + 1,
+                   parts[k].cells.size(), x0 * s, x1 * s + s - 1, y0 * s, y1 * s + s - 1,
+                   parts[k].base_height, parts[k].undercut_base ? ", rounded" : "");
+    }
+  }
   // ---- 7. back to full resolution ----
   std::vector<int> cell_label(N, 0);
   for (size_t k = 0; k < parts.size(); ++k) {
