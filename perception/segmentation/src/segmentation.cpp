@@ -1128,8 +1128,9 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     }
   }
   // The inside of a vessel (a mug, pot or bowl seen from above) is cut off
-  // from its outer wall by the occluding rim. A resting part B is the inside
-  // of a resting part A when B touches A in the image, lies within A's
+  // from its outer wall by the occluding rim. A part B is the inside of a
+  // part A (on the plane or on what the vessel stands on, B no lower than
+  // that) when B touches A in the image, lies within A's
   // round footprint (in_round_footprint) and is concave towards the camera:
   // on most of its image rows its middle is farther than the chord between
   // its ends, by 5 mm (a box or can behind A bulges the other way or is flat).
@@ -1154,7 +1155,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       return rows >= 3 && dips * 5 >= rows * 3;
     };
     for (size_t b = 0; b < parts.size(); ++b) {
-      if (parts[b].cells.empty() || parts[b].base_height > 0) continue;
+      if (parts[b].cells.empty()) continue;
       const Extent eb = ext_of_part(b);
       std::vector<int> contact(parts.size(), 0);
       for (int c : parts[b].cells) {
@@ -1167,8 +1168,13 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       }
       bool is_concave = false, tested = false;
       for (size_t a = 0; a < parts.size(); ++a) {
-        if (a == b || contact[a] < 3 || parts[a].cells.empty() || parts[a].base_height > 0) continue;
+        if (a == b || contact[a] < 3 || parts[a].cells.empty()) continue;
         const Extent ea = ext_of_part(a);
+        // (A vessel may stand on something, a bowl on a tin; its inside
+        // lies above that, whatever base it was given: the foot of an
+        // inside looks hidden behind the vessel's own front wall.)
+        if (parts[b].base_height > 0 && parts[b].base_height != parts[a].base_height) continue;
+        if (eb.bottom < parts[a].base_height) continue;
         if (!in_round_footprint(ea, parts[a].cells, eb, parts[b].cells)) continue;
         if (!tested) is_concave = concave(parts[b].cells), tested = true;
         if (config_.trace) {
