@@ -464,9 +464,67 @@ bool ParseIntrinsics(const std::string& text, Intrinsics* k) {
   return true;
 }
 
+// --phases: the suite on the captures as they are, mirrored and shifted by
+// 0,1 and 1,1 pixels (the subsampled grid reads the other pixels each time),
+// a row each and their mean: how a change does on captures it was not
+// tuned to.
+int RealPhases(const std::string& data, const std::string& relations, const Intrinsics& k,
+               int repeat, Outputs& out) {
+  struct Variant {
+    const char* name;
+    bool mirror;
+    int dx, dy;
+  };
+  const Variant variants[] = {{"as captured", false, 0, 0},
+                              {"mirrored", true, 0, 0},
+                              {"shift 0,1", false, 0, 1},
+                              {"shift 1,1", false, 1, 1}};
+  const std::vector<std::string> rels = {"on", "on_table", "clear"};
+  std::string md =
+      "| captures | recall | precision | complex recall | complex precision | on F | on_table F | "
+      "clear F |\n|---|---:|---:|---:|---:|---:|---:|---:|\n";
+  std::vector<double> sum(4 + rels.size(), 0.0);
+  for (const Variant& v : variants) {
+    RealSuiteOptions ro;
+    ro.data_dir = data;
+    ro.relations_file = relations;
+    ro.read.unorganized = k;
+    ro.repeat = repeat;
+    ro.mirror = v.mirror;
+    ro.shift_x = v.dx;
+    ro.shift_y = v.dy;
+    ro.truth_masks = false;
+    auto r = RunRealSuite(ro);
+    if (!r.ok()) {
+      std::cerr << "scenekb-eval: " << r.status().ToString() << "\n";
+      return 1;
+    }
+    const RealTotals none;
+    const RealTotals& c = r->categories.count("complex") ? r->categories.at("complex") : none;
+    std::vector<double> row = {r->total.recall(), r->total.precision(), c.recall(), c.precision()};
+    for (const auto& rel : rels) {
+      row.push_back(r->total.relations.count(rel) ? r->total.relations.at(rel).f_score() : 0.0);
+    }
+    md += fmt::format("| {} |", v.name);
+    for (size_t i = 0; i < row.size(); ++i) {
+      md += fmt::format(" {:.3f} |", row[i]);
+      sum[i] += row[i];
+    }
+    md += "\n";
+  }
+  md += "| **mean** |";
+  for (size_t i = 0; i < 4 + rels.size(); ++i) md += fmt::format(" **{:.3f}** |", sum[i] / 4);
+  md += "\n";
+  out.Table("real_phases", fmt::format("## Real captures, moved ({})\n\n{}", data, md));
+  return 0;
+}
+
 int RealSuite(const std::string& data, const std::string& relations, const Intrinsics& k,
-              int repeat, Outputs& out) {
+              int repeat, bool mirror, const std::vector<int>& shift, Outputs& out) {
   RealSuiteOptions ro;
+  ro.mirror = mirror;
+  ro.shift_x = shift[0];
+  ro.shift_y = shift[1];
   ro.data_dir = data;
   ro.relations_file = relations;
   ro.png_dir = out.png_dir;
@@ -496,7 +554,8 @@ int RealSuite(const std::string& data, const std::string& relations, const Intri
           100 * z.truth.y(), 100 * z.truth.z());
     }
   }
-  out.Table("real", fmt::format("## Real captures ({})\n\n{}", data, RealTableMarkdown(*r)));
+  out.Table("real", fmt::format("## Real captures ({}{})\n\n{}", data, (mirror ? ", mirrored" : "") + (shift[0] || shift[1] ? fmt::format(", shifted {},{} px", shift[0], shift[1]) : ""),
+                                RealTableMarkdown(*r)));
   return 0;
 }
 
@@ -510,7 +569,7 @@ int main(int argc, char** argv) {
   std::string suite = "relations", scenario = "both", out, png, source, truth, models, scene_file;
   std::string data, relations, intrinsics = "525,525,319.5,239.5";
   int scenes = 20, frames = 4, trials = 5, moving_frames = 40, repeat = 3;
-  bool independent = false;
+  bool independent = false, mirror = false, phases = false;
   uint64_t seed = 1;
   app.option_defaults()->always_capture_default();
   app.add_option("--suite", suite,
@@ -524,6 +583,19 @@ int main(int argc, char** argv) {
                  "real: relation truth file (e.g. tests/data/mosd_relations.json)");
   app.add_option("--intrinsics", intrinsics,
                  "real: fx,fy,cx,cy that unorganized clouds are projected with");
+  app.add_flag("--mirror", mirror,
+               "real: every capture mirrored left to right first (the same scenes seen in a "
+               "mirror: a check that the figures do not depend on scan direction or grid phase)");
+  app.add_flag("--phases", phases,
+               "real: a summary row for the captures as they are, mirrored, and shifted by 0,1 "
+               "and 1,1 pixels, and their mean (how a change does on captures it was not tuned to)");
+  std::vector<int> shift = {0, 0};
+  app.add_option("--shift", shift,
+                 "real: DX,DY: every capture shifted by DX, DY pixels first (0-7; the same scenes "
+                 "seen by a sensor a pixel to the side: subsampled grids read the other pixels)")
+      ->delimiter(',')
+      ->expected(2)
+      ->check(CLI::Range(0, 7));
   app.add_option("--scenario", scenario, "tabletop | ground | both (moving: always ground)")
       ->check(CLI::IsMember({"tabletop", "ground", "both"}));
   app.add_option("--scenes", scenes, "relations: scenes per kind (on, near, none)")
@@ -561,7 +633,13 @@ int main(int argc, char** argv) {
                    "fx,fy,cx,cy with positive values)\n";
       return 2;
     }
-    int rc = RealSuite(data, relations, k, repeat, o);
+    if (phases && (mirror || shift[0] || shift[1])) {
+      std::cerr << "scenekb-eval: --phases runs its own mirrored and shifted copies: "
+                   "no --mirror or --shift with it\n";
+      return 2;
+    }
+    int rc = phases ? RealPhases(data, relations, k, repeat, o)
+                    : RealSuite(data, relations, k, repeat, mirror, shift, o);
     return rc != 0 ? rc : o.rc;
   }
   if (!source.empty()) {

@@ -2,12 +2,15 @@
 // them unorganized clouds): the figures reached must not regress. The floors
 // are the figures measured when they were set, minus a small margin; raise
 // them when segmentation or relations improve.
+#include <fmt/format.h>
 #include <gtest/gtest.h>
 
+#include <Eigen/Core>
 #include <cmath>
 #include <filesystem>
 #include <limits>
 #include <map>
+#include <opencv2/core.hpp>
 #include <string>
 
 #include "scenekb/perception/eval/evaluation.h"
@@ -83,6 +86,111 @@ TEST(RealSuite, MosdSegmentationAndRelationsDoNotRegress) {
       EXPECT_TRUE(std::filesystem::exists(s.png)) << s.png;
     }
   }
+}
+
+// The same captures seen in a mirror (RealSuiteOptions::mirror) and by a
+// sensor one pixel to the side (shift_x/_y): the same physical scenes, but
+// the subsampled grid reads the other pixels (mirrored, it reads the odd
+// columns). A method that generalizes gives about the same figures; one
+// fitted to where the grid's cells fall loses objects. When set (main's
+// floors above are for shift 0,0: recall 0.974 / precision 0.935):
+//   mirrored   0.958 / 0.893, complex 0.917 / 0.797, on F 0.74
+//   shift 0,1  0.964 / 0.916, complex 0.933 / 0.836, on F 0.77
+//   shift 1,1  0.958 / 0.902, complex 0.933 / 0.848, on F 0.76
+// (mirrored and shift 0,1 were 0.943 and 0.953 before raised clusters got
+// a second look for a support after the hidden-foot rule). The floors are
+// those minus a small margin. The masks mode must not notice any of it.
+TEST(RealSuite, MosdMirroredAndShiftedDoNotRegress) {
+  SCENEKB_REQUIRE_DATA(dir, "mosd");
+  struct Variant {
+    bool mirror;
+    int dx, dy;
+  };
+  for (const Variant v : {Variant{true, 0, 0}, Variant{false, 0, 1}, Variant{false, 1, 1}}) {
+    const std::string name = v.mirror ? "mirrored" : fmt::format("shift {},{}", v.dx, v.dy);
+    RealSuiteOptions o;
+    o.data_dir = dir;
+    o.relations_file = testing::SourceDir() + "/tests/data/mosd_relations.json";
+    o.mirror = v.mirror;
+    o.shift_x = v.dx;
+    o.shift_y = v.dy;
+    auto r = RunRealSuite(o);
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    std::printf("%s:\n%s", name.c_str(), RealTableMarkdown(*r).c_str());
+    EXPECT_EQ(r->total.scenes, 52) << name;
+    EXPECT_EQ(r->total.objects, 192) << name;
+    EXPECT_GE(r->total.recall(), 0.95) << name;
+    EXPECT_GE(r->total.precision(), 0.88) << name;
+    ASSERT_TRUE(r->categories.count("complex"));
+    EXPECT_GE(r->categories.at("complex").recall(), 0.90) << name;
+    EXPECT_GE(r->categories.at("complex").precision(), 0.75) << name;
+    for (const char* cat : {"boxes", "stacked"}) {
+      ASSERT_TRUE(r->categories.count(cat));
+      EXPECT_GE(r->categories.at(cat).recall(), 0.95) << name << " " << cat;
+      EXPECT_GE(r->categories.at(cat).precision(), 0.95) << name << " " << cat;
+    }
+    EXPECT_EQ(r->total.no_support, 0) << name;
+    const std::map<std::string, double> f_floors = {{"on", 0.70}, {"on_table", 0.90}, {"clear", 0.89}};
+    const std::map<std::string, double> mask_f_floors = {{"on", 0.96}, {"on_table", 0.97}, {"clear", 0.98}};
+    for (const auto& [rel, f] : f_floors) {
+      ASSERT_TRUE(r->total.relations.count(rel)) << rel;
+      EXPECT_GE(r->total.relations.at(rel).f_score(), f) << name << " " << rel;
+    }
+    for (const auto& [rel, f] : mask_f_floors) {
+      ASSERT_TRUE(r->total.truth_relations.count(rel)) << rel;
+      EXPECT_GE(r->total.truth_relations.at(rel).f_score(), f) << name << " masks " << rel;
+    }
+  }
+}
+
+TEST(RealSuite, ShiftMovesPointsAndBoxes) {
+  PcdFrame c;
+  c.frame.intrinsics = Intrinsics{50, 50, 3.2, 2.5, 8, 6};
+  c.frame.depth = cv::Mat(6, 8, CV_32FC1, cv::Scalar(0.5));
+  c.frame.color = cv::Mat(6, 8, CV_8UC3, cv::Scalar(0, 0, 0));
+  c.labels = cv::Mat(6, 8, CV_32SC1, cv::Scalar(0));
+  c.frame.depth.at<float>(4, 1) = 0.8f;
+  c.labels.at<int32_t>(4, 1) = 21;
+  const Eigen::Vector3d p = c.frame.intrinsics.Unproject(1, 4, 0.8);
+  ShiftCapture(&c, 1, 1);
+  EXPECT_EQ(c.frame.depth.at<float>(3, 0), 0.8f);
+  EXPECT_EQ(c.labels.at<int32_t>(3, 0), 21);
+  EXPECT_TRUE(std::isnan(c.frame.depth.at<float>(5, 3)));  // entered: invalid
+  EXPECT_TRUE(std::isnan(c.frame.depth.at<float>(2, 7)));
+  EXPECT_EQ(c.frame.depth.at<float>(2, 6), 0.5f);
+  const Eigen::Vector3d q = c.frame.intrinsics.Unproject(0, 3, 0.8);
+  EXPECT_NEAR((q - p).norm(), 0, 1e-12);
+  FrameLabel label;
+  label.objects.push_back({});
+  label.objects[0].bbox = cv::Rect(1, 2, 3, 2);
+  ShiftLabel(&label, 1, 1);
+  EXPECT_EQ(label.objects[0].bbox, cv::Rect(0, 1, 3, 2));
+}
+
+TEST(RealSuite, MirrorFlipsPointsAndBoxes) {
+  PcdFrame c;
+  c.frame.intrinsics = Intrinsics{50, 50, 3.2, 2.5, 8, 6};
+  c.frame.depth = cv::Mat(6, 8, CV_32FC1, cv::Scalar(std::numeric_limits<float>::quiet_NaN()));
+  c.frame.color = cv::Mat(6, 8, CV_8UC3, cv::Scalar(0, 0, 0));
+  c.labels = cv::Mat(6, 8, CV_32SC1, cv::Scalar(0));
+  c.frame.depth.at<float>(4, 1) = 0.8f;
+  c.frame.color.at<cv::Vec3b>(4, 1) = cv::Vec3b(10, 20, 30);
+  c.labels.at<int32_t>(4, 1) = 21;
+  const Eigen::Vector3d p = c.frame.intrinsics.Unproject(1, 4, 0.8);
+  MirrorCapture(&c);
+  EXPECT_DOUBLE_EQ(c.frame.intrinsics.cx, 7 - 3.2);
+  EXPECT_EQ(c.frame.depth.at<float>(4, 6), 0.8f);
+  EXPECT_TRUE(std::isnan(c.frame.depth.at<float>(4, 1)));
+  EXPECT_EQ(c.frame.color.at<cv::Vec3b>(4, 6), cv::Vec3b(10, 20, 30));
+  EXPECT_EQ(c.labels.at<int32_t>(4, 6), 21);
+  const Eigen::Vector3d q = c.frame.intrinsics.Unproject(6, 4, 0.8);
+  EXPECT_NEAR(q.x(), -p.x(), 1e-12);
+  EXPECT_NEAR(q.y(), p.y(), 1e-12);
+  FrameLabel label;
+  label.objects.push_back({});
+  label.objects[0].bbox = cv::Rect(1, 2, 3, 2);  // columns 1-3 -> 4-6 of 8
+  MirrorLabel(&label, 8);
+  EXPECT_EQ(label.objects[0].bbox, cv::Rect(4, 2, 3, 2));
 }
 
 TEST(RealSuite, MedianSizeErrorSkipsUnlabelledExtents) {
