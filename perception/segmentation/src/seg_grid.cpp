@@ -187,10 +187,11 @@ std::vector<Level> FindLevels(const Grid& g, const std::vector<int>& cells, floa
     const float len = mean_n.norm();
     if (!(len > 0) || mean_n.dot(up) < sp.cos_level_tilt * len) {
       if (sp.trace) {
-        std::fprintf(stderr, "  level %.3f area %.4f: tilted (mean normal %.0f deg from the plane's)\n",
+        std::fprintf(stderr,
+                     "  level %.3f area %.4f: tilted (mean normal %.0f deg from the plane's)\n",
                      (sum_h[b - 1] + sum_h[b] + sum_h[b + 1]) / win[b], win[b],
-                     std::acos(std::clamp(len > 0 ? mean_n.dot(up) / len : 0.0f, -1.0f, 1.0f)) * 180.0f /
-                         static_cast<float>(M_PI));
+                     std::acos(std::clamp(len > 0 ? mean_n.dot(up) / len : 0.0f, -1.0f, 1.0f)) *
+                         180.0f / static_cast<float>(M_PI));
       }
       continue;
     }
@@ -867,7 +868,8 @@ std::vector<Part> SplitAtCreases(const Grid& g, const Part& cluster, const Split
     // (the sensor's depth quantization), one long step every few cells with
     // flat treads between; its next riser lies within that reach, while
     // the surfaces on both sides of a real discontinuity are smooth.
-    const int reach = std::clamp(static_cast<int>(std::lround(sp.crease_offset_m / (z * cell_m))), 1, 8);
+    const int reach =
+        std::clamp(static_cast<int>(std::lround(sp.crease_offset_m / (z * cell_m))), 1, 8);
     for (int k = 0; k < 2; ++k) {
       const int dx = kDirs[k][0], dy = kDirs[k][1];
       if (x + dx >= g.w || y + dy >= g.h) continue;

@@ -771,71 +771,76 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     }
     const float mid_b = 0.5f * (eb.x0 + eb.x1);
     const float diameter = std::max(ax1, bx1) - std::min(ax0, bx0);
-    return mid_b > ax0 - tol && mid_b < ax1 + tol && eb.y0 > ea.y0 && eb.y1 < ea.y0 + diameter + tol &&
-           eb.top < ea.top + tol;
+    return mid_b > ax0 - tol && mid_b < ax1 + tol && eb.y0 > ea.y0 &&
+           eb.y1 < ea.y0 + diameter + tol && eb.top < ea.top + tol;
   };
-  constexpr float kVesselDip = 0.005f;  // a vessel's inside: its rows' middles this far behind their chords
+  // A vessel's inside: its rows' middles this far behind their chords.
+  constexpr float kVesselDip = 0.005f;
   const float tol_rest = static_cast<float>(config_.max_base_height_m);
   auto rest_on_parts = [&]() {
-   bool any = false;
-   for (bool grew = true; grew && !raised.empty();) {
-    grew = false;
-    std::vector<Extent> kept;
-    for (size_t k = 0; k < parts.size(); ++k) kept.push_back(ext_of_part(k));
-    for (auto it = raised.begin(); it != raised.end();) {
-      const Extent& e = it->e;
-      float support_top = -1;
-      int support = -1;
-      bool rounded_rest = false;
-      const float undercut_fraction = static_cast<float>(config_.max_undercut_base_fraction);
-      for (size_t k = 0; k < kept.size(); ++k) {
-        const Extent& ke = kept[k];
-        const bool overlap = std::min(e.x1, ke.x1) > std::max(e.x0, ke.x0) &&
-                             std::min(e.y1, ke.y1) > std::max(e.y0, ke.y0);
-        if (!overlap || !(ke.top > support_top)) continue;
-        const bool rests = std::abs(e.bottom - ke.top) < tol_rest;
-        const bool rounded = !rests && it->curves_under && e.bottom > ke.top &&
-                             e.bottom - ke.top < undercut_fraction * (e.top - ke.top);
-        if (rests || rounded) {
-          support_top = ke.top;
-          support = static_cast<int>(k);
-          rounded_rest = rounded;
+    bool any = false;
+    for (bool grew = true; grew && !raised.empty();) {
+      grew = false;
+      std::vector<Extent> kept;
+      for (size_t k = 0; k < parts.size(); ++k) kept.push_back(ext_of_part(k));
+      for (auto it = raised.begin(); it != raised.end();) {
+        const Extent& e = it->e;
+        float support_top = -1;
+        int support = -1;
+        bool rounded_rest = false;
+        const float undercut_fraction = static_cast<float>(config_.max_undercut_base_fraction);
+        for (size_t k = 0; k < kept.size(); ++k) {
+          const Extent& ke = kept[k];
+          const bool overlap = std::min(e.x1, ke.x1) > std::max(e.x0, ke.x0) &&
+                               std::min(e.y1, ke.y1) > std::max(e.y0, ke.y0);
+          if (!overlap || !(ke.top > support_top)) continue;
+          const bool rests = std::abs(e.bottom - ke.top) < tol_rest;
+          const bool rounded = !rests && it->curves_under && e.bottom > ke.top &&
+                               e.bottom - ke.top < undercut_fraction * (e.top - ke.top);
+          if (rests || rounded) {
+            support_top = ke.top;
+            support = static_cast<int>(k);
+            rounded_rest = rounded;
+          }
         }
-      }
-      if (support < 0) {
-        ++it;
-        continue;
-      }
-      // (A strip of a vessel's front wall below its rim, its lower part
-      // curving under out of view, lies before its inside, not on it.)
-      const bool front_wall = !parts[support].undercut_base && e.y0 < kept[support].y0 &&
-                              in_round_footprint(e, it->part.cells, kept[support], parts[support].cells) &&
-                              seg::ConcaveAcrossRows(g, parts[support].cells, kVesselDip, scratch);
-      if (parts[support].undercut_base || front_wall) {
-        // Nothing stands on a rounded bottom: this is the rest of that
-        // object (a bowl's inside above its outer wall, cut off by the rim).
-        if (config_.trace) {
-          std::fprintf(stderr, "raised cluster of %zu cells joins the %s part below it\n",
-                       it->part.cells.size(), front_wall ? "concave inside of a vessel: the front wall of that" : "rounded");
+        if (support < 0) {
+          ++it;
+          continue;
         }
-        parts[support].cells.insert(parts[support].cells.end(), it->part.cells.begin(),
-                                    it->part.cells.end());
-        changed(static_cast<size_t>(support));
-      } else {
-        if (config_.trace && rounded_rest) {
-          std::fprintf(stderr, "raised cluster of %zu cells, curving under: rests on the part below\n",
-                       it->part.cells.size());
+        // (A strip of a vessel's front wall below its rim, its lower part
+        // curving under out of view, lies before its inside, not on it.)
+        const bool front_wall =
+            !parts[support].undercut_base && e.y0 < kept[support].y0 &&
+            in_round_footprint(e, it->part.cells, kept[support], parts[support].cells) &&
+            seg::ConcaveAcrossRows(g, parts[support].cells, kVesselDip, scratch);
+        if (parts[support].undercut_base || front_wall) {
+          // Nothing stands on a rounded bottom: this is the rest of that
+          // object (a bowl's inside above its outer wall, cut off by the rim).
+          if (config_.trace) {
+            std::fprintf(
+                stderr, "raised cluster of %zu cells joins the %s part below it\n",
+                it->part.cells.size(),
+                front_wall ? "concave inside of a vessel: the front wall of that" : "rounded");
+          }
+          parts[support].cells.insert(parts[support].cells.end(), it->part.cells.begin(),
+                                      it->part.cells.end());
+          changed(static_cast<size_t>(support));
+        } else {
+          if (config_.trace && rounded_rest) {
+            std::fprintf(stderr,
+                         "raised cluster of %zu cells, curving under: rests on the part below\n",
+                         it->part.cells.size());
+          }
+          it->part.base_height = support_top;
+          it->part.undercut_base = rounded_rest;
+          split(std::move(it->part));
         }
-        it->part.base_height = support_top;
-        it->part.undercut_base = rounded_rest;
-        split(std::move(it->part));
+        it = raised.erase(it);
+        grew = true;
+        any = true;
       }
-      it = raised.erase(it);
-      grew = true;
-      any = true;
     }
-   }
-   return any;
+    return any;
   };
   // An object standing behind another has its foot hidden by it: a raised
   // cluster left over whose lowest visible cells (within occluded_base_band_m
@@ -950,8 +955,8 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       int outline = 0;
       for (int c : it->part.cells) {
         const int x = c % g.w, y = c / g.w;
-        const int max_walk = std::max(
-            1, static_cast<int>(shadow * static_cast<float>(g.fx) / (g.p[c].z() * static_cast<float>(s))));
+        const int max_walk = std::max(1, static_cast<int>(shadow * static_cast<float>(g.fx) /
+                                                          (g.p[c].z() * static_cast<float>(s))));
         static constexpr int kNb[4][2] = {{1, 0}, {-1, 0}, {0, 1}, {0, -1}};
         bool edge = false;
         int below = -1;
@@ -968,7 +973,8 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
           }
           // (Lower, and farther along the ray: seen past the cluster's
           // edge, not in front of it as the foot of something behind.)
-          if (g.valid[j] && g.height[j] + gap < g.height[c] && g.p[j].squaredNorm() > g.p[c].squaredNorm()) {
+          if (g.valid[j] && g.height[j] + gap < g.height[c] &&
+              g.p[j].squaredNorm() > g.p[c].squaredNorm()) {
             if (owner[j] >= 0) {
               below = owner[j];
             } else if (!g.candidate[j] && std::abs(g.height[j]) < on_plane) {
@@ -990,14 +996,19 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
         const float top_k = k == plane ? 0.0f : ext_of_part(k).top;
         if (!(top_k < e.bottom) || e.bottom - top_k > max_thick) continue;
         bordering += under[k];
-        if (support < 0 || under[k] > under[static_cast<size_t>(support)]) support = static_cast<int>(k);
+        if (support < 0 || under[k] > under[static_cast<size_t>(support)])
+          support = static_cast<int>(k);
       }
       if (bordering < config_.min_occluded_base_fraction * outline) support = -1;
       if (support < 0) {
         if (config_.trace) {
-          std::fprintf(stderr, "raised cluster of %zu cells, %d outline cells: bordering lower parts", it->part.cells.size(), outline);
+          std::fprintf(stderr,
+                       "raised cluster of %zu cells, %d outline cells: bordering lower parts",
+                       it->part.cells.size(), outline);
           for (size_t k = 0; k < parts.size(); ++k) {
-            if (under[k] > 0) std::fprintf(stderr, " %zu cells (top %.3f): %d", parts[k].cells.size(), ext_of_part(k).top, under[k]);
+            if (under[k] > 0)
+              std::fprintf(stderr, " %zu cells (top %.3f): %d", parts[k].cells.size(),
+                           ext_of_part(k).top, under[k]);
           }
           if (under[plane] > 0) std::fprintf(stderr, " the plane: %d", under[plane]);
           std::fprintf(stderr, "\n");
@@ -1005,15 +1016,20 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
         ++it;
         continue;
       }
-      const float top = static_cast<size_t>(support) == plane ? 0.0f : ext_of_part(static_cast<size_t>(support)).top;
+      const float top = static_cast<size_t>(support) == plane
+                            ? 0.0f
+                            : ext_of_part(static_cast<size_t>(support)).top;
       if (config_.trace) {
-        std::fprintf(stderr,
-                     "raised cluster of %zu cells: %d of %d outline cells border lower surfaces that "
-                     "continue under it, most %s of %zu cells (top %.3f): lies on it\n",
-                     it->part.cells.size(), bordering, outline,
-                     static_cast<size_t>(support) == plane ? "the plane" : "the part",
-                     static_cast<size_t>(support) == plane ? size_t{0} : parts[static_cast<size_t>(support)].cells.size(),
-                     top);
+        std::fprintf(
+            stderr,
+            "raised cluster of %zu cells: %d of %d outline cells border lower surfaces that "
+            "continue under it, most %s of %zu cells (top %.3f): lies on it\n",
+            it->part.cells.size(), bordering, outline,
+            static_cast<size_t>(support) == plane ? "the plane" : "the part",
+            static_cast<size_t>(support) == plane
+                ? size_t{0}
+                : parts[static_cast<size_t>(support)].cells.size(),
+            top);
       }
       it->part.base_height = top;
       split(std::move(it->part));
@@ -1106,7 +1122,9 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
           }
           if (shared < 3 || bridged * 5 < shared * 4) {
             if (config_.trace && shared >= 3) {
-              std::fprintf(stderr, "parts of %zu and %zu cells: only %d of %d shared rows bridged by a nearer object\n",
+              std::fprintf(stderr,
+                           "parts of %zu and %zu cells: only %d of %d shared rows bridged by a "
+                           "nearer object\n",
                            parts[a].cells.size(), parts[b].cells.size(), bridged, shared);
             }
             continue;
@@ -1178,11 +1196,12 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
         if (!in_round_footprint(ea, parts[a].cells, eb, parts[b].cells)) continue;
         if (!tested) is_concave = concave(parts[b].cells), tested = true;
         if (config_.trace) {
-          std::fprintf(stderr,
-                       "part of %zu cells within the round footprint of the part of %zu cells before it: "
-                       "%s\n",
-                       parts[b].cells.size(), parts[a].cells.size(),
-                       is_concave ? "concave" : "not concave (another object)");
+          std::fprintf(
+              stderr,
+              "part of %zu cells within the round footprint of the part of %zu cells before it: "
+              "%s\n",
+              parts[b].cells.size(), parts[a].cells.size(),
+              is_concave ? "concave" : "not concave (another object)");
         }
         if (!is_concave) break;
         if (config_.trace) {
