@@ -760,19 +760,22 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   auto in_round_footprint = [&](const Extent& ea, const std::vector<int>& a_cells, const Extent& eb,
                                 const std::vector<int>& b_cells) {
     const float tol = static_cast<float>(config_.occlusion_gap_m);
+    if (!(eb.y0 > ea.y0) || !(eb.top < ea.top + tol)) return false;  // (cheap tests first)
+    const Eigen::Vector3f sx = st_grid.linear().row(0).transpose();  // support-frame x of a point
+    const float tx = st_grid.translation().x();
     float ax0 = ea.x0, ax1 = ea.x1, bx0 = eb.x0, bx1 = eb.x1;
     for (int c : a_cells) {
-      const float x = (st_grid * g.p[c]).x();
+      const float x = sx.dot(g.p[c]) + tx;
       ax0 = std::min(ax0, x), ax1 = std::max(ax1, x);
     }
+    const float mid_b = 0.5f * (eb.x0 + eb.x1);
+    if (!(mid_b > ax0 - tol && mid_b < ax1 + tol)) return false;
     for (int c : b_cells) {
-      const float x = (st_grid * g.p[c]).x();
+      const float x = sx.dot(g.p[c]) + tx;
       bx0 = std::min(bx0, x), bx1 = std::max(bx1, x);
     }
-    const float mid_b = 0.5f * (eb.x0 + eb.x1);
     const float diameter = std::max(ax1, bx1) - std::min(ax0, bx0);
-    return mid_b > ax0 - tol && mid_b < ax1 + tol && eb.y0 > ea.y0 &&
-           eb.y1 < ea.y0 + diameter + tol && eb.top < ea.top + tol;
+    return eb.y1 < ea.y0 + diameter + tol;
   };
   // A vessel's inside: its rows' middles this far behind their chords.
   constexpr float kVesselDip = 0.005f;
