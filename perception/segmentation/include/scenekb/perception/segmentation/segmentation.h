@@ -25,16 +25,25 @@
 //      horizontal color bands, and what is left at concave creases and
 //      depth discontinuities between surface patches (local convexity, the
 //      idea of PCL's LCCP, on the grid: books lying on books, a can on an
-//      upturned bowl; see Config::split_creases). A cluster whose foot is
-//      hidden behind a nearer object rests on the plane; two pieces of one
-//      object cut apart by a nearer one are rejoined; the concave inside of
-//      a vessel joins its outer wall. Known limits: a same-colored flush
-//      stack stays one segment; so does a thin object on another when the
-//      strip of the lower one beside the crease is under
-//      min_crease_piece_area_m2 (far away, or seen from low down); a tall
-//      box standing right behind a low one (its foot hidden) looks like a
-//      box standing on the low one; a leaning box whose lowest visible
-//      points are raised above the table is dropped;
+//      upturned bowl; see Config::split_creases; a surface seen at a
+//      grazing angle, which the sensor measures as a staircase, is no
+//      depth discontinuity). A cluster whose foot is hidden behind a nearer
+//      object or by the frame's border rests on the plane; one whose
+//      outline borders a lower surface continuing under it lies on that
+//      (a book on a book, its sides hidden; a leaning box); two pieces of
+//      one object cut apart by a nearer one are rejoined; the concave
+//      inside of a vessel joins its outer wall (also a strip of the wall
+//      below its rim, and a vessel standing on something). Known limits: a
+//      same-colored flush stack stays one segment; so does a thin object
+//      on another when the strip of the lower one beside the crease is
+//      under min_crease_piece_area_m2 (far away, or seen from low down); a
+//      tall box standing right behind a low one (its foot hidden) looks
+//      like a box standing on the low one; in a heap, a low object's parts
+//      outside the footprint of a tall one it touches become objects of
+//      their own (split_support_levels), even when they are parts of one
+//      object behind it; two pieces of an object behind a nearer one whose
+//      footprints' depth ranges do not nest (a bag lying diagonally) stay
+//      apart;
 //   7. labels are mapped back to full resolution and each segment gets its
 //      mask, indices, support-frame box, centroid and H-S histogram.
 //
