@@ -256,7 +256,12 @@ Status Segmenter::Config::Validate() const {
   if (!(horizontal_max_angle_deg > 0 && horizontal_max_angle_deg < 90)) {
     return bad("horizontal_max_angle_deg must be in (0, 90)");
   }
+  if (!(level_max_tilt_deg > 0 && level_max_tilt_deg < 90)) {
+    return bad("level_max_tilt_deg must be in (0, 90)");
+  }
   if (!(footprint_tolerance_m >= 0)) return bad("footprint_tolerance_m must be >= 0");
+  if (!(rejoin_occluder_gap_m >= 0)) return bad("rejoin_occluder_gap_m must be >= 0");
+  if (!(max_hidden_thickness_m >= 0)) return bad("max_hidden_thickness_m must be >= 0");
   if (!(mask_foot_fraction >= 0 && mask_foot_fraction <= 1)) {
     return bad("mask_foot_fraction must be in [0, 1]");
   }
@@ -598,6 +603,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   // ---- 6. size limits, resting test, splitting ----
   seg::SplitParams sp;
   sp.cos_horizontal = static_cast<float>(std::cos(config_.horizontal_max_angle_deg * kDeg));
+  sp.cos_level_tilt = static_cast<float>(std::cos(config_.level_max_tilt_deg * kDeg));
   sp.min_level_area_m2 = static_cast<float>(config_.min_level_area_m2);
   sp.min_lower_height_m = static_cast<float>(config_.min_lower_height_m);
   sp.min_upper_height_m = static_cast<float>(config_.min_upper_height_m);
@@ -744,10 +750,38 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   // a block, its base hidden as on the plane above), its lowest visible
   // points lie above that top by less than max_undercut_base_fraction of its
   // height over it. Repeated for taller stacks.
+  // B and A fit in the round footprint of one vessel whose front wall is A:
+  // B's middle within A's width (up to occlusion_gap_m), B behind A's front
+  // and no deeper than the two together are wide, not above A's rim.
+  // Widths from the extreme cells: the 2nd-98th percentiles miss the sides
+  // of a round wall, seen at a grazing angle by few cells; a strip of the
+  // front wall can be narrower than the inside above it, or show only one
+  // side of it.
+  auto in_round_footprint = [&](const Extent& ea, const std::vector<int>& a_cells, const Extent& eb,
+                                const std::vector<int>& b_cells) {
+    const float tol = static_cast<float>(config_.occlusion_gap_m);
+    if (!(eb.y0 > ea.y0) || !(eb.top < ea.top + tol)) return false;  // (cheap tests first)
+    const Eigen::Vector3f sx = st_grid.linear().row(0).transpose();  // support-frame x of a point
+    const float tx = st_grid.translation().x();
+    float ax0 = ea.x0, ax1 = ea.x1, bx0 = eb.x0, bx1 = eb.x1;
+    for (int c : a_cells) {
+      const float x = sx.dot(g.p[c]) + tx;
+      ax0 = std::min(ax0, x), ax1 = std::max(ax1, x);
+    }
+    const float mid_b = 0.5f * (eb.x0 + eb.x1);
+    if (!(mid_b > ax0 - tol && mid_b < ax1 + tol)) return false;
+    for (int c : b_cells) {
+      const float x = sx.dot(g.p[c]) + tx;
+      bx0 = std::min(bx0, x), bx1 = std::max(bx1, x);
+    }
+    const float diameter = std::max(ax1, bx1) - std::min(ax0, bx0);
+    return eb.y1 < ea.y0 + diameter + tol;
+  };
+  // A vessel's inside: its rows' middles this far behind their chords.
+  constexpr float kVesselDip = 0.005f;
   const float tol_rest = static_cast<float>(config_.max_base_height_m);
-  // (Run again after the hidden-foot rule below: what rests on a part that
-  // rule kept does not depend on which rule found that part first.)
-  auto rest_on_kept = [&]() {
+  auto rest_on_parts = [&]() {
+    bool any = false;
     for (bool grew = true; grew && !raised.empty();) {
       grew = false;
       std::vector<Extent> kept;
@@ -776,19 +810,28 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
           ++it;
           continue;
         }
-        if (parts[support].undercut_base) {
+        // (A strip of a vessel's front wall below its rim, its lower part
+        // curving under out of view, lies before its inside, not on it.)
+        const bool front_wall =
+            !parts[support].undercut_base && e.y0 < kept[support].y0 &&
+            in_round_footprint(e, it->part.cells, kept[support], parts[support].cells) &&
+            seg::ConcaveAcrossRows(g, parts[support].cells, kVesselDip, scratch);
+        if (parts[support].undercut_base || front_wall) {
           // Nothing stands on a rounded bottom: this is the rest of that
           // object (a bowl's inside above its outer wall, cut off by the rim).
           if (config_.trace) {
-            std::fprintf(stderr, "raised cluster of %zu cells joins the rounded part below it\n",
-                         it->part.cells.size());
+            std::fprintf(
+                stderr, "raised cluster of %zu cells joins the %s part below it\n",
+                it->part.cells.size(),
+                front_wall ? "concave inside of a vessel: the front wall of that" : "rounded");
           }
           parts[support].cells.insert(parts[support].cells.end(), it->part.cells.begin(),
                                       it->part.cells.end());
           changed(static_cast<size_t>(support));
         } else {
           if (config_.trace && rounded_rest) {
-            std::fprintf(stderr, "raised cluster of %zu cells, curving under: rests on the part below\n",
+            std::fprintf(stderr,
+                         "raised cluster of %zu cells, curving under: rests on the part below\n",
                          it->part.cells.size());
           }
           it->part.base_height = support_top;
@@ -797,23 +840,25 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
         }
         it = raised.erase(it);
         grew = true;
+        any = true;
       }
     }
+    return any;
   };
-  rest_on_kept();
-
   // An object standing behind another has its foot hidden by it: a raised
   // cluster left over whose lowest visible cells (within occluded_base_band_m
   // of its bottom) mostly border, below them in the image, object cells nearer to the
-  // camera by more than occlusion_gap_m rests on the plane behind them.
-  if (!raised.empty() && config_.min_occluded_base_fraction <= 1.0) {
-    std::vector<uint8_t> in(static_cast<size_t>(g.size()), 0);
+  // camera by more than occlusion_gap_m, or the frame's border, rests on the
+  // plane behind them.
+  std::vector<uint8_t> in_raised(static_cast<size_t>(g.size()), 0);  // the cluster's cells
+  auto rest_behind = [&]() {
+    bool any = false;
+    if (raised.empty() || config_.min_occluded_base_fraction > 1.0) return any;
     const float gap = static_cast<float>(config_.occlusion_gap_m);
     const float band = static_cast<float>(config_.occluded_base_band_m);
     const float shadow = static_cast<float>(config_.occlusion_shadow_m);
-    bool hidden_foot = false;
     for (auto it = raised.begin(); it != raised.end();) {
-      for (int c : it->part.cells) in[c] = 1;
+      for (int c : it->part.cells) in_raised[c] = 1;
       // The foot lies "down" in the image: the grid direction (of the four)
       // nearest to the image of the support's down direction at the
       // cluster. The base cells whose neighbour that way is not the
@@ -839,25 +884,31 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
         // at the cell's depth, the first valid cell is the neighbour.
         const int max_walk = std::max(
             1, static_cast<int>(shadow * static_cast<float>(g.fx) / (g.p[c].z() * static_cast<float>(s))));
+        // The frame's border hides the foot as a nearer object does: the
+        // object runs on out of view (a box leaning into the bottom edge).
         for (const auto& d : nb) {
           int xx = x + d[0], yy = y + d[1];
-          if (xx < 0 || yy < 0 || xx >= g.w || yy >= g.h) continue;
-          int j = yy * g.w + xx;
-          if (in[j]) continue;
+          bool out_of_view = xx < 0 || yy < 0 || xx >= g.w || yy >= g.h;
+          int j = out_of_view ? c : yy * g.w + xx;
+          if (!out_of_view && in_raised[j]) continue;
           edge = true;
-          for (int k = 1; !g.valid[j] && k < max_walk; ++k) {
+          for (int k = 1; !out_of_view && !g.valid[j] && k < max_walk; ++k) {
             const int x2 = xx + d[0], y2 = yy + d[1];
-            if (x2 < 0 || y2 < 0 || x2 >= g.w || y2 >= g.h) break;
+            if (x2 < 0 || y2 < 0 || x2 >= g.w || y2 >= g.h) {
+              out_of_view = true;
+              break;
+            }
             xx = x2, yy = y2, j = yy * g.w + xx;
           }
-          const bool behind = g.valid[j] && g.candidate[j] && !in[j] && g.p[j].norm() + gap < g.p[c].norm();
+          const bool behind = out_of_view || (g.valid[j] && g.candidate[j] && !in_raised[j] &&
+                                              g.p[j].norm() + gap < g.p[c].norm());
           hidden = hidden || behind;
           if (d[0] == down[0] && d[1] == down[1]) ++lower, lower_hidden += behind;
         }
         boundary += edge;
         occluded += hidden;
       }
-      for (int c : it->part.cells) in[c] = 0;
+      for (int c : it->part.cells) in_raised[c] = 0;
       const double f = config_.min_occluded_base_fraction;
       if ((boundary == 0 || occluded < f * boundary) && (lower == 0 || lower_hidden < f * lower)) {
         if (config_.trace) {
@@ -877,9 +928,121 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       }
       split(std::move(it->part));
       it = raised.erase(it);
-      hidden_foot = true;
+      any = true;
     }
-    if (hidden_foot) rest_on_kept();
+    return any;
+  };
+  // A flat object lying on another whose sides are hidden (a book on a
+  // book, its edges seen edge-on or out of view) shows only its top, raised
+  // above the top of what it lies on by its own thickness. A raised cluster
+  // rests on kept parts that continue under it: along at least
+  // min_occluded_base_fraction of its outline the cells beyond it (across
+  // sensor shadows) are theirs, lower by more than occlusion_gap_m and
+  // farther from the camera (seen past its edge), and its lowest points are
+  // at most max_hidden_thickness_m above their tops.
+  auto rest_on_hidden = [&]() {
+    bool any = false;
+    if (raised.empty() || config_.min_occluded_base_fraction > 1.0) return any;
+    std::vector<int> owner(static_cast<size_t>(N), -1);
+    for (size_t k = 0; k < parts.size(); ++k) {
+      for (int c : parts[k].cells) owner[c] = static_cast<int>(k);
+    }
+    const float gap = static_cast<float>(config_.occlusion_gap_m);
+    const float shadow = static_cast<float>(config_.occlusion_shadow_m);
+    const float max_thick = static_cast<float>(config_.max_hidden_thickness_m);
+    const float on_plane = static_cast<float>(config_.plane_distance_threshold_m);
+    const size_t plane = parts.size();  // (index of the support plane in `under`)
+    for (auto it = raised.begin(); it != raised.end();) {
+      for (int c : it->part.cells) in_raised[c] = 1;
+      std::vector<int> under(parts.size() + 1, 0);
+      int outline = 0;
+      for (int c : it->part.cells) {
+        const int x = c % g.w, y = c / g.w;
+        const int max_walk = std::max(1, static_cast<int>(shadow * static_cast<float>(g.fx) /
+                                                          (g.p[c].z() * static_cast<float>(s))));
+        static constexpr int kNb[4][2] = {{1, 0}, {-1, 0}, {0, 1}, {0, -1}};
+        bool edge = false;
+        int below = -1;
+        for (const auto& d : kNb) {
+          int xx = x + d[0], yy = y + d[1];
+          if (xx < 0 || yy < 0 || xx >= g.w || yy >= g.h) continue;
+          int j = yy * g.w + xx;
+          if (in_raised[j]) continue;
+          edge = true;
+          for (int k = 1; !g.valid[j] && k < max_walk; ++k) {
+            const int x2 = xx + d[0], y2 = yy + d[1];
+            if (x2 < 0 || y2 < 0 || x2 >= g.w || y2 >= g.h) break;
+            xx = x2, yy = y2, j = yy * g.w + xx;
+          }
+          // (Lower, and farther along the ray: seen past the cluster's
+          // edge, not in front of it as the foot of something behind.)
+          if (g.valid[j] && g.height[j] + gap < g.height[c] &&
+              g.p[j].squaredNorm() > g.p[c].squaredNorm()) {
+            if (owner[j] >= 0) {
+              below = owner[j];
+            } else if (!g.candidate[j] && std::abs(g.height[j]) < on_plane) {
+              below = static_cast<int>(plane);
+            }
+          }
+        }
+        outline += edge;
+        if (below >= 0) ++under[static_cast<size_t>(below)];
+      }
+      for (int c : it->part.cells) in_raised[c] = 0;
+      const Extent& e = it->e;
+      // (What it lies on may be cut into pieces by it: a book's two sides
+      // beside a book on it. Their bordering cells count together; the
+      // base is the top of the piece bordering most.)
+      int support = -1, bordering = 0;
+      for (size_t k = 0; k <= parts.size(); ++k) {
+        if (under[k] == 0 || (k < plane && parts[k].cells.empty())) continue;
+        const float top_k = k == plane ? 0.0f : ext_of_part(k).top;
+        if (!(top_k < e.bottom) || e.bottom - top_k > max_thick) continue;
+        bordering += under[k];
+        if (support < 0 || under[k] > under[static_cast<size_t>(support)])
+          support = static_cast<int>(k);
+      }
+      if (bordering < config_.min_occluded_base_fraction * outline) support = -1;
+      if (support < 0) {
+        if (config_.trace) {
+          std::fprintf(stderr,
+                       "raised cluster of %zu cells, %d outline cells: bordering lower parts",
+                       it->part.cells.size(), outline);
+          for (size_t k = 0; k < parts.size(); ++k) {
+            if (under[k] > 0)
+              std::fprintf(stderr, " %zu cells (top %.3f): %d", parts[k].cells.size(),
+                           ext_of_part(k).top, under[k]);
+          }
+          if (under[plane] > 0) std::fprintf(stderr, " the plane: %d", under[plane]);
+          std::fprintf(stderr, "\n");
+        }
+        ++it;
+        continue;
+      }
+      const float top = static_cast<size_t>(support) == plane
+                            ? 0.0f
+                            : ext_of_part(static_cast<size_t>(support)).top;
+      if (config_.trace) {
+        std::fprintf(
+            stderr,
+            "raised cluster of %zu cells: %d of %d outline cells border lower surfaces that "
+            "continue under it, most %s of %zu cells (top %.3f): lies on it\n",
+            it->part.cells.size(), bordering, outline,
+            static_cast<size_t>(support) == plane ? "the plane" : "the part",
+            static_cast<size_t>(support) == plane
+                ? size_t{0}
+                : parts[static_cast<size_t>(support)].cells.size(),
+            top);
+      }
+      it->part.base_height = top;
+      split(std::move(it->part));
+      it = raised.erase(it);
+      any = true;
+    }
+    return any;
+  };
+  for (bool any = true; any && !raised.empty();) {
+    any = rest_on_parts() || rest_behind() || rest_on_hidden();
   }
   // A rounded part (resting on a bottom that curves under) is seen from its
   // front: its footprint is taken as deep as it is wide, away from the
@@ -915,13 +1078,14 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   }
   // An object behind a nearer one can be cut by it into a left and a right
   // piece. Two pieces resting on the plane are one object when, on the
-  // image rows they share, what lies between them is a nearer object (by
-  // more than occlusion_gap_m; sensor shadows allowed) and they agree in
+  // image rows they share, what lies between them is a nearer object (in
+  // front of the line between the two pieces' ends, where the hidden part
+  // is, by more than rejoin_occluder_gap_m; sensor shadows allowed) and they agree in
   // height (top within rejoin_tolerance_m) and in depth on the table (the
   // smaller footprint depth range within the larger, up to
   // rejoin_tolerance_m): the two ends of one box or lying can.
   if (config_.rejoin_occluded_pieces && parts.size() > 1) {
-    const float gap = static_cast<float>(config_.occlusion_gap_m);
+    const float gap = static_cast<float>(config_.rejoin_occluder_gap_m);
     const float tol = static_cast<float>(config_.rejoin_tolerance_m);
     for (bool merged = true; merged;) {
       merged = false;
@@ -948,17 +1112,26 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
             const int x0 = rows[a].hi[y], x1 = rows[b].lo[y];  // a's right end, b's left end
             if (x1 <= x0 + 1) continue;
             ++shared;
-            const float far = std::min(g.p[y * g.w + x0].norm(), g.p[y * g.w + x1].norm());
+            const float r0 = g.p[y * g.w + x0].norm(), r1 = g.p[y * g.w + x1].norm();
             bool nearer = true, any = false;
             for (int x = x0 + 1; x < x1 && nearer; ++x) {
               const int j = y * g.w + x;
               if (!g.valid[j]) continue;
               any = true;
-              nearer = g.candidate[j] && g.p[j].norm() + gap < far;
+              const float t = static_cast<float>(x - x0) / static_cast<float>(x1 - x0);
+              nearer = g.candidate[j] && g.p[j].norm() + gap < r0 + t * (r1 - r0);
             }
             bridged += nearer && any;
           }
-          if (shared < 3 || bridged * 5 < shared * 4) continue;
+          if (shared < 3 || bridged * 5 < shared * 4) {
+            if (config_.trace && shared >= 3) {
+              std::fprintf(stderr,
+                           "parts of %zu and %zu cells: only %d of %d shared rows bridged by a "
+                           "nearer object\n",
+                           parts[a].cells.size(), parts[b].cells.size(), bridged, shared);
+            }
+            continue;
+          }
           if (config_.trace) {
             std::fprintf(stderr,
                          "parts of %zu and %zu cells: %d of %d shared rows bridged by a nearer object, "
@@ -976,16 +1149,14 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     }
   }
   // The inside of a vessel (a mug, pot or bowl seen from above) is cut off
-  // from its outer wall by the occluding rim. A resting part B is the inside
-  // of a resting part A when B touches A in the image, lies within A's width
-  // (up to occlusion_gap_m) and behind its front, no deeper than A is wide
-  // (a round footprint), does not rise above A's rim, and is concave towards
-  // the camera: on most of its image rows its middle is farther than the
-  // chord between its ends, by 5 mm (a box or can behind A bulges
-  // the other way or is flat).
+  // from its outer wall by the occluding rim. A part B is the inside of a
+  // part A (on the plane or on what the vessel stands on, B no lower than
+  // that) when B touches A in the image, lies within A's
+  // round footprint (in_round_footprint) and is concave towards the camera:
+  // on most of its image rows its middle is farther than the chord between
+  // its ends, by 5 mm (a box or can behind A bulges the other way or is flat).
   {
-    const float tol = static_cast<float>(config_.occlusion_gap_m);
-    constexpr float dip = 0.005f;
+    constexpr float dip = kVesselDip;
     std::vector<int> owner(static_cast<size_t>(N), -1);
     for (size_t k = 0; k < parts.size(); ++k) {
       for (int c : parts[k].cells) owner[c] = static_cast<int>(k);
@@ -1005,7 +1176,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       return rows >= 3 && dips * 5 >= rows * 3;
     };
     for (size_t b = 0; b < parts.size(); ++b) {
-      if (parts[b].cells.empty() || parts[b].base_height > 0) continue;
+      if (parts[b].cells.empty()) continue;
       const Extent eb = ext_of_part(b);
       std::vector<int> contact(parts.size(), 0);
       for (int c : parts[b].cells) {
@@ -1018,12 +1189,23 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       }
       bool is_concave = false, tested = false;
       for (size_t a = 0; a < parts.size(); ++a) {
-        if (a == b || contact[a] < 3 || parts[a].cells.empty() || parts[a].base_height > 0) continue;
+        if (a == b || contact[a] < 3 || parts[a].cells.empty()) continue;
         const Extent ea = ext_of_part(a);
-        const bool inside = eb.x0 > ea.x0 - tol && eb.x1 < ea.x1 + tol && eb.y0 > ea.y0 &&
-                            eb.y1 < ea.y0 + (ea.x1 - ea.x0) + tol && eb.top < ea.top + tol;
-        if (!inside) continue;
+        // (A vessel may stand on something, a bowl on a tin; its inside
+        // lies above that, whatever base it was given: the foot of an
+        // inside looks hidden behind the vessel's own front wall.)
+        if (parts[b].base_height > 0 && parts[b].base_height != parts[a].base_height) continue;
+        if (eb.bottom < parts[a].base_height) continue;
+        if (!in_round_footprint(ea, parts[a].cells, eb, parts[b].cells)) continue;
         if (!tested) is_concave = concave(parts[b].cells), tested = true;
+        if (config_.trace) {
+          std::fprintf(
+              stderr,
+              "part of %zu cells within the round footprint of the part of %zu cells before it: "
+              "%s\n",
+              parts[b].cells.size(), parts[a].cells.size(),
+              is_concave ? "concave" : "not concave (another object)");
+        }
         if (!is_concave) break;
         if (config_.trace) {
           std::fprintf(stderr, "part of %zu cells is the concave inside of the part of %zu cells before it: one vessel\n",
@@ -1043,6 +1225,18 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     return p.cells.empty() || points_1m(p.cells) < config_.min_cluster_points_1m;
   });
 
+  if (config_.trace) {
+    for (size_t k = 0; k < parts.size(); ++k) {
+      int x0 = g.w, x1 = -1, y0 = g.h, y1 = -1;
+      for (int c : parts[k].cells) {
+        x0 = std::min(x0, c % g.w), x1 = std::max(x1, c % g.w);
+        y0 = std::min(y0, c / g.w), y1 = std::max(y1, c / g.w);
+      }
+      std::fprintf(stderr, "segment %zu: %zu cells, pixels x %d-%d y %d-%d, base %.3f%s\n", k + 1,
+                   parts[k].cells.size(), x0 * s, x1 * s + s - 1, y0 * s, y1 * s + s - 1,
+                   parts[k].base_height, parts[k].undercut_base ? ", rounded" : "");
+    }
+  }
   // ---- 7. back to full resolution ----
   std::vector<int> cell_label(N, 0);
   for (size_t k = 0; k < parts.size(); ++k) {

@@ -25,16 +25,25 @@
 //      horizontal color bands, and what is left at concave creases and
 //      depth discontinuities between surface patches (local convexity, the
 //      idea of PCL's LCCP, on the grid: books lying on books, a can on an
-//      upturned bowl; see Config::split_creases). A cluster whose foot is
-//      hidden behind a nearer object rests on the plane; two pieces of one
-//      object cut apart by a nearer one are rejoined; the concave inside of
-//      a vessel joins its outer wall. Known limits: a same-colored flush
-//      stack stays one segment; so does a thin object on another when the
-//      strip of the lower one beside the crease is under
-//      min_crease_piece_area_m2 (far away, or seen from low down); a tall
-//      box standing right behind a low one (its foot hidden) looks like a
-//      box standing on the low one; a leaning box whose lowest visible
-//      points are raised above the table is dropped;
+//      upturned bowl; see Config::split_creases; a surface seen at a
+//      grazing angle, which the sensor measures as a staircase, is no
+//      depth discontinuity). A cluster whose foot is hidden behind a nearer
+//      object or by the frame's border rests on the plane; one whose
+//      outline borders a lower surface continuing under it lies on that
+//      (a book on a book, its sides hidden; a leaning box); two pieces of
+//      one object cut apart by a nearer one are rejoined; the concave
+//      inside of a vessel joins its outer wall (also a strip of the wall
+//      below its rim, and a vessel standing on something). Known limits: a
+//      same-colored flush stack stays one segment; so does a thin object
+//      on another when the strip of the lower one beside the crease is
+//      under min_crease_piece_area_m2 (far away, or seen from low down); a
+//      tall box standing right behind a low one (its foot hidden) looks
+//      like a box standing on the low one; in a heap, a low object's parts
+//      outside the footprint of a tall one it touches become objects of
+//      their own (split_support_levels), even when they are parts of one
+//      object behind it; two pieces of an object behind a nearer one whose
+//      footprints' depth ranges do not nest (a bag lying diagonally) stay
+//      apart;
 //   7. labels are mapped back to full resolution and each segment gets its
 //      mask, indices, support-frame box, centroid and H-S histogram.
 //
@@ -129,18 +138,31 @@ class Segmenter {
     double occlusion_gap_m = 0.02;
     // Depth shadow beside an occluding edge looked across (image-plane width).
     double occlusion_shadow_m = 0.03;
+    // A raised cluster whose outline mostly borders a lower kept part (by
+    // more than occlusion_gap_m, min_occluded_base_fraction of it) that
+    // continues under it lies on that part when its lowest points are at
+    // most this far above the part's top (a book on a book, its sides hidden).
+    double max_hidden_thickness_m = 0.08;
     // A box behind a nearer object, cut by it into a left and a right piece,
     // is one object again when the pieces agree in top height, the depth
     // range of one footprint lies within the other's (both within
-    // rejoin_tolerance_m), and
-    // what lies between them is nearer (see segmentation.cpp).
+    // rejoin_tolerance_m), and what lies between them is nearer than the
+    // line between their ends by rejoin_occluder_gap_m (a book lying on the
+    // hidden part, seen from 45 degrees up, is nearer by 0.7 of its
+    // thickness; see segmentation.cpp).
     bool rejoin_occluded_pieces = true;
     double rejoin_tolerance_m = 0.015;
+    double rejoin_occluder_gap_m = 0.01;
 
     // --- splitting merged clusters ---
     bool split_support_levels = true;
     // A horizontal patch (normal within this angle of the plane normal).
     double horizontal_max_angle_deg = 25.0;
+    // A support level is horizontal: the mean normal of its patch's cells
+    // within this angle of the plane normal (a face tilted by more, e.g. a
+    // book leaning on a bowl, has horizontal-ish cells at every height but
+    // no level).
+    double level_max_tilt_deg = 10.0;
     // Minimum visible area of a support level's patch, m^2.
     double min_level_area_m2 = 0.0012;
     // Minimum height of an object below a support level (keeps laptops,
