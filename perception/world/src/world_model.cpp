@@ -461,6 +461,13 @@ Status WorldModelConfig::Validate() const {
       return bad("behind_fraction, hidden_base_fraction and contact_fraction must be in (0, 1]");
     }
   }
+  if (!nonneg(surface_patch_height)) return bad("surface_patch_height must be finite and >= 0");
+  if (!(merged_view_containment >= 0 && merged_view_containment <= 1)) {
+    return bad("merged_view_containment must be in [0, 1]");
+  }
+  if (!(segment_base_quantile >= 0 && segment_base_quantile < 0.5)) {
+    return bad("segment_base_quantile must be in [0, 0.5)");
+  }
   if (!nonneg(piece_height_tol) || !nonneg(occluder_margin)) {
     return bad("piece_height_tol and occluder_margin must be finite and >= 0");
   }
@@ -713,6 +720,22 @@ Status WorldModel::Update(const WorldModelInput& in) {
           p.box.size = hi - lo;
         }
       }
+      // A segment's base as its points show it: the segmenter may have put
+      // it on a surface it assumed (its cluster's base); the hidden-base
+      // completion below decides from what lies under it in this step.
+      if (config_.measure_segment_base && in.support && !joins_by_id &&
+          p.det->source == DetectionSource::kSegmentation && !p.det->mask.empty() &&
+          !frame.depth.empty()) {
+        Box3 seen;
+        WorldModelConfig robust = config_;
+        robust.depth_box_quantile = config_.segment_base_quantile;
+        if (BoxFromDepth(*p.det, rect, frame, model_T_camera, robust, &seen) &&
+            seen.bottom() > p.box.bottom() && seen.bottom() < p.box.top()) {
+          const double top = p.box.top();
+          p.box.center.z() = (seen.bottom() + top) / 2;
+          p.box.size.z() = top - seen.bottom();
+        }
+      }
       p.has3d = true;
     } else {
       p.has3d = BoxFromDepth(*p.det, rect, frame, model_T_camera, config_, &p.box);
@@ -814,6 +837,7 @@ Status WorldModel::Update(const WorldModelInput& in) {
     Box3 box;
     cv::Rect2d rect;
     int object = -1;  // index into objects_
+    bool merged_view = false;  // holds other tracked objects (merged_view_containment)
   };
   std::vector<Group> groups;
   {
@@ -853,6 +877,42 @@ Status WorldModel::Update(const WorldModelInput& in) {
     } else if (best) {
       g.has3d = true;
       g.box = best->box;
+    }
+  }
+  // Surface patches: a segment with no height of its own lying level with
+  // the top of a region under it is a piece of that top (a lid, a label,
+  // a reflection the segmenter cut out), not an object lying on it.
+  if (config_.surface_patch_height > 0 && in.support) {
+    const double h = config_.surface_patch_height;
+    const double tol = config_.relations.tol_xy;
+    for (size_t a = 0; a < groups.size(); ++a) {
+      Group& A = groups[a];
+      if (!A.has3d || A.box.size.z() > h) continue;
+      int into = -1;
+      double best = 0;
+      for (size_t b = 0; b < groups.size(); ++b) {
+        const Group& B = groups[b];
+        if (b == a || !B.has3d || B.members.empty() || B.box.size.z() <= h) continue;
+        // A piece of B's top is smaller than B.
+        if (A.box.size.x() * A.box.size.y() >= B.box.size.x() * B.box.size.y()) continue;
+        if (std::abs(A.box.top() - B.box.top()) > h || A.box.bottom() < B.box.top() - h) continue;
+        const Eigen::Vector2d ov = FootprintOverlap(A.box, B.box);
+        if (!(ov.x() > tol && ov.y() > tol) || ov.x() * ov.y() <= best) continue;
+        best = ov.x() * ov.y();
+        into = static_cast<int>(b);
+      }
+      if (into < 0) continue;
+      Group& B = groups[static_cast<size_t>(into)];
+      B.members.insert(B.members.end(), A.members.begin(), A.members.end());
+      const Eigen::Vector3d lo = B.box.min().cwiseMin(A.box.min());
+      const Eigen::Vector3d hi = B.box.max().cwiseMax(A.box.max());
+      B.box.center = (lo + hi) / 2;
+      B.box.size = hi - lo;
+      B.rect = B.rect | A.rect;
+      for (int i : A.members) dets[i].group = into;
+      A.members.clear();
+      A.has3d = false;
+      A.rect = cv::Rect2d();
     }
   }
   stats_.regions = static_cast<int>(groups.size());
@@ -988,6 +1048,19 @@ Status WorldModel::Update(const WorldModelInput& in) {
       }
     }
   }
+  // Regions are matched to tracked objects with their bases completed, as
+  // the objects' boxes are (a base measured above the table would lower the
+  // overlap with the object it is a view of).
+  std::vector<Box3> match_box(groups.size());
+  for (size_t gi = 0; gi < groups.size(); ++gi) {
+    match_box[gi] = groups[gi].box;
+    const double r = rest[gi];
+    if (groups[gi].has3d && std::isfinite(r) && r < match_box[gi].bottom()) {
+      const double top = match_box[gi].top();
+      match_box[gi].center.z() = (r + top) / 2;
+      match_box[gi].size.z() = top - r;
+    }
+  }
 
   // ---- match regions to tracked objects (best overlap; sorted by min x)
   {
@@ -1005,15 +1078,17 @@ Status WorldModel::Update(const WorldModelInput& in) {
     std::vector<double> sorted_min(order.size());
     for (size_t k = 0; k < order.size(); ++k) sorted_min[k] = omin[order[k]];
     std::vector<cv::Rect2d> projected;  // lazily, for 2D-only regions
-    for (Group& g : groups) {
+    for (size_t gi = 0; gi < groups.size(); ++gi) {
+      Group& g = groups[gi];
+      const Box3& gbox = match_box[gi];
       double best = 0;
       if (g.has3d) {
-        const double gx0 = g.box.center.x() - std::max(g.box.size.x(), me) / 2;
-        const double gx1 = g.box.center.x() + std::max(g.box.size.x(), me) / 2;
+        const double gx0 = gbox.center.x() - std::max(gbox.size.x(), me) / 2;
+        const double gx1 = gbox.center.x() + std::max(gbox.size.x(), me) / 2;
         auto first = std::lower_bound(sorted_min.begin(), sorted_min.end(), gx0 - max_ext);
         for (size_t k = static_cast<size_t>(first - sorted_min.begin());
              k < order.size() && sorted_min[k] < gx1; ++k) {
-          const double ov = Overlap3d(g.box, objects_[order[k]].box, me);
+          const double ov = Overlap3d(gbox, objects_[order[k]].box, me);
           if (ov >= config_.assoc_min_overlap && ov > best) best = ov, g.object = order[k];
         }
       } else {
@@ -1029,6 +1104,33 @@ Status WorldModel::Update(const WorldModelInput& in) {
           const double ov = RectOverlap(g.rect, projected[i]);
           if (ov >= config_.assoc_min_overlap_2d && ov > best)
             best = ov, g.object = static_cast<int>(i);
+        }
+      }
+    }
+  }
+
+  // ---- merged views: a region that also holds tracked objects no region
+  // of this step matched (each inside it by merged_view_containment of its
+  // own volume) is the segmenter's merged view of them all (a stack cut
+  // as one segment in this frame): it confirms them, measures none.
+  std::vector<char> covered(objects_.size(), 0);
+  if (config_.merged_view_containment > 0) {
+    std::vector<char> matched(objects_.size(), 0);
+    for (const Group& g : groups) {
+      if (g.object >= 0) matched[static_cast<size_t>(g.object)] = 1;
+    }
+    const double me = config_.assoc_min_extent;
+    auto volume = [me](const Box3& b) {
+      return std::max(b.size.x(), me) * std::max(b.size.y(), me) * std::max(b.size.z(), me);
+    };
+    for (size_t gi = 0; gi < groups.size(); ++gi) {
+      Group& g = groups[gi];
+      if (g.object < 0 || !g.has3d) continue;
+      for (size_t j = 0; j < objects_.size(); ++j) {
+        if (matched[j] || volume(objects_[j].box) >= volume(match_box[gi])) continue;
+        if (Overlap3d(match_box[gi], objects_[j].box, me) >= config_.merged_view_containment) {
+          covered[j] = 1;
+          g.merged_view = true;
         }
       }
     }
@@ -1060,7 +1162,14 @@ Status WorldModel::Update(const WorldModelInput& in) {
     TrackedObject& o = objects_[oi];
     const double prev = o.confidence;
     o.seen = false;
-    if (obs_groups[oi].empty()) {
+    if (obs_groups[oi].empty() && oi < covered.size() && covered[oi]) {
+      // Inside a merged view: seen by segmentation (c = 1), not measured.
+      o.seen = true;
+      o.in_view = true;
+      o.view_reason = ViewCheck::Reason::kInView;
+      o.last_seen_step = in.step;
+      o.last_delta = prev < 1 ? config_.weight_segmentation : 0.0;
+    } else if (obs_groups[oi].empty()) {
       const ViewCheck vc = CheckFieldOfView(o.box, camera_T_model, K, frame.depth, config_.fov);
       o.in_view = vc.in_view;
       o.view_reason = vc.reason;
@@ -1156,6 +1265,10 @@ Status WorldModel::Update(const WorldModelInput& in) {
         meas.center.z() = (r + top) / 2;
         meas.size.z() = top - r;
       }
+      // A merged view of several objects measures none of them.
+      const bool merged = std::any_of(obs_groups[oi].begin(), obs_groups[oi].end(),
+                                      [&](int gi) { return groups[gi].merged_view; });
+      if (merged) have_meas = false;
       if (have_meas && o.seen) {
         ++o.observations;
         const double alpha = std::max(1.0 / o.observations, config_.smoothing_alpha_min);
@@ -1163,7 +1276,7 @@ Status WorldModel::Update(const WorldModelInput& in) {
         o.box.size += alpha * (meas.size - o.box.size);
       }
       // Oriented footprint of the one segment this object was seen as.
-      if (config_.oriented_size && o.seen && seg_masks == 1 && seg_det && in.support &&
+      if (config_.oriented_size && o.seen && !merged && seg_masks == 1 && seg_det && in.support &&
           seg_det->mask.size() == frame.depth.size() && frame.depth.type() == CV_32FC1) {
         Segment view;
         view.mask = seg_det->mask;

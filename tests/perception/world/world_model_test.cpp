@@ -635,6 +635,110 @@ TEST_F(WorldModelTest, BoxSeenSittingOnAHiddenTopIsOnIt) {
   EXPECT_TRUE(run(false).on.empty());
 }
 
+// A stack the segmenter cuts as one segment in some frames: that segment
+// is a view of both boxes (each inside it), so neither is missed and
+// neither box takes the stack's extent.
+TEST_F(WorldModelTest, MergedViewOfAStackConfirmsBothMeasuresNone) {
+  const Box3 bottom = Span({-0.06, -0.06, 0}, {0.06, 0.06, 0.07});
+  const Box3 top = Span({-0.04, -0.04, 0.07}, {0.04, 0.04, 0.13});
+  const Box3 both = Span({-0.06, -0.06, 0}, {0.06, 0.06, 0.13});
+  for (double containment : {0.9, 0.0}) {
+    WorldModelConfig cfg;
+    cfg.merged_view_containment = containment;
+    WorldModel wm = Make(cfg);
+    for (int i = 0; i < 3; ++i) {
+      ASSERT_TRUE(Step(wm, cam_a, {bottom, top}, {Seg(bottom), Seg(top)}).ok());
+    }
+    ASSERT_EQ(wm.Believed().size(), 2u);
+    for (int i = 0; i < 2; ++i) ASSERT_TRUE(Step(wm, cam_a, {bottom, top}, {Seg(both)}).ok());
+    ASSERT_EQ(wm.objects().size(), 2u) << containment;
+    const TrackedObject& a = wm.objects()[0];
+    const TrackedObject& b = wm.objects()[1];
+    if (containment > 0) {
+      EXPECT_NEAR(a.confidence, 1.0, 1e-9);
+      EXPECT_NEAR(b.confidence, 1.0, 1e-9);
+      EXPECT_NEAR(a.box.size.z(), 0.07, 1e-9);
+      EXPECT_NEAR(b.box.size.z(), 0.06, 1e-9);
+      EXPECT_EQ(wm.ComputeBelievedRelations().on, (std::vector<std::pair<int, int>>{{1, 0}}));
+    } else {
+      // The merged segment is one observation of one of them; the other,
+      // in view and unseen, loses 0.1 a step, and the seen one takes the
+      // stack's height.
+      EXPECT_NEAR(std::min(a.confidence, b.confidence), 0.4, 1e-9);
+      EXPECT_GT(std::max(a.box.size.z(), b.box.size.z()), 0.08);
+    }
+  }
+}
+
+// A box lying on a wider one, its segment boxed down to the table (as a
+// segmenter that puts a segment's base on its cluster's base does): its
+// points end at the lower box's top, so it rests there.
+TEST_F(WorldModelTest, SegmentBaseIsWhereItsPointsEnd) {
+  const Box3 bottom = Span({-0.10, -0.08, 0}, {0.10, 0.08, 0.06});
+  const Box3 top = Span({-0.06, -0.05, 0.06}, {0.06, 0.05, 0.10});
+  const Box3 claimed = Span({-0.06, -0.05, 0}, {0.06, 0.05, 0.10});
+  auto run = [&](bool measure) {
+    WorldModelConfig cfg;
+    cfg.measure_segment_base = measure;
+    WorldModel wm = Make(cfg);
+    for (int i = 0; i < 3; ++i) {
+      std::vector<cv::Mat> masks;
+      last_frame = rig.Render(cam_a, {bottom, top}, &masks);
+      WorldModelInput in;
+      in.step = ++step;
+      in.frame = &last_frame;
+      in.support = rig.Plane(cam_a);
+      in.detections = SeenSegments(masks, {bottom, claimed});
+      EXPECT_TRUE(wm.Update(in).ok());
+    }
+    EXPECT_EQ(wm.Believed().size(), 2u);
+    return wm.ComputeBelievedRelations();
+  };
+  const Relations r = run(true);
+  EXPECT_EQ(r.on, (std::vector<std::pair<int, int>>{{1, 0}}));
+  EXPECT_EQ(r.on_support, std::vector<int>{0});
+  EXPECT_EQ(r.clear, std::vector<int>{1});
+  EXPECT_TRUE(run(false).on.empty());
+}
+
+// A piece of a box's top face cut out as a segment of its own (a label, a
+// lid) has no height above that top: it is part of the box, not an object
+// lying on it.
+TEST_F(WorldModelTest, ThinPatchLevelWithATopIsPartOfIt) {
+  const Box3 box = Span({-0.10, -0.08, 0}, {0.10, 0.08, 0.08});
+  auto run = [&](double patch_height) {
+    WorldModelConfig cfg;
+    cfg.surface_patch_height = patch_height;
+    WorldModel wm = Make(cfg);
+    for (int i = 0; i < 3; ++i) {
+      std::vector<cv::Mat> masks;
+      last_frame = rig.Render(cam_a, {box}, &masks);
+      // The top face's pixels left of x = -0.02 become a second segment.
+      cv::Mat patch(masks[0].size(), CV_8UC1, cv::Scalar(0));
+      for (int v = 0; v < patch.rows; ++v) {
+        for (int u = 0; u < patch.cols; ++u) {
+          const float z = last_frame.depth.at<float>(v, u);
+          if (!masks[0].at<uint8_t>(v, u) || !std::isfinite(z)) continue;
+          const Eigen::Vector3d p = cam_a * rig.K.Unproject(u, v, z);
+          if (p.z() > 0.079 && p.x() < -0.02) patch.at<uint8_t>(v, u) = 255;
+        }
+      }
+      EXPECT_GT(cv::countNonZero(patch), 200);
+      masks[0].setTo(0, patch);
+      masks.push_back(patch);
+      WorldModelInput in;
+      in.step = ++step;
+      in.frame = &last_frame;
+      in.support = rig.Plane(cam_a);
+      in.detections = SeenSegments(masks, {});
+      EXPECT_TRUE(wm.Update(in).ok());
+    }
+    return wm.Believed().size();
+  };
+  EXPECT_EQ(run(0.01), 1u);
+  EXPECT_EQ(run(0.0), 2u);  // disabled: the patch is an object of its own
+}
+
 TEST_F(WorldModelTest, BadInputIsRejectedAndChangesNothing) {
   WorldModel wm = Make();
   const Box3 b = Cube(0, 0, 0.08);

@@ -20,7 +20,9 @@
 //     that are the ends of one object cut apart by a nearer one are one
 //     region too (join_occluded_pieces). A region is
 //     one observation of the tracked object it overlaps most; a region that
-//     overlaps no object creates one.
+//     overlaps no object creates one. A region that also holds tracked
+//     objects no region matched is a merged view of them all
+//     (merged_view_containment).
 //  3. Confidence, exactly Formula 2, with per-source similarity c_ij = the
 //     best similarity of source j's detections in the observation
 //     (segmentation: 1) and weights w_j:
@@ -48,8 +50,11 @@
 //     type then (`cube_1`, `mug_2`; per-type counters, never reused), or
 //     `unknown_N` when it has no type. They stay for the object's lifetime:
 //     if the believed type changes later, type/2 changes, the id does not.
-//  6. Geometry: a region's hidden base is completed down to the surface it
-//     rests on (complete_resting_base). The box is smoothed over observations (running mean for the
+//  6. Geometry: a segment's base is where its points end
+//     (measure_segment_base); a region's hidden base is completed down to
+//     the surface it rests on (complete_resting_base); a thin patch level
+//     with the top of a region under it joins that region
+//     (surface_patch_height). The box is smoothed over observations (running mean for the
 //     first 1/smoothing_alpha_min observations, then an exponential average).
 //     Reported values are quantised with hysteresis (a reported coordinate
 //     changes only when the smoothed one moved at least `hysteresis` from
@@ -128,6 +133,13 @@ struct WorldModelConfig {
   // merged into the older one after each step (0 disables), unless both were
   // seen in the step (as two regions: see join_overlapping_segments).
   double merge_overlap = 0.5;
+  // A region matched to one tracked object that also holds others no
+  // region of the step matched, each inside its box by at least this
+  // fraction of its own volume, is a merged view of them (a segmenter that
+  // cuts a stack as one segment in some frames): the objects inside are
+  // seen by segmentation too (c = 1 in Formula 2), but none of their boxes,
+  // nor the matched one's, is measured from it. 0 disables.
+  double merged_view_containment = 0.9;
   // Whether segmentation detections of one step whose boxes overlap (>=
   // assoc_min_overlap) are one region, and objects seen in one step as two
   // regions may merge. Off: the segmenter's masks are disjoint, each segment
@@ -178,6 +190,14 @@ struct WorldModelConfig {
   // the box is left as measured).
   bool complete_resting_base = true;
   double resting_gap_fraction = 0.5;
+  // A segment's box bottom is that of its points (the segmenter's box may
+  // put the base on the surface its cluster stood on, e.g. the table under
+  // a box lying on another); complete_resting_base then completes it from
+  // what lies under it.
+  bool measure_segment_base = true;
+  // The base is this quantile of the points' heights (mixed pixels at the
+  // lower edge, a few of the neighbour below, drop out).
+  double segment_base_quantile = 0.02;
   // What the image shows just below a region's lower edge (its lowest pixel
   // with depth, per image column) settles what its base rests on (needs
   // masks and depth):
@@ -227,6 +247,14 @@ struct WorldModelConfig {
   // side fitted as an upright one is not; nor is a circle enclosing rim
   // noise 2-3 cm beyond the rim's points); rectangles are kept.
   double footprint_fit_tol = 0.02;  // m
+
+  // A segmentation region at most this high whose top lies within this of
+  // the top of a taller, wider region it overlaps (footprints by more than
+  // relations.tol_xy in x and y), and not below that top by more, is a piece
+  // of that top surface and joins its region: a sensor cannot tell a thing
+  // thinner than this from the surface it lies on (the segmenter's own
+  // minimum object height above the table is 0.8-1.2 cm). 0 disables.
+  double surface_patch_height = 0.01;  // m
 
   FieldOfViewConfig fov;
   RelationsConfig relations;
