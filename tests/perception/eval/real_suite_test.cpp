@@ -46,13 +46,14 @@ TEST(RealSuite, MosdSegmentationAndRelationsDoNotRegress) {
     EXPECT_GE(t.precision(), f.precision) << cat;
   }
   EXPECT_EQ(r->total.no_support, 0);  // (test59: a table cut into pieces by books)
-  // Relation F, from the segments (the daemon's path) and from the labelled
-  // masks (the world model and relations alone: 0.98 / 0.99 / 1.00 / 0.65
-  // when set; what the masks mode misses is the relation code's own).
+  // Relation F, from the segments (the daemon's path: 0.83 / 0.95 / 0.95 /
+  // 0.52 when set) and from the labelled masks (the world model and
+  // relations alone: 0.99 / 0.99 / 1.00 / 0.65 when set; what the masks mode
+  // misses is the relation code's own).
   const std::map<std::string, double> f_floors = {
-      {"on", 0.72}, {"on_table", 0.90}, {"clear", 0.88}, {"near", 0.40}};
+      {"on", 0.80}, {"on_table", 0.93}, {"clear", 0.93}, {"near", 0.48}};
   const std::map<std::string, double> mask_f_floors = {
-      {"on", 0.96}, {"on_table", 0.97}, {"clear", 0.98}, {"near", 0.60}};
+      {"on", 0.98}, {"on_table", 0.98}, {"clear", 0.99}, {"near", 0.62}};
   for (const auto& [rel, f] : f_floors) {
     ASSERT_TRUE(r->total.relations.count(rel)) << rel;
     EXPECT_GE(r->total.relations.at(rel).f_score(), f) << rel;
