@@ -1128,6 +1128,13 @@ Status WorldModel::Update(const WorldModelInput& in) {
       if (g.object < 0 || !g.has3d) continue;
       for (size_t j = 0; j < objects_.size(); ++j) {
         if (matched[j] || volume(objects_[j].box) >= volume(match_box[gi])) continue;
+        // Only what stands on or under the matched object: a stack cut as
+        // one segment (a fragment beside it at its height is no view of a
+        // second object).
+        const Box3& m = objects_[static_cast<size_t>(g.object)].box;
+        const Box3& o = objects_[j].box;
+        const double tol = config_.relations.tol_z;
+        if (!(o.bottom() >= m.top() - tol || o.top() <= m.bottom() + tol)) continue;
         if (Overlap3d(match_box[gi], objects_[j].box, me) >= config_.merged_view_containment) {
           covered[j] = 1;
           g.merged_view = true;

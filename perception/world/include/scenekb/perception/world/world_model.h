@@ -134,7 +134,8 @@ struct WorldModelConfig {
   // seen in the step (as two regions: see join_overlapping_segments).
   double merge_overlap = 0.5;
   // A region matched to one tracked object that also holds others no
-  // region of the step matched, each inside its box by at least this
+  // region of the step matched, standing on or under that object (z ranges
+  // apart but for relations.tol_z), each inside its box by at least this
   // fraction of its own volume, is a merged view of them (a segmenter that
   // cuts a stack as one segment in some frames): the objects inside are
   // seen by segmentation too (c = 1 in Formula 2), but none of their boxes,
