@@ -217,6 +217,36 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
                   std::vector<PyramidMatch>* out, const cv::Rect* near = nullptr,
                   const PackedCoarse* coarse = nullptr);
 
+// MatchPyramid in two steps, for a search that refines only some
+// templates, best first (the unknown-object reasoner's): the coarsest
+// level's candidates (cell positions as MatchPyramid refines them, raw
+// score and similarity), appended to `out`, `near` and `coarse` as
+// MatchPyramid's; only with `near`, the rows of cells that cannot reach it
+// are not scored.
+struct CoarseCandidate {
+  int x = 0, y = 0;  // coarsest level coordinates
+  int raw = 0;       // summed responses
+  float similarity = 0;
+};
+void CoarseCandidates(const RegionSpread& spread, const std::vector<int>& T,
+                      const std::vector<cv::linemod::Template>& pyramid, float threshold,
+                      std::vector<CoarseCandidate>* out, const cv::Rect* near = nullptr,
+                      const PackedCoarse* coarse = nullptr, const PackedCoarse* finest = nullptr);
+// Their refinement: of `candidates` (CoarseCandidates' at a threshold not
+// above `threshold`), those MatchPyramid at `threshold` keeps, refined level
+// by level as it does, the finest level's matches kept only at
+// `final_threshold` or above (a search that needs nothing below the best
+// match so far: the windows give up sooner). With final_threshold <=
+// threshold, MatchPyramid's matches from these candidates. Appends to `out`.
+// `finest` (optional, here and above; with two levels): the finest level
+// packed (PackCoarse of that level alone with T[0]: its box and features),
+// read instead of the templates' own; `coarse` as MatchPyramid's.
+void RefineCandidates(const RegionSpread& spread, const std::vector<int>& T,
+                      const std::vector<cv::linemod::Template>& pyramid, float threshold,
+                      float final_threshold, const CoarseCandidate* candidates, size_t count,
+                      std::vector<PyramidMatch>* out, const PackedCoarse* finest = nullptr,
+                      const PackedCoarse* coarse = nullptr);
+
 // The coarsest level's features of `pyramid` for matching with `T`, in
 // MatchPyramid's order (modality, then feature), one word each: cell row and
 // column of that level's T, phase (row % T * T + column % T), modality and

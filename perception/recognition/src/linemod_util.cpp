@@ -595,7 +595,7 @@ __attribute__((target("ssse3"))) bool WindowSsse3(const std::vector<PhaseFeature
       const int row = 16 + cy0 + f.dy, col = 16 + cx0 + f.dx;
       if (row < 0 || col < 0 || row + 16 > f.phase->rows || col + 16 > f.phase->cols) return false;
       const uint8_t* p = f.phase->ptr<uint8_t>(row) + col;
-      const size_t step = f.phase->step1();
+      const size_t step = f.phase->step[0];  // CV_8U: bytes (step1() divides)
       const __m128i lo = _mm_load_si128(reinterpret_cast<const __m128i*>(nl.lo[f.label]));
       const __m128i hi = _mm_load_si128(reinterpret_cast<const __m128i*>(nl.hi[f.label]));
       for (int r = 0; r < 16; ++r) {
@@ -645,7 +645,7 @@ __attribute__((target("ssse3"))) bool WindowMissSsse3(const std::vector<PhaseFea
   for (size_t m = 0; m < modalities && alive; ++m) {
     for (const PhaseFeature& f : features[m]) {
       const uint8_t* p = f.phase->ptr<uint8_t>(16 + cy0 + f.dy) + 16 + cx0 + f.dx;
-      const size_t step = f.phase->step1();
+      const size_t step = f.phase->step[0];
       const __m128i lo = _mm_load_si128(reinterpret_cast<const __m128i*>(nl.miss_lo[f.label]));
       const __m128i hi = _mm_load_si128(reinterpret_cast<const __m128i*>(nl.miss_hi[f.label]));
       for (uint32_t rows = alive; rows; rows &= rows - 1) {
@@ -917,10 +917,23 @@ bool PackCoarse(const std::vector<cv::linemod::Template>& tp, const std::vector<
   return true;
 }
 
-void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
-                  const std::vector<cv::linemod::Template>& tp, float threshold,
-                  std::vector<PyramidMatch>* out, const cv::Rect* near, const PackedCoarse* coarse) {
-  const auto& lut = ResponseLut();
+namespace {
+
+// Division and remainder by a level's T, by shifts when it is a power of
+// two (per feature and template, an integer division costs more than the
+// feature's scoring); the same values as / and %.
+struct CellDiv {
+  explicit CellDiv(int t) : t(t), shift(t > 0 && (t & (t - 1)) == 0 ? __builtin_ctz(static_cast<unsigned>(t)) : -1) {}
+  int Div(int v) const { return shift >= 0 && v >= 0 ? v >> shift : v / t; }
+  int Mod(int v) const { return shift >= 0 && v >= 0 ? v & (t - 1) : v % t; }
+  int t, shift;
+};
+
+// MatchPyramid's coarsest level (CoarseCandidates).
+void CoarseStage(const RegionSpread& spread, const std::vector<int>& T,
+                 const std::vector<cv::linemod::Template>& tp, float threshold, const cv::Rect* near,
+                 const PackedCoarse* coarse, std::vector<CoarseCandidate>* out,
+                 const PackedCoarse* finest = nullptr) {
   const int levels = static_cast<int>(T.size());
   constexpr size_t nm = 2;
   if (tp.size() != static_cast<size_t>(levels) * nm || spread.s.size() != T.size()) return;
@@ -964,15 +977,16 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
     }
   } else
   for (size_t m = 0; m < nm; ++m) {
+    const CellDiv d(Tl);
+    const auto& mems = spread.linear[m];
     for (const cv::linemod::Feature& f : tp[static_cast<size_t>(top) * nm + m].features) {
-      const auto& mem = spread.linear[m][static_cast<size_t>((f.y % Tl) * Tl + f.x % Tl)];
-      const size_t offset = static_cast<size_t>((f.y / Tl) * W + f.x / Tl);
+      const auto& mem = mems[static_cast<size_t>(d.Mod(f.y) * Tl + d.Mod(f.x))];
+      const size_t offset = static_cast<size_t>(d.Div(f.y) * W + d.Div(f.x));
       // Rounded up to 32 positions, the reads stay inside the padding.
       if (offset + static_cast<size_t>((positions + 31) / 32 * 32) > mem.size()) return;
       linear.push_back({mem.data() + offset, f.label & 7});
     }
   }
-  CoarseScores(linear, positions, raw_threshold, &raw);
   // A local search (two levels): the level-0 window a coarse cell refines in.
   const bool local = near != nullptr && levels == 2;
   const int t0 = T[0];
@@ -980,30 +994,54 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
   const int border0 = 8 * t0;
   // (Read only for a local search: most templates end without touching
   // their level-0 templates.)
-  const int max_x0 = local ? size0.width - tp[0].width - border0 : 0;
-  const int max_y0 = local ? size0.height - tp[0].height - border0 : 0;
+  const int max_x0 = local ? size0.width - (finest ? finest->width : tp[0].width) - border0 : 0;
+  const int max_y0 = local ? size0.height - (finest ? finest->height : tp[0].height) - border0 : 0;
   auto window_reaches = [&](int coarse, int border, int max, int lo, int hi) {
     const int x = std::min(std::max(coarse * 2 + 1, border), max);
     const int first = (x / t0 - 8) * t0, last = first + 15 * t0;
     return last >= lo && first <= hi;
   };
   const int offset_top = Tl / 2 + (Tl % 2 - 1);
-  struct Candidate {
-    int x, y;
-    float similarity;
-  };
-  std::vector<Candidate> candidates;
-  for (int i = 0; i < positions; ++i) {
-    if (raw[static_cast<size_t>(i)] <= raw_threshold) continue;
+  // A local search scores only the rows of cells whose windows can reach
+  // `near` (a window's first row only grows with the cell's: one run of
+  // rows), from a multiple of 32 positions on, so that the reads stay where
+  // the whole search's do.
+  int begin = 0, end = positions;
+  if (local) {
+    int r0 = -1, r1 = -1;
+    for (int r = 0; r * W < positions; ++r) {
+      if (!window_reaches(r * Tl + offset_top, border0, max_y0, near->y, near->y + near->height - 1)) continue;
+      if (r0 < 0) r0 = r;
+      r1 = r;
+    }
+    if (r0 < 0) return;
+    begin = r0 * W / 32 * 32;
+    end = std::min(positions, (r1 + 1) * W);
+    for (LinearFeature& f : linear) f.mem += begin;
+  }
+  CoarseScores(linear, end - begin, raw_threshold, &raw);
+  for (int i = begin; i < end; ++i) {
+    const int v = raw[static_cast<size_t>(i - begin)];
+    if (v <= raw_threshold) continue;
     const int r = i / W, c = i % W;
     if (local && !(window_reaches(r * Tl + offset_top, border0, max_y0, near->y,
                                   near->y + near->height - 1) &&
                    window_reaches(c * Tl + offset_top, border0, max_x0, near->x,
                                   near->x + near->width - 1)))
       continue;
-    candidates.push_back({c * Tl + offset_top, r * Tl + offset_top,
-                          (raw[static_cast<size_t>(i)] * 100.f) / (4 * nf) + 0.5f});
+    out->push_back({c * Tl + offset_top, r * Tl + offset_top, v, (v * 100.f) / (4 * nf) + 0.5f});
   }
+}
+
+// MatchPyramid's refinement of `candidates` (in place), the last level kept
+// at `final_threshold`.
+void RefineStage(const RegionSpread& spread, const std::vector<int>& T,
+                 const std::vector<cv::linemod::Template>& tp, float threshold, float final_threshold,
+                 std::vector<CoarseCandidate>& candidates, std::vector<PyramidMatch>* out,
+                 const PackedCoarse* finest = nullptr) {
+  const auto& lut = ResponseLut();
+  const int levels = static_cast<int>(T.size());
+  constexpr size_t nm = 2;
   if (candidates.empty()) return;
   // Per refinement level: the features as byte offsets into that level's
   // spread images, and how far they reach (positions where all fit skip
@@ -1046,7 +1084,7 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
       for (size_t m = 0; m < nm; ++m) {
         const cv::Mat& s = spread.s[static_cast<size_t>(l)][m];
         const uint8_t* base = s.ptr<uint8_t>(y) + x;
-        const size_t step = s.step1();
+        const size_t step = s.step[0];  // CV_8U
         for (const FlatFeature& f : L.f[m]) sum += f.lut[base[static_cast<size_t>(f.y) * step + static_cast<size_t>(f.x)]];
       }
       return sum;
@@ -1070,32 +1108,47 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
     const cv::Size sz = spread.s[static_cast<size_t>(l)][0].size();
     const int border = 8 * t;
     const int offset = t / 2 + (t % 2 - 1);
-    const int max_x = sz.width - tp[static_cast<size_t>(l) * nm].width - border;
-    const int max_y = sz.height - tp[static_cast<size_t>(l) * nm].height - border;
-    const int n = static_cast<int>(tp[static_cast<size_t>(l) * nm].features.size() +
-                                   tp[static_cast<size_t>(l) * nm + 1].features.size());
+    const bool packed = l == 0 && finest != nullptr;
+    const int max_x = sz.width - (packed ? finest->width : tp[static_cast<size_t>(l) * nm].width) - border;
+    const int max_y = sz.height - (packed ? finest->height : tp[static_cast<size_t>(l) * nm].height) - border;
+    const int n = packed ? finest->count
+                         : static_cast<int>(tp[static_cast<size_t>(l) * nm].features.size() +
+                                            tp[static_cast<size_t>(l) * nm + 1].features.size());
     // Window positions are multiples of t from -8t: memo over that grid
     // (only for the windows scored position by position; filled then).
     const int gw = sz.width / t + 16, gh = sz.height / t + 16;
     memo.clear();
     // The window scorer's features (phase images of this level).
-    std::vector<PhaseFeature> pf[nm];
+    thread_local std::vector<PhaseFeature> pf[nm];
+    for (auto& p : pf) p.clear();
     const bool simd = HaveSsse3() && spread.phases.size() > static_cast<size_t>(l) &&
                       spread.phases[static_cast<size_t>(l)].size() == nm;
-    if (simd) {
+    if (simd && packed) {
+      // The same features from PackCoarse's words (modality, then feature).
+      const size_t phase_count = static_cast<size_t>(t) * static_cast<size_t>(t);
+      for (int k = 0; k < finest->count; ++k) {
+        const uint32_t w = finest->features[k];
+        const size_t m = (w >> 3) & 1, phase = (w >> 8) & 0xff;
+        if (phase >= phase_count) return;
+        pf[m].push_back({&spread.phases[0][m][phase], static_cast<int>((w >> 16) & 0xff),
+                         static_cast<int>(w >> 24), static_cast<int>(w & 7)});
+      }
+    } else if (simd) {
+      const CellDiv d(t);
       for (size_t m = 0; m < nm; ++m) {
-        pf[m].reserve(tp[static_cast<size_t>(l) * nm + m].features.size());
+        const std::vector<cv::Mat>& phases = spread.phases[static_cast<size_t>(l)][m];
         for (const cv::linemod::Feature& f : tp[static_cast<size_t>(l) * nm + m].features) {
-          const cv::Mat* ph = &spread.phases[static_cast<size_t>(l)][m][static_cast<size_t>((f.y % t) * t + f.x % t)];
-          pf[m].push_back({ph, f.x / t, f.y / t, f.label & 7});
+          const cv::Mat* ph = &phases[static_cast<size_t>(d.Mod(f.y) * t + d.Mod(f.x))];
+          pf[m].push_back({ph, d.Div(f.x), d.Div(f.y), f.label & 7});
         }
       }
     }
     // The largest shortfall from 4 x n a kept position can have.
+    const float keep = l == 0 ? final_threshold : threshold;
     int max_miss = -1;
-    while (max_miss + 1 <= 4 * n && ((4 * n - (max_miss + 1)) * 100.f) / (4 * n) >= threshold) ++max_miss;
+    while (max_miss + 1 <= 4 * n && ((4 * n - (max_miss + 1)) * 100.f) / (4 * n) >= keep) ++max_miss;
     int window[256];
-    for (Candidate& cand : candidates) {
+    for (CoarseCandidate& cand : candidates) {
       int x = cand.x * 2 + 1, y = cand.y * 2 + 1;
       x = std::min(std::max(x, border), max_x);
       y = std::min(std::max(y, border), max_y);
@@ -1103,8 +1156,14 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
       int best = 0, best_r = -1, best_c = -1;
       if (simd && ((max_miss >= 0 && max_miss < 255 && WindowMissSsse3(pf, nm, cx0, cy0, max_miss, window)) ||
                    ((max_miss < 0 || max_miss >= 255) && WindowSsse3(pf, nm, cx0, cy0, window)))) {
-        for (int i = 0; i < 256; ++i)
-          if (window[i] > best) best = window[i], best_r = i / 16, best_c = i % 16;
+        // The first position of the best score above 0 (a vectorized max,
+        // then its first index).
+        int top_score = 0;
+        for (int i = 0; i < 256; ++i) top_score = std::max(top_score, window[i]);
+        if (top_score > 0) {
+          const int i = static_cast<int>(std::find(window, window + 256, top_score) - window);
+          best = top_score, best_r = i / 16, best_c = i % 16;
+        }
       } else
       for (int rr = 0; rr < 16; ++rr) {
         build_levels();
@@ -1126,10 +1185,49 @@ void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
       cand.y = (y / t - 8 + best_r) * t + offset;
       cand.similarity = (best * 100.f) / (4 * n);
     }
-    std::erase_if(candidates, [&](const Candidate& c) { return c.similarity < threshold; });
+    std::erase_if(candidates, [&](const CoarseCandidate& c) { return c.similarity < keep; });
   }
-  for (const Candidate& c : candidates) out->push_back({c.x, c.y, c.similarity});
+  for (const CoarseCandidate& c : candidates) out->push_back({c.x, c.y, c.similarity});
 }
+
+}  // namespace
+
+void CoarseCandidates(const RegionSpread& spread, const std::vector<int>& T,
+                      const std::vector<cv::linemod::Template>& pyramid, float threshold,
+                      std::vector<CoarseCandidate>* out, const cv::Rect* near, const PackedCoarse* coarse,
+                      const PackedCoarse* finest) {
+  CoarseStage(spread, T, pyramid, threshold, near, coarse, out, finest);
+}
+
+void RefineCandidates(const RegionSpread& spread, const std::vector<int>& T,
+                      const std::vector<cv::linemod::Template>& pyramid, float threshold,
+                      float final_threshold, const CoarseCandidate* candidates, size_t count,
+                      std::vector<PyramidMatch>* out, const PackedCoarse* finest,
+                      const PackedCoarse* coarse) {
+  const int levels = static_cast<int>(T.size());
+  constexpr size_t nm = 2;
+  if (levels < 1 || pyramid.size() != static_cast<size_t>(levels) * nm) return;
+  const int nf = coarse ? coarse->count
+                        : static_cast<int>(pyramid[static_cast<size_t>(levels - 1) * nm].features.size() +
+                                           pyramid[static_cast<size_t>(levels - 1) * nm + 1].features.size());
+  if (nf <= 0) return;
+  const int raw_threshold = static_cast<int>(2 * nf + (threshold / 100.f) * (2 * nf) + 0.5f);
+  thread_local std::vector<CoarseCandidate> kept;
+  kept.clear();
+  for (size_t i = 0; i < count; ++i)
+    if (candidates[i].raw > raw_threshold) kept.push_back(candidates[i]);
+  if (kept.empty()) return;
+  RefineStage(spread, T, pyramid, threshold, std::max(threshold, final_threshold), kept, out, finest);
+}
+
+void MatchPyramid(const RegionSpread& spread, const std::vector<int>& T,
+                  const std::vector<cv::linemod::Template>& tp, float threshold,
+                  std::vector<PyramidMatch>* out, const cv::Rect* near, const PackedCoarse* coarse) {
+  std::vector<CoarseCandidate> candidates;
+  CoarseStage(spread, T, tp, threshold, near, coarse, &candidates);
+  RefineStage(spread, T, tp, threshold, threshold, candidates, out);
+}
+
 
 }  // namespace linemod_internal
 }  // namespace scenekb::perception

@@ -256,8 +256,20 @@ struct ShapeIndex {
     int model = 0;
     cv::Size max_size{0, 0}, min_size{1 << 20, 1 << 20};
     std::vector<int> views;  // template id -> view index
+    // template id -> its coarsest level packed (li::PackCoarse; count 0:
+    // could not be packed, read from the view's templates).
+    std::vector<li::PackedCoarse> coarse;
+    // template id -> its finest level packed (PackCoarse of that level with
+    // T[0]; count 0: not packed), read when it is refined.
+    std::vector<li::PackedCoarse> finest;
   };
   std::vector<std::shared_ptr<const ObjectModel>> models;
+  // The coarsest and finest levels' features in one buffer each, in class
+  // and template order: at 1,000 models a search tries about 100,000
+  // templates and refines tens of thousands, and reading their features
+  // from each view's heap-scattered vectors cost more than scoring them
+  // (4 bytes a feature, about 18 MB each at 1,000 models).
+  std::vector<uint32_t> coarse_words, finest_words;
   std::vector<Class> classes;
   std::unordered_map<std::string, int> class_of;  // id -> index into classes
   cv::Ptr<cv::linemod::Detector> detector;  // its modalities quantize (const use only)
@@ -291,11 +303,39 @@ std::shared_ptr<const ShapeIndex> MakeShapeIndex(
       }
       ShapeIndex::Class& c = ix->classes[static_cast<size_t>(it->second)];
       c.views.push_back(static_cast<int>(v));
+      // Offsets into coarse_words for now (pointers once it is filled).
+      li::PackedCoarse packed;
+      const size_t first = ix->coarse_words.size();
+      if (li::PackCoarse(view.templates, params.T, &ix->coarse_words)) {
+        const cv::linemod::Template& top = view.templates[view.templates.size() - li::kNumModalities];
+        packed.width = top.width;
+        packed.height = top.height;
+        packed.count = static_cast<int>(ix->coarse_words.size() - first);
+        packed.features = reinterpret_cast<const uint32_t*>(first);
+      }
+      c.coarse.push_back(packed);
+      li::PackedCoarse fine;
+      const size_t fine_first = ix->finest_words.size();
+      const std::vector<cv::linemod::Template> level0(view.templates.begin(),
+                                                      view.templates.begin() + li::kNumModalities);
+      if (params.pyramid_levels() > 1 && li::PackCoarse(level0, {params.T[0]}, &ix->finest_words)) {
+        fine.width = level0[0].width;
+        fine.height = level0[0].height;
+        fine.count = static_cast<int>(ix->finest_words.size() - fine_first);
+        fine.features = reinterpret_cast<const uint32_t*>(fine_first);
+      }
+      c.finest.push_back(fine);
       c.max_size.width = std::max(c.max_size.width, view.width());
       c.max_size.height = std::max(c.max_size.height, view.height());
       c.min_size.width = std::min(c.min_size.width, view.width());
       c.min_size.height = std::min(c.min_size.height, view.height());
     }
+  }
+  for (ShapeIndex::Class& c : ix->classes) {
+    for (li::PackedCoarse& p : c.coarse)
+      if (p.count > 0) p.features = ix->coarse_words.data() + reinterpret_cast<size_t>(p.features);
+    for (li::PackedCoarse& p : c.finest)
+      if (p.count > 0) p.features = ix->finest_words.data() + reinterpret_cast<size_t>(p.features);
   }
   return ix;
 }
@@ -474,11 +514,13 @@ Status UnknownObjectReasoner::ShapeSearch(const Frame& frame, const Segment& seg
 
 // The pruned search (UnknownObjectConfig::prune): the reference's scales,
 // regions and quantization (each scale's region quantized on its own, as
-// cv::linemod::Detector::match does), scored with li::MatchPyramid (the
-// same matches, recognizer_test's DirectScoringEqualsLinemodMatchOnUnmaskedRegion)
-// and only where a match can count: templates and positions that can cover
-// the segment; refinement only for templates whose coarse score is near the
-// best one. Equal matches are ordered as the reference orders them.
+// cv::linemod::Detector::match does), scored with li::MatchPyramid's two
+// steps (the same matches, recognizer_test's
+// DirectScoringEqualsLinemodMatchOnUnmaskedRegion) and only where a match
+// can count: templates and positions that can cover the segment; refinement
+// only for templates whose coarse score is near the best one, and of their
+// positions only those that can reach the best match so far. Equal matches
+// are ordered as the reference orders them.
 Status UnknownObjectReasoner::ShapeSearchPruned(
     const Frame& frame, const Segment& segment,
     const std::vector<std::shared_ptr<const ObjectModel>>& known, const std::atomic<bool>* stop,
@@ -497,7 +539,6 @@ Status UnknownObjectReasoner::ShapeSearchPruned(
   const ShapeIndex& ix = *index;
   const LinemodParams& lp = config_.linemod;
   const std::vector<int>& T = lp.T;
-  const int levels = lp.pyramid_levels();
   const int border = li::RegionBorder(lp);
   const double threshold = config_.recognition_threshold * config_.shape_factor;
   const float threshold_pct = static_cast<float>(threshold * 100.0);
@@ -517,18 +558,24 @@ Status UnknownObjectReasoner::ShapeSearchPruned(
   struct Scale {
     cv::Rect seg_box;  // in the scaled image
     cv::Rect region;   // matched (scaled image coordinates)
-    li::RegionSpread spread, coarse;  // all levels; the coarsest alone
+    li::RegionSpread spread;
   };
+  // A template that can give a covering match at a scale: its coarse
+  // candidates (stored[first, first + count)) and the best of their
+  // similarities (percent).
   struct Work {
     size_t scale;
     int cls, tid;
-    float coarse;   // best coarse similarity (percent) that can refine to a covering position
-    cv::Rect near;  // covering top-lefts, region coordinates as MatchPyramid scores them
+    float coarse;
+    size_t first, count;
   };
   std::vector<Scale> scales;
-  std::vector<Work> work;
-  std::vector<li::PyramidMatch> found;
-  const std::vector<int> coarse_T = {T.back()};
+  struct ScaleTry {
+    size_t scale;
+    int cls, tid;
+    cv::Rect near;
+  };
+  std::vector<ScaleTry> all_tries;
   for (int k : steps) {
     if (stop && stop->load(std::memory_order_relaxed)) return Stopped();
     const double s = std::exp(k * log_step);
@@ -556,7 +603,7 @@ Status UnknownObjectReasoner::ShapeSearchPruned(
     Result<li::LinemodImage> image = li::PrepareImage(scaled.color, scaled.depth, lp);
     if (!image.ok()) return image.status();
     const cv::Rect want(0, 0, scaled.color.cols, scaled.color.rows);
-    sc.region = li::FitRegion(want, need, image->color.size(), li::RegionAlignment(lp), 1 << (levels - 1));
+    sc.region = li::FitRegion(want, need, image->color.size(), li::RegionAlignment(lp), 1 << (lp.pyramid_levels() - 1));
     // The templates that can give a covering match, and where.
     struct Try {
       int cls, tid;
@@ -587,108 +634,145 @@ Status UnknownObjectReasoner::ShapeSearchPruned(
     Result<li::RegionSpread> spread = li::SpreadRegion(q, whole, T);
     if (!spread.ok()) return spread.status();
     sc.spread = std::move(spread).value();
-    sc.coarse.region = sc.spread.region;
-    sc.coarse.s = {sc.spread.s.back()};
-    sc.coarse.cells = sc.spread.cells;
-    sc.coarse.linear = sc.spread.linear;
-    // Coarse: the coarsest level's candidates alone (a one-level search),
-    // those whose refinement window can reach a covering position (the
-    // 16 x 16 cells of T[0] MatchPyramid refines in).
-    const int t0 = T[0];
-    const cv::Size size0 = whole.size();
-    for (const Try& tr : tries) {
-      const ShapeIndex::Class& c = ix.classes[static_cast<size_t>(tr.cls)];
-      const ModelView& v = ix.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(c.views[static_cast<size_t>(tr.tid)])];
-      // The view's coarsest level alone, a one-level pyramid (copied per
-      // try: kept per view, the copies would be about 50 MB at 1,000 models).
-      const std::vector<cv::linemod::Template> top(v.templates.end() - li::kNumModalities, v.templates.end());
-      found.clear();
-      li::MatchPyramid(sc.coarse, coarse_T, top, threshold_pct, &found);
-      const int max_x0 = size0.width - v.width() - 8 * t0, max_y0 = size0.height - v.height() - 8 * t0;
-      auto reaches = [&](int coarse, int max, int lo, int hi) {
-        int x = coarse;
-        for (int l = levels - 1; l > 0; --l) x = x * 2 + 1;  // as MatchPyramid maps it down
-        x = std::min(std::max(x, 8 * t0), max);
-        const int first = (x / t0 - 8) * t0, last = first + 15 * t0;
-        return last >= lo && first <= hi;
-      };
-      float best = -1;
-      for (const li::PyramidMatch& m : found) {
-        if (m.similarity <= best) continue;
-        if (levels > 1 && !(reaches(m.x, max_x0, tr.near.x, tr.near.x + tr.near.width - 1) &&
-                            reaches(m.y, max_y0, tr.near.y, tr.near.y + tr.near.height - 1)))
-          continue;
-        best = m.similarity;
-      }
-      if (best >= 0) work.push_back({scales.size(), tr.cls, tr.tid, best, tr.near});
-    }
+    for (const Try& tr : tries) all_tries.push_back({scales.size(), tr.cls, tr.tid, tr.near});
     scales.push_back(std::move(sc));
   }
-  if (work.empty()) return Status::Ok();
+  if (all_tries.empty()) return Status::Ok();
+  // Coarse: each template's coarsest-level candidates above `t` (percent)
+  // whose refinement window (16 x 16 cells of T[0]) can reach a covering
+  // position; every `stride`-th template.
+  std::vector<li::CoarseCandidate> stored;
+  auto coarse_pass = [&](float t, size_t stride, std::vector<Work>* out_work) -> Status {
+    out_work->clear();
+    stored.clear();
+    for (size_t i = 0; i < all_tries.size(); i += stride) {
+      if ((i / stride) % 1024 == 1023 && stop && stop->load(std::memory_order_relaxed)) return Stopped();
+      const ScaleTry& tr = all_tries[i];
+      const ShapeIndex::Class& c = ix.classes[static_cast<size_t>(tr.cls)];
+      const ModelView& v = ix.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(c.views[static_cast<size_t>(tr.tid)])];
+      const size_t first = stored.size();
+      const li::PackedCoarse& packed = c.coarse[static_cast<size_t>(tr.tid)];
+      const li::PackedCoarse& finest = c.finest[static_cast<size_t>(tr.tid)];
+      li::CoarseCandidates(scales[tr.scale].spread, T, v.templates, t, &stored, &tr.near,
+                           packed.count > 0 ? &packed : nullptr, finest.count > 0 ? &finest : nullptr);
+      if (stored.size() == first) continue;
+      float best = -1;
+      for (size_t k = first; k < stored.size(); ++k) best = std::max(best, stored[k].similarity);
+      out_work->push_back({tr.scale, tr.cls, tr.tid, best, first, stored.size() - first});
+    }
+    // Best coarse score first.
+    std::stable_sort(out_work->begin(), out_work->end(),
+                     [](const Work& a, const Work& b) { return a.coarse > b.coarse; });
+    return Status::Ok();
+  };
   // Fine, best coarse score first: a template's refined similarity does not
   // exceed its coarse one by more than prune_coarse_slack, so once a
   // covering match is above a template's coarse score plus the slack,
   // neither it nor any after it can beat (or equal) that match.
-  std::stable_sort(work.begin(), work.end(), [](const Work& a, const Work& b) { return a.coarse > b.coarse; });
   const float slack = static_cast<float>(config_.prune_coarse_slack * 100.0);
-  float best_fine = -1;
+  // Linemod keeps a coarse candidate above (100 + t) / 2 percent for
+  // threshold t, so t = 2 (best - slack) - 100 drops those whose refinement
+  // cannot reach `best`.
+  auto coarse_threshold = [&](float best) { return std::max(threshold_pct, 2 * (best - slack) - 100); };
+  // The refinement of `todo`, bounded by the best covering match so far
+  // (from `best` on) or not; its matches appended per scale.
   std::vector<std::vector<cv::linemod::Match>> per_scale(scales.size());
-  size_t done = 0;
-  for (const Work& w : work) {
-    if (w.coarse + slack < best_fine) break;
-    if (++done % 64 == 0 && stop && stop->load(std::memory_order_relaxed)) return Stopped();
-    const ShapeIndex::Class& c = ix.classes[static_cast<size_t>(w.cls)];
-    const ModelView& v = ix.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(c.views[static_cast<size_t>(w.tid)])];
-    const Scale& sc = scales[w.scale];
-    // Candidates too: linemod keeps a coarse candidate above (100 + t) / 2
-    // percent for threshold t, so t = 2 (best - slack) - 100 drops those
-    // whose refinement cannot reach the best match so far.
-    const float t = std::max(threshold_pct, 2 * (best_fine - slack) - 100);
-    found.clear();
-    li::MatchPyramid(sc.spread, T, v.templates, t, &found, &w.near);
-    for (const li::PyramidMatch& m : found) {
-      per_scale[w.scale].emplace_back(m.x, m.y, m.similarity, c.id, w.tid);
-      const cv::Rect box(m.x + sc.region.x, m.y + sc.region.y, v.width(), v.height());
-      if (m.similarity > best_fine && Iou(box, sc.seg_box) >= config_.shape_min_iou &&
-          m.x >= 0 && m.y >= 0 && m.x + v.width() <= sc.region.width && m.y + v.height() <= sc.region.height)
-        best_fine = m.similarity;
-    }
-  }
-  for (size_t k = 0; k < scales.size(); ++k) {
-    std::vector<cv::linemod::Match>& matches = per_scale[k];
-    if (matches.empty()) continue;
-    li::DedupMatches(&matches);
-    std::vector<RawMatch> raw;
-    const cv::Rect& region = scales[k].region;
-    for (const cv::linemod::Match& m : matches) {
-      auto it = ix.class_of.find(m.class_id);
-      if (it == ix.class_of.end()) continue;
-      const ShapeIndex::Class& c = ix.classes[static_cast<size_t>(it->second)];
-      const ModelView& v = ix.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(c.views[static_cast<size_t>(m.template_id)])];
-      const cv::Rect local(m.x, m.y, v.width(), v.height());
-      if (local.x < 0 || local.y < 0 || local.x + local.width > region.width ||
-          local.y + local.height > region.height)
-        continue;  // as the recognizer's AppendMatch
-      RawMatch r;
-      r.model = c.model;
-      r.view = c.views[static_cast<size_t>(m.template_id)];
-      r.similarity = std::clamp(m.similarity / 100.0, 0.0, 1.0);
-      r.box = local + region.tl();
-      raw.push_back(r);
-    }
-    std::stable_sort(raw.begin(), raw.end(),
-                     [](const RawMatch& a, const RawMatch& b) { return a.similarity > b.similarity; });
-    for (const RawMatch& m : raw) {  // best first
-      if (Iou(m.box, scales[k].seg_box) < config_.shape_min_iou) continue;
-      if (m.similarity > out->shape_similarity) {
-        const ObjectModel& model = *ix.models[static_cast<size_t>(m.model)];
-        out->shape_model = model.name;
-        out->shape_similarity = m.similarity;
-        out->model.shape = model.shape.empty() ? "none" : model.shape;
+  std::vector<li::PyramidMatch> found;
+  auto refine = [&](const std::vector<Work>& todo, bool bounded, float* best) -> Status {
+    float& best_fine = *best;
+    size_t done = 0;
+    for (const Work& w : todo) {
+      if (bounded && w.coarse + slack < best_fine) break;
+      if (++done % 64 == 0 && stop && stop->load(std::memory_order_relaxed)) return Stopped();
+      const ShapeIndex::Class& c = ix.classes[static_cast<size_t>(w.cls)];
+      const ModelView& v = ix.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(c.views[static_cast<size_t>(w.tid)])];
+      const Scale& sc = scales[w.scale];
+      // Of the refined matches only those that can equal or beat the best
+      // so far are needed.
+      const float t = bounded ? coarse_threshold(best_fine) : threshold_pct;
+      found.clear();
+      const li::PackedCoarse& finest = c.finest[static_cast<size_t>(w.tid)];
+      const li::PackedCoarse& packed = c.coarse[static_cast<size_t>(w.tid)];
+      li::RefineCandidates(sc.spread, T, v.templates, t, bounded ? best_fine : t, stored.data() + w.first,
+                           w.count, &found, finest.count > 0 ? &finest : nullptr,
+                           packed.count > 0 ? &packed : nullptr);
+      for (const li::PyramidMatch& m : found) {
+        per_scale[w.scale].emplace_back(m.x, m.y, m.similarity, c.id, w.tid);
+        const cv::Rect box(m.x + sc.region.x, m.y + sc.region.y, v.width(), v.height());
+        if (m.similarity > best_fine && Iou(box, sc.seg_box) >= config_.shape_min_iou &&
+            m.x >= 0 && m.y >= 0 && m.x + v.width() <= sc.region.width && m.y + v.height() <= sc.region.height)
+          best_fine = m.similarity;
       }
-      break;
     }
+    return Status::Ok();
+  };
+  // Per scale (in the reference's order) its best covering match, the first
+  // of equal ones as the reference orders them; the answer is the best of
+  // those, the first scale's of equal ones. Its similarity (percent).
+  auto select = [&](LearnedObject* o) {
+    float chosen = -1;
+    for (size_t k = 0; k < scales.size(); ++k) {
+      std::vector<cv::linemod::Match>& matches = per_scale[k];
+      if (matches.empty()) continue;
+      li::DedupMatches(&matches);
+      std::vector<std::pair<RawMatch, float>> raw;
+      const cv::Rect& region = scales[k].region;
+      for (const cv::linemod::Match& m : matches) {
+        auto it = ix.class_of.find(m.class_id);
+        if (it == ix.class_of.end()) continue;
+        const ShapeIndex::Class& c = ix.classes[static_cast<size_t>(it->second)];
+        const ModelView& v = ix.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(c.views[static_cast<size_t>(m.template_id)])];
+        const cv::Rect local(m.x, m.y, v.width(), v.height());
+        if (local.x < 0 || local.y < 0 || local.x + local.width > region.width ||
+            local.y + local.height > region.height)
+          continue;  // as the recognizer's AppendMatch
+        RawMatch r;
+        r.model = c.model;
+        r.view = c.views[static_cast<size_t>(m.template_id)];
+        r.similarity = std::clamp(m.similarity / 100.0, 0.0, 1.0);
+        r.box = local + region.tl();
+        raw.emplace_back(r, m.similarity);
+      }
+      std::stable_sort(raw.begin(), raw.end(),
+                       [](const auto& a, const auto& b) { return a.first.similarity > b.first.similarity; });
+      for (const auto& [m, pct] : raw) {  // best first
+        if (Iou(m.box, scales[k].seg_box) < config_.shape_min_iou) continue;
+        if (m.similarity > o->shape_similarity) {
+          const ObjectModel& model = *ix.models[static_cast<size_t>(m.model)];
+          o->shape_model = model.name;
+          o->shape_similarity = m.similarity;
+          o->model.shape = model.shape.empty() ? "none" : model.shape;
+          chosen = pct;
+        }
+        break;
+      }
+    }
+    return chosen;
+  };
+  // A first bound from every 16th template (a covering match that exists:
+  // the best of the others has to reach it), then all templates' coarse
+  // candidates that can reach it.
+  constexpr size_t kPilotStride = 16;
+  std::vector<Work> work;
+  float best_fine = -1;
+  if (Status st = coarse_pass(threshold_pct, kPilotStride, &work); !st.ok()) return st;
+  if (Status st = refine(work, true, &best_fine); !st.ok()) return st;
+  if (Status st = coarse_pass(coarse_threshold(best_fine), 1, &work); !st.ok()) return st;
+  if (Status st = refine(work, true, &best_fine); !st.ok()) return st;
+  LearnedObject answer = *out;
+  const float chosen = select(&answer);
+  if (chosen < best_fine) {
+    // The best covering match found was de-duplicated away (an equal match
+    // of the same class and position, a lower template id, another box):
+    // the bounds assumed it would be the answer, so search without them.
+    for (auto& m : per_scale) m.clear();
+    best_fine = -1;
+    if (Status st = coarse_pass(threshold_pct, 1, &work); !st.ok()) return st;
+    if (Status st = refine(work, false, &best_fine); !st.ok()) return st;
+    answer = *out;
+    (void)select(&answer);
   }
+  *out = std::move(answer);
   return Status::Ok();
 }
 
