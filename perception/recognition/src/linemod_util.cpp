@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <array>
 #include <atomic>
+#include <climits>
 #include <cmath>
 #include <cstdint>
 #include <mutex>
@@ -1148,14 +1149,60 @@ void RefineStage(const RegionSpread& spread, const std::vector<int>& T,
     int max_miss = -1;
     while (max_miss + 1 <= 4 * n && ((4 * n - (max_miss + 1)) * 100.f) / (4 * n) >= keep) ++max_miss;
     int window[256];
+    auto vector_window = [&](int cx0, int cy0) {
+      return simd && ((max_miss >= 0 && max_miss < 255 && WindowMissSsse3(pf, nm, cx0, cy0, max_miss, window)) ||
+                      ((max_miss < 0 || max_miss >= 255) && WindowSsse3(pf, nm, cx0, cy0, window)));
+    };
+    auto window_corner = [&](const CoarseCandidate& cand) {
+      const int x = std::min(std::max(cand.x * 2 + 1, border), max_x);
+      const int y = std::min(std::max(cand.y * 2 + 1, border), max_y);
+      return cv::Point(x / t - 8, y / t - 8);
+    };
+    // Neighbouring candidates' windows overlap: when fewer 16 x 16 tiles
+    // cover their bounding box than there are candidates, the box is scored
+    // once, tile by tile (a position's value does not depend on the window
+    // it is scored in), and each candidate takes its window's best from it.
+    thread_local std::vector<int> map;
+    cv::Rect map_box;  // cells
+    bool have_map = false;
+    if (simd && candidates.size() > 1) {
+      cv::Point lo(INT_MAX, INT_MAX), hi(INT_MIN, INT_MIN);
+      for (const CoarseCandidate& cand : candidates) {
+        const cv::Point c = window_corner(cand);
+        lo = cv::Point(std::min(lo.x, c.x), std::min(lo.y, c.y));
+        hi = cv::Point(std::max(hi.x, c.x + 16), std::max(hi.y, c.y + 16));
+      }
+      const int tiles_x = (hi.x - lo.x + 15) / 16, tiles_y = (hi.y - lo.y + 15) / 16;
+      if (static_cast<size_t>(tiles_x) * static_cast<size_t>(tiles_y) < candidates.size()) {
+        map_box = cv::Rect(lo.x, lo.y, tiles_x * 16, tiles_y * 16);
+        map.assign(static_cast<size_t>(map_box.area()), 0);
+        have_map = true;
+        for (int ty = 0; ty < tiles_y && have_map; ++ty) {
+          for (int tx = 0; tx < tiles_x && have_map; ++tx) {
+            if (!vector_window(lo.x + tx * 16, lo.y + ty * 16)) {
+              have_map = false;
+              break;
+            }
+            for (int r = 0; r < 16; ++r)
+              std::copy(window + r * 16, window + r * 16 + 16,
+                        map.begin() + static_cast<long>((ty * 16 + r) * map_box.width + tx * 16));
+          }
+        }
+      }
+    }
     for (CoarseCandidate& cand : candidates) {
       int x = cand.x * 2 + 1, y = cand.y * 2 + 1;
       x = std::min(std::max(x, border), max_x);
       y = std::min(std::max(y, border), max_y);
       const int cx0 = x / t - 8, cy0 = y / t - 8;
       int best = 0, best_r = -1, best_c = -1;
-      if (simd && ((max_miss >= 0 && max_miss < 255 && WindowMissSsse3(pf, nm, cx0, cy0, max_miss, window)) ||
-                   ((max_miss < 0 || max_miss >= 255) && WindowSsse3(pf, nm, cx0, cy0, window)))) {
+      if (have_map) {
+        for (int rr = 0; rr < 16; ++rr) {
+          const int* row = map.data() + static_cast<size_t>((cy0 - map_box.y + rr) * map_box.width + (cx0 - map_box.x));
+          for (int cc = 0; cc < 16; ++cc)
+            if (row[cc] > best) best = row[cc], best_r = rr, best_c = cc;
+        }
+      } else if (vector_window(cx0, cy0)) {
         // The first position of the best score above 0 (a vectorized max,
         // then its first index).
         int top_score = 0;

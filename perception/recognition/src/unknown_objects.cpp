@@ -256,6 +256,7 @@ struct ShapeIndex {
     int model = 0;
     cv::Size max_size{0, 0}, min_size{1 << 20, 1 << 20};
     std::vector<int> views;  // template id -> view index
+    std::vector<cv::Size> sizes;  // template id -> its view's box
     // template id -> its coarsest level packed (li::PackCoarse; count 0:
     // could not be packed, read from the view's templates).
     std::vector<li::PackedCoarse> coarse;
@@ -264,6 +265,8 @@ struct ShapeIndex {
     std::vector<li::PackedCoarse> finest;
   };
   std::vector<std::shared_ptr<const ObjectModel>> models;
+  // The distinct boxes of the models' views (they set the scales).
+  std::vector<cv::Size> view_sizes;
   // The coarsest and finest levels' features in one buffer each, in class
   // and template order: at 1,000 models a search tries about 100,000
   // templates and refines tens of thousands, and reading their features
@@ -303,6 +306,7 @@ std::shared_ptr<const ShapeIndex> MakeShapeIndex(
       }
       ShapeIndex::Class& c = ix->classes[static_cast<size_t>(it->second)];
       c.views.push_back(static_cast<int>(v));
+      c.sizes.emplace_back(view.width(), view.height());
       // Offsets into coarse_words for now (pointers once it is filled).
       li::PackedCoarse packed;
       const size_t first = ix->coarse_words.size();
@@ -331,6 +335,10 @@ std::shared_ptr<const ShapeIndex> MakeShapeIndex(
       c.min_size.height = std::min(c.min_size.height, view.height());
     }
   }
+  std::set<std::pair<int, int>> sizes;
+  for (const auto& m : ix->models)
+    for (const ModelView& v : m->views) sizes.emplace(v.width(), v.height());
+  for (const auto& [w, h] : sizes) ix->view_sizes.emplace_back(w, h);
   for (ShapeIndex::Class& c : ix->classes) {
     for (li::PackedCoarse& p : c.coarse)
       if (p.count > 0) p.features = ix->coarse_words.data() + reinterpret_cast<size_t>(p.features);
@@ -546,12 +554,10 @@ Status UnknownObjectReasoner::ShapeSearchPruned(
   const double seg_size = std::sqrt(static_cast<double>(segment.bbox.area()));
   std::set<int> steps;
   const double log_step = std::log(std::max(1.01, config_.scale_step));
-  for (const auto& model : ix.models) {
-    for (const ModelView& v : model->views) {
-      const double s = std::sqrt(static_cast<double>(v.width()) * v.height()) / seg_size;
-      if (s < 1.0 / config_.max_scale || s > config_.max_scale) continue;
-      steps.insert(static_cast<int>(std::lround(std::log(s) / log_step)));
-    }
+  for (const cv::Size& v : ix.view_sizes) {  // as the reference, from every view's box
+    const double s = std::sqrt(static_cast<double>(v.width) * v.height) / seg_size;
+    if (s < 1.0 / config_.max_scale || s > config_.max_scale) continue;
+    steps.insert(static_cast<int>(std::lround(std::log(s) / log_step)));
   }
   const cv::Rect roi = ShapeRoi(frame, segment);
 
@@ -616,9 +622,7 @@ Status UnknownObjectReasoner::ShapeSearchPruned(
           c.max_size.height + 2 * border > sc.region.height)
         continue;  // does not fit: the reference does not try the class
       for (size_t t = 0; t < c.views.size(); ++t) {
-        const ModelView& v = ix.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(c.views[t])];
-        const cv::Rect covering =
-            CoveringPositions(cv::Size(v.width(), v.height()), sc.seg_box, config_.shape_min_iou);
+        const cv::Rect covering = CoveringPositions(c.sizes[t], sc.seg_box, config_.shape_min_iou);
         if (covering.area() <= 0) continue;
         // Region coordinates, one pixel before the reported position (where
         // MatchPyramid scores it).
@@ -675,41 +679,51 @@ Status UnknownObjectReasoner::ShapeSearchPruned(
   // cannot reach `best`.
   auto coarse_threshold = [&](float best) { return std::max(threshold_pct, 2 * (best - slack) - 100); };
   // The refinement of `todo`, bounded by the best covering match so far
-  // (from `best` on) or not; its matches appended per scale.
+  // (`best`, from the scale `best_scale`) or not; its matches appended per
+  // scale. The answer is the earliest scale's of equal matches, so a later
+  // scale has to beat the best, an earlier one (or its own) only equal it;
+  // no similarity is above 100 %.
   std::vector<std::vector<cv::linemod::Match>> per_scale(scales.size());
   std::vector<li::PyramidMatch> found;
-  auto refine = [&](const std::vector<Work>& todo, bool bounded, float* best) -> Status {
+  auto refine = [&](const std::vector<Work>& todo, bool bounded, float* best, size_t* best_scale) -> Status {
     float& best_fine = *best;
     size_t done = 0;
     for (const Work& w : todo) {
       if (bounded && w.coarse + slack < best_fine) break;
+      const bool later = bounded && best_fine >= 0 && w.scale > *best_scale;
+      if (later && std::min(w.coarse + slack, 100.0f) <= best_fine) continue;
       if (++done % 64 == 0 && stop && stop->load(std::memory_order_relaxed)) return Stopped();
       const ShapeIndex::Class& c = ix.classes[static_cast<size_t>(w.cls)];
       const ModelView& v = ix.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(c.views[static_cast<size_t>(w.tid)])];
       const Scale& sc = scales[w.scale];
-      // Of the refined matches only those that can equal or beat the best
+      // Of the refined matches only those that can equal (or beat) the best
       // so far are needed.
       const float t = bounded ? coarse_threshold(best_fine) : threshold_pct;
+      const float keep = !bounded ? t : later ? std::nextafter(best_fine, 1000.0f) : best_fine;
       found.clear();
       const li::PackedCoarse& finest = c.finest[static_cast<size_t>(w.tid)];
       const li::PackedCoarse& packed = c.coarse[static_cast<size_t>(w.tid)];
-      li::RefineCandidates(sc.spread, T, v.templates, t, bounded ? best_fine : t, stored.data() + w.first,
-                           w.count, &found, finest.count > 0 ? &finest : nullptr,
-                           packed.count > 0 ? &packed : nullptr);
+      li::RefineCandidates(sc.spread, T, v.templates, t, keep, stored.data() + w.first, w.count, &found,
+                           finest.count > 0 ? &finest : nullptr, packed.count > 0 ? &packed : nullptr);
       for (const li::PyramidMatch& m : found) {
         per_scale[w.scale].emplace_back(m.x, m.y, m.similarity, c.id, w.tid);
-        const cv::Rect box(m.x + sc.region.x, m.y + sc.region.y, v.width(), v.height());
-        if (m.similarity > best_fine && Iou(box, sc.seg_box) >= config_.shape_min_iou &&
-            m.x >= 0 && m.y >= 0 && m.x + v.width() <= sc.region.width && m.y + v.height() <= sc.region.height)
+        const cv::Size size = c.sizes[static_cast<size_t>(w.tid)];
+        const cv::Rect box(m.x + sc.region.x, m.y + sc.region.y, size.width, size.height);
+        const bool better = m.similarity > best_fine || (m.similarity == best_fine && w.scale < *best_scale);
+        if (better && Iou(box, sc.seg_box) >= config_.shape_min_iou && m.x >= 0 && m.y >= 0 &&
+            m.x + size.width <= sc.region.width && m.y + size.height <= sc.region.height) {
           best_fine = m.similarity;
+          *best_scale = w.scale;
+        }
       }
     }
     return Status::Ok();
   };
   // Per scale (in the reference's order) its best covering match, the first
   // of equal ones as the reference orders them; the answer is the best of
-  // those, the first scale's of equal ones. Its similarity (percent).
-  auto select = [&](LearnedObject* o) {
+  // those, the first scale's of equal ones. Its similarity (percent) and
+  // scale.
+  auto select = [&](LearnedObject* o, size_t* chosen_scale) {
     float chosen = -1;
     for (size_t k = 0; k < scales.size(); ++k) {
       std::vector<cv::linemod::Match>& matches = per_scale[k];
@@ -721,8 +735,8 @@ Status UnknownObjectReasoner::ShapeSearchPruned(
         auto it = ix.class_of.find(m.class_id);
         if (it == ix.class_of.end()) continue;
         const ShapeIndex::Class& c = ix.classes[static_cast<size_t>(it->second)];
-        const ModelView& v = ix.models[static_cast<size_t>(c.model)]->views[static_cast<size_t>(c.views[static_cast<size_t>(m.template_id)])];
-        const cv::Rect local(m.x, m.y, v.width(), v.height());
+        const cv::Size size = c.sizes[static_cast<size_t>(m.template_id)];
+        const cv::Rect local(m.x, m.y, size.width, size.height);
         if (local.x < 0 || local.y < 0 || local.x + local.width > region.width ||
             local.y + local.height > region.height)
           continue;  // as the recognizer's AppendMatch
@@ -743,6 +757,7 @@ Status UnknownObjectReasoner::ShapeSearchPruned(
           o->shape_similarity = m.similarity;
           o->model.shape = model.shape.empty() ? "none" : model.shape;
           chosen = pct;
+          *chosen_scale = k;
         }
         break;
       }
@@ -755,22 +770,24 @@ Status UnknownObjectReasoner::ShapeSearchPruned(
   constexpr size_t kPilotStride = 16;
   std::vector<Work> work;
   float best_fine = -1;
+  size_t best_scale = 0;
   if (Status st = coarse_pass(threshold_pct, kPilotStride, &work); !st.ok()) return st;
-  if (Status st = refine(work, true, &best_fine); !st.ok()) return st;
+  if (Status st = refine(work, true, &best_fine, &best_scale); !st.ok()) return st;
   if (Status st = coarse_pass(coarse_threshold(best_fine), 1, &work); !st.ok()) return st;
-  if (Status st = refine(work, true, &best_fine); !st.ok()) return st;
+  if (Status st = refine(work, true, &best_fine, &best_scale); !st.ok()) return st;
   LearnedObject answer = *out;
-  const float chosen = select(&answer);
-  if (chosen < best_fine) {
+  size_t chosen_scale = 0;
+  const float chosen = select(&answer, &chosen_scale);
+  if (chosen < best_fine || (best_fine >= 0 && chosen_scale != best_scale)) {
     // The best covering match found was de-duplicated away (an equal match
     // of the same class and position, a lower template id, another box):
     // the bounds assumed it would be the answer, so search without them.
     for (auto& m : per_scale) m.clear();
     best_fine = -1;
     if (Status st = coarse_pass(threshold_pct, 1, &work); !st.ok()) return st;
-    if (Status st = refine(work, false, &best_fine); !st.ok()) return st;
+    if (Status st = refine(work, false, &best_fine, &best_scale); !st.ok()) return st;
     answer = *out;
-    (void)select(&answer);
+    (void)select(&answer, &chosen_scale);
   }
   *out = std::move(answer);
   return Status::Ok();
