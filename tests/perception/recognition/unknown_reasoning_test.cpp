@@ -10,6 +10,7 @@
 // the scenes' truth.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <map>
 #include <random>
 #include <string>
@@ -25,6 +26,7 @@
 #include "scenekb/perception/sim/renderer.h"
 #include "scenekb/perception/sim/scene_description.h"
 #include "support/data.h"
+#include "../../../perception/recognition/src/linemod_internal.h"
 
 namespace sp = scenekb::perception;
 
@@ -177,4 +179,119 @@ TEST(UnknownReasoning, PrunedAsReferenceOnMosdCaptures) {
     n += CompareOn(frames[i], *seg, lib, config.unknown, fmt::format("mosd frame {}", i));
   }
   EXPECT_GE(n, 8);
+}
+
+// The pruned search's pieces of li::MatchPyramid: its coarse candidates
+// then their refinement give its matches in its order; with a higher final
+// threshold, exactly those of its matches at or above it; packed features
+// (li::PackCoarse) change nothing; a local search's candidates are the
+// whole search's whose refinement window (16 x 16 cells of T[0] around the
+// cell, clamped as the refinement clamps it) can reach `near`. On the
+// reasoner's regions of a rendered scene (the segments' boxes and their
+// surroundings, unmasked), every view of the scene's own trained models.
+TEST(UnknownReasoning, CoarseCandidatesThenRefinementIsMatchPyramid) {
+  namespace li = sp::linemod_internal;
+  auto scene = sp::LoadScene(scenekb::testing::SourceDir() + "/examples/scenes/tabletop_ten.json");
+  ASSERT_TRUE(scene.ok());
+  sp::ModelLibrary lib;
+  Train(std::vector<sp::ObjectDesc>(scene->objects.begin(), scene->objects.begin() + 4), "tabletop", &lib);
+  ASSERT_GE(lib.size(), 3u);
+  auto renderer = sp::Renderer::Create(*scene);
+  ASSERT_TRUE(renderer.ok());
+  const sp::Frame frame = (*renderer)->Render(0).frame;
+  auto config = sp::PipelineConfig::For(sp::Scenario::kTabletop);
+  auto seg = sp::Segmenter(config.segmentation).Segment(frame);
+  ASSERT_TRUE(seg.ok());
+  const sp::LinemodParams params;
+  ASSERT_EQ(params.T.size(), 2u);
+  cv::Ptr<cv::linemod::Detector> detector = li::MakeDetector(params);
+  auto image = li::PrepareImage(frame.color, frame.depth, params);
+  ASSERT_TRUE(image.ok());
+  const float threshold = 45.0f;
+  int compared = 0, raised = 0, pruned_away = 0;
+  for (const sp::Segment& s : seg->segments) {
+    const cv::Rect region = li::FitRegion(s.bbox, cv::Size(240, 240), image->color.size(),
+                                          li::RegionAlignment(params), 2);
+    const std::vector<cv::Mat> crop = li::Sources(*image, region);
+    const li::LinemodImage own{crop[0], crop[1], region.size()};
+    const cv::Rect whole(0, 0, region.width, region.height);
+    li::FrameQuantization q(*detector, own, cv::Mat(), {whole});
+    ASSERT_TRUE(q.Ensure({whole}).ok());
+    auto spread = li::SpreadRegion(q, whole, params.T);
+    ASSERT_TRUE(spread.ok()) << spread.status().ToString();
+    // Around the segment's box, as the reasoner's covering positions are.
+    const cv::Rect near = cv::Rect(s.bbox.x - region.x - 6, s.bbox.y - region.y - 6, 13, 13);
+    for (const auto& model : lib.models()) {
+      for (const sp::ModelView& v : model->views) {
+        const auto& tp = v.templates;
+        std::vector<li::PyramidMatch> expected;
+        li::MatchPyramid(*spread, params.T, tp, threshold, &expected);
+        std::vector<li::CoarseCandidate> cands;
+        li::CoarseCandidates(*spread, params.T, tp, threshold, &cands);
+        std::vector<li::PyramidMatch> got;
+        li::RefineCandidates(*spread, params.T, tp, threshold, threshold, cands.data(), cands.size(), &got);
+        auto same = [](const std::vector<li::PyramidMatch>& a, const std::vector<li::PyramidMatch>& b) {
+          return a.size() == b.size() &&
+                 std::equal(a.begin(), a.end(), b.begin(), [](const auto& x, const auto& y) {
+                   return x.x == y.x && x.y == y.y && x.similarity == y.similarity;
+                 });
+        };
+        ASSERT_TRUE(same(expected, got)) << model->name << " segment " << s.id;
+        compared += static_cast<int>(expected.size());
+        // Packed coarsest and finest levels.
+        std::vector<uint32_t> coarse_words, fine_words;
+        const std::vector<cv::linemod::Template> level0(tp.begin(), tp.begin() + 2);
+        ASSERT_TRUE(li::PackCoarse(tp, params.T, &coarse_words));
+        ASSERT_TRUE(li::PackCoarse(level0, {params.T[0]}, &fine_words));
+        const li::PackedCoarse coarse{tp[2].width, tp[2].height, coarse_words.data(), static_cast<int>(coarse_words.size())};
+        const li::PackedCoarse finest{tp[0].width, tp[0].height, fine_words.data(), static_cast<int>(fine_words.size())};
+        std::vector<li::CoarseCandidate> packed_cands;
+        li::CoarseCandidates(*spread, params.T, tp, threshold, &packed_cands, nullptr, &coarse, &finest);
+        ASSERT_EQ(packed_cands.size(), cands.size()) << model->name;
+        got.clear();
+        li::RefineCandidates(*spread, params.T, tp, threshold, threshold, packed_cands.data(),
+                             packed_cands.size(), &got, &finest, &coarse);
+        ASSERT_TRUE(same(expected, got)) << model->name << " packed, segment " << s.id;
+        // A final threshold between the matches: those at or above it.
+        if (!expected.empty()) {
+          std::vector<float> sims;
+          for (const auto& m : expected) sims.push_back(m.similarity);
+          std::sort(sims.begin(), sims.end());
+          const float final_threshold = sims[sims.size() / 2];
+          std::vector<li::PyramidMatch> kept;
+          for (const auto& m : expected)
+            if (m.similarity >= final_threshold) kept.push_back(m);
+          got.clear();
+          li::RefineCandidates(*spread, params.T, tp, threshold, final_threshold, cands.data(), cands.size(), &got);
+          ASSERT_TRUE(same(kept, got)) << model->name << " at " << final_threshold << ", segment " << s.id;
+          raised += static_cast<int>(expected.size() - kept.size());
+        }
+        // Local: the candidates whose window can reach `near`.
+        std::vector<li::CoarseCandidate> local;
+        li::CoarseCandidates(*spread, params.T, tp, threshold, &local, &near, &coarse, &finest);
+        const int t0 = params.T[0], border = 8 * t0;
+        const cv::Size size0 = spread->s[0][0].size();
+        auto reaches = [&](int c, int max, int lo, int hi) {
+          const int x = std::min(std::max(c * 2 + 1, border), max);
+          const int first = (x / t0 - 8) * t0;
+          return first + 15 * t0 >= lo && first <= hi;
+        };
+        std::vector<li::CoarseCandidate> want;
+        for (const auto& c : cands)
+          if (reaches(c.x, size0.width - tp[0].width - border, near.x, near.x + near.width - 1) &&
+              reaches(c.y, size0.height - tp[0].height - border, near.y, near.y + near.height - 1))
+            want.push_back(c);
+        ASSERT_EQ(local.size(), want.size()) << model->name << " segment " << s.id;
+        for (size_t i = 0; i < want.size(); ++i) {
+          EXPECT_EQ(local[i].x, want[i].x);
+          EXPECT_EQ(local[i].y, want[i].y);
+          EXPECT_EQ(local[i].raw, want[i].raw);
+        }
+        pruned_away += static_cast<int>(cands.size() - want.size());
+      }
+    }
+  }
+  EXPECT_GT(compared, 100);
+  EXPECT_GT(raised, 20);
+  EXPECT_GT(pruned_away, 100);
 }
