@@ -208,7 +208,7 @@ TEST(UnknownReasoning, CoarseCandidatesThenRefinementIsMatchPyramid) {
   auto image = li::PrepareImage(frame.color, frame.depth, params);
   ASSERT_TRUE(image.ok());
   const float threshold = 45.0f;
-  int compared = 0, raised = 0, pruned_away = 0;
+  int compared = 0, raised = 0, pruned_away = 0, high_candidates = 0;
   for (const sp::Segment& s : seg->segments) {
     const cv::Rect region = li::FitRegion(s.bbox, cv::Size(240, 240), image->color.size(),
                                           li::RegionAlignment(params), 2);
@@ -248,6 +248,22 @@ TEST(UnknownReasoning, CoarseCandidatesThenRefinementIsMatchPyramid) {
         std::vector<li::CoarseCandidate> packed_cands;
         li::CoarseCandidates(*spread, params.T, tp, threshold, &packed_cands, nullptr, &coarse, &finest);
         ASSERT_EQ(packed_cands.size(), cands.size()) << model->name;
+        // At high thresholds too (packed templates are first scored on
+        // their first features alone), with and without `near`.
+        for (float high : {80.0f, 90.0f, 95.0f}) {
+          for (const cv::Rect* where : {static_cast<const cv::Rect*>(nullptr), &near}) {
+            std::vector<li::CoarseCandidate> a, b;
+            li::CoarseCandidates(*spread, params.T, tp, high, &a, where);
+            li::CoarseCandidates(*spread, params.T, tp, high, &b, where, &coarse, &finest);
+            ASSERT_EQ(a.size(), b.size()) << model->name << " at " << high;
+            for (size_t i = 0; i < a.size(); ++i) {
+              EXPECT_EQ(a[i].x, b[i].x);
+              EXPECT_EQ(a[i].y, b[i].y);
+              EXPECT_EQ(a[i].raw, b[i].raw);
+            }
+            high_candidates += static_cast<int>(a.size());
+          }
+        }
         got.clear();
         li::RefineCandidates(*spread, params.T, tp, threshold, threshold, packed_cands.data(),
                              packed_cands.size(), &got, &finest, &coarse);
@@ -294,4 +310,5 @@ TEST(UnknownReasoning, CoarseCandidatesThenRefinementIsMatchPyramid) {
   EXPECT_GT(compared, 100);
   EXPECT_GT(raised, 20);
   EXPECT_GT(pruned_away, 100);
+  EXPECT_GT(high_candidates, 10);
 }
