@@ -335,6 +335,8 @@ std::shared_ptr<const ShapeIndex> MakeShapeIndex(
       c.min_size.height = std::min(c.min_size.height, view.height());
     }
   }
+  ix->coarse_words.shrink_to_fit();  // before the pointers into them are set
+  ix->finest_words.shrink_to_fit();
   std::set<std::pair<int, int>> sizes;
   for (const auto& m : ix->models)
     for (const ModelView& v : m->views) sizes.emplace(v.width(), v.height());
