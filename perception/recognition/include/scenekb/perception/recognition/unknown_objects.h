@@ -115,7 +115,13 @@ struct UnknownObjectConfig {
   // coarse level, at half resolution with twice the spreading, scores
   // higher; no refined score was seen more than 0.017 above its coarse one,
   // against 110 trained models on tabletop_ten). Candidates below what can
-  // still win are not refined either. The answer is the best covering
+  // still win are not refined either, refined positions below the best
+  // match so far are given up, a scale after the best match's has to beat
+  // it (the earliest scale's of equal matches is the answer), and a first
+  // best match comes from every 16th template, so that the coarse level of
+  // all the others keeps only candidates that can reach it. Should the
+  // best match found not be the answer (de-duplicated away), the search is
+  // run again without these bounds. The answer is the best covering
   // match, as without pruning (tests/perception/recognition/
   // unknown_reasoning_test.cpp compares both on rendered scenes and mOSD
   // captures). The comparison is size-normalised, so metric size does not
