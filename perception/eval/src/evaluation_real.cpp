@@ -249,7 +249,59 @@ std::string OsdCategory(const std::string& file_name) {
   return "complex";
 }
 
+void MirrorCapture(PcdFrame* capture) {
+  Frame& f = capture->frame;
+  if (!f.color.empty()) cv::flip(f.color, f.color, 1);
+  if (!f.depth.empty()) cv::flip(f.depth, f.depth, 1);
+  if (!capture->labels.empty()) cv::flip(capture->labels, capture->labels, 1);
+  const int w = !f.depth.empty() ? f.depth.cols : f.intrinsics.width;
+  f.intrinsics.cx = (w - 1) - f.intrinsics.cx;
+}
+
+void MirrorLabel(FrameLabel* label, int width) {
+  for (TruthObject& o : label->objects) {
+    if (o.bbox.area() > 0) o.bbox.x = width - o.bbox.x - o.bbox.width;
+    // (World boxes: a PCD capture's world frame is its camera frame.)
+    if (o.has_box) o.box.center.x() = -o.box.center.x();
+  }
+  if (!label->labels.empty()) cv::flip(label->labels, label->labels, 1);
+}
+
+namespace {
+// m shifted by (dx, dy): out(u, v) = m(u + dx, v + dy), `fill` where that is
+// outside m.
+void ShiftMat(cv::Mat& m, int dx, int dy, const cv::Scalar& fill) {
+  if (m.empty() || (dx == 0 && dy == 0)) return;
+  cv::Mat out(m.size(), m.type(), fill);
+  const int w = m.cols - std::abs(dx), h = m.rows - std::abs(dy);
+  if (w > 0 && h > 0) {
+    m(cv::Rect(std::max(dx, 0), std::max(dy, 0), w, h))
+        .copyTo(out(cv::Rect(std::max(-dx, 0), std::max(-dy, 0), w, h)));
+  }
+  m = out;
+}
+}  // namespace
+
+void ShiftCapture(PcdFrame* capture, int dx, int dy) {
+  Frame& f = capture->frame;
+  ShiftMat(f.color, dx, dy, cv::Scalar(0, 0, 0));
+  ShiftMat(f.depth, dx, dy, cv::Scalar(std::numeric_limits<float>::quiet_NaN()));
+  ShiftMat(capture->labels, dx, dy, cv::Scalar(0));
+  f.intrinsics.cx -= dx;
+  f.intrinsics.cy -= dy;
+}
+
+void ShiftLabel(FrameLabel* label, int dx, int dy) {
+  for (TruthObject& o : label->objects) {
+    if (o.bbox.area() > 0) o.bbox -= cv::Point(dx, dy);
+  }
+  ShiftMat(label->labels, dx, dy, cv::Scalar(0));
+}
+
 Result<RealSuiteResult> RunRealSuite(const RealSuiteOptions& options) {
+  if (options.shift_x < 0 || options.shift_x > 7 || options.shift_y < 0 || options.shift_y > 7) {
+    return Status::InvalidArgument("real suite: shifts must be in 0..7 pixels");
+  }
   auto source = PcdSource::Open(options.data_dir, options.read);
   if (!source.ok()) return source.status();
   TruthFile truth;
@@ -270,6 +322,8 @@ Result<RealSuiteResult> RunRealSuite(const RealSuiteOptions& options) {
     if (pf.status().code() == Status::Code::kEndOfStream) break;
     if (!pf.ok()) return pf.status();
     if (pf->labels.empty()) continue;  // not labelled
+    ShiftCapture(&*pf, options.shift_x, options.shift_y);
+    if (options.mirror) MirrorCapture(&*pf);
     const Frame& frame = pf->frame;
     RealScene scene;
     scene.file = fs::path(frame.name).filename().string();
@@ -282,6 +336,13 @@ Result<RealSuiteResult> RunRealSuite(const RealSuiteOptions& options) {
     auto ev = SequenceEvaluator::Create(so);
     if (!ev.ok()) return ev.status();
     const TruthFileFrame* tf = truth.frames.empty() ? nullptr : FindTruthFrame(truth, -1, frame);
+    TruthFileFrame moved;
+    if (tf && (options.mirror || options.shift_x || options.shift_y)) {
+      moved = *tf;
+      ShiftLabel(&moved.label, options.shift_x, options.shift_y);
+      if (options.mirror) MirrorLabel(&moved.label, frame.depth.cols);
+      tf = &moved;
+    }
     const auto t0 = std::chrono::steady_clock::now();
     if (Status st = (*ev)->Add(frame, tf ? &tf->label : nullptr); !st.ok()) return st;
     scene.ms_per_frame =
