@@ -271,7 +271,8 @@ struct ShapeIndex {
   // and template order: at 1,000 models a search tries about 100,000
   // templates and refines tens of thousands, and reading their features
   // from each view's heap-scattered vectors cost more than scoring them
-  // (4 bytes a feature, about 18 MB each at 1,000 models).
+  // (4 bytes a feature, about 1 KB a view for both: 56 MB more peak RSS in
+  // pipeline_step_bench --distractors 1000, README).
   std::vector<uint32_t> coarse_words, finest_words;
   std::vector<Class> classes;
   std::unordered_map<std::string, int> class_of;  // id -> index into classes
