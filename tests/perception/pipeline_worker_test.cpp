@@ -149,14 +149,28 @@ TEST_F(PipelineWorker, WaitedForAfterEachStepLearnsWhatTheStepLearns) {
   EXPECT_EQ(reloaded.size(), worker->library().size());
 }
 
-TEST_F(PipelineWorker, FreeRunningLearnsTheSameModels) {
+// Free running, the worker's answers arrive when they arrive: every unknown
+// is still learned, with its color, and the objects end with the colors the
+// in-step pipeline believes. The shapes are not compared: a later unknown's
+// reasoning works on the library as it is when the unknown is first seen,
+// and on a loaded machine an earlier unknown's model may not be learned yet
+// by then (shape by similarity: a green prism came out a sphere under load
+// 10 on 2 cores). The waited-for test above compares them exactly.
+TEST_F(PipelineWorker, FreeRunningLearnsAModelOfEachColor) {
   scenekb::testing::TempDir a("scenekb_worker_sync2"), b("scenekb_worker_free");
   auto sync = Open(a.path(), false);
   auto worker = Open(b.path(), true);
   ASSERT_TRUE(sync && worker);
   const Run want = Drive(sync.get(), false);
   const Run got = Drive(worker.get(), false);
-  EXPECT_EQ(got.learned, want.learned);
+  auto colors_of = [](const std::vector<std::string>& learned) {
+    std::vector<std::string> out;
+    for (const std::string& m : learned) out.push_back(m.substr(m.find('/') + 1));
+    std::sort(out.begin(), out.end());
+    return out;
+  };
+  EXPECT_GE(want.learned.size(), 5u);
+  EXPECT_EQ(colors_of(got.learned), colors_of(want.learned));
   EXPECT_EQ(got.colors, want.colors);
 }
 
