@@ -20,6 +20,19 @@ def find_binary(name, subdirs=("client", "server", "examples", "")):
     return None
 
 
+def real_data(name, probe):
+    """The folder of real data set `name` (e.g. "mosd") holding file `probe`,
+    from $SCENEKB_DATA or the build's default (../shared/data beside the
+    source tree); None, with a SKIPPED line naming what is missing, when
+    there is none."""
+    for base in (os.environ.get("SCENEKB_DATA"), os.environ.get("SCENEKB_DEFAULT_DATA")):
+        if base and os.path.isfile(os.path.join(base, name, probe)):
+            return os.path.join(base, name)
+    print(f"SKIPPED: real data '{name}' not found: set SCENEKB_DATA or put ../shared/data "
+          "beside the source tree")
+    return None
+
+
 def scenekb_cli():
     p = find_binary("scenekb", ("client",))
     if p is None:

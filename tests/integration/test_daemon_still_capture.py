@@ -28,6 +28,8 @@ import tempfile
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "client"))
+import client_support as cs  # noqa: E402
 from scenekb_daemon import SOURCE_DIR, ScenekbDaemon  # noqa: E402
 from test_daemon_perception import find_binary  # noqa: E402
 
@@ -165,14 +167,8 @@ def offpalette(work):
 
 
 def real():
-    mosd = None
-    for base in (os.environ.get("SCENEKB_DATA"), os.environ.get("SCENEKB_DEFAULT_DATA")):
-        if base and os.path.isfile(os.path.join(base, "mosd", "relations.json")):
-            mosd = os.path.join(base, "mosd")
-            break
-    if mosd is None:
-        print("SKIPPED (real part): real data 'mosd' not found: set SCENEKB_DATA or put "
-              "../shared/data beside the source tree")
+    mosd = cs.real_data("mosd", "relations.json")
+    if mosd is None:  # (the real part skipped)
         return False
     scene = next(s for s in json.load(open(os.path.join(mosd, "relations.json")))["scenes"]
                  if s["scene"] == "learn21")

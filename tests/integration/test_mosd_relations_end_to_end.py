@@ -11,19 +11,15 @@ import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 SRC = os.path.dirname(os.path.dirname(HERE))
+sys.path.insert(0, os.path.join(SRC, "tests", "client"))
+import client_support as cs  # noqa: E402
 FLOORS = {"on": 0.80, "on_table": 0.93, "clear": 0.92}
 MIN_MATCHED = 186
 
 
 def main():
-    data = None
-    for base in (os.environ.get("SCENEKB_DATA"), os.environ.get("SCENEKB_DEFAULT_DATA")):
-        if base and os.path.isfile(os.path.join(base, "mosd", "learn0.pcd")):
-            data = os.path.join(base, "mosd")
-            break
+    data = cs.real_data("mosd", "learn0.pcd")
     if data is None:
-        print("SKIPPED: real data 'mosd' not found: set SCENEKB_DATA or put ../shared/data "
-              "beside the source tree")
         sys.exit(77)
     r = subprocess.run([sys.executable, os.path.join(HERE, "mosd_relations_eval.py"), "--data", data,
                         "--relations", os.path.join(SRC, "tests", "data", "mosd_relations.json")],

@@ -71,14 +71,8 @@ def test_exit_codes():
 
 
 def test_eval_phases():
-    mosd = None
-    for base in (os.environ.get("SCENEKB_DATA"), os.environ.get("SCENEKB_DEFAULT_DATA")):
-        if base and os.path.isfile(os.path.join(base, "mosd", "learn21.pcd")):
-            mosd = os.path.join(base, "mosd")
-            break
-    if mosd is None:
-        print("SKIPPED (eval --phases): real data 'mosd' not found: set SCENEKB_DATA or put "
-              "../shared/data beside the source tree")
+    mosd = cs.real_data("mosd", "learn21.pcd")
+    if mosd is None:  # (eval --phases skipped)
         return
     # A stack of three boxes (learn21), as a user would type it.
     r = run([TOOLS["scenekb-eval"], "--suite", "real", "--data", os.path.join(mosd, "learn21.pcd"),
