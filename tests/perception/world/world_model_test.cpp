@@ -7,6 +7,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <functional>
 #include <limits>
 #include <opencv2/imgproc.hpp>
 #include <optional>
@@ -140,6 +141,9 @@ Detection Lm(DetectionSource src, const Box3& b, const std::string& type, double
   return d;
 }
 
+std::vector<Detection> SeenSegments(const std::vector<cv::Mat>& masks,
+                                    const std::vector<std::optional<Box3>>& boxes_for);
+
 class WorldModelTest : public ::testing::Test {
  protected:
   Rig rig;
@@ -160,6 +164,21 @@ class WorldModelTest : public ::testing::Test {
     in.frame = &last_frame;
     if (with_plane) in.support = rig.Plane(cam);
     in.detections = std::move(dets);
+    return wm.Update(in);
+  }
+  // Like Step from cam_a, with segmentation detections of the rendered masks
+  // (SeenSegments, `boxes_for` as there); `edit` may change the masks first.
+  Status StepSeen(WorldModel& wm, const std::vector<Box3>& scene,
+                  const std::vector<std::optional<Box3>>& boxes_for = {},
+                  const std::function<void(std::vector<cv::Mat>&)>& edit = nullptr) {
+    std::vector<cv::Mat> masks;
+    last_frame = rig.Render(cam_a, scene, &masks);
+    if (edit) edit(masks);
+    WorldModelInput in;
+    in.step = ++step;
+    in.frame = &last_frame;
+    in.support = rig.Plane(cam_a);
+    in.detections = SeenSegments(masks, boxes_for);
     return wm.Update(in);
   }
 };
@@ -584,16 +603,7 @@ TEST_F(WorldModelTest, BoxStandingBehindALowerOneIsNotOnIt) {
     WorldModelConfig cfg;
     cfg.base_occlusion_step = step_m;
     WorldModel wm = Make(cfg);
-    for (int i = 0; i < 3; ++i) {
-      std::vector<cv::Mat> masks;
-      last_frame = rig.Render(cam_a, {front, back}, &masks);
-      WorldModelInput in;
-      in.step = ++step;
-      in.frame = &last_frame;
-      in.support = rig.Plane(cam_a);
-      in.detections = SeenSegments(masks, {front_aabb, std::nullopt});
-      EXPECT_TRUE(wm.Update(in).ok());
-    }
+    for (int i = 0; i < 3; ++i) EXPECT_TRUE(StepSeen(wm, {front, back}, {front_aabb, std::nullopt}).ok());
     EXPECT_EQ(wm.Believed().size(), 2u);
     return wm.ComputeBelievedRelations();
   };
@@ -616,16 +626,7 @@ TEST_F(WorldModelTest, BoxSeenSittingOnAHiddenTopIsOnIt) {
     WorldModelConfig cfg;
     cfg.complete_resting_base = complete;
     WorldModel wm = Make(cfg);
-    for (int i = 0; i < 3; ++i) {
-      std::vector<cv::Mat> masks;
-      last_frame = rig.Render(cam_a, {bottom, top}, &masks);
-      WorldModelInput in;
-      in.step = ++step;
-      in.frame = &last_frame;
-      in.support = rig.Plane(cam_a);
-      in.detections = SeenSegments(masks, {});
-      EXPECT_TRUE(wm.Update(in).ok());
-    }
+    for (int i = 0; i < 3; ++i) EXPECT_TRUE(StepSeen(wm, {bottom, top}, {}).ok());
     EXPECT_EQ(wm.Believed().size(), 2u);
     return wm.ComputeBelievedRelations();
   };
@@ -681,16 +682,7 @@ TEST_F(WorldModelTest, SegmentBaseIsWhereItsPointsEnd) {
     WorldModelConfig cfg;
     cfg.measure_segment_base = measure;
     WorldModel wm = Make(cfg);
-    for (int i = 0; i < 3; ++i) {
-      std::vector<cv::Mat> masks;
-      last_frame = rig.Render(cam_a, {bottom, top}, &masks);
-      WorldModelInput in;
-      in.step = ++step;
-      in.frame = &last_frame;
-      in.support = rig.Plane(cam_a);
-      in.detections = SeenSegments(masks, {bottom, claimed});
-      EXPECT_TRUE(wm.Update(in).ok());
-    }
+    for (int i = 0; i < 3; ++i) EXPECT_TRUE(StepSeen(wm, {bottom, top}, {bottom, claimed}).ok());
     EXPECT_EQ(wm.Believed().size(), 2u);
     return wm.ComputeBelievedRelations();
   };
@@ -710,10 +702,8 @@ TEST_F(WorldModelTest, ThinPatchLevelWithATopIsPartOfIt) {
     WorldModelConfig cfg;
     cfg.surface_patch_height = patch_height;
     WorldModel wm = Make(cfg);
-    for (int i = 0; i < 3; ++i) {
-      std::vector<cv::Mat> masks;
-      last_frame = rig.Render(cam_a, {box}, &masks);
-      // The top face's pixels left of x = -0.02 become a second segment.
+    // The top face's pixels left of x = -0.02 become a second segment.
+    auto cut_patch = [&](std::vector<cv::Mat>& masks) {
       cv::Mat patch(masks[0].size(), CV_8UC1, cv::Scalar(0));
       for (int v = 0; v < patch.rows; ++v) {
         for (int u = 0; u < patch.cols; ++u) {
@@ -726,13 +716,8 @@ TEST_F(WorldModelTest, ThinPatchLevelWithATopIsPartOfIt) {
       EXPECT_GT(cv::countNonZero(patch), 200);
       masks[0].setTo(0, patch);
       masks.push_back(patch);
-      WorldModelInput in;
-      in.step = ++step;
-      in.frame = &last_frame;
-      in.support = rig.Plane(cam_a);
-      in.detections = SeenSegments(masks, {});
-      EXPECT_TRUE(wm.Update(in).ok());
-    }
+    };
+    for (int i = 0; i < 3; ++i) EXPECT_TRUE(StepSeen(wm, {box}, {}, cut_patch).ok());
     return wm.Believed().size();
   };
   EXPECT_EQ(run(0.01), 1u);
