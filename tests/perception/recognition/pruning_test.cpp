@@ -26,6 +26,7 @@
 #include "scenekb/perception/sim/scene_description.h"
 #include "support/data.h"
 #include "support/temp_dir.h"
+#include "support/trained_models.h"
 
 namespace sp = scenekb::perception;
 
@@ -208,11 +209,8 @@ void RenderedSuite(const std::string& scene_name, int distractors) {
   std::vector<sp::ObjectDesc> objects = scene->objects;
   const std::vector<sp::ObjectDesc> extra = Distractors();
   objects.insert(objects.end(), extra.begin(), extra.begin() + std::min<long>(distractors, static_cast<long>(extra.size())));
-  for (const sp::ObjectDesc& o : objects) {
-    auto model = sp::TrainFromRendering(o.id, o, opt);
-    ASSERT_TRUE(model.ok()) << o.id << ": " << model.status().ToString();
-    ASSERT_TRUE(lib.Add(std::move(model).value()).ok());
-  }
+  const auto trained = scenekb::testing::TrainInto(lib, objects, opt);
+  ASSERT_TRUE(trained.ok()) << trained.ToString();
   auto renderer = sp::Renderer::Create(*scene);
   ASSERT_TRUE(renderer.ok());
   std::vector<sp::Frame> frames;
@@ -274,11 +272,8 @@ TEST(RecognitionPruning, UnknownReasoningSameAsUnpruned) {
   auto scene = sp::LoadScene(scenekb::testing::SourceDir() + "/examples/scenes/tabletop_ten.json");
   ASSERT_TRUE(scene.ok());
   sp::ModelLibrary lib;
-  for (const sp::ObjectDesc& o : Distractors()) {
-    auto model = sp::TrainFromRendering(o.id, o);
-    ASSERT_TRUE(model.ok()) << o.id;
-    ASSERT_TRUE(lib.Add(std::move(model).value()).ok());
-  }
+  const auto trained = scenekb::testing::TrainInto(lib, Distractors());
+  ASSERT_TRUE(trained.ok()) << trained.ToString();
   auto renderer = sp::Renderer::Create(*scene);
   ASSERT_TRUE(renderer.ok());
   auto config = sp::PipelineConfig::For(sp::Scenario::kTabletop);

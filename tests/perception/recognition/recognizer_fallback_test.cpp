@@ -24,6 +24,7 @@
 #include "scenekb/perception/sim/scene_description.h"
 #include "support/data.h"
 #include "support/temp_dir.h"
+#include "support/trained_models.h"
 
 namespace sp = scenekb::perception;
 
@@ -83,11 +84,8 @@ class RecognizerFallback : public ::testing::Test {
     auto scene = sp::LoadScene(scenekb::testing::SourceDir() + "/examples/scenes/tabletop_ten.json");
     ASSERT_TRUE(scene.ok());
     sp::ModelLibrary lib;
-    for (const sp::ObjectDesc& o : scene->objects) {
-      auto m = sp::TrainFromRendering(o.id, o);
-      ASSERT_TRUE(m.ok()) << o.id;
-      ASSERT_TRUE(lib.Add(std::move(m).value()).ok());
-    }
+    const auto trained = scenekb::testing::TrainInto(lib, scene->objects);
+    ASSERT_TRUE(trained.ok()) << trained.ToString();
     models_ = lib.models();
     auto renderer = sp::Renderer::Create(*scene);
     ASSERT_TRUE(renderer.ok());
