@@ -464,6 +464,18 @@ bool ParseIntrinsics(const std::string& text, Intrinsics* k) {
   return true;
 }
 
+// The real suite's options for a folder, its relations, the intrinsics of
+// unorganized clouds and the steps per capture.
+RealSuiteOptions RealOptions(const std::string& data, const std::string& relations,
+                             const Intrinsics& k, int repeat) {
+  RealSuiteOptions ro;
+  ro.data_dir = data;
+  ro.relations_file = relations;
+  ro.read.unorganized = k;
+  ro.repeat = repeat;
+  return ro;
+}
+
 // --phases: the suite on the captures as they are, mirrored and shifted by
 // 0,1 and 1,1 pixels (the subsampled grid reads the other pixels each time),
 // a row each and their mean: how a change does on captures it was not
@@ -485,11 +497,7 @@ int RealPhases(const std::string& data, const std::string& relations, const Intr
       "clear F |\n|---|---:|---:|---:|---:|---:|---:|---:|\n";
   std::vector<double> sum(4 + rels.size(), 0.0);
   for (const Variant& v : variants) {
-    RealSuiteOptions ro;
-    ro.data_dir = data;
-    ro.relations_file = relations;
-    ro.read.unorganized = k;
-    ro.repeat = repeat;
+    RealSuiteOptions ro = RealOptions(data, relations, k, repeat);
     ro.mirror = v.mirror;
     ro.shift_x = v.dx;
     ro.shift_y = v.dy;
@@ -521,15 +529,11 @@ int RealPhases(const std::string& data, const std::string& relations, const Intr
 
 int RealSuite(const std::string& data, const std::string& relations, const Intrinsics& k,
               int repeat, bool mirror, const std::vector<int>& shift, Outputs& out) {
-  RealSuiteOptions ro;
+  RealSuiteOptions ro = RealOptions(data, relations, k, repeat);
   ro.mirror = mirror;
   ro.shift_x = shift[0];
   ro.shift_y = shift[1];
-  ro.data_dir = data;
-  ro.relations_file = relations;
   ro.png_dir = out.png_dir;
-  ro.read.unorganized = k;
-  ro.repeat = repeat;
   auto r = RunRealSuite(ro);
   if (!r.ok()) {
     std::cerr << "scenekb-eval: " << r.status().ToString() << "\n";
