@@ -204,6 +204,21 @@ def remove_work_dir(work):
         shutil.rmtree(work, ignore_errors=True)
 
 
+class Checks:
+    """A test script's check: `check(cond, what)` prints `ok` or `FAIL` and the
+    check, keeps a failed one in the list given (what `report` ends with), and
+    returns cond."""
+
+    def __init__(self, failures):
+        self.failures = failures
+
+    def __call__(self, cond, what):
+        print(("ok   " if cond else "FAIL ") + what)
+        if not cond:
+            self.failures.append(what)
+        return cond
+
+
 def report(failures):
     """Ends a single-check-list test script: the failed checks and exit 1, or
     the plain closing line ctest's log shows."""

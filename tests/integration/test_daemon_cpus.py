@@ -13,7 +13,7 @@ import sys
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from scenekb_daemon import ScenekbDaemon, SOURCE_DIR, find_scenekbd  # noqa: E402
+from scenekb_daemon import Checks, ScenekbDaemon, SOURCE_DIR, find_scenekbd  # noqa: E402
 
 SCENE = os.path.join(SOURCE_DIR, "examples", "scenes", "blocks_stack.json")
 ALLOWED = sorted(os.sched_getaffinity(0))
@@ -60,10 +60,7 @@ def placement(spec, quiet=True):
 def main():
     failures = []
 
-    def check(cond, what):
-        print(("ok   " if cond else "FAIL ") + what)
-        if not cond:
-            failures.append(what)
+    check = Checks(failures)
 
     everything = set(ALLOWED)
     auto_expected = set(ALLOWED[1:]) if len(ALLOWED) >= 2 else everything

@@ -25,7 +25,7 @@ import tempfile
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from scenekb_daemon import ScenekbDaemon, SOURCE_DIR  # noqa: E402
+from scenekb_daemon import Checks, ScenekbDaemon, SOURCE_DIR  # noqa: E402
 
 FRAMES_PER_PART = int(os.environ.get("SCENEKB_TEST_FRAMES", "5"))
 PART2_OFFSET_S = 100.0  # timestamps of the second render are shifted by this
@@ -149,10 +149,7 @@ def main():
             part1 = [s for s in seen if s[1] < PART2_OFFSET_S]
             final = seen[-1]
 
-            def check(cond, what):
-                print(("ok   " if cond else "FAIL ") + what)
-                if not cond:
-                    failures.append(what)
+            check = Checks(failures)
 
             check(any(s[2] == n_objects for s in part1),
                   f"objects appear: object/1 count {n_objects} seen live in part 1")

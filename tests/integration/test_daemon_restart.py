@@ -18,7 +18,7 @@ import tempfile
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from scenekb_daemon import ScenekbDaemon, remove_work_dir, report  # noqa: E402
+from scenekb_daemon import Checks, ScenekbDaemon, remove_work_dir, report  # noqa: E402
 
 N_STEPS = 400  # at 20 Hz the replay is still running when it is killed
 
@@ -51,10 +51,7 @@ def main():
     work = tempfile.mkdtemp(prefix="scenekb_integ_restart_")
     failures = []
 
-    def check(cond, what):
-        print(("ok   " if cond else "FAIL ") + what)
-        if not cond:
-            failures.append(what)
+    check = Checks(failures)
     try:
         facts = os.path.join(work, "run.facts")
         write_facts(facts)

@@ -30,16 +30,13 @@ import time
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "client"))
 import client_support as cs  # noqa: E402
-from scenekb_daemon import SOURCE_DIR, ScenekbDaemon  # noqa: E402
+from scenekb_daemon import Checks, SOURCE_DIR, ScenekbDaemon  # noqa: E402
 from test_daemon_perception import find_binary  # noqa: E402
 
 FAILURES = []
 
 
-def check(cond, what):
-    print(("ok   " if cond else "FAIL ") + what)
-    if not cond:
-        FAILURES.append(what)
+check = Checks(FAILURES)
 
 
 def wait_summary(d, timeout=120):

@@ -33,7 +33,7 @@ import tempfile
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from scenekb_daemon import (ScenekbDaemon, find_binary, find_scenekbd, remove_work_dir,  # noqa: E402
+from scenekb_daemon import (Checks, ScenekbDaemon, find_binary, find_scenekbd, remove_work_dir,  # noqa: E402
                             report)
 
 N_STEPS = 60
@@ -225,10 +225,7 @@ def fleet_test(prefix, body):
     work = tempfile.mkdtemp(prefix=prefix)
     failures = []
 
-    def check(cond, what):
-        print(("ok   " if cond else "FAIL ") + what)
-        if not cond:
-            failures.append(what)
+    check = Checks(failures)
 
     cluster = Cluster(bindir, work)
     try:

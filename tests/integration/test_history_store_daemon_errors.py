@@ -15,7 +15,7 @@ import sys
 import tempfile
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from scenekb_daemon import ScenekbDaemon, find_scenekbd, remove_work_dir, report  # noqa: E402
+from scenekb_daemon import Checks, ScenekbDaemon, find_scenekbd, remove_work_dir, report  # noqa: E402
 
 
 def run_refused(work, data_dir, extra=()):
@@ -32,10 +32,7 @@ def main():
     work = tempfile.mkdtemp(prefix="scenekb_integ_storeerr_")
     failures = []
 
-    def check(cond, what):
-        print(("ok   " if cond else "FAIL ") + what)
-        if not cond:
-            failures.append(what)
+    check = Checks(failures)
     try:
         # Someone else's database.
         other = os.path.join(work, "other")

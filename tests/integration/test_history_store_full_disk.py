@@ -19,7 +19,7 @@ import tempfile
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from scenekb_daemon import ScenekbDaemon, find_scenekbd, remove_work_dir, report  # noqa: E402
+from scenekb_daemon import Checks, ScenekbDaemon, find_scenekbd, remove_work_dir, report  # noqa: E402
 
 LIMIT = 1 << 20
 N_STEPS = 4000
@@ -36,10 +36,7 @@ def main():
     work = tempfile.mkdtemp(prefix="scenekb_integ_full_")
     failures = []
 
-    def check(cond, what):
-        print(("ok   " if cond else "FAIL ") + what)
-        if not cond:
-            failures.append(what)
+    check = Checks(failures)
     try:
         facts = os.path.join(work, "run.facts")
         with open(facts, "w") as out:

@@ -29,7 +29,7 @@ import tempfile
 import time
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from scenekb_daemon import ScenekbDaemon, remove_work_dir, report  # noqa: E402
+from scenekb_daemon import Checks, ScenekbDaemon, remove_work_dir, report  # noqa: E402
 
 N_STEPS = 3000
 ROUNDS = 4
@@ -142,10 +142,7 @@ def main():
     work = tempfile.mkdtemp(prefix="scenekb_integ_kill_")
     failures = []
 
-    def check(cond, what):
-        print(("ok   " if cond else "FAIL ") + what)
-        if not cond:
-            failures.append(what)
+    check = Checks(failures)
     try:
         data_dir = os.path.join(work, "kb")
 
