@@ -56,29 +56,9 @@ inline std::string DistractorName(int k) { return fmt::format("distractor_{:04d}
 // The description of distractor k (attempt a > 0: another draw, for a size
 // the trainer could not make templates of).
 inline sp::ObjectDesc DistractorDesc(int k, int attempt = 0) {
-  static const char* kColorNames[] = {"red",    "green", "blue",  "yellow", "pink",  "purple",
-                                      "orange", "brown", "beige", "white",  "black", "grey"};
   std::mt19937_64 rng(0x5eed0000ULL + static_cast<uint64_t>(k) * 7919ULL + static_cast<uint64_t>(attempt));
-  std::uniform_real_distribution<double> size(0.03, 0.30);
-  sp::ObjectDesc o;
+  sp::ObjectDesc o = sp::RandomPrimitive(&rng);
   o.id = DistractorName(k);
-  const int kind = static_cast<int>(rng() % 3);
-  if (kind == 0) {
-    o.kind = sp::PrimitiveKind::kBox;
-    o.size = {size(rng), size(rng), size(rng)};
-  } else if (kind == 1) {
-    o.kind = sp::PrimitiveKind::kCylinder;
-    const double d = size(rng);
-    o.size = {d, d, size(rng)};
-  } else {
-    o.kind = sp::PrimitiveKind::kSphere;
-    const double d = size(rng);
-    o.size = {d, d, d};
-  }
-  o.type = sp::PrimitiveKindName(o.kind);
-  o.color_name = kColorNames[rng() % 12];
-  sp::ColorByName(o.color_name, &o.rgb);
-  o.material = "plastic";
   return o;
 }
 

@@ -439,6 +439,31 @@ bool ColorByName(const std::string& name, Eigen::Vector3d* rgb) {
   return false;
 }
 
+ObjectDesc RandomPrimitive(std::mt19937_64* rng) {
+  static const char* kNames[] = {"red",    "green", "blue",  "yellow", "pink",  "purple",
+                                 "orange", "brown", "beige", "white",  "black", "grey"};
+  std::uniform_real_distribution<double> size(0.03, 0.30);
+  ObjectDesc o;
+  const int kind = static_cast<int>((*rng)() % 3);
+  if (kind == 0) {
+    o.kind = PrimitiveKind::kBox;
+    o.size = {size(*rng), size(*rng), size(*rng)};
+  } else if (kind == 1) {
+    o.kind = PrimitiveKind::kCylinder;
+    const double d = size(*rng);
+    o.size = {d, d, size(*rng)};
+  } else {
+    o.kind = PrimitiveKind::kSphere;
+    const double d = size(*rng);
+    o.size = {d, d, d};
+  }
+  o.type = PrimitiveKindName(o.kind);
+  o.color_name = kNames[(*rng)() % 12];
+  ColorByName(o.color_name, &o.rgb);
+  o.material = "plastic";
+  return o;
+}
+
 std::string NearestColorName(const Eigen::Vector3d& rgb) {
   const char* best = "none";
   double best_d = 1e18;

@@ -35,31 +35,11 @@ namespace {
 // Seeded random primitives: boxes, cylinders and spheres of 3-30 cm in the
 // renderer's palette.
 std::vector<sp::ObjectDesc> RandomPrimitives(int n, uint64_t seed) {
-  static const char* kColors[] = {"red",    "green", "blue",  "yellow", "pink",  "purple",
-                                  "orange", "brown", "beige", "white",  "black", "grey"};
   std::mt19937_64 rng(seed);
-  std::uniform_real_distribution<double> size(0.03, 0.30);
   std::vector<sp::ObjectDesc> out;
   for (int k = 0; k < n; ++k) {
-    sp::ObjectDesc o;
-    o.id = fmt::format("random_{:02d}", k);
-    const int kind = static_cast<int>(rng() % 3);
-    if (kind == 0) {
-      o.kind = sp::PrimitiveKind::kBox;
-      o.size = {size(rng), size(rng), size(rng)};
-    } else if (kind == 1) {
-      o.kind = sp::PrimitiveKind::kCylinder;
-      const double d = size(rng);
-      o.size = {d, d, size(rng)};
-    } else {
-      o.kind = sp::PrimitiveKind::kSphere;
-      const double d = size(rng);
-      o.size = {d, d, d};
-    }
-    o.type = sp::PrimitiveKindName(o.kind);
-    o.color_name = kColors[rng() % 12];
-    EXPECT_TRUE(sp::ColorByName(o.color_name, &o.rgb));
-    out.push_back(o);
+    out.push_back(sp::RandomPrimitive(&rng));
+    out.back().id = fmt::format("random_{:02d}", k);
   }
   return out;
 }

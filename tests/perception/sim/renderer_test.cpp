@@ -8,6 +8,7 @@
 
 #include <cmath>
 #include <opencv2/core.hpp>
+#include <random>
 #include <set>
 
 #include "scenekb/perception/sim/scene_description.h"
@@ -172,6 +173,39 @@ TEST(SceneDescription, BadScenesGetClearErrors) {
     EXPECT_THAT(r.status().message(), HasSubstr(c.words)) << c.json;
     EXPECT_THAT(r.status().message(), HasSubstr("case.json")) << c.json;
   }
+}
+
+TEST(SceneDescription, RandomPrimitivesAreSeededPaletteObjectsOfThreeToThirtyCentimetres) {
+  std::mt19937_64 a(7), b(7), c(8);
+  std::set<std::string> kinds, colors;
+  int differ = 0;
+  for (int k = 0; k < 200; ++k) {
+    const ObjectDesc o = RandomPrimitive(&a), same = RandomPrimitive(&b), other = RandomPrimitive(&c);
+    EXPECT_EQ(o.kind, same.kind);
+    EXPECT_EQ(o.size, same.size);
+    EXPECT_EQ(o.color_name, same.color_name);
+    differ += o.size != other.size;
+    kinds.insert(o.type);
+    colors.insert(o.color_name);
+    for (int i = 0; i < 3; ++i) {
+      EXPECT_GE(o.size[i], 0.03);
+      EXPECT_LE(o.size[i], 0.30);
+    }
+    if (o.kind != PrimitiveKind::kBox) {
+      EXPECT_EQ(o.size[0], o.size[1]);
+    }
+    if (o.kind == PrimitiveKind::kSphere) {
+      EXPECT_EQ(o.size[0], o.size[2]);
+    }
+    Eigen::Vector3d rgb;
+    ASSERT_TRUE(ColorByName(o.color_name, &rgb)) << o.color_name;
+    EXPECT_EQ(o.rgb, rgb);
+    EXPECT_EQ(o.material, "plastic");
+    EXPECT_TRUE(o.id.empty());
+  }
+  EXPECT_EQ(kinds, (std::set<std::string>{"box", "cylinder", "sphere"}));
+  EXPECT_EQ(colors.size(), 12u);
+  EXPECT_GT(differ, 190);
 }
 
 TEST(Renderer, BlocksMasksAndTruthMatchTheDescription) {

@@ -63,6 +63,7 @@
 
 #include <Eigen/Geometry>
 #include <cstdint>
+#include <random>
 #include <string>
 #include <vector>
 
@@ -112,6 +113,12 @@ struct ObjectDesc {
   Eigen::Vector3d rgb = {200, 30, 30};
   std::string material = "plastic";
 };
+
+// A seeded random primitive (id left empty): a box, cylinder or sphere, each
+// extent drawn from 3-30 cm, in one of twelve palette colors (red, green, blue,
+// yellow, pink, purple, orange, brown, beige, white, black, grey), plastic.
+// Draws kind, extents, then color from rng, so a seed gives the same objects.
+ObjectDesc RandomPrimitive(std::mt19937_64* rng);
 
 struct NoiseDesc {
   bool enabled = true;
