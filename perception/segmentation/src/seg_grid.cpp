@@ -1266,4 +1266,22 @@ std::vector<Part> SplitAtCreases(const Grid& g, const Part& cluster, const Split
   return out;
 }
 
+
+float StandsOnFace(const Grid& g, const std::vector<int>& cells, const std::vector<int>& under,
+                   float level, float face_tol_m, float cos_horizontal, float min_face_area_m2,
+                   float footprint_tol_m, float* face_area) {
+  // The face: cells of `under` within face_tol_m of the level, their normals
+  // within the horizontal angle of the plane's.
+  float area = 0;
+  for (int c : under) {
+    if (std::abs(g.height[c] - level) <= face_tol_m && g.up[c] > cos_horizontal) area += g.CellArea(c);
+  }
+  if (face_area != nullptr) *face_area = area;
+  if (!(area >= min_face_area_m2) || cells.empty()) return 0.0f;
+  const std::vector<cv::Point2f> hull = Footprint(g, under);
+  size_t in = 0;
+  for (int c : cells) in += InFootprint(g, hull, c, footprint_tol_m);
+  return static_cast<float>(in) / static_cast<float>(cells.size());
+}
+
 }  // namespace scenekb::perception::seg

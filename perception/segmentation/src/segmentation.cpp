@@ -256,6 +256,9 @@ Status Segmenter::Config::Validate() const {
   }
   if (!(footprint_tolerance_m >= 0)) return bad("footprint_tolerance_m must be >= 0");
   if (!(min_footprint_join_contact_m >= 0)) return bad("min_footprint_join_contact_m must be >= 0");
+  if (!(min_top_support_fraction >= 0 && min_top_support_fraction <= 1)) {
+    return bad("min_top_support_fraction must be in [0, 1]");
+  }
   if (!(rejoin_occluder_gap_m >= 0)) return bad("rejoin_occluder_gap_m must be >= 0");
   if (!(rejoin_min_depth_overlap > 0 && rejoin_min_depth_overlap <= 1)) {
     return bad("rejoin_min_depth_overlap must be in (0, 1]");
@@ -751,7 +754,52 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     }
     std::erase_if(pieces, [](const seg::Part& p) { return p.cells.empty(); });
   };
+  // A piece standing on a level (its base above its cluster's) stands on
+  // a piece of the same cluster that has a horizontal face at that height
+  // and reaches under it (seg::StandsOnFace). One that stands on none was
+  // cut at a level it only rises beside, where no surface need end: it is
+  // marked a footprint piece, so that join_footprint_pieces joins it to a
+  // neighbour nothing separates it from.
+  // (`levels`: the support-level split's parts; those standing on a level
+  // have its height as their base, and so have the pieces the color and
+  // crease splits leave standing there. A color band's upper block stands
+  // on the hidden top of the block under it, a crease piece on the piece it
+  // lies on: their bases are other heights.)
+  auto mark_unsupported_tops = [&](std::vector<seg::Part>& pieces, const std::vector<seg::Part>& levels,
+                                   float cluster_base) {
+    if (!config_.join_unsupported_tops || pieces.size() < 2 || levels.size() < 2) return;
+    constexpr float kRaised = 0.01f;   // above the cluster's base by more: stands on something
+    constexpr float kFaceTol = 0.01f;  // the face's cells this near the level (the level cut's tolerance)
+    const float min_support = static_cast<float>(config_.min_top_support_fraction);
+    auto on_a_level = [&](float base) {
+      if (!(base > cluster_base + kRaised)) return false;
+      for (const seg::Part& lv : levels) {
+        if (lv.base_height == base) return true;
+      }
+      return false;
+    };
+    for (size_t k = 0; k < pieces.size(); ++k) {
+      seg::Part& p = pieces[k];
+      if (p.footprint_piece || !on_a_level(p.base_height)) continue;
+      float best = 0.0f, best_face = 0.0f;
+      for (size_t j = 0; j < pieces.size() && best < min_support; ++j) {
+        if (j == k) continue;
+        float face = 0.0f;
+        const float f = seg::StandsOnFace(g, p.cells, pieces[j].cells, p.base_height, kFaceTol,
+                                          sp.cos_horizontal, sp.min_level_area_m2, sp.footprint_tol_m, &face);
+        if (f > best) best = f, best_face = face;
+      }
+      const bool unsupported = best < min_support;
+      if (config_.trace) {
+        std::fprintf(stderr, "piece of %zu cells on the level %.3f: %.2f of it over a piece with a face there (%.4f m^2)%s\n",
+                     p.cells.size(), p.base_height, best, best_face,
+                     unsupported ? ": stands on nothing, cut off what it rises beside" : "");
+      }
+      if (unsupported) p.footprint_piece = true;
+    }
+  };
   auto split = [&](seg::Part cl) {
+    const float cluster_base = cl.base_height;
     std::vector<seg::Part> levels;
     if (config_.split_support_levels) {
       levels = seg::SplitAtSupportLevels(g, cl, sp, scratch);
@@ -768,6 +816,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
         }
       }
     }
+    mark_unsupported_tops(pieces, levels, cluster_base);
     join_footprint_pieces(pieces);
     for (seg::Part& r : pieces) parts.push_back(std::move(r));
   };

@@ -159,6 +159,45 @@ TEST(SegmentationReal, HeapPiecesOutsideAFootprintJoinTheirObject) {
   }
 }
 
+// A heap (mOSD test59) seen in a mirror (columns flipped, cx mirrored, as
+// scenekb-eval --mirror does): the crinkled packet (14) stands on the table
+// beside a tub (9) and a box (7), both 10.4 cm tall, and rises to 13.7 cm.
+// The support-level split cuts what rises above their tops; the packet's side
+// is too rough for the walks that tell it continues below, so its top came
+// out as an object standing on the level, beside the tub's top, over no face
+// of anything (Config::join_unsupported_tops). Nothing separates it from the
+// packet's lower part, so the packet is one segment; without the rule it is
+// in two pieces.
+TEST(SegmentationReal, TopCutAtALevelItOnlyRisesBesideJoinsItsObject) {
+  SCENEKB_REQUIRE_DATA(dir, "mosd");
+  auto pf = ReadPcdFrame(dir + "/test59.pcd");
+  ASSERT_TRUE(pf.ok()) << pf.status().ToString();
+  ASSERT_FALSE(pf->labels.empty());
+  Frame& f = pf->frame;
+  cv::flip(f.color, f.color, 1);
+  cv::flip(f.depth, f.depth, 1);
+  cv::flip(pf->labels, pf->labels, 1);
+  f.intrinsics.cx = (f.depth.cols - 1) - f.intrinsics.cx;
+  for (const bool join : {true, false}) {
+    Segmenter::Config cfg = Segmenter::Config::Tabletop();
+    cfg.join_unsupported_tops = join;
+    auto r = Segmenter(cfg).Segment(f);
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    const int pieces = PiecesWithin(*r, pf->labels, 14);
+    double best = 0;
+    for (const Segment& s : r->segments) best = std::max(best, MaskIou(s, pf->labels, 14));
+    std::printf("join_unsupported_tops %d: %zu segments; packet 14 in %d (best IoU %.2f)\n", join,
+                r->segments.size(), pieces, best);
+    if (join) {
+      EXPECT_EQ(pieces, 1);
+      EXPECT_GT(best, 0.9);
+    } else {  // (the rule's case: its top a piece of its own)
+      EXPECT_EQ(pieces, 2);
+      EXPECT_LT(best, 0.7);
+    }
+  }
+}
+
 // The PCL grabber TIFF pair: floor plane, the laptop and the box touching it
 // (regions given by eye in ../shared/data/pcl-grabber-floor/SOURCE.md).
 TEST(SegmentationReal, GrabberFloorLaptopAndBox) {

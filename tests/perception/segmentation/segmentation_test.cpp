@@ -484,6 +484,9 @@ TEST(SegmentationBadInput, BadConfig) {
   c = Segmenter::Config::Tabletop();
   c.rejoin_min_depth_overlap = 0;
   EXPECT_NE(c.Validate().message().find("rejoin_min_depth_overlap"), std::string::npos);
+  c = Segmenter::Config::Tabletop();
+  c.min_top_support_fraction = 1.5;
+  EXPECT_NE(c.Validate().message().find("min_top_support_fraction"), std::string::npos);
 }
 
 }  // namespace

@@ -29,7 +29,9 @@
 //      grazing angle, which the sensor measures as a staircase, is no
 //      depth discontinuity); a piece that the footprint rule cut off where
 //      no crease or depth step parts it from a neighbour joins it (a heap: a
-//      low object behind two tall ones). A cluster whose foot is hidden behind
+//      low object behind two tall ones), and so does a piece cut at a level
+//      it only rises beside (over no face of anything there: a tall packet
+//      beside a tub). A cluster whose foot is hidden behind
 //      a nearer object or by the frame's border rests on the plane; one whose
 //      outline borders a lower surface continuing under it lies on that (a
 //      book on a book, its sides hidden; a leaning box); a thin raised top
@@ -201,6 +203,17 @@ class Segmenter {
     // separates the two.
     bool join_footprint_pieces = true;
     double min_footprint_join_contact_m = 0.01;
+    // A piece standing on a level stands on a piece of its cluster that
+    // shows a horizontal face at that height (min_level_area_m2 of it) and
+    // reaches under it: at least min_top_support_fraction of the piece's
+    // cells lie within that piece's footprint (grown by
+    // footprint_tolerance_m). A piece that stands on none was cut at a level
+    // it only rises beside (a crinkled packet beside a tub, its side too rough
+    // for the walks that tell it continues below the tub's top): it joins a
+    // piece of its cluster as a footprint piece does (join_footprint_pieces'
+    // test: no crease or depth step between them).
+    bool join_unsupported_tops = true;
+    double min_top_support_fraction = 0.25;
 
     // Color cues (chromaticity (R,G)/(R+G+B), which ignores shading). Used
     // only where the frame has color:
