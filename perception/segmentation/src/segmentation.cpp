@@ -1317,6 +1317,14 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   if (config_.rejoin_occluded_pieces && parts.size() > 1) {
     const float gap = static_cast<float>(config_.rejoin_occluder_gap_m);
     const float tol = static_cast<float>(config_.rejoin_tolerance_m);
+    // (Config::rejoin_under_standing: the foot of what stands on the hidden
+    // part, a part whose base is the pieces' top, is no nearer than the
+    // line between their ends, yet it lies on what it hides.)
+    std::vector<int> part_of(static_cast<size_t>(N), -1);
+    auto stands_on_top = [&](int k, float top) {
+      return config_.rejoin_under_standing && k >= 0 && parts[static_cast<size_t>(k)].base_height > 0 &&
+             std::abs(parts[static_cast<size_t>(k)].base_height - top) < tol;
+    };
     for (bool merged = true; merged;) {
       merged = false;
       std::vector<Extent> ext;
@@ -1324,6 +1332,10 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       for (const seg::Part& p : parts) {
         ext.push_back(ext_of_part(ext.size()));
         rows.push_back(RowSpansOf(g.w, g.h, p.cells));
+      }
+      std::fill(part_of.begin(), part_of.end(), -1);
+      for (size_t k = 0; k < parts.size(); ++k) {
+        for (int c : parts[k].cells) part_of[c] = static_cast<int>(k);
       }
       for (size_t a = 0; a < parts.size() && !merged; ++a) {
         if (parts[a].cells.empty() || parts[a].base_height > 0) continue;
@@ -1352,22 +1364,27 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
             }
             continue;
           }
-          int shared = 0, bridged = 0;
+          int shared = 0, bridged = 0, by_standing = 0;
+          const float pieces_top = std::min(ea.top, eb.top);
           for (int y = 0; y < g.h; ++y) {
             if (rows[a].hi[y] < 0 || rows[b].lo[y] < 0) continue;
             const int x0 = rows[a].hi[y], x1 = rows[b].lo[y];  // a's right end, b's left end
             if (x1 <= x0 + 1) continue;
             ++shared;
             const float r0 = g.p[y * g.w + x0].norm(), r1 = g.p[y * g.w + x1].norm();
-            bool nearer = true, any = false;
+            bool nearer = true, any = false, standing = false;
             for (int x = x0 + 1; x < x1 && nearer; ++x) {
               const int j = y * g.w + x;
               if (!g.valid[j]) continue;
               any = true;
               const float t = static_cast<float>(x - x0) / static_cast<float>(x1 - x0);
               nearer = g.candidate[j] && g.p[j].norm() + gap < r0 + t * (r1 - r0);
+              if (!nearer && g.candidate[j] && stands_on_top(part_of[j], pieces_top)) {
+                nearer = standing = true;
+              }
             }
             bridged += nearer && any;
+            by_standing += nearer && any && standing;
           }
           if (shared < 3 || bridged * 5 < shared * 4) {
             if (config_.trace && shared >= 3) {
@@ -1380,9 +1397,9 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
           }
           if (config_.trace) {
             std::fprintf(stderr,
-                         "parts of %zu and %zu cells: %d of %d shared rows bridged by a nearer object, "
-                         "same top and depth: one object behind it\n",
-                         parts[a].cells.size(), parts[b].cells.size(), bridged, shared);
+                         "parts of %zu and %zu cells: %d of %d shared rows bridged by a nearer object "
+                         "(%d by what stands on their top), same top and depth: one object behind it\n",
+                         parts[a].cells.size(), parts[b].cells.size(), bridged, shared, by_standing);
           }
           parts[a].cells.insert(parts[a].cells.end(), parts[b].cells.begin(), parts[b].cells.end());
           parts[a].undercut_base = parts[a].undercut_base || parts[b].undercut_base;

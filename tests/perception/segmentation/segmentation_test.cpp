@@ -333,6 +333,26 @@ TEST(SegmentationRendered, TopBeyondABoxLyingOnItJoinsIt) {
   EXPECT_EQ(SegmentCountWith(json, off), 3);  // (the rule's case)
 }
 
+// A packet standing across a narrow book (overhanging it by 1 cm at the
+// front and the back): the book is seen left and right of it, two pieces
+// of one top. Between them, in the rows of the packet's foot, the packet
+// stands on the hidden part and is no nearer than the line between the
+// pieces' ends, so only the rows above its foot showed a nearer object; the
+// foot of a part standing on the pieces' top bridges a row too
+// (Config::rejoin_under_standing): one book again, as in mOSD test55
+// mirrored (its book 3 under a packet); without it the book is in two.
+TEST(SegmentationRendered, BookSeenOnBothSidesOfAPacketStandingOnItIsOne) {
+  const std::string json = Table("packet_across_book", R"(
+    {"id":"book","kind":"box","size":[0.30,0.07,0.03],"position":[0,0.08],"color":"green"},
+    {"id":"packet","kind":"box","size":[0.06,0.09,0.12],"on":"book","color":"red"})");
+  const auto s = CheckScene(json);
+  EXPECT_EQ(s.found, 2);
+  EXPECT_EQ(s.segments, 2);
+  Segmenter::Config off = Segmenter::Config::Tabletop();
+  off.rejoin_under_standing = false;
+  EXPECT_EQ(SegmentCountWith(json, off), 3);  // (the rule's case)
+}
+
 TEST(SegmentationRendered, GroundObjectsAndStack) {
   const auto s = CheckScene(R"({"name":"ground","scenario":"ground",
     "support":{"kind":"ground","extent":[5,5],"texture":"noise","texture_scale":0.25},

@@ -37,7 +37,8 @@
 //      book on a book, its sides hidden; a leaning box); a thin raised top
 //      level with a part's top, parted from it only by what lies on it, is the
 //      rest of that top (a book under a box); two pieces of one object cut
-//      apart by a nearer one are rejoined (also lying diagonally); the concave
+//      apart by a nearer one are rejoined (also lying diagonally, or seen on
+//      both sides of what stands on it); the concave
 //      inside of a vessel joins its outer wall (also a strip of the wall below
 //      its rim, and a vessel standing on something). Known limits: a
 //      same-colored flush stack stays one segment; so does a thin object on
@@ -162,6 +163,12 @@ class Segmenter {
     // overlapping by this fraction of the shorter range will do (a bag
     // under a box, seen on both sides of it; 1 = nest only).
     double rejoin_min_depth_overlap = 0.2;
+    // What lies between the two pieces may stand on the hidden part (a
+    // packet standing on a book, the book seen on both sides of it): the
+    // foot of what stands there, a part whose base lies within
+    // rejoin_tolerance_m of the pieces' top, is no nearer than the line
+    // between their ends, yet lies on what it hides, and bridges a row too.
+    bool rejoin_under_standing = true;
     // A flat object under another (a book under a box lying across it)
     // shows its top beyond it as a strip cut off from the rest, raised,
     // its foot seemingly hidden behind the nearer object: a raised cluster
