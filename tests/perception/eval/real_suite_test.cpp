@@ -104,16 +104,20 @@ TEST(RealSuite, MosdSegmentationAndRelationsDoNotRegress) {
 // columns). A method that generalizes gives about the same figures; one
 // fitted to where the grid's cells fall loses objects. When set (the
 // floors above are for shift 0,0: recall 1.000 / precision 0.995):
-//   mirrored   1.000 / 0.975, complex 1.000 / 0.952, on F 0.90
-//   shift 0,1  0.995 / 0.985, complex 0.983 / 0.967, on F 0.89
-//   shift 1,1  0.990 / 0.979, complex 0.983 / 0.983, on F 0.89
-// (before the heap rules of session 10: precision 0.946 / 0.955 / 0.950,
+//   mirrored   1.000 / 0.990, complex 1.000 / 1.000
+//   shift 0,1  0.995 / 0.990, complex 0.983 / 0.983
+//   shift 1,1  0.990 / 0.984, complex 0.983 / 1.000
+// (before session 11's unsupported tops and rejoin under what stands on a
+// piece: precision 0.975 / 0.985 / 0.979, complex 0.952 / 0.967 / 0.983;
+// before the heap rules of session 10: precision 0.946 / 0.955 / 0.950,
 // complex 0.870 / 0.881 / 0.894; before issue 14's fragment and
 // raised-cluster rules: 0.958 / 0.893, 0.964 / 0.916 and 0.958 / 0.902,
 // complex 0.917-0.933 / 0.797-0.848).
 // Relations from the segments, on / on_table / clear F (masks on F): mirrored
-// 0.944 / 0.982 / 0.973 (1.000), shift 0,1 0.930 / 0.975 / 0.979 (1.000),
-// shift 1,1 0.930 / 0.978 / 0.976 (1.000); before session 10's heap rules,
+// 0.966 / 0.982 / 0.986 (1.000), shift 0,1 0.941 / 0.975 / 0.986 (1.000),
+// shift 1,1 0.941 / 0.978 / 0.983 (1.000); before session 11's segmentation
+// rules 0.944 / 0.982 / 0.973, 0.930 / 0.975 / 0.979 and 0.930 / 0.978 /
+// 0.976; before session 10's heap rules,
 // fragment joins and oriented footprints 0.837 / 0.953 / 0.956 (0.98),
 // 0.826 / 0.946 / 0.963 and 0.826 / 0.950 / 0.959 (0.99).
 // The floors are those minus a small margin. The masks mode must not
@@ -138,17 +142,17 @@ TEST(RealSuite, MosdMirroredAndShiftedDoNotRegress) {
     EXPECT_EQ(r->total.scenes, 52) << name;
     EXPECT_EQ(r->total.objects, 192) << name;
     EXPECT_GE(r->total.recall(), 0.98) << name;
-    EXPECT_GE(r->total.precision(), 0.97) << name;
+    EXPECT_GE(r->total.precision(), 0.98) << name;
     ASSERT_TRUE(r->categories.count("complex"));
     EXPECT_GE(r->categories.at("complex").recall(), 0.96) << name;
-    EXPECT_GE(r->categories.at("complex").precision(), 0.93) << name;
+    EXPECT_GE(r->categories.at("complex").precision(), 0.97) << name;
     for (const char* cat : {"boxes", "stacked"}) {
       ASSERT_TRUE(r->categories.count(cat));
       EXPECT_GE(r->categories.at(cat).recall(), 0.95) << name << " " << cat;
       EXPECT_GE(r->categories.at(cat).precision(), 0.95) << name << " " << cat;
     }
     EXPECT_EQ(r->total.no_support, 0) << name;
-    const std::map<std::string, double> f_floors = {{"on", 0.90}, {"on_table", 0.96}, {"clear", 0.96}};
+    const std::map<std::string, double> f_floors = {{"on", 0.92}, {"on_table", 0.96}, {"clear", 0.97}};
     const std::map<std::string, double> mask_f_floors = {{"on", 0.99}, {"on_table", 0.97}, {"clear", 0.98}};
     for (const auto& [rel, f] : f_floors) {
       ASSERT_TRUE(r->total.relations.count(rel)) << rel;
