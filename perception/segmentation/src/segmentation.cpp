@@ -256,6 +256,7 @@ Status Segmenter::Config::Validate() const {
   }
   if (!(footprint_tolerance_m >= 0)) return bad("footprint_tolerance_m must be >= 0");
   if (!(min_footprint_join_contact_m >= 0)) return bad("min_footprint_join_contact_m must be >= 0");
+  if (!(min_inclined_seam_m > 0)) return bad("min_inclined_seam_m must be > 0");
   if (!(min_top_support_fraction >= 0 && min_top_support_fraction <= 1)) {
     return bad("min_top_support_fraction must be in [0, 1]");
   }
@@ -798,6 +799,54 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       if (unsupported) p.footprint_piece = true;
     }
   };
+  // The support-level split tells an object continuing below a level by
+  // walks down its steep sides (steeper than 60 degrees); a face inclined
+  // less, but more than a level may be (level_max_tilt_deg: a book leaning
+  // on a bowl, 20-24 degrees) crosses the level with no walk, and the cut
+  // slices it. Two pieces of a
+  // cluster cut by a level whose shared boundary (connected in 3-D) runs
+  // for min_inclined_seam_m through such a face, its normals on both sides
+  // within 30 degrees of each other on most of it, are marked footprint
+  // pieces: join_footprint_pieces joins them when no crease or depth step
+  // separates them (Config::join_inclined_seams).
+  auto mark_inclined_seams = [&](std::vector<seg::Part>& pieces, const std::vector<seg::Part>& levels) {
+    if (!config_.join_inclined_seams || pieces.size() < 2 || levels.size() < 2) return;
+    constexpr float kSteepUp = 0.5f;  // n . up below this: steep (the continuation walks' limit)
+    const float cos_agree = std::cos(30.0f * static_cast<float>(kDeg));
+    const float min_seam = static_cast<float>(config_.min_inclined_seam_m);
+    const size_t np = pieces.size();
+    std::vector<int> owner(static_cast<size_t>(N), -1);
+    for (size_t k = 0; k < np; ++k) {
+      for (int c : pieces[k].cells) owner[c] = static_cast<int>(k);
+    }
+    std::vector<float> seam(np * np, 0.0f), inclined(np * np, 0.0f);
+    auto is_inclined = [&](int c) { return g.up[c] > kSteepUp && g.up[c] < sp.cos_level_tilt; };
+    for (size_t k = 0; k < np; ++k) {
+      for (int c : pieces[k].cells) {
+        const int x = c % g.w, y = c / g.w;
+        const int nb[2] = {x + 1 < g.w ? c + 1 : -1, y + 1 < g.h ? c + g.w : -1};  // (each pair once)
+        for (int q : nb) {
+          if (q < 0 || owner[q] < 0 || owner[q] == static_cast<int>(k) || !g.Connected(c, q)) continue;
+          const size_t j = static_cast<size_t>(owner[q]);
+          const float len = g.p[c].z() * static_cast<float>(s) / static_cast<float>(g.fx);
+          const size_t a = std::min(k, j), b = std::max(k, j);
+          seam[a * np + b] += len;
+          if (is_inclined(c) && is_inclined(q) && g.n[c].dot(g.n[q]) > cos_agree) inclined[a * np + b] += len;
+        }
+      }
+    }
+    for (size_t a = 0; a < np; ++a) {
+      for (size_t b = a + 1; b < np; ++b) {
+        const float len = seam[a * np + b], inc = inclined[a * np + b];
+        if (!(inc >= min_seam) || !(2 * inc >= len)) continue;
+        if (config_.trace) {
+          std::fprintf(stderr, "pieces of %zu and %zu cells: %.3f of %.3f m of boundary through one inclined face: cut by a level, may join\n",
+                       pieces[a].cells.size(), pieces[b].cells.size(), inc, len);
+        }
+        pieces[a].footprint_piece = pieces[b].footprint_piece = true;
+      }
+    }
+  };
   auto split = [&](seg::Part cl) {
     const float cluster_base = cl.base_height;
     std::vector<seg::Part> levels;
@@ -817,6 +866,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       }
     }
     mark_unsupported_tops(pieces, levels, cluster_base);
+    mark_inclined_seams(pieces, levels);
     join_footprint_pieces(pieces);
     for (seg::Part& r : pieces) parts.push_back(std::move(r));
   };

@@ -168,9 +168,14 @@ TEST(SegmentationReal, HeapPiecesOutsideAFootprintJoinTheirObject) {
 // of anything (Config::join_unsupported_tops). Nothing separates it from the
 // packet's lower part, so the packet is one segment; without the rule it is
 // in two pieces.
-TEST(SegmentationReal, TopCutAtALevelItOnlyRisesBesideJoinsItsObject) {
-  SCENEKB_REQUIRE_DATA(dir, "mosd");
-  auto pf = ReadPcdFrame(dir + "/test59.pcd");
+// Segments a capture seen in a mirror (columns flipped, cx mirrored, as
+// scenekb-eval --mirror does) with and without one rule (`set(config, on)`)
+// and checks object `id`: with the rule one segment holding more than 0.9
+// of it (IoU), without it `pieces_off` pieces and under 0.7.
+template <typename Set>
+void MirroredObjectWholeOnlyWith(const std::string& file, int id, int pieces_off, Set set,
+                                 const char* rule) {
+  auto pf = ReadPcdFrame(file);
   ASSERT_TRUE(pf.ok()) << pf.status().ToString();
   ASSERT_FALSE(pf->labels.empty());
   Frame& f = pf->frame;
@@ -178,24 +183,46 @@ TEST(SegmentationReal, TopCutAtALevelItOnlyRisesBesideJoinsItsObject) {
   cv::flip(f.depth, f.depth, 1);
   cv::flip(pf->labels, pf->labels, 1);
   f.intrinsics.cx = (f.depth.cols - 1) - f.intrinsics.cx;
-  for (const bool join : {true, false}) {
+  for (const bool on : {true, false}) {
     Segmenter::Config cfg = Segmenter::Config::Tabletop();
-    cfg.join_unsupported_tops = join;
+    set(cfg, on);
     auto r = Segmenter(cfg).Segment(f);
     ASSERT_TRUE(r.ok()) << r.status().ToString();
-    const int pieces = PiecesWithin(*r, pf->labels, 14);
+    const int pieces = PiecesWithin(*r, pf->labels, id);
     double best = 0;
-    for (const Segment& s : r->segments) best = std::max(best, MaskIou(s, pf->labels, 14));
-    std::printf("join_unsupported_tops %d: %zu segments; packet 14 in %d (best IoU %.2f)\n", join,
-                r->segments.size(), pieces, best);
-    if (join) {
-      EXPECT_EQ(pieces, 1);
-      EXPECT_GT(best, 0.9);
-    } else {  // (the rule's case: its top a piece of its own)
-      EXPECT_EQ(pieces, 2);
-      EXPECT_LT(best, 0.7);
+    for (const Segment& s : r->segments) best = std::max(best, MaskIou(s, pf->labels, id));
+    std::printf("%s %d: %zu segments; object %d in %d (best IoU %.2f)\n", rule, on,
+                r->segments.size(), id, pieces, best);
+    if (on) {
+      EXPECT_EQ(pieces, 1) << rule;
+      EXPECT_GT(best, 0.9) << rule;
+    } else {  // (the rule's case)
+      EXPECT_EQ(pieces, pieces_off) << rule;
+      EXPECT_LT(best, 0.7) << rule;
     }
   }
+}
+
+TEST(SegmentationReal, TopCutAtALevelItOnlyRisesBesideJoinsItsObject) {
+  SCENEKB_REQUIRE_DATA(dir, "mosd");
+  MirroredObjectWholeOnlyWith(dir + "/test59.pcd", 14, 2,
+                              [](Segmenter::Config& c, bool on) { c.join_unsupported_tops = on; },
+                              "join_unsupported_tops");
+}
+
+// mOSD test51 seen in a mirror: a book (3) leans on an upturned bowl (2),
+// its face inclined 20-24 degrees, and in the mirror a few cells connect the
+// two. The support-level split cuts at the bowl's top (7 cm) and slices the
+// book there: its face is less steep than the continuation walks follow
+// (60 degrees) and more tilted than a level may be, so the upper part went
+// with the bowl's top and the book was in two pieces (a stray). The two
+// share 0.23 m of boundary through that one face and no crease or depth
+// step parts them: one book (Config::join_inclined_seams).
+TEST(SegmentationReal, BookLeaningOnABowlSlicedByItsLevelIsOne) {
+  SCENEKB_REQUIRE_DATA(dir, "mosd");
+  MirroredObjectWholeOnlyWith(dir + "/test51.pcd", 3, 2,
+                              [](Segmenter::Config& c, bool on) { c.join_inclined_seams = on; },
+                              "join_inclined_seams");
 }
 
 // The PCL grabber TIFF pair: floor plane, the laptop and the box touching it

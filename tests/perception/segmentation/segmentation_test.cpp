@@ -507,6 +507,9 @@ TEST(SegmentationBadInput, BadConfig) {
   c = Segmenter::Config::Tabletop();
   c.min_top_support_fraction = 1.5;
   EXPECT_NE(c.Validate().message().find("min_top_support_fraction"), std::string::npos);
+  c = Segmenter::Config::Tabletop();
+  c.min_inclined_seam_m = 0;
+  EXPECT_NE(c.Validate().message().find("min_inclined_seam_m"), std::string::npos);
 }
 
 }  // namespace

@@ -31,7 +31,8 @@
 //      no crease or depth step parts it from a neighbour joins it (a heap: a
 //      low object behind two tall ones), and so does a piece cut at a level
 //      it only rises beside (over no face of anything there: a tall packet
-//      beside a tub). A cluster whose foot is hidden behind
+//      beside a tub) or sliced by it through an inclined face (a book
+//      leaning on a bowl). A cluster whose foot is hidden behind
 //      a nearer object or by the frame's border rests on the plane; one whose
 //      outline borders a lower surface continuing under it lies on that (a
 //      book on a book, its sides hidden; a leaning box); a thin raised top
@@ -45,9 +46,9 @@
 //      another when the strip of the lower one beside the crease is under
 //      min_crease_piece_area_m2 (far away, or seen from low down); a tall box
 //      standing right behind a low one (its foot hidden) looks like a box
-//      standing on the low one; a vessel whose outer wall the footprint rule
-//      cut off below its rim stays in two pieces (test51 mirrored: the rim is
-//      a crease between them);
+//      standing on the low one; two touching boxes whose crease leaks at
+//      the grid's phase stay one segment (test56 shifted a row: box 11 and
+//      the DVD box 12 lying on it);
 //   7. labels are mapped back to full resolution and each segment gets its
 //      mask, indices, support-frame box, centroid and H-S histogram.
 //
@@ -221,6 +222,15 @@ class Segmenter {
     // test: no crease or depth step between them).
     bool join_unsupported_tops = true;
     double min_top_support_fraction = 0.25;
+    // The walks that tell an object continuing below a level follow steep
+    // sides (over 60 degrees); a face inclined less, but more than a level
+    // may be (level_max_tilt_deg; a book leaning on a bowl), is sliced by
+    // the cut with no walk. Two pieces of a cluster cut at a level that share
+    // at least min_inclined_seam_m of boundary through one such face (its
+    // normals on both sides within 30 degrees, along most of the boundary)
+    // join as footprint pieces do (no crease or depth step between them).
+    bool join_inclined_seams = true;
+    double min_inclined_seam_m = 0.05;
 
     // Color cues (chromaticity (R,G)/(R+G+B), which ignores shading). Used
     // only where the frame has color:
