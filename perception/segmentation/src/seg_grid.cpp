@@ -1267,9 +1267,9 @@ std::vector<Part> SplitAtCreases(const Grid& g, const Part& cluster, const Split
 }
 
 
-float StandsOnFace(const Grid& g, const std::vector<int>& cells, const std::vector<int>& under,
-                   float level, float face_tol_m, float cos_horizontal, float min_face_area_m2,
-                   float footprint_tol_m, float* face_area) {
+float StandsOnFace(const Grid& g, const std::vector<Eigen::Vector2f>& cells_xy,
+                   const std::vector<int>& under, float level, float face_tol_m, float cos_horizontal,
+                   float min_face_area_m2, float footprint_tol_m, float enough, float* face_area) {
   // The face: cells of `under` within face_tol_m of the level, their normals
   // within the horizontal angle of the plane's.
   float area = 0;
@@ -1277,11 +1277,23 @@ float StandsOnFace(const Grid& g, const std::vector<int>& cells, const std::vect
     if (std::abs(g.height[c] - level) <= face_tol_m && g.up[c] > cos_horizontal) area += g.CellArea(c);
   }
   if (face_area != nullptr) *face_area = area;
-  if (!(area >= min_face_area_m2) || cells.empty()) return 0.0f;
+  if (!(area >= min_face_area_m2) || cells_xy.empty()) return 0.0f;
   const std::vector<cv::Point2f> hull = Footprint(g, under);
+  if (hull.size() < 3) return 0.0f;
+  float x0 = hull[0].x, x1 = x0, y0 = hull[0].y, y1 = y0;
+  for (const cv::Point2f& v : hull) {
+    x0 = std::min(x0, v.x), x1 = std::max(x1, v.x);
+    y0 = std::min(y0, v.y), y1 = std::max(y1, v.y);
+  }
+  x0 -= footprint_tol_m, x1 += footprint_tol_m, y0 -= footprint_tol_m, y1 += footprint_tol_m;
+  const size_t need = static_cast<size_t>(std::ceil(enough * static_cast<float>(cells_xy.size())));
   size_t in = 0;
-  for (int c : cells) in += InFootprint(g, hull, c, footprint_tol_m);
-  return static_cast<float>(in) / static_cast<float>(cells.size());
+  for (const Eigen::Vector2f& q : cells_xy) {
+    if (q.x() < x0 || q.x() > x1 || q.y() < y0 || q.y() > y1) continue;  // (outside the grown hull's box)
+    in += cv::pointPolygonTest(hull, cv::Point2f(q.x(), q.y()), true) >= -footprint_tol_m;
+    if (need > 0 && in >= need) break;  // (enough: no need to count on)
+  }
+  return static_cast<float>(in) / static_cast<float>(cells_xy.size());
 }
 
 }  // namespace scenekb::perception::seg

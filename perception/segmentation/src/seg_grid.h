@@ -257,13 +257,16 @@ bool ConcaveAcrossRows(const Grid& g, const std::vector<int>& cells, float dip_m
 // What a part standing on a level at height `level` (its base) may stand on:
 // `under` shows a horizontal face there (cells within face_tol_m of the
 // level, normal . plane normal above cos_horizontal) of at least
-// min_face_area_m2, and then the fraction of `cells` whose support-frame x/y
-// lies inside the footprint of `under` (the convex hull of all its cells,
-// its front faces too: the face may be hidden by what stands on it), grown
-// by footprint_tol_m; 0 without such a face. *face_area (if given) gets the
-// face's area.
-float StandsOnFace(const Grid& g, const std::vector<int>& cells, const std::vector<int>& under,
-                   float level, float face_tol_m, float cos_horizontal, float min_face_area_m2,
-                   float footprint_tol_m, float* face_area = nullptr);
+// min_face_area_m2, and then the fraction of the part's cells (their
+// support-frame x/y: cells_xy) that lie inside the footprint of `under` (the
+// convex hull of all its cells, its front faces too: the face may be hidden
+// by what stands on it), grown by footprint_tol_m; 0 without such a face.
+// Counting stops once `enough` of them are in (the fraction returned is then
+// at least `enough`; 0 = count all). *face_area (if given) gets the face's
+// area.
+float StandsOnFace(const Grid& g, const std::vector<Eigen::Vector2f>& cells_xy,
+                   const std::vector<int>& under, float level, float face_tol_m, float cos_horizontal,
+                   float min_face_area_m2, float footprint_tol_m, float enough,
+                   float* face_area = nullptr);
 
 }  // namespace scenekb::perception::seg

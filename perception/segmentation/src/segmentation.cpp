@@ -782,12 +782,15 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     for (size_t k = 0; k < pieces.size(); ++k) {
       seg::Part& p = pieces[k];
       if (p.footprint_piece || !on_a_level(p.base_height)) continue;
+      std::vector<Eigen::Vector2f> xy;
+      xy.reserve(p.cells.size());
+      for (int c : p.cells) xy.push_back((st_grid * g.p[c]).head<2>());
       float best = 0.0f, best_face = 0.0f;
       for (size_t j = 0; j < pieces.size() && best < min_support; ++j) {
         if (j == k) continue;
         float face = 0.0f;
-        const float f = seg::StandsOnFace(g, p.cells, pieces[j].cells, p.base_height, kFaceTol,
-                                          sp.cos_horizontal, sp.min_level_area_m2, sp.footprint_tol_m, &face);
+        const float f = seg::StandsOnFace(g, xy, pieces[j].cells, p.base_height, kFaceTol, sp.cos_horizontal,
+                                          sp.min_level_area_m2, sp.footprint_tol_m, min_support, &face);
         if (f > best) best = f, best_face = face;
       }
       const bool unsupported = best < min_support;
@@ -806,16 +809,16 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   // slices it. Two pieces of a
   // cluster cut by a level whose shared boundary (connected in 3-D) runs
   // for min_inclined_seam_m through such a face, its normals on both sides
-  // within 30 degrees of each other on most of it, are marked footprint
-  // pieces: join_footprint_pieces joins them when no crease or depth step
-  // separates them (Config::join_inclined_seams).
+  // within 30 degrees of each other on most of it: the smaller is marked a
+  // footprint piece, and join_footprint_pieces joins them when no crease or
+  // depth step separates them (Config::join_inclined_seams).
   auto mark_inclined_seams = [&](std::vector<seg::Part>& pieces, const std::vector<seg::Part>& levels) {
     if (!config_.join_inclined_seams || pieces.size() < 2 || levels.size() < 2) return;
     constexpr float kSteepUp = 0.5f;  // n . up below this: steep (the continuation walks' limit)
     const float cos_agree = std::cos(30.0f * static_cast<float>(kDeg));
     const float min_seam = static_cast<float>(config_.min_inclined_seam_m);
     const size_t np = pieces.size();
-    std::vector<int> owner(static_cast<size_t>(N), -1);
+    std::vector<int>& owner = scratch;  // (all -1 between uses; restored below)
     for (size_t k = 0; k < np; ++k) {
       for (int c : pieces[k].cells) owner[c] = static_cast<int>(k);
     }
@@ -843,8 +846,15 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
           std::fprintf(stderr, "pieces of %zu and %zu cells: %.3f of %.3f m of boundary through one inclined face: cut by a level, may join\n",
                        pieces[a].cells.size(), pieces[b].cells.size(), inc, len);
         }
-        pieces[a].footprint_piece = pieces[b].footprint_piece = true;
+        // (One of them marked, the smaller, will do: a footprint piece tries
+        // its neighbours, longest boundary first. A pair with a footprint
+        // piece in it is tried already.)
+        if (pieces[a].footprint_piece || pieces[b].footprint_piece) continue;
+        (pieces[a].cells.size() < pieces[b].cells.size() ? pieces[a] : pieces[b]).footprint_piece = true;
       }
+    }
+    for (const seg::Part& p : pieces) {
+      for (int c : p.cells) owner[c] = -1;
     }
   };
   auto split = [&](seg::Part cl) {

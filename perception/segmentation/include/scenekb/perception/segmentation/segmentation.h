@@ -215,13 +215,15 @@ class Segmenter {
     // shows a horizontal face at that height (min_level_area_m2 of it) and
     // reaches under it: at least min_top_support_fraction of the piece's
     // cells lie within that piece's footprint (grown by
-    // footprint_tolerance_m). A piece that stands on none was cut at a level
+    // footprint_tolerance_m; 0.02: any of it beyond a few stray cells, for
+    // what lies on a book can hide most of the book, whose visible strip
+    // then holds only 5-20 % of it). A piece that stands on none was cut at a level
     // it only rises beside (a crinkled packet beside a tub, its side too rough
     // for the walks that tell it continues below the tub's top): it joins a
     // piece of its cluster as a footprint piece does (join_footprint_pieces'
     // test: no crease or depth step between them).
     bool join_unsupported_tops = true;
-    double min_top_support_fraction = 0.25;
+    double min_top_support_fraction = 0.02;
     // The walks that tell an object continuing below a level follow steep
     // sides (over 60 degrees); a face inclined less, but more than a level
     // may be (level_max_tilt_deg; a book leaning on a bowl), is sliced by
