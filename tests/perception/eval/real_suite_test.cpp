@@ -104,18 +104,18 @@ TEST(RealSuite, MosdSegmentationAndRelationsDoNotRegress) {
 // columns). A method that generalizes gives about the same figures; one
 // fitted to where the grid's cells fall loses objects. When set (the
 // floors above are for shift 0,0: recall 1.000 / precision 0.995):
-//   mirrored   1.000 / 0.990, complex 1.000 / 1.000
+//   mirrored   1.000 / 0.995, complex 1.000 / 1.000
 //   shift 0,1  0.995 / 0.990, complex 0.983 / 0.983
-//   shift 1,1  0.990 / 0.984, complex 0.983 / 1.000
-// (before session 11's unsupported tops and rejoin under what stands on a
-// piece: precision 0.975 / 0.985 / 0.979, complex 0.952 / 0.967 / 0.983;
-// before the heap rules of session 10: precision 0.946 / 0.955 / 0.950,
+//   shift 1,1  0.990 / 0.990, complex 0.983 / 1.000
+// (before session 11's unsupported tops, inclined seams and rejoin under
+// what stands on a piece: precision 0.975 / 0.985 / 0.979, complex 0.952 /
+// 0.967 / 0.983; before the heap rules of session 10: precision 0.946 / 0.955 / 0.950,
 // complex 0.870 / 0.881 / 0.894; before issue 14's fragment and
 // raised-cluster rules: 0.958 / 0.893, 0.964 / 0.916 and 0.958 / 0.902,
 // complex 0.917-0.933 / 0.797-0.848).
 // Relations from the segments, on / on_table / clear F (masks on F): mirrored
-// 0.966 / 0.982 / 0.986 (1.000), shift 0,1 0.941 / 0.975 / 0.986 (1.000),
-// shift 1,1 0.941 / 0.978 / 0.983 (1.000); before session 11's segmentation
+// 0.966 / 0.985 / 0.990 (1.000), shift 0,1 0.941 / 0.975 / 0.986 (1.000),
+// shift 1,1 0.941 / 0.982 / 0.986 (1.000); before session 11's segmentation
 // rules 0.944 / 0.982 / 0.973, 0.930 / 0.975 / 0.979 and 0.930 / 0.978 /
 // 0.976; before session 10's heap rules,
 // fragment joins and oriented footprints 0.837 / 0.953 / 0.956 (0.98),
