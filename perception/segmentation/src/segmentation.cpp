@@ -256,6 +256,10 @@ Status Segmenter::Config::Validate() const {
   }
   if (!(footprint_tolerance_m >= 0)) return bad("footprint_tolerance_m must be >= 0");
   if (!(min_footprint_join_contact_m >= 0)) return bad("min_footprint_join_contact_m must be >= 0");
+  if (!(min_inclined_seam_m > 0)) return bad("min_inclined_seam_m must be > 0");
+  if (!(min_top_support_fraction >= 0 && min_top_support_fraction <= 1)) {
+    return bad("min_top_support_fraction must be in [0, 1]");
+  }
   if (!(rejoin_occluder_gap_m >= 0)) return bad("rejoin_occluder_gap_m must be >= 0");
   if (!(rejoin_min_depth_overlap > 0 && rejoin_min_depth_overlap <= 1)) {
     return bad("rejoin_min_depth_overlap must be in (0, 1]");
@@ -751,7 +755,110 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     }
     std::erase_if(pieces, [](const seg::Part& p) { return p.cells.empty(); });
   };
+  // A piece standing on a level (its base above its cluster's) stands on
+  // a piece of the same cluster that has a horizontal face at that height
+  // and reaches under it (seg::StandsOnFace). One that stands on none was
+  // cut at a level it only rises beside, where no surface need end: it is
+  // marked a footprint piece, so that join_footprint_pieces joins it to a
+  // neighbour nothing separates it from.
+  // (`levels`: the support-level split's parts; those standing on a level
+  // have its height as their base, and so have the pieces the color and
+  // crease splits leave standing there. A color band's upper block stands
+  // on the hidden top of the block under it, a crease piece on the piece it
+  // lies on: their bases are other heights.)
+  auto mark_unsupported_tops = [&](std::vector<seg::Part>& pieces, const std::vector<seg::Part>& levels,
+                                   float cluster_base) {
+    if (!config_.join_unsupported_tops || pieces.size() < 2 || levels.size() < 2) return;
+    constexpr float kRaised = 0.01f;   // above the cluster's base by more: stands on something
+    constexpr float kFaceTol = 0.01f;  // the face's cells this near the level (the level cut's tolerance)
+    const float min_support = static_cast<float>(config_.min_top_support_fraction);
+    auto on_a_level = [&](float base) {
+      if (!(base > cluster_base + kRaised)) return false;
+      for (const seg::Part& lv : levels) {
+        if (lv.base_height == base) return true;
+      }
+      return false;
+    };
+    for (size_t k = 0; k < pieces.size(); ++k) {
+      seg::Part& p = pieces[k];
+      if (p.footprint_piece || !on_a_level(p.base_height)) continue;
+      std::vector<Eigen::Vector2f> xy;
+      xy.reserve(p.cells.size());
+      for (int c : p.cells) xy.push_back((st_grid * g.p[c]).head<2>());
+      float best = 0.0f, best_face = 0.0f;
+      for (size_t j = 0; j < pieces.size() && best < min_support; ++j) {
+        if (j == k) continue;
+        float face = 0.0f;
+        const float f = seg::StandsOnFace(g, xy, pieces[j].cells, p.base_height, kFaceTol, sp.cos_horizontal,
+                                          sp.min_level_area_m2, sp.footprint_tol_m, min_support, &face);
+        if (f > best) best = f, best_face = face;
+      }
+      const bool unsupported = best < min_support;
+      if (config_.trace) {
+        std::fprintf(stderr, "piece of %zu cells on the level %.3f: %.2f of it over a piece with a face there (%.4f m^2)%s\n",
+                     p.cells.size(), p.base_height, best, best_face,
+                     unsupported ? ": stands on nothing, cut off what it rises beside" : "");
+      }
+      if (unsupported) p.footprint_piece = true;
+    }
+  };
+  // The support-level split tells an object continuing below a level by
+  // walks down its steep sides (steeper than 60 degrees); a face inclined
+  // less, but more than a level may be (level_max_tilt_deg: a book leaning
+  // on a bowl, 20-24 degrees) crosses the level with no walk, and the cut
+  // slices it. Two pieces of a
+  // cluster cut by a level whose shared boundary (connected in 3-D) runs
+  // for min_inclined_seam_m through such a face, its normals on both sides
+  // within 30 degrees of each other on most of it: the smaller is marked a
+  // footprint piece, and join_footprint_pieces joins them when no crease or
+  // depth step separates them (Config::join_inclined_seams).
+  auto mark_inclined_seams = [&](std::vector<seg::Part>& pieces, const std::vector<seg::Part>& levels) {
+    if (!config_.join_inclined_seams || pieces.size() < 2 || levels.size() < 2) return;
+    constexpr float kSteepUp = 0.5f;  // n . up below this: steep (the continuation walks' limit)
+    const float cos_agree = std::cos(30.0f * static_cast<float>(kDeg));
+    const float min_seam = static_cast<float>(config_.min_inclined_seam_m);
+    const size_t np = pieces.size();
+    std::vector<int>& owner = scratch;  // (all -1 between uses; restored below)
+    for (size_t k = 0; k < np; ++k) {
+      for (int c : pieces[k].cells) owner[c] = static_cast<int>(k);
+    }
+    std::vector<float> seam(np * np, 0.0f), inclined(np * np, 0.0f);
+    auto is_inclined = [&](int c) { return g.up[c] > kSteepUp && g.up[c] < sp.cos_level_tilt; };
+    for (size_t k = 0; k < np; ++k) {
+      for (int c : pieces[k].cells) {
+        const int x = c % g.w, y = c / g.w;
+        const int nb[2] = {x + 1 < g.w ? c + 1 : -1, y + 1 < g.h ? c + g.w : -1};  // (each pair once)
+        for (int q : nb) {
+          if (q < 0 || owner[q] < 0 || owner[q] == static_cast<int>(k) || !g.Connected(c, q)) continue;
+          const size_t j = static_cast<size_t>(owner[q]);
+          const float len = g.p[c].z() * static_cast<float>(s) / static_cast<float>(g.fx);
+          const size_t a = std::min(k, j), b = std::max(k, j);
+          seam[a * np + b] += len;
+          if (is_inclined(c) && is_inclined(q) && g.n[c].dot(g.n[q]) > cos_agree) inclined[a * np + b] += len;
+        }
+      }
+    }
+    for (size_t a = 0; a < np; ++a) {
+      for (size_t b = a + 1; b < np; ++b) {
+        const float len = seam[a * np + b], inc = inclined[a * np + b];
+        if (!(inc >= min_seam) || !(2 * inc >= len)) continue;
+        if (config_.trace) {
+          std::fprintf(stderr, "pieces of %zu and %zu cells: %.3f of %.3f m of boundary through one inclined face: cut by a level, may join\n",
+                       pieces[a].cells.size(), pieces[b].cells.size(), inc, len);
+        }
+        // (One of them marked, the smaller, will do: a footprint piece tries
+        // its neighbours, longest boundary first. A pair with a footprint
+        // piece in it is tried already.)
+        if (pieces[a].footprint_piece || pieces[b].footprint_piece) continue;
+        (pieces[a].cells.size() < pieces[b].cells.size() ? pieces[a] : pieces[b]).footprint_piece = true;
+      }
+    }
+    for (const seg::Part& p : pieces) {
+      for (int c : p.cells) owner[c] = -1;
+    }
+  };
   auto split = [&](seg::Part cl) {
+    const float cluster_base = cl.base_height;
     std::vector<seg::Part> levels;
     if (config_.split_support_levels) {
       levels = seg::SplitAtSupportLevels(g, cl, sp, scratch);
@@ -768,6 +875,8 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
         }
       }
     }
+    mark_unsupported_tops(pieces, levels, cluster_base);
+    mark_inclined_seams(pieces, levels);
     join_footprint_pieces(pieces);
     for (seg::Part& r : pieces) parts.push_back(std::move(r));
   };
@@ -1268,6 +1377,14 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   if (config_.rejoin_occluded_pieces && parts.size() > 1) {
     const float gap = static_cast<float>(config_.rejoin_occluder_gap_m);
     const float tol = static_cast<float>(config_.rejoin_tolerance_m);
+    // (Config::rejoin_under_standing: the foot of what stands on the hidden
+    // part, a part whose base is the pieces' top, is no nearer than the
+    // line between their ends, yet it lies on what it hides.)
+    std::vector<int> part_of(static_cast<size_t>(N), -1);
+    auto stands_on_top = [&](int k, float top) {
+      return config_.rejoin_under_standing && k >= 0 && parts[static_cast<size_t>(k)].base_height > 0 &&
+             std::abs(parts[static_cast<size_t>(k)].base_height - top) < tol;
+    };
     for (bool merged = true; merged;) {
       merged = false;
       std::vector<Extent> ext;
@@ -1275,6 +1392,10 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       for (const seg::Part& p : parts) {
         ext.push_back(ext_of_part(ext.size()));
         rows.push_back(RowSpansOf(g.w, g.h, p.cells));
+      }
+      std::fill(part_of.begin(), part_of.end(), -1);
+      for (size_t k = 0; k < parts.size(); ++k) {
+        for (int c : parts[k].cells) part_of[c] = static_cast<int>(k);
       }
       for (size_t a = 0; a < parts.size() && !merged; ++a) {
         if (parts[a].cells.empty() || parts[a].base_height > 0) continue;
@@ -1303,22 +1424,27 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
             }
             continue;
           }
-          int shared = 0, bridged = 0;
+          int shared = 0, bridged = 0, by_standing = 0;
+          const float pieces_top = std::min(ea.top, eb.top);
           for (int y = 0; y < g.h; ++y) {
             if (rows[a].hi[y] < 0 || rows[b].lo[y] < 0) continue;
             const int x0 = rows[a].hi[y], x1 = rows[b].lo[y];  // a's right end, b's left end
             if (x1 <= x0 + 1) continue;
             ++shared;
             const float r0 = g.p[y * g.w + x0].norm(), r1 = g.p[y * g.w + x1].norm();
-            bool nearer = true, any = false;
+            bool nearer = true, any = false, standing = false;
             for (int x = x0 + 1; x < x1 && nearer; ++x) {
               const int j = y * g.w + x;
               if (!g.valid[j]) continue;
               any = true;
               const float t = static_cast<float>(x - x0) / static_cast<float>(x1 - x0);
               nearer = g.candidate[j] && g.p[j].norm() + gap < r0 + t * (r1 - r0);
+              if (!nearer && g.candidate[j] && stands_on_top(part_of[j], pieces_top)) {
+                nearer = standing = true;
+              }
             }
             bridged += nearer && any;
+            by_standing += nearer && any && standing;
           }
           if (shared < 3 || bridged * 5 < shared * 4) {
             if (config_.trace && shared >= 3) {
@@ -1331,9 +1457,9 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
           }
           if (config_.trace) {
             std::fprintf(stderr,
-                         "parts of %zu and %zu cells: %d of %d shared rows bridged by a nearer object, "
-                         "same top and depth: one object behind it\n",
-                         parts[a].cells.size(), parts[b].cells.size(), bridged, shared);
+                         "parts of %zu and %zu cells: %d of %d shared rows bridged by a nearer object "
+                         "(%d by what stands on their top), same top and depth: one object behind it\n",
+                         parts[a].cells.size(), parts[b].cells.size(), bridged, shared, by_standing);
           }
           parts[a].cells.insert(parts[a].cells.end(), parts[b].cells.begin(), parts[b].cells.end());
           parts[a].undercut_base = parts[a].undercut_base || parts[b].undercut_base;

@@ -29,22 +29,26 @@
 //      grazing angle, which the sensor measures as a staircase, is no
 //      depth discontinuity); a piece that the footprint rule cut off where
 //      no crease or depth step parts it from a neighbour joins it (a heap: a
-//      low object behind two tall ones). A cluster whose foot is hidden behind
+//      low object behind two tall ones), and so does a piece cut at a level
+//      it only rises beside (over no face of anything there: a tall packet
+//      beside a tub) or sliced by it through an inclined face (a book
+//      leaning on a bowl). A cluster whose foot is hidden behind
 //      a nearer object or by the frame's border rests on the plane; one whose
 //      outline borders a lower surface continuing under it lies on that (a
 //      book on a book, its sides hidden; a leaning box); a thin raised top
 //      level with a part's top, parted from it only by what lies on it, is the
 //      rest of that top (a book under a box); two pieces of one object cut
-//      apart by a nearer one are rejoined (also lying diagonally); the concave
+//      apart by a nearer one are rejoined (also lying diagonally, or seen on
+//      both sides of what stands on it); the concave
 //      inside of a vessel joins its outer wall (also a strip of the wall below
 //      its rim, and a vessel standing on something). Known limits: a
 //      same-colored flush stack stays one segment; so does a thin object on
 //      another when the strip of the lower one beside the crease is under
 //      min_crease_piece_area_m2 (far away, or seen from low down); a tall box
 //      standing right behind a low one (its foot hidden) looks like a box
-//      standing on the low one; a vessel whose outer wall the footprint rule
-//      cut off below its rim stays in two pieces (test51 mirrored: the rim is
-//      a crease between them);
+//      standing on the low one; two touching boxes whose crease leaks at
+//      the grid's phase stay one segment (test56 shifted a row: box 11 and
+//      the DVD box 12 lying on it);
 //   7. labels are mapped back to full resolution and each segment gets its
 //      mask, indices, support-frame box, centroid and H-S histogram.
 //
@@ -160,6 +164,12 @@ class Segmenter {
     // overlapping by this fraction of the shorter range will do (a bag
     // under a box, seen on both sides of it; 1 = nest only).
     double rejoin_min_depth_overlap = 0.2;
+    // What lies between the two pieces may stand on the hidden part (a
+    // packet standing on a book, the book seen on both sides of it): the
+    // foot of what stands there, a part whose base lies within
+    // rejoin_tolerance_m of the pieces' top, is no nearer than the line
+    // between their ends, yet lies on what it hides, and bridges a row too.
+    bool rejoin_under_standing = true;
     // A flat object under another (a book under a box lying across it)
     // shows its top beyond it as a strip cut off from the rest, raised,
     // its foot seemingly hidden behind the nearer object: a raised cluster
@@ -201,6 +211,28 @@ class Segmenter {
     // separates the two.
     bool join_footprint_pieces = true;
     double min_footprint_join_contact_m = 0.01;
+    // A piece standing on a level stands on a piece of its cluster that
+    // shows a horizontal face at that height (min_level_area_m2 of it) and
+    // reaches under it: at least min_top_support_fraction of the piece's
+    // cells lie within that piece's footprint (grown by
+    // footprint_tolerance_m; 0.02: any of it beyond a few stray cells, for
+    // what lies on a book can hide most of the book, whose visible strip
+    // then holds only 5-20 % of it). A piece that stands on none was cut at a level
+    // it only rises beside (a crinkled packet beside a tub, its side too rough
+    // for the walks that tell it continues below the tub's top): it joins a
+    // piece of its cluster as a footprint piece does (join_footprint_pieces'
+    // test: no crease or depth step between them).
+    bool join_unsupported_tops = true;
+    double min_top_support_fraction = 0.02;
+    // The walks that tell an object continuing below a level follow steep
+    // sides (over 60 degrees); a face inclined less, but more than a level
+    // may be (level_max_tilt_deg; a book leaning on a bowl), is sliced by
+    // the cut with no walk. Two pieces of a cluster cut at a level that share
+    // at least min_inclined_seam_m of boundary through one such face (its
+    // normals on both sides within 30 degrees, along most of the boundary)
+    // join as footprint pieces do (no crease or depth step between them).
+    bool join_inclined_seams = true;
+    double min_inclined_seam_m = 0.05;
 
     // Color cues (chromaticity (R,G)/(R+G+B), which ignores shading). Used
     // only where the frame has color:
