@@ -688,10 +688,11 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
         const std::vector<int>& sd = seeds[i * n + j];
         if (sd.empty()) continue;
         int walks = 0, far = 0;
+        std::vector<float> turns;  // of the walks that get far (sp.continue_turn)
         for (int c0 : sd) {
           if (!(g.up[c0] < 0.5f)) continue;
           ++walks;
-          int c = c0;
+          int c = c0, below = -1;  // below: the walk's first cell under the level's band
           for (int step = 0; step < 200; ++step) {
             const int x = c % g.w, y = c / g.w;
             int best = -1;
@@ -708,14 +709,27 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
             }
             if (best < 0) break;
             c = best;
+            if (below < 0 && g.height[c] < lv.height - kCutTol) below = c;
           }
-          far += g.height[c] < lv.height - kContinueBelow;
+          if (g.height[c] < lv.height - kContinueBelow) {
+            ++far;
+            if (below >= 0) turns.push_back(HorizontalTurnDeg(g, c0, below));
+          }
         }
-        const bool continues = walks > 0 && far * 2 > walks;
+        bool continues = walks > 0 && far * 2 > walks;
+        // (One surface keeps its direction across the level; a box lying
+        // yawed on another, its side above the other's face, turns by the
+        // yaw between them.)
+        float turn = 0.0f;
+        if (continues && sp.continue_turn && !turns.empty()) {
+          std::nth_element(turns.begin(), turns.begin() + static_cast<std::ptrdiff_t>(turns.size() / 2), turns.end());
+          turn = turns[turns.size() / 2];
+          continues = !(turn > sp.continue_max_turn_deg);  // (NaN: no turn known)
+        }
         if (debug) {
-          std::fprintf(stderr, "   pair L%d(%zu) U%d(%zu): touch %d walks %d far %d%s\n", i,
-                       comps[i].size(), j, comps[j].size(), touch[i * n + j], walks, far,
-                       continues ? " -> same object" : "");
+          std::fprintf(stderr, "   pair L%d(%zu) U%d(%zu): touch %d walks %d far %d, median turn %.0f deg%s\n", i,
+                       comps[i].size(), j, comps[j].size(), touch[i * n + j], walks, far, turn,
+                       continues ? " -> same object" : (far * 2 > walks ? " -> turns: a face of another object" : ""));
         }
         if (continues) {
           uf.Unite(i, j);
@@ -1264,6 +1278,14 @@ std::vector<Part> SplitAtCreases(const Grid& g, const Part& cluster, const Split
     }
   }
   return out;
+}
+
+float HorizontalTurnDeg(const Grid& g, int a, int b) {
+  const Eigen::Vector3f up = g.support_T_camera.linear().row(2).transpose();
+  const Eigen::Vector3f ha = g.n[a] - g.n[a].dot(up) * up, hb = g.n[b] - g.n[b].dot(up) * up;
+  const float la = ha.norm(), lb = hb.norm();
+  if (!(la > 1e-3f) || !(lb > 1e-3f)) return std::numeric_limits<float>::quiet_NaN();
+  return std::acos(std::clamp(ha.dot(hb) / (la * lb), -1.0f, 1.0f)) * 180.0f / static_cast<float>(M_PI);
 }
 
 }  // namespace scenekb::perception::seg

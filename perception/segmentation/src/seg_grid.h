@@ -187,6 +187,13 @@ struct SplitParams {
   float crease_patch_m = 0.03f;  // a cut must be concave at this scale (see SplitAtCreases)
   float cos_convex_patch = 0.94f;  // cos(20 deg): patches this far apart, convex: one object
   float rest_tol_m = 0.03f;  // a piece's bottom this near another's top rests on it
+  // A side that runs on below a support level is one surface with what it
+  // continues into only when it keeps its horizontal direction across the
+  // level: the median turn of the continuing walks' normals (horizontal
+  // parts, from the walk's start to its first cell under the level's band)
+  // at most continue_max_turn_deg.
+  bool continue_turn = true;
+  float continue_max_turn_deg = 20.0f;
   bool trace = false;  // print the splitting decisions to stderr
 };
 
@@ -252,5 +259,10 @@ std::vector<Part> SplitAtCreases(const Grid& g, const Part& cluster, const Split
 // inside). Rows whose middle cell is not in `cells` are skipped.
 bool ConcaveAcrossRows(const Grid& g, const std::vector<int>& cells, float dip_m,
                        std::vector<int>& scratch);
+
+// Angle (degrees) between the horizontal parts (in the support plane) of
+// the normals of cells a and b; NaN when either normal is unknown or
+// (nearly) vertical.
+float HorizontalTurnDeg(const Grid& g, int a, int b);
 
 }  // namespace scenekb::perception::seg

@@ -281,6 +281,9 @@ Status Segmenter::Config::Validate() const {
       !(color_purity > 0 && color_purity <= 1)) {
     return bad("color_uniform_fraction and color_purity must be in (0, 1]");
   }
+  if (!(continue_max_turn_deg >= 0 && continue_max_turn_deg < 180)) {
+    return bad("continue_max_turn_deg must be in [0, 180)");
+  }
   return Status::Ok();
 }
 
@@ -625,6 +628,8 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   sp.crease_patch_m = static_cast<float>(config_.crease_patch_m);
   sp.cos_convex_patch = static_cast<float>(std::cos(config_.crease_convex_patch_deg * kDeg));
   sp.rest_tol_m = static_cast<float>(config_.max_base_height_m);
+  sp.continue_turn = config_.continue_same_direction;
+  sp.continue_max_turn_deg = static_cast<float>(config_.continue_max_turn_deg);
   sp.trace = config_.trace;
   g.support_T_camera = res.support.support_T_camera.cast<float>();
   std::vector<int> scratch(N, -1);

@@ -159,6 +159,47 @@ TEST(SegmentationReal, HeapPiecesOutsideAFootprintJoinTheirObject) {
   }
 }
 
+// A box lying yawed on a wider flat box (mOSD learn25: cereal box 3, its
+// bottom 6.9 cm up, on box 2, 6.4 cm tall): near one corner the upper
+// box's side stands right above the lower box's front face, so walks down
+// that side run on over the lower face to the table, and the support-level
+// split took box 3 for a tall object continuing below box 2's top (one
+// object with box 2's front face under it, resting on the table). The two
+// faces differ in direction by the yaw between the boxes (about 40
+// degrees), so with Config::continue_same_direction box 3 stands on box 2's
+// top and box 2 keeps its front face; without it box 3's segment reaches
+// the table.
+TEST(SegmentationReal, BoxLyingYawedOnABoxStandsOnIt) {
+  SCENEKB_REQUIRE_DATA(dir, "mosd");
+  auto pf = ReadPcdFrame(dir + "/learn25.pcd");
+  ASSERT_TRUE(pf.ok()) << pf.status().ToString();
+  ASSERT_FALSE(pf->labels.empty());
+  for (const bool same_direction : {true, false}) {
+    Segmenter::Config cfg = Segmenter::Config::Tabletop();
+    cfg.continue_same_direction = same_direction;
+    auto r = Segmenter(cfg).Segment(pf->frame);
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    // Each box's best segment: its IoU and the height of its box's bottom.
+    double iou[2] = {0, 0}, bottom[2] = {0, 0};
+    for (const Segment& s : r->segments) {
+      for (int k = 0; k < 2; ++k) {
+        const double v = MaskIou(s, pf->labels, k + 2);
+        if (v > iou[k]) iou[k] = v, bottom[k] = s.box.center.z() - 0.5 * s.box.size.z();
+      }
+    }
+    std::printf("continue_same_direction %d: %zu segments; box 2 IoU %.2f, bottom %.3f m; box 3 IoU %.2f, "
+                "bottom %.3f m\n",
+                same_direction, r->segments.size(), iou[0], bottom[0], iou[1], bottom[1]);
+    if (same_direction) {
+      EXPECT_GT(iou[0], 0.9);
+      EXPECT_GT(iou[1], 0.95);
+      EXPECT_NEAR(bottom[1], 0.064, 0.01);  // (box 2's labelled top)
+    } else {  // (the rule's case: box 3 on the table with box 2's front face)
+      EXPECT_LT(bottom[1], 0.01);
+    }
+  }
+}
+
 // The PCL grabber TIFF pair: floor plane, the laptop and the box touching it
 // (regions given by eye in ../shared/data/pcl-grabber-floor/SOURCE.md).
 TEST(SegmentationReal, GrabberFloorLaptopAndBox) {

@@ -484,6 +484,9 @@ TEST(SegmentationBadInput, BadConfig) {
   c = Segmenter::Config::Tabletop();
   c.rejoin_min_depth_overlap = 0;
   EXPECT_NE(c.Validate().message().find("rejoin_min_depth_overlap"), std::string::npos);
+  c = Segmenter::Config::Tabletop();
+  c.continue_max_turn_deg = -1;
+  EXPECT_NE(c.Validate().message().find("continue_max_turn_deg"), std::string::npos);
 }
 
 }  // namespace

@@ -20,7 +20,9 @@
 //      small or too large are dropped; a rounded cluster whose base is hidden
 //      (a ball seen from above) rests on the plane when its surface curves
 //      under; merged stacks are split at horizontal support levels (the top
-//      face of a lower object that a higher one stands on), touching
+//      face of a lower object that a higher one stands on; a side running on
+//      below the level without turning is a tall object's, not a box's lying
+//      yawed on another), touching
 //      neighbours at the footprint of a tall object, flush stacks at
 //      horizontal color bands, and what is left at concave creases and
 //      depth discontinuities between surface patches (local convexity, the
@@ -253,6 +255,18 @@ class Segmenter {
     double min_crease_piece_area_m2 = 0.0025;
     double crease_patch_m = 0.03;
     double crease_convex_patch_deg = 20.0;
+
+    // --- boxes touching or lying on boxes ---
+    // A tall object's side that runs on below a support level is one
+    // object with what it continues into (see split_support_levels) only
+    // when that side keeps its horizontal direction across the level: the
+    // median turn of the continuing surface's normal (its part in the
+    // support plane, from just above the level to its first point more
+    // than 1 cm below it) at most continue_max_turn_deg. A box lying yawed
+    // on another, its side just above the other's front face, turns there
+    // by the yaw between them and stands on the level instead.
+    bool continue_same_direction = true;
+    double continue_max_turn_deg = 20.0;
 
     // Print the splitting decisions (support levels, walks, color steps) to
     // stderr; for debugging a scene (scenekb-segment --trace).
