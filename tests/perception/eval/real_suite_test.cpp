@@ -61,9 +61,10 @@ TEST(RealSuite, MosdSegmentationAndRelationsDoNotRegress) {
   // 0.85 / 0.96 / 0.98 / 0.55 before them) and from the labelled masks (the
   // world model and relations alone: 1.00 / 1.00 / 1.00 / 0.78 with oriented
   // footprints, 0.99 / 0.99 / 1.00 / 0.65 without; what the masks mode
-  // misses is the relation code's own).
+  // misses is the relation code's own). on F 0.977 since a box lying yawed
+  // on another stands on it (Config::continue_same_direction, learn25).
   const std::map<std::string, double> f_floors = {
-      {"on", 0.95}, {"on_table", 0.97}, {"clear", 0.98}, {"near", 0.74}};
+      {"on", 0.96}, {"on_table", 0.97}, {"clear", 0.98}, {"near", 0.74}};
   const std::map<std::string, double> mask_f_floors = {
       {"on", 0.99}, {"on_table", 0.98}, {"clear", 0.99}, {"near", 0.76}};
   for (const auto& [rel, f] : f_floors) {
@@ -115,7 +116,9 @@ TEST(RealSuite, MosdSegmentationAndRelationsDoNotRegress) {
 // 0.944 / 0.982 / 0.973 (1.000), shift 0,1 0.930 / 0.975 / 0.979 (1.000),
 // shift 1,1 0.930 / 0.978 / 0.976 (1.000); before session 10's heap rules,
 // fragment joins and oriented footprints 0.837 / 0.953 / 0.956 (0.98),
-// 0.826 / 0.946 / 0.963 and 0.826 / 0.950 / 0.959 (0.99).
+// 0.826 / 0.946 / 0.963 and 0.826 / 0.950 / 0.959 (0.99). With
+// Config::continue_same_direction (learn25's box lying yawed on a box) on F
+// 0.966 / 0.943 / 0.966.
 // The floors are those minus a small margin. The masks mode must not
 // notice any of it.
 TEST(RealSuite, MosdMirroredAndShiftedDoNotRegress) {
@@ -148,7 +151,7 @@ TEST(RealSuite, MosdMirroredAndShiftedDoNotRegress) {
       EXPECT_GE(r->categories.at(cat).precision(), 0.95) << name << " " << cat;
     }
     EXPECT_EQ(r->total.no_support, 0) << name;
-    const std::map<std::string, double> f_floors = {{"on", 0.90}, {"on_table", 0.96}, {"clear", 0.96}};
+    const std::map<std::string, double> f_floors = {{"on", 0.93}, {"on_table", 0.96}, {"clear", 0.96}};
     const std::map<std::string, double> mask_f_floors = {{"on", 0.99}, {"on_table", 0.97}, {"clear", 0.98}};
     for (const auto& [rel, f] : f_floors) {
       ASSERT_TRUE(r->total.relations.count(rel)) << rel;
