@@ -510,6 +510,9 @@ TEST(SegmentationBadInput, BadConfig) {
   c = Segmenter::Config::Tabletop();
   c.min_inclined_seam_m = 0;
   EXPECT_NE(c.Validate().message().find("min_inclined_seam_m"), std::string::npos);
+  c = Segmenter::Config::Tabletop();
+  c.continue_max_turn_deg = -1;
+  EXPECT_NE(c.Validate().message().find("continue_max_turn_deg"), std::string::npos);
 }
 
 }  // namespace
