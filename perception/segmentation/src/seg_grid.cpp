@@ -325,11 +325,87 @@ std::vector<cv::Point2f> Footprint(const Grid& g, const std::vector<int>& cells)
   return hull;
 }
 
-bool InFootprint(const Grid& g, const std::vector<cv::Point2f>& hull, int c, float tol) {
-  if (hull.size() < 3) return false;
-  const Eigen::Vector3f q = g.support_T_camera * g.p[c];
-  return cv::pointPolygonTest(hull, cv::Point2f(q.x(), q.y()), true) >= -tol;
-}
+// Whether cells lie in a footprint grown by tol: cv::pointPolygonTest(hull,
+// the cell's support-frame x/y, true) >= -tol, for many cells of one hull.
+// A cell beyond the hull's bounding box or one edge's line by more than
+// tol + kMargin, inside every edge's line by kMargin, or within tol -
+// kMargin of its edges is decided here (the hull is convex: beyond an edge's
+// line is beyond the hull, at least that far); kMargin (10 um) lies far
+// above the rounding of either computation (below 1 um on footprints of a
+// few metres), so OpenCV would say the same. Only cells within kMargin of
+// the decision's boundary ask OpenCV.
+class InFootprint {
+ public:
+  InFootprint(const Grid& g, const std::vector<cv::Point2f>& hull, float tol)
+      : g_(g), hull_(hull), tol_(tol) {
+    if (hull.size() < 3) return;
+    double area2 = 0;  // (twice the signed area: > 0 counter-clockwise)
+    for (size_t i = 0; i < hull.size(); ++i) {
+      const cv::Point2f& a = hull[i == 0 ? hull.size() - 1 : i - 1];
+      const cv::Point2f& b = hull[i];
+      area2 += static_cast<double>(a.x) * b.y - static_cast<double>(b.x) * a.y;
+      x0_ = std::min(x0_, static_cast<double>(b.x)), x1_ = std::max(x1_, static_cast<double>(b.x));
+      y0_ = std::min(y0_, static_cast<double>(b.y)), y1_ = std::max(y1_, static_cast<double>(b.y));
+    }
+    if (!(std::abs(area2) > 0)) return;  // (degenerate: OpenCV decides every cell)
+    const double sign = area2 > 0 ? -1.0 : 1.0;  // (outward: right of a counter-clockwise edge)
+    for (size_t i = 0; i < hull.size(); ++i) {
+      const cv::Point2f& a = hull[i == 0 ? hull.size() - 1 : i - 1];
+      const cv::Point2f& b = hull[i];
+      Edge e;
+      e.x = a.x, e.y = a.y;
+      e.dx = static_cast<double>(b.x) - a.x, e.dy = static_cast<double>(b.y) - a.y;
+      e.len2 = e.dx * e.dx + e.dy * e.dy;
+      if (!(e.len2 > 0)) continue;  // (a repeated vertex: no edge)
+      e.sx = sign * e.dx, e.sy = sign * e.dy;  // (cross(s, p - a) > 0: outward)
+      const double len = std::sqrt(e.len2);
+      e.out = (static_cast<double>(tol) + kMargin) * len;
+      e.in = -kMargin * len;
+      edges_.push_back(e);
+    }
+    fast_ = edges_.size() >= 3;
+  }
+
+  bool operator()(int c) const {
+    if (hull_.size() < 3) return false;
+    const Eigen::Vector3f q = g_.support_T_camera * g_.p[c];
+    if (fast_) {
+      const double px = q.x(), py = q.y();
+      const double far = static_cast<double>(tol_) + kMargin;
+      if (px < x0_ - far || px > x1_ + far || py < y0_ - far || py > y1_ + far) return false;
+      bool inside = true;
+      for (const Edge& e : edges_) {
+        const double out = e.sx * (py - e.y) - e.sy * (px - e.x);  // (outward distance * length)
+        if (out > e.out) return false;
+        inside = inside && out < e.in;
+      }
+      if (inside) return true;
+      // Near the hull: the distance to its edges.
+      double d2 = std::numeric_limits<double>::infinity();
+      for (const Edge& e : edges_) {
+        const double ex = px - e.x, ey = py - e.y;
+        const double t = std::clamp((ex * e.dx + ey * e.dy) * (1.0 / e.len2), 0.0, 1.0);
+        const double fx = ex - t * e.dx, fy = ey - t * e.dy;
+        d2 = std::min(d2, fx * fx + fy * fy);
+      }
+      const double d = std::sqrt(d2);
+      if (d < static_cast<double>(tol_) - kMargin) return true;  // (inside or within tol)
+    }
+    return cv::pointPolygonTest(hull_, cv::Point2f(q.x(), q.y()), true) >= -tol_;
+  }
+
+ private:
+  static constexpr double kMargin = 1e-5;
+  struct Edge {
+    double x, y, dx, dy, sx, sy, len2, out, in;
+  };
+  const Grid& g_;
+  const std::vector<cv::Point2f>& hull_;
+  const float tol_;
+  std::vector<Edge> edges_;
+  double x0_ = std::numeric_limits<double>::infinity(), x1_ = -x0_, y0_ = x0_, y1_ = -x0_;
+  bool fast_ = false;
+};
 
 }  // namespace
 
@@ -644,10 +720,11 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
       }
       const std::vector<cv::Point2f> hull = Footprint(g, below);
       if (hull.size() >= 3) {
+        const InFootprint in_footprint(g, hull, sp.footprint_tol_m);
         std::vector<int> keep;
         for (int c : lower) {
           const bool foot = g.height[c] > lv.height + 0.003f && g.up[c] < 0.5f &&
-                            !InFootprint(g, hull, c, sp.footprint_tol_m);
+                            !in_footprint(c);
           (foot ? upper : keep).push_back(c);
         }
         lower = std::move(keep);
@@ -759,7 +836,8 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
       for (int j : continuing[i]) above_cells.insert(above_cells.end(), comps[j].begin(), comps[j].end());
       const std::vector<cv::Point2f> hull = Footprint(g, above_cells);
       std::vector<int> inside, outside;
-      for (int c : comps[i]) (InFootprint(g, hull, c, sp.footprint_tol_m) ? inside : outside).push_back(c);
+      const InFootprint in_footprint(g, hull, sp.footprint_tol_m);
+      for (int c : comps[i]) (in_footprint(c) ? inside : outside).push_back(c);
       if (inside.empty() || outside.empty()) continue;
       std::vector<int> keep = std::move(inside);
       for (auto& o : Components(g, outside, scratch)) {
@@ -833,8 +911,12 @@ bool ConcaveAcrossRows(const Grid& g, const std::vector<int>& cells, float dip_m
   return rows >= 3 && dips * 5 >= rows * 3;
 }
 
-std::vector<Part> SplitAtCreases(const Grid& g, const Part& cluster, const SplitParams& sp,
-                                 std::vector<int>& scratch) {
+namespace {
+
+// SplitAtCreases; without `bases`, the parts' base heights and footprints
+// are not set (only how many parts there are is wanted).
+std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const SplitParams& sp,
+                                     std::vector<int>& scratch, bool bases) {
   if (!sp.crease_cues || cluster.cells.size() < 64) return {cluster};
   // (Too small to hold two pieces: nothing to look for.)
   if (!AreaAtLeast(g, cluster.cells, 2 * sp.min_crease_piece_area_m2)) return {cluster};
@@ -847,6 +929,17 @@ std::vector<Part> SplitAtCreases(const Grid& g, const Part& cluster, const Split
   };
   const bool color = !g.chroma_ok.empty();
   const float cell_m = static_cast<float>(g.step) / static_cast<float>(g.fx);  // per metre of depth
+  // The crease tests of earlier calls (the footprint joins test pieces'
+  // unions again), valid for these parameters.
+  const float memo_params[Grid::CreaseMemo::kParams] = {sp.crease_offset_m, sp.cos_crease,
+                                                        sp.cos_weak_crease, sp.crease_dip_m,
+                                                        sp.crease_dip_z2, sp.color_step};
+  if (g.crease_memo.bits.size() != static_cast<size_t>(g.size()) ||
+      !std::equal(memo_params, memo_params + Grid::CreaseMemo::kParams, g.crease_memo.params)) {
+    g.crease_memo.bits.assign(static_cast<size_t>(g.size()), 0);
+    std::copy(memo_params, memo_params + Grid::CreaseMemo::kParams, g.crease_memo.params);
+  }
+  uint8_t* const memo = g.crease_memo.bits.data();
   // 1. Crease cells: concave creases (four grid directions) and depth
   // discontinuities (right and down neighbours).
   int n_crease = 0, n_jump = 0;
@@ -873,6 +966,21 @@ std::vector<Part> SplitAtCreases(const Grid& g, const Part& cluster, const Split
     const float min_dip = sp.crease_dip_m + sp.crease_dip_z2 * z * z;
     // (Inside the grid by r on every side: every direction's partners are.)
     const bool inside = x >= r && x + r < g.w && y >= r && y + r < g.h;
+    // (Whether c lies on a crease between its partners a and b: the cell's
+    // own geometry, whatever the cluster; memo keeps the answer.)
+    auto crease = [&](int a, int b) {
+      const Eigen::Vector3f& na = g.n[a];
+      const Eigen::Vector3f& nb = g.n[b];
+      const float cs = na.dot(nb);  // (NaN normals fail every test below)
+      if (!(cs < sp.cos_weak_crease)) return false;
+      if (!((na - nb).dot(g.p[a] - g.p[b]) < 0)) return false;  // convex (or NaN)
+      Eigen::Vector3f nm = na + nb;
+      const float len = nm.norm();
+      if (!(len > 1e-3f)) return false;
+      if (!((0.5f * (g.p[a] + g.p[b]) - pc).dot(nm) > min_dip * len)) return false;  // not behind the chord
+      return cs < sp.cos_crease ||
+             (color && g.chroma_ok[a] && g.chroma_ok[b] && (g.chroma[a] - g.chroma[b]).norm() >= sp.color_step);
+    };
     bool on = false;
     for (int di = 0; di < 4; ++di) {
       const int dx = kDirs[di][0], dy = kDirs[di][1];
@@ -885,17 +993,10 @@ std::vector<Part> SplitAtCreases(const Grid& g, const Part& cluster, const Split
       const int off = r * (dy * g.w + dx);
       const int a = c - off, b = c + off;
       if (!member(a) || !member(b)) continue;
-      const Eigen::Vector3f& na = g.n[a];
-      const Eigen::Vector3f& nb = g.n[b];
-      const float cs = na.dot(nb);  // (NaN normals fail every test below)
-      if (!(cs < sp.cos_weak_crease)) continue;
-      if (!((na - nb).dot(g.p[a] - g.p[b]) < 0)) continue;  // convex (or NaN)
-      Eigen::Vector3f nm = na + nb;
-      const float len = nm.norm();
-      if (!(len > 1e-3f)) continue;
-      if (!((0.5f * (g.p[a] + g.p[b]) - pc).dot(nm) > min_dip * len)) continue;  // not behind the chord
-      if (cs < sp.cos_crease ||
-          (color && g.chroma_ok[a] && g.chroma_ok[b] && (g.chroma[a] - g.chroma[b]).norm() >= sp.color_step)) {
+      const uint8_t tested = static_cast<uint8_t>(1u << di), found = static_cast<uint8_t>(16u << di);
+      uint8_t& m = memo[c];
+      if (!(m & tested)) m |= tested | (crease(a, b) ? found : 0);
+      if (m & found) {
         on = true;
         break;
       }
@@ -1204,6 +1305,7 @@ std::vector<Part> SplitAtCreases(const Grid& g, const Part& cluster, const Split
   }
   restore();
   if (out.size() < 2) return {cluster};
+  if (!bases && !sp.trace) return out;  // (the trace prints the bases)
   // 6. Bases: a piece whose lowest points lie on the top of another under
   // it stands on that one.
   struct Ext {
@@ -1264,6 +1366,18 @@ std::vector<Part> SplitAtCreases(const Grid& g, const Part& cluster, const Split
     }
   }
   return out;
+}
+
+}  // namespace
+
+std::vector<Part> SplitAtCreases(const Grid& g, const Part& cluster, const SplitParams& sp,
+                                 std::vector<int>& scratch) {
+  return SplitAtCreasesImpl(g, cluster, sp, scratch, true);
+}
+
+size_t CreasePartCount(const Grid& g, const Part& cluster, const SplitParams& sp,
+                       std::vector<int>& scratch) {
+  return SplitAtCreasesImpl(g, cluster, sp, scratch, false).size();
 }
 
 }  // namespace scenekb::perception::seg

@@ -34,6 +34,17 @@ struct Grid {
   Eigen::Isometry3f support_T_camera = Eigen::Isometry3f::Identity();
   // Distance threshold between grid neighbours: k * z^2.
   float cluster_k = 0.02f;
+  // SplitAtCreases' crease tests, kept for its later calls on the same cells
+  // (the cell's own geometry along a grid direction, whatever the cluster):
+  // bit d of a cell's byte set once it was tested along direction d, bit 4 +
+  // d if it lies on a crease there; for the split parameters in `params`
+  // (refilled when a call brings others).
+  struct CreaseMemo {
+    static constexpr int kParams = 6;
+    std::vector<uint8_t> bits;
+    float params[kParams] = {};
+  };
+  mutable CreaseMemo crease_memo;
 
   int size() const { return w * h; }
   // Area (m^2) of the surface seen by one cell.
@@ -245,6 +256,11 @@ std::vector<Part> SplitAtColorSteps(const Grid& g, const Part& cluster, const Sp
 // keep the cluster's base.
 std::vector<Part> SplitAtCreases(const Grid& g, const Part& cluster, const SplitParams& sp,
                                  std::vector<int>& scratch);
+
+// SplitAtCreases(g, cluster, sp, scratch).size(), without setting the
+// parts' bases.
+size_t CreasePartCount(const Grid& g, const Part& cluster, const SplitParams& sp,
+                       std::vector<int>& scratch);
 
 // Most image rows of `cells` (at least 3, each 5 or more cells wide) are
 // farther from the camera in the middle than the chord between their ends,

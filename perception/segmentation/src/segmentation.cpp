@@ -729,7 +729,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
         for (size_t j : order) {
           seg::Part both = pieces[j];
           both.cells.insert(both.cells.end(), pieces[k].cells.begin(), pieces[k].cells.end());
-          const size_t n_parts = seg::SplitAtCreases(g, both, sp, scratch).size();
+          const size_t n_parts = seg::CreasePartCount(g, both, sp, scratch);
           if (config_.trace) {
             std::fprintf(stderr,
                          "footprint piece of %zu cells and piece of %zu cells (%.3f m of boundary): %s\n",
