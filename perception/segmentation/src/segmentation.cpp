@@ -1446,24 +1446,34 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   // (uniform) give a pixel near enough to them that label without the
   // search: the search could find no other.
   std::vector<uint8_t> near_label(N, 0), uniform(N, 0);
-  for (int c = 0; c < N; ++c) {
-    const int l = cell_label[c];
-    if (l == 0) continue;
-    const int x = c % g.w, y = c / g.w;
-    bool same = true;
-    for (int yy = std::max(0, y - 1); yy <= std::min(g.h - 1, y + 1); ++yy) {
-      for (int xx = std::max(0, x - 1); xx <= std::min(g.w - 1, x + 1); ++xx) {
-        const int o = cell_label[yy * g.w + xx];
-        same = same && (o == 0 || o == l);
-        near_label[yy * g.w + xx] = 1;
+  for (int y = 0; y < g.h; ++y) {  // (row by row: no division, no branch per neighbour)
+    const int y0 = std::max(0, y - 1), y1 = std::min(g.h - 1, y + 1);
+    for (int x = 0; x < g.w; ++x) {
+      const int c = y * g.w + x;
+      const int l = cell_label[c];
+      if (l == 0) continue;
+      const int x0 = std::max(0, x - 1), x1 = std::min(g.w - 1, x + 1);
+      bool same = true;
+      for (int yy = y0; yy <= y1; ++yy) {
+        const int* const row = cell_label.data() + static_cast<size_t>(yy) * g.w;
+        uint8_t* const near_row = near_label.data() + static_cast<size_t>(yy) * g.w;
+        for (int xx = x0; xx <= x1; ++xx) {
+          const int o = row[xx];
+          same = same & ((o == 0) | (o == l));
+          near_row[xx] = 1;
+        }
       }
+      uniform[c] = same;
     }
-    uniform[c] = same;
   }
   std::vector<std::vector<int>> full(K);
   // Each pixel's camera-frame point, as the search computed it (step 8's
   // boxes and centroids read them).
   std::vector<std::vector<Eigen::Vector3f>> full_q(K);
+  for (int k = 0; k < K; ++k) {  // (about a cell's pixels per cell: fewer reallocations)
+    full[k].reserve(parts[k].cells.size() * s * s);
+    full_q[k].reserve(parts[k].cells.size() * s * s);
+  }
   const float kd = static_cast<float>(config_.cluster_distance_m);
   const float foot = static_cast<float>(config_.mask_foot_fraction);
   // Pixel (u, v) lies in cell (min(u / s, w - 1), min(v / s, h - 1)).
