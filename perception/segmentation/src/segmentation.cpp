@@ -1585,7 +1585,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     sg.box.center = Eigen::Vector3d((x0 + x1) / 2.0, (y0 + y1) / 2.0, (z0 + z1) / 2.0);
     sg.box.size = Eigen::Vector3d(x1 - x0, y1 - y0, std::max(0.0f, z1 - z0));
     if (!frame.color.empty()) {
-      sg.hs_hist = ComputeHsHistogram(frame.color(sg.bbox), sg.mask(sg.bbox));
+      sg.hs_hist = ComputeHsHistogram(frame.color, idx);  // (its pixels only, not its box's)
     }
     sg.indices = std::move(idx);
     res.segments.push_back(std::move(sg));

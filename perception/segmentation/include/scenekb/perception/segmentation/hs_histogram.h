@@ -4,6 +4,8 @@
 // (best correlation > 0.2).
 #pragma once
 
+#include <vector>
+
 #include <opencv2/core/mat.hpp>
 
 namespace scenekb::perception {
@@ -17,6 +19,11 @@ struct HsHistogramParams {
 // (CV_8UC1, same size; empty = whole image). CV_32F, h_bins x s_bins,
 // L1-normalised (sums to 1; all zero if the mask is empty).
 cv::Mat ComputeHsHistogram(const cv::Mat& color_bgr, const cv::Mat& mask,
+                           const HsHistogramParams& params = {});
+
+// The same histogram of the pixels listed by index (row-major, ascending,
+// within `color`), without a mask: converts and counts only those pixels.
+cv::Mat ComputeHsHistogram(const cv::Mat& color_bgr, const std::vector<int>& pixels,
                            const HsHistogramParams& params = {});
 
 // Correlation (cv::HISTCMP_CORREL) of two histograms from ComputeHsHistogram;
