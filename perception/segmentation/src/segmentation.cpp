@@ -1268,14 +1268,18 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   if (config_.rejoin_occluded_pieces && parts.size() > 1) {
     const float gap = static_cast<float>(config_.rejoin_occluder_gap_m);
     const float tol = static_cast<float>(config_.rejoin_tolerance_m);
+    // (Each part's row spans, made when a pair first needs them and again
+    // after a merge changed the part.)
+    std::vector<RowSpans> rows(parts.size());
+    std::vector<uint8_t> rows_ok(parts.size(), 0);
+    auto rows_of = [&](size_t k) -> const RowSpans& {
+      if (!rows_ok[k]) rows[k] = RowSpansOf(g.w, g.h, parts[k].cells), rows_ok[k] = 1;
+      return rows[k];
+    };
     for (bool merged = true; merged;) {
       merged = false;
       std::vector<Extent> ext;
-      std::vector<RowSpans> rows;
-      for (const seg::Part& p : parts) {
-        ext.push_back(ext_of_part(ext.size()));
-        rows.push_back(RowSpansOf(g.w, g.h, p.cells));
-      }
+      for (size_t k = 0; k < parts.size(); ++k) ext.push_back(ext_of_part(k));
       for (size_t a = 0; a < parts.size() && !merged; ++a) {
         if (parts[a].cells.empty() || parts[a].base_height > 0) continue;
         for (size_t b = 0; b < parts.size() && !merged; ++b) {
@@ -1304,9 +1308,11 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
             continue;
           }
           int shared = 0, bridged = 0;
+          const RowSpans& ra = rows_of(a);
+          const RowSpans& rb = rows_of(b);
           for (int y = 0; y < g.h; ++y) {
-            if (rows[a].hi[y] < 0 || rows[b].lo[y] < 0) continue;
-            const int x0 = rows[a].hi[y], x1 = rows[b].lo[y];  // a's right end, b's left end
+            if (ra.hi[y] < 0 || rb.lo[y] < 0) continue;
+            const int x0 = ra.hi[y], x1 = rb.lo[y];  // a's right end, b's left end
             if (x1 <= x0 + 1) continue;
             ++shared;
             const float r0 = g.p[y * g.w + x0].norm(), r1 = g.p[y * g.w + x1].norm();
@@ -1340,6 +1346,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
           parts[b].cells.clear();
           changed(a);
           changed(b);
+          rows_ok[a] = rows_ok[b] = 0;
           merged = true;
         }
       }
