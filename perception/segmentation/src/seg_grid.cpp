@@ -747,6 +747,13 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
     });
     UnionFind uf(n);
     std::vector<std::vector<int>> continuing(n);  // lower i -> upper parts it continues into
+    // (Each component's colors, taken once for all its pairs.)
+    std::vector<ColorStats> colors(static_cast<size_t>(n));
+    std::vector<uint8_t> colors_ok(static_cast<size_t>(n), 0);
+    auto color_of = [&](int k) -> const ColorStats& {
+      if (!colors_ok[k]) colors[k] = ColorOf(g, comps[k], sp), colors_ok[k] = 1;
+      return colors[k];
+    };
     // An upper component whose side surface runs on, without a horizontal
     // step, to well below the level is one object with what it continues
     // into (a tall box beside a low one), not something standing on the
@@ -802,7 +809,8 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
         // Stacked, but one uniformly colored object with what it stands on
         // (a toy car's cabin on its body): the same color on both sides.
         if (sp.color_cues) {
-          const ColorStats cl = ColorOf(g, comps[i], sp), cu = ColorOf(g, comps[j], sp);
+          const ColorStats& cl = color_of(i);
+          const ColorStats& cu = color_of(j);
           const bool same = IsUniform(cl, sp) && IsUniform(cu, sp) &&
                             (cl.mean - cu.mean).norm() < 0.5f * sp.color_step;
           if (debug) {
