@@ -4,11 +4,15 @@
 // rendered frames (a mixed table, the ground, and flush stacks + touching
 // neighbours + a ball). Whole-process driver:
 //
-//   segmentation_bench [--reps N] [--data DIR] [--scene FILE.json]... [--only NAME]...
-//                      [--dump FILE] [--check FILE] [--check-cells]
+//   segmentation_bench [--reps N] [--data DIR] [--captures DIR] [--scene FILE.json]...
+//                      [--only NAME]... [--dump FILE] [--check FILE] [--check-cells]
 //                      [--no-join-footprint-pieces] [--no-join-level-tops]
 //
-// DIR defaults to $SCENEKB_DATA, else ../shared/data beside the source tree.
+// DIR defaults to $SCENEKB_DATA, else ../shared/data beside the source tree;
+// its mosd/ folder holds the captures, or --captures names a folder of PCDs
+// (e.g. the moved copies scenekb-eval --suite real --write-captures writes).
+// After the captures, the slowest one (median thread CPU) and how many are
+// over 10 ms.
 // Prints the median and the minimum over N repetitions of every frame, in
 // wall time per stage and in the thread's CPU time per call (each
 // mOSD capture and bench scene N times in a row; a --scene's frames in
@@ -182,7 +186,8 @@ bool Wanted(const std::string& name, const std::vector<std::string>& only) {
 // it); dumps the last repetition of every frame.
 bool Run(const sp::Segmenter& segmenter,
          const std::vector<std::pair<std::string, sp::Frame>>& frames, int reps, bool repeat_each,
-         Times& all, std::string* dump, bool print_each, size_t* segments = nullptr) {
+         Times& all, std::string* dump, bool print_each, size_t* segments = nullptr,
+         std::vector<double>* median_cpu = nullptr) {
   std::vector<Times> per(frames.size());
   std::vector<sp::SegmentationResult> last(frames.size());
   const int outer = repeat_each ? 1 : reps, inner = repeat_each ? reps : 1;
@@ -207,6 +212,7 @@ bool Run(const sp::Segmenter& segmenter,
     if (print_each) Print(frames[f].first.c_str(), per[f]);
     if (dump) Dump(*dump, frames[f].first, last[f]);
     if (segments) *segments += last[f].segments.size();
+    if (median_cpu) median_cpu->push_back(Median(per[f].cpu));
   }
   return true;
 }
@@ -217,7 +223,7 @@ int main(int argc, char** argv) {
   int reps = 20;
   std::string data;
   std::vector<std::string> scene_files, only;
-  std::string dump_file, check_file;
+  std::string dump_file, check_file, captures;
   bool cells_only = false;
   sp::Segmenter::Config tabletop_config = sp::Segmenter::Config::Tabletop();
   sp::Segmenter::Config ground_config = sp::Segmenter::Config::Ground();
@@ -229,6 +235,8 @@ int main(int argc, char** argv) {
       reps = std::max(1, std::atoi(argv[++i]));
     } else if (a == "--data" && i + 1 < argc) {
       data = argv[++i];
+    } else if (a == "--captures" && i + 1 < argc) {
+      captures = argv[++i];
     } else if (a == "--scene" && i + 1 < argc) {
       scene_files.push_back(argv[++i]);
     } else if (a == "--only" && i + 1 < argc) {
@@ -245,9 +253,10 @@ int main(int argc, char** argv) {
       tabletop_config.join_level_tops = ground_config.join_level_tops = false;
     } else {
       std::fprintf(stderr,
-                   "usage: %s [--reps N] [--data DIR] [--scene FILE.json]... [--only NAME]...\n"
-                   "          [--dump FILE] [--check FILE] [--check-cells]\n"
+                   "usage: %s [--reps N] [--data DIR] [--captures DIR] [--scene FILE.json]...\n"
+                   "          [--only NAME]... [--dump FILE] [--check FILE] [--check-cells]\n"
                    "          [--no-join-footprint-pieces] [--no-join-level-tops]\n"
+                   "  --captures: the folder of PCD captures (default DIR/mosd)\n"
                    "  --scene: also segment every frame of the scene in order, --reps times\n"
                    "  --only: only the frames and scenes whose name contains NAME\n"
                    "  --dump: write every frame's segments (last repetition) to FILE\n"
@@ -263,7 +272,8 @@ int main(int argc, char** argv) {
   // Real frames, each --reps times in a row.
   const sp::Segmenter tabletop(tabletop_config);
   const sp::Segmenter ground(ground_config);
-  const std::filesystem::path mosd = std::filesystem::path(data) / "mosd";
+  const std::filesystem::path mosd =
+      captures.empty() ? std::filesystem::path(data) / "mosd" : std::filesystem::path(captures);
   std::vector<std::string> files;
   if (std::filesystem::is_directory(mosd)) {
     for (const auto& e : std::filesystem::directory_iterator(mosd)) {
@@ -285,11 +295,22 @@ int main(int argc, char** argv) {
   const bool keep = !dump_file.empty() || !check_file.empty();
   std::string dump;
   if (real_frames.empty()) {
-    std::printf("no mOSD frames (under %s): real frames skipped\n", data.c_str());
+    std::printf("no mOSD frames (under %s): real frames skipped\n", mosd.string().c_str());
   } else {
     Times real;
-    if (!Run(tabletop, real_frames, reps, true, real, keep ? &dump : nullptr, true)) return 1;
+    std::vector<double> median_cpu;
+    if (!Run(tabletop, real_frames, reps, true, real, keep ? &dump : nullptr, true, nullptr,
+             &median_cpu)) {
+      return 1;
+    }
     Print("mOSD all", real);
+    const size_t slowest = static_cast<size_t>(
+        std::max_element(median_cpu.begin(), median_cpu.end()) - median_cpu.begin());
+    std::printf("slowest capture %s: thread CPU median %.2f ms; %zu of %zu captures over 10 ms\n",
+                real_frames[slowest].first.c_str(), median_cpu[slowest],
+                static_cast<size_t>(std::count_if(median_cpu.begin(), median_cpu.end(),
+                                                  [](double ms) { return ms > 10.0; })),
+                median_cpu.size());
   }
 
   // Rendered frames: the bench scenes' single frame --reps times in a row,
