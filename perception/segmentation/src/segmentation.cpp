@@ -738,7 +738,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
         for (size_t j : order) {
           seg::Part both = pieces[j];
           both.cells.insert(both.cells.end(), pieces[k].cells.begin(), pieces[k].cells.end());
-          const size_t n_parts = seg::SplitAtCreases(g, both, sp, scratch).size();
+          const size_t n_parts = seg::CreasePartCount(g, both, sp, scratch);
           if (config_.trace) {
             std::fprintf(stderr,
                          "footprint piece of %zu cells and piece of %zu cells (%.3f m of boundary): %s\n",
@@ -1390,14 +1390,18 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       return config_.rejoin_under_standing && k >= 0 && parts[static_cast<size_t>(k)].base_height > 0 &&
              std::abs(parts[static_cast<size_t>(k)].base_height - top) < tol;
     };
+    // (Each part's row spans, made when a pair first needs them and again
+    // after a merge changed the part.)
+    std::vector<RowSpans> rows(parts.size());
+    std::vector<uint8_t> rows_ok(parts.size(), 0);
+    auto rows_of = [&](size_t k) -> const RowSpans& {
+      if (!rows_ok[k]) rows[k] = RowSpansOf(g.w, g.h, parts[k].cells), rows_ok[k] = 1;
+      return rows[k];
+    };
     for (bool merged = true; merged;) {
       merged = false;
       std::vector<Extent> ext;
-      std::vector<RowSpans> rows;
-      for (const seg::Part& p : parts) {
-        ext.push_back(ext_of_part(ext.size()));
-        rows.push_back(RowSpansOf(g.w, g.h, p.cells));
-      }
+      for (size_t k = 0; k < parts.size(); ++k) ext.push_back(ext_of_part(k));
       std::fill(part_of.begin(), part_of.end(), -1);
       for (size_t k = 0; k < parts.size(); ++k) {
         for (int c : parts[k].cells) part_of[c] = static_cast<int>(k);
@@ -1431,9 +1435,11 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
           }
           int shared = 0, bridged = 0, by_standing = 0;
           const float pieces_top = std::min(ea.top, eb.top);
+          const RowSpans& ra = rows_of(a);
+          const RowSpans& rb = rows_of(b);
           for (int y = 0; y < g.h; ++y) {
-            if (rows[a].hi[y] < 0 || rows[b].lo[y] < 0) continue;
-            const int x0 = rows[a].hi[y], x1 = rows[b].lo[y];  // a's right end, b's left end
+            if (ra.hi[y] < 0 || rb.lo[y] < 0) continue;
+            const int x0 = ra.hi[y], x1 = rb.lo[y];  // a's right end, b's left end
             if (x1 <= x0 + 1) continue;
             ++shared;
             const float r0 = g.p[y * g.w + x0].norm(), r1 = g.p[y * g.w + x1].norm();
@@ -1471,6 +1477,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
           parts[b].cells.clear();
           changed(a);
           changed(b);
+          rows_ok[a] = rows_ok[b] = 0;
           merged = true;
         }
       }
@@ -1577,24 +1584,34 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   // (uniform) give a pixel near enough to them that label without the
   // search: the search could find no other.
   std::vector<uint8_t> near_label(N, 0), uniform(N, 0);
-  for (int c = 0; c < N; ++c) {
-    const int l = cell_label[c];
-    if (l == 0) continue;
-    const int x = c % g.w, y = c / g.w;
-    bool same = true;
-    for (int yy = std::max(0, y - 1); yy <= std::min(g.h - 1, y + 1); ++yy) {
-      for (int xx = std::max(0, x - 1); xx <= std::min(g.w - 1, x + 1); ++xx) {
-        const int o = cell_label[yy * g.w + xx];
-        same = same && (o == 0 || o == l);
-        near_label[yy * g.w + xx] = 1;
+  for (int y = 0; y < g.h; ++y) {  // (row by row: no division, no branch per neighbour)
+    const int y0 = std::max(0, y - 1), y1 = std::min(g.h - 1, y + 1);
+    for (int x = 0; x < g.w; ++x) {
+      const int c = y * g.w + x;
+      const int l = cell_label[c];
+      if (l == 0) continue;
+      const int x0 = std::max(0, x - 1), x1 = std::min(g.w - 1, x + 1);
+      bool same = true;
+      for (int yy = y0; yy <= y1; ++yy) {
+        const int* const row = cell_label.data() + static_cast<size_t>(yy) * g.w;
+        uint8_t* const near_row = near_label.data() + static_cast<size_t>(yy) * g.w;
+        for (int xx = x0; xx <= x1; ++xx) {
+          const int o = row[xx];
+          same = same & ((o == 0) | (o == l));
+          near_row[xx] = 1;
+        }
       }
+      uniform[c] = same;
     }
-    uniform[c] = same;
   }
   std::vector<std::vector<int>> full(K);
   // Each pixel's camera-frame point, as the search computed it (step 8's
   // boxes and centroids read them).
   std::vector<std::vector<Eigen::Vector3f>> full_q(K);
+  for (int k = 0; k < K; ++k) {  // (about a cell's pixels per cell: fewer reallocations)
+    full[k].reserve(parts[k].cells.size() * s * s);
+    full_q[k].reserve(parts[k].cells.size() * s * s);
+  }
   const float kd = static_cast<float>(config_.cluster_distance_m);
   const float foot = static_cast<float>(config_.mask_foot_fraction);
   // Pixel (u, v) lies in cell (min(u / s, w - 1), min(v / s, h - 1)).
@@ -1706,7 +1723,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     sg.box.center = Eigen::Vector3d((x0 + x1) / 2.0, (y0 + y1) / 2.0, (z0 + z1) / 2.0);
     sg.box.size = Eigen::Vector3d(x1 - x0, y1 - y0, std::max(0.0f, z1 - z0));
     if (!frame.color.empty()) {
-      sg.hs_hist = ComputeHsHistogram(frame.color(sg.bbox), sg.mask(sg.bbox));
+      sg.hs_hist = ComputeHsHistogram(frame.color, idx);  // (its pixels only, not its box's)
     }
     sg.indices = std::move(idx);
     res.segments.push_back(std::move(sg));
