@@ -80,6 +80,9 @@ struct Prepared {
   Box3 box;         // model support frame
   cv::Rect2d rect;  // image region (mask bbox or bbox)
   int group = -1;
+  // Where a segment's points end (segment_base_quantile of their heights,
+  // model frame; NaN when not measured): its box may put the base elsewhere.
+  double points_bottom = std::numeric_limits<double>::quiet_NaN();
 };
 
 double MaskOverlap(const Prepared& a, const Prepared& b) {
@@ -1003,8 +1006,9 @@ Status WorldModel::Update(const WorldModelInput& in) {
         Box3 seen;
         WorldModelConfig robust = config_;
         robust.depth_box_quantile = config_.segment_base_quantile;
-        if (BoxFromDepth(*p.det, rect, frame, model_T_camera, robust, &seen) &&
-            seen.bottom() > p.box.bottom() && seen.bottom() < p.box.top()) {
+        const bool measured = BoxFromDepth(*p.det, rect, frame, model_T_camera, robust, &seen);
+        if (measured) p.points_bottom = seen.bottom();
+        if (measured && seen.bottom() > p.box.bottom() && seen.bottom() < p.box.top()) {
           const double top = p.box.top();
           p.box.center.z() = (seen.bottom() + top) / 2;
           p.box.size.z() = top - seen.bottom();
@@ -1121,6 +1125,8 @@ Status WorldModel::Update(const WorldModelInput& in) {
     cv::Rect2d rect;
     int object = -1;  // index into objects_
     bool merged_view = false;  // holds other tracked objects (merged_view_containment)
+    // The lowest of its segments' points_bottom (NaN: none measured).
+    double points_bottom = std::numeric_limits<double>::quiet_NaN();
   };
   std::vector<Group> groups;
   // Region `from` becomes part of region `into`: its detections, the union
@@ -1131,6 +1137,7 @@ Status WorldModel::Update(const WorldModelInput& in) {
     B.members.insert(B.members.end(), A.members.begin(), A.members.end());
     B.box = BoxHull(B.box, A.box);
     B.rect = B.rect | A.rect;
+    B.points_bottom = std::fmin(B.points_bottom, A.points_bottom);
     for (int i : A.members) dets[i].group = static_cast<int>(into);
     A.members.clear();
     A.has3d = false;
@@ -1163,6 +1170,7 @@ Status WorldModel::Update(const WorldModelInput& in) {
         lo = have_seg ? lo.cwiseMin(p.box.min()) : p.box.min();
         hi = have_seg ? hi.cwiseMax(p.box.max()) : p.box.max();
         have_seg = true;
+        g.points_bottom = std::fmin(g.points_bottom, p.points_bottom);
       }
       if (!best || p.det->similarity > best->det->similarity) best = &p;
     }
@@ -1338,6 +1346,29 @@ Status WorldModel::Update(const WorldModelInput& in) {
       B.size = hi - lo;
     }
   }
+  // The top of the region a region's lower edge is seen lying on
+  // (base_on_contact): it meets that region along contact_fraction of its
+  // columns (and 5) without passing behind it, that region is lower, and
+  // the region's points end within relations.tol_z of that region's top
+  // (its box's base may be elsewhere: a level the segmenter cut its cluster
+  // at). The highest such top; NaN when none.
+  auto contact_surface = [&](size_t a) {
+    double best = std::numeric_limits<double>::quiet_NaN();
+    if (edges.empty() || !groups[a].has3d) return best;
+    const Box3& A = groups[a].box;
+    const double base =
+        std::isfinite(groups[a].points_bottom) ? groups[a].points_bottom : A.bottom();
+    for (const auto& [h, hb] : edges[a].below) {
+      const size_t hi = static_cast<size_t>(h);
+      if (hi == a || !groups[hi].has3d || behind(a, h)) continue;
+      if (hb.first < 5 || hb.first < config_.contact_fraction * edges[a].columns) continue;
+      const Box3& H = groups[hi].box;
+      if (!(H.center.z() < A.center.z() && H.top() < A.top())) continue;
+      if (std::abs(base - H.top()) > config_.relations.tol_z) continue;
+      best = std::fmax(best, H.top());
+    }
+    return best;
+  };
   if (config_.complete_resting_base && in.support) {
     std::vector<int> idx;
     double max_width = 0;
@@ -1373,6 +1404,16 @@ Status WorldModel::Update(const WorldModelInput& in) {
             !behind(static_cast<size_t>(idx[k]), idx[j])) {
           surface = std::max(surface, b.top());
         }
+      }
+      // Seen lying on a region along its lower edge, its points ending at
+      // that region's top: it rests there, wherever its box put the base
+      // (base_on_contact).
+      const double contact = config_.base_on_contact && !on_plane
+                                 ? contact_surface(static_cast<size_t>(idx[k]))
+                                 : std::numeric_limits<double>::quiet_NaN();
+      if (std::isfinite(contact)) {
+        if (contact < bottom) rest[static_cast<size_t>(idx[k])] = contact;
+        continue;
       }
       const double gap = bottom - surface;
       if (gap > 0 && (gap < config_.resting_gap_fraction * (a.top() - surface) ||

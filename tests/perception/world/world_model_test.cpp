@@ -762,6 +762,32 @@ TEST_F(WorldModelTest, SegmentBaseIsWhereItsPointsEnd) {
   EXPECT_TRUE(run(false).on.empty());
 }
 
+// A box lying on a wider, flat one, its segment boxed from 9 cm up (as a
+// segmenter that cut its cluster at the level of a neighbour's top does):
+// its points end at the lower box's top, 3 cm lower, and its lower edge is
+// seen lying on that top along its whole width, so it rests there (with
+// base_on_contact off its box floats 3 cm above it, on nothing).
+TEST_F(WorldModelTest, BoxSeenLyingOnAnotherRestsOnItWhereverItsBoxPutsTheBase) {
+  const Box3 bottom = Span({-0.10, -0.08, 0}, {0.10, 0.08, 0.06});
+  const Box3 top = Span({-0.06, -0.05, 0.06}, {0.06, 0.05, 0.10});
+  const Box3 claimed = Span({-0.06, -0.05, 0.09}, {0.06, 0.05, 0.10});
+  auto run = [&](bool contact) {
+    WorldModelConfig cfg;
+    cfg.base_on_contact = contact;
+    WorldModel wm = Make(cfg);
+    for (int i = 0; i < 3; ++i) EXPECT_TRUE(StepSeen(wm, {bottom, top}, {bottom, claimed}).ok());
+    EXPECT_EQ(wm.Believed().size(), 2u);
+    return wm.ComputeBelievedRelations();
+  };
+  const Relations r = run(true);
+  EXPECT_EQ(r.on, (std::vector<std::pair<int, int>>{{1, 0}}));
+  EXPECT_EQ(r.on_support, std::vector<int>{0});
+  EXPECT_EQ(r.clear, std::vector<int>{1});
+  const Relations off = run(false);
+  EXPECT_TRUE(off.on.empty());
+  EXPECT_EQ(off.on_support, (std::vector<int>{0, 1}));
+}
+
 // A piece of a box's top face cut out as a segment of its own (a label, a
 // lid) has no height above that top: it is part of the box, not an object
 // lying on it.

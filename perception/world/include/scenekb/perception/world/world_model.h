@@ -230,11 +230,19 @@ struct WorldModelConfig {
   //    its footprint overlaps, on the table, and the completion is down to
   //    the table (a can lying in front of a box, its base hidden under its
   //    own curve, its box reaching into the box's). 0 disables.
+  //  - another region below at least contact_fraction of its columns (and
+  //    5), not passed behind, lower than it, at whose top its points end
+  //    (within relations.tol_z): it lies on that one, and its base is
+  //    completed to that top, also where its detection's box put the base
+  //    higher (a segmenter's box based on a level it cut the cluster at: a
+  //    tilted box lying on a book, cut at the top of the box beside it)
+  //    (base_on_contact; the highest such top).
   double base_occlusion_step = 0.01;  // m
   double behind_fraction = 0.15;
   double hidden_base_fraction = 0.5;
   double contact_fraction = 0.3;
   double base_seen_fraction = 0.8;
+  bool base_on_contact = true;
   // A top seen in pieces around what stands on it (a box on a flat book
   // hides the middle of its top; the strip behind the box is a segment of
   // its own): a region whose lower edge passes behind a region C (as
