@@ -1669,8 +1669,19 @@ Status WorldModel::Update(const WorldModelInput& in) {
         const bool fits = fit.ok() && FitMatchesBox(*fit, seg_det->box, config_.footprint_fit_tol);
         // The footprint's rectangle for relations: along the fitted box's
         // yaw (its top face), else the points' minimum-area rectangle; a
-        // round fit's footprint is left to the box.
-        if (oriented && have_meas && !(fits && fit->shape != "prism")) {
+        // round fit's footprint is the octagon its box cuts from a square
+        // turned 45 degrees (round_footprints), else the box.
+        const bool round = fits && fit->shape != "prism";
+        std::optional<OrientedRect> observed;
+        if (oriented && have_meas && round && config_.round_footprints) {
+          // The diagonal sides at half the box's mean width from its centre:
+          // the octagon around the circle the box holds (its corners, 41 %
+          // of the radius beyond the circle, cut to 8 %).
+          OrientedRect& oct = observed.emplace();
+          oct.center = meas.center.head<2>();
+          oct.size = Eigen::Vector2d::Constant(meas.size.head<2>().mean());
+          oct.yaw_rad = M_PI / 4;
+        } else if (oriented && have_meas && !round) {
           const Eigen::Matrix3d r = model_T_frame_support.rotation();
           const double yaw = fits ? fit->yaw_rad + std::atan2(r(1, 0), r(0, 0))
                                   : std::numeric_limits<double>::quiet_NaN();
@@ -1698,25 +1709,26 @@ Status WorldModel::Update(const WorldModelInput& in) {
           if (seen_rect.rect.size.x() > 0 && seen_rect.fill >= config_.oriented_min_fill &&
               (seen_rect.visible_lo - lo).maxCoeff() <= slack &&
               (hi - seen_rect.visible_hi).maxCoeff() <= slack) {
-            const OrientedRect& rect = seen_rect.rect;
-            ++o.oriented_observations;
-            const double alpha =
-                std::max(1.0 / o.oriented_observations, config_.smoothing_alpha_min);
-            if (o.box.oriented) {
-              OrientedRect& t = *o.box.oriented;
-              const OrientedRect m = AlignYaw(rect, t.yaw_rad);
-              t.center += alpha * (m.center - t.center);
-              t.size += alpha * (m.size - t.size);
-              t.yaw_rad = std::remainder(t.yaw_rad + alpha * (m.yaw_rad - t.yaw_rad), M_PI);
-            } else {
-              o.box.oriented = rect;
-            }
-          } else if (o.box.oriented &&
-                     ((o.box.oriented->center - meas.center.head<2>()).array().abs() >
-                      meas.size.head<2>().array() / 2)
-                         .any()) {
-            o.box.oriented.reset();  // moved since: its yaw is unknown again
+            observed = seen_rect.rect;
           }
+        }
+        if (observed) {
+          ++o.oriented_observations;
+          const double alpha = std::max(1.0 / o.oriented_observations, config_.smoothing_alpha_min);
+          if (o.box.oriented) {
+            OrientedRect& t = *o.box.oriented;
+            const OrientedRect m = AlignYaw(*observed, t.yaw_rad);
+            t.center += alpha * (m.center - t.center);
+            t.size += alpha * (m.size - t.size);
+            t.yaw_rad = std::remainder(t.yaw_rad + alpha * (m.yaw_rad - t.yaw_rad), M_PI);
+          } else {
+            o.box.oriented = observed;
+          }
+        } else if (oriented && have_meas && !round && o.box.oriented &&
+                   ((o.box.oriented->center - meas.center.head<2>()).array().abs() >
+                    meas.size.head<2>().array() / 2)
+                       .any()) {
+          o.box.oriented.reset();  // moved since: its yaw is unknown again
         }
         if (config_.oriented_size && fits) {
           const double c = std::abs(std::cos(fit->yaw_rad));

@@ -6,6 +6,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <functional>
 #include <limits>
@@ -69,11 +70,35 @@ double RayBox(Eigen::Vector3d o, Eigen::Vector3d d, Box3 b) {
   return t0;
 }
 
+// Ray–upright-cylinder intersection: the cylinder inscribed in box b (axis
+// along z through its centre, radius half its x extent, between its bottom
+// and top; side and top cap); the entry distance or inf.
+double RayCylinder(const Eigen::Vector3d& o, const Eigen::Vector3d& d, const Box3& b) {
+  const double r = b.size.x() / 2, inf = std::numeric_limits<double>::infinity();
+  double best = inf;
+  const Eigen::Vector2d p = o.head<2>() - b.center.head<2>(), q = d.head<2>();
+  const double qa = q.squaredNorm(), qb = 2 * p.dot(q), qc = p.squaredNorm() - r * r;
+  const double disc = qb * qb - 4 * qa * qc;
+  if (qa > 1e-12 && disc >= 0) {
+    for (double t : {(-qb - std::sqrt(disc)) / (2 * qa), (-qb + std::sqrt(disc)) / (2 * qa)}) {
+      const double z = o.z() + t * d.z();
+      if (t > 0 && z >= b.bottom() && z <= b.top()) best = std::min(best, t);
+    }
+  }
+  if (std::abs(d.z()) > 1e-12) {
+    const double t = (b.top() - o.z()) / d.z();
+    if (t > 0 && (p + t * q).norm() <= r) best = std::min(best, t);
+  }
+  return best;
+}
+
 // A small RGB-D rig over a table (the support frame is the world frame
 // shifted by world_T_support).
 struct Rig {
   Intrinsics K;
   Eigen::Isometry3d world_T_support = Eigen::Isometry3d::Identity();
+  // Indices of the rendered boxes that are upright cylinders (RayCylinder).
+  std::vector<size_t> cylinders;
   Rig() { K.width = 320, K.height = 240, K.fx = K.fy = 262.5, K.cx = 159.5, K.cy = 119.5; }
 
   // Renders depth of the table plane (z = 0, bounded by table_extent) and
@@ -106,7 +131,8 @@ struct Rig {
           if (std::abs(p.x()) <= table_extent && std::abs(p.y()) <= table_extent) best = t;
         }
         for (size_t i = 0; i < boxes.size(); ++i) {
-          const double t = RayBox(o, d, boxes[i]);
+          const bool cylinder = std::find(cylinders.begin(), cylinders.end(), i) != cylinders.end();
+          const double t = cylinder ? RayCylinder(o, d, boxes[i]) : RayBox(o, d, boxes[i]);
           if (t < best) best = t, hit = static_cast<int>(i);
         }
         if (std::isfinite(best)) f.depth.at<float>(v, u) = static_cast<float>(best);  // dc.z = 1
@@ -696,6 +722,32 @@ TEST_F(WorldModelTest, YawedBoxesSideBySideAreNotNear) {
           std::min((r.center - a.oriented->center).norm(), (r.center - b.oriented->center).norm()),
           0.01)
           << o->id;
+    }
+    return wm.ComputeBelievedRelations();
+  };
+  const Relations r = run(true);
+  EXPECT_TRUE(r.on.empty());
+  EXPECT_TRUE(r.near.empty());
+  EXPECT_EQ(run(false).near.size(), 2u);
+}
+
+// Two cans (upright cylinders, 8 cm across) side by side along a diagonal,
+// 7 cm apart: their boxes are 2.6 cm apart in x and in y, so as squares
+// they are near; as the octagons round_footprints gives round fits, they
+// are as far apart as the cans.
+TEST_F(WorldModelTest, CansSideBySideAlongADiagonalAreNotNear) {
+  const double a = (0.08 + 0.07) / (2 * std::sqrt(2.0));
+  const Box3 left = Span({-a - 0.04, -a - 0.04, 0}, {-a + 0.04, -a + 0.04, 0.10});
+  const Box3 right = Span({a - 0.04, a - 0.04, 0}, {a + 0.04, a + 0.04, 0.12});
+  rig.cylinders = {0, 1};
+  auto run = [&](bool round) {
+    WorldModelConfig cfg;
+    cfg.round_footprints = round;
+    WorldModel wm = Make(cfg);
+    for (int i = 0; i < 4; ++i) EXPECT_TRUE(StepSeen(wm, {left, right}, {left, right}).ok());
+    EXPECT_EQ(wm.Believed().size(), 2u);
+    for (const TrackedObject* o : wm.Believed()) {
+      EXPECT_EQ(o->reported_box.oriented.has_value(), round) << o->id;
     }
     return wm.ComputeBelievedRelations();
   };

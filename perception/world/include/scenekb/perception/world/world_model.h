@@ -293,6 +293,12 @@ struct WorldModelConfig {
   // behind something nearer) shows a footprint bounded by occlusion lines,
   // whose minimum-area rectangle is turned to no edge of the box.
   double oriented_min_fill = 0.85;
+  // A round fit's footprint for relations: the octagon its box cuts from a
+  // square of the box's mean width turned 45 degrees (Box3::oriented at 45
+  // degrees), which holds the circle with 8 % of its radius to spare where
+  // the box's corners stick out by 41 %: two cans or bowls side by side
+  // along a diagonal are as far apart as they are. Off: the box.
+  bool round_footprints = true;
 
   // A segmentation region at most this high whose top lies within this of
   // the top of a taller, wider region it overlaps (footprints by more than
