@@ -61,6 +61,66 @@ bool OrientedFromDepth(const Detection& d, const cv::Rect& rect, const Frame& fr
   return true;
 }
 
+bool FaceYaw(const Detection& d, const cv::Rect& rect, const Frame& frame,
+             const Eigen::Isometry3d& model_T_camera, const WorldModelConfig& config,
+             double* yaw_rad) {
+  if (frame.depth.empty() || rect.empty() || d.mask.empty()) return false;
+  constexpr double kPi = 3.14159265358979323846;
+  const double max_nz = std::sin(15 * kPi / 180), near_peak = 5 * kPi / 180;
+  const int stride = std::max(1, config.depth_box_stride);
+  const Intrinsics& K = frame.intrinsics;
+  const Eigen::Matrix3d R = model_T_camera.rotation();
+  const cv::Rect image(0, 0, frame.depth.cols, frame.depth.rows);
+  auto masked = [&](int u, int v) {
+    return image.contains(cv::Point(u, v)) && d.mask.at<uint8_t>(v, u) != 0;
+  };
+  std::vector<double> folded;  // 4 * azimuth, in [-pi, pi)
+  for (int v = rect.y; v < rect.y + rect.height; v += stride) {
+    for (int u = rect.x; u < rect.x + rect.width; u += stride) {
+      if (!masked(u, v)) continue;
+      const double z = DepthAt(frame.depth, u, v);
+      if (!std::isfinite(z)) continue;
+      const int k = std::max(1, static_cast<int>(std::lround(config.face_arm * K.fx / z)));
+      if (!masked(u - k, v) || !masked(u + k, v) || !masked(u, v - k) || !masked(u, v + k))
+        continue;
+      const double zl = DepthAt(frame.depth, u - k, v), zr = DepthAt(frame.depth, u + k, v);
+      const double zt = DepthAt(frame.depth, u, v - k), zb = DepthAt(frame.depth, u, v + k);
+      if (!std::isfinite(zl) || !std::isfinite(zr) || !std::isfinite(zt) || !std::isfinite(zb))
+        continue;
+      const Eigen::Vector3d du = K.Unproject(u + k, v, zr) - K.Unproject(u - k, v, zl);
+      const Eigen::Vector3d dv = K.Unproject(u, v + k, zb) - K.Unproject(u, v - k, zt);
+      const Eigen::Vector3d n = R * du.cross(dv);
+      const double len = n.norm();
+      if (!(len > 0) || std::abs(n.z()) > max_nz * len) continue;
+      folded.push_back(std::remainder(4 * std::atan2(n.y(), n.x()), 2 * kPi));
+    }
+  }
+  if (folded.size() < 30) return false;
+  // The histogram's peak (bins of 4 degrees of folded angle, 1 of yaw;
+  // each bin with its two neighbours), then the circular mean near it.
+  constexpr int kBins = 90;
+  std::array<int, kBins> hist{};
+  auto bin = [&](double a) {
+    return std::clamp(static_cast<int>((a + kPi) / (2 * kPi) * kBins), 0, kBins - 1);
+  };
+  for (double a : folded) ++hist[bin(a)];
+  int best = 0, best_count = -1;
+  for (int b = 0; b < kBins; ++b) {
+    const int c = hist[(b + kBins - 1) % kBins] + hist[b] + hist[(b + 1) % kBins];
+    if (c > best_count) best_count = c, best = b;
+  }
+  const double peak = -kPi + (best + 0.5) * 2 * kPi / kBins;
+  double sx = 0, sy = 0;
+  size_t close = 0;
+  for (double a : folded) {
+    if (std::abs(std::remainder(a - peak, 2 * kPi)) > 4 * near_peak) continue;
+    sx += std::cos(a), sy += std::sin(a), ++close;
+  }
+  if (2 * close < folded.size()) return false;
+  *yaw_rad = std::atan2(sy, sx) / 4;
+  return true;
+}
+
 void GrowToHold(OrientedRect* r, const Eigen::Vector2d& p) {
   const Eigen::Vector2d ax(std::cos(r->yaw_rad), std::sin(r->yaw_rad)), ay(-ax.y(), ax.x());
   const Eigen::Vector2d d = p - r->center;

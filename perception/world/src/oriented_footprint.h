@@ -31,6 +31,17 @@ bool OrientedFromDepth(const Detection& d, const cv::Rect& rect, const Frame& fr
                        const Eigen::Isometry3d& model_T_camera, double yaw_rad,
                        const WorldModelConfig& config, OrientedView* out);
 
+// The yaw (modulo 90 degrees, in (-45, 45]) the segment's vertical faces
+// turn to: the normals of its surface (from neighbours face_arm apart on
+// the mask, in the model frame) within 15 degrees of horizontal, their
+// azimuths folded to a quarter turn, the peak of their histogram and the
+// circular mean within 5 degrees of it. False when fewer than 30 such
+// normals, or when less than half of them lie within 5 degrees of the peak
+// (no two faces at a right angle: a round or crumpled thing).
+bool FaceYaw(const Detection& d, const cv::Rect& rect, const Frame& frame,
+             const Eigen::Isometry3d& model_T_camera, const WorldModelConfig& config,
+             double* yaw_rad);
+
 // Grows an oriented rectangle just enough to hold point p (its axes kept).
 void GrowToHold(OrientedRect* r, const Eigen::Vector2d& p);
 

@@ -16,6 +16,7 @@
 namespace scenekb::perception {
 
 using world_internal::AlignYaw;
+using world_internal::FaceYaw;
 using world_internal::GrowToHold;
 using world_internal::OrientedFromDepth;
 using world_internal::OrientedView;
@@ -686,6 +687,8 @@ Status WorldModelConfig::Validate() const {
   if (!pos(footprint_fit_tol)) return bad("footprint_fit_tol must be finite and > 0");
   if (!(oriented_min_fill >= 0 && oriented_min_fill <= 1))
     return bad("oriented_min_fill must be in [0, 1]");
+  if (!(oriented_face_yaw_deg >= 0 && oriented_face_yaw_deg <= 45))
+    return bad("oriented_face_yaw_deg must be in [0, 45]");
   if (!pos(yaw_quantum) || !nonneg(yaw_hysteresis))
     return bad("yaw_quantum must be finite and > 0, yaw_hysteresis finite and >= 0");
   for (double f : {behind_fraction, hidden_base_fraction, contact_fraction}) {
@@ -1706,7 +1709,18 @@ Status WorldModel::Update(const WorldModelInput& in) {
               }
             }
           }
-          if (seen_rect.rect.size.x() > 0 && seen_rect.fill >= config_.oriented_min_fill &&
+          // A footprint partly hidden (filling its rectangle less) still
+          // gives it when its vertical faces turn to the rectangle's yaw.
+          auto faces_agree = [&]() {
+            double f;
+            return config_.oriented_face_yaw_deg > 0 &&
+                   FaceYaw(*seg_det, cv::Rect(seg_prep->rect), frame, model_T_camera, config_,
+                           &f) &&
+                   std::abs(std::remainder(seen_rect.rect.yaw_rad - f, M_PI / 2)) <=
+                       config_.oriented_face_yaw_deg * M_PI / 180;
+          };
+          if (seen_rect.rect.size.x() > 0 &&
+              (seen_rect.fill >= config_.oriented_min_fill || faces_agree()) &&
               (seen_rect.visible_lo - lo).maxCoeff() <= slack &&
               (hi - seen_rect.visible_hi).maxCoeff() <= slack) {
             observed = seen_rect.rect;

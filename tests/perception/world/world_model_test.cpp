@@ -757,6 +757,52 @@ TEST_F(WorldModelTest, CansSideBySideAlongADiagonalAreNotNear) {
   EXPECT_EQ(run(false).near.size(), 2u);
 }
 
+// Two yawed boxes side by side, 6 cm apart (as above, taller), with the
+// back corner of the first one's top out of its segment (a triangle 12 cm
+// along its long side and across its whole width, as something lying on
+// it would hide it): its points fill less than oriented_min_fill of its
+// rectangle, but its vertical faces turn to the rectangle's yaw, so the
+// rectangle is its footprint and the boxes are not near (without the
+// faces' yaw the first keeps its axis-aligned box, near the second).
+TEST_F(WorldModelTest, YawedBoxWithACornerHiddenKeepsItsYawByItsFaces) {
+  const double yaw = 35 * M_PI / 180;
+  const Eigen::Vector2d along(std::cos(yaw), std::sin(yaw)), across(-along.y(), along.x());
+  auto yawed = [&](Eigen::Vector2d c, double h) {
+    Box3 b;
+    b.center = {c.x(), c.y(), h / 2};
+    b.size = {along.x() * 0.20 + along.y() * 0.07, along.y() * 0.20 + along.x() * 0.07, h};
+    b.oriented = OrientedRect{c, {0.20, 0.07}, yaw};
+    return b;
+  };
+  const Eigen::Vector2d ca(-0.03, 0.0);
+  const Box3 a = yawed(ca, 0.08), b = yawed(ca + 0.13 * across, 0.09);
+  auto hide_corner = [&](std::vector<cv::Mat>& m) {
+    CutSegment(m, 0, [&](const Eigen::Vector3d& p) {
+      const Eigen::Vector2d d = p.head<2>() - ca;
+      return (along.dot(d) + 0.10) / 0.12 + (0.035 - across.dot(d)) / 0.07 < 1;
+    });
+    m.pop_back();  // in no segment
+  };
+  auto run = [&](double face_yaw_deg) {
+    WorldModelConfig cfg;
+    cfg.oriented_face_yaw_deg = face_yaw_deg;
+    WorldModel wm = Make(cfg);
+    for (int i = 0; i < 4; ++i) EXPECT_TRUE(StepSeen(wm, {a, b}, {}, hide_corner).ok());
+    EXPECT_EQ(wm.Believed().size(), 2u);
+    const TrackedObject* first = wm.Believed()[0];
+    EXPECT_EQ(first->reported_box.oriented.has_value(), face_yaw_deg > 0);
+    if (first->reported_box.oriented) {
+      EXPECT_LT(std::abs(std::remainder(first->reported_box.oriented->yaw_rad - yaw, M_PI / 2)),
+                3 * M_PI / 180);
+    }
+    return wm.ComputeBelievedRelations();
+  };
+  const Relations r = run(5);
+  EXPECT_TRUE(r.on.empty());
+  EXPECT_TRUE(r.near.empty());
+  EXPECT_EQ(run(0).near.size(), 2u);
+}
+
 // A stack the segmenter cuts as one segment in some frames: that segment
 // is a view of both boxes (each inside it), so neither is missed and
 // neither box takes the stack's extent.
@@ -1089,6 +1135,9 @@ TEST(WorldModelConfigTest, InvalidConfigsAreRejected) {
   EXPECT_FALSE(WorldModel::Create(cfg).ok());
   cfg = {};
   cfg.face_step = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_FALSE(WorldModel::Create(cfg).ok());
+  cfg = {};
+  cfg.oriented_face_yaw_deg = 50;
   EXPECT_FALSE(WorldModel::Create(cfg).ok());
 }
 

@@ -293,6 +293,13 @@ struct WorldModelConfig {
   // behind something nearer) shows a footprint bounded by occlusion lines,
   // whose minimum-area rectangle is turned to no edge of the box.
   double oriented_min_fill = 0.85;
+  // ... or, filling it less (its top partly hidden, under what lies on it or
+  // behind something nearer), when the segment's vertical faces (their
+  // normals within 15 degrees of horizontal, at least 30, half of them
+  // within 5 degrees of their peak) turn to the rectangle's yaw within this
+  // (modulo 90 degrees). The rectangle still has to explain the box
+  // (below). 0 disables.
+  double oriented_face_yaw_deg = 5;
   // A round fit's footprint for relations: the octagon its box cuts from a
   // square of the box's mean width turned 45 degrees (Box3::oriented at 45
   // degrees), which holds the circle with 8 % of its radius to spare where
