@@ -58,14 +58,16 @@ TEST(RealSuite, MosdSegmentationAndRelationsDoNotRegress) {
   // Relation F, from the segments (the daemon's path: 0.83 / 0.95 / 0.95 /
   // 0.52 when set; 0.965 / 0.982 / 0.990 / 0.761 with the heap rules, the
   // world model's fragment joins and oriented footprints of session 10,
-  // 0.85 / 0.96 / 0.98 / 0.55 before them) and from the labelled masks (the
-  // world model and relations alone: 1.00 / 1.00 / 1.00 / 0.78 with oriented
-  // footprints, 0.99 / 0.99 / 1.00 / 0.65 without; what the masks mode
-  // misses is the relation code's own).
+  // 0.85 / 0.96 / 0.98 / 0.55 before them; 0.977 / 0.985 / 0.990 / 0.783
+  // with session 11's bases on contact, round footprints and faces' yaw)
+  // and from the labelled masks (the world model and relations alone:
+  // 1.00 / 1.00 / 1.00 / 0.78 with oriented footprints, 0.99 / 0.99 / 1.00 /
+  // 0.65 without, near 0.804 with session 11's; what the masks mode misses
+  // is the relation code's own).
   const std::map<std::string, double> f_floors = {
-      {"on", 0.95}, {"on_table", 0.97}, {"clear", 0.98}, {"near", 0.74}};
+      {"on", 0.96}, {"on_table", 0.975}, {"clear", 0.98}, {"near", 0.76}};
   const std::map<std::string, double> mask_f_floors = {
-      {"on", 0.99}, {"on_table", 0.98}, {"clear", 0.99}, {"near", 0.76}};
+      {"on", 0.99}, {"on_table", 0.98}, {"clear", 0.99}, {"near", 0.78}};
   for (const auto& [rel, f] : f_floors) {
     ASSERT_TRUE(r->total.relations.count(rel)) << rel;
     EXPECT_GE(r->total.relations.at(rel).f_score(), f) << rel;
@@ -113,7 +115,10 @@ TEST(RealSuite, MosdSegmentationAndRelationsDoNotRegress) {
 // complex 0.917-0.933 / 0.797-0.848).
 // Relations from the segments, on / on_table / clear F (masks on F): mirrored
 // 0.944 / 0.982 / 0.973 (1.000), shift 0,1 0.930 / 0.975 / 0.979 (1.000),
-// shift 1,1 0.930 / 0.978 / 0.976 (1.000); before session 10's heap rules,
+// shift 1,1 0.930 / 0.978 / 0.976 (1.000); with session 11's bases on
+// contact 0.921 / 0.982 / 0.979, 0.943 / 0.978 / 0.979 and 0.943 / 0.982 /
+// 0.976 (mirrored, test56's tilted candy box is two segments: the lower one
+// is matched as another object, on the book); before session 10's heap rules,
 // fragment joins and oriented footprints 0.837 / 0.953 / 0.956 (0.98),
 // 0.826 / 0.946 / 0.963 and 0.826 / 0.950 / 0.959 (0.99).
 // The floors are those minus a small margin. The masks mode must not
