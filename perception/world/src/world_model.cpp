@@ -16,6 +16,7 @@
 namespace scenekb::perception {
 
 using world_internal::AlignYaw;
+using world_internal::FaceYaw;
 using world_internal::GrowToHold;
 using world_internal::OrientedFromDepth;
 using world_internal::OrientedView;
@@ -80,6 +81,9 @@ struct Prepared {
   Box3 box;         // model support frame
   cv::Rect2d rect;  // image region (mask bbox or bbox)
   int group = -1;
+  // Where a segment's points end (segment_base_quantile of their heights,
+  // model frame; NaN when not measured): its box may put the base elsewhere.
+  double points_bottom = std::numeric_limits<double>::quiet_NaN();
 };
 
 double MaskOverlap(const Prepared& a, const Prepared& b) {
@@ -683,6 +687,8 @@ Status WorldModelConfig::Validate() const {
   if (!pos(footprint_fit_tol)) return bad("footprint_fit_tol must be finite and > 0");
   if (!(oriented_min_fill >= 0 && oriented_min_fill <= 1))
     return bad("oriented_min_fill must be in [0, 1]");
+  if (!(oriented_face_yaw_deg >= 0 && oriented_face_yaw_deg <= 45))
+    return bad("oriented_face_yaw_deg must be in [0, 45]");
   if (!pos(yaw_quantum) || !nonneg(yaw_hysteresis))
     return bad("yaw_quantum must be finite and > 0, yaw_hysteresis finite and >= 0");
   for (double f : {behind_fraction, hidden_base_fraction, contact_fraction}) {
@@ -1003,8 +1009,9 @@ Status WorldModel::Update(const WorldModelInput& in) {
         Box3 seen;
         WorldModelConfig robust = config_;
         robust.depth_box_quantile = config_.segment_base_quantile;
-        if (BoxFromDepth(*p.det, rect, frame, model_T_camera, robust, &seen) &&
-            seen.bottom() > p.box.bottom() && seen.bottom() < p.box.top()) {
+        const bool measured = BoxFromDepth(*p.det, rect, frame, model_T_camera, robust, &seen);
+        if (measured) p.points_bottom = seen.bottom();
+        if (measured && seen.bottom() > p.box.bottom() && seen.bottom() < p.box.top()) {
           const double top = p.box.top();
           p.box.center.z() = (seen.bottom() + top) / 2;
           p.box.size.z() = top - seen.bottom();
@@ -1121,6 +1128,8 @@ Status WorldModel::Update(const WorldModelInput& in) {
     cv::Rect2d rect;
     int object = -1;  // index into objects_
     bool merged_view = false;  // holds other tracked objects (merged_view_containment)
+    // The lowest of its segments' points_bottom (NaN: none measured).
+    double points_bottom = std::numeric_limits<double>::quiet_NaN();
   };
   std::vector<Group> groups;
   // Region `from` becomes part of region `into`: its detections, the union
@@ -1131,6 +1140,7 @@ Status WorldModel::Update(const WorldModelInput& in) {
     B.members.insert(B.members.end(), A.members.begin(), A.members.end());
     B.box = BoxHull(B.box, A.box);
     B.rect = B.rect | A.rect;
+    B.points_bottom = std::fmin(B.points_bottom, A.points_bottom);
     for (int i : A.members) dets[i].group = static_cast<int>(into);
     A.members.clear();
     A.has3d = false;
@@ -1163,6 +1173,7 @@ Status WorldModel::Update(const WorldModelInput& in) {
         lo = have_seg ? lo.cwiseMin(p.box.min()) : p.box.min();
         hi = have_seg ? hi.cwiseMax(p.box.max()) : p.box.max();
         have_seg = true;
+        g.points_bottom = std::fmin(g.points_bottom, p.points_bottom);
       }
       if (!best || p.det->similarity > best->det->similarity) best = &p;
     }
@@ -1338,6 +1349,29 @@ Status WorldModel::Update(const WorldModelInput& in) {
       B.size = hi - lo;
     }
   }
+  // The top of the region a region's lower edge is seen lying on
+  // (base_on_contact): it meets that region along contact_fraction of its
+  // columns (and 5) without passing behind it, that region is lower, and
+  // the region's points end within relations.tol_z of that region's top
+  // (its box's base may be elsewhere: a level the segmenter cut its cluster
+  // at). The highest such top; NaN when none.
+  auto contact_surface = [&](size_t a) {
+    double best = std::numeric_limits<double>::quiet_NaN();
+    if (edges.empty() || !groups[a].has3d) return best;
+    const Box3& A = groups[a].box;
+    const double base =
+        std::isfinite(groups[a].points_bottom) ? groups[a].points_bottom : A.bottom();
+    for (const auto& [h, hb] : edges[a].below) {
+      const size_t hi = static_cast<size_t>(h);
+      if (hi == a || !groups[hi].has3d || behind(a, h)) continue;
+      if (hb.first < 5 || hb.first < config_.contact_fraction * edges[a].columns) continue;
+      const Box3& H = groups[hi].box;
+      if (!(H.center.z() < A.center.z() && H.top() < A.top())) continue;
+      if (std::abs(base - H.top()) > config_.relations.tol_z) continue;
+      best = std::fmax(best, H.top());
+    }
+    return best;
+  };
   if (config_.complete_resting_base && in.support) {
     std::vector<int> idx;
     double max_width = 0;
@@ -1373,6 +1407,16 @@ Status WorldModel::Update(const WorldModelInput& in) {
             !behind(static_cast<size_t>(idx[k]), idx[j])) {
           surface = std::max(surface, b.top());
         }
+      }
+      // Seen lying on a region along its lower edge, its points ending at
+      // that region's top: it rests there, wherever its box put the base
+      // (base_on_contact).
+      const double contact = config_.base_on_contact && !on_plane
+                                 ? contact_surface(static_cast<size_t>(idx[k]))
+                                 : std::numeric_limits<double>::quiet_NaN();
+      if (std::isfinite(contact)) {
+        if (contact < bottom) rest[static_cast<size_t>(idx[k])] = contact;
+        continue;
       }
       const double gap = bottom - surface;
       if (gap > 0 && (gap < config_.resting_gap_fraction * (a.top() - surface) ||
@@ -1628,8 +1672,19 @@ Status WorldModel::Update(const WorldModelInput& in) {
         const bool fits = fit.ok() && FitMatchesBox(*fit, seg_det->box, config_.footprint_fit_tol);
         // The footprint's rectangle for relations: along the fitted box's
         // yaw (its top face), else the points' minimum-area rectangle; a
-        // round fit's footprint is left to the box.
-        if (oriented && have_meas && !(fits && fit->shape != "prism")) {
+        // round fit's footprint is the octagon its box cuts from a square
+        // turned 45 degrees (round_footprints), else the box.
+        const bool round = fits && fit->shape != "prism";
+        std::optional<OrientedRect> observed;
+        if (oriented && have_meas && round && config_.round_footprints) {
+          // The diagonal sides at half the box's mean width from its centre:
+          // the octagon around the circle the box holds (its corners, 41 %
+          // of the radius beyond the circle, cut to 8 %).
+          OrientedRect& oct = observed.emplace();
+          oct.center = meas.center.head<2>();
+          oct.size = Eigen::Vector2d::Constant(meas.size.head<2>().mean());
+          oct.yaw_rad = M_PI / 4;
+        } else if (oriented && have_meas && !round) {
           const Eigen::Matrix3d r = model_T_frame_support.rotation();
           const double yaw = fits ? fit->yaw_rad + std::atan2(r(1, 0), r(0, 0))
                                   : std::numeric_limits<double>::quiet_NaN();
@@ -1654,28 +1709,40 @@ Status WorldModel::Update(const WorldModelInput& in) {
               }
             }
           }
-          if (seen_rect.rect.size.x() > 0 && seen_rect.fill >= config_.oriented_min_fill &&
+          // A footprint partly hidden (filling its rectangle less) still
+          // gives it when its vertical faces turn to the rectangle's yaw.
+          auto faces_agree = [&]() {
+            double f;
+            return config_.oriented_face_yaw_deg > 0 &&
+                   FaceYaw(*seg_det, cv::Rect(seg_prep->rect), frame, model_T_camera, config_,
+                           &f) &&
+                   std::abs(std::remainder(seen_rect.rect.yaw_rad - f, M_PI / 2)) <=
+                       config_.oriented_face_yaw_deg * M_PI / 180;
+          };
+          if (seen_rect.rect.size.x() > 0 &&
+              (seen_rect.fill >= config_.oriented_min_fill || faces_agree()) &&
               (seen_rect.visible_lo - lo).maxCoeff() <= slack &&
               (hi - seen_rect.visible_hi).maxCoeff() <= slack) {
-            const OrientedRect& rect = seen_rect.rect;
-            ++o.oriented_observations;
-            const double alpha =
-                std::max(1.0 / o.oriented_observations, config_.smoothing_alpha_min);
-            if (o.box.oriented) {
-              OrientedRect& t = *o.box.oriented;
-              const OrientedRect m = AlignYaw(rect, t.yaw_rad);
-              t.center += alpha * (m.center - t.center);
-              t.size += alpha * (m.size - t.size);
-              t.yaw_rad = std::remainder(t.yaw_rad + alpha * (m.yaw_rad - t.yaw_rad), M_PI);
-            } else {
-              o.box.oriented = rect;
-            }
-          } else if (o.box.oriented &&
-                     ((o.box.oriented->center - meas.center.head<2>()).array().abs() >
-                      meas.size.head<2>().array() / 2)
-                         .any()) {
-            o.box.oriented.reset();  // moved since: its yaw is unknown again
+            observed = seen_rect.rect;
           }
+        }
+        if (observed) {
+          ++o.oriented_observations;
+          const double alpha = std::max(1.0 / o.oriented_observations, config_.smoothing_alpha_min);
+          if (o.box.oriented) {
+            OrientedRect& t = *o.box.oriented;
+            const OrientedRect m = AlignYaw(*observed, t.yaw_rad);
+            t.center += alpha * (m.center - t.center);
+            t.size += alpha * (m.size - t.size);
+            t.yaw_rad = std::remainder(t.yaw_rad + alpha * (m.yaw_rad - t.yaw_rad), M_PI);
+          } else {
+            o.box.oriented = observed;
+          }
+        } else if (oriented && have_meas && !round && o.box.oriented &&
+                   ((o.box.oriented->center - meas.center.head<2>()).array().abs() >
+                    meas.size.head<2>().array() / 2)
+                       .any()) {
+          o.box.oriented.reset();  // moved since: its yaw is unknown again
         }
         if (config_.oriented_size && fits) {
           const double c = std::abs(std::cos(fit->yaw_rad));

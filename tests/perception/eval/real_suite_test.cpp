@@ -58,15 +58,16 @@ TEST(RealSuite, MosdSegmentationAndRelationsDoNotRegress) {
   // Relation F, from the segments (the daemon's path: 0.83 / 0.95 / 0.95 /
   // 0.52 when set; 0.965 / 0.982 / 0.990 / 0.761 with the heap rules, the
   // world model's fragment joins and oriented footprints of session 10,
-  // 0.85 / 0.96 / 0.98 / 0.55 before them) and from the labelled masks (the
-  // world model and relations alone: 1.00 / 1.00 / 1.00 / 0.78 with oriented
-  // footprints, 0.99 / 0.99 / 1.00 / 0.65 without; what the masks mode
-  // misses is the relation code's own). on F 0.977 since a box lying yawed
-  // on another stands on it (Config::continue_same_direction, learn25).
+  // 0.85 / 0.96 / 0.98 / 0.55 before them; 0.977 / 0.985 / 0.990 / 0.783
+  // with session 11's bases on contact, round footprints and faces' yaw)
+  // and from the labelled masks (the world model and relations alone:
+  // 1.00 / 1.00 / 1.00 / 0.78 with oriented footprints, 0.99 / 0.99 / 1.00 /
+  // 0.65 without, near 0.804 with session 11's; what the masks mode misses
+  // is the relation code's own).
   const std::map<std::string, double> f_floors = {
-      {"on", 0.96}, {"on_table", 0.97}, {"clear", 0.98}, {"near", 0.74}};
+      {"on", 0.96}, {"on_table", 0.975}, {"clear", 0.98}, {"near", 0.76}};
   const std::map<std::string, double> mask_f_floors = {
-      {"on", 0.99}, {"on_table", 0.98}, {"clear", 0.99}, {"near", 0.76}};
+      {"on", 0.99}, {"on_table", 0.98}, {"clear", 0.99}, {"near", 0.78}};
   for (const auto& [rel, f] : f_floors) {
     ASSERT_TRUE(r->total.relations.count(rel)) << rel;
     EXPECT_GE(r->total.relations.at(rel).f_score(), f) << rel;

@@ -6,6 +6,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <functional>
 #include <limits>
@@ -69,11 +70,35 @@ double RayBox(Eigen::Vector3d o, Eigen::Vector3d d, Box3 b) {
   return t0;
 }
 
+// Ray–upright-cylinder intersection: the cylinder inscribed in box b (axis
+// along z through its centre, radius half its x extent, between its bottom
+// and top; side and top cap); the entry distance or inf.
+double RayCylinder(const Eigen::Vector3d& o, const Eigen::Vector3d& d, const Box3& b) {
+  const double r = b.size.x() / 2, inf = std::numeric_limits<double>::infinity();
+  double best = inf;
+  const Eigen::Vector2d p = o.head<2>() - b.center.head<2>(), q = d.head<2>();
+  const double qa = q.squaredNorm(), qb = 2 * p.dot(q), qc = p.squaredNorm() - r * r;
+  const double disc = qb * qb - 4 * qa * qc;
+  if (qa > 1e-12 && disc >= 0) {
+    for (double t : {(-qb - std::sqrt(disc)) / (2 * qa), (-qb + std::sqrt(disc)) / (2 * qa)}) {
+      const double z = o.z() + t * d.z();
+      if (t > 0 && z >= b.bottom() && z <= b.top()) best = std::min(best, t);
+    }
+  }
+  if (std::abs(d.z()) > 1e-12) {
+    const double t = (b.top() - o.z()) / d.z();
+    if (t > 0 && (p + t * q).norm() <= r) best = std::min(best, t);
+  }
+  return best;
+}
+
 // A small RGB-D rig over a table (the support frame is the world frame
 // shifted by world_T_support).
 struct Rig {
   Intrinsics K;
   Eigen::Isometry3d world_T_support = Eigen::Isometry3d::Identity();
+  // Indices of the rendered boxes that are upright cylinders (RayCylinder).
+  std::vector<size_t> cylinders;
   Rig() { K.width = 320, K.height = 240, K.fx = K.fy = 262.5, K.cx = 159.5, K.cy = 119.5; }
 
   // Renders depth of the table plane (z = 0, bounded by table_extent) and
@@ -106,7 +131,8 @@ struct Rig {
           if (std::abs(p.x()) <= table_extent && std::abs(p.y()) <= table_extent) best = t;
         }
         for (size_t i = 0; i < boxes.size(); ++i) {
-          const double t = RayBox(o, d, boxes[i]);
+          const bool cylinder = std::find(cylinders.begin(), cylinders.end(), i) != cylinders.end();
+          const double t = cylinder ? RayCylinder(o, d, boxes[i]) : RayBox(o, d, boxes[i]);
           if (t < best) best = t, hit = static_cast<int>(i);
         }
         if (std::isfinite(best)) f.depth.at<float>(v, u) = static_cast<float>(best);  // dc.z = 1
@@ -705,6 +731,78 @@ TEST_F(WorldModelTest, YawedBoxesSideBySideAreNotNear) {
   EXPECT_EQ(run(false).near.size(), 2u);
 }
 
+// Two cans (upright cylinders, 8 cm across) side by side along a diagonal,
+// 7 cm apart: their boxes are 2.6 cm apart in x and in y, so as squares
+// they are near; as the octagons round_footprints gives round fits, they
+// are as far apart as the cans.
+TEST_F(WorldModelTest, CansSideBySideAlongADiagonalAreNotNear) {
+  const double a = (0.08 + 0.07) / (2 * std::sqrt(2.0));
+  const Box3 left = Span({-a - 0.04, -a - 0.04, 0}, {-a + 0.04, -a + 0.04, 0.10});
+  const Box3 right = Span({a - 0.04, a - 0.04, 0}, {a + 0.04, a + 0.04, 0.12});
+  rig.cylinders = {0, 1};
+  auto run = [&](bool round) {
+    WorldModelConfig cfg;
+    cfg.round_footprints = round;
+    WorldModel wm = Make(cfg);
+    for (int i = 0; i < 4; ++i) EXPECT_TRUE(StepSeen(wm, {left, right}, {left, right}).ok());
+    EXPECT_EQ(wm.Believed().size(), 2u);
+    for (const TrackedObject* o : wm.Believed()) {
+      EXPECT_EQ(o->reported_box.oriented.has_value(), round) << o->id;
+    }
+    return wm.ComputeBelievedRelations();
+  };
+  const Relations r = run(true);
+  EXPECT_TRUE(r.on.empty());
+  EXPECT_TRUE(r.near.empty());
+  EXPECT_EQ(run(false).near.size(), 2u);
+}
+
+// Two yawed boxes side by side, 6 cm apart (as above, taller), with the
+// back corner of the first one's top out of its segment (a triangle 12 cm
+// along its long side and across its whole width, as something lying on
+// it would hide it): its points fill less than oriented_min_fill of its
+// rectangle, but its vertical faces turn to the rectangle's yaw, so the
+// rectangle is its footprint and the boxes are not near (without the
+// faces' yaw the first keeps its axis-aligned box, near the second).
+TEST_F(WorldModelTest, YawedBoxWithACornerHiddenKeepsItsYawByItsFaces) {
+  const double yaw = 35 * M_PI / 180;
+  const Eigen::Vector2d along(std::cos(yaw), std::sin(yaw)), across(-along.y(), along.x());
+  auto yawed = [&](Eigen::Vector2d c, double h) {
+    Box3 b;
+    b.center = {c.x(), c.y(), h / 2};
+    b.size = {along.x() * 0.20 + along.y() * 0.07, along.y() * 0.20 + along.x() * 0.07, h};
+    b.oriented = OrientedRect{c, {0.20, 0.07}, yaw};
+    return b;
+  };
+  const Eigen::Vector2d ca(-0.03, 0.0);
+  const Box3 a = yawed(ca, 0.08), b = yawed(ca + 0.13 * across, 0.09);
+  auto hide_corner = [&](std::vector<cv::Mat>& m) {
+    CutSegment(m, 0, [&](const Eigen::Vector3d& p) {
+      const Eigen::Vector2d d = p.head<2>() - ca;
+      return (along.dot(d) + 0.10) / 0.12 + (0.035 - across.dot(d)) / 0.07 < 1;
+    });
+    m.pop_back();  // in no segment
+  };
+  auto run = [&](double face_yaw_deg) {
+    WorldModelConfig cfg;
+    cfg.oriented_face_yaw_deg = face_yaw_deg;
+    WorldModel wm = Make(cfg);
+    for (int i = 0; i < 4; ++i) EXPECT_TRUE(StepSeen(wm, {a, b}, {}, hide_corner).ok());
+    EXPECT_EQ(wm.Believed().size(), 2u);
+    const TrackedObject* first = wm.Believed()[0];
+    EXPECT_EQ(first->reported_box.oriented.has_value(), face_yaw_deg > 0);
+    if (first->reported_box.oriented) {
+      EXPECT_LT(std::abs(std::remainder(first->reported_box.oriented->yaw_rad - yaw, M_PI / 2)),
+                3 * M_PI / 180);
+    }
+    return wm.ComputeBelievedRelations();
+  };
+  const Relations r = run(5);
+  EXPECT_TRUE(r.on.empty());
+  EXPECT_TRUE(r.near.empty());
+  EXPECT_EQ(run(0).near.size(), 2u);
+}
+
 // A stack the segmenter cuts as one segment in some frames: that segment
 // is a view of both boxes (each inside it), so neither is missed and
 // neither box takes the stack's extent.
@@ -760,6 +858,32 @@ TEST_F(WorldModelTest, SegmentBaseIsWhereItsPointsEnd) {
   EXPECT_EQ(r.on_support, std::vector<int>{0});
   EXPECT_EQ(r.clear, std::vector<int>{1});
   EXPECT_TRUE(run(false).on.empty());
+}
+
+// A box lying on a wider, flat one, its segment boxed from 9 cm up (as a
+// segmenter that cut its cluster at the level of a neighbour's top does):
+// its points end at the lower box's top, 3 cm lower, and its lower edge is
+// seen lying on that top along its whole width, so it rests there (with
+// base_on_contact off its box floats 3 cm above it, on nothing).
+TEST_F(WorldModelTest, BoxSeenLyingOnAnotherRestsOnItWhereverItsBoxPutsTheBase) {
+  const Box3 bottom = Span({-0.10, -0.08, 0}, {0.10, 0.08, 0.06});
+  const Box3 top = Span({-0.06, -0.05, 0.06}, {0.06, 0.05, 0.10});
+  const Box3 claimed = Span({-0.06, -0.05, 0.09}, {0.06, 0.05, 0.10});
+  auto run = [&](bool contact) {
+    WorldModelConfig cfg;
+    cfg.base_on_contact = contact;
+    WorldModel wm = Make(cfg);
+    for (int i = 0; i < 3; ++i) EXPECT_TRUE(StepSeen(wm, {bottom, top}, {bottom, claimed}).ok());
+    EXPECT_EQ(wm.Believed().size(), 2u);
+    return wm.ComputeBelievedRelations();
+  };
+  const Relations r = run(true);
+  EXPECT_EQ(r.on, (std::vector<std::pair<int, int>>{{1, 0}}));
+  EXPECT_EQ(r.on_support, std::vector<int>{0});
+  EXPECT_EQ(r.clear, std::vector<int>{1});
+  const Relations off = run(false);
+  EXPECT_TRUE(off.on.empty());
+  EXPECT_EQ(off.on_support, (std::vector<int>{0, 1}));
 }
 
 // A piece of a box's top face cut out as a segment of its own (a label, a
@@ -1011,6 +1135,9 @@ TEST(WorldModelConfigTest, InvalidConfigsAreRejected) {
   EXPECT_FALSE(WorldModel::Create(cfg).ok());
   cfg = {};
   cfg.face_step = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_FALSE(WorldModel::Create(cfg).ok());
+  cfg = {};
+  cfg.oriented_face_yaw_deg = 50;
   EXPECT_FALSE(WorldModel::Create(cfg).ok());
 }
 

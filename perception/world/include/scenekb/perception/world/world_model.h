@@ -230,11 +230,19 @@ struct WorldModelConfig {
   //    its footprint overlaps, on the table, and the completion is down to
   //    the table (a can lying in front of a box, its base hidden under its
   //    own curve, its box reaching into the box's). 0 disables.
+  //  - another region below at least contact_fraction of its columns (and
+  //    5), not passed behind, lower than it, at whose top its points end
+  //    (within relations.tol_z): it lies on that one, and its base is
+  //    completed to that top, also where its detection's box put the base
+  //    higher (a segmenter's box based on a level it cut the cluster at: a
+  //    tilted box lying on a book, cut at the top of the box beside it)
+  //    (base_on_contact; the highest such top).
   double base_occlusion_step = 0.01;  // m
   double behind_fraction = 0.15;
   double hidden_base_fraction = 0.5;
   double contact_fraction = 0.3;
   double base_seen_fraction = 0.8;
+  bool base_on_contact = true;
   // A top seen in pieces around what stands on it (a box on a flat book
   // hides the middle of its top; the strip behind the box is a segment of
   // its own): a region whose lower edge passes behind a region C (as
@@ -285,6 +293,19 @@ struct WorldModelConfig {
   // behind something nearer) shows a footprint bounded by occlusion lines,
   // whose minimum-area rectangle is turned to no edge of the box.
   double oriented_min_fill = 0.85;
+  // ... or, filling it less (its top partly hidden, under what lies on it or
+  // behind something nearer), when the segment's vertical faces (their
+  // normals within 15 degrees of horizontal, at least 30, half of them
+  // within 5 degrees of their peak) turn to the rectangle's yaw within this
+  // (modulo 90 degrees). The rectangle still has to explain the box
+  // (below). 0 disables.
+  double oriented_face_yaw_deg = 5;
+  // A round fit's footprint for relations: the octagon its box cuts from a
+  // square of the box's mean width turned 45 degrees (Box3::oriented at 45
+  // degrees), which holds the circle with 8 % of its radius to spare where
+  // the box's corners stick out by 41 %: two cans or bowls side by side
+  // along a diagonal are as far apart as they are. Off: the box.
+  bool round_footprints = true;
 
   // A segmentation region at most this high whose top lies within this of
   // the top of a taller, wider region it overlaps (footprints by more than
