@@ -7,6 +7,8 @@
 //   segmentation_bench [--reps N] [--data DIR] [--captures DIR] [--scene FILE.json]...
 //                      [--only NAME]... [--dump FILE] [--check FILE] [--check-cells]
 //                      [--no-join-footprint-pieces] [--no-join-level-tops]
+//                      [--no-join-unsupported-tops] [--no-rejoin-under-standing]
+//                      [--no-join-inclined-seams]
 //
 // DIR defaults to $SCENEKB_DATA, else ../shared/data beside the source tree;
 // its mosd/ folder holds the captures, or --captures names a folder of PCDs
@@ -251,11 +253,18 @@ int main(int argc, char** argv) {
       tabletop_config.join_footprint_pieces = ground_config.join_footprint_pieces = false;
     } else if (a == "--no-join-level-tops") {
       tabletop_config.join_level_tops = ground_config.join_level_tops = false;
+    } else if (a == "--no-join-unsupported-tops") {
+      tabletop_config.join_unsupported_tops = ground_config.join_unsupported_tops = false;
+    } else if (a == "--no-rejoin-under-standing") {
+      tabletop_config.rejoin_under_standing = ground_config.rejoin_under_standing = false;
+    } else if (a == "--no-join-inclined-seams") {
+      tabletop_config.join_inclined_seams = ground_config.join_inclined_seams = false;
     } else {
       std::fprintf(stderr,
                    "usage: %s [--reps N] [--data DIR] [--captures DIR] [--scene FILE.json]...\n"
                    "          [--only NAME]... [--dump FILE] [--check FILE] [--check-cells]\n"
-                   "          [--no-join-footprint-pieces] [--no-join-level-tops]\n"
+                   "          [--no-join-footprint-pieces] [--no-join-level-tops] [--no-join-unsupported-tops]\n"
+                   "          [--no-rejoin-under-standing] [--no-join-inclined-seams]\n"
                    "  --captures: the folder of PCD captures (default DIR/mosd)\n"
                    "  --scene: also segment every frame of the scene in order, --reps times\n"
                    "  --only: only the frames and scenes whose name contains NAME\n"
