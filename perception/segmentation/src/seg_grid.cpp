@@ -4,6 +4,11 @@
 #include <cmath>
 #include <cstdio>
 #include <numeric>
+#include <tuple>
+
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 #include <opencv2/imgproc.hpp>
 #include <opencv2/core/types.hpp>
@@ -416,8 +421,7 @@ std::vector<Part> SplitAtColorSteps(const Grid& g, const Part& cluster, const Sp
   hs.reserve(cluster.cells.size());
   for (int c : cluster.cells) hs.push_back(g.height[c]);
   const size_t k98 = hs.size() * 98 / 100;
-  std::nth_element(hs.begin(), hs.begin() + static_cast<std::ptrdiff_t>(k98), hs.end());
-  const float top = hs[k98];
+  const float top = ValuesAtRanks(hs.data(), hs.size(), 0, k98).second;
   const float base = cluster.base_height;
   if (!(top - base > sp.min_lower_height_m + sp.min_upper_height_m)) return {cluster};
 
@@ -634,14 +638,8 @@ std::vector<Part> SplitAtColorSteps(const Grid& g, const Part& cluster, const Sp
       ys.push_back(q.y());
     }
     const size_t lo = xs.size() * 2 / 100, hi = xs.size() * 98 / 100;
-    std::nth_element(xs.begin(), xs.begin() + static_cast<std::ptrdiff_t>(lo), xs.end());
-    const float x0 = xs[lo];
-    std::nth_element(xs.begin(), xs.begin() + static_cast<std::ptrdiff_t>(hi), xs.end());
-    const float x1 = xs[hi];
-    std::nth_element(ys.begin(), ys.begin() + static_cast<std::ptrdiff_t>(lo), ys.end());
-    const float y0 = ys[lo];
-    std::nth_element(ys.begin(), ys.begin() + static_cast<std::ptrdiff_t>(hi), ys.end());
-    const float y1 = ys[hi];
+    const auto [x0, x1] = ValuesAtRanks(xs.data(), xs.size(), lo, hi);
+    const auto [y0, y1] = ValuesAtRanks(ys.data(), ys.size(), lo, hi);
     box[p] = Eigen::AlignedBox2f(Eigen::Vector2f(x0, y0), Eigen::Vector2f(x1, y1));
   }
   // Top band first, so that a block two below gets the footprint of the
@@ -679,8 +677,7 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
   hs.reserve(cluster.cells.size());
   for (int c : cluster.cells) hs.push_back(g.height[c]);
   const size_t k98 = hs.size() * 98 / 100;
-  std::nth_element(hs.begin(), hs.begin() + k98, hs.end());
-  const float top = hs[k98];
+  const float top = ValuesAtRanks(hs.data(), hs.size(), 0, k98).second;
   const float base = cluster.base_height;
   std::vector<Level> levels = FindLevels(g, cluster.cells, base, top, sp);
   std::sort(levels.begin(), levels.end(),
@@ -1335,11 +1332,7 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
   };
   std::vector<Ext> ext(out.size());
   auto quantiles = [](std::vector<float>& v, float& lo, float& hi) {
-    const size_t a = v.size() * 2 / 100, b = v.size() * 98 / 100;
-    std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(a), v.end());
-    lo = v[a];
-    std::nth_element(v.begin(), v.begin() + static_cast<std::ptrdiff_t>(b), v.end());
-    hi = v[b];
+    std::tie(lo, hi) = ValuesAtRanks(v.data(), v.size(), v.size() * 2 / 100, v.size() * 98 / 100);
   };
   for (size_t k = 0; k < out.size(); ++k) {
     std::vector<float> xs, ys, hs;
@@ -1429,6 +1422,82 @@ float StandsOnFace(const Grid& g, const std::vector<Eigen::Vector2f>& cells_xy,
     if (need > 0 && in >= need) break;  // (enough: no need to count on)
   }
   return static_cast<float>(in) / static_cast<float>(cells_xy.size());
+}
+
+// Ranks near the ends (the 1-2 % and 98-99 % used here) of many values: a
+// strided sample of v (about n / 64 values) gives for each rank a bound a
+// few sample ranks beyond it; one pass collects the values up to the lo
+// bound and from the hi bound on, and each rank is selected among those
+// few. A bound that holds too few values (a sample unlike the whole), ranks
+// far from the ends or few values (below 512) select in a copy of all of v:
+// the same elements either way.
+std::pair<float, float> ValuesAtRanks(const float* v, size_t n, size_t r_lo, size_t r_hi) {
+  if (n == 0) return {0.0f, 0.0f};
+  const size_t rank[2] = {r_lo, r_hi};
+  thread_local std::vector<float> buf_lo, buf_hi;  // (reused: no allocation per call)
+  auto select_all = [&]() {
+    buf_lo.assign(v, v + n);
+    float* const a = buf_lo.data();
+    // (The hi rank among the values after the lo one when it lies beyond
+    // it: they are all those not below it.)
+    std::nth_element(a, a + rank[0], a + n);
+    const float out_lo = a[rank[0]];
+    float* const from = rank[1] > rank[0] ? a + rank[0] + 1 : a;
+    std::nth_element(from, a + rank[1], a + n);
+    return std::pair<float, float>(out_lo, a[rank[1]]);
+  };
+  constexpr size_t kSmall = 512, kMaxSample = 256;
+  if (n < kSmall) return select_all();
+  // A sample of about n / 64 (a power of two, 32 to kMaxSample); each bound
+  // lies 4 + 2 sqrt(e) sample ranks beyond the rank's expected sample rank e.
+  size_t m = 32;
+  while (m < kMaxSample && m * 64 < n) m *= 2;
+  const size_t above = n - 1 - rank[1];  // values after the hi rank
+  auto bound = [](size_t e) { return e + 4 + static_cast<size_t>(2.0 * std::sqrt(static_cast<double>(e))); };
+  const size_t j_lo = bound(rank[0] * m / n), j_hi = bound(above * m / n);
+  if (j_lo >= m / 4 || j_hi >= m / 4) return select_all();  // (ranks far from the ends)
+  float sample[kMaxSample];
+  for (size_t i = 0; i < m; ++i) sample[i] = v[i * n / m];
+  std::nth_element(sample, sample + j_lo, sample + m);
+  const float t_lo = sample[j_lo];
+  std::nth_element(sample + j_lo + 1, sample + (m - 1 - j_hi), sample + m);
+  const float t_hi = sample[m - 1 - j_hi];
+  if (buf_lo.size() < n) buf_lo.resize(n);
+  if (buf_hi.size() < n) buf_hi.resize(n);
+  float* const a = buf_lo.data();
+  float* const b = buf_hi.data();
+  size_t na = 0, nb = 0;
+  auto keep = [&](size_t i0, size_t i1) {
+    for (size_t i = i0; i < i1; ++i) {
+      const float x = v[i];  // (branchless: every value written, kept when beyond a bound)
+      a[na] = x;
+      na += x <= t_lo;
+      b[nb] = x;
+      nb += x >= t_hi;
+    }
+  };
+#if defined(__SSE2__)
+  // Four values at a time compared with both bounds; only a group with one
+  // beyond a bound is written (the same values kept, in the same order: a
+  // NaN is beyond neither either way). Most groups hold none.
+  const __m128 lo4 = _mm_set1_ps(t_lo), hi4 = _mm_set1_ps(t_hi);
+  size_t i = 0;
+  for (; i + 4 <= n; i += 4) {
+    const __m128 x4 = _mm_loadu_ps(v + i);
+    const __m128 beyond = _mm_or_ps(_mm_cmple_ps(x4, lo4), _mm_cmpge_ps(x4, hi4));
+    if (_mm_movemask_ps(beyond) != 0) keep(i, i + 4);
+  }
+  keep(i, n);
+#else
+  keep(0, n);
+#endif
+  // The na smallest values of v are a[0, na) (all others exceed t_lo), the
+  // nb largest b[0, nb).
+  if (na <= rank[0] || nb <= above) return select_all();
+  std::nth_element(a, a + rank[0], a + na);
+  const size_t k_hi = nb - 1 - above;
+  std::nth_element(b, b + k_hi, b + nb);
+  return {a[rank[0]], b[k_hi]};
 }
 
 float HorizontalTurnDeg(const Grid& g, int a, int b) {

@@ -5,6 +5,7 @@
 
 #include <cstdint>
 #include <limits>
+#include <utility>
 #include <vector>
 
 #include <Eigen/Core>
@@ -295,6 +296,11 @@ float StandsOnFace(const Grid& g, const std::vector<Eigen::Vector2f>& cells_xy,
 // Angle (degrees) between the horizontal parts (in the support plane) of
 // the normals of cells a and b; NaN when either normal is unknown or
 // (nearly) vertical.
+// The values at ranks r_lo <= r_hi of v[0, n) sorted (what std::nth_element
+// would put there; v itself is left as it is), exactly. Fast for ranks near
+// the ends (a few per cent from each): see the definition. {0, 0} for n = 0.
+std::pair<float, float> ValuesAtRanks(const float* v, size_t n, size_t r_lo, size_t r_hi);
+
 float HorizontalTurnDeg(const Grid& g, int a, int b);
 
 }  // namespace scenekb::perception::seg

@@ -155,62 +155,10 @@ size_t PercentileRank(size_t n, double q) {
 }
 
 // The lo and hi quantiles of v: the elements at ranks PercentileRank(n, lo)
-// and PercentileRank(n, hi) of the sorted v (what std::nth_element would put
-// there). Large v with ranks near its ends (the 1-2 % and 98-99 % used
-// here): a strided sample of v (about n / 64 values) gives for each rank a
-// bound a few sample ranks beyond it; one pass collects the values up to the lo bound
-// and from the hi bound on, and each rank is selected among those few. A
-// bound that holds too few values (a sample unlike the whole) falls back to
-// selecting in all of v: the same elements either way.
+// and PercentileRank(n, hi) of the sorted v (seg::ValuesAtRanks).
 std::pair<float, float> Percentiles(const std::vector<float>& v, double lo, double hi) {
   const size_t n = v.size();
-  if (n == 0) return {0.0f, 0.0f};
-  const size_t rank[2] = {PercentileRank(n, lo), PercentileRank(n, hi)};
-  thread_local std::vector<float> buf_lo, buf_hi;  // (reused: no allocation per call)
-  auto select_all = [&]() {
-    buf_lo.assign(v.begin(), v.end());
-    float out[2];
-    for (int j = 0; j < 2; ++j) {
-      std::nth_element(buf_lo.begin(), buf_lo.begin() + static_cast<std::ptrdiff_t>(rank[j]),
-                       buf_lo.end());
-      out[j] = buf_lo[rank[j]];
-    }
-    return std::pair<float, float>(out[0], out[1]);
-  };
-  constexpr size_t kSmall = 512, kMaxSample = 256;
-  if (n < kSmall) return select_all();
-  // A sample of about n / 64 (a power of two, 32 to kMaxSample); each bound
-  // lies 4 + 2 sqrt(e) sample ranks beyond the rank's expected sample rank e.
-  size_t m = 32;
-  while (m < kMaxSample && m * 64 < n) m *= 2;
-  const size_t above = n - 1 - rank[1];  // values after the hi rank
-  auto bound = [](size_t e) { return e + 4 + static_cast<size_t>(2.0 * std::sqrt(static_cast<double>(e))); };
-  const size_t j_lo = bound(rank[0] * m / n), j_hi = bound(above * m / n);
-  if (j_lo >= m / 4 || j_hi >= m / 4) return select_all();  // (ranks far from the ends)
-  float sample[kMaxSample];
-  for (size_t i = 0; i < m; ++i) sample[i] = v[i * n / m];
-  std::nth_element(sample, sample + j_lo, sample + m);
-  const float t_lo = sample[j_lo];
-  std::nth_element(sample + j_lo + 1, sample + (m - 1 - j_hi), sample + m);
-  const float t_hi = sample[m - 1 - j_hi];
-  if (buf_lo.size() < n) buf_lo.resize(n);
-  if (buf_hi.size() < n) buf_hi.resize(n);
-  float* const a = buf_lo.data();
-  float* const b = buf_hi.data();
-  size_t na = 0, nb = 0;
-  for (const float x : v) {  // (branchless: every value written, kept when beyond a bound)
-    a[na] = x;
-    na += x <= t_lo;
-    b[nb] = x;
-    nb += x >= t_hi;
-  }
-  // The na smallest values of v are a[0, na) (all others exceed t_lo), the
-  // nb largest b[0, nb).
-  if (na <= rank[0] || nb <= above) return select_all();
-  std::nth_element(a, a + rank[0], a + na);
-  const size_t k_hi = nb - 1 - above;
-  std::nth_element(b, b + k_hi, b + nb);
-  return {a[rank[0]], b[k_hi]};
+  return seg::ValuesAtRanks(v.data(), n, n == 0 ? 0 : PercentileRank(n, lo), n == 0 ? 0 : PercentileRank(n, hi));
 }
 
 }  // namespace
