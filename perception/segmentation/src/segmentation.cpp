@@ -284,6 +284,10 @@ Status Segmenter::Config::Validate() const {
   if (!(continue_max_turn_deg >= 0 && continue_max_turn_deg < 180)) {
     return bad("continue_max_turn_deg must be in [0, 180)");
   }
+  if (!(foot_max_angle_deg >= 0 && foot_max_angle_deg < 90)) {
+    return bad("foot_max_angle_deg must be in [0, 90)");
+  }
+  if (!(foot_max_offset_m >= 0)) return bad("foot_max_offset_m must be >= 0");
   return Status::Ok();
 }
 
@@ -797,11 +801,16 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     bool curves_under = false;
   };
   std::vector<Raised> raised;  // clusters not touching the plane
+  std::vector<std::vector<int>> small_feet;  // too small, reaching the plane (join_coplanar_feet)
   for (std::vector<int>& ci : cluster_indices) {
     seg::Part cl;
     cl.cells = std::move(ci);
     const double n1m = points_1m(cl.cells);
     if (n1m < config_.min_cluster_points_1m || n1m > config_.max_cluster_points_1m) {
+      if (config_.join_coplanar_feet && n1m < config_.min_cluster_points_1m &&
+          extent_of(cl.cells).bottom <= config_.max_base_height_m) {
+        small_feet.push_back(cl.cells);
+      }
       if (config_.trace) {
         std::fprintf(stderr, "cluster of %zu cells dropped: %.0f points at 1 m, outside [%.0f, %.0f]\n",
                      cl.cells.size(), n1m, config_.min_cluster_points_1m,
@@ -1418,6 +1427,83 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
         parts[b].cells.clear();
         changed(a);
         changed(b);
+        break;
+      }
+    }
+  }
+  // A small cluster reaching the plane in the face of a part that does not,
+  // seen apart from it only across a nearer object
+  // (Config::join_coplanar_feet): the foot of a box standing behind that
+  // object, beside it.
+  if (!small_feet.empty() && !parts.empty()) {
+    const float cos_foot = static_cast<float>(std::cos(config_.foot_max_angle_deg * kDeg));
+    const float max_offset = static_cast<float>(config_.foot_max_offset_m);
+    const float gap = static_cast<float>(config_.occlusion_gap_m);
+    std::vector<int> owner(static_cast<size_t>(N), -1);
+    for (size_t k = 0; k < parts.size(); ++k) {
+      for (int c : parts[k].cells) owner[c] = static_cast<int>(k);
+    }
+    for (std::vector<int>& foot : small_feet) {
+      Eigen::Vector3f nsum = Eigen::Vector3f::Zero(), psum = Eigen::Vector3f::Zero();
+      double fx = 0, fy = 0;
+      int nn = 0;
+      for (int c : foot) {
+        fx += c % g.w, fy += c / g.w;
+        if (!std::isfinite(g.n[c].x())) continue;
+        nsum += g.n[c];
+        psum += g.p[c];
+        ++nn;
+      }
+      // (One plane: its normals agree, the mean of unit normals nearly unit.)
+      if (nn < 10 || nsum.norm() < cos_foot * static_cast<float>(nn)) continue;
+      const Eigen::Vector3f nf = nsum.normalized();
+      const Eigen::Vector3f cf = psum / static_cast<float>(nn);
+      fx /= static_cast<double>(foot.size()), fy /= static_cast<double>(foot.size());
+      for (size_t k = 0; k < parts.size(); ++k) {
+        // The part's cells in the foot's plane, and their image centroid.
+        int m = 0;
+        double px = 0, py = 0;
+        for (int q : parts[k].cells) {
+          if (!std::isfinite(g.n[q].x()) || g.n[q].dot(nf) < cos_foot ||
+              std::abs(nf.dot(g.p[q] - cf)) > max_offset) {
+            continue;
+          }
+          ++m, px += q % g.w, py += q / g.w;
+        }
+        if (m < static_cast<int>(foot.size())) continue;
+        px /= m, py /= m;
+        // The image line between the two: cells of neither, none seen
+        // behind the plane, most in front of it (a nearer object; unseen
+        // cells, its shadow, do not count).
+        const int steps = static_cast<int>(std::ceil(std::max(std::abs(px - fx), std::abs(py - fy))));
+        int seen = 0, nearer = 0, behind = 0;
+        for (int t = 0; t <= steps; ++t) {
+          const double a = steps > 0 ? static_cast<double>(t) / steps : 0.0;
+          const int x = static_cast<int>(std::lround(fx + a * (px - fx)));
+          const int y = static_cast<int>(std::lround(fy + a * (py - fy)));
+          const int q = y * g.w + x;
+          if (owner[q] == static_cast<int>(k) || !g.valid[q] || !std::isfinite(g.p[q].z())) continue;
+          if (std::find(foot.begin(), foot.end(), q) != foot.end()) continue;
+          ++seen;
+          const float d = nf.dot(g.p[q] - cf);
+          nearer += d > gap;
+          behind += d < -max_offset;
+        }
+        const Extent ek = ext_of_part(k);
+        const bool hidden = behind == 0 && 2 * nearer > seen;
+        const bool reaches = ek.bottom <= config_.max_base_height_m;
+        if (config_.trace) {
+          std::fprintf(stderr,
+                       "cluster of %zu cells at the plane and the part of %zu cells (bottom %.3f m, %d cells "
+                       "in its plane): of %d cells between them %d nearer, %d behind%s\n",
+                       foot.size(), parts[k].cells.size(), ek.bottom, m, seen, nearer, behind,
+                       !hidden ? "" : reaches ? ", but the part reaches the plane already" : ": its foot, joined");
+        }
+        if (!hidden || reaches) continue;
+        for (int c : foot) owner[c] = static_cast<int>(k);
+        parts[k].cells.insert(parts[k].cells.end(), foot.begin(), foot.end());
+        parts[k].base_height = 0.0f;
+        changed(k);
         break;
       }
     }

@@ -200,6 +200,51 @@ TEST(SegmentationReal, BoxLyingYawedOnABoxStandsOnIt) {
   }
 }
 
+// A tall box standing right behind a lower one (mOSD learn24: box 4,
+// 19.7 cm tall, touching the back of box 2, 14 cm tall): above box 2's top
+// box 4 looks like a box standing on it; beside box 2 a narrow strip of box
+// 4's side face reaches the table, too small a cluster on its own, box 2
+// nearer between the two in the image. With Config::join_coplanar_feet that
+// strip joins box 4's part, which then reaches the table; without it box 4's
+// segment starts at box 2's top.
+TEST(SegmentationReal, BoxBehindALowerOneReachesTheTable) {
+  SCENEKB_REQUIRE_DATA(dir, "mosd");
+  auto pf = ReadPcdFrame(dir + "/learn24.pcd");
+  ASSERT_TRUE(pf.ok()) << pf.status().ToString();
+  ASSERT_FALSE(pf->labels.empty());
+  for (const bool join : {true, false}) {
+    Segmenter::Config cfg = Segmenter::Config::Tabletop();
+    cfg.join_coplanar_feet = join;
+    auto r = Segmenter(cfg).Segment(pf->frame);
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    // Each box's best segment: its IoU and the height of its box's bottom
+    // and top.
+    double iou[2] = {0, 0}, bottom[2] = {0, 0}, top[2] = {0, 0};
+    for (const Segment& s : r->segments) {
+      for (int k = 0; k < 2; ++k) {
+        const double v = MaskIou(s, pf->labels, k == 0 ? 2 : 4);
+        if (v > iou[k]) {
+          iou[k] = v;
+          bottom[k] = s.box.center.z() - 0.5 * s.box.size.z();
+          top[k] = s.box.center.z() + 0.5 * s.box.size.z();
+        }
+      }
+    }
+    std::printf("join_coplanar_feet %d: %zu segments; box 2 IoU %.2f, %.3f-%.3f m; box 4 IoU %.2f, "
+                "%.3f-%.3f m\n",
+                join, r->segments.size(), iou[0], bottom[0], top[0], iou[1], bottom[1], top[1]);
+    EXPECT_GT(iou[0], 0.85);
+    EXPECT_NEAR(top[0], 0.14, 0.01);  // (box 2's labelled height)
+    if (join) {
+      EXPECT_GT(iou[1], 0.7);
+      EXPECT_LT(bottom[1], 0.01);
+      EXPECT_NEAR(top[1], 0.197, 0.015);  // (box 4's labelled height)
+    } else {  // (the rule's case: box 4 seemingly on box 2)
+      EXPECT_NEAR(bottom[1], top[0], 0.02);
+    }
+  }
+}
+
 // The PCL grabber TIFF pair: floor plane, the laptop and the box touching it
 // (regions given by eye in ../shared/data/pcl-grabber-floor/SOURCE.md).
 TEST(SegmentationReal, GrabberFloorLaptopAndBox) {

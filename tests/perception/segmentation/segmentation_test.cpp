@@ -487,6 +487,12 @@ TEST(SegmentationBadInput, BadConfig) {
   c = Segmenter::Config::Tabletop();
   c.continue_max_turn_deg = -1;
   EXPECT_NE(c.Validate().message().find("continue_max_turn_deg"), std::string::npos);
+  c = Segmenter::Config::Tabletop();
+  c.foot_max_angle_deg = 90;
+  EXPECT_NE(c.Validate().message().find("foot_max_angle_deg"), std::string::npos);
+  c = Segmenter::Config::Tabletop();
+  c.foot_max_offset_m = -0.01;
+  EXPECT_NE(c.Validate().message().find("foot_max_offset_m"), std::string::npos);
 }
 
 }  // namespace

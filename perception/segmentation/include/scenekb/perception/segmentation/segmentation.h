@@ -44,7 +44,8 @@
 //      another when the strip of the lower one beside the crease is under
 //      min_crease_piece_area_m2 (far away, or seen from low down); a tall box
 //      standing right behind a low one (its foot hidden) looks like a box
-//      standing on the low one; a vessel whose outer wall the footprint rule
+//      standing on the low one, unless a strip of its face beside the low
+//      one reaches the plane (see Config::join_coplanar_feet); a vessel whose outer wall the footprint rule
 //      cut off below its rim stays in two pieces (test51 mirrored: the rim is
 //      a crease between them);
 //   7. labels are mapped back to full resolution and each segment gets its
@@ -267,6 +268,21 @@ class Segmenter {
     // by the yaw between them and stands on the level instead.
     bool continue_same_direction = true;
     double continue_max_turn_deg = 20.0;
+    // A box standing right behind a nearer one shows its face above the
+    // nearer one's top and, beside the nearer one, a narrow strip of that
+    // face reaching down to the support plane: too small a cluster on its
+    // own, parted from the rest by the nearer box. Such a cluster (under
+    // min_cluster_points_1m, its lowest points within max_base_height_m of
+    // the plane, one plane: its mean normal within foot_max_angle_deg of its
+    // cells') joins a part that does not reach the plane when that part has
+    // at least as many cells in its plane (normals within
+    // foot_max_angle_deg, within foot_max_offset_m of it) and of what is
+    // seen on the image line between the two nothing lies behind that plane
+    // (by foot_max_offset_m) and most in front of it by occlusion_gap_m: the
+    // part stands on the plane behind the nearer box, not on it.
+    bool join_coplanar_feet = true;
+    double foot_max_angle_deg = 10.0;
+    double foot_max_offset_m = 0.02;
 
     // Print the splitting decisions (support levels, walks, color steps) to
     // stderr; for debugging a scene (scenekb-segment --trace).
