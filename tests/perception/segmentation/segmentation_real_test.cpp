@@ -159,15 +159,6 @@ TEST(SegmentationReal, HeapPiecesOutsideAFootprintJoinTheirObject) {
   }
 }
 
-// A heap (mOSD test59) seen in a mirror (columns flipped, cx mirrored, as
-// scenekb-eval --mirror does): the crinkled packet (14) stands on the table
-// beside a tub (9) and a box (7), both 10.4 cm tall, and rises to 13.7 cm.
-// The support-level split cuts what rises above their tops; the packet's side
-// is too rough for the walks that tell it continues below, so its top came
-// out as an object standing on the level, beside the tub's top, over no face
-// of anything (Config::join_unsupported_tops). Nothing separates it from the
-// packet's lower part, so the packet is one segment; without the rule it is
-// in two pieces.
 // Segments a capture seen in a mirror (columns flipped, cx mirrored, as
 // scenekb-eval --mirror does) with and without one rule (`set(config, on)`)
 // and checks object `id`: with the rule one segment holding more than 0.9
@@ -203,9 +194,19 @@ void MirroredObjectWholeOnlyWith(const std::string& file, int id, int pieces_off
   }
 }
 
+// A heap (mOSD test56) seen in a mirror: the candy box (6) lies tilted on
+// book 5 beside box 7, whose top (10.6 cm) is a support level. The
+// support-level split cuts what rises above that level; the walks that tell
+// a side continues below did not find the tilted candy box's side going on, so
+// its top came out as an object standing on the level, beside box 7's top, over
+// no face of anything (Config::join_unsupported_tops). Nothing separates it
+// from the box's lower part, so the candy box is one segment; without the
+// rule it is in two pieces. (The rule's first case, test59's crinkled packet
+// 14 mirrored, is kept whole without it since Config::continue_same_direction
+// stands box 7 on box 6 there.)
 TEST(SegmentationReal, TopCutAtALevelItOnlyRisesBesideJoinsItsObject) {
   SCENEKB_REQUIRE_DATA(dir, "mosd");
-  MirroredObjectWholeOnlyWith(dir + "/test59.pcd", 14, 2,
+  MirroredObjectWholeOnlyWith(dir + "/test56.pcd", 6, 2,
                               [](Segmenter::Config& c, bool on) { c.join_unsupported_tops = on; },
                               "join_unsupported_tops");
 }
