@@ -812,7 +812,8 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   // within 30 degrees of each other on most of it: the smaller is marked a
   // footprint piece, and join_footprint_pieces joins them when no crease or
   // depth step separates them (Config::join_inclined_seams).
-  auto mark_inclined_seams = [&](std::vector<seg::Part>& pieces, const std::vector<seg::Part>& levels) {
+  auto mark_inclined_seams = [&](std::vector<seg::Part>& pieces, const std::vector<seg::Part>& levels,
+                                 float cluster_base) {
     if (!config_.join_inclined_seams || pieces.size() < 2 || levels.size() < 2) return;
     constexpr float kSteepUp = 0.5f;  // n . up below this: steep (the continuation walks' limit)
     const float cos_agree = std::cos(30.0f * static_cast<float>(kDeg));
@@ -824,6 +825,22 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     }
     std::vector<float> seam(np * np, 0.0f), inclined(np * np, 0.0f);
     auto is_inclined = [&](int c) { return g.up[c] > kSteepUp && g.up[c] < sp.cos_level_tilt; };
+    // The cut's height: what lies up to kCutTol above a level went with the
+    // lower part (SplitAtSupportLevels), so a sliced face parts there. A
+    // seam elsewhere (between two blocks above the level, where smoothed
+    // normals bend through every angle at the edge) is no slice.
+    constexpr float kCutTol = 0.01f;
+    std::vector<float> cuts;
+    for (const seg::Part& lv : levels) {
+      if (lv.base_height > cluster_base + kCutTol) cuts.push_back(lv.base_height + kCutTol);
+    }
+    auto at_a_cut = [&](int c, int q) {
+      const float h = 0.5f * (g.height[c] + g.height[q]);
+      for (float cut : cuts) {
+        if (std::abs(h - cut) <= kCutTol) return true;
+      }
+      return false;
+    };
     for (size_t k = 0; k < np; ++k) {
       for (int c : pieces[k].cells) {
         const int x = c % g.w, y = c / g.w;
@@ -834,7 +851,9 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
           const float len = g.p[c].z() * static_cast<float>(s) / static_cast<float>(g.fx);
           const size_t a = std::min(k, j), b = std::max(k, j);
           seam[a * np + b] += len;
-          if (is_inclined(c) && is_inclined(q) && g.n[c].dot(g.n[q]) > cos_agree) inclined[a * np + b] += len;
+          if (is_inclined(c) && is_inclined(q) && g.n[c].dot(g.n[q]) > cos_agree && at_a_cut(c, q)) {
+            inclined[a * np + b] += len;
+          }
         }
       }
     }
@@ -876,7 +895,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       }
     }
     mark_unsupported_tops(pieces, levels, cluster_base);
-    mark_inclined_seams(pieces, levels);
+    mark_inclined_seams(pieces, levels, cluster_base);
     join_footprint_pieces(pieces);
     for (seg::Part& r : pieces) parts.push_back(std::move(r));
   };

@@ -228,9 +228,11 @@ class Segmenter {
     // sides (over 60 degrees); a face inclined less, but more than a level
     // may be (level_max_tilt_deg; a book leaning on a bowl), is sliced by
     // the cut with no walk. Two pieces of a cluster cut at a level that share
-    // at least min_inclined_seam_m of boundary through one such face (its
-    // normals on both sides within 30 degrees, along most of the boundary)
-    // join as footprint pieces do (no crease or depth step between them).
+    // at least min_inclined_seam_m of boundary through one such face at the
+    // cut's height (its normals on both sides within 30 degrees, along most
+    // of the boundary; elsewhere the smoothed normals at a block's edge bend
+    // through every angle) join as footprint pieces do (no crease or depth
+    // step between them).
     bool join_inclined_seams = true;
     double min_inclined_seam_m = 0.05;
 
