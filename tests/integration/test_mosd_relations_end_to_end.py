@@ -2,11 +2,11 @@
 set is measured: `scenekbd --source pcd:FILE` per capture (still mode, until
 its beliefs settle), read over MQI and scored by mosd_relations_eval.py, run
 as typed. The floors are the figures when they were set minus about one
-relation: on F 0.977, on_table 0.985, clear 0.990, 192 of 192 labelled
+relation: on F 1.000, on_table 0.996, clear 0.997, 192 of 192 labelled
 objects matched (0.831 / 0.954 / 0.946 and 189 when the test was written,
 0.872 / 0.967 / 0.976 before session 10's heap rules, fragment joins and
-oriented footprints, 0.965 / 0.982 / 0.990 before session 11's bases seen
-on contact).
+oriented footprints, 0.965 / 0.982 / 0.990 before session 11's segmenter and
+world-model rules).
 It also runs the script's --mirror on two captures (test43 an unorganized
 cloud, learn41 a stack), as typed: the moved copies are written, read by the
 daemon and matched to the mirrored labels, and every labelled relation of
@@ -20,7 +20,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 SRC = os.path.dirname(os.path.dirname(HERE))
 sys.path.insert(0, os.path.join(SRC, "tests", "client"))
 import client_support as cs  # noqa: E402
-FLOORS = {"on": 0.96, "on_table": 0.98, "clear": 0.98}
+FLOORS = {"on": 0.98, "on_table": 0.985, "clear": 0.985}
 MIN_MATCHED = 190
 
 

@@ -56,16 +56,18 @@ TEST(RealSuite, MosdSegmentationAndRelationsDoNotRegress) {
   }
   EXPECT_EQ(r->total.no_support, 0);  // (test59: a table cut into pieces by books)
   // Relation F, from the segments (the daemon's path: 0.83 / 0.95 / 0.95 /
-  // 0.52 when set; 0.965 / 0.982 / 0.990 / 0.761 with the heap rules, the
-  // world model's fragment joins and oriented footprints of session 10,
-  // 0.85 / 0.96 / 0.98 / 0.55 before them; 0.977 / 0.985 / 0.990 / 0.783
-  // with session 11's bases on contact, round footprints and faces' yaw)
-  // and from the labelled masks (the world model and relations alone:
-  // 1.00 / 1.00 / 1.00 / 0.78 with oriented footprints, 0.99 / 0.99 / 1.00 /
-  // 0.65 without, near 0.804 with session 11's; what the masks mode misses
-  // is the relation code's own).
+  // 0.52 when set; 0.85 / 0.96 / 0.98 / 0.55 before session 10's heap rules,
+  // fragment joins and oriented footprints, 0.965 / 0.982 / 0.990 / 0.761
+  // after them; 1.000 / 0.996 / 0.997 / 0.804 after session 11's segmenter
+  // rules (a continuing side keeps its direction, a tall box's foot,
+  // unsupported tops, inclined seams, rejoin under what stands on a piece),
+  // the world model's bases on contact, round footprints and faces' yaw,
+  // and test57's on_table(6) made uncertain) and from the labelled masks
+  // (the world model and relations alone: 1.00 / 1.00 / 1.00 / 0.78 with
+  // oriented footprints, 0.99 / 0.99 / 1.00 / 0.65 without, near 0.804 with
+  // session 11's; what the masks mode misses is the relation code's own).
   const std::map<std::string, double> f_floors = {
-      {"on", 0.96}, {"on_table", 0.975}, {"clear", 0.98}, {"near", 0.76}};
+      {"on", 0.98}, {"on_table", 0.98}, {"clear", 0.98}, {"near", 0.78}};
   const std::map<std::string, double> mask_f_floors = {
       {"on", 0.99}, {"on_table", 0.98}, {"clear", 0.99}, {"near", 0.78}};
   for (const auto& [rel, f] : f_floors) {
@@ -116,14 +118,12 @@ TEST(RealSuite, MosdSegmentationAndRelationsDoNotRegress) {
 // raised-cluster rules: 0.958 / 0.893, 0.964 / 0.916 and 0.958 / 0.902,
 // complex 0.917-0.933 / 0.797-0.848).
 // Relations from the segments, on / on_table / clear F (masks on F): mirrored
-// 0.966 / 0.985 / 0.990 (1.000), shift 0,1 0.941 / 0.975 / 0.986 (1.000),
-// shift 1,1 0.941 / 0.982 / 0.986 (1.000); before session 11's segmentation
-// rules 0.944 / 0.982 / 0.973, 0.930 / 0.975 / 0.979 and 0.930 / 0.978 /
-// 0.976; before session 10's heap rules,
-// fragment joins and oriented footprints 0.837 / 0.953 / 0.956 (0.98),
-// 0.826 / 0.946 / 0.963 and 0.826 / 0.950 / 0.959 (0.99). With
-// Config::continue_same_direction (learn25's box lying yawed on a box) on F
-// 0.966 / 0.943 / 0.966.
+// 0.989 / 0.989 / 0.990 (1.000), shift 0,1 0.977 / 0.989 / 0.993 (1.000),
+// shift 1,1 1.000 / 0.996 / 0.997 (1.000); before session 11's segmenter and
+// world-model rules 0.944 / 0.982 / 0.973, 0.930 / 0.975 / 0.979 and
+// 0.930 / 0.978 / 0.976; before session 10's heap rules, fragment joins and
+// oriented footprints 0.837 / 0.953 / 0.956 (0.98), 0.826 / 0.946 / 0.963
+// and 0.826 / 0.950 / 0.959 (0.99).
 // The floors are those minus a small margin. The masks mode must not
 // notice any of it.
 TEST(RealSuite, MosdMirroredAndShiftedDoNotRegress) {
@@ -156,7 +156,7 @@ TEST(RealSuite, MosdMirroredAndShiftedDoNotRegress) {
       EXPECT_GE(r->categories.at(cat).precision(), 0.95) << name << " " << cat;
     }
     EXPECT_EQ(r->total.no_support, 0) << name;
-    const std::map<std::string, double> f_floors = {{"on", 0.92}, {"on_table", 0.96}, {"clear", 0.97}};
+    const std::map<std::string, double> f_floors = {{"on", 0.96}, {"on_table", 0.97}, {"clear", 0.98}};
     const std::map<std::string, double> mask_f_floors = {{"on", 0.99}, {"on_table", 0.97}, {"clear", 0.98}};
     for (const auto& [rel, f] : f_floors) {
       ASSERT_TRUE(r->total.relations.count(rel)) << rel;
