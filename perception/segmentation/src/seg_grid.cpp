@@ -106,9 +106,7 @@ std::vector<std::vector<int>> Components(const Grid& g, const std::vector<int>& 
       const int c = stack.back();
       stack.pop_back();
       comp.push_back(c);
-      const int x = c % g.w, y = c / g.w;
-      const int nb[4] = {x > 0 ? c - 1 : -1, x + 1 < g.w ? c + 1 : -1, y > 0 ? c - g.w : -1,
-                         y + 1 < g.h ? c + g.w : -1};
+      const std::array<int, 4> nb = g.Neighbours4(c);
       for (int q : nb) {
         if (q < 0 || scratch[q] != kMember) continue;
         if (!g.Connected(c, q)) continue;
@@ -233,8 +231,7 @@ float DropoffFraction(const Grid& g, const std::vector<int>& cells, float level,
   for (int c : patch) {
     const int x = c % g.w, y = c / g.w;
     bool edge = false;
-    const int nb[4] = {x > 0 ? c - 1 : -1, x + 1 < g.w ? c + 1 : -1, y > 0 ? c - g.w : -1,
-                       y + 1 < g.h ? c + g.w : -1};
+    const std::array<int, 4> nb = g.Neighbours4(c);
     for (int q : nb) edge = edge || q < 0 || scratch[q] != -3;
     if (!edge) continue;
     ++outline;
@@ -1104,9 +1101,7 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
     std::vector<int> grow;
     for (int c : cells) {
       if (scratch[c] != kMember) continue;
-      const int x = c % g.w, y = c / g.w;
-      const int nb[4] = {x > 0 ? c - 1 : -1, x + 1 < g.w ? c + 1 : -1, y > 0 ? c - g.w : -1,
-                         y + 1 < g.h ? c + g.w : -1};
+      const std::array<int, 4> nb = g.Neighbours4(c);
       for (int q : nb) {
         if (q >= 0 && scratch[q] == kCrease) {
           grow.push_back(c);
@@ -1153,9 +1148,7 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
   for (size_t head = 0; head < queue.size(); ++head) {
     const int c = queue[head];
     const int id = scratch[c];
-    const int x = c % g.w, y = c / g.w;
-    const int nb[4] = {x > 0 ? c - 1 : -1, x + 1 < g.w ? c + 1 : -1, y > 0 ? c - g.w : -1,
-                       y + 1 < g.h ? c + g.w : -1};
+    const std::array<int, 4> nb = g.Neighbours4(c);
     for (int q : nb) {
       if (q < 0 || scratch[q] != kFree || !g.Connected(c, q)) continue;
       scratch[q] = id;
@@ -1188,9 +1181,7 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
     std::vector<std::vector<int>> seeds(static_cast<size_t>(np * np));
     for (int k = 0; k < np; ++k) {
       for (int c : out[static_cast<size_t>(k)].cells) {
-        const int x = c % g.w, y = c / g.w;
-        const int nb[4] = {x > 0 ? c - 1 : -1, x + 1 < g.w ? c + 1 : -1, y > 0 ? c - g.w : -1,
-                           y + 1 < g.h ? c + g.w : -1};
+        const std::array<int, 4> nb = g.Neighbours4(c);
         for (int q : nb) {
           if (q >= 0 && scratch[q] >= 0 && scratch[q] != k) {
             seeds[static_cast<size_t>(k * np + scratch[q])].push_back(c);
@@ -1217,9 +1208,7 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
         ctr += g.p[c];
         if (std::isfinite(g.n[c].x())) n += g.n[c], ++nn;
         if (q[h].second >= r) continue;
-        const int x = c % g.w, y = c / g.w;
-        const int nb[4] = {x > 0 ? c - 1 : -1, x + 1 < g.w ? c + 1 : -1, y > 0 ? c - g.w : -1,
-                           y + 1 < g.h ? c + g.w : -1};
+        const std::array<int, 4> nb = g.Neighbours4(c);
         for (int o : nb) {
           if (o >= 0 && scratch[o] == k) scratch[o] = kSeen, q.emplace_back(o, q[h].second + 1);
         }
@@ -1282,9 +1271,7 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
       int outline = 0;
       std::vector<int> contact(out.size(), 0), nearer(out.size(), 0);
       for (int c : out[k].cells) {
-        const int x = c % g.w, y = c / g.w;
-        const int nb[4] = {x > 0 ? c - 1 : -1, x + 1 < g.w ? c + 1 : -1, y > 0 ? c - g.w : -1,
-                           y + 1 < g.h ? c + g.w : -1};
+        const std::array<int, 4> nb = g.Neighbours4(c);
         int other = -1;
         bool edge = false;
         for (int q : nb) {

@@ -3,6 +3,7 @@
 // of merged clusters. No PCL here; segmentation.cpp fills the grid with PCL.
 #pragma once
 
+#include <array>
 #include <cstdint>
 #include <limits>
 #include <utility>
@@ -51,6 +52,11 @@ struct Grid {
   // Area (m^2) of the surface seen by one cell.
   float CellArea(int i) const;
   bool Connected(int a, int b) const;
+  // The 4-neighbours of cell c (left, right, up, down), -1 beyond the grid.
+  std::array<int, 4> Neighbours4(int c) const {
+    const int x = c % w, y = c / w;
+    return {x > 0 ? c - 1 : -1, x + 1 < w ? c + 1 : -1, y > 0 ? c - w : -1, y + 1 < h ? c + w : -1};
+  }
 };
 
 // Connected components of an organized w x h grid, labelled exactly as

@@ -673,9 +673,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
         // depth (4-neighbours connected in 3-D: not across a depth gap).
         std::vector<float> contact(pieces.size(), 0.0f);
         for (int c : pieces[k].cells) {
-          const int x = c % g.w, y = c / g.w;
-          const int nb[4] = {x > 0 ? c - 1 : -1, x + 1 < g.w ? c + 1 : -1, y > 0 ? c - g.w : -1,
-                             y + 1 < g.h ? c + g.w : -1};
+          const std::array<int, 4> nb = g.Neighbours4(c);
           for (int q : nb) {
             if (q < 0 || owner_of[q] < 0 || owner_of[q] == static_cast<int>(k) || !g.Connected(c, q)) continue;
             contact[static_cast<size_t>(owner_of[q])] += g.p[c].z() * static_cast<float>(s) / static_cast<float>(g.fx);
@@ -1491,9 +1489,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       const Extent eb = ext_of_part(b);
       std::vector<int> contact(parts.size(), 0);
       for (int c : parts[b].cells) {
-        const int x = c % g.w, y = c / g.w;
-        const int nb[4] = {x > 0 ? c - 1 : -1, x + 1 < g.w ? c + 1 : -1, y > 0 ? c - g.w : -1,
-                           y + 1 < g.h ? c + g.w : -1};
+        const std::array<int, 4> nb = g.Neighbours4(c);
         for (int q : nb) {
           if (q >= 0 && owner[q] >= 0 && owner[q] != static_cast<int>(b)) ++contact[owner[q]];
         }
