@@ -103,12 +103,14 @@ std::vector<std::vector<int>> OrganizedComponents(int w, int h, Ok ok, Same same
       const int i = row + x;
       if (!ok(i)) continue;
       unsigned& li = label[i];
-      if (same(i, i - 1)) li = label[i - 1];
+      // (same(i, j) is false for an unlabelled j, and a j of i's own run
+      // changes nothing: no call for either.)
+      if (label[i - 1] != kNone && same(i, i - 1)) li = label[i - 1];
       const int u = prev + x;
-      if (same(i, u)) {
+      if (label[u] != kNone && label[u] != li && same(i, u)) {
         if (li == kNone) {
           li = label[u];
-        } else if (label[u] != kNone && label[u] != li) {  // (equal: one root already)
+        } else {
           const unsigned r1 = root(li), r2 = root(label[u]);
           if (r1 < r2) {
             run[r2] = r1;
