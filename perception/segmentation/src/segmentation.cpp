@@ -18,6 +18,10 @@
 #include <tuple>
 #include <utility>
 
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
+
 #include <fmt/format.h>
 #include <opencv2/imgproc.hpp>
 #include <pcl/common/eigen.h>
@@ -37,6 +41,18 @@ double MsSince(Clock::time_point t0) {
 }
 constexpr float kNaN = std::numeric_limits<float>::quiet_NaN();
 constexpr double kDeg = M_PI / 180.0;
+
+// Intrinsics::Unproject's x and y of pixel (u, v) at depth z, as floats:
+// the same double operations, both divisions in one (SSE2).
+inline Eigen::Vector2f UnprojectXY(const Intrinsics& in, int u, int v, float z) {
+#if defined(__SSE2__)
+  const __m128d d = _mm_mul_pd(_mm_sub_pd(_mm_set_pd(v, u), _mm_set_pd(in.cy, in.cx)), _mm_set1_pd(z));
+  const __m128d r = _mm_div_pd(d, _mm_set_pd(in.fy, in.fx));
+  return {static_cast<float>(_mm_cvtsd_f64(r)), static_cast<float>(_mm_cvtsd_f64(_mm_unpackhi_pd(r, r)))};
+#else
+  return {static_cast<float>((u - in.cx) * z / in.fx), static_cast<float>((v - in.cy) * z / in.fy)};
+#endif
+}
 
 struct PlaneFit {
   Eigen::Vector3d n;
@@ -294,8 +310,8 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
         g.valid[i] = 0;
         continue;
       }
-      const Eigen::Vector3d q = in.Unproject(x * s, y * s, z);
-      g.p[i] = Eigen::Vector3f(static_cast<float>(q.x()), static_cast<float>(q.y()), z);
+      const Eigen::Vector2f q = UnprojectXY(in, x * s, y * s, z);
+      g.p[i] = Eigen::Vector3f(q.x(), q.y(), z);
       g.valid[i] = 1;
       ++n_valid;
     }
@@ -1685,8 +1701,8 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
         int best = 0;
         float best_d = kd * z * z;
         best_d *= best_d;
-        const Eigen::Vector3f q(static_cast<float>((u - in.cx) * z / in.fx),
-                                static_cast<float>((v - in.cy) * z / in.fy), z);
+        const Eigen::Vector2f qxy = UnprojectXY(in, u, v, z);
+        const Eigen::Vector3f q(qxy.x(), qxy.y(), z);
         const int own = cy * g.w + cx;
         if (uniform[own] && (g.p[own] - q).squaredNorm() < best_d) {
           best = cell_label[own];
