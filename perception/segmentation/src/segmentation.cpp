@@ -462,9 +462,13 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     constexpr float kBin = 0.005f;
     const int nbins = static_cast<int>(step / kBin) + 1;
     std::vector<int> hist(static_cast<size_t>(nbins), 0);
+    // (Each horizontal cell's depth kept for the second pass: NaN for the others.)
+    std::vector<float> depth_of(static_cast<size_t>(N));
     for (int i = 0; i < N; ++i) {
+      depth_of[i] = kNaN;
       if (!g.valid[i] || !(g.n[i].dot(un) > cos_h)) continue;  // (NaN normals fail)
       const float depth = -(un.dot(g.p[i]) + ud);                // below the plane
+      depth_of[i] = depth;
       if (depth < hmin || depth >= step) continue;
       ++hist[static_cast<size_t>(depth / kBin)];
     }
@@ -479,8 +483,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       const float lo = static_cast<float>(best) * kBin, hi = lo + static_cast<float>(bands) * kBin;
       std::vector<int> cells;
       for (int i = 0; i < N; ++i) {
-        if (!g.valid[i] || !(g.n[i].dot(un) > cos_h)) continue;
-        const float depth = -(un.dot(g.p[i]) + ud);
+        const float depth = depth_of[i];  // (NaN fails)
         if (depth >= lo && depth < hi) cells.push_back(i);
       }
       PlaneFit lower;
