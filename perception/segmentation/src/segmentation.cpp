@@ -1651,25 +1651,54 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   // Labelled cells whose labelled neighbours all share their label
   // (uniform) give a pixel near enough to them that label without the
   // search: the search could find no other.
+  // (Per cell, from its own 3 x 3: near when any is labelled, uniform when
+  // labelled and every labelled one has its label; four cells at a time
+  // (SSE2) inside the grid, one at a time on its border.)
   std::vector<uint8_t> near_label(N, 0), uniform(N, 0);
-  for (int y = 0; y < g.h; ++y) {  // (row by row: no division, no branch per neighbour)
-    const int y0 = std::max(0, y - 1), y1 = std::min(g.h - 1, y + 1);
-    for (int x = 0; x < g.w; ++x) {
-      const int c = y * g.w + x;
-      const int l = cell_label[c];
-      if (l == 0) continue;
-      const int x0 = std::max(0, x - 1), x1 = std::min(g.w - 1, x + 1);
-      bool same = true;
-      for (int yy = y0; yy <= y1; ++yy) {
-        const int* const row = cell_label.data() + static_cast<size_t>(yy) * g.w;
-        uint8_t* const near_row = near_label.data() + static_cast<size_t>(yy) * g.w;
+  {
+    const int w = g.w, h = g.h;
+    const int* const lab = cell_label.data();
+    auto one_cell = [&](int x, int y) {
+      const int c = y * w + x, l = lab[c];
+      const int x0 = std::max(0, x - 1), x1 = std::min(w - 1, x + 1);
+      bool any = false, same = true;
+      for (int yy = std::max(0, y - 1); yy <= std::min(h - 1, y + 1); ++yy) {
         for (int xx = x0; xx <= x1; ++xx) {
-          const int o = row[xx];
+          const int o = lab[yy * w + xx];
+          any = any | (o != 0);
           same = same & ((o == 0) | (o == l));
-          near_row[xx] = 1;
         }
       }
-      uniform[c] = same;
+      near_label[c] = any;
+      uniform[c] = (l != 0) & same;
+    };
+    for (int y = 0; y < h; ++y) {
+      int x = 0;
+#if defined(__SSE2__)
+      if (y > 0 && y + 1 < h) {
+        one_cell(0, y);
+        const __m128i zero = _mm_setzero_si128();
+        for (x = 1; x + 5 <= w; x += 4) {  // (cells x .. x + 3, their neighbours up to x + 4 < w)
+          const int c = y * w + x;
+          const __m128i l = _mm_loadu_si128(reinterpret_cast<const __m128i*>(lab + c));
+          __m128i all_zero = _mm_cmpeq_epi32(l, zero), all_ok = _mm_set1_epi32(-1);
+          for (const int d : {-w - 1, -w, -w + 1, -1, 1, w - 1, w, w + 1}) {
+            const __m128i o = _mm_loadu_si128(reinterpret_cast<const __m128i*>(lab + c + d));
+            const __m128i o_zero = _mm_cmpeq_epi32(o, zero);
+            all_zero = _mm_and_si128(all_zero, o_zero);
+            all_ok = _mm_and_si128(all_ok, _mm_or_si128(o_zero, _mm_cmpeq_epi32(o, l)));
+          }
+          const int none = _mm_movemask_ps(_mm_castsi128_ps(all_zero));
+          const int ok = _mm_movemask_ps(_mm_castsi128_ps(all_ok));
+          const int unlabelled = _mm_movemask_ps(_mm_castsi128_ps(_mm_cmpeq_epi32(l, zero)));
+          for (int k = 0; k < 4; ++k) {
+            near_label[c + k] = ((none >> k) & 1) == 0;
+            uniform[c + k] = ((unlabelled >> k) & 1) == 0 && ((ok >> k) & 1) != 0;
+          }
+        }
+      }
+#endif
+      for (; x < w; ++x) one_cell(x, y);
     }
   }
   std::vector<std::vector<int>> full(K);
