@@ -37,6 +37,9 @@ scenekb_perception_stage(frames
   PRIVATE scenekb_pcl PkgConfig::LIBDEFLATE nlohmann_json::nlohmann_json)
 target_include_directories(scenekb_perception_frames SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
 scenekb_perception_stage(segmentation PUBLIC scenekb::perception_frames PRIVATE scenekb_pcl)
+# The segmenter's per-frame loops at -O3 (vectorized and unrolled where -O2
+# leaves them; floating point is not reassociated, so the same segments).
+target_compile_options(scenekb_perception_segmentation PRIVATE $<$<NOT:$<CONFIG:Debug>>:-O3>)
 scenekb_perception_stage(recognition
   PUBLIC scenekb::perception_segmentation PRIVATE nlohmann_json::nlohmann_json)
 scenekb_perception_stage(world PUBLIC scenekb::perception_recognition)
