@@ -23,6 +23,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <iterator>
 #include <map>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
@@ -477,9 +478,9 @@ RealSuiteOptions RealOptions(const std::string& data, const std::string& relatio
 }
 
 // --phases: the suite on the captures as they are, mirrored and shifted by
-// 0,1 and 1,1 pixels (the subsampled grid reads the other pixels each time),
-// a row each and their mean: how a change does on captures it was not
-// tuned to.
+// 0,1, 1,1 and 1,0 pixels (the subsampled grid reads the other pixels each
+// time: with the 2x2 cells, every grid phase once and the mirror), a row
+// each and their mean: how a change does on captures it was not tuned to.
 int RealPhases(const std::string& data, const std::string& relations, const Intrinsics& k,
                int repeat, Outputs& out) {
   struct Variant {
@@ -490,7 +491,8 @@ int RealPhases(const std::string& data, const std::string& relations, const Intr
   const Variant variants[] = {{"as captured", false, 0, 0},
                               {"mirrored", true, 0, 0},
                               {"shift 0,1", false, 0, 1},
-                              {"shift 1,1", false, 1, 1}};
+                              {"shift 1,1", false, 1, 1},
+                              {"shift 1,0", false, 1, 0}};
   const std::vector<std::string> rels = {"on", "on_table", "clear", "near"};
   // The labelled masks through the world model (relations without the
   // segmenter's errors).
@@ -528,7 +530,9 @@ int RealPhases(const std::string& data, const std::string& relations, const Intr
     md += "\n";
   }
   md += "| **mean** |";
-  for (size_t i = 0; i < sum.size(); ++i) md += fmt::format(" **{:.3f}** |", sum[i] / 4);
+  for (size_t i = 0; i < sum.size(); ++i) {
+    md += fmt::format(" **{:.3f}** |", sum[i] / static_cast<double>(std::size(variants)));
+  }
   md += "\n";
   out.Table("real_phases", fmt::format("## Real captures, moved ({})\n\n{}", data, md));
   return 0;
@@ -638,8 +642,8 @@ int main(int argc, char** argv) {
                "real: every capture mirrored left to right first (the same scenes seen in a "
                "mirror: a check that the figures do not depend on scan direction or grid phase)");
   app.add_flag("--phases", phases,
-               "real: a summary row for the captures as they are, mirrored, and shifted by 0,1 "
-               "and 1,1 pixels, and their mean (how a change does on captures it was not tuned to)");
+               "real: a summary row for the captures as they are, mirrored, and shifted by 0,1, "
+               "1,1 and 1,0 pixels, and their mean (how a change does on captures it was not tuned to)");
   std::vector<int> shift = {0, 0};
   app.add_option("--shift", shift,
                  "real: DX,DY: every capture shifted by DX, DY pixels first (0-7; the same scenes "

@@ -22,9 +22,9 @@ P/R/F of on/on_table/clear and the matched-object count.
 scenes seen in a mirror, or by a sensor DX, DY pixels to the side: the daemon's
 subsampled grid then reads other pixels); they are written to a temporary
 folder with `scenekb-eval --write-captures` and removed afterwards. --phases
-scores the captures as they are, mirrored, shifted 0,1 and shifted 1,1, and
-prints a row for each and their mean: what to expect on captures nobody tuned
-to.
+scores the captures as they are, mirrored, shifted 0,1, 1,1 and 1,0 (every
+phase of the daemon's 2x2 grid cells), and prints a row for each and their
+mean: what to expect on captures nobody tuned to.
 
 Exit 77 when the data is absent; 1 with --min-f F when a total F is below F
 (with --phases: a mean F).
@@ -275,7 +275,7 @@ def main():
     ap.add_argument("--shift", type=parse_shift, default=(0, 0),
                     help="DX,DY: score the captures shifted by DX, DY pixels (0-7)")
     ap.add_argument("--phases", action="store_true",
-                    help="as captured, mirrored, shifted 0,1 and 1,1: a row each and the mean "
+                    help="as captured, mirrored, shifted 0,1, 1,1 and 1,0: a row each and the mean "
                          "(per-scene lines only for scenes with an error)")
     ap.add_argument("daemon_args", nargs="*", help="extra scenekbd arguments (after --)")
     a = ap.parse_args()
@@ -294,7 +294,8 @@ def main():
         scenes = [s for s in scenes if s.get("scene") in keep]
     if a.phases:
         variants = [("as captured", False, (0, 0)), ("mirrored", True, (0, 0)),
-                    ("shift 0,1", False, (0, 1)), ("shift 1,1", False, (1, 1))]
+                    ("shift 0,1", False, (0, 1)), ("shift 1,1", False, (1, 1)),
+                    ("shift 1,0", False, (1, 0))]
     else:
         variants = [(None, a.mirror, a.shift)]
     rows = []

@@ -78,10 +78,10 @@ def test_eval_phases():
     r = run([TOOLS["scenekb-eval"], "--suite", "real", "--data", os.path.join(mosd, "learn21.pcd"),
              "--relations", os.path.join(SOURCE_DIR, "tests", "data", "mosd_relations.json"),
              "--phases"], timeout=120)
-    rows = re.findall(r"^\| (as captured|mirrored|shift 0,1|shift 1,1|\*\*mean\*\*) \|(.*)\|$",
+    rows = re.findall(r"^\| (as captured|mirrored|shift \d,\d|\*\*mean\*\*) \|(.*)\|$",
                       r.stdout, re.M)
     check(r.returncode == 0 and [n for n, _ in rows] ==
-          ["as captured", "mirrored", "shift 0,1", "shift 1,1", "**mean**"],
+          ["as captured", "mirrored", "shift 0,1", "shift 1,1", "shift 1,0", "**mean**"],
           "scenekb-eval --phases: a row per moved copy and the mean", r.stdout + r.stderr)
     for name, cells in rows:
         values = [float(v.strip().strip("*")) for v in cells.split("|")]
