@@ -831,13 +831,14 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
       }
     }
     // Slivers go to the neighbour they touch most.
+    std::vector<int> sliver_of(static_cast<size_t>(n), -1);  // sliver -> that neighbour
     for (int i = 0; i < n; ++i) {
       if (AreaAtLeast(g, comps[i], sp.min_part_area_m2)) continue;
       int best = -1, best_t = 0;
       for (int j = 0; j < n; ++j) {
         if (j != i && touch[i * n + j] > best_t) best = j, best_t = touch[i * n + j];
       }
-      if (best >= 0) uf.Unite(i, best);
+      if (best >= 0) uf.Unite(i, best), sliver_of[static_cast<size_t>(i)] = best;
     }
     for (int i = 0; i < n; ++i) {
       for (int c : comps[i]) scratch[c] = -1;
@@ -855,6 +856,19 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
       const InFootprint in_footprint(g, hull, sp.footprint_tol_m);
       for (int c : comps[i]) (in_footprint(c) ? inside : outside).push_back(c);
       if (inside.empty() || outside.empty()) continue;
+      if (sp.footprint_slivers) {
+        // A sliver that went to this lower component (cells of its surface
+        // just over the cut: the noise on a face at the level's height)
+        // lies where it does: outside the footprint it goes with the cells
+        // it touches there, not with the tall object.
+        for (int j = n_lower; j < n; ++j) {
+          if (sliver_of[static_cast<size_t>(j)] != i || comps[j].empty()) continue;
+          if (std::any_of(comps[j].begin(), comps[j].end(), [&](int c) { return in_footprint(c); })) continue;
+          if (debug) std::fprintf(stderr, "   U%d: sliver of %zu cells outside the footprint: with L%d's cells there\n", j, comps[j].size(), i);
+          outside.insert(outside.end(), comps[j].begin(), comps[j].end());
+          comps[j].clear();
+        }
+      }
       std::vector<int> keep = std::move(inside);
       for (auto& o : Components(g, outside, scratch)) {
         if (AreaAtLeast(g, o, sp.min_level_area_m2) && AreaAtLeast(g, o, sp.min_part_area_m2)) {
@@ -928,6 +942,50 @@ bool ConcaveAcrossRows(const Grid& g, const std::vector<int>& cells, float dip_m
 }
 
 namespace {
+
+// The crease test looks crease_offset_m to either side of a cell, so it
+// cannot tell what a strip narrower than that between two crease cells is:
+// where two creases meet (a corner of a heap) the cells between them can
+// leave a channel through which two pieces connect. A member cell between
+// crease cells along its row or column, the gap (member cells only) at most
+// `reach` cells (crease_offset_m at the cell's depth) wide, becomes a crease
+// cell; returns how many did. `reach_of[k]` is cells[k]'s (x, y, reach).
+template <typename ReachT>
+int CloseCreaseGaps(const Grid& g, const std::vector<int>& cells, const ReachT* reach_of, int member,
+                    int crease, std::vector<int>& scratch) {
+  std::vector<int> closed;
+  for (size_t k = 0; k < cells.size(); ++k) {
+    const int c = cells[k];
+    if (scratch[c] != member) continue;
+    const int x = reach_of[k].x, y = reach_of[k].y, reach = reach_of[k].cells;
+    for (int d = 0; d < 2; ++d) {
+      const int off = d == 0 ? 1 : g.w, pos = d == 0 ? x : y, len = d == 0 ? g.w : g.h;
+      // (Member cells from c to the first crease cell each way; none when
+      // the cluster ends first.)
+      int lo = 0, hi = 0;
+      bool lo_ok = false, hi_ok = false;
+      for (int j = 1; j <= reach && pos - j >= 0; ++j) {
+        const int v = scratch[c - j * off];
+        if (v == crease) lo_ok = true;
+        if (v != member) break;
+        lo = j;
+      }
+      if (!lo_ok) continue;
+      for (int j = 1; j <= reach - lo && pos + j < len; ++j) {
+        const int v = scratch[c + j * off];
+        if (v == crease) hi_ok = true;
+        if (v != member) break;
+        hi = j;
+      }
+      if (hi_ok && lo + hi + 1 <= reach) {
+        closed.push_back(c);
+        break;
+      }
+    }
+  }
+  for (int c : closed) scratch[c] = crease;
+  return static_cast<int>(closed.size());
+}
 
 // SplitAtCreases; without `bases`, the parts' base heights and footprints
 // are not set (only how many parts there are is wanted).
@@ -1111,6 +1169,8 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
     }
     for (int c : grow) scratch[c] = kCrease;
   }
+  int n_closed = 0;
+  if (sp.close_crease_gaps) n_closed = CloseCreaseGaps(g, cells, reach_of, kMember, kCrease, scratch);
   // 2. Pieces: connected components of the other cells.
   std::vector<int> open;
   open.reserve(cells.size());
@@ -1125,6 +1185,7 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
   if (sp.trace) {
     std::fprintf(stderr, "creases: %zu cells base %.3f: %d crease, %d depth-step cells, %zu pieces, %d large\n",
                  cells.size(), cluster.base_height, n_crease, n_jump, comps.size(), n_pieces);
+    if (n_closed > 0) std::fprintf(stderr, "  %d cells close gaps between crease cells\n", n_closed);
   }
   if (n_pieces < 2 || ConcaveAcrossRows(g, cells, 0.005f, scratch)) {
     if (sp.trace && n_pieces >= 2) std::fprintf(stderr, "  concave across its rows (a vessel's inside): whole\n");

@@ -212,6 +212,13 @@ struct SplitParams {
   // at most continue_max_turn_deg.
   bool continue_turn = true;
   float continue_max_turn_deg = 20.0f;
+  // Slivers of a cut (too small to be parts) that go to a lower component
+  // which a tall object continues into, and that lie wholly outside that
+  // object's footprint, are split off with the lower cells there.
+  bool footprint_slivers = true;
+  // Member cells in a gap between crease cells along a row or column, the
+  // gap at most crease_offset_m wide, are crease cells (see SplitAtCreases).
+  bool close_crease_gaps = true;
   bool trace = false;  // print the splitting decisions to stderr
 };
 

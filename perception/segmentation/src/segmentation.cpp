@@ -586,6 +586,8 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
   sp.rest_tol_m = static_cast<float>(config_.max_base_height_m);
   sp.continue_turn = config_.continue_same_direction;
   sp.continue_max_turn_deg = static_cast<float>(config_.continue_max_turn_deg);
+  sp.footprint_slivers = config_.split_footprint_slivers;
+  sp.close_crease_gaps = config_.close_crease_gaps;
   sp.trace = config_.trace;
   g.support_T_camera = res.support.support_T_camera.cast<float>();
   std::vector<int> scratch(N, -1);

@@ -7,6 +7,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
+#include <limits>
 #include <map>
 #include <string>
 
@@ -308,6 +309,102 @@ TEST(SegmentationReal, BoxBehindALowerOneReachesTheTable) {
       EXPECT_NEAR(top[1], 0.197, 0.015);  // (box 4's labelled height)
     } else {  // (the rule's case: box 4 seemingly on box 2)
       EXPECT_NEAR(bottom[1], top[0], 0.02);
+    }
+  }
+}
+
+// A capture seen by a sensor dx, dy pixels to the side, as scenekb-eval
+// --shift does: pixel (u, v) shows what (u + dx, v + dy) showed, cx and cy
+// move with it.
+void ShiftCapture(PcdFrame* pf, int dx, int dy) {
+  auto shift = [&](cv::Mat& m, const cv::Scalar& fill) {
+    cv::Mat out(m.size(), m.type(), fill);
+    m(cv::Rect(dx, dy, m.cols - dx, m.rows - dy)).copyTo(out(cv::Rect(0, 0, m.cols - dx, m.rows - dy)));
+    m = out;
+  };
+  shift(pf->frame.color, cv::Scalar(0, 0, 0));
+  shift(pf->frame.depth, cv::Scalar(std::numeric_limits<float>::quiet_NaN()));
+  shift(pf->labels, cv::Scalar(0));
+  pf->frame.intrinsics.cx -= dx;
+  pf->frame.intrinsics.cy -= dy;
+}
+
+// mOSD test59 seen by a sensor one pixel to the side (the columns shifted
+// by one, cx with them, as scenekb-eval --shift 1,0 does): the cut at the
+// top of box 9 (10.4 cm) leaves a few cells of that top's noise above the
+// cut's band, slivers that go to the lower component they touch. The
+// crinkled packet 14 continues into that component, whose cells outside
+// the packet's footprint (box 9) are split off; the slivers lay there too
+// but stayed with the packet, 7 cm above its top edge in the image, and
+// the packet's box reached over box 9 (its world-model object then matched
+// no labelled one). With Config::split_footprint_slivers they go with box
+// 9; without it the packet's segment reaches above its labelled box.
+TEST(SegmentationReal, SliversOutsideAFootprintStayWithTheirSurface) {
+  SCENEKB_REQUIRE_DATA(dir, "mosd");
+  auto pf = ReadPcdFrame(dir + "/test59.pcd");
+  ASSERT_TRUE(pf.ok()) << pf.status().ToString();
+  ASSERT_FALSE(pf->labels.empty());
+  ShiftCapture(&*pf, 1, 0);
+  Frame& f = pf->frame;
+  int label_top = pf->labels.rows;  // packet 14's top image row
+  for (int v = 0; v < pf->labels.rows; ++v) {
+    for (int u = 0; u < pf->labels.cols; ++u) {
+      if (pf->labels.at<int>(v, u) / 10 == 14) label_top = std::min(label_top, v);
+    }
+  }
+  for (const bool on : {true, false}) {
+    Segmenter::Config cfg = Segmenter::Config::Tabletop();
+    cfg.split_footprint_slivers = on;
+    auto r = Segmenter(cfg).Segment(f);
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    double best = 0;
+    int top = -1;
+    for (const Segment& s : r->segments) {
+      const double v = MaskIou(s, pf->labels, 14);
+      if (v > best) best = v, top = s.bbox.y;
+    }
+    std::printf("split_footprint_slivers %d: %zu segments; packet 14 IoU %.2f, top row %d (labelled %d)\n",
+                on, r->segments.size(), best, top, label_top);
+    EXPECT_GT(best, 0.95);
+    if (on) {
+      EXPECT_GE(top, label_top - 4);
+    } else {  // (the rule's case: the slivers on box 9's top with the packet)
+      EXPECT_LT(top, label_top - 40);
+    }
+  }
+}
+
+// mOSD test56 (a heap, an unorganized cloud) seen by a sensor one pixel
+// lower (scenekb-eval --shift 0,1): the DVD box 12 stands on white box 11,
+// its front face meeting the box's top and its side at two concave creases
+// (79 and 59 degrees). Where the two creases meet, a strip of cells between
+// them, narrower than the crease test's reach, is on neither, and at this
+// grid phase it runs through from the DVD's face to the box: one piece, box
+// 11 at IoU 0.31. With Config::close_crease_gaps the strip is part of the
+// crease and the two are apart.
+TEST(SegmentationReal, CreaseGapsNarrowerThanTheTestCloseAtACorner) {
+  SCENEKB_REQUIRE_DATA(dir, "mosd");
+  auto pf = ReadPcdFrame(dir + "/test56.pcd");
+  ASSERT_TRUE(pf.ok()) << pf.status().ToString();
+  ASSERT_FALSE(pf->labels.empty());
+  ShiftCapture(&*pf, 0, 1);
+  for (const bool on : {true, false}) {
+    Segmenter::Config cfg = Segmenter::Config::Tabletop();
+    cfg.close_crease_gaps = on;
+    auto r = Segmenter(cfg).Segment(pf->frame);
+    ASSERT_TRUE(r.ok()) << r.status().ToString();
+    double box = 0, dvd = 0;
+    for (const Segment& s : r->segments) {
+      box = std::max(box, MaskIou(s, pf->labels, 11));
+      dvd = std::max(dvd, MaskIou(s, pf->labels, 12));
+    }
+    std::printf("close_crease_gaps %d: %zu segments; box 11 IoU %.2f, DVD 12 IoU %.2f\n", on,
+                r->segments.size(), box, dvd);
+    if (on) {
+      EXPECT_GT(box, 0.85);
+      EXPECT_GT(dvd, 0.9);
+    } else {  // (the rule's case: one segment of both)
+      EXPECT_LT(box, 0.5);
     }
   }
 }

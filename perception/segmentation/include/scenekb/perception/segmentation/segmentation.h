@@ -206,6 +206,12 @@ class Segmenter {
     // object standing beside it: the part of the lower cluster outside the
     // tall object's footprint (grown by this) is split off.
     double footprint_tolerance_m = 0.005;
+    // The cut leaves slivers (under the smallest part) where a face at the
+    // level's height pokes through the cut's band (noise on a box top);
+    // each goes with the component it touches most. One that lies wholly
+    // outside such a tall object's footprint goes with the lower cells
+    // split off there (it is of their surface), not with the tall object.
+    bool split_footprint_slivers = true;
     // Such a piece was cut where no surface need end (in a heap, the
     // footprint of two tall objects together covers the middle of a low
     // object behind them): it joins a piece of the same cluster that it
@@ -290,6 +296,13 @@ class Segmenter {
     double min_crease_piece_area_m2 = 0.0025;
     double crease_patch_m = 0.03;
     double crease_convex_patch_deg = 20.0;
+    // The crease test looks crease_offset_m to either side of a cell and
+    // cannot tell what lies in a strip narrower than that between two crease
+    // cells; where two creases meet (the corner of a box under a book) such
+    // a strip can leave a channel that joins the pieces on both sides. With
+    // close_crease_gaps a gap between crease cells along a row or a column
+    // at most crease_offset_m wide (at its depth) is part of the crease.
+    bool close_crease_gaps = true;
 
     // --- boxes touching or lying on boxes ---
     // A tall object's side that runs on below a support level is one
