@@ -109,20 +109,23 @@ TEST(RealSuite, MosdSegmentationAndRelationsDoNotRegress) {
 // fitted to where the grid's cells fall loses objects. When set (the
 // floors above are for shift 0,0: recall 1.000 / precision 0.995):
 //   mirrored   1.000 / 0.995, complex 1.000 / 1.000
-//   shift 0,1  0.995 / 0.990, complex 0.983 / 0.983
-//   shift 1,1  0.990 / 0.990, complex 0.983 / 1.000
+//   shift 0,1  1.000 / 0.990, complex 1.000 / 0.984
+//   shift 1,1  1.000 / 0.995, complex 1.000 / 1.000
 //   shift 1,0  1.000 / 0.995, complex 1.000 / 1.000 (the fourth phase of the
 //              2x2 cells: a row of --phases since session 12)
-// (before session 11's unsupported tops, inclined seams and rejoin under
+// (before session 12's footprint slivers and crease gaps: shift 0,1 0.995 /
+// 0.990, complex 0.983 / 0.983, shift 1,1 0.995 / 0.995, complex 0.983 /
+// 1.000; before session 11's unsupported tops, inclined seams and rejoin under
 // what stands on a piece: precision 0.975 / 0.985 / 0.979, complex 0.952 /
 // 0.967 / 0.983; before the heap rules of session 10: precision 0.946 / 0.955 / 0.950,
 // complex 0.870 / 0.881 / 0.894; before issue 14's fragment and
 // raised-cluster rules: 0.958 / 0.893, 0.964 / 0.916 and 0.958 / 0.902,
 // complex 0.917-0.933 / 0.797-0.848).
 // Relations from the segments, on / on_table / clear F (masks on F): mirrored
-// 0.989 / 0.989 / 0.990 (1.000), shift 0,1 0.977 / 0.989 / 0.993 (1.000),
-// shift 1,1 1.000 / 0.996 / 0.997 (1.000), shift 1,0 0.989 / 0.989 / 0.990
-// (1.000); before session 11's segmenter and
+// 1.000 / 0.996 / 0.997 (1.000), shift 0,1 0.977 / 0.989 / 0.993 (1.000),
+// shift 1,1 1.000 / 0.996 / 0.997 (1.000), shift 1,0 1.000 / 0.996 / 0.997
+// (1.000); mirrored and shift 1,0 0.989 / 0.989 / 0.990 before session 12's
+// footprint slivers; before session 11's segmenter and
 // world-model rules 0.944 / 0.982 / 0.973, 0.930 / 0.975 / 0.979 and
 // 0.930 / 0.978 / 0.976; before session 10's heap rules, fragment joins and
 // oriented footprints 0.837 / 0.953 / 0.956 (0.98), 0.826 / 0.946 / 0.963
