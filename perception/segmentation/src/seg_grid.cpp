@@ -949,10 +949,12 @@ namespace {
 // leave a channel through which two pieces connect. A member cell between
 // crease cells along its row or column, the gap (member cells only) at most
 // `reach` cells (crease_offset_m at the cell's depth) wide, becomes a crease
-// cell; returns how many did. `reach_of[k]` is cells[k]'s (x, y, reach).
+// cell when the cells `reach` to either side across the gap differ in
+// color by color_step (the second cue: a gap inside one object stays);
+// returns how many did. `reach_of[k]` is cells[k]'s (x, y, reach).
 template <typename ReachT>
 int CloseCreaseGaps(const Grid& g, const std::vector<int>& cells, const ReachT* reach_of, int member,
-                    int crease, std::vector<int>& scratch) {
+                    int crease, float color_step, std::vector<int>& scratch) {
   std::vector<int> closed;
   for (size_t k = 0; k < cells.size(); ++k) {
     const int c = cells[k];
@@ -978,8 +980,17 @@ int CloseCreaseGaps(const Grid& g, const std::vector<int>& cells, const ReachT* 
         hi = j;
       }
       if (hi_ok && lo + hi + 1 <= reach) {
-        closed.push_back(c);
-        break;
+        // (The cells the crease offset to either side across the gap: what
+        // the gap would part. Only where their colors differ, as for a weak
+        // crease.)
+        const int across = d == 0 ? g.w : 1, apos = d == 0 ? y : x, alen = d == 0 ? g.h : g.w;
+        if (apos - reach < 0 || apos + reach >= alen) continue;
+        const int a = c - reach * across, b = c + reach * across;
+        if (!g.chroma_ok.empty() && g.chroma_ok[a] && g.chroma_ok[b] &&
+            (g.chroma[a] - g.chroma[b]).norm() >= color_step) {
+          closed.push_back(c);
+          break;
+        }
       }
     }
   }
@@ -1170,7 +1181,7 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
     for (int c : grow) scratch[c] = kCrease;
   }
   int n_closed = 0;
-  if (sp.close_crease_gaps) n_closed = CloseCreaseGaps(g, cells, reach_of, kMember, kCrease, scratch);
+  if (sp.close_crease_gaps) n_closed = CloseCreaseGaps(g, cells, reach_of, kMember, kCrease, sp.color_step, scratch);
   // 2. Pieces: connected components of the other cells.
   std::vector<int> open;
   open.reserve(cells.size());

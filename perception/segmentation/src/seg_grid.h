@@ -217,7 +217,8 @@ struct SplitParams {
   // object's footprint, are split off with the lower cells there.
   bool footprint_slivers = true;
   // Member cells in a gap between crease cells along a row or column, the
-  // gap at most crease_offset_m wide, are crease cells (see SplitAtCreases).
+  // gap at most crease_offset_m wide, the colors crease_offset_m to either
+  // side across it color_step apart, are crease cells (see SplitAtCreases).
   bool close_crease_gaps = true;
   bool trace = false;  // print the splitting decisions to stderr
 };

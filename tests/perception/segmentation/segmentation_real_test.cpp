@@ -380,8 +380,9 @@ TEST(SegmentationReal, SliversOutsideAFootprintStayWithTheirSurface) {
 // (79 and 59 degrees). Where the two creases meet, a strip of cells between
 // them, narrower than the crease test's reach, is on neither, and at this
 // grid phase it runs through from the DVD's face to the box: one piece, box
-// 11 at IoU 0.31. With Config::close_crease_gaps the strip is part of the
-// crease and the two are apart.
+// 11 at IoU 0.31. The box and the DVD differ in color across the strip:
+// with Config::close_crease_gaps it is part of the crease and the two are
+// apart.
 TEST(SegmentationReal, CreaseGapsNarrowerThanTheTestCloseAtACorner) {
   SCENEKB_REQUIRE_DATA(dir, "mosd");
   auto pf = ReadPcdFrame(dir + "/test56.pcd");

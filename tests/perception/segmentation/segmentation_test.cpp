@@ -222,6 +222,20 @@ TEST(SegmentationRendered, FlushStackExampleAllFrames) {
   EXPECT_GE(objects, 3 * frames);
 }
 
+// The ten-object example at frame 16 of its arc: the one-colored toy car's
+// cabin meets its body at a concave crease, cut by the crease test along
+// most of it; a gap narrower than the test's reach is left where the
+// crease ends, and the car is one object through it. Config::close_crease_gaps
+// (a heap's channel between two creases, segmentation_real_test) closes
+// such a gap only where the colors across it differ, so the car stays whole.
+TEST(SegmentationRendered, OneColoredCarKeepsTheGapInItsCrease) {
+  auto scene = LoadScene(testing::SourceDir() + "/examples/scenes/tabletop_ten.json");
+  ASSERT_TRUE(scene.ok()) << scene.status().ToString();
+  const SceneStats st = CheckRendered(*scene, 16, /*heights_only=*/true);  // (the car yawed)
+  EXPECT_EQ(st.found, st.objects);
+  EXPECT_EQ(st.segments, st.objects);
+}
+
 // Seeded flush stacks of two and three blocks of different colors (the
 // paper's palette), random sizes, yaws, small offsets and camera azimuths,
 // on a table and on the ground (sizes x1.8, as in the evaluation suites).

@@ -301,7 +301,10 @@ class Segmenter {
     // cells; where two creases meet (the corner of a box under a book) such
     // a strip can leave a channel that joins the pieces on both sides. With
     // close_crease_gaps a gap between crease cells along a row or a column
-    // at most crease_offset_m wide (at its depth) is part of the crease.
+    // at most crease_offset_m wide (at its depth) is part of the crease
+    // where the colors crease_offset_m to either side across it differ (by
+    // color_step: the second cue, as for a weak crease; a one-colored toy
+    // car's cabin and body keep the gap that joins them).
     bool close_crease_gaps = true;
 
     // --- boxes touching or lying on boxes ---
