@@ -948,52 +948,47 @@ namespace {
 // where two creases meet (a corner of a heap) the cells between them can
 // leave a channel through which two pieces connect. A member cell between
 // crease cells along its row or column, the gap (member cells only) at most
-// `reach` cells (crease_offset_m at the cell's depth) wide, becomes a crease
-// cell when the cells `reach` to either side across the gap differ in
-// color by color_step (the second cue: a gap inside one object stays);
-// returns how many did. `reach_of[k]` is cells[k]'s (x, y, reach).
-template <typename ReachT>
-int CloseCreaseGaps(const Grid& g, const std::vector<int>& cells, const ReachT* reach_of, int member,
+// `reach_at(c)` cells (crease_offset_m at the cell's depth) wide, becomes a
+// crease cell when the cells `reach_at(c)` to either side across the gap
+// differ in color by color_step (the second cue: a gap inside one object
+// stays); returns how many did. (The gaps are found from the crease cells
+// that start them: reach is at most kMaxReach, so only runs that short count.)
+template <typename ReachAt>
+int CloseCreaseGaps(const Grid& g, const std::vector<int>& cells, const ReachAt& reach_at, int member,
                     int crease, float color_step, std::vector<int>& scratch) {
+  constexpr int kMaxReach = 8;  // (SplitAtCreasesImpl clamps the reach to 1..8)
+  if (g.chroma_ok.empty()) return 0;
   std::vector<int> closed;
-  for (size_t k = 0; k < cells.size(); ++k) {
-    const int c = cells[k];
-    if (scratch[c] != member) continue;
-    const int x = reach_of[k].x, y = reach_of[k].y, reach = reach_of[k].cells;
+  for (int s : cells) {
+    if (scratch[s] != crease) continue;
+    const int y = s / g.w, x = s - y * g.w;
     for (int d = 0; d < 2; ++d) {
       const int off = d == 0 ? 1 : g.w, pos = d == 0 ? x : y, len = d == 0 ? g.w : g.h;
-      // (Member cells from c to the first crease cell each way; none when
-      // the cluster ends first.)
-      int lo = 0, hi = 0;
-      bool lo_ok = false, hi_ok = false;
-      for (int j = 1; j <= reach && pos - j >= 0; ++j) {
-        const int v = scratch[c - j * off];
-        if (v == crease) lo_ok = true;
-        if (v != member) break;
-        lo = j;
-      }
-      if (!lo_ok) continue;
-      for (int j = 1; j <= reach - lo && pos + j < len; ++j) {
-        const int v = scratch[c + j * off];
-        if (v == crease) hi_ok = true;
-        if (v != member) break;
-        hi = j;
-      }
-      if (hi_ok && lo + hi + 1 <= reach) {
+      // (The member cells after s up to the next cell that is none: a gap
+      // when that is a crease cell.)
+      int run = 0;
+      while (run <= kMaxReach && pos + run + 1 < len && scratch[s + (run + 1) * off] == member) ++run;
+      if (run == 0 || run > kMaxReach || pos + run + 1 >= len || scratch[s + (run + 1) * off] != crease) continue;
+      const int across = d == 0 ? g.w : 1, alen = d == 0 ? g.h : g.w;
+      for (int j = 1; j <= run; ++j) {
+        const int c = s + j * off;
+        const int reach = reach_at(c);
+        if (run > reach) continue;
         // (The cells the crease offset to either side across the gap: what
         // the gap would part. Only where their colors differ, as for a weak
         // crease.)
-        const int across = d == 0 ? g.w : 1, apos = d == 0 ? y : x, alen = d == 0 ? g.h : g.w;
+        const int apos = d == 0 ? y : x;
         if (apos - reach < 0 || apos + reach >= alen) continue;
         const int a = c - reach * across, b = c + reach * across;
-        if (!g.chroma_ok.empty() && g.chroma_ok[a] && g.chroma_ok[b] &&
-            (g.chroma[a] - g.chroma[b]).norm() >= color_step) {
+        if (g.chroma_ok[a] && g.chroma_ok[b] && (g.chroma[a] - g.chroma[b]).norm() >= color_step) {
           closed.push_back(c);
-          break;
         }
       }
     }
   }
+  // (A cell in a gap along its row and along its column counts once.)
+  std::sort(closed.begin(), closed.end());
+  closed.erase(std::unique(closed.begin(), closed.end()), closed.end());
   for (int c : closed) scratch[c] = crease;
   return static_cast<int>(closed.size());
 }
@@ -1181,7 +1176,10 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
     for (int c : grow) scratch[c] = kCrease;
   }
   int n_closed = 0;
-  if (sp.close_crease_gaps) n_closed = CloseCreaseGaps(g, cells, reach_of, kMember, kCrease, sp.color_step, scratch);
+  if (sp.close_crease_gaps) {
+    auto reach_at = [&](int c) { return RoundedClamp(sp.crease_offset_m / (g.p[c].z() * cell_m), 1, 8); };
+    n_closed = CloseCreaseGaps(g, cells, reach_at, kMember, kCrease, sp.color_step, scratch);
+  }
   // 2. Pieces: connected components of the other cells.
   std::vector<int> open;
   open.reserve(cells.size());
