@@ -831,13 +831,14 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
       }
     }
     // Slivers go to the neighbour they touch most.
+    std::vector<int> sliver_of(static_cast<size_t>(n), -1);  // sliver -> that neighbour
     for (int i = 0; i < n; ++i) {
       if (AreaAtLeast(g, comps[i], sp.min_part_area_m2)) continue;
       int best = -1, best_t = 0;
       for (int j = 0; j < n; ++j) {
         if (j != i && touch[i * n + j] > best_t) best = j, best_t = touch[i * n + j];
       }
-      if (best >= 0) uf.Unite(i, best);
+      if (best >= 0) uf.Unite(i, best), sliver_of[static_cast<size_t>(i)] = best;
     }
     for (int i = 0; i < n; ++i) {
       for (int c : comps[i]) scratch[c] = -1;
@@ -855,6 +856,19 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
       const InFootprint in_footprint(g, hull, sp.footprint_tol_m);
       for (int c : comps[i]) (in_footprint(c) ? inside : outside).push_back(c);
       if (inside.empty() || outside.empty()) continue;
+      if (sp.footprint_slivers) {
+        // A sliver that went to this lower component (cells of its surface
+        // just over the cut: the noise on a face at the level's height)
+        // lies where it does: outside the footprint it goes with the cells
+        // it touches there, not with the tall object.
+        for (int j = n_lower; j < n; ++j) {
+          if (sliver_of[static_cast<size_t>(j)] != i || comps[j].empty()) continue;
+          if (std::any_of(comps[j].begin(), comps[j].end(), [&](int c) { return in_footprint(c); })) continue;
+          if (debug) std::fprintf(stderr, "   U%d: sliver of %zu cells outside the footprint: with L%d's cells there\n", j, comps[j].size(), i);
+          outside.insert(outside.end(), comps[j].begin(), comps[j].end());
+          comps[j].clear();
+        }
+      }
       std::vector<int> keep = std::move(inside);
       for (auto& o : Components(g, outside, scratch)) {
         if (AreaAtLeast(g, o, sp.min_level_area_m2) && AreaAtLeast(g, o, sp.min_part_area_m2)) {
@@ -928,6 +942,56 @@ bool ConcaveAcrossRows(const Grid& g, const std::vector<int>& cells, float dip_m
 }
 
 namespace {
+
+// The crease test looks crease_offset_m to either side of a cell, so it
+// cannot tell what a strip narrower than that between two crease cells is:
+// where two creases meet (a corner of a heap) the cells between them can
+// leave a channel through which two pieces connect. A member cell between
+// crease cells along its row or column, the gap (member cells only) at most
+// `reach_at(c)` cells (crease_offset_m at the cell's depth) wide, becomes a
+// crease cell when the cells `reach_at(c)` to either side across the gap
+// differ in color by color_step (the second cue: a gap inside one object
+// stays); returns how many did. (The gaps are found from the crease cells
+// that start them: reach is at most kMaxReach, so only runs that short count.)
+template <typename ReachAt>
+int CloseCreaseGaps(const Grid& g, const std::vector<int>& cells, const ReachAt& reach_at, int member,
+                    int crease, float color_step, std::vector<int>& scratch) {
+  constexpr int kMaxReach = 8;  // (SplitAtCreasesImpl clamps the reach to 1..8)
+  if (g.chroma_ok.empty()) return 0;
+  std::vector<int> closed;
+  for (int s : cells) {
+    if (scratch[s] != crease) continue;
+    const int y = s / g.w, x = s - y * g.w;
+    for (int d = 0; d < 2; ++d) {
+      const int off = d == 0 ? 1 : g.w, pos = d == 0 ? x : y, len = d == 0 ? g.w : g.h;
+      // (The member cells after s up to the next cell that is none: a gap
+      // when that is a crease cell.)
+      int run = 0;
+      while (run <= kMaxReach && pos + run + 1 < len && scratch[s + (run + 1) * off] == member) ++run;
+      if (run == 0 || run > kMaxReach || pos + run + 1 >= len || scratch[s + (run + 1) * off] != crease) continue;
+      const int across = d == 0 ? g.w : 1, alen = d == 0 ? g.h : g.w;
+      for (int j = 1; j <= run; ++j) {
+        const int c = s + j * off;
+        const int reach = reach_at(c);
+        if (run > reach) continue;
+        // (The cells the crease offset to either side across the gap: what
+        // the gap would part. Only where their colors differ, as for a weak
+        // crease.)
+        const int apos = d == 0 ? y : x;
+        if (apos - reach < 0 || apos + reach >= alen) continue;
+        const int a = c - reach * across, b = c + reach * across;
+        if (g.chroma_ok[a] && g.chroma_ok[b] && (g.chroma[a] - g.chroma[b]).norm() >= color_step) {
+          closed.push_back(c);
+        }
+      }
+    }
+  }
+  // (A cell in a gap along its row and along its column counts once.)
+  std::sort(closed.begin(), closed.end());
+  closed.erase(std::unique(closed.begin(), closed.end()), closed.end());
+  for (int c : closed) scratch[c] = crease;
+  return static_cast<int>(closed.size());
+}
 
 // SplitAtCreases; without `bases`, the parts' base heights and footprints
 // are not set (only how many parts there are is wanted).
@@ -1111,6 +1175,11 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
     }
     for (int c : grow) scratch[c] = kCrease;
   }
+  int n_closed = 0;
+  if (sp.close_crease_gaps) {
+    auto reach_at = [&](int c) { return RoundedClamp(sp.crease_offset_m / (g.p[c].z() * cell_m), 1, 8); };
+    n_closed = CloseCreaseGaps(g, cells, reach_at, kMember, kCrease, sp.color_step, scratch);
+  }
   // 2. Pieces: connected components of the other cells.
   std::vector<int> open;
   open.reserve(cells.size());
@@ -1125,6 +1194,7 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
   if (sp.trace) {
     std::fprintf(stderr, "creases: %zu cells base %.3f: %d crease, %d depth-step cells, %zu pieces, %d large\n",
                  cells.size(), cluster.base_height, n_crease, n_jump, comps.size(), n_pieces);
+    if (n_closed > 0) std::fprintf(stderr, "  %d cells close gaps between crease cells\n", n_closed);
   }
   if (n_pieces < 2 || ConcaveAcrossRows(g, cells, 0.005f, scratch)) {
     if (sp.trace && n_pieces >= 2) std::fprintf(stderr, "  concave across its rows (a vessel's inside): whole\n");
