@@ -1411,6 +1411,60 @@ float StandsOnFace(const Grid& g, const std::vector<Eigen::Vector2f>& cells_xy,
   return static_cast<float>(in) / static_cast<float>(cells_xy.size());
 }
 
+namespace {
+
+// The value at rank k < n of a[0, n) sorted (the one std::nth_element puts
+// there), by quickselect with a three-way partition that does not branch on
+// the values (std::nth_element's compare-and-branch mispredicts about every
+// other value on unordered data): each round writes every value to the
+// values below the pivot (in place, a[0, nl)) and to those above it
+// (tmp[0, ng)), and goes on in the side holding rank k, or returns the
+// pivot when k falls among the values equal to it. The pivot is the median
+// of the first, middle and last value, one of the values: every round drops
+// at least it. a is overwritten; tmp holds n floats. After 2 log2(n) + 8
+// rounds (an unlucky order) std::nth_element selects in what is left. For
+// values without NaN (a NaN is neither below nor above a pivot); of -0 and
+// +0 at rank k either may come back (they compare equal).
+float SelectRank(float* a, float* tmp, size_t n, size_t k) {
+  constexpr size_t kSmall = 16;
+  int rounds = 8;
+  for (size_t m = n; m > 1; m >>= 1) rounds += 2;
+  while (n > kSmall) {
+    if (--rounds < 0) {
+      std::nth_element(a, a + k, a + n);
+      return a[k];
+    }
+    const float x = a[0], y = a[n / 2], z = a[n - 1];
+    const float p = std::max(std::min(x, y), std::min(std::max(x, y), z));
+    size_t nl = 0, ng = 0;
+    for (size_t i = 0; i < n; ++i) {
+      const float v = a[i];  // (read before a[nl], nl <= i, is written)
+      a[nl] = v;
+      nl += v < p;
+      tmp[ng] = v;
+      ng += p < v;
+    }
+    if (k < nl) {
+      n = nl;
+    } else if (k < n - ng) {
+      return p;
+    } else {
+      k -= n - ng;
+      n = ng;
+      std::swap(a, tmp);
+    }
+  }
+  for (size_t i = 1; i < n; ++i) {  // (insertion sort of the few left)
+    const float v = a[i];
+    size_t j = i;
+    for (; j > 0 && v < a[j - 1]; --j) a[j] = a[j - 1];
+    a[j] = v;
+  }
+  return a[k];
+}
+
+}  // namespace
+
 // Ranks near the ends (the 1-2 % and 98-99 % used here) of many values: a
 // strided sample of v (about n / 64 values) gives for each rank a bound a
 // few sample ranks beyond it; one pass collects the values up to the lo
@@ -1421,34 +1475,29 @@ float StandsOnFace(const Grid& g, const std::vector<Eigen::Vector2f>& cells_xy,
 std::pair<float, float> ValuesAtRanks(const float* v, size_t n, size_t r_lo, size_t r_hi) {
   if (n == 0) return {0.0f, 0.0f};
   const size_t rank[2] = {r_lo, r_hi};
-  thread_local std::vector<float> buf_lo, buf_hi;  // (reused: no allocation per call)
+  thread_local std::vector<float> buf_lo, buf_hi, buf_tmp;  // (reused: no allocation per call)
+  if (buf_tmp.size() < n) buf_tmp.resize(n);
+  float* const tmp = buf_tmp.data();
   auto select_all = [&]() {
     buf_lo.assign(v, v + n);
-    float* const a = buf_lo.data();
-    // (The hi rank among the values after the lo one when it lies beyond
-    // it: they are all those not below it.)
-    std::nth_element(a, a + rank[0], a + n);
-    const float out_lo = a[rank[0]];
-    float* const from = rank[1] > rank[0] ? a + rank[0] + 1 : a;
-    std::nth_element(from, a + rank[1], a + n);
-    return std::pair<float, float>(out_lo, a[rank[1]]);
+    const float out_lo = SelectRank(buf_lo.data(), tmp, n, rank[0]);
+    buf_lo.assign(v, v + n);
+    return std::pair<float, float>(out_lo, SelectRank(buf_lo.data(), tmp, n, rank[1]));
   };
   constexpr size_t kSmall = 512, kMaxSample = 256;
   if (n < kSmall) return select_all();
   // A sample of about n / 64 (a power of two, 32 to kMaxSample); each bound
   // lies 4 + 2 sqrt(e) sample ranks beyond the rank's expected sample rank e.
-  size_t m = 32;
-  while (m < kMaxSample && m * 64 < n) m *= 2;
+  size_t m = 32, log2_m = 5;
+  while (m < kMaxSample && m * 64 < n) m *= 2, ++log2_m;
   const size_t above = n - 1 - rank[1];  // values after the hi rank
   auto bound = [](size_t e) { return e + 4 + static_cast<size_t>(2.0 * std::sqrt(static_cast<double>(e))); };
   const size_t j_lo = bound(rank[0] * m / n), j_hi = bound(above * m / n);
   if (j_lo >= m / 4 || j_hi >= m / 4) return select_all();  // (ranks far from the ends)
-  float sample[kMaxSample];
-  for (size_t i = 0; i < m; ++i) sample[i] = v[i * n / m];
-  std::nth_element(sample, sample + j_lo, sample + m);
-  const float t_lo = sample[j_lo];
-  std::nth_element(sample + j_lo + 1, sample + (m - 1 - j_hi), sample + m);
-  const float t_hi = sample[m - 1 - j_hi];
+  float sample[kMaxSample], sample2[kMaxSample];
+  for (size_t i = 0; i < m; ++i) sample[i] = sample2[i] = v[(i * n) >> log2_m];  // (i * n / m)
+  const float t_lo = SelectRank(sample, tmp, m, j_lo);
+  const float t_hi = SelectRank(sample2, tmp, m, m - 1 - j_hi);
   if (buf_lo.size() < n) buf_lo.resize(n);
   if (buf_hi.size() < n) buf_hi.resize(n);
   float* const a = buf_lo.data();
@@ -1481,10 +1530,8 @@ std::pair<float, float> ValuesAtRanks(const float* v, size_t n, size_t r_lo, siz
   // The na smallest values of v are a[0, na) (all others exceed t_lo), the
   // nb largest b[0, nb).
   if (na <= rank[0] || nb <= above) return select_all();
-  std::nth_element(a, a + rank[0], a + na);
-  const size_t k_hi = nb - 1 - above;
-  std::nth_element(b, b + k_hi, b + nb);
-  return {a[rank[0]], b[k_hi]};
+  const float out_lo = SelectRank(a, tmp, na, rank[0]);
+  return {out_lo, SelectRank(b, tmp, nb, nb - 1 - above)};
 }
 
 float HorizontalTurnDeg(const Grid& g, int a, int b) {
