@@ -141,7 +141,7 @@ void ForEachComponentContact(const Grid& g, const std::vector<std::vector<int>>&
   }
   for (int i = 0; i < n; ++i) {
     for (int c : comps[i]) {
-      const int x = c % g.w, y = c / g.w;
+      const auto [x, y] = g.ColRow(c);
       const int nbr[2] = {x + 1 < g.w ? c + 1 : -1, y + 1 < g.h ? c + g.w : -1};
       for (int q : nbr) {
         if (q < 0) continue;
@@ -229,7 +229,7 @@ float DropoffFraction(const Grid& g, const std::vector<int>& cells, float level,
   }
   int outline = 0, drops = 0;
   for (int c : patch) {
-    const int x = c % g.w, y = c / g.w;
+    const auto [x, y] = g.ColRow(c);
     bool edge = false;
     const std::array<int, 4> nb = g.Neighbours4(c);
     for (int q : nb) edge = edge || q < 0 || scratch[q] != -3;
@@ -772,7 +772,7 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
           ++walks;
           int c = c0, below = -1;  // below: the walk's first cell under the level's band
           for (int step = 0; step < 200; ++step) {
-            const int x = c % g.w, y = c / g.w;
+            const auto [x, y] = g.ColRow(c);
             int best = -1;
             float best_h = g.height[c];
             for (int dy = -1; dy <= 1; ++dy) {
@@ -911,7 +911,7 @@ bool ConcaveAcrossRows(const Grid& g, const std::vector<int>& cells, float dip_m
   std::vector<int> lo(static_cast<size_t>(g.h), -1), hi(static_cast<size_t>(g.h), -1);
   for (int c : cells) {
     scratch[c] = kIn;
-    const int x = c % g.w, y = c / g.w;
+    const auto [x, y] = g.ColRow(c);
     if (lo[y] < 0 || x < lo[y]) lo[y] = x;
     if (x > hi[y]) hi[y] = x;
   }

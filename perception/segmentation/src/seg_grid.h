@@ -52,11 +52,26 @@ struct Grid {
   // Area (m^2) of the surface seen by one cell.
   float CellArea(int i) const;
   bool Connected(int a, int b) const;
+  // Cell c's column and row (c % w, c / w) without a division (a multiply
+  // and a shift: the grid's loops ask for them once per cell): y = c * m >>
+  // 40 with m = ceil(2^40 / w) is c / w exactly while c * w < 2^40 (c * m
+  // exceeds c * 2^40 / w by less than c * w / 2^40 < 1 / w, which never
+  // reaches the next multiple of w), so for grids of fewer than 2^24 cells
+  // at most 2^16 wide.
+  std::pair<int, int> ColRow(int c) const {
+    if (div_w_ != w) div_w_ = w, div_m_ = ((uint64_t{1} << 40) + static_cast<uint64_t>(w) - 1) / static_cast<uint64_t>(w);
+    const int y = static_cast<int>((static_cast<uint64_t>(c) * div_m_) >> 40);
+    return {c - y * w, y};
+  }
   // The 4-neighbours of cell c (left, right, up, down), -1 beyond the grid.
   std::array<int, 4> Neighbours4(int c) const {
-    const int x = c % w, y = c / w;
+    const auto [x, y] = ColRow(c);
     return {x > 0 ? c - 1 : -1, x + 1 < w ? c + 1 : -1, y > 0 ? c - w : -1, y + 1 < h ? c + w : -1};
   }
+
+ private:
+  mutable int div_w_ = 0;  // (ColRow's divisor m for this w, set on first use)
+  mutable uint64_t div_m_ = 0;
 };
 
 // Connected components of an organized w x h grid, labelled exactly as
