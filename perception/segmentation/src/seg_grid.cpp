@@ -959,6 +959,11 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
   // 1. Crease cells: concave creases (four grid directions) and depth
   // discontinuities (right and down neighbours).
   int n_crease = 0, n_jump = 0;
+  // The crease cells, in the order found (the bands grow from them), and
+  // the grown ones.
+  thread_local std::vector<int> creased_buf;
+  if (creased_buf.size() < cells.size()) creased_buf.resize(cells.size());
+  int* const creased = creased_buf.data();
   static constexpr int kDirs[4][2] = {{1, 0}, {0, 1}, {1, 1}, {1, -1}};
   // Per cell (in the order of `cells`): its grid position and how many
   // cells crease_offset_m spans at its depth (clamped to 1..8), for both
@@ -1019,7 +1024,7 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
     }
     if (on) {
       scratch[c] = kCrease;
-      ++n_crease;
+      creased[n_crease++] = c;
     }
   }
   // The squared step from each cell to the next cell right of it and below
@@ -1031,13 +1036,28 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
     if (v.size() < static_cast<size_t>(g.size())) v.resize(static_cast<size_t>(g.size()));
   }
   float* const next2[2] = {next_buf[0].data(), next_buf[1].data()};
+  // (Which cells have a step that is not clearly short, either way: the
+  // test below skips all others at its first two checks. Their indices in
+  // `cells`, in its order.)
+  thread_local std::vector<uint32_t> long_buf;
+  if (long_buf.size() < cells.size()) long_buf.resize(cells.size());
+  uint32_t* const long_k = long_buf.data();
+  size_t n_long = 0;
   for (size_t k = 0; k < cells.size(); ++k) {
     const int c = cells[k];
     const int x = reach_of[k].x, y = reach_of[k].y;
-    next2[0][c] = x + 1 < g.w && member(c + 1) ? (g.p[c + 1] - g.p[c]).squaredNorm() : -1.0f;
-    next2[1][c] = y + 1 < g.h && member(c + g.w) ? (g.p[c + g.w] - g.p[c]).squaredNorm() : -1.0f;
+    const float s0 = x + 1 < g.w && member(c + 1) ? (g.p[c + 1] - g.p[c]).squaredNorm() : -1.0f;
+    const float s1 = y + 1 < g.h && member(c + g.w) ? (g.p[c + g.w] - g.p[c]).squaredNorm() : -1.0f;
+    next2[0][c] = s0;
+    next2[1][c] = s1;
+    const float z = g.p[c].z();
+    const float min_step = sp.depth_step_z2 * z * z;
+    const float clearly_short = 0.999f * min_step * min_step;
+    long_k[n_long] = static_cast<uint32_t>(k);
+    n_long += (!(s0 < 0) & !(s0 < clearly_short)) | (!(s1 < 0) & !(s1 < clearly_short));
   }
-  for (size_t k = 0; k < cells.size(); ++k) {
+  for (size_t i = 0; i < n_long; ++i) {
+    const size_t k = long_k[i];
     const int c = cells[k];
     const int x = reach_of[k].x, y = reach_of[k].y;
     const float z = g.p[c].z();
@@ -1083,9 +1103,11 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
         a += off;
       }
       if (n_beside == 0 || !(step > sp.depth_step_ratio * std::sqrt(beside2))) continue;
-      n_jump += (scratch[c] != kCrease) + (scratch[q] != kCrease);
-      scratch[c] = kCrease;
-      scratch[q] = kCrease;
+      for (int e : {c, q}) {
+        if (scratch[e] == kCrease) continue;
+        scratch[e] = kCrease;
+        creased[n_crease + n_jump++] = e;
+      }
     }
   }
   auto restore = [&]() {
@@ -1096,20 +1118,20 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
     return {cluster};
   }
   // A crease found on a cell or two less leaks: the band is grown by
-  // crease_grow cells.
-  for (int k = 0; k < sp.crease_grow; ++k) {
-    std::vector<int> grow;
-    for (int c : cells) {
-      if (scratch[c] != kMember) continue;
-      const std::array<int, 4> nb = g.Neighbours4(c);
+  // crease_grow cells (each time the members beside the cells it holds,
+  // found from the cells added last).
+  int n_marked = n_crease + n_jump;  // (creased[0, n_marked): every cell at most once)
+  for (int k = 0, from = 0; k < sp.crease_grow; ++k) {
+    constexpr int kGrown = -8;
+    const int to = n_marked;
+    for (int i = from; i < to; ++i) {
+      const std::array<int, 4> nb = g.Neighbours4(creased[i]);
       for (int q : nb) {
-        if (q >= 0 && scratch[q] == kCrease) {
-          grow.push_back(c);
-          break;
-        }
+        if (q >= 0 && scratch[q] == kMember) scratch[q] = kGrown, creased[n_marked++] = q;
       }
     }
-    for (int c : grow) scratch[c] = kCrease;
+    for (int i = to; i < n_marked; ++i) scratch[creased[i]] = kCrease;
+    from = to;
   }
   // 2. Pieces: connected components of the other cells.
   std::vector<int> open;
