@@ -43,6 +43,8 @@ foreach(stage frames segmentation recognition world sim eval)
   scenekb_add_gtests(perception/${stage} "${SCENEKB_PERCEPTION_ALL}")
 endforeach()
 scenekb_add_gtests(perception "${SCENEKB_PERCEPTION_ALL}")
+# The segmenter's private grid helpers (perception/segmentation/src/seg_grid.h).
+target_include_directories(perception_segmentation_seg_grid_test PRIVATE ${CMAKE_SOURCE_DIR}/perception/segmentation/src)
 scenekb_add_gtests(prolog "scenekb::prolog")
 # Writes old journals (prolog/src/journal.h) and foreign SQLite files.
 target_include_directories(prolog_history_store_test PRIVATE ${CMAKE_SOURCE_DIR}/prolog/src)
