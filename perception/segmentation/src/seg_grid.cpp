@@ -974,16 +974,19 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
   thread_local std::vector<Reach> reach_buf;
   reach_buf.resize(cells.size());
   Reach* const reach_of = reach_buf.data();  // (a thread_local's address looked up once)
-  const double inv_w = 1.0 / g.w;
+  // (Taken for all cells first: the crease tests' partner addresses then
+  // wait on no division.)
+  for (size_t k = 0; k < cells.size(); ++k) {
+    const int c = cells[k];
+    const auto [x, y] = g.ColRow(c);
+    reach_of[k] = {x, y, RoundedClamp(sp.crease_offset_m / (g.p[c].z() * cell_m), 1, 8)};
+  }
   for (size_t k = 0; k < cells.size(); ++k) {
     const int c = cells[k];
     const Eigen::Vector3f& pc = g.p[c];
     const float z = pc.z();
-    // (c / w exactly: (c + 0.5) / w is never within rounding of an integer.)
-    const int y = static_cast<int>((c + 0.5) * inv_w), x = c - y * g.w;
-    const int reach = RoundedClamp(sp.crease_offset_m / (z * cell_m), 1, 8);
-    reach_of[k] = {x, y, reach};
-    const int r = std::max(2, reach);
+    const int x = reach_of[k].x, y = reach_of[k].y;
+    const int r = std::max(2, reach_of[k].cells);
     const float min_dip = sp.crease_dip_m + sp.crease_dip_z2 * z * z;
     // (Inside the grid by r on every side: every direction's partners are.)
     const bool inside = x >= r && x + r < g.w && y >= r && y + r < g.h;
