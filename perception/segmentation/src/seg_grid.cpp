@@ -34,31 +34,112 @@ bool Grid::Connected(int a, int b) const {
   return (pa - p[b]).squaredNorm() < thr * thr;
 }
 
+void BoxSums4(const float* src, int w, int h, int radius, float* dst) {
+  const int k = 2 * radius + 1;
+  if ((radius != 1 && radius != 2) || w < 1 || h < 1) {
+    const cv::Mat in(h, w, CV_32FC4, const_cast<float*>(src));
+    cv::Mat out(h, w, CV_32FC4, dst);
+    cv::boxFilter(in, out, CV_32F, cv::Size(k, k), cv::Point(-1, -1), false, cv::BORDER_CONSTANT);
+    return;
+  }
+  // cv::boxFilter's steps for a float image (sums in double): each row's
+  // window sum over k columns, added left to right (its kernel-3 / 5 case),
+  // zeros beyond the row; then per column a running sum over k row sums,
+  // started at 0 with the k - 1 rows above the first output, each output
+  // row adding the row k / 2 below and, after its value is taken, taking
+  // away the row k / 2 above (rows beyond the grid are zeros).
+  const int a = radius, n = 4 * w;
+  thread_local std::vector<double> pad, rows, sum;
+  pad.assign(static_cast<size_t>(4) * (w + 2 * a), 0.0);
+  rows.resize(static_cast<size_t>(k + 1) * n);
+  sum.assign(static_cast<size_t>(n), 0.0);
+  double* const zero = rows.data() + static_cast<size_t>(k) * n;
+  std::fill(zero, zero + n, 0.0);
+  auto row_sums = [&](int y) -> const double* {  // rows y computed in order
+    if (y < 0 || y >= h) return zero;
+    double* r = rows.data() + static_cast<size_t>(y % k) * n;
+    const float* s = src + static_cast<size_t>(y) * n;
+    double* pp = pad.data() + 4 * a;
+    const double* q = pad.data();
+#if defined(__SSE2__)
+    // (two doubles a register: the same IEEE operations, element by element)
+    for (int i = 0; i < n; i += 4) {
+      const __m128 f = _mm_loadu_ps(s + i);
+      _mm_storeu_pd(pp + i, _mm_cvtps_pd(f));
+      _mm_storeu_pd(pp + i + 2, _mm_cvtps_pd(_mm_movehl_ps(f, f)));
+    }
+    for (int i = 0; i < n; i += 2) {
+      __m128d v = _mm_add_pd(_mm_loadu_pd(q + i), _mm_loadu_pd(q + i + 4));
+      v = _mm_add_pd(v, _mm_loadu_pd(q + i + 8));
+      if (k == 5) {
+        v = _mm_add_pd(v, _mm_loadu_pd(q + i + 12));
+        v = _mm_add_pd(v, _mm_loadu_pd(q + i + 16));
+      }
+      _mm_storeu_pd(r + i, v);
+    }
+#else
+    for (int i = 0; i < n; ++i) pp[i] = static_cast<double>(s[i]);
+    if (k == 5) {
+      for (int i = 0; i < n; ++i) r[i] = q[i] + q[i + 4] + q[i + 8] + q[i + 12] + q[i + 16];
+    } else {
+      for (int i = 0; i < n; ++i) r[i] = q[i] + q[i + 4] + q[i + 8];
+    }
+#endif
+    return r;
+  };
+  for (int y = -a; y < a; ++y) {
+    const double* r = row_sums(y);
+    for (int i = 0; i < n; ++i) sum[i] += r[i];
+  }
+  double* const sm = sum.data();
+  for (int y = 0; y < h; ++y) {
+    const double* sp = row_sums(y + a);
+    const double* sq = (y - a < 0) ? zero : rows.data() + static_cast<size_t>((y - a) % k) * n;
+    float* d = dst + static_cast<size_t>(y) * n;
+#if defined(__SSE2__)
+    for (int i = 0; i < n; i += 4) {
+      const __m128d s0 = _mm_add_pd(_mm_loadu_pd(sm + i), _mm_loadu_pd(sp + i));
+      const __m128d s1 = _mm_add_pd(_mm_loadu_pd(sm + i + 2), _mm_loadu_pd(sp + i + 2));
+      _mm_storeu_ps(d + i, _mm_movelh_ps(_mm_cvtpd_ps(s0), _mm_cvtpd_ps(s1)));
+      _mm_storeu_pd(sm + i, _mm_sub_pd(s0, _mm_loadu_pd(sq + i)));
+      _mm_storeu_pd(sm + i + 2, _mm_sub_pd(s1, _mm_loadu_pd(sq + i + 2)));
+    }
+#else
+    for (int i = 0; i < n; ++i) {
+      const double s0 = sm[i] + sp[i];
+      d[i] = static_cast<float>(s0);
+      sm[i] = s0 - sq[i];
+    }
+#endif
+  }
+}
+
 void ComputeNormals(Grid& g, int radius, float max_depth_change) {
   const int w = g.w, h = g.h;
   // Points and their count in one 4-channel image, summed by one box filter
   // (per channel the same sums as filtering them apart).
-  cv::Mat xyzc(h, w, CV_32FC4);
-  for (int y = 0; y < h; ++y) {
-    cv::Vec4f* row = xyzc.ptr<cv::Vec4f>(y);
-    for (int x = 0; x < w; ++x) {
-      const int i = y * w + x;  // (invalid cells have p = 0)
-      row[x] = cv::Vec4f(g.p[i].x(), g.p[i].y(), g.p[i].z(), g.valid[i] ? 1.0f : 0.0f);
-    }
+  thread_local std::vector<float> xyzc, sums;
+  xyzc.resize(static_cast<size_t>(4) * w * h);
+  sums.resize(xyzc.size());
+  for (int i = 0; i < w * h; ++i) {  // (invalid cells have p = 0)
+    float* v = xyzc.data() + 4 * static_cast<size_t>(i);
+    v[0] = g.p[i].x();
+    v[1] = g.p[i].y();
+    v[2] = g.p[i].z();
+    v[3] = g.valid[i] ? 1.0f : 0.0f;
   }
+  BoxSums4(xyzc.data(), w, h, radius, sums.data());
   const int k = 2 * radius + 1;
-  cv::Mat sum;
-  cv::boxFilter(xyzc, sum, CV_32F, cv::Size(k, k), cv::Point(-1, -1), false, cv::BORDER_CONSTANT);
   const float min_cnt = 0.5f * static_cast<float>(k * k);
   std::vector<Eigen::Vector3f> sm(static_cast<size_t>(w) * h);
   std::vector<uint8_t> sm_ok(static_cast<size_t>(w) * h, 0);
   for (int y = 0; y < h; ++y) {
-    const cv::Vec4f* sr = sum.ptr<cv::Vec4f>(y);
     for (int x = 0; x < w; ++x) {
       const int i = y * w + x;
-      const float cnt = sr[x][3];
+      const float* sr = sums.data() + 4 * static_cast<size_t>(i);
+      const float cnt = sr[3];
       if (!g.valid[i] || cnt < min_cnt) continue;
-      sm[i] = Eigen::Vector3f(sr[x][0], sr[x][1], sr[x][2]) / cnt;
+      sm[i] = Eigen::Vector3f(sr[0], sr[1], sr[2]) / cnt;
       sm_ok[i] = 1;
     }
   }

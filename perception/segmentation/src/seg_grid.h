@@ -166,8 +166,14 @@ std::vector<std::vector<int>> OrganizedComponents(int w, int h, Ok ok, Same same
   return out;
 }
 
+// dst = the sums of src (w x h, 4 floats a cell, row-major) over each cell's
+// (2*radius+1)^2 window, zeros beyond the grid: cv::boxFilter(src, dst, CV_32F,
+// (k, k), centred, unnormalized, BORDER_CONSTANT) bit for bit (its double
+// sums in its order for radius 1 and 2, cv::boxFilter itself otherwise).
+void BoxSums4(const float* src, int w, int h, int radius, float* dst);
+
 // Fills g.n from g.p / g.valid: points box-filtered over a (2*radius+1)^2
-// window (cv::boxFilter, missing cells excluded), then the normal is the cross
+// window (BoxSums4, missing cells excluded), then the normal is the cross
 // product of the smoothed central differences; oriented towards the camera.
 // Cells whose neighbours jump in depth by more than max_depth_change * z per
 // cell (an occluding edge), or that lack support, get NaN normals.

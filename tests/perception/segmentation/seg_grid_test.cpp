@@ -1,7 +1,7 @@
 // The segmenter's grid helpers that must give exactly what the plain
 // computation gives: the rank selection (seg::ValuesAtRanks against
-// std::nth_element) and a cell's column and row (Grid::ColRow against the
-// division).
+// std::nth_element), a cell's column and row (Grid::ColRow against the
+// division) and the normals' window sums (seg::BoxSums4 against cv::boxFilter).
 #include <gtest/gtest.h>
 
 #include <algorithm>
@@ -9,6 +9,8 @@
 #include <cstring>
 #include <random>
 #include <vector>
+
+#include <opencv2/imgproc.hpp>
 
 #include "seg_grid.h"
 
@@ -83,6 +85,42 @@ TEST(Grid, ColRowIsTheDivision) {
   EXPECT_EQ(g.ColRow(321), std::make_pair(1, 1));
   g.w = 160, g.h = 120;
   EXPECT_EQ(g.ColRow(321), std::make_pair(1, 2));
+}
+
+// Values whose double sums round differently in another order: points at
+// magnitudes from 1e-9 to 1e3 (either sign, -0 and 0 among them) and counts.
+TEST(BoxSums4, IsBoxFilterBitForBit) {
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<float> mant(1.0f, 2.0f);
+  const std::vector<std::pair<int, int>> sizes = {{1, 1}, {2, 3}, {3, 2}, {4, 5}, {5, 4}, {7, 9},
+                                                  {17, 6}, {160, 120}, {320, 240}, {213, 7}};
+  for (int radius : {1, 2, 3}) {
+    for (const auto& [w, h] : sizes) {
+      for (int draw = 0; draw < 4; ++draw) {
+        std::vector<float> src(static_cast<size_t>(4) * w * h);
+        for (size_t i = 0; i < src.size(); ++i) {
+          const unsigned kind = rng() % 8;
+          if (i % 4 == 3) {
+            src[i] = (rng() % 3 == 0) ? 0.0f : 1.0f;
+          } else if (kind == 0) {
+            src[i] = (rng() % 2) ? 0.0f : -0.0f;
+          } else {
+            const int e = static_cast<int>(rng() % 40) - 30;
+            src[i] = std::ldexp(mant(rng), e) * ((rng() % 2) ? 1.0f : -1.0f);
+          }
+        }
+        std::vector<float> got(src.size(), 7.0f);
+        BoxSums4(src.data(), w, h, radius, got.data());
+        const cv::Mat in(h, w, CV_32FC4, src.data());
+        cv::Mat want;
+        cv::boxFilter(in, want, CV_32F, cv::Size(2 * radius + 1, 2 * radius + 1), cv::Point(-1, -1),
+                      false, cv::BORDER_CONSTANT);
+        ASSERT_TRUE(want.isContinuous());
+        ASSERT_EQ(std::memcmp(got.data(), want.ptr<float>(0), got.size() * sizeof(float)), 0)
+            << "radius " << radius << " size " << w << "x" << h << " draw " << draw;
+      }
+    }
+  }
 }
 
 }  // namespace
