@@ -34,31 +34,112 @@ bool Grid::Connected(int a, int b) const {
   return (pa - p[b]).squaredNorm() < thr * thr;
 }
 
+void BoxSums4(const float* src, int w, int h, int radius, float* dst) {
+  const int k = 2 * radius + 1;
+  if ((radius != 1 && radius != 2) || w < 1 || h < 1) {
+    const cv::Mat in(h, w, CV_32FC4, const_cast<float*>(src));
+    cv::Mat out(h, w, CV_32FC4, dst);
+    cv::boxFilter(in, out, CV_32F, cv::Size(k, k), cv::Point(-1, -1), false, cv::BORDER_CONSTANT);
+    return;
+  }
+  // cv::boxFilter's steps for a float image (sums in double): each row's
+  // window sum over k columns, added left to right (its kernel-3 / 5 case),
+  // zeros beyond the row; then per column a running sum over k row sums,
+  // started at 0 with the k - 1 rows above the first output, each output
+  // row adding the row k / 2 below and, after its value is taken, taking
+  // away the row k / 2 above (rows beyond the grid are zeros).
+  const int a = radius, n = 4 * w;
+  thread_local std::vector<double> pad, rows, sum;
+  pad.assign(static_cast<size_t>(4) * (w + 2 * a), 0.0);
+  rows.resize(static_cast<size_t>(k + 1) * n);
+  sum.assign(static_cast<size_t>(n), 0.0);
+  double* const zero = rows.data() + static_cast<size_t>(k) * n;
+  std::fill(zero, zero + n, 0.0);
+  auto row_sums = [&](int y) -> const double* {  // rows y computed in order
+    if (y < 0 || y >= h) return zero;
+    double* r = rows.data() + static_cast<size_t>(y % k) * n;
+    const float* s = src + static_cast<size_t>(y) * n;
+    double* pp = pad.data() + 4 * a;
+    const double* q = pad.data();
+#if defined(__SSE2__)
+    // (two doubles a register: the same IEEE operations, element by element)
+    for (int i = 0; i < n; i += 4) {
+      const __m128 f = _mm_loadu_ps(s + i);
+      _mm_storeu_pd(pp + i, _mm_cvtps_pd(f));
+      _mm_storeu_pd(pp + i + 2, _mm_cvtps_pd(_mm_movehl_ps(f, f)));
+    }
+    for (int i = 0; i < n; i += 2) {
+      __m128d v = _mm_add_pd(_mm_loadu_pd(q + i), _mm_loadu_pd(q + i + 4));
+      v = _mm_add_pd(v, _mm_loadu_pd(q + i + 8));
+      if (k == 5) {
+        v = _mm_add_pd(v, _mm_loadu_pd(q + i + 12));
+        v = _mm_add_pd(v, _mm_loadu_pd(q + i + 16));
+      }
+      _mm_storeu_pd(r + i, v);
+    }
+#else
+    for (int i = 0; i < n; ++i) pp[i] = static_cast<double>(s[i]);
+    if (k == 5) {
+      for (int i = 0; i < n; ++i) r[i] = q[i] + q[i + 4] + q[i + 8] + q[i + 12] + q[i + 16];
+    } else {
+      for (int i = 0; i < n; ++i) r[i] = q[i] + q[i + 4] + q[i + 8];
+    }
+#endif
+    return r;
+  };
+  for (int y = -a; y < a; ++y) {
+    const double* r = row_sums(y);
+    for (int i = 0; i < n; ++i) sum[i] += r[i];
+  }
+  double* const sm = sum.data();
+  for (int y = 0; y < h; ++y) {
+    const double* sp = row_sums(y + a);
+    const double* sq = (y - a < 0) ? zero : rows.data() + static_cast<size_t>((y - a) % k) * n;
+    float* d = dst + static_cast<size_t>(y) * n;
+#if defined(__SSE2__)
+    for (int i = 0; i < n; i += 4) {
+      const __m128d s0 = _mm_add_pd(_mm_loadu_pd(sm + i), _mm_loadu_pd(sp + i));
+      const __m128d s1 = _mm_add_pd(_mm_loadu_pd(sm + i + 2), _mm_loadu_pd(sp + i + 2));
+      _mm_storeu_ps(d + i, _mm_movelh_ps(_mm_cvtpd_ps(s0), _mm_cvtpd_ps(s1)));
+      _mm_storeu_pd(sm + i, _mm_sub_pd(s0, _mm_loadu_pd(sq + i)));
+      _mm_storeu_pd(sm + i + 2, _mm_sub_pd(s1, _mm_loadu_pd(sq + i + 2)));
+    }
+#else
+    for (int i = 0; i < n; ++i) {
+      const double s0 = sm[i] + sp[i];
+      d[i] = static_cast<float>(s0);
+      sm[i] = s0 - sq[i];
+    }
+#endif
+  }
+}
+
 void ComputeNormals(Grid& g, int radius, float max_depth_change) {
   const int w = g.w, h = g.h;
   // Points and their count in one 4-channel image, summed by one box filter
   // (per channel the same sums as filtering them apart).
-  cv::Mat xyzc(h, w, CV_32FC4);
-  for (int y = 0; y < h; ++y) {
-    cv::Vec4f* row = xyzc.ptr<cv::Vec4f>(y);
-    for (int x = 0; x < w; ++x) {
-      const int i = y * w + x;  // (invalid cells have p = 0)
-      row[x] = cv::Vec4f(g.p[i].x(), g.p[i].y(), g.p[i].z(), g.valid[i] ? 1.0f : 0.0f);
-    }
+  thread_local std::vector<float> xyzc, sums;
+  xyzc.resize(static_cast<size_t>(4) * w * h);
+  sums.resize(xyzc.size());
+  for (int i = 0; i < w * h; ++i) {  // (invalid cells have p = 0)
+    float* v = xyzc.data() + 4 * static_cast<size_t>(i);
+    v[0] = g.p[i].x();
+    v[1] = g.p[i].y();
+    v[2] = g.p[i].z();
+    v[3] = g.valid[i] ? 1.0f : 0.0f;
   }
+  BoxSums4(xyzc.data(), w, h, radius, sums.data());
   const int k = 2 * radius + 1;
-  cv::Mat sum;
-  cv::boxFilter(xyzc, sum, CV_32F, cv::Size(k, k), cv::Point(-1, -1), false, cv::BORDER_CONSTANT);
   const float min_cnt = 0.5f * static_cast<float>(k * k);
   std::vector<Eigen::Vector3f> sm(static_cast<size_t>(w) * h);
   std::vector<uint8_t> sm_ok(static_cast<size_t>(w) * h, 0);
   for (int y = 0; y < h; ++y) {
-    const cv::Vec4f* sr = sum.ptr<cv::Vec4f>(y);
     for (int x = 0; x < w; ++x) {
       const int i = y * w + x;
-      const float cnt = sr[x][3];
+      const float* sr = sums.data() + 4 * static_cast<size_t>(i);
+      const float cnt = sr[3];
       if (!g.valid[i] || cnt < min_cnt) continue;
-      sm[i] = Eigen::Vector3f(sr[x][0], sr[x][1], sr[x][2]) / cnt;
+      sm[i] = Eigen::Vector3f(sr[0], sr[1], sr[2]) / cnt;
       sm_ok[i] = 1;
     }
   }
@@ -141,7 +222,7 @@ void ForEachComponentContact(const Grid& g, const std::vector<std::vector<int>>&
   }
   for (int i = 0; i < n; ++i) {
     for (int c : comps[i]) {
-      const int x = c % g.w, y = c / g.w;
+      const auto [x, y] = g.ColRow(c);
       const int nbr[2] = {x + 1 < g.w ? c + 1 : -1, y + 1 < g.h ? c + g.w : -1};
       for (int q : nbr) {
         if (q < 0) continue;
@@ -229,7 +310,7 @@ float DropoffFraction(const Grid& g, const std::vector<int>& cells, float level,
   }
   int outline = 0, drops = 0;
   for (int c : patch) {
-    const int x = c % g.w, y = c / g.w;
+    const auto [x, y] = g.ColRow(c);
     bool edge = false;
     const std::array<int, 4> nb = g.Neighbours4(c);
     for (int q : nb) edge = edge || q < 0 || scratch[q] != -3;
@@ -772,7 +853,7 @@ std::vector<Part> SplitAtSupportLevels(const Grid& g, const Part& cluster, const
           ++walks;
           int c = c0, below = -1;  // below: the walk's first cell under the level's band
           for (int step = 0; step < 200; ++step) {
-            const int x = c % g.w, y = c / g.w;
+            const auto [x, y] = g.ColRow(c);
             int best = -1;
             float best_h = g.height[c];
             for (int dy = -1; dy <= 1; ++dy) {
@@ -925,7 +1006,7 @@ bool ConcaveAcrossRows(const Grid& g, const std::vector<int>& cells, float dip_m
   std::vector<int> lo(static_cast<size_t>(g.h), -1), hi(static_cast<size_t>(g.h), -1);
   for (int c : cells) {
     scratch[c] = kIn;
-    const int x = c % g.w, y = c / g.w;
+    const auto [x, y] = g.ColRow(c);
     if (lo[y] < 0 || x < lo[y]) lo[y] = x;
     if (x > hi[y]) hi[y] = x;
   }
@@ -1023,6 +1104,11 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
   // 1. Crease cells: concave creases (four grid directions) and depth
   // discontinuities (right and down neighbours).
   int n_crease = 0, n_jump = 0;
+  // The crease cells, in the order found (the bands grow from them), and
+  // the grown ones.
+  thread_local std::vector<int> creased_buf;
+  if (creased_buf.size() < cells.size()) creased_buf.resize(cells.size());
+  int* const creased = creased_buf.data();
   static constexpr int kDirs[4][2] = {{1, 0}, {0, 1}, {1, 1}, {1, -1}};
   // Per cell (in the order of `cells`): its grid position and how many
   // cells crease_offset_m spans at its depth (clamped to 1..8), for both
@@ -1033,16 +1119,19 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
   thread_local std::vector<Reach> reach_buf;
   reach_buf.resize(cells.size());
   Reach* const reach_of = reach_buf.data();  // (a thread_local's address looked up once)
-  const double inv_w = 1.0 / g.w;
+  // (Taken for all cells first: the crease tests' partner addresses then
+  // wait on no division.)
+  for (size_t k = 0; k < cells.size(); ++k) {
+    const int c = cells[k];
+    const auto [x, y] = g.ColRow(c);
+    reach_of[k] = {x, y, RoundedClamp(sp.crease_offset_m / (g.p[c].z() * cell_m), 1, 8)};
+  }
   for (size_t k = 0; k < cells.size(); ++k) {
     const int c = cells[k];
     const Eigen::Vector3f& pc = g.p[c];
     const float z = pc.z();
-    // (c / w exactly: (c + 0.5) / w is never within rounding of an integer.)
-    const int y = static_cast<int>((c + 0.5) * inv_w), x = c - y * g.w;
-    const int reach = RoundedClamp(sp.crease_offset_m / (z * cell_m), 1, 8);
-    reach_of[k] = {x, y, reach};
-    const int r = std::max(2, reach);
+    const int x = reach_of[k].x, y = reach_of[k].y;
+    const int r = std::max(2, reach_of[k].cells);
     const float min_dip = sp.crease_dip_m + sp.crease_dip_z2 * z * z;
     // (Inside the grid by r on every side: every direction's partners are.)
     const bool inside = x >= r && x + r < g.w && y >= r && y + r < g.h;
@@ -1083,7 +1172,7 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
     }
     if (on) {
       scratch[c] = kCrease;
-      ++n_crease;
+      creased[n_crease++] = c;
     }
   }
   // The squared step from each cell to the next cell right of it and below
@@ -1095,13 +1184,28 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
     if (v.size() < static_cast<size_t>(g.size())) v.resize(static_cast<size_t>(g.size()));
   }
   float* const next2[2] = {next_buf[0].data(), next_buf[1].data()};
+  // (Which cells have a step that is not clearly short, either way: the
+  // test below skips all others at its first two checks. Their indices in
+  // `cells`, in its order.)
+  thread_local std::vector<uint32_t> long_buf;
+  if (long_buf.size() < cells.size()) long_buf.resize(cells.size());
+  uint32_t* const long_k = long_buf.data();
+  size_t n_long = 0;
   for (size_t k = 0; k < cells.size(); ++k) {
     const int c = cells[k];
     const int x = reach_of[k].x, y = reach_of[k].y;
-    next2[0][c] = x + 1 < g.w && member(c + 1) ? (g.p[c + 1] - g.p[c]).squaredNorm() : -1.0f;
-    next2[1][c] = y + 1 < g.h && member(c + g.w) ? (g.p[c + g.w] - g.p[c]).squaredNorm() : -1.0f;
+    const float s0 = x + 1 < g.w && member(c + 1) ? (g.p[c + 1] - g.p[c]).squaredNorm() : -1.0f;
+    const float s1 = y + 1 < g.h && member(c + g.w) ? (g.p[c + g.w] - g.p[c]).squaredNorm() : -1.0f;
+    next2[0][c] = s0;
+    next2[1][c] = s1;
+    const float z = g.p[c].z();
+    const float min_step = sp.depth_step_z2 * z * z;
+    const float clearly_short = 0.999f * min_step * min_step;
+    long_k[n_long] = static_cast<uint32_t>(k);
+    n_long += (!(s0 < 0) & !(s0 < clearly_short)) | (!(s1 < 0) & !(s1 < clearly_short));
   }
-  for (size_t k = 0; k < cells.size(); ++k) {
+  for (size_t i = 0; i < n_long; ++i) {
+    const size_t k = long_k[i];
     const int c = cells[k];
     const int x = reach_of[k].x, y = reach_of[k].y;
     const float z = g.p[c].z();
@@ -1147,9 +1251,11 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
         a += off;
       }
       if (n_beside == 0 || !(step > sp.depth_step_ratio * std::sqrt(beside2))) continue;
-      n_jump += (scratch[c] != kCrease) + (scratch[q] != kCrease);
-      scratch[c] = kCrease;
-      scratch[q] = kCrease;
+      for (int e : {c, q}) {
+        if (scratch[e] == kCrease) continue;
+        scratch[e] = kCrease;
+        creased[n_crease + n_jump++] = e;
+      }
     }
   }
   auto restore = [&]() {
@@ -1160,20 +1266,20 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
     return {cluster};
   }
   // A crease found on a cell or two less leaks: the band is grown by
-  // crease_grow cells.
-  for (int k = 0; k < sp.crease_grow; ++k) {
-    std::vector<int> grow;
-    for (int c : cells) {
-      if (scratch[c] != kMember) continue;
-      const std::array<int, 4> nb = g.Neighbours4(c);
+  // crease_grow cells (each time the members beside the cells it holds,
+  // found from the cells added last).
+  int n_marked = n_crease + n_jump;  // (creased[0, n_marked): every cell at most once)
+  for (int k = 0, from = 0; k < sp.crease_grow; ++k) {
+    constexpr int kGrown = -8;
+    const int to = n_marked;
+    for (int i = from; i < to; ++i) {
+      const std::array<int, 4> nb = g.Neighbours4(creased[i]);
       for (int q : nb) {
-        if (q >= 0 && scratch[q] == kCrease) {
-          grow.push_back(c);
-          break;
-        }
+        if (q >= 0 && scratch[q] == kMember) scratch[q] = kGrown, creased[n_marked++] = q;
       }
     }
-    for (int c : grow) scratch[c] = kCrease;
+    for (int i = to; i < n_marked; ++i) scratch[creased[i]] = kCrease;
+    from = to;
   }
   int n_closed = 0;
   if (sp.close_crease_gaps) {
@@ -1481,6 +1587,60 @@ float StandsOnFace(const Grid& g, const std::vector<Eigen::Vector2f>& cells_xy,
   return static_cast<float>(in) / static_cast<float>(cells_xy.size());
 }
 
+namespace {
+
+// The value at rank k < n of a[0, n) sorted (the one std::nth_element puts
+// there), by quickselect with a three-way partition that does not branch on
+// the values (std::nth_element's compare-and-branch mispredicts about every
+// other value on unordered data): each round writes every value to the
+// values below the pivot (in place, a[0, nl)) and to those above it
+// (tmp[0, ng)), and goes on in the side holding rank k, or returns the
+// pivot when k falls among the values equal to it. The pivot is the median
+// of the first, middle and last value, one of the values: every round drops
+// at least it. a is overwritten; tmp holds n floats. After 2 log2(n) + 8
+// rounds (an unlucky order) std::nth_element selects in what is left. For
+// values without NaN (a NaN is neither below nor above a pivot); of -0 and
+// +0 at rank k either may come back (they compare equal).
+float SelectRank(float* a, float* tmp, size_t n, size_t k) {
+  constexpr size_t kSmall = 16;
+  int rounds = 8;
+  for (size_t m = n; m > 1; m >>= 1) rounds += 2;
+  while (n > kSmall) {
+    if (--rounds < 0) {
+      std::nth_element(a, a + k, a + n);
+      return a[k];
+    }
+    const float x = a[0], y = a[n / 2], z = a[n - 1];
+    const float p = std::max(std::min(x, y), std::min(std::max(x, y), z));
+    size_t nl = 0, ng = 0;
+    for (size_t i = 0; i < n; ++i) {
+      const float v = a[i];  // (read before a[nl], nl <= i, is written)
+      a[nl] = v;
+      nl += v < p;
+      tmp[ng] = v;
+      ng += p < v;
+    }
+    if (k < nl) {
+      n = nl;
+    } else if (k < n - ng) {
+      return p;
+    } else {
+      k -= n - ng;
+      n = ng;
+      std::swap(a, tmp);
+    }
+  }
+  for (size_t i = 1; i < n; ++i) {  // (insertion sort of the few left)
+    const float v = a[i];
+    size_t j = i;
+    for (; j > 0 && v < a[j - 1]; --j) a[j] = a[j - 1];
+    a[j] = v;
+  }
+  return a[k];
+}
+
+}  // namespace
+
 // Ranks near the ends (the 1-2 % and 98-99 % used here) of many values: a
 // strided sample of v (about n / 64 values) gives for each rank a bound a
 // few sample ranks beyond it; one pass collects the values up to the lo
@@ -1491,34 +1651,29 @@ float StandsOnFace(const Grid& g, const std::vector<Eigen::Vector2f>& cells_xy,
 std::pair<float, float> ValuesAtRanks(const float* v, size_t n, size_t r_lo, size_t r_hi) {
   if (n == 0) return {0.0f, 0.0f};
   const size_t rank[2] = {r_lo, r_hi};
-  thread_local std::vector<float> buf_lo, buf_hi;  // (reused: no allocation per call)
+  thread_local std::vector<float> buf_lo, buf_hi, buf_tmp;  // (reused: no allocation per call)
+  if (buf_tmp.size() < n) buf_tmp.resize(n);
+  float* const tmp = buf_tmp.data();
   auto select_all = [&]() {
     buf_lo.assign(v, v + n);
-    float* const a = buf_lo.data();
-    // (The hi rank among the values after the lo one when it lies beyond
-    // it: they are all those not below it.)
-    std::nth_element(a, a + rank[0], a + n);
-    const float out_lo = a[rank[0]];
-    float* const from = rank[1] > rank[0] ? a + rank[0] + 1 : a;
-    std::nth_element(from, a + rank[1], a + n);
-    return std::pair<float, float>(out_lo, a[rank[1]]);
+    const float out_lo = SelectRank(buf_lo.data(), tmp, n, rank[0]);
+    buf_lo.assign(v, v + n);
+    return std::pair<float, float>(out_lo, SelectRank(buf_lo.data(), tmp, n, rank[1]));
   };
   constexpr size_t kSmall = 512, kMaxSample = 256;
   if (n < kSmall) return select_all();
   // A sample of about n / 64 (a power of two, 32 to kMaxSample); each bound
   // lies 4 + 2 sqrt(e) sample ranks beyond the rank's expected sample rank e.
-  size_t m = 32;
-  while (m < kMaxSample && m * 64 < n) m *= 2;
+  size_t m = 32, log2_m = 5;
+  while (m < kMaxSample && m * 64 < n) m *= 2, ++log2_m;
   const size_t above = n - 1 - rank[1];  // values after the hi rank
   auto bound = [](size_t e) { return e + 4 + static_cast<size_t>(2.0 * std::sqrt(static_cast<double>(e))); };
   const size_t j_lo = bound(rank[0] * m / n), j_hi = bound(above * m / n);
   if (j_lo >= m / 4 || j_hi >= m / 4) return select_all();  // (ranks far from the ends)
-  float sample[kMaxSample];
-  for (size_t i = 0; i < m; ++i) sample[i] = v[i * n / m];
-  std::nth_element(sample, sample + j_lo, sample + m);
-  const float t_lo = sample[j_lo];
-  std::nth_element(sample + j_lo + 1, sample + (m - 1 - j_hi), sample + m);
-  const float t_hi = sample[m - 1 - j_hi];
+  float sample[kMaxSample], sample2[kMaxSample];
+  for (size_t i = 0; i < m; ++i) sample[i] = sample2[i] = v[(i * n) >> log2_m];  // (i * n / m)
+  const float t_lo = SelectRank(sample, tmp, m, j_lo);
+  const float t_hi = SelectRank(sample2, tmp, m, m - 1 - j_hi);
   if (buf_lo.size() < n) buf_lo.resize(n);
   if (buf_hi.size() < n) buf_hi.resize(n);
   float* const a = buf_lo.data();
@@ -1551,10 +1706,8 @@ std::pair<float, float> ValuesAtRanks(const float* v, size_t n, size_t r_lo, siz
   // The na smallest values of v are a[0, na) (all others exceed t_lo), the
   // nb largest b[0, nb).
   if (na <= rank[0] || nb <= above) return select_all();
-  std::nth_element(a, a + rank[0], a + na);
-  const size_t k_hi = nb - 1 - above;
-  std::nth_element(b, b + k_hi, b + nb);
-  return {a[rank[0]], b[k_hi]};
+  const float out_lo = SelectRank(a, tmp, na, rank[0]);
+  return {out_lo, SelectRank(b, tmp, nb, nb - 1 - above)};
 }
 
 float HorizontalTurnDeg(const Grid& g, int a, int b) {
