@@ -1033,23 +1033,24 @@ namespace {
 // crease cell when the cells `reach_at(c)` to either side across the gap
 // differ in color by color_step (the second cue: a gap inside one object
 // stays); returns how many did. (The gaps are found from the crease cells
-// that start them: reach is at most kMaxReach, so only runs that short count.)
+// that start them: reach is at most kMaxCreaseReach, so only runs that short
+// count.)
+constexpr int kMaxCreaseReach = 8;  // (the crease test's reach, in cells, is clamped to 1..8)
 template <typename ReachAt>
 int CloseCreaseGaps(const Grid& g, const std::vector<int>& cells, const ReachAt& reach_at, int member,
                     int crease, float color_step, std::vector<int>& scratch) {
-  constexpr int kMaxReach = 8;  // (SplitAtCreasesImpl clamps the reach to 1..8)
   if (g.chroma_ok.empty()) return 0;
   std::vector<int> closed;
   for (int s : cells) {
     if (scratch[s] != crease) continue;
-    const int y = s / g.w, x = s - y * g.w;
+    const auto [x, y] = g.ColRow(s);
     for (int d = 0; d < 2; ++d) {
       const int off = d == 0 ? 1 : g.w, pos = d == 0 ? x : y, len = d == 0 ? g.w : g.h;
       // (The member cells after s up to the next cell that is none: a gap
       // when that is a crease cell.)
       int run = 0;
-      while (run <= kMaxReach && pos + run + 1 < len && scratch[s + (run + 1) * off] == member) ++run;
-      if (run == 0 || run > kMaxReach || pos + run + 1 >= len || scratch[s + (run + 1) * off] != crease) continue;
+      while (run <= kMaxCreaseReach && pos + run + 1 < len && scratch[s + (run + 1) * off] == member) ++run;
+      if (run == 0 || run > kMaxCreaseReach || pos + run + 1 >= len || scratch[s + (run + 1) * off] != crease) continue;
       const int across = d == 0 ? g.w : 1, alen = d == 0 ? g.h : g.w;
       for (int j = 1; j <= run; ++j) {
         const int c = s + j * off;
@@ -1110,9 +1111,12 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
   if (creased_buf.size() < cells.size()) creased_buf.resize(cells.size());
   int* const creased = creased_buf.data();
   static constexpr int kDirs[4][2] = {{1, 0}, {0, 1}, {1, 1}, {1, -1}};
-  // Per cell (in the order of `cells`): its grid position and how many
-  // cells crease_offset_m spans at its depth (clamped to 1..8), for both
-  // passes.
+  // How many cells crease_offset_m spans at cell c's depth (clamped to
+  // 1..kMaxCreaseReach); per cell (in the order of `cells`) with its grid
+  // position, for both passes.
+  auto reach_at = [&](int c) {
+    return RoundedClamp(sp.crease_offset_m / (g.p[c].z() * cell_m), 1, kMaxCreaseReach);
+  };
   struct Reach {
     int x, y, cells;
   };
@@ -1124,7 +1128,7 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
   for (size_t k = 0; k < cells.size(); ++k) {
     const int c = cells[k];
     const auto [x, y] = g.ColRow(c);
-    reach_of[k] = {x, y, RoundedClamp(sp.crease_offset_m / (g.p[c].z() * cell_m), 1, 8)};
+    reach_of[k] = {x, y, reach_at(c)};
   }
   for (size_t k = 0; k < cells.size(); ++k) {
     const int c = cells[k];
@@ -1282,10 +1286,7 @@ std::vector<Part> SplitAtCreasesImpl(const Grid& g, const Part& cluster, const S
     from = to;
   }
   int n_closed = 0;
-  if (sp.close_crease_gaps) {
-    auto reach_at = [&](int c) { return RoundedClamp(sp.crease_offset_m / (g.p[c].z() * cell_m), 1, 8); };
-    n_closed = CloseCreaseGaps(g, cells, reach_at, kMember, kCrease, sp.color_step, scratch);
-  }
+  if (sp.close_crease_gaps) n_closed = CloseCreaseGaps(g, cells, reach_at, kMember, kCrease, sp.color_step, scratch);
   // 2. Pieces: connected components of the other cells.
   std::vector<int> open;
   open.reserve(cells.size());

@@ -314,7 +314,6 @@ size_t CreasePartCount(const Grid& g, const Part& cluster, const SplitParams& sp
 bool ConcaveAcrossRows(const Grid& g, const std::vector<int>& cells, float dip_m,
                        std::vector<int>& scratch);
 
-
 // What a part standing on a level at height `level` (its base) may stand on:
 // `under` shows a horizontal face there (cells within face_tol_m of the
 // level, normal . plane normal above cos_horizontal) of at least
@@ -330,14 +329,14 @@ float StandsOnFace(const Grid& g, const std::vector<Eigen::Vector2f>& cells_xy,
                    float min_face_area_m2, float footprint_tol_m, float enough,
                    float* face_area = nullptr);
 
-// Angle (degrees) between the horizontal parts (in the support plane) of
-// the normals of cells a and b; NaN when either normal is unknown or
-// (nearly) vertical.
 // The values at ranks r_lo <= r_hi of v[0, n) sorted (what std::nth_element
 // would put there; v itself is left as it is), exactly. Fast for ranks near
 // the ends (a few per cent from each): see the definition. {0, 0} for n = 0.
 std::pair<float, float> ValuesAtRanks(const float* v, size_t n, size_t r_lo, size_t r_hi);
 
+// Angle (degrees) between the horizontal parts (in the support plane) of
+// the normals of cells a and b; NaN when either normal is unknown or
+// (nearly) vertical.
 float HorizontalTurnDeg(const Grid& g, int a, int b);
 
 }  // namespace scenekb::perception::seg

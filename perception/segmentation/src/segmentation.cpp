@@ -819,7 +819,7 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
     };
     for (size_t k = 0; k < np; ++k) {
       for (int c : pieces[k].cells) {
-        const int x = c % g.w, y = c / g.w;
+        const auto [x, y] = g.ColRow(c);
         const int nb[2] = {x + 1 < g.w ? c + 1 : -1, y + 1 < g.h ? c + g.w : -1};  // (each pair once)
         for (int q : nb) {
           if (q < 0 || owner[q] < 0 || owner[q] == static_cast<int>(k) || !g.Connected(c, q)) continue;
@@ -1565,7 +1565,8 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
       double fx = 0, fy = 0;
       int nn = 0;
       for (int c : foot) {
-        fx += c % g.w, fy += c / g.w;
+        const auto [x, y] = g.ColRow(c);
+        fx += x, fy += y;
         if (!std::isfinite(g.n[c].x())) continue;
         nsum += g.n[c];
         psum += g.p[c];
@@ -1585,7 +1586,8 @@ Result<SegmentationResult> Segmenter::Segment(const Frame& frame) const {
               std::abs(nf.dot(g.p[q] - cf)) > max_offset) {
             continue;
           }
-          ++m, px += q % g.w, py += q / g.w;
+          const auto [x, y] = g.ColRow(q);
+          ++m, px += x, py += y;
         }
         if (m < static_cast<int>(foot.size())) continue;
         px /= m, py /= m;
